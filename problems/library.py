@@ -1,0 +1,174 @@
+"""The shipped problems: the paper's two examples and two more that exercise the API.
+
+Every problem takes its parameters as keywords with the paper's values as defaults; the
+mesh size is ``n`` and the discount is ``discount`` throughout. ``allen_cahn`` and
+``heat_2d`` are written only with the public API, the way a user defines a new problem.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .fd import Mesh1D, Mesh2D
+from .problem import Problem
+
+__all__ = ["advection_diffusion", "burgers", "allen_cahn", "heat_2d", "BURGERS_STENCILS"]
+
+BURGERS_STENCILS = ("conservative", "advective", "skew", "upwind")
+
+
+def advection_diffusion(
+    n: int = 61,
+    *,
+    nu: float = 0.2,
+    velocity: float = 2.0,
+    domain: tuple[float, float] = (-1.0, 1.0),
+    control_region: tuple[float, float] = (-0.5, -0.1),
+    output_region: tuple[float, float] = (0.1, 0.6),
+    output_weight: float = 20.0,
+    control_weight: float = 0.1,
+    discount: float = 0.0,
+    control_bounds: tuple[float, float] = (-2.0, 2.0),
+) -> Problem:
+    """The paper's linear example ``w_t - nu w_xx + velocity w_x = 1_{control_region} u``.
+
+    Upwind differences for the advection, homogeneous Dirichlet boundaries, output
+    ``z = mean of w over output_region``, cost ``output_weight z^2 + control_weight u^2``
+    (``Q = 20 C'C``, ``R = 0.1``), no discount. ``control_bounds`` is the HJB control set's
+    range ([-2, 2] in the paper); simulation does not clip.
+
+    Initial state ``'figure'``: ``0.2`` on ``(-0.8, -0.6)`` (the paper's Figure 1).
+    """
+    mesh = Mesh1D.dirichlet(*domain, n)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    c = mesh.average_weights(*output_region)
+    z = c @ w
+    rhs = nu * (mesh.second_derivative() @ w) - velocity * (mesh.upwind_derivative(velocity) @ w)
+    rhs = rhs + mesh.indicator(*control_region) * u
+    x = mesh.x
+    return Problem(
+        state=w, control=u, rhs=rhs, cost=output_weight * z**2 + control_weight * u**2,
+        output=z, discount=discount, control_bounds=control_bounds,
+        name="advection_diffusion", mesh=mesh,
+        initial_states={"figure": 0.2 * ((x > -0.8) & (x < -0.6))},
+    )
+
+
+def _burgers_term(mesh: Mesh1D, w, stencil: str):
+    """Discrete ``w w_x`` (all stencils quadratic in ``w``)."""
+    if stencil not in BURGERS_STENCILS:
+        raise ValueError(f"stencil must be one of {list(BURGERS_STENCILS)}, got {stencil!r}")
+    central = mesh.first_derivative(scheme="central")
+    if stencil == "conservative":  # (w^2/2)_x, central: (w_{i+1}^2 - w_{i-1}^2) / (4h)
+        return 0.5 * (central @ (w * w))
+    if stencil == "advective":  # w_i (w_{i+1} - w_{i-1}) / (2h)
+        return w * (central @ w)
+    if stencil == "skew":  # 2/3 conservative + 1/3 advective: sum_i w_i N_i(w) = 0
+        return (central @ (w * w)) / 3 + w * (central @ w) / 3
+    return w * (mesh.first_derivative(scheme="backward") @ w)  # upwind for w >= 0
+
+
+def burgers(
+    n: int = 61,
+    *,
+    nu: float = 0.2,
+    coefficient: float = 5.0,
+    stencil: str = "conservative",
+    domain: tuple[float, float] = (-1.0, 1.0),
+    control_region: tuple[float, float] = (-0.7, -0.5),
+    output_weight: float = 100.0,
+    control_weight: float = 0.1,
+    discount: float = 1.0,
+    control_bounds: tuple[float, float] = (-5.0, 5.0),
+) -> Problem:
+    """The paper's viscous Burgers example ``w_t - nu w_xx + coefficient w w_x = 1_omega u``.
+
+    Output ``z = int w dx`` over the domain, cost ``output_weight z^2 + control_weight u^2``,
+    discount 1, control set range [-5, 5].
+
+    ``stencil`` discretizes ``w w_x``; all choices are quadratic in ``w``:
+
+    * ``'conservative'`` (default): ``(w_{i+1}^2 - w_{i-1}^2) / (4h)``, central differences of
+      the flux ``w^2/2``. Second order, conservative, smooth (no sign switch, so AD Jacobians
+      and the exact quadratic projection apply), and stable without upwinding here: the cell
+      Peclet number ``coefficient |w| h / (2 nu)`` is about 0.08 for ``|w| <= 0.2``.
+    * ``'advective'``: ``w_i (w_{i+1} - w_{i-1}) / (2h)``.
+    * ``'skew'``: 2/3 conservative + 1/3 advective, which conserves the discrete energy.
+    * ``'upwind'``: ``w_i (w_i - w_{i-1}) / h``, first order, upwind only where ``w >= 0``.
+
+    The paper does not state its stencil; this is one of the documented ambiguities.
+
+    Initial states: ``'x01' = 0.2 * 1_omega`` (0.2 B), ``'x02' = 0.2 (1 - x)^2`` and
+    ``'figure' = 0.2 (1 - x^2)``.
+    """
+    mesh = Mesh1D.dirichlet(*domain, n)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    b = mesh.indicator(*control_region)
+    z = mesh.integral_weights() @ w
+    rhs = nu * (mesh.second_derivative() @ w) - coefficient * _burgers_term(mesh, w, stencil) + b * u
+    x = mesh.x
+    return Problem(
+        state=w, control=u, rhs=rhs, cost=output_weight * z**2 + control_weight * u**2,
+        output=z, discount=discount, control_bounds=control_bounds, name="burgers",
+        mesh=mesh,
+        initial_states={"x01": 0.2 * b, "x02": 0.2 * (1 - x) ** 2, "figure": 0.2 * (1 - x**2)},
+    )
+
+
+def allen_cahn(
+    n: int = 61,
+    *,
+    nu: float = 0.2,
+    control_region: tuple[float, float] = (-0.5, 0.2),
+    control_weight: float = 0.1,
+    discount: float = 0.1,
+    control_bounds: tuple[float, float] = (-2.0, 2.0),
+) -> Problem:
+    """Allen-Cahn type ``w_t = nu w_xx + w - w^3 + 1_omega u`` on (-1, 1).
+
+    The origin is unstable for ``nu < 4 / pi^2``: the first Dirichlet mode grows at rate
+    ``1 - nu pi^2 / 4`` (0.51 for ``nu = 0.2``). Cost ``int w^2 dx + control_weight u^2``,
+    output the mean of ``w``. Initial state ``'bump'``: ``0.3 cos(pi x / 2)``.
+    """
+    mesh = Mesh1D.dirichlet(-1.0, 1.0, n)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    rhs = nu * (mesh.second_derivative() @ w) + w - w**3 + mesh.indicator(*control_region) * u
+    return Problem(
+        state=w, control=u, rhs=rhs,
+        cost=mesh.integral_weights() @ w**2 + control_weight * u**2,
+        output=mesh.average_weights(-1.0, 1.0) @ w, discount=discount,
+        control_bounds=control_bounds, name="allen_cahn", mesh=mesh,
+        initial_states={"bump": 0.3 * np.cos(np.pi * mesh.x / 2)},
+    )
+
+
+def heat_2d(
+    n: int = 15,
+    *,
+    nu: float = 0.05,
+    control_region: tuple[tuple[float, float], tuple[float, float]] = ((0.2, 0.5), (0.2, 0.5)),
+    output_region: tuple[tuple[float, float], tuple[float, float]] = ((0.5, 0.8), (0.5, 0.8)),
+    output_weight: float = 10.0,
+    control_weight: float = 0.01,
+    discount: float = 0.0,
+    control_bounds: tuple[float, float] = (-5.0, 5.0),
+) -> Problem:
+    """2-D heat equation ``w_t = nu (w_xx + w_yy) + 1_omega u`` on the unit square.
+
+    ``n x n`` interior nodes (state dimension ``n^2``), 5-point Laplacian, distributed control
+    on the sub-square ``control_region``, output the mean over ``output_region``, cost
+    ``output_weight z^2 + control_weight u^2``. Initial state ``'bump'``:
+    ``sin(pi x) sin(pi y)``.
+    """
+    mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    z = mesh.average_weights(*output_region) @ w
+    rhs = nu * (mesh.laplacian() @ w) + mesh.indicator(*control_region) * u
+    xy = mesh.points
+    return Problem(
+        state=w, control=u, rhs=rhs, cost=output_weight * z**2 + control_weight * u**2,
+        output=z, discount=discount, control_bounds=control_bounds, name="heat_2d",
+        mesh=mesh,
+        initial_states={"bump": np.sin(np.pi * xy[:, 0]) * np.sin(np.pi * xy[:, 1])},
+    )

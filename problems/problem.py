@@ -1,0 +1,430 @@
+"""The symbolic control problem ``y' = f(y, u)``, cost ``g(y, u)``, output ``z = h(y)``.
+
+A :class:`Problem` holds CasADi expressions and, derived once at construction, compiled
+:class:`casadi.Function` objects (``problem.functions``). Its NumPy-facing methods take
+states as rows: ``Y`` of shape ``(N, n)`` (or ``(n,)`` for one state) and controls ``U`` of
+shape ``(N, m)`` (or ``(m,)``), and evaluate all ``N`` points in one vectorized call
+(``Function.map``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Problem", "ProblemFunctions", "LinearSystem"]
+
+_Symbolic = (ca.SX, ca.MX)
+
+
+def _is_pure_symbol(x: Any) -> bool:
+    return isinstance(x, _Symbolic) and x.is_valid_input() and x.nnz() == x.numel()
+
+
+def _as_column(name: str, expr: Any, *, allow_none: bool = False):
+    if expr is None and allow_none:
+        return None
+    if not isinstance(expr, _Symbolic):
+        raise TypeError(
+            f"{name} must be a CasADi SX or MX expression built from the state and control "
+            f"symbols, got {type(expr).__name__}; build it from ca.SX.sym(...) symbols"
+        )
+    if expr.shape[1] != 1:
+        if expr.shape[0] == 1:
+            return expr.T
+        raise ValueError(f"{name} must be a column vector, got shape {expr.shape}")
+    return expr
+
+
+def _as_vector(name: str, value: Any, size: int, default: float) -> np.ndarray:
+    if value is None:
+        return np.full(size, float(default))
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    arr = arr.reshape(-1) if arr.size == size else arr
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got shape {np.shape(value)}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ProblemFunctions:
+    """Compiled CasADi functions of a problem (column-vector inputs, one point each).
+
+    Attributes
+    ----------
+    f : casadi.Function
+        ``(y, u) -> f(y, u)``, shape (n, 1).
+    g : casadi.Function
+        ``(y, u) -> g(y, u)``, scalar running cost.
+    h : casadi.Function
+        ``y -> z``, shape (p, 1) (``p = 0`` without output).
+    f_y, f_u : casadi.Function
+        ``(y, u) ->`` Jacobians, shapes (n, n) and (n, m).
+    g_y, g_u : casadi.Function
+        ``(y, u) ->`` gradients of the cost, shapes (n, 1) and (m, 1).
+    h_y : casadi.Function
+        ``y ->`` Jacobian of the output, shape (p, n).
+    g_hess : casadi.Function
+        ``(y, u) -> (g_yy, g_uu, g_yu)``, the blocks of the cost's Hessian.
+    """
+
+    f: ca.Function
+    g: ca.Function
+    h: ca.Function
+    f_y: ca.Function
+    f_u: ca.Function
+    g_y: ca.Function
+    g_u: ca.Function
+    h_y: ca.Function
+    g_hess: ca.Function
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    """Linearization ``dy' = A dy + B du``, ``dz = C dy`` with the cost's quadratic part.
+
+    Around ``(y0, u0)``: ``f(y0 + dy, u0 + du) ~ f0 + A dy + B du`` and
+    ``g ~ g0 + ... + dy' Q dy + du' R du + 2 dy' S du``.
+
+    Attributes
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, m)
+    C : ndarray, shape (p, n)
+        Output Jacobian; ``p = 0`` if the problem has no output.
+    Q : ndarray, shape (n, n)
+        Half the state block of the cost's Hessian (for ``g = y'Qy + u'Ru`` it is ``Q``).
+    R : ndarray, shape (m, m)
+        Half the control block of the cost's Hessian.
+    S : ndarray, shape (n, m)
+        Half the mixed block of the cost's Hessian.
+    discount : float
+        The problem's discount ``lambda``.
+    y0 : ndarray, shape (n,)
+    u0 : ndarray, shape (m,)
+    f0 : ndarray, shape (n,)
+        ``f(y0, u0)``; zero at an equilibrium.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    S: np.ndarray
+    discount: float
+    y0: np.ndarray
+    u0: np.ndarray
+    f0: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Control dimension."""
+        return self.B.shape[1]
+
+    @classmethod
+    def from_problem(
+        cls, problem: "Problem", y0: np.ndarray | None = None, u0: np.ndarray | None = None
+    ) -> "LinearSystem":
+        """Same as :meth:`Problem.linearize`."""
+        return problem.linearize(y0, u0)
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """Infinite-horizon optimal control problem, defined by CasADi expressions.
+
+    ``y' = f(y, u)``, ``y(0) = x``; minimize ``int_0^inf g(y, u) exp(-discount t) dt``
+    over controls with values in the box ``control_bounds``; output ``z = h(y)``.
+
+    Parameters
+    ----------
+    state : casadi.SX or casadi.MX, shape (n, 1)
+        Pure symbol of the state (``ca.SX.sym('w', n)``).
+    control : casadi.SX or casadi.MX, shape (m, 1)
+        Pure symbol of the control.
+    rhs : casadi.SX or casadi.MX, shape (n, 1)
+        ``f(y, u)`` in terms of ``state`` and ``control``.
+    cost : casadi.SX or casadi.MX, scalar
+        Running cost ``g(y, u)``.
+    output : casadi.SX or casadi.MX, shape (p, 1), optional
+        ``h(y)``; depends on the state only.
+    discount : float
+        ``lambda >= 0``.
+    control_bounds : (lo, hi), optional
+        Box of admissible control values, each scalar or shape (m,); default unbounded.
+        Used by the HJB control set and open-loop optimization; simulation does not clip.
+    set_point : (y_star, u_star), optional
+        Point of linearization (default zeros), shapes (n,) and (m,).
+    name : str
+        Short name for reports.
+    mesh : optional
+        Spatial mesh of the state (:class:`problems.Mesh1D` or :class:`problems.Mesh2D`).
+    initial_states : mapping of str to ndarray, optional
+        Named initial states, each shape (n,).
+
+    Examples
+    --------
+    >>> import casadi as ca, problems
+    >>> mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 20)
+    >>> w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    >>> p = problems.Problem(state=w, control=u,
+    ...                      rhs=0.1 * (mesh.second_derivative() @ w) + mesh.indicator(0.2, 0.4) * u,
+    ...                      cost=mesh.integral_weights() @ w**2 + 0.1 * u**2)
+    >>> p.linearize().A.shape
+    (20, 20)
+    """
+
+    state: Any = field(repr=False)
+    control: Any = field(repr=False)
+    rhs: Any = field(repr=False)
+    cost: Any = field(repr=False)
+    output: Any = field(default=None, repr=False)
+    discount: float = 0.0
+    control_bounds: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    set_point: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    name: str = "problem"
+    mesh: Any = field(default=None, repr=False)
+    initial_states: Mapping[str, np.ndarray] = field(default_factory=dict, repr=False)
+    functions: ProblemFunctions = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        setattr_ = object.__setattr__.__get__(self)
+        for name in ("state", "control"):
+            sym = getattr(self, name)
+            if not _is_pure_symbol(sym):
+                raise TypeError(
+                    f"{name} must be a pure CasADi symbol such as ca.SX.sym('{name[0]}', k), "
+                    f"got {type(sym).__name__}"
+                )
+            setattr_(name, _as_column(name, sym))
+        n, m = self.state.shape[0], self.control.shape[0]
+        rhs = _as_column("rhs", self.rhs)
+        if rhs.shape != (n, 1):
+            raise ValueError(f"rhs must have the state's shape ({n}, 1), got {rhs.shape}")
+        if not isinstance(self.cost, _Symbolic):
+            raise TypeError(
+                f"cost must be a scalar CasADi expression, got {type(self.cost).__name__}"
+            )
+        if self.cost.numel() != 1:
+            raise ValueError(f"cost must be scalar, got shape {self.cost.shape}")
+        output = _as_column("output", self.output, allow_none=True)
+        discount = float(self.discount)
+        if not (np.isfinite(discount) and discount >= 0):
+            raise ValueError(f"discount={self.discount} must be finite and >= 0")
+        lo, hi = self.control_bounds if self.control_bounds is not None else (None, None)
+        lo = _as_vector("control_bounds[0]", lo, m, -np.inf)
+        hi = _as_vector("control_bounds[1]", hi, m, np.inf)
+        if np.any(lo > hi):
+            raise ValueError(f"control_bounds=({lo}, {hi}) has lo > hi")
+        ys, us = self.set_point if self.set_point is not None else (None, None)
+        ys = _as_vector("set_point[0]", ys, n, 0.0)
+        us = _as_vector("set_point[1]", us, m, 0.0)
+        states = {}
+        for key, x in self.initial_states.items():
+            states[str(key)] = _as_vector(f"initial_states[{key!r}]", x, n, 0.0)
+            states[str(key)].setflags(write=False)
+        for arr in (lo, hi, ys, us):
+            arr.setflags(write=False)
+        setattr_("rhs", rhs)
+        setattr_("output", output)
+        setattr_("discount", discount)
+        setattr_("control_bounds", (lo, hi))
+        setattr_("set_point", (ys, us))
+        setattr_("initial_states", MappingProxyType(states))
+        setattr_("functions", self._compile())
+
+    # -- construction -----------------------------------------------------------------
+    def _compile(self) -> ProblemFunctions:
+        y, u = self.state, self.control
+        z = self.output if self.output is not None else ca.SX(0, 1) if isinstance(y, ca.SX) else ca.MX(0, 1)
+        if self.output is not None and ca.depends_on(z, u):
+            raise ValueError("output must depend on the state only, but it depends on the control")
+
+        def function(name, inputs, outputs, labels_in, labels_out):
+            try:
+                return ca.Function(name, inputs, outputs, labels_in, labels_out)
+            except RuntimeError as exc:
+                if "free variables" in str(exc) or "free" in str(exc):
+                    raise ValueError(
+                        f"the expression for {name} depends on symbols other than the state "
+                        f"and control; substitute them or make them part of the state"
+                    ) from None
+                raise
+
+        g = self.cost
+        gy = ca.gradient(g, y)
+        gu = ca.gradient(g, u)
+        return ProblemFunctions(
+            f=function("f", [y, u], [self.rhs], ["y", "u"], ["f"]),
+            g=function("g", [y, u], [g], ["y", "u"], ["g"]),
+            h=function("h", [y], [z], ["y"], ["z"]),
+            f_y=function("f_y", [y, u], [ca.jacobian(self.rhs, y)], ["y", "u"], ["f_y"]),
+            f_u=function("f_u", [y, u], [ca.jacobian(self.rhs, u)], ["y", "u"], ["f_u"]),
+            g_y=function("g_y", [y, u], [gy], ["y", "u"], ["g_y"]),
+            g_u=function("g_u", [y, u], [gu], ["y", "u"], ["g_u"]),
+            h_y=function("h_y", [y], [ca.jacobian(z, y)], ["y"], ["h_y"]),
+            g_hess=function(
+                "g_hess",
+                [y, u],
+                [ca.jacobian(gy, y), ca.jacobian(gu, u), ca.jacobian(gy, u)],
+                ["y", "u"],
+                ["g_yy", "g_uu", "g_yu"],
+            ),
+        )
+
+    # -- sizes ------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.state.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Control dimension."""
+        return self.control.shape[0]
+
+    @property
+    def p(self) -> int:
+        """Output dimension (0 without output)."""
+        return 0 if self.output is None else self.output.shape[0]
+
+    # -- NumPy-facing evaluation ------------------------------------------------------
+    def _rows(self, name: str, arr: Any, width: int) -> tuple[np.ndarray, bool]:
+        a = np.asarray(arr, dtype=float)
+        single = a.ndim <= 1
+        if a.ndim == 0 and width == 1:
+            a = a.reshape(1, 1)
+        elif a.ndim == 1:
+            a = a.reshape(1, -1)
+        if a.ndim != 2 or a.shape[1] != width:
+            raise ValueError(
+                f"{name} must have shape ({width},) or (N, {width}), got shape {np.shape(arr)}"
+            )
+        return a, single
+
+    def _pair(self, Y: Any, U: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+        Y, single_y = self._rows("Y", Y, self.n)
+        U, single_u = self._rows("U", U, self.m)
+        if Y.shape[0] != U.shape[0]:
+            if U.shape[0] == 1:
+                U = np.broadcast_to(U, (Y.shape[0], self.m))
+            elif Y.shape[0] == 1:
+                Y = np.broadcast_to(Y, (U.shape[0], self.n))
+            else:
+                raise ValueError(
+                    f"Y and U must have the same number of rows, got {Y.shape[0]} and {U.shape[0]}"
+                )
+        return Y, U, single_y and single_u
+
+    @staticmethod
+    def _map(fn: ca.Function, args: list[np.ndarray], single: bool) -> list[np.ndarray]:
+        """Evaluate ``fn`` at the rows of each argument, one vectorized call."""
+        N = args[0].shape[0]
+        mapped = fn if N == 1 else fn.map(N)
+        res = mapped(*[a.T for a in args])
+        res = res if isinstance(res, tuple) else (res,)
+        out = []
+        for r in res:
+            r = np.asarray(r.full() if isinstance(r, ca.DM) else r, dtype=float)
+            out.append(r[:, 0] if single else r.T)
+        return out
+
+    def f(self, Y: Any, U: Any) -> np.ndarray:
+        """Right-hand side at rows of ``Y`` (N, n) and ``U`` (N, m); returns (N, n) or (n,)."""
+        Y, U, single = self._pair(Y, U)
+        return self._map(self.functions.f, [Y, U], single)[0]
+
+    def g(self, Y: Any, U: Any) -> np.ndarray | float:
+        """Running cost at rows of ``Y`` and ``U``; returns (N,) or a float."""
+        Y, U, single = self._pair(Y, U)
+        r = self._map(self.functions.g, [Y, U], False)[0][:, 0]
+        return float(r[0]) if single else r
+
+    def h(self, Y: Any) -> np.ndarray:
+        """Output at rows of ``Y`` (N, n); returns (N, p) or (p,)."""
+        Y, single = self._rows("Y", Y, self.n)
+        return self._map(self.functions.h, [Y], single)[0]
+
+    def _jac(self, fn: ca.Function, Y: Any, U: Any, shape: tuple[int, int]) -> np.ndarray:
+        Y, U, single = self._pair(Y, U)
+        mapped = fn if Y.shape[0] == 1 else fn.map(Y.shape[0])
+        r = mapped(Y.T, U.T)
+        r = np.asarray(r.full(), dtype=float)  # (rows, N * cols), blocks side by side
+        r = r.reshape(shape[0], Y.shape[0], shape[1]).transpose(1, 0, 2)
+        return r[0] if single else r
+
+    def f_y(self, Y: Any, U: Any) -> np.ndarray:
+        """Jacobian ``df/dy`` by AD; returns (N, n, n) or (n, n)."""
+        return self._jac(self.functions.f_y, Y, U, (self.n, self.n))
+
+    def f_u(self, Y: Any, U: Any) -> np.ndarray:
+        """Jacobian ``df/du`` by AD; returns (N, n, m) or (n, m)."""
+        return self._jac(self.functions.f_u, Y, U, (self.n, self.m))
+
+    def g_y(self, Y: Any, U: Any) -> np.ndarray:
+        """Gradient ``dg/dy`` by AD; returns (N, n) or (n,)."""
+        Y, U, single = self._pair(Y, U)
+        return self._map(self.functions.g_y, [Y, U], single)[0]
+
+    def g_u(self, Y: Any, U: Any) -> np.ndarray:
+        """Gradient ``dg/du`` by AD; returns (N, m) or (m,)."""
+        Y, U, single = self._pair(Y, U)
+        return self._map(self.functions.g_u, [Y, U], single)[0]
+
+    def cost_hessian(
+        self, y0: Any = None, u0: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Blocks ``(g_yy, g_uu, g_yu)`` of the cost's Hessian at ``(y0, u0)`` (default: set point).
+
+        Returns
+        -------
+        g_yy : ndarray, shape (n, n)
+        g_uu : ndarray, shape (m, m)
+        g_yu : ndarray, shape (n, m)
+        """
+        y0, u0 = self._point(y0, u0)
+        return tuple(np.asarray(b.full(), dtype=float) for b in self.functions.g_hess(y0, u0))
+
+    def _point(self, y0: Any, u0: Any) -> tuple[np.ndarray, np.ndarray]:
+        ys, us = self.set_point
+        y0 = ys if y0 is None else _as_vector("y0", y0, self.n, 0.0)
+        u0 = us if u0 is None else _as_vector("u0", u0, self.m, 0.0)
+        return y0, u0
+
+    def linearize(self, y0: Any = None, u0: Any = None) -> LinearSystem:
+        """Linearization at ``(y0, u0)`` (default: the set point), by automatic differentiation.
+
+        Parameters
+        ----------
+        y0 : array_like, shape (n,), optional
+        u0 : array_like, shape (m,), optional
+
+        Returns
+        -------
+        LinearSystem
+            ``A = f_y``, ``B = f_u``, ``C = h_y`` and ``Q, R, S`` as half the cost's Hessian.
+        """
+        y0, u0 = self._point(y0, u0)
+        fn = self.functions
+        A = np.asarray(fn.f_y(y0, u0).full(), dtype=float)
+        B = np.asarray(fn.f_u(y0, u0).full(), dtype=float)
+        C = np.asarray(fn.h_y(y0).full(), dtype=float).reshape(self.p, self.n)
+        gyy, guu, gyu = self.cost_hessian(y0, u0)
+        f0 = np.asarray(fn.f(y0, u0).full(), dtype=float)[:, 0]
+        return LinearSystem(
+            A=A, B=B, C=C, Q=0.5 * gyy, R=0.5 * guu, S=0.5 * gyu,
+            discount=self.discount, y0=y0.copy(), u0=u0.copy(), f0=f0,
+        )
