@@ -1,0 +1,191 @@
+"""Problem construction, AD derivatives, linearization and bad input."""
+import casadi as ca
+import numpy as np
+import pytest
+
+import problems as pr
+
+ALL = [pr.advection_diffusion, pr.burgers, pr.allen_cahn, lambda: pr.heat_2d(n=6)]
+
+
+@pytest.fixture(scope="module")
+def burgers():
+    return pr.burgers()
+
+
+def test_paper_linearizations_are_numpy():
+    for make in (pr.advection_diffusion, pr.burgers):
+        lin = make().linearize()
+        for name, shape in [("A", (61, 61)), ("B", (61, 1)), ("C", (1, 61))]:
+            arr = getattr(lin, name)
+            assert isinstance(arr, np.ndarray) and arr.shape == shape
+
+
+def test_advection_diffusion_matrices():
+    p = pr.advection_diffusion()
+    lin = p.linearize()
+    mesh = p.mesh
+    h = mesh.h
+    D2 = (np.eye(61, k=-1) - 2 * np.eye(61) + np.eye(61, k=1)) / h**2
+    D1 = (np.eye(61) - np.eye(61, k=-1)) / h
+    np.testing.assert_allclose(lin.A, 0.2 * D2 - 2.0 * D1, atol=1e-12 * np.abs(D2).max(), rtol=0)
+    np.testing.assert_array_equal(lin.B[:, 0], ((mesh.x >= -0.5) & (mesh.x <= -0.1)).astype(float))
+    np.testing.assert_allclose(lin.C[0], h * ((mesh.x >= 0.1) & (mesh.x <= 0.6)) / 0.5, atol=1e-15)
+    np.testing.assert_allclose(lin.Q, 20 * lin.C.T @ lin.C, atol=1e-12)
+    np.testing.assert_allclose(lin.R, [[0.1]], atol=1e-14)
+    assert p.discount == 0.0
+
+
+def test_burgers_linearization_at_zero_is_heat(burgers):
+    lin = burgers.linearize()
+    D2 = burgers.mesh.second_derivative().full()
+    np.testing.assert_allclose(lin.A, 0.2 * D2, atol=1e-12 * np.abs(D2).max(), rtol=0)
+    np.testing.assert_allclose(lin.Q, 100 * lin.C.T @ lin.C, atol=1e-12)
+    np.testing.assert_allclose(lin.R, [[0.1]], atol=1e-14)
+    np.testing.assert_allclose(lin.f0, 0.0)
+    assert burgers.discount == 1.0
+
+
+@pytest.mark.parametrize("stencil", pr.BURGERS_STENCILS)
+def test_burgers_stencils_converge_to_w_wx(stencil):
+    # With nu = 0 and no control, f = -5 N(w) with N(w) ~ w w_x: fitted order 1 (upwind) or 2.
+    errs, hs = [], []
+    for n in [51, 101, 201, 401]:
+        p = pr.burgers(n=n, nu=0.0, stencil=stencil)
+        x = p.mesh.x
+        w = np.sin(np.pi * x)
+        N = -p.f(w, 0.0) / 5.0
+        errs.append(np.abs(N - np.pi * np.sin(np.pi * x) * np.cos(np.pi * x)).max())
+        hs.append(p.mesh.h)
+    slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert slope == pytest.approx(1.0 if stencil == "upwind" else 2.0, abs=0.1)
+
+
+def test_skew_stencil_conserves_energy():
+    p = pr.burgers(nu=0.0, stencil="skew")
+    w = np.random.default_rng(1).standard_normal(p.n)
+    assert abs(w @ p.f(w, 0.0)) < 1e-10 * np.abs(p.f(w, 0.0)).max() * np.abs(w).sum()
+
+
+@pytest.mark.parametrize("make", ALL)
+def test_ad_jacobians_match_finite_differences(make):
+    p = make()
+    rng = np.random.default_rng(0)
+    Y = 0.3 * rng.standard_normal((3, p.n))
+    U = rng.standard_normal((3, p.m))
+    eps = 1e-6
+    Fy, Fu, Gy = p.f_y(Y, U), p.f_u(Y, U), p.g_y(Y, U)
+    assert Fy.shape == (3, p.n, p.n) and Fu.shape == (3, p.n, p.m) and Gy.shape == (3, p.n)
+    for k in range(3):
+        E = np.eye(p.n)
+        fd_fy = np.stack([(p.f(Y[k] + eps * e, U[k]) - p.f(Y[k] - eps * e, U[k])) / (2 * eps) for e in E], axis=1)
+        scale = max(1.0, np.abs(Fy[k]).max())
+        np.testing.assert_allclose(Fy[k], fd_fy, atol=1e-6 * scale, rtol=0)
+        fd_gy = np.array([(p.g(Y[k] + eps * e, U[k]) - p.g(Y[k] - eps * e, U[k])) / (2 * eps) for e in E])
+        np.testing.assert_allclose(Gy[k], fd_gy, atol=1e-6 * max(1.0, np.abs(Gy[k]).max()), rtol=0)
+        fd_fu = (p.f(Y[k], U[k] + eps) - p.f(Y[k], U[k] - eps)) / (2 * eps)
+        np.testing.assert_allclose(Fu[k][:, 0], fd_fu, atol=1e-6, rtol=0)
+
+
+def test_vectorized_methods_match_pointwise(burgers):
+    rng = np.random.default_rng(2)
+    Y = 0.2 * rng.standard_normal((7, burgers.n))
+    U = rng.standard_normal((7, 1))
+    F, G, Z = burgers.f(Y, U), burgers.g(Y, U), burgers.h(Y)
+    assert F.shape == (7, 61) and G.shape == (7,) and Z.shape == (7, 1)
+    for k in range(7):
+        np.testing.assert_allclose(F[k], burgers.f(Y[k], U[k]), rtol=1e-14, atol=1e-14)
+        assert G[k] == pytest.approx(burgers.g(Y[k], U[k]), rel=1e-14)
+    # inputs are not mutated and a single control broadcasts over many states
+    Y0 = Y.copy()
+    np.testing.assert_allclose(burgers.f(Y, U[0]), np.stack([burgers.f(y, U[0]) for y in Y]))
+    np.testing.assert_array_equal(Y, Y0)
+
+
+def test_allen_cahn_origin_unstable():
+    lin = pr.allen_cahn().linearize()
+    growth = np.linalg.eigvals(lin.A).real.max()
+    assert growth == pytest.approx(1 - 0.2 * np.pi**2 / 4, abs=1e-3)
+
+
+def test_heat_2d_is_stable_and_controlled():
+    p = pr.heat_2d(n=8)
+    lin = p.linearize()
+    assert p.n == 64 and np.linalg.eigvals(lin.A).real.max() < 0
+    assert lin.B.sum() > 0 and lin.C.shape == (1, 64)
+
+
+def test_cost_hessian_gives_q_and_r():
+    p = pr.advection_diffusion(n=11)
+    gyy, guu, gyu = p.cost_hessian()
+    lin = p.linearize()
+    np.testing.assert_allclose(gyy, 2 * lin.Q)
+    np.testing.assert_allclose(guu, 2 * lin.R)
+    np.testing.assert_allclose(gyu, 0.0)
+
+
+def test_problem_is_frozen():
+    p = pr.advection_diffusion(n=5)
+    with pytest.raises(AttributeError):
+        p.discount = 1.0
+    with pytest.raises((TypeError, ValueError)):
+        p.control_bounds[0][0] = 3.0
+
+
+def _parts(n=4):
+    y, u = ca.SX.sym("y", n), ca.SX.sym("u")
+    return y, u, -y + u, ca.sumsqr(y) + u**2
+
+
+@pytest.mark.parametrize(
+    "kwargs, exc, match",
+    [
+        (dict(rhs=np.zeros(4)), TypeError, "rhs must be a CasADi"),
+        (dict(cost=1.0), TypeError, "cost must be a scalar CasADi"),
+        (dict(discount=-0.5), ValueError, "discount=-0.5"),
+        (dict(control_bounds=(1.0, -1.0)), ValueError, "lo > hi"),
+        (dict(set_point=(np.zeros(3), 0.0)), ValueError, r"set_point\[0\] must have shape \(4,\)"),
+    ],
+)
+def test_problem_bad_input(kwargs, exc, match):
+    y, u, rhs, cost = _parts()
+    args = dict(state=y, control=u, rhs=rhs, cost=cost) | kwargs
+    with pytest.raises(exc, match=match):
+        pr.Problem(**args)
+
+
+def test_problem_rejects_non_symbols_and_wrong_shapes():
+    y, u, rhs, cost = _parts()
+    with pytest.raises(TypeError, match="state must be a pure CasADi symbol"):
+        pr.Problem(state=2 * y, control=u, rhs=rhs, cost=cost)
+    with pytest.raises(ValueError, match=r"rhs must have the state's shape \(4, 1\)"):
+        pr.Problem(state=y, control=u, rhs=rhs[:3], cost=cost)
+    z = ca.SX.sym("z")
+    with pytest.raises(ValueError, match="depends on symbols other than"):
+        pr.Problem(state=y, control=u, rhs=rhs + z, cost=cost)
+    with pytest.raises(ValueError, match="output must depend on the state only"):
+        pr.Problem(state=y, control=u, rhs=rhs, cost=cost, output=y[0] + u)
+
+
+def test_numpy_methods_reject_wrong_shapes(burgers):
+    with pytest.raises(ValueError, match=r"Y must have shape \(61,\) or \(N, 61\), got shape \(60,\)"):
+        burgers.f(np.zeros(60), 0.0)
+    with pytest.raises(ValueError, match=r"U must have shape \(1,\) or \(N, 1\)"):
+        burgers.f(np.zeros(61), np.zeros(2))
+    with pytest.raises(ValueError, match="same number of rows"):
+        burgers.f(np.zeros((3, 61)), np.zeros((2, 1)))
+    with pytest.raises(ValueError, match=r"y0 must have shape \(61,\)"):
+        burgers.linearize(np.zeros(5))
+
+
+@pytest.mark.parametrize("make", [pr.advection_diffusion, pr.burgers, pr.allen_cahn, pr.heat_2d])
+def test_shipped_problems_reject_bad_parameters(make):
+    with pytest.raises(ValueError, match=r"(n|shape\[0\])=2 is too small"):
+        make(n=2)
+    with pytest.raises(ValueError, match="discount"):
+        make(discount=-1.0)
+
+
+def test_burgers_rejects_unknown_stencil():
+    with pytest.raises(ValueError, match=r"stencil must be one of \['conservative'"):
+        pr.burgers(stencil="centered")

@@ -1,0 +1,21 @@
+"""The README's set-up commands and quick start stay true."""
+import pathlib
+import re
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+
+
+def test_readme_starts_with_the_two_setup_commands():
+    block = re.search(r"```bash\n(.*?)```", README, re.S).group(1).strip().splitlines()
+    assert len(block) == 2
+    assert block[0].startswith("pip install -e . && python -m workbench")
+    assert block[1].split("#")[0].strip() == 'pip install -e ".[test]" && python -m pytest'
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert 'pip install -e ".[test]" && python -m pytest' in ci
+
+
+def test_quick_start_runs():
+    code = re.search(r"## Quick start.*?```python\n(.*?)```", README, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 30
+    exec(compile(code, "README quick start", "exec"), {})
