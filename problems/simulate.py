@@ -11,6 +11,9 @@ Two integrators:
   a zero-order hold, ``hold=tau``: the control is sampled every ``tau`` and held constant.
 
 The cost ``int_0^T g(y, u) exp(-discount t) dt`` is the trapezoidal rule on the output grid.
+Where the control is piecewise constant (explicit Euler, or a hold), each segment
+``[t_k, t_{k+1}]`` is integrated with the control held there, ``g(y_k, u_k)`` and
+``g(y_{k+1}, u_k)`` at its ends, so the jumps of ``u`` cost no accuracy.
 """
 
 from __future__ import annotations
@@ -54,12 +57,14 @@ class Trajectory:
     t : ndarray, shape (K,)
     y : ndarray, shape (K, n)
     u : ndarray, shape (K, m)
-        Control applied at ``t[k]`` (for a hold: the value held on ``[t[k], t[k+1])``).
+        Control at ``t[k]``; if ``piecewise``, the value held on ``[t[k], t[k+1])``.
     z : ndarray, shape (K, p)
     running_cost : ndarray, shape (K,)
         ``g(y_k, u_k)`` (undiscounted).
     cost : float
-        Discounted cost by the trapezoidal rule.
+        Discounted cost by the trapezoidal rule (segment-wise if ``piecewise``).
+    piecewise : bool
+        True if the control is piecewise constant on the output grid (Euler, or a hold).
     discount : float
     method : str
     dt : float
@@ -78,6 +83,7 @@ class Trajectory:
     z: np.ndarray
     running_cost: np.ndarray
     cost: float
+    piecewise: bool
     discount: float
     method: str
     dt: float
@@ -96,6 +102,14 @@ def discounted_cost(t: np.ndarray, running_cost: np.ndarray, discount: float) ->
     """Trapezoidal rule for ``int g(t) exp(-discount t) dt`` on the grid ``t`` (shape (K,))."""
     t = np.asarray(t, dtype=float)
     return float(np.trapezoid(np.asarray(running_cost) * np.exp(-discount * t), t))
+
+
+def _held_cost(problem: Problem, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> float:
+    """Segment-wise trapezoid with ``u[k]`` held on ``[t_k, t_{k+1}]``."""
+    decay = np.exp(-problem.discount * t)
+    left = problem.g(y[:-1], u[:-1]) * decay[:-1]
+    right = problem.g(y[1:], u[:-1]) * decay[1:]
+    return float(np.sum(0.5 * np.diff(t) * (left + right)))
 
 
 def euler_stability_limit(A: np.ndarray) -> float:
@@ -235,9 +249,11 @@ def simulate(
         )
     running = problem.g(y, u)
     z = problem.h(y) if problem.p else np.zeros((len(t), 0))
+    piecewise = method == "euler" or hold is not None
+    cost = _held_cost(problem, t, y, u) if piecewise else discounted_cost(t, running, problem.discount)
     return Trajectory(
-        t=t, y=y, u=u, z=z, running_cost=running,
-        cost=discounted_cost(t, running, problem.discount), discount=problem.discount,
+        t=t, y=y, u=u, z=z, running_cost=running, cost=cost, piecewise=piecewise,
+        discount=problem.discount,
         method=method, dt=dt, status=status, message=message, nfev=nfev,
         elapsed=time.perf_counter() - start,
     )
@@ -353,10 +369,10 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
 
     The controls ``u`` of the trajectory are held fixed (open loop), so ``p(0)`` is the
     gradient of the cost with respect to the initial state. For an explicit Euler trajectory
-    the exact discrete adjoint is returned (with trapezoidal weights ``c_k``):
-    ``p_K = c_K g_y(y_K)``, ``p_k = (I + dt f_y(y_k, u_k))' p_{k+1} + c_k g_y(y_k, u_k)``,
-    which is a consistent discretization of the continuous adjoint and gives the gradient of
-    the *discrete* cost to rounding. For a stiff-integrator trajectory the continuous adjoint
+    the exact discrete adjoint is returned: with ``s_k`` the derivative of the segment-wise
+    trapezoidal cost with respect to ``y_k``, ``p_K = s_K`` and
+    ``p_k = (I + dt f_y(y_k, u_k))' p_{k+1} + s_k``, a consistent discretization of the
+    continuous adjoint that gives the gradient of the *discrete* cost to rounding. For a stiff-integrator trajectory the continuous adjoint
     is integrated backward with the state interpolated linearly between output points.
     The paper writes the adjoint without the discount factor (its linear example has
     ``discount = 0``, where the two agree).
@@ -383,14 +399,15 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
         J, gy = J[None], gy[None]
     if trajectory.method == "euler":
         dts = np.diff(t)
-        c = np.zeros(len(t))
-        c[:-1] += 0.5 * dts
-        c[1:] += 0.5 * dts
-        c *= np.exp(-lam * t)
+        decay = np.exp(-lam * t)
+        # source s_k: g(y_k, u_k) ends segment k on the left, g(y_k, u_{k-1}) segment k-1
+        s = np.zeros_like(y)
+        s[:-1] += (0.5 * dts * decay[:-1])[:, None] * gy[:-1]
+        s[1:] += (0.5 * dts * decay[1:])[:, None] * np.atleast_2d(problem.g_y(y[1:], u[:-1]))
         p = np.empty_like(y)
-        p[-1] = c[-1] * gy[-1]
+        p[-1] = s[-1]
         for k in range(len(t) - 2, -1, -1):
-            p[k] = p[k + 1] + dts[k] * (J[k].T @ p[k + 1]) + c[k] * gy[k]
+            p[k] = p[k + 1] + dts[k] * (J[k].T @ p[k + 1]) + s[k]
         return Adjoint(t=t, p=p, method="discrete")
 
     def interp(arr, s):
