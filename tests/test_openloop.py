@@ -33,7 +33,7 @@ def test_open_loop_approaches_lqr_value(small):
     # x'Px is the infinite-horizon optimum over continuous controls: the piecewise-constant
     # finite-horizon optimum lies within the control-discretization error of it
     exact = x0 @ P @ x0
-    assert res.objective == pytest.approx(exact, rel=2e-2)
+    assert res.objective == pytest.approx(exact, rel=5e-3)  # measured 2.5e-3
     # and no feedback held on the same intervals beats it
     held = pr.simulate(small, x0, T, feedback=lambda y: -K @ y, method="radau", dt=T / intervals / 5, hold=T / intervals)
     assert res.cost <= held.cost * (1 + 1e-3)
