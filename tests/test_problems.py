@@ -189,3 +189,15 @@ def test_shipped_problems_reject_bad_parameters(make):
 def test_burgers_rejects_unknown_stencil():
     with pytest.raises(ValueError, match=r"stencil must be one of \['conservative'"):
         pr.burgers(stencil="centered")
+
+
+def test_replace_rebuilds_and_revalidates():
+    import dataclasses
+
+    p = pr.burgers(n=11)
+    q = dataclasses.replace(p, discount=0.25)
+    assert q.discount == 0.25 and p.discount == 1.0
+    np.testing.assert_allclose(q.linearize().A, p.linearize().A)
+    assert set(q.initial_states) == set(p.initial_states)
+    with pytest.raises(ValueError, match="discount"):
+        dataclasses.replace(p, discount=-1.0)
