@@ -1,0 +1,282 @@
+"""Proper orthogonal decomposition of state and adjoint snapshots (paper, section 2).
+
+The snapshot setup of the paper is ``u(t) = sin t`` on ``[0, 2 pi]`` with explicit Euler.
+The paper does not give the snapshot initial state; here it is the parameter ``x0``, by
+default the problem's set point (zero for both paper examples). The inner product is the
+Euclidean one, as in the paper, and the basis is orthonormal (``V = W``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import problems
+from numpy.typing import ArrayLike
+
+from .basis import Basis, check_rank
+
+__all__ = [
+    "pod",
+    "pod_adjoint",
+    "pod_from_snapshots",
+    "snapshot_trajectory",
+    "ADJOINT_SNAPSHOTS",
+]
+
+#: Snapshot sets of :func:`pod_adjoint`.
+ADJOINT_SNAPSHOTS = ("adjoint", "combined")
+
+# Singular values below this multiple of max(K, n) eps s_1 count as zero (numpy's matrix_rank).
+_RANK_EPS = np.finfo(float).eps
+
+
+def _select_rank(s: np.ndarray, rank: Any, energy_tol: Any, available: int) -> int:
+    if (rank is None) == (energy_tol is None):
+        raise TypeError(
+            "pass exactly one of rank (an int) and energy_tol (a float in (0, 1)), got "
+            f"rank={rank!r}, energy_tol={energy_tol!r}"
+        )
+    if rank is not None:
+        return check_rank(rank, available, what="numerically nonzero singular vectors")
+    tol = float(energy_tol)
+    if not 0.0 < tol < 1.0:
+        raise ValueError(f"energy_tol={energy_tol!r} must lie in (0, 1), e.g. 1e-4")
+    energy = np.cumsum(s**2) / np.sum(s**2)
+    # Smallest l with neglected energy sum_{i > l} s_i^2 / sum s_i^2 <= tol.
+    l = int(np.searchsorted(energy, 1.0 - tol - 1e-15 * available, side="left")) + 1
+    return min(l, available)
+
+
+def pod_from_snapshots(
+    snapshots: ArrayLike,
+    rank: int | None = None,
+    *,
+    energy_tol: float | None = None,
+    method: str = "POD",
+    info: dict[str, Any] | None = None,
+) -> Basis:
+    """POD basis: leading left singular vectors of the snapshot matrix.
+
+    Parameters
+    ----------
+    snapshots : array_like, shape (K, n)
+        One snapshot per row (the layout of ``Trajectory.y``); not modified.
+    rank : int, optional
+        Number of basis vectors.
+    energy_tol : float, optional
+        Instead of ``rank``: the smallest l whose neglected energy
+        ``sum_{i > l} s_i^2 / sum_i s_i^2`` is at most ``energy_tol``.
+    method : str
+        Label of the basis (``'POD'`` or ``'PODadj'``).
+    info : dict, optional
+        Extra entries for :attr:`Basis.info`.
+
+    Returns
+    -------
+    Basis
+        Orthonormal (``V = W``); ``values`` are all ``min(K, n)`` singular values;
+        ``available`` counts those above ``max(K, n) eps s_1``. ``info`` has ``'snapshots'``
+        (K) and ``'energy'`` (captured energy fraction at the chosen rank).
+    """
+    S = np.asarray(snapshots, dtype=float)
+    if S.ndim != 2 or S.shape[0] < 1:
+        raise ValueError(
+            f"snapshots must have shape (K, n) with one snapshot per row, got shape "
+            f"{np.shape(snapshots)}"
+        )
+    if not np.all(np.isfinite(S)):
+        raise ValueError("snapshots contain non-finite values")
+    K, n = S.shape
+    U, s, _ = np.linalg.svd(S.T, full_matrices=False)  # S' = U diag(s) Z', U (n, min(K, n))
+    if s[0] == 0.0:
+        raise ValueError("snapshots are all zero; use a nonzero control or initial state")
+    available = int(np.sum(s > max(K, n) * _RANK_EPS * s[0]))
+    l = _select_rank(s, rank, energy_tol, available)
+    U = U[:, :available]
+    # Fix the sign of each vector (largest entry positive) so results are reproducible.
+    U = U * np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(available)])
+    details = {"snapshots": K, "energy": float(np.sum(s[:l] ** 2) / np.sum(s**2))}
+    details.update(info or {})
+    return Basis(trial=U, test=U, rank=l, method=method, values=s, info=details)
+
+
+def snapshot_trajectory(
+    problem: problems.Problem,
+    *,
+    control: Callable[[float], ArrayLike] | ArrayLike | None = None,
+    T: float = 2 * np.pi,
+    x0: ArrayLike | str | None = None,
+    dt: float = 1e-3,
+    method: str = "euler",
+) -> problems.Trajectory:
+    """The snapshot run of the paper: ``u(t) = sin t`` on ``[0, 2 pi]``, explicit Euler.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    control : callable ``t -> (m,)`` or array_like, optional
+        Input; default ``sin t`` in every control component.
+    T : float
+        Final time (default ``2 pi``).
+    x0 : array_like, shape (n,), or str, optional
+        Initial state, or the name of one of ``problem.initial_states``; default the set
+        point ``y*`` (zero for the paper's examples; the paper does not state it).
+    dt : float
+        Step (and snapshot spacing), default ``1e-3`` (the explicit Euler limit of the
+        paper's examples at n = 61 is about 2.5e-3).
+    method : {'euler', 'radau', 'bdf'}
+        Integrator of :func:`problems.simulate`.
+
+    Returns
+    -------
+    problems.Trajectory
+        ``K = round(T / dt) + 1`` states as rows.
+    """
+    if control is None:
+        m = problem.m
+        control = lambda t: np.full(m, np.sin(t))  # noqa: E731
+    if x0 is None:
+        x0 = problem.set_point[0]
+    elif isinstance(x0, str):
+        if x0 not in problem.initial_states:
+            raise ValueError(
+                f"x0={x0!r} is not one of the problem's initial states "
+                f"{sorted(problem.initial_states)}; pass an array of shape ({problem.n},)"
+            )
+        x0 = problem.initial_states[x0]
+    return problems.simulate(problem, x0, T, control=control, method=method, dt=dt)
+
+
+def pod(
+    problem: problems.Problem,
+    rank: int | None = None,
+    *,
+    energy_tol: float | None = None,
+    control: Callable[[float], ArrayLike] | ArrayLike | None = None,
+    T: float = 2 * np.pi,
+    x0: ArrayLike | str | None = None,
+    dt: float = 1e-3,
+    method: str = "euler",
+    trajectory: problems.Trajectory | None = None,
+) -> Basis:
+    """POD basis from state snapshots of the problem under a prescribed input.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    rank : int, optional
+        Basis size; or pass ``energy_tol`` (see :func:`pod_from_snapshots`).
+    energy_tol : float, optional
+    control, T, x0, dt, method
+        The snapshot run, see :func:`snapshot_trajectory` (paper: ``sin t``, ``[0, 2 pi]``,
+        explicit Euler; ``x0`` defaults to the set point).
+    trajectory : problems.Trajectory, optional
+        Use these states instead of running the simulation (the run options are ignored).
+
+    Returns
+    -------
+    Basis
+        ``method='POD'``; ``info['trajectory']`` is the snapshot run.
+    """
+    if trajectory is None:
+        trajectory = snapshot_trajectory(problem, control=control, T=T, x0=x0, dt=dt, method=method)
+    _check_trajectory(problem, trajectory)
+    return pod_from_snapshots(
+        trajectory.y, rank, energy_tol=energy_tol, method="POD",
+        info={"trajectory": trajectory},
+    )
+
+
+def pod_adjoint(
+    problem: problems.Problem,
+    rank: int | None = None,
+    *,
+    energy_tol: float | None = None,
+    snapshots: str = "adjoint",
+    control: Callable[[float], ArrayLike] | ArrayLike | None = None,
+    T: float = 2 * np.pi,
+    x0: ArrayLike | str | None = None,
+    dt: float = 1e-3,
+    method: str = "euler",
+    trajectory: problems.Trajectory | None = None,
+    adjoint: problems.Adjoint | None = None,
+) -> Basis:
+    """POD basis from adjoint snapshots along the snapshot trajectory (paper's POD-adjoint).
+
+    The adjoint ``-p' = f_y(y, u)' p + exp(-lambda t) g_y(y, u)``, ``p(T) = 0`` comes from
+    :func:`problems.adjoint` (AD Jacobians; for an explicit Euler run the exact discrete
+    adjoint). The paper writes it without the discount factor; the two agree for the linear
+    example (``lambda = 0``).
+
+    ``snapshots='adjoint'`` (default) uses the adjoint states only; this is the variant that
+    reproduces the paper's PODadj row of Table 1 (see ``benchmarks/table1_projection.py``).
+    ``snapshots='combined'`` uses state and adjoint snapshots together, each set scaled to
+    unit Frobenius norm so that neither dominates by its units.
+
+    Cost: :func:`problems.adjoint` evaluates and holds the K Jacobians, ``8 K n^2`` bytes
+    (190 MB and 3.5 s for the paper's n = 61, dt = 1e-3 run); for n in the hundreds pass a
+    larger ``dt`` or a shorter ``T``, and reuse the adjoint across variants (``adjoint=``).
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    rank : int, optional
+    energy_tol : float, optional
+        See :func:`pod_from_snapshots`.
+    snapshots : {'adjoint', 'combined'}
+    control, T, x0, dt, method, trajectory
+        The snapshot run, see :func:`pod`.
+    adjoint : problems.Adjoint, optional
+        The adjoint along ``trajectory`` (requires ``trajectory``), to reuse it, e.g. from
+        ``basis.info['adjoint']`` of an earlier call; default computed here.
+
+    Returns
+    -------
+    Basis
+        ``method='PODadj'``; ``info`` has ``'trajectory'``, ``'adjoint'`` and ``'snapshot_set'``.
+    """
+    if snapshots not in ADJOINT_SNAPSHOTS:
+        raise ValueError(f"snapshots must be one of {list(ADJOINT_SNAPSHOTS)}, got {snapshots!r}")
+    if trajectory is None:
+        trajectory = snapshot_trajectory(problem, control=control, T=T, x0=x0, dt=dt, method=method)
+    _check_trajectory(problem, trajectory)
+    if adjoint is None:
+        adj = problems.adjoint(problem, trajectory)
+    elif not isinstance(adjoint, problems.Adjoint):
+        raise TypeError(f"adjoint must be a problems.Adjoint, got {type(adjoint).__name__}")
+    elif adjoint.p.shape != trajectory.y.shape:
+        raise ValueError(
+            f"adjoint has shape {adjoint.p.shape}, the trajectory {trajectory.y.shape}; pass "
+            f"the adjoint computed along this trajectory"
+        )
+    else:
+        adj = adjoint
+    P = adj.p
+    if not np.any(P):
+        raise ValueError(
+            "the adjoint snapshots are all zero (g_y vanishes along the trajectory); use a "
+            "nonzero control or initial state"
+        )
+    if snapshots == "combined":
+        Y = trajectory.y
+        S = np.vstack([Y / np.linalg.norm(Y), P / np.linalg.norm(P)]) if np.any(Y) else P
+    else:
+        S = P
+    return pod_from_snapshots(
+        S, rank, energy_tol=energy_tol, method="PODadj",
+        info={"trajectory": trajectory, "adjoint": adj, "snapshot_set": snapshots},
+    )
+
+
+def _check_trajectory(problem: problems.Problem, trajectory: problems.Trajectory) -> None:
+    if not isinstance(trajectory, problems.Trajectory):
+        raise TypeError(
+            f"trajectory must be a problems.Trajectory, got {type(trajectory).__name__}"
+        )
+    if trajectory.y.shape[1] != problem.n:
+        raise ValueError(
+            f"trajectory has states of size {trajectory.y.shape[1]}, the problem has "
+            f"n={problem.n}; simulate this problem"
+        )
