@@ -1,0 +1,277 @@
+"""Discounted LQR and the Riccati basis (paper, section 2, "Riccati basis").
+
+For ``y' = Ay + Bu`` and the cost ``int (y'Qy + u'Ru + 2 y'Su) exp(-lambda t) dt`` the value
+is ``v(x) = x'Px``; inserting it into the HJB ``lambda v = min_u {Dv.f + g}`` gives
+``lambda P = A'P + PA - (PB + S) R^{-1} (B'P + S') + Q``, i.e. the standard ARE for the
+shifted matrix ``A - (lambda/2) I``. The paper writes the shift as ``A - lambda I``, which
+is wrong for the discount ``exp(-lambda t)``; this module uses ``A - (lambda/2) I``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import problems
+import scipy.linalg
+from numpy.typing import ArrayLike
+
+from .basis import Basis, check_rank
+from .solvers import check_backend, psd_factor, solve_care
+
+__all__ = ["LQRResult", "lqr", "riccati_basis", "riccati_basis_from_matrices"]
+
+# PBH test: a mode counts as uncontrollable if sigma_min([A - mu I, B]) <= this * |[A, B]|.
+_PBH_RTOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class LQRResult:
+    """Solution of the discounted LQR problem; the optimal feedback is ``u = -K y``.
+
+    Attributes
+    ----------
+    P : ndarray, shape (n, n)
+        Stabilizing solution of ``lambda P = A'P + PA - (PB + S) R^{-1} (B'P + S') + Q``;
+        the value is ``v(x) = x'Px``.
+    K : ndarray, shape (m, n)
+        ``R^{-1} (B'P + S')``.
+    residual : float
+        Relative residual ``|ARE(P)|_F / (2 |A_s'P|_F + |(PB+S) R^{-1} (B'P+S')|_F + |Q|_F)``
+        with ``A_s = A - (lambda/2) I``.
+    closed_loop_eigenvalues : ndarray, shape (n,)
+        Eigenvalues of ``A - BK``; their real parts are below ``lambda / 2``.
+    discount : float
+    backend : str
+    """
+
+    P: np.ndarray
+    K: np.ndarray
+    residual: float
+    closed_loop_eigenvalues: np.ndarray
+    discount: float
+    backend: str
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.P.shape[0]
+
+    def value(self, X: ArrayLike) -> np.ndarray | float:
+        """``x'Px`` at the rows of ``X`` (N, n); returns (N,) or a float for one state."""
+        X = np.asarray(X, dtype=float)
+        single = X.ndim == 1
+        X2 = X[None, :] if single else X
+        if X2.ndim != 2 or X2.shape[1] != self.n:
+            raise ValueError(f"X must have shape ({self.n},) or (N, {self.n}), got {np.shape(X)}")
+        v = np.einsum("ni,ij,nj->n", X2, self.P, X2)
+        return float(v[0]) if single else v
+
+    def feedback(self, Y: ArrayLike) -> np.ndarray:
+        """``u = -K y`` at the rows of ``Y`` (N, n); returns (N, m) or (m,)."""
+        Y = np.asarray(Y, dtype=float)
+        if Y.shape[-1] != self.n:
+            raise ValueError(f"Y must have shape ({self.n},) or (N, {self.n}), got {Y.shape}")
+        return -(Y @ self.K.T)
+
+
+def _matrix(name: str, value: ArrayLike, shape: tuple[int | None, int | None]) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0 and shape == (1, 1):
+        a = a.reshape(1, 1)
+    ok = a.ndim == 2 and all(s is None or s == d for s, d in zip(shape, a.shape))
+    if not ok:
+        want = "(" + ", ".join("k" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got shape {np.shape(value)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+def _symmetric(name: str, M: np.ndarray, *, definite: bool) -> np.ndarray:
+    scale = max(np.abs(M).max(), 1e-300)
+    if np.abs(M - M.T).max() > 1e-10 * scale:
+        raise ValueError(f"{name} must be symmetric; max |{name} - {name}'| = {np.abs(M - M.T).max():.3g}")
+    M = 0.5 * (M + M.T)
+    w = np.linalg.eigvalsh(M)
+    if definite and w[0] <= 0:
+        raise ValueError(f"{name} must be positive definite, its smallest eigenvalue is {w[0]:.3g}")
+    if not definite and w[0] < -1e-10 * scale:
+        raise ValueError(f"{name} must be positive semidefinite, its smallest eigenvalue is {w[0]:.3g}")
+    return M
+
+
+def _check_stabilizable(As: np.ndarray, B: np.ndarray, discount: float) -> None:
+    """PBH test on the modes of ``As`` with nonnegative real part."""
+    mu = scipy.linalg.eigvals(As)
+    scale = max(np.linalg.norm(np.hstack([As, B]), 2), 1e-300)
+    n = As.shape[0]
+    for lam in mu[mu.real >= -1e-12 * scale]:
+        M = np.hstack([As - lam * np.eye(n), B.astype(complex)])
+        smin = scipy.linalg.svdvals(M)[-1] if M.shape[0] <= M.shape[1] else 0.0
+        if smin <= _PBH_RTOL * scale:
+            mode = lam + discount / 2
+            mode_str = f"{mode.real:.4g}" if abs(mode.imag) <= 1e-12 * abs(mode) else f"{mode:.4g}"
+            shift = f" (A - {discount / 2:g} I for discount={discount:g})" if discount else ""
+            raise ValueError(
+                f"(A, B) is not stabilizable{shift}: the mode with eigenvalue "
+                f"{mode_str} of A has nonnegative real part after the discount "
+                f"shift and is not controllable (PBH sigma_min = {smin:.2g}); move or add an "
+                f"actuator (B), or increase the discount above {2 * lam.real + discount:.4g}"
+            )
+
+
+def lqr(
+    A: ArrayLike,
+    B: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    *,
+    S: ArrayLike | None = None,
+    discount: float = 0.0,
+    backend: str = "scipy",
+) -> LQRResult:
+    """Discounted infinite-horizon LQR: ``min int (y'Qy + u'Ru + 2y'Su) exp(-discount t) dt``.
+
+    Solves ``(A - d I)'P + P(A - d I) - (PB + S) R^{-1} (B'P + S') + Q = 0`` with
+    ``d = discount / 2`` (the correct shift; the paper's ``A - lambda I`` is wrong), which is
+    the HJB identity ``discount P = A'P + PA - ... + Q`` for ``v(x) = x'Px``.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    Q : array_like, shape (n, n)
+        Symmetric positive semidefinite (for ``g = y'Qy + ...``; that is half the Hessian).
+    R : array_like, shape (m, m)
+        Symmetric positive definite.
+    S : array_like, shape (n, m), optional
+        Cross weight; default zero.
+    discount : float
+        ``lambda >= 0``.
+    backend : {'scipy', 'control', 'slycot'}
+        Dense solver (see :mod:`reduction.solvers`; SciPy needs 7 s at n = 500, 100 s at
+        n = 1000).
+
+    Returns
+    -------
+    LQRResult
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, Q not semidefinite, R not definite, ``(A - d I, B)`` not stabilizable, or
+        the solver found no stabilizing solution.
+
+    Examples
+    --------
+    >>> res = lqr([[0.0]], [[1.0]], [[1.0]], [[1.0]], discount=2.0)
+    >>> round(float(res.P[0, 0]), 6)  # 2P = -P^2 + 1 -> P = sqrt(2) - 1
+    0.414214
+    """
+    check_backend(backend)
+    A = _matrix("A", A, (None, None))
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A must be square, got shape {A.shape}")
+    B = _matrix("B", B, (n, None))
+    m = B.shape[1]
+    Q = _symmetric("Q", _matrix("Q", Q, (n, n)), definite=False)
+    R = _symmetric("R", _matrix("R", R, (m, m)), definite=True)
+    S = np.zeros((n, m)) if S is None else _matrix("S", S, (n, m))
+    discount = float(discount)
+    if not (np.isfinite(discount) and discount >= 0):
+        raise ValueError(f"discount={discount} must be finite and >= 0")
+    As = A - 0.5 * discount * np.eye(n)
+    _check_stabilizable(As, B, discount)
+    try:
+        P = solve_care(As, B, Q, R, S, backend=backend)
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        raise ValueError(
+            f"the Riccati solver ({backend}) found no stabilizing solution: {exc}; check that "
+            f"(A, Q) has no unobservable modes on the imaginary axis (after the discount shift)"
+        ) from None
+    PBS = P @ B + S
+    K = np.linalg.solve(R, PBS.T)
+    res = As.T @ P + P @ As - PBS @ K + Q
+    scale = 2 * np.linalg.norm(As.T @ P) + np.linalg.norm(PBS @ K) + np.linalg.norm(Q)
+    residual = float(np.linalg.norm(res) / max(scale, 1e-300))
+    eig = scipy.linalg.eigvals(A - B @ K)
+    if np.max(eig.real) >= 0.5 * discount:
+        raise ValueError(
+            f"the Riccati solution is not stabilizing: A - BK has an eigenvalue with real part "
+            f"{np.max(eig.real):.3g} >= discount/2 = {0.5 * discount:g}"
+        )
+    return LQRResult(
+        P=P, K=K, residual=residual, closed_loop_eigenvalues=eig, discount=discount,
+        backend=backend,
+    )
+
+
+def riccati_basis_from_matrices(
+    A: ArrayLike,
+    B: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    rank: int,
+    *,
+    S: ArrayLike | None = None,
+    discount: float = 0.0,
+    backend: str = "scipy",
+) -> Basis:
+    """Riccati basis: the leading eigenvectors of the LQR solution ``P = Psi diag(s) Psi'``.
+
+    Eckart-Young: with ``P_l = Psi_l diag(s_1..s_l) Psi_l'``,
+    ``|x'Px - x'P_l x| <= s_{l+1} |x|^2`` (``s_{l+1} = values[l]``).
+
+    Parameters
+    ----------
+    A, B, Q, R, S, discount, backend
+        As in :func:`lqr` (shift ``A - (discount/2) I``, not the paper's ``A - discount I``).
+    rank : int
+        ``1 <= rank <= n``.
+
+    Returns
+    -------
+    Basis
+        Orthonormal, ``method='Ricc'``, ``values`` all n eigenvalues of P (decreasing),
+        ``available = n``; ``info['lqr']`` is the :class:`LQRResult`.
+
+    Notes
+    -----
+    Only the leading eigenvectors are used, i.e. the left singular vectors of a factor
+    ``Z`` with ``P ~ ZZ'``; a low-rank Riccati solver returning ``Z`` fits behind this call.
+    """
+    A_ = np.asarray(A, dtype=float)
+    n = A_.shape[0] if A_.ndim == 2 else 0
+    check_rank(rank, n, what="eigenvectors of P (the state dimension n)")
+    res = lqr(A, B, Q, R, S=S, discount=discount, backend=backend)
+    _, w, U = psd_factor(res.P)
+    U = U * np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(n)])
+    return Basis(
+        trial=U, test=U, rank=rank, method="Ricc", values=w,
+        info={"lqr": res, "backend": backend, "discount": res.discount},
+    )
+
+
+def riccati_basis(problem: problems.Problem, rank: int, *, backend: str = "scipy") -> Basis:
+    """Riccati basis of a problem, from its linearization at the set point.
+
+    ``A, B`` are the AD Jacobians at ``(y*, u*)``, ``Q, R, S`` half the cost's Hessian there,
+    and the ARE uses the discount shift ``A - (lambda/2) I`` (the paper's ``A - lambda I`` is
+    wrong for the discount ``exp(-lambda t)``). See :func:`riccati_basis_from_matrices`.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    rank : int
+    backend : {'scipy', 'control', 'slycot'}
+
+    Returns
+    -------
+    Basis
+    """
+    lin = problem.linearize()
+    return riccati_basis_from_matrices(
+        lin.A, lin.B, lin.Q, lin.R, rank, S=lin.S, discount=lin.discount, backend=backend
+    )
