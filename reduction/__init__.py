@@ -1,4 +1,18 @@
-"""Model order reduction: bases, Petrov-Galerkin projection, reduced domain (stage 2)."""
+"""Model order reduction: bases, Petrov-Galerkin projection, reduced domain (stage 2).
+
+``problems`` (full CasADi model) -> **reduction** -> ``hjb``. A :class:`Basis` holds ``V``
+and ``W`` (n x l, ``W'V = I``) and the numbers that rank its vectors; the four methods of
+the paper build one from a problem (or from plain arrays):
+
+* :func:`pod` / :func:`pod_from_snapshots`: POD of state snapshots (``u = sin t``);
+* :func:`pod_adjoint`: POD of adjoint snapshots along the same run;
+* :func:`balanced_truncation` / :func:`balanced_truncation_from_matrices`: square-root BT;
+* :func:`riccati_basis` / :func:`riccati_basis_from_matrices`: eigenvectors of the LQR P.
+
+:func:`project` gives the reduced problem (again a :class:`problems.Problem`) with fast NumPy
+callables for the HJB; :func:`reduced_box` the HJB domain Theta_l; :func:`lqr` the
+discounted LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle.
+"""
 
 from .balanced import (
     OBSERVATIONS,
@@ -8,6 +22,23 @@ from .balanced import (
     gramians,
 )
 from .basis import BASIS_METHODS, Basis
+from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
+from .errors import ProjectionErrors, projection_errors, reduced_lqr
+from .methods import compute_basis
 from .pod import ADJOINT_SNAPSHOTS, pod, pod_adjoint, pod_from_snapshots, snapshot_trajectory
+from .polynomial import PolynomialMap, polynomial_form
+from .projection import STRUCTURES, ReducedModel, project
 from .riccati import LQRResult, lqr, riccati_basis, riccati_basis_from_matrices
 from .solvers import BACKENDS, has_slycot, psd_factor, solve_care, solve_lyapunov
+
+__all__ = [
+    "Basis", "BASIS_METHODS", "compute_basis",
+    "pod", "pod_adjoint", "pod_from_snapshots", "snapshot_trajectory", "ADJOINT_SNAPSHOTS",
+    "balanced_truncation", "balanced_truncation_from_matrices", "gramians", "Gramians",
+    "OBSERVATIONS",
+    "riccati_basis", "riccati_basis_from_matrices", "lqr", "LQRResult",
+    "project", "ReducedModel", "STRUCTURES", "PolynomialMap", "polynomial_form",
+    "reduced_box", "box_from_states", "cube_samples", "BOX_METHODS",
+    "projection_errors", "reduced_lqr", "ProjectionErrors",
+    "BACKENDS", "solve_lyapunov", "solve_care", "psd_factor", "has_slycot",
+]

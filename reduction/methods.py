@@ -1,0 +1,45 @@
+"""One entry point for the four basis methods, by the names used in the paper's tables."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import problems
+
+from .balanced import balanced_truncation
+from .basis import BASIS_METHODS, Basis
+from .pod import pod, pod_adjoint
+from .riccati import riccati_basis
+
+__all__ = ["compute_basis"]
+
+_BUILDERS = {"POD": pod, "PODadj": pod_adjoint, "BT": balanced_truncation, "Ricc": riccati_basis}
+
+
+def compute_basis(
+    problem: problems.Problem,
+    method: str,
+    rank: int,
+    *,
+    options: Mapping[str, Any] | None = None,
+) -> Basis:
+    """Basis of size ``rank`` by ``method``, with the method's keyword ``options``.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    method : {'POD', 'PODadj', 'BT', 'Ricc'}
+        :func:`reduction.pod`, :func:`reduction.pod_adjoint`,
+        :func:`reduction.balanced_truncation`, :func:`reduction.riccati_basis`.
+    rank : int
+    options : mapping, optional
+        Keyword arguments of that function (an unknown one raises ``TypeError``).
+
+    Returns
+    -------
+    Basis
+    """
+    if method not in _BUILDERS:
+        raise ValueError(f"method must be one of {list(BASIS_METHODS)}, got {method!r}")
+    return _BUILDERS[method](problem, rank, **dict(options or {}))
