@@ -59,20 +59,24 @@ class PolynomialMap:
 
     def __call__(self, Xi: np.ndarray) -> np.ndarray:
         """Evaluate at the rows of ``Xi`` (N, k); returns (N, q)."""
-        N = Xi.shape[0]
-        out = np.empty((N, self.n_out))
+        return self.evaluate_columns(Xi.T).T
+
+    def evaluate_columns(self, XT: np.ndarray) -> np.ndarray:
+        """Evaluate at the columns of ``XT`` (k, N); returns (q, N) (no transposes)."""
+        N = XT.shape[1]
+        out = np.empty((self.n_out, N))
         for s in range(0, N, _CHUNK):
-            XT = np.ascontiguousarray(Xi[s : s + _CHUNK].T)  # (k, n_chunk)
-            acc = np.repeat(self.coefficients[0], XT.shape[1], axis=1)  # constant term
+            Xc = XT[:, s : s + _CHUNK]
+            acc = out[:, s : s + _CHUNK]
+            acc[...] = self.coefficients[0]  # constant term
             for d in range(1, self.degree + 1):
                 idx = self.monomials[d]
                 if idx.shape[0] == 0:
                     continue
-                phi = XT[idx[:, 0]]
+                phi = Xc[idx[:, 0]]
                 for j in range(1, d):
-                    phi = phi * XT[idx[:, j]]
+                    phi *= Xc[idx[:, j]]
                 acc += self.coefficients[d] @ phi
-            out[s : s + _CHUNK] = acc.T
         return out
 
     def expression(self, xi):

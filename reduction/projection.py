@@ -8,7 +8,6 @@ work unchanged on it, plus vectorized NumPy callables for the HJB stage.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -17,7 +16,7 @@ import problems
 from numpy.typing import ArrayLike
 
 from .basis import Basis
-from .polynomial import PolynomialMap, polynomial_form
+from .polynomial import polynomial_form
 
 __all__ = ["ReducedModel", "project", "STRUCTURES"]
 
@@ -60,6 +59,7 @@ class ReducedModel:
         return self.basis.rank
 
     def _pair(self, X: ArrayLike, U: ArrayLike) -> tuple[np.ndarray, bool]:
+        """Stack ``(y_l, u)`` as columns: returns ``XiT`` of shape (l + m, N)."""
         l, m = self.rank, self.problem.m
         X = np.asarray(X, dtype=float)
         U = np.asarray(U, dtype=float)
@@ -76,10 +76,10 @@ class ReducedModel:
                 f"X and U must have the same number of rows (or one), got {X2.shape[0]} and "
                 f"{U2.shape[0]}"
             )
-        Xi = np.empty((N, l + m))
-        Xi[:, :l] = X2
-        Xi[:, l:] = U2
-        return Xi, single
+        XiT = np.empty((l + m, N))
+        XiT[:l] = X2.T
+        XiT[l:] = U2.T
+        return XiT, single
 
     def f(self, X: ArrayLike, U: ArrayLike) -> np.ndarray:
         """Reduced right-hand side at rows ``X`` (N, l), ``U`` (N, m) (one row broadcasts).
@@ -87,33 +87,35 @@ class ReducedModel:
         Returns
         -------
         ndarray, shape (N, l), or (l,) for one point
+            For N > 1 a transposed (Fortran-ordered) view; copy it if C order matters.
         """
-        Xi, single = self._pair(X, U)
-        out = self._eval(0, Xi)
+        XiT, single = self._pair(X, U)
+        out = self._eval(0, XiT)
         return out[0] if single else out
 
     def g(self, X: ArrayLike, U: ArrayLike) -> np.ndarray | float:
         """Reduced running cost ``g(V y_l, u)``; returns (N,) or a float for one point."""
-        Xi, single = self._pair(X, U)
-        out = self._eval(1, Xi)[:, 0]
+        XiT, single = self._pair(X, U)
+        out = self._eval(1, XiT)[:, 0]
         return float(out[0]) if single else out
 
     def h(self, X: ArrayLike) -> np.ndarray:
         """Reduced output ``h(V y_l)`` at rows ``X`` (N, l); returns (N, p) or (p,)."""
         X = np.asarray(X, dtype=float)
         U = np.zeros((1, self.problem.m))
-        Xi, _ = self._pair(X, U)
-        out = self._eval(2, Xi)
+        XiT, _ = self._pair(X, U)
+        out = self._eval(2, XiT)
         return out[0] if X.ndim == 1 else out
 
-    def _eval(self, which: int, Xi: np.ndarray) -> np.ndarray:
+    def _eval(self, which: int, XiT: np.ndarray) -> np.ndarray:
+        """Evaluate f, g or h (``which`` = 0, 1, 2) at the columns of ``XiT``; rows out."""
         poly = self.polynomials[which]
-        if poly is not None:
-            return poly(Xi)
-        fn = (self.problem.functions.f, self.problem.functions.g, self.problem.functions.h)[which]
         l = self.rank
-        N = Xi.shape[0]
-        args = [Xi[:, :l].T] if which == 2 else [Xi[:, :l].T, Xi[:, l:].T]
+        if poly is not None:
+            return poly.evaluate_columns(XiT[:l] if which == 2 else XiT).T
+        fn = (self.problem.functions.f, self.problem.functions.g, self.problem.functions.h)[which]
+        N = XiT.shape[1]
+        args = [XiT[:l]] if which == 2 else [XiT[:l], XiT[l:]]
         res = (fn if N == 1 else fn.map(N))(*args)
         return np.asarray(res.full(), dtype=float).T
 
