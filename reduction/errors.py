@@ -100,8 +100,7 @@ def projection_errors(
     if X.ndim != 2 or X.shape[1] != problem.n:
         raise ValueError(f"states must have shape (N, {problem.n}), got shape {np.shape(states)}")
     if full is None:
-        lin = problem.linearize()
-        full = lqr(lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount, backend=backend)
+        full = LQRResult.from_problem(problem, backend=backend)
     elif full.n != problem.n:
         raise ValueError(f"full has n={full.n}, the problem has n={problem.n}")
     D = X - problem.set_point[0]

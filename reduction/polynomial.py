@@ -79,7 +79,7 @@ class PolynomialMap:
                 acc += self.coefficients[d] @ phi
         return out
 
-    def expression(self, xi):
+    def expression(self, xi: ca.SX) -> ca.SX:
         """The polynomial as a CasADi expression in the symbol ``xi`` (k, 1); shape (q, 1)."""
         terms = [ca.DM(self.coefficients[0])]
         for d in range(1, self.degree + 1):
@@ -150,7 +150,7 @@ def _numerical_degree(expr, xi, max_degree: int, points: np.ndarray) -> int | No
 
 
 def polynomial_form(
-    expr, xi, *, max_degree: int = 3, seed: int = 0, points: int = 8, rtol: float = 1e-10
+    expr: ca.SX, xi: ca.SX, *, max_degree: int = 3, seed: int = 0, points: int = 8, rtol: float = 1e-10
 ) -> PolynomialMap | None:
     """Exact polynomial of ``expr`` in ``xi`` if it is one of degree <= ``max_degree``.
 

@@ -128,8 +128,15 @@ class ReducedModel:
         return self.basis.lift(Z)
 
 
-def _symbol(like, name: str, size: int):
-    return (ca.SX if isinstance(like, ca.SX) else ca.MX).sym(name, size)
+def _functions_sx(problem: problems.Problem):
+    """``(f, g, h)`` as SX functions (MX ones expanded), or the originals if that fails."""
+    fn = problem.functions
+    if isinstance(problem.state, ca.SX):
+        return ca.SX, (fn.f, fn.g, fn.h)
+    try:
+        return ca.SX, (fn.f.expand(), fn.g.expand(), fn.h.expand())
+    except RuntimeError:  # MX nodes without an SX form (external functions, solvers)
+        return ca.MX, (fn.f, fn.g, fn.h)
 
 
 def project(
@@ -186,13 +193,14 @@ def project(
         )
     V, W = basis.V, basis.W
     l, m = basis.rank, problem.m
-    yl = _symbol(problem.state, "y", l)
-    u = _symbol(problem.state, "u", m)
-    fn = problem.functions
+    sym, (f_fn, g_fn, h_fn) = _functions_sx(problem) if structure != "casadi" else (
+        type(problem.state), (problem.functions.f, problem.functions.g, problem.functions.h)
+    )
+    yl, u = sym.sym("y", l), sym.sym("u", m)
     lifted = ca.DM(V) @ yl
-    rhs = ca.DM(W.T) @ fn.f(lifted, u)
-    cost = fn.g(lifted, u)
-    output = fn.h(lifted) if problem.p else None
+    rhs = ca.DM(W.T) @ f_fn(lifted, u)
+    cost = g_fn(lifted, u)
+    output = h_fn(lifted) if problem.p else None
 
     polys: tuple = (None, None, None)
     if structure != "casadi":

@@ -57,6 +57,13 @@ class LQRResult:
         """State dimension."""
         return self.P.shape[0]
 
+    @classmethod
+    def from_problem(cls, problem: problems.Problem, *, backend: str = "scipy") -> "LQRResult":
+        """LQR of the problem's linearization at the set point (``A, B`` and half the cost's
+        Hessian ``Q, R, S``, the problem's discount); states are deviations from ``y*``."""
+        lin = problem.linearize()
+        return lqr(lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount, backend=backend)
+
     def value(self, X: ArrayLike) -> np.ndarray | float:
         """``x'Px`` at the rows of ``X`` (N, n); returns (N,) or a float for one state."""
         X = np.asarray(X, dtype=float)
@@ -243,7 +250,9 @@ def riccati_basis_from_matrices(
     ``Z`` with ``P ~ ZZ'``; a low-rank Riccati solver returning ``Z`` fits behind this call.
     """
     A_ = np.asarray(A, dtype=float)
-    n = A_.shape[0] if A_.ndim == 2 else 0
+    if A_.ndim != 2 or A_.shape[0] != A_.shape[1]:
+        raise ValueError(f"A must be square (n, n), got shape {A_.shape}")
+    n = A_.shape[0]
     check_rank(rank, n, what="eigenvectors of P (the state dimension n)")
     res = lqr(A, B, Q, R, S=S, discount=discount, backend=backend)
     _, w, U = psd_factor(res.P)

@@ -49,12 +49,10 @@ def test_hsv_equal_sqrt_eig_of_gramian_product(bt):
 
 
 def test_bt_balances_the_reduced_gramians(linear, bt):
-    # V'...: the reduced system (W'AV, W'B, CV) has Gramians diag(s_1..s_l) (truncation of a
-    # balanced realization, exact for the leading block up to the neglected tail)
+    # the balancing transformation makes both Gramians diag(s): W'PW = V'QV = diag(s_1..s_l)
     lin = linear.linearize()
     V, W = bt.V, bt.W
     g = bt.info["gramians"]
-    # in balanced coordinates, W' P W = V' Q V = diag(s)
     np.testing.assert_allclose(W.T @ g.controllability @ W, np.diag(bt.values[:4]), atol=1e-10 * bt.values[0])
     np.testing.assert_allclose(V.T @ g.observability @ V, np.diag(bt.values[:4]), atol=1e-10 * bt.values[0])
     assert lin.C.shape == (1, linear.n)

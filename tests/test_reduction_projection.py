@@ -100,6 +100,23 @@ def test_non_polynomial_problem_falls_back_to_casadi():
     assert reduction.project(p2, b).structure == "casadi"
 
 
+def test_mx_problem_is_expanded_and_detected():
+    mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 12)
+    w, u = ca.MX.sym("w", mesh.n), ca.MX.sym("u")
+    D2, b = ca.MX(mesh.second_derivative()), ca.MX(mesh.indicator(0.2, 0.5))
+    p = problems.Problem(
+        state=w, control=u, rhs=0.05 * (D2 @ w) - w**2 + b * u, cost=ca.sumsqr(w) + u**2,
+        output=ca.sum1(w),
+    )
+    basis = reduction.riccati_basis(p, 3)
+    X, U = _points(np.random.default_rng(2), 30, 3, 1)
+    ref = p.f(basis.lift(X), U) @ basis.W
+    for structure, expect in (("auto", "polynomial"), ("casadi", "casadi")):
+        model = reduction.project(p, basis, structure=structure)
+        assert model.structure == expect
+        np.testing.assert_allclose(model.f(X, U), ref, rtol=1e-12, atol=1e-12)
+
+
 def test_project_bad_input(linear, ricc_linear):
     small = problems.advection_diffusion(n=21)
     with pytest.raises(ValueError, match="basis has n=61 rows but problem 'advection_diffusion' has n=21"):
