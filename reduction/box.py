@@ -8,6 +8,11 @@ quantiles of ``W'x`` over random x of the cube, widened by a margin. For random 
 paper's box then spends most HJB grid nodes where no projected state of the cube lies, while
 the sampled box resolves the typical states finely but may miss rare extreme ones (the HJB
 then extrapolates at the boundary). The paper's box is the default.
+
+Measured on the linear example (n = 61, a = 0.2, l = 4, all four bases): the sampled box
+(10^4 samples, coverage 0.999, margin 0.1) is 0.32-0.41 of the paper's width per axis (about
+1/80 of its volume at l = 4), and holds 99.96-99.97 % of 10^5 fresh states of the cube; the
+largest ``|w_i'x|`` over those states reaches only 0.33-0.49 of the paper's bound.
 """
 
 from __future__ import annotations

@@ -150,7 +150,9 @@ def project(
     """Reduced problem ``y_l' = W' f(V y_l, u)``, ``g_l = g(V y_l, u)``, ``h_l = h(V y_l)``.
 
     For a linear problem the reduced matrices are ``W'AV``, ``W'B``, ``V'QV``, ``CV``
-    (``model.problem.linearize()``).
+    (``model.problem.linearize()``). The ansatz is the paper's ``y ~ V y_l`` (not affine):
+    the reduced set point is ``W'y*``, and for ``y* != 0`` in general ``V W'y* != y*``; write
+    such a problem in deviation variables first.
 
     Parameters
     ----------

@@ -100,6 +100,15 @@ def test_non_polynomial_problem_falls_back_to_casadi():
     assert reduction.project(p2, b).structure == "casadi"
 
 
+def test_compute_basis_dispatch(linear):
+    b = reduction.compute_basis(linear, "BT", 2, options={"backend": "scipy"})
+    assert b.method == "BT" and b.rank == 2
+    with pytest.raises(ValueError, match=r"method must be one of \['POD', 'PODadj', 'BT', 'Ricc'\]"):
+        reduction.compute_basis(linear, "Riccati", 2)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        reduction.compute_basis(linear, "Ricc", 2, options={"backends": "scipy"})
+
+
 def test_mx_problem_is_expanded_and_detected():
     mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 12)
     w, u = ca.MX.sym("w", mesh.n), ca.MX.sym("u")
