@@ -43,9 +43,8 @@ def _select_rank(s: np.ndarray, rank: Any, energy_tol: Any, available: int) -> i
     tol = float(energy_tol)
     if not 0.0 < tol < 1.0:
         raise ValueError(f"energy_tol={energy_tol!r} must lie in (0, 1), e.g. 1e-4")
-    energy = np.cumsum(s**2) / np.sum(s**2)
-    # Smallest l with neglected energy sum_{i > l} s_i^2 / sum s_i^2 <= tol.
-    l = int(np.searchsorted(energy, 1.0 - tol - 1e-15 * available, side="left")) + 1
+    neglected = 1.0 - np.cumsum(s**2) / np.sum(s**2)  # after rank 1, 2, ...; last ~ 0
+    l = int(np.argmax(neglected <= tol)) + 1  # smallest l with neglected energy <= tol
     return min(l, available)
 
 
