@@ -393,10 +393,8 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
             f"trajectory has states of size {y.shape[1]}, the problem has n={problem.n}"
         )
     lam = problem.discount
-    J = problem.f_y(y, u)  # (K, n, n)
-    gy = problem.g_y(y, u)  # (K, n)
-    if J.ndim == 2:
-        J, gy = J[None], gy[None]
+    vjp = problem.functions.f_y_vjp  # f_y' p by reverse mode: O(n) memory, no Jacobians kept
+    gy = np.atleast_2d(problem.g_y(y, u))  # (K, n)
     if trajectory.method == "euler":
         dts = np.diff(t)
         decay = np.exp(-lam * t)
@@ -407,7 +405,7 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
         p = np.empty_like(y)
         p[-1] = s[-1]
         for k in range(len(t) - 2, -1, -1):
-            p[k] = p[k + 1] + dts[k] * (J[k].T @ p[k + 1]) + s[k]
+            p[k] = p[k + 1] + dts[k] * np.asarray(vjp(y[k], u[k], p[k + 1])).reshape(-1) + s[k]
         return Adjoint(t=t, p=p, method="discrete")
 
     def interp(arr, s):
@@ -415,13 +413,16 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
         w = (s - t[k]) / (t[k + 1] - t[k])
         return (1 - w) * arr[k] + w * arr[k + 1]
 
+    f_y = problem.functions.f_y
     ivp_method = {"radau": "Radau", "bdf": "BDF"}[trajectory.method]
     # In reversed time s = T - t: dp/ds = f_y' p + exp(-lam t) g_y.
     T = t[-1]
+    # the state and control are interpolated linearly between output points
     sol = scipy.integrate.solve_ivp(
-        lambda s, p: interp(J, T - s).T @ p + np.exp(-lam * (T - s)) * interp(gy, T - s),
+        lambda s, p: np.asarray(vjp(interp(y, T - s), interp(u, T - s), p)).reshape(-1)
+        + np.exp(-lam * (T - s)) * interp(gy, T - s),
         (0.0, T), np.zeros(problem.n), method=ivp_method, t_eval=(T - t)[::-1],
-        jac=lambda s, p: interp(J, T - s).T, rtol=rtol, atol=atol,
+        jac=lambda s, p: np.asarray(f_y(interp(y, T - s), interp(u, T - s))).T, rtol=rtol, atol=atol,
     )
     if sol.status != 0:
         raise RuntimeError(f"adjoint integration failed: {sol.message}")

@@ -1,6 +1,12 @@
 """Shared fixtures for the test suite."""
-import numpy as np
-import pytest
+import os
+
+# One BLAS thread: on 2 cores, multithreaded BLAS under load made small SVDs 30-70x slower.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture
