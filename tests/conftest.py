@@ -2,7 +2,7 @@
 import os
 
 # One BLAS thread: on 2 cores, multithreaded BLAS under load made small SVDs 30-70x slower.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import numpy as np  # noqa: E402
