@@ -1,1 +1,37 @@
-"""hjb package."""
+"""Semi-Lagrangian solver for the discounted infinite-horizon HJB equation (NumPy + numba).
+
+Quick start::
+
+    import numpy as np, hjb
+    grid = hjb.Grid.uniform([-1, -1], [1, 1], [41, 41])
+    controls = hjb.control_grid((-2, 2, 301))          # (K, m) discrete control set
+    sol = hjb.solve(f, g, grid, controls, discount=0.0)
+    sol.value(X), sol.gradient(X), sol.feedback(X)    # X of shape (n, l)
+
+``f(X, U) -> (n, l)`` and ``g(X, U) -> (n,)`` are vectorized NumPy callables; this package
+never imports casadi (or the other stages of the pipeline).
+"""
+
+from .controls import control_grid, snap
+from .grid import Grid
+from .interpolation import INTERPOLATIONS, Interpolator
+from .result import ConvergenceWarning, HJBSolution, Timings
+from .solver import EVALUATIONS, METHODS, default_dt, memory_estimate, solve
+from .stepping import SCHEMES
+
+__all__ = [
+    "Grid",
+    "solve",
+    "control_grid",
+    "snap",
+    "HJBSolution",
+    "Timings",
+    "ConvergenceWarning",
+    "Interpolator",
+    "memory_estimate",
+    "default_dt",
+    "METHODS",
+    "INTERPOLATIONS",
+    "SCHEMES",
+    "EVALUATIONS",
+]

@@ -1,0 +1,363 @@
+"""Tensor-product interpolation of grid values: multilinear and cubic Lagrange.
+
+One set of numba kernels serves every use: evaluation at points, gradients, the sparse
+interpolation matrix of a fixed policy, and the fused "interpolate at every foot and take
+the minimum over the controls" loop of the semi-Lagrangian scheme (PAPER.md, section 1),
+which never stores one interpolation matrix per control.
+
+Interpolants
+------------
+``"linear"``
+    Multilinear on the cell holding the point (the paper's scheme): 2**l nodes, exact for
+    affine functions, monotone.
+``"cubic"``
+    Tensor cubic Lagrange on the 4 nearest nodes per axis (the stencil is shifted inwards in
+    the first and last cell): 4**l nodes, exact for tensor cubics, error O(dx**4),
+    continuous but not monotone. Needs at least 4 nodes per axis.
+
+Points outside the box are projected onto it first (componentwise clipping).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numba as nb
+import numpy as np
+import scipy.sparse as sp
+
+from .grid import Grid
+
+__all__ = ["INTERPOLATIONS", "Interpolator"]
+
+INTERPOLATIONS = ("cubic", "linear")
+_WIDTH = {"linear": 2, "cubic": 4}
+
+
+@nb.njit(cache=True, inline="always")
+def _axis_weights(x, lo, inv_dx, n, width, w, dw):
+    """1-D weights (and d/dx) of the stencil holding ``x``; returns the stencil's first node."""
+    s = (x - lo) * inv_dx
+    if s < 0.0:
+        s = 0.0
+    elif s > n - 1.0:
+        s = n - 1.0
+    i = int(np.floor(s))
+    if i > n - 2:
+        i = n - 2
+    if width == 2:
+        t = s - i
+        w[0] = 1.0 - t
+        w[1] = t
+        dw[0] = -inv_dx
+        dw[1] = inv_dx
+        return i
+    base = i - 1
+    if base < 0:
+        base = 0
+    elif base > n - 4:
+        base = n - 4
+    t = s - base  # position in the stencil's nodes 0, 1, 2, 3
+    a, b, c, d = t, t - 1.0, t - 2.0, t - 3.0
+    w[0] = -b * c * d / 6.0
+    w[1] = a * c * d / 2.0
+    w[2] = -a * b * d / 2.0
+    w[3] = a * b * c / 6.0
+    dw[0] = -(c * d + b * d + b * c) / 6.0 * inv_dx
+    dw[1] = (c * d + a * d + a * c) / 2.0 * inv_dx
+    dw[2] = -(b * d + a * d + a * b) / 2.0 * inv_dx
+    dw[3] = (b * c + a * c + a * b) / 6.0 * inv_dx
+    return base
+
+
+@nb.njit(cache=True, inline="always")
+def _locate(x, lo, inv_dx, shape, strides, width, w, dw):
+    """Flat index of the stencil's first node; 1-D weights per axis in ``w``, ``dw``."""
+    first = 0
+    for d in range(x.shape[0]):
+        first += _axis_weights(x[d], lo[d], inv_dx[d], shape[d], width, w[d], dw[d]) * strides[d]
+    return first
+
+
+@nb.njit(cache=True, inline="always")
+def _dot(w, v, b, width):
+    if width == 4:
+        return w[0] * v[b] + w[1] * v[b + 1] + w[2] * v[b + 2] + w[3] * v[b + 3]
+    return w[0] * v[b] + w[1] * v[b + 1]
+
+
+@nb.njit(cache=True, inline="always")
+def _contract(values, first, offsets, w, width, buf):
+    """Tensor-product interpolation: contract the stencil values axis by axis, last first.
+
+    Stencil node ``c`` is ``first + offsets[c]`` (axis 0 the most significant digit, so
+    the last axis is contiguous: ``offsets[width j + k] = offsets[width j] + k``).
+    """
+    l = w.shape[0]
+    count = offsets.shape[0] // width
+    wl = w[l - 1]
+    for j in range(count):
+        buf[j] = _dot(wl, values, first + offsets[j * width], width)
+    for d in range(l - 2, -1, -1):
+        count //= width
+        wd = w[d]
+        for j in range(count):
+            buf[j] = _dot(wd, buf, j * width, width)
+    return buf[0]
+
+
+# Each kernel: a serial "block" over points [start, stop) and a parallel driver over blocks.
+@nb.njit(cache=True)
+def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
+                    start, stop):
+    # deriv_axis >= 0: partial derivative of the interpolant on that axis.
+    l = X.shape[1]
+    w = np.empty((l, width))
+    dw = np.empty((l, width))
+    buf = np.empty(offsets.shape[0] // width)
+    for p in range(start, stop):
+        first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
+        if deriv_axis >= 0:
+            w[deriv_axis, :] = dw[deriv_axis, :]
+        out[p] = _contract(values, first, offsets, w, width, buf)
+
+
+@nb.njit(cache=True, parallel=True)
+def _evaluate_parallel(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
+                       nblocks):
+    n = X.shape[0]
+    for blk in nb.prange(nblocks):
+        _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
+                        blk * n // nblocks, (blk + 1) * n // nblocks)
+
+
+@nb.njit(cache=True)
+def _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, start, stop):
+    # Rows of the interpolation matrix: node first + offsets[c], weight prod_d w[d, digit_d(c)].
+    l = X.shape[1]
+    nstencil = offsets.shape[0]
+    w = np.empty((l, width))
+    dw = np.empty((l, width))
+    wexp = np.empty(nstencil)
+    for p in range(start, stop):
+        first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
+        wexp[0] = 1.0
+        count = 1
+        for d in range(l):
+            for j in range(count - 1, -1, -1):  # expand in place, back to front
+                wj = wexp[j]
+                for k in range(width - 1, -1, -1):
+                    wexp[j * width + k] = wj * w[d, k]
+            count *= width
+        for c in range(nstencil):
+            cols[p, c] = first + offsets[c]
+            weights[p, c] = wexp[c]
+
+
+@nb.njit(cache=True, parallel=True)
+def _stencils_parallel(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, nblocks):
+    n = X.shape[0]
+    for blk in nb.prange(nblocks):
+        _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights,
+                        blk * n // nblocks, (blk + 1) * n // nblocks)
+
+
+@nb.njit(cache=True)
+def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
+               qmin, argmin, qcur, start, stop):
+    # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (PAPER.md, section 1), minimized over k.
+    K, l = feet.shape[1], feet.shape[2]
+    w = np.empty((l, width))
+    dw = np.empty((l, width))
+    buf = np.empty(offsets.shape[0] // width)
+    for i in range(start, stop):
+        best = np.inf
+        kbest = 0
+        for k in range(K):
+            first = _locate(feet[i, k], lo, inv_dx, shape, strides, width, w, dw)
+            q = beta * _contract(values, first, offsets, w, width, buf) + costs[i, k]
+            if q < best:
+                best = q
+                kbest = k
+            if k == current[i]:
+                qcur[i] = q
+        qmin[i] = best
+        argmin[i] = kbest
+
+
+@nb.njit(cache=True, parallel=True)
+def _min_parallel(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
+                  qmin, argmin, qcur, nblocks):
+    n = feet.shape[0]
+    for blk in nb.prange(nblocks):
+        _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
+                   qmin, argmin, qcur, blk * n // nblocks, (blk + 1) * n // nblocks)
+
+
+# Below this many stencil-point operations a kernel runs serially: launching the thread
+# pool costs ~20 us on an idle machine and milliseconds on a busy one.
+PARALLEL_WORK = 1 << 20
+
+
+def _launch(block, parallel, n: int, work: int, *args) -> None:
+    if n == 0:
+        return
+    threads = nb.get_num_threads()
+    if threads > 1 and work >= PARALLEL_WORK:
+        parallel(*args, max(1, min(n, 16 * threads)))
+    else:
+        block(*args, 0, n)
+
+
+@dataclass(frozen=True)
+class Interpolator:
+    """Interpolation of values on a :class:`Grid` with a fixed interpolant.
+
+    Build it with :meth:`Interpolator.on`; all methods take values of shape (N,) (flat, C
+    order) or ``grid.shape`` and points of shape (n, l), projected onto the box.
+    """
+
+    grid: Grid
+    kind: str
+    width: int
+    lo: np.ndarray
+    inv_dx: np.ndarray
+    shape: np.ndarray
+    strides: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def on(cls, grid: Grid, kind: str = "cubic") -> "Interpolator":
+        """Interpolator of kind ``kind`` (one of :data:`INTERPOLATIONS`) on ``grid``."""
+        if kind not in INTERPOLATIONS:
+            raise ValueError(f"interpolation must be one of {list(INTERPOLATIONS)}, got {kind!r}")
+        width = _WIDTH[kind]
+        if min(grid.shape) < width:
+            raise ValueError(
+                f"interpolation={kind!r} needs at least {width} nodes per axis, grid.shape="
+                f"{grid.shape}; refine the grid or pass interpolation='linear'"
+            )
+        shape = np.array(grid.shape, dtype=np.int64)
+        strides = np.ones(grid.ndim, dtype=np.int64)
+        for d in range(grid.ndim - 2, -1, -1):
+            strides[d] = strides[d + 1] * shape[d + 1]
+        digits = np.indices((width,) * grid.ndim).reshape(grid.ndim, -1)
+        offsets = np.ascontiguousarray((digits * strides[:, None]).sum(axis=0), dtype=np.int64)
+        return cls(
+            grid=grid,
+            kind=kind,
+            width=width,
+            lo=np.array(grid.lo, dtype=float),
+            inv_dx=1.0 / np.array(grid.spacing, dtype=float),
+            shape=shape,
+            strides=strides,
+            offsets=offsets,
+        )
+
+    @property
+    def _args(self) -> tuple:
+        return (self.lo, self.inv_dx, self.shape, self.strides, self.width, self.offsets)
+
+    @property
+    def stencil_size(self) -> int:
+        """Nodes per interpolation stencil, width**l."""
+        return int(self.offsets.size)
+
+    def _points(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.grid.ndim:
+            raise ValueError(
+                f"X must have shape (n, {self.grid.ndim}), got {X.shape}; pass one point per row"
+            )
+        return np.ascontiguousarray(self.grid.clip(X))
+
+    def _values(self, values) -> np.ndarray:
+        v = np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
+        if v.size != self.grid.size:
+            raise ValueError(
+                f"values must have {self.grid.size} entries (grid.shape={self.grid.shape}), "
+                f"got shape {np.shape(values)}"
+            )
+        return v
+
+    def __call__(self, values, X) -> np.ndarray:
+        """Interpolant at points ``X`` (n, l) -> (n,)."""
+        v, X = self._values(values), self._points(X)
+        out = np.empty(X.shape[0])
+        _launch(_evaluate_block, _evaluate_parallel, X.shape[0], X.shape[0] * self.stencil_size,
+                v, X, *self._args, -1, out)
+        return out
+
+    def gradient(self, values, X) -> np.ndarray:
+        """Gradient of the interpolant at points ``X`` (n, l) -> (n, l).
+
+        Piecewise polynomial: at cell faces the one-sided value of the cell holding the
+        point (the cell to the right) is returned.
+        """
+        v, X = self._values(values), self._points(X)
+        out = np.empty(X.shape)
+        for d in range(self.grid.ndim):
+            col = np.empty(X.shape[0])
+            _launch(_evaluate_block, _evaluate_parallel, X.shape[0],
+                    X.shape[0] * self.stencil_size, v, X, *self._args, d, col)
+            out[:, d] = col
+        return out
+
+    def matrix(self, X) -> sp.csr_matrix:
+        """Sparse interpolation matrix M (n, N) with ``M @ values = self(values, X)``."""
+        X = self._points(X)
+        n, ns = X.shape[0], self.stencil_size
+        cols = np.empty((n, ns), dtype=np.int32 if self.grid.size < 2**31 else np.int64)
+        weights = np.empty((n, ns))
+        _launch(_stencils_block, _stencils_parallel, n, n * ns, X, *self._args, cols, weights)
+        indptr = np.arange(0, n * ns + 1, ns, dtype=np.int32 if n * ns < 2**31 else np.int64)
+        return sp.csr_matrix((weights.ravel(), cols.ravel(), indptr), shape=(n, self.grid.size))
+
+    def at(self, X) -> Callable[[np.ndarray], np.ndarray]:
+        """Matrix-free interpolation at fixed points: ``values (N,) -> (n,)``.
+
+        Cheaper than :meth:`matrix` in 3-D/4-D: the tensor stencil is contracted axis by
+        axis (about ``1.3 width**l`` multiply-adds per point, no stored weights).
+        """
+        X = self._points(X)
+        n, work, args = X.shape[0], X.shape[0] * self.stencil_size, self._args
+
+        def apply(values: np.ndarray) -> np.ndarray:
+            out = np.empty(n)
+            _launch(_evaluate_block, _evaluate_parallel, n, work,
+                    np.ascontiguousarray(values, dtype=float), X, *args, -1, out)
+            return out
+
+        return apply
+
+    def min_over_controls(self, values, feet, costs, beta: float, current=None):
+        """Minimum over k of ``beta * I[V](feet[:, k]) + costs[:, k]``.
+
+        Parameters
+        ----------
+        values : ndarray, shape (N,)
+        feet : ndarray, shape (n, K, l)
+            Points, already inside the box.
+        costs : ndarray, shape (n, K)
+        beta : float
+            Discount factor of one step, ``exp(-discount * dt)``.
+        current : ndarray of int, shape (n,), optional
+            A control index per point whose Q-value is returned as well.
+
+        Returns
+        -------
+        qmin : ndarray, shape (n,)
+        argmin : ndarray of int, shape (n,)
+        qcurrent : ndarray, shape (n,)
+            Q-value of ``current`` (NaN where ``current`` is not given).
+        """
+        v = self._values(values)
+        n = feet.shape[0]
+        cur = np.full(n, -1, dtype=np.int64) if current is None else np.asarray(current, np.int64)
+        qmin = np.empty(n)
+        argmin = np.empty(n, dtype=np.int64)
+        qcur = np.full(n, np.nan)
+        _launch(_min_block, _min_parallel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
+                v, feet, costs, float(beta), *self._args, cur, qmin, argmin, qcur)
+        return qmin, argmin, qcur

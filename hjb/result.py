@@ -1,0 +1,159 @@
+"""The result of an HJB solve: values on the grid, diagnostics, and value/gradient/feedback."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .grid import Grid
+from .interpolation import Interpolator
+from .stepping import steps
+
+__all__ = ["HJBSolution", "Timings", "ConvergenceWarning"]
+
+
+class ConvergenceWarning(RuntimeWarning):
+    """The HJB iteration stopped before reaching its tolerance."""
+
+
+@dataclass(frozen=True)
+class Timings:
+    """Wall-clock seconds spent in each phase of :func:`hjb.solve`.
+
+    Attributes
+    ----------
+    setup : float
+        Validation, time step and equilibrium, initial policy.
+    steps : float
+        Feet and running costs of every node and control (calls of f and g).
+    improve : float
+        Minimization over the controls (all iterations).
+    evaluate : float
+        Policy evaluation: matrix assembly and linear solves (policy iteration only).
+    total : float
+    """
+
+    setup: float
+    steps: float
+    improve: float
+    evaluate: float
+    total: float
+
+
+@dataclass(frozen=True)
+class HJBSolution:
+    """Discrete value function of the semi-Lagrangian scheme and what the solve did.
+
+    Attributes
+    ----------
+    values : ndarray, shape grid.shape
+        Value function at the grid nodes (read-only).
+    policy : ndarray of int, shape grid.shape
+        Index into ``controls`` of the minimizing control at each node (read-only).
+    grid : Grid
+    controls : ndarray, shape (K, m)
+    converged : bool
+        True if the residual reached the tolerance.
+    iterations : int
+        Policy-iteration steps (evaluation + improvement) plus value-iteration sweeps
+        (the only kind for ``method="value"``; with policy iteration only as warm-up or
+        repair, see ``message``). Equals ``len(residuals)``.
+    residual : float
+        Final relative Bellman residual per unit time, ``max|T(V) - V| / (dt max|V|)``.
+    residuals : ndarray, shape (iterations,)
+        Residual after each iteration.
+    timings : Timings
+    message : str
+    method : str
+        ``"policy"`` or ``"value"``.
+    dt : float
+        Time step of the scheme.
+    discount : float
+    interpolation : str
+    scheme : str
+        ``"heun"`` or ``"euler"``.
+    equilibrium : ndarray, shape (l,), or None
+        State at which V is pinned to 0 (discount = 0), or that gave the LQR initial policy.
+    linear_solves : int
+        Policy evaluations (0 for value iteration).
+    """
+
+    values: np.ndarray
+    policy: np.ndarray
+    grid: Grid
+    controls: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+    residuals: np.ndarray
+    timings: Timings
+    message: str
+    method: str
+    dt: float
+    discount: float
+    interpolation: str
+    scheme: str
+    equilibrium: np.ndarray | None
+    linear_solves: int
+    f: Callable = field(repr=False)
+    g: Callable = field(repr=False)
+
+    @property
+    def _interpolator(self) -> Interpolator:
+        return Interpolator.on(self.grid, self.interpolation)
+
+    def _points(self, X: ArrayLike) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        if X.ndim == 1 and X.size == self.grid.ndim:
+            X = X[None, :]
+        if X.ndim != 2 or X.shape[1] != self.grid.ndim:
+            raise ValueError(
+                f"X must have shape (n, {self.grid.ndim}), got {X.shape}; pass one point per row"
+            )
+        return self.grid.clip(X)
+
+    def value(self, X: ArrayLike) -> np.ndarray:
+        """Interpolated value function.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, l)
+            Points; points outside the box are projected onto it (componentwise clipping).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
+        return self._interpolator(self.values, self._points(X))
+
+    def gradient(self, X: ArrayLike) -> np.ndarray:
+        """Gradient of the interpolated value function, shape (n, l) -> (n, l).
+
+        Points outside the box are projected onto it first (the gradient there is the one at
+        the projection). For a reduced model ``v_hat(x) = v(W'x)`` the full gradient is
+        ``W @ gradient(W'x)``.
+        """
+        return self._interpolator.gradient(self.values, self._points(X))
+
+    def feedback(self, X: ArrayLike) -> np.ndarray:
+        """Optimal control from the value function, shape (n, l) -> (n, m).
+
+        The argmin over the control set of the scheme's own one-step cost
+        ``exp(-discount dt) V(y(x, u)) + c(x, u)`` (same foot y, running cost c and dt as in
+        the solve), i.e. the discrete version of ``argmin_u { f(x,u).Dv(x) + g(x,u) }``.
+        Points outside the box are projected onto it first.
+        """
+        X = self._points(X)
+        return self.controls[self.feedback_index(X)]
+
+    def feedback_index(self, X: ArrayLike) -> np.ndarray:
+        """Index into ``controls`` of :meth:`feedback`, shape (n, l) -> (n,)."""
+        X = self._points(X)
+        feet, costs = steps(self.f, self.g, X, self.controls, self.grid, dt=self.dt,
+                            discount=self.discount, scheme=self.scheme)
+        beta = float(np.exp(-self.discount * self.dt))
+        _, argmin, _ = self._interpolator.min_over_controls(self.values, feet, costs, beta)
+        return argmin
