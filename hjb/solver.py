@@ -35,7 +35,7 @@ EVALUATIONS = ("auto", "direct", "krylov")
 
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
 # fill-in in 3-D/4-D makes matrix-free BiCGSTAB far cheaper.
-DIRECT_MAX_NONZEROS = 200_000
+DIRECT_MAX_NONZEROS = 20_000
 # Residual at which value iteration hands over to policy iteration when discount = 0 and
 # no LQR policy is available.
 WARMUP_TOL = 1e-2
@@ -100,7 +100,7 @@ def memory_estimate(grid: Grid, n_controls: int, n_inputs: int, *, interpolation
 def default_dt(speed: np.ndarray, spacing: tuple[float, ...], courant: float) -> float:
     """Time step ``courant * min_j dx_j / max|f_j|`` (max over nodes and controls).
 
-    At the default ``courant = 1`` no foot moves more than one cell per axis. Axes with
+    With ``courant <= 1`` no foot moves more than one cell per axis. Axes with
     ``max|f_j| = 0`` are ignored; if f vanishes everywhere, ``dt = courant * min_j dx_j``.
     """
     dx = np.asarray(spacing, dtype=float)
@@ -273,7 +273,7 @@ def solve(
     interpolation: str = "cubic",
     scheme: str = "heun",
     dt: float | None = None,
-    courant: float = 1.0,
+    courant: float = 0.5,
     tol: float = 1e-6,
     max_iterations: int | None = None,
     evaluation: str = "auto",
@@ -317,8 +317,11 @@ def solve(
     dt : float, optional
         Time step. Default: ``courant * min_j dx_j / max|f_j|`` with the maximum over all
         nodes and controls (:func:`default_dt`).
-    courant : float, default 1
-        Courant number of the default time step (ignored if ``dt`` is given).
+    courant : float, default 0.5
+        Courant number of the default time step (ignored if ``dt`` is given). 0.5 was
+        measured 3-4x more accurate than 1 where the O(dt**2) error dominates (the paper's
+        linear example) at the same cost, and within 10 % elsewhere
+        (``benchmarks/bench_hjb.py --study``).
     tol : float, default 1e-6
         Stop when the relative Bellman residual per unit time
         ``max|T(V) - V| / (dt max|V|)`` is at most ``tol``. With discount lambda > 0 it

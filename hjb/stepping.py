@@ -27,8 +27,11 @@ __all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps"]
 
 SCHEMES = ("heun", "euler")
 
-# Rows (node-control pairs) evaluated per call of f and g.
-PAIRS_PER_CHUNK = 1 << 17
+# Rows (node-control pairs) per call of f and g: as fast per pair as 2**17 rows (measured
+# 130-320 ns per pair for the benchmark's f and g, single-threaded BLAS) with 4x smaller
+# temporaries. Note: a multithreaded BLAS on a busy 2-core machine made these small
+# (n, l) @ (l, l) products 10-40x slower; run with OPENBLAS_NUM_THREADS=1 there.
+PAIRS_PER_CHUNK = 1 << 15
 
 
 def _where_bad(arr: np.ndarray) -> int:

@@ -73,9 +73,14 @@ class Manufactured:
 
     def state_cost(self, Z: np.ndarray) -> np.ndarray:
         """q(z), shape (n, l) -> (n,)."""
-        DV = self.gradient(Z)
-        return (self.discount * self.value(Z) - (DV * self.drift(Z)).sum(axis=1)
-                + ((DV @ self.B) ** 2).sum(axis=1) / (4.0 * self.R))
+        Z = np.asarray(Z, dtype=float)
+        r2 = (Z * Z).sum(axis=1)
+        PZ = Z @ self.P
+        V = (PZ * Z).sum(axis=1) + self.c * r2 * r2
+        DV = 2.0 * PZ + (4.0 * self.c * r2)[:, None] * Z
+        BDV = DV @ self.B
+        return (self.discount * V - (DV * self.drift(Z)).sum(axis=1)
+                + (BDV * BDV).sum(axis=1) / (4.0 * self.R))
 
     def g(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Running cost, (n, l), (n, m) -> (n,)."""

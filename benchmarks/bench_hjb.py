@@ -1,0 +1,302 @@
+"""Accuracy and speed of ``hjb.solve`` (defaults only) against exact answers and a NumPy baseline.
+
+Two case families (issue 4), error = mean relative error at seeded test points:
+
+1. ``paper-l``: the paper's linear advection-diffusion example (n = 61) reduced with the
+   Riccati basis (l leading eigenvectors of the ARE solution P); exact answer ``z' P_l z``
+   from the reduced ARE at the 50 test vectors ``z = W'x``, x uniform in [-0.2, 0.2]^61
+   (seed 0); box ``[-0.2 |w_i|_1, 0.2 |w_i|_1]``; 301 controls on [-2, 2]; discount 0.
+2. ``manufactured-l``: :func:`hjb.testing.manufactured` (``V = z'Pz + 0.5 |z|^4`` exact),
+   discount 0.5, 50 test points in the inner half of [-1, 1]^l.
+
+Each case runs in its own subprocess: a warm-up solve loads the numba kernels (excluded from
+the time), then ``hjb.solve`` with default options on the case's grid (the only choice made
+per case), its peak RSS, then the baseline in the same process on the same case. The
+baseline is plain NumPy value iteration with the paper's scheme (multilinear interpolation,
+explicit Euler foot, all controls, chunked fancy indexing) on the same grid, controls, dt
+and tolerance. It stops at a time budget; its total time is then extrapolated from the
+time per sweep and the sweeps still needed at its measured contraction rate (marked ``*``).
+
+Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--cases paper-2,manufactured-3]``
+(from the repository root; ``--study`` prints the measurements behind the defaults).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+# One BLAS thread (as in tests/conftest.py): on 2 cores, a threaded BLAS made the small
+# (n, l) @ (l, l) products inside f and g 10-40x slower whenever the machine was busy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import scipy.linalg as sla  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import hjb  # noqa: E402
+from hjb.testing import manufactured  # noqa: E402
+
+# Grid nodes per axis of each case (the only per-case choice), and the issue's targets:
+# (mean relative error, wall seconds).
+CASES = {
+    "paper-2": (21, (0.005, 1.0)),
+    "paper-3": (11, (0.01, 10.0)),
+    "paper-4": (9, (0.02, 60.0)),
+    "manufactured-2": (21, (0.01, 2.0)),
+    "manufactured-3": (21, (0.02, 20.0)),
+    "manufactured-4": (13, (0.03, 120.0)),
+}
+QUICK = ["paper-2", "paper-3", "manufactured-2", "manufactured-3"]
+
+
+# ----- case family 1: the paper's linear example ------------------------------------------
+# TEMPORARY, self-contained NumPy/SciPy construction of the full model and the Riccati basis,
+# to be replaced by problems.advection_diffusion() and reduction.riccati_basis / reduced_box
+# once those are settled.
+def paper_linear_full(n: int = 61):
+    """Advection-diffusion ``w_t = 0.2 w_xx - 2 w_x + 1_[-0.5,-0.1] u`` on (-1, 1), Dirichlet.
+
+    Returns A (n, n) = 0.2 D2 - 2 D1 (upwind backward), B (n, 1), Q = 20 C'C with
+    C = average over [0.1, 0.6], R = 0.1 (1, 1).
+    """
+    h = 2.0 / (n + 1)
+    x = -1.0 + h * np.arange(1, n + 1)
+    D2 = (np.diag(-2.0 * np.ones(n)) + np.diag(np.ones(n - 1), 1) + np.diag(np.ones(n - 1), -1)) / h**2
+    D1 = (np.eye(n) - np.diag(np.ones(n - 1), -1)) / h
+    A = 0.2 * D2 - 2.0 * D1
+    B = ((x >= -0.5) & (x <= -0.1)).astype(float)[:, None]
+    C = (h / 0.5) * ((x >= 0.1) & (x <= 0.6)).astype(float)[None, :]
+    return A, B, 20.0 * C.T @ C, np.array([[0.1]])
+
+
+def paper_case(l: int, a: float = 0.2):
+    """Reduced model with the Riccati basis, its box, test points and exact values."""
+    A, B, Q, R = paper_linear_full()
+    P = sla.solve_continuous_are(A, B, Q, R)
+    w, U = np.linalg.eigh(P)
+    W = U[:, np.argsort(w)[::-1][:l]]  # V = W, orthonormal
+    Al, Bl, Ql = W.T @ A @ W, W.T @ B, W.T @ Q @ W
+    Pl = sla.solve_continuous_are(Al, Bl, Ql, R)
+    half = a * np.abs(W).sum(axis=0)
+    Z = np.random.default_rng(0).uniform(-a, a, (50, A.shape[0])) @ W
+    r = float(R[0, 0])
+
+    def f(X, U):
+        return X @ Al.T + U @ Bl.T
+
+    def g(X, U):
+        return ((X @ Ql) * X).sum(axis=1) + r * (U * U).sum(axis=1)
+
+    return dict(f=f, g=g, lo=-half, hi=half, controls=np.linspace(-2, 2, 301)[:, None],
+                discount=0.0, Z=Z, exact=((Z @ Pl) * Z).sum(axis=1))
+
+
+def manufactured_case(l: int):
+    p = manufactured(l)
+    Z = p.test_points(50)
+    return dict(f=p.f, g=p.g, lo=p.lo, hi=p.hi, controls=p.controls, discount=p.discount,
+                Z=Z, exact=p.value(Z))
+
+
+def build_case(name: str):
+    family, l = name.rsplit("-", 1)
+    return (paper_case if family == "paper" else manufactured_case)(int(l))
+
+
+# ----- baseline: plain NumPy value iteration (the paper's scheme) -------------------------
+def baseline_value_iteration(f, g, grid, controls, *, discount, dt, tol, budget,
+                             pinned=None, chunk_pairs=1 << 18):
+    """Value iteration with multilinear interpolation and Euler feet, pure NumPy.
+
+    Returns (values, sweeps done, seconds, converged, estimated total seconds, residuals).
+    """
+    t0 = time.perf_counter()
+    X = grid.nodes()
+    N, l = X.shape
+    K = controls.shape[0]
+    lo, dx, shape = np.array(grid.lo), np.array(grid.spacing), np.array(grid.shape)
+    strides = np.array([int(np.prod(shape[d + 1:])) for d in range(l)])
+    rows = max(1, chunk_pairs // K)
+    feet = np.empty((N, K, l))
+    costs = np.empty((N, K))
+    for s in range(0, N, rows):
+        XX = np.repeat(X[s:s + rows], K, axis=0)
+        UU = np.tile(controls, (XX.shape[0] // K, 1))
+        feet[s:s + rows] = np.clip(XX + dt * f(XX, UU), grid.lo, grid.hi).reshape(-1, K, l)
+        costs[s:s + rows] = (dt * g(XX, UU)).reshape(-1, K)
+    beta = np.exp(-discount * dt)
+    corners = np.array(np.meshgrid(*[[0, 1]] * l, indexing="ij")).reshape(l, -1).T
+    V = np.zeros(N)
+    residuals = []
+    setup = time.perf_counter() - t0
+    t_sweeps = time.perf_counter()
+    converged = False
+    while True:
+        Vn = np.empty(N)
+        for s in range(0, N, rows):
+            Y = (feet[s:s + rows] - lo) / dx
+            i0 = np.minimum(np.floor(Y).astype(np.int64), shape - 2)
+            t = Y - i0
+            Q = np.zeros(Y.shape[:2])
+            for c in corners:
+                w = np.prod(np.where(c == 1, t, 1.0 - t), axis=-1)
+                Q += w * V[((i0 + c) * strides).sum(axis=-1)]
+            Vn[s:s + rows] = (beta * Q + costs[s:s + rows]).min(axis=1)
+        if pinned is not None:
+            Vn[pinned] = 0.0
+        residuals.append(np.abs(Vn - V).max() / (dt * max(np.abs(Vn).max(), 1e-300)))
+        V = Vn
+        if residuals[-1] <= tol:
+            converged = True
+            break
+        if time.perf_counter() - t_sweeps > budget and len(residuals) >= 20:
+            break
+    elapsed = time.perf_counter() - t0
+    per_sweep = (time.perf_counter() - t_sweeps) / len(residuals)
+    if converged:
+        estimate = elapsed
+    else:
+        k = min(10, len(residuals) - 1)
+        rate = (residuals[-1] / residuals[-1 - k]) ** (1.0 / k)
+        more = np.log(tol / residuals[-1]) / np.log(rate) if rate < 1 else np.inf
+        estimate = setup + per_sweep * (len(residuals) + more)
+    return V, len(residuals), elapsed, converged, estimate, residuals
+
+
+# ----- one case (in a subprocess) -----------------------------------------------------------
+def run_case(name: str, budget: float) -> dict:
+    import resource
+
+    # Warm-up: load the numba kernels from their cache (or compile them) outside the timing.
+    warm = hjb.testing.linear_quadratic([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2), [[1.0]])
+    t = time.perf_counter()
+    for kw in (dict(evaluation="direct"), dict(evaluation="krylov")):
+        hjb.solve(warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]),
+                  np.linspace(-1, 1, 5), discount=0.0, progress=False, **kw)
+    warmup = time.perf_counter() - t
+
+    n, target = CASES[name]
+    case = build_case(name)
+    l = len(case["lo"])
+    grid = hjb.Grid.uniform(case["lo"], case["hi"], [n] * l)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t = time.perf_counter()
+    sol = hjb.solve(case["f"], case["g"], grid, case["controls"], discount=case["discount"],
+                    progress=False)
+    wall = time.perf_counter() - t
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    err = float(np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"])))
+
+    pinned = grid.node_index(np.zeros(l)) if case["discount"] == 0 else None
+    Vb, sweeps, b_wall, b_conv, b_est, _ = baseline_value_iteration(
+        case["f"], case["g"], grid, case["controls"], discount=case["discount"], dt=sol.dt,
+        tol=1e-6, budget=budget, pinned=pinned)
+    b_err = None
+    if b_conv:
+        Ib = hjb.Interpolator.on(grid, "linear")
+        b_err = float(np.mean(np.abs(Ib(Vb, case["Z"]) - case["exact"]) / np.abs(case["exact"])))
+    return dict(case=name, nodes=grid.size, shape=n, controls=len(case["controls"]),
+                iterations=sol.iterations, wall=wall, rss_mb=rss, rss_before_mb=rss0, error=err,
+                converged=sol.converged, dt=sol.dt, message=sol.message, target=target,
+                warmup=warmup, timings=dict(steps=sol.timings.steps, improve=sol.timings.improve,
+                                            evaluate=sol.timings.evaluate),
+                baseline=dict(sweeps=sweeps, wall=b_wall, converged=b_conv, estimate=b_est,
+                              error=b_err))
+
+
+def print_table(rows: list[dict]) -> None:
+    head = (f"{'case':<16}{'nodes':>8}{'K':>5}{'iter':>6}{'wall s':>9}{'peak MB':>9}"
+            f"{'error':>9}{'target':>16}{'ok':>4}  {'baseline s':>12}{'sweeps':>8}"
+            f"{'base err':>10}{'speed-up':>10}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        b = r["baseline"]
+        err_t, time_t = r["target"]
+        ok = r["error"] <= err_t and r["wall"] <= time_t and r["converged"]
+        base = f"{b['estimate']:.1f}" + ("" if b["converged"] else "*")
+        b_err = f"{100 * b['error']:.1f}%" if b["error"] is not None else "n/a*"
+        print(f"{r['case']:<16}{r['nodes']:>8}{r['controls']:>5}{r['iterations']:>6}"
+              f"{r['wall']:>9.2f}{r['rss_mb']:>9.0f}{100 * r['error']:>8.3f}%"
+              f"{f'<={100 * err_t:g}% <={time_t:g}s':>16}{'yes' if ok else 'NO':>4}  {base:>12}"
+              f"{b['sweeps']:>8}{b_err:>10}{b['estimate'] / r['wall']:>9.0f}x")
+    print("\n* baseline stopped at its time budget: total time extrapolated from its time per "
+          "sweep\n  and its measured contraction rate; its error is not available then.")
+    print("nodes = grid nodes (shape^l), K = controls, iter = policy-iteration steps, wall = "
+          "hjb.solve only\n(numba kernels warmed up first), peak MB = process peak RSS after "
+          "the solve (includes\nthe interpreter and libraries, about 150-250 MB). Baseline: "
+          "NumPy value iteration,\nmultilinear + Euler, same grid, controls, dt, tol.")
+    for r in rows:
+        t = r["timings"]
+        print(f"  {r['case']}: dt={r['dt']:.3g}, steps {t['steps']:.2f} s, improve "
+              f"{t['improve']:.2f} s, evaluate {t['evaluate']:.2f} s; {r['message']}")
+
+
+# ----- the measurements behind the defaults --------------------------------------------------
+def study() -> None:
+    """Error and time of option combinations on small cases (the evidence for the defaults)."""
+    print("study: mean relative error / wall time per option combination (defaults marked *)")
+    combos = [
+        dict(interpolation="linear", scheme="euler"),  # the paper's scheme
+        dict(interpolation="linear", scheme="heun"),
+        dict(interpolation="cubic", scheme="euler"),
+        dict(interpolation="cubic", scheme="heun"),  # default
+    ]
+    for name, ns in [("paper-2", (11, 21, 41)), ("manufactured-2", (11, 21, 41)),
+                     ("paper-3", (9, 11, 15)), ("manufactured-3", (11, 15, 21))]:
+        case = build_case(name)
+        l = len(case["lo"])
+        for n in ns:
+            grid = hjb.Grid.uniform(case["lo"], case["hi"], [n] * l)
+            cells = []
+            for kw in combos + [dict(courant=0.25), dict(courant=1.0), dict(method="value")]:
+                t = time.perf_counter()
+                sol = hjb.solve(case["f"], case["g"], grid, case["controls"],
+                                discount=case["discount"], progress=False, **kw)
+                wall = time.perf_counter() - t
+                err = np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"]))
+                label = ",".join(f"{k}={v}" if k == "courant" else f"{v}" for k, v in kw.items())
+                star = "*" if kw == combos[-1] else ""
+                cells.append(f"{label}{star}: {100 * err:.3g}% {wall:.2f}s")
+            print(f"{name} n={n}: " + " | ".join(cells), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="l = 2, 3 only, 5 s baseline budget")
+    parser.add_argument("--study", action="store_true", help="print the option study instead")
+    parser.add_argument("--cases", help="comma-separated case names, e.g. paper-2,manufactured-4")
+    parser.add_argument("--budget", type=float, help="baseline time budget per case in seconds")
+    parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    args = parser.parse_args()
+    budget = args.budget if args.budget is not None else (5.0 if args.quick else 30.0)
+    if args.one:
+        print(json.dumps(run_case(args.one, budget)))
+        return
+    if args.study:
+        study()
+        return
+    names = args.cases.split(",") if args.cases else (QUICK if args.quick else list(CASES))
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        parser.error(f"unknown cases {unknown}; choose from {list(CASES)}")
+    rows = []
+    for name in names:
+        out = subprocess.run([sys.executable, __file__, "--one", name, "--budget", str(budget)],
+                             capture_output=True, text=True, check=True)
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(f"  done {name}: {rows[-1]['wall']:.2f} s", file=sys.stderr, flush=True)
+    print_table(rows)
+
+
+if __name__ == "__main__":
+    main()
