@@ -194,6 +194,7 @@ def run_case(name: str, budget: float) -> dict:
                     progress=False)
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    estimate = hjb.memory_estimate(grid, len(case["controls"]), case["controls"].shape[1]) / 2**20
     err = float(np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"])))
 
     pinned = grid.node_index(np.zeros(l)) if case["discount"] == 0 else None
@@ -206,6 +207,7 @@ def run_case(name: str, budget: float) -> dict:
         b_err = float(np.mean(np.abs(Ib(Vb, case["Z"]) - case["exact"]) / np.abs(case["exact"])))
     return dict(case=name, nodes=grid.size, shape=n, controls=len(case["controls"]),
                 iterations=sol.iterations, wall=wall, rss_mb=rss, rss_before_mb=rss0, error=err,
+                estimate_mb=estimate,
                 converged=sol.converged, dt=sol.dt, message=sol.message, target=target,
                 warmup=warmup, timings=dict(steps=sol.timings.steps, improve=sol.timings.improve,
                                             evaluate=sol.timings.evaluate),
@@ -214,7 +216,7 @@ def run_case(name: str, budget: float) -> dict:
 
 
 def print_table(rows: list[dict]) -> None:
-    head = (f"{'case':<16}{'nodes':>8}{'K':>5}{'iter':>6}{'wall s':>9}{'peak MB':>9}"
+    head = (f"{'case':<16}{'nodes':>8}{'K':>5}{'iter':>6}{'wall s':>9}{'peak MB':>9}{'est MB':>8}"
             f"{'error':>9}{'target':>16}{'ok':>4}  {'baseline s':>12}{'sweeps':>8}"
             f"{'base err':>10}{'speed-up':>10}")
     print(head)
@@ -226,14 +228,14 @@ def print_table(rows: list[dict]) -> None:
         base = f"{b['estimate']:.1f}" + ("" if b["converged"] else "*")
         b_err = f"{100 * b['error']:.1f}%" if b["error"] is not None else "n/a*"
         print(f"{r['case']:<16}{r['nodes']:>8}{r['controls']:>5}{r['iterations']:>6}"
-              f"{r['wall']:>9.2f}{r['rss_mb']:>9.0f}{100 * r['error']:>8.3f}%"
+              f"{r['wall']:>9.2f}{r['rss_mb']:>9.0f}{r['estimate_mb']:>8.0f}{100 * r['error']:>8.3f}%"
               f"{f'<={100 * err_t:g}% <={time_t:g}s':>16}{'yes' if ok else 'NO':>4}  {base:>12}"
               f"{b['sweeps']:>8}{b_err:>10}{b['estimate'] / r['wall']:>9.0f}x")
     print("\n* baseline stopped at its time budget: total time extrapolated from its time per "
           "sweep\n  and its measured contraction rate; its error is not available then.")
     print("nodes = grid nodes (shape^l), K = controls, iter = policy-iteration steps, wall = "
           "hjb.solve only\n(numba kernels warmed up first), peak MB = process peak RSS after "
-          "the solve (includes\nthe interpreter and libraries, about 150-250 MB). Baseline: "
+          "the solve (includes\nthe interpreter and libraries, about 170 MB), est MB = hjb.memory_estimate. Baseline: "
           "NumPy value iteration,\nmultilinear + Euler, same grid, controls, dt, tol.")
     for r in rows:
         t = r["timings"]

@@ -79,6 +79,11 @@ class HJBSolution:
         State at which V is pinned to 0 (discount = 0), or that gave the LQR initial policy.
     linear_solves : int
         Policy evaluations (0 for value iteration).
+    evaluation : str
+        Policy-evaluation solver used: ``"direct"`` or ``"krylov"`` (``""`` for value
+        iteration).
+    tol : float
+        The residual tolerance of the solve.
     """
 
     values: np.ndarray
@@ -98,6 +103,8 @@ class HJBSolution:
     scheme: str
     equilibrium: np.ndarray | None
     linear_solves: int
+    evaluation: str
+    tol: float
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
 

@@ -81,20 +81,24 @@ class _Progress:
 
 
 def memory_estimate(grid: Grid, n_controls: int, n_inputs: int, *, interpolation: str = "cubic",
-                    method: str = "policy") -> int:
-    """Bytes :func:`solve` needs for this grid and control set (an upper estimate).
+                    evaluation: str = "auto") -> int:
+    """Bytes :func:`solve` allocates for this grid and control set (an upper estimate).
 
-    Dominated by the feet and running costs of all node-control pairs,
-    ``N K (l + 1) 8`` bytes, plus the policy's sparse interpolation matrix
-    (``N width**l`` entries, three copies during assembly) for policy iteration.
+    Dominated by the feet and running costs of all node-control pairs, ``N K (l + 1) 8``
+    bytes (the interpolation weights are never stored: the fused kernel recomputes them).
+    Plus one chunk of pairs for the calls of f and g, work vectors, and for the direct
+    policy evaluation the sparse matrix (``N width**l`` entries) and an allowance of 10x
+    its size for the LU factors. The interpreter and libraries (~150 MB) are not counted.
     """
     N, l = grid.size, grid.ndim
     width = {"linear": 2, "cubic": 4}[interpolation]
     stage = N * n_controls * (l + 1) * 8
-    temporaries = PAIRS_PER_CHUNK * (3 * l + 2 * n_inputs + 4) * 8 * 2
-    vectors = N * 8 * 16
-    matrix = 3 * N * width**l * 12 if method == "policy" else 0
-    return int(stage + temporaries + vectors + matrix)
+    chunk = PAIRS_PER_CHUNK * (10 * l + 2 * n_inputs + 4) * 8
+    vectors = 80 * N * 8  # values, policy, Q, BiCGSTAB and GMRES(60) work vectors
+    nnz = N * width**l
+    direct = evaluation == "direct" or (evaluation == "auto" and nnz <= DIRECT_MAX_NONZEROS)
+    matrix = 13 * nnz * 12 if direct else 0
+    return int(stage + chunk + vectors + matrix)
 
 
 def default_dt(speed: np.ndarray, spacing: tuple[float, ...], courant: float) -> float:
@@ -395,7 +399,8 @@ def solve(
     N = grid.size
     K, m = controls.shape
 
-    need = memory_estimate(grid, K, m, interpolation=interpolation, method=method)
+    need = memory_estimate(grid, K, m, interpolation=interpolation,
+                           evaluation=evaluation if method == "policy" else "krylov")
     if need > memory_limit:
         raise ValueError(
             f"grid.shape={grid.shape} with {K} controls needs about {need / 1e9:.2f} GB "
@@ -428,6 +433,7 @@ def solve(
     setup = time.perf_counter() - t0 - t_steps
 
     log = _Log(residuals=[])
+    solver = ""
     if method == "policy":
         policy, start = _initial_policy(f, g, grid, controls, nodes, eq, discount,
                                         initial_policy, costs)
@@ -482,7 +488,7 @@ def solve(
         timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
         message=message, method=method, dt=dt, discount=discount, interpolation=interpolation,
         scheme=scheme, equilibrium=None if eq is None else eq.state.copy(),
-        linear_solves=n_solves, f=f, g=g,
+        linear_solves=n_solves, evaluation=solver, tol=tol, f=f, g=g,
     )
 
 

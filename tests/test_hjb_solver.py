@@ -90,6 +90,9 @@ def test_manufactured_2d_converges():
     # The feedback approaches u* = -B'DV/(2R) (errors in units of the control step).
     du = np.abs(sol.feedback(X) - p.optimal_control(X)).max()
     assert du < 5 * 0.02, du
+    # The gradient of the interpolant approaches DV.
+    dv = np.abs(sol.gradient(X) - p.gradient(X)).max() / np.abs(p.gradient(X)).max()
+    assert dv < 5e-3, dv
 
 
 def test_manufactured_problem_is_exact():
@@ -195,12 +198,40 @@ def test_improper_initial_policy_is_repaired_by_value_iteration():
         assert np.abs(sol.value(X) - p.value(X)).max() < 0.05 * p.value(X).max()
 
 
+def test_discounted_problem_without_equilibrium_starts_greedy():
+    # x' = -x + u, g = (x - 0.3)^2 + u^2: g > 0 at the origin, V = p x^2 + q x + r exactly.
+    lam = 0.5
+    f = lambda X, U: -X + U
+    g = lambda X, U: (X[:, 0] - 0.3) ** 2 + U[:, 0] ** 2
+    p = 0.5 * (-(2 + lam) + np.sqrt((2 + lam) ** 2 + 4))
+    q = -0.6 / (lam + p + 1)
+    r = (0.09 - q**2 / 4) / lam
+    sol = hjb.solve(f, g, hjb.Grid.uniform([-1], [1], [41]), np.linspace(-2, 2, 401),
+                    discount=lam, progress=False)
+    assert sol.converged and "greedy" in sol.message and sol.equilibrium is None
+    X = np.linspace(-0.5, 0.5, 51)[:, None]
+    exact = p * X[:, 0] ** 2 + q * X[:, 0] + r
+    assert np.abs(sol.value(X) - exact).max() < 1e-4 * np.abs(exact).max()
+
+
+def test_hjb_never_imports_casadi_or_other_stages():
+    import subprocess
+    import sys
+
+    code = ("import sys, hjb, hjb.testing; "
+            "bad = [m for m in ('casadi', 'problems', 'reduction', 'workbench') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
 def test_result_is_frozen_and_describes_the_solve():
     p = _lq1(0.5)
     sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-3, 3, 31),
                     discount=0.5, progress=False)
     assert sol.converged and sol.method == "policy" and sol.interpolation == "cubic"
-    assert sol.scheme == "heun" and sol.discount == 0.5 and sol.dt > 0
+    assert sol.scheme == "heun" and sol.discount == 0.5 and sol.dt > 0 and sol.tol == 1e-6
+    assert sol.evaluation in ("direct", "krylov") and sol.linear_solves == sol.iterations
     assert sol.residuals.shape == (sol.iterations,) and sol.residual == sol.residuals[-1]
     assert sol.residual <= 1e-6 and "converged" in sol.message
     assert sol.values.shape == (21,) and sol.policy.shape == (21,)
