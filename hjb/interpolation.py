@@ -26,6 +26,7 @@ from typing import Callable
 import numba as nb
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from .grid import Grid
 
@@ -264,7 +265,7 @@ class Interpolator:
         """Nodes per interpolation stencil, width**l."""
         return int(self.offsets.size)
 
-    def _points(self, X) -> np.ndarray:
+    def _points(self, X: ArrayLike) -> np.ndarray:
         X = np.asarray(X, dtype=float)
         if X.ndim != 2 or X.shape[1] != self.grid.ndim:
             raise ValueError(
@@ -272,7 +273,7 @@ class Interpolator:
             )
         return np.ascontiguousarray(self.grid.clip(X))
 
-    def _values(self, values) -> np.ndarray:
+    def _values(self, values: ArrayLike) -> np.ndarray:
         v = np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
         if v.size != self.grid.size:
             raise ValueError(
@@ -281,7 +282,7 @@ class Interpolator:
             )
         return v
 
-    def __call__(self, values, X) -> np.ndarray:
+    def __call__(self, values: ArrayLike, X: ArrayLike) -> np.ndarray:
         """Interpolant at points ``X`` (n, l) -> (n,)."""
         v, X = self._values(values), self._points(X)
         out = np.empty(X.shape[0])
@@ -289,7 +290,7 @@ class Interpolator:
                 v, X, *self._args, -1, out)
         return out
 
-    def gradient(self, values, X) -> np.ndarray:
+    def gradient(self, values: ArrayLike, X: ArrayLike) -> np.ndarray:
         """Gradient of the interpolant at points ``X`` (n, l) -> (n, l).
 
         Piecewise polynomial: at cell faces the one-sided value of the cell holding the
@@ -304,7 +305,7 @@ class Interpolator:
             out[:, d] = col
         return out
 
-    def matrix(self, X) -> sp.csr_matrix:
+    def matrix(self, X: ArrayLike) -> sp.csr_matrix:
         """Sparse interpolation matrix M (n, N) with ``M @ values = self(values, X)``."""
         X = self._points(X)
         n, ns = X.shape[0], self.stencil_size
@@ -314,7 +315,7 @@ class Interpolator:
         indptr = np.arange(0, n * ns + 1, ns, dtype=np.int32 if n * ns < 2**31 else np.int64)
         return sp.csr_matrix((weights.ravel(), cols.ravel(), indptr), shape=(n, self.grid.size))
 
-    def at(self, X) -> Callable[[np.ndarray], np.ndarray]:
+    def at(self, X: ArrayLike) -> Callable[[np.ndarray], np.ndarray]:
         """Matrix-free interpolation at fixed points: ``values (N,) -> (n,)``.
 
         Cheaper than :meth:`matrix` in 3-D/4-D: the tensor stencil is contracted axis by
@@ -331,7 +332,9 @@ class Interpolator:
 
         return apply
 
-    def min_over_controls(self, values, feet, costs, beta: float, current=None):
+    def min_over_controls(self, values: ArrayLike, feet: np.ndarray, costs: np.ndarray, beta: float,
+                          current: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Minimum over k of ``beta * I[V](feet[:, k]) + costs[:, k]``.
 
         Parameters
@@ -353,7 +356,12 @@ class Interpolator:
             Q-value of ``current`` (NaN where ``current`` is not given).
         """
         v = self._values(values)
+        feet = np.ascontiguousarray(feet, dtype=float)
+        costs = np.ascontiguousarray(costs, dtype=float)
         n = feet.shape[0]
+        if feet.ndim != 3 or feet.shape[2] != self.grid.ndim or costs.shape != feet.shape[:2]:
+            raise ValueError(f"feet must have shape (n, K, {self.grid.ndim}) and costs (n, K), "
+                             f"got {feet.shape} and {costs.shape}")
         cur = np.full(n, -1, dtype=np.int64) if current is None else np.asarray(current, np.int64)
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)

@@ -408,9 +408,15 @@ def solve(
             "or a larger memory_limit"
         )
     nodes = grid.nodes()
-    # Shapes and finiteness of f and g on one pair first: clear errors before the big work.
+    # Shapes and finiteness of f and g on one pair, then the equilibrium, with scales of
+    # |f| and |g| from a sample of 64 nodes: clear errors before the big work.
     call_f(f, nodes[:1], controls[:1])
     call_g(g, nodes[:1], controls[:1])
+    sample = nodes[np.unique(np.linspace(0, N - 1, 64).astype(np.int64))]
+    XS, US = np.repeat(sample, K, axis=0), np.tile(controls, (sample.shape[0], 1))
+    f_scale = max(float(np.abs(call_f(f, XS, US)).max()), 1e-300)
+    g_scale = max(float(np.abs(call_g(g, XS, US)).max()), 1e-300)
+    eq = _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g_scale)
 
     t_steps = time.perf_counter()
     F, speed = velocities(f, nodes, controls)
@@ -422,9 +428,6 @@ def solve(
     del F
     t_steps = time.perf_counter() - t_steps
 
-    f_scale = max(float(speed.max()), 1e-300)
-    g_scale = max(float(np.abs(costs).max()) / dt, 1e-300)
-    eq = _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g_scale)
     pinned = eq.node if (eq is not None and discount == 0) else None
     prob = _Problem(f=f, g=g, grid=grid, controls=controls, interp=interp, feet=feet,
                     costs=costs, beta=beta, dt=dt, pinned=pinned,
