@@ -97,7 +97,7 @@ def paper_case(l: int, a: float = 0.2):
         return ((X @ Ql) * X).sum(axis=1) + r * (U * U).sum(axis=1)
 
     return dict(f=f, g=g, lo=-half, hi=half, controls=np.linspace(-2, 2, 301)[:, None],
-                discount=0.0, Z=Z, exact=((Z @ Pl) * Z).sum(axis=1))
+                discount=0.0, Z=Z, exact=((Z @ Pl) * Z).sum(axis=1), model=(Al, Bl, Ql, R, Pl))
 
 
 def manufactured_case(l: int):
