@@ -272,10 +272,91 @@ def study() -> None:
             print(f"{name} n={n}: " + " | ".join(cells), flush=True)
 
 
+def study_evaluation() -> None:
+    """Policy evaluation: sparse LU against matrix-free BiCGSTAB, whole solves."""
+    print("\nstudy: policy evaluation, seconds in evaluation (whole solve) and error")
+    for name, n in [("paper-2", 41), ("paper-2", 101), ("paper-3", 11), ("paper-3", 15),
+                    ("manufactured-3", 21), ("paper-4", 7), ("paper-4", 9)]:
+        case = build_case(name)
+        l = len(case["lo"])
+        grid = hjb.Grid.uniform(case["lo"], case["hi"], [n] * l)
+        cells = []
+        for evaluation in ("direct", "krylov"):
+            t = time.perf_counter()
+            sol = hjb.solve(case["f"], case["g"], grid, case["controls"],
+                            discount=case["discount"], progress=False, evaluation=evaluation)
+            wall = time.perf_counter() - t
+            err = np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"]))
+            cells.append(f"{evaluation}: {sol.timings.evaluate:.2f}s ({wall:.2f}s) "
+                         f"{100 * err:.4f}% {sol.iterations} it")
+        print(f"{name} n={n} N={grid.size}: " + " | ".join(cells), flush=True)
+
+
+def _numpy_min_over_controls(V, feet, costs, beta, grid, width, rows=256):
+    """Reference for the kernel study: the fused min with NumPy fancy indexing."""
+    import itertools
+
+    lo, dx, shape = np.array(grid.lo), np.array(grid.spacing), np.array(grid.shape)
+    l = len(shape)
+    strides = np.array([int(np.prod(shape[d + 1:])) for d in range(l)])
+    combos = np.array(list(itertools.product(range(width), repeat=l)))
+    qmin = np.empty(feet.shape[0])
+    for s in range(0, feet.shape[0], rows):
+        Y = (feet[s:s + rows] - lo) / dx
+        i = np.minimum(np.floor(Y).astype(np.int64), shape - 2)
+        if width == 4:
+            base = np.clip(i - 1, 0, shape - 4)
+            a = Y - base
+            b, c, d = a - 1, a - 2, a - 3
+            W = np.stack([-b * c * d / 6, a * c * d / 2, -a * b * d / 2, a * b * c / 6], -1)
+        else:
+            base, t = i, Y - i
+            W = np.stack([1 - t, t], -1)
+        first = (base * strides).sum(-1)
+        acc = np.zeros(Y.shape[:2])
+        for cmb in combos:
+            w = W[..., 0, cmb[0]].copy()
+            for dd in range(1, l):
+                w *= W[..., dd, cmb[dd]]
+            acc += w * V[first + int((cmb * strides).sum())]
+        qmin[s:s + rows] = (beta * acc + costs[s:s + rows]).min(axis=1)
+    return qmin
+
+
+def study_kernel() -> None:
+    """The numba kernel against the same computation in NumPy (fancy indexing)."""
+    from hjb.stepping import steps, velocities
+
+    print("\nstudy: one minimization over the controls, numba kernel vs NumPy fancy indexing")
+    for name, n in [("paper-3", 11), ("manufactured-3", 21), ("paper-4", 9), ("manufactured-4", 11)]:
+        case = build_case(name)
+        l = len(case["lo"])
+        grid = hjb.Grid.uniform(case["lo"], case["hi"], [n] * l)
+        X = grid.nodes()
+        dt = 0.005
+        F, _ = velocities(case["f"], X, case["controls"])
+        feet, costs = steps(case["f"], case["g"], X, case["controls"], grid, dt=dt,
+                            discount=case["discount"], scheme="heun", velocities=F)
+        V = np.random.default_rng(0).uniform(size=grid.size)
+        for kind, width in (("linear", 2), ("cubic", 4)):
+            interp = hjb.Interpolator.on(grid, kind)
+            interp.min_over_controls(V, feet[:2], costs[:2], 1.0)
+            t = time.perf_counter()
+            q1, _, _ = interp.min_over_controls(V, feet, costs, 1.0)
+            t_numba = time.perf_counter() - t
+            t = time.perf_counter()
+            q2 = _numpy_min_over_controls(V, feet, costs, 1.0, grid, width)
+            t_numpy = time.perf_counter() - t
+            print(f"{name} n={n} {kind}: numba {t_numba:.3f}s, NumPy {t_numpy:.3f}s, gain "
+                  f"{t_numpy / t_numba:.1f}x (max difference {np.abs(q1 - q2).max():.1e})",
+                  flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="l = 2, 3 only, 5 s baseline budget")
-    parser.add_argument("--study", action="store_true", help="print the option study instead")
+    parser.add_argument("--study", action="store_true",
+                        help="print the measurements behind the defaults instead")
     parser.add_argument("--cases", help="comma-separated case names, e.g. paper-2,manufactured-4")
     parser.add_argument("--budget", type=float, help="baseline time budget per case in seconds")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
@@ -286,6 +367,8 @@ def main() -> None:
         return
     if args.study:
         study()
+        study_evaluation()
+        study_kernel()
         return
     names = args.cases.split(",") if args.cases else (QUICK if args.quick else list(CASES))
     unknown = [c for c in names if c not in CASES]
