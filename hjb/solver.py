@@ -528,13 +528,13 @@ class _Log:
 def _policy_iteration(prob, policy, V, solver, tol, max_iterations, report, log):
     """Inexact policy iteration; value-iteration sweeps take over after a failed evaluation."""
     N = prob.grid.size
-    res = np.inf
+    res, changed = np.inf, True
     while log.steps < max_iterations:
         t = time.perf_counter()
         c_scale = float(np.abs(prob.costs[np.arange(N), policy]).max()) / prob.dt
-        # Inexact policy iteration: solve to 1 % of the last residual (at most 1e-3),
-        # but never tighter than needed for the final tol.
-        rel = max(0.1 * tol, min(0.01 * res, 1e-3))
+        # Inexact policy iteration: solve to 1 % of the last residual (at most 1e-3), and
+        # to the final tol / 10 once the policy stopped changing.
+        rel = max(0.1 * tol, min(0.01 * res, 1e-3)) if changed else 0.1 * tol
         target = rel * prob.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
         V_new, products, note = _evaluate_policy(prob, policy, V, solver, target)
         log.solves += 1
@@ -565,6 +565,7 @@ def _policy_iteration(prob, policy, V, solver, tol, max_iterations, report, log)
             break
         # Switch only where strictly better, so ties cannot make the policy cycle.
         better = qmin < qcur - 1e-12 * prob.dt * max(float(np.abs(V).max()), 1e-300)
+        changed = bool(np.any(better))
         policy = np.where(better, arg, policy)
     return V, policy
 
