@@ -1,22 +1,15 @@
-"""Command line: ``python -m workbench <subcommand>``."""
+"""Command line: ``python -m workbench <subcommand>`` (see :mod:`workbench.cli`)."""
 
-from __future__ import annotations
-
-import argparse
+import os
 import sys
 
+# One BLAS thread per worker process (they inherit this environment) unless the user chose
+# otherwise: the sweeps run one worker per core, and multithreaded BLAS on busy cores made
+# small SVDs 30-70x slower (tests/conftest.py).
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m workbench", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("demo", help="build, linearize and simulate the shipped problems")
-    args = parser.parse_args(argv)
-    if args.command == "demo":
-        from .demo import run_demo
-
-        run_demo()
-    return 0
-
+from workbench.cli import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())
