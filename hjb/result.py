@@ -84,6 +84,8 @@ class HJBSolution:
         iteration).
     tol : float
         The residual tolerance of the solve.
+    f, g : callable
+        The dynamics and running cost of the solve (used by :meth:`feedback`).
     """
 
     values: np.ndarray
