@@ -37,7 +37,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-import scipy.linalg as sla  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -59,45 +58,19 @@ QUICK = ["paper-2", "paper-3", "manufactured-2", "manufactured-3"]
 
 
 # ----- case family 1: the paper's linear example ------------------------------------------
-# TEMPORARY, self-contained NumPy/SciPy construction of the full model and the Riccati basis,
-# to be replaced by problems.advection_diffusion() and reduction.riccati_basis / reduced_box
-# once those are settled.
-def paper_linear_full(n: int = 61):
-    """Advection-diffusion ``w_t = 0.2 w_xx - 2 w_x + 1_[-0.5,-0.1] u`` on (-1, 1), Dirichlet.
-
-    Returns A (n, n) = 0.2 D2 - 2 D1 (upwind backward), B (n, 1), Q = 20 C'C with
-    C = average over [0.1, 0.6], R = 0.1 (1, 1).
-    """
-    h = 2.0 / (n + 1)
-    x = -1.0 + h * np.arange(1, n + 1)
-    D2 = (np.diag(-2.0 * np.ones(n)) + np.diag(np.ones(n - 1), 1) + np.diag(np.ones(n - 1), -1)) / h**2
-    D1 = (np.eye(n) - np.diag(np.ones(n - 1), -1)) / h
-    A = 0.2 * D2 - 2.0 * D1
-    B = ((x >= -0.5) & (x <= -0.1)).astype(float)[:, None]
-    C = (h / 0.5) * ((x >= 0.1) & (x <= 0.6)).astype(float)[None, :]
-    return A, B, 20.0 * C.T @ C, np.array([[0.1]])
-
-
 def paper_case(l: int, a: float = 0.2):
-    """Reduced model with the Riccati basis, its box, test points and exact values."""
-    A, B, Q, R = paper_linear_full()
-    P = sla.solve_continuous_are(A, B, Q, R)
-    w, U = np.linalg.eigh(P)
-    W = U[:, np.argsort(w)[::-1][:l]]  # V = W, orthonormal
-    Al, Bl, Ql = W.T @ A @ W, W.T @ B, W.T @ Q @ W
-    Pl = sla.solve_continuous_are(Al, Bl, Ql, R)
-    half = a * np.abs(W).sum(axis=0)
-    Z = np.random.default_rng(0).uniform(-a, a, (50, A.shape[0])) @ W
-    r = float(R[0, 0])
+    """Riccati-reduced linear example: model, box, test points and exact values ``z'P_l z``."""
+    import problems
+    import reduction
 
-    def f(X, U):
-        return X @ Al.T + U @ Bl.T
-
-    def g(X, U):
-        return ((X @ Ql) * X).sum(axis=1) + r * (U * U).sum(axis=1)
-
-    return dict(f=f, g=g, lo=-half, hi=half, controls=np.linspace(-2, 2, 301)[:, None],
-                discount=0.0, Z=Z, exact=((Z @ Pl) * Z).sum(axis=1), model=(Al, Bl, Ql, R, Pl))
+    problem = problems.advection_diffusion()
+    basis = reduction.riccati_basis(problem, l)
+    model = reduction.project(problem, basis)  # exact polynomial (here linear) evaluation
+    lo, hi = reduction.reduced_box(basis, a)
+    Z = basis.reduce(reduction.cube_samples(problem.n, a, 50, seed=0))
+    oracle = reduction.reduced_lqr(problem, basis)  # reduced ARE: z' P_l z
+    return dict(f=model.f, g=model.g, lo=lo, hi=hi, controls=np.linspace(-2, 2, 301)[:, None],
+                discount=problem.discount, Z=Z, exact=oracle.value(Z))
 
 
 def manufactured_case(l: int):

@@ -28,16 +28,24 @@ def test_baseline_is_the_papers_value_iteration():
 
 
 def test_paper_case_exact_values_solve_the_reduced_riccati_equation():
-    A, B, Q, R = bench.paper_linear_full()
-    assert A.shape == (61, 61) and B.shape == (61, 1) and np.linalg.matrix_rank(Q) == 1
+    import problems
+    import reduction
+
     case = bench.build_case("paper-3")
     assert case["Z"].shape == (50, 3) and np.all(case["exact"] > 0)
-    Al, Bl, Ql, R, Pl = case["model"]
+    p = problems.advection_diffusion()
+    lin = p.linearize()
+    basis = reduction.riccati_basis(p, 3)
+    V, W = basis.V, basis.W
+    Al, Bl, Ql, R = W.T @ lin.A @ V, W.T @ lin.B, V.T @ lin.Q @ V, lin.R
+    # the exact values are z' P_l z with P_l solving the reduced ARE (discount 0)
+    Pl = reduction.reduced_lqr(p, basis).P
     residual = Al.T @ Pl + Pl @ Al - Pl @ Bl @ np.linalg.solve(R, Bl.T @ Pl) + Ql
     assert np.abs(residual).max() < 1e-10 * np.abs(Ql).max()
+    np.testing.assert_allclose(case["exact"], np.einsum("ni,ij,nj->n", case["Z"], Pl, case["Z"]), rtol=1e-12)
     X = np.random.default_rng(5).uniform(-1, 1, (4, 3))
     U = np.random.default_rng(6).uniform(-2, 2, (4, 1))
-    np.testing.assert_allclose(case["f"](X, U), X @ Al.T + U @ Bl.T)
+    np.testing.assert_allclose(case["f"](X, U), X @ Al.T + U @ Bl.T, atol=1e-10 * np.abs(Al).max())
     # Test vectors z = W'x with |x|_inf <= 0.2 lie in the box [-0.2 |w_i|_1, 0.2 |w_i|_1].
     assert np.all(np.abs(case["Z"]) <= case["hi"])
 
