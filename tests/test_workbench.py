@@ -213,3 +213,12 @@ def test_no_progress_silences_stderr(quick, tmp_path):
     proc, _ = _workbench("table1", "--quick", "--out", quick.out, "--no-progress")
     assert proc.stderr == ""
     assert "| Ricc | 4 |" in proc.stdout
+
+
+def test_validate_and_figures_subcommands_from_the_cache(quick, tmp_path):
+    proc, _ = _workbench("validate", "--quick", "--out", quick.out, "--json", tmp_path / "v.json")
+    assert "26 of 26 cases from the cache, 0 to run" in proc.stderr
+    assert json.loads((tmp_path / "v.json").read_text()) == quick.val
+    assert "| Ricc l=1 |" in proc.stdout and "Flagged as bugs: 0." in proc.stdout
+    proc, _ = _workbench("figures", "--quick", "--out", quick.out, "--no-progress")
+    assert len(proc.stdout.split()) == 7 and all(line.endswith(".png") for line in proc.stdout.split())

@@ -72,7 +72,8 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     """Execute a parsed non-demo command; returns the JSON documents it produced."""
     from .cache import Cache, CacheWarning
     from .figures import make_figures
-    from .report import table1_markdown, table2_markdown, validation_markdown, write_report
+    from .report import (summary_markdown, table1_markdown, table2_markdown, validation_markdown,
+                         write_report)
     from .experiments import run_experiments
     from .sweep import Progress
     from .validation import validate_table2
@@ -138,6 +139,7 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         _write_json(out / "table1_paper_scheme.json", docs["table1_paper_scheme"])
         path = write_report(out, t1=t1, t2=t2, v=v, variant=variant, figures=figures,
                             timings=timings, quick=args.quick)
+        (out / "summary.md").write_text(summary_markdown(t1, t2))
         print(table1_markdown(t1, variant), file=stdout)
         print(file=stdout)
         print(table2_markdown(t2), file=stdout)

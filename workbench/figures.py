@@ -46,7 +46,7 @@ _COLORS = {"POD": "tab:blue", "PODadj": "tab:green", "BT": "tab:red", "Ricc": "t
 
 
 def _space_time(ax, x, t, y, title):
-    im = ax.pcolormesh(x, t, y, shading="auto", cmap="viridis")
+    im = ax.pcolormesh(x, t, y, shading="auto", cmap="RdBu_r")
     ax.set_xlabel("x")
     ax.set_ylabel("t")
     ax.set_title(title)
@@ -66,7 +66,7 @@ def _fig1(t1, out: pathlib.Path) -> pathlib.Path:
     x = p.mesh.x
     x0 = p.initial_states["figure"]
     lq = full_lqr(p)
-    T, dt = 3.0, 1e-2
+    T, dt = 1.5, 1e-2
     free = problems.simulate(p, x0, T, method="radau", dt=dt)
     ctrl = problems.simulate(p, x0, T, feedback=linear_feedback(lq.K), method="radau", dt=dt)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
@@ -166,10 +166,11 @@ def _fig6(t2, out):
         c = res.numbers["cost"][s.figure_state]
         axes[0].plot(a["t"], a[f"z_{s.figure_state}"], color=_COLORS.get(m), label=f"HJB {m} l = {r} (cost {c:.4g})")
         axes[1].step(a["t"], a[f"u_{s.figure_state}"], where="post", color=_COLORS.get(m), label=f"HJB {m} l = {r}")
-    axes[0].set_title("Burgers output z(t) = int w dx")
+    axes[0].set_title("Burgers output z(t) = int w dx, w0 = 0.2 (1 - x^2)")
     axes[1].set_title("control u(t)")
     for ax in axes:
         ax.set_xlabel("t")
+        ax.set_xlim(0, min(2.5, s.T))
         ax.legend(fontsize=8)
     return _save(fig, out)
 
@@ -185,8 +186,8 @@ def _fig7(t1, out):
     ax.set_xlabel("l")
     ax.set_xticks(ranks)
     ax.set_ylabel("mean relative error")
-    ax.set_title("Table 1 error split: basis (projection) vs HJB solver")
-    ax.legend(fontsize=7)
+    ax.set_title("Table 1 error split: basis (projection, solid) vs HJB solver (dashed)")
+    ax.legend(fontsize=6.5, ncol=2, loc="lower left")
     return _save(fig, out)
 
 

@@ -12,8 +12,8 @@ from .paper_values import TABLE1 as PAPER1
 from .paper_values import TABLE2 as PAPER2
 from .settings import as_dict
 
-__all__ = ["table1_markdown", "table2_markdown", "validation_markdown", "write_report",
-           "discussion", "findings1", "findings2"]
+__all__ = ["table1_markdown", "table2_markdown", "validation_markdown", "summary_markdown",
+           "write_report", "discussion", "findings1", "findings2"]
 
 
 def _f(x, digits: int = 4) -> str:
@@ -92,6 +92,31 @@ def table2_markdown(t2) -> str:
     return "\n".join(lines)
 
 
+def summary_markdown(t1=None, t2=None) -> str:
+    """Compact tables for the README: ours beside the paper's, with the oracle parts.
+
+    Table 1 cells: ``HJB / projection-only (paper)``; Table 2 cells: ``ours (paper)``.
+    """
+    lines = []
+    if t1 is not None:
+        s = t1.settings
+        lines += ["Table 1 (linear example): mean relative error of v_hat against x'Px over "
+                  f"{s.test_vectors} test vectors; each cell is *ours* / *projection only* (reduced ARE, no "
+                  "HJB) (*paper*).", "",
+                  "| method | " + " | ".join(f"l = {r}" for r in s.ranks) + " |",
+                  "|" + "|".join(["---"] * (len(s.ranks) + 1)) + "|"]
+        for m in s.methods:
+            lines.append(f"| {m} | " + " | ".join(
+                f"{_f(t1.entry(m, r).numbers['hjb_error'])} / {_f(t1.entry(m, r).numbers['projection_error'])} "
+                f"({_f(PAPER1[m].get(r))})" for r in s.ranks) + " |")
+        lines.append("")
+    if t2 is not None:
+        s = t2.settings
+        lines += ["Table 2 (Burgers, n = 61): closed-loop cost on [0, 5], *ours* (*paper*).", "",
+                  table2_markdown(t2), ""]
+    return "\n".join(lines)
+
+
 def validation_markdown(v, t2) -> str:
     """Gaps (%) of every feedback to the open-loop optimum, with verdicts."""
     s = t2.settings
@@ -167,6 +192,26 @@ def findings2(t2) -> dict:
     return out
 
 
+def box_fractions(settings) -> tuple[float, float]:
+    """Max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over the Table 1 test vectors, components,
+    methods and ranks: where in the paper's box the test states' reduced coordinates lie."""
+    import numpy as np
+    import reduction
+
+    from .pipeline import full_basis, shared_problem
+
+    s = settings
+    p = shared_problem(s.problem, s.problem_options)
+    X = reduction.cube_samples(p.n, s.a, s.test_vectors, seed=s.test_seed)
+    fr = []
+    for m in s.methods:
+        for r in s.ranks:
+            b = full_basis(s.problem, s.problem_options, m, s.snapshot_T, s.snapshot_dt).truncate(r)
+            fr.append((np.abs(b.reduce(X)) / reduction.reduced_box(b, s.a)[1]).ravel())
+    allf = np.concatenate(fr)
+    return float(allf.max()), float(allf.mean())
+
+
 def _mean(xs) -> float:
     xs = list(xs)
     return sum(xs) / len(xs)
@@ -195,22 +240,25 @@ def discussion(t1, t2, v, variant=None) -> str:
                       "basis, a property of the basis alone.")
         parts.append(split)
         if variant is not None:
-            ours = {m: t1.column(m, "hjb_error") for m in s.methods}
+            fr = box_fractions(s)
+            dv = [variant.entry(m, r).numbers["discretization_error"] for m in s.methods for r in s.ranks]
             pv = {m: variant.column(m, "hjb_error") for m in s.methods}
-            dv = {m: variant.column(m, "discretization_error") for m in s.methods}
+            above = sum(pv[m][i] > PAPER1[m][r] for m in s.methods for i, r in enumerate(s.ranks)
+                        if r in PAPER1[m])
             parts.append(
-                "- **The paper's solver.** With the paper's scheme (multilinear interpolation, explicit Euler "
-                "foot, `hjb_options={'interpolation': 'linear', 'scheme': 'euler'}`) on the same grids, the "
-                "solver error grows to " + ", ".join(f"{m} {_f(max(dv[m]))}" for m in s.methods)
-                + " (largest over l), and the total errors become "
+                "- **The paper's solver.** The same HJBs solved with the paper's scheme (multilinear "
+                "interpolation, explicit Euler foot; `hjb_options={'interpolation': 'linear', 'scheme': "
+                f"'euler'}}`) on the same grids have solver errors {_f(min(dv))} to {_f(max(dv))} against the "
+                "reduced ARE, and total errors "
                 + "; ".join(f"{m} " + ", ".join(_f(x) for x in pv[m]) for m in s.methods)
-                + f" (l = {', '.join(map(str, s.ranks))}). The paper does not state its grid or time step; "
-                "at l = 3, 4 its Ricc and PODadj entries (0.07, 0.06, 0.10, 0.10) lie far above the projection "
-                "errors of those bases (" + ", ".join(
-                    f"{m} l={r}: {_f(t1.entry(m, r).numbers['projection_error'])}"
-                    for m in ("Ricc", "PODadj") if m in s.methods for r in (3, 4) if r in s.ranks)
-                + "), which is what a coarse multilinear solver adds; we cannot say more without its grid.")
-            del ours
+                + f" (l = {', '.join(map(str, s.ranks))}); {above} of {len(dv)} entries exceed the paper's. The "
+                f"test vectors' reduced coordinates lie near the origin (|(W'x)_i| / (a |w_i|_1) is at most "
+                f"{_f(fr[0], 2)}, on average {_f(fr[1], 2)}, over all methods and ranks), where "
+                "multilinear interpolation adds first-order numerical diffusion that a smaller time step does "
+                "not remove (the accuracy trap of issue 4). The paper does not give its grid or time step; its "
+                "numbers imply a finer grid than ours or a different solver. Where the paper's entry lies "
+                "clearly above our projection error (Ricc l = 3, 4: paper 0.0711, 0.0566; PODadj l = 4: 0.0959), "
+                "the excess is its solver's error or comes from a different test set.")
         parts.append(
             f"- **Paper's findings.** POD-adjoint beats POD at every l >= 2: {yes(f1.get('adjoint_beats_pod'))}; "
             f"Ricc beats POD at every l: {yes(f1.get('ricc_beats_pod'))}; Ricc's error decreases with l: "

@@ -174,7 +174,7 @@ class Table1Case(_Reduction):
     test_vectors: int = 50
     test_seed: int = 0
     control_figure: bool = False
-    figure_T: float = 3.0
+    figure_T: float = 1.5
     figure_dt: float = 1e-3
     figure_hold: float = 1e-2
 
@@ -264,7 +264,7 @@ class Table1Settings:
     test_vectors: int = 50
     test_seed: int = 0
     figure_rank: int = 3
-    figure_T: float = 3.0
+    figure_T: float = 1.5
     figure_dt: float = 1e-3
     figure_hold: float = 1e-2
     hjb_options: tuple = ()
