@@ -39,7 +39,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--out", type=pathlib.Path, default=None,
                        help="output directory (default: results, or results/quick with --quick)")
         p.add_argument("--json", type=pathlib.Path, default=None, metavar="PATH",
-                       help="also write the result as JSON to PATH")
+                       help="also write the result as JSON to PATH (figures, paper: a list of the "
+                            "table 1, table 2 and validation documents)")
         p.add_argument("--jobs", type=int, default=None, metavar="N",
                        help="worker processes (default: the available cores)")
         p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
@@ -79,11 +80,11 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     from .validation import validate_table2
 
     stdout = stdout or sys.stdout
+    if args.jobs is not None and args.jobs < 1:
+        raise SystemExit(f"--jobs {args.jobs}: pass N >= 1 worker processes")
     out = args.out or pathlib.Path("results/quick" if args.quick else "results")
     out.mkdir(parents=True, exist_ok=True)
     progress = Progress(not args.no_progress)
-    if args.jobs is not None and args.jobs < 1:
-        raise SystemExit(f"--jobs {args.jobs}: pass N >= 1")
     cache = Cache(out / "cache")
     with warnings.catch_warnings():
         warnings.simplefilter("always", CacheWarning)

@@ -356,6 +356,18 @@ def discussion(t1, t2, v, variant=None) -> str:
     return "\n".join(p for p in parts if p)
 
 
+def solver_line(result) -> str:
+    """One sentence on the HJB solves of a table: scheme, convergence, time steps."""
+    ns = [r.numbers for r in result.results]
+    first = ns[0]
+    conv = sum(bool(n["converged"]) for n in ns)
+    dts = [n["hjb_dt"] for n in ns]
+    return (f"HJB solves: `hjb.solve` defaults ({first['method']} iteration, {first['interpolation']} "
+            f"interpolation, {first['scheme']} foot, time step tied to the grid: {min(dts):.2g} to "
+            f"{max(dts):.2g}); {conv} of {len(ns)} converged; grids per l: "
+            + ", ".join(f"l = {r}: {n}^{r}" for r, n in result.settings.grid if r in result.settings.ranks) + ".")
+
+
 def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, figures=(),
                  timings=None, quick: bool = False) -> pathlib.Path:
     """Write ``out/report.md`` with the tables, figures, settings and discussion."""
@@ -376,10 +388,14 @@ def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, f
                   "(reduced ARE, no HJB), the next column the HJB solver's error against that exact "
                   "reduced value." + (" The two 'paper's scheme' columns solve the same HJB with the "
                                       "paper's multilinear interpolation and Euler foot on the same grids."
-                                      if variant is not None else ""), "", table1_markdown(t1, variant), ""]
+                                      if variant is not None else ""), "", table1_markdown(t1, variant), "",
+                  solver_line(t1), ""]
     if t2 is not None:
         lines += ["## Table 2: Burgers, closed-loop cost of the full model (n = 61) under each feedback", "",
-                  "Ours (paper's in parentheses).", "", table2_markdown(t2), ""]
+                  "Ours (paper's in parentheses).", "", table2_markdown(t2), "", solver_line(t2),
+                  f"Closed loops: Radau, zero-order hold {t2.settings.hold:g}, trapezoidal cost on the output "
+                  f"grid {t2.settings.dt:g}; open-loop optimum: Radau collocation (degree "
+                  f"{t2.settings.open_loop_degree}) on {t2.settings.intervals} control intervals, Ipopt.", ""]
     if v is not None and t2 is not None:
         lines += ["## Open-loop validation: gap of each feedback to the open-loop optimum", "",
                   validation_markdown(v, t2), ""]
@@ -392,7 +408,8 @@ def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, f
     lines += ["## Settings", ""]
     for name, res in (("Table 1", t1), ("Table 1, paper's scheme", variant), ("Table 2", t2)):
         if res is not None:
-            lines += [f"{name}:", "", "```json", json.dumps(as_dict(res.settings), indent=1), "```", ""]
+            d = as_dict(res.settings)
+            lines += [f"{name}:", "", "```", *(f"{k} = {json.dumps(v)}" for k, v in d.items()), "```", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
