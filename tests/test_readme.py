@@ -15,7 +15,14 @@ def test_readme_starts_with_the_two_setup_commands():
     assert 'pip install -e ".[test]" && python -m pytest' in ci
 
 
-def test_quick_start_runs():
+def test_quick_start_and_feedback_example_run():
     code = re.search(r"## Quick start.*?```python\n(.*?)```", README, re.S).group(1)
     assert len(code.strip().splitlines()) <= 30
-    exec(compile(code, "README quick start", "exec"), {})
+    namespace: dict = {}
+    exec(compile(code, "README quick start", "exec"), namespace)
+    more = re.search(r"## From problem to feedback.*?```python\n(.*?)```", README, re.S).group(1)
+    exec(compile(more, "README feedback example", "exec"), namespace)
+    # the HJB feedback is no better than the open-loop optimum on the same intervals, and close
+    assert namespace["best"].success
+    assert namespace["best"].cost <= namespace["closed"].cost * (1 + 1e-3)
+    assert namespace["closed"].cost <= 1.1 * namespace["best"].cost

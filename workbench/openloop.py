@@ -98,7 +98,7 @@ def open_loop_optimum(
     T: float = 5.0,
     *,
     intervals: int = 100,
-    elements: int = 2,
+    elements: int = 1,
     degree: int = 3,
     initial_guess: problems.Trajectory | None = None,
     dt: float = 1e-2,
@@ -130,9 +130,12 @@ def open_loop_optimum(
         Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit.
     hessian : {'limited-memory', 'exact'}
         Ipopt's Hessian. A cost of a spatial integral (``(c'y)^2``) has a dense ``n x n``
-        Hessian at every collocation point; with it the exact-Hessian KKT solves dominate
-        (Burgers, n = 61, 100 intervals: 35 s exact against 11-20 s limited-memory, same
-        optimum to 1e-11).
+        state Hessian at every collocation point, and the exact-Hessian KKT solves then
+        dominate. Measured with one element per interval: Burgers, n = 61, 500 intervals,
+        x02: exact 151 s (11 iterations), limited-memory 40 s (13), same optimum to 1e-8;
+        the README's problem, n = 40, 200 intervals: exact 13 s, limited-memory 8 s. (With
+        two elements per interval the latter took 255 s and ended at Ipopt's acceptable
+        level, hence ``elements=1``.)
 
     Returns
     -------
