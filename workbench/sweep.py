@@ -191,3 +191,13 @@ def run_cases(
         raise SweepError(f"{len(failures)} of {n} {name} cases failed (the others are cached): "
                          + "; ".join(failures))
     return results  # type: ignore[return-value]
+
+
+def find_result(cases: Sequence[Any], results: Sequence[CachedResult], what: str,
+                **match: Any) -> CachedResult:
+    """The result of the case whose attributes equal ``match`` (``KeyError`` naming ``what``)."""
+    for case, result in zip(cases, results):
+        if all(getattr(case, k) == v for k, v in match.items()):
+            return result
+    wanted = ", ".join(f"{k}={v!r}" for k, v in match.items())
+    raise KeyError(f"no {what} case for {wanted}")

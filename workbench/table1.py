@@ -27,7 +27,7 @@ from .feedback import HJBFeedback, linear_feedback, outside_fraction
 from .paper_values import TABLE1 as PAPER_TABLE1
 from .pipeline import control_set, hjb_numbers, plain, reduce_case, solve_case
 from .settings import Table1Case, Table1Settings, as_dict
-from .sweep import Progress
+from .sweep import Progress, find_result
 
 __all__ = ["run_case", "table1", "Table1Result", "figure_state"]
 
@@ -121,10 +121,7 @@ class Table1Result:
 
     def entry(self, method: str, rank: int):
         """The cached result of one method and rank."""
-        for c, r in zip(self.cases, self.results):
-            if c.method == method and c.rank == rank:
-                return r
-        raise KeyError(f"no Table 1 case for method={method!r}, rank={rank}")
+        return find_result(self.cases, self.results, "Table 1", method=method, rank=rank)
 
     def column(self, method: str, name: str) -> list[float]:
         """``numbers[name]`` over the ranks of one method."""

@@ -27,7 +27,7 @@ from .openloop import open_loop_optimum
 from .paper_values import TABLE2 as PAPER_TABLE2
 from .pipeline import control_set, hjb_numbers, plain, reduce_case, shared_problem, solve_case
 from .settings import BASELINES, BaselineCase, Table2Case, Table2Settings, as_dict
-from .sweep import Progress
+from .sweep import Progress, find_result
 from .validation import within_bounds
 
 __all__ = ["run_case", "run_baseline", "table2", "Table2Result", "reference_trajectories",
@@ -185,17 +185,12 @@ class Table2Result:
 
     def entry(self, method: str, rank: int):
         """Cached result of one method and rank."""
-        for c, r in zip(self.cases, self.results):
-            if c.method == method and c.rank == rank:
-                return r
-        raise KeyError(f"no Table 2 case for method={method!r}, rank={rank}")
+        return find_result(self.cases, self.results, "Table 2", method=method, rank=rank)
 
     def baseline(self, kind: str, state: str):
         """Cached result of one reference row and initial state."""
-        for c, r in zip(self.baselines, self.baseline_results):
-            if c.baseline == kind and c.initial_state == state:
-                return r
-        raise KeyError(f"no Table 2 baseline {kind!r} for initial state {state!r}")
+        return find_result(self.baselines, self.baseline_results, "Table 2 baseline",
+                           baseline=kind, initial_state=state)
 
     def costs(self, method: str, state: str) -> list[float]:
         """Closed-loop costs over the ranks."""
