@@ -13,9 +13,14 @@ import numpy as np
 from .fd import Mesh1D, Mesh2D
 from .problem import Problem
 
-__all__ = ["advection_diffusion", "burgers", "allen_cahn", "heat_2d", "BURGERS_STENCILS"]
+__all__ = [
+    "advection_diffusion", "burgers", "allen_cahn", "heat_2d", "reaction_diffusion_2d",
+    "BURGERS_STENCILS", "REACTIONS",
+]
 
 BURGERS_STENCILS = ("conservative", "advective", "skew", "upwind")
+#: Reaction terms of :func:`reaction_diffusion_2d`.
+REACTIONS = ("cubic", "exp")
 
 
 def advection_diffusion(
@@ -171,4 +176,58 @@ def heat_2d(
         output=z, discount=discount, control_bounds=control_bounds, name="heat_2d",
         mesh=mesh,
         initial_states={"bump": np.sin(np.pi * xy[:, 0]) * np.sin(np.pi * xy[:, 1])},
+    )
+
+
+def reaction_diffusion_2d(
+    n: int = 20,
+    *,
+    nu: float = 0.05,
+    mu: float = 0.5,
+    reaction: str = "cubic",
+    control_region: tuple[tuple[float, float], tuple[float, float]] = ((0.2, 0.4), (0.2, 0.4)),
+    output_region: tuple[tuple[float, float], tuple[float, float]] = ((0.6, 0.8), (0.6, 0.8)),
+    output_weight: float = 10.0,
+    control_weight: float = 0.01,
+    discount: float = 0.5,
+    control_bounds: tuple[float, float] = (-5.0, 5.0),
+) -> Problem:
+    """2-D reaction-diffusion ``w_t = nu (w_xx + w_yy) + r(w) + 1_omega u`` on the unit square.
+
+    The showcase for large full-order models: ``n x n`` interior nodes (state dimension
+    ``n^2``; ``n = 100`` gives 10^4 states), 5-point Laplacian, homogeneous Dirichlet
+    boundaries, one patch actuator on ``control_region``, output the mean over
+    ``output_region``, cost ``output_weight z^2 + control_weight u^2`` (a rank-one state
+    weight, so the Riccati solution has fast-decaying eigenvalues).
+
+    ``reaction``:
+
+    * ``'cubic'`` (default): ``r(w) = mu w - w^3`` (Schloegl / Allen-Cahn type, polynomial;
+      the projection is exact and cheap).
+    * ``'exp'``: ``r(w) = mu (exp(w) - 1)`` (Bratu type, not polynomial; the case for
+      hyper-reduction).
+
+    Both linearize at the origin to ``nu Laplacian + mu I``, whose largest eigenvalue is
+    about ``mu - 2 nu pi^2`` (-0.49 for the defaults: stable, so balanced truncation needs
+    no shift). Initial states: ``'bump'`` ``0.5 sin(pi x) sin(pi y)`` and ``'patch'``
+    ``1`` on ``[0.6, 0.9]^2``.
+    """
+    if reaction not in REACTIONS:
+        raise ValueError(f"reaction must be one of {list(REACTIONS)}, got {reaction!r}")
+    if not (np.isfinite(nu) and nu > 0):
+        raise ValueError(f"nu={nu!r} must be positive and finite (the diffusion coefficient)")
+    mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    r = mu * w - w**3 if reaction == "cubic" else mu * (ca.exp(w) - 1)
+    rhs = nu * (mesh.laplacian() @ w) + r + mesh.indicator(*control_region) * u
+    z = mesh.average_weights(*output_region) @ w
+    xy = mesh.points
+    return Problem(
+        state=w, control=u, rhs=rhs, cost=output_weight * z**2 + control_weight * u**2,
+        output=z, discount=discount, control_bounds=control_bounds,
+        name=f"reaction_diffusion_2d[{reaction}]", mesh=mesh,
+        initial_states={
+            "bump": 0.5 * np.sin(np.pi * xy[:, 0]) * np.sin(np.pi * xy[:, 1]),
+            "patch": 1.0 * mesh.indicator((0.6, 0.9), (0.6, 0.9)),
+        },
     )

@@ -5,7 +5,8 @@ import pytest
 
 import problems as pr
 
-ALL = [pr.advection_diffusion, pr.burgers, pr.allen_cahn, lambda: pr.heat_2d(n=6)]
+ALL = [pr.advection_diffusion, pr.burgers, pr.allen_cahn, lambda: pr.heat_2d(n=6),
+       lambda: pr.reaction_diffusion_2d(n=6), lambda: pr.reaction_diffusion_2d(n=6, reaction="exp")]
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +116,21 @@ def test_heat_2d_is_stable_and_controlled():
     assert lin.B.sum() > 0 and lin.C.shape == (1, 64)
 
 
+@pytest.mark.parametrize("reaction", pr.REACTIONS)
+def test_reaction_diffusion_2d_linearization(reaction):
+    # A = nu * Laplacian + mu I for both reactions; the largest eigenvalue is
+    # mu - nu (k1 + k1) with k1 = 2 (1 - cos(pi h)) / h^2 the first 1-D Dirichlet eigenvalue.
+    n, nu, mu = 9, 0.05, 0.5
+    p = pr.reaction_diffusion_2d(n=n, nu=nu, mu=mu, reaction=reaction)
+    lin = p.linearize()
+    h = 1.0 / (n + 1)
+    k1 = 2 * (1 - np.cos(np.pi * h)) / h**2
+    assert np.linalg.eigvalsh(0.5 * (lin.A + lin.A.T)).max() == pytest.approx(mu - 2 * nu * k1, rel=1e-10)
+    assert lin.B.sum() > 0 and lin.C.shape == (1, n * n) and lin.C.min() >= 0
+    with pytest.raises(ValueError, match=r"reaction must be one of \['cubic', 'exp'\]"):
+        pr.reaction_diffusion_2d(n=4, reaction="quadratic")
+
+
 def test_cost_hessian_gives_q_and_r():
     p = pr.advection_diffusion(n=11)
     gyy, guu, gyu = p.cost_hessian()
@@ -178,7 +194,9 @@ def test_numpy_methods_reject_wrong_shapes(burgers):
         burgers.linearize(np.zeros(5))
 
 
-@pytest.mark.parametrize("make", [pr.advection_diffusion, pr.burgers, pr.allen_cahn, pr.heat_2d])
+@pytest.mark.parametrize(
+    "make", [pr.advection_diffusion, pr.burgers, pr.allen_cahn, pr.heat_2d, pr.reaction_diffusion_2d]
+)
 def test_shipped_problems_reject_bad_parameters(make):
     with pytest.raises(ValueError, match=r"(n|shape\[0\])=2 is too small"):
         make(n=2)
