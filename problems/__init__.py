@@ -8,7 +8,7 @@ building blocks; the shipped problems are :func:`advection_diffusion` and :func:
 :func:`reaction_diffusion_2d`.
 """
 
-from .fd import FIRST_DERIVATIVE_SCHEMES, Mesh1D, Mesh2D
+from .fd import BOUNDARY_KINDS, FIRST_DERIVATIVE_SCHEMES, Boundary, Mesh1D, Mesh2D
 from .library import (
     BURGERS_STENCILS,
     REACTIONS,
@@ -31,7 +31,8 @@ from .simulate import (
 )
 
 __all__ = [
-    "Problem", "ProblemFunctions", "LinearSystem", "Mesh1D", "Mesh2D",
+    "Problem", "ProblemFunctions", "LinearSystem", "Mesh1D", "Mesh2D", "Boundary",
+    "BOUNDARY_KINDS",
     "FIRST_DERIVATIVE_SCHEMES", "BURGERS_STENCILS",
     "advection_diffusion", "burgers", "allen_cahn", "heat_2d", "reaction_diffusion_2d", "REACTIONS",
     "Trajectory", "Adjoint", "simulate", "adjoint", "discounted_cost",

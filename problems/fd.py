@@ -1,7 +1,12 @@
-"""Finite-difference building blocks on uniform meshes with homogeneous Dirichlet boundaries.
+"""Finite-difference building blocks on uniform meshes.
 
-The meshes hold only the interior nodes; the boundary values are zero and never stored.
-Operators are returned as sparse :class:`casadi.DM` matrices, so they apply directly to
+Each end of an interval (each side of a rectangle) carries a :class:`Boundary`: homogeneous
+Dirichlet ``w = 0`` (the default; the boundary node is not stored), Neumann ``dw/dn = 0``
+(zero flux) or Robin ``dw/dn + alpha w = 0`` with ``n`` the outward normal. At a Neumann or
+Robin end the boundary node is an unknown, and the stencils that reach past it use the
+ghost value the boundary condition gives to second order: at the left end
+``w_{-1} = w_1 - 2 h alpha w_0`` (central difference of ``dw/dn = -w_x``), at the right end
+``w_{n} = w_{n-2} - 2 h alpha w_{n-1}``. Operators are returned as sparse :class:`casadi.DM` matrices, so they apply directly to
 CasADi symbols (``D2 @ w``); ``D.sparse()`` gives a SciPy matrix and ``D.full()`` a dense
 NumPy array. Indicators are NumPy vectors of shape (n,) (``b * u`` is a column); quadrature
 and output weights are NumPy rows of shape (1, n), i.e. output matrices (``c @ w``).
@@ -15,9 +20,11 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Mesh1D", "Mesh2D", "FIRST_DERIVATIVE_SCHEMES"]
+__all__ = ["Boundary", "Mesh1D", "Mesh2D", "FIRST_DERIVATIVE_SCHEMES", "BOUNDARY_KINDS"]
 
 FIRST_DERIVATIVE_SCHEMES = ("backward", "forward", "central")
+#: Boundary conditions of :class:`Boundary`.
+BOUNDARY_KINDS = ("dirichlet", "neumann", "robin")
 
 # Nodes within this fraction of h of an interval end count as inside it.
 _EDGE_TOL = 1e-9
@@ -43,14 +50,107 @@ def _check_n(name: str, n: int) -> int:
 
 
 def _to_dm(matrix: sp.spmatrix | sp.sparray) -> ca.DM:
-    return ca.DM(sp.csc_matrix(matrix))
+    m = sp.csc_matrix(matrix)
+    m.eliminate_zeros()
+    m.sort_indices()  # CasADi requires sorted row indices in each column
+    return ca.DM(m)
 
 
-def _second_difference(n: int, h: float) -> sp.csc_matrix:
-    return sp.diags([1.0, -2.0, 1.0], [-1, 0, 1], shape=(n, n), format="csc") / h**2
+@dataclass(frozen=True)
+class Boundary:
+    """A homogeneous boundary condition at one end of an interval or side of a rectangle.
+
+    Build it with :meth:`dirichlet`, :meth:`neumann` or :meth:`robin`.
+
+    Attributes
+    ----------
+    kind : {'dirichlet', 'neumann', 'robin'}
+        ``w = 0``, ``dw/dn = 0`` or ``dw/dn + alpha w = 0`` (``n`` the outward normal).
+    alpha : float
+        Robin coefficient (0 for the other kinds); ``alpha > 0`` means heat loss.
+    """
+
+    kind: str = "dirichlet"
+    alpha: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in BOUNDARY_KINDS:
+            raise ValueError(f"kind must be one of {list(BOUNDARY_KINDS)}, got {self.kind!r}")
+        alpha = float(self.alpha)
+        if not np.isfinite(alpha):
+            raise ValueError(f"alpha={self.alpha!r} must be finite")
+        if self.kind != "robin" and alpha != 0.0:
+            raise ValueError(
+                f"alpha={alpha} applies to Robin boundaries only; use Boundary.robin({alpha})"
+            )
+        object.__setattr__(self, "alpha", alpha)
+
+    @classmethod
+    def dirichlet(cls) -> "Boundary":
+        """``w = 0``."""
+        return cls("dirichlet")
+
+    @classmethod
+    def neumann(cls) -> "Boundary":
+        """``dw/dn = 0`` (zero flux)."""
+        return cls("neumann")
+
+    @classmethod
+    def robin(cls, alpha: float) -> "Boundary":
+        """``dw/dn + alpha w = 0`` with the outward normal ``n``."""
+        return cls("robin", alpha)
+
+    @property
+    def stored(self) -> bool:
+        """True if the boundary node is an unknown (Neumann, Robin)."""
+        return self.kind != "dirichlet"
 
 
-def _first_difference(n: int, h: float, scheme: str) -> sp.csc_matrix:
+_DIRICHLET = Boundary()
+
+
+def _as_boundary(name: str, value: "Boundary | str") -> Boundary:
+    if isinstance(value, Boundary):
+        return value
+    if value in ("dirichlet", "neumann"):
+        return Boundary(value)
+    raise TypeError(
+        f"{name} must be a problems.Boundary or one of ['dirichlet', 'neumann'], got {value!r}; "
+        f"use Boundary.robin(alpha) for a Robin condition"
+    )
+
+
+def _extension(n: int, h: float, left: Boundary, right: Boundary) -> sp.csc_matrix:
+    """Map the n unknowns to the n + 2 values ``(outer left, unknowns, outer right)``.
+
+    The outer value is the boundary value 0 (Dirichlet) or the ghost value of the boundary
+    condition (Neumann, Robin; see the module docstring).
+    """
+    X = sp.lil_matrix((n + 2, n))
+    for i in range(n):
+        X[i + 1, i] = 1.0
+    if left.stored:
+        X[0, 1] += 1.0
+        X[0, 0] += -2.0 * h * left.alpha
+    if right.stored:
+        X[n + 1, n - 2] += 1.0
+        X[n + 1, n - 1] += -2.0 * h * right.alpha
+    return X.tocsc()
+
+
+def _stencil(n: int, h: float, left: Boundary, right: Boundary, diagonals, offsets) -> sp.csc_matrix:
+    """A 3-point stencil on the unknowns, with the outer values eliminated."""
+    full = sp.diags(diagonals, [o + 1 for o in offsets], shape=(n, n + 2), format="csc")
+    return (full @ _extension(n, h, left, right)).tocsc()
+
+
+def _second_difference(n: int, h: float, left: Boundary = _DIRICHLET,
+                       right: Boundary = _DIRICHLET) -> sp.csc_matrix:
+    return _stencil(n, h, left, right, [1.0, -2.0, 1.0], [-1, 0, 1]) / h**2
+
+
+def _first_difference(n: int, h: float, scheme: str, left: Boundary = _DIRICHLET,
+                      right: Boundary = _DIRICHLET) -> sp.csc_matrix:
     if scheme not in FIRST_DERIVATIVE_SCHEMES:
         raise ValueError(f"scheme must be one of {list(FIRST_DERIVATIVE_SCHEMES)}, got {scheme!r}")
     if scheme == "backward":  # (w_i - w_{i-1}) / h
@@ -59,43 +159,84 @@ def _first_difference(n: int, h: float, scheme: str) -> sp.csc_matrix:
         diagonals, offsets, scale = [-1.0, 1.0], [0, 1], 1.0 / h
     else:  # (w_{i+1} - w_{i-1}) / (2h)
         diagonals, offsets, scale = [-1.0, 1.0], [-1, 1], 0.5 / h
-    return sp.diags(diagonals, offsets, shape=(n, n), format="csc") * scale
+    return _stencil(n, h, left, right, diagonals, offsets) * scale
 
 
 @dataclass(frozen=True)
 class Mesh1D:
-    """Uniform mesh of the interior of ``[lo, hi]`` with homogeneous Dirichlet boundaries.
+    """Uniform mesh of ``[lo, hi]``; the unknowns are the nodes not fixed by a Dirichlet end.
 
-    Build it with :meth:`Mesh1D.dirichlet`. Node ``i`` (``0 <= i < n``) sits at
-    ``x[i] = lo + (i + 1) h`` with ``h = (hi - lo) / (n + 1)``.
+    Build it with :meth:`Mesh1D.dirichlet` (both ends ``w = 0``: interior nodes only, node
+    ``i`` at ``lo + (i + 1) h`` with ``h = (hi - lo) / (n + 1)``), :meth:`Mesh1D.neumann` (both
+    ends zero flux: ``n`` nodes including both ends, ``h = (hi - lo) / (n - 1)``) or
+    :meth:`Mesh1D.with_boundaries` (any :class:`Boundary` per end).
 
     Attributes
     ----------
     lo, hi : float
         Ends of the interval.
     n : int
-        Number of interior nodes (the state dimension).
+        Number of unknowns (the state dimension).
+    left, right : Boundary
+        Boundary conditions at ``lo`` and ``hi``.
     """
 
     lo: float
     hi: float
     n: int
+    left: Boundary = _DIRICHLET
+    right: Boundary = _DIRICHLET
 
     @classmethod
     def dirichlet(cls, lo: float, hi: float, n: int) -> "Mesh1D":
         """Mesh of ``n >= 3`` interior nodes on ``[lo, hi]``, boundary values zero."""
+        return cls.with_boundaries(lo, hi, n)
+
+    @classmethod
+    def neumann(cls, lo: float, hi: float, n: int) -> "Mesh1D":
+        """Mesh of ``n >= 3`` nodes on ``[lo, hi]`` (both ends included), zero flux at both."""
+        return cls.with_boundaries(lo, hi, n, left="neumann", right="neumann")
+
+    @classmethod
+    def with_boundaries(
+        cls,
+        lo: float,
+        hi: float,
+        n: int,
+        *,
+        left: Boundary | str = "dirichlet",
+        right: Boundary | str = "dirichlet",
+    ) -> "Mesh1D":
+        """Mesh of ``n >= 3`` unknowns on ``[lo, hi]`` with the given boundary conditions.
+
+        Parameters
+        ----------
+        lo, hi : float
+        n : int
+            Number of unknowns: the interior nodes plus the Neumann/Robin end nodes.
+        left, right : Boundary or {'dirichlet', 'neumann'}
+            E.g. ``left=Boundary.robin(2.0)``.
+
+        Examples
+        --------
+        >>> m = Mesh1D.with_boundaries(0.0, 1.0, 10, left="neumann")
+        >>> float(m.x[0]), round(m.h, 12)
+        (0.0, 0.1)
+        """
         lo, hi = _check_interval("interval", lo, hi)
-        return cls(lo, hi, _check_n("n", n))
+        return cls(lo, hi, _check_n("n", n), _as_boundary("left", left),
+                   _as_boundary("right", right))
 
     @property
     def h(self) -> float:
-        """Mesh width ``(hi - lo) / (n + 1)``."""
-        return (self.hi - self.lo) / (self.n + 1)
+        """Mesh width ``(hi - lo) / (n + 1 - #stored ends)``."""
+        return (self.hi - self.lo) / (self.n + 1 - self.left.stored - self.right.stored)
 
     @property
     def x(self) -> np.ndarray:
-        """Interior node coordinates, shape (n,)."""
-        return self.lo + self.h * np.arange(1, self.n + 1)
+        """Node coordinates of the unknowns, shape (n,)."""
+        first = 0 if self.left.stored else 1
+        return self.lo + self.h * np.arange(first, first + self.n)
 
     @property
     def points(self) -> np.ndarray:
@@ -103,8 +244,14 @@ class Mesh1D:
         return self.x[:, None]
 
     def second_derivative(self) -> ca.DM:
-        """``w_xx`` by the 3-point stencil ``(w_{i-1} - 2 w_i + w_{i+1}) / h^2``, sparse (n, n)."""
-        return _to_dm(_second_difference(self.n, self.h))
+        """``w_xx`` by the 3-point stencil ``(w_{i-1} - 2 w_i + w_{i+1}) / h^2``, sparse (n, n).
+
+        At a Neumann/Robin end the ghost value of the boundary condition closes the stencil.
+        """
+        return _to_dm(self._second_difference())
+
+    def _second_difference(self) -> sp.csc_matrix:
+        return _second_difference(self.n, self.h, self.left, self.right)
 
     def first_derivative(self, *, scheme: str = "central") -> ca.DM:
         """``w_x`` by a 2-point stencil, sparse (n, n).
@@ -114,7 +261,7 @@ class Mesh1D:
         scheme : {'backward', 'forward', 'central'}
             ``(w_i - w_{i-1})/h``, ``(w_{i+1} - w_i)/h`` or ``(w_{i+1} - w_{i-1})/(2h)``.
         """
-        return _to_dm(_first_difference(self.n, self.h, scheme))
+        return _to_dm(_first_difference(self.n, self.h, scheme, self.left, self.right))
 
     def upwind_derivative(self, velocity: float) -> ca.DM:
         """``w_x`` upwinded for the transport ``w_t + velocity w_x = 0``, sparse (n, n).
@@ -142,13 +289,19 @@ class Mesh1D:
         return mask.astype(float)
 
     def integral_weights(self, lo: float | None = None, hi: float | None = None) -> np.ndarray:
-        """Row ``c`` with ``c @ w ~ int_lo^hi w dx`` (rectangle rule), shape (1, n).
+        """Row ``c`` with ``c @ w ~ int_lo^hi w dx``, shape (1, n).
 
-        Without bounds the integral is over the whole interval; with zero boundary values the
-        rectangle rule then equals the trapezoidal rule.
+        Without bounds: the trapezoidal rule over the whole interval (weight ``h``, and
+        ``h / 2`` at a stored end node; zero Dirichlet values need no weight). With bounds:
+        the rectangle rule ``h`` times the indicator of ``[lo, hi]``.
         """
         if lo is None and hi is None:
-            return np.full((1, self.n), self.h)
+            c = np.full((1, self.n), self.h)
+            if self.left.stored:
+                c[0, 0] *= 0.5
+            if self.right.stored:
+                c[0, -1] *= 0.5
+            return c
         lo = self.lo if lo is None else lo
         hi = self.hi if hi is None else hi
         return self.h * self.indicator(lo, hi)[None, :]
@@ -161,22 +314,27 @@ class Mesh1D:
 
 @dataclass(frozen=True)
 class Mesh2D:
-    """Uniform mesh of the interior of a rectangle with homogeneous Dirichlet boundaries.
+    """Uniform tensor mesh of a rectangle, with a :class:`Boundary` on each side.
 
-    Build it with :meth:`Mesh2D.dirichlet`. Unknowns are ordered with x fastest:
-    index ``k = i + nx * j`` for node ``(x[i], y[j])``.
+    Build it with :meth:`Mesh2D.dirichlet` (``w = 0`` on every side, interior nodes only),
+    :meth:`Mesh2D.neumann` (zero flux on every side) or :meth:`Mesh2D.with_boundaries`.
+    Unknowns are ordered with x fastest: index ``k = i + nx * j`` for node ``(x[i], y[j])``.
 
     Attributes
     ----------
     x_interval, y_interval : tuple of float
         Sides of the rectangle.
     shape : tuple of int
-        Interior nodes ``(nx, ny)``; the state dimension is ``nx * ny``.
+        Unknowns per direction ``(nx, ny)``; the state dimension is ``nx * ny``.
+    boundaries : tuple of Boundary
+        ``(left, right, bottom, top)``: at ``x = x_interval[0]``, ``x = x_interval[1]``,
+        ``y = y_interval[0]``, ``y = y_interval[1]``.
     """
 
     x_interval: tuple[float, float]
     y_interval: tuple[float, float]
     shape: tuple[int, int]
+    boundaries: tuple[Boundary, Boundary, Boundary, Boundary] = (_DIRICHLET,) * 4
 
     @classmethod
     def dirichlet(
@@ -186,17 +344,56 @@ class Mesh2D:
         shape: tuple[int, int],
     ) -> "Mesh2D":
         """Mesh of ``nx x ny`` interior nodes (each at least 3) on a rectangle."""
+        return cls.with_boundaries(x_interval, y_interval, shape)
+
+    @classmethod
+    def neumann(
+        cls,
+        x_interval: tuple[float, float],
+        y_interval: tuple[float, float],
+        shape: tuple[int, int],
+    ) -> "Mesh2D":
+        """Mesh of ``nx x ny`` nodes (boundary included) with zero flux on every side."""
+        return cls.with_boundaries(x_interval, y_interval, shape, left="neumann",
+                                   right="neumann", bottom="neumann", top="neumann")
+
+    @classmethod
+    def with_boundaries(
+        cls,
+        x_interval: tuple[float, float],
+        y_interval: tuple[float, float],
+        shape: tuple[int, int],
+        *,
+        left: Boundary | str = "dirichlet",
+        right: Boundary | str = "dirichlet",
+        bottom: Boundary | str = "dirichlet",
+        top: Boundary | str = "dirichlet",
+    ) -> "Mesh2D":
+        """Mesh of ``nx x ny`` unknowns (each at least 3) with a boundary condition per side.
+
+        Parameters
+        ----------
+        x_interval, y_interval : (float, float)
+        shape : (int, int)
+        left, right, bottom, top : Boundary or {'dirichlet', 'neumann'}
+            At ``x = x_interval[0]``, ``x = x_interval[1]``, ``y = y_interval[0]``,
+            ``y = y_interval[1]``.
+        """
         xi = _check_interval("x_interval", *x_interval)
         yi = _check_interval("y_interval", *y_interval)
         if len(shape) != 2:
             raise ValueError(f"shape={shape!r} must be (nx, ny)")
         nx, ny = _check_n("shape[0]", shape[0]), _check_n("shape[1]", shape[1])
-        return cls(xi, yi, (nx, ny))
+        sides = tuple(_as_boundary(name, b) for name, b in
+                      (("left", left), ("right", right), ("bottom", bottom), ("top", top)))
+        return cls(xi, yi, (nx, ny), sides)
 
     @property
     def axes(self) -> tuple[Mesh1D, Mesh1D]:
         """The two 1-D meshes whose tensor product this is."""
-        return Mesh1D(*self.x_interval, self.shape[0]), Mesh1D(*self.y_interval, self.shape[1])
+        left, right, bottom, top = self.boundaries
+        return (Mesh1D(*self.x_interval, self.shape[0], left, right),
+                Mesh1D(*self.y_interval, self.shape[1], bottom, top))
 
     @property
     def n(self) -> int:
@@ -219,8 +416,8 @@ class Mesh2D:
     def laplacian(self) -> ca.DM:
         """5-point Laplacian ``w_xx + w_yy``, sparse (n, n)."""
         ax, ay = self.axes
-        dxx = sp.kron(sp.identity(ay.n), _second_difference(ax.n, ax.h))
-        dyy = sp.kron(_second_difference(ay.n, ay.h), sp.identity(ax.n))
+        dxx = sp.kron(sp.identity(ay.n), ax._second_difference())
+        dyy = sp.kron(ay._second_difference(), sp.identity(ax.n))
         return _to_dm(dxx + dyy)
 
     def indicator(self, x_range: tuple[float, float], y_range: tuple[float, float]) -> np.ndarray:

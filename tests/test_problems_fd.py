@@ -125,3 +125,88 @@ def test_bad_input(call, match):
 def test_n_must_be_int():
     with pytest.raises(TypeError, match="n must be an int"):
         pr.Mesh1D.dirichlet(-1.0, 1.0, 10.5)
+
+
+# -- Neumann and Robin boundaries ---------------------------------------------------------
+
+
+def _eigenvalues(D):
+    return np.sort(np.linalg.eigvals(D.full()).real)[::-1]  # 0 > mu_0 > mu_1 > ...
+
+
+@pytest.mark.parametrize("n", [5, 17, 40])
+def test_neumann_second_derivative_has_the_exact_discrete_spectrum(n):
+    # Ghost-point Neumann D2 on [0, 1], nodes 0, h, ..., 1 (h = 1 / (n - 1)): eigenvectors
+    # cos(k pi x_i), eigenvalues -(4 / h^2) sin^2(k pi h / 2), k = 0..n-1 (0 for the constant).
+    mesh = pr.Mesh1D.neumann(0.0, 1.0, n)
+    h = 1.0 / (n - 1)
+    assert mesh.h == pytest.approx(h) and mesh.x[0] == 0.0 and mesh.x[-1] == pytest.approx(1.0)
+    exact = -4 / h**2 * np.sin(np.arange(n) * np.pi * h / 2) ** 2
+    np.testing.assert_allclose(_eigenvalues(mesh.second_derivative()), exact, atol=1e-8 / h**2)
+
+
+def test_mixed_neumann_dirichlet_spectrum():
+    # w_x(0) = 0, w(1) = 0: unknowns at 0, h, ..., 1 - h (h = 1 / n), eigenvalues
+    # -(4 / h^2) sin^2((2k + 1) pi h / 4), the discrete (k + 1/2)^2 pi^2.
+    n = 12
+    mesh = pr.Mesh1D.with_boundaries(0.0, 1.0, n, left="neumann")
+    h = 1.0 / n
+    assert mesh.h == pytest.approx(h) and mesh.x[-1] == pytest.approx(1.0 - h)
+    exact = -4 / h**2 * np.sin((2 * np.arange(n) + 1) * np.pi * h / 4) ** 2
+    np.testing.assert_allclose(_eigenvalues(mesh.second_derivative()), exact, rtol=1e-10)
+
+
+def test_robin_first_eigenvalue_converges_at_second_order():
+    # -w'' = s^2 w, w'(0) = alpha w(0), w'(1) = -alpha w(1): tan s = 2 alpha s / (s^2 - alpha^2).
+    import scipy.optimize
+
+    alpha = 2.0
+    s = scipy.optimize.brentq(lambda s: (s**2 - alpha**2) * np.sin(s) - 2 * alpha * s * np.cos(s), 0.5, 3.0)
+    errs, hs = [], []
+    for n in [11, 21, 41, 81]:
+        mesh = pr.Mesh1D.with_boundaries(0.0, 1.0, n, left=pr.Boundary.robin(alpha),
+                                         right=pr.Boundary.robin(alpha))
+        errs.append(abs(_eigenvalues(mesh.second_derivative())[0] + s**2))
+        hs.append(mesh.h)
+    slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert slope == pytest.approx(2.0, abs=0.1)
+    assert errs[-1] < 1e-3 * s**2
+
+
+def test_neumann_laplacian_2d_spectrum_and_mass():
+    # Zero flux on [0, 1] x [0, 2]: eigenvalues -(4/hx^2) sin^2(i pi hx / 2) - (4/hy^2) sin^2(j pi hy / 4).
+    mesh = pr.Mesh2D.neumann((0.0, 1.0), (0.0, 2.0), (6, 7))
+    (hx, hy), (nx, ny) = mesh.h, mesh.shape
+    assert (hx, hy) == (pytest.approx(0.2), pytest.approx(2.0 / 6))
+    lx = -4 / hx**2 * np.sin(np.arange(nx) * np.pi * hx / 2) ** 2
+    ly = -4 / hy**2 * np.sin(np.arange(ny) * np.pi * hy / 4) ** 2
+    exact = np.sort((lx[None, :] + ly[:, None]).ravel())[::-1]
+    np.testing.assert_allclose(_eigenvalues(mesh.laplacian()), exact, atol=1e-9)
+    # The trapezoidal weights integrate the constant exactly and are conserved by the flow:
+    # c' L = 0 (zero flux means no mass leaves the domain).
+    c = mesh.integral_weights()
+    assert c.sum() == pytest.approx(2.0)
+    np.testing.assert_allclose(c @ mesh.laplacian().full(), 0.0, atol=1e-10)
+    assert mesh.points[0].tolist() == [0.0, 0.0] and mesh.points[-1] == pytest.approx([1.0, 2.0])
+
+
+def test_neumann_first_derivative_vanishes_at_zero_flux_ends():
+    mesh = pr.Mesh1D.neumann(0.0, 1.0, 9)
+    D = mesh.first_derivative(scheme="central").full()
+    w = np.cos(np.pi * mesh.x)
+    np.testing.assert_allclose((D @ w)[[0, -1]], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "call, exc, match",
+    [
+        (lambda: pr.Boundary("robbin"), ValueError, r"kind must be one of \['dirichlet', 'neumann', 'robin'\]"),
+        (lambda: pr.Boundary("neumann", 1.0), ValueError, r"Boundary.robin\(1.0\)"),
+        (lambda: pr.Boundary.robin(float("nan")), ValueError, "alpha=nan must be finite"),
+        (lambda: pr.Mesh1D.with_boundaries(0, 1, 5, left="robin"), TypeError, r"Boundary.robin\(alpha\)"),
+        (lambda: pr.Mesh2D.with_boundaries((0, 1), (0, 1), (4, 4), top=3), TypeError, "top must be"),
+    ],
+)
+def test_bad_boundaries(call, exc, match):
+    with pytest.raises(exc, match=match):
+        call()
