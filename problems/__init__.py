@@ -9,6 +9,7 @@ building blocks; the shipped problems are :func:`advection_diffusion` and :func:
 """
 
 from .fd import BOUNDARY_KINDS, FIRST_DERIVATIVE_SCHEMES, Boundary, Mesh1D, Mesh2D
+from .io import load, save
 from .library import (
     BURGERS_STENCILS,
     REACTIONS,
@@ -36,5 +37,5 @@ __all__ = [
     "FIRST_DERIVATIVE_SCHEMES", "BURGERS_STENCILS",
     "advection_diffusion", "burgers", "allen_cahn", "heat_2d", "reaction_diffusion_2d", "REACTIONS",
     "Trajectory", "Adjoint", "simulate", "adjoint", "discounted_cost",
-    "euler_stability_limit", "StabilityWarning", "SIMULATION_METHODS",
+    "euler_stability_limit", "StabilityWarning", "SIMULATION_METHODS", "save", "load",
 ]
