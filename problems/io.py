@@ -71,8 +71,12 @@ def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
     return path
 
 
-def read_container(path: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Read a file written by :func:`write_container`; returns ``(meta, arrays)``.
+def read_container(
+    path: str | os.PathLike, kind: str | tuple[str, ...]
+) -> tuple[str, dict[str, Any], dict[str, np.ndarray]]:
+    """Read a file written by :func:`write_container`; returns ``(kind, meta, arrays)``.
+
+    ``kind`` is the kind expected, or a tuple of accepted kinds.
 
     Raises
     ------
@@ -80,6 +84,8 @@ def read_container(path: str | os.PathLike, kind: str) -> tuple[dict[str, Any], 
         The file is not such a container, has another version, or holds another kind.
     """
     path = Path(path)
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
+    kind = " or ".join(kinds)
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -96,9 +102,9 @@ def read_container(path: str | os.PathLike, kind: str) -> tuple[dict[str, Any], 
             f"path={str(path)!r} has format {header.get('format')!r} version "
             f"{header.get('version')!r}; this code reads {_FORMAT!r} version {FORMAT_VERSION}"
         )
-    if header.get("kind") != kind:
+    if header.get("kind") not in kinds:
         raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    return header["meta"], arrays
+    return header["kind"], header["meta"], arrays
 
 
 def _mesh_to_json(mesh: Any) -> dict | None:
@@ -170,7 +176,7 @@ def save(problem: Problem, path: str | os.PathLike) -> Path:
 
 def load(path: str | os.PathLike) -> Problem:
     """Load a problem saved by :func:`save`; its functions give the original's numbers."""
-    meta, arrays = read_container(path, "Problem")
+    _, meta, arrays = read_container(path, "Problem")
     fn = ca.Function.deserialize(str(arrays["casadi"]))
     symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
     rhs, cost, output = fn(*symbols)

@@ -24,6 +24,7 @@ from .balanced import (
 from .basis import BASIS_METHODS, Basis
 from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
 from .errors import ProjectionErrors, projection_errors, reduced_lqr
+from .io import load, save
 from .methods import compute_basis
 from .pod import ADJOINT_SNAPSHOTS, pod, pod_adjoint, pod_from_snapshots, snapshot_trajectory
 from .polynomial import PolynomialMap, polynomial_form
@@ -41,4 +42,5 @@ __all__ = [
     "reduced_box", "box_from_states", "cube_samples", "BOX_METHODS",
     "projection_errors", "reduced_lqr", "ProjectionErrors",
     "BACKENDS", "solve_lyapunov", "solve_care", "psd_factor", "has_slycot",
+    "save", "load",
 ]

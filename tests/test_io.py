@@ -82,3 +82,22 @@ def test_bad_files_are_refused(tmp_path):
 
     with pytest.raises(TypeError, match="mesh=None"):
         pr.save(dataclasses.replace(p, mesh=MyMesh(5)), tmp_path / "m.npz")
+
+
+def test_basis_round_trip_is_exact(tmp_path):
+    import reduction
+
+    p = pr.advection_diffusion(n=21)
+    for basis in (reduction.riccati_basis(p, 3), reduction.balanced_truncation(p, 2)):
+        b = reduction.load(reduction.save(basis, tmp_path / "b.npz"))
+        np.testing.assert_array_equal(b.V, basis.V)
+        np.testing.assert_array_equal(b.W, basis.W)
+        np.testing.assert_array_equal(b.values, basis.values)
+        assert (b.rank, b.method, b.galerkin, b.available) == (
+            basis.rank, basis.method, basis.galerkin, basis.available)
+        assert b.info["backend"] == basis.info["backend"]
+    assert "lqr" in reduction.load(reduction.save(reduction.riccati_basis(p, 1), tmp_path / "r.npz")).info["not_saved"]
+    with pytest.raises(ValueError, match="holds a Basis, not a Problem"):
+        pr.load(tmp_path / "b.npz")
+    with pytest.raises(TypeError, match="basis must be a reduction.Basis"):
+        reduction.save(p, tmp_path / "x.npz")
