@@ -22,6 +22,21 @@ BURGERS_STENCILS = ("conservative", "advective", "skew", "upwind")
 #: Reaction terms of :func:`reaction_diffusion_2d`.
 REACTIONS = ("cubic", "exp")
 
+def _check_diffusion(nu: float) -> float:
+    """The diffusion coefficient must be positive: ``nu <= 0`` makes the PDE ill-posed
+    (backward heat equation) or purely hyperbolic, which these central stencils do not
+    discretize stably."""
+    if isinstance(nu, bool) or not isinstance(nu, int | float | np.integer | np.floating):
+        raise TypeError(f"nu must be a real number, got {type(nu).__name__} {nu!r}")
+    nu = float(nu)
+    if not (np.isfinite(nu) and nu > 0):
+        raise ValueError(
+            f"nu={nu!r} must be positive and finite: it is the diffusion coefficient, and "
+            f"nu <= 0 gives an ill-posed (backward) or undamped PDE; pass e.g. nu=0.2"
+        )
+    return nu
+
+
 
 def advection_diffusion(
     n: int = 61,
@@ -45,6 +60,7 @@ def advection_diffusion(
 
     Initial state ``'figure'``: ``0.2`` on ``(-0.8, -0.6)`` (the paper's Figure 1).
     """
+    nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(*domain, n)
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     c = mesh.average_weights(*output_region)
@@ -107,6 +123,7 @@ def burgers(
     Initial states: ``'x01' = 0.2 * 1_omega`` (0.2 B), ``'x02' = 0.2 (1 - x)^2`` and
     ``'figure' = 0.2 (1 - x^2)``.
     """
+    nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(*domain, n)
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     b = mesh.indicator(*control_region)
@@ -136,6 +153,7 @@ def allen_cahn(
     ``1 - nu pi^2 / 4`` (0.51 for ``nu = 0.2``). Cost ``int w^2 dx + control_weight u^2``,
     output the mean of ``w``. Initial state ``'bump'``: ``0.3 cos(pi x / 2)``.
     """
+    nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(-1.0, 1.0, n)
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     rhs = nu * (mesh.second_derivative() @ w) + w - w**3 + mesh.indicator(*control_region) * u
@@ -166,6 +184,7 @@ def heat_2d(
     ``output_weight z^2 + control_weight u^2``. Initial state ``'bump'``:
     ``sin(pi x) sin(pi y)``.
     """
+    nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     z = mesh.average_weights(*output_region) @ w
@@ -214,8 +233,7 @@ def reaction_diffusion_2d(
     """
     if reaction not in REACTIONS:
         raise ValueError(f"reaction must be one of {list(REACTIONS)}, got {reaction!r}")
-    if not (np.isfinite(nu) and nu > 0):
-        raise ValueError(f"nu={nu!r} must be positive and finite (the diffusion coefficient)")
+    nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     r = mu * w - w**3 if reaction == "cubic" else mu * (ca.exp(w) - 1)

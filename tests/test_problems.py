@@ -49,13 +49,13 @@ def test_burgers_linearization_at_zero_is_heat(burgers):
 
 @pytest.mark.parametrize("stencil", pr.BURGERS_STENCILS)
 def test_burgers_stencils_converge_to_w_wx(stencil):
-    # With nu = 0 and no control, f = -5 N(w) with N(w) ~ w w_x: fitted order 1 (upwind) or 2.
+    # Without control, f = 0.2 D2 w - 5 N(w) with N(w) ~ w w_x: fitted order 1 (upwind) or 2.
     errs, hs = [], []
     for n in [51, 101, 201, 401]:
-        p = pr.burgers(n=n, nu=0.0, stencil=stencil)
+        p = pr.burgers(n=n, nu=0.2, stencil=stencil)
         x = p.mesh.x
         w = np.sin(np.pi * x)
-        N = -p.f(w, 0.0) / 5.0
+        N = -(p.f(w, 0.0) - 0.2 * (p.mesh.second_derivative().sparse() @ w)) / 5.0
         errs.append(np.abs(N - np.pi * np.sin(np.pi * x) * np.cos(np.pi * x)).max())
         hs.append(p.mesh.h)
     slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
@@ -63,9 +63,11 @@ def test_burgers_stencils_converge_to_w_wx(stencil):
 
 
 def test_skew_stencil_conserves_energy():
-    p = pr.burgers(nu=0.0, stencil="skew")
+    # The skew stencil's transport term does no work: w . N(w) = 0 (f minus diffusion).
+    p = pr.burgers(nu=0.2, stencil="skew")
     w = np.random.default_rng(1).standard_normal(p.n)
-    assert abs(w @ p.f(w, 0.0)) < 1e-10 * np.abs(p.f(w, 0.0)).max() * np.abs(w).sum()
+    transport = p.f(w, 0.0) - 0.2 * (p.mesh.second_derivative().sparse() @ w)
+    assert abs(w @ transport) < 1e-10 * np.abs(transport).max() * np.abs(w).sum()
 
 
 @pytest.mark.parametrize("make", ALL)
@@ -202,6 +204,11 @@ def test_shipped_problems_reject_bad_parameters(make):
         make(n=2)
     with pytest.raises(ValueError, match="discount"):
         make(discount=-1.0)
+    for nu in (-1.0, 0.0, float("nan")):
+        with pytest.raises(ValueError, match=r"nu=.* must be positive and finite"):
+            make(nu=nu)
+    with pytest.raises(TypeError, match="nu must be a real number"):
+        make(nu="0.2")
 
 
 def test_burgers_rejects_unknown_stencil():
