@@ -10,8 +10,9 @@ the paper build one from a problem (or from plain arrays):
 * :func:`riccati_basis` / :func:`riccati_basis_from_matrices`: eigenvectors of the LQR P.
 
 :func:`project` gives the reduced problem (again a :class:`problems.Problem`) with fast NumPy
-callables for the HJB; :func:`reduced_box` the HJB domain Theta_l; :func:`lqr` the
-discounted LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle.
+callables for the HJB: polynomial terms projected exactly, the others hyper-reduced by DEIM
+(:func:`deim_basis`); :func:`reduced_box` the HJB domain Theta_l; :func:`lqr` the discounted
+LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle.
 """
 
 from .balanced import (
@@ -26,6 +27,7 @@ from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
 from .errors import ProjectionErrors, projection_errors, reduced_lqr
 from .methods import compute_basis
 from .pod import ADJOINT_SNAPSHOTS, pod, pod_adjoint, pod_from_snapshots, snapshot_trajectory
+from .deim import DEIMBasis, DEIMTerm, deim_basis
 from .polynomial import PolynomialMap, polynomial_form
 from .projection import STRUCTURES, ReducedModel, project
 from .riccati import LQRResult, lqr, riccati_basis, riccati_basis_from_matrices
@@ -38,6 +40,7 @@ __all__ = [
     "OBSERVATIONS",
     "riccati_basis", "riccati_basis_from_matrices", "lqr", "LQRResult",
     "project", "ReducedModel", "STRUCTURES", "PolynomialMap", "polynomial_form",
+    "deim_basis", "DEIMBasis", "DEIMTerm",
     "reduced_box", "box_from_states", "cube_samples", "BOX_METHODS",
     "projection_errors", "reduced_lqr", "ProjectionErrors",
     "BACKENDS", "solve_lyapunov", "solve_care", "psd_factor", "has_slycot",

@@ -4,11 +4,30 @@
 ``y_l(0) = W'x``; same discount and control bounds; set point ``W'y*``. The result is again a
 :class:`problems.Problem` (CasADi), so simulation, linearization, Jacobians and the adjoint
 work unchanged on it, plus vectorized NumPy callables for the HJB stage.
+
+How f is evaluated (``structure``), decided on the full-order expression row by row
+(:func:`reduction.polynomial.row_degrees`, O(n) work, no lifted n-sized graph is
+differentiated):
+
+* rows that are polynomials of degree <= ``max_degree`` in ``xi = (y, u)`` are projected
+  exactly: their reduced coefficients are ``W' D^d f(0)[d_{i1}, ..., d_{id}]`` along the lifted
+  directions, computed once (cost per point independent of n);
+* every other row i is split into its affine part ``f_i(0) + J_i(0) xi`` (projected exactly)
+  and the remainder ``N_i(xi)``, which is hyper-reduced by (Q-)DEIM
+  (:mod:`reduction.deim`): ``W'N(V z, u) ~ W_N'U (P'U)^{-1} N_P(V_S z, u)``, where ``V_S`` are
+  the rows of V for the states whose Jacobian entries in the selected rows are not constant.
+  Since f_P depends only linearly on the other states, ``N_P = f_P(y~, u) - f_P(0) - J_P(0) xi~``
+  with ``y~`` equal to y on S and zero elsewhere, and the affine correction is folded into the
+  exact polynomial: each point costs O(l m + cost of m entries of f).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -16,12 +35,17 @@ import problems
 from numpy.typing import ArrayLike
 
 from .basis import Basis
-from .polynomial import polynomial_form
+from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
+from .polynomial import PolynomialMap, RowDegrees, row_degrees
+from .sxeval import call_points, numpy_function
 
 __all__ = ["ReducedModel", "project", "STRUCTURES"]
 
 #: Evaluation strategies of :func:`project`.
-STRUCTURES = ("auto", "polynomial", "casadi")
+STRUCTURES = ("auto", "polynomial", "deim", "casadi")
+
+# Test points of the DEIM error estimate (lifted, independent of the snapshots).
+_DEIM_TEST_POINTS = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,14 +60,24 @@ class ReducedModel:
     full : problems.Problem
         The problem that was projected.
     structure : str
-        ``'polynomial'``: ``f``, ``g`` (and ``h``) are exact polynomials evaluated from
-        coefficients computed once (cost independent of n); ``'casadi'``: evaluated by
-        CasADi's ``Function.map`` of ``W' f(V y_l, u)`` (O(n l) per point).
+        How the HJB's callables f and g are evaluated. ``'polynomial'``: both are exact
+        polynomials evaluated from coefficients computed once (cost independent of n);
+        ``'deim'``: g is, and f is an exact polynomial plus a DEIM term (cost O(l m), see
+        :attr:`deim`); ``'casadi'``: f or g is evaluated by CasADi's ``Function.map`` of the
+        lifted expression (O(n l) per point). Per function, h included: :attr:`evaluation`.
     degrees : tuple
-        ``(deg f, deg g, deg h)`` for ``'polynomial'`` (``deg h`` is None without output),
-        ``(None, None, None)`` otherwise.
+        ``(deg f, deg g, deg h)``: the degree of the exact polynomial (for a ``'deim'`` f, of
+        its exactly projected part), None where a function is evaluated by CasADi or absent.
     polynomials : tuple
         The :class:`reduction.polynomial.PolynomialMap` of f, g, h (or None).
+    deim : DEIMTerm or None
+        The hyper-reduced part of f: rank, interpolation rows, error bound and measured
+        errors against the exact projection.
+    evaluation : tuple of str
+        How f, g and h are evaluated: ``'polynomial'``, ``'deim'`` or ``'casadi'`` (None for
+        an absent output).
+    timings : mapping of str to float
+        Seconds spent in ``'analysis'`` (row degrees), ``'deim'`` and ``'total'``.
     """
 
     problem: problems.Problem
@@ -52,6 +86,9 @@ class ReducedModel:
     structure: str
     degrees: tuple
     polynomials: tuple = field(repr=False)
+    deim: DEIMTerm | None = None
+    evaluation: tuple = ("casadi", "casadi", "casadi")
+    timings: Mapping[str, float] = field(default_factory=dict, repr=False)
 
     @property
     def rank(self) -> int:
@@ -109,10 +146,13 @@ class ReducedModel:
 
     def _eval(self, which: int, XiT: np.ndarray) -> np.ndarray:
         """Evaluate f, g or h (``which`` = 0, 1, 2) at the columns of ``XiT``; rows out."""
-        poly = self.polynomials[which]
+        kind = self.evaluation[which]
         l = self.rank
-        if poly is not None:
-            return poly.evaluate_columns(XiT[:l] if which == 2 else XiT).T
+        if kind in ("polynomial", "deim"):
+            out = self.polynomials[which].evaluate_columns(XiT[:l] if which == 2 else XiT)
+            if kind == "deim":
+                out += self.deim.evaluate_columns(XiT)
+            return out.T
         fn = (self.problem.functions.f, self.problem.functions.g, self.problem.functions.h)[which]
         N = XiT.shape[1]
         args = [XiT[:l]] if which == 2 else [XiT[:l], XiT[l:]]
@@ -139,6 +179,200 @@ def _functions_sx(problem: problems.Problem):
         return ca.MX, (fn.f, fn.g, fn.h)
 
 
+def _check_int(name: str, value: Any, lowest: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lowest:
+        raise ValueError(f"{name}={value!r} must be an int >= {lowest}")
+    return int(value)
+
+
+def _check_box(box: Any, l: int) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        lo, hi = (np.asarray(b, dtype=float) for b in box)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"deim_box must be a pair (lo, hi) of arrays of shape ({l},), got {box!r}"
+        ) from None
+    lo, hi = np.broadcast_to(lo, (l,)).copy(), np.broadcast_to(hi, (l,)).copy()
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+        raise ValueError(f"deim_box must have finite lo < hi in every component, got {lo}, {hi}")
+    return lo, hi
+
+
+def _default_box(problem: problems.Problem, basis: Basis) -> tuple[np.ndarray, np.ndarray]:
+    """Box around ``W'y*`` reaching every named initial state's reduced coordinates."""
+    center = basis.reduce(problem.set_point[0])
+    states = list(problem.initial_states.values())
+    r = np.abs(basis.reduce(np.array(states)) - center).max(axis=0) if states else np.zeros(basis.rank)
+    r = np.where(r > 0, r, r.max()) if np.any(r > 0) else np.ones(basis.rank)
+    return center - r, center + r
+
+
+def _sample_controls(problem: problems.Problem, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Uniform in the control box where it is finite, else ``u* + N(0, 1)``."""
+    lo, hi = problem.control_bounds
+    us = problem.set_point[1]
+    finite = np.isfinite(lo) & np.isfinite(hi)
+    U = us + rng.standard_normal((count, problem.m))
+    U[:, finite] = rng.uniform(lo[finite], hi[finite], (count, int(finite.sum())))
+    return U
+
+
+def _snapshot_input(problem: problems.Problem, snapshots: Any) -> tuple[np.ndarray, np.ndarray]:
+    """States (K, n) and controls (K, m) from an array, a pair or a Trajectory."""
+    n, m = problem.n, problem.m
+    if isinstance(snapshots, problems.Trajectory):
+        Y, U = snapshots.y, snapshots.u
+    elif isinstance(snapshots, tuple):
+        if len(snapshots) != 2:
+            raise ValueError(
+                f"deim_snapshots must be states (K, n), a pair (states, controls) or a "
+                f"Trajectory, got a tuple of length {len(snapshots)}"
+            )
+        Y, U = snapshots
+    else:
+        Y, U = snapshots, None
+    Y = np.asarray(Y, dtype=float)
+    if Y.ndim != 2 or Y.shape[1] != n or Y.shape[0] < 1:
+        raise ValueError(
+            f"deim_snapshots must hold states of shape (K, {n}), one per row, got shape "
+            f"{Y.shape}"
+        )
+    if U is None:
+        U = np.broadcast_to(problem.set_point[1], (Y.shape[0], m))
+    U = np.asarray(U, dtype=float)
+    if U.shape != (Y.shape[0], m):
+        raise ValueError(f"the controls of deim_snapshots must have shape ({Y.shape[0]}, {m}), got {U.shape}")
+    if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(U))):
+        raise ValueError("deim_snapshots contain non-finite values")
+    return Y, U
+
+
+def _remainder(f_fn, affine, rows: np.ndarray, Y: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``f`` (q, K) and ``N = f - f(0) - J(0) xi`` on ``rows`` (K, r) at the points ``(Y, U)``."""
+    f0, Jy, Ju = affine
+    f = call_points(f_fn, Y, U).T
+    lin = (Jy[rows] @ Y.T) + (Ju[rows] @ U.T)
+    return f, (f[rows] - f0[rows, None] - lin).T
+
+
+def _nonlinear_inputs(expr: ca.SX, xi: ca.SX, n: int) -> np.ndarray:
+    """States whose Jacobian entries in ``expr`` are not constant (sorted)."""
+    J = ca.jacobian(expr, xi)
+    if not J.nnz():
+        return np.zeros(0, dtype=int)
+    dep = np.asarray(ca.which_depends(J.nz[:], xi, 1, True), dtype=bool)
+    cols = np.asarray(J.sparsity().get_col(), dtype=int)[dep]
+    return np.unique(cols[cols < n])
+
+
+def _additive_terms(e: ca.SX, sign: float = 1.0) -> list[tuple[float, ca.SX]]:
+    """Split a scalar expression at its top-level sums: ``[(sign, term), ...]``."""
+    if e.is_op(ca.OP_ADD) or e.is_op(ca.OP_SUB):
+        return _additive_terms(e.dep(0), sign) + _additive_terms(
+            e.dep(1), -sign if e.is_op(ca.OP_SUB) else sign
+        )
+    if e.is_op(ca.OP_NEG):
+        return _additive_terms(e.dep(0), -sign)
+    return [(sign, e)]
+
+
+def _nonlinear_part(expr: ca.SX, v: ca.SX) -> ca.SX:
+    """``expr`` (q, 1) without its top-level affine terms in ``v`` (those add nothing to N)."""
+    rows = []
+    for i in range(expr.shape[0]):
+        kept = [(sg, t) for sg, t in _additive_terms(expr[i]) if ca.which_depends(t, v, 2, True)[0]]
+        row = ca.SX(0.0)
+        for sg, t in kept:
+            row = row + t if sg > 0 else row - t
+        rows.append(row)
+    return ca.vertcat(*rows) if rows else ca.SX(0, 1)
+
+
+def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapshots, box, samples, seed):
+    """DEIM of the remainder N on ``rows`` of f.
+
+    Returns the term, the affine correction ``(fold0, fold1)`` for the reduced polynomial, the
+    CasADi function ``f_P`` and the test data ``(Zt, Ut, F)`` with ``F = W'f(V Zt, Ut)``.
+    """
+    n, m, l = problem.n, problem.m, basis.rank
+    V, W = basis.V, basis.W
+    zy, zu = np.zeros(n), np.zeros(m)
+    affine = (
+        np.asarray(f_fn(zy, zu).full(), dtype=float)[:, 0],
+        problem.functions.f_y(zy, zu).sparse().tocsr(),
+        problem.functions.f_u(zy, zu).sparse().tocsr(),
+    )
+    rng = np.random.default_rng(seed)
+    if snapshots is not None:
+        Y, U = _snapshot_input(problem, snapshots)
+        source = "snapshots"
+        if box is None:
+            Z = basis.reduce(Y)
+            box = (Z.min(axis=0), Z.max(axis=0))
+    else:
+        source = "box"
+        box = _default_box(problem, basis) if box is None else box
+        Y, U = basis.lift(rng.uniform(box[0], box[1], (samples, l))), _sample_controls(problem, samples, rng)
+    _, S = _remainder(f_fn, affine, rows, Y, U)
+    deim = _deim_basis(S, rank, tol, method, "deim_rank")
+    indices = rows[deim.indices]
+    projector = W[rows].T @ deim.interpolation_matrix()
+    inputs = _nonlinear_inputs(f_x[indices.tolist()], xi, n)
+    # f at the selected rows as a function of (y_S, u) (the other states enter linearly),
+    # without its top-level affine terms: N_P = f_P - (affine part of f_P) all the same.
+    ys, us = ca.SX.sym("y_S", inputs.size), ca.SX.sym("u", m)
+    arg = ca.SX(n + m, 1)
+    if inputs.size:
+        arg[inputs.tolist()] = ys
+    arg[n:] = us
+    sel = ca.Function("f_sel", [xi], [f_x[indices.tolist()]])(arg)
+    f_P = ca.Function("f_P", [ys, us], [_nonlinear_part(sel, ca.vertcat(ys, us))])
+    compiled = numpy_function(f_P)
+    if compiled is not None:
+        def entries(YS, UT):
+            return compiled(YS, UT)[0]
+    else:
+        def entries(YS, UT):
+            K = YS.shape[1]
+            return np.asarray((f_P if K == 1 else f_P.map(K))(YS, UT).full(), dtype=float)
+    lift = V[inputs]
+    # N_P = f_P - (its affine part at 0); that part is subtracted once, in the polynomial.
+    P0 = np.asarray(f_P(np.zeros(inputs.size), zu).full(), dtype=float)
+    J_P = ca.Function("J_P", [ys, us], [ca.jacobian(f_P(ys, us), ca.vertcat(ys, us))])
+    JP0 = np.asarray(J_P(np.zeros(inputs.size), zu).full(), dtype=float).reshape(indices.size, -1)
+    fold0 = -projector @ P0
+    fold1 = -projector @ np.hstack([JP0[:, : inputs.size] @ lift, JP0[:, inputs.size :]])
+    # Test points: lifted, uniform in the box, independent of the snapshots.
+    trng = np.random.default_rng(seed + 1)
+    Zt = trng.uniform(box[0], box[1], (_DEIM_TEST_POINTS, l))
+    Ut = _sample_controls(problem, _DEIM_TEST_POINTS, trng)
+    Ft, Nt = _remainder(f_fn, affine, rows, basis.lift(Zt), Ut)
+    tiny = np.finfo(float).tiny
+    term_error = np.linalg.norm(Nt - deim.approximate(Nt), axis=1).max() / max(np.linalg.norm(Nt, axis=1).max(), tiny)
+    error_bound = deim.bound_factor * deim.tail / max(np.linalg.norm(S, axis=1).max(), tiny)
+    for a in (rows, indices, inputs, projector, lift):
+        a.setflags(write=False)
+    term = DEIMTerm(
+        rows=rows, deim=deim, indices=indices, inputs=inputs, projector=projector, lift=lift,
+        source=source, box=(np.array(box[0], dtype=float), np.array(box[1], dtype=float)),
+        samples=Y.shape[0], test_points=_DEIM_TEST_POINTS, error_bound=float(error_bound),
+        term_error=float(term_error), reduced_error=float("nan"), entries=entries,
+    )
+    return term, (fold0, fold1), f_P, (Zt, Ut, W.T @ Ft)
+
+
+def _casadi_lift(problem, basis, fns, sym):
+    """``W'f(V y_l, u)``, ``g(V y_l, u)``, ``h(V y_l)`` as expressions (O(n l) nodes)."""
+    f_fn, g_fn, h_fn = fns
+    l, m = basis.rank, problem.m
+    yl, u = sym.sym("y", l), sym.sym("u", m)
+    lifted = ca.DM(basis.V) @ yl
+    rhs = ca.DM(basis.W.T) @ f_fn(lifted, u)
+    cost = g_fn(lifted, u)
+    output = h_fn(lifted) if problem.p else None
+    return yl, u, rhs, cost, output
+
+
 def project(
     problem: problems.Problem,
     basis: Basis,
@@ -146,6 +380,12 @@ def project(
     structure: str = "auto",
     max_degree: int = 3,
     seed: int = 0,
+    deim_rank: int | None = None,
+    deim_tol: float = 1e-6,
+    deim_method: str = "qdeim",
+    deim_snapshots: Any = None,
+    deim_box: tuple[ArrayLike, ArrayLike] | None = None,
+    deim_samples: int = 200,
 ) -> ReducedModel:
     """Reduced problem ``y_l' = W' f(V y_l, u)``, ``g_l = g(V y_l, u)``, ``h_l = h(V y_l)``.
 
@@ -160,73 +400,150 @@ def project(
         The full problem (n states).
     basis : Basis
         ``basis.n`` must equal ``problem.n``.
-    structure : {'auto', 'polynomial', 'casadi'}
-        ``'auto'``: detect by AD whether f, g and h are polynomials of degree <=
-        ``max_degree`` in ``(y_l, u)`` (structurally, or numerically with a check at random
-        points); if so, build their exact coefficients once (linear: ``W'AV``, ``W'B``;
-        Burgers: an l x l x l tensor; Allen-Cahn: l^4) and evaluate those, else fall back to
-        CasADi's ``Function.map`` (O(n) per point). ``'polynomial'`` raises if the detection
-        fails; ``'casadi'`` skips it.
+    structure : {'auto', 'polynomial', 'deim', 'casadi'}
+        ``'auto'``: rows of f that are polynomials of degree <= ``max_degree`` in ``(y, u)``
+        (found by AD on the full model, checked at random points) are projected exactly
+        (linear: ``W'AV``, ``W'B``; Burgers: an l x l x l tensor; Allen-Cahn: l^4); if any
+        row is not, its affine part is projected exactly and the rest hyper-reduced by DEIM
+        (see the module docstring). ``'polynomial'``: raise unless f, g and h are all
+        polynomials. ``'deim'``: only the affine part of f is exact, every nonlinear term
+        (polynomial or not) goes to DEIM. ``'casadi'``: no analysis; CasADi's
+        ``Function.map`` of the lifted ``W'f(V y_l, u)`` (O(n l) per point, the plain
+        baseline). g and h are exact polynomials when they are polynomials (except for
+        ``'casadi'``), else evaluated by CasADi at ``V y_l`` (``model.evaluation`` says which).
     max_degree : int
         Highest degree tried (coefficient count grows like ``(l + m)^d / d!``).
     seed : int
-        Seed of the random points of the detection.
+        Seed of the random points of the detection and of the DEIM samples.
+    deim_rank : int, optional
+        DEIM rank m (at most the number of numerically nonzero singular values of the
+        snapshots); default the smallest m with ``s_{m+1} <= deim_tol s_1``.
+    deim_tol : float
+        Singular-value threshold of the default rank.
+    deim_method : {'qdeim', 'deim'}
+        Row selection, see :func:`reduction.deim.deim_indices`.
+    deim_snapshots : array_like (K, n), pair (states (K, n), controls (K, m)) or Trajectory, optional
+        States at which N is sampled (e.g. ``trajectory.y``; controls default to ``u*``).
+        Default: ``deim_samples`` lifted states ``V z`` with z uniform in ``deim_box`` and
+        controls uniform in the control bounds (``u* + N(0, 1)`` where unbounded): the
+        reduced model evaluates N only at such states.
+    deim_box : (lo, hi), optional
+        Box of reduced coordinates, shapes (l,), for the default snapshots and the test
+        points (pass the HJB domain, e.g. ``reduction.reduced_box(basis, a)``). Default:
+        centred at ``W'y*``, reaching the reduced coordinates of every named initial state
+        (``[-1, 1]^l`` around ``W'y*`` without any); with ``deim_snapshots``, the box of
+        their reduced coordinates.
+    deim_samples : int
+        Number of default snapshots.
 
     Returns
     -------
     ReducedModel
+        With ``structure='deim'``-type evaluation, ``model.deim`` reports the rank, the rows,
+        the error bound and the errors measured against the exact projection at 64 test
+        points lifted from the box.
 
     Raises
     ------
     ValueError
-        ``basis.n != problem.n``, unknown ``structure``, or ``structure='polynomial'`` for a
-        non-polynomial problem.
+        ``basis.n != problem.n``, unknown ``structure`` or ``deim_method``,
+        ``structure='polynomial'`` for a non-polynomial problem, a ``deim_rank`` larger than
+        the snapshots allow, snapshots of the wrong shape.
     """
+    t_start = time.perf_counter()
     if not isinstance(problem, problems.Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     if not isinstance(basis, Basis):
         raise TypeError(f"basis must be a reduction.Basis, got {type(basis).__name__}")
     if structure not in STRUCTURES:
         raise ValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
+    if deim_method not in DEIM_METHODS:
+        raise ValueError(f"deim_method must be one of {list(DEIM_METHODS)}, got {deim_method!r}")
     if basis.n != problem.n:
         raise ValueError(
             f"basis has n={basis.n} rows but problem {problem.name!r} has n={problem.n} "
             f"states; build the basis from this problem"
         )
+    max_degree = _check_int("max_degree", max_degree, 1)
+    deim_samples = _check_int("deim_samples", deim_samples, 1)
+    n, m, l, p = problem.n, problem.m, basis.rank, problem.p
     V, W = basis.V, basis.W
-    l, m = basis.rank, problem.m
-    sym, (f_fn, g_fn, h_fn) = _functions_sx(problem) if structure != "casadi" else (
-        type(problem.state), (problem.functions.f, problem.functions.g, problem.functions.h)
-    )
-    yl, u = sym.sym("y", l), sym.sym("u", m)
-    lifted = ca.DM(V) @ yl
-    rhs = ca.DM(W.T) @ f_fn(lifted, u)
-    cost = g_fn(lifted, u)
-    output = h_fn(lifted) if problem.p else None
-
-    polys: tuple = (None, None, None)
-    if structure != "casadi":
-        xi = ca.vertcat(yl, u)
-        found = [
-            polynomial_form(rhs, xi, max_degree=max_degree, seed=seed),
-            polynomial_form(cost, xi, max_degree=max_degree, seed=seed),
-            polynomial_form(output, yl, max_degree=max_degree, seed=seed) if output is not None else None,
-        ]
-        ok = found[0] is not None and found[1] is not None and (output is None or found[2] is not None)
-        if ok:
-            polys = tuple(found)
-            # Compact expressions: O(#monomials) per evaluation instead of O(n l).
-            rhs = found[0].expression(xi)
-            cost = found[1].expression(xi)
-            if output is not None:
-                output = found[2].expression(yl)
-        elif structure == "polynomial":
-            which = [name for name, p in zip(("f", "g", "h"), found) if p is None and (name != "h" or output is not None)]
-            raise ValueError(
-                f"structure='polynomial' but the reduced {', '.join(which)} of problem "
-                f"{problem.name!r} is not a polynomial of degree <= {max_degree} in (y_l, u); "
-                f"raise max_degree or pass structure='auto'"
+    box = _check_box(deim_box, l) if deim_box is not None else None
+    sym, fns = _functions_sx(problem) if structure != "casadi" else (type(problem.state), None)
+    if sym is ca.MX and structure in ("polynomial", "deim"):
+        raise ValueError(
+            f"structure={structure!r} needs a problem whose MX expressions expand to SX; "
+            f"problem {problem.name!r} does not: pass structure='casadi'"
+        )
+    timings = {"analysis": 0.0, "deim": 0.0}
+    if structure == "casadi" or sym is ca.MX:
+        yl, u, rhs, cost, output = _casadi_lift(
+            problem, basis, fns or (problem.functions.f, problem.functions.g, problem.functions.h), sym
+        )
+        evaluation = ("casadi", "casadi", "casadi" if p else None)
+        polys, degrees, term = (None, None, None), (None, None, None), None
+    else:
+        f_fn, g_fn, h_fn = fns
+        t = time.perf_counter()
+        xi = ca.SX.sym("xi", n + m)
+        f_x, g_x = f_fn(xi[:n], xi[n:]), g_fn(xi[:n], xi[n:])
+        rd_f = row_degrees(f_x, xi, max_degree=1 if structure == "deim" else max_degree, seed=seed)
+        rd_g = row_degrees(g_x, xi, max_degree=max_degree, seed=seed)
+        rd_h = row_degrees(h_fn(xi[:n]), xi, max_degree=max_degree, seed=seed) if p else None
+        timings["analysis"] = time.perf_counter() - t
+        if structure == "polynomial":
+            bad = [name for name, rd in (("f", rd_f), ("g", rd_g), ("h", rd_h))
+                   if rd is not None and not np.all(rd.polynomial)]
+            if bad:
+                raise ValueError(
+                    f"structure='polynomial' but the reduced {', '.join(bad)} of problem "
+                    f"{problem.name!r} is not a polynomial of degree <= {max_degree} in "
+                    f"(y_l, u); raise max_degree or pass structure='auto'"
+                )
+        dirs = np.zeros((n + m, l + m))
+        dirs[:n, :l], dirs[n:, l:] = V, np.eye(m)
+        # f: affine part of every row, higher terms of the polynomial rows.
+        poly_rows = rd_f.polynomial
+        T0, T1 = rd_f.taylor(dirs, 0), rd_f.taylor(dirs, 1)
+        entries = [W.T @ T0, W.T @ T1]
+        top = int(rd_f.degrees[poly_rows].max()) if np.any(poly_rows) else 1
+        for d in range(2, top + 1):
+            entries.append(W[poly_rows].T @ rd_f.taylor(dirs, d)[poly_rows])
+        term = None
+        if not np.all(poly_rows):
+            t = time.perf_counter()
+            term, (fold0, fold1), f_P, test = _deim_term(
+                problem, basis, f_fn, xi, f_x, np.flatnonzero(~poly_rows),
+                rank=deim_rank, tol=deim_tol, method=deim_method, snapshots=deim_snapshots,
+                box=box, samples=deim_samples, seed=seed,
             )
+            entries[0] = entries[0] + fold0
+            entries[1] = entries[1] + fold1
+            timings["deim"] = time.perf_counter() - t
+        poly_f = PolynomialMap.from_taylor(entries, l + m)
+        polys, degrees, evaluation = [poly_f], [poly_f.degree], ["deim" if term else "polynomial"]
+        yl, u = ca.SX.sym("y", l), ca.SX.sym("u", m)
+        xr = ca.vertcat(yl, u)
+        rhs = poly_f.expression(xr)
+        if term is not None:
+            rhs = rhs + ca.DM(term.projector) @ f_P(ca.DM(term.lift) @ yl, u)
+        for rd, k in ((rd_g, l + m), (rd_h, l)):
+            if rd is None:
+                polys.append(None), degrees.append(None), evaluation.append(None)
+            elif np.all(rd.polynomial):
+                top = int(rd.degrees.max())
+                pm = PolynomialMap.from_taylor([rd.taylor(dirs[:, :k], d) for d in range(top + 1)], k)
+                polys.append(pm), degrees.append(pm.degree), evaluation.append("polynomial")
+            else:
+                polys.append(None), degrees.append(None), evaluation.append("casadi")
+        lifted = ca.DM(V) @ yl if "casadi" in evaluation else None
+        cost = polys[1].expression(xr) if polys[1] is not None else g_fn(lifted, u)
+        output = None
+        if p:
+            output = polys[2].expression(yl) if polys[2] is not None else h_fn(lifted)
+        polys, degrees, evaluation = tuple(polys), tuple(degrees), tuple(evaluation)
+        if term is not None:
+            term = replace(term, reduced_error=_reduced_error(poly_f, term, *test))
     ys, us = problem.set_point
     lo, hi = problem.control_bounds
     reduced = problems.Problem(
@@ -235,9 +552,17 @@ def project(
         name=f"{problem.name}[{basis.method} l={l}]",
         initial_states={k: x @ W for k, x in problem.initial_states.items()},
     )
-    poly = polys[0] is not None
-    degrees = tuple(p.degree if p is not None else None for p in polys) if poly else (None, None, None)
+    kind = "casadi" if evaluation[1] == "casadi" else evaluation[0]
     return ReducedModel(
-        problem=reduced, basis=basis, full=problem, structure="polynomial" if poly else "casadi",
-        degrees=degrees, polynomials=polys,
+        problem=reduced, basis=basis, full=problem, structure=kind, degrees=degrees,
+        polynomials=polys, deim=term, evaluation=evaluation,
+        timings=MappingProxyType(dict(timings, total=time.perf_counter() - t_start)),
     )
+
+
+def _reduced_error(poly_f: PolynomialMap, term: DEIMTerm, Zt, Ut, exact) -> float:
+    """``max_j |F~_j - F_j| / max_j |F_j|`` at the test points, ``exact = F'`` of shape (l, T)."""
+    XrT = np.vstack([Zt.T, Ut.T])
+    approx = poly_f.evaluate_columns(XrT) + term.evaluate_columns(XrT)
+    scale = max(np.linalg.norm(exact, axis=0).max(), np.finfo(float).tiny)
+    return float(np.linalg.norm(approx - exact, axis=0).max() / scale)

@@ -82,22 +82,38 @@ def test_allen_cahn_cubic_and_simulation_of_reduced_problem():
     assert traj.success and traj.y.shape == (501, 3)
 
 
-def test_non_polynomial_problem_falls_back_to_casadi():
+def test_non_polynomial_problem_auto_deim_and_casadi_fallback():
     mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 12)
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     rhs = 0.05 * (mesh.second_derivative() @ w) + ca.sin(w) + mesh.indicator(0.2, 0.5) * u
     p = problems.Problem(state=w, control=u, rhs=rhs, cost=ca.sumsqr(w) + u**2, output=ca.sum1(w))
     b = reduction.Basis.from_vectors(np.linalg.qr(np.random.default_rng(0).standard_normal((12, 3)))[0])
-    model = reduction.project(p, b)
-    assert model.structure == "casadi" and model.degrees == (None, None, None)
     X, U = _points(np.random.default_rng(1), 50, 3, 1)
-    np.testing.assert_allclose(model.f(X, U), p.f(b.lift(X), U) @ b.W, rtol=1e-12, atol=1e-13)
+    ref = p.f(b.lift(X), U) @ b.W
+    exact = reduction.project(p, b, structure="casadi")
+    assert exact.structure == "casadi" and exact.degrees == (None, None, None)
+    assert exact.evaluation == ("casadi", "casadi", "casadi") and exact.deim is None
+    np.testing.assert_allclose(exact.f(X, U), ref, rtol=1e-12, atol=1e-13)
+    # auto: the affine part and g, h exact, sin(w) - w by DEIM; here every row is kept
+    # (rank 12 = n), so DEIM interpolates exactly
+    model = reduction.project(p, b)
+    assert model.structure == "deim" and model.evaluation == ("deim", "polynomial", "polynomial")
+    assert model.degrees == (1, 2, 1) and model.deim.rank == 12
+    np.testing.assert_allclose(model.f(X, U), ref, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(model.problem.f(X, U), ref, rtol=1e-12, atol=1e-13)
     with pytest.raises(ValueError, match="not a polynomial of degree <= 3"):
         reduction.project(p, b, structure="polynomial")
-    # a piecewise polynomial (numerically degree 2 at most points) is caught by the check
-    rhs2 = 0.05 * (mesh.second_derivative() @ w) - ca.fmax(w, 0) ** 2 + mesh.indicator(0.2, 0.5) * u
-    p2 = problems.Problem(state=w, control=u, rhs=rhs2, cost=ca.sumsqr(w) + u**2)
-    assert reduction.project(p2, b).structure == "casadi"
+    # a piecewise polynomial is not a polynomial: structurally (fmax) and, for floor, whose
+    # derivatives vanish, by the check at random points
+    for piece in (-ca.fmax(w, 0) ** 2, 0.1 * ca.floor(w)):
+        p2 = problems.Problem(
+            state=w, control=u, rhs=0.05 * (mesh.second_derivative() @ w) + piece + mesh.indicator(0.2, 0.5) * u,
+            cost=ca.sumsqr(w) + u**2,
+        )
+        m2 = reduction.project(p2, b, deim_rank=6)
+        assert m2.structure == "deim" and m2.deim.rows.size == 12
+        with pytest.raises(ValueError, match="not a polynomial"):
+            reduction.project(p2, b, structure="polynomial")
 
 
 def test_compute_basis_dispatch(linear):
@@ -130,7 +146,7 @@ def test_project_bad_input(linear, ricc_linear):
     small = problems.advection_diffusion(n=21)
     with pytest.raises(ValueError, match="basis has n=61 rows but problem 'advection_diffusion' has n=21"):
         reduction.project(small, ricc_linear)
-    with pytest.raises(ValueError, match=r"structure must be one of \['auto', 'polynomial', 'casadi'\]"):
+    with pytest.raises(ValueError, match=r"structure must be one of \['auto', 'polynomial', 'deim', 'casadi'\]"):
         reduction.project(linear, ricc_linear, structure="poly")
     with pytest.raises(TypeError, match="basis must be a reduction.Basis"):
         reduction.project(linear, ricc_linear.V)
