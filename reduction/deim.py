@@ -85,7 +85,8 @@ class DEIMBasis:
     values : ndarray, shape (min(K, r),)
         All singular values of the snapshots.
     available : int
-        Singular values above ``max(K, r) eps s_1``.
+        Singular values above ``max(K, r) eps s_1`` (or above that multiple of the size of
+        the terms N was computed from, where cancellation limits its accuracy).
     method : str
         ``'qdeim'`` or ``'deim'``.
     """
@@ -125,7 +126,8 @@ class DEIMBasis:
         return S[:, self.indices] @ self.interpolation_matrix().T
 
 
-def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str) -> DEIMBasis:
+def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str, scale: float = 0.0) -> DEIMBasis:
+    """See :func:`deim_basis`; ``scale`` bounds the magnitudes whose rounding S carries."""
     if method not in DEIM_METHODS:
         raise ValueError(f"deim_method must be one of {list(DEIM_METHODS)}, got {method!r}")
     if S.ndim != 2 or S.shape[0] < 1:
@@ -143,7 +145,7 @@ def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str) ->
         raise ValueError(
             f"all {K} snapshots of the nonlinear term are zero; pass states where it is active"
         )
-    available = int(np.sum(s > max(K, r) * _RANK_EPS * s[0]))
+    available = int(np.sum(s > max(K, r) * _RANK_EPS * max(s[0], scale)))
     if rank is None:
         tol = float(tol)
         if not 0.0 < tol < 1.0:

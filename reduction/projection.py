@@ -247,12 +247,17 @@ def _snapshot_input(problem: problems.Problem, snapshots: Any) -> tuple[np.ndarr
     return Y, U
 
 
-def _remainder(f_fn, affine, rows: np.ndarray, Y: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``f`` (q, K) and ``N = f - f(0) - J(0) xi`` on ``rows`` (K, r) at the points ``(Y, U)``."""
+def _remainder(f_fn, affine, rows: np.ndarray, Y: np.ndarray, U: np.ndarray):
+    """``N = f - f(0) - J(0) xi`` on ``rows`` at the points ``(Y, U)``.
+
+    Returns ``f`` (q, K), ``N`` (K, r) and the Frobenius size of the three terms (N is exact
+    only to rounding relative to it: the noise floor of its singular values).
+    """
     f0, Jy, Ju = affine
     f = call_points(f_fn, Y, U).T
     lin = (Jy[rows] @ Y.T) + (Ju[rows] @ U.T)
-    return f, (f[rows] - f0[rows, None] - lin).T
+    size = np.linalg.norm(f[rows]) + np.linalg.norm(lin) + np.sqrt(Y.shape[0]) * np.linalg.norm(f0[rows])
+    return f, (f[rows] - f0[rows, None] - lin).T, float(size)
 
 
 def _nonlinear_inputs(expr: ca.SX, xi: ca.SX, n: int) -> np.ndarray:
@@ -313,8 +318,8 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapsh
         source = "box"
         box = _default_box(problem, basis) if box is None else box
         Y, U = basis.lift(rng.uniform(box[0], box[1], (samples, l))), _sample_controls(problem, samples, rng)
-    _, S = _remainder(f_fn, affine, rows, Y, U)
-    deim = _deim_basis(S, rank, tol, method, "deim_rank")
+    _, S, size = _remainder(f_fn, affine, rows, Y, U)
+    deim = _deim_basis(S, rank, tol, method, "deim_rank", size)
     indices = rows[deim.indices]
     projector = W[rows].T @ deim.interpolation_matrix()
     inputs = _nonlinear_inputs(f_x[indices.tolist()], xi, n)
@@ -346,7 +351,7 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapsh
     trng = np.random.default_rng(seed + 1)
     Zt = trng.uniform(box[0], box[1], (_DEIM_TEST_POINTS, l))
     Ut = _sample_controls(problem, _DEIM_TEST_POINTS, trng)
-    Ft, Nt = _remainder(f_fn, affine, rows, basis.lift(Zt), Ut)
+    Ft, Nt, _ = _remainder(f_fn, affine, rows, basis.lift(Zt), Ut)
     tiny = np.finfo(float).tiny
     term_error = np.linalg.norm(Nt - deim.approximate(Nt), axis=1).max() / max(np.linalg.norm(Nt, axis=1).max(), tiny)
     error_bound = deim.bound_factor * deim.tail / max(np.linalg.norm(S, axis=1).max(), tiny)
