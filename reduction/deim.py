@@ -22,6 +22,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import warnings
+
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
@@ -149,10 +151,16 @@ def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str, sc
     if rank is None:
         tol = float(tol)
         if not 0.0 < tol < 1.0:
-            raise ValueError(f"deim_tol={tol!r} must lie in (0, 1), e.g. 1e-6")
+            raise ValueError(f"tol={tol!r} must lie in (0, 1), e.g. 1e-5")
         small = np.flatnonzero(s[:available] <= tol * s[0])
-        rank = int(small[0]) if small.size else available
-        rank = max(rank, 1)
+        rank = max(int(small[0]) if small.size else available, 1)
+        if not small.size and available == K < r:
+            warnings.warn(
+                f"the {K} snapshots of the nonlinear term do not reach s_(m+1) <= {tol:g} s_1 "
+                f"(s_{K}/s_1 = {s[K - 1] / s[0]:.1e}); using all {K} modes: pass more "
+                f"snapshots (deim_samples) or a larger tol",
+                UserWarning, stacklevel=2,
+            )
     else:
         if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)):
             raise TypeError(f"{rank_name} must be an int or None, got {type(rank).__name__} {rank!r}")
@@ -175,7 +183,7 @@ def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str, sc
 
 
 def deim_basis(
-    snapshots: ArrayLike, rank: int | None = None, *, tol: float = 1e-6, method: str = "qdeim"
+    snapshots: ArrayLike, rank: int | None = None, *, tol: float = 1e-5, method: str = "qdeim"
 ) -> DEIMBasis:
     """POD of snapshots of a nonlinear term and its DEIM interpolation rows.
 
@@ -187,7 +195,8 @@ def deim_basis(
         Number m of POD vectors and rows; at most the number of numerically nonzero
         singular values.
     tol : float
-        Without ``rank``: the smallest m with ``s_{m+1} <= tol s_1``.
+        Without ``rank``: the smallest m with ``s_{m+1} <= tol s_1`` (with a warning if the
+        snapshots are too few to reach it).
     method : {'qdeim', 'deim'}
         See :func:`deim_indices`.
 

@@ -5,20 +5,25 @@
 :class:`problems.Problem` (CasADi), so simulation, linearization, Jacobians and the adjoint
 work unchanged on it, plus vectorized NumPy callables for the HJB stage.
 
-How f is evaluated (``structure``), decided on the full-order expression row by row
-(:func:`reduction.polynomial.row_degrees`, O(n) work, no lifted n-sized graph is
-differentiated):
+How f is evaluated (``structure``) is decided on the full-order expression, row by row
+(:func:`reduction.polynomial.row_degrees`: nested forward derivatives, O(n) work; no lifted
+n-sized graph is differentiated):
 
 * rows that are polynomials of degree <= ``max_degree`` in ``xi = (y, u)`` are projected
-  exactly: their reduced coefficients are ``W' D^d f(0)[d_{i1}, ..., d_{id}]`` along the lifted
+  exactly: the reduced coefficients are ``W' D^d f(0)[d_{i1}, ..., d_{id}]`` along the lifted
   directions, computed once (cost per point independent of n);
-* every other row i is split into its affine part ``f_i(0) + J_i(0) xi`` (projected exactly)
-  and the remainder ``N_i(xi)``, which is hyper-reduced by (Q-)DEIM
-  (:mod:`reduction.deim`): ``W'N(V z, u) ~ W_N'U (P'U)^{-1} N_P(V_S z, u)``, where ``V_S`` are
-  the rows of V for the states whose Jacobian entries in the selected rows are not constant.
-  Since f_P depends only linearly on the other states, ``N_P = f_P(y~, u) - f_P(0) - J_P(0) xi~``
-  with ``y~`` equal to y on S and zero elsewhere, and the affine correction is folded into the
-  exact polynomial: each point costs O(l m + cost of m entries of f).
+* every other row is split into its affine part ``f_i(0) + J_i(0) xi`` (projected exactly with
+  the rest) and the remainder ``N_i = f_i - f_i(0) - J_i(0) xi``, hyper-reduced by (Q-)DEIM
+  (:mod:`reduction.deim`) from snapshots of N: ``W'N(V z, u) ~ W_N'U (P'U)^{-1} N_P(V_S z, u)``.
+  S are the states whose Jacobian entries in the selected rows P are not constant (found
+  structurally); f_P depends only linearly on the others, so ``N_P`` is ``f_P`` evaluated with
+  ``y_S`` and zeros elsewhere, minus its affine part at 0, which is folded into the exact
+  polynomial once. Top-level affine summands of f_P (a Laplacian row, ``b u``) are dropped
+  before compiling it to NumPy (:mod:`reduction.sxeval`), since N does not see them. Each
+  point then costs O(l m) plus m entries of f.
+
+g and h are not hyper-reduced: they are exact polynomials when they are polynomials, else
+evaluated by CasADi at the lifted state (``ReducedModel.evaluation`` says which).
 """
 
 from __future__ import annotations
@@ -386,7 +391,7 @@ def project(
     max_degree: int = 3,
     seed: int = 0,
     deim_rank: int | None = None,
-    deim_tol: float = 1e-6,
+    deim_tol: float = 1e-5,
     deim_method: str = "qdeim",
     deim_snapshots: Any = None,
     deim_box: tuple[ArrayLike, ArrayLike] | None = None,
@@ -424,7 +429,8 @@ def project(
         DEIM rank m (at most the number of numerically nonzero singular values of the
         snapshots); default the smallest m with ``s_{m+1} <= deim_tol s_1``.
     deim_tol : float
-        Singular-value threshold of the default rank.
+        Singular-value threshold of the default rank (a warning if ``deim_samples`` are too
+        few to reach it).
     deim_method : {'qdeim', 'deim'}
         Row selection, see :func:`reduction.deim.deim_indices`.
     deim_snapshots : array_like (K, n), pair (states (K, n), controls (K, m)) or Trajectory, optional
@@ -471,6 +477,8 @@ def project(
         )
     max_degree = _check_int("max_degree", max_degree, 1)
     deim_samples = _check_int("deim_samples", deim_samples, 1)
+    if not (isinstance(deim_tol, (int, float, np.floating)) and 0.0 < deim_tol < 1.0):
+        raise ValueError(f"deim_tol={deim_tol!r} must lie in (0, 1), e.g. 1e-5")
     n, m, l, p = problem.n, problem.m, basis.rank, problem.p
     V, W = basis.V, basis.W
     box = _check_box(deim_box, l) if deim_box is not None else None

@@ -202,6 +202,11 @@ def test_project_deim_bad_input(exp_problem, exp_basis):
         reduction.project(p, b, deim_box=3.0)
     with pytest.raises(ValueError, match="deim_samples=0 must be an int >= 1"):
         reduction.project(p, b, deim_samples=0)
+    with pytest.raises(ValueError, match=r"deim_tol=1.5 must lie in \(0, 1\)"):
+        reduction.project(p, b, deim_tol=1.5)
+    with pytest.warns(UserWarning, match=r"the 8 snapshots of the nonlinear term do not reach"):
+        few = reduction.project(p, b, deim_samples=8)
+    assert few.deim.rank == 8
     with pytest.raises(ValueError, match="max_degree=0 must be an int >= 1"):
         reduction.project(p, b, max_degree=0)
 
