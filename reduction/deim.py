@@ -128,10 +128,12 @@ class DEIMBasis:
         return S[:, self.indices] @ self.interpolation_matrix().T
 
 
-def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str, scale: float = 0.0) -> DEIMBasis:
-    """See :func:`deim_basis`; ``scale`` bounds the magnitudes whose rounding S carries."""
+def _deim_basis(S: np.ndarray, rank, tol: float, method: str, prefix: str = "", scale: float = 0.0) -> DEIMBasis:
+    """See :func:`deim_basis`; errors name the options ``prefix + 'rank'`` etc.; ``scale``
+    bounds the magnitudes whose rounding S carries."""
+    rank_name = f"{prefix}rank"
     if method not in DEIM_METHODS:
-        raise ValueError(f"deim_method must be one of {list(DEIM_METHODS)}, got {method!r}")
+        raise ValueError(f"{prefix}method must be one of {list(DEIM_METHODS)}, got {method!r}")
     if S.ndim != 2 or S.shape[0] < 1:
         raise ValueError(
             f"snapshots must have shape (K, r) with one snapshot per row, got shape {S.shape}"
@@ -151,14 +153,14 @@ def _deim_basis(S: np.ndarray, rank, tol: float, method: str, rank_name: str, sc
     if rank is None:
         tol = float(tol)
         if not 0.0 < tol < 1.0:
-            raise ValueError(f"tol={tol!r} must lie in (0, 1), e.g. 1e-5")
+            raise ValueError(f"{prefix}tol={tol!r} must lie in (0, 1), e.g. 1e-5")
         small = np.flatnonzero(s[:available] <= tol * s[0])
         rank = max(int(small[0]) if small.size else available, 1)
         if not small.size and available == K < r:
             warnings.warn(
                 f"the {K} snapshots of the nonlinear term do not reach s_(m+1) <= {tol:g} s_1 "
                 f"(s_{K}/s_1 = {s[K - 1] / s[0]:.1e}); using all {K} modes: pass more "
-                f"snapshots (deim_samples) or a larger tol",
+                f"snapshots{' (deim_samples)' if prefix else ''} or a larger {prefix}tol",
                 UserWarning, stacklevel=2,
             )
     else:
@@ -209,7 +211,7 @@ def deim_basis(
     ValueError
         ``rank`` larger than the snapshots allow, all-zero or non-finite snapshots.
     """
-    return _deim_basis(np.asarray(snapshots, dtype=float), rank, tol, method, "rank")
+    return _deim_basis(np.asarray(snapshots, dtype=float), rank, tol, method)
 
 
 @dataclass(frozen=True, eq=False)

@@ -324,7 +324,7 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapsh
         box = _default_box(problem, basis) if box is None else box
         Y, U = basis.lift(rng.uniform(box[0], box[1], (samples, l))), _sample_controls(problem, samples, rng)
     _, S, size = _remainder(f_fn, affine, rows, Y, U)
-    deim = _deim_basis(S, rank, tol, method, "deim_rank", size)
+    deim = _deim_basis(S, rank, tol, method, "deim_", size)
     indices = rows[deim.indices]
     projector = W[rows].T @ deim.interpolation_matrix()
     inputs = _nonlinear_inputs(f_x[indices.tolist()], xi, n)
