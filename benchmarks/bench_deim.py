@@ -170,6 +170,9 @@ def main() -> None:
             bound = f"{mdl.deim.error_bound:10.1e}" if mdl is not None and mdl.deim is not None else f"{'':10s}"
             test = f"{mdl.deim.reduced_error:10.1e}" if mdl is not None and mdl.deim is not None else f"{'':10s}"
             print(f"{label:28s}{rank!s:>4s}{rate:11.3g}{rate / r_np:10.1f}{rate / r_cas:11.1f}{e:12.1e}{bound}{test}")
+        print("(rel. error: max |F - F_exact| / max |F_exact| at 200 of these points, F_exact = W'f(V z, u)"
+              " by CasADi; bound: model.deim.error_bound, the DEIM bound on N relative to its largest"
+              " snapshot; test err: model.deim.reduced_error, measured by project on its own 64 points)")
         if name == "exp":
             d = model.deim
             print(f"DEIM (default): rank {d.rank} ({d.deim.method}), {d.inputs.size} of {p.n} states "

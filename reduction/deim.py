@@ -234,7 +234,7 @@ class DEIMTerm:
         States the selected entries of N depend on (nonzero entries of their Jacobian that
         are not constant): the rows ``V_S`` of V the evaluation needs.
     projector : ndarray, shape (l, m)
-        ``W[rows]' U (P'U)^{-1}``.
+        ``W[rows]' U (P'U)^{-1} diag(a)``, a the constant factors peeled off the entries.
     lift : ndarray, shape (s, l)
         ``V[inputs]``.
     source : str
@@ -256,8 +256,10 @@ class DEIMTerm:
         Measured ``max_j |F_j - F~_j|_2 / max_j |F_j|_2`` at the test points, ``F`` the exact
         projection ``W'f(V z, u)`` and ``F~`` the reduced model.
     entries : callable
-        ``(Y_S (s, N), U (m_u, N)) -> f[indices]`` at the states with ``y_S`` on ``inputs``
-        and zero elsewhere, shape (m, N) (compiled to NumPy where possible).
+        ``(Y_S (s, N), U (m_u, N)) -> t``, shape (m, N), the nonlinear cores of ``f[indices]``
+        at the states with ``y_S`` on ``inputs`` and zero elsewhere: ``f[indices] = diag(a) t
+        + (affine)`` (for ``mu (exp(w_i) - 1)``: ``t = exp(w_i)``, ``a = mu``); compiled to
+        NumPy where possible.
     """
 
     rows: np.ndarray = field(repr=False)
@@ -281,7 +283,7 @@ class DEIMTerm:
         return self.deim.rank
 
     def evaluate_columns(self, XiT: np.ndarray) -> np.ndarray:
-        """``projector @ f_P(lift @ z, u)`` at the columns ``(z, u)`` of ``XiT`` (l + m_u, N).
+        """``projector @ t(lift @ z, u)`` at the columns ``(z, u)`` of ``XiT`` (l + m_u, N).
 
         The DEIM part of the reduced f without its affine part (which the model's polynomial
         subtracts); evaluated in blocks of points so the intermediates stay in cache.

@@ -18,8 +18,9 @@ n-sized graph is differentiated):
   S are the states whose Jacobian entries in the selected rows P are not constant (found
   structurally); f_P depends only linearly on the others, so ``N_P`` is ``f_P`` evaluated with
   ``y_S`` and zeros elsewhere, minus its affine part at 0, which is folded into the exact
-  polynomial once. Top-level affine summands of f_P (a Laplacian row, ``b u``) are dropped
-  before compiling it to NumPy (:mod:`reduction.sxeval`), since N does not see them. Each
+  polynomial once. Before f_P is compiled to NumPy (:mod:`reduction.sxeval`), its top-level
+  affine summands (a Laplacian row, ``b u``), which N does not see, are dropped and constant
+  factors moved into the projector (``mu (exp(w_i) - 1)`` is evaluated as ``exp(w_i)``). Each
   point then costs O(l m) plus m entries of f.
 
 g and h are not hyper-reduced: they are exact polynomials when they are polynomials, else
@@ -286,16 +287,30 @@ def _additive_terms(e: ca.SX, sign: float = 1.0) -> list[tuple[float, ca.SX]]:
     return [(sign, e)]
 
 
-def _nonlinear_part(expr: ca.SX, v: ca.SX) -> ca.SX:
-    """``expr`` (q, 1) without its top-level affine terms in ``v`` (those add nothing to N)."""
-    rows = []
-    for i in range(expr.shape[0]):
-        kept = [(sg, t) for sg, t in _additive_terms(expr[i]) if ca.which_depends(t, v, 2, True)[0]]
-        row = ca.SX(0.0)
-        for sg, t in kept:
-            row = row + t if sg > 0 else row - t
-        rows.append(row)
-    return ca.vertcat(*rows) if rows else ca.SX(0, 1)
+def _nonlinear_core(e: ca.SX, v: ca.SX) -> tuple[float, ca.SX]:
+    """``e = a t + (affine in v)``: the scale a and the core t of a scalar expression.
+
+    Drops top-level affine summands and peels constant factors and divisors off a single
+    nonlinear summand (``0.5 (exp(y) - 1)`` gives ``(0.5, exp(y))``); N only sees the core.
+    """
+    a = 1.0
+    while True:
+        kept = [(sg, t) for sg, t in _additive_terms(e) if ca.which_depends(t, v, 2, True)[0]]
+        if len(kept) != 1:
+            core = ca.SX(0.0)
+            for sg, t in kept:
+                core = core + t if sg > 0 else core - t
+            return a, core
+        sg, e = kept[0]
+        a *= sg
+        if e.is_op(ca.OP_MUL) and (e.dep(0).is_constant() or e.dep(1).is_constant()):
+            c, e = (e.dep(0), e.dep(1)) if e.dep(0).is_constant() else (e.dep(1), e.dep(0))
+            a *= float(c)
+        elif e.is_op(ca.OP_DIV) and e.dep(1).is_constant() and float(e.dep(1)) != 0.0:
+            a /= float(e.dep(1))
+            e = e.dep(0)
+        else:
+            return a, e
 
 
 def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapshots, box, samples, seed):
@@ -329,14 +344,17 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapsh
     projector = W[rows].T @ deim.interpolation_matrix()
     inputs = _nonlinear_inputs(f_x[indices.tolist()], xi, n)
     # f at the selected rows as a function of (y_S, u) (the other states enter linearly),
-    # without its top-level affine terms: N_P = f_P - (affine part of f_P) all the same.
+    # reduced to its nonlinear cores t: f_P = diag(a) t + affine, so N_P = diag(a) (t - its
+    # affine part); a goes into the projector.
     ys, us = ca.SX.sym("y_S", inputs.size), ca.SX.sym("u", m)
     arg = ca.SX(n + m, 1)
     if inputs.size:
         arg[inputs.tolist()] = ys
     arg[n:] = us
     sel = ca.Function("f_sel", [xi], [f_x[indices.tolist()]])(arg)
-    f_P = ca.Function("f_P", [ys, us], [_nonlinear_part(sel, ca.vertcat(ys, us))])
+    cores = [_nonlinear_core(sel[i], ca.vertcat(ys, us)) for i in range(indices.size)]
+    projector = projector * np.array([c[0] for c in cores])
+    f_P = ca.Function("f_P", [ys, us], [ca.vertcat(*[c[1] for c in cores])])
     compiled = numpy_function(f_P)
     if compiled is not None:
         def entries(YS, UT):

@@ -122,7 +122,8 @@ def numpy_function(fn: ca.Function) -> NumpyFunction | None:
     """Compile an SX ``casadi.Function`` with dense column inputs and outputs.
 
     Each CasADi instruction becomes one line of Python, a NumPy call on a block of points
-    with its work register's buffer as ``out``; operations on constants are folded.
+    with its work register's buffer (or the output row it goes to) as ``out``; operations on
+    constants are folded.
 
     Parameters
     ----------
@@ -143,33 +144,59 @@ def numpy_function(fn: ca.Function) -> NumpyFunction | None:
             return None
     ops = {**_UNARY, **_BINARY}
     names = {op: f"op{op}" for op in ops}
-    const: dict[int, float] = {}  # registers holding a constant at this point of the program
-    lines, used, n_ops = [], set(), 0
+    prog = []
     for k in range(fn.n_instructions()):
         op = fn.instruction_id(k)
-        ins, outs = fn.instruction_input(k), fn.instruction_output(k)
+        if op not in ops and op not in (ca.OP_CONST, ca.OP_INPUT, ca.OP_OUTPUT):
+            return None
+        ins = list(fn.instruction_input(k))
+        ins = ins[:1] if op in _UNARY else ins[:2] if op in _BINARY else ins
+        prog.append((op, ins, list(fn.instruction_output(k)),
+                     float(fn.instruction_constant(k)) if op == ca.OP_CONST else None))
+    reads = [i if op in ops else i[:1] if op == ca.OP_OUTPUT else [] for op, i, _, _ in prog]
+    writes = [[] if op == ca.OP_OUTPUT else o[:1] for op, _, o, _ in prog]
+
+    def direct(k: int) -> bool:
+        """Instruction k's result is only output by instruction k + 1: write it there."""
+        o = prog[k][2][0]
+        if k + 1 >= len(prog) or prog[k + 1][0] != ca.OP_OUTPUT or prog[k + 1][1][0] != o:
+            return False
+        for j in range(k + 2, len(prog)):
+            if o in reads[j]:
+                return False
+            if o in writes[j]:
+                return True
+        return True
+
+    const: dict[int, float] = {}  # registers holding a constant at this point of the program
+    lines, used, n_ops, skip = [], set(), 0, -1
+    for k, (op, ins, outs, value) in enumerate(prog):
+        if k == skip:
+            continue
         if op == ca.OP_CONST:
-            const[outs[0]] = float(fn.instruction_constant(k))
+            const[outs[0]] = value
         elif op == ca.OP_INPUT:
             const.pop(outs[0], None)
             lines.append(f"w{outs[0]} = i{ins[0]}[{ins[1]}, s:e]")
         elif op == ca.OP_OUTPUT:
             src = _literal(const[ins[0]]) if ins[0] in const else f"w{ins[0]}"
             lines.append(f"o{outs[0]}[{outs[1]}, s:e] = {src}")
-        elif op in ops:
-            args = ins[:1] if op in _UNARY else ins[:2]
+        else:
             o = outs[0]
-            if all(a in const for a in args):  # fold
-                val = ops[op](*[np.array([const[a]]) for a in args], out=np.empty(1))
+            if all(a in const for a in ins):  # fold
+                val = ops[op](*[np.array([const[a]]) for a in ins], out=np.empty(1))
                 const[o] = float(np.asarray(val)[0])
                 continue
-            text = ", ".join(_literal(const[a]) if a in const else f"w{a}" for a in args)
-            lines.append(f"w{o} = {names[op]}({text}, out=b{o})")
+            text = ", ".join(_literal(const[a]) if a in const else f"w{a}" for a in ins)
+            if direct(k):
+                target = prog[k + 1][2]
+                lines.append(f"{names[op]}({text}, out=o{target[0]}[{target[1]}, s:e])")
+                skip = k + 1
+            else:
+                lines.append(f"w{o} = {names[op]}({text}, out=b{o})")
             const.pop(o, None)
             used.add(op)
             n_ops += 1
-        else:
-            return None
     registers = max([int(fn.sz_w())] + [int(r) + 1 for r in const])
     n_in, n_out = fn.n_in(), fn.n_out()
     head = [
