@@ -128,7 +128,9 @@ class DEIMBasis:
         return S[:, self.indices] @ self.interpolation_matrix().T
 
 
-def _deim_basis(S: np.ndarray, rank, tol: float, method: str, prefix: str = "", scale: float = 0.0) -> DEIMBasis:
+def _deim_basis(
+    S: np.ndarray, rank, tol: float, method: str, prefix: str = "", scale: float = 0.0
+) -> DEIMBasis:
     """See :func:`deim_basis`; errors name the options ``prefix + 'rank'`` etc.; ``scale``
     bounds the magnitudes whose rounding S carries."""
     rank_name = f"{prefix}rank"
@@ -165,7 +167,9 @@ def _deim_basis(S: np.ndarray, rank, tol: float, method: str, prefix: str = "", 
             )
     else:
         if isinstance(rank, bool) or not isinstance(rank, (int, np.integer)):
-            raise TypeError(f"{rank_name} must be an int or None, got {type(rank).__name__} {rank!r}")
+            raise TypeError(
+                f"{rank_name} must be an int or None, got {type(rank).__name__} {rank!r}"
+            )
         rank = int(rank)
         if rank < 1:
             raise ValueError(f"{rank_name}={rank} must be at least 1")

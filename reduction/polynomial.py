@@ -88,7 +88,8 @@ class PolynomialMap:
             Degree ``len(entries) - 1``; monomials with zero coefficients dropped.
         """
         q = entries[0].shape[0]
-        monomials, coefficients = [np.zeros((1, 0), dtype=int)], [np.asarray(entries[0], float).reshape(q, 1)]
+        monomials = [np.zeros((1, 0), dtype=int)]
+        coefficients = [np.asarray(entries[0], dtype=float).reshape(q, 1)]
         for d in range(1, len(entries)):
             idx = _index_tuples(n_in, d)
             if entries[d].shape != (q, idx.shape[0]):
@@ -156,7 +157,8 @@ def _taylor_tensors(expr, xi, degree: int) -> list[np.ndarray]:
 
 def _index_tuples(k: int, d: int) -> np.ndarray:
     """Sorted index tuples of degree d in k variables, shape (M_d, d)."""
-    return np.array(list(itertools.combinations_with_replacement(range(k), d)), dtype=int).reshape(-1, d)
+    idx = list(itertools.combinations_with_replacement(range(k), d))
+    return np.array(idx, dtype=int).reshape(-1, d)
 
 
 def _multiplicities(idx: np.ndarray) -> np.ndarray:
@@ -301,7 +303,13 @@ class RowDegrees:
 
 
 def row_degrees(
-    expr: ca.SX, xi: ca.SX, *, max_degree: int = 3, seed: int = 0, points: int = 4, rtol: float = 1e-10
+    expr: ca.SX,
+    xi: ca.SX,
+    *,
+    max_degree: int = 3,
+    seed: int = 0,
+    points: int = 4,
+    rtol: float = 1e-10,
 ) -> RowDegrees:
     """Polynomial degree of each row of ``expr`` in ``xi``, by nested directional derivatives.
 
@@ -330,7 +338,8 @@ def row_degrees(
     -------
     RowDegrees
     """
-    if isinstance(max_degree, bool) or not isinstance(max_degree, (int, np.integer)) or max_degree < 1:
+    if (isinstance(max_degree, bool) or not isinstance(max_degree, (int, np.integer))
+            or max_degree < 1):
         raise ValueError(f"max_degree={max_degree!r} must be an int >= 1")
     q, k = expr.shape[0], xi.shape[0]
     degrees = np.full(q, -1)
@@ -356,7 +365,8 @@ def row_degrees(
             E, T = exact[block], taylor[block]
             with np.errstate(invalid="ignore"):
                 err = np.abs(T - E).max(axis=0)
-                ok = np.isfinite(E).all(axis=0) & (err <= rtol * np.maximum(1.0, np.abs(E).max(axis=0)))
+                tol = rtol * np.maximum(1.0, np.abs(E).max(axis=0))
+                ok = np.isfinite(E).all(axis=0) & (err <= tol)
             degrees[poly & ~ok] = -1
     degrees.setflags(write=False)
     return RowDegrees(degrees=degrees, max_degree=max_degree, n_in=k, derivatives=fns)

@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike
 
 from .basis import Basis
 from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
-from .polynomial import PolynomialMap, RowDegrees, row_degrees
+from .polynomial import PolynomialMap, row_degrees
 from .sxeval import call_points, numpy_function
 
 __all__ = ["ReducedModel", "project", "STRUCTURES"]
@@ -185,6 +185,11 @@ def _functions_sx(problem: problems.Problem):
         return ca.MX, (fn.f, fn.g, fn.h)
 
 
+def _functions_of(problem: problems.Problem) -> tuple:
+    fn = problem.functions
+    return fn.f, fn.g, fn.h
+
+
 def _check_int(name: str, value: Any, lowest: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lowest:
         raise ValueError(f"{name}={value!r} must be an int >= {lowest}")
@@ -208,7 +213,9 @@ def _default_box(problem: problems.Problem, basis: Basis) -> tuple[np.ndarray, n
     """Box around ``W'y*`` reaching every named initial state's reduced coordinates."""
     center = basis.reduce(problem.set_point[0])
     states = list(problem.initial_states.values())
-    r = np.abs(basis.reduce(np.array(states)) - center).max(axis=0) if states else np.zeros(basis.rank)
+    r = np.zeros(basis.rank)
+    if states:
+        r = np.abs(basis.reduce(np.array(states)) - center).max(axis=0)
     r = np.where(r > 0, r, r.max()) if np.any(r > 0) else np.ones(basis.rank)
     return center - r, center + r
 
@@ -247,7 +254,9 @@ def _snapshot_input(problem: problems.Problem, snapshots: Any) -> tuple[np.ndarr
         U = np.broadcast_to(problem.set_point[1], (Y.shape[0], m))
     U = np.asarray(U, dtype=float)
     if U.shape != (Y.shape[0], m):
-        raise ValueError(f"the controls of deim_snapshots must have shape ({Y.shape[0]}, {m}), got {U.shape}")
+        raise ValueError(
+            f"the controls of deim_snapshots must have shape ({Y.shape[0]}, {m}), got {U.shape}"
+        )
     if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(U))):
         raise ValueError("deim_snapshots contain non-finite values")
     return Y, U
@@ -262,7 +271,8 @@ def _remainder(f_fn, affine, rows: np.ndarray, Y: np.ndarray, U: np.ndarray):
     f0, Jy, Ju = affine
     f = call_points(f_fn, Y, U).T
     lin = (Jy[rows] @ Y.T) + (Ju[rows] @ U.T)
-    size = np.linalg.norm(f[rows]) + np.linalg.norm(lin) + np.sqrt(Y.shape[0]) * np.linalg.norm(f0[rows])
+    size = np.linalg.norm(f[rows]) + np.linalg.norm(lin)
+    size += np.sqrt(Y.shape[0]) * np.linalg.norm(f0[rows])
     return f, (f[rows] - f0[rows, None] - lin).T, float(size)
 
 
@@ -313,7 +323,9 @@ def _nonlinear_core(e: ca.SX, v: ca.SX) -> tuple[float, ca.SX]:
             return a, e
 
 
-def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapshots, box, samples, seed):
+def _deim_term(
+    problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapshots, box, samples, seed
+):
     """DEIM of the remainder N on ``rows`` of f.
 
     Returns the term, the affine correction ``(fold0, fold1)`` for the reduced polynomial, the
@@ -337,7 +349,8 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapsh
     else:
         source = "box"
         box = _default_box(problem, basis) if box is None else box
-        Y, U = basis.lift(rng.uniform(box[0], box[1], (samples, l))), _sample_controls(problem, samples, rng)
+        Y = basis.lift(rng.uniform(box[0], box[1], (samples, l)))
+        U = _sample_controls(problem, samples, rng)
     _, S, size = _remainder(f_fn, affine, rows, Y, U)
     deim = _deim_basis(S, rank, tol, method, "deim_", size)
     indices = rows[deim.indices]
@@ -376,7 +389,8 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapsh
     Ut = _sample_controls(problem, _DEIM_TEST_POINTS, trng)
     Ft, Nt, _ = _remainder(f_fn, affine, rows, basis.lift(Zt), Ut)
     tiny = np.finfo(float).tiny
-    term_error = np.linalg.norm(Nt - deim.approximate(Nt), axis=1).max() / max(np.linalg.norm(Nt, axis=1).max(), tiny)
+    term_error = np.linalg.norm(Nt - deim.approximate(Nt), axis=1).max()
+    term_error /= max(np.linalg.norm(Nt, axis=1).max(), tiny)
     error_bound = deim.bound_factor * deim.tail / max(np.linalg.norm(S, axis=1).max(), tiny)
     for a in (rows, indices, inputs, projector, lift):
         a.setflags(write=False)
@@ -451,7 +465,7 @@ def project(
         few to reach it).
     deim_method : {'qdeim', 'deim'}
         Row selection, see :func:`reduction.deim.deim_indices`.
-    deim_snapshots : array_like (K, n), pair (states (K, n), controls (K, m)) or Trajectory, optional
+    deim_snapshots : array_like (K, n), pair of arrays (K, n) and (K, m), or Trajectory, optional
         States at which N is sampled (e.g. ``trajectory.y``; controls default to ``u*``).
         Default: ``deim_samples`` lifted states ``V z`` with z uniform in ``deim_box`` and
         controls uniform in the control bounds (``u* + N(0, 1)`` where unbounded): the
@@ -509,7 +523,7 @@ def project(
     timings = {"analysis": 0.0, "deim": 0.0}
     if structure == "casadi" or sym is ca.MX:
         yl, u, rhs, cost, output = _casadi_lift(
-            problem, basis, fns or (problem.functions.f, problem.functions.g, problem.functions.h), sym
+            problem, basis, fns or _functions_of(problem), sym
         )
         evaluation = ("casadi", "casadi", "casadi" if p else None)
         polys, degrees, term = (None, None, None), (None, None, None), None
@@ -563,7 +577,8 @@ def project(
                 polys.append(None), degrees.append(None), evaluation.append(None)
             elif np.all(rd.polynomial):
                 top = int(rd.degrees.max())
-                pm = PolynomialMap.from_taylor([rd.taylor(dirs[:, :k], d) for d in range(top + 1)], k)
+                taylor = [rd.taylor(dirs[:, :k], d) for d in range(top + 1)]
+                pm = PolynomialMap.from_taylor(taylor, k)
                 polys.append(pm), degrees.append(pm.degree), evaluation.append("polynomial")
             else:
                 polys.append(None), degrees.append(None), evaluation.append("casadi")

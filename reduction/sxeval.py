@@ -2,10 +2,10 @@
 
 CasADi's ``Function.map`` runs its virtual machine point by point. :func:`numpy_function`
 instead turns the function's instruction list into straight-line Python code run once per
-block of points, each instruction one NumPy ufunc call on the whole block (``out=`` buffers, no allocation per instruction): the
-same operations in the same order (elementary functions may differ from CasADi's in the last
-bit), and much faster for functions of up to a few hundred instructions at many points
-(``benchmarks/bench_deim.py``). Functions with an operation that has no NumPy counterpart
+block of points, each instruction one NumPy ufunc call on the whole block (``out=`` buffers,
+no allocation per instruction): the same operations in the same order (elementary functions
+may differ from CasADi's in the last bit), and much faster for functions of up to a few
+hundred instructions at many points (``benchmarks/bench_deim.py``). Functions with an operation that has no NumPy counterpart
 here (calls, free parameters) give ``None``: evaluate those with CasADi.
 """
 
@@ -102,7 +102,9 @@ class NumpyFunction:
         N = cols[0].shape[1] if cols and cols[0].ndim == 2 else 1
         for i, (c, size) in enumerate(zip(cols, self.input_sizes)):
             if c.shape != (size, N):
-                raise ValueError(f"input {i} of {self.name} must have shape ({size}, {N}), got {c.shape}")
+                raise ValueError(
+                    f"input {i} of {self.name} must have shape ({size}, {N}), got {c.shape}"
+                )
         outs = [np.zeros((size, N)) for size in self.output_sizes]
         block = min(_BLOCK, max(N, 1))
         buffers = [np.empty(block) for _ in range(self.registers)]
@@ -139,7 +141,9 @@ def numpy_function(fn: ca.Function) -> NumpyFunction | None:
     """
     if not fn.is_a("SXFunction"):
         return None
-    for sp in [fn.sparsity_in(i) for i in range(fn.n_in())] + [fn.sparsity_out(i) for i in range(fn.n_out())]:
+    sparsities = [fn.sparsity_in(i) for i in range(fn.n_in())]
+    sparsities += [fn.sparsity_out(i) for i in range(fn.n_out())]
+    for sp in sparsities:
         if not (sp.is_dense() and sp.size2() == 1):
             return None
     ops = {**_UNARY, **_BINARY}
