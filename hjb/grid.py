@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,13 +11,42 @@ from numpy.typing import ArrayLike
 __all__ = ["Grid"]
 
 
+def _floats(name: str, value) -> tuple[float, ...]:
+    try:
+        a = np.atleast_1d(np.asarray(value, dtype=float))
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be a sequence of numbers, got {value!r}: {err}") from None
+    if a.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {a.shape}; pass one entry per state "
+                         "dimension")
+    return tuple(float(v) for v in a)
+
+
+def _integers(value) -> tuple[int, ...]:
+    raw = np.atleast_1d(np.asarray(value))
+    if raw.ndim != 1:
+        raise ValueError(f"shape must be 1-D, got shape {raw.shape}; pass one entry per state "
+                         "dimension")
+    out = []
+    for v in raw.tolist():  # Python ints and floats: no int64 overflow
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise TypeError(f"shape must hold integers, got {raw.tolist()}")
+        if isinstance(v, float):
+            if not (math.isfinite(v) and v == round(v)):
+                raise TypeError(f"shape must hold integers, got {raw.tolist()}")
+            v = int(v)
+        out.append(v)
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class Grid:
     """Equidistant tensor grid on the box ``[lo_1, hi_1] x ... x [lo_l, hi_l]``.
 
-    Build it with :meth:`Grid.uniform`. Nodes are ordered C-style (the last axis varies
-    fastest), so ``values.reshape(grid.shape)`` is the value array on the grid and node
-    ``k`` of :meth:`nodes` is ``np.unravel_index(k, grid.shape)``.
+    Build it with :meth:`Grid.uniform` (the constructor runs the same checks). Nodes are
+    ordered C-style (the last axis varies fastest), so ``values.reshape(grid.shape)`` is the
+    value array on the grid and node ``k`` of :meth:`nodes` is
+    ``np.unravel_index(k, grid.shape)``.
 
     Attributes
     ----------
@@ -29,6 +59,33 @@ class Grid:
     lo: tuple[float, ...]
     hi: tuple[float, ...]
     shape: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        # Validated here (not only in ``uniform``) so that ``Grid(lo=..., hi=..., shape=...)``
+        # cannot build an empty, reversed or overflowing grid.
+        lo, hi = _floats("lo", self.lo), _floats("hi", self.hi)
+        shape = _integers(self.shape)
+        if not (len(lo) == len(hi) == len(shape)) or len(lo) == 0:
+            raise ValueError(
+                f"lo, hi and shape must have the same positive length, got {len(lo)}, "
+                f"{len(hi)}, {len(shape)}; pass one entry per state dimension"
+            )
+        if not all(math.isfinite(v) for v in lo + hi):
+            raise ValueError(f"lo={list(lo)} and hi={list(hi)} must be finite")
+        for i, (l, h) in enumerate(zip(lo, hi)):
+            if not l < h:
+                raise ValueError(
+                    f"lo[{i}]={l} must be below hi[{i}]={h}; pass lo < hi on every axis"
+                )
+        for i, n in enumerate(shape):
+            if n < 2:
+                raise ValueError(
+                    f"shape[{i}]={n} is below 2; pass at least 2 nodes per axis "
+                    "(4 for cubic interpolation)"
+                )
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "shape", shape)
 
     @classmethod
     def uniform(cls, lo: ArrayLike, hi: ArrayLike, shape: ArrayLike) -> "Grid":
@@ -46,45 +103,7 @@ class Grid:
         >>> Grid.uniform([-1, -1], [1, 1], [41, 41]).spacing
         (0.05, 0.05)
         """
-        lo_a = np.atleast_1d(np.asarray(lo, dtype=float))
-        hi_a = np.atleast_1d(np.asarray(hi, dtype=float))
-        shape_raw = np.atleast_1d(np.asarray(shape))
-        if lo_a.ndim != 1 or hi_a.ndim != 1 or shape_raw.ndim != 1:
-            raise ValueError(
-                f"lo, hi and shape must be 1-D, got shapes {lo_a.shape}, {hi_a.shape}, "
-                f"{shape_raw.shape}; pass one entry per state dimension"
-            )
-        if not (lo_a.size == hi_a.size == shape_raw.size) or lo_a.size == 0:
-            raise ValueError(
-                f"lo, hi and shape must have the same positive length, got {lo_a.size}, "
-                f"{hi_a.size}, {shape_raw.size}; pass one entry per state dimension"
-            )
-        if not np.issubdtype(shape_raw.dtype, np.integer):
-            if not np.all(np.isfinite(shape_raw.astype(float))) or np.any(
-                shape_raw.astype(float) != np.round(shape_raw.astype(float))
-            ):
-                raise TypeError(f"shape must hold integers, got {shape_raw.tolist()}")
-        shape_a = shape_raw.astype(np.int64)
-        if not (np.all(np.isfinite(lo_a)) and np.all(np.isfinite(hi_a))):
-            raise ValueError(f"lo={lo_a.tolist()} and hi={hi_a.tolist()} must be finite")
-        bad = np.flatnonzero(~(lo_a < hi_a))
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(
-                f"lo[{i}]={lo_a[i]} must be below hi[{i}]={hi_a[i]}; pass lo < hi on every axis"
-            )
-        small = np.flatnonzero(shape_a < 2)
-        if small.size:
-            i = int(small[0])
-            raise ValueError(
-                f"shape[{i}]={shape_a[i]} is below 2; pass at least 2 nodes per axis "
-                "(4 for cubic interpolation)"
-            )
-        return cls(
-            lo=tuple(float(v) for v in lo_a),
-            hi=tuple(float(v) for v in hi_a),
-            shape=tuple(int(v) for v in shape_a),
-        )
+        return cls(lo=lo, hi=hi, shape=shape)
 
     @property
     def ndim(self) -> int:
@@ -93,8 +112,8 @@ class Grid:
 
     @property
     def size(self) -> int:
-        """Number of nodes N = prod(shape)."""
-        return int(np.prod(self.shape, dtype=np.int64))
+        """Number of nodes N = prod(shape) (a Python int: no overflow for huge shapes)."""
+        return math.prod(self.shape)
 
     @property
     def spacing(self) -> tuple[float, ...]:

@@ -2,7 +2,7 @@
 
 One set of numba kernels serves every use: evaluation at points, gradients, the sparse
 interpolation matrix of a fixed policy, and the fused "interpolate at every foot and take
-the minimum over the controls" loop of the semi-Lagrangian scheme (PAPER.md, section 1),
+the minimum over the controls" loop of the semi-Lagrangian scheme (the paper, section 1),
 which never stores one interpolation matrix per control.
 
 Interpolants
@@ -15,7 +15,8 @@ Interpolants
     the first and last cell): 4**l nodes, exact for tensor cubics, error O(dx**4),
     continuous but not monotone. Needs at least 4 nodes per axis.
 
-Points outside the box are projected onto it first (componentwise clipping).
+Points outside the box are projected onto it first (componentwise clipping). A NaN
+coordinate gives NaN (value, gradient, matrix row), never a read outside the values.
 """
 
 from __future__ import annotations
@@ -38,8 +39,16 @@ _WIDTH = {"linear": 2, "cubic": 4}
 
 @nb.njit(cache=True, inline="always")
 def _axis_weights(x, lo, inv_dx, n, width, w, dw):
-    """1-D weights (and d/dx) of the stencil holding ``x``; returns the stencil's first node."""
+    """1-D weights (and d/dx) of the stencil holding ``x``; returns the stencil's first node.
+
+    NaN ``x``: NaN weights on the first stencil (so every result is NaN, no stray read).
+    """
     s = (x - lo) * inv_dx
+    if s != s:
+        for k in range(width):
+            w[k] = np.nan
+            dw[k] = np.nan
+        return 0
     if s < 0.0:
         s = 0.0
     elif s > n - 1.0:
@@ -167,18 +176,19 @@ def _stencils_parallel(X, lo, inv_dx, shape, strides, width, offsets, cols, weig
 @nb.njit(cache=True)
 def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
                qmin, argmin, qcur, start, stop):
-    # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (PAPER.md, section 1), minimized over k.
+    # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
+    # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
     K, l = feet.shape[1], feet.shape[2]
     w = np.empty((l, width))
     dw = np.empty((l, width))
     buf = np.empty(offsets.shape[0] // width)
     for i in range(start, stop):
-        best = np.inf
-        kbest = 0
+        best = np.nan
+        kbest = -1
         for k in range(K):
             first = _locate(feet[i, k], lo, inv_dx, shape, strides, width, w, dw)
             q = beta * _contract(values, first, offsets, w, width, buf) + costs[i, k]
-            if q < best:
+            if q < best or (kbest < 0 and q == q):
                 best = q
                 kbest = k
             if k == current[i]:
@@ -235,10 +245,15 @@ class Interpolator:
             raise ValueError(f"interpolation must be one of {list(INTERPOLATIONS)}, got {kind!r}")
         width = _WIDTH[kind]
         if min(grid.shape) < width:
+            other = [k for k, w in _WIDTH.items() if w <= min(grid.shape)]
             raise ValueError(
                 f"interpolation={kind!r} needs at least {width} nodes per axis, grid.shape="
-                f"{grid.shape}; refine the grid or pass interpolation='linear'"
+                f"{grid.shape}; refine the grid"
+                + (f" or pass interpolation={other[0]!r}" if other else "")
             )
+        if grid.size >= 2**62:
+            raise ValueError(f"grid.shape={grid.shape} has {grid.size} nodes, beyond 64-bit "
+                             "indexing; pass a coarser grid")
         shape = np.array(grid.shape, dtype=np.int64)
         strides = np.ones(grid.ndim, dtype=np.int64)
         for d in range(grid.ndim - 2, -1, -1):
@@ -351,7 +366,9 @@ class Interpolator:
         Returns
         -------
         qmin : ndarray, shape (n,)
+            NaN where every Q-value is NaN (e.g. a NaN foot).
         argmin : ndarray of int, shape (n,)
+            -1 where ``qmin`` is NaN.
         qcurrent : ndarray, shape (n,)
             Q-value of ``current`` (NaN where ``current`` is not given).
         """

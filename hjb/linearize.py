@@ -97,7 +97,7 @@ def lqr_gain(A, B, Q, R, S, *, discount: float) -> np.ndarray:
     """Gain K (m, l) of the discounted LQR ``u = -K x``.
 
     With discount lambda the value ``x'Px`` solves ``lambda P = A'P + PA - (PB + S) R^-1
-    (B'P + S') + Q``, the ARE of ``A - (lambda/2) I`` (PAPER.md, section 1, Note).
+    (B'P + S') + Q``, the ARE of ``A - (lambda/2) I`` (the paper prints ``A - lambda I``).
 
     Raises
     ------

@@ -28,9 +28,10 @@ class Timings:
     setup : float
         Validation, time step and equilibrium, initial policy.
     steps : float
-        Feet and running costs of every node and control (calls of f and g).
+        Velocities, feet and running costs of every node and control (calls of f and g).
     improve : float
-        Minimization over the controls (all iterations).
+        Minimization over the controls (all iterations; with ``storage="recompute"`` it
+        includes the calls of f and g of every sweep).
     evaluate : float
         Policy evaluation: matrix assembly and linear solves (policy iteration only).
     total : float
@@ -57,6 +58,14 @@ class HJBSolution:
     controls : ndarray, shape (K, m)
     converged : bool
         True if the residual reached the tolerance.
+    status : str
+        ``"converged"``, or why the solve stopped: ``"max_iterations"``, ``"time_limit"``
+        or ``"non-finite"`` (the values overflowed).
+    phase : str
+        The phase that stopped the solve (``""`` when converged): ``"setup"``,
+        ``"warm-up value iteration"``, ``"policy iteration"``, ``"repair value
+        iteration"`` or ``"value iteration"``; ``message`` says after how many iterations
+        and at which residual.
     iterations : int
         Policy-iteration steps (evaluation + improvement) plus value-iteration sweeps
         (the only kind for ``method="value"``; with policy iteration only as warm-up or
@@ -71,6 +80,10 @@ class HJBSolution:
         ``"policy"`` or ``"value"``.
     dt : float
         Time step of the scheme.
+    courant : float
+        Its Courant number ``dt max_j (max|f_j| / dx_j)`` (max over nodes and controls).
+    feet_outside : float
+        Fraction of node-control pairs whose foot left the box (projected onto it).
     discount : float
     interpolation : str
     scheme : str
@@ -84,6 +97,8 @@ class HJBSolution:
         iteration).
     tol : float
         The residual tolerance of the solve.
+    storage : str
+        ``"stored"`` or ``"recompute"``: feet and costs kept in memory or recomputed per sweep.
     f, g : callable
         The dynamics and running cost of the solve (used by :meth:`feedback`).
     """
@@ -93,6 +108,8 @@ class HJBSolution:
     grid: Grid
     controls: np.ndarray
     converged: bool
+    status: str
+    phase: str
     iterations: int
     residual: float
     residuals: np.ndarray
@@ -100,6 +117,8 @@ class HJBSolution:
     message: str
     method: str
     dt: float
+    courant: float
+    feet_outside: float
     discount: float
     interpolation: str
     scheme: str
@@ -107,6 +126,7 @@ class HJBSolution:
     linear_solves: int
     evaluation: str
     tol: float
+    storage: str
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
 
@@ -135,6 +155,7 @@ class HJBSolution:
         Returns
         -------
         ndarray, shape (n,)
+            NaN for a point with a NaN coordinate.
         """
         return self._interpolator(self.values, self._points(X))
 
@@ -142,7 +163,7 @@ class HJBSolution:
         """Gradient of the interpolated value function, shape (n, l) -> (n, l).
 
         Points outside the box are projected onto it first (the gradient there is the one at
-        the projection). For a reduced model ``v_hat(x) = v(W'x)`` the full gradient is
+        the projection); NaN rows for points with a NaN coordinate. For a reduced model ``v_hat(x) = v(W'x)`` the full gradient is
         ``W @ gradient(W'x)``.
         """
         return self._interpolator.gradient(self.values, self._points(X))
@@ -153,14 +174,41 @@ class HJBSolution:
         The argmin over the control set of the scheme's own one-step cost
         ``exp(-discount dt) V(y(x, u)) + c(x, u)`` (same foot y, running cost c and dt as in
         the solve), i.e. the discrete version of ``argmin_u { f(x,u).Dv(x) + g(x,u) }``.
-        Points outside the box are projected onto it first.
+        Points outside the box are projected onto it first; a point with a NaN coordinate
+        (or where every Q-value is NaN, e.g. NaN values of an unfinished solve) gets a NaN
+        control.
         """
         X = self._points(X)
-        return self.controls[self.feedback_index(X)]
+        out = np.full((X.shape[0], self.controls.shape[1]), np.nan)
+        ok = np.flatnonzero(np.all(np.isfinite(X), axis=1))
+        index = self._feedback_index(X[ok])
+        out[ok[index >= 0]] = self.controls[index[index >= 0]]
+        return out
 
     def feedback_index(self, X: ArrayLike) -> np.ndarray:
-        """Index into ``controls`` of :meth:`feedback`, shape (n, l) -> (n,)."""
+        """Index into ``controls`` of :meth:`feedback`, shape (n, l) -> (n,).
+
+        Raises
+        ------
+        ValueError
+            If a point has a NaN coordinate or has no finite Q-value (there is no index to
+            return; :meth:`feedback` returns NaN there).
+        """
         X = self._points(X)
+        bad = np.flatnonzero(~np.all(np.isfinite(X), axis=1))
+        if bad.size:
+            raise ValueError(f"X[{int(bad[0])}]={X[bad[0]].tolist()} is not finite; "
+                             "feedback_index needs finite points (feedback gives NaN there)")
+        index = self._feedback_index(X)
+        bad = np.flatnonzero(index < 0)
+        if bad.size:
+            raise ValueError(f"no finite Q-value at X[{int(bad[0])}]={X[bad[0]].tolist()} "
+                             "(the values are NaN there); feedback gives NaN there")
+        return index
+
+    def _feedback_index(self, X: np.ndarray) -> np.ndarray:
+        if X.shape[0] == 0:
+            return np.empty(0, dtype=np.int64)
         feet, costs = steps(self.f, self.g, X, self.controls, self.grid, dt=self.dt,
                             discount=self.discount, scheme=self.scheme)
         beta = float(np.exp(-self.discount * self.dt))

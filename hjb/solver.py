@@ -1,19 +1,23 @@
 """Semi-Lagrangian value and policy iteration for the discounted infinite-horizon HJB.
 
-The scheme (PAPER.md, section 1) on the nodes x_i of a :class:`~hjb.grid.Grid` reads
+The scheme (the paper, section 1) on the nodes x_i of a :class:`~hjb.grid.Grid` reads
 
     V_i = min_k { beta I[V](y_ik) + c_ik },   beta = exp(-lambda dt),
 
 with the feet y_ik and running costs c_ik of one step from x_i with control u_k
-(:mod:`hjb.stepping`) and the interpolant I (:mod:`hjb.interpolation`).
+(:mod:`hjb.stepping`) and the interpolant I (:mod:`hjb.interpolation`). The feet and costs
+of all node-control pairs are either stored (``N K (l + 1)`` floats) or recomputed from f
+and g block by block in every sweep (``storage="recompute"``, for grids where they do not
+fit in memory).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -26,12 +30,15 @@ from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
 from .result import ConvergenceWarning, HJBSolution, Timings
-from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, steps, velocities
+from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
 
-__all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS"]
+__all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "STORAGES",
+           "MAX_COURANT", "MAX_OUTSIDE"]
 
 METHODS = ("policy", "value")
 EVALUATIONS = ("auto", "direct", "krylov")
+#: Feet and costs of all node-control pairs kept in memory, or recomputed in every sweep.
+STORAGES = ("auto", "stored", "recompute")
 
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
 # fill-in in 3-D/4-D makes matrix-free BiCGSTAB far cheaper.
@@ -41,25 +48,124 @@ DIRECT_MAX_NONZEROS = 20_000
 WARMUP_TOL = 1e-2
 # Failed policy evaluations repaired by value iteration before value iteration finishes.
 MAX_RESTARTS = 3
+#: Largest Courant number ``dt max_j |f_j| / dx_j`` accepted for a given ``dt`` (and for
+#: ``courant``): feet cross at most this many cells per step.
+MAX_COURANT = 10.0
+#: Largest fraction of feet outside the box (before the projection) accepted for a given dt.
+MAX_OUTSIDE = 0.5
 _MAX_ITERATIONS = {"policy": 100, "value": 100_000}
+# Stencil operations per kernel call in stored mode: the time limit is checked in between.
+_KERNEL_WORK = 1 << 25
 _PROGRESS_AFTER = 2.0  # seconds before the first progress line
 _PROGRESS_EVERY = 2.0
 
 
+class _OutOfTime(Exception):
+    """The solve's time_limit passed (internal: caught by the phase that was running)."""
+
+
 @dataclass(frozen=True)
-class _Problem:
+class _Budget:
+    limit: float | None
+    deadline: float
+
+    @classmethod
+    def start(cls, t0: float, limit: float | None) -> "_Budget":
+        return cls(limit=limit, deadline=np.inf if limit is None else t0 + limit)
+
+    def check(self) -> None:
+        if time.perf_counter() > self.deadline:
+            raise _OutOfTime
+
+
+@dataclass(frozen=True)
+class _Stage:
+    """Feet and running costs of all node-control pairs: stored, or recomputed per block."""
+
     f: Callable
     g: Callable
     grid: Grid
     controls: np.ndarray
+    nodes: np.ndarray  # (N, l)
     interp: Interpolator
-    feet: np.ndarray  # (N, K, l)
-    costs: np.ndarray  # (N, K)
-    beta: float
     dt: float
+    discount: float
+    scheme: str
+    beta: float
+    feet: np.ndarray | None  # (N, K, l), None when recomputed
+    costs: np.ndarray | None  # (N, K)
     pinned: int | None  # node where V = 0 is imposed (discount = 0)
     pinned_control: int | None
-    nodes: np.ndarray  # (N, l)
+    budget: _Budget
+
+    @property
+    def storage(self) -> str:
+        return "recompute" if self.feet is None else "stored"
+
+    def blocks(self):
+        N, K = self.grid.size, self.controls.shape[0]
+        if self.feet is None:
+            yield from chunks(N, K)  # the blocks of the stored mode's f and g calls
+            return
+        rows = max(1, _KERNEL_WORK // (K * self.interp.stencil_size))
+        for s in range(0, N, rows):
+            yield slice(s, min(N, s + rows))
+
+    def block(self, s: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Feet (n, K, l) and costs (n, K) of the nodes ``s``."""
+        if self.feet is not None:
+            return self.feet[s], self.costs[s]
+        F, C, _ = step_block(self.f, self.g, self.nodes[s], self.controls,
+                             np.array(self.grid.lo), np.array(self.grid.hi), dt=self.dt,
+                             beta=self.beta, scheme=self.scheme)
+        return F, C
+
+    def minimize(self, V: np.ndarray, current: np.ndarray | None = None, *,
+                 columns: bool = False):
+        """Min over the controls of the Q-values; with ``columns`` also the feet and costs of
+        the argmin and of ``current`` per node, ``(Y_arg, c_arg, Y_cur, c_cur)``."""
+        N, l = self.nodes.shape
+        qmin, arg, qcur = np.empty(N), np.empty(N, dtype=np.int64), np.full(N, np.nan)
+        cols = (np.empty((N, l)), np.empty(N), np.empty((N, l)), np.empty(N)) if columns else None
+        p = self.pinned
+        for s in self.blocks():
+            self.budget.check()
+            F, C = self.block(s)
+            cur = None if current is None else current[s]
+            q, a, qc = self.interp.min_over_controls(V, F, C, self.beta, current=cur)
+            if p is not None and s.start <= p < s.stop:
+                q[p - s.start] = qc[p - s.start] = 0.0
+                a[p - s.start] = self.pinned_control
+            qmin[s], arg[s], qcur[s] = q, a, qc
+            if columns:
+                r = np.arange(F.shape[0])
+                cols[0][s], cols[1][s] = F[r, a], C[r, a]
+                cols[2][s], cols[3][s] = F[r, cur], C[r, cur]
+        return qmin, arg, qcur, cols
+
+    def columns(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Feet (N, l) and costs (N,) of a policy (control index per node)."""
+        if self.feet is not None:
+            rows = np.arange(self.grid.size)
+            return self.feet[rows, policy], self.costs[rows, policy]
+        N, l = self.nodes.shape
+        Y, c = np.empty((N, l)), np.empty(N)
+        for s in self.blocks():
+            self.budget.check()
+            F, C = self.block(s)
+            r = np.arange(F.shape[0])
+            Y[s], c[s] = F[r, policy[s]], C[r, policy[s]]
+        return Y, c
+
+    def greedy(self) -> np.ndarray:
+        """``argmin_k c_ik`` per node."""
+        if self.feet is not None:
+            return np.argmin(self.costs, axis=1)
+        out = np.empty(self.grid.size, dtype=np.int64)
+        for s in self.blocks():
+            self.budget.check()
+            out[s] = np.argmin(self.block(s)[1], axis=1)
+        return out
 
 
 class _Progress:
@@ -67,7 +173,8 @@ class _Progress:
         self.enabled, self.t0, self.method = enabled, t0, method
         self.last = -np.inf
 
-    def __call__(self, iteration: int, residual: float, *, final: bool = False) -> None:
+    def __call__(self, iteration: int, residual: float, *, phase: str = "",
+                 final: bool = False) -> None:
         if not self.enabled:
             return
         now = time.perf_counter() - self.t0
@@ -76,25 +183,32 @@ class _Progress:
         if final and self.last == -np.inf:
             return
         self.last = now
-        print(f"hjb.solve[{self.method}]: iteration {iteration}, residual {residual:.3e}, "
+        where = f" {phase}" if phase else ""
+        print(f"hjb.solve[{self.method}]{where}: iteration {iteration}, residual {residual:.3e}, "
               f"elapsed {now:.1f} s", file=sys.stderr, flush=True)
 
 
 def memory_estimate(grid: Grid, n_controls: int, n_inputs: int, *, interpolation: str = "cubic",
-                    evaluation: str = "auto") -> int:
+                    evaluation: str = "auto", storage: str = "stored") -> int:
     """Bytes :func:`solve` allocates for this grid and control set (an upper estimate).
 
-    Dominated by the feet and running costs of all node-control pairs, ``N K (l + 1) 8``
-    bytes (the interpolation weights are never stored: the fused kernel recomputes them).
-    Plus one chunk of pairs for the calls of f and g, work vectors, and for the direct
-    policy evaluation the sparse matrix (``N width**l`` entries) and an allowance of 10x
-    its size for the LU factors. The interpreter and libraries (~150 MB) are not counted.
+    With ``storage="stored"`` dominated by the feet and running costs of all node-control
+    pairs, ``N K (l + 1) 8`` bytes (the interpolation weights are never stored: the fused
+    kernel recomputes them). With ``storage="recompute"`` only the feet and costs of two
+    policies are kept, ``4 N (l + 1) 8`` bytes. Plus one block of pairs for the calls of f
+    and g, the nodes, work vectors, and for the direct policy evaluation the sparse matrix
+    (``N width**l`` entries) and an allowance of 10x its size for the LU factors. The
+    interpreter and libraries (~150 MB) are not counted. Python integers throughout: no
+    overflow for huge grids.
     """
-    N, l = grid.size, grid.ndim
+    if storage not in STORAGES[1:]:
+        raise ValueError(f"storage must be one of {list(STORAGES[1:])}, got {storage!r}")
+    N, l = int(grid.size), int(grid.ndim)
+    K, m = int(n_controls), int(n_inputs)
     width = {"linear": 2, "cubic": 4}[interpolation]
-    stage = N * n_controls * (l + 1) * 8
-    chunk = PAIRS_PER_CHUNK * (10 * l + 2 * n_inputs + 4) * 8
-    vectors = 80 * N * 8  # values, policy, Q, BiCGSTAB and GMRES(60) work vectors
+    stage = N * K * (l + 1) * 8 if storage == "stored" else 4 * N * (l + 1) * 8
+    chunk = PAIRS_PER_CHUNK * (10 * l + 2 * m + 4) * 8
+    vectors = 80 * N * 8 + N * l * 8  # values, policy, Q, Krylov work vectors; the nodes
     nnz = N * width**l
     direct = evaluation == "direct" or (evaluation == "auto" and nnz <= DIRECT_MAX_NONZEROS)
     matrix = 13 * nnz * 12 if direct else 0
@@ -134,10 +248,14 @@ def _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g
     """The zero-cost equilibrium: required (and a grid node) for discount = 0."""
     explicit = equilibrium is not None
     x = np.zeros(grid.ndim) if not explicit else np.asarray(equilibrium, dtype=float).reshape(-1)
-    if x.size != grid.ndim or not np.all(np.isfinite(x)):
+    if x.size != grid.ndim:
         raise ValueError(
-            f"equilibrium must be a finite state of shape ({grid.ndim},), got {np.shape(equilibrium)}"
+            f"equilibrium must be a state of shape ({grid.ndim},), got shape "
+            f"{np.shape(equilibrium)}; pass one entry per state dimension"
         )
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"equilibrium must be finite, got {x.tolist()}; pass the zero-cost "
+                         "equilibrium state (or omit it for the origin)")
     inside = bool(np.all(x >= np.array(grid.lo)) and np.all(x <= np.array(grid.hi)))
     where = "equilibrium" if explicit else "the default equilibrium (the origin)"
     if not inside:
@@ -167,12 +285,12 @@ def _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g
     return Equilibrium(state=x, control_index=k, control=controls[k], node=node)
 
 
-def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, prob_costs):
+def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, greedy):
     """Control index per node to start policy iteration with, and a note for the message.
 
     Order: the given ``initial_policy``; the LQR policy of the linearization at the
-    equilibrium; for discount > 0 the greedy policy. For discount = 0 without an LQR policy,
-    returns ``(None, reason)`` and the caller warms up with value iteration.
+    equilibrium; for discount > 0 the greedy policy (``greedy()``). For discount = 0 without
+    an LQR policy, returns ``(None, reason)`` and the caller warms up with value iteration.
     """
     if initial_policy is not None:
         U = np.asarray(initial_policy(nodes), dtype=float)
@@ -199,40 +317,39 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, p
     else:
         reason = "no zero-cost equilibrium"
     if discount > 0:
-        return np.argmin(prob_costs, axis=1), f"the greedy policy argmin_u g ({reason})"
+        return greedy(), f"the greedy policy argmin_u g ({reason})"
     return None, reason
 
 
-def _evaluate_policy(prob: _Problem, policy: np.ndarray, V0: np.ndarray, solver: str,
+def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
                      target: float) -> tuple[np.ndarray | None, int, str]:
     """Solve ``V = beta P_pi V + c_pi`` (V pinned to 0 at the equilibrium for discount 0).
 
-    ``"direct"``: sparse LU of ``I - beta P_pi``. ``"krylov"``: BiCGSTAB from ``V0``,
-    matrix-free (``P_pi V`` is the interpolant at the policy's feet), to a 2-norm of the
-    linear residual ``<= target`` (which bounds its sup norm); GMRES(60) takes over if
-    BiCGSTAB stops early. Returns the values (None if the system is singular or the solve
-    diverged: an improper policy for discount 0), the Krylov products and a note.
+    ``Y`` (N, l) and ``c`` (N,) are the feet and costs of the policy. ``"direct"``: sparse
+    LU of ``I - beta P_pi``. ``"krylov"``: BiCGSTAB from ``V0``, matrix-free (``P_pi V`` is
+    the interpolant at the policy's feet), to a 2-norm of the linear residual ``<= target``
+    (which bounds its sup norm); GMRES(60) takes over if BiCGSTAB stops early. Returns the
+    values (None if the system is singular or the solve diverged: an improper policy for
+    discount 0), the Krylov products and a note. The time limit is checked per product.
     """
-    N = prob.grid.size
-    rows = np.arange(N)
-    Y = prob.feet[rows, policy]
-    c = prob.costs[rows, policy].copy()
-    fixed = [] if prob.pinned is None else [prob.pinned]
-    if prob.beta == 1.0:
+    N = stage.grid.size
+    c = np.array(c, dtype=float)
+    fixed = [] if stage.pinned is None else [stage.pinned]
+    if stage.beta == 1.0:
         # Nodes the policy keeps in place: zero cost means another equilibrium (V = 0 there);
         # positive cost means the policy is improper (infinite value), so the system is
         # singular and inconsistent.
-        stay = np.flatnonzero(np.all(Y == prob.nodes, axis=1))
+        stay = np.flatnonzero(np.all(Y == stage.nodes, axis=1))
         if np.any(c[stay] > 0):
             return None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at positive cost"
         fixed = np.union1d(fixed, stay).astype(np.int64)
     e = np.asarray(fixed, dtype=np.int64)
     c[e] = 0.0
     if solver == "direct":
-        P = prob.interp.matrix(Y)
+        P = stage.interp.matrix(Y)
         for i in e:
             P.data[P.indptr[i]:P.indptr[i + 1]] = 0.0
-        M = (sp.identity(N, format="csc") - prob.beta * P).tocsc()
+        M = (sp.identity(N, format="csc") - stage.beta * P).tocsc()
         with warnings.catch_warnings():
             warnings.simplefilter("error", spla.MatrixRankWarning)
             try:
@@ -240,11 +357,12 @@ def _evaluate_policy(prob: _Problem, policy: np.ndarray, V0: np.ndarray, solver:
             except (spla.MatrixRankWarning, RuntimeError):
                 return None, 0, "singular policy evaluation"
         return (V, 0, "") if np.all(np.isfinite(V)) else (None, 0, "singular policy evaluation")
-    interp_at = prob.interp.at(Y)
-    beta = prob.beta
+    interp_at = stage.interp.at(Y)
+    beta = stage.beta
     count = [0]
 
     def matvec(v):
+        stage.budget.check()
         v = np.asarray(v).reshape(-1)
         count[0] += 1
         out = v - beta * interp_at(v)
@@ -252,17 +370,18 @@ def _evaluate_policy(prob: _Problem, policy: np.ndarray, V0: np.ndarray, solver:
         return out
 
     op = spla.LinearOperator((N, N), matvec=matvec, dtype=float)
-    r0 = float(np.linalg.norm(c - matvec(V0)))
-    V, info = spla.bicgstab(op, c, x0=V0, rtol=0.0, atol=target, maxiter=1000)
-    if info != 0 and np.all(np.isfinite(V)):
-        V, info = spla.gmres(op, c, x0=V, rtol=0.0, atol=target, restart=60, maxiter=5)
-    if not np.all(np.isfinite(V)):
-        return None, count[0], "policy evaluation diverged"
-    if info != 0:
-        r = float(np.linalg.norm(c - matvec(V)))
-        if r > 0.1 * r0:  # no progress: singular and inconsistent, i.e. an improper policy
-            return None, count[0], "policy evaluation made no progress"
-        return V, count[0], f"the Krylov solver missed its target after {count[0]} products"
+    with np.errstate(over="ignore", invalid="ignore"):
+        r0 = float(np.linalg.norm(c - matvec(V0)))
+        V, info = spla.bicgstab(op, c, x0=V0, rtol=0.0, atol=target, maxiter=1000)
+        if info != 0 and np.all(np.isfinite(V)):
+            V, info = spla.gmres(op, c, x0=V, rtol=0.0, atol=target, restart=60, maxiter=5)
+        if not np.all(np.isfinite(V)):
+            return None, count[0], "policy evaluation diverged"
+        if info != 0:
+            r = float(np.linalg.norm(c - matvec(V)))
+            if not r <= 0.1 * r0:  # no progress: singular and inconsistent (improper policy)
+                return None, count[0], "policy evaluation made no progress"
+            return V, count[0], f"the Krylov solver missed its target after {count[0]} products"
     return V, count[0], ""
 
 
@@ -280,16 +399,18 @@ def solve(
     courant: float = 0.5,
     tol: float = 1e-6,
     max_iterations: int | None = None,
+    time_limit: float | None = None,
     evaluation: str = "auto",
     equilibrium: ArrayLike | None = None,
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = None,
     progress: bool = True,
     memory_limit: float = 6e9,
+    storage: str = "auto",
 ) -> HJBSolution:
     """Solve the discounted infinite-horizon HJB on a grid by the semi-Lagrangian scheme.
 
     Finds V on the nodes with ``V_i = min_k { exp(-discount dt) I[V](y_ik) + c_ik }``
-    (PAPER.md, section 1), where y_ik and c_ik are the foot and running cost of one step
+    (the paper, section 1), where y_ik and c_ik are the foot and running cost of one step
     of length dt from node x_i with control u_k.
 
     Parameters
@@ -320,18 +441,32 @@ def solve(
         (O(dt**2)) or the paper's explicit Euler with the rectangle rule (O(dt)).
     dt : float, optional
         Time step. Default: ``courant * min_j dx_j / max|f_j|`` with the maximum over all
-        nodes and controls (:func:`default_dt`).
+        nodes and controls (:func:`default_dt`). A given dt is refused (``ValueError``) if
+        its Courant number ``dt max_j (max|f_j| / dx_j)`` exceeds ``MAX_COURANT`` (10: feet
+        would cross more than 10 cells per step, and the time-stepping error swamps the
+        grid), or if more than ``MAX_OUTSIDE`` (half) of the feet ``x_i + dt f(x_i, u_k)``
+        leave the box (the solution would mostly be the boundary projection). The Courant
+        number and the fraction of feet outside are recorded in the result.
     courant : float, default 0.5
-        Courant number of the default time step (ignored if ``dt`` is given). 0.5 was
-        measured 3-4x more accurate than 1 where the O(dt**2) error dominates (the paper's
-        linear example) at the same cost, and within 10 % elsewhere
+        Courant number of the default time step (ignored if ``dt`` is given), at most
+        ``MAX_COURANT``. 0.5 was measured 3-4x more accurate than 1 where the O(dt**2) error
+        dominates (the paper's linear example) at the same cost, and within 10 % elsewhere
         (``benchmarks/bench_hjb.py --study``).
     tol : float, default 1e-6
         Stop when the relative Bellman residual per unit time
         ``max|T(V) - V| / (dt max|V|)`` is at most ``tol``. With discount lambda > 0 it
         bounds the relative error of the discrete fixed point by about ``tol / lambda``.
     max_iterations : int, optional
-        Default 100 policy iterations or 100000 value-iteration sweeps.
+        Bound of every phase: policy-iteration steps, and sweeps of each value iteration
+        (``method="value"``, the warm-up for ``discount = 0`` without an LQR policy, and the
+        repair after a failed policy evaluation). Default 100 policy-iteration steps and
+        100000 sweeps per value iteration. A warm-up that hits the bound hands its policy
+        to policy iteration; any other phase that hits it ends the solve, flagged.
+    time_limit : float, optional
+        Seconds for the whole solve, checked between iterations and inside long phases
+        (between blocks of the feet and costs and of each sweep, and per Krylov product).
+        When it passes, the solve returns the last iterate, flagged ``converged=False``
+        (values NaN if no iteration finished).
     evaluation : {"auto", "direct", "krylov"}, default "auto"
         Policy evaluation: sparse LU (``"direct"``), or matrix-free BiCGSTAB from the
         previous values (``"krylov"``), solved to 1 % of the current residual (inexact
@@ -350,8 +485,15 @@ def solve(
         is below ``WARMUP_TOL``.
     progress : bool, default True
         Print iteration, residual and elapsed time to stderr during solves longer than 2 s.
+        ``progress=False`` silences only these lines, never the ``ConvergenceWarning``.
     memory_limit : float, default 6e9
         Bytes; grids whose :func:`memory_estimate` exceeds it are refused before allocating.
+    storage : {"auto", "stored", "recompute"}, default "auto"
+        ``"stored"``: feet and costs of all node-control pairs computed once and kept
+        (``N K (l + 1) 8`` bytes). ``"recompute"``: recomputed from f and g block by block
+        in every sweep (the same blocks, so bitwise the same values; costs one pass of f
+        and g per sweep). ``"auto"``: stored if that fits in ``memory_limit``, else
+        recompute.
 
     Returns
     -------
@@ -362,13 +504,14 @@ def solve(
     Raises
     ------
     ValueError, TypeError
-        For invalid arguments, f or g returning the wrong shape or non-finite values, or a
-        grid over ``memory_limit``.
+        For invalid arguments, f or g returning the wrong shape or non-finite values, a
+        grid over ``memory_limit``, or a ``dt`` beyond the bounds above.
 
     Warns
     -----
     ConvergenceWarning
-        If the tolerance is not met within ``max_iterations`` (``sol.converged`` is False).
+        If the tolerance is not met (``sol.converged`` is False): the message names the
+        phase that stopped and why (``max_iterations``, ``time_limit``, non-finite values).
     """
     t0 = time.perf_counter()
     if not callable(f) or not callable(g):
@@ -383,30 +526,34 @@ def solve(
     interpolation = _check_choice("interpolation", interpolation, INTERPOLATIONS)
     scheme = _check_choice("scheme", scheme, SCHEMES)
     evaluation = _check_choice("evaluation", evaluation, EVALUATIONS)
+    storage = _check_choice("storage", storage, STORAGES)
     courant = _check_positive("courant", courant)
+    if courant > MAX_COURANT:
+        raise ValueError(f"courant={courant!r} exceeds MAX_COURANT={MAX_COURANT:g} (feet would "
+                         "cross more cells per step than the scheme is accurate for); pass "
+                         f"courant <= {MAX_COURANT:g} (default 0.5)")
     tol = _check_positive("tol", tol)
     memory_limit = _check_positive("memory_limit", memory_limit)
     if dt is not None:
         dt = _check_positive("dt", dt)
-    if max_iterations is None:
-        max_iterations = _MAX_ITERATIONS[method]
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
-            or max_iterations < 1:
-        raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1")
+    if time_limit is not None:
+        time_limit = _check_positive("time_limit", time_limit)
+    if max_iterations is not None and (
+            isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer))
+            or max_iterations < 1):
+        raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1 (or None for "
+                         "the defaults)")
+    caps = ((_MAX_ITERATIONS["policy"], _MAX_ITERATIONS["value"]) if max_iterations is None
+            else (int(max_iterations), int(max_iterations)))
     if initial_policy is not None and not callable(initial_policy):
         raise TypeError(f"initial_policy must be a callable X -> U, got {type(initial_policy).__name__}")
-    interp = Interpolator.on(grid, interpolation)
     N = grid.size
     K, m = controls.shape
 
-    need = memory_estimate(grid, K, m, interpolation=interpolation,
-                           evaluation=evaluation if method == "policy" else "krylov")
-    if need > memory_limit:
-        raise ValueError(
-            f"grid.shape={grid.shape} with {K} controls needs about {need / 1e9:.2f} GB "
-            f"(memory_limit={memory_limit / 1e9:.2f} GB); pass a coarser grid, fewer controls "
-            "or a larger memory_limit"
-        )
+    storage = _choose_storage(grid, K, m, interpolation=interpolation,
+                              evaluation=evaluation if method == "policy" else "krylov",
+                              storage=storage, memory_limit=memory_limit)
+    interp = Interpolator.on(grid, interpolation)
     nodes = grid.nodes()
     # Shapes and finiteness of f and g on one pair, then the equilibrium, with scales of
     # |f| and |g| from a sample of 64 nodes: clear errors before the big work.
@@ -417,96 +564,133 @@ def solve(
     f_scale = max(float(np.abs(call_f(f, XS, US)).max()), 1e-300)
     g_scale = max(float(np.abs(call_g(g, XS, US)).max()), 1e-300)
     eq = _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g_scale)
+    pinned = eq.node if (eq is not None and discount == 0) else None
+    budget = _Budget.start(t0, time_limit)
+    common = dict(grid=grid, controls=controls, method=method, discount=discount,
+                  interpolation=interpolation, scheme=scheme, eq=eq, tol=tol, f=f, g=g,
+                  storage=storage, t0=t0)
 
     t_steps = time.perf_counter()
-    F, speed = velocities(f, nodes, controls)
+    stored = storage == "stored"
+    try:
+        F, speed = velocities(f, nodes, controls, store=stored, check=budget.check)
+    except _OutOfTime:
+        return _unfinished(common, "computing the velocities f(x_i, u_k)", time_limit,
+                           dt=np.nan if dt is None else dt, courant_number=np.nan,
+                           outside=np.nan, t_steps=time.perf_counter() - t_steps)
+    unit = default_dt(speed, grid.spacing, 1.0)  # dt of Courant number 1
+    dt_given = dt is not None
     if dt is None:
-        dt = default_dt(speed, grid.spacing, courant)
+        dt = courant * unit
+    elif dt > MAX_COURANT * unit * (1 + 1e-12):
+        raise ValueError(
+            f"dt={dt!r} gives the Courant number dt max_j (max|f_j| / dx_j) = {dt / unit:.3g} "
+            f"(max|f| = {float(speed.max()):.3g} on the box), above MAX_COURANT="
+            f"{MAX_COURANT:g}: the feet would cross more than {MAX_COURANT:g} cells per step; "
+            f"pass dt <= {MAX_COURANT * unit:.3g}, or omit dt for the default "
+            f"{courant * unit:.3g} (courant={courant:g})"
+        )
+    courant_number = dt / unit
     beta = float(np.exp(-discount * dt))
-    feet, costs = steps(f, g, nodes, controls, grid, dt=dt, discount=discount, scheme=scheme,
-                        velocities=F)
+    feet = costs = None
+    try:
+        if stored:
+            feet, costs, outside = steps(f, g, nodes, controls, grid, dt=dt, discount=discount,
+                                         scheme=scheme, velocities=F, count_outside=True,
+                                         check=budget.check)
+        else:
+            outside = 0
+            lo, hi = np.array(grid.lo), np.array(grid.hi)
+            for s in chunks(N, K):
+                budget.check()
+                outside += step_block(f, g, nodes[s], controls, lo, hi, dt=dt, beta=beta,
+                                      scheme=scheme)[2]
+    except _OutOfTime:
+        return _unfinished(common, "computing the feet and running costs", time_limit, dt=dt,
+                           courant_number=courant_number, outside=np.nan,
+                           t_steps=time.perf_counter() - t_steps)
     del F
+    outside = outside / (N * K)
     t_steps = time.perf_counter() - t_steps
+    if dt_given and outside > MAX_OUTSIDE:
+        raise ValueError(
+            f"dt={dt!r} sends {100 * outside:.0f} % of the feet x_i + dt f(x_i, u_k) outside the "
+            f"box (at most {100 * MAX_OUTSIDE:.0f} % accepted): the solution would mostly be "
+            f"the boundary projection; pass a smaller dt (the default is {courant * unit:.3g}) "
+            "or a larger box"
+        )
 
-    pinned = eq.node if (eq is not None and discount == 0) else None
-    prob = _Problem(f=f, g=g, grid=grid, controls=controls, interp=interp, feet=feet,
-                    costs=costs, beta=beta, dt=dt, pinned=pinned,
-                    pinned_control=None if pinned is None else eq.control_index, nodes=nodes)
+    stage = _Stage(f=f, g=g, grid=grid, controls=controls, nodes=nodes, interp=interp, dt=dt,
+                   discount=discount, scheme=scheme, beta=beta, feet=feet, costs=costs,
+                   pinned=pinned, pinned_control=None if pinned is None else eq.control_index,
+                   budget=budget)
     report = _Progress(progress, t0, method)
     setup = time.perf_counter() - t0 - t_steps
 
-    log = _Log(residuals=[])
+    log = _Log(residuals=[], limit=time_limit, t0=t0)
     solver = ""
+    V = np.zeros(N)
+    policy = np.zeros(N, dtype=np.int64)
     if method == "policy":
-        policy, start = _initial_policy(f, g, grid, controls, nodes, eq, discount,
-                                        initial_policy, costs)
-        V = np.zeros(N)
-        if policy is None:
-            # discount = 0 and no stabilizing policy at hand: the greedy policy of value
-            # iteration (finite-horizon values from V = 0) once its residual is WARMUP_TOL.
-            V, policy = _value_iteration(prob, V, max(tol, WARMUP_TOL),
-                                         _MAX_ITERATIONS["value"], report, log)
-            start = f"the policy of {log.sweeps} value-iteration sweeps ({start})"
-        if pinned is not None:
-            policy[pinned] = eq.control_index
         solver = evaluation if evaluation != "auto" else (
             "direct" if N * interp.stencil_size <= DIRECT_MAX_NONZEROS else "krylov")
-        V, policy = _policy_iteration(prob, policy, V, solver, tol, max_iterations, report, log)
+        how_start = ""
+        try:
+            start_policy, start = _initial_policy(f, g, grid, controls, nodes, eq, discount,
+                                                  initial_policy, stage.greedy)
+        except _OutOfTime:
+            log.stop("initial policy", 0, "", "time_limit", np.inf)
+            start_policy, start = None, ""
+        else:
+            if start_policy is None:
+                # discount = 0 and no stabilizing policy at hand: the greedy policy of value
+                # iteration (finite-horizon values from V = 0) once its residual is WARMUP_TOL.
+                V, start_policy, why = _value_iteration(
+                    stage, V, policy, max(tol, WARMUP_TOL), caps[1], "warm-up value iteration",
+                    report, log)
+                start = f"the policy of {log.sweeps} value-iteration sweeps ({start})"
+                if why in ("time_limit", "non-finite"):
+                    start_policy = None
+        if start_policy is not None:
+            policy = np.asarray(start_policy, dtype=np.int64)
+            if pinned is not None:
+                policy[pinned] = eq.control_index
+            V, policy = _policy_iteration(stage, policy, V, solver, tol, caps, report, log)
         how = (f"policy iteration ({solver} evaluation"
                + (f", {log.products} Krylov products" if solver == "krylov" else "")
-               + f") from {start}: {log.steps} steps")
+               + f") from {start or 'no policy'}: {log.steps} steps")
         if log.restarts:
             how += (f", {log.restarts} failed evaluations ({log.failure}) repaired by "
                     "value iteration")
         if log.sweeps:
             how += f", {log.sweeps} value-iteration sweeps"
     else:
-        V, policy = _value_iteration(prob, np.zeros(N), tol, max_iterations, report, log)
+        V, policy, _ = _value_iteration(stage, V, policy, tol, caps[1], "value iteration",
+                                        report, log)
         how = f"value iteration from V = 0: {log.sweeps} sweeps"
-    hist = log.residuals
-    residual = float(hist[-1]) if len(hist) else np.inf
-    converged = residual <= tol
-    iterations = len(hist)
-    report(iterations, residual, final=True)
-    if converged:
-        message = f"converged: {how}; residual {residual:.2e} <= tol {tol:.1e}"
-    else:
-        message = (f"not converged: {how}; residual {residual:.2e} > tol {tol:.1e}"
-                   + (f"; {log.note}" if log.note else ""))
-        warnings.warn(message + "; increase max_iterations or check the problem",
-                      ConvergenceWarning, stacklevel=2)
-    t_imp, t_eval, n_solves = log.improve, log.evaluate, log.solves
-    total = time.perf_counter() - t0
-    values = np.asarray(V, dtype=float).reshape(grid.shape).copy()
-    pol = np.asarray(policy, dtype=np.int64).reshape(grid.shape).copy()
-    values.flags.writeable = False
-    pol.flags.writeable = False
-    hist_a = np.asarray(hist, dtype=float)
-    hist_a.flags.writeable = False
-    controls = controls.copy()
-    controls.flags.writeable = False
-    return HJBSolution(
-        values=values, policy=pol, grid=grid, controls=controls, converged=converged,
-        iterations=iterations, residual=residual, residuals=hist_a,
-        timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
-        message=message, method=method, dt=dt, discount=discount, interpolation=interpolation,
-        scheme=scheme, equilibrium=None if eq is None else eq.state.copy(),
-        linear_solves=n_solves, evaluation=solver, tol=tol, f=f, g=g,
+    return _finish(common, stage, V, policy, log, how, solver, setup=setup, t_steps=t_steps,
+                   courant_number=courant_number, outside=outside, report=report,
+                   fmax=float(speed.max()))
+
+
+def _choose_storage(grid, K, m, *, interpolation, evaluation, storage, memory_limit) -> str:
+    """"stored" or "recompute" for ``storage``, refusing a grid over ``memory_limit``."""
+    need = {s: memory_estimate(grid, K, m, interpolation=interpolation, evaluation=evaluation,
+                               storage=s) for s in STORAGES[1:]}
+    chosen = storage
+    if storage == "auto":
+        chosen = "stored" if need["stored"] <= memory_limit else "recompute"
+    if need[chosen] <= memory_limit:
+        return chosen
+    fix = ("pass storage='recompute' (or 'auto')" if storage == "stored"
+           and need["recompute"] <= memory_limit else
+           "pass a coarser grid, fewer controls or a larger memory_limit")
+    raise ValueError(
+        f"grid.shape={grid.shape} with {K} controls needs about {need['stored'] / 1e9:.2f} GB "
+        f"with stored feet and costs, {need['recompute'] / 1e9:.2f} GB with "
+        f"storage='recompute' (memory_limit={memory_limit / 1e9:.2f} GB, storage="
+        f"{storage!r}); {fix}"
     )
-
-
-def _improve(prob: _Problem, V: np.ndarray, policy: np.ndarray | None):
-    qmin, arg, qcur = prob.interp.min_over_controls(V, prob.feet, prob.costs, prob.beta,
-                                                    current=policy)
-    if prob.pinned is not None:
-        qmin[prob.pinned] = 0.0
-        qcur[prob.pinned] = 0.0
-        arg[prob.pinned] = prob.pinned_control
-    return qmin, arg, qcur
-
-
-def _relative(diff: float, V: np.ndarray, dt: float) -> float:
-    return diff / (dt * max(float(np.abs(V).max()), 1e-300))
 
 
 @dataclass
@@ -514,6 +698,8 @@ class _Log:
     """What the iterations did (internal accumulator)."""
 
     residuals: list
+    limit: float | None = None
+    t0: float = 0.0
     improve: float = 0.0
     evaluate: float = 0.0
     steps: int = 0  # policy-iteration steps
@@ -523,65 +709,199 @@ class _Log:
     restarts: int = 0
     failure: str = ""  # why the last failed policy evaluation failed
     note: str = ""
+    stops: list = field(default_factory=list)  # (phase, status, text) of phases cut short
+
+    def stop(self, phase: str, count: int, unit: str, status: str, residual: float,
+             first: float = np.nan) -> None:
+        """Record that ``phase`` stopped early after ``count`` iterations."""
+        if status == "max_iterations":
+            why = f"max_iterations={count}"
+        elif status == "time_limit":
+            why = f"time_limit={self.limit:g} s, after {time.perf_counter() - self.t0:.1f} s"
+        else:
+            why = "its values became non-finite"
+        after = f" after {count} {unit}" if unit else ""
+        text = f"{phase} stopped{after} ({why})"
+        if np.isfinite(residual):
+            text += f" at residual {residual:.1e}"
+        if (status in ("max_iterations", "time_limit") and count >= 2 and np.isfinite(first)
+                and np.isfinite(residual) and residual > 0.5 * first):
+            text += f" (from {first:.1e}: no progress)"
+        self.stops.append((phase, status, text))
 
 
-def _policy_iteration(prob, policy, V, solver, tol, max_iterations, report, log):
+def _relative(diff: float, V: np.ndarray, dt: float) -> float:
+    return diff / (dt * max(float(np.abs(V).max()), 1e-300))
+
+
+def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     """Inexact policy iteration; value-iteration sweeps take over after a failed evaluation."""
-    N = prob.grid.size
-    res, changed = np.inf, True
-    while log.steps < max_iterations:
-        t = time.perf_counter()
-        c_scale = float(np.abs(prob.costs[np.arange(N), policy]).max()) / prob.dt
-        # Inexact policy iteration: solve to 1 % of the last residual (at most 1e-3), and
-        # to the final tol / 10 once the policy stopped changing.
-        rel = max(0.1 * tol, min(0.01 * res, 1e-3)) if changed else 0.1 * tol
-        target = rel * prob.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
-        V_new, products, note = _evaluate_policy(prob, policy, V, solver, target)
-        log.solves += 1
-        log.products += products
-        log.evaluate += time.perf_counter() - t
-        if V_new is None:
-            # An improper policy (discount 0: some nodes never reach the equilibrium).
-            # Value iteration from the last finite values repairs it.
-            log.restarts += 1
-            log.failure = note
-            last = log.restarts > MAX_RESTARTS
-            V, policy = _value_iteration(prob, V, tol if last else max(tol, WARMUP_TOL),
-                                         _MAX_ITERATIONS["value"], report, log)
-            if last or log.residuals[-1] <= tol:
+    cap_pi, cap_vi = caps
+    res, changed, first = np.inf, True, np.nan
+    phase = "policy iteration"
+    try:
+        Y, c = stage.columns(policy)
+        while True:
+            if log.steps >= cap_pi:
+                log.stop(phase, log.steps, "steps", "max_iterations", res, first)
                 return V, policy
-            res = log.residuals[-1]
-            continue
-        V = V_new
-        log.note = note
-        log.steps += 1
-        t = time.perf_counter()
-        qmin, arg, qcur = _improve(prob, V, policy)
-        log.improve += time.perf_counter() - t
-        res = _relative(float(np.abs(qmin - V).max()), V, prob.dt)
-        log.residuals.append(res)
-        report(len(log.residuals), res)
-        if res <= tol:
-            break
-        # Switch only where strictly better, so ties cannot make the policy cycle.
-        better = qmin < qcur - 1e-12 * prob.dt * max(float(np.abs(V).max()), 1e-300)
-        changed = bool(np.any(better))
-        policy = np.where(better, arg, policy)
+            t = time.perf_counter()
+            c_scale = float(np.abs(c).max()) / stage.dt
+            # Inexact policy iteration: solve to 1 % of the last residual (at most 1e-3), and
+            # to the final tol / 10 once the policy stopped changing.
+            rel = max(0.1 * tol, min(0.01 * res, 1e-3)) if changed else 0.1 * tol
+            target = rel * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
+            try:
+                V_new, products, note = _evaluate_policy(stage, Y, c, V, solver, target)
+            finally:
+                log.solves += 1
+                log.evaluate += time.perf_counter() - t
+            log.products += products
+            if V_new is None:
+                # An improper policy (discount 0: some nodes never reach the equilibrium).
+                # Value iteration from the last finite values repairs it.
+                log.restarts += 1
+                log.failure = note
+                last = log.restarts > MAX_RESTARTS
+                V, policy, why = _value_iteration(
+                    stage, V, policy, tol if last else max(tol, WARMUP_TOL), cap_vi,
+                    "repair value iteration", report, log)
+                if why in ("time_limit", "non-finite") or last or (
+                        not why and log.residuals[-1] <= tol):
+                    return V, policy
+                res = log.residuals[-1] if log.residuals else np.inf
+                Y, c = stage.columns(policy)
+                continue
+            V = V_new
+            log.note = note
+            log.steps += 1
+            t = time.perf_counter()
+            try:
+                qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True)
+            finally:
+                log.improve += time.perf_counter() - t
+            if not np.all(np.isfinite(qmin)):
+                log.stop(phase, log.steps, "steps", "non-finite", res, first)
+                return V, policy
+            res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
+            first = res if np.isnan(first) else first
+            log.residuals.append(res)
+            report(len(log.residuals), res, phase=phase)
+            if res <= tol:
+                return V, policy
+            # Switch only where strictly better, so ties cannot make the policy cycle.
+            better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
+            changed = bool(np.any(better))
+            policy = np.where(better, arg, policy)
+            Y = np.where(better[:, None], cols[0], cols[2])
+            c = np.where(better, cols[1], cols[3])
+    except _OutOfTime:
+        log.stop(phase, log.steps, "steps", "time_limit", res, first)
     return V, policy
 
 
-def _value_iteration(prob, V, tol, max_sweeps, report, log):
-    """Sweeps ``V <- T(V)`` until the relative residual per unit time is <= tol."""
-    arg = np.zeros(prob.grid.size, dtype=np.int64)
+def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, log):
+    """Sweeps ``V <- T(V)`` until the relative residual per unit time is <= tol.
+
+    Returns the values, their greedy policy (``policy`` if no sweep finished) and why it
+    stopped early: ``""`` (tol reached), ``"max_iterations"``, ``"time_limit"`` or
+    ``"non-finite"``.
+    """
+    arg = policy
     t = time.perf_counter()
-    for _ in range(max_sweeps):
-        qmin, arg, _ = _improve(prob, V, None)
-        res = _relative(float(np.abs(qmin - V).max()), qmin, prob.dt)
-        V = qmin
-        log.sweeps += 1
-        log.residuals.append(res)
-        report(len(log.residuals), res)
-        if res <= tol:
-            break
-    log.improve += time.perf_counter() - t
-    return V, arg
+    count, res, first, why = 0, np.inf, np.nan, ""
+    try:
+        while True:
+            if count >= max_sweeps:
+                why = "max_iterations"
+                break
+            qmin, arg_new, _, _ = stage.minimize(V)
+            count += 1
+            if not np.all(np.isfinite(qmin)):
+                why = "non-finite"
+                break
+            res = _relative(float(np.abs(qmin - V).max()), qmin, stage.dt)
+            first = res if np.isnan(first) else first
+            V, arg = qmin, arg_new
+            log.sweeps += 1
+            log.residuals.append(res)
+            report(len(log.residuals), res, phase=phase)
+            if res <= tol:
+                break
+    except _OutOfTime:
+        why = "time_limit"
+    finally:
+        log.improve += time.perf_counter() - t
+    if why:
+        log.stop(phase, count, "sweeps", why, res, first)
+    return V, arg, why
+
+
+def _result(common, *, values, policy, converged, status, phase, residuals, message, dt,
+            timings, linear_solves, evaluation, courant_number, outside) -> HJBSolution:
+    grid, controls = common["grid"], common["controls"].copy()
+    values = np.asarray(values, dtype=float).reshape(grid.shape).copy()
+    pol = np.asarray(policy, dtype=np.int64).reshape(grid.shape).copy()
+    hist = np.asarray(residuals, dtype=float)
+    for a in (values, pol, hist, controls):
+        a.flags.writeable = False
+    eq = common["eq"]
+    return HJBSolution(
+        values=values, policy=pol, grid=grid, controls=controls, converged=converged,
+        status=status, phase=phase, iterations=len(hist),
+        residual=float(hist[-1]) if len(hist) else np.inf, residuals=hist, timings=timings,
+        message=message, method=common["method"], dt=float(dt), courant=float(courant_number),
+        feet_outside=float(outside), discount=common["discount"],
+        interpolation=common["interpolation"], scheme=common["scheme"],
+        equilibrium=None if eq is None else eq.state.copy(), linear_solves=linear_solves,
+        evaluation=evaluation, tol=common["tol"], storage=common["storage"], f=common["f"],
+        g=common["g"],
+    )
+
+
+def _unfinished(common, during, time_limit, *, dt, courant_number, outside, t_steps):
+    """The result of a solve whose time limit passed before any iteration: NaN values."""
+    total = time.perf_counter() - common["t0"]
+    message = (f"not converged: setup stopped while {during} (time_limit={time_limit:g} s, "
+               f"after {total:.1f} s); no iteration ran, the values are NaN")
+    warnings.warn(message + "; increase time_limit", ConvergenceWarning, stacklevel=3)
+    N = common["grid"].size
+    return _result(common, values=np.full(N, np.nan), policy=np.full(N, -1), converged=False,
+                   status="time_limit", phase="setup", residuals=[], message=message, dt=dt,
+                   timings=Timings(setup=total - t_steps, steps=t_steps, improve=0.0,
+                                   evaluate=0.0, total=total),
+                   linear_solves=0, evaluation="", courant_number=courant_number,
+                   outside=outside)
+
+
+def _finish(common, stage, V, policy, log, how, solver, *, setup, t_steps, courant_number,
+            outside, report, fmax) -> HJBSolution:
+    tol = common["tol"]
+    hist = log.residuals
+    residual = float(hist[-1]) if len(hist) else np.inf
+    converged = bool(residual <= tol)
+    report(len(hist), residual, final=True)
+    if converged:
+        status, phase = "converged", ""
+        message = f"converged: {how}; residual {residual:.2e} <= tol {tol:.1e}"
+    else:
+        phase, status, text = log.stops[-1] if log.stops else ("", "max_iterations", "")
+        message = (f"not converged: {text}; {how}; residual {residual:.2e} > tol {tol:.1e}"
+                   + (f"; {log.note}" if log.note else ""))
+        if status == "non-finite" or "no progress" in text:
+            message += (f"; dt={stage.dt:.3g} from max|f|={fmax:.3g} on the box: if the "
+                        "dynamics blow up in part of the box, shrink it (for a reduced model, "
+                        "e.g. a sampled box of reduced coordinates)")
+        if not len(hist):
+            message += "; no iteration finished, the values are NaN"
+        warnings.warn(message + "; increase max_iterations or time_limit, or check the problem",
+                      ConvergenceWarning, stacklevel=3)
+    if not len(hist):
+        V = np.full(stage.grid.size, np.nan)
+    total = time.perf_counter() - common["t0"]
+    return _result(common, values=V, policy=policy, converged=converged, status=status,
+                   phase=phase, residuals=hist, message=message, dt=stage.dt,
+                   timings=Timings(setup=setup, steps=t_steps, improve=log.improve,
+                                   evaluate=log.evaluate, total=total),
+                   linear_solves=log.solves, evaluation=solver,
+                   courant_number=courant_number, outside=outside)

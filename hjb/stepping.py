@@ -1,6 +1,6 @@
 """One semi-Lagrangian time step: feet ``x + dt f(x, u)`` and running costs, for all controls.
 
-The scheme (PAPER.md, section 1) needs, for every node x_i and control u_k, the foot y_ik
+The scheme (the paper, section 1) needs, for every node x_i and control u_k, the foot y_ik
 of one step of length dt and the discounted running cost c_ik over that step:
 
 ``"euler"`` (the paper's scheme)
@@ -23,7 +23,7 @@ import numpy as np
 
 from .grid import Grid
 
-__all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps"]
+__all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps", "step_block", "chunks"]
 
 SCHEMES = ("heun", "euler")
 
@@ -75,7 +75,12 @@ def call_g(g: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     return G
 
 
-def _chunks(n: int, K: int):
+def chunks(n: int, K: int):
+    """Slices of ``PAIRS_PER_CHUNK // K`` points (at least one): the blocks of every f/g call.
+
+    The solver's stored and recomputing modes call f and g on exactly these blocks, so both
+    see bitwise the same feet and costs.
+    """
     rows = max(1, PAIRS_PER_CHUNK // K)
     for s in range(0, n, rows):
         yield slice(s, min(n, s + rows))
@@ -87,18 +92,53 @@ def _pairs(X: np.ndarray, controls: np.ndarray):
     return np.repeat(X, K, axis=0), np.tile(controls, (X.shape[0], 1))
 
 
-def velocities(f: Callable, X: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``f`` at every point and control, shape (n, K, l), and its largest ``|f_j|`` per axis."""
+def _no_check() -> None:
+    return None
+
+
+def velocities(f: Callable, X: np.ndarray, controls: np.ndarray, *, store: bool = True,
+               check: Callable[[], None] = _no_check) -> tuple[np.ndarray | None, np.ndarray]:
+    """``f`` at every point and control, shape (n, K, l), and its largest ``|f_j|`` per axis.
+
+    With ``store=False`` only the largest ``|f_j|`` is computed (the first item is None).
+    ``check()`` is called between blocks (the solver's time limit).
+    """
     n, l = X.shape
     K = controls.shape[0]
-    F = np.empty((n, K, l))
-    for s in _chunks(n, K):
-        XX, UU = _pairs(X[s], controls)
-        F[s] = call_f(f, XX, UU).reshape(-1, K, l)
+    F = np.empty((n, K, l)) if store else None
     speed = np.zeros(l)
-    for s in _chunks(n, K):
-        speed = np.maximum(speed, np.abs(F[s]).max(axis=(0, 1)))
+    for s in chunks(n, K):
+        check()
+        XX, UU = _pairs(X[s], controls)
+        Fs = call_f(f, XX, UU)
+        speed = np.maximum(speed, np.abs(Fs).max(axis=0))
+        if store:
+            F[s] = Fs.reshape(-1, K, l)
     return F, speed
+
+
+def step_block(f: Callable, g: Callable, X: np.ndarray, controls: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray, *, dt: float, beta: float, scheme: str,
+               F0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Feet (n, K, l), costs (n, K) of one block of points and how many feet left the box.
+
+    ``F0``: ``f`` at the block's pairs, shape (n K, l), if already known.
+    """
+    n, l = X.shape
+    K = controls.shape[0]
+    XX, UU = _pairs(X, controls)
+    if F0 is None:
+        F0 = call_f(f, XX, UU)
+    G0 = call_g(g, XX, UU)
+    if scheme == "euler":
+        Y = XX + dt * F0
+        C = dt * G0
+    else:
+        Y = XX + dt * 0.5 * (F0 + call_f(f, XX + dt * F0, UU))
+        C = 0.5 * dt * (G0 + beta * call_g(g, Y, UU))  # trapezoidal rule
+    outside = int(np.count_nonzero(np.any((Y < lo) | (Y > hi), axis=1)))
+    np.clip(Y, lo, hi, out=Y)
+    return Y.reshape(n, K, l), C.reshape(n, K), outside
 
 
 def steps(
@@ -112,7 +152,9 @@ def steps(
     discount: float,
     scheme: str,
     velocities: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    count_outside: bool = False,
+    check: Callable[[], None] = _no_check,
+):
     """Feet and running costs of one step from each point with each control.
 
     Parameters
@@ -129,29 +171,29 @@ def steps(
         One of :data:`SCHEMES`.
     velocities : ndarray, shape (n, K, l), optional
         ``f`` at the points and controls (from :func:`velocities`); overwritten by the feet.
+    count_outside : bool
+        Also return how many feet left the box (before the projection).
+    check : callable
+        Called between blocks (the solver's time limit).
 
     Returns
     -------
     feet : ndarray, shape (n, K, l)
     costs : ndarray, shape (n, K)
+    outside : int
+        Only with ``count_outside``: node-control pairs whose foot was projected.
     """
     n, l = X.shape
     K = controls.shape[0]
     feet = np.empty((n, K, l)) if velocities is None else velocities
     costs = np.empty((n, K))
-    beta = np.exp(-discount * dt)
+    beta = float(np.exp(-discount * dt))
     lo, hi = np.array(grid.lo), np.array(grid.hi)
-    for s in _chunks(n, K):
-        XX, UU = _pairs(X[s], controls)
-        F0 = call_f(f, XX, UU) if velocities is None else feet[s].reshape(-1, l)
-        G0 = call_g(g, XX, UU)
-        if scheme == "euler":
-            Y = XX + dt * F0
-            C = dt * G0
-        else:
-            Y = XX + dt * 0.5 * (F0 + call_f(f, XX + dt * F0, UU))
-            C = 0.5 * dt * (G0 + beta * call_g(g, Y, UU))  # trapezoidal rule
-        np.clip(Y, lo, hi, out=Y)
-        feet[s] = Y.reshape(-1, K, l)
-        costs[s] = C.reshape(-1, K)
-    return feet, costs
+    outside = 0
+    for s in chunks(n, K):
+        check()
+        F0 = None if velocities is None else feet[s].reshape(-1, l)
+        feet[s], costs[s], out = step_block(f, g, X[s], controls, lo, hi, dt=dt, beta=beta,
+                                            scheme=scheme, F0=F0)
+        outside += out
+    return (feet, costs, outside) if count_outside else (feet, costs)

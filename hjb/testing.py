@@ -140,7 +140,7 @@ class LinearQuadratic:
     """``f = Ax + Bu``, ``g = x'Qx + u'Ru`` with value ``x'Px``.
 
     P solves ``lambda P = A'P + PA - PBR^-1B'P + Q``, i.e. the ARE of ``A - (lambda/2) I``
-    (PAPER.md, section 1, Note: not ``A - lambda I``).
+    (not ``A - lambda I`` as the paper prints).
     """
 
     A: np.ndarray

@@ -350,7 +350,7 @@ def _solve(**kw):
         (dict(max_iterations=0), ValueError, "max_iterations"),
         (dict(grid=np.zeros((9, 9))), TypeError, "grid must be an hjb.Grid"),
         (dict(f=None), TypeError, "callables"),
-        (dict(memory_limit=1e6), ValueError, r"needs about .* GB \(memory_limit=0.00 GB\)"),
+        (dict(memory_limit=1e6), ValueError, r"needs about .* GB with stored .* GB with storage=.recompute. \(memory_limit=0.00 GB"),
         (dict(grid=hjb.Grid.uniform([-1, -1], [1, 1], [3, 3])), ValueError, "at least 4 nodes"),
         (dict(initial_policy=lambda X: X), ValueError, r"initial_policy\(X\) must return"),
     ],
