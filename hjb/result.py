@@ -207,8 +207,8 @@ class HJBSolution:
         return index
 
     def _feedback_index(self, X: np.ndarray) -> np.ndarray:
-        if X.shape[0] == 0:
-            return np.empty(0, dtype=np.int64)
+        if X.shape[0] == 0 or not np.isfinite(self.dt):  # no dt: the solve never got there
+            return np.full(X.shape[0], -1, dtype=np.int64)
         feet, costs = steps(self.f, self.g, X, self.controls, self.grid, dt=self.dt,
                             discount=self.discount, scheme=self.scheme)
         beta = float(np.exp(-self.discount * self.dt))

@@ -886,7 +886,9 @@ def _finish(common, stage, V, policy, log, how, solver, *, setup, t_steps, coura
         message = f"converged: {how}; residual {residual:.2e} <= tol {tol:.1e}"
     else:
         phase, status, text = log.stops[-1] if log.stops else ("", "max_iterations", "")
+        earlier = {ph: t for ph, _, t in log.stops[:-1] if ph != phase}  # last of each phase
         message = (f"not converged: {text}; {how}; residual {residual:.2e} > tol {tol:.1e}"
+                   + (f"; earlier: {'; '.join(earlier.values())}" if earlier else "")
                    + (f"; {log.note}" if log.note else ""))
         if status == "non-finite" or "no progress" in text:
             message += (f"; dt={stage.dt:.3g} from max|f|={fmax:.3g} on the box: if the "

@@ -9,6 +9,21 @@ paper's box then spends most HJB grid nodes where no projected state of the cube
 the sampled box resolves the typical states finely but may miss rare extreme ones (the HJB
 then extrapolates at the boundary). The paper's box is the default.
 
+The HJB is solved on every node of the box, so what matters for the reduced dynamics is
+where the box's nodes lie in the full space: ``V y`` for y in the box. Its largest
+``|V y|_inf`` is reached at a corner (:func:`lifted_radius`, closed form). For a
+non-orthogonal basis (balanced truncation) or several modes it can be tens of times ``a``:
+the box's nodes then sit at full states far outside ``|x|_inf <= a``, where nonlinear full
+dynamics such as ``exp(w)`` blow up, the HJB time step shrinks with ``1 / max|f|`` and the
+solve cannot converge. :func:`reduced_box` warns (:class:`BoxWarning`) when the lift exceeds
+``max_lift * a`` (default :data:`MAX_LIFT` = 10).
+
+When to use ``'sampled'``: when that warning fires for the paper's box (typically balanced
+truncation bases and l >= 3), or whenever the reduced dynamics are strongly nonlinear and
+the HJB solve of the paper's box stalls. The sampled box is about 1/3 of the paper's width
+per axis and its corners lift 2-3x less far (the shipped examples, l <= 4); if even it
+warns, use a smaller ``a``.
+
 Measured on the linear example (n = 61, a = 0.2, l = 4, all four bases): the sampled box
 (10^4 samples, coverage 0.999, margin 0.1) is 0.32-0.41 of the paper's width per axis (about
 1/80 of its volume at l = 4), and holds 99.96-99.97 % of 10^5 fresh states of the cube; the
@@ -17,15 +32,49 @@ largest ``|w_i'x|`` over those states reaches only 0.33-0.49 of the paper's boun
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .basis import Basis
 
-__all__ = ["reduced_box", "box_from_states", "cube_samples", "BOX_METHODS"]
+__all__ = ["reduced_box", "box_from_states", "cube_samples", "lifted_radius", "BoxWarning",
+           "BOX_METHODS", "MAX_LIFT"]
 
 #: Box constructions of :func:`reduced_box`.
 BOX_METHODS = ("paper", "sampled")
+#: :func:`reduced_box` warns when its corners lift beyond ``MAX_LIFT * a`` in ``|.|_inf``.
+MAX_LIFT = 10.0
+
+
+class BoxWarning(UserWarning):
+    """The reduced box lifts to full states far outside the set ``|x|_inf <= a``."""
+
+
+def lifted_radius(basis: Basis, lo: ArrayLike, hi: ArrayLike) -> float:
+    """Largest ``|V y|_inf`` over the box ``lo <= y <= hi`` (attained at a corner).
+
+    Row j of ``V y`` is linear in y, so its extremes over the box are
+    ``sum_i max(V_ji lo_i, V_ji hi_i)`` and ``sum_i min(V_ji lo_i, V_ji hi_i)``.
+
+    Parameters
+    ----------
+    basis : Basis
+    lo, hi : array_like, shape (l,)
+
+    Returns
+    -------
+    float
+    """
+    lo, hi = np.asarray(lo, dtype=float).reshape(-1), np.asarray(hi, dtype=float).reshape(-1)
+    if lo.shape != (basis.rank,) or hi.shape != (basis.rank,):
+        raise ValueError(f"lo and hi must have shape ({basis.rank},), got {lo.shape} and "
+                         f"{hi.shape}")
+    V = basis.V
+    top = np.maximum(V * lo, V * hi).sum(axis=1)
+    bottom = np.minimum(V * lo, V * hi).sum(axis=1)
+    return float(np.max(np.maximum(np.abs(top), np.abs(bottom))))
 
 
 def _radius(a: float) -> float:
@@ -95,6 +144,7 @@ def reduced_box(
     seed: int = 0,
     coverage: float = 0.999,
     margin: float = 0.1,
+    max_lift: float = MAX_LIFT,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Box Theta_l of reduced coordinates for the states ``|x|_inf <= a``.
 
@@ -109,18 +159,44 @@ def reduced_box(
         (:func:`cube_samples` with ``seed``), intersected with the paper's box.
     samples, seed, coverage, margin
         Options of ``'sampled'``.
+    max_lift : float, default MAX_LIFT (10)
+        Warn when the box's corners lift to full states with ``|V y|_inf > max_lift * a``
+        (:func:`lifted_radius`); ``np.inf`` never warns.
 
     Returns
     -------
     lo, hi : ndarray, shape (l,)
         For the HJB grid: ``hjb.Grid.uniform(lo, hi, shape)``.
+
+    Warns
+    -----
+    BoxWarning
+        If the box lifts beyond ``max_lift * a``: the message gives the largest
+        ``|V y|_inf`` over the corners against ``a`` and what to do (``'sampled'``, a
+        smaller ``a``).
     """
     if method not in BOX_METHODS:
         raise ValueError(f"method must be one of {list(BOX_METHODS)}, got {method!r}")
     a = _radius(a)
+    if isinstance(max_lift, bool) or not isinstance(max_lift, (int, float, np.integer, np.floating)) \
+            or not max_lift > 0:
+        raise ValueError(f"max_lift={max_lift!r} must be a positive number (np.inf: never warn)")
     r = a * np.abs(basis.W).sum(axis=0)
     if method == "paper":
-        return -r, r.copy()
-    X = cube_samples(basis.n, a, samples, seed=seed)
-    lo, hi = box_from_states(basis, X, coverage=coverage, margin=margin)
-    return np.maximum(lo, -r), np.minimum(hi, r)
+        lo, hi = -r, r.copy()
+    else:
+        X = cube_samples(basis.n, a, samples, seed=seed)
+        lo, hi = box_from_states(basis, X, coverage=coverage, margin=margin)
+        lo, hi = np.maximum(lo, -r), np.minimum(hi, r)
+    lift = lifted_radius(basis, lo, hi)
+    if lift > max_lift * a:
+        fix = ("method='sampled' (a box fitted to W'x of sampled states of the cube) or a "
+               "smaller a" if method == "paper" else "a smaller a, coverage or margin")
+        warnings.warn(
+            f"the {method!r} box of the {basis.method} basis (rank {basis.rank}) lifts to full "
+            f"states with |V y|_inf up to {lift:.3g} = {lift / a:.3g} a at its corners (a={a:g}, "
+            f"warning above max_lift={max_lift:g} a): the HJB grid reaches states far outside "
+            "|x|_inf <= a, where nonlinear full dynamics may blow up (tiny HJB time steps, a "
+            f"solve that stalls); use {fix}, or pass max_lift=np.inf to silence this",
+            BoxWarning, stacklevel=2)
+    return lo, hi

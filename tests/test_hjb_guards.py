@@ -1,0 +1,378 @@
+"""hjb.solve's guardrails: bounded phases, time limit, dt checks, grid validation, NaN safety,
+and the recomputing storage mode (bitwise the stored mode's values)."""
+import os
+import re
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hjb
+import hjb.solver as solver
+from hjb.testing import linear_quadratic, manufactured
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ----- a problem whose dynamics blow up on a too-large box -------------------------------
+def _blowup_f(X, U):
+    # x1' = 0.8 (exp(x1) - 1) + u blows up in finite time for x1 > log(3.5) whatever |u| <= 2.
+    return np.stack([0.8 * (np.exp(X[:, 0]) - 1.0) + U[:, 0], X[:, 0] - X[:, 1]], axis=1)
+
+
+def _blowup_g(X, U):
+    return (X**2).sum(axis=1) + 0.1 * U[:, 0] ** 2
+
+
+BLOWUP_CONTROLS = np.linspace(-2.0, 2.0, 21)
+
+
+def _blowup_grid(L):
+    return hjb.Grid.uniform([-L, -L], [L, L], [21, 21])
+
+
+def test_blowup_problem_converges_on_a_small_box():
+    sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(1.0), BLOWUP_CONTROLS, progress=False)
+    assert sol.converged and sol.status == "converged" and sol.phase == ""
+
+
+def test_blowup_on_too_large_box_stops_at_max_iterations_with_the_phase():
+    with pytest.warns(hjb.ConvergenceWarning,
+                      match=r"repair value iteration stopped after 5 sweeps \(max_iterations=5\)"):
+        sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
+                        max_iterations=5, progress=False)
+    assert not sol.converged and sol.status == "max_iterations"
+    assert sol.phase == "repair value iteration" and sol.phase in sol.message
+    assert "no progress" in sol.message and "shrink it" in sol.message
+    # every phase within max_iterations: 4 repairs of at most 5 sweeps, no PI step finished
+    assert sol.iterations <= (solver.MAX_RESTARTS + 1) * 5
+    assert np.all(np.isfinite(sol.values))
+
+
+@pytest.mark.parametrize("method, phase", [("policy", "repair value iteration"),
+                                           ("value", "value iteration")])
+def test_blowup_on_too_large_box_stops_at_time_limit(method, phase):
+    # Without a time limit both would run 100000 sweeps per phase.
+    with pytest.warns(hjb.ConvergenceWarning, match=rf"{phase} stopped after \d+ sweeps "
+                                                    r"\(time_limit=0.5 s, after"):
+        sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
+                        method=method, time_limit=0.5, progress=False)
+    assert not sol.converged and sol.status == "time_limit" and sol.phase == phase
+    assert sol.iterations == len(sol.residuals) > 0
+
+
+def test_progress_false_silences_progress_but_not_the_warning(capsys, monkeypatch):
+    monkeypatch.setattr(solver, "_PROGRESS_AFTER", 0.0)
+    monkeypatch.setattr(solver, "_PROGRESS_EVERY", 0.0)
+    with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
+        hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
+                  max_iterations=3, progress=False)
+    assert capsys.readouterr().err == ""
+    with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
+        hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
+                  max_iterations=3, progress=True)
+    assert "repair value iteration: iteration" in capsys.readouterr().err
+
+
+def test_warmup_is_bounded_by_max_iterations_and_hands_over():
+    # x' = u, g = x^2: no LQR policy (g has no curvature in u), so value iteration warms up.
+    f = lambda X, U: U.copy()
+    g = lambda X, U: X[:, 0] ** 2
+    grid = hjb.Grid.uniform([-1], [1], [81])
+    controls = np.linspace(-1, 1, 21)
+    ref = hjb.solve(f, g, grid, controls, progress=False)
+    warm = re.search(r"from the policy of (\d+) value-iteration sweeps", ref.message)
+    assert ref.converged and warm and int(warm.group(1)) > 10
+    # Bounded warm-up: its policy goes to policy iteration, which still converges.
+    sol = hjb.solve(f, g, grid, controls, max_iterations=10, progress=False)
+    assert sol.converged and "the policy of 10 value-iteration sweeps" in sol.message
+    assert np.abs(sol.values - ref.values).max() < 1e-8 * np.abs(ref.values).max()
+    # On the blow-up box (no LQR policy either: g has no u term) the warm-up is cut short,
+    # and the message names it as well as the phase that ended the solve.
+    with pytest.warns(hjb.ConvergenceWarning, match="warm-up value iteration stopped after 3 "
+                                                    r"sweeps \(max_iterations=3\)"):
+        sol = hjb.solve(_blowup_f, lambda X, U: (X**2).sum(axis=1), _blowup_grid(12.0),
+                        BLOWUP_CONTROLS, max_iterations=3, progress=False)
+    assert not sol.converged and sol.phase != "warm-up value iteration"
+    assert sol.message.startswith(f"not converged: {sol.phase} stopped after 3 ")
+    assert sol.iterations <= 3 * (solver.MAX_RESTARTS + 3)
+
+
+def test_time_limit_during_setup_gives_nan_values():
+    p = manufactured(2)
+    with pytest.warns(hjb.ConvergenceWarning, match="setup stopped while computing"):
+        sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount,
+                        time_limit=1e-9, progress=False)
+    assert not sol.converged and sol.status == "time_limit" and sol.phase == "setup"
+    assert sol.iterations == 0 and np.all(np.isnan(sol.values))
+    X = p.test_points(5)
+    assert np.all(np.isnan(sol.value(X))) and np.all(np.isnan(sol.feedback(X)))
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, "1"])
+def test_time_limit_is_validated(bad):
+    p = manufactured(1)
+    error = TypeError if isinstance(bad, str) else ValueError
+    with pytest.raises(error, match="time_limit"):
+        hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount, time_limit=bad)
+
+
+def test_reduced_blowup_problem_on_the_papers_box_is_flagged():
+    # The issue's case in small: an exp reaction (Bratu type), balanced truncation l = 3,
+    # the paper's box at a = 0.6 lifts to |V y|_inf ~ 27 where exp(w) blows up.
+    import problems
+    import reduction
+    from reduction.box import BoxWarning
+
+    p = problems.reaction_diffusion_2d(n=10, reaction="exp")
+    basis = reduction.compute_basis(p, "BT", 3)
+    with pytest.warns(BoxWarning, match=r"lifts to full states with \|V y\|_inf up to .* a at "
+                                        r"its corners \(a=0.6"):
+        lo, hi = reduction.reduced_box(basis, 0.6)
+    model = reduction.project(p, basis)
+    with pytest.warns(hjb.ConvergenceWarning, match=r"stopped after \d+ (sweeps|steps) "
+                                                    r"\((max_iterations=10|time_limit=30 s)"):
+        sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, [7, 7, 7]),
+                        np.linspace(-5, 5, 11), discount=p.discount, max_iterations=10,
+                        time_limit=30.0, progress=False)
+    assert not sol.converged and sol.phase in sol.message
+    assert sol.status in ("max_iterations", "time_limit")
+
+
+# ----- the time step ------------------------------------------------------------------------
+LQ = linear_quadratic([[0, 1], [-0.5, -0.2]], [[0], [1]], np.eye(2), [[1.0]], discount=0.5)
+LQ_GRID = hjb.Grid.uniform([-1, -1], [1, 1], [21, 21])
+LQ_CONTROLS = np.linspace(-3, 3, 31)
+
+
+def test_default_dt_records_its_courant_number_and_feet_outside():
+    sol = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, progress=False)
+    assert sol.courant == pytest.approx(0.5)
+    assert 0.0 <= sol.feet_outside < 0.2  # a layer at the outflow boundary
+    fast = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, progress=False,
+                     dt=4 * sol.dt)
+    assert fast.courant == pytest.approx(2.0) and fast.converged
+
+
+@pytest.mark.parametrize("dt", [1.0, 100.0])
+def test_dt_beyond_the_courant_bound_is_refused(dt):
+    ref = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, progress=False)
+    largest = solver.MAX_COURANT * ref.dt / ref.courant
+    with pytest.raises(ValueError, match=rf"dt={dt} gives the Courant number .* above "
+                                         rf"MAX_COURANT=10.*pass dt <= {largest:.3g}"):
+        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, dt=dt, progress=False)
+    ok = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, dt=largest, progress=False)
+    assert ok.courant == pytest.approx(solver.MAX_COURANT)
+
+
+def test_courant_beyond_the_bound_is_refused():
+    with pytest.raises(ValueError, match=r"courant=20.0 exceeds MAX_COURANT=10"):
+        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, courant=20.0)
+
+
+def test_dt_sending_most_feet_out_of_the_box_is_refused():
+    # x' = 1 + x/4 + u/4 > 0 everywhere: a foot leaves unless it starts far from hi.
+    f = lambda X, U: 1.0 + 0.25 * X + 0.25 * U
+    g = lambda X, U: X[:, 0] ** 2 + U[:, 0] ** 2
+    grid = hjb.Grid.uniform([-1], [1], [9])
+    controls = np.linspace(-1, 1, 5)
+    ref = hjb.solve(f, g, grid, controls, discount=1.0, progress=False)
+    assert ref.feet_outside < 0.5
+    dt = 8 * ref.dt / ref.courant  # Courant number 8: within MAX_COURANT, 8 of 8 cells
+    with pytest.raises(ValueError, match=r"dt=.* sends \d+ % of the feet .* outside the box"):
+        hjb.solve(f, g, grid, controls, discount=1.0, dt=dt, progress=False)
+
+
+# ----- grids ----------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kw, error, match",
+    [
+        (dict(lo=(1.0, 1.0), hi=(0.0, 0.0), shape=(5, 5)), ValueError, r"lo\[0\]=1.0 must be below"),
+        (dict(lo=(0.0,), hi=(1.0,), shape=(1,)), ValueError, r"shape\[0\]=1 is below 2"),
+        (dict(lo=(0.0,), hi=(1.0,), shape=(2.5,)), TypeError, "integers"),
+        (dict(lo=(0.0, 0.0), hi=(1.0,), shape=(3, 3)), ValueError, "same positive length"),
+        (dict(lo=(), hi=(), shape=()), ValueError, "same positive length"),
+        (dict(lo=(0.0,), hi=(np.inf,), shape=(3,)), ValueError, "finite"),
+        (dict(lo=("a",), hi=(1.0,), shape=(3,)), TypeError, "lo must be a sequence of numbers"),
+    ],
+)
+def test_grid_constructor_validates_like_uniform(kw, error, match):
+    with pytest.raises(error, match=match):
+        hjb.Grid(**kw)
+
+
+def test_grid_constructor_normalizes_types():
+    grid = hjb.Grid(lo=np.array([-1, 0]), hi=[1, 2], shape=np.array([3, 5]))
+    assert grid == hjb.Grid.uniform([-1, 0], [1, 2], [3, 5])
+    assert all(type(v) is float for v in grid.lo + grid.hi)
+    assert all(type(n) is int for n in grid.shape)
+
+
+def test_huge_grid_sizes_do_not_overflow_and_are_refused_before_allocating():
+    big = hjb.Grid.uniform([0.0] * 3, [1.0] * 3, [10**7] * 3)
+    assert big.size == 10**21
+    need = hjb.memory_estimate(big, 41, 1)
+    assert need > 10**21 * 41 * 4 * 8
+    assert hjb.Grid.uniform([0.0], [1.0], [1e30]).size == int(1e30)
+    with pytest.raises(ValueError, match=r"needs about .* GB with stored feet"):
+        hjb.solve(LQ.f, LQ.g, hjb.Grid.uniform([-1, -1], [1, 1], [10**10] * 2), LQ_CONTROLS,
+                  discount=0.5)
+
+
+def test_cubic_on_too_few_nodes_suggests_linear_only_where_it_works():
+    with pytest.raises(ValueError, match=r"needs at least 4 nodes per axis.* or pass "
+                                         r"interpolation='linear'"):
+        hjb.Interpolator.on(hjb.Grid.uniform([0], [1], [3]), "cubic")
+    sol = hjb.solve(LQ.f, LQ.g, hjb.Grid.uniform([-1, -1], [1, 1], [2, 3]), LQ_CONTROLS,
+                    discount=0.5, interpolation="linear", progress=False)
+    assert sol.values.shape == (2, 3)
+
+
+@pytest.mark.parametrize("eq, match", [([np.nan, 0.0], r"equilibrium must be finite, got \[nan, 0.0\]"),
+                                       ([0.0], r"shape \(2,\), got shape \(1,\)")])
+def test_bad_equilibrium_says_what_is_wrong(eq, match):
+    with pytest.raises(ValueError, match=match):
+        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, equilibrium=eq)
+
+
+# ----- NaN in, NaN out --------------------------------------------------------------------
+@pytest.mark.parametrize("interpolation", ["cubic", "linear"])
+@pytest.mark.parametrize("l", [1, 2, 3])
+def test_no_public_evaluation_is_finite_at_a_nan_point(interpolation, l):
+    p = manufactured(l)
+    sol = hjb.solve(p.f, p.g, p.grid(7), p.controls, discount=p.discount,
+                    interpolation=interpolation, progress=False)
+    rng = np.random.default_rng(l)
+    X = rng.uniform(-1.5, 1.5, (60, l))
+    nan_rows = rng.random(60) < 0.5
+    for i in np.flatnonzero(nan_rows):  # NaN in one or more coordinates
+        X[i, rng.random(l) < 0.5] = np.nan
+        X[i, rng.integers(l)] = np.nan
+    ok = ~nan_rows
+    for name in ("value", "gradient", "feedback"):
+        out = np.asarray(getattr(sol, name)(X))
+        out = out.reshape(60, -1)
+        assert np.all(np.isnan(out[nan_rows])), name
+        assert np.all(np.isfinite(out[ok])), name
+        if name != "feedback":  # per-point kernels: the NaN rows do not disturb the others
+            np.testing.assert_array_equal(out[ok], getattr(sol, name)(X[ok]).reshape(ok.sum(), -1))
+    with pytest.raises(ValueError, match=r"X\[\d+\]=.* is not finite"):
+        sol.feedback_index(X)
+
+
+def test_min_over_controls_with_all_nan_feet_gives_nan_and_minus_one():
+    grid = hjb.Grid.uniform([-1, -1], [1, 1], [6, 6])
+    I = hjb.Interpolator.on(grid, "linear")
+    V = np.random.default_rng(0).standard_normal(grid.size)
+    feet = np.random.default_rng(1).uniform(-1, 1, (4, 3, 2))
+    feet[0] = np.nan  # every control
+    feet[1, 0] = np.nan  # one control: skipped
+    costs = np.ones((4, 3))
+    qmin, arg, _ = I.min_over_controls(V, feet, costs, 0.9)
+    assert np.isnan(qmin[0]) and arg[0] == -1
+    Q = np.stack([0.9 * I(V, feet[1:, k]) + 1.0 for k in range(3)], axis=1)
+    np.testing.assert_allclose(qmin[1:], np.nanmin(Q, axis=1), atol=1e-14)
+    assert arg[1] in (1, 2)
+
+
+_BOUNDSCHECK_SCRIPT = textwrap.dedent("""
+    import numpy as np, hjb
+    rng = np.random.default_rng(0)
+    for kind in ("linear", "cubic"):
+        for l in (1, 2, 3):
+            grid = hjb.Grid.uniform([-1] * l, [1] * l, [5] * l)
+            I = hjb.Interpolator.on(grid, kind)
+            V = rng.standard_normal(grid.size)
+            X = rng.uniform(-1.5, 1.5, (200, l))
+            X[0], X[1], X[2], X[3] = grid.lo, grid.hi, np.inf, -np.inf
+            X[4::3, rng.integers(l)] = np.nan
+            bad = np.isnan(X).any(axis=1)
+            outs = [I(V, X), I.at(X)(V), I.matrix(X) @ V] + list(I.gradient(V, X).T)
+            for out in outs:
+                assert np.all(np.isnan(out[bad])) and np.all(np.isfinite(out[~bad]))
+            feet = np.stack([X, X[::-1]], axis=1)
+            qmin, arg, qcur = I.min_over_controls(V, feet, np.ones((200, 2)), 0.9,
+                                                  current=np.zeros(200, dtype=np.int64))
+            both = bad & bad[::-1]
+            assert np.all(np.isnan(qmin[both])) and np.all(arg[both] == -1)
+            assert np.all(np.isfinite(qmin[~both])) and np.all(arg[~both] >= 0)
+    print("kernels ok")
+""")
+
+
+def test_kernels_never_read_out_of_bounds(tmp_path):
+    # NUMBA_BOUNDSCHECK=1 turns any stray read into an IndexError; a fresh cache directory
+    # makes numba compile the kernels with the check instead of loading cached ones.
+    env = dict(os.environ, NUMBA_BOUNDSCHECK="1", NUMBA_CACHE_DIR=str(tmp_path),
+               NUMBA_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", _BOUNDSCHECK_SCRIPT], capture_output=True,
+                         text=True, env=env, cwd=ROOT, timeout=600)
+    assert out.returncode == 0 and "kernels ok" in out.stdout, out.stdout + out.stderr
+
+
+# ----- storage: stored or recomputed feet and costs -----------------------------------------
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(l=2, n=15, method="policy", interpolation="cubic"),
+        dict(l=3, n=9, method="policy", interpolation="cubic"),
+        dict(l=2, n=11, method="value", interpolation="linear", max_iterations=300),
+    ],
+)
+def test_recompute_gives_bitwise_the_stored_values(case, monkeypatch):
+    # Small blocks so that the recomputing mode really works block by block.
+    monkeypatch.setattr("hjb.stepping.PAIRS_PER_CHUNK", 3000)
+    p = manufactured(case["l"])
+    kw = dict(discount=p.discount, method=case["method"], interpolation=case["interpolation"],
+              progress=False, tol=1e-8, max_iterations=case.get("max_iterations"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # value iteration: 300 sweeps
+        a = hjb.solve(p.f, p.g, p.grid(case["n"]), p.controls, storage="stored", **kw)
+        b = hjb.solve(p.f, p.g, p.grid(case["n"]), p.controls, storage="recompute", **kw)
+    assert a.converged == b.converged == (case["method"] == "policy")
+    assert a.storage == "stored" and b.storage == "recompute"
+    np.testing.assert_array_equal(a.values, b.values)
+    np.testing.assert_array_equal(a.policy, b.policy)
+    np.testing.assert_array_equal(a.residuals, b.residuals)
+    assert a.feet_outside == b.feet_outside
+
+
+def test_recompute_with_discount_zero_and_repairs_matches_stored(monkeypatch):
+    monkeypatch.setattr("hjb.stepping.PAIRS_PER_CHUNK", 2000)
+    p = linear_quadratic([[0, 1], [0, 0]], np.eye(2), np.eye(2), np.diag([1.0, 0.5]))
+    controls = hjb.control_grid((-2.5, 2.5, 11), (-2.5, 2.5, 11))
+    grid = hjb.Grid.uniform([-1, -1], [1, 1], [17, 17])
+    a = hjb.solve(p.f, p.g, grid, controls, progress=False, storage="stored")
+    b = hjb.solve(p.f, p.g, grid, controls, progress=False, storage="recompute")
+    assert a.converged and "repaired" in a.message
+    np.testing.assert_array_equal(a.values, b.values)
+    assert b.message == a.message
+
+
+def test_auto_storage_recomputes_when_the_stored_feet_do_not_fit():
+    p = manufactured(2)
+    grid = p.grid(15)
+    K = p.controls.shape[0]
+    stored = hjb.memory_estimate(grid, K, 1, storage="stored")
+    recompute = hjb.memory_estimate(grid, K, 1, storage="recompute")
+    assert recompute < stored
+    limit = 0.5 * (stored + recompute)
+    sol = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, memory_limit=limit,
+                    progress=False)
+    assert sol.storage == "recompute" and sol.converged
+    with pytest.raises(ValueError, match=r"pass storage='recompute' \(or 'auto'\)"):
+        hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, memory_limit=limit,
+                  storage="stored")
+    with pytest.raises(ValueError, match=r"storage must be one of \['auto', 'stored', 'recompute'\]"):
+        hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, storage="disk")
+
+
+def test_memory_estimate_of_recompute_does_not_grow_with_the_controls():
+    grid = hjb.Grid.uniform([-1] * 5, [1] * 5, [13] * 5)
+    few, many = (hjb.memory_estimate(grid, K, 1, storage="recompute") for K in (41, 301))
+    assert few == many < 1e9
+    assert hjb.memory_estimate(grid, 301, 1, storage="stored") > 5e9
