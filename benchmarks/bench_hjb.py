@@ -17,7 +17,14 @@ explicit Euler foot, all controls, chunked fancy indexing) on the same grid, con
 and tolerance. It stops at a time budget; its total time is then extrapolated from the
 time per sweep and the sweeps still needed at its measured contraction rate (marked ``*``).
 
-Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--cases paper-2,manufactured-3]``
+Memory-lean grids (``--memory``): ``paper-5``, the same example with the Riccati basis at
+l = 5 on a 13^5 grid (371 293 nodes) with 41 controls on [-2, 2], solved with
+``storage="recompute"`` (feet and costs recomputed from f and g in every sweep) and, as the
+baseline, ``storage="stored"`` (both fit in 6 GB here), each in its own process for its peak
+RSS; error against ``z' P_5 z`` of the reduced ARE, and the largest difference between the
+two modes' values (they must be identical).
+
+Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--memory] [--cases paper-2,...]``
 (from the repository root; ``--study`` prints the measurements behind the defaults).
 """
 
@@ -216,6 +223,84 @@ def print_table(rows: list[dict]) -> None:
               f"{t['improve']:.2f} s, evaluate {t['evaluate']:.2f} s; {r['message']}")
 
 
+# ----- memory-lean grids: storage="recompute" against storage="stored" ---------------------
+MEMORY_CASE = dict(l=5, nodes=13, controls=41, limit_gb=6.0)
+MEMORY_QUICK_NODES = 7
+
+
+def run_memory_case(l: int, nodes: int, K: int, storage: str, out: str) -> dict:
+    """One solve of the Riccati-reduced linear example with ``storage``; values saved to out."""
+    import resource
+
+    warm = hjb.testing.linear_quadratic([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2), [[1.0]])
+    hjb.solve(warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
+              discount=0.0, progress=False, evaluation="krylov", storage=storage)
+    case = paper_case(l)
+    controls = np.linspace(-2, 2, K)[:, None]
+    grid = hjb.Grid.uniform(case["lo"], case["hi"], [nodes] * l)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t = time.perf_counter()
+    sol = hjb.solve(case["f"], case["g"], grid, controls, discount=case["discount"],
+                    storage=storage, progress=False)
+    wall = time.perf_counter() - t
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    np.save(out, np.asarray(sol.values))
+    err = float(np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"])))
+    return dict(storage=sol.storage, nodes=grid.size, shape=nodes, controls=K, wall=wall,
+                rss_mb=rss, rss_before_mb=rss0, error=err, iterations=sol.iterations,
+                converged=sol.converged, message=sol.message,
+                estimate_mb=hjb.memory_estimate(grid, K, 1, storage=storage) / 2**20,
+                timings=dict(steps=sol.timings.steps, improve=sol.timings.improve,
+                             evaluate=sol.timings.evaluate))
+
+
+def memory_study(nodes: int) -> None:
+    """``paper-5`` with ``storage="recompute"`` and the stored baseline, one process each."""
+    import tempfile
+
+    l, K, limit = MEMORY_CASE["l"], MEMORY_CASE["controls"], MEMORY_CASE["limit_gb"]
+    rows, values = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for storage in ("recompute", "stored"):
+            out = str(Path(tmp) / f"{storage}.npy")
+            args = [sys.executable, __file__, "--one-memory", f"{l},{nodes},{K},{storage},{out}"]
+            res = subprocess.run(args, capture_output=True, text=True, check=True)
+            rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+            values[storage] = np.load(out)
+            print(f"  done {storage}: {rows[-1]['wall']:.1f} s", file=sys.stderr, flush=True)
+    diff = float(np.max(np.abs(values["recompute"] - values["stored"])))
+    same = bool(np.array_equal(values["recompute"], values["stored"]))
+    base = rows[1]
+    print(f"paper-{l}: Riccati basis l = {l}, grid {nodes}^{l} = {rows[0]['nodes']} nodes, "
+          f"{K} controls; error = mean relative error against z'P_{l} z (reduced ARE)")
+    head = (f"{'storage':<11}{'iter':>6}{'wall s':>9}{'peak MB':>9}{'est MB':>8}{'error':>9}"
+            f"{f'<= {limit:g} GB':>10}{'time ratio':>12}{'peak ratio':>12}")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(f"{r['storage']:<11}{r['iterations']:>6}{r['wall']:>9.1f}{r['rss_mb']:>9.0f}"
+              f"{r['estimate_mb']:>8.0f}{100 * r['error']:>8.3f}%"
+              f"{'yes' if r['rss_mb'] <= limit * 1e9 / 2**20 else 'NO':>10}"
+              f"{r['wall'] / base['wall']:>11.2f}x{r['rss_mb'] / base['rss_mb']:>11.2f}x")
+    print(f"values: recompute vs stored max |difference| = {diff:.1e} "
+          f"({'bitwise identical' if same else 'NOT identical'})")
+    grid = hjb.Grid.uniform([-1.0] * l, [1.0] * l, [nodes] * l)
+    est = {s: hjb.memory_estimate(grid, 301, 1, storage=s) / 1e9 for s in ("stored", "recompute")}
+    auto = "stored" if est["stored"] <= limit else "recompute"
+    print(f"with the paper's 301 controls: memory_estimate {est['stored']:.2f} GB stored, "
+          f"{est['recompute']:.2f} GB recompute (storage='auto' picks {auto!r} at the default "
+          f"memory_limit of {limit:g} GB)")
+    before = max(r["rss_before_mb"] for r in rows)
+    print(f"peak MB = process peak RSS after the solve (includes the interpreter, CasADi and "
+          f"the problem set-up,\nat most {before:.0f} MB before the solve); ratios against the "
+          "stored mode in the same run.")
+    for r in rows:
+        t = r["timings"]
+        print(f"  {r['storage']}: before the solve {r['rss_before_mb']:.0f} MB, steps "
+              f"{t['steps']:.1f} s, improve {t['improve']:.1f} s, evaluate {t['evaluate']:.1f} s;"
+              f" {r['message']}")
+
+
 # ----- the measurements behind the defaults --------------------------------------------------
 def study() -> None:
     """Error and time of option combinations on small cases (the evidence for the defaults)."""
@@ -332,8 +417,19 @@ def main() -> None:
                         help="print the measurements behind the defaults instead")
     parser.add_argument("--cases", help="comma-separated case names, e.g. paper-2,manufactured-4")
     parser.add_argument("--budget", type=float, help="baseline time budget per case in seconds")
+    parser.add_argument("--memory", action="store_true",
+                        help="the memory-lean l = 5 case (13^5 nodes; --quick: 7^5), recompute "
+                             "vs stored")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    parser.add_argument("--one-memory", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.one_memory:
+        l, nodes, K, storage, out = args.one_memory.split(",")
+        print(json.dumps(run_memory_case(int(l), int(nodes), int(K), storage, out)))
+        return
+    if args.memory:
+        memory_study(MEMORY_QUICK_NODES if args.quick else MEMORY_CASE["nodes"])
+        return
     budget = args.budget if args.budget is not None else (5.0 if args.quick else 30.0)
     if args.one:
         print(json.dumps(run_case(args.one, budget)))

@@ -63,9 +63,9 @@ class HJBSolution:
         or ``"non-finite"`` (the values overflowed).
     phase : str
         The phase that stopped the solve (``""`` when converged): ``"setup"``,
-        ``"warm-up value iteration"``, ``"policy iteration"``, ``"repair value
-        iteration"`` or ``"value iteration"``; ``message`` says after how many iterations
-        and at which residual.
+        ``"initial policy"``, ``"warm-up value iteration"``, ``"policy iteration"``,
+        ``"repair value iteration"`` or ``"value iteration"``; ``message`` says after how
+        many iterations and at which residual.
     iterations : int
         Policy-iteration steps (evaluation + improvement) plus value-iteration sweeps
         (the only kind for ``method="value"``; with policy iteration only as warm-up or

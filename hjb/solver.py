@@ -634,7 +634,6 @@ def solve(
     if method == "policy":
         solver = evaluation if evaluation != "auto" else (
             "direct" if N * interp.stencil_size <= DIRECT_MAX_NONZEROS else "krylov")
-        how_start = ""
         try:
             start_policy, start = _initial_policy(f, g, grid, controls, nodes, eq, discount,
                                                   initial_policy, stage.greedy)
