@@ -25,13 +25,6 @@ __all__ = [
     "control_grid",
     "snap",
     "HJBSolution",
-    "Timings",
     "ConvergenceWarning",
-    "Interpolator",
     "memory_estimate",
-    "default_dt",
-    "METHODS",
-    "INTERPOLATIONS",
-    "SCHEMES",
-    "EVALUATIONS",
 ]

@@ -84,26 +84,24 @@ for name, b in bases.items():
 
 # %%
 controls = np.linspace(-3.0, 3.0, 31)[:, None]
-solutions, boxes = {}, {}
+solutions = {}
 for name, b in bases.items():
     lo, hi = reduction.reduced_box(b, 0.5)
     grid = hjb.Grid.uniform(lo, hi, (NODES, NODES))
     sol = hjb.solve(models[name].f, models[name].g, grid, controls, discount=p.discount, progress=False)
-    solutions[name], boxes[name] = sol, (lo, hi)
+    solutions[name] = sol
     v, vx = sol.value(b.reduce(x0)[None])[0], full.value(x0)
     print(f"{name}: {sol.message}; v_hat(x0) = {v:.5f}, x'Px = {vx:.5f} (LQR oracle of the linearization)")
 
 # %% [markdown]
 # ## 4. Full-order feedback and closed loops
 # `workbench.HJBFeedback` is `u(x) = argmin_u { f(x,u) . W Dv_l(W'x) + g(x,u) }` with the
-# *full* model's f and g. Closed loops use a zero-order hold (the feedback is discontinuous).
+# *full* model's f and g, built from the basis and the reduced solution (its gradient and
+# control set). Closed loops use a zero-order hold (the feedback is discontinuous).
 
 # %%
-feedbacks = {
-    f"HJB {name}": workbench.HJBFeedback(problem=p, W=b.W, gradient=solutions[name].gradient,
-                                         controls=controls, lo=boxes[name][0], hi=boxes[name][1])
-    for name, b in bases.items()
-}
+feedbacks = {f"HJB {name}": workbench.HJBFeedback.from_solution(p, b, solutions[name])
+             for name, b in bases.items()}
 feedbacks["LQR (clipped to [-3, 3])"] = lambda y: np.clip(-full.K @ y, -3.0, 3.0)
 feedbacks["uncontrolled"] = lambda y: np.zeros(1)
 for name, fb in feedbacks.items():

@@ -32,7 +32,9 @@ import numpy as np
 import problems
 import reduction
 import workbench
-from workbench.report import table1_markdown
+from workbench.paper import table1, table1_settings
+from workbench.paper.figures import make_figures
+from workbench.paper.report import table1_markdown
 
 QUICK = os.environ.get("WORKBENCH_NOTEBOOK_QUICK") == "1"
 OUT = pathlib.Path(tempfile.mkdtemp(prefix="wb-linear-")) if QUICK else pathlib.Path("results")
@@ -55,19 +57,24 @@ print("leading eigenvalues of P:", np.array2string(ricc.values[:5], precision=4)
 
 # %% [markdown]
 # ## Table 1
-# A `Table1Settings` object fixes everything (grid per l, controls, test set, seeds);
-# `workbench.table1` runs the sweep in parallel processes and caches every entry on disk, so a
+# Table 1 is a study of the linear example with a value test: `table1_settings()` fixes
+# everything (grid per l, controls, test set, seeds) in a frozen `StudySettings`;
+# `table1` runs the sweep on Dask worker processes and caches every entry on disk, so a
 # second call is instant.
 
 # %%
-settings = (workbench.Table1Settings.quick(ranks=(1, 2), figure_rank=2) if QUICK
-            else workbench.Table1Settings.paper())
+import dataclasses
+
+settings = table1_settings(quick=QUICK)
+if QUICK:  # ranks 1 and 2 only, and the control figure at l = 2
+    settings = dataclasses.replace(settings, reduction=dataclasses.replace(settings.reduction, ranks=(1, 2)),
+                                   figure_cases=tuple((m, 2) for m in settings.reduction.methods))
 cache = workbench.Cache(OUT / "cache")
-t1 = workbench.table1(settings, cache=cache, jobs=JOBS, progress=not QUICK)
+t1 = table1(settings, cache=cache, jobs=JOBS, progress=not QUICK)
 print(table1_markdown(t1))
 
 # %%
-again = workbench.table1(settings, cache=cache, jobs=JOBS, progress=False)
+again = table1(settings, cache=cache, jobs=JOBS, progress=False)
 assert all(r.cached for r in again.results)
 print("second call: every entry from the cache")
 
@@ -77,5 +84,5 @@ print("second call: every entry from the cache")
 # and our error split (projection against HJB discretization).
 
 # %%
-paths = workbench.make_figures(t1, out=OUT / "figures")
+paths = make_figures(t1, out=OUT / "figures")
 print("\n".join(str(path) for path in paths))

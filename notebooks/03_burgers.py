@@ -31,8 +31,11 @@ import tempfile
 import numpy as np
 
 import problems
+import reduction
 import workbench
-from workbench.report import table2_markdown, validation_markdown
+from workbench.paper import table2, table2_settings
+from workbench.paper.figures import make_figures
+from workbench.paper.report import table2_markdown, validation_markdown
 
 QUICK = os.environ.get("WORKBENCH_NOTEBOOK_QUICK") == "1"
 OUT = pathlib.Path(tempfile.mkdtemp(prefix="wb-burgers-")) if QUICK else pathlib.Path("results")
@@ -43,21 +46,25 @@ JOBS = 1 if QUICK else None  # plain-script runs have no __main__ guard
 
 # %%
 p = problems.burgers()
-lq = workbench.full_lqr(p)
+lq = reduction.LQRResult.from_problem(p)
 for name in ("x01", "x02"):
     x0 = p.initial_states[name]
     print(f"{name}: |x0|_inf = {np.abs(x0).max():.3f}, x'Px of the linearization = {lq.value(x0):.5f}")
 
 # %% [markdown]
 # ## Table 2
+# Table 2 is a study of the Burgers problem (`workbench.study` runs the same for any problem,
+# see the notebook `04_study.py`), shown beside the paper's numbers.
 
 # %%
+import dataclasses
+
+settings = table2_settings(quick=QUICK)
 if QUICK:
-    settings = workbench.Table2Settings.quick(methods=("Ricc", "POD"), ranks=(1, 2),
-                                              initial_states=("x01",), figure_cases=(("Ricc", 2),))
-else:
-    settings = workbench.Table2Settings.paper()
-t2 = workbench.table2(settings, cache=workbench.Cache(OUT / "cache"), jobs=JOBS, progress=not QUICK)
+    red = dataclasses.replace(settings.reduction, methods=("Ricc", "POD"), ranks=(1, 2))
+    settings = dataclasses.replace(settings, reduction=red, initial_states=("x01",),
+                                   figure_cases=(("Ricc", 2),))
+t2 = table2(settings, cache=workbench.Cache(OUT / "cache"), jobs=JOBS, progress=not QUICK)
 print(table2_markdown(t2))
 
 # %% [markdown]
@@ -66,7 +73,7 @@ print(table2_markdown(t2))
 # not compared (its control may leave [-5, 5]).
 
 # %%
-check = workbench.validate_table2(t2, rtol=settings.validation_rtol)
+check = t2.gaps  # the gaps of every feedback to the open-loop optimum
 print(validation_markdown(check, t2))
 assert not check.bugs
 
@@ -74,5 +81,5 @@ assert not check.bugs
 # ## Figures: space-time states, output and control
 
 # %%
-paths = workbench.make_figures(None, t2, out=OUT / "figures")
+paths = make_figures(None, t2, out=OUT / "figures")
 print("\n".join(str(path) for path in paths))

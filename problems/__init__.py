@@ -31,9 +31,17 @@ from .simulate import (
 )
 
 __all__ = [
-    "Problem", "ProblemFunctions", "LinearSystem", "Mesh1D", "Mesh2D",
-    "FIRST_DERIVATIVE_SCHEMES", "BURGERS_STENCILS",
-    "advection_diffusion", "burgers", "allen_cahn", "heat_2d", "reaction_diffusion_2d", "REACTIONS",
-    "Trajectory", "Adjoint", "simulate", "adjoint", "discounted_cost",
-    "euler_stability_limit", "StabilityWarning", "SIMULATION_METHODS",
+    "Problem",
+    "Mesh1D",
+    "Mesh2D",
+    "advection_diffusion",
+    "burgers",
+    "allen_cahn",
+    "heat_2d",
+    "reaction_diffusion_2d",
+    "simulate",
+    "adjoint",
+    "Trajectory",
+    "euler_stability_limit",
+    "StabilityWarning",
 ]

@@ -1,7 +1,7 @@
 """Shared fixtures for the test suite."""
 import os
 
-# One BLAS thread: on 2 cores, multithreaded BLAS under load made small SVDs 30-70x slower.
+# One BLAS thread: the tests' problems are small, and several test processes share the cores.
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 

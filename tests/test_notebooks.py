@@ -1,38 +1,61 @@
-"""The notebooks (jupytext percent format) run top to bottom on small settings."""
-import os
+"""The notebooks (jupytext percent format) run top to bottom on small settings (slow)."""
 import pathlib
-import subprocess
-import sys
+import runpy
 
 import jupytext
 import pytest
+
+import problems
+from workbench.registry import PROBLEMS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
 
 
-def test_there_are_three_notebooks():
-    assert [p.name for p in NOTEBOOKS] == ["01_quickstart.py", "02_linear_example.py", "03_burgers.py"]
+def test_the_notebooks_are_jupytext_percent_files():
+    assert [p.name for p in NOTEBOOKS] == ["01_quickstart.py", "02_linear_example.py", "03_burgers.py",
+                                           "04_study.py"]
+    for path in NOTEBOOKS:
+        nb = jupytext.read(path)
+        assert nb.metadata["jupytext"]["text_representation"]["format_name"] == "percent"
+        kinds = [c.cell_type for c in nb.cells]
+        assert kinds[0] == "markdown" and kinds.count("code") >= 3, path.name
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs(path, tmp_path):
-    nb = jupytext.read(path)
-    assert nb.metadata["jupytext"]["text_representation"]["format_name"] == "percent"
-    kinds = [c.cell_type for c in nb.cells]
-    assert kinds[0] == "markdown" and kinds.count("code") >= 3
-    env = dict(os.environ, WORKBENCH_NOTEBOOK_QUICK="1", MPLBACKEND="Agg",
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run([sys.executable, str(path)], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "Traceback" not in proc.stderr
+@pytest.fixture
+def run(tmp_path, monkeypatch):
+    """Run a notebook as a script in quick mode; returns its namespace."""
+    monkeypatch.setenv("WORKBENCH_NOTEBOOK_QUICK", "1")
+    monkeypatch.chdir(tmp_path)
+    return lambda name: runpy.run_path(str(ROOT / "notebooks" / name), run_name="notebook")
 
 
-def test_quickstart_defines_a_new_problem():
-    text = (ROOT / "notebooks" / "01_quickstart.py").read_text()
-    assert "problems.Problem(" in text
-    for shipped in ("problems.burgers(", "problems.advection_diffusion(", "problems.allen_cahn(", "problems.heat_2d("):
-        assert shipped not in text
-    for step in ("reduction.", "hjb.solve(", "HJBFeedback(", "validate_feedbacks("):
-        assert step in text
+@pytest.mark.slow
+def test_quickstart_controls_a_problem_it_defines(run):
+    ns = run("01_quickstart.py")
+    p = ns["p"]
+    assert isinstance(p, problems.Problem) and p.name not in PROBLEMS
+    assert not ns["result"].bugs and ns["opt"].success
+    assert {"HJB Ricc", "HJB PODadj"} <= set(ns["feedbacks"])
+
+
+@pytest.mark.slow
+def test_linear_example_notebook(run):
+    ns = run("02_linear_example.py")
+    assert all(r.cached for r in ns["again"].results)
+    assert len(ns["paths"]) == 5
+
+
+@pytest.mark.slow
+def test_burgers_notebook(run):
+    ns = run("03_burgers.py")
+    assert not ns["check"].bugs and len(ns["paths"]) == 2
+
+
+@pytest.mark.slow
+def test_study_notebook_studies_a_problem_that_is_not_shipped(run):
+    ns = run("04_study.py")
+    res = ns["result"]
+    assert res.name == ns["p"].name and res.name not in PROBLEMS
+    assert list(ns["doc"]["rows"]["Ricc"]) == ["hump", "front"]
+    assert not res.gaps.bugs and len(ns["findings"](res)) >= 5

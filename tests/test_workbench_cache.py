@@ -1,22 +1,27 @@
-"""The workbench cache and sweep runner: keys, atomic entries, reuse, resume, bad files."""
+"""The workbench cache and sweep runner: keys, checksums, the code fingerprint, atomic
+entries, reuse, resume, bad files, write failures, Dask."""
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import textwrap
 import time
-import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 
-from workbench.cache import Cache, CacheWarning, canonical_json, code_version
-from workbench.settings import Table1Settings, Table2Settings, as_dict
-from workbench.sweep import SweepError, run_cases
+import workbench.cache as cache_module
+from workbench.cache import Cache, CacheWarning, canonical_json, code_version, source_files
+from workbench.paper.settings import table1_settings
+from workbench.problemspec import ProblemSpec
+from workbench.settings import as_dict
+from workbench.sweep import SweepError, SweepWarning, run_cases
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+HERE = pathlib.Path(__file__).resolve().parent
 CALLS: list = []  # cases computed in this process by _square
 
 
@@ -26,6 +31,19 @@ class Toy:
 
     x: float
     fail: bool = False
+
+
+@dataclass(frozen=True)
+class Doomed:
+    """A case whose worker process is killed from outside (as by the kernel's OOM killer)."""
+
+    parent: int
+
+
+def _die(case: Doomed):
+    if os.getpid() != case.parent:  # never in the test process itself
+        os.kill(os.getpid(), 9)
+    return {"y": 0.0}, {}
 
 
 def _square(case: Toy):
@@ -50,43 +68,96 @@ def test_key_is_canonical_and_versioned(cache):
 
 
 def test_case_keys_change_only_with_their_own_settings():
-    s = Table1Settings.quick()
+    s = table1_settings(quick=True)
+    spec = ProblemSpec(name="p", fingerprint="0" * 64)
     c = Cache.__new__(Cache)  # key() needs only the version
     c.version = "v"
-    keys = {(k.method, k.rank): c.key(as_dict(k)) for k in s.cases()}
-    s2 = replace(s, grid=tuple((r, n + 2) if r == 4 else (r, n) for r, n in s.grid))
-    keys2 = {(k.method, k.rank): c.key(as_dict(k)) for k in s2.cases()}
+    keys = {(k.reduction.method, k.reduction.rank): c.key(as_dict(k)) for k in s.cases(spec)}
+    grid = tuple((r, n + 2) if r == 4 else (r, n) for r, n in s.reduction.grid)
+    s2 = replace(s, reduction=replace(s.reduction, grid=grid))
+    keys2 = {(k.reduction.method, k.reduction.rank): c.key(as_dict(k)) for k in s2.cases(spec)}
     changed = {mk for mk in keys if keys[mk] != keys2[mk]}
-    assert changed == {(m, 4) for m in s.methods}  # only the l = 4 cases see the grid change
-    # the ranks swept do not enter a case's key
-    s3 = replace(s, ranks=(1, 2))
-    assert all(c.key(as_dict(k)) == keys[(k.method, k.rank)] for k in s3.cases())
+    assert changed == {(m, 4) for m in s.reduction.methods}  # only the l = 4 cases see the grid change
+    s3 = replace(s, reduction=replace(s.reduction, ranks=(1, 2)), figure_cases=())
+    same = [k for k in s3.cases(spec) if (k.reduction.method, k.reduction.rank) not in s.figure_cases]
+    assert same and all(c.key(as_dict(k)) == keys[(k.reduction.method, k.reduction.rank)] for k in same)
+    other = ProblemSpec(name="p", fingerprint="1" * 64)  # another problem: every key changes
+    assert not set(keys.values()) & {c.key(as_dict(k)) for k in s.cases(other)}
+    assert "payload" not in json.dumps(as_dict(s.cases(spec)[0]))  # carried along, not hashed
+
+
+def test_code_fingerprint_covers_every_imported_source_file():
+    names = {str(p.relative_to(ROOT)) for p in source_files()}
+    for needed in ("workbench/validation.py", "workbench/cases.py", "workbench/feedback.py",
+                   "workbench/openloop.py", "workbench/pipeline.py", "problems/simulate.py",
+                   "reduction/projection.py", "hjb/solver.py", "hjb/interpolation.py"):
+        assert needed in names, needed
+    for unrelated in ("workbench/report.py", "workbench/figures.py", "workbench/cli.py",
+                      "workbench/sweep.py", "workbench/cache.py", "hjb/testing.py"):
+        assert unrelated not in names, unrelated
+    assert not any(n.startswith("workbench/paper/") for n in names)
+
+
+def test_editing_an_imported_file_changes_the_code_version(tmp_path):
+    for pkg in ("problems", "reduction", "hjb", "workbench"):
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import workbench.cache as c; print(c.code_version())"
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+
+    def version():
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                             timeout=120, cwd=tmp_path)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.strip()
+
+    v0 = version()
+    assert v0 == code_version()  # same files, same version
+    path = tmp_path / "workbench" / "validation.py"
+    path.write_text(path.read_text() + "\n# an edit\n")
+    v1 = version()
+    report = tmp_path / "workbench" / "report.py"  # not imported by the computation
+    report.write_text(report.read_text() + "\n# an edit\n")
+    assert v1 != v0 and version() == v1
 
 
 def test_store_and_load_roundtrip_atomically(cache):
     settings = {"kind": "Toy", "x": 3.0}
-    key = cache.store(settings, {"y": 9.0}, {"v": np.arange(4.0)})
+    key = cache.store(settings, {"y": 9.0, "z": [float("nan"), float("inf")]}, {"v": np.arange(4.0)})
     files = sorted(p.name for p in cache.directory.iterdir())
     assert files == [f"{key}.json", f"{key}.npz"]  # no temporary files left
     hit = cache.load(settings)
-    assert hit.cached and hit.numbers == {"y": 9.0}
+    assert hit.cached and hit.numbers["y"] == 9.0
+    assert np.isnan(hit.numbers["z"][0]) and hit.numbers["z"][1] == np.inf  # non-finite numbers kept
     np.testing.assert_array_equal(hit.arrays["v"], np.arange(4.0))
+    json.loads(cache.paths(key)[0].read_text(), parse_constant=pytest.fail)  # strict JSON on disk
     assert cache.load({"kind": "Toy", "x": 4.0}) is None
     assert cache.scan()["valid"] == [key]
 
 
+def test_bad_numbers_and_object_arrays_are_refused_before_writing(cache):
+    with pytest.raises(TypeError, match=r"numbers\['a'\]\['b'\] is a set"):
+        cache.store({"x": 1}, {"a": {"b": {1, 2}}})
+    with pytest.raises(TypeError, match=r"arrays\['ragged'\] has dtype object"):
+        cache.store({"x": 1}, {"y": 1.0}, {"ragged": np.array([np.zeros(2), np.zeros(3)], dtype=object)})
+    assert list(cache.directory.iterdir()) == []  # nothing written, no orphan .npz
+
+
 def _entry(cache, x=1.0):
     settings = {"kind": "Toy", "x": x}
-    key = cache.store(settings, {"y": x * x}, {"v": np.ones(2)})
+    key = cache.store(settings, {"y": x * x, "cost": [0.25, 0.5]}, {"v": np.ones(2)})
     return settings, key
 
 
 @pytest.mark.parametrize("damage, reason", [
-    (lambda j, n: j.write_text('{"schema": 1, "code": '), "unreadable JSON"),
+    (lambda j, n: j.write_text('{"schema": 2, "code": '), "unreadable JSON"),
     (lambda j, n: j.write_text(json.dumps({"hello": "world"})), "missing fields"),
     (lambda j, n: n.write_bytes(n.read_bytes()[:-10] + b"0123456789"), "checksum"),
     (lambda j, n: n.unlink(), "missing"),
     (lambda j, n: j.write_text(j.read_text().replace('"x":1.0', '"x":2.0')), "hash to its file name"),
+    (lambda j, n: j.write_text(j.read_text().replace('"cost":[0.25,0.5]', '"cost":[0.25,0.4]')),
+     "numbers do not match their checksum"),
+    (lambda j, n: j.write_text(j.read_text().replace('"cost":[0.25,0.5]', '"cost":[NaN,0.5]')),
+     "numbers do not match their checksum"),
 ])
 def test_corrupt_entries_are_reported_and_not_used(cache, damage, reason):
     settings, key = _entry(cache)
@@ -97,6 +168,18 @@ def test_corrupt_entries_are_reported_and_not_used(cache, damage, reason):
     with pytest.warns(CacheWarning, match=reason):
         scan = cache.scan()
     assert scan["valid"] == [] and scan["corrupt"] == [jpath.name]
+
+
+def test_an_edited_number_is_recomputed_by_the_sweep(cache):
+    cases = [Toy(1.0), Toy(2.0)]
+    run_cases("t", cases, _square, cache=cache, jobs=1, progress=False)
+    jpath = cache.paths(cache.key(as_dict(Toy(2.0))))[0]
+    jpath.write_text(jpath.read_text().replace('"y":4.0', '"y":5.0'))  # the sed of the issue
+    CALLS.clear()
+    with pytest.warns(CacheWarning, match="numbers do not match their checksum"):
+        res = run_cases("t", cases, _square, cache=cache, jobs=1, progress=False)
+    assert CALLS == [2.0] and [r.numbers["y"] for r in res] == [1.0, 4.0]
+    assert cache.load(as_dict(Toy(2.0))).numbers["y"] == 4.0  # the entry was rewritten
 
 
 def test_foreign_files_are_reported_and_never_crash(cache):
@@ -112,7 +195,7 @@ def test_foreign_files_are_reported_and_never_crash(cache):
     assert "leftover temporary file" in text and "orphan arrays" in text
     assert scan["valid"] == [key]
     assert len(scan["foreign"]) == 4
-    assert cache.load(settings).numbers == {"y": 1.0}  # the good entry is still used
+    assert cache.load(settings).numbers["y"] == 1.0  # the good entry is still used
 
 
 def test_a_copied_entry_under_another_name_is_not_used(cache):
@@ -125,12 +208,26 @@ def test_a_copied_entry_under_another_name_is_not_used(cache):
         assert cache.load(other) is None
 
 
-def test_entries_of_other_code_versions_are_stale(cache, tmp_path):
+def test_entries_of_other_code_versions_are_stale(cache):
     _entry(cache)
     newer = Cache(cache.directory, version="newer")
     scan = newer.scan()
     assert scan["valid"] == [] and len(scan["stale"]) == 1
     assert newer.load({"kind": "Toy", "x": 1.0}) is None
+
+
+def test_a_failed_cache_write_keeps_the_results(cache, monkeypatch):
+    def disk_full(path, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(cache_module, "_write_atomic", disk_full)
+    with pytest.warns(SweepWarning, match=r"2 cache entries could not be written \(OSError: \[Errno 28\] "
+                                          r"No space left on device\); their results are kept for this run "
+                                          r"only: Toy \([0-9a-f]{12}\), Toy \([0-9a-f]{12}\)$") as record:
+        res = run_cases("t", [Toy(1.0), Toy(3.0)], _square, cache=cache, jobs=1, progress=False)
+    assert [r.numbers["y"] for r in res] == [1.0, 9.0] and not any(r.cached for r in res)
+    assert len(record) == 1  # one line for all entries
+    assert list(cache.directory.iterdir()) == []
 
 
 def test_sweep_reuses_and_resumes(cache):
@@ -151,15 +248,6 @@ def test_sweep_reuses_and_resumes(cache):
     assert [r.numbers["y"] for r in again] == [1.0, 4.0, 9.0]
 
 
-def test_parallel_sweep_matches_serial(tmp_path):
-    cases = [Toy(float(x)) for x in range(4)]
-    par = run_cases("p", cases, _square, cache=Cache(tmp_path / "a", version="t"), jobs=2, progress=False)
-    ser = run_cases("s", cases, _square, cache=Cache(tmp_path / "b", version="t"), jobs=1, progress=False)
-    assert [r.numbers["y"] for r in par] == [r.numbers["y"] for r in ser] == [0.0, 1.0, 4.0, 9.0]
-    for a, b in zip(par, ser):
-        np.testing.assert_array_equal(a.arrays["v"], b.arrays["v"])
-
-
 def test_progress_lines_go_to_stderr(cache, capsys):
     run_cases("prog", [Toy(1.0)], _square, cache=cache, jobs=1)
     err = capsys.readouterr().err
@@ -168,10 +256,46 @@ def test_progress_lines_go_to_stderr(cache, capsys):
     assert capsys.readouterr().err == ""
 
 
+def test_jobs_are_checked_and_capped(cache):
+    with pytest.raises(ValueError, match="jobs=0 must be a positive int"):
+        run_cases("j", [Toy(1.0)], _square, cache=cache, jobs=0, progress=False)
+    with pytest.raises(ValueError, match="with scheduler= the existing cluster's workers run the cases"):
+        run_cases("j", [Toy(1.0)], _square, cache=cache, jobs=2, scheduler="tcp://127.0.0.1:1", progress=False)
+    with pytest.warns(SweepWarning, match=r"jobs=1000 exceeds the \d+ available cores.*at most 1 start"):
+        run_cases("j", [Toy(7.0)], _square, cache=cache, jobs=1000, progress=False)
+
+
+def test_dask_sweep_matches_serial_and_only_the_client_writes(tmp_path, monkeypatch):
+    # the workers import this module to unpickle Toy and _square
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    cases = [Toy(float(x)) for x in range(5)]
+    writes = []
+    original = cache_module._write_atomic
+    monkeypatch.setattr(cache_module, "_write_atomic",
+                        lambda path, data: (writes.append(os.getpid()), original(path, data)))
+    par = run_cases("p", cases, _square, cache=Cache(tmp_path / "a", version="t"), jobs=2, progress=False)
+    ser = run_cases("s", cases, _square, cache=Cache(tmp_path / "b", version="t"), jobs=1, progress=False)
+    assert [r.numbers["y"] for r in par] == [r.numbers["y"] for r in ser] == [0.0, 1.0, 4.0, 9.0, 16.0]
+    for a, b in zip(par, ser):
+        np.testing.assert_array_equal(a.arrays["v"], b.arrays["v"])
+    assert set(writes) == {os.getpid()} and len(writes) == 4 * len(cases)  # json + npz, here only
+    again = run_cases("p", cases, _square, cache=Cache(tmp_path / "a", version="t"), jobs=2, progress=False)
+    assert all(r.cached for r in again)
+
+
+def test_a_killed_worker_is_reported_as_such(tmp_path, monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    with pytest.raises(SweepError, match=r"1 of 2 k cases failed .*Doomed: its worker process died \(killed by "
+                                         r"the system, e.g. out of memory"):
+        run_cases("k", [Doomed(os.getpid()), Toy(2.0)], lambda c: _die(c) if isinstance(c, Doomed) else _square(c),
+                  cache=None, jobs=2, progress=False)
+
+
 KILLED_SWEEP = textwrap.dedent("""
     import sys, time
     from dataclasses import dataclass
-    from workbench import Cache, run_cases
+    from workbench.cache import Cache
+    from workbench.sweep import run_cases
 
     @dataclass(frozen=True)
     class Slow:
@@ -210,25 +334,17 @@ def test_killed_sweep_resumes_where_it_stopped(tmp_path):
     assert out.returncode == 0, out.stderr
     assert f"{done} of 6 cases from the cache, {6 - done} to run" in out.stderr
     assert len(list(cache_dir.glob("*.json"))) == 6
-    # a third run computes nothing
     out3 = subprocess.run([sys.executable, str(script), str(cache_dir), "2"], env=env,
                           capture_output=True, text=True, timeout=300)
     assert "6 of 6 cases from the cache, 0 to run" in out3.stderr
     assert out3.stdout == out.stdout == "[0, 1, 4, 9, 16, 25]\n"
 
 
-def test_settings_validation_names_the_argument():
-    with pytest.raises(ValueError, match=r"methods entry must be one of \['POD', 'PODadj', 'BT', 'Ricc'\], got 'PCA'"):
-        Table1Settings(methods=("PCA",))
-    with pytest.raises(ValueError, match=r"grid has no nodes-per-axis entry for ranks \[5\]"):
-        Table1Settings(ranks=(1, 5))
-    with pytest.raises(ValueError, match=r"box must be one of \['paper', 'trajectories'\]"):
-        Table2Settings(box="cube")
-    with pytest.raises(ValueError, match="hold=0.015 must be a positive multiple of dt=0.01"):
-        Table2Settings(dt=0.01, hold=0.015)
-    with pytest.raises(TypeError, match="hjb_options"):
-        Table1Settings(hjb_options={"initial_policy": object()})
-    s = Table1Settings(hjb_options={"tol": 1e-7, "interpolation": "linear"})
-    assert s.hjb_options == (("interpolation", "linear"), ("tol", 1e-7))
-    with pytest.raises(Exception):
-        s.a = 0.3  # frozen
+def test_a_script_without_main_guard_gets_a_clear_error(tmp_path):
+    script = tmp_path / "unguarded.py"
+    script.write_text(KILLED_SWEEP.replace('if __name__ == "__main__":\n', "if True:\n"))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, str(script), str(tmp_path / "cache"), "2"], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0
+    assert "if __name__ == \"__main__\":" in out.stderr.splitlines()[-1]

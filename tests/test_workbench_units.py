@@ -1,15 +1,26 @@
 """Workbench building blocks against exact answers: the full-order HJB feedback, the
-open-loop check's verdicts, the report's tables."""
+open-loop check's verdicts, registries, settings, problem specs, the import boundary."""
 import dataclasses
+import os
+import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
+import hjb
 import problems
 import reduction
 from workbench.feedback import HJBFeedback, outside_fraction
 from workbench.openloop import OpenLoopResult
+from workbench.problemspec import ProblemSpec
+from workbench.registry import BASELINES, INTEGRATORS, METHODS, PROBLEMS, SOLVERS, Registry
+from workbench.settings import ReductionSettings
+from workbench.studies import StudySettings, study
 from workbench.validation import _gap, validate_feedbacks
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -27,9 +38,7 @@ def test_hjb_feedback_is_the_discrete_argmin_of_the_hamiltonian(linear, rng):
     p, basis, red = linear
     lin = p.linearize()
     controls = np.linspace(-2, 2, 41)[:, None]
-    lo, hi = reduction.reduced_box(basis, 0.2)
-    fb = HJBFeedback(problem=p, W=basis.W, gradient=lambda Z: 2 * Z @ red.P, controls=controls,
-                     lo=lo, hi=hi)
+    fb = HJBFeedback(problem=p, W=basis.W, gradient=lambda Z: 2 * Z @ red.P, controls=controls)
     X = rng.uniform(-0.4, 0.4, (30, p.n))
     U, H = fb.values(X)
     p_full = 2 * (X @ basis.W) @ red.P @ basis.W.T  # (N, n): W Dv_l(W'x)
@@ -40,6 +49,30 @@ def test_hjb_feedback_is_the_discrete_argmin_of_the_hamiltonian(linear, rng):
     Hx = np.einsum("nj,nj->n", p.f(X, U), p_full) + p.g(X, U)
     np.testing.assert_allclose(H, Hx, rtol=1e-12, atol=1e-14)
     assert fb(X[0]).shape == (1,) and fb(X[0])[0] == U[0, 0]
+
+
+def test_feedback_from_solution_uses_the_basis_gradient_and_control_set(linear):
+    p, basis, _ = linear
+    b1 = basis.truncate(1)
+    model = reduction.project(p, b1)
+    lo, hi = reduction.reduced_box(b1, 0.2)
+    controls = np.linspace(-2, 2, 21)[:, None]
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41,)), controls, discount=p.discount,
+                    progress=False)
+    fb = HJBFeedback.from_solution(p, b1, sol)
+    np.testing.assert_array_equal(fb.W, b1.W)
+    np.testing.assert_array_equal(fb.controls, sol.controls)
+    x = 0.1 * np.ones(p.n)
+    np.testing.assert_array_equal(fb.gradient(b1.reduce(x)[None]), sol.gradient(b1.reduce(x)[None]))
+    coarse = HJBFeedback.from_solution(p, b1, sol, controls=np.array([-1.0, 0.0, 1.0]))
+    assert coarse.controls.shape == (3, 1) and coarse(x)[0] in (-1.0, 0.0, 1.0)
+    assert {f.name for f in dataclasses.fields(HJBFeedback)} == {"problem", "W", "gradient", "controls"}
+    with pytest.raises(ValueError, match=r"solution is on a 1-D grid but the basis has 3 vectors"):
+        HJBFeedback.from_solution(p, basis, sol)
+    with pytest.raises(ValueError, match=r"controls must have shape \(K, 1\)"):
+        HJBFeedback.from_solution(p, b1, sol, controls=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"basis.W must have shape \(11, l\) for a problem with n = 11, got shape \(21, 1\)"):
+        HJBFeedback.from_solution(problems.advection_diffusion(n=11), b1, sol)
 
 
 def test_outside_fraction(linear):
@@ -88,6 +121,123 @@ def test_validate_feedbacks_on_a_small_problem():
     assert [g.verdict for g in res2.gaps] == ["bug"] and len(res2.to_json()["bugs"]) == 1
     with pytest.raises(ValueError, match="T=2.0 must be a positive multiple of hold=0.3"):
         validate_feedbacks(p, x0, feedbacks, 2.0, hold=0.3)
-    with pytest.raises(ValueError, match=r"integrator must be one of \['radau', 'bdf'\]"):
+    with pytest.raises(ValueError, match=r"integrator must be one of \['radau', 'bdf'\], got 'euler'"):
         validate_feedbacks(p, x0, feedbacks, 2.0, hold=0.1, integrator="euler")
     assert isinstance(opt, OpenLoopResult)
+
+
+# -- registries -------------------------------------------------------------------------------
+def test_registry_is_lookup_and_validation():
+    reg = Registry("color", {"red": 1, "blue": "math:pi"})
+    assert reg.names == ("red", "blue") and "red" in reg and "green" not in reg and len(reg) == 2
+    assert reg["red"] == 1 and reg["blue"] == pytest.approx(np.pi)  # "module:attribute" imported
+    with pytest.raises(ValueError, match=r"^color must be one of \['red', 'blue'\], got 'green'$"):
+        reg["green"]
+    with pytest.raises(ValueError, match=r"^shade must be one of"):
+        reg.check("green", what="shade")
+
+
+def test_registries_match_what_they_dispatch_to():
+    from reduction.basis import BASIS_METHODS
+    from problems.simulate import SIMULATION_METHODS
+
+    assert set(METHODS) == set(BASIS_METHODS)
+    assert SOLVERS["grid"] is hjb.solve
+    assert set(INTEGRATORS) <= set(SIMULATION_METHODS)
+    for name in PROBLEMS:
+        assert callable(PROBLEMS[name]) and PROBLEMS[name] is getattr(problems, name)
+    for name in BASELINES:
+        assert callable(BASELINES[name])
+    with pytest.raises(ValueError, match=r"solver must be one of \['grid'\], got 'polynomal'"):
+        ReductionSettings(solver="polynomal")
+
+
+# -- settings -----------------------------------------------------------------------------------
+def test_settings_validation_names_the_argument():
+    with pytest.raises(ValueError, match=r"methods entry must be one of \['POD', 'PODadj', 'BT', 'Ricc'\], got 'PCA'"):
+        ReductionSettings(methods=("PCA",))
+    with pytest.raises(ValueError, match=r"grid has no nodes-per-axis entry for ranks \[5\]"):
+        ReductionSettings(ranks=(1, 5))
+    with pytest.raises(ValueError, match=r"box must be one of \['paper', 'trajectories'\]"):
+        ReductionSettings(box="cube")
+    with pytest.raises(ValueError, match=r"controls=\(lo, hi, count\) needs finite lo < hi"):
+        ReductionSettings(controls=(1.0, -1.0, 5))
+    with pytest.raises(ValueError, match="hold=0.015 must be a positive multiple of dt=0.01"):
+        StudySettings(dt=0.01, hold=0.015)
+    with pytest.raises(ValueError, match=r"integrator must be one of \['radau', 'bdf'\], got 'euler'"):
+        StudySettings(integrator="euler")
+    with pytest.raises(ValueError, match=r"baselines entry must be one of"):
+        StudySettings(baselines=("LQG",))
+    with pytest.raises(TypeError, match="hjb_options"):
+        ReductionSettings(hjb_options={"initial_policy": object()})
+    s = ReductionSettings(hjb_options={"tol": 1e-7, "interpolation": "linear"}, controls=(-1, 1, 5))
+    assert s.hjb_options == (("interpolation", "linear"), ("tol", 1e-7))
+    assert s.controls == ((-1.0, 1.0, 5),)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.a = 0.3
+
+
+def test_study_checks_its_arguments_before_computing():
+    p = problems.advection_diffusion(n=11, control_bounds=(-np.inf, np.inf))
+    with pytest.raises(ValueError, match=r"unbounded controls .* pass controls=\(lo, hi, count\)"):
+        study(p, {"x": np.ones(11)}, dry_run=True)
+    q = problems.advection_diffusion(n=11)
+    with pytest.raises(ValueError, match=r"has no initial_states; pass initial_states="):
+        study(dataclasses.replace(q, initial_states={}), dry_run=True)
+    with pytest.raises(ValueError, match=r"grid=\(41, 9\): pass one nodes-per-axis count"):
+        study(q, {"x": np.ones(11)}, ranks=(1, 2, 3), grid=(41, 9), dry_run=True)
+    with pytest.raises(ValueError, match=r"jobs=0 must be a positive int"):
+        study(q, {"x": np.ones(11)}, jobs=0, dry_run=True)
+    with pytest.raises(TypeError, match="problem must be a problems.Problem"):
+        study("burgers", dry_run=True)
+    assert study(q, {"x": np.ones(11)}, ranks=(1, 2), grid=(41, 9), dry_run=True) is None
+
+
+# -- problem specs --------------------------------------------------------------------------------
+def test_problem_spec_rebuilds_the_same_problem_and_fingerprints_its_content(rng):
+    import workbench.problemspec as ps
+
+    p = problems.burgers(n=15)
+    spec = ProblemSpec.from_problem(p)
+    assert spec.build() is p  # the registered object in the process that made the spec
+    ps._BUILT.clear()  # a worker's view: only the payload
+    q = spec.build()
+    assert q is not p and q.n == p.n and list(q.initial_states) == list(p.initial_states)
+    Y, U = rng.normal(size=(6, p.n)), rng.normal(size=(6, 1))
+    np.testing.assert_array_equal(q.f(Y, U), p.f(Y, U))  # same operations, same bits
+    np.testing.assert_array_equal(q.g(Y, U), p.g(Y, U))
+    np.testing.assert_array_equal(q.linearize().A, p.linearize().A)
+    assert ProblemSpec.from_problem(problems.burgers(n=15)).fingerprint == spec.fingerprint  # deterministic
+    assert ProblemSpec.from_problem(problems.burgers(n=15, discount=0.5)).fingerprint != spec.fingerprint
+    moved = dataclasses.replace(p, initial_states={"x01": 2 * p.initial_states["x01"]})
+    assert ProblemSpec.from_problem(moved).fingerprint != spec.fingerprint
+    ps._BUILT.clear()
+    bad = dataclasses.replace(spec, payload=spec.payload[:-1] + bytes([spec.payload[-1] ^ 1]))
+    with pytest.raises(ValueError, match=r"payload is corrupt|payload does not match its fingerprint"):
+        bad.build()
+
+
+# -- the import boundary --------------------------------------------------------------------------
+def test_import_workbench_is_light_and_names_load_on_use():
+    code = ("import sys, workbench; "
+            "heavy = [m for m in ('matplotlib', 'dask', 'distributed', 'casadi', 'numba', 'workbench.paper') "
+            "if m in sys.modules]; "
+            "assert heavy == [], heavy; "
+            "assert set(workbench.__all__) <= set(dir(workbench)); "
+            "assert callable(workbench.study) and workbench.HJBFeedback.__module__ == 'workbench.feedback'; "
+            "assert 'matplotlib' not in sys.modules; print('ok')")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_study_figures_leave_the_matplotlib_backend_alone(tmp_path):
+    code = ("import matplotlib; matplotlib.use('svg'); from workbench.figures import new_figure, save; "
+            "fig, ax = new_figure(1, 1); ax[0, 0].plot([0, 1], [1, 0]); "
+            f"save(fig, __import__('pathlib').Path({str(tmp_path / 'f.png')!r})); "
+            "print(matplotlib.get_backend(), 'matplotlib.pyplot' in __import__('sys').modules)")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["svg", "False"]
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

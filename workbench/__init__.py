@@ -1,33 +1,55 @@
-"""Experiments, command line and report for the MOR + HJB pipeline (stage 4).
+"""Full-order feedback from reduced HJB solutions, open-loop validation, studies (stage 4).
 
-``problems`` -> ``reduction`` -> ``hjb`` -> **workbench**. The paper's experiments are
-frozen settings (:class:`Table1Settings`, :class:`Table2Settings`) and pure functions of
-them (:func:`table1`, :func:`table2`, :func:`run_experiments`), cached on disk
-(:class:`Cache`) and run in parallel processes (:func:`run_cases`);
-:func:`validate_table2` and :func:`validate_feedbacks` check feedbacks against the
-open-loop optimum (:func:`open_loop_optimum`); :class:`HJBFeedback` turns a reduced HJB
-solution into a full-order feedback. ``python -m workbench paper`` runs everything and
-writes the report.
+``problems`` -> ``reduction`` -> ``hjb`` -> **workbench**. What a user of the pipeline calls:
+
+* :class:`HJBFeedback` (``HJBFeedback.from_solution(problem, basis, solution)``): the
+  full-order feedback ``u(x) = argmin_u {f(x,u) . W Dv_l(W'x) + g(x,u)}``;
+* :func:`open_loop_optimum` and :func:`validate_feedbacks`: the bounded open-loop optimum
+  (Ipopt) and the gap of feedbacks to it;
+* :func:`study`: bases x ranks, reduced HJBs, closed loops of the full model, LQR,
+  uncontrolled and open-loop references, gaps and verdicts, cached and run on Dask
+  (``python -m workbench study MODULE:FUNCTION`` from the command line).
+
+Names are imported on first use, so ``import workbench`` is cheap and imports neither
+matplotlib nor the paper's app (:mod:`workbench.paper`, used by ``python -m workbench
+paper``). Everything else is importable by module path (``workbench.report``,
+``workbench.figures``, ``workbench.sweep``, ``workbench.registry``).
 """
 
-from .cache import Cache, CacheWarning, code_version
-from .experiments import run_experiments
-from .feedback import HJBFeedback, build_problem, linear_feedback, outside_fraction
-from .figures import make_figures
-from .openloop import OpenLoopResult, open_loop_optimum
-from .report import write_report
-from .settings import BaselineCase, Table1Case, Table1Settings, Table2Case, Table2Settings
-from .sweep import Progress, SweepError, run_cases
-from .table1 import Table1Result, table1
-from .table2 import Table2Result, full_lqr, table2
-from .validation import Gap, ValidationResult, validate_feedbacks, validate_table2
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __all__ = [
-    "Table1Settings", "Table2Settings", "Table1Case", "Table2Case", "BaselineCase",
-    "table1", "table2", "run_experiments", "Table1Result", "Table2Result", "full_lqr",
-    "Cache", "CacheWarning", "code_version", "run_cases", "Progress", "SweepError",
-    "HJBFeedback", "build_problem", "linear_feedback", "outside_fraction",
-    "open_loop_optimum", "OpenLoopResult",
-    "validate_feedbacks", "validate_table2", "ValidationResult", "Gap",
-    "make_figures", "write_report",
+    "HJBFeedback", "open_loop_optimum", "OpenLoopResult", "validate_feedbacks", "ValidationResult",
+    "Gap", "study", "StudySettings", "ReductionSettings", "ValueTest", "StudyResult", "Cache",
 ]
+
+_WHERE = {
+    "HJBFeedback": "feedback", "open_loop_optimum": "openloop", "OpenLoopResult": "openloop",
+    "validate_feedbacks": "validation", "ValidationResult": "validation", "Gap": "validation",
+    "study": "studies", "StudySettings": "studies", "StudyResult": "studies", "ValueTest": "cases",
+    "ReductionSettings": "settings", "Cache": "cache",
+}
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
+    from .cache import Cache
+    from .cases import ValueTest
+    from .feedback import HJBFeedback
+    from .openloop import OpenLoopResult, open_loop_optimum
+    from .settings import ReductionSettings
+    from .studies import StudyResult, StudySettings, study
+    from .validation import Gap, ValidationResult, validate_feedbacks
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'workbench' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

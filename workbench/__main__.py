@@ -3,9 +3,8 @@
 import os
 import sys
 
-# One BLAS thread per worker process (they inherit this environment) unless the user chose
-# otherwise: the sweeps run one worker per core, and multithreaded BLAS on busy cores made
-# small SVDs 30-70x slower (tests/conftest.py).
+# One BLAS thread per process unless the user chose otherwise: the sweeps run one worker
+# per core on small dense problems, where a multithreaded BLAS only competes for the cores.
 for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 

@@ -1,27 +1,34 @@
-"""On-disk cache of experiment results: JSON for numbers and settings, ``.npz`` for arrays.
+"""On-disk cache of case results: JSON for numbers and settings, ``.npz`` for arrays.
 
 An entry is the pair ``<key>.npz`` (arrays) and ``<key>.json`` (settings, numbers, the
-SHA-256 of the ``.npz``), where ``key`` is the SHA-256 of the canonical JSON of the case's
-settings together with :data:`SCHEMA_VERSION` and the code version (a fingerprint of the
-pipeline's source, :func:`code_version`). Both files are written atomically (temporary file
-in the same directory, then :func:`os.replace`); the ``.json`` is written last and marks the
-entry complete, so an interrupted run leaves either a complete entry or none (at worst a
-``.tmp-*`` file or an orphan ``.npz``, which are reported and ignored).
+SHA-256 of the numbers and of the ``.npz``), where ``key`` is the SHA-256 of the canonical
+JSON of the case's settings together with :data:`SCHEMA_VERSION` and the code version
+(:func:`code_version`: every source file the computation imports, and the versions of the
+numerical libraries). Both files are written atomically (temporary file in the same
+directory, then :func:`os.replace`); the ``.json`` is written last and marks the entry
+complete, so an interrupted run leaves either a complete entry or none.
 
 Every file that is not a complete, valid entry written by this schema is *reported* (a
 :class:`CacheWarning`) and never used: unparsable JSON, a wrong schema, settings that do not
-hash to the file's name, a missing or altered ``.npz``, stray files. A bad entry for a key
-that is needed is recomputed and overwritten.
+hash to the file's name, numbers or arrays that do not match their checksums (an edited
+number), stray files. A bad entry for a key that is needed is recomputed and overwritten.
+
+Only the process that runs a sweep writes (workers return their results to it), so the
+directory needs no locking and no shared filesystem.
 """
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
+import importlib.metadata
 import io
 import json
+import math
 import os
 import pathlib
+import platform
 import re
 import tempfile
 import warnings
@@ -30,16 +37,20 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Cache", "CacheWarning", "CachedResult", "SCHEMA_VERSION", "code_version", "canonical_json"]
+__all__ = ["Cache", "CacheWarning", "CachedResult", "SCHEMA_VERSION", "code_version",
+           "canonical_json", "source_files"]
 
 #: Bump when the layout of cached results or the meaning of a case's fields changes.
-SCHEMA_VERSION = 1
-#: Source that computes results: these packages, and the workbench modules that run cases
-#: (not the report, figures, command line or this cache, whose edits change no number).
-_PACKAGES = ("problems", "reduction", "hjb")
-_WORKBENCH_COMPUTE = ("settings.py", "pipeline.py", "feedback.py", "table1.py", "table2.py",
-                      "openloop.py")
+SCHEMA_VERSION = 2
+#: The modules whose import closure computes cached results (the case runners).
+COMPUTE_MODULES = ("workbench.cases",)
+#: Libraries whose versions enter the code version (their numbers are in our results).
+_LIBRARIES = ("numpy", "scipy", "casadi", "numba", "pymor")
+_PACKAGES = ("problems", "reduction", "hjb", "workbench")
 _ENTRY = re.compile(r"^[0-9a-f]{64}\.(json|npz)$")
+# "module:attribute" strings name lazy imports (workbench.registry); they count as imports.
+_LAZY = re.compile(r"^([A-Za-z_][\w.]*):[A-Za-z_]\w*$")
+_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 class CacheWarning(UserWarning):
@@ -53,7 +64,7 @@ class CachedResult:
     Attributes
     ----------
     numbers : dict
-        JSON-ready numbers, strings, lists.
+        JSON-ready numbers, strings, lists (non-finite floats allowed).
     arrays : dict of str to ndarray
     cached : bool
         True if loaded from the cache (not computed in this run).
@@ -67,24 +78,136 @@ class CachedResult:
 
 
 def canonical_json(obj: Any) -> str:
-    """Sorted-key, compact JSON: the text the cache key hashes."""
+    """Sorted-key, compact, strict JSON: the text the cache key and checksums hash."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+# -- the code version ------------------------------------------------------------------------
+def _module_file(name: str) -> pathlib.Path | None:
+    top = name.split(".")[0]
+    if top not in _PACKAGES:
+        return None
+    parts = name.split(".")
+    path = _ROOT.joinpath(*parts)
+    if (path / "__init__.py").is_file():
+        return path / "__init__.py"
+    if path.with_suffix(".py").is_file():
+        return path.with_suffix(".py")
+    return None
+
+
+def _walk(tree: ast.AST):
+    """``ast.walk`` without the bodies of ``if TYPE_CHECKING:`` (never executed)."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
+
+
+def _imports(path: pathlib.Path, module: str) -> set[str]:
+    """Modules imported anywhere in a file (top level or inside functions), and the
+    ``"module:attribute"`` names of lazy imports."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    out: set[str] = set()
+    for node in _walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            out.add(mod)
+            out.update(f"{mod}.{a.name}" for a in node.names)  # submodules imported by name
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            m = _LAZY.match(node.value)
+            if m:
+                out.add(m.group(1))
+    return out
+
+
+@functools.cache
+def source_files(modules: tuple[str, ...] = COMPUTE_MODULES) -> tuple[pathlib.Path, ...]:
+    """Every source file of this repository that ``modules`` import, transitively
+    (parent packages' ``__init__`` included), sorted."""
+    seen: dict[str, pathlib.Path] = {}
+    todo = list(modules)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        path = _module_file(name)
+        if path is None:
+            continue
+        seen[name] = path
+        parts = name.split(".")
+        todo.extend(".".join(parts[:k]) for k in range(1, len(parts)))  # parent packages
+        todo.extend(_imports(path, name))
+    return tuple(sorted(set(seen.values())))
 
 
 @functools.cache
 def code_version() -> str:
-    """Fingerprint of the code that computes results: SHA-256 (16 hex digits) over the
-    ``.py`` files of ``problems``, ``reduction``, ``hjb`` and the computing modules of
-    ``workbench`` (path and content), so a result computed by other code is never reused.
-    Computed once per process."""
-    root = pathlib.Path(__file__).resolve().parents[1]
-    files = [p for pkg in _PACKAGES for p in sorted((root / pkg).rglob("*.py"))]
-    files += [root / "workbench" / name for name in _WORKBENCH_COMPUTE]
+    """Fingerprint of the code that computes results: SHA-256 (16 hex digits) over the path
+    and content of every file in :func:`source_files` and the versions of Python and of the
+    numerical libraries, so a result computed by other code is never reused. Computed once
+    per process."""
     h = hashlib.sha256()
-    for path in files:
-        h.update(str(path.relative_to(root)).encode())
+    for path in source_files():
+        h.update(str(path.relative_to(_ROOT)).encode())
         h.update(path.read_bytes())
+    h.update(platform.python_version().encode())
+    for lib in _LIBRARIES:
+        try:
+            h.update(f"{lib}=={importlib.metadata.version(lib)}".encode())
+        except importlib.metadata.PackageNotFoundError:
+            h.update(f"{lib} absent".encode())
     return h.hexdigest()[:16]
+
+
+# -- numbers: strict JSON with non-finite floats tagged ---------------------------------------
+def _encode(value: Any, where: str) -> Any:
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where}: key {k!r} is a {type(k).__name__}; number keys must be str")
+            out[k] = _encode(v, f"{where}[{k!r}]")
+        return out
+    if isinstance(value, list | tuple):
+        return [_encode(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        x = float(value)
+        return x if math.isfinite(x) else {"__float__": repr(x)}
+    if value is None or isinstance(value, str):
+        return value
+    raise TypeError(f"{where} is a {type(value).__name__} ({value!r:.60}); numbers must be "
+                    f"JSON-ready (dict, list, str, bool, int, float, None)")
+
+
+def _decode(value: Any) -> Any:
+    if isinstance(value, dict):
+        if value.keys() == {"__float__"}:
+            return float(value["__float__"])
+        return {k: _decode(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_decode(v) for v in value]
+    return value
+
+
+def _sha(text: str | bytes) -> str:
+    return hashlib.sha256(text.encode() if isinstance(text, str) else text).hexdigest()
 
 
 def _write_atomic(path: pathlib.Path, data: bytes) -> None:
@@ -115,8 +238,7 @@ class Cache:
 
     Notes
     -----
-    Instances hold no results in memory (every :meth:`load` reads the disk), so worker
-    processes and the parent see the same state.
+    Instances hold no results in memory (every :meth:`load` reads the disk).
     """
 
     def __init__(self, directory: str | os.PathLike, *, version: str | None = None):
@@ -127,16 +249,13 @@ class Cache:
     def __repr__(self) -> str:
         return f"Cache({str(self.directory)!r}, version={self.version!r})"
 
-    def __reduce__(self):
-        return (_rebuild, (str(self.directory), self.version))
-
     # -- keys -----------------------------------------------------------------------
     def _envelope(self, settings: dict) -> dict:
         return {"schema": SCHEMA_VERSION, "code": self.version, "settings": settings}
 
     def key(self, settings: dict) -> str:
         """SHA-256 hex digest of the canonical JSON of settings, schema and code version."""
-        return hashlib.sha256(canonical_json(self._envelope(settings)).encode()).hexdigest()
+        return _sha(canonical_json(self._envelope(settings)))
 
     def paths(self, key: str) -> tuple[pathlib.Path, pathlib.Path]:
         """``(<key>.json, <key>.npz)``."""
@@ -144,16 +263,38 @@ class Cache:
 
     # -- store / load -----------------------------------------------------------------
     def store(self, settings: dict, numbers: dict, arrays: dict | None = None) -> str:
-        """Write an entry atomically (arrays first, JSON last); returns the key."""
+        """Write an entry atomically (arrays first, JSON last); returns the key.
+
+        Raises
+        ------
+        TypeError
+            Before writing anything, if a number is not JSON-ready or an array has dtype
+            object (both named by their key). Non-finite floats are stored.
+        OSError
+            If the directory cannot be written (nothing is left behind).
+        """
         key = self.key(settings)
-        jpath, npath = self.paths(key)
+        encoded = _encode(numbers, "numbers")
+        packed = {}
+        for name, value in (arrays or {}).items():
+            a = np.asarray(value)
+            if a.dtype.hasobject:
+                raise TypeError(f"arrays[{name!r}] has dtype object (ragged or mixed data); the cache "
+                                "stores numeric and string arrays only, convert it first")
+            packed[name] = a
+        numbers_text = canonical_json(encoded)
         buf = io.BytesIO()
-        np.savez(buf, **{k: np.asarray(v) for k, v in (arrays or {}).items()})
+        np.savez(buf, **packed)
         data = buf.getvalue()
+        jpath, npath = self.paths(key)
+        doc = dict(self._envelope(settings), key=key, numbers=encoded,
+                   numbers_sha256=_sha(numbers_text), npz_sha256=_sha(data))
         _write_atomic(npath, data)
-        doc = dict(self._envelope(settings), key=key, numbers=numbers,
-                   npz_sha256=hashlib.sha256(data).hexdigest())
-        _write_atomic(jpath, canonical_json(doc).encode())
+        try:
+            _write_atomic(jpath, canonical_json(doc).encode())
+        except BaseException:
+            npath.unlink(missing_ok=True)
+            raise
         return key
 
     def load(self, settings: dict) -> CachedResult | None:
@@ -173,22 +314,30 @@ class Cache:
         if problem is not None:
             self._warn(jpath, f"{problem}; not used, recomputing")
             return None
-        return CachedResult(numbers=doc["numbers"], arrays=arrays, cached=True, key=key)
+        return CachedResult(numbers=_decode(doc["numbers"]), arrays=arrays, cached=True, key=key)
 
     def _read(self, jpath: pathlib.Path) -> tuple[dict | None, str | None]:
         try:
             doc = json.loads(jpath.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             return None, f"unreadable JSON ({type(exc).__name__}: {exc})"
-        if not isinstance(doc, dict) or not {"schema", "code", "settings", "numbers", "key", "npz_sha256"} <= doc.keys():
+        fields = {"schema", "code", "settings", "numbers", "key", "npz_sha256", "numbers_sha256"}
+        if not isinstance(doc, dict) or not fields <= doc.keys():
+            if isinstance(doc, dict) and "schema" in doc and doc["schema"] != SCHEMA_VERSION:
+                return None, f"schema {doc['schema']!r}, this code writes {SCHEMA_VERSION}"
             return None, "not a workbench cache entry (missing fields)"
         if doc["schema"] != SCHEMA_VERSION:
             return None, f"schema {doc['schema']!r}, this code writes {SCHEMA_VERSION}"
         if doc["key"] != jpath.stem:
             return None, f"its key {str(doc['key'])[:12]}... does not match its file name"
-        h = hashlib.sha256(canonical_json({k: doc[k] for k in ("schema", "code", "settings")}).encode())
-        if h.hexdigest() != jpath.stem:
+        if _sha(canonical_json({k: doc[k] for k in ("schema", "code", "settings")})) != jpath.stem:
             return None, "its settings do not hash to its file name"
+        try:
+            ok = _sha(canonical_json(doc["numbers"])) == doc["numbers_sha256"]
+        except ValueError:  # a bare NaN typed into the file
+            ok = False
+        if not ok:
+            return None, "its numbers do not match their checksum (edited?)"
         return doc, None
 
     def _arrays(self, npath: pathlib.Path, sha: str) -> tuple[dict, str | None]:
@@ -196,7 +345,7 @@ class Cache:
             data = npath.read_bytes()
         except OSError:
             return {}, "its .npz arrays are missing"
-        if hashlib.sha256(data).hexdigest() != sha:
+        if _sha(data) != sha:
             return {}, "its .npz arrays do not match the checksum in the .json"
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as z:
@@ -211,9 +360,9 @@ class Cache:
         Returns
         -------
         dict
-            ``'valid'`` (keys of complete entries of this schema), ``'stale'`` (valid
-            entries of another code version: harmless, never matched), ``'corrupt'`` and
-            ``'foreign'`` (file names); each corrupt or foreign file gets a
+            ``'valid'`` (keys of complete entries of this schema and code version),
+            ``'stale'`` (valid entries of another code version: harmless, never matched),
+            ``'corrupt'`` and ``'foreign'`` (file names); each corrupt or foreign file gets a
             :class:`CacheWarning`.
         """
         out: dict[str, list[str]] = {"valid": [], "stale": [], "corrupt": [], "foreign": []}
@@ -246,7 +395,3 @@ class Cache:
 
     def _warn(self, path: pathlib.Path, message: str) -> None:
         warnings.warn(f"cache file {path}: {message}", CacheWarning, stacklevel=3)
-
-
-def _rebuild(directory: str, version: str) -> Cache:
-    return Cache(directory, version=version)

@@ -1,22 +1,34 @@
-"""Command line: ``python -m workbench {demo,table1,table2,validate,figures,paper}``.
+"""Command line: ``python -m workbench {study,demo,table1,table2,validate,figures,paper}``.
 
-Results are cached under ``OUT/cache`` (re-runs reuse them, an interrupted run resumes);
-tables go to stdout and ``OUT/*.json``, progress to stderr.
+``study MODULE_OR_FILE:FUNCTION`` runs a study of any problem (a function returning a
+``problems.Problem``; a shipped problem by its name); the paper commands run the paper's two
+experiments. Results are cached under ``OUT/cache`` (re-runs reuse them, an interrupted run
+resumes); tables go to stdout and ``OUT``, progress to stderr. Paths are checked before
+anything is computed; bad arguments exit with status 2 and one line on stderr, Ctrl-C with
+status 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
+import inspect
 import json
+import os
 import pathlib
+import signal
 import sys
 import time
 import warnings
+from typing import Any
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "COMMANDS", "load_target"]
 
-COMMANDS = ("demo", "table1", "table2", "validate", "figures", "paper")
+COMMANDS = ("study", "demo", "table1", "table2", "validate", "figures", "paper")
+_PAPER = ("table1", "table2", "validate", "figures", "paper")
 _HELP = {
+    "study": "a study of any problem: bases x ranks, HJB feedbacks, closed loops, references, gaps",
     "demo": "build, linearize and simulate the shipped problems",
     "table1": "Table 1: value-function errors on the linear example (+ projection/solver split)",
     "table2": "Table 2: closed-loop costs on Burgers (+ LQR, uncontrolled, open-loop rows)",
@@ -24,6 +36,25 @@ _HELP = {
     "figures": "the paper's six figures and the error-split figure (PNG)",
     "paper": "all of the above and OUT/report.md",
 }
+
+
+class UsageError(Exception):
+    """A bad argument: reported in one line, exit status 2."""
+
+
+class _Terminated(BaseException):
+    """SIGTERM, turned into an exception so the workers are stopped on the way out."""
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=pathlib.Path, default=None, help="output directory")
+    p.add_argument("--json", type=pathlib.Path, default=None, metavar="PATH",
+                   help="also write the result as JSON to PATH")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes of the embedded Dask cluster (default: the cores; 1: no cluster)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the cases on an existing Dask cluster (e.g. tcp://host:8786)")
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -34,34 +65,167 @@ def _parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=_HELP[name], description=_HELP[name])
         if name == "demo":
             continue
-        p.add_argument("--quick", action="store_true",
-                       help="small grids and a coarse hold (under 2 minutes on 2 cores; for tests)")
-        p.add_argument("--out", type=pathlib.Path, default=None,
-                       help="output directory (default: results, or results/quick with --quick)")
-        p.add_argument("--json", type=pathlib.Path, default=None, metavar="PATH",
-                       help="also write the result as JSON to PATH (figures, paper: a list of the "
-                            "table 1, table 2 and validation documents)")
-        p.add_argument("--jobs", type=int, default=None, metavar="N",
-                       help="worker processes (default: the available cores)")
-        p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
+        if name == "study":
+            p.add_argument("target", metavar="MODULE_OR_FILE:FUNCTION",
+                           help="a function returning a problems.Problem (or a shipped problem's name)")
+            p.add_argument("--initial-states", default=None, metavar="[MODULE_OR_FILE]:NAME",
+                           help="a mapping of name -> state, or a function returning one (called with the "
+                                "problem if it takes an argument); default: the problem's initial_states")
+            p.add_argument("--methods", default=None, help="comma-separated basis methods (default: all)")
+            p.add_argument("--ranks", default=None, help="comma-separated ranks (default: 1,2,3)")
+            p.add_argument("--T", type=float, default=None, help="closed-loop horizon (default 5)")
+            p.add_argument("--hold", type=float, default=None, help="zero-order hold of the feedbacks (default 0.05)")
+            p.add_argument("--dt", type=float, default=None, help="output grid of the cost (default 0.01)")
+            p.add_argument("--grid", default=None,
+                           help="HJB nodes per axis: N for every rank, N1,N2,... per rank, or RANK:N,...")
+            p.add_argument("--controls", default=None,
+                           help="control set: COUNT values over the problem's bounds, or LO:HI:COUNT "
+                                "(write --controls=-2:2:41 for a negative LO)")
+            p.add_argument("--solver", default=None, help="reduced HJB solver (default: grid)")
+        else:
+            p.add_argument("--quick", action="store_true",
+                           help="small HJB grids and a coarse hold (for tests; not for comparison with the paper)")
+        _common(p)
     return parser
 
 
-def _settings(quick: bool):
-    from .settings import Table1Settings, Table2Settings
+# -- arguments --------------------------------------------------------------------------------
+def _import_from(where: str, what: str) -> Any:
+    path = pathlib.Path(where)
+    if where.endswith(".py") or path.is_file():
+        if not path.is_file():
+            raise UsageError(f"{where}: no such file")
+        name = f"_workbench_study_{abs(hash(str(path.resolve())))}"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    else:
+        try:
+            module = importlib.import_module(where)
+        except ModuleNotFoundError as exc:
+            raise UsageError(f"{what} {where!r}: {exc} (pass a module on the path or a .py file)") from None
+    return module
 
-    if quick:
-        return Table1Settings.quick(), Table2Settings.quick()
-    return Table1Settings.paper(), Table2Settings.paper()
+
+def load_target(target: str) -> tuple[Any, Any]:
+    """``(problem, module)`` of ``MODULE_OR_FILE:FUNCTION`` (or a shipped problem's name).
+
+    ``FUNCTION`` is called without arguments and must return a ``problems.Problem`` (a
+    module-level ``Problem`` is used as it is).
+    """
+    import problems
+
+    from .registry import PROBLEMS
+
+    if ":" not in target:
+        if target in PROBLEMS:
+            return PROBLEMS[target](), None
+        raise UsageError(f"{target!r}: pass MODULE_OR_FILE:FUNCTION (e.g. my_pde.py:make_problem) or one "
+                         f"of the shipped problems {list(PROBLEMS.names)}")
+    where, _, name = target.rpartition(":")
+    module = _import_from(where, "problem module")
+    if not hasattr(module, name):
+        raise UsageError(f"{where} has no attribute {name!r}")
+    obj = getattr(module, name)
+    problem = obj
+    if callable(obj) and not isinstance(obj, problems.Problem):
+        try:
+            inspect.signature(obj).bind()
+        except TypeError as exc:
+            raise UsageError(f"{target}: the problem function must take no arguments ({exc})") from None
+        problem = obj()
+    if not isinstance(problem, problems.Problem):
+        raise UsageError(f"{target} gave a {type(problem).__name__}, not a problems.Problem")
+    return problem, module
 
 
-def paper_scheme(settings):
-    """Table 1 settings with the paper's HJB scheme: multilinear interpolation, Euler foot."""
-    from dataclasses import replace
+def _load_states(spec: str, problem: Any, module: Any) -> dict:
+    where, _, name = spec.rpartition(":")
+    if not name:
+        raise UsageError(f"--initial-states {spec!r}: pass [MODULE_OR_FILE]:NAME")
+    if where:
+        module = _import_from(where, "initial-states module")
+    elif module is None:
+        raise UsageError(f"--initial-states {spec!r}: name the module (MODULE_OR_FILE:NAME) for a shipped problem")
+    if not hasattr(module, name):
+        raise UsageError(f"--initial-states: {getattr(module, '__file__', module)} has no attribute {name!r}")
+    obj = getattr(module, name)
+    if callable(obj):
+        takes = [q for q in inspect.signature(obj).parameters.values()
+                 if q.default is q.empty and q.kind in (q.POSITIONAL_ONLY, q.POSITIONAL_OR_KEYWORD)]
+        obj = obj(problem) if takes else obj()
+    if not hasattr(obj, "items"):
+        raise UsageError(f"--initial-states {spec}: expected a mapping of name -> state, got {type(obj).__name__}")
+    return dict(obj)
 
-    return replace(settings, hjb_options=dict(settings.hjb_options, interpolation="linear",
-                                              scheme="euler"),
-                   figure_rank=0)  # no control-figure runs: the figures use the main Table 1
+
+def _ints(text: str | None, what: str) -> tuple | None:
+    if text is None:
+        return None
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UsageError(f"--{what} {text!r}: pass comma-separated integers") from None
+
+
+def _grid(text: str | None):
+    if text is None:
+        return None
+    try:
+        if ":" in text:
+            return tuple((int(a), int(b)) for a, b in (item.split(":") for item in text.split(",")))
+        values = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"--grid {text!r}: pass N, N1,N2,... or RANK:N,RANK:N") from None
+    return values[0] if len(values) == 1 else values
+
+
+def _controls(text: str | None):
+    if text is None:
+        return None
+    try:
+        if ":" in text:
+            lo, hi, count = text.split(":")
+            return (float(lo), float(hi), int(count))
+        return int(text)
+    except ValueError:
+        raise UsageError(f"--controls {text!r}: pass COUNT or LO:HI:COUNT") from None
+
+
+def _check_paths(out: pathlib.Path, json_path: pathlib.Path | None) -> None:
+    """One-line errors for an unusable --out or --json, before anything runs."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file, not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: the directory is not writable")
+    if json_path is None:
+        return
+    if json_path.is_dir():
+        raise UsageError(f"--json {json_path}: is a directory; pass a file path")
+    parent = json_path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--json {json_path}: cannot create {parent} ({exc.strerror})") from None
+    if (json_path.exists() and not os.access(json_path, os.W_OK)) or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--json {json_path}: not writable")
+
+
+class _usage:
+    """Turn ValueError / TypeError of argument checks into a one-line UsageError."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if kind is not None and issubclass(kind, (ValueError, TypeError)):
+            raise UsageError(str(exc)) from None
+        return False
 
 
 def _write_json(path: pathlib.Path, doc) -> None:
@@ -69,22 +233,18 @@ def _write_json(path: pathlib.Path, doc) -> None:
     path.write_text(json.dumps(doc, indent=1, allow_nan=True))
 
 
-def run(args: argparse.Namespace, *, stdout=None) -> dict:
-    """Execute a parsed non-demo command; returns the JSON documents it produced."""
-    from .cache import Cache, CacheWarning
-    from .figures import make_figures
-    from .report import (summary_markdown, table1_markdown, table2_markdown, validation_markdown,
-                         write_report)
-    from .experiments import run_experiments
-    from .sweep import Progress
-    from .validation import validate_table2
+def _try_write(what: str, path: pathlib.Path, write, progress) -> bool:
+    try:
+        write()
+        return True
+    except OSError as exc:
+        progress(f"[output] could not write {what} {path}: {exc.strerror or exc}")
+        return False
 
-    stdout = stdout or sys.stdout
-    if args.jobs is not None and args.jobs < 1:
-        raise SystemExit(f"--jobs {args.jobs}: pass N >= 1 worker processes")
-    out = args.out or pathlib.Path("results/quick" if args.quick else "results")
-    out.mkdir(parents=True, exist_ok=True)
-    progress = Progress(not args.no_progress)
+
+def _open_cache(out: pathlib.Path, progress):
+    from .cache import Cache, CacheWarning
+
     cache = Cache(out / "cache")
     with warnings.catch_warnings():
         warnings.simplefilter("always", CacheWarning)
@@ -92,55 +252,115 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     progress(f"[cache] {cache.directory}: {len(scan['valid'])} entries of this code version, "
              f"{len(scan['stale'])} of other versions (ignored), {len(scan['corrupt'])} corrupt and "
              f"{len(scan['foreign'])} foreign files (reported, ignored)")
-    s1, s2 = _settings(args.quick)
+    return cache
+
+
+# -- commands ---------------------------------------------------------------------------------
+def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
+    """Execute ``study``; returns its JSON document."""
+    from .figures import study_figures
+    from .report import study_markdown, write_study_report
+    from .studies import StudySettings, study
+    from .sweep import Progress
+
+    stdout = stdout or sys.stdout
+    problem, module = load_target(args.target)
+    states = _load_states(args.initial_states, problem, module) if args.initial_states else None
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else None
+    ranks, grid, controls = _ints(args.ranks, "ranks"), _grid(args.grid), _controls(args.controls)
+    out = args.out or pathlib.Path("results") / f"study-{problem.name}"
+    _check_paths(out, args.json)
+    progress = Progress(not args.no_progress)
+    with _usage():
+        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None})
+        # the checks of study() run before its sweep: the dry run raises what a real one would
+        study(problem, states, methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls,
+              solver=args.solver, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
+              progress=progress, dry_run=True)
+    cache = _open_cache(out, progress)
+    result = study(problem, states, methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls,
+                   solver=args.solver, settings=base, cache=cache, jobs=args.jobs,
+                   scheduler=args.scheduler, progress=progress)
+    doc = result.to_json()
+    _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress)
+    if args.json is not None:
+        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress)
+    figures: list = []
+    _try_write("the figures", out / "figures",
+               lambda: figures.extend(study_figures(result, out=out / "figures")), progress)
+    command = "python -m workbench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "python -m workbench study"
+    _try_write("the report", out / "report.md",
+               lambda: write_study_report(result, out, figures=figures, command=command), progress)
+    print(study_markdown(result), file=stdout)
+    progress(f"[study] report: {out / 'report.md'} ({result.seconds:.0f} s)")
+    return doc
+
+
+def run(args: argparse.Namespace, *, stdout=None) -> dict:
+    """Execute a parsed paper command; returns the JSON documents it produced."""
+    from .paper import paper_scheme, run_experiments, table1_json, table1_settings, table2_json, table2_settings
+    from .paper.figures import make_figures
+    from .paper.report import (summary_markdown, table1_markdown, table2_markdown, validation_markdown,
+                               write_report)
+    from .sweep import Progress
+
+    stdout = stdout or sys.stdout
+    out = args.out or pathlib.Path("results/quick" if args.quick else "results")
+    _check_paths(out, args.json)
+    progress = Progress(not args.no_progress)
+    cache = _open_cache(out, progress)
+    s1, s2 = table1_settings(args.quick), table2_settings(args.quick)
     cmd = args.command
     docs: dict = {}
     timings: dict = {}
     v = None
-    kw = dict(cache=cache, jobs=args.jobs, progress=progress)
     start = time.perf_counter()
     want1 = cmd in ("table1", "figures", "paper")
     want2 = cmd in ("table2", "validate", "figures", "paper")
     variants = (paper_scheme(s1),) if cmd == "paper" else ()  # report column only
-    ran = run_experiments(s1 if want1 else None, s2 if want2 else None, variants=variants,
-                          name=cmd, **kw)
+    ran = run_experiments(s1 if want1 else None, s2 if want2 else None, variants=variants, name=cmd,
+                          cache=cache, jobs=args.jobs, scheduler=args.scheduler, progress=progress)
     t1, t2 = ran.table1, ran.table2
     variant = ran.variants[0] if ran.variants else None
     timings["sweep"] = time.perf_counter() - start
+    write = lambda name, doc: _try_write("the JSON", out / name, lambda: _write_json(out / name, doc), progress)  # noqa: E731
     if t1 is not None:
-        docs["table1"] = t1.to_json()
-        _write_json(out / "table1.json", docs["table1"])
+        docs["table1"] = table1_json(t1)
+        write("table1.json", docs["table1"])
         if cmd == "table1":
             print(table1_markdown(t1), file=stdout)
     if t2 is not None:
-        docs["table2"] = t2.to_json()
-        _write_json(out / "table2.json", docs["table2"])
+        docs["table2"] = table2_json(t2)
+        write("table2.json", docs["table2"])
         if cmd == "table2":
             print(table2_markdown(t2), file=stdout)
     if cmd in ("validate", "paper"):
-        v = validate_table2(t2, rtol=s2.validation_rtol)
-        docs["validation"] = v.to_json({"rtol": s2.validation_rtol, "intervals": s2.intervals,
-                                        "hold": s2.hold})
-        _write_json(out / "validation.json", docs["validation"])
+        v = t2.gaps
+        docs["validation"] = v.to_json({"rtol": s2.validation_rtol, "intervals": s2.intervals, "hold": s2.hold})
+        write("validation.json", docs["validation"])
         if cmd == "validate":
             print(validation_markdown(v, t2), file=stdout)
         for g in v.bugs:
             progress(f"[validate] {g.message}")
-    figures = []
+    figures: list = []
     if cmd in ("figures", "paper"):
         t = time.perf_counter()
-        figures = make_figures(t1, t2, out=out / "figures")
+        _try_write("the figures", out / "figures",
+                   lambda: figures.extend(make_figures(t1, t2, out=out / "figures")), progress)
         timings["figures"] = time.perf_counter() - t
         progress(f"[figures] {len(figures)} PNG files in {out / 'figures'} ({timings['figures']:.1f} s)")
         if cmd == "figures":
             print("\n".join(str(f) for f in figures), file=stdout)
     if cmd == "paper":
         timings["total"] = time.perf_counter() - start
-        docs["table1_paper_scheme"] = variant.to_json()
-        _write_json(out / "table1_paper_scheme.json", docs["table1_paper_scheme"])
-        path = write_report(out, t1=t1, t2=t2, v=v, variant=variant, figures=figures,
-                            timings=timings, quick=args.quick)
-        (out / "summary.md").write_text(summary_markdown(t1, t2))
+        docs["table1_paper_scheme"] = table1_json(variant)
+        write("table1_paper_scheme.json", docs["table1_paper_scheme"])
+        path = out / "report.md"
+        _try_write("the report", path, lambda: write_report(out, t1=t1, t2=t2, v=v, variant=variant,
+                                                            figures=figures, timings=timings, quick=args.quick),
+                   progress)
+        _try_write("the summary", out / "summary.md",
+                   lambda: (out / "summary.md").write_text(summary_markdown(t1, t2)), progress)
         print(table1_markdown(t1, variant), file=stdout)
         print(file=stdout)
         print(table2_markdown(t2), file=stdout)
@@ -151,17 +371,53 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         single = {"table1": "table1", "table2": "table2", "validate": "validation"}
         doc = docs[single[cmd]] if cmd in single else [
             docs[k] for k in ("table1", "table2", "validation") if k in docs]
-        _write_json(args.json, doc)
+        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress)
     return docs
 
 
+def _one_line_warnings(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"{category.__name__}: {message}", file=file or sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``python -m workbench``."""
+    """Entry point of ``python -m workbench``; returns the exit status."""
     args = _parser().parse_args(argv)
     if args.command == "demo":
         from .demo import run_demo
 
         run_demo()
         return 0
-    run(args)
-    return 0
+    from .sweep import SweepError
+
+    def terminate(signum, frame):
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    warnings.showwarning = _one_line_warnings
+    try:
+        if args.jobs is not None and args.jobs < 1:
+            raise UsageError(f"--jobs {args.jobs}: pass N >= 1 worker processes")
+        if args.jobs is not None and args.scheduler is not None:
+            raise UsageError("--jobs sets the embedded cluster's processes; with --scheduler the existing "
+                             "cluster's workers run the cases, pass one of them")
+        if args.command == "study":
+            run_study(args)
+        else:
+            run(args)
+        return 0
+    except UsageError as exc:
+        print(f"python -m workbench {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except SweepError as exc:
+        print(f"python -m workbench {args.command}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"python -m workbench {args.command}: interrupted; finished cases are cached, run the same "
+              "command again to resume", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print(f"python -m workbench {args.command}: terminated; finished cases are cached, run the same "
+              "command again to resume", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -5,14 +5,15 @@ from __future__ import annotations
 import sys
 import time
 
-import numpy as np
 import scipy.linalg
 
 import problems
 
+from .registry import PROBLEMS
+
 
 def run_demo(*, stream=sys.stdout) -> list[dict]:
-    """Build each shipped problem, linearize it at its set point and simulate it.
+    """Build each shipped problem (:data:`workbench.registry.PROBLEMS`), linearize it at its set point and simulate it.
 
     For each problem prints the state dimension, the spectral abscissa of ``A``, explicit
     Euler's stability limit, and the cost of the uncontrolled run with explicit Euler and with
@@ -27,9 +28,9 @@ def run_demo(*, stream=sys.stdout) -> list[dict]:
     header = f"{'problem':<20} {'n':>4} {'max Re eig(A)':>14} {'Euler dt max':>12} {'cost Euler':>12} {'cost Radau':>12} {'rel. diff':>9} {'time [s]':>8}"
     print(header, file=stream)
     print("-" * len(header), file=stream)
-    for make in (problems.advection_diffusion, problems.burgers, problems.allen_cahn, problems.heat_2d):
+    for name in PROBLEMS:
         start = time.perf_counter()
-        p = make()
+        p = PROBLEMS[name]()
         lin = p.linearize()
         abscissa = float(scipy.linalg.eigvals(lin.A).real.max())
         limit = problems.euler_stability_limit(lin.A)

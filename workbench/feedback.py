@@ -2,7 +2,7 @@
 
 The reduced value function ``v_l`` (on the box Theta_l of reduced coordinates) gives the
 full-order approximation ``v_hat(x) = v_l(W'x)`` with gradient ``Dv_hat(x) = W Dv_l(W'x)``
-and the feedback (PAPER.md, section 2)
+and the feedback (docs/method.md, section 2)
 
     u_hat(x) = argmin_{u in U} { f(x, u) . Dv_hat(x) + g(x, u) }
 
@@ -18,27 +18,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 import problems
 
-__all__ = ["HJBFeedback", "outside_fraction", "build_problem", "linear_feedback"]
-
-
-def build_problem(name: str, options: tuple | dict = ()) -> problems.Problem:
-    """``problems.<name>(**options)`` for a shipped problem named in settings."""
-    makers = {"advection_diffusion": problems.advection_diffusion, "burgers": problems.burgers,
-              "allen_cahn": problems.allen_cahn, "heat_2d": problems.heat_2d}
-    if name not in makers:
-        raise ValueError(f"problem must be one of {list(makers)}, got {name!r}")
-    return makers[name](**dict(options))
+__all__ = ["HJBFeedback", "outside_fraction", "linear_feedback"]
 
 
 @dataclass(frozen=True, eq=False)
 class HJBFeedback:
     """``u_hat(x) = argmin_u { f(x,u) . W Dv_l(W'x) + g(x,u) }`` over a control set.
+
+    Build it from a reduced HJB solution with :meth:`from_solution`.
 
     Attributes
     ----------
@@ -49,16 +43,46 @@ class HJBFeedback:
     gradient : callable
         ``Dv_l``: ``(N, l) -> (N, l)``, e.g. ``hjb.HJBSolution.gradient`` (clips to its box).
     controls : ndarray, shape (K, m)
-    lo, hi : ndarray, shape (l,)
-        The HJB box (for :func:`outside_fraction` and the documentation of the clipping).
     """
 
     problem: problems.Problem
     W: np.ndarray
     gradient: Callable[[np.ndarray], np.ndarray]
     controls: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
+
+    @classmethod
+    def from_solution(cls, problem: problems.Problem, basis: Any, solution: Any, *,
+                      controls: np.ndarray | None = None) -> "HJBFeedback":
+        """The full-order feedback of a reduced HJB solution.
+
+        Parameters
+        ----------
+        problem : problems.Problem
+            The full model, ``n`` states.
+        basis : reduction.Basis
+            The basis of the reduced model the HJB was solved for (``basis.W``, (n, l)).
+        solution : hjb.HJBSolution
+            Its gradient ``Dv_l`` and, by default, its control set.
+        controls : array_like, shape (K, m), optional
+            Minimize over this set instead of ``solution.controls``.
+
+        Returns
+        -------
+        HJBFeedback
+        """
+        W = np.asarray(basis.W, dtype=float)
+        if W.ndim != 2 or W.shape[0] != problem.n:
+            raise ValueError(f"basis.W must have shape ({problem.n}, l) for a problem with n = "
+                             f"{problem.n}, got shape {W.shape}")
+        if solution.grid.ndim != W.shape[1]:
+            raise ValueError(f"solution is on a {solution.grid.ndim}-D grid but the basis has "
+                             f"{W.shape[1]} vectors; pass the basis the HJB was solved for")
+        U = np.asarray(solution.controls if controls is None else controls, dtype=float)
+        if U.ndim == 1 and problem.m == 1:
+            U = U[:, None]
+        if U.ndim != 2 or U.shape[1] != problem.m or len(U) < 1:
+            raise ValueError(f"controls must have shape (K, {problem.m}), got shape {np.shape(U)}")
+        return cls(problem=problem, W=W, gradient=solution.gradient, controls=U)
 
     def values(self, Y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Controls and the minimized Hamiltonian at the rows of ``Y``.

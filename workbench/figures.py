@@ -1,221 +1,112 @@
-"""The paper's six figures and our error-split figure (matplotlib, Agg backend, PNG).
+"""Figures of a study (PNG): state norms, controls, and costs against the rank.
 
-Every figure is drawn from cached sweep results (:mod:`workbench.table1`,
-:mod:`workbench.table2`), except the first, which simulates the linear example directly
-(a few seconds).
+Drawn from the cached results with matplotlib's object-oriented API (``Figure`` without
+``pyplot``), imported when a figure is drawn: importing this module neither imports
+matplotlib nor changes the user's backend.
 
-1. ``fig1_linear_states.png``: initial state, uncontrolled and LQR-controlled state of the
-   linear example (space-time).
-2. ``fig2_basis_vectors.png``: the dominant basis vector of each method (linear example).
-3. ``fig3_value_ei.png``: ``v_hat(0.2 e_i)`` for l = 3 against ``x'Px`` (and the reduced ARE).
-4. ``fig4_controls.png``: LQR and HJB closed-loop controls from ``x = 0.2 (B + C')``.
-5. ``fig5_burgers_states.png``: Burgers uncontrolled and LQR-controlled states (space-time).
-6. ``fig6_burgers_output_control.png``: Burgers output and control, LQR and HJB-Ricc (l = 4).
-7. ``fig7_error_split.png`` (ours): projection error and HJB discretization error against l.
+1. ``states.png``: ``|y(t)|`` (Euclidean) from each initial state: no control, LQR, the
+   open-loop optimum, and each method's HJB feedback at the largest rank.
+2. ``controls.png``: the first control component ``u(t)`` of the same runs.
+3. ``costs.png``: closed-loop cost against the rank per method, with the reference rows.
 """
 
 from __future__ import annotations
 
 import pathlib
+from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+__all__ = ["study_figures", "new_figure", "save", "COLORS", "FIGURES"]
 
-import problems  # noqa: E402
-
-from .feedback import linear_feedback  # noqa: E402
-from .pipeline import shared_problem  # noqa: E402
-from .table2 import full_lqr  # noqa: E402
-
-__all__ = ["make_figures", "FIGURES"]
-
-#: File names, in the order of the paper's figures (the last one is ours).
-FIGURES = (
-    "fig1_linear_states.png",
-    "fig2_basis_vectors.png",
-    "fig3_value_ei.png",
-    "fig4_controls.png",
-    "fig5_burgers_states.png",
-    "fig6_burgers_output_control.png",
-    "fig7_error_split.png",
-)
-_COLORS = {"POD": "tab:blue", "PODadj": "tab:green", "BT": "tab:red", "Ricc": "tab:purple"}
+#: Colors of the basis methods in every figure.
+COLORS = {"POD": "tab:blue", "PODadj": "tab:green", "BT": "tab:red", "Ricc": "tab:purple"}
+_REFERENCE = {"uncontrolled": ("0.6", "--"), "LQR": ("k", "-"), "open_loop": ("tab:orange", ":"),
+              "LQR_snapped": ("0.3", "-.")}
+#: File names of :func:`study_figures`.
+FIGURES = ("states.png", "controls.png", "costs.png")
 
 
-def _space_time(ax, x, t, y, title):
-    im = ax.pcolormesh(x, t, y, shading="auto", cmap="RdBu_r")
-    ax.set_xlabel("x")
-    ax.set_ylabel("t")
-    ax.set_title(title)
-    return im
+def new_figure(*args: Any, **kwargs: Any):
+    """``(figure, axes)`` like ``pyplot.subplots``, without pyplot (no backend involved)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=kwargs.pop("figsize", (7, 4.2)))
+    axes = fig.subplots(*args, squeeze=False, **kwargs)
+    return fig, axes
 
 
-def _save(fig, path: pathlib.Path) -> pathlib.Path:
-    fig.tight_layout()
+def save(fig, path: pathlib.Path, *, tight: bool = True) -> pathlib.Path:
+    """Write ``fig`` as PNG (110 dpi)."""
+    if tight:
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
-def _fig1(t1, out: pathlib.Path) -> pathlib.Path:
-    s = t1.settings
-    p = shared_problem(s.problem, s.problem_options)
-    x = p.mesh.x
-    x0 = p.initial_states["figure"]
-    lq = full_lqr(p)
-    T, dt = 1.5, 1e-2
-    free = problems.simulate(p, x0, T, method="radau", dt=dt)
-    ctrl = problems.simulate(p, x0, T, feedback=linear_feedback(lq.K), method="radau", dt=dt)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    axes[0].plot(x, x0)
-    axes[0].set_xlabel("x")
-    axes[0].set_title("initial state 0.2 * 1_(-0.8,-0.6)")
-    vmax = float(np.abs(free.y).max())
-    for ax, tr, title in ((axes[1], free, "uncontrolled"), (axes[2], ctrl, "LQR-controlled")):
-        im = _space_time(ax, x, tr.t, tr.y, f"{title} state w(x, t)")
-        im.set_clim(-vmax, vmax)
-    fig.colorbar(im, ax=axes[1:].tolist(), shrink=0.8)
-    fig.suptitle(f"linear example: LQR cost {ctrl.cost:.4g} (x'Px = {lq.value(x0):.4g}), "
-                 f"uncontrolled {free.cost:.4g}", fontsize=9)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+def _runs(result, x: str):
+    """(label, t, arrays-key prefix arrays, style) of the runs from ``x`` to plot."""
+    s = result.settings
+    top = s.reduction.ranks[-1]
+    runs = []
+    for kind in ("uncontrolled", "LQR", "open_loop"):
+        if result.has_baseline(kind):
+            a = result.baseline(kind, x).arrays
+            color, ls = _REFERENCE[kind]
+            runs.append((kind, a["t"], a["ynorm"], a["u"], dict(color=color, ls=ls)))
+    for m in s.reduction.methods:
+        a = result.entry(m, top).arrays
+        if f"u_{x}" in a:
+            runs.append((f"HJB {m} l={top}", a["t"], a[f"ynorm_{x}"], a[f"u_{x}"], dict(color=COLORS.get(m))))
+    return runs
 
 
-def _fig2(t1, out):
-    s = t1.settings
-    p = shared_problem(s.problem, s.problem_options)
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for m in s.methods:
-        v = np.asarray(t1.entry(m, s.ranks[0]).arrays["first_vector"], dtype=float)
-        v = v / np.abs(v).max() * np.sign(v[np.argmax(np.abs(v))])
-        ax.plot(p.mesh.x, v, label=m, color=_COLORS.get(m))
-    ax.set_xlabel("x")
-    ax.set_title("dominant basis vector (first column of V, scaled to max 1)")
-    ax.legend()
-    return _save(fig, out)
-
-
-def _fig3(t1, out):
-    s = t1.settings
-    p = shared_problem(s.problem, s.problem_options)
-    rank = s.figure_rank if s.figure_rank in s.ranks else s.ranks[-1]
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    exact = t1.entry(s.methods[0], rank).arrays["ei_exact"]
-    ax.plot(p.mesh.x, exact, "k-", lw=2.5, label="x'Px (exact)")
-    for m in s.methods:
-        a = t1.entry(m, rank).arrays
-        ax.plot(p.mesh.x, a["ei_hjb"], "-", color=_COLORS.get(m), label=f"{m}: HJB v_l(W'x)")
-        ax.plot(p.mesh.x, a["ei_reduced"], ":", color=_COLORS.get(m), label=f"{m}: reduced ARE")
-    ax.set_xlabel("x_i")
-    ax.set_title(f"value at x = {s.a} e_i, l = {rank}")
-    ax.legend(fontsize=7, ncol=2)
-    return _save(fig, out)
-
-
-def _fig4(t1, out):
-    s = t1.settings
-    rank = s.figure_rank if s.figure_rank in s.ranks else s.ranks[-1]
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    first = t1.entry(s.methods[0], rank).arrays
-    ax.plot(first["t"], first["u_lqr"], "k-", lw=2.5, label="LQR (full order, unbounded)")
-    for m in s.methods:
-        a = t1.entry(m, rank).arrays
-        ax.step(a["t"], a["u_hjb"], where="post", color=_COLORS.get(m), label=f"HJB {m}, l = {rank}")
-    ax.set_xlabel("t")
-    ax.set_ylabel("u(t)")
-    ax.set_title(f"closed-loop controls from x = {s.a} (B + C')")
-    ax.legend(fontsize=8)
-    return _save(fig, out)
-
-
-def _fig5(t2, out):
-    s = t2.settings
-    p = shared_problem(s.problem, s.problem_options)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    ims = []
-    for ax, kind, title in ((axes[0], "uncontrolled", "uncontrolled"), (axes[1], "LQR", "LQR-controlled")):
-        a = t2.baseline(kind, s.figure_state).arrays
-        ims.append(_space_time(ax, p.mesh.x, a["t_y"], a["y"], f"Burgers {title}, w0 = 0.2 (1 - x^2)"))
-    vmax = max(float(np.abs(t2.baseline(k, s.figure_state).arrays["y"]).max()) for k in ("uncontrolled", "LQR"))
-    for im in ims:
-        im.set_clim(-vmax, vmax)
-    fig.colorbar(ims[-1], ax=axes.tolist(), shrink=0.8)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
-
-
-def _fig6(t2, out):
-    s = t2.settings
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    lq = t2.baseline("LQR", s.figure_state)
-    axes[0].plot(lq.arrays["t"], lq.arrays["z"], "k-", label=f"LQR (cost {lq.numbers['cost']:.4g})")
-    axes[1].step(lq.arrays["t"], lq.arrays["u"], "k-", where="post", label="LQR")
-    for m, r in s.figure_cases:
-        try:
-            res = t2.entry(m, r)
-        except KeyError:
-            continue
-        a = res.arrays
-        if f"u_{s.figure_state}" not in a:
-            continue
-        c = res.numbers["cost"][s.figure_state]
-        axes[0].plot(a["t"], a[f"z_{s.figure_state}"], color=_COLORS.get(m), label=f"HJB {m} l = {r} (cost {c:.4g})")
-        axes[1].step(a["t"], a[f"u_{s.figure_state}"], where="post", color=_COLORS.get(m), label=f"HJB {m} l = {r}")
-    axes[0].set_title("Burgers output z(t) = int w dx, w0 = 0.2 (1 - x^2)")
-    axes[1].set_title("control u(t)")
-    for ax in axes:
-        ax.set_xlabel("t")
-        ax.set_xlim(0, min(2.5, s.T))
-        ax.legend(fontsize=8)
-    return _save(fig, out)
-
-
-def _fig7(t1, out):
-    s = t1.settings
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    ranks = list(s.ranks)
-    for m in s.methods:
-        c = _COLORS.get(m)
-        ax.semilogy(ranks, t1.column(m, "projection_error"), "o-", color=c, label=f"{m}: projection (reduced ARE vs x'Px)")
-        ax.semilogy(ranks, t1.column(m, "discretization_error"), "s--", color=c, label=f"{m}: HJB vs reduced ARE")
-    ax.set_xlabel("l")
-    ax.set_xticks(ranks)
-    ax.set_ylabel("mean relative error")
-    ax.set_title("Table 1 error split: basis (projection, solid) vs HJB solver (dashed)")
-    ax.legend(fontsize=6.5, ncol=2, loc="lower left")
-    return _save(fig, out)
-
-
-def make_figures(t1=None, t2=None, *, out: str | pathlib.Path) -> list[pathlib.Path]:
-    """Write the figures that the given results support.
-
-    Parameters
-    ----------
-    t1 : workbench.table1.Table1Result, optional
-        Figures 1-4 and 7.
-    t2 : workbench.table2.Table2Result, optional
-        Figures 5 and 6.
-    out : path
-        Directory (created).
+def study_figures(result, *, out: str | pathlib.Path) -> list[pathlib.Path]:
+    """Write the three figures of a study (module docstring) to ``out`` (created).
 
     Returns
     -------
     list of pathlib.Path
-        The PNG files written.
+        The PNG files written, in the order of :data:`FIGURES`.
     """
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    s = result.settings
+    states = s.initial_states
+    k = max(len(states), 1)
     written = []
-    if t1 is not None:
-        for name, fn in zip((FIGURES[0], FIGURES[1], FIGURES[2], FIGURES[3], FIGURES[6]),
-                            (_fig1, _fig2, _fig3, _fig4, _fig7)):
-            written.append(fn(t1, out / name))
-    if t2 is not None:
-        written.append(_fig5(t2, out / FIGURES[4]))
-        written.append(_fig6(t2, out / FIGURES[5]))
-    return sorted(written)
+    fig, axes = new_figure(1, k, figsize=(5.5 * k, 3.8))
+    for ax, x in zip(axes[0], states):
+        for label, t, ynorm, _, style in _runs(result, x):
+            ax.plot(t, np.asarray(ynorm, dtype=float), label=label, **style)
+        ax.set_xlabel("t")
+        ax.set_ylabel("|y(t)|")
+        ax.set_title(f"{result.name}: state norm from {x}")
+        ax.legend(fontsize=7)
+    written.append(save(fig, out / FIGURES[0]))
+    fig, axes = new_figure(1, k, figsize=(5.5 * k, 3.8))
+    for ax, x in zip(axes[0], states):
+        for label, t, _, u, style in _runs(result, x):
+            u = np.asarray(u, dtype=float).reshape(len(t), -1)
+            ax.step(t, u[:, 0], where="post", label=label, **style)
+        ax.set_xlabel("t")
+        ax.set_ylabel("u_1(t)")
+        ax.set_title(f"control from {x} (held)")
+        ax.legend(fontsize=7)
+    written.append(save(fig, out / FIGURES[1]))
+    fig, axes = new_figure(1, k, figsize=(5.5 * k, 3.8))
+    ranks = list(s.reduction.ranks)
+    for ax, x in zip(axes[0], states):
+        for m in s.reduction.methods:
+            ax.plot(ranks, result.costs(m, x), "o-", color=COLORS.get(m), label=f"HJB {m}")
+        for kind in ("LQR", "uncontrolled", "open_loop", "LQR_snapped"):
+            if result.has_baseline(kind):
+                color, ls = _REFERENCE[kind]
+                ax.axhline(result.baseline(kind, x).numbers["cost"], color=color, ls=ls, label=kind)
+        ax.set_xlabel("rank l")
+        ax.set_xticks(ranks)
+        ax.set_ylabel("closed-loop cost")
+        ax.set_title(f"cost against the rank from {x}")
+        ax.legend(fontsize=7)
+    written.append(save(fig, out / FIGURES[2]))
+    return written

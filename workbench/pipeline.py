@@ -1,7 +1,9 @@
-"""The steps every HJB case shares: basis, reduced model, box, HJB solve.
+"""The steps every HJB case shares: basis, reduced model, box, HJB solve, LQR.
 
-Pure functions of a case (:mod:`workbench.settings`); they rebuild the CasADi problem from
-its name, so they run unchanged in worker processes.
+Pure functions of a :class:`~workbench.settings.ReductionCase`; they rebuild the problem
+from its spec, so they run unchanged in worker processes. Per-process memos
+(``functools.lru_cache``) share a problem's full basis and LQR between the cases a worker
+runs.
 """
 
 from __future__ import annotations
@@ -17,9 +19,13 @@ import hjb
 import problems
 import reduction
 
-from .feedback import build_problem
+from .problemspec import ProblemSpec
+from .registry import BOXES, METHODS, SOLVERS
+from .settings import plain
 
-__all__ = ["Reduced", "reduce_case", "solve_case", "snapshot_control", "plain"]
+__all__ = ["Reduced", "reduce_case", "solve_case", "control_set", "full_lqr", "plain"]
+
+_BOX_DT = 0.05  # output spacing of the reference trajectories that span a 'trajectories' box
 
 
 def snapshot_control(m: int):
@@ -27,21 +33,19 @@ def snapshot_control(m: int):
     return lambda t: np.full(m, np.sin(t))
 
 
-def plain(x: Any) -> Any:
-    """NumPy scalars and arrays as JSON-ready Python floats, ints and lists."""
-    if isinstance(x, dict):
-        return {str(k): plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return plain(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.floating, float)):
-        return float(x)
-    return x
+def snapshot_options(problem: problems.Problem, T: float, dt: float, integrator: str) -> dict:
+    """``reduction.pod`` options of the snapshot run (registry entry of ``'POD'``)."""
+    return dict(control=snapshot_control(problem.m), T=T, dt=dt, method=integrator)
+
+
+def adjoint_snapshot_options(problem: problems.Problem, T: float, dt: float, integrator: str) -> dict:
+    """``reduction.pod_adjoint`` options: the same run, adjoint snapshots only."""
+    return dict(snapshot_options(problem, T, dt, integrator), snapshots="adjoint")
+
+
+def no_options(problem: problems.Problem, T: float, dt: float, integrator: str) -> dict:
+    """BT and the Riccati basis use the linearization at the set point: no options."""
+    return {}
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,57 +67,100 @@ class Reduced:
     seconds: float
 
 
-@functools.lru_cache(maxsize=4)
-def shared_problem(name: str, options: tuple) -> problems.Problem:
-    """``build_problem(name, options)``, memoized per process (a Problem is immutable)."""
-    return build_problem(name, options)
-
-
 @functools.lru_cache(maxsize=16)
-def full_basis(name: str, options: tuple, method: str, snapshot_T: float,
-               snapshot_dt: float) -> reduction.Basis:
-    """All vectors of one method's basis (rank 1 stored; :meth:`Basis.truncate` gives any
-    rank, from the same SVD / Gramians / Riccati solve). Memoized per process.
+def full_basis(spec: ProblemSpec, method: str, snapshot_T: float, snapshot_dt: float,
+               snapshot_integrator: str) -> reduction.Basis:
+    """All vectors of one method's basis (rank 1 requested; :meth:`Basis.truncate` gives any
+    rank from the same SVD / Gramians / Riccati solve). Memoized per process.
 
-    POD and POD-adjoint use the paper's snapshot run: ``u = sin t`` on ``[0, snapshot_T]``
-    from the set point, explicit Euler with step ``snapshot_dt``; POD-adjoint uses the
-    adjoint snapshots only (the variant ``reduction`` documents as the paper's). BT and Ricc
-    use the linearization at the set point.
+    POD and POD-adjoint use the snapshot run ``u = sin t`` on ``[0, snapshot_T]`` from the
+    set point; POD-adjoint uses the adjoint snapshots only. BT and Ricc use the
+    linearization at the set point.
     """
-    p = shared_problem(name, options)
-    opts: dict[str, Any] = {}
-    if method in ("POD", "PODadj"):
-        opts = dict(control=snapshot_control(p.m), T=snapshot_T, dt=snapshot_dt)
-        if method == "PODadj":
-            opts["snapshots"] = "adjoint"
-    return reduction.compute_basis(p, method, 1, options=opts)
+    p = spec.build()
+    options = METHODS[method](p, snapshot_T, snapshot_dt, snapshot_integrator)
+    return reduction.compute_basis(p, method, 1, options=options)
 
 
 def reduce_case(case: Any) -> Reduced:
     """Basis ``case.method`` of rank ``case.rank`` (see :func:`full_basis`) and the
     projected model."""
     start = time.perf_counter()
-    p = shared_problem(case.problem, case.problem_options)
-    basis = full_basis(case.problem, case.problem_options, case.method, case.snapshot_T,
-                       case.snapshot_dt).truncate(case.rank)
+    p = case.problem.build()
+    basis = full_basis(case.problem, case.method, case.snapshot_T, case.snapshot_dt,
+                       case.snapshot_integrator).truncate(case.rank)
     model = reduction.project(p, basis)
     return Reduced(problem=p, basis=basis, model=model, seconds=time.perf_counter() - start)
 
 
+@functools.lru_cache(maxsize=8)
+def full_lqr(spec: ProblemSpec) -> reduction.LQRResult:
+    """Discounted LQR of the problem's linearization at the set point (unbounded control),
+    ``reduction.LQRResult.from_problem``; memoized per process."""
+    return reduction.LQRResult.from_problem(spec.build())
+
+
+def linear_law(K: np.ndarray):
+    """``y -> -K y``."""
+    K = np.asarray(K, dtype=float)
+    return lambda y: -(K @ y)
+
+
+@functools.lru_cache(maxsize=8)
+def reference_trajectories(spec: ProblemSpec, states: tuple, T: float) -> np.ndarray:
+    """States (rows) of the uncontrolled and LQR closed-loop runs from ``states``.
+
+    Radau, output every 0.05; the LQR feedback is unbounded and continuous. A pure
+    function of its arguments (memoized per process, the sweep's cases share it).
+    """
+    p = spec.build()
+    lq = full_lqr(spec)
+    rows = []
+    for s in states:
+        x0 = p.initial_states[s]
+        rows.append(problems.simulate(p, x0, T, method="radau", dt=_BOX_DT).y)
+        rows.append(problems.simulate(p, x0, T, feedback=linear_law(lq.K), method="radau",
+                                      dt=_BOX_DT).y)
+    Y = np.vstack(rows)
+    Y.setflags(write=False)
+    return Y
+
+
+def paper_box(case: Any, basis: reduction.Basis, *, states: tuple = (), T: float = 0.0):
+    """``[-a |w_i|_1, a |w_i|_1]``: contains ``W'x`` for every ``|x|_inf <= a``."""
+    return reduction.reduced_box(basis, case.a)
+
+
+def trajectory_box(case: Any, basis: reduction.Basis, *, states: tuple = (), T: float = 0.0):
+    """The box around ``W'y(t)`` of the uncontrolled and LQR runs from ``states`` on
+    ``[0, T]``, widened by ``case.box_margin`` times its width per side."""
+    if not states or not T > 0:
+        raise ValueError("box='trajectories' needs the box states and a horizon T > 0 (a study "
+                         "passes its initial states); use box='paper' without closed loops")
+    Y = reference_trajectories(case.problem, tuple(states), float(T))
+    return reduction.box_from_states(basis, Y, coverage=1.0, margin=case.box_margin)
+
+
+def hjb_box(case: Any, basis: reduction.Basis, *, states: tuple = (), T: float = 0.0):
+    """The HJB box of ``case.box`` (:data:`workbench.registry.BOXES`)."""
+    return BOXES[case.box](case, basis, states=states, T=T)
+
+
 def control_set(case: Any) -> np.ndarray:
-    """The discrete control set ``(count, 1)`` of ``case.controls = (lo, hi, count)``."""
-    lo, hi, count = case.controls
-    return np.linspace(lo, hi, count)[:, None]
+    """The discrete control set ``(K, m)`` of ``case.controls``: the product of ``count``
+    equidistant values per component."""
+    return hjb.control_grid(*case.controls)
 
 
 def solve_case(case: Any, red: Reduced, lo: np.ndarray, hi: np.ndarray) -> hjb.HJBSolution:
-    """The reduced HJB on ``Grid.uniform(lo, hi, (case.nodes,) * rank)`` with the solver's
-    defaults (plus ``case.hjb_options``), discount of the problem, progress off."""
+    """The reduced HJB on ``Grid.uniform(lo, hi, (case.nodes,) * rank)`` with the solver
+    ``case.solver`` (its defaults plus ``case.hjb_options``), the problem's discount, progress
+    off."""
     grid = hjb.Grid.uniform(lo, hi, case.nodes_shape())
     options = dict(case.hjb_options)
     options.setdefault("progress", False)
-    return hjb.solve(red.model.f, red.model.g, grid, control_set(case),
-                     discount=red.problem.discount, **options)
+    return SOLVERS[case.solver](red.model.f, red.model.g, grid, control_set(case),
+                                discount=red.problem.discount, **options)
 
 
 def hjb_numbers(sol: hjb.HJBSolution) -> dict:
@@ -121,6 +168,7 @@ def hjb_numbers(sol: hjb.HJBSolution) -> dict:
     return plain(dict(
         converged=sol.converged, iterations=sol.iterations, residual=sol.residual,
         hjb_dt=sol.dt, grid_shape=list(sol.grid.shape), grid_lo=list(sol.grid.lo),
-        grid_hi=list(sol.grid.hi), hjb_seconds=sol.timings.total, interpolation=sol.interpolation,
-        scheme=sol.scheme, method=sol.method, message=sol.message,
+        grid_hi=list(sol.grid.hi), hjb_seconds=sol.timings.total,
+        interpolation=getattr(sol, "interpolation", ""), scheme=getattr(sol, "scheme", ""),
+        method=getattr(sol, "method", ""), message=sol.message,
     ))

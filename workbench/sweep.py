@@ -1,20 +1,30 @@
-"""Run a list of cases through the cache, in parallel worker processes.
+"""Run a list of cases through the cache, on Dask.
 
-Each case is a frozen settings dataclass (:mod:`workbench.settings`) and ``runner(case)``
-a pure module-level function returning ``(numbers, arrays)``. Cases already in the cache
-are loaded; the others run in a ``spawn`` process pool (CasADi objects are not picklable,
-so every worker rebuilds its problem from the case) and each worker stores its result in
-the cache as soon as it is done. An interrupted sweep therefore resumes with exactly the
-cases that had not finished.
+Each case is a frozen dataclass (:mod:`workbench.cases`) and ``runner(case)`` a pure
+module-level function returning ``(numbers, arrays)``. Cases already in the cache are
+loaded; the others run on Dask workers: an embedded ``distributed.LocalCluster`` (one
+process per core by default, one task at a time per process, the numba threads of the HJB
+kernels shared out among the processes) or an existing cluster (``scheduler=ADDRESS``).
+Workers *return* their results; this process alone writes the cache, as each case finishes,
+so an interrupted sweep resumes with exactly the cases that had not finished and the workers
+need no shared filesystem. ``jobs=1`` (or a single case to run) runs in this process.
+
+Interruption: Ctrl-C (``KeyboardInterrupt``) stops the sweep at once: the embedded
+cluster's worker processes are killed and the interrupt is re-raised (the command line
+turns it into one line). The worker processes ignore SIGINT themselves (so a terminal's
+Ctrl-C reaches only this process), and exit on their own when this process dies.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing
+import contextlib
+import logging
 import os
+import signal
 import sys
+import threading
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
@@ -22,11 +32,16 @@ from typing import Any, TextIO
 from .cache import Cache, CachedResult
 from .settings import as_dict
 
-__all__ = ["Progress", "run_cases", "default_jobs", "SweepError"]
+__all__ = ["Progress", "run_cases", "default_jobs", "check_jobs", "SweepError", "SweepWarning"]
 
 
 class SweepError(RuntimeError):
     """One or more cases of a sweep failed (the others are cached)."""
+
+
+class SweepWarning(UserWarning):
+    """A sweep setting was adjusted (more jobs than cores or cases) or a cache entry could
+    not be written (the results are kept in memory)."""
 
 
 def default_jobs() -> int:
@@ -39,24 +54,57 @@ def default_jobs() -> int:
 
 @dataclass(frozen=True)
 class Progress:
-    """Progress lines ``[name] i/n label: what (x s), elapsed y s`` on a stream.
+    """Progress on a stream: a line per finished case, or a bar on a terminal.
 
     Attributes
     ----------
     enabled : bool
     stream : text stream, optional
         Default ``sys.stderr`` (looked up when printing).
+    bar : bool, optional
+        Redraw one status line instead of printing a line per case; default: when the
+        stream is a terminal.
     """
 
     enabled: bool = True
     stream: TextIO | None = None
+    bar: bool | None = None
+
+    def _out(self) -> TextIO:
+        return self.stream or sys.stderr
+
+    def use_bar(self) -> bool:
+        """True if progress is drawn as a bar."""
+        if self.bar is not None:
+            return self.bar
+        isatty = getattr(self._out(), "isatty", None)
+        return bool(isatty and isatty())
 
     def __call__(self, message: str) -> None:
+        """Print one line (over a bar, which the next case redraws)."""
         if self.enabled:
-            print(message, file=self.stream or sys.stderr, flush=True)
+            prefix = "\r\033[K" if self.use_bar() else ""
+            print(prefix + message, file=self._out(), flush=True)
+
+    def case(self, name: str, done: int, total: int, label: str, seconds: float, elapsed: float,
+             *, last: bool) -> None:
+        """Report a finished case: a line, or the redrawn bar."""
+        if not self.enabled:
+            return
+        if not self.use_bar():
+            self(f"[{name}] {done}/{total} {label}: done in {seconds:.1f} s, elapsed {elapsed:.1f} s")
+            return
+        width = 30
+        full = int(round(width * done / max(total, 1)))
+        line = (f"\r[{name}] |{'#' * full}{'.' * (width - full)}| {done}/{total} "
+                f"{elapsed:.0f} s  {label[:30]:<30}")
+        print(line, end="\n" if last else "", file=self._out(), flush=True)
 
 
 def _label(case: Any) -> str:
+    red = getattr(case, "reduction", None)
+    if red is not None:
+        return f"{red.method} l={red.rank}"
     parts = [getattr(case, k) for k in ("method", "baseline") if hasattr(case, k)]
     if hasattr(case, "rank"):
         parts.append(f"l={case.rank}")
@@ -65,24 +113,142 @@ def _label(case: Any) -> str:
     return " ".join(str(p) for p in parts) or type(case).__name__
 
 
-def _init_worker(threads: int) -> None:
-    # Share the cores among the workers: numba's parallel kernels (hjb) get ``threads`` each.
-    # (BLAS threads are set by the environment the workers inherit; ``python -m workbench``
-    # sets OPENBLAS_NUM_THREADS=1 unless the user chose otherwise.)
-    try:
+def _work(runner: Callable, case: Any, threads: int) -> tuple[dict, dict, float]:
+    """A case on a worker: its numbers (with the wall time), arrays, seconds (``threads``:
+    numba threads for the task, 0 to leave them)."""
+    if threads > 0:  # numba's thread count is per calling thread: set it in the task's thread
         import numba
-    except ImportError:  # pragma: no cover - numba is a dependency of hjb
-        return
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
 
-
-def _work(runner: Callable, case: Any, cache: Cache) -> tuple[dict, dict, float]:
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     start = time.perf_counter()
-    numbers, arrays = runner(case)
+    with _one_blas_thread():
+        numbers, arrays = runner(case)
     seconds = time.perf_counter() - start
-    numbers = dict(numbers, seconds=seconds)
-    cache.store(as_dict(case), numbers, arrays)
-    return numbers, arrays, seconds
+    return dict(numbers, seconds=seconds), arrays, seconds
+
+
+def _one_blas_thread():
+    """One BLAS thread while a case runs, wherever it runs: the cases are small dense
+    problems, several run side by side, and a case's numbers then do not depend on where
+    it ran (a multithreaded BLAS changes the last bits of a sum)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - installed with pymor; the environment variable then
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _in_spawned_import() -> bool:
+    """True while a spawned worker process re-imports the parent's main script."""
+    main = sys.modules.get("__main__")
+    return getattr(main, "__name__", "") == "__mp_main__"
+
+
+_GUARD = ("a script that runs a sweep on worker processes needs its code under "
+          "'if __name__ == \"__main__\":' (the workers re-import the script), or jobs=1")
+
+
+@contextlib.contextmanager
+def _quiet_dask():
+    names = ("distributed", "tornado", "asyncio")
+    old = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for n, level in old.items():
+            logging.getLogger(n).setLevel(level)
+
+
+def _kill(pids: Sequence[int]) -> None:
+    for pid in pids:  # the worker processes this sweep started, by id
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+@contextlib.contextmanager
+def _dask_client(workers: int, threads: int, scheduler: Any):
+    """A ``distributed.Client``: of an existing cluster, or of an embedded LocalCluster
+    whose worker processes ignore SIGINT and are killed on any exception."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if isinstance(scheduler, Client):
+            yield scheduler, []
+            return
+        try:
+            client = Client(scheduler, timeout="30s")
+        except (OSError, TimeoutError) as exc:
+            raise SweepError(f"cannot reach the Dask scheduler at {scheduler} ({type(exc).__name__}: "
+                             f"{exc})") from None
+        try:
+            yield client, []
+        finally:
+            with _quiet_dask():
+                client.close(timeout=2)
+        return
+    env = {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"),
+           "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1")}
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), _quiet_dask():
+        # Ignored signals stay ignored across exec: the spawned workers inherit SIG_IGN for
+        # SIGINT, so a terminal's Ctrl-C interrupts only this process.
+        main_thread = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+        try:
+            try:
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.CRITICAL, env=env)
+            except Exception as exc:
+                main = sys.modules.get("__main__")
+                hint = f"; {_GUARD}" if getattr(main, "__file__", None) else ""
+                raise SweepError(f"the Dask worker processes did not start ({type(exc).__name__}: "
+                                 f"{exc}){hint}") from None
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGINT, old)
+        pids = [w.process.pid for w in cluster.workers.values() if getattr(w, "process", None)]
+        client = Client(cluster)
+        try:
+            yield client, pids
+        except BaseException:
+            _kill(pids)
+            with contextlib.suppress(Exception):
+                client.close(timeout=1)
+            with contextlib.suppress(Exception):
+                cluster.close(timeout=1)
+            raise
+        else:
+            client.close(timeout=5)
+            cluster.close(timeout=5)
+
+
+def check_jobs(jobs: int | None, scheduler: Any) -> None:
+    """``ValueError`` for a ``jobs`` that is not a positive int, or given with a scheduler."""
+    if scheduler is not None and jobs is not None:
+        raise ValueError(f"jobs={jobs} sets the embedded cluster's processes; with "
+                         "scheduler= the existing cluster's workers run the cases, pass one of them")
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"jobs={jobs!r} must be a positive int (worker processes)")
+
+
+def _plan(jobs: int | None, todo: int, scheduler: Any) -> int:
+    """Worker processes for ``todo`` cases (1: run here; 0: the given cluster), warning
+    about jobs beyond the cores."""
+    check_jobs(jobs, scheduler)
+    cores = default_jobs()
+    if scheduler is not None:
+        return 0
+    if jobs is None:
+        return max(1, min(cores, todo))
+    if jobs > cores:
+        warnings.warn(f"jobs={jobs} exceeds the {cores} available cores; the processes will "
+                      f"share them (at most {min(jobs, todo)} start, one per case to run)",
+                      SweepWarning, stacklevel=3)
+    return max(1, min(jobs, todo))
 
 
 def run_cases(
@@ -90,8 +256,9 @@ def run_cases(
     cases: Sequence[Any],
     runner: Callable[[Any], tuple[dict, dict]],
     *,
-    cache: Cache,
+    cache: Cache | None = None,
     jobs: int | None = None,
+    scheduler: Any = None,
     progress: Progress | bool = True,
 ) -> list[CachedResult]:
     """Results of ``runner(case)`` for every case, from the cache where possible.
@@ -103,11 +270,15 @@ def run_cases(
     cases : sequence of frozen dataclasses
     runner : callable
         Module-level function ``case -> (numbers: dict, arrays: dict)`` (picklable).
-    cache : Cache
+    cache : Cache, optional
+        Load and store results (default: none).
     jobs : int, optional
-        Worker processes; default :func:`default_jobs`. ``jobs=1`` runs in this process.
+        Worker processes of the embedded LocalCluster; default :func:`default_jobs`,
+        capped at the number of cases to run. ``jobs=1`` runs in this process.
+    scheduler : str or distributed.Client, optional
+        Address of an existing Dask scheduler (or a client of it) instead.
     progress : Progress or bool
-        Lines per finished case on stderr (``False`` silences them).
+        Per finished case on stderr (``False`` silences it).
 
     Returns
     -------
@@ -118,86 +289,89 @@ def run_cases(
     ------
     SweepError
         After all other cases finished (and were cached), if any case raised.
+    KeyboardInterrupt
+        On Ctrl-C, after stopping the workers (finished cases are cached).
     """
     report = progress if isinstance(progress, Progress) else Progress(bool(progress))
-    jobs = default_jobs() if jobs is None else int(jobs)
-    if jobs < 1:
-        raise ValueError(f"jobs={jobs} must be at least 1")
+    if _in_spawned_import():
+        raise RuntimeError(f"run_cases was called while a worker process imported the main script: {_GUARD}")
     t0 = time.perf_counter()
     results: list[CachedResult | None] = [None] * len(cases)
     todo = []
     for i, case in enumerate(cases):
-        hit = cache.load(as_dict(case))
+        hit = cache.load(as_dict(case)) if cache is not None else None
         if hit is not None:
             results[i] = hit
         else:
             todo.append(i)
     n = len(cases)
+    workers = _plan(jobs, len(todo), scheduler)
+    where = ("this process" if workers == 1 else f"{workers} Dask worker processes" if workers
+             else f"the Dask cluster at {getattr(scheduler, 'scheduler', scheduler)}")
     report(f"[{name}] {n - len(todo)} of {n} cases from the cache, {len(todo)} to run"
-           + (f" on {min(jobs, len(todo))} processes" if todo else ""))
+           + (f" on {where}" if todo else ""))
     failures: list[str] = []
-    broken: list[int] = []
+    unwritten: list[str] = []
+    write_error: list[str] = []
     done = n - len(todo)
 
     def finish(i: int, numbers: dict, arrays: dict, seconds: float) -> None:
         nonlocal done
         done += 1
-        results[i] = CachedResult(numbers=numbers, arrays=arrays, cached=False,
-                                  key=cache.key(as_dict(cases[i])))
-        report(f"[{name}] {done}/{n} {_label(cases[i])}: done in {seconds:.1f} s, "
-               f"elapsed {time.perf_counter() - t0:.1f} s")
+        settings = as_dict(cases[i])
+        key = ""
+        if cache is not None:
+            key = cache.key(settings)
+            try:
+                cache.store(settings, numbers, arrays)
+            except OSError as exc:
+                unwritten.append(f"{_label(cases[i])} ({key[:12]})")
+                write_error[:] = [f"{type(exc).__name__}: {exc}"]
+        results[i] = CachedResult(numbers=numbers, arrays=arrays, cached=False, key=key)
+        report.case(name, done, n, _label(cases[i]), seconds, time.perf_counter() - t0, last=done == n)
 
     def fail(i: int, exc: BaseException) -> None:
-        failures.append(f"{_label(cases[i])}: {type(exc).__name__}: {exc}")
-        report(f"[{name}] {_label(cases[i])} FAILED: {type(exc).__name__}: {exc}")
+        nonlocal done
+        done += 1
+        text = f"{type(exc).__name__}: {exc}"
+        if type(exc).__name__ == "KilledWorker":
+            text = ("its worker process died (killed by the system, e.g. out of memory: the case "
+                    "needs more memory than a worker has)")
+        failures.append(f"{_label(cases[i])}: {text}")
+        report(f"[{name}] {_label(cases[i])} FAILED: {text}")
 
-    if todo and (jobs == 1 or len(todo) == 1):
+    threads = max(1, default_jobs() // workers) if workers else 0  # 0: the cluster's own setting
+    if todo and workers == 1:
         for i in todo:
             try:
-                finish(i, *_work(runner, cases[i], cache))
+                finish(i, *_work(runner, cases[i], default_jobs()))
             except Exception as exc:  # noqa: BLE001 - reported, re-raised below
                 fail(i, exc)
     elif todo:
-        workers = min(jobs, len(todo))
-        threads = max(1, default_jobs() // workers)
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                    initargs=(threads,)) as pool:
-            futures = {pool.submit(_work, runner, cases[i], cache): i for i in todo}
+        from distributed import as_completed
+
+        with _dask_client(workers, threads, scheduler) as (client, _pids):
+            futures = {}
+            for rank, i in enumerate(todo):  # submitted first, run first
+                fut = client.submit(_work, runner, cases[i], threads, pure=False,
+                                    priority=len(todo) - rank)
+                futures[fut] = i
             try:
-                for fut in cf.as_completed(futures):
+                for fut in as_completed(list(futures)):
                     i = futures[fut]
-                    try:
+                    if fut.status == "finished":
                         finish(i, *fut.result())
-                    except cf.process.BrokenProcessPool:
-                        broken.append(i)
-                    except Exception as exc:  # noqa: BLE001 - reported, re-raised below
-                        fail(i, exc)
+                    else:
+                        fail(i, fut.exception())
             except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
+                with _quiet_dask(), contextlib.suppress(Exception):
+                    client.cancel(list(futures), force=True)
                 raise
-        if broken:
-            # Typically a script without ``if __name__ == "__main__":`` (spawned workers
-            # re-import it), or a worker killed from outside: finish here, in this process.
-            report(f"[{name}] the worker processes died (a script calling the workbench needs "
-                   f"an 'if __name__ == \"__main__\":' guard for jobs > 1); running the "
-                   f"{len(broken)} remaining cases in this process")
-            for i in sorted(broken):
-                try:
-                    finish(i, *_work(runner, cases[i], cache))
-                except Exception as exc:  # noqa: BLE001 - reported, re-raised below
-                    fail(i, exc)
+    if unwritten:
+        warnings.warn(f"[{name}] {len(unwritten)} cache entries could not be written "
+                      f"({write_error[0]}); their results are kept for this run only: "
+                      f"{', '.join(unwritten)}", SweepWarning, stacklevel=2)
     if failures:
         raise SweepError(f"{len(failures)} of {n} {name} cases failed (the others are cached): "
                          + "; ".join(failures))
     return results  # type: ignore[return-value]
-
-
-def find_result(cases: Sequence[Any], results: Sequence[CachedResult], what: str,
-                **match: Any) -> CachedResult:
-    """The result of the case whose attributes equal ``match`` (``KeyError`` naming ``what``)."""
-    for case, result in zip(cases, results):
-        if all(getattr(case, k) == v for k, v in match.items()):
-            return result
-    wanted = ", ".join(f"{k}={v!r}" for k, v in match.items())
-    raise KeyError(f"no {what} case for {wanted}")

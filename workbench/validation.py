@@ -27,9 +27,10 @@ import numpy as np
 import problems
 
 from .openloop import OpenLoopResult, open_loop_optimum
-from .pipeline import plain
+from .registry import INTEGRATORS
+from .settings import plain
 
-__all__ = ["Gap", "ValidationResult", "validate_feedbacks", "validate_table2", "VERDICTS",
+__all__ = ["Gap", "ValidationResult", "validate_feedbacks", "study_gaps", "VERDICTS",
            "within_bounds"]
 
 #: Verdicts of a :class:`Gap`.
@@ -196,8 +197,7 @@ def validate_feedbacks(
     -------
     ValidationResult, OpenLoopResult
     """
-    if integrator not in ("radau", "bdf"):
-        raise ValueError(f"integrator must be one of ['radau', 'bdf'], got {integrator!r}")
+    INTEGRATORS.check(integrator)
     intervals = int(round(T / hold))
     if intervals < 1 or abs(intervals * hold - T) > 1e-9 * T:
         raise ValueError(f"T={T} must be a positive multiple of hold={hold}")
@@ -215,36 +215,35 @@ def validate_feedbacks(
     return ValidationResult(gaps=tuple(gaps), optima={state: plain(opt)}, rtol=rtol), res
 
 
-def validate_table2(result, *, rtol: float = 1e-4) -> ValidationResult:
-    """Gaps of every Table 2 feedback (HJB per method and rank, LQR, uncontrolled) to the
-    open-loop optimum of the same initial state.
+def study_gaps(result) -> ValidationResult:
+    """Gaps of every feedback of a study (HJB per method and rank, LQR, LQR snapped,
+    uncontrolled) to the open-loop optimum of the same initial state.
 
     Parameters
     ----------
-    result : workbench.table2.Table2Result
-    rtol : float
+    result : workbench.StudyResult
 
     Returns
     -------
     ValidationResult
+        Empty (no gaps) if the study ran no ``'open_loop'`` reference.
     """
     s = result.settings
+    rtol = s.validation_rtol
+    if not result.has_baseline("open_loop"):
+        return ValidationResult(gaps=(), optima={}, rtol=rtol)
     optima = {x: result.baseline("open_loop", x).numbers for x in s.initial_states}
-    lo, hi = s.controls[0], s.controls[1]
     gaps = []
     for x in s.initial_states:
-        for m in s.methods:
-            for r in s.ranks:
+        for m in s.reduction.methods:
+            for r in s.reduction.ranks:
                 n = result.entry(m, r).numbers
-                umax = n["max_control"][x]  # HJB controls come from the set: bounded
-                gaps.append(_gap(f"{m} l={r}", x, n["cost"][x], umax,
-                                 umax <= max(abs(lo), abs(hi)), optima[x], rtol))
+                gaps.append(_gap(f"{m} l={r}", x, n["cost"][x], n["max_control"][x],
+                                 n["bounded"][x], optima[x], rtol))
         for kind in ("LQR", "LQR_snapped", "uncontrolled"):
-            try:
+            if result.has_baseline(kind):
                 n = result.baseline(kind, x).numbers
-            except KeyError:  # settings without that reference row
-                continue
-            gaps.append(_gap(kind, x, n["cost"], n["max_control"], n["bounded"], optima[x], rtol))
+                gaps.append(_gap(kind, x, n["cost"], n["max_control"], n["bounded"], optima[x], rtol))
     keep = ("cost", "objective", "status", "iterations", "solve_time", "success")
     return ValidationResult(gaps=tuple(gaps),
                             optima={x: {k: optima[x][k] for k in keep} for x in s.initial_states},

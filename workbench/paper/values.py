@@ -1,4 +1,4 @@
-"""The numbers printed in the paper's Tables 1 and 2 (PAPER.md, section 3), for comparison."""
+"""The numbers printed in the paper's Tables 1 and 2 (docs/method.md, section 3), for comparison."""
 
 from __future__ import annotations
 

@@ -1,0 +1,273 @@
+"""Studies of a problem the package does not ship: from a file on the command line, as a
+function, on a Dask cluster started by the test; the report's sentences against the numbers;
+path errors before any computation; Ctrl-C, SIGTERM and a killed parent."""
+import dataclasses
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from workbench.cache import Cache
+from workbench.cli import load_target
+from workbench.report import findings
+from workbench.studies import StudySettings, study
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+#: What a user writes: a problem and initial states in a file of their own.
+USER_FILE = textwrap.dedent('''
+    import casadi as ca
+    import numpy as np
+    import problems
+
+
+    def make_problem():
+        mesh = problems.Mesh1D.dirichlet(0.0, 1.0, n=12)
+        w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+        rhs = 0.1 * (mesh.second_derivative() @ w) + 0.3 * ca.sin(w) + mesh.indicator(0.2, 0.5) * u
+        z = mesh.average_weights(0.5, 0.9) @ w
+        return problems.Problem(state=w, control=u, rhs=rhs, cost=10 * z**2 + 0.05 * u**2, output=z,
+                                discount=0.5, control_bounds=(-2.0, 2.0), mesh=mesh, name="sine_reaction",
+                                initial_states={"bump": 0.5 * np.sin(np.pi * mesh.x)})
+
+
+    def states(problem):
+        x = problem.mesh.x
+        return {"bump": 0.5 * np.sin(np.pi * x), "step": 0.4 * (x < 0.5)}
+''')
+ARGS = ["--methods", "Ricc,POD", "--ranks", "1,2", "--grid", "21,9", "--controls", "11",
+        "--T", "1", "--hold", "0.1", "--dt", "0.05"]
+SETTINGS = dict(methods=("Ricc", "POD"), ranks=(1, 2), grid=(21, 9), controls=11, T=1.0,
+                settings=StudySettings(hold=0.1, dt=0.05))
+
+
+def _env():
+    return dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+
+def _workbench(*args, cwd, timeout=600, check=True):
+    proc = subprocess.run([sys.executable, "-m", "workbench", *map(str, args)], cwd=cwd, env=_env(),
+                          capture_output=True, text=True, timeout=timeout)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+@pytest.fixture(scope="module")
+def user(tmp_path_factory):
+    """The user's file, and one study of it from the command line (in one process)."""
+    d = tmp_path_factory.mktemp("user")
+    (d / "my_pde.py").write_text(USER_FILE)
+    out = d / "out"
+    proc = _workbench("study", "my_pde.py:make_problem", "--initial-states", ":states", *ARGS,
+                      "--out", out, "--json", d / "doc.json", "--jobs", 1, cwd=d)
+    return dataclasses.make_dataclass("User", ["dir", "out", "proc", "doc"])(
+        d, out, proc, json.loads((d / "doc.json").read_text()))
+
+
+def test_study_of_a_user_problem_from_a_file(user):
+    doc = user.doc
+    assert set(doc) == {"study", "settings", "rows", "gaps"} and doc["study"] == "sine_reaction"
+    assert json.loads((user.out / "study.json").read_text()) == doc
+    assert list(doc["rows"]) == ["Ricc", "POD", "LQR", "uncontrolled", "open_loop", "LQR_snapped"]
+    for m in ("Ricc", "POD"):
+        assert list(doc["rows"][m]) == ["bump", "step"]  # keyed by the initial states' names
+        assert all(len(c) == 2 and all(np.isfinite(c)) for c in doc["rows"][m].values())
+    for kind in ("LQR", "uncontrolled", "open_loop", "LQR_snapped"):
+        assert set(doc["rows"][kind]) == {"bump", "step"}
+    # the open-loop optimum bounds every bounded feedback held on its intervals
+    for name, by_state in doc["gaps"].items():
+        for x, g in by_state.items():
+            assert g["verdict"] in ("ok", "unbounded"), (name, x, g)
+            if g["bounded"]:
+                assert g["cost"] >= g["optimum"] * (1 - g["tolerance"])
+    for m in ("Ricc", "POD"):
+        for x in ("bump", "step"):
+            assert all(c < doc["rows"]["uncontrolled"][x] for c in doc["rows"][m][x])
+    assert doc["settings"]["T"] == 1.0 and doc["settings"]["reduction"]["grid"] == [[1, 21], [2, 9]]
+    report = (user.out / "report.md").read_text()
+    for needle in ("## Closed-loop costs", "| HJB Ricc |", "open-loop optimum", "## Gap", "## Findings",
+                   "## Figures", "## Settings"):
+        assert needle in report, needle
+    pngs = sorted(p.name for p in (user.out / "figures").glob("*.png"))
+    assert pngs == ["controls.png", "costs.png", "states.png"]
+    assert all(f"figures/{p}" in report for p in pngs)
+    assert "| HJB POD |" in user.proc.stdout and "Traceback" not in user.proc.stderr
+
+
+def test_a_second_run_comes_from_the_cache(user):
+    proc = _workbench("study", "my_pde.py:make_problem", "--initial-states", ":states", *ARGS,
+                      "--out", user.out, "--json", user.dir / "again.json", "--no-progress", cwd=user.dir)
+    assert proc.stderr == ""
+    assert json.loads((user.dir / "again.json").read_text()) == user.doc
+
+
+@pytest.fixture(scope="module")
+def problem_and_states(user):
+    sys.path.insert(0, str(user.dir))
+    try:
+        p, module = load_target(str(user.dir / "my_pde.py") + ":make_problem")
+    finally:
+        sys.path.remove(str(user.dir))
+    return p, module.states(p)
+
+
+def test_study_function_on_a_local_cluster_started_by_the_test(user, problem_and_states):
+    from distributed import LocalCluster
+
+    p, states = problem_and_states
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        res = study(p, states, scheduler=cluster.scheduler_address, progress=False, **SETTINGS)
+    assert not any(r.cached for r in res.results)
+    doc = res.to_json()
+    assert doc["rows"] == user.doc["rows"] and doc["gaps"] == user.doc["gaps"]  # same numbers, to the bit
+    assert doc == json.loads(json.dumps(doc))
+
+
+def test_report_sentences_follow_the_numbers(user, problem_and_states):
+    p, states = problem_and_states
+    res = study(p, states, cache=Cache(user.out / "cache"), jobs=1, progress=False, **SETTINGS)
+    assert all(r.cached for r in res.results + res.baseline_results)
+    text = " ".join(findings(res))
+    assert "The costs do not increase with the rank, from every initial state, for Ricc and POD." in text
+    assert "From bump, 4 of 4 HJB feedbacks cost less than no control" in text
+    # the same study with POD's l = 2 cost from 'step' raised above its l = 1 cost and above u = 0
+    i = next(k for k, c in enumerate(res.cases) if (c.reduction.method, c.reduction.rank) == ("POD", 2))
+    free = res.baseline("uncontrolled", "step").numbers["cost"]
+    numbers = dict(res.results[i].numbers, cost=dict(res.results[i].numbers["cost"], step=2 * free))
+    results = list(res.results)
+    results[i] = dataclasses.replace(results[i], numbers=numbers)
+    worse = dataclasses.replace(res, results=results)
+    text = " ".join(findings(worse))
+    assert "for Ricc; they do somewhere for POD." in text
+    assert "From step, 3 of 4 HJB feedbacks cost less than no control" in text
+    assert "for Ricc and POD." not in text
+
+
+# -- arguments and paths are checked before anything runs ---------------------------------
+def _main(user, args, capsys, monkeypatch):
+    from workbench.cli import main
+
+    monkeypatch.chdir(user.dir)
+    monkeypatch.syspath_prepend(str(user.dir))
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--out", "afile"], r"--out afile: is a file, not a directory"),
+    (["--out", "afile/sub"], r"--out afile/sub: cannot create the directory"),
+    (["--out", "/proc/wb-test-out"], r"--out /proc/wb-test-out: cannot create the directory"),
+    (["--json", "."], r"--json \.: is a directory; pass a file path"),
+    (["--json", "afile/doc.json"], r"--json afile/doc.json: cannot create afile"),
+    (["--hold", "0.03"], r"hold=0.03 must be a positive multiple of dt=0.05"),
+    (["--ranks", "1,x"], r"--ranks '1,x': pass comma-separated integers"),
+    (["--methods", "PCA"], r"methods entry must be one of \['POD', 'PODadj', 'BT', 'Ricc'\], got 'PCA'"),
+    (["--jobs", "0"], r"--jobs 0: pass N >= 1"),
+    (["--jobs", "2", "--scheduler", "tcp://127.0.0.1:1"], r"with --scheduler the existing cluster"),
+    (["--solver", "polynomal"], r"solver must be one of \['grid'\], got 'polynomal'"),
+    (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
+])
+def test_bad_arguments_exit_2_with_one_line_before_computing(user, args, message, capsys, monkeypatch):
+    import re
+
+    (user.dir / "afile").write_text("not a directory")
+    out = ["--out", user.dir / "fresh"] if "--out" not in args else []
+    code, err = _main(user, ["study", "my_pde.py:make_problem", "--initial-states", ":states", *ARGS,
+                             *args, *out], capsys, monkeypatch)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert re.search(message, lines[0]), lines[0]
+    assert lines[0].startswith("python -m workbench study: error: ")
+    assert not (user.dir / "fresh" / "cache").exists()  # nothing computed, no cache opened
+
+
+@pytest.mark.parametrize("target, message", [
+    ("nofile.py:make_problem", "nofile.py: no such file"),
+    ("my_pde.py:missing", "my_pde.py has no attribute 'missing'"),
+    ("my_pde.py:states", "my_pde.py:states: the problem function must take no arguments"),
+    ("no_such_module:f", "No module named 'no_such_module'"),
+    ("burgerz", "pass MODULE_OR_FILE:FUNCTION"),
+])
+def test_bad_targets_exit_2(user, target, message, capsys, monkeypatch):
+    code, err = _main(user, ["study", target, "--out", user.dir / "fresh"], capsys, monkeypatch)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert message in err
+
+
+def test_paper_commands_check_paths_first(user, capsys, monkeypatch):
+    (user.dir / "afile").write_text("not a directory")
+    code, err = _main(user, ["table2", "--quick", "--out", "afile"], capsys, monkeypatch)
+    assert code == 2 and err.strip() == "python -m workbench table2: error: --out afile: is a file, not a directory"
+    code, err = _main(user, ["paper", "--quick", "--out", user.dir / "p", "--json", "."], capsys, monkeypatch)
+    assert code == 2 and "--json .: is a directory" in err and not (user.dir / "p" / "cache").exists()
+
+
+# -- interruption -------------------------------------------------------------------------------
+def _session(sid: int) -> list[int]:
+    """Processes of the session ``sid`` (the study and the workers it started)."""
+    out = subprocess.run(["ps", "-e", "-o", "pid=,sid="], capture_output=True, text=True).stdout
+    return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
+
+
+def _wait(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout  # a hang guard, not a timing assertion
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what} did not happen within {timeout} s")
+        time.sleep(0.05)
+
+
+def _start_study(user, out, *extra):
+    """A longer study (three methods) on 2 Dask workers, in a session of its own."""
+    args = [sys.executable, "-m", "workbench", "study", "my_pde.py:make_problem", "--initial-states",
+            ":states", *ARGS, "--methods", "Ricc,POD,BT", "--out", str(out), "--jobs", "2", *extra]
+    proc = subprocess.Popen(args, cwd=user.dir, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    entries = lambda: len(list((out / "cache").glob("*.json"))) if (out / "cache").exists() else 0  # noqa: E731
+    _wait(lambda: entries() >= 1 or proc.poll() is not None, 300, "a first finished case")
+    assert proc.poll() is None, f"the study ended before it could be interrupted: {proc.communicate()}"
+    assert len(_session(proc.pid)) >= 3  # the study and its two workers
+    return proc, entries
+
+
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"),
+                                             (signal.SIGTERM, 143, "terminated")])
+def test_interrupt_stops_at_once_without_orphans_and_resumes(user, tmp_path, sig, code, word):
+    out = tmp_path / "out"
+    proc, entries = _start_study(user, out)
+    if sig == signal.SIGINT:
+        os.killpg(proc.pid, sig)  # Ctrl-C at a terminal signals the whole foreground group
+    else:
+        os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (f"python -m workbench study: {word}; finished cases are cached, "
+                                            "run the same command again to resume")
+    _wait(lambda: not _session(proc.pid), 30, "the exit of every worker")
+    if sig != signal.SIGINT:
+        return
+    done = entries()
+    again = _workbench("study", "my_pde.py:make_problem", "--initial-states", ":states", *ARGS,
+                       "--methods", "Ricc,POD,BT", "--out", out, "--json", tmp_path / "doc.json",
+                       "--jobs", 1, cwd=user.dir)
+    assert f"[sine_reaction] {done} of 14 cases from the cache, {14 - done} to run" in again.stderr
+    rows = json.loads((tmp_path / "doc.json").read_text())["rows"]
+    for kind in ("Ricc", "POD", "LQR", "uncontrolled", "open_loop", "LQR_snapped"):
+        assert rows[kind] == user.doc["rows"][kind]  # identical numbers after resuming
+
+
+def test_a_killed_parent_takes_its_workers_with_it(user, tmp_path):
+    proc, _ = _start_study(user, tmp_path / "out")
+    os.kill(proc.pid, signal.SIGKILL)  # the study process we started, by its id
+    proc.communicate(timeout=60)
+    _wait(lambda: not _session(proc.pid), 60, "the exit of the orphaned workers")

@@ -1,0 +1,288 @@
+"""The cases of a study and their runners: pure functions of a case, run in worker processes.
+
+A :class:`StudyCase` is one basis method and rank: basis, reduced model, HJB box, reduced HJB
+solve, and the full-order closed loops under ``u_hat(x) = argmin_u {f(x,u) . W Dv_l(W'x) +
+g(x,u)}`` from each initial state (with a :class:`ValueTest`, also the value function's
+errors against ``x'Px`` of the linearization). A :class:`BaselineCase` is one reference row
+for one initial state (:data:`workbench.registry.BASELINES`). :func:`run_any` maps a case to
+``(numbers, arrays)``; the source files this module imports are the cache's code version
+(:func:`workbench.cache.code_version`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .problemspec import ProblemSpec
+from .registry import BASELINES
+from .settings import ReductionCase, check_positive, plain
+
+__all__ = ["StudyCase", "BaselineCase", "ValueTest", "run_case", "run_baseline", "run_any"]
+
+
+@dataclass(frozen=True)
+class ValueTest:
+    """Value-function errors against ``x'Px`` of the linearization at test states.
+
+    Attributes
+    ----------
+    a : float
+        Test states are uniform in the cube ``|x|_inf <= a`` (``reduction.cube_samples``).
+    vectors : int
+    seed : int
+    """
+
+    a: float = 0.2
+    vectors: int = 50
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_positive("value_test.a", self.a)
+        check_positive("value_test.vectors", self.vectors, integer=True)
+
+
+@dataclass(frozen=True)
+class StudyCase:
+    """One method and rank: an HJB feedback and its full-order closed loops.
+
+    Attributes
+    ----------
+    reduction : ReductionCase
+    initial_states : tuple of str
+        Closed loops simulated (names of the problem's initial states).
+    box_states : tuple of str
+        States whose uncontrolled and LQR runs span a ``'trajectories'`` box.
+    T, dt, hold, integrator
+        Closed loops on ``[0, T]`` with ``problems.simulate(method=integrator, dt=dt,
+        hold=hold)``.
+    value_test : ValueTest or None
+    """
+
+    reduction: ReductionCase
+    initial_states: tuple
+    box_states: tuple
+    T: float
+    dt: float
+    hold: float
+    integrator: str
+    value_test: ValueTest | None = None
+
+
+@dataclass(frozen=True)
+class BaselineCase:
+    """A reference row for one initial state (:data:`workbench.registry.BASELINES`).
+
+    ``'LQR'``: the full-order LQR law of the linearization, unbounded, held;
+    ``'LQR_snapped'``: the same law snapped to the control set ``controls``;
+    ``'uncontrolled'``; ``'open_loop'``: Ipopt, bounded, piecewise constant on ``intervals``
+    equal intervals (Radau collocation, ``elements`` per interval, ``degree``).
+    """
+
+    problem: ProblemSpec
+    baseline: str
+    initial_state: str
+    T: float
+    dt: float
+    hold: float
+    integrator: str
+    controls: tuple = ()
+    intervals: int = 0
+    elements: int = 1
+    degree: int = 3
+    ipopt_tol: float = 1e-8
+    ipopt_max_iter: int = 500
+
+
+# -- runners (pure functions of a case; they run in worker processes) ----------------------
+def _subsample(y: np.ndarray, rows: int = 501) -> np.ndarray:
+    step = max(1, (len(y) - 1) // (rows - 1))
+    return y[::step]
+
+
+def _value_numbers(case: StudyCase, red, sol) -> tuple[dict, dict]:
+    import reduction
+
+    from .pipeline import full_lqr
+
+    vt = case.value_test
+    p, basis = red.problem, red.basis
+    full = full_lqr(case.reduction.problem)
+    X = reduction.cube_samples(p.n, vt.a, vt.vectors, seed=vt.seed)
+    pe = reduction.projection_errors(p, basis, X, full=full)
+    v = sol.value(basis.reduce(X))
+    E = vt.a * np.eye(p.n)
+    pe_e = reduction.projection_errors(p, basis, E, full=full)
+    v_e = sol.value(basis.reduce(E))
+    # Would the reduced LQR control leave the control set at the test states?
+    u_red = pe.reduced_lqr.feedback(basis.reduce(X))
+    lo_u = np.array([c[0] for c in case.reduction.controls])
+    hi_u = np.array([c[1] for c in case.reduction.controls])
+    numbers = dict(
+        hjb_error=float(np.mean(np.abs(v - pe.full) / pe.full)),
+        projection_error=pe.mean,
+        discretization_error=float(np.mean(np.abs(v - pe.reduced) / pe.reduced)),
+        mean_exact_value=float(np.mean(pe.full)),
+        mean_reduced_value=float(np.mean(pe.reduced)),
+        mean_hjb_value=float(np.mean(v)),
+        saturated=float(np.mean(np.any((u_red < lo_u) | (u_red > hi_u), axis=1))),
+        reduced_are_residual=pe.reduced_lqr.residual,
+        full_are_residual=full.residual,
+    )
+    arrays = dict(v_hjb=v, v_exact=pe.full, v_reduced=pe.reduced, ei_hjb=v_e,
+                  ei_exact=pe_e.full, ei_reduced=pe_e.reduced,
+                  basis_values=np.asarray(basis.values), first_vector=basis.V[:, 0])
+    return numbers, arrays
+
+
+def run_case(case: StudyCase) -> tuple[dict, dict]:
+    """One method and rank: HJB solve, then the full-order closed loop from each state.
+
+    Returns
+    -------
+    numbers : dict
+        Per state: ``cost``, ``max_control``, ``bounded`` (the control stayed in the
+        problem's bounds), ``outside`` (fraction of the held samples whose ``W'x`` is outside
+        the box), simulation seconds and status; the box, HJB diagnostics, timings; with a
+        value test its errors.
+    arrays : dict
+        ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
+        (Euclidean norm of the state); with a value test the values at the test states.
+    """
+    import problems
+
+    from .feedback import HJBFeedback, outside_fraction
+    from .pipeline import hjb_box, hjb_numbers, reduce_case, solve_case
+    from .validation import within_bounds
+
+    rc = case.reduction
+    red = reduce_case(rc)
+    p, basis = red.problem, red.basis
+    lo, hi = hjb_box(rc, basis, states=case.box_states, T=case.T)
+    sol = solve_case(rc, red, lo, hi)
+    fb = HJBFeedback.from_solution(p, basis, sol)
+    per = int(round(case.hold / case.dt))
+    cost, umax, bounded, outside, sim_seconds, status = {}, {}, {}, {}, {}, {}
+    arrays: dict = {}
+    for s in case.initial_states:
+        start = time.perf_counter()
+        tr = problems.simulate(p, p.initial_states[s], case.T, feedback=fb, method=case.integrator,
+                               dt=case.dt, hold=case.hold)
+        sim_seconds[s] = time.perf_counter() - start
+        cost[s] = tr.cost if tr.success else float("nan")
+        status[s] = tr.message
+        umax[s] = float(np.max(np.abs(tr.u)))
+        bounded[s] = within_bounds(tr.u, *p.control_bounds)
+        outside[s] = outside_fraction(basis.W, lo, hi, tr.y[:-1:per])
+        arrays["t"] = tr.t
+        arrays[f"u_{s}"] = tr.u
+        arrays[f"z_{s}"] = tr.z
+        arrays[f"ynorm_{s}"] = np.linalg.norm(tr.y, axis=1)
+    numbers = dict(cost=cost, max_control=umax, bounded=bounded, outside=outside,
+                   simulation_seconds=sim_seconds, simulation_status=status,
+                   basis_seconds=red.seconds, box_lo=lo, box_hi=hi,
+                   reduced_initial_states={s: basis.reduce(p.initial_states[s]) for s in case.initial_states},
+                   **hjb_numbers(sol))
+    if case.value_test is not None:
+        more, more_arrays = _value_numbers(case, red, sol)
+        numbers.update(more)
+        arrays.update(more_arrays)
+    return plain(numbers), arrays
+
+
+def lqr_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
+    """The LQR law of the linearization, held; its oracle ``x'Px`` and the continuous run."""
+    import problems
+
+    from .pipeline import full_lqr, linear_law
+
+    lq = full_lqr(case.problem)
+    x0 = p.initial_states[case.initial_state]
+    kw = dict(method=case.integrator, dt=case.dt)
+    tr = problems.simulate(p, x0, case.T, feedback=linear_law(lq.K), hold=case.hold, **kw)
+    cont = problems.simulate(p, x0, case.T, feedback=linear_law(lq.K), **kw)
+    numbers = dict(value=float(lq.value(x0 - p.set_point[0])), cost_continuous=cont.cost,
+                   are_residual=lq.residual)
+    return tr, numbers, dict(u_continuous=cont.u)
+
+
+def snapped_lqr_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
+    """The LQR law clipped and snapped to the nearest control of the set, held."""
+    import hjb
+    import problems
+
+    from .pipeline import full_lqr
+
+    lq = full_lqr(case.problem)
+    U = hjb.control_grid(*case.controls)
+    x0 = p.initial_states[case.initial_state]
+    tr = problems.simulate(p, x0, case.T, feedback=lambda y: U[hjb.snap(U, -(lq.K @ y)[None])[0]],
+                           hold=case.hold, method=case.integrator, dt=case.dt)
+    return tr, {}, {}
+
+
+def uncontrolled_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
+    """``u = 0``."""
+    import problems
+
+    x0 = p.initial_states[case.initial_state]
+    return problems.simulate(p, x0, case.T, method=case.integrator, dt=case.dt), {}, {}
+
+
+def open_loop_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
+    """The bounded open-loop optimum on ``case.intervals`` intervals, started from the LQR
+    closed loop (or from the uncontrolled run if that fails)."""
+    import problems
+
+    from .openloop import open_loop_optimum
+    from .pipeline import full_lqr, linear_law
+
+    x0 = p.initial_states[case.initial_state]
+    lq = full_lqr(case.problem)
+    guess = problems.simulate(p, x0, case.T, feedback=linear_law(lq.K), method=case.integrator,
+                              dt=case.dt)
+    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals, elements=case.elements,
+                            degree=case.degree, initial_guess=guess if guess.success else None,
+                            dt=case.dt, tol=case.ipopt_tol, max_iter=case.ipopt_max_iter)
+    numbers = dict(objective=res.objective, success=res.success, status=res.status,
+                   iterations=res.iterations, solve_time=res.solve_time, message=res.message)
+    return res.trajectory, numbers, {}
+
+
+def run_baseline(case: BaselineCase) -> tuple[dict, dict]:
+    """One reference row entry (:data:`workbench.registry.BASELINES`).
+
+    Returns
+    -------
+    numbers : dict
+        ``cost``, ``max_control``, ``bounded`` and the row's oracles: for LQR ``value``
+        (x'Px of the linearization, the infinite-horizon optimum of the *linear* model) and
+        ``cost_continuous`` (no hold); for the open loop Ipopt's ``objective``, ``status``,
+        ``iterations``, ``solve_time``.
+    arrays : dict
+        ``t``, ``u`` (K, m), ``z`` (K, p), ``ynorm`` (K,) and ``y``, ``t_y`` (every ~10th
+        output row) for the figures.
+    """
+    from .validation import within_bounds
+
+    p = case.problem.build()
+    tr, numbers, arrays = BASELINES[case.baseline](case, p)
+    numbers.update(cost=tr.cost, max_control=float(np.max(np.abs(tr.u))),
+                   bounded=within_bounds(tr.u, *p.control_bounds), simulation_status=tr.message)
+    arrays.update(t=tr.t, u=tr.u, z=tr.z, ynorm=np.linalg.norm(tr.y, axis=1), y=_subsample(tr.y),
+                  t_y=_subsample(tr.t[:, None])[:, 0])
+    return plain(numbers), arrays
+
+
+def run_any(case: StudyCase | BaselineCase) -> tuple[dict, dict]:
+    """Dispatch a study's case to its runner."""
+    if isinstance(case, BaselineCase):
+        return run_baseline(case)
+    if isinstance(case, StudyCase):
+        return run_case(case)
+    raise TypeError(f"case must be a StudyCase or BaselineCase, got {type(case).__name__}")
+
+

@@ -1,0 +1,107 @@
+"""The paper's two experiments as study settings, and their problems.
+
+Table 1 is a study of the linear advection-diffusion example with a value test (errors of
+``v_hat`` against ``x'Px`` at 50 seeded states in ``|x|_inf <= 0.2``), the paper's box and
+closed loops only from the control figure's state ``0.2 (B + C')`` at the figure rank.
+Table 2 is a study of the Burgers example from ``x01`` and ``x02`` with every reference row.
+``quick`` keeps the problems (n = 61) and shrinks the HJB grids, the hold and the open-loop
+transcription, for tests and ``python -m workbench paper --quick``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ..registry import METHODS
+from ..settings import ReductionSettings
+from ..studies import StudySettings, ValueTest
+
+__all__ = ["table1_settings", "table2_settings", "table1_problem", "table2_problem", "paper_scheme",
+           "FIGURE_RANK"]
+
+#: Rank of the value and control figures of Table 1 (the paper's l = 3).
+FIGURE_RANK = 3
+_A = 0.2  # Table 1: radius of the test cube and of the paper's box
+
+
+def table1_problem():
+    """The linear example (n = 61) with the initial states of its figures: ``'figure'``
+    (``0.2`` on ``(-0.8, -0.6)``) and ``'control_figure'`` (``0.2 (B + C')``)."""
+    import problems
+
+    p = problems.advection_diffusion()
+    lin = p.linearize()
+    states = dict(p.initial_states, control_figure=_A * (lin.B[:, 0] + lin.C[0]))
+    return dataclasses.replace(p, initial_states=states)
+
+
+def table2_problem():
+    """The Burgers example (n = 61) with its initial states ``x01``, ``x02``, ``figure``."""
+    import problems
+
+    return problems.burgers()
+
+
+def table1_settings(quick: bool = False) -> StudySettings:
+    """Table 1: HJB grids 201, 61^2, 25^3, 13^4 and 301 controls in [-2, 2] (``quick``: 51,
+    21^2, 9^3, 7^4 and 101 controls; control figure on a 0.01 grid with hold 0.05)."""
+    grid = ((1, 51), (2, 21), (3, 9), (4, 7)) if quick else ((1, 201), (2, 61), (3, 25), (4, 13))
+    controls = (-2.0, 2.0, 101 if quick else 301)
+    red = ReductionSettings(methods=METHODS.names, ranks=(1, 2, 3, 4), grid=grid, controls=controls,
+                            box="paper", a=_A, box_margin=0.0, snapshot_T=2 * math.pi,
+                            snapshot_dt=1e-3)
+    return StudySettings(
+        reduction=red, initial_states=(), figure_states=("control_figure",),
+        figure_cases=tuple((m, FIGURE_RANK) for m in METHODS.names),
+        T=1.5, dt=1e-2 if quick else 1e-3, hold=5e-2 if quick else 1e-2, integrator="radau",
+        baselines=("LQR",), value_test=ValueTest(a=_A, vectors=50, seed=0),
+    )
+
+
+def table2_settings(quick: bool = False) -> StudySettings:
+    """Table 2: grids 201, 51^2, 21^3, 13^4, 41 controls in [-5, 5], hold 0.01 on a 1e-3 grid
+    (``quick``: 41, 15^2, 9^3, 7^4, hold 0.05 on a 0.01 grid, 100 open-loop intervals)."""
+    grid = ((1, 41), (2, 15), (3, 9), (4, 7)) if quick else ((1, 201), (2, 51), (3, 21), (4, 13))
+    red = ReductionSettings(methods=("Ricc", "POD", "BT", "PODadj"), ranks=(1, 2, 3, 4), grid=grid,
+                            controls=(-5.0, 5.0, 41), box="trajectories", a=0.8, box_margin=0.2,
+                            snapshot_T=2 * math.pi, snapshot_dt=1e-3)
+    return StudySettings(
+        reduction=red, initial_states=("x01", "x02"), figure_states=("figure",),
+        figure_cases=(("Ricc", 4),), T=5.0, dt=1e-2 if quick else 1e-3,
+        hold=5e-2 if quick else 1e-2, integrator="radau",
+        baselines=("LQR", "uncontrolled", "open_loop", "LQR_snapped"),
+        open_loop_elements=1, open_loop_degree=3, ipopt_tol=1e-8, ipopt_max_iter=500,
+        validation_rtol=1e-4,
+    )
+
+
+def paper_scheme(settings: StudySettings) -> StudySettings:
+    """Table 1 settings with the paper's HJB scheme (multilinear interpolation, explicit
+    Euler foot) on the same grids, without the figure runs."""
+    options = dict(settings.reduction.hjb_options, interpolation="linear", scheme="euler")
+    red = dataclasses.replace(settings.reduction, hjb_options=options)
+    return dataclasses.replace(settings, reduction=red, figure_cases=(), figure_states=(),
+                               baselines=())
+
+
+def box_fractions(result) -> tuple[float, float]:
+    """Max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over the value test's states, components,
+    methods and ranks: where in the paper's box the test states' reduced coordinates lie."""
+    import reduction
+
+    from ..pipeline import full_basis
+
+    s = result.settings
+    r, vt = s.reduction, s.value_test
+    p = result.problem.build()
+    X = reduction.cube_samples(p.n, vt.a, vt.vectors, seed=vt.seed)
+    fr = []
+    for m in r.methods:
+        for k in r.ranks:
+            b = full_basis(result.problem, m, r.snapshot_T, r.snapshot_dt, r.snapshot_integrator).truncate(k)
+            fr.append((np.abs(b.reduce(X)) / reduction.reduced_box(b, r.a)[1]).ravel())
+    allf = np.concatenate(fr)
+    return float(allf.max()), float(allf.mean())

@@ -1,0 +1,127 @@
+"""One registry per concept: the lookup of a named choice is also its validation.
+
+A :class:`Registry` maps names to entries (objects, or ``"module:attribute"`` strings that
+are imported on first use, so that listing or checking names imports nothing heavy). An
+unknown name raises ``ValueError`` listing the valid names, the way SciPy's ``solve_ivp``
+checks ``method``:
+
+>>> from workbench.registry import SOLVERS
+>>> SOLVERS.check("polynomal")
+Traceback (most recent call last):
+...
+ValueError: solver must be one of ['grid'], got 'polynomal'
+
+Registries: :data:`PROBLEMS` (shipped problem constructors), :data:`METHODS` (basis
+methods), :data:`SOLVERS` (reduced HJB solvers), :data:`INTEGRATORS` (stiff integrators of
+the closed loops), :data:`SNAPSHOT_INTEGRATORS` (the POD snapshot runs), :data:`BOXES` (HJB domain constructions), :data:`BASELINES` (reference
+rows of a study).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Iterator
+from typing import Any
+
+__all__ = ["Registry", "PROBLEMS", "METHODS", "SOLVERS", "INTEGRATORS", "SNAPSHOT_INTEGRATORS", "BOXES", "BASELINES"]
+
+
+class Registry:
+    """Named entries of one concept.
+
+    Parameters
+    ----------
+    what : str
+        The option's name in error messages (``'solver'``, ``'methods entry'``).
+    entries : mapping of str to object or ``"module:attribute"``
+        In the order shown to users.
+    """
+
+    def __init__(self, what: str, entries: dict[str, Any]):
+        self.what = what
+        self._entries = dict(entries)
+
+    def __repr__(self) -> str:
+        return f"Registry({self.what!r}, {list(self._entries)})"
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The valid names, in order."""
+        return tuple(self._entries)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and name in self._entries
+
+    def check(self, name: Any, *, what: str | None = None) -> str:
+        """``name`` if it is registered, else ``ValueError`` listing the valid names."""
+        if name not in self:
+            raise ValueError(f"{what or self.what} must be one of {list(self._entries)}, got {name!r}")
+        return name
+
+    def __getitem__(self, name: str) -> Any:
+        """The entry for ``name`` (imported if registered as ``"module:attribute"``)."""
+        entry = self._entries[self.check(name)]
+        if isinstance(entry, str) and ":" in entry:
+            module, _, attribute = entry.partition(":")
+            entry = getattr(importlib.import_module(module), attribute)
+        return entry
+
+
+#: Shipped problems, built by name (``PROBLEMS[name](**options)``).
+PROBLEMS = Registry("problem", {
+    "advection_diffusion": "problems:advection_diffusion",
+    "burgers": "problems:burgers",
+    "allen_cahn": "problems:allen_cahn",
+    "heat_2d": "problems:heat_2d",
+    "reaction_diffusion_2d": "problems:reaction_diffusion_2d",
+})
+
+#: Basis methods, in the order of the paper's Table 1. Each entry maps
+#: ``(problem, snapshot_T, snapshot_dt)`` to the options of ``reduction.compute_basis``.
+METHODS = Registry("methods entry", {
+    "POD": "workbench.pipeline:snapshot_options",
+    "PODadj": "workbench.pipeline:adjoint_snapshot_options",
+    "BT": "workbench.pipeline:no_options",
+    "Ricc": "workbench.pipeline:no_options",
+})
+
+#: Reduced HJB solvers, called as ``solver(f, g, grid, controls, discount=, progress=,
+#: **hjb_options)`` and returning an ``hjb.HJBSolution``.
+SOLVERS = Registry("solver", {
+    "grid": "hjb:solve",  # semi-Lagrangian scheme on a tensor grid
+})
+
+#: Integrators of the full-order closed loops (``problems.simulate(method=...)``): the stiff
+#: ones, whose step is not limited by the diffusion.
+INTEGRATORS = Registry("integrator", {
+    "radau": "Radau IIA (order 5), AD Jacobian",
+    "bdf": "BDF (orders 1-5), AD Jacobian",
+})
+
+#: Integrators of the POD snapshot runs (the paper: explicit Euler with a small step).
+SNAPSHOT_INTEGRATORS = Registry("snapshot_integrator", {
+    "euler": "explicit Euler (the paper's; refuses a step beyond its stability limit)",
+    "radau": "Radau IIA, for stiff problems",
+    "bdf": "BDF, for stiff problems",
+})
+
+#: HJB boxes: ``'paper'`` is ``[-a |w_i|_1, a |w_i|_1]``; ``'trajectories'`` spans the
+#: reduced coordinates of the uncontrolled and LQR closed loops from the box states.
+BOXES = Registry("box", {
+    "paper": "workbench.pipeline:paper_box",
+    "trajectories": "workbench.pipeline:trajectory_box",
+})
+
+#: Reference rows of a study, per initial state.
+BASELINES = Registry("baselines entry", {
+    "LQR": "workbench.cases:lqr_row",
+    "uncontrolled": "workbench.cases:uncontrolled_row",
+    "open_loop": "workbench.cases:open_loop_row",
+    "LQR_snapped": "workbench.cases:snapped_lqr_row",
+})
