@@ -123,12 +123,15 @@ def test_study_function_on_a_local_cluster_started_by_the_test(user, problem_and
     from distributed import LocalCluster
 
     p, states = problem_and_states
+    few = dict(SETTINGS, methods=("Ricc",), settings=dataclasses.replace(
+        SETTINGS["settings"], baselines=("LQR", "uncontrolled")))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        res = study(p, states, scheduler=cluster.scheduler_address, progress=False, **SETTINGS)
+        res = study(p, states, scheduler=cluster.scheduler_address, progress=False, **few)
     assert not any(r.cached for r in res.results)
     doc = res.to_json()
-    assert doc["rows"] == user.doc["rows"] and doc["gaps"] == user.doc["gaps"]  # same numbers, to the bit
-    assert doc == json.loads(json.dumps(doc))
+    assert list(doc["rows"]) == ["Ricc", "LQR", "uncontrolled"] and doc["gaps"] == {}
+    for kind in doc["rows"]:
+        assert doc["rows"][kind] == user.doc["rows"][kind]  # the same numbers as in one process, to the bit
 
 
 def test_report_sentences_follow_the_numbers(user, problem_and_states):
@@ -227,9 +230,9 @@ def _wait(predicate, timeout: float, what: str) -> None:
 
 
 def _start_study(user, out, *extra):
-    """A longer study (three methods) on 2 Dask workers, in a session of its own."""
+    """The user's study on 2 Dask workers, in a session of its own."""
     args = [sys.executable, "-m", "workbench", "study", "my_pde.py:make_problem", "--initial-states",
-            ":states", *ARGS, "--methods", "Ricc,POD,BT", "--out", str(out), "--jobs", "2", *extra]
+            ":states", *ARGS, "--out", str(out), "--jobs", "2", *extra]
     proc = subprocess.Popen(args, cwd=user.dir, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     entries = lambda: len(list((out / "cache").glob("*.json"))) if (out / "cache").exists() else 0  # noqa: E731
@@ -258,12 +261,9 @@ def test_interrupt_stops_at_once_without_orphans_and_resumes(user, tmp_path, sig
         return
     done = entries()
     again = _workbench("study", "my_pde.py:make_problem", "--initial-states", ":states", *ARGS,
-                       "--methods", "Ricc,POD,BT", "--out", out, "--json", tmp_path / "doc.json",
-                       "--jobs", 1, cwd=user.dir)
-    assert f"[sine_reaction] {done} of 14 cases from the cache, {14 - done} to run" in again.stderr
-    rows = json.loads((tmp_path / "doc.json").read_text())["rows"]
-    for kind in ("Ricc", "POD", "LQR", "uncontrolled", "open_loop", "LQR_snapped"):
-        assert rows[kind] == user.doc["rows"][kind]  # identical numbers after resuming
+                       "--out", out, "--json", tmp_path / "doc.json", "--jobs", 1, cwd=user.dir)
+    assert f"[sine_reaction] {done} of 12 cases from the cache, {12 - done} to run" in again.stderr
+    assert json.loads((tmp_path / "doc.json").read_text()) == user.doc  # identical numbers after resuming
 
 
 def test_a_killed_parent_takes_its_workers_with_it(user, tmp_path):

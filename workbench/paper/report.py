@@ -243,8 +243,9 @@ def _discussion2(t2) -> list[str]:
             f"{x} {fmt(lq[x]['cost'])} against the paper's {fmt(PAPER2['LQR'][x])} "
             f"(paper / ours = {PAPER2['LQR'][x] / lq[x]['cost']:.3g})" for x in paired) + ". Its oracle, x'Px of "
             "the linearization, is " + ", ".join(
-            f"{x} {g5(lq[x]['value'])} ({100 * (lq[x]['cost'] / lq[x]['value'] - 1):+.1f} %)" for x in paired)
-            + ": the held nonlinear closed loop against the infinite-horizon linear value.")
+            f"{x} {g5(lq[x]['value'])} (the held cost is {100 * (lq[x]['cost'] / lq[x]['value'] - 1):+.1f} % from it)"
+            for x in paired) + ": the held nonlinear closed loop on [0, T] against the infinite-horizon value of "
+            "the linearization.")
         if len(paired) >= 2:
             a, b = paired[0], paired[1]
             theirs, ours = PAPER2["LQR"][b] / PAPER2["LQR"][a], lq[b]["cost"] / lq[a]["cost"]
