@@ -54,8 +54,10 @@ def _env() -> dict:
 
 
 def _session(sid: int) -> list[int]:
-    out = subprocess.run(["ps", "-e", "-o", "pid=,sid="], capture_output=True, text=True).stdout
-    return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
+    out = subprocess.run(["ps", "-e", "-o", "pid=,sid=,stat="], capture_output=True, text=True).stdout
+    # zombies are not running (an exited child waiting for the container's init to reap it)
+    return [int(p) for p, s, stat in (line.split() for line in out.splitlines())
+            if int(s) == sid and not stat.startswith("Z")]
 
 
 def _study(work: pathlib.Path, out: str, jobs: int) -> tuple[float, dict]:

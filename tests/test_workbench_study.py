@@ -216,9 +216,11 @@ def test_paper_commands_check_paths_first(user, capsys, monkeypatch):
 
 # -- interruption -------------------------------------------------------------------------------
 def _session(sid: int) -> list[int]:
-    """Processes of the session ``sid`` (the study and the workers it started)."""
-    out = subprocess.run(["ps", "-e", "-o", "pid=,sid="], capture_output=True, text=True).stdout
-    return [int(p) for p, s in (line.split() for line in out.splitlines()) if int(s) == sid]
+    """Running processes of the session ``sid`` (the study and the workers it started)."""
+    out = subprocess.run(["ps", "-e", "-o", "pid=,sid=,stat="], capture_output=True, text=True).stdout
+    # zombies are not running (an exited child waiting for the container's init to reap it)
+    return [int(p) for p, s, stat in (line.split() for line in out.splitlines())
+            if int(s) == sid and not stat.startswith("Z")]
 
 
 def _wait(predicate, timeout: float, what: str) -> None:

@@ -111,9 +111,6 @@ class StudySettings:
             BASELINES.check(b)
         states = tuple(self.initial_states)
         extra = tuple(s for s in self.figure_states if s not in states)
-        if self.reduction.box == "trajectories" and self.value_test is not None and not states + extra:
-            raise ValueError("box='trajectories' spans the closed loops from the initial states; "
-                             "pass initial_states or use box='paper'")
         cases = tuple(tuple(c) for c in self.figure_cases)
         for m, r in cases:
             if m not in self.reduction.methods or r not in self.reduction.ranks:
@@ -135,6 +132,9 @@ class StudySettings:
         """One case per method and rank (each: one HJB solve, all its closed loops)."""
         r = self.reduction
         box_states = self.initial_states + self.figure_states
+        if r.box == "trajectories" and not box_states:
+            raise ValueError("box='trajectories' spans the closed loops from the initial states; "
+                             "pass initial_states or use box='paper'")
         return [
             StudyCase(
                 reduction=r.case(problem, m, k),

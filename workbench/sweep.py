@@ -162,10 +162,16 @@ def _quiet_dask():
 
 
 def _kill(pids: Sequence[int]) -> None:
-    for pid in pids:  # the worker processes this sweep started, by id
+    """SIGKILL the worker processes this sweep started (by id) and reap them."""
+    for pid in pids:
         try:
             os.kill(pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
+            pass
+    for pid in pids:
+        try:
+            os.waitpid(pid, 0)
+        except ChildProcessError:  # already reaped (by the nanny's watcher thread)
             pass
 
 
@@ -215,6 +221,9 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
         try:
             yield client, pids
         except BaseException:
+            for nanny in cluster.workers.values():  # no restarts of the workers killed next
+                with contextlib.suppress(Exception):
+                    nanny.close_gracefully(reason="workbench-interrupted")
             _kill(pids)
             with contextlib.suppress(Exception):
                 client.close(timeout=1)
