@@ -230,9 +230,14 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
             with contextlib.suppress(Exception):
                 cluster.close(timeout=1)
             raise
-        else:
-            client.close(timeout=5)
-            cluster.close(timeout=5)
+        else:  # the results are in: a slow shutdown must not lose them
+            try:
+                client.close(timeout=10)
+                cluster.close(timeout=10)
+            except Exception:  # noqa: BLE001 - e.g. a timeout on a loaded machine
+                _kill(pids)
+                with contextlib.suppress(Exception):
+                    cluster.close(timeout=1)
 
 
 def check_jobs(jobs: int | None, scheduler: Any) -> None:
