@@ -188,9 +188,9 @@ class StudyResult:
         The problem's name.
     problem : ProblemSpec
     settings : StudySettings
-    cases, results : lists
+    cases, results : tuples
         HJB cases and their results (same order).
-    baselines, baseline_results : lists
+    baselines, baseline_results : tuples
         Reference cases and their results.
     seconds : float
         Wall time of the sweep (cache hits included).
@@ -199,11 +199,15 @@ class StudyResult:
     name: str
     problem: ProblemSpec
     settings: StudySettings
-    cases: list
-    results: list
-    baselines: list
-    baseline_results: list
+    cases: tuple
+    results: tuple
+    baselines: tuple
+    baseline_results: tuple
     seconds: float
+
+    def __post_init__(self) -> None:
+        for name in ("cases", "results", "baselines", "baseline_results"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
 
     def entry(self, method: str, rank: int):
         """Result of one method and rank (``KeyError`` if not in the study)."""
