@@ -197,9 +197,14 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
             with _quiet_dask():
                 client.close(timeout=2)
         return
+    # One BLAS thread and ``threads`` OpenMP threads (numba's kernels, Ipopt's MUMPS) per
+    # worker: the workers share the cores, and idle OpenMP pools spin.
     env = {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"),
-           "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1")}
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), _quiet_dask():
+           "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1"),
+           "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", str(threads))}
+    config = {"distributed.scheduler.allowed-failures": 1,
+              "distributed.worker.profile.enabled": False}  # no stack sampling of the cases
+    with dask.config.set(config), _quiet_dask():
         # Ignored signals stay ignored across exec: the spawned workers inherit SIG_IGN for
         # SIGINT, so a terminal's Ctrl-C interrupts only this process.
         main_thread = threading.current_thread() is threading.main_thread()
