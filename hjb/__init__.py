@@ -8,6 +8,15 @@ Quick start::
     sol = hjb.solve(f, g, grid, controls, discount=0.0)
     sol.value(X), sol.gradient(X), sol.feedback(X)    # X of shape (n, l)
 
+Beyond the grid (l >= 5), a global polynomial value function by policy iteration with
+least-squares collocation, with the exact minimizer for control-affine problems::
+
+    sol = hjb.solve_polynomial(f, g, lo, hi, controls, discount=1.0, degree=6,
+                               minimizer="exact", control_cost=R)
+
+Both results share :class:`HJBResult` (``value``, ``gradient``, ``feedback``, ``converged``,
+``iterations``, ``residual``, ``residuals``, ``timings``, ``message``).
+
 ``f(X, U) -> (n, l)`` and ``g(X, U) -> (n,)`` are vectorized NumPy callables; this package
 never imports casadi (or the other stages of the pipeline).
 """
@@ -15,6 +24,8 @@ never imports casadi (or the other stages of the pipeline).
 from .controls import control_grid, snap
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
+from .polynomial import ConditioningWarning, PolynomialSolution, solve_polynomial
+from .protocol import HJBResult
 from .result import ConvergenceWarning, HJBSolution, Timings
 from .solver import EVALUATIONS, METHODS, default_dt, memory_estimate, solve
 from .stepping import SCHEMES
@@ -27,6 +38,10 @@ __all__ = [
     "HJBSolution",
     "Timings",
     "ConvergenceWarning",
+    "solve_polynomial",
+    "PolynomialSolution",
+    "HJBResult",
+    "ConditioningWarning",
     "Interpolator",
     "memory_estimate",
     "default_dt",

@@ -1,0 +1,707 @@
+"""Policy iteration with a global polynomial value function (HJB beyond the grid).
+
+The value function is ``V(x) = sum_a c_a phi_a(x)`` in a tensor polynomial space on the box
+(:class:`hjb.polyspace.PolynomialSpace`: Legendre or Chebyshev, total-degree or
+hyperbolic-cross index set), as in Kalise and Kunisch (SIAM J. Sci. Comput. 2018). Policy
+iteration alternates
+
+* evaluation: the linear generalized HJB ``lambda V - DV . f(x, u_pi(x)) = g(x, u_pi(x))``
+  solved for c by weighted least squares at M quasi-random collocation points (columns
+  scaled to unit norm; normal equations by Cholesky, Householder QR when they are
+  ill-conditioned; optional Tikhonov term; the condition estimate of every solve is
+  recorded);
+* improvement: ``u(x) = argmin_u { DV(x) . f(x, u) + g(x, u) }`` at the points, over the
+  discrete control set (``minimizer="set"``) or, for control-affine f and quadratic control
+  cost, exactly over the set's bounding box (``minimizer="exact"``, :mod:`hjb.affine`).
+
+The basis is shifted to vanish at the zero-cost equilibrium when there is one (V = 0 there,
+exact for a nonnegative running cost). For discount 0 this is needed (V is otherwise
+determined only up to a constant); for discount > 0 the equation at the equilibrium,
+``lambda V = 0``, holds only weakly in the least squares, and pinning it was measured to cut
+the error of V on the manufactured problems by a factor of 10 to 20.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import ArrayLike
+from scipy.linalg.lapack import dtrcon
+from scipy.stats import qmc
+
+from .affine import AffineSplit, check_control_cost, split
+from .controls import as_control_set, snap
+from .linearize import linearize, lqr_gain
+from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace
+from .result import ConvergenceWarning, Timings
+from .stepping import PAIRS_PER_CHUNK, call_f, call_g
+
+__all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
+           "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR"]
+
+#: Improvement steps: argmin over the discrete control set, or the exact minimizer.
+MINIMIZERS = ("set", "exact")
+#: Quasi-random collocation points (scrambled with seed 0, so deterministic).
+SAMPLINGS = ("halton", "sobol")
+#: Row weights of the least squares: ``1 / (|g_j| + RELATIVE_FLOOR max|g|)`` or none.
+WEIGHTINGS = ("relative", "uniform")
+#: Floor of the relative weights (a fraction of the largest running cost).
+RELATIVE_FLOOR = 0.01
+#: Default number of collocation points per basis function.
+OVERSAMPLING = 3
+#: Condition estimate above which the least-squares problem counts as ill-conditioned.
+CONDITION_LIMIT = 1e8
+#: Largest squared condition estimate of A (that of the normal equations) solved by
+#: Cholesky; beyond it the least squares use QR.
+NORMAL_CONDITION_LIMIT = 1e10
+_PROGRESS_AFTER = 2.0
+
+
+class ConditioningWarning(RuntimeWarning):
+    """A least-squares policy evaluation was ill-conditioned (see ``condition``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PolynomialSolution:
+    """Polynomial value function from :func:`solve_polynomial` and what the solve did.
+
+    Shares ``value``, ``gradient``, ``feedback``, ``converged``, ``iterations``,
+    ``residual``, ``residuals``, ``timings`` and ``message`` with :class:`hjb.HJBSolution`
+    (the :class:`hjb.HJBResult` protocol).
+
+    Attributes
+    ----------
+    coefficients : ndarray, shape (K,)
+        Coefficients of ``space``'s basis (read-only).
+    space : PolynomialSpace
+        Box, index set, family and the anchor where V = 0 (the equilibrium, if any).
+    controls : ndarray, shape (K_u, m)
+        The control set; ``minimizer="exact"`` minimizes over its bounding box.
+    minimizer : str
+    control_cost : ndarray, shape (m, m), or None
+        R of the exact minimizer.
+    converged : bool
+        True if ``residual <= tol``.
+    iterations : int
+        Policy evaluations (each followed by an improvement), ``len(residuals)``.
+    residual : float
+        Final policy-improvement gap per unit time, ``max_j (H(x_j, u_pi) - min_u H(x_j, u))
+        / max_j |V(x_j)|`` with ``H(x, u) = DV(x) . f(x, u) + g(x, u)``: zero when the policy
+        is greedy for its own value.
+    residuals : ndarray, shape (iterations,)
+    equation_residual : float
+        ``max_j |discount V(x_j) - min_u H(x_j, u)| / max_j |g(x_j, u_pi(x_j))|`` at the
+        collocation points: the HJB residual of the final V (approximation included).
+    fit_residuals : ndarray, shape (iterations,)
+        Relative least-squares residual ``|A c - b| / |b|`` of each evaluation (weighted).
+    condition : float
+        Largest condition estimate (LAPACK ``trcon``, 1-norm, column-scaled) of the
+        least-squares matrices over the evaluations.
+    conditions : ndarray, shape (iterations,)
+    regularization : float
+    points : ndarray, shape (M, d)
+        Collocation points (read-only).
+    policy : ndarray, shape (M, m)
+        The final policy at the points.
+    sampling, weighting : str
+    discount, tol : float
+    equilibrium : ndarray, shape (d,), or None
+        The zero-cost equilibrium (anchor of V, LQR start).
+    timings : Timings
+        ``steps``: calls of f and g for the policy (and the control-affine split),
+        ``evaluate``: assembly and least squares, ``improve``: values, gradients and the
+        minimization at the points (with the calls of f and g of the set minimizer).
+    message : str
+    f, g : callable
+    """
+
+    coefficients: np.ndarray
+    space: PolynomialSpace
+    controls: np.ndarray
+    minimizer: str
+    control_cost: np.ndarray | None
+    converged: bool
+    iterations: int
+    residual: float
+    residuals: np.ndarray
+    equation_residual: float
+    fit_residuals: np.ndarray
+    condition: float
+    conditions: np.ndarray
+    regularization: float
+    points: np.ndarray = field(repr=False)
+    policy: np.ndarray = field(repr=False)
+    sampling: str
+    weighting: str
+    discount: float
+    tol: float
+    equilibrium: np.ndarray | None
+    timings: Timings
+    message: str
+    f: Callable = field(repr=False)
+    g: Callable = field(repr=False)
+
+    @property
+    def lo(self) -> np.ndarray:
+        """Lower corner of the box, shape (d,)."""
+        return self.space.lo
+
+    @property
+    def hi(self) -> np.ndarray:
+        """Upper corner of the box, shape (d,)."""
+        return self.space.hi
+
+    @property
+    def degree(self) -> int:
+        return self.space.degree
+
+    @property
+    def index_set(self) -> str:
+        return self.space.index_set
+
+    @property
+    def family(self) -> str:
+        return self.space.family
+
+    @property
+    def size(self) -> int:
+        """Number of basis functions K."""
+        return self.space.size
+
+    def _points(self, X: ArrayLike) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        d = self.space.ndim
+        if X.ndim == 1 and X.size == d:
+            X = X[None, :]
+        if X.ndim != 2 or X.shape[1] != d:
+            raise ValueError(f"X must have shape (n, {d}), got {X.shape}; pass one point per row")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("X contains NaN or inf; pass finite points")
+        return np.clip(X, self.space.lo, self.space.hi)
+
+    def value(self, X: ArrayLike) -> np.ndarray:
+        """Value function at the rows of X, shape (n, d) -> (n,).
+
+        Points outside the box are projected onto it (componentwise clipping), as in
+        :meth:`hjb.HJBSolution.value`.
+        """
+        return self.space.evaluate(self.coefficients, self._points(X))
+
+    def gradient(self, X: ArrayLike) -> np.ndarray:
+        """Gradient of the value function, shape (n, d) -> (n, d) (at the projection onto
+        the box for points outside it). For a reduced model ``v_hat(x) = v(W'x)`` the full
+        gradient is ``W @ gradient(W'x)``."""
+        return self.space.gradient(self.coefficients, self._points(X))
+
+    def feedback(self, X: ArrayLike) -> np.ndarray:
+        """``argmin_u { f(x, u) . DV(x) + g(x, u) }``, shape (n, d) -> (n, m).
+
+        Over the control set (``minimizer="set"``) or exactly over its bounding box
+        (``"exact"``). Points outside the box are projected onto it first.
+        """
+        X = self._points(X)
+        P = self.space.gradient(self.coefficients, X)
+        if self.minimizer == "exact":
+            lo_u, hi_u = self.controls.min(axis=0), self.controls.max(axis=0)
+            parts = split(self.f, self.g, X, self.control_cost, scale=_steps(lo_u, hi_u), check=False)
+            return parts.minimize(P, lo_u, hi_u)
+        _, arg = _min_over_set(self.f, self.g, X, P, self.controls)
+        return self.controls[arg]
+
+
+def _steps(lo_u: np.ndarray, hi_u: np.ndarray) -> np.ndarray:
+    """Control step per component for :func:`hjb.affine.split` (half the box width)."""
+    w = 0.5 * (hi_u - lo_u)
+    return np.where(w > 0, w, 1.0)
+
+
+def _min_over_set(f, g, X, P, controls) -> tuple[np.ndarray, np.ndarray]:
+    """``min_k DV . f(x, u_k) + g(x, u_k)`` and its argmin at the rows of X (n, d)."""
+    n, K = X.shape[0], controls.shape[0]
+    Hmin = np.empty(n)
+    arg = np.empty(n, dtype=np.int64)
+    rows = max(1, PAIRS_PER_CHUNK // K)
+    for s in range(0, n, rows):
+        Xs, Ps = X[s:s + rows], P[s:s + rows]
+        r = Xs.shape[0]
+        XX = np.repeat(Xs, K, axis=0)
+        UU = np.tile(controls, (r, 1))
+        H = (np.einsum("nkd,nd->nk", call_f(f, XX, UU).reshape(r, K, -1), Ps)
+             + call_g(g, XX, UU).reshape(r, K))
+        arg[s:s + r] = np.argmin(H, axis=1)
+        Hmin[s:s + r] = H[np.arange(r), arg[s:s + r]]
+    return Hmin, arg
+
+
+def _least_squares(A: np.ndarray, b: np.ndarray, regularization: float, space: PolynomialSpace):
+    """``min |A c - b|^2 + regularization^2 |S c|^2`` (S: the column norms of A); A is overwritten.
+
+    Columns are scaled to unit norm. Normal equations (Cholesky, one step of iterative
+    refinement) while the squared condition estimate is at most ``NORMAL_CONDITION_LIMIT``
+    (about 3-4x faster than QR at K = 3000), else Householder QR of ``[A b]``. The estimate
+    is LAPACK's ``trcon`` (1-norm) of the triangular factor R (Cholesky or QR: the same R).
+
+    Returns ``(c, condition estimate of the scaled A, relative residual)``; raises
+    ValueError if the problem is singular.
+    """
+    M, K = A.shape
+    norms = np.sqrt(np.einsum("ij,ij->j", A, A))
+    zero = np.flatnonzero(~(norms > 0))
+    if zero.size:
+        raise ValueError(
+            f"the collocation least-squares problem is singular: {zero.size} of {K} basis "
+            f"functions (e.g. multi-index {space.indices[zero[0]].tolist()}) vanish in "
+            "lambda phi - Dphi . f at every point (f = 0 there and discount 0?); check f, pass "
+            "a positive discount, other points, or a smaller space"
+        )
+    A /= norms
+    G = A.T @ A
+    G[np.diag_indices(K)] += regularization**2
+    try:
+        chol = sla.cho_factor(G, lower=False, check_finite=False)
+    except np.linalg.LinAlgError:
+        rcond = 0.0
+    else:
+        # The Cholesky factor is the R of a QR of A: the same condition estimate as below.
+        rcond, _ = dtrcon(np.triu(chol[0]))
+    if rcond**2 >= 1.0 / NORMAL_CONDITION_LIMIT:
+        y = sla.cho_solve(chol, A.T @ b, check_finite=False)
+        r = b - A @ y
+        if regularization > 0:
+            y += sla.cho_solve(chol, A.T @ r - regularization**2 * y, check_finite=False)
+        else:
+            y += sla.cho_solve(chol, A.T @ r, check_finite=False)
+        condition = 1.0 / rcond
+    else:
+        del G
+        rows = M + (K if regularization > 0 else 0)
+        aug = np.zeros((rows, K + 1))
+        aug[:M, :K] = A
+        aug[:M, K] = b
+        if regularization > 0:
+            aug[M:, :K] = regularization * np.eye(K)
+        R = sla.qr(aug, mode="r", overwrite_a=True, check_finite=False)[0]
+        del aug
+        Rk = np.ascontiguousarray(R[:K, :K])
+        rcond, _ = dtrcon(Rk)
+        if not rcond > 50 * K * np.finfo(float).eps:
+            raise ValueError(
+                f"the collocation least-squares problem is singular (condition estimate "
+                f"{1 / max(rcond, 1e-300):.1e}) with {K} basis functions and {M} points; pass "
+                "more points, a lower degree, a positive regularization, or points spread over "
+                "the box"
+            )
+        y = sla.solve_triangular(Rk, R[:K, K], check_finite=False)
+        condition = 1.0 / rcond
+    bn = float(np.linalg.norm(b))
+    res = float(np.linalg.norm(A @ y - b))
+    return y / norms, condition, res / bn if bn > 0 else res
+
+
+def _collocation(lo: np.ndarray, hi: np.ndarray, M: int, sampling: str) -> np.ndarray:
+    d = lo.size
+    engine = qmc.Halton(d, scramble=True, seed=0) if sampling == "halton" else \
+        qmc.Sobol(d, scramble=True, seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Sobol: "balance properties" for M != 2^k
+        T = engine.random(M)
+    return lo + T * (hi - lo)
+
+
+def _check_number(name, value, *, allow_zero=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name}={value!r} must be finite and {'>= 0' if allow_zero else '> 0'}")
+    return v
+
+
+def _check_choice(name, value, choices) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+class _Progress:
+    def __init__(self, enabled: bool, t0: float):
+        self.enabled, self.t0 = enabled, t0
+
+    def __call__(self, k: int, residual: float, condition: float, fit: float) -> None:
+        now = time.perf_counter() - self.t0
+        if self.enabled and now >= _PROGRESS_AFTER:
+            print(f"hjb.solve_polynomial: iteration {k}, residual {residual:.3e}, condition "
+                  f"{condition:.2e}, fit {fit:.2e}, elapsed {now:.1f} s", file=sys.stderr, flush=True)
+
+
+def solve_polynomial(
+    f: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    g: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    lo: ArrayLike,
+    hi: ArrayLike,
+    controls: ArrayLike,
+    *,
+    discount: float,
+    degree: int,
+    index_set: str = "total",
+    family: str = "legendre",
+    points: int | ArrayLike | None = None,
+    sampling: str = "halton",
+    weighting: str = "relative",
+    regularization: float = 0.0,
+    minimizer: str = "set",
+    control_cost: ArrayLike | None = None,
+    tol: float = 1e-6,
+    max_iterations: int = 50,
+    equilibrium: ArrayLike | None = None,
+    initial_policy: Callable[[np.ndarray], np.ndarray] | None = None,
+    progress: bool = True,
+    memory_limit: float = 6e9,
+) -> PolynomialSolution:
+    """Solve the discounted infinite-horizon HJB with a polynomial value function.
+
+    Policy iteration: each evaluation solves ``discount V - DV . f(x, u_pi) = g(x, u_pi)``
+    for the coefficients of V by least squares at collocation points; each improvement takes
+    ``u_pi(x) = argmin_u { DV(x) . f(x, u) + g(x, u) }`` at the points.
+
+    Parameters
+    ----------
+    f : callable
+        Dynamics, vectorized: ``f(X, U) -> (n, d)`` for X of shape (n, d), U of shape (n, m).
+    g : callable
+        Running cost, vectorized: ``g(X, U) -> (n,)``.
+    lo, hi : array_like, shape (d,)
+        The box.
+    controls : array_like, shape (K_u, m)
+        Discrete control set; ``minimizer="exact"`` uses its bounding box
+        ``[controls.min(0), controls.max(0)]``.
+    discount : float
+        lambda >= 0. For 0, ``equilibrium`` must be a zero-cost equilibrium in the box:
+        V = 0 is imposed there and the initial policy must stabilize it.
+    degree : int
+        Polynomial degree (``index_set`` decides which products enter).
+    index_set : {"total", "hyperbolic"}, default "total"
+        ``|a|_1 <= degree`` (``binom(d + degree, d)`` functions) or the hyperbolic cross
+        ``prod(a_i + 1) <= degree + 1`` (far fewer in high dimension, but it misses mixed
+        terms such as ``x_1^2 x_2^2``).
+    family : {"legendre", "chebyshev"}, default "legendre"
+    points : int or array_like of shape (M, d), optional
+        Number of collocation points (default ``OVERSAMPLING`` times the number of basis
+        functions, at least that number), or the points themselves (inside the box).
+    sampling : {"halton", "sobol"}, default "halton"
+        Scrambled (seed 0) quasi-random points on the box.
+    weighting : {"relative", "uniform"}, default "relative"
+        Row weights of the least squares. ``"relative"``: ``1 / (|g_j| + RELATIVE_FLOOR
+        max_j |g_j|)``, i.e. the residual relative to the running cost, which keeps the
+        small values near the equilibrium accurate (measured 2-3x smaller relative errors
+        of V than ``"uniform"`` on the manufactured problems).
+    regularization : float, default 0
+        Tikhonov weight alpha on the column-scaled coefficients (columns of unit norm):
+        ``min |A c - b|^2 + alpha^2 |S c|^2``.
+    minimizer : {"set", "exact"}, default "set"
+        Improvement over the discrete set, or the exact minimizer of a control-affine
+        problem with running cost ``g0(x) + s(x)'u + u'Ru`` (:mod:`hjb.affine`; needs
+        ``control_cost``). The structure is checked at the points and refused clearly if
+        f and g do not have it.
+    control_cost : array_like, shape (m, m), optional
+        R, symmetric positive definite (``minimizer="exact"`` only), e.g.
+        ``reduced_model.control_cost``.
+    tol : float, default 1e-6
+        Stop when the policy-improvement gap per unit time (``residual``) is at most tol.
+    max_iterations : int, default 50
+    equilibrium : array_like, shape (d,), optional
+        Zero-cost equilibrium (default: the origin, when it is one): V = 0 is imposed there
+        (the basis vanishes at it; exact for g >= 0), and it is the point of the LQR
+        initial policy. Required in the box for discount 0.
+    initial_policy : callable, optional
+        ``initial_policy(X) -> U`` (n, m); snapped to the set (``"set"``) or clipped to the
+        box (``"exact"``). Default: the LQR policy of a finite-difference linearization at
+        the equilibrium; for discount > 0 without one, the greedy ``argmin_u g(x, u)``.
+    progress : bool, default True
+        Print iteration, residual, condition and elapsed time to stderr after 2 s.
+    memory_limit : float, default 6e9
+        Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
+
+    Returns
+    -------
+    PolynomialSolution
+
+    Raises
+    ------
+    ValueError, TypeError
+        Invalid arguments; f, g of the wrong shape or non-finite; ``minimizer="exact"`` for a
+        problem that is not control-affine with quadratic control cost; fewer points than
+        basis functions; a singular least-squares problem.
+
+    Warns
+    -----
+    ConvergenceWarning
+        The tolerance was not met within ``max_iterations`` (``converged`` is False).
+    ConditioningWarning
+        A least-squares condition estimate exceeded ``CONDITION_LIMIT`` (``converged`` is
+        False and the message says so).
+    """
+    t0 = time.perf_counter()
+    t_steps = 0.0
+    if not callable(f) or not callable(g):
+        raise TypeError(f"f and g must be callables (X, U) -> array, got {type(f).__name__} "
+                        f"and {type(g).__name__}")
+    controls = as_control_set(controls)
+    m = controls.shape[1]
+    discount = _check_number("discount", discount, allow_zero=True)
+    index_set = _check_choice("index_set", index_set, INDEX_SETS)
+    family = _check_choice("family", family, FAMILIES)
+    sampling = _check_choice("sampling", sampling, SAMPLINGS)
+    weighting = _check_choice("weighting", weighting, WEIGHTINGS)
+    minimizer = _check_choice("minimizer", minimizer, MINIMIZERS)
+    regularization = _check_number("regularization", regularization, allow_zero=True)
+    tol = _check_number("tol", tol)
+    memory_limit = _check_number("memory_limit", memory_limit)
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
+            or max_iterations < 1:
+        raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1")
+    if initial_policy is not None and not callable(initial_policy):
+        raise TypeError(f"initial_policy must be a callable X -> U, got {type(initial_policy).__name__}")
+    R = None
+    if minimizer == "exact":
+        if control_cost is None:
+            raise ValueError(
+                "minimizer='exact' needs control_cost=R, the constant matrix of u'Ru in g "
+                "(e.g. reduced_model.control_cost); pass it or use minimizer='set'"
+            )
+        R = check_control_cost(control_cost, m)
+    elif control_cost is not None:
+        raise ValueError("control_cost is used by minimizer='exact' only; drop it or pass "
+                         "minimizer='exact'")
+    lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+    # The box (validated by the space; the anchor is set below once the equilibrium is known).
+    probe = PolynomialSpace.create(lo, hi, degree, index_set=index_set, family=family)
+    lo, hi, d = probe.lo, probe.hi, probe.ndim
+
+    # Equilibrium and the space (anchored at it for discount 0).
+    ts = time.perf_counter()
+    eq_state, eq_control = _equilibrium(f, g, lo, hi, controls, R, equilibrium, discount)
+    t_steps += time.perf_counter() - ts
+    space = probe if eq_state is None else PolynomialSpace.create(
+        lo, hi, degree, index_set=index_set, family=family, anchor=eq_state)
+    K = space.size
+
+    if points is None or isinstance(points, (int, np.integer)) and not isinstance(points, bool):
+        M = OVERSAMPLING * K if points is None else int(points)
+        if M < K:
+            raise ValueError(f"points={M} is fewer than the {K} basis functions; pass at least "
+                             f"{K} (default {OVERSAMPLING * K}) or a lower degree")
+        need = 2 * (M + K) * (K + 1) * 8
+        if need > memory_limit:
+            raise ValueError(
+                f"{M} points x {K} basis functions need about {need / 1e9:.1f} GB "
+                f"(memory_limit={memory_limit / 1e9:.1f} GB); lower the degree, use "
+                "index_set='hyperbolic', fewer points, or a larger memory_limit"
+            )
+        X = _collocation(lo, hi, M, sampling)
+    else:
+        X = np.array(points, dtype=float)
+        if X.ndim != 2 or X.shape[1] != d or not np.all(np.isfinite(X)):
+            raise ValueError(f"points must be an int or a finite array of shape (M, {d}), got "
+                             f"shape {X.shape}")
+        if np.any(X < lo - 1e-12 * (hi - lo)) or np.any(X > hi + 1e-12 * (hi - lo)):
+            raise ValueError("points must lie inside the box [lo, hi]")
+        if X.shape[0] < K:
+            raise ValueError(f"points has {X.shape[0]} rows, fewer than the {K} basis functions")
+        sampling = "given"
+    X.flags.writeable = False
+    M = X.shape[0]
+
+    ts = time.perf_counter()
+    parts: AffineSplit | None = None
+    if minimizer == "exact":
+        parts = split(f, g, X, R, scale=_steps(lo_u, hi_u), check=True)
+    U, start = _initial_policy(f, g, X, controls, R, parts, lo_u, hi_u, eq_state, eq_control,
+                               discount, initial_policy, lo, hi)
+    t_steps += time.perf_counter() - ts
+    report = _Progress(progress, t0)
+    setup = time.perf_counter() - t0 - t_steps
+
+    residuals, fits, conds = [], [], []
+    t_eval = t_imp = 0.0
+    c = np.zeros(K)
+    note = ""
+    equation = np.inf
+    for k in range(1, max_iterations + 1):
+        ts = time.perf_counter()
+        if parts is not None:
+            F, G = parts.f(U), parts.g(U)
+        else:
+            F, G = call_f(f, X, U), call_g(g, X, U)
+        t_steps += time.perf_counter() - ts
+        te = time.perf_counter()
+        A = space.transport(X, F, discount)
+        if weighting == "relative":
+            w = 1.0 / (np.abs(G) + RELATIVE_FLOOR * max(float(np.abs(G).max()), 1e-300))
+            A *= w[:, None]
+            c_new, cond, fit = _least_squares(A, G * w, regularization, space)
+        else:
+            c_new, cond, fit = _least_squares(A, G, regularization, space)
+        del A
+        t_eval += time.perf_counter() - te
+        if not np.all(np.isfinite(c_new)):
+            note = "policy evaluation returned non-finite coefficients"
+            break
+        c = c_new
+        conds.append(cond)
+        fits.append(fit)
+        ti = time.perf_counter()
+        V = space.evaluate(c, X)
+        P = space.gradient(c, X)
+        Hpi = (P * F).sum(axis=1) + G
+        if parts is not None:
+            U_new = parts.minimize(P, lo_u, hi_u)
+            Hmin = (P * parts.f(U_new)).sum(axis=1) + parts.g(U_new)
+        else:
+            Hmin, arg = _min_over_set(f, g, X, P, controls)
+            U_new = controls[arg]
+        t_imp += time.perf_counter() - ti
+        scale = max(float(np.abs(V).max()), 1e-300)
+        res = float(max((Hpi - Hmin).max(), 0.0)) / scale
+        equation = float(np.abs(discount * V - Hmin).max()) / max(float(np.abs(G).max()), 1e-300)
+        residuals.append(res)
+        report(k, res, cond, fit)
+        if res <= tol:
+            break
+        if parts is None:
+            # Switch only where strictly better, so ties cannot make the policy cycle.
+            better = Hmin < Hpi - 1e-12 * scale
+            U = np.where(better[:, None], U_new, U)
+        else:
+            U = U_new
+
+    residual = residuals[-1] if residuals else np.inf
+    condition = max(conds) if conds else np.inf
+    ill = condition > CONDITION_LIMIT
+    converged = residual <= tol and not ill and not note
+    how = (f"policy iteration from {start}, {minimizer} minimizer, {K} {index_set}-degree-{degree} "
+           f"{family} functions, {M} {sampling} points: {len(residuals)} evaluations, condition "
+           f"<= {condition:.1e}, HJB residual {equation:.1e}")
+    if converged:
+        message = f"converged: {how}; residual {residual:.2e} <= tol {tol:.1e}"
+    else:
+        reasons = []
+        if note:
+            reasons.append(note)
+        if residual > tol:
+            reasons.append(f"residual {residual:.2e} > tol {tol:.1e}")
+        if ill:
+            reasons.append(f"ill-conditioned least squares (condition estimate {condition:.1e} > "
+                           f"{CONDITION_LIMIT:.0e}): pass more points, a lower degree or a "
+                           "positive regularization")
+        message = f"not converged: {how}; " + "; ".join(reasons)
+        if ill:
+            warnings.warn(message, ConditioningWarning, stacklevel=2)
+        if residual > tol or note:
+            warnings.warn(message + "; increase max_iterations or check the problem",
+                          ConvergenceWarning, stacklevel=2)
+    total = time.perf_counter() - t0
+    arrays = dict(coefficients=np.array(c), residuals=np.array(residuals, dtype=float),
+                  fit_residuals=np.array(fits, dtype=float), conditions=np.array(conds, dtype=float),
+                  policy=np.array(U, dtype=float), controls=controls.copy())
+    for a in arrays.values():
+        a.flags.writeable = False
+    return PolynomialSolution(
+        space=space, minimizer=minimizer, control_cost=R, converged=converged,
+        iterations=len(residuals), residual=float(residual), equation_residual=float(equation),
+        condition=float(condition), regularization=regularization, points=X, sampling=sampling,
+        weighting=weighting, discount=discount, tol=tol, equilibrium=eq_state,
+        timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
+        message=message, f=f, g=g, **arrays,
+    )
+
+
+def _scales(f, g, lo, hi, controls):
+    """Scales of |f| and |g| from 64 quasi-random points and up to 16 controls."""
+    X = _collocation(lo, hi, 64, "halton")
+    C = controls[np.unique(np.linspace(0, controls.shape[0] - 1, 16).astype(np.int64))]
+    XX, UU = np.repeat(X, C.shape[0], axis=0), np.tile(C, (X.shape[0], 1))
+    return (max(float(np.abs(call_f(f, XX, UU)).max()), 1e-300),
+            max(float(np.abs(call_g(g, XX, UU)).max()), 1e-300))
+
+
+def _equilibrium(f, g, lo, hi, controls, R, equilibrium, discount):
+    """The zero-cost equilibrium ``(state, control)`` or ``(None, None)``; required for discount 0."""
+    explicit = equilibrium is not None
+    x = np.zeros(lo.size) if not explicit else np.asarray(equilibrium, dtype=float).reshape(-1)
+    where = "equilibrium" if explicit else "the default equilibrium (the origin)"
+    if x.size != lo.size or not np.all(np.isfinite(x)):
+        raise ValueError(f"equilibrium must be a finite state of shape ({lo.size},), got "
+                         f"{np.shape(equilibrium)}")
+    if np.any(x < lo) or np.any(x > hi):
+        if discount == 0 or explicit:
+            raise ValueError(f"{where} {x.tolist()} lies outside the box lo={lo.tolist()}, "
+                             f"hi={hi.tolist()}; discount=0 needs it inside: pass equilibrium=")
+        return None, None
+    f_scale, g_scale = _scales(f, g, lo, hi, controls)
+    if R is not None:
+        lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+        parts = split(f, g, x[None, :], R, scale=_steps(lo_u, hi_u), check=False)
+        cand = parts.minimize(np.zeros((1, lo.size)), lo_u, hi_u)  # argmin_u g(x, u)
+    else:
+        cand = controls
+    X = np.repeat(x[None, :], cand.shape[0], axis=0)
+    F = np.abs(call_f(f, X, cand)).max(axis=1)
+    G = np.abs(call_g(g, X, cand))
+    ok = np.flatnonzero((F <= 1e-9 * f_scale) & (G <= 1e-9 * g_scale))
+    if ok.size == 0:
+        if discount == 0 or explicit:
+            raise ValueError(
+                f"{where} {x.tolist()} is not a zero-cost equilibrium (min |f(x, u)| = "
+                f"{F.min():.3g}, min g(x, u) = {G.min():.3g} over the candidate controls); "
+                "discount=0 needs f = 0 and g = 0 there: pass equilibrium= or a positive discount"
+            )
+        return None, None
+    j = int(ok[np.argmin(G[ok])])
+    return x, cand[j].copy()
+
+
+def _initial_policy(f, g, X, controls, R, parts, lo_u, hi_u, eq_state, eq_control, discount,
+                    initial_policy, lo, hi):
+    """Controls at the points to start with, and a note for the message."""
+    M, m = X.shape[0], controls.shape[1]
+
+    def admissible(U):
+        if parts is not None:
+            return np.clip(U, lo_u, hi_u)
+        return controls[snap(controls, U)]
+
+    if initial_policy is not None:
+        U = np.asarray(initial_policy(X), dtype=float)
+        if U.ndim == 1 and m == 1:
+            U = U[:, None]
+        if U.shape != (M, m) or not np.all(np.isfinite(U)):
+            raise ValueError(f"initial_policy(X) must return finite controls of shape ({M}, {m}) "
+                             f"for X of shape {X.shape}, got {U.shape}")
+        return admissible(U), "the given initial policy"
+    reason = "no zero-cost equilibrium"
+    if eq_state is not None:
+        span = hi_u - lo_u
+        hu = 1e-4 * np.where(span > 0, span, 1.0)
+        try:
+            A, B, Q, Rl, S = linearize(f, g, eq_state, eq_control, hx=1e-4 * (hi - lo), hu=hu)
+            K = lqr_gain(A, B, Q, Rl, S, discount=discount)
+        except ValueError as err:
+            reason = f"no LQR policy at {eq_state.tolist()}: {err}"
+        else:
+            U = eq_control[None, :] - (X - eq_state[None, :]) @ K.T
+            how = "clipped to the box" if parts is not None else "snapped to the set"
+            return admissible(U), f"the LQR policy of the linearization, {how}"
+    if discount == 0:
+        raise ValueError(f"discount=0 needs a stabilizing initial policy and there is {reason}; "
+                         "pass initial_policy=")
+    if parts is not None:
+        return parts.minimize(np.zeros_like(X), lo_u, hi_u), f"the greedy policy argmin_u g ({reason})"
+    _, arg = _min_over_set(f, g, X, np.zeros_like(X), controls)
+    return controls[arg], f"the greedy policy argmin_u g ({reason})"

@@ -1,0 +1,283 @@
+"""hjb.solve_polynomial: exact solutions, convergence in the degree, the exact minimizer,
+and the failures it must report (non-convergence, singular and ill-conditioned least squares)."""
+import math
+
+import numpy as np
+import pytest
+
+import hjb
+from hjb.affine import box_qp, check_control_cost, split
+from hjb.manufactured import smooth_manufactured
+from hjb.polynomial import ConditioningWarning
+from hjb.polyspace import PolynomialSpace, multi_indices
+from hjb.testing import linear_quadratic, manufactured
+
+
+# ----- the polynomial space ------------------------------------------------------------------
+@pytest.mark.parametrize("d,p", [(1, 5), (3, 4), (6, 3)])
+def test_total_degree_set_has_binomial_size(d, p):
+    idx = multi_indices(d, p, "total")
+    assert idx.shape == (math.comb(d + p, d), d)
+    assert np.all(idx.sum(axis=1) <= p) and np.all(idx[0] == 0)
+    assert len({tuple(a) for a in idx}) == idx.shape[0]
+
+
+def test_hyperbolic_cross_is_the_product_rule():
+    idx = multi_indices(3, 5, "hyperbolic")
+    assert np.all(np.prod(idx + 1, axis=1) <= 6)
+    everything = multi_indices(3, 5, "total")
+    expected = everything[np.prod(everything + 1, axis=1) <= 6]
+    assert {tuple(a) for a in idx} == {tuple(a) for a in expected}
+
+
+@pytest.mark.parametrize("family", ["legendre", "chebyshev"])
+def test_gradient_and_transport_against_finite_differences(family, rng):
+    lo, hi = np.array([-1.0, -2.0, 0.0]), np.array([1.0, 1.0, 3.0])
+    space = PolynomialSpace.create(lo, hi, 5, family=family, anchor=[0.1, 0.2, 0.3])
+    c = rng.standard_normal(space.size)
+    X = rng.uniform(lo, hi, (20, 3))
+    h = 1e-6
+    fd = np.stack([(space.evaluate(c, X + h * e) - space.evaluate(c, X - h * e)) / (2 * h)
+                   for e in np.eye(3)], axis=1)
+    G = space.gradient(c, X)
+    np.testing.assert_allclose(G, fd, atol=1e-6 * np.abs(G).max())
+    F = rng.standard_normal((20, 3))
+    np.testing.assert_allclose(space.transport(X, F, 0.7) @ c,
+                               0.7 * space.evaluate(c, X) - (G * F).sum(axis=1), atol=1e-11)
+    assert abs(space.evaluate(c, np.array([[0.1, 0.2, 0.3]]))[0]) < 1e-13  # anchored
+
+
+# ----- the exact minimizer -------------------------------------------------------------------
+@pytest.mark.parametrize("R", [
+    [[0.7]],
+    [[1.0, 0.0], [0.0, 0.3]],
+    [[1.0, 0.6], [0.6, 0.8]],
+    [[1.0, 0.3, -0.2], [0.3, 0.9, 0.4], [-0.2, 0.4, 0.7]],
+])
+def test_box_qp_against_brute_force(R, rng):
+    R = np.array(R)
+    m = R.shape[0]
+    lo, hi = -np.ones(m), np.linspace(1.0, 2.0, m)
+    C = 3.0 * rng.standard_normal((25, m))
+    U = box_qp(R, C, lo, hi)
+    n = {1: 20001, 2: 401, 3: 61}[m]
+    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+    grid = np.array(np.meshgrid(*axes, indexing="ij")).reshape(m, -1).T
+    brute = ((grid @ R) * grid).sum(axis=1)[None, :] + C @ grid.T  # (25, n**m)
+    obj = ((U @ R) * U).sum(axis=1) + (C * U).sum(axis=1)
+    assert np.all(U >= lo) and np.all(U <= hi)
+    assert np.all(obj <= brute.min(axis=1) + 1e-12)  # nothing in the box does better
+    spacing = max((b - a) / (n - 1) for a, b in zip(lo, hi))
+    # ... and the brute-force minimum is within its grid resolution of it
+    assert np.all(brute.min(axis=1) - obj <= 4 * m * spacing * (np.abs(C).max() + 4 * np.abs(R).sum()))
+    np.testing.assert_allclose(U, grid[np.argmin(brute, axis=1)], atol=2 * spacing + 1e-3)
+
+
+def test_box_qp_unconstrained_and_clipped_formula(rng):
+    R = np.diag([0.5, 2.0])
+    C = rng.standard_normal((10, 2))
+    np.testing.assert_allclose(box_qp(R, C, -np.inf, np.inf), -C / (2 * np.diag(R)))
+    np.testing.assert_allclose(box_qp(R, C, -0.1, 0.1), np.clip(-C / (2 * np.diag(R)), -0.1, 0.1))
+
+
+def test_exact_minimizer_of_the_hamiltonian_against_a_fine_control_set(rng):
+    """f affine in u with a state-dependent B(x), g with a linear term s(x)'u: the split and
+    its minimizer against the brute-force minimum of f.p + g over 40401 controls."""
+    R = np.array([[1.0, 0.4], [0.4, 0.5]])
+
+    def f(X, U):
+        return np.stack([X[:, 1] + (1 + X[:, 0] ** 2) * U[:, 0],
+                         -np.sin(X[:, 0]) + X[:, 1] * U[:, 0] + U[:, 1]], axis=1)
+
+    def g(X, U):
+        return (X**2).sum(axis=1) + (X[:, :1] * U).sum(axis=1) + ((U @ R) * U).sum(axis=1)
+
+    X = rng.uniform(-1, 1, (15, 2))
+    P = 2.0 * rng.standard_normal((15, 2))
+    parts = split(f, g, X, R, check=True)
+    U = parts.minimize(P, np.array([-1.0, -0.5]), np.array([1.0, 0.5]))
+    fine = hjb.control_grid((-1.0, 1.0, 201), (-0.5, 0.5, 201))
+    for x, p, u in zip(X, P, U):
+        XX = np.repeat(x[None], len(fine), axis=0)
+        H = f(XX, fine) @ p + g(XX, fine)
+        h_exact = f(x[None], u[None]) @ p + g(x[None], u[None])
+        assert h_exact[0] <= H.min() + 1e-12
+        assert H.min() - h_exact[0] < 1e-3
+
+
+def test_split_refuses_a_problem_without_the_structure():
+    X = np.random.default_rng(0).uniform(-1, 1, (8, 2))
+    R = np.eye(1)
+    with pytest.raises(ValueError, match="f is not affine in u"):
+        split(lambda X, U: X + np.sin(U), lambda X, U: (U**2).sum(axis=1), X, R)
+    with pytest.raises(ValueError, match="g is not g0"):
+        split(lambda X, U: X + U, lambda X, U: (U**4).sum(axis=1), X, R)
+
+
+def test_control_cost_validation():
+    with pytest.raises(ValueError, match="not positive definite"):
+        check_control_cost([[1.0, 2.0], [2.0, 1.0]], 2)
+    with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
+        check_control_cost([[1.0]], 2)
+    with pytest.raises(ValueError, match="symmetric"):
+        check_control_cost([[1.0, 0.1], [0.0, 1.0]], 2)
+
+
+# ----- exact solutions -----------------------------------------------------------------------
+def test_polynomial_value_in_the_span_is_reproduced():
+    """V = z'Pz + c|z|^4 (degree 4) with cubic damping: degree 4 must reproduce it."""
+    p = manufactured(3)
+    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount, degree=4,
+                               minimizer="exact", control_cost=[[p.R]], progress=False)
+    assert sol.converged and sol.condition < 1e6
+    Z = p.test_points(100, fraction=1.0)
+    rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
+    assert rel.max() < 1e-8
+    np.testing.assert_allclose(sol.gradient(Z), p.gradient(Z), atol=1e-8)
+    np.testing.assert_allclose(sol.feedback(Z), p.optimal_control(Z), atol=1e-8)
+    assert sol.equation_residual < 1e-9
+
+
+@pytest.mark.parametrize("discount,R", [
+    (0.5, np.diag([1.0, 0.5])),
+    (0.0, np.diag([1.0, 0.5])),
+    (0.5, np.array([[1.0, 0.3], [0.3, 0.5]])),  # the box QP (bounds inactive)
+])
+def test_linear_quadratic_against_the_are(discount, R, rng):
+    d = 5
+    A = 0.3 * rng.standard_normal((d, d)) - 0.2 * np.eye(d)
+    B = rng.standard_normal((d, 2))
+    lq = linear_quadratic(A, B, np.eye(d), R, discount=discount)
+    lo, hi = -np.ones(d), np.ones(d)
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * d, indexing="ij")).reshape(d, -1).T
+    c = 1.5 * np.abs(lq.optimal_control(corners)).sum(axis=0)  # the bounds never bind
+    controls = np.array([-c, c])
+    sol = hjb.solve_polynomial(lq.f, lq.g, lo, hi, controls, discount=discount, degree=2,
+                               minimizer="exact", control_cost=R, progress=False)
+    assert sol.converged, sol.message
+    X = rng.uniform(-1, 1, (50, d))
+    np.testing.assert_allclose(sol.value(X), lq.value(X), rtol=1e-8)
+    np.testing.assert_allclose(sol.feedback(X), lq.optimal_control(X), rtol=1e-7, atol=1e-9)
+    assert isinstance(sol, hjb.HJBResult)
+
+
+def test_error_decreases_with_the_degree():
+    """Non-polynomial V = z'Pz + log(1 + b|z|^2): geometric convergence in the degree."""
+    p = smooth_manufactured(3)
+    Z = p.test_points(200)
+    degrees = [2, 4, 6, 8]
+    errors = []
+    for k in degrees:
+        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
+                                   degree=k, minimizer="exact", control_cost=p.R, progress=False)
+        assert sol.converged, sol.message
+        errors.append(float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z))))
+    assert all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
+    slope = np.polyfit(degrees, np.log10(errors), 1)[0]
+    assert -0.5 < slope < -0.2, (slope, errors)  # measured -0.24 per degree
+    assert errors[0] > 0.1  # the quadratic part alone is far off: V is not polynomial
+
+
+def test_set_minimizer_returns_controls_of_the_set_and_matches_exact_closely():
+    p = manufactured(2)
+    kw = dict(discount=p.discount, degree=4, progress=False)
+    exact = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, minimizer="exact",
+                                 control_cost=[[p.R]], **kw)
+    coarse = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, **kw)
+    assert coarse.converged and coarse.minimizer == "set"
+    Z = p.test_points(50)
+    U = coarse.feedback(Z)
+    assert np.all(np.isin(U[:, 0], p.controls[:, 0]))
+    # the set has spacing 0.05: the value of the discrete policy is close to the exact one
+    rel = np.abs(coarse.value(Z) - exact.value(Z)) / exact.value(Z)
+    assert rel.mean() < 5e-3
+
+
+def test_both_solvers_share_the_interface():
+    p = manufactured(2)
+    grid_sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount, progress=False)
+    poly_sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount,
+                                    degree=4, progress=False)
+    Z = p.test_points(5)
+    for sol in (grid_sol, poly_sol):
+        assert isinstance(sol, hjb.HJBResult)
+        assert sol.value(Z).shape == (5,) and sol.gradient(Z).shape == (5, 2)
+        assert sol.feedback(Z).shape == (5, 1) and sol.iterations == len(sol.residuals)
+        assert sol.timings.total >= sol.timings.evaluate
+
+
+# ----- failures are reported -----------------------------------------------------------------
+def test_non_convergence_is_reported():
+    p = smooth_manufactured(2)
+    with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
+        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
+                                   degree=4, minimizer="exact", control_cost=p.R,
+                                   max_iterations=1, progress=False)
+    assert not sol.converged and sol.iterations == 1 and sol.residual > sol.tol
+    assert "not converged" in sol.message
+
+
+def test_singular_least_squares_raise():
+    lq = linear_quadratic(-np.eye(2), np.eye(2), np.eye(2), np.eye(2), discount=0.0)
+    zero_f = lambda X, U: np.zeros_like(X)  # noqa: E731
+    with pytest.raises(ValueError, match="singular: .* vanish"):
+        hjb.solve_polynomial(zero_f, lq.g, -np.ones(2), np.ones(2), np.linspace(-1, 1, 5)[:, None]
+                             @ np.ones((1, 2)), discount=0.0, degree=2,
+                             initial_policy=lambda X: np.zeros_like(X), progress=False)
+    same = np.tile([[0.3, -0.2]], (40, 1))  # every collocation point the same
+    with pytest.raises(ValueError, match=r"singular \(condition estimate"):
+        hjb.solve_polynomial(lq.f, lq.g, -np.ones(2), np.ones(2), np.array([[-2.0, -2], [2, 2]]),
+                             discount=0.0, degree=2, minimizer="exact", control_cost=np.eye(2),
+                             points=same, progress=False)
+
+
+def test_ill_conditioned_least_squares_warn(rng):
+    """Points within 1e-5 of a plane: nearly dependent columns, condition ~ 1e10."""
+    p = smooth_manufactured(3)
+    pts = rng.uniform(-1, 1, (300, 3))
+    pts[:, 2] *= 1e-5
+    with pytest.warns(ConditioningWarning, match="ill-conditioned"):
+        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
+                                   degree=4, minimizer="exact", control_cost=p.R, points=pts,
+                                   progress=False)
+    assert not sol.converged and sol.condition > hjb.polynomial.CONDITION_LIMIT
+    assert "ill-conditioned" in sol.message
+    # a regularization restores a well-conditioned problem
+    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
+                               degree=4, minimizer="exact", control_cost=p.R, points=pts,
+                               regularization=1e-3, progress=False)
+    assert sol.condition < hjb.polynomial.CONDITION_LIMIT
+
+
+def test_invalid_arguments():
+    p = smooth_manufactured(2)
+    args = (p.f, p.g, p.lo, p.hi, p.controls(3))
+    kw = dict(discount=p.discount, degree=3, progress=False)
+    with pytest.raises(ValueError, match=r"minimizer must be one of \['set', 'exact'\]"):
+        hjb.solve_polynomial(*args, minimizer="argmin", **kw)
+    with pytest.raises(ValueError, match=r"index_set must be one of \['total', 'hyperbolic'\]"):
+        hjb.solve_polynomial(*args, index_set="sparse", **kw)
+    with pytest.raises(ValueError, match=r"weighting must be one of"):
+        hjb.solve_polynomial(*args, weighting="none", **kw)
+    with pytest.raises(ValueError, match="needs control_cost"):
+        hjb.solve_polynomial(*args, minimizer="exact", **kw)
+    with pytest.raises(ValueError, match="used by minimizer='exact' only"):
+        hjb.solve_polynomial(*args, control_cost=p.R, **kw)
+    with pytest.raises(ValueError, match="fewer than the 9 basis functions"):
+        hjb.solve_polynomial(*args, points=5, **kw)
+    with pytest.raises(ValueError, match="degree=0 must be an int >= 1"):
+        hjb.solve_polynomial(*args, discount=p.discount, degree=0, progress=False)
+    with pytest.raises(TypeError, match="keyword"):
+        hjb.solve_polynomial(*args, discount=p.discount, degree=3, tolerance=1e-3)
+    with pytest.raises(ValueError, match="minimizer='exact' needs a control-affine problem"):
+        hjb.solve_polynomial(p.f, lambda X, U: p.g(X, U) + (U**4).sum(axis=1), p.lo, p.hi,
+                             p.controls(3), minimizer="exact", control_cost=p.R, **kw)
+
+
+def test_discount_zero_needs_an_equilibrium():
+    lq = linear_quadratic(-np.eye(2), np.eye(2), np.eye(2), np.eye(2))
+    shifted = lambda X, U: lq.g(X, U) + 1.0  # noqa: E731  (no zero-cost state)
+    with pytest.raises(ValueError, match="not a zero-cost equilibrium"):
+        hjb.solve_polynomial(lq.f, shifted, -np.ones(2), np.ones(2),
+                             np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0, degree=2,
+                             minimizer="exact", control_cost=np.eye(2), progress=False)
