@@ -435,3 +435,48 @@ class Problem:
             A=A, B=B, C=C, Q=0.5 * gyy, R=0.5 * guu, S=0.5 * gyu,
             discount=self.discount, y0=y0.copy(), u0=u0.copy(), f0=f0,
         )
+
+    # -- control structure (for the exact HJB minimizer) ----------------------------------
+    def control_affine_cost(self) -> np.ndarray:
+        """R of a control-affine problem with quadratic control cost, checked symbolically.
+
+        The exact minimizer of the HJB Hamiltonian (``hjb.affine``) needs
+        ``f(y, u) = f0(y) + B(y) u`` and ``g(y, u) = g0(y) + s(y)'u + u'Ru`` with a constant
+        symmetric positive definite R: ``f_u`` must not depend on u and ``g_uu`` on neither
+        y nor u (CasADi ``depends_on`` on the expressions). Works on reduced problems too.
+
+        Returns
+        -------
+        ndarray, shape (m, m)
+            ``R = g_uu / 2`` (read-only).
+
+        Raises
+        ------
+        ValueError
+            If f is not affine in u, g is not quadratic in u with a constant Hessian, or R
+            is not positive definite.
+        """
+        y, u = self.state, self.control
+        fu = ca.jacobian(self.rhs, u)
+        if ca.depends_on(fu, u):
+            raise ValueError(
+                f"problem {self.name!r} is not control-affine: df/du depends on u; the exact "
+                "minimizer needs f(y, u) = f0(y) + B(y) u (use minimizer='set')"
+            )
+        guu = ca.hessian(self.cost, u)[0]
+        if ca.depends_on(guu, ca.vertcat(y, u)):
+            raise ValueError(
+                f"the running cost of problem {self.name!r} is not quadratic in u with a "
+                "constant Hessian (d2g/du2 depends on y or u); the exact minimizer needs "
+                "g(y, u) = g0(y) + s(y)'u + u'Ru (use minimizer='set')"
+            )
+        fn = ca.Function("g_uu", [y, u], [guu])
+        R = 0.5 * np.asarray(fn(np.zeros(self.n), np.zeros(self.m)).full(), dtype=float)
+        R = 0.5 * (R + R.T)
+        if np.linalg.eigvalsh(R).min() <= 0:
+            raise ValueError(
+                f"the control cost R = g_uu / 2 = {R.tolist()} of problem {self.name!r} is not "
+                "positive definite; the exact minimizer needs u'Ru with R > 0 (use minimizer='set')"
+            )
+        R.setflags(write=False)
+        return R

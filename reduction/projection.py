@@ -127,6 +127,21 @@ class ReducedModel:
         """``V z`` for rows of ``Z`` (N, l); see :meth:`Basis.lift`."""
         return self.basis.lift(Z)
 
+    @property
+    def control_cost(self) -> np.ndarray:
+        """R of the reduced problem, for ``hjb.solve_polynomial(..., minimizer="exact",
+        control_cost=model.control_cost)``.
+
+        The reduced f and g are control-affine with the quadratic control cost u'Ru when the
+        full ones are (``problems.Problem.control_affine_cost``, checked on the reduced
+        expressions); raises ValueError otherwise.
+
+        Returns
+        -------
+        ndarray, shape (m, m)
+        """
+        return self.problem.control_affine_cost()
+
 
 def _functions_sx(problem: problems.Problem):
     """``(f, g, h)`` as SX functions (MX ones expanded), or the originals if that fails."""

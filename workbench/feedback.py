@@ -7,7 +7,11 @@ and the feedback (PAPER.md, section 2)
     u_hat(x) = argmin_{u in U} { f(x, u) . Dv_hat(x) + g(x, u) }
 
 over the discrete control set U, evaluated with the *full* model's f and g (one vectorized
-call on all ``len(U)`` controls per state). States whose reduced coordinates ``W'x`` leave
+call on all ``len(U)`` controls per state). With ``minimizer="exact"`` the argmin is taken
+over the set's bounding box instead, exactly, for control-affine problems with quadratic
+control cost (``problems.Problem.control_affine_cost``, ``hjb.affine``): the clipped formula
+``u = clip(-R^{-1} (B(x)'p + s(x)) / 2, lo, hi)`` with ``p = W Dv_l(W'x)`` (a box QP for a
+non-diagonal R). States whose reduced coordinates ``W'x`` leave
 the box use the gradient at the nearest point of the box (componentwise clipping, which is
 what ``hjb.HJBSolution.gradient`` does): the value is extended constantly along the box's
 normals, so the tangential part of the gradient is kept. :func:`outside_fraction` measures
@@ -17,12 +21,14 @@ how often that happens along a trajectory.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 import problems
+from hjb.affine import split
+from hjb.polynomial import MINIMIZERS
 
 __all__ = ["HJBFeedback", "outside_fraction", "build_problem", "linear_feedback"]
 
@@ -51,6 +57,18 @@ class HJBFeedback:
     controls : ndarray, shape (K, m)
     lo, hi : ndarray, shape (l,)
         The HJB box (for :func:`outside_fraction` and the documentation of the clipping).
+    minimizer : {"set", "exact"}, default "set"
+        ``"set"``: the argmin over ``controls`` (the paper's feedback). ``"exact"``: the exact
+        minimizer over the bounding box of ``controls``; the problem must be control-affine
+        with quadratic control cost (checked at construction, ValueError otherwise).
+
+    Raises
+    ------
+    ValueError
+        At construction: ``W`` not of shape (n, l) or not finite, ``controls`` not of shape
+        (K, m), an unknown ``minimizer``, or ``"exact"`` for a problem without the structure.
+        At a call: states of the wrong shape or not finite, or a gradient that fails, has
+        the wrong shape or returns NaN.
     """
 
     problem: problems.Problem
@@ -59,6 +77,73 @@ class HJBFeedback:
     controls: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    minimizer: str = "set"
+    _control_cost: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._validate()
+
+    def _validate(self) -> None:
+        """Check W, controls, gradient and minimizer; R of the exact minimizer."""
+        n, m = self.problem.n, self.problem.m
+        W = np.asarray(self.W)
+        if W.ndim != 2 or W.shape[0] != n:
+            raise ValueError(
+                f"W must have shape ({n}, l) (one row per state of problem {self.problem.name!r}, "
+                f"one column per reduced coordinate), got shape {W.shape}"
+            )
+        if not np.all(np.isfinite(W)):
+            raise ValueError("W contains NaN or inf; pass the finite test basis (basis.W)")
+        U = np.asarray(self.controls)
+        if U.ndim != 2 or U.shape[1] != m or U.shape[0] == 0:
+            hint = "; pass controls[:, None]" if U.ndim == 1 and m == 1 else ""
+            raise ValueError(f"controls must have shape (K, {m}) (m = problem.m), got shape "
+                             f"{U.shape}{hint}")
+        if not np.all(np.isfinite(U)):
+            raise ValueError("controls contains NaN or inf; pass finite control values")
+        if not callable(self.gradient):
+            raise TypeError(f"gradient must be a callable (N, l) -> (N, l), got "
+                            f"{type(self.gradient).__name__}")
+        if self.minimizer not in MINIMIZERS:
+            raise ValueError(f"minimizer must be one of {list(MINIMIZERS)}, got {self.minimizer!r}")
+        if self.minimizer == "exact":
+            object.__setattr__(self, "_control_cost", self.problem.control_affine_cost())
+
+    def _states(self, Y: ArrayLike) -> np.ndarray:
+        n = self.problem.n
+        Y = np.asarray(Y, dtype=float)
+        if Y.ndim == 1 and Y.size == n:
+            Y = Y[None, :]
+        if Y.ndim != 2 or Y.shape[1] != n:
+            raise ValueError(f"Y must have shape (N, {n}) or ({n},) (states of problem "
+                             f"{self.problem.name!r}), got shape {Y.shape}")
+        if not np.all(np.isfinite(Y)):
+            rows = np.flatnonzero(~np.all(np.isfinite(Y), axis=1))
+            raise ValueError(f"Y contains NaN or inf in {rows.size} of {Y.shape[0]} states "
+                             f"(first: row {rows[0]}); the feedback needs finite states")
+        return Y
+
+    def costate(self, Y: ArrayLike) -> np.ndarray:
+        """The lifted gradient ``W Dv_l(W'y)`` at the rows of Y (N, n), shape (N, n)."""
+        Y = self._states(Y)
+        Z = Y @ self.W
+        try:
+            G = np.asarray(self.gradient(Z), dtype=float)
+        except (ValueError, TypeError) as err:
+            raise ValueError(
+                f"gradient(W'y) failed for reduced coordinates of shape {Z.shape} (W has shape "
+                f"{np.shape(self.W)}): {err}; W needs one column per coordinate of the value "
+                "function"
+            ) from err
+        if G.shape != Z.shape:
+            raise ValueError(f"gradient(W'y) returned shape {G.shape} for reduced coordinates of "
+                             f"shape {Z.shape}; it must return one gradient per row (W has shape "
+                             f"{np.shape(self.W)})")
+        if not np.all(np.isfinite(G)):
+            i = int(np.flatnonzero(~np.all(np.isfinite(G), axis=1))[0])
+            raise ValueError(f"gradient(W'y) returned {G[i].tolist()} (non-finite) at W'y = "
+                             f"{Z[i].tolist()}")
+        return G @ self.W.T
 
     def values(self, Y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Controls and the minimized Hamiltonian at the rows of ``Y``.
@@ -73,9 +158,11 @@ class HJBFeedback:
         H : ndarray, shape (N,)
             ``min_u { f(y,u) . Dv_hat(y) + g(y,u) }``.
         """
-        Y = np.atleast_2d(np.asarray(Y, dtype=float))
+        Y = self._states(Y)
+        dv = self.costate(Y)  # (N, n): W Dv_l(W'y)
+        if self.minimizer == "exact":
+            return self._exact(Y, dv)
         N, K = Y.shape[0], self.controls.shape[0]
-        dv = self.gradient(Y @ self.W) @ self.W.T  # (N, n): W Dv_l(W'y)
         Yk = np.repeat(Y, K, axis=0)
         Uk = np.tile(self.controls, (N, 1))
         F = self.problem.f(Yk, Uk).reshape(N, K, -1)
@@ -84,9 +171,22 @@ class HJBFeedback:
         k = np.argmin(H, axis=1)
         return self.controls[k], H[np.arange(N), k]
 
+    def _exact(self, Y: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact minimizer over the controls' bounding box and the minimized Hamiltonian."""
+        lo_u, hi_u = self.controls.min(axis=0), self.controls.max(axis=0)
+        half = 0.5 * (hi_u - lo_u)
+        parts = split(self.problem.f, self.problem.g, Y, self._control_cost,
+                      scale=np.where(half > 0, half, 1.0), check=False)
+        U = parts.minimize(dv, lo_u, hi_u)
+        return U, (parts.f(U) * dv).sum(axis=1) + parts.g(U)
+
     def __call__(self, y: ArrayLike) -> np.ndarray:
         """The control at one state ``y`` (n,), shape (m,)."""
-        return self.values(np.asarray(y, dtype=float)[None, :])[0][0]
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.problem.n,):
+            raise ValueError(f"y must have shape ({self.problem.n},) (one state of problem "
+                             f"{self.problem.name!r}), got shape {y.shape}")
+        return self.values(y[None, :])[0][0]
 
 
 def linear_feedback(K: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
