@@ -1,0 +1,381 @@
+"""Accuracy and speed of ``hjb.solve_polynomial`` beyond the grid (d = 4 to 10), beside the grid
+solver at l = 4, against exact answers and the open-loop optimum.
+
+Case families (each in its own subprocess; the numba kernels are warmed up first):
+
+1. ``manufactured-d``: :func:`hjb.manufactured.smooth_manufactured` (non-polynomial
+   ``V = z'Pz + log(1 + (4/d)|z|^2)``, cubic damping, 2 inputs), mean relative error of V at
+   200 seeded points in the inner half of ``[-1, 1]^d``; exact minimizer.
+2. ``lq-10``: ``f = Ax + Bu``, ``g = x'x + u'Ru`` in d = 10 (A seeded, unstable modes), exact
+   value ``x'Px`` from the ARE shifted by half the discount (0.5); control bounds that never
+   bind; exact minimizer, started from the LQR law of a 10x larger state cost.
+3. ``paper-l``: the paper's linear advection-diffusion example (n = 61), Riccati basis of rank
+   l, the paper's box ``[-0.2 |w_i|_1, 0.2 |w_i|_1]`` and 301 controls on [-2, 2] (the bound
+   binds on about 14 % of the box), discount 0; the Table 1 number (mean relative error of
+   ``v_l(W'x)`` against ``x'Px`` at 50 seeded x in ``|x|_inf <= 0.2``) minus the
+   projection-only number (reduced ARE ``(W'x)' P_l (W'x)``).
+4. ``burgers-l``: the paper's Burgers example (n = 61), Riccati basis, Table 2's box (around
+   the uncontrolled and LQR trajectories, margin 0.2), 41 controls on [-5, 5], discount 1;
+   closed-loop cost of the full-order feedback ``workbench.HJBFeedback`` (Radau, hold 0.01,
+   T = 5) from x01 and x02 against the bounded open-loop optimum (Ipopt, 500 intervals),
+   computed in the same run.
+5. ``*-grid``: ``hjb.solve`` at l = 4 on the same problem in the same run (13^4 nodes; the
+   paper case 9^4 as in ``bench_hjb.py``).
+
+Baselines in the same run: the grid solver at l = 4 (time and accuracy side by side); for
+every polynomial solve, SciPy's ``lstsq`` (``gelsy``) on its last least-squares problem
+against ours (normal equations / QR), time ratio and coefficient agreement; for d > 4 the
+grid's memory at 13^d nodes (``hjb.memory_estimate``), which rules it out.
+
+Run: ``python benchmarks/bench_polynomial.py [--quick] [--cases manufactured-4,lq-10]``
+(from the repository root; ``--quick`` skips the d = 8 case and everything Burgers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import scipy.linalg as sla  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import hjb  # noqa: E402
+from hjb.manufactured import smooth_manufactured  # noqa: E402
+from hjb.polynomial import RELATIVE_FLOOR, _least_squares  # noqa: E402
+from hjb.testing import linear_quadratic  # noqa: E402
+
+# name: settings and targets (error, seconds); "grid" = nodes per axis of hjb.solve.
+CASES = {
+    "manufactured-4": dict(kind="manufactured", d=4, degree=10, target=(0.01, 30.0)),
+    "manufactured-4-set": dict(kind="manufactured", d=4, degree=10, minimizer="set",
+                               target=(None, None)),
+    "manufactured-4-grid": dict(kind="manufactured", d=4, grid=13, target=(None, None)),
+    "manufactured-6": dict(kind="manufactured", d=6, degree=8, target=(0.02, 120.0)),
+    "manufactured-8": dict(kind="manufactured", d=8, degree=6, target=(0.05, 600.0)),
+    "lq-10": dict(kind="lq", d=10, degree=2, target=(0.005, 120.0)),
+    "lq-10-deg4": dict(kind="lq", d=10, degree=4, target=(0.005, 120.0)),
+    "paper-4": dict(kind="paper", l=4, degree=6, target=(None, None)),
+    "paper-4-grid": dict(kind="paper", l=4, grid=9, target=(None, None)),
+    "paper-6": dict(kind="paper", l=6, degree=8, target=(0.005, None)),
+    "paper-8": dict(kind="paper", l=8, degree=24, index_set="hyperbolic", target=(0.005, None)),
+    "burgers-4": dict(kind="burgers", l=4, degree=4, target=(None, None)),
+    "burgers-4-grid": dict(kind="burgers", l=4, grid=13, target=(0.005, None)),
+    "burgers-6": dict(kind="burgers", l=6, degree=6, target=(0.005, None)),
+}
+QUICK = ["manufactured-4", "manufactured-4-grid", "manufactured-6", "lq-10", "lq-10-deg4", "paper-4",
+         "paper-4-grid", "paper-6", "paper-8"]
+
+
+# ----- problems ------------------------------------------------------------------------------
+def lq_problem(d: int):
+    rng = np.random.default_rng(0)
+    A = 0.3 * rng.standard_normal((d, d)) - 0.2 * np.eye(d)
+    B = rng.standard_normal((d, 2))
+    R = np.diag([1.0, 0.5])
+    lq = linear_quadratic(A, B, np.eye(d), R, discount=0.5)
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * d, indexing="ij")).reshape(d, -1).T
+    c = 1.5 * np.abs(lq.optimal_control(corners)).max(axis=0)
+    return lq, np.array([-c, c]), float(np.max(np.linalg.eigvals(A).real))
+
+
+def paper_case(l: int):
+    import problems
+    import reduction
+
+    p = problems.advection_diffusion()
+    basis = reduction.riccati_basis(p, l)
+    model = reduction.project(p, basis)
+    lo, hi = reduction.reduced_box(basis, 0.2)
+    lin = p.linearize()
+    full = reduction.lqr(lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount)
+    X = reduction.cube_samples(p.n, 0.2, 50, seed=0)
+    pe = reduction.projection_errors(p, basis, X, full=full)
+    return model, lo, hi, basis.reduce(X), pe
+
+
+def burgers_case(l: int):
+    from workbench.pipeline import control_set, reduce_case
+    from workbench.settings import Table2Settings
+    from workbench.table2 import reference_trajectories
+
+    import reduction
+
+    s = Table2Settings(methods=("Ricc",), ranks=(l,), grid=((l, 13),))
+    case = s.cases()[0]
+    red = reduce_case(case)
+    Y = reference_trajectories(case.problem, case.problem_options, case.box_states, case.T)
+    lo, hi = reduction.box_from_states(red.basis, Y, coverage=1.0, margin=case.box_margin)
+    return case, red, lo, hi, control_set(case)
+
+
+# ----- baselines -----------------------------------------------------------------------------
+def lstsq_baseline(sol) -> dict:
+    """Our least squares against SciPy's lstsq (gelsy) on the last policy evaluation."""
+    X, U = sol.points, sol.policy
+    F, G = np.asarray(sol.f(X, U), float), np.asarray(sol.g(X, U), float)
+    A = sol.space.transport(X, F, sol.discount)
+    if sol.weighting == "relative":
+        w = 1.0 / (np.abs(G) + RELATIVE_FLOOR * np.abs(G).max())
+        A *= w[:, None]
+        G = G * w
+    t = time.perf_counter()
+    c_ours, _, _ = _least_squares(A.copy(), G, sol.regularization, sol.space)
+    ours = time.perf_counter() - t
+    t = time.perf_counter()
+    c_ref = sla.lstsq(A, G, lapack_driver="gelsy", check_finite=False)[0]
+    ref = time.perf_counter() - t
+    return dict(ours=ours, scipy=ref,
+                difference=float(np.abs(c_ours - c_ref).max() / np.abs(c_ref).max()))
+
+
+def closed_loop(case, red, gradient, minimizers) -> dict:
+    import problems
+    from workbench.feedback import HJBFeedback
+    from workbench.pipeline import control_set
+
+    p = red.problem
+    out = {}
+    for mz in minimizers:
+        fb = HJBFeedback(problem=p, W=red.basis.W, gradient=gradient, controls=control_set(case),
+                         lo=None, hi=None, minimizer=mz)
+        for s in ("x01", "x02"):
+            tr = problems.simulate(p, p.initial_states[s], case.T, feedback=fb,
+                                   method=case.integrator, dt=case.dt, hold=case.hold)
+            out[f"{mz}-{s}"] = tr.cost if tr.success else float("nan")
+    return out
+
+
+def open_loop() -> dict:
+    from workbench.settings import Table2Settings
+    from workbench.table2 import run_baseline
+
+    out = {}
+    for b in Table2Settings().baseline_cases():
+        if b.baseline in ("open_loop", "LQR_snapped") and b.initial_state in ("x01", "x02"):
+            t = time.perf_counter()
+            numbers, _ = run_baseline(b)
+            out[f"{b.baseline}-{b.initial_state}"] = dict(
+                cost=numbers["cost"], seconds=time.perf_counter() - t,
+                status=numbers.get("status", ""))
+    return out
+
+
+# ----- one case (in a subprocess) --------------------------------------------------------------
+def warm_up() -> float:
+    t = time.perf_counter()
+    p = smooth_manufactured(2)
+    hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount, degree=3,
+                         minimizer="exact", control_cost=p.R, progress=False)
+    hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount, degree=3,
+                         progress=False)
+    hjb.solve(p.f, p.g, hjb.Grid.uniform(p.lo, p.hi, [9, 9]), p.controls(3),
+              discount=p.discount, progress=False)
+    return time.perf_counter() - t
+
+
+def _solve(spec, f, g, lo, hi, controls, discount, R, **extra):
+    """hjb.solve (``grid`` in spec) or hjb.solve_polynomial; returns (solution, seconds)."""
+    t = time.perf_counter()
+    if "grid" in spec:
+        sol = hjb.solve(f, g, hjb.Grid.uniform(lo, hi, [spec["grid"]] * len(lo)), controls,
+                        discount=discount, progress=False)
+    else:
+        minimizer = spec.get("minimizer", "exact")
+        sol = hjb.solve_polynomial(f, g, lo, hi, controls, discount=discount,
+                                   degree=spec["degree"], index_set=spec.get("index_set", "total"),
+                                   minimizer=minimizer,
+                                   control_cost=R if minimizer == "exact" else None,
+                                   progress=False, **extra)
+    return sol, time.perf_counter() - t
+
+
+def run_case(name: str) -> dict:
+    import resource
+
+    if name == "open-loop":
+        t = time.perf_counter()
+        return dict(case=name, open_loop=open_loop(), wall=time.perf_counter() - t)
+    warmup = warm_up()
+    spec = CASES[name]
+    kind = spec["kind"]
+    row = dict(case=name, kind=kind, solver="grid" if "grid" in spec else "polynomial",
+               target=spec["target"], warmup=warmup)
+    if kind == "manufactured":
+        p = smooth_manufactured(spec["d"])
+        sol, wall = _solve(spec, p.f, p.g, p.lo, p.hi, p.controls(21), p.discount, p.R)
+        Z = p.test_points(200)
+        rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
+        row.update(d=spec["d"], error=float(rel.mean()), error_max=float(rel.max()),
+                   metric="mean rel. error of V")
+        if "grid" not in spec:
+            quad, _ = _solve(dict(degree=2), p.f, p.g, p.lo, p.hi, p.controls(21), p.discount, p.R)
+            row["quadratic_error"] = float(np.mean(np.abs(quad.value(Z) - p.value(Z)) / p.value(Z)))
+        controls = p.controls(21)
+    elif kind == "lq":
+        lq, controls, growth = lq_problem(spec["d"])
+        d = spec["d"]
+        t = time.perf_counter()
+        lq_again = linear_quadratic(lq.A, lq.B, lq.Q, lq.R, discount=lq.discount)
+        row["are_seconds"] = time.perf_counter() - t
+        # Start from a stabilizing but suboptimal law (the LQR gain for 10x the state cost), so
+        # that policy iteration has to work (from the problem's own LQR policy it is done in one).
+        K0 = np.linalg.solve(lq.R, lq.B.T @ linear_quadratic(lq.A, lq.B, 10 * lq.Q, lq.R,
+                                                             discount=lq.discount).P)
+        sol, wall = _solve(spec, lq.f, lq.g, -np.ones(d), np.ones(d), controls, lq.discount, lq.R,
+                           initial_policy=lambda X: -X @ K0.T)
+        Z = 0.5 * np.random.default_rng(0).uniform(-1, 1, (200, d))
+        rel = np.abs(sol.value(Z) - lq_again.value(Z)) / lq_again.value(Z)
+        row.update(d=d, error=float(rel.mean()), error_max=float(rel.max()), open_loop_growth=growth,
+                   metric="mean rel. error of V")
+    elif kind == "paper":
+        model, lo, hi, Z, pe = paper_case(spec["l"])
+        controls = np.linspace(-2, 2, 301)[:, None]
+        sol, wall = _solve(spec, model.f, model.g, lo, hi, controls, 0.0, model.control_cost)
+        v = sol.value(Z)
+        table1 = float(np.mean(np.abs(v - pe.full) / pe.full))
+        row.update(d=spec["l"], table1=table1, projection=pe.mean, error=abs(table1 - pe.mean),
+                   metric="|Table 1 - projection only|")
+    else:  # burgers
+        case, red, lo, hi, controls = burgers_case(spec["l"])
+        m = red.model
+        sol, wall = _solve(spec, m.f, m.g, lo, hi, controls, red.problem.discount, m.control_cost)
+        t = time.perf_counter()
+        mins = ("set", "exact") if "grid" in spec else ("exact",)
+        row["costs"] = closed_loop(case, red, sol.gradient, mins)
+        row.update(d=spec["l"], simulation_seconds=time.perf_counter() - t,
+                   metric="closed loop vs open-loop optimum")
+    row.update(wall=wall, converged=bool(sol.converged), iterations=int(sol.iterations),
+               message=sol.message, rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+               timings=dict(steps=sol.timings.steps, improve=sol.timings.improve,
+                            evaluate=sol.timings.evaluate))
+    if "grid" in spec:
+        row.update(size=int(sol.grid.size), points=None, condition=None)
+    else:
+        row.update(size=int(sol.size), points=int(sol.points.shape[0]),
+                   condition=float(sol.condition), degree=sol.degree, index_set=sol.index_set,
+                   equation_residual=sol.equation_residual, lstsq=lstsq_baseline(sol))
+        if row["d"] > 4:
+            grid = hjb.Grid.uniform(-np.ones(row["d"]), np.ones(row["d"]), [13] * row["d"])
+            row["grid_gb"] = hjb.memory_estimate(grid, len(controls), controls.shape[1]) / 1e9
+    return row
+
+
+# ----- the table -------------------------------------------------------------------------------
+def _ok(row, opt) -> tuple[str, str]:
+    err_t, time_t = row["target"]
+    if row["kind"] == "burgers":
+        gaps = {s: row["costs"][f"exact-{s}"] / opt[f"open_loop-{s}"]["cost"] - 1 for s in ("x01", "x02")}
+        row["gaps"] = gaps
+        value = f"x01 {100 * gaps['x01']:+.3f}%, x02 {100 * gaps['x02']:+.3f}%"
+        if err_t is None:
+            return value, "-"
+        return value, "yes" if max(abs(g) for g in gaps.values()) <= err_t and row["converged"] else "NO"
+    value = (f"{100 * row['error']:.3f}%" if row["kind"] in ("manufactured", "lq")
+             else f"{row['error']:.4f}")
+    if err_t is None:
+        return value, "-"
+    ok = row["error"] <= err_t and row["converged"] and (time_t is None or row["wall"] <= time_t)
+    return value, "yes" if ok else "NO"
+
+
+def print_table(rows: list[dict], opt: dict | None) -> None:
+    head = (f"{'case':<20}{'solver':<22}{'K/nodes':>8}{'M':>7}{'it':>4}{'wall s':>8}{'cond':>9}"
+            f"  {'accuracy':<28}{'target':<18}{'ok':>4}  baseline")
+    print(head)
+    print("-" * (len(head) + 30))
+    for r in rows:
+        if r["case"] == "open-loop":
+            continue
+        value, ok = _ok(r, opt)
+        err_t, time_t = r["target"]
+        target = "-" if err_t is None else (
+            (f"<={err_t:g}" if r["kind"] == "paper" else f"<={100 * err_t:g}%")
+            + (f" <={time_t:g}s" if time_t else ""))
+        if r["solver"] == "grid":
+            solver = f"grid {CASES[r['case']]['grid']}^{r['d']}"
+            base = ""
+        else:
+            spec = CASES[r["case"]]
+            solver = (f"{r['index_set'][:5]} deg {r['degree']} {spec.get('minimizer', 'exact')}")
+            b = r["lstsq"]
+            base = (f"lstsq {b['scipy']:.2f}s / ours {b['ours']:.2f}s = "
+                    f"{b['scipy'] / max(b['ours'], 1e-9):.1f}x (diff {b['difference']:.0e})")
+            if "grid_gb" in r:
+                base += f"; grid 13^{r['d']}: {r['grid_gb']:.0f} GB"
+        cond = f"{r['condition']:.1e}" if r["condition"] is not None else "-"
+        M = str(r["points"]) if r["points"] is not None else "-"
+        print(f"{r['case']:<20}{solver:<22}{r['size']:>8}{M:>7}{r['iterations']:>4}"
+              f"{r['wall']:>8.1f}{cond:>9}  {value:<28}{target:<18}{ok:>4}  {base}")
+    print("\nl = 4, grid beside polynomial (same run): ")
+    by_name = {r["case"]: r for r in rows}
+    for name, r in by_name.items():
+        grid = by_name.get(f"{name}-grid")
+        if grid is None or r["solver"] != "polynomial":
+            continue
+        acc = (lambda x: _ok(x, opt)[0])
+        print(f"  {name}: grid {grid['wall']:.1f} s ({acc(grid)}), polynomial {r['wall']:.1f} s "
+              f"({acc(r)}): {grid['wall'] / max(r['wall'], 1e-9):.0f}x faster")
+    print()
+    for r in rows:
+        if r["case"] == "open-loop":
+            for k, v in r["open_loop"].items():
+                print(f"  {k}: cost {v['cost']:.6f} ({v['seconds']:.0f} s) {v['status']}")
+            continue
+        extra = ""
+        if r["kind"] == "manufactured" and "quadratic_error" in r:
+            extra = (f"max rel. error {100 * r['error_max']:.2f}%, degree-2 error "
+                     f"{100 * r['quadratic_error']:.1f}% (V is not polynomial); ")
+        if r["kind"] == "lq":
+            extra = (f"max rel. error {r['error_max']:.1e}, ARE {r['are_seconds']:.3f} s, "
+                     f"max Re eig(A) {r['open_loop_growth']:.2f}; ")
+        if r["kind"] == "paper":
+            extra = f"Table 1 {r['table1']:.4f}, projection only {r['projection']:.4f}; "
+        if r["kind"] == "burgers":
+            extra = ("costs " + ", ".join(f"{k} {v:.6f}" for k, v in r["costs"].items())
+                     + f" (simulations {r['simulation_seconds']:.0f} s); ")
+        t = r["timings"]
+        print(f"  {r['case']}: {extra}steps {t['steps']:.2f} s, improve {t['improve']:.2f} s, "
+              f"evaluate {t['evaluate']:.2f} s, peak RSS {r['rss_mb']:.0f} MB; {r['message']}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="skip d = 8 and the Burgers cases")
+    parser.add_argument("--cases", help="comma-separated case names, e.g. manufactured-4,lq-10")
+    parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(run_case(args.one)))
+        return
+    names = args.cases.split(",") if args.cases else (QUICK if args.quick else list(CASES))
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        parser.error(f"unknown cases {unknown}; choose from {list(CASES)}")
+    if any(CASES[c]["kind"] == "burgers" for c in names):
+        names = ["open-loop"] + names
+    rows = []
+    for name in names:
+        out = subprocess.run([sys.executable, __file__, "--one", name], capture_output=True,
+                             text=True)
+        if out.returncode != 0:
+            print(out.stderr, file=sys.stderr)
+            raise SystemExit(f"case {name} failed")
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(f"  done {name}: {rows[-1]['wall']:.1f} s", file=sys.stderr, flush=True)
+    opt = next((r["open_loop"] for r in rows if r["case"] == "open-loop"), None)
+    print_table(rows, opt)
+
+
+if __name__ == "__main__":
+    main()
