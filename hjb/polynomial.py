@@ -33,7 +33,6 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dtrcon
-from scipy.stats import qmc
 
 from .affine import AffineSplit, check_control_cost, split
 from .controls import as_control_set, snap
@@ -305,6 +304,8 @@ def _least_squares(A: np.ndarray, b: np.ndarray, regularization: float, space: P
 
 
 def _collocation(lo: np.ndarray, hi: np.ndarray, M: int, sampling: str) -> np.ndarray:
+    from scipy.stats import qmc  # here: importing scipy.stats costs about 1 s
+
     d = lo.size
     engine = qmc.Halton(d, scramble=True, seed=0) if sampling == "halton" else \
         qmc.Sobol(d, scramble=True, seed=0)

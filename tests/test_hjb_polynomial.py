@@ -138,6 +138,22 @@ def test_polynomial_value_in_the_span_is_reproduced():
     assert sol.equation_residual < 1e-9
 
 
+@pytest.mark.parametrize("family,index_set,degree,sampling", [
+    ("chebyshev", "total", 4, "halton"),
+    ("legendre", "total", 4, "sobol"),
+    ("legendre", "hyperbolic", 8, "halton"),  # prod(a_i + 1) <= 9 holds z1^2 z2^2
+])
+def test_every_space_and_sampling_reproduces_a_polynomial_value(family, index_set, degree, sampling):
+    p = manufactured(2)
+    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount,
+                               degree=degree, index_set=index_set, family=family,
+                               sampling=sampling, minimizer="exact", control_cost=p.R,
+                               progress=False)
+    assert sol.converged and (sol.family, sol.index_set, sol.sampling) == (family, index_set, sampling)
+    Z = p.test_points(50, fraction=1.0)
+    np.testing.assert_allclose(sol.value(Z), p.value(Z), rtol=1e-8)
+
+
 @pytest.mark.parametrize("discount,R", [
     (0.5, np.diag([1.0, 0.5])),
     (0.0, np.diag([1.0, 0.5])),
