@@ -312,6 +312,11 @@ KILLED_SWEEP = textwrap.dedent("""
 """)
 
 
+def _entries(directory):
+    """Complete cache entries (a write interrupted by the kill leaves a hidden .tmp file)."""
+    return [p for p in directory.glob("*.json") if not p.name.startswith(".")]
+
+
 def test_killed_sweep_resumes_where_it_stopped(tmp_path):
     script = tmp_path / "sweep.py"
     script.write_text(KILLED_SWEEP)
@@ -321,19 +326,19 @@ def test_killed_sweep_resumes_where_it_stopped(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
-        if cache_dir.exists() and len(list(cache_dir.glob("*.json"))) >= 2:
+        if cache_dir.exists() and len(_entries(cache_dir)) >= 2:
             break
         time.sleep(0.05)
     assert proc.poll() is None, f"the sweep ended before it could be interrupted: {proc.communicate()}"
     proc.kill()  # the process we started, by its handle
     proc.communicate()
-    done = len(list(cache_dir.glob("*.json")))
+    done = len(_entries(cache_dir))
     assert 2 <= done < 6
     out = subprocess.run([sys.executable, str(script), str(cache_dir), "2"], env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert f"{done} of 6 cases from the cache, {6 - done} to run" in out.stderr
-    assert len(list(cache_dir.glob("*.json"))) == 6
+    assert len(_entries(cache_dir)) == 6
     out3 = subprocess.run([sys.executable, str(script), str(cache_dir), "2"], env=env,
                           capture_output=True, text=True, timeout=300)
     assert "6 of 6 cases from the cache, 0 to run" in out3.stderr

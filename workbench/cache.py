@@ -211,7 +211,7 @@ def _sha(text: str | bytes) -> str:
 
 
 def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix + ".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
