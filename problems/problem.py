@@ -16,10 +16,23 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
-__all__ = ["Problem", "ProblemFunctions", "LinearSystem"]
+__all__ = ["Problem", "ProblemFunctions", "LinearSystem", "LowRankSymmetric", "SPARSE_MIN_N"]
 
 _Symbolic = (ca.SX, ca.MX)
+
+#: State dimension from which :meth:`Problem.linearize` returns a sparse ``A`` by default
+#: (and :mod:`reduction`'s ``solver='auto'`` switches to the low-rank Lyapunov and Riccati
+#: solvers). Chosen where the dense and the low-rank paths cost about the same; the
+#: measurement is in ``benchmarks/README.md`` ("Low-rank solvers").
+SPARSE_MIN_N = 500
+
+# A sparse linearization holds Q as a LowRankSymmetric if its numerical rank is below this.
+_Q_MAX_RANK = 64
+# ... or as a sparse matrix if no probed column of the Hessian has more nonzeros than this.
+_Q_MAX_COLUMN_NNZ = 64
+_Q_PROBES = 8
 
 
 def _is_pure_symbol(x: Any) -> bool:
@@ -54,6 +67,155 @@ def _as_vector(name: str, value: Any, size: int, default: float) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class LowRankSymmetric:
+    """Symmetric n x n matrix of small rank k held by its eigenpairs: ``M = U diag(w) U'``.
+
+    The state weight ``Q`` of a sparse :class:`LinearSystem` when the cost's state Hessian
+    has small rank (an output cost ``w |Cy|^2`` gives ``Q = w C'C``). It is never formed:
+    ``M @ X`` and ``X @ M`` cost ``O(n k)`` per column, :meth:`toarray` forms it on request.
+
+    Attributes
+    ----------
+    vectors : ndarray, shape (n, k)
+        Orthonormal eigenvectors ``U``.
+    eigenvalues : ndarray, shape (k,)
+        The nonzero eigenvalues ``w``, decreasing.
+    """
+
+    vectors: np.ndarray = field(repr=False)
+    eigenvalues: np.ndarray
+    __array_ufunc__ = None  # so that ``ndarray @ M`` calls M.__rmatmul__
+
+    def __post_init__(self) -> None:
+        U = np.array(self.vectors, dtype=float)
+        w = np.array(self.eigenvalues, dtype=float).reshape(-1)
+        if U.ndim != 2 or U.shape[1] != w.size:
+            raise ValueError(
+                f"vectors must have shape (n, k) with k = eigenvalues.size = {w.size}, got "
+                f"shape {np.shape(self.vectors)}"
+            )
+        for a in (U, w):
+            a.setflags(write=False)
+        object.__setattr__(self, "vectors", U)
+        object.__setattr__(self, "eigenvalues", w)
+
+    @classmethod
+    def from_factor(cls, F: Any) -> "LowRankSymmetric":
+        """``M = F'F`` from a factor ``F`` of shape (k, n)."""
+        F = np.atleast_2d(np.asarray(F, dtype=float))
+        if F.shape[0] == 0:
+            return cls(np.zeros((F.shape[1], 0)), np.zeros(0))
+        Qf, T = np.linalg.qr(F.T)  # F' = Qf T, M = Qf (T T') Qf'
+        w, W = np.linalg.eigh(T @ T.T)
+        keep = w > 1e-14 * max(w.max(), 0.0) if w.size and w.max() > 0 else np.zeros(w.size, bool)
+        order = np.argsort(w[keep])[::-1]
+        return cls((Qf @ W[:, keep])[:, order], w[keep][order])
+
+    @classmethod
+    def from_matmat(
+        cls,
+        matmat: Any,
+        n: int,
+        *,
+        max_rank: int = _Q_MAX_RANK,
+        rtol: float = 1e-12,
+        seed: int = 0,
+    ) -> "LowRankSymmetric | None":
+        """Eigenpairs of a symmetric matrix known by its products, if its rank is small.
+
+        Randomized range finder (Halko, Martinsson, Tropp 2011): ``Y = M Omega`` for a
+        Gaussian block of 16, 32, ... up to ``max_rank`` columns until ``Y`` has numerical
+        rank (relative to its largest singular value, ``rtol``) below the block size; then the
+        Rayleigh-Ritz step on that range and a check on four fresh random vectors.
+
+        Parameters
+        ----------
+        matmat : callable
+            ``X (n, k) -> M X (n, k)`` for symmetric ``M``.
+        n : int
+        max_rank : int
+        rtol : float
+        seed : int
+
+        Returns
+        -------
+        LowRankSymmetric or None
+            None if the rank is not below ``max_rank`` or the check fails (error above
+            ``1e-8`` relative): the matrix is not numerically of small rank.
+        """
+        rng = np.random.default_rng(seed)
+        k = min(n, 16)
+        while True:
+            Y = np.asarray(matmat(rng.standard_normal((n, k))), dtype=float)
+            U, s, _ = np.linalg.svd(Y, full_matrices=False)
+            if s[0] == 0.0:
+                return cls(np.zeros((n, 0)), np.zeros(0))
+            r = int(np.sum(s > rtol * s[0]))
+            if r < k or k == n:
+                break
+            if k >= max_rank:
+                return None
+            k = min(n, 2 * k, max_rank)
+        U = U[:, :r]
+        T = U.T @ np.asarray(matmat(U), dtype=float)
+        w, W = np.linalg.eigh(0.5 * (T + T.T))
+        keep = np.abs(w) > rtol * np.abs(w).max()
+        order = np.argsort(w[keep])[::-1]
+        M = cls((U @ W[:, keep])[:, order], w[keep][order])
+        X = rng.standard_normal((n, 4))
+        MX = np.asarray(matmat(X), dtype=float)
+        if np.linalg.norm(MX - M @ X) > 1e-8 * max(np.linalg.norm(MX), 1e-300):
+            return None
+        return M
+
+    # -- array-like behaviour ---------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        n = self.vectors.shape[0]
+        return (n, n)
+
+    ndim = 2
+    dtype = np.dtype(float)
+
+    @property
+    def rank(self) -> int:
+        """Number k of stored eigenpairs."""
+        return self.eigenvalues.size
+
+    @property
+    def T(self) -> "LowRankSymmetric":
+        """The transpose (itself)."""
+        return self
+
+    def __matmul__(self, X: Any) -> np.ndarray:
+        X = X.toarray() if sp.issparse(X) else np.asarray(X, dtype=float)
+        w = self.eigenvalues[:, None] if X.ndim == 2 else self.eigenvalues
+        return self.vectors @ (w * (self.vectors.T @ X))
+
+    def __rmatmul__(self, X: Any) -> np.ndarray:
+        X = X.toarray() if sp.issparse(X) else np.asarray(X, dtype=float)
+        return ((X @ self.vectors) * self.eigenvalues) @ self.vectors.T
+
+    def toarray(self) -> np.ndarray:
+        """The dense matrix, shape (n, n)."""
+        return (self.vectors * self.eigenvalues) @ self.vectors.T
+
+    def factor(self, *, rtol: float = 1e-10) -> np.ndarray:
+        """``F`` of shape (k, n) with ``M = F'F``; ``ValueError`` if M is not semidefinite.
+
+        Eigenvalues above ``-rtol * max |w|`` count as zero.
+        """
+        w = self.eigenvalues
+        if w.size and w.min() < -rtol * np.abs(w).max():
+            raise ValueError(
+                f"the matrix is not positive semidefinite: it has the eigenvalue {w.min():.3g} "
+                f"(largest {w.max():.3g}); a state weight Q must be semidefinite"
+            )
+        keep = w > 0
+        return np.sqrt(w[keep])[:, None] * self.vectors[:, keep].T
+
+
+@dataclass(frozen=True, eq=False)
 class ProblemFunctions:
     """Compiled CasADi functions of a problem (column-vector inputs, one point each).
 
@@ -73,8 +235,16 @@ class ProblemFunctions:
         ``(y, u) ->`` gradients of the cost, shapes (n, 1) and (m, 1).
     h_y : casadi.Function
         ``y ->`` Jacobian of the output, shape (p, n).
-    g_hess : casadi.Function
-        ``(y, u) -> (g_yy, g_uu, g_yu)``, the blocks of the cost's Hessian.
+    g_hess : casadi.Function or None
+        ``(y, u) -> (g_yy, g_uu, g_yu)``, the blocks of the cost's Hessian. Compiled only for
+        ``n < SPARSE_MIN_N`` (None above: for an output cost ``g_yy`` is dense, so building
+        it symbolically costs O(n^2) time and memory; :meth:`Problem.cost_hessian` compiles
+        it on request).
+    g_yy_v : casadi.Function
+        ``(y, u, v) -> g_yy(y, u) v``, Hessian-vector product by forward-over-reverse AD,
+        shape (n, 1), without forming ``g_yy``.
+    g_u_hess : casadi.Function
+        ``(y, u) -> (g_uu, g_yu)``, the control rows of the Hessian, shapes (m, m), (n, m).
     """
 
     f: ca.Function
@@ -86,7 +256,9 @@ class ProblemFunctions:
     g_y: ca.Function
     g_u: ca.Function
     h_y: ca.Function
-    g_hess: ca.Function
+    g_hess: ca.Function | None
+    g_yy_v: ca.Function
+    g_u_hess: ca.Function
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,14 +268,23 @@ class LinearSystem:
     Around ``(y0, u0)``: ``f(y0 + dy, u0 + du) ~ f0 + A dy + B du`` and
     ``g ~ g0 + ... + dy' Q dy + du' R du + 2 dy' S du``.
 
+    A linearization is *dense* (all NumPy arrays, the default for ``n < SPARSE_MIN_N``) or
+    *sparse* (``Problem.linearize(sparse=True)``, the default from ``SPARSE_MIN_N`` on). A
+    sparse one holds no n x n dense matrix: ``A`` is a ``scipy.sparse.csc_array`` from
+    CasADi's sparse Jacobian, and ``Q`` is a :class:`LowRankSymmetric` if the cost's state
+    Hessian has numerical rank below 64 (output costs; found from Hessian-vector products by
+    a randomized range finder), else a ``scipy.sparse.csc_array`` (structurally sparse
+    Hessians such as ``int w^2 dx``). ``B, C, R, S`` are dense NumPy arrays in both.
+
     Attributes
     ----------
-    A : ndarray, shape (n, n)
+    A : ndarray or scipy.sparse.csc_array, shape (n, n)
     B : ndarray, shape (n, m)
     C : ndarray, shape (p, n)
         Output Jacobian; ``p = 0`` if the problem has no output.
-    Q : ndarray, shape (n, n)
+    Q : ndarray, LowRankSymmetric or scipy.sparse.csc_array, shape (n, n)
         Half the state block of the cost's Hessian (for ``g = y'Qy + u'Ru`` it is ``Q``).
+        All three support ``Q @ X``, ``X @ Q`` and ``.shape``.
     R : ndarray, shape (m, m)
         Half the control block of the cost's Hessian.
     S : ndarray, shape (n, m)
@@ -116,10 +297,10 @@ class LinearSystem:
         ``f(y0, u0)``; zero at an equilibrium.
     """
 
-    A: np.ndarray
+    A: Any
     B: np.ndarray
     C: np.ndarray
-    Q: np.ndarray
+    Q: Any
     R: np.ndarray
     S: np.ndarray
     discount: float
@@ -137,12 +318,22 @@ class LinearSystem:
         """Control dimension."""
         return self.B.shape[1]
 
+    @property
+    def sparse(self) -> bool:
+        """True for a sparse linearization (``A`` a SciPy sparse array)."""
+        return sp.issparse(self.A)
+
     @classmethod
     def from_problem(
-        cls, problem: "Problem", y0: np.ndarray | None = None, u0: np.ndarray | None = None
+        cls,
+        problem: "Problem",
+        y0: np.ndarray | None = None,
+        u0: np.ndarray | None = None,
+        *,
+        sparse: bool | None = None,
     ) -> "LinearSystem":
         """Same as :meth:`Problem.linearize`."""
-        return problem.linearize(y0, u0)
+        return problem.linearize(y0, u0, sparse=sparse)
 
 
 @dataclass(frozen=True, eq=False)
@@ -270,7 +461,9 @@ class Problem:
         g = self.cost
         gy = ca.gradient(g, y)
         adj = type(y).sym("p", y.shape[0])
+        direction = type(y).sym("v", y.shape[0])
         gu = ca.gradient(g, u)
+        small = y.shape[0] < SPARSE_MIN_N
         return ProblemFunctions(
             f=function("f", [y, u], [self.rhs], ["y", "u"], ["f"]),
             g=function("g", [y, u], [g], ["y", "u"], ["g"]),
@@ -283,13 +476,23 @@ class Problem:
             g_y=function("g_y", [y, u], [gy], ["y", "u"], ["g_y"]),
             g_u=function("g_u", [y, u], [gu], ["y", "u"], ["g_u"]),
             h_y=function("h_y", [y], [ca.jacobian(z, y)], ["y"], ["h_y"]),
-            g_hess=function(
-                "g_hess",
-                [y, u],
-                [ca.jacobian(gy, y), ca.jacobian(gu, u), ca.jacobian(gy, u)],
-                ["y", "u"],
-                ["g_yy", "g_uu", "g_yu"],
+            g_hess=self._hessian_function() if small else None,
+            g_yy_v=function(
+                "g_yy_v", [y, u, direction], [ca.jtimes(gy, y, direction)], ["y", "u", "v"],
+                ["g_yy_v"],
             ),
+            g_u_hess=function(
+                "g_u_hess", [y, u], [ca.jacobian(gu, u), ca.jacobian(gy, u)], ["y", "u"],
+                ["g_uu", "g_yu"],
+            ),
+        )
+
+    def _hessian_function(self) -> ca.Function:
+        y, u = self.state, self.control
+        gy, gu = ca.gradient(self.cost, y), ca.gradient(self.cost, u)
+        return ca.Function(
+            "g_hess", [y, u], [ca.jacobian(gy, y), ca.jacobian(gu, u), ca.jacobian(gy, u)],
+            ["y", "u"], ["g_yy", "g_uu", "g_yu"],
         )
 
     # -- sizes ------------------------------------------------------------------------
@@ -403,7 +606,10 @@ class Problem:
         g_yu : ndarray, shape (n, m)
         """
         y0, u0 = self._point(y0, u0)
-        return tuple(np.asarray(b.full(), dtype=float) for b in self.functions.g_hess(y0, u0))
+        g_hess = self.functions.g_hess
+        if g_hess is None:  # n >= SPARSE_MIN_N: not compiled at construction
+            g_hess = self._hessian_function()
+        return tuple(np.asarray(b.full(), dtype=float) for b in g_hess(y0, u0))
 
     def _point(self, y0: Any, u0: Any) -> tuple[np.ndarray, np.ndarray]:
         ys, us = self.set_point
@@ -411,27 +617,76 @@ class Problem:
         u0 = us if u0 is None else _as_vector("u0", u0, self.m, 0.0)
         return y0, u0
 
-    def linearize(self, y0: Any = None, u0: Any = None) -> LinearSystem:
+    def _sparse_state_weight(self, y0: np.ndarray, u0: np.ndarray) -> Any:
+        """Half the state Hessian without forming it densely: low rank, else sparse."""
+        n, hvp = self.n, self.functions.g_yy_v
+
+        def half_hessian_times(X: np.ndarray) -> np.ndarray:
+            X = np.asarray(X, dtype=float)
+            return 0.5 * np.asarray(hvp.map(X.shape[1])(y0, u0, X).full(), dtype=float)
+
+        low = LowRankSymmetric.from_matmat(half_hessian_times, n, max_rank=_Q_MAX_RANK)
+        if low is not None:
+            return low
+        # not of small rank: probe a few columns before building the sparse Hessian
+        cols = np.random.default_rng(0).choice(n, size=min(n, _Q_PROBES), replace=False)
+        E = np.zeros((n, cols.size))
+        E[cols, np.arange(cols.size)] = 1.0
+        nnz = np.count_nonzero(half_hessian_times(E), axis=0)
+        if nnz.max() > _Q_MAX_COLUMN_NNZ:
+            raise ValueError(
+                f"the cost's state Hessian of problem {self.name!r} is neither of small rank "
+                f"(numerical rank >= {_Q_MAX_RANK}) nor sparse (a column has {nnz.max()} "
+                f"nonzeros); a sparse linearization cannot hold Q: pass sparse=False for the "
+                f"dense form (O(n^2) memory)"
+            )
+        g_yy = ca.Function("g_yy", [self.state, self.control],
+                           [ca.hessian(self.cost, self.state)[0]])
+        return sp.csc_array(0.5 * g_yy(y0, u0).sparse())
+
+    def linearize(
+        self, y0: Any = None, u0: Any = None, *, sparse: bool | None = None
+    ) -> LinearSystem:
         """Linearization at ``(y0, u0)`` (default: the set point), by automatic differentiation.
 
         Parameters
         ----------
         y0 : array_like, shape (n,), optional
         u0 : array_like, shape (m,), optional
+        sparse : bool, optional
+            ``False``: dense NumPy ``A`` and ``Q``. ``True``: ``A`` a
+            ``scipy.sparse.csc_array`` and ``Q`` a :class:`LowRankSymmetric` or sparse array,
+            no n x n dense matrix formed (see :class:`LinearSystem`). Default: sparse iff
+            ``n >= SPARSE_MIN_N``.
 
         Returns
         -------
         LinearSystem
             ``A = f_y``, ``B = f_u``, ``C = h_y`` and ``Q, R, S`` as half the cost's Hessian.
+
+        Raises
+        ------
+        ValueError
+            ``sparse=True`` and the cost's state Hessian is neither of small rank nor sparse
+            (then only the dense form exists).
         """
+        if sparse is not None and not isinstance(sparse, (bool, np.bool_)):
+            raise TypeError(f"sparse must be True, False or None, got {sparse!r}")
+        sparse = self.n >= SPARSE_MIN_N if sparse is None else bool(sparse)
         y0, u0 = self._point(y0, u0)
         fn = self.functions
-        A = np.asarray(fn.f_y(y0, u0).full(), dtype=float)
         B = np.asarray(fn.f_u(y0, u0).full(), dtype=float)
         C = np.asarray(fn.h_y(y0).full(), dtype=float).reshape(self.p, self.n)
-        gyy, guu, gyu = self.cost_hessian(y0, u0)
         f0 = np.asarray(fn.f(y0, u0).full(), dtype=float)[:, 0]
+        if sparse:
+            A = sp.csc_array(fn.f_y(y0, u0).sparse())
+            guu, gyu = (np.asarray(b.full(), dtype=float) for b in fn.g_u_hess(y0, u0))
+            Q = self._sparse_state_weight(y0, u0)
+        else:
+            A = np.asarray(fn.f_y(y0, u0).full(), dtype=float)
+            gyy, guu, gyu = self.cost_hessian(y0, u0)
+            Q = 0.5 * gyy
         return LinearSystem(
-            A=A, B=B, C=C, Q=0.5 * gyy, R=0.5 * guu, S=0.5 * gyu,
+            A=A, B=B, C=C, Q=Q, R=0.5 * guu, S=0.5 * gyu,
             discount=self.discount, y0=y0.copy(), u0=u0.copy(), f0=f0,
         )

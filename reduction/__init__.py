@@ -12,6 +12,11 @@ the paper build one from a problem (or from plain arrays):
 :func:`project` gives the reduced problem (again a :class:`problems.Problem`) with fast NumPy
 callables for the HJB; :func:`reduced_box` the HJB domain Theta_l; :func:`lqr` the
 discounted LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle.
+
+Large models: ``balanced_truncation``, ``riccati_basis`` and ``lqr`` take
+``solver='auto' | 'dense' | 'lowrank'``; from ``n = problems.problem.SPARSE_MIN_N`` on, the
+default uses a sparse linearization and pyMOR's low-rank ADI / RADI solvers (settings in
+:class:`LowRankOptions`; a solve that does not converge raises :class:`NotConvergedError`).
 """
 
 from .balanced import (
@@ -29,7 +34,15 @@ from .pod import ADJOINT_SNAPSHOTS, pod, pod_adjoint, pod_from_snapshots, snapsh
 from .polynomial import PolynomialMap, polynomial_form
 from .projection import STRUCTURES, ReducedModel, project
 from .riccati import LQRResult, lqr, riccati_basis, riccati_basis_from_matrices
-from .solvers import BACKENDS, has_slycot, psd_factor, solve_care, solve_lyapunov
+from .solvers import (
+    BACKENDS,
+    LowRankOptions,
+    NotConvergedError,
+    has_slycot,
+    psd_factor,
+    solve_care,
+    solve_lyapunov,
+)
 
 __all__ = [
     "Basis", "BASIS_METHODS", "compute_basis",
@@ -41,4 +54,5 @@ __all__ = [
     "reduced_box", "box_from_states", "cube_samples", "BOX_METHODS",
     "projection_errors", "reduced_lqr", "ProjectionErrors",
     "BACKENDS", "solve_lyapunov", "solve_care", "psd_factor", "has_slycot",
+    "LowRankOptions", "NotConvergedError",
 ]

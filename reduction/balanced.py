@@ -6,23 +6,37 @@ For ``y' = Ay + Bu``, ``z = Cy`` with stable A: Gramians ``AP + PA' + BB' = 0`` 
 
     ``V = L_c Z_1 S_1^{-1/2}``,  ``W = L_o U_1 S_1^{-1/2}``,  ``W'V = I``.
 
-**Note** (PAPER.md): the paper prints ``S_1^{+1/2}`` and one factor for both, which is not
+**Note**: the paper prints ``S_1^{+1/2}`` and one factor for both, which is not
 biorthogonal; this is the standard method. The factors come from eigendecompositions
 (:func:`reduction.solvers.psd_factor`), so Gramians that are only semidefinite (rank-deficient
 to rounding, as for these one-input, one-output PDEs) are fine, where a Cholesky would fail.
+
+On the low-rank path (``solver='lowrank'``, see :mod:`reduction.solvers`) pyMOR's ADI gives
+the factors ``L_c``, ``L_o`` directly from a sparse ``A`` (no Gramian is formed) and the same
+formulas apply.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import problems
 import scipy.linalg
+import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from .basis import Basis, check_rank
-from .solvers import check_backend, psd_factor, solve_lyapunov
+from .solvers import (
+    LowRankOptions,
+    LowRankSolution,
+    check_backend,
+    check_solver,
+    choose_solver,
+    psd_factor,
+    solve_lyapunov,
+)
 
 __all__ = ["Gramians", "gramians", "balanced_truncation", "balanced_truncation_from_matrices", "OBSERVATIONS"]
 
@@ -41,40 +55,66 @@ class Gramians:
 
     Attributes
     ----------
-    controllability : ndarray, shape (n, n)
-        ``P`` with ``AP + PA' + BB' = 0``.
-    observability : ndarray, shape (n, n)
-        ``Q`` with ``A'Q + QA + C'C = 0``.
+    controllability : ndarray, shape (n, n), or None
+        ``P`` with ``AP + PA' + BB' = 0`` (None on the low-rank path).
+    observability : ndarray, shape (n, n), or None
+        ``Q`` with ``A'Q + QA + C'C = 0`` (None on the low-rank path).
     residuals : tuple of float
         Relative residuals ``|AP + PA' + BB'|_F / (2 |A|_F |P|_F + |BB'|_F)`` and likewise
-        for Q.
+        for Q (from the factors on the low-rank path).
     hankel_singular_values : ndarray, shape (r,)
         Singular values of ``L_o' L_c`` (decreasing), ``r`` the smaller numerical rank of the
         two Gramians; equal to ``sqrt(eig(PQ))``.
     backend : str
+        The dense backend, or ``'pymor'`` on the low-rank path.
+    solver : str
+        ``'dense'`` or ``'lowrank'``.
+    controllability_factor : ndarray, shape (n, r_c)
+        ``L_c`` with ``P ~ L_c L_c'``.
+    observability_factor : ndarray, shape (n, r_o)
+        ``L_o`` with ``Q ~ L_o L_o'``.
+    lowrank : tuple of LowRankSolution, or None
+        The two low-rank solves (low-rank path only).
     """
 
-    controllability: np.ndarray
-    observability: np.ndarray
+    controllability: np.ndarray | None
+    observability: np.ndarray | None
     residuals: tuple[float, float]
     hankel_singular_values: np.ndarray
     backend: str
+    solver: str = "dense"
+    controllability_factor: np.ndarray | None = None
+    observability_factor: np.ndarray | None = None
+    lowrank: tuple[LowRankSolution, LowRankSolution] | None = None
+
+
+def _raise_unstable(worst: float, shift: float, note: str = "") -> None:
+    hint = (
+        f"pass shift > {worst:.4g} for alpha-shifted balanced truncation "
+        f"(Gramians of A - shift I), or use the Riccati basis"
+    )
+    what = "A" if shift == 0 else f"A - {shift:g} I"
+    raise ValueError(
+        f"{what} is not stable: A has an eigenvalue with real part {worst:.4g}"
+        f"{'' if shift == 0 else f' >= shift={shift:g}'}{note}; balanced truncation needs a "
+        f"stable system; {hint}"
+    )
 
 
 def _stable_or_raise(A: np.ndarray, shift: float) -> None:
     mu = scipy.linalg.eigvals(A)
     worst = float(np.max(mu.real))
     if worst >= shift:
-        hint = (
-            f"pass shift > {worst:.4g} for alpha-shifted balanced truncation "
-            f"(Gramians of A - shift I), or use the Riccati basis"
-        )
-        what = "A" if shift == 0 else f"A - {shift:g} I"
-        raise ValueError(
-            f"{what} is not stable: A has an eigenvalue with real part {worst:.4g}"
-            f"{'' if shift == 0 else f' >= shift={shift:g}'}; balanced truncation needs a "
-            f"stable system; {hint}"
-        )
+        _raise_unstable(worst, shift)
+
+
+def _stable_or_raise_sparse(A: Any, shift: float) -> None:
+    from . import lowrank as lr
+
+    mu = lr.eigenvalues_near(A, shift)
+    worst = float(np.max(mu.real))
+    if worst >= shift:
+        _raise_unstable(worst, shift, " (found among the eigenvalues nearest to the shift)")
 
 
 def _lyap_residual(A: np.ndarray, X: np.ndarray, F: np.ndarray) -> float:
@@ -83,55 +123,100 @@ def _lyap_residual(A: np.ndarray, X: np.ndarray, F: np.ndarray) -> float:
     return float(np.linalg.norm(res) / max(scale, 1e-300))
 
 
-def _square_root(Pc: np.ndarray, Po: np.ndarray):
-    Lc, _, _ = psd_factor(Pc)
-    Lo, _, _ = psd_factor(Po)
+def _square_root(Lc: np.ndarray, Lo: np.ndarray):
     U, s, Zt = np.linalg.svd(Lo.T @ Lc, full_matrices=False)
-    return Lc, Lo, U, s, Zt.T
+    return U, s, Zt.T
 
 
 def gramians(
-    A: ArrayLike, B: ArrayLike, C: ArrayLike, *, shift: float = 0.0, backend: str = "scipy"
+    A: ArrayLike,
+    B: ArrayLike,
+    C: ArrayLike,
+    *,
+    shift: float = 0.0,
+    backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
 ) -> Gramians:
-    """Gramians of ``(A - shift I, B, C)`` by dense Lyapunov solves.
+    """Gramians of ``(A - shift I, B, C)``: dense Lyapunov solves or low-rank factors.
 
     Parameters
     ----------
-    A : array_like, shape (n, n)
+    A : array_like or scipy.sparse matrix, shape (n, n)
         ``A - shift I`` must be stable.
     B : array_like, shape (n, m)
     C : array_like, shape (p, n)
     shift : float
         Alpha shift (0: plain Gramians).
     backend : {'scipy', 'control', 'slycot'}
-        Dense Lyapunov solver (O(n^3); 1.7 s at n = 1000 with SciPy).
+        Dense Lyapunov solver (O(n^3)).
+    solver : {'auto', 'dense', 'lowrank'}
+        ``'lowrank'``: pyMOR's ADI on sparse A, factors only (``controllability`` and
+        ``observability`` are None). ``'auto'``: dense for ``n < SPARSE_MIN_N``.
+    lowrank : LowRankOptions, optional
 
     Returns
     -------
     Gramians
+
+    Raises
+    ------
+    ValueError
+        ``A - shift I`` is not stable (dense: all eigenvalues; low-rank: the six nearest to
+        the shift, by shift-invert ARPACK).
+    NotConvergedError
+        A low-rank solve did not reach its residual tolerance (also the symptom of an
+        instability the eigenvalue check missed).
     """
     check_backend(backend)
+    check_solver(solver)
     A, B, C = _system(A, B, C)
+    n = A.shape[0]
     shift = float(shift)
     if not (np.isfinite(shift) and shift >= 0):
         raise ValueError(f"shift={shift} must be finite and >= 0")
+    if choose_solver(solver, n) == "lowrank":
+        from . import lowrank as lr
+
+        A = lr.as_sparse(A)
+        _stable_or_raise_sparse(A, shift)
+        As = A - shift * sp.identity(n, format="csc")
+        solc = lr.solve_lyapunov_lr(As, B, options=lowrank)
+        solo = lr.solve_lyapunov_lr(As, C.T, trans=True, options=lowrank)
+        Lc, Lo = solc.factor, solo.factor
+        _, s, _ = _square_root(Lc, Lo)
+        return Gramians(
+            controllability=None, observability=None, residuals=(solc.residual, solo.residual),
+            hankel_singular_values=s, backend="pymor", solver="lowrank",
+            controllability_factor=Lc, observability_factor=Lo, lowrank=(solc, solo),
+        )
+    A = A.toarray() if sp.issparse(A) else A
     _stable_or_raise(A, shift)
-    As = A - shift * np.eye(A.shape[0])
+    As = A - shift * np.eye(n)
     BB, CC = B @ B.T, C.T @ C
     Pc = solve_lyapunov(As, BB, backend=backend)
     Po = solve_lyapunov(As.T, CC, backend=backend)
-    *_, s, _ = _square_root(Pc, Po)
+    Lc, _, _ = psd_factor(Pc)
+    Lo, _, _ = psd_factor(Po)
+    _, s, _ = _square_root(Lc, Lo)
     return Gramians(
         controllability=Pc, observability=Po,
         residuals=(_lyap_residual(As, Pc, BB), _lyap_residual(As.T, Po, CC)),
-        hankel_singular_values=s, backend=backend,
+        hankel_singular_values=s, backend=backend, solver="dense",
+        controllability_factor=Lc, observability_factor=Lo,
     )
 
 
-def _system(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    A = np.asarray(A, dtype=float)
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise ValueError(f"A must be square (n, n), got shape {A.shape}")
+def _system(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[Any, np.ndarray, np.ndarray]:
+    if sp.issparse(A):
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ValueError(f"A must be square (n, n), got shape {A.shape}")
+        finite = np.all(np.isfinite(A.data))
+    else:
+        A = np.asarray(A, dtype=float)
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ValueError(f"A must be square (n, n), got shape {A.shape}")
+        finite = np.all(np.isfinite(A))
     n = A.shape[0]
     B = np.asarray(B, dtype=float)
     B = B[:, None] if B.ndim == 1 else B
@@ -148,7 +233,9 @@ def _system(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[np.ndarray, np.nd
         )
     if not np.any(B):
         raise ValueError("B is zero: balanced truncation needs an input")
-    for name, M in (("A", A), ("B", B), ("C", C)):
+    if not finite:
+        raise ValueError("A contains non-finite values")
+    for name, M in (("B", B), ("C", C)):
         if not np.all(np.isfinite(M)):
             raise ValueError(f"{name} contains non-finite values")
     return A, B, C
@@ -162,12 +249,14 @@ def balanced_truncation_from_matrices(
     *,
     shift: float = 0.0,
     backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
 ) -> Basis:
     """Balanced truncation basis of ``y' = Ay + Bu``, ``z = Cy`` (square-root method).
 
     Parameters
     ----------
-    A : array_like, shape (n, n)
+    A : array_like or scipy.sparse matrix, shape (n, n)
         Stable (or ``A - shift I`` stable); otherwise a ``ValueError`` says so.
     B : array_like, shape (n, m)
     C : array_like, shape (p, n)
@@ -178,16 +267,21 @@ def balanced_truncation_from_matrices(
         Alpha shift: balance ``A - shift I`` (for unstable A, e.g. Allen-Cahn; the basis then
         balances a damped system). Default 0, the paper's method.
     backend : {'scipy', 'control', 'slycot'}
+    solver : {'auto', 'dense', 'lowrank'}
+        See :func:`gramians`; the low-rank path uses the two ADI factors directly.
+    lowrank : LowRankOptions, optional
 
     Returns
     -------
     Basis
         ``method='BT'``, ``W'V = I`` (about 1e-13 on the paper's example), ``values`` the
         Hankel singular values; ``info`` has ``'gramians'`` (:class:`Gramians`),
-        ``'lyapunov_residuals'``, ``'shift'``, ``'backend'``.
+        ``'lyapunov_residuals'``, ``'shift'``, ``'backend'``, ``'solver'`` and ``'lowrank'``
+        (the two :class:`LowRankSolution`, or None).
     """
-    gram = gramians(A, B, C, shift=shift, backend=backend)
-    Lc, Lo, U, s, Z = _square_root(gram.controllability, gram.observability)
+    gram = gramians(A, B, C, shift=shift, backend=backend, solver=solver, lowrank=lowrank)
+    Lc, Lo = gram.controllability_factor, gram.observability_factor
+    U, s, Z = _square_root(Lc, Lo)
     available = int(np.sum(s > _HSV_RTOL * s[0]))
     check_rank(rank, available, what=f"Hankel singular values above {_HSV_RTOL:g} s_1")
     d = 1.0 / np.sqrt(s[:available])
@@ -198,7 +292,7 @@ def balanced_truncation_from_matrices(
         trial=V * sign, test=W * sign, rank=rank, method="BT", values=s,
         info={
             "gramians": gram, "lyapunov_residuals": gram.residuals, "shift": float(shift),
-            "backend": backend,
+            "backend": gram.backend, "solver": gram.solver, "lowrank": gram.lowrank,
         },
     )
 
@@ -210,6 +304,8 @@ def balanced_truncation(
     observation: str = "output",
     shift: float = 0.0,
     backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
 ) -> Basis:
     """Balanced truncation of the problem's linearization at the set point.
 
@@ -220,11 +316,15 @@ def balanced_truncation(
     observation : {'output', 'cost'}
         ``'output'`` (the paper): ``C = h_y``, an error if the problem has no output.
         ``'cost'``: ``C = Q^{1/2}`` from half the cost's state Hessian, a fallback for
-        problems without output that balances what the cost sees.
+        problems without output that balances what the cost sees (the low-rank path needs
+        that Q of small rank).
     shift : float
         Alpha shift, see :func:`balanced_truncation_from_matrices`. An unstable
         linearization (Allen-Cahn's origin) raises unless ``shift`` exceeds its growth rate.
     backend : {'scipy', 'control', 'slycot'}
+    solver : {'auto', 'dense', 'lowrank'}
+        ``'auto'``: dense for ``n < SPARSE_MIN_N``, else a sparse linearization and ADI.
+    lowrank : LowRankOptions, optional
 
     Returns
     -------
@@ -232,7 +332,8 @@ def balanced_truncation(
     """
     if observation not in OBSERVATIONS:
         raise ValueError(f"observation must be one of {list(OBSERVATIONS)}, got {observation!r}")
-    lin = problem.linearize()
+    path = choose_solver(solver, problem.n)
+    lin = problem.linearize(sparse=path == "lowrank")
     if observation == "output":
         if lin.C.shape[0] == 0:
             raise ValueError(
@@ -240,9 +341,17 @@ def balanced_truncation(
                 f"one: pass observation='cost' to observe Q^(1/2) y instead"
             )
         C = lin.C
+    elif lin.sparse:
+        from . import lowrank as lr
+
+        C = lr.weight_factor(lin.Q, lin.n, purpose="observation='cost' on the low-rank path")
+        if C.shape[0] == 0:
+            raise ValueError("the cost's state Hessian is zero; observation='cost' has nothing to observe")
     else:
         L, _, _ = psd_factor(lin.Q)
         if L.shape[1] == 0:
             raise ValueError("the cost's state Hessian is zero; observation='cost' has nothing to observe")
         C = L.T
-    return balanced_truncation_from_matrices(lin.A, lin.B, C, rank, shift=shift, backend=backend)
+    return balanced_truncation_from_matrices(
+        lin.A, lin.B, C, rank, shift=shift, backend=backend, solver=path, lowrank=lowrank
+    )

@@ -5,19 +5,34 @@ is ``v(x) = x'Px``; inserting it into the HJB ``lambda v = min_u {Dv.f + g}`` gi
 ``lambda P = A'P + PA - (PB + S) R^{-1} (B'P + S') + Q``, i.e. the standard ARE for the
 shifted matrix ``A - (lambda/2) I``. The paper writes the shift as ``A - lambda I``, which
 is wrong for the discount ``exp(-lambda t)``; this module uses ``A - (lambda/2) I``.
+
+Two solver paths (``solver=``, see :mod:`reduction.solvers`): dense (the full ``P``) and,
+for large sparse ``A`` and a state weight of small rank ``Q = Cq'Cq``, pyMOR's low-rank
+RADI iteration (a factor ``P ~ Z Z'``, never an n x n matrix).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import problems
 import scipy.linalg
+import scipy.sparse as sp
 from numpy.typing import ArrayLike
+from problems.problem import LowRankSymmetric
 
 from .basis import Basis, check_rank
-from .solvers import check_backend, psd_factor, solve_care
+from .solvers import (
+    LowRankOptions,
+    LowRankSolution,
+    check_backend,
+    check_solver,
+    choose_solver,
+    psd_factor,
+    solve_care,
+)
 
 __all__ = ["LQRResult", "lqr", "riccati_basis", "riccati_basis_from_matrices"]
 
@@ -31,38 +46,60 @@ class LQRResult:
 
     Attributes
     ----------
-    P : ndarray, shape (n, n)
+    P : ndarray, shape (n, n), or None
         Stabilizing solution of ``lambda P = A'P + PA - (PB + S) R^{-1} (B'P + S') + Q``;
-        the value is ``v(x) = x'Px``.
+        the value is ``v(x) = x'Px``. None on the low-rank path (see ``Z``).
     K : ndarray, shape (m, n)
         ``R^{-1} (B'P + S')``.
     residual : float
         Relative residual ``|ARE(P)|_F / (2 |A_s'P|_F + |(PB+S) R^{-1} (B'P+S')|_F + |Q|_F)``
-        with ``A_s = A - (lambda/2) I``.
-    closed_loop_eigenvalues : ndarray, shape (n,)
-        Eigenvalues of ``A - BK``; their real parts are below ``lambda / 2``.
+        with ``A_s = A - (lambda/2) I`` (from the factor on the low-rank path).
+    closed_loop_eigenvalues : ndarray
+        Eigenvalues of ``A - BK``, real parts below ``lambda / 2``: all n (dense), or the six
+        nearest to ``lambda / 2`` (low-rank, shift-invert ARPACK).
     discount : float
     backend : str
+        The dense backend, or ``'pymor'`` on the low-rank path.
+    solver : str
+        ``'dense'`` or ``'lowrank'``.
+    Z : ndarray, shape (n, r), or None
+        Low-rank factor ``P ~ Z Z'`` (low-rank path only); the value is ``|Z'x|^2``.
+    lowrank : LowRankSolution or None
+        The low-rank solve (residuals, time, options).
     """
 
-    P: np.ndarray
+    P: np.ndarray | None
     K: np.ndarray
     residual: float
     closed_loop_eigenvalues: np.ndarray
     discount: float
     backend: str
+    solver: str = "dense"
+    Z: np.ndarray | None = None
+    lowrank: LowRankSolution | None = None
 
     @property
     def n(self) -> int:
         """State dimension."""
-        return self.P.shape[0]
+        return self.K.shape[1]
 
     @classmethod
-    def from_problem(cls, problem: problems.Problem, *, backend: str = "scipy") -> "LQRResult":
+    def from_problem(
+        cls,
+        problem: problems.Problem,
+        *,
+        backend: str = "scipy",
+        solver: str = "auto",
+        lowrank: LowRankOptions | None = None,
+    ) -> "LQRResult":
         """LQR of the problem's linearization at the set point (``A, B`` and half the cost's
         Hessian ``Q, R, S``, the problem's discount); states are deviations from ``y*``."""
-        lin = problem.linearize()
-        return lqr(lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount, backend=backend)
+        path = choose_solver(solver, problem.n)
+        lin = problem.linearize(sparse=path == "lowrank")
+        return lqr(
+            lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount, backend=backend,
+            solver=path, lowrank=lowrank,
+        )
 
     def value(self, X: ArrayLike) -> np.ndarray | float:
         """``x'Px`` at the rows of ``X`` (N, n); returns (N,) or a float for one state."""
@@ -71,7 +108,10 @@ class LQRResult:
         X2 = X[None, :] if single else X
         if X2.ndim != 2 or X2.shape[1] != self.n:
             raise ValueError(f"X must have shape ({self.n},) or (N, {self.n}), got {np.shape(X)}")
-        v = np.einsum("ni,ij,nj->n", X2, self.P, X2)
+        if self.P is None:
+            v = np.sum((X2 @ self.Z) ** 2, axis=1)
+        else:
+            v = np.einsum("ni,ij,nj->n", X2, self.P, X2)
         return float(v[0]) if single else v
 
     def feedback(self, Y: ArrayLike) -> np.ndarray:
@@ -128,6 +168,29 @@ def _check_stabilizable(As: np.ndarray, B: np.ndarray, discount: float) -> None:
             )
 
 
+def _square(name: str, A: Any) -> Any:
+    """A dense or sparse square matrix, validated; sparse stays sparse."""
+    if sp.issparse(A):
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ValueError(f"{name} must be square, got shape {A.shape}")
+        if not np.all(np.isfinite(A.data)):
+            raise ValueError(f"{name} contains non-finite values")
+        return sp.csc_array(A, dtype=float)
+    A = _matrix(name, A, (None, None))
+    if A.shape[0] != A.shape[1]:
+        raise ValueError(f"{name} must be square, got shape {A.shape}")
+    return A
+
+
+def _dense(M: Any) -> Any:
+    """A weight or system matrix as a dense array (for the dense path)."""
+    if sp.issparse(M):
+        return M.toarray()
+    if isinstance(M, LowRankSymmetric):
+        return M.toarray()
+    return M
+
+
 def lqr(
     A: ArrayLike,
     B: ArrayLike,
@@ -137,6 +200,8 @@ def lqr(
     S: ArrayLike | None = None,
     discount: float = 0.0,
     backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
 ) -> LQRResult:
     """Discounted infinite-horizon LQR: ``min int (y'Qy + u'Ru + 2y'Su) exp(-discount t) dt``.
 
@@ -146,19 +211,24 @@ def lqr(
 
     Parameters
     ----------
-    A : array_like, shape (n, n)
+    A : array_like or scipy.sparse matrix, shape (n, n)
     B : array_like, shape (n, m)
-    Q : array_like, shape (n, n)
+    Q : array_like, scipy.sparse matrix or problems.problem.LowRankSymmetric, shape (n, n)
         Symmetric positive semidefinite (for ``g = y'Qy + ...``; that is half the Hessian).
+        The low-rank path needs it of small rank (``Q = Cq'Cq``, rank below 64).
     R : array_like, shape (m, m)
         Symmetric positive definite.
     S : array_like, shape (n, m), optional
-        Cross weight; default zero.
+        Cross weight; default zero. Not supported by the low-rank path.
     discount : float
         ``lambda >= 0``.
     backend : {'scipy', 'control', 'slycot'}
-        Dense solver (see :mod:`reduction.solvers`; SciPy needs 7 s at n = 500, 100 s at
-        n = 1000).
+        Dense solver (see :mod:`reduction.solvers`).
+    solver : {'auto', 'dense', 'lowrank'}
+        ``'dense'``: the full P (sparse A is densified). ``'lowrank'``: pyMOR's RADI, a
+        factor ``P ~ ZZ'`` (``LQRResult.Z``). ``'auto'``: dense for ``n < SPARSE_MIN_N``.
+    lowrank : LowRankOptions, optional
+        Tolerances of the low-rank solve.
 
     Returns
     -------
@@ -167,8 +237,11 @@ def lqr(
     Raises
     ------
     ValueError
-        Bad shapes, Q not semidefinite, R not definite, ``(A - d I, B)`` not stabilizable, or
-        the solver found no stabilizing solution.
+        Bad shapes, Q not semidefinite, R not definite, ``(A - d I, B)`` not stabilizable
+        (dense PBH test), the solver found no stabilizing solution, or (low-rank) Q not of
+        small rank or S nonzero.
+    NotConvergedError
+        The low-rank iteration did not reach its residual tolerance.
 
     Examples
     --------
@@ -177,18 +250,18 @@ def lqr(
     0.414214
     """
     check_backend(backend)
-    A = _matrix("A", A, (None, None))
+    check_solver(solver)
+    A = _square("A", A)
     n = A.shape[0]
-    if A.shape != (n, n):
-        raise ValueError(f"A must be square, got shape {A.shape}")
+    if choose_solver(solver, n) == "lowrank":
+        return _lqr_lowrank(A, B, Q, R, S=S, discount=discount, options=lowrank)
+    A = _dense(A)
     B = _matrix("B", B, (n, None))
     m = B.shape[1]
-    Q = _symmetric("Q", _matrix("Q", Q, (n, n)), definite=False)
+    Q = _symmetric("Q", _matrix("Q", _dense(Q), (n, n)), definite=False)
     R = _symmetric("R", _matrix("R", R, (m, m)), definite=True)
     S = np.zeros((n, m)) if S is None else _matrix("S", S, (n, m))
-    discount = float(discount)
-    if not (np.isfinite(discount) and discount >= 0):
-        raise ValueError(f"discount={discount} must be finite and >= 0")
+    discount = _discount(discount)
     As = A - 0.5 * discount * np.eye(n)
     _check_stabilizable(As, B, discount)
     try:
@@ -204,15 +277,69 @@ def lqr(
     scale = 2 * np.linalg.norm(As.T @ P) + np.linalg.norm(PBS @ K) + np.linalg.norm(Q)
     residual = float(np.linalg.norm(res) / max(scale, 1e-300))
     eig = scipy.linalg.eigvals(A - B @ K)
-    if np.max(eig.real) >= 0.5 * discount:
-        raise ValueError(
-            f"the Riccati solution is not stabilizing: A - BK has an eigenvalue with real part "
-            f"{np.max(eig.real):.3g} >= discount/2 = {0.5 * discount:g}"
-        )
+    _check_closed_loop(eig, discount)
     return LQRResult(
         P=P, K=K, residual=residual, closed_loop_eigenvalues=eig, discount=discount,
         backend=backend,
     )
+
+
+def _discount(discount: float) -> float:
+    discount = float(discount)
+    if not (np.isfinite(discount) and discount >= 0):
+        raise ValueError(f"discount={discount} must be finite and >= 0")
+    return discount
+
+
+def _check_closed_loop(eig: np.ndarray, discount: float) -> None:
+    if eig.size and np.max(eig.real) >= 0.5 * discount:
+        raise ValueError(
+            f"the Riccati solution is not stabilizing: A - BK has an eigenvalue with real part "
+            f"{np.max(eig.real):.3g} >= discount/2 = {0.5 * discount:g}"
+        )
+
+
+def _lqr_lowrank(
+    A: Any, B: ArrayLike, Q: Any, R: ArrayLike, *, S: ArrayLike | None, discount: float,
+    options: LowRankOptions | None,
+) -> LQRResult:
+    from . import lowrank as lr  # pyMOR, imported on first use
+
+    A = lr.as_sparse(A)
+    n = A.shape[0]
+    B = _matrix("B", B, (n, None))
+    m = B.shape[1]
+    R = _symmetric("R", _matrix("R", R, (m, m)), definite=True)
+    if S is not None and np.any(_matrix("S", S, (n, m))):
+        raise ValueError(
+            "the low-rank Riccati solver (pyMOR's RADI) does not support a cross weight S; "
+            "pass solver='dense', or remove the cross term (A -> A - B R^{-1} S', "
+            "Q -> Q - S R^{-1} S')"
+        )
+    if getattr(Q, "shape", None) != (n, n):
+        raise ValueError(f"Q must have shape ({n}, {n}), got shape {getattr(Q, 'shape', None)}")
+    discount = _discount(discount)
+    Cq = lr.weight_factor(Q, n)
+    if Cq.shape[0] == 0:
+        raise ValueError(
+            "the state weight Q is zero: the low-rank Riccati solver needs Q = Cq'Cq with at "
+            "least one row; pass solver='dense'"
+        )
+    As = A - 0.5 * discount * sp.identity(n, format="csc")
+    sol = lr.solve_care_lr(As, B, Cq, R, options=options)
+    Z = sol.factor
+    K = np.linalg.solve(R, (B.T @ Z) @ Z.T)
+    eig = lr.eigenvalues_near(A, 0.5 * discount, U=B, V=K.T)
+    _check_closed_loop(eig, discount)
+    return LQRResult(
+        P=None, K=K, residual=sol.residual, closed_loop_eigenvalues=eig, discount=discount,
+        backend="pymor", solver="lowrank", Z=Z, lowrank=sol,
+    )
+
+
+def _signs(U: np.ndarray) -> np.ndarray:
+    """Columns of U with their largest-magnitude entry positive."""
+    return U * np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(U.shape[1])])
 
 
 def riccati_basis_from_matrices(
@@ -225,6 +352,8 @@ def riccati_basis_from_matrices(
     S: ArrayLike | None = None,
     discount: float = 0.0,
     backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
 ) -> Basis:
     """Riccati basis: the leading eigenvectors of the LQR solution ``P = Psi diag(s) Psi'``.
 
@@ -233,37 +362,52 @@ def riccati_basis_from_matrices(
 
     Parameters
     ----------
-    A, B, Q, R, S, discount, backend
+    A, B, Q, R, S, discount, backend, solver, lowrank
         As in :func:`lqr` (shift ``A - (discount/2) I``, not the paper's ``A - discount I``).
     rank : int
-        ``1 <= rank <= n``.
+        ``1 <= rank <= n`` (dense), ``<= rank of the factor`` (low-rank).
 
     Returns
     -------
     Basis
-        Orthonormal, ``method='Ricc'``, ``values`` all n eigenvalues of P (decreasing),
-        ``available = n``; ``info['lqr']`` is the :class:`LQRResult`.
-
-    Notes
-    -----
-    Only the leading eigenvectors are used, i.e. the left singular vectors of a factor
-    ``Z`` with ``P ~ ZZ'``; a low-rank Riccati solver returning ``Z`` fits behind this call.
+        Orthonormal, ``method='Ricc'``. Dense: ``values`` all n eigenvalues of P
+        (decreasing), ``available = n``. Low-rank: the eigenvectors of ``P ~ ZZ'`` are the
+        left singular vectors of ``Z`` (no n x n matrix), ``values`` its nonzero eigenvalues,
+        ``available`` their number. ``info``: ``'lqr'`` (the :class:`LQRResult`),
+        ``'backend'``, ``'discount'``, ``'solver'``, ``'residual'`` (the ARE's relative
+        residual) and ``'lowrank'`` (the :class:`LowRankSolution`, or None).
     """
-    A_ = np.asarray(A, dtype=float)
-    if A_.ndim != 2 or A_.shape[0] != A_.shape[1]:
-        raise ValueError(f"A must be square (n, n), got shape {A_.shape}")
+    check_solver(solver)
+    A_ = _square("A", A)
     n = A_.shape[0]
     check_rank(rank, n, what="eigenvectors of P (the state dimension n)")
-    res = lqr(A, B, Q, R, S=S, discount=discount, backend=backend)
-    _, w, U = psd_factor(res.P)
-    U = U * np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(n)])
+    res = lqr(A_, B, Q, R, S=S, discount=discount, backend=backend, solver=solver, lowrank=lowrank)
+    if res.solver == "dense":
+        _, w, U = psd_factor(res.P)
+    else:
+        U, s, _ = np.linalg.svd(res.Z, full_matrices=False)
+        w = s**2
+        keep = w > 1e-14 * w[0] if w.size and w[0] > 0 else np.zeros(w.size, bool)
+        U, w = U[:, keep], w[keep]
+        check_rank(rank, U.shape[1], what="eigenvectors of the low-rank P ~ ZZ' (its rank)")
+    U = _signs(U)
     return Basis(
         trial=U, test=U, rank=rank, method="Ricc", values=w,
-        info={"lqr": res, "backend": backend, "discount": res.discount},
+        info={
+            "lqr": res, "backend": res.backend, "discount": res.discount, "solver": res.solver,
+            "residual": res.residual, "lowrank": res.lowrank,
+        },
     )
 
 
-def riccati_basis(problem: problems.Problem, rank: int, *, backend: str = "scipy") -> Basis:
+def riccati_basis(
+    problem: problems.Problem,
+    rank: int,
+    *,
+    backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
+) -> Basis:
     """Riccati basis of a problem, from its linearization at the set point.
 
     ``A, B`` are the AD Jacobians at ``(y*, u*)``, ``Q, R, S`` half the cost's Hessian there,
@@ -275,12 +419,18 @@ def riccati_basis(problem: problems.Problem, rank: int, *, backend: str = "scipy
     problem : problems.Problem
     rank : int
     backend : {'scipy', 'control', 'slycot'}
+    solver : {'auto', 'dense', 'lowrank'}
+        ``'auto'``: dense for ``n < SPARSE_MIN_N``, else a sparse linearization and the
+        low-rank RADI solve (which needs a state weight of small rank, e.g. an output cost).
+    lowrank : LowRankOptions, optional
 
     Returns
     -------
     Basis
     """
-    lin = problem.linearize()
+    path = choose_solver(solver, problem.n)
+    lin = problem.linearize(sparse=path == "lowrank")
     return riccati_basis_from_matrices(
-        lin.A, lin.B, lin.Q, lin.R, rank, S=lin.S, discount=lin.discount, backend=backend
+        lin.A, lin.B, lin.Q, lin.R, rank, S=lin.S, discount=lin.discount, backend=backend,
+        solver=path, lowrank=lowrank,
     )

@@ -1,30 +1,137 @@
-"""Dense Lyapunov and Riccati solvers behind one call, with a selectable backend.
+"""Lyapunov and Riccati solvers behind one call: dense backends and the low-rank path.
 
-``backend='scipy'`` (default) uses :func:`scipy.linalg.solve_continuous_lyapunov` and
-:func:`scipy.linalg.solve_continuous_are`; ``'control'`` uses python-control's ``lyap`` /
-``care`` with their default method (slycot when installed, SciPy otherwise); ``'slycot'``
-forces python-control's slycot method and fails clearly without slycot.
+Dense (``solver='dense'``): ``backend='scipy'`` (default) uses
+:func:`scipy.linalg.solve_continuous_lyapunov` and :func:`scipy.linalg.solve_continuous_are`;
+``'control'`` uses python-control's ``lyap`` / ``care`` with their default method (slycot
+when installed, SciPy otherwise); ``'slycot'`` forces python-control's slycot method and
+fails clearly without slycot. Dense solvers cost O(n^3) time and O(n^2) memory.
 
-Dense solvers cost O(n^3) time and O(n^2) memory. Measured with SciPy on 2 cores for a 1-D
-diffusion matrix with one input: Lyapunov 0.04 s (n = 250), 0.4 s (500), 1.7 s (1000);
-Riccati 0.7 s (250), 6.8 s (500), 103 s (1000). So the Riccati basis stops being
-interactive at n of several hundred, the Gramians at a few thousand. A low-rank solver
-(ADI for Lyapunov, Newton-ADI or RADI for Riccati) would return a factor ``Z`` with
-``X ~ Z Z'``; :func:`reduction.balanced_truncation` and :func:`reduction.riccati_basis` only
-need such factors (:func:`psd_factor`), so it slots in as another backend here.
+Low-rank (``solver='lowrank'``): pyMOR's ADI (Lyapunov) and RADI (Riccati) iterations on a
+sparse ``A`` return a factor ``Z`` with ``X ~ Z Z'`` (:mod:`reduction.lowrank`, imported
+only when used). They need the right-hand side of small rank (``B`` with few columns,
+``C`` or the state weight ``Q = Cq'Cq`` with few rows); their cost grows about linearly
+in n. :func:`reduction.balanced_truncation` and :func:`reduction.riccati_basis` only need
+the factors.
+
+``solver='auto'`` (the default everywhere) is dense for ``n < SPARSE_MIN_N`` and low-rank
+from there on, the same threshold at which :meth:`problems.Problem.linearize` turns sparse.
+Timings of both paths are in ``benchmarks/README.md`` ("Low-rank solvers").
 """
 
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from problems.problem import SPARSE_MIN_N
 
-__all__ = ["BACKENDS", "check_backend", "solve_lyapunov", "solve_care", "psd_factor", "has_slycot"]
+__all__ = [
+    "BACKENDS", "SOLVERS", "SPARSE_MIN_N", "check_backend", "check_solver", "choose_solver",
+    "LowRankOptions", "LowRankSolution", "NotConvergedError",
+    "solve_lyapunov", "solve_care", "psd_factor", "has_slycot",
+]
 
-#: Backends accepted by every solver of this package.
+#: Backends accepted by every dense solver of this package.
 BACKENDS = ("scipy", "control", "slycot")
+
+#: Solver paths of :func:`reduction.lqr`, :func:`reduction.riccati_basis` and
+#: :func:`reduction.balanced_truncation`.
+SOLVERS = ("auto", "dense", "lowrank")
+
+
+class NotConvergedError(RuntimeError):
+    """A low-rank Lyapunov or Riccati iteration stopped above its residual tolerance."""
+
+
+@dataclass(frozen=True)
+class LowRankOptions:
+    """Settings of the low-rank Lyapunov (ADI) and Riccati (RADI) solves.
+
+    Attributes
+    ----------
+    tol : float
+        pyMOR's stopping tolerance: the iteration stops when its residual's 2-norm falls
+        below ``tol`` times the right-hand side's (``|B B'|`` or ``|Cq'Cq|``).
+    maxiter : int
+        Most ADI / RADI steps (a complex shift pair counts as two).
+    residual_tol : float
+        The factor is accepted only if the residual computed afterwards,
+        ``|R(ZZ')|_F / |right-hand side|_F``, is below this (plus the rounding level of
+        evaluating ``R``, about ``eps |A| |ZZ'|``); else :class:`NotConvergedError`.
+    progress : bool
+        Show pyMOR's residual per step and a summary per solve on stderr.
+    """
+
+    tol: float = 1e-10
+    maxiter: int = 500
+    residual_tol: float = 1e-8
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("tol", "residual_tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 < v < 1):
+                raise ValueError(f"{name}={v!r} must be a float in (0, 1)")
+        if isinstance(self.maxiter, bool) or not isinstance(self.maxiter, (int, np.integer)) \
+                or self.maxiter < 1:
+            raise ValueError(f"maxiter={self.maxiter!r} must be a positive int")
+
+
+@dataclass(frozen=True, eq=False)
+class LowRankSolution:
+    """A low-rank factor ``Z`` of a Lyapunov or Riccati solution, ``X ~ Z Z'``.
+
+    Attributes
+    ----------
+    factor : ndarray, shape (n, r)
+        ``Z``.
+    equation : str
+        ``'lyapunov'`` (``A X + X A' + F F' = 0``, or the transposed one) or ``'riccati'``
+        (``A'X + XA - X B R^{-1} B'X + Cq'Cq = 0``).
+    method : str
+        pyMOR's solver: ``'ADI'`` or ``'RADI'``.
+    residual : float
+        Relative residual normalized as for the dense solutions (Lyapunov:
+        ``|R|_F / (2 |A|_F |X|_F + |FF'|_F)``; Riccati:
+        ``|R|_F / (2 |A'X|_F + |XBR^{-1}B'X|_F + |Cq'Cq|_F)``), computed from thin QR
+        factors, no n x n matrix.
+    rhs_residual : float
+        ``|R|_F`` relative to the right-hand side ``|FF'|_F`` or ``|Cq'Cq|_F`` (the
+        convergence test).
+    seconds : float
+        Wall time of the solve.
+    options : LowRankOptions
+    """
+
+    factor: np.ndarray
+    equation: str
+    method: str
+    residual: float
+    rhs_residual: float
+    seconds: float
+    options: LowRankOptions
+
+    @property
+    def rank(self) -> int:
+        """Number of columns of the factor."""
+        return self.factor.shape[1]
+
+
+def check_solver(solver: str) -> str:
+    """Validate ``solver`` against :data:`SOLVERS`."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {list(SOLVERS)}, got {solver!r}")
+    return solver
+
+
+def choose_solver(solver: str, n: int) -> str:
+    """``'dense'`` or ``'lowrank'``: ``'auto'`` is dense for ``n < SPARSE_MIN_N``."""
+    check_solver(solver)
+    if solver == "auto":
+        return "dense" if n < SPARSE_MIN_N else "lowrank"
+    return solver
 
 
 def has_slycot() -> bool:

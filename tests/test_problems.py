@@ -219,3 +219,102 @@ def test_replace_rebuilds_and_revalidates():
     assert set(q.initial_states) == set(p.initial_states)
     with pytest.raises(ValueError, match="discount"):
         dataclasses.replace(p, discount=-1.0)
+
+
+# -- sparse linearization (n >= SPARSE_MIN_N) ---------------------------------------------
+import scipy.sparse as sp  # noqa: E402
+
+from problems.problem import SPARSE_MIN_N, LowRankSymmetric  # noqa: E402
+
+
+@pytest.mark.parametrize(
+    "make, q_kind",
+    [
+        (lambda: pr.advection_diffusion(n=600), LowRankSymmetric),  # output cost: rank 1
+        (lambda: pr.allen_cahn(n=600), sp.sparray),  # int w^2 dx: diagonal
+        (lambda: pr.reaction_diffusion_2d(n=25), LowRankSymmetric),  # 625 states, 2-D
+    ],
+)
+def test_sparse_linearization_equals_dense(make, q_kind):
+    p = make()
+    assert p.n >= SPARSE_MIN_N and p.functions.g_hess is None  # no dense Hessian compiled
+    s, d = p.linearize(), p.linearize(sparse=False)
+    assert s.sparse and not d.sparse
+    assert isinstance(s.A, sp.csc_array) and isinstance(s.Q, q_kind)
+    assert isinstance(s.B, np.ndarray) and isinstance(s.C, np.ndarray)
+    np.testing.assert_array_equal(s.A.toarray(), d.A)
+    scale = np.abs(d.Q).max()
+    np.testing.assert_allclose(s.Q.toarray(), d.Q, atol=1e-12 * scale, rtol=0)
+    for name in ("B", "C", "R", "S", "f0", "y0", "u0"):
+        np.testing.assert_array_equal(getattr(s, name), getattr(d, name))
+    # Q acts like the matrix from both sides
+    X = np.random.default_rng(0).standard_normal((p.n, 3))
+    np.testing.assert_allclose(s.Q @ X, d.Q @ X, atol=1e-12 * scale * np.abs(X).sum(0).max())
+    np.testing.assert_allclose(X.T @ s.Q @ X, X.T @ d.Q @ X, rtol=1e-10, atol=1e-12 * scale)
+
+
+def test_sparse_linearization_away_from_the_set_point():
+    p = pr.reaction_diffusion_2d(n=25, reaction="exp")
+    y0 = 0.3 * p.initial_states["bump"]
+    s, d = p.linearize(y0, 0.5, sparse=True), p.linearize(y0, 0.5, sparse=False)
+    np.testing.assert_allclose(s.A.toarray(), d.A, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(s.f0, d.f0)
+
+
+def test_small_problems_stay_dense_unless_asked():
+    p = pr.advection_diffusion()
+    assert p.n < SPARSE_MIN_N and p.functions.g_hess is not None
+    lin = p.linearize()
+    assert not lin.sparse and isinstance(lin.A, np.ndarray) and isinstance(lin.Q, np.ndarray)
+    s = p.linearize(sparse=True)
+    assert isinstance(s.Q, LowRankSymmetric) and s.Q.rank == 1
+    np.testing.assert_allclose(s.Q.toarray(), lin.Q, atol=1e-12 * np.abs(lin.Q).max())
+    np.testing.assert_array_equal(pr.LinearSystem.from_problem(p, sparse=True).A.toarray(), lin.A)
+    with pytest.raises(TypeError, match="sparse must be True, False or None, got 'yes'"):
+        p.linearize(sparse="yes")
+
+
+def test_cost_hessian_of_a_large_problem_is_compiled_on_request():
+    p = pr.advection_diffusion(n=600)
+    gyy, guu, gyu = p.cost_hessian()
+    lin = p.linearize(sparse=True)
+    np.testing.assert_allclose(gyy, 2 * lin.Q.toarray(), atol=1e-12 * np.abs(gyy).max())
+    np.testing.assert_allclose(guu, 2 * lin.R)
+
+
+def test_sparse_linearization_rejects_a_dense_full_rank_weight():
+    # 70 dense outputs: the state Hessian has rank 70 >= 64 and no sparse structure
+    n = SPARSE_MIN_N
+    w, u = ca.SX.sym("w", n), ca.SX.sym("u")
+    Cm = np.random.default_rng(0).standard_normal((70, n)) / n
+    z = ca.DM(Cm) @ w
+    p = pr.Problem(state=w, control=u, rhs=-w + u, cost=ca.sumsqr(z) + u**2)
+    with pytest.raises(ValueError, match="neither of small rank.*pass sparse=False"):
+        p.linearize(sparse=True)
+
+
+def test_low_rank_symmetric_properties():
+    rng = np.random.default_rng(0)
+    n = 40
+    F = rng.standard_normal((3, n))
+    M = LowRankSymmetric.from_factor(F)
+    dense = F.T @ F
+    assert M.rank == 3 and M.shape == (n, n)
+    np.testing.assert_allclose(M.toarray(), dense, atol=1e-12 * np.abs(dense).max())
+    np.testing.assert_allclose(M.vectors.T @ M.vectors, np.eye(3), atol=1e-13)
+    assert np.all(np.diff(M.eigenvalues) <= 0)
+    X = rng.standard_normal((n, 2))
+    np.testing.assert_allclose(M @ X, dense @ X, rtol=1e-12)
+    np.testing.assert_allclose(X.T @ M, X.T @ dense, rtol=1e-12)
+    np.testing.assert_allclose(M @ X[:, 0], dense @ X[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(M.factor().T @ M.factor(), dense, atol=1e-12 * np.abs(dense).max())
+    # the range finder recovers a small-rank matrix from products and rejects a full-rank one
+    found = LowRankSymmetric.from_matmat(lambda Y: dense @ Y, n)
+    assert found is not None and found.rank == 3
+    np.testing.assert_allclose(found.toarray(), dense, atol=1e-10 * np.abs(dense).max())
+    assert LowRankSymmetric.from_matmat(lambda Y: Y, n, max_rank=16) is None
+    indefinite = LowRankSymmetric(M.vectors, np.array([2.0, 1.0, -1.0]))
+    with pytest.raises(ValueError, match="not positive semidefinite: it has the eigenvalue -1"):
+        indefinite.factor()
+    with pytest.raises(ValueError, match=r"vectors must have shape \(n, k\) with k = eigenvalues.size = 2"):
+        LowRankSymmetric(M.vectors, np.ones(2))

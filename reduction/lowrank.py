@@ -1,0 +1,323 @@
+"""Low-rank Lyapunov and Riccati solves for large sparse ``A``, by pyMOR's ADI and RADI.
+
+The only module of the package that imports pyMOR; :mod:`reduction.riccati` and
+:mod:`reduction.balanced` import it on the first ``solver='lowrank'`` call, so
+``import reduction`` stays fast. Matrices go to pyMOR as ``NumpyMatrixOperator``s and the
+factors come back as NumPy arrays ``Z`` (n, r) with ``X ~ Z Z'``. Residuals are computed
+here, after the solve and without n x n matrices: the residual of a factored solution is
+``U M U'`` with a tall ``U`` (n, k) and a small ``M``, so ``|R|_F = |T M T'|_F`` for the
+thin QR ``U = Q T``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from problems.problem import LowRankSymmetric
+from pymor.core.logger import log_levels
+from pymor.solvers.matrix_equations.adi import ADILyapunovSolver
+from pymor.solvers.matrix_equations.equations import LyapunovEquation, RiccatiEquation
+from pymor.solvers.matrix_equations.radi import RADIRiccatiSolver
+
+from .solvers import LowRankOptions, LowRankSolution, NotConvergedError
+
+__all__ = [
+    "as_sparse", "solve_lyapunov_lr", "solve_care_lr", "lyapunov_residuals", "riccati_residuals",
+    "eigenvalues_near", "weight_factor",
+]
+
+_EPS = np.finfo(float).eps
+# Multiple of eps |A| |X| (the rounding level of evaluating a residual) that the
+# convergence test tolerates on top of residual_tol.
+_ROUNDING = 64.0
+
+
+def as_sparse(A: Any) -> sp.csc_array:
+    """``A`` as a CSC sparse array (dense input is converted, dropping zeros)."""
+    return sp.csc_array(A, dtype=float)
+
+
+@contextlib.contextmanager
+def _quiet(progress: bool):
+    """pyMOR's loggers at ERROR for the solve (its residual lines kept with progress), and
+    no NumPy warnings from its shift heuristics (a 0/0 in a candidate's score is skipped)."""
+    levels = {"pymor": "ERROR"}
+    if progress:
+        levels["pymor.solvers.matrix_equations"] = "INFO"
+    with log_levels(levels), np.errstate(invalid="ignore", divide="ignore"):
+        yield
+
+
+def _real(Z: np.ndarray) -> np.ndarray:
+    if np.iscomplexobj(Z):
+        if np.abs(Z.imag).max(initial=0.0) > 1e-12 * max(np.abs(Z).max(initial=0.0), 1e-300):
+            raise RuntimeError("pyMOR returned a complex factor for a real equation")
+        Z = Z.real
+    return np.ascontiguousarray(Z, dtype=float)
+
+
+def _r_factor(U: np.ndarray) -> np.ndarray:
+    """``T`` of the thin QR ``U = Q T`` (Householder, Q not formed)."""
+    return np.linalg.qr(U, mode="r")
+
+
+def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: bool = False):
+    """Residual of ``X = ZZ'`` in ``A X + X A' + F F' = 0`` (``A' X + X A + ...`` if trans).
+
+    ``R = U M U'`` with ``U = [Z, AZ, F]``; one thin QR of ``U`` gives ``|R|_F`` and ``|X|_F``.
+
+    Returns
+    -------
+    residual : float
+        ``|R|_F / (2 |A|_F |X|_F + |FF'|_F)``.
+    rhs_residual : float
+        ``|R|_F / |FF'|_F``.
+    floor : float
+        Rounding level of ``rhs_residual`` (``eps |A| |Z| |Z| / |FF'|``, times a safety
+        factor).
+    """
+    Op = A.T if trans else A
+    r, m = Z.shape[1], F.shape[1]
+    M = np.zeros((2 * r + m, 2 * r + m))
+    M[:r, r:2 * r] = M[r:2 * r, :r] = np.eye(r)
+    M[2 * r:, 2 * r:] = np.eye(m)
+    T = _r_factor(np.hstack([Z, Op @ Z, F]))
+    res = float(np.linalg.norm(T @ M @ T.T))
+    Tz = T[:r, :r]  # the R factor of Z alone
+    X = float(np.linalg.norm(Tz.T @ Tz))
+    FF = float(np.linalg.norm(F.T @ F))
+    scale = 2 * float(spla.norm(A)) * X + FF
+    floor = _ROUNDING * _EPS * (2 * np.linalg.norm(abs(Op) @ np.abs(Z)) * np.linalg.norm(Z) + FF)
+    return res / max(scale, 1e-300), res / max(FF, 1e-300), floor / max(FF, 1e-300)
+
+
+def riccati_residuals(
+    A: sp.csc_array, B: np.ndarray, Cq: np.ndarray, R: np.ndarray, Z: np.ndarray
+):
+    """Residual of ``X = ZZ'`` in ``A'X + XA - X B R^{-1} B'X + Cq'Cq = 0``.
+
+    ``Res = U M U'`` with ``U = [Z, A'Z, Cq']``; one thin QR of ``U`` gives all the norms.
+
+    Returns
+    -------
+    residual : float
+        ``|Res|_F / (2 |A'X|_F + |XBR^{-1}B'X|_F + |Cq'Cq|_F)`` (as :class:`LQRResult`).
+    rhs_residual : float
+        ``|Res|_F / |Cq'Cq|_F``.
+    floor : float
+        Rounding level of ``rhs_residual``.
+    """
+    ATZ = A.T @ Z
+    BZ = B.T @ Z  # (m, r)
+    G = BZ.T @ np.linalg.solve(R, BZ)  # Z'B R^{-1} B'Z
+    r, k = Z.shape[1], Cq.shape[0]
+    M = np.zeros((2 * r + k, 2 * r + k))
+    M[:r, r:2 * r] = M[r:2 * r, :r] = np.eye(r)
+    M[:r, :r] = -G
+    M[2 * r:, 2 * r:] = np.eye(k)
+    T = _r_factor(np.hstack([Z, ATZ, Cq.T]))
+    res = float(np.linalg.norm(T @ M @ T.T))
+    Tz = T[:r, :r]
+    QQ = float(np.linalg.norm(Cq @ Cq.T))
+    ATX = float(np.linalg.norm(ATZ @ Tz.T))
+    XGX = float(np.linalg.norm(Tz @ G @ Tz.T))
+    scale = 2 * ATX + XGX + QQ
+    floor = _ROUNDING * _EPS * (
+        2 * np.linalg.norm(abs(A.T) @ np.abs(Z)) * np.linalg.norm(Z) + XGX + QQ
+    )
+    return res / max(scale, 1e-300), res / max(QQ, 1e-300), floor / max(QQ, 1e-300)
+
+
+def _accept(sol: LowRankSolution, floor: float, what: str, hint: str) -> LowRankSolution:
+    opt = sol.options
+    if opt.progress:
+        print(
+            f"{sol.method} ({what}): rank {sol.rank}, residual {sol.residual:.2e} "
+            f"(relative to the right-hand side {sol.rhs_residual:.2e}), {sol.seconds:.2f} s",
+            file=sys.stderr, flush=True,
+        )
+    if not np.isfinite(sol.rhs_residual) or sol.rhs_residual > opt.residual_tol + floor:
+        raise NotConvergedError(
+            f"the low-rank {what} solve ({sol.method}, pyMOR) did not converge: residual "
+            f"|R|_F / |right-hand side|_F = {sol.rhs_residual:.3g} > residual_tol="
+            f"{opt.residual_tol:g} after at most maxiter={opt.maxiter} steps (factor rank "
+            f"{sol.rank}); {hint}, or pass lowrank=LowRankOptions(maxiter=...) with more steps"
+        )
+    return sol
+
+
+def solve_lyapunov_lr(
+    A: Any, F: np.ndarray, *, trans: bool = False, options: LowRankOptions | None = None
+) -> LowRankSolution:
+    """Low-rank factor of ``A X + X A' + F F' = 0`` (``A' X + X A + F F' = 0`` if ``trans``).
+
+    Parameters
+    ----------
+    A : sparse or ndarray, shape (n, n)
+        Stable.
+    F : ndarray, shape (n, m)
+        Few columns.
+    trans : bool
+    options : LowRankOptions, optional
+
+    Returns
+    -------
+    LowRankSolution
+
+    Raises
+    ------
+    NotConvergedError
+        The residual is above ``options.residual_tol``.
+    """
+    opt = LowRankOptions() if options is None else options
+    A = as_sparse(A)
+    F = np.asarray(F, dtype=float)
+    t0 = time.perf_counter()
+    eq = LyapunovEquation.from_matrices(A, None, F.T if trans else F, trans=trans)
+    solver = ADILyapunovSolver(adi_tol=opt.tol, adi_maxiter=opt.maxiter)
+    with _quiet(opt.progress):
+        Z = _real(eq.solve_lr(solver).to_numpy())
+    seconds = time.perf_counter() - t0
+    res, rhs, floor = lyapunov_residuals(A, Z, F, trans=trans)
+    sol = LowRankSolution(
+        factor=Z, equation="lyapunov", method="ADI", residual=res, rhs_residual=rhs,
+        seconds=seconds, options=opt,
+    )
+    return _accept(sol, floor, "Lyapunov", "check that A (after any shift) is stable")
+
+
+def solve_care_lr(
+    A: Any,
+    B: np.ndarray,
+    Cq: np.ndarray,
+    R: np.ndarray,
+    *,
+    options: LowRankOptions | None = None,
+) -> LowRankSolution:
+    """Low-rank factor of the stabilizing solution of ``A'X + XA - XBR^{-1}B'X + Cq'Cq = 0``.
+
+    Parameters
+    ----------
+    A : sparse or ndarray, shape (n, n)
+    B : ndarray, shape (n, m)
+    Cq : ndarray, shape (k, n)
+        Factor of the state weight, ``Q = Cq'Cq``, few rows.
+    R : ndarray, shape (m, m)
+        Symmetric positive definite.
+    options : LowRankOptions, optional
+
+    Returns
+    -------
+    LowRankSolution
+
+    Raises
+    ------
+    NotConvergedError
+        The residual is above ``options.residual_tol``.
+    """
+    opt = LowRankOptions() if options is None else options
+    A = as_sparse(A)
+    B, Cq, R = (np.asarray(M, dtype=float) for M in (B, Cq, R))
+    t0 = time.perf_counter()
+    eq = RiccatiEquation.from_matrices(A, None, B, Cq, R=R, trans=True)
+    solver = RADIRiccatiSolver(radi_tol=opt.tol, radi_maxiter=opt.maxiter)
+    with _quiet(opt.progress):
+        Z = _real(eq.solve_lr(solver).to_numpy())
+    seconds = time.perf_counter() - t0
+    res, rhs, floor = riccati_residuals(A, B, Cq, R, Z)
+    sol = LowRankSolution(
+        factor=Z, equation="riccati", method="RADI", residual=res, rhs_residual=rhs,
+        seconds=seconds, options=opt,
+    )
+    return _accept(
+        sol, floor, "Riccati",
+        "check that (A, B) is stabilizable and (A, Cq) detectable after the discount shift",
+    )
+
+
+def eigenvalues_near(
+    A: Any,
+    sigma: float,
+    *,
+    k: int = 6,
+    U: np.ndarray | None = None,
+    V: np.ndarray | None = None,
+) -> np.ndarray:
+    """The ``k`` eigenvalues of ``A - U V'`` nearest to ``sigma`` (shift-invert ARPACK).
+
+    ``(A - sigma I - U V')^{-1}`` is applied by one sparse LU of ``A - sigma I`` and the
+    Sherman-Morrison-Woodbury formula (``U``, ``V`` of shape (n, m), few columns). If
+    ``A - sigma I`` is singular, ``sigma`` itself is returned (it is an eigenvalue).
+
+    Returns
+    -------
+    ndarray, shape (k,) or fewer
+        Complex eigenvalues (the ones ARPACK converged).
+    """
+    A = as_sparse(A)
+    n = A.shape[0]
+    M = sp.csc_matrix(A - sigma * sp.identity(n, format="csc"))
+    try:
+        lu = spla.splu(M)
+    except RuntimeError:  # exactly singular
+        return np.array([complex(sigma)])
+    if U is None:
+        solve = lu.solve
+        matvec = A.__matmul__
+    else:
+        MU = lu.solve(np.asarray(U, dtype=float))
+        cap = np.eye(U.shape[1]) - V.T @ MU
+
+        def solve(x):
+            y = lu.solve(np.asarray(x, dtype=float))
+            return y + MU @ np.linalg.solve(cap, V.T @ y)
+
+        def matvec(x):
+            return A @ x - U @ (V.T @ x)
+
+    k = max(1, min(k, n - 2))
+    op = spla.LinearOperator((n, n), matvec=matvec, dtype=float)
+    opinv = spla.LinearOperator((n, n), matvec=solve, dtype=float)
+    v0 = np.random.default_rng(0).standard_normal(n)
+    try:
+        return spla.eigs(op, k=k, sigma=sigma, OPinv=opinv, v0=v0, return_eigenvectors=False)
+    except spla.ArpackNoConvergence as exc:
+        return np.asarray(exc.eigenvalues)
+
+
+def weight_factor(Q: Any, n: int, *, purpose: str = "the low-rank Riccati solver") -> np.ndarray:
+    """``Cq`` of shape (k, n) with ``Q = Cq'Cq`` and small k, for the low-rank Riccati solver.
+
+    ``Q`` may be a :class:`problems.problem.LowRankSymmetric`, a sparse matrix or an array;
+    the latter two are factored by a randomized range finder on ``Q @ X``.
+
+    Raises
+    ------
+    ValueError
+        Q is not of small rank (rank >= 64) or not positive semidefinite.
+    """
+    if not isinstance(Q, LowRankSymmetric):
+        Qm = Q
+
+        def matmat(X):
+            return np.asarray(Qm @ X, dtype=float)
+
+        low = LowRankSymmetric.from_matmat(matmat, n)
+        if low is None:
+            raise ValueError(
+                f"the state weight Q is not of small rank (numerical rank >= 64; e.g. a cost "
+                f"int w^2 dx gives a full-rank Q), so {purpose} cannot use it: it needs "
+                f"Q = Cq'Cq with few rows (an output cost w |Cy|^2); pass solver='dense' "
+                f"(O(n^3) time, O(n^2) memory)"
+            )
+        Q = low
+    try:
+        return Q.factor()
+    except ValueError as exc:
+        raise ValueError(f"Q must be positive semidefinite: {exc}") from None
