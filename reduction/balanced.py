@@ -70,9 +70,10 @@ class Gramians:
     solver : str
         ``'dense'`` or ``'lowrank'``.
     controllability_factor : ndarray, shape (n, r_c)
-        ``L_c`` with ``P ~ L_c L_c'``.
+        ``L_c`` with ``P ~ L_c L_c'``, orthogonal columns (eigenvectors of P times the square
+        roots of its eigenvalues above ``1e-14`` times the largest).
     observability_factor : ndarray, shape (n, r_o)
-        ``L_o`` with ``Q ~ L_o L_o'``.
+        ``L_o`` with ``Q ~ L_o L_o'``, likewise.
     lowrank : tuple of LowRankSolution, or None
         The two low-rank solves (low-rank path only).
     """
@@ -121,6 +122,15 @@ def _lyap_residual(A: np.ndarray, X: np.ndarray, F: np.ndarray) -> float:
     res = A @ X + X @ A.T + F
     scale = 2 * np.linalg.norm(A) * np.linalg.norm(X) + np.linalg.norm(F)
     return float(np.linalg.norm(res) / max(scale, 1e-300))
+
+
+def _compress(L: np.ndarray, *, rtol: float = 1e-14) -> np.ndarray:
+    """The factor ``U S`` (orthogonal columns) of ``L L' = U S^2 U'``, like :func:`psd_factor`
+    (columns with ``s^2 < rtol s_1^2`` dropped). ADI's columns are far from orthogonal; this
+    keeps ``W'V = I`` as accurate as on the dense path."""
+    U, s, _ = np.linalg.svd(L, full_matrices=False)
+    keep = s**2 > rtol * s[0] ** 2 if s.size and s[0] > 0 else np.zeros(s.size, bool)
+    return U[:, keep] * s[keep]
 
 
 def _square_root(Lc: np.ndarray, Lo: np.ndarray):
@@ -183,7 +193,7 @@ def gramians(
         As = A - shift * sp.identity(n, format="csc")
         solc = lr.solve_lyapunov_lr(As, B, options=lowrank)
         solo = lr.solve_lyapunov_lr(As, C.T, trans=True, options=lowrank)
-        Lc, Lo = solc.factor, solo.factor
+        Lc, Lo = _compress(solc.factor), _compress(solo.factor)
         _, s, _ = _square_root(Lc, Lo)
         return Gramians(
             controllability=None, observability=None, residuals=(solc.residual, solo.residual),

@@ -253,7 +253,8 @@ def eigenvalues_near(
 
     ``(A - sigma I - U V')^{-1}`` is applied by one sparse LU of ``A - sigma I`` and the
     Sherman-Morrison-Woodbury formula (``U``, ``V`` of shape (n, m), few columns). If
-    ``A - sigma I`` is singular, ``sigma`` itself is returned (it is an eigenvalue).
+    ``A - sigma I`` is singular and there is no update, ``sigma`` itself is returned (it is
+    an eigenvalue); with an update, ``sigma`` is moved by ``1e-6 (1 + |sigma|)``.
 
     Returns
     -------
@@ -262,11 +263,13 @@ def eigenvalues_near(
     """
     A = as_sparse(A)
     n = A.shape[0]
-    M = sp.csc_matrix(A - sigma * sp.identity(n, format="csc"))
     try:
-        lu = spla.splu(M)
-    except RuntimeError:  # exactly singular
-        return np.array([complex(sigma)])
+        lu = spla.splu(sp.csc_matrix(A - sigma * sp.identity(n, format="csc")))
+    except RuntimeError:  # A - sigma I exactly singular: sigma is an eigenvalue of A
+        if U is None:
+            return np.array([complex(sigma)])
+        sigma = sigma + 1e-6 * (1.0 + abs(sigma))  # but maybe not of A - UV': move a little
+        lu = spla.splu(sp.csc_matrix(A - sigma * sp.identity(n, format="csc")))
     if U is None:
         solve = lu.solve
         matvec = A.__matmul__
