@@ -5,6 +5,10 @@ A :class:`Problem` holds CasADi expressions and, derived once at construction, c
 states as rows: ``Y`` of shape ``(N, n)`` (or ``(n,)`` for one state) and controls ``U`` of
 shape ``(N, m)`` (or ``(m,)``), and evaluate all ``N`` points in one vectorized call
 (``Function.map``).
+
+:meth:`Problem.linearize` is dense below :data:`SPARSE_MIN_N` states and sparse from there
+on (``A`` a SciPy sparse array, the state weight ``Q`` a :class:`LowRankSymmetric` or sparse
+array; see :class:`LinearSystem`); construction never forms an n x n dense matrix there.
 """
 
 from __future__ import annotations
@@ -24,8 +28,10 @@ _Symbolic = (ca.SX, ca.MX)
 
 #: State dimension from which :meth:`Problem.linearize` returns a sparse ``A`` by default
 #: (and :mod:`reduction`'s ``solver='auto'`` switches to the low-rank Lyapunov and Riccati
-#: solvers). Chosen where the dense and the low-rank paths cost about the same; the
-#: measurement is in ``benchmarks/README.md`` ("Low-rank solvers").
+#: solvers). Measured by ``benchmarks/bench_lowrank.py`` (its ``threshold`` rows): the
+#: low-rank path is already faster from n of about 150 (Riccati) and 250 (Lyapunov) on, but
+#: below 500 the dense path still takes seconds and handles every cost (full-rank ``Q``,
+#: cross terms ``S``, the full ``P``); above, its O(n^3) time and O(n^2) memory dominate.
 SPARSE_MIN_N = 500
 
 # A sparse linearization holds Q as a LowRankSymmetric if its numerical rank is below this.

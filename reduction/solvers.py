@@ -15,7 +15,8 @@ the factors.
 
 ``solver='auto'`` (the default everywhere) is dense for ``n < SPARSE_MIN_N`` and low-rank
 from there on, the same threshold at which :meth:`problems.Problem.linearize` turns sparse.
-Timings of both paths are in ``benchmarks/README.md`` ("Low-rank solvers").
+``benchmarks/bench_lowrank.py`` times both paths against each other and against pyMOR
+called directly.
 """
 
 from __future__ import annotations

@@ -128,3 +128,14 @@ def test_bt_control_backend_matches_scipy(linear, bt):
     b = reduction.balanced_truncation(linear, 4, backend="control")
     np.testing.assert_allclose(b.values[:6], bt.values[:6], rtol=1e-8)
     np.testing.assert_allclose(np.abs(b.W.T @ bt.V), np.eye(4), atol=1e-6)
+
+
+def test_gramians_carry_their_factors(bt):
+    g = bt.info["gramians"]
+    assert g.solver == "dense" and g.lowrank is None
+    for X, L in ((g.controllability, g.controllability_factor), (g.observability, g.observability_factor)):
+        np.testing.assert_allclose(L @ L.T, X, atol=1e-12 * np.abs(X).max())
+        G = L.T @ L  # orthogonal columns: L'L is diagonal
+        np.testing.assert_allclose(G - np.diag(np.diag(G)), 0.0, atol=1e-12 * np.abs(G).max())
+    s = np.linalg.svd(g.observability_factor.T @ g.controllability_factor, compute_uv=False)
+    np.testing.assert_allclose(g.hankel_singular_values, s, rtol=1e-12)
