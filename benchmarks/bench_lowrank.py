@@ -19,9 +19,13 @@ Targets (2 cores): ``reaction_diffusion_2d(n=100)`` (n = 10^4): construction + l
 ``advection_diffusion(n=100_000)``: ``riccati_basis`` and ``balanced_truncation`` <= 5 min
 each (``--full`` adds ``reaction_diffusion_2d(n=316)``, 10^5 states in 2-D).
 
-Run: ``PYTHONPATH=. python benchmarks/bench_lowrank.py [--quick] [--full]`` (about 10
-minutes; ``--quick`` about 1 minute: threshold rows, n = 1000 without the dense ARE, the
-2-D showcase).
+The cases run with one BLAS thread by default (``--blas-threads``), as the test suite does:
+on a shared 2-core machine multithreaded BLAS made the small QRs and SVDs of both paths 30x
+slower; the dense baselines are then single-threaded too.
+
+Run: ``PYTHONPATH=. python benchmarks/bench_lowrank.py [--quick] [--full]`` (about 15
+minutes on an idle machine, most of it the dense ARE at n = 1000; ``--quick`` about 2
+minutes: threshold rows, n = 1000 without the dense ARE, the 2-D showcase).
 """
 
 from __future__ import annotations
@@ -186,9 +190,10 @@ def case_large(name: str, n: int) -> dict:
     }
 
 
-def _run_case(args: list[str]) -> dict:
+def _run_case(args: list[str], blas_threads: int) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--case", *args]
-    env = dict(os.environ, PYTHONPATH=str(HERE.parent))
+    threads = {k: str(blas_threads) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent), **threads)
     t = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=HERE.parent)
     if proc.returncode != 0:
@@ -271,6 +276,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="threshold rows, n = 1000, the 2-D showcase")
     parser.add_argument("--full", action="store_true", help="dense ARE at n = 2000 and the 2-D n = 316 case")
+    parser.add_argument("--blas-threads", type=int, default=1, help="BLAS threads per case (default 1)")
     parser.add_argument("--case", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:
@@ -285,8 +291,9 @@ def main() -> int:
         return 0
     import problems.problem
 
-    print(f"SPARSE_MIN_N = {problems.problem.SPARSE_MIN_N}; load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores (timings include other processes' load)", flush=True)
+    print(f"SPARSE_MIN_N = {problems.problem.SPARSE_MIN_N}; {args.blas_threads} BLAS thread(s); load "
+          f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the start (timings include "
+          f"other processes' load)", flush=True)
     plan = [["threshold", str(n)] for n in (100, 200, 300, 500)]
     plan += [["compare", "1000", "0" if args.quick else "1"]]
     if not args.quick:
@@ -296,7 +303,8 @@ def main() -> int:
         plan += [["large", "advdiff", "100000"]]
     if args.full:
         plan += [["large", "rd2d", "316"]]
-    results = [_run_case(c) for c in plan]
+    results = [_run_case(c, args.blas_threads) for c in plan]
+    print(f"load average {os.getloadavg()[0]:.1f} at the end", flush=True)
     print_table(results)
     return 0 if all(r["case"] != "failed" for r in results) else 1
 
