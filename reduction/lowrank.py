@@ -134,7 +134,7 @@ def riccati_residuals(
     return res / max(scale, 1e-300), res / max(QQ, 1e-300), floor / max(QQ, 1e-300)
 
 
-def _accept(sol: LowRankSolution, floor: float, what: str, hint: str) -> LowRankSolution:
+def _accept(sol: LowRankSolution, what: str, hint: str) -> LowRankSolution:
     opt = sol.options
     if opt.progress:
         print(
@@ -142,7 +142,7 @@ def _accept(sol: LowRankSolution, floor: float, what: str, hint: str) -> LowRank
             f"(relative to the right-hand side {sol.rhs_residual:.2e}), {sol.seconds:.2f} s",
             file=sys.stderr, flush=True,
         )
-    if not np.isfinite(sol.rhs_residual) or sol.rhs_residual > opt.residual_tol + floor:
+    if not np.isfinite(sol.rhs_residual) or sol.rhs_residual > opt.residual_tol + sol.rounding_level:
         raise NotConvergedError(
             f"the low-rank {what} solve ({sol.method}, pyMOR) did not converge: residual "
             f"|R|_F / |right-hand side|_F = {sol.rhs_residual:.3g} > residual_tol="
@@ -187,9 +187,9 @@ def solve_lyapunov_lr(
     res, rhs, floor = lyapunov_residuals(A, Z, F, trans=trans)
     sol = LowRankSolution(
         factor=Z, equation="lyapunov", method="ADI", residual=res, rhs_residual=rhs,
-        seconds=seconds, options=opt,
+        rounding_level=floor, seconds=seconds, options=opt,
     )
-    return _accept(sol, floor, "Lyapunov", "check that A (after any shift) is stable")
+    return _accept(sol, "Lyapunov", "check that A (after any shift) is stable")
 
 
 def solve_care_lr(
@@ -233,10 +233,10 @@ def solve_care_lr(
     res, rhs, floor = riccati_residuals(A, B, Cq, R, Z)
     sol = LowRankSolution(
         factor=Z, equation="riccati", method="RADI", residual=res, rhs_residual=rhs,
-        seconds=seconds, options=opt,
+        rounding_level=floor, seconds=seconds, options=opt,
     )
     return _accept(
-        sol, floor, "Riccati",
+        sol, "Riccati",
         "check that (A, B) is stabilizable and (A, Cq) detectable after the discount shift",
     )
 

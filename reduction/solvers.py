@@ -100,7 +100,10 @@ class LowRankSolution:
         factors, no n x n matrix.
     rhs_residual : float
         ``|R|_F`` relative to the right-hand side ``|FF'|_F`` or ``|Cq'Cq|_F`` (the
-        convergence test).
+        convergence test: accepted if below ``options.residual_tol + rounding_level``).
+    rounding_level : float
+        Estimated rounding error of ``rhs_residual`` itself (``64 eps |A| |Z|^2`` relative
+        to the right-hand side); it exceeds 1e-8 for stiff A with ``|A|`` near 1e9.
     seconds : float
         Wall time of the solve.
     options : LowRankOptions
@@ -111,6 +114,7 @@ class LowRankSolution:
     method: str
     residual: float
     rhs_residual: float
+    rounding_level: float
     seconds: float
     options: LowRankOptions
 
