@@ -33,9 +33,9 @@ __all__ = [
 ]
 
 _EPS = np.finfo(float).eps
-# Multiple of eps |A| |X| (the rounding level of evaluating a residual) that the
-# convergence test tolerates on top of residual_tol.
-_ROUNDING = 64.0
+# The rounding error of an evaluated residual is about eps | |A| |Z| |_F |Z|_2 (from A Z);
+# the convergence test tolerates this multiple of it on top of residual_tol.
+_ROUNDING = 8.0
 
 
 def as_sparse(A: Any) -> sp.csc_array:
@@ -79,8 +79,8 @@ def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: 
     rhs_residual : float
         ``|R|_F / |FF'|_F``.
     floor : float
-        Rounding level of ``rhs_residual`` (``eps |A| |Z| |Z| / |FF'|``, times a safety
-        factor).
+        Rounding level of ``rhs_residual`` (``eps | |A| |Z| |_F |Z|_2 / |FF'|_F``, times
+        a safety factor).
     """
     Op = A.T if trans else A
     r, m = Z.shape[1], F.shape[1]
@@ -93,7 +93,8 @@ def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: 
     X = float(np.linalg.norm(Tz.T @ Tz))
     FF = float(np.linalg.norm(F.T @ F))
     scale = 2 * float(spla.norm(A)) * X + FF
-    floor = _ROUNDING * _EPS * (2 * np.linalg.norm(abs(Op) @ np.abs(Z)) * np.linalg.norm(Z) + FF)
+    Z2 = float(np.linalg.norm(Tz, 2)) if r else 0.0  # |Z|_2 from its R factor
+    floor = _ROUNDING * _EPS * (2 * np.linalg.norm(abs(Op) @ np.abs(Z)) * Z2 + FF)
     return res / max(scale, 1e-300), res / max(FF, 1e-300), floor / max(FF, 1e-300)
 
 
@@ -128,9 +129,8 @@ def riccati_residuals(
     ATX = float(np.linalg.norm(ATZ @ Tz.T))
     XGX = float(np.linalg.norm(Tz @ G @ Tz.T))
     scale = 2 * ATX + XGX + QQ
-    floor = _ROUNDING * _EPS * (
-        2 * np.linalg.norm(abs(A.T) @ np.abs(Z)) * np.linalg.norm(Z) + XGX + QQ
-    )
+    Z2 = float(np.linalg.norm(Tz, 2)) if r else 0.0
+    floor = _ROUNDING * _EPS * (2 * np.linalg.norm(abs(A.T) @ np.abs(Z)) * Z2 + XGX + QQ)
     return res / max(scale, 1e-300), res / max(QQ, 1e-300), floor / max(QQ, 1e-300)
 
 

@@ -60,7 +60,7 @@ class LowRankOptions:
     residual_tol : float
         The factor is accepted only if the residual computed afterwards,
         ``|R(ZZ')|_F / |right-hand side|_F``, is below this (plus the rounding level of
-        evaluating ``R``, about ``eps |A| |ZZ'|``); else :class:`NotConvergedError`.
+        evaluating ``R``, ``LowRankSolution.rounding_level``); else :class:`NotConvergedError`.
     progress : bool
         Show pyMOR's residual per step and a summary per solve on stderr.
     """
@@ -102,8 +102,8 @@ class LowRankSolution:
         ``|R|_F`` relative to the right-hand side ``|FF'|_F`` or ``|Cq'Cq|_F`` (the
         convergence test: accepted if below ``options.residual_tol + rounding_level``).
     rounding_level : float
-        Estimated rounding error of ``rhs_residual`` itself (``64 eps |A| |Z|^2`` relative
-        to the right-hand side); it exceeds 1e-8 for stiff A with ``|A|`` near 1e9.
+        Estimated rounding error of ``rhs_residual`` itself (``8 eps | |A| |Z| |_F |Z|_2``
+        relative to the right-hand side); about 1e-7 for stiff A with ``|A|`` near 1e9.
     seconds : float
         Wall time of the solve.
     options : LowRankOptions
