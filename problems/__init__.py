@@ -19,7 +19,7 @@ from .library import (
     heat_2d,
     reaction_diffusion_2d,
 )
-from .problem import LinearSystem, Problem, ProblemFunctions
+from .problem import SPARSE_MIN_N, LowRankSymmetric, LinearSystem, Problem, ProblemFunctions
 from .simulate import (
     SIMULATION_METHODS,
     Adjoint,
@@ -46,6 +46,7 @@ __all__ = [
     "euler_stability_limit",
     "StabilityWarning",
     "Boundary",
+    "SPARSE_MIN_N",
     "save",
     "load",
 ]

@@ -13,6 +13,11 @@ the paper build one from a problem (or from plain arrays):
 callables for the HJB: polynomial terms projected exactly, the others hyper-reduced by DEIM
 (:func:`deim_basis`); :func:`reduced_box` the HJB domain Theta_l; :func:`lqr` the discounted
 LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle.
+
+Large models: ``balanced_truncation``, ``riccati_basis`` and ``lqr`` take
+``solver='auto' | 'dense' | 'lowrank'``; from ``n = problems.problem.SPARSE_MIN_N`` on, the
+default uses a sparse linearization and pyMOR's low-rank ADI / RADI solvers (settings in
+:class:`LowRankOptions`; a solve that does not converge raises :class:`NotConvergedError`).
 """
 
 from .balanced import (
@@ -32,7 +37,15 @@ from .deim import DEIMBasis, DEIMTerm, deim_basis
 from .polynomial import PolynomialMap, polynomial_form
 from .projection import STRUCTURES, ReducedModel, project
 from .riccati import LQRResult, lqr, riccati_basis, riccati_basis_from_matrices
-from .solvers import BACKENDS, has_slycot, psd_factor, solve_care, solve_lyapunov
+from .solvers import (
+    BACKENDS,
+    LowRankOptions,
+    NotConvergedError,
+    has_slycot,
+    psd_factor,
+    solve_care,
+    solve_lyapunov,
+)
 
 __all__ = [
     "Basis",
@@ -57,4 +70,6 @@ __all__ = [
     "deim_basis",
     "save",
     "load",
+    "LowRankOptions",
+    "NotConvergedError",
 ]
