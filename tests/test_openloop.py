@@ -1,16 +1,30 @@
-"""Open-loop optima with Ipopt against LQR oracles."""
+"""Open-loop optima (collocation and shooting) against LQR oracles and each other."""
+import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
 
 import problems as pr
-from workbench.openloop import open_loop_optimum
+from workbench import openloop
+from workbench.openloop import FORMULATIONS, open_loop_optimum
 
 
 @pytest.fixture(scope="module")
 def small():
     # linear example on a coarse mesh, effectively unbounded controls, a discount for decay
     return pr.advection_diffusion(n=15, discount=0.5, control_bounds=(-100.0, 100.0))
+
+
+@pytest.fixture(scope="module")
+def readme():
+    """The README's reaction-diffusion problem on 20 nodes, and its initial state."""
+    mesh = pr.Mesh1D.dirichlet(0.0, 1.0, n=20)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    rhs = 0.1 * (mesh.second_derivative() @ w) + 0.5 * w - w**3 + mesh.indicator(0.2, 0.4) * u
+    z = mesh.average_weights(0.6, 0.9) @ w
+    p = pr.Problem(state=w, control=u, rhs=rhs, cost=10 * z**2 + 0.01 * u**2, output=z,
+                   discount=0.5, control_bounds=(-3.0, 3.0), mesh=mesh, name="readme")
+    return p, 0.3 * np.sin(np.pi * mesh.x)
 
 
 def _lqr_gain(p):
@@ -27,6 +41,7 @@ def test_open_loop_approaches_lqr_value(small):
     lqr = pr.simulate(small, x0, T, feedback=lambda y: -K @ y, method="radau", dt=T / intervals / 5)
     res = open_loop_optimum(small, x0, T, intervals=intervals, initial_guess=lqr, dt=T / intervals / 5)
     assert res.success, res.message
+    assert res.formulation == "collocation"  # 'auto' at n = 15
     assert res.iterations > 0 and res.u.shape == (intervals, 1) and res.t.shape == (intervals + 1,)
     # the re-simulated cost agrees with Ipopt's quadrature
     assert res.cost == pytest.approx(res.objective, rel=2e-3)
@@ -39,13 +54,92 @@ def test_open_loop_approaches_lqr_value(small):
     assert res.cost <= held.cost * (1 + 1e-3)
 
 
-def test_open_loop_respects_bounds():
+@pytest.mark.parametrize("formulation", ["collocation", "shooting"])
+def test_open_loop_respects_bounds(formulation):
     p = pr.advection_diffusion(n=15, control_bounds=(-0.5, 0.5))
     x0 = 0.2 * p.linearize().B[:, 0]
-    res = open_loop_optimum(p, x0, 2.0, intervals=20)
-    assert res.success
+    res = open_loop_optimum(p, x0, 2.0, intervals=20, formulation=formulation, substeps=4)
+    assert res.success, res.message
+    assert res.formulation == formulation
     assert np.all(np.abs(res.u) <= 0.5 + 1e-7)
     assert np.isclose(np.abs(res.u).max(), 0.5, atol=1e-6)  # saturates at first
+
+
+def test_shooting_matches_collocation(readme):
+    """Same optimum from both formulations; the shooting objective is the re-simulated cost."""
+    p, x0 = readme
+    T, intervals = 1.0, 10
+    hold = T / intervals
+    col = open_loop_optimum(p, x0, T, intervals=intervals, formulation="collocation", dt=hold / 10)
+    sho = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting", dt=hold / 10)
+    assert col.success and sho.success, (col.message, sho.message)
+    assert sho.formulation == "shooting" and sho.evaluations >= sho.iterations > 0
+    assert sho.substeps >= 1
+    # the bound is active on the first intervals, and the control agrees to its accuracy
+    assert np.abs(col.u).max() == pytest.approx(3.0, abs=1e-6)
+    assert np.abs(sho.u - col.u).max() < 1e-4 * np.abs(col.u).max()  # measured 2.5e-5 / 3
+    # the re-simulated costs of the two optimal controls agree far below the gain over the
+    # uncontrolled run
+    uncontrolled = pr.simulate(p, x0, T, method="radau", dt=hold / 10, hold=hold)
+    assert sho.cost < 0.9 * uncontrolled.cost
+    assert sho.cost == pytest.approx(col.cost, rel=1e-8)  # measured 1e-10
+    # the shooting objective is the same integral as an accurate re-simulation
+    fine = pr.simulate(p, x0, T, control=sho.control, method="radau", dt=hold / 100, hold=hold,
+                       rtol=1e-10, atol=1e-12)
+    assert sho.objective == pytest.approx(fine.cost, rel=3e-6)  # target 1e-6, measured 1.4e-6
+    assert col.objective == pytest.approx(fine.cost, rel=3e-6)  # measured 5e-7
+
+
+def test_shooting_gradient_is_exact(readme):
+    """The discrete adjoint is the derivative of the discrete objective (central FD)."""
+    p, x0 = readme
+    rng = np.random.default_rng(0)
+    U = rng.uniform(-1.0, 1.0, size=(6, 1))
+    step = openloop._hold_step(p, 0.1, 2)
+    value, grad = openloop._shooting_objective(step, x0, U, gradient=True)
+    eps = 1e-6
+    fd = np.empty_like(U)
+    for k in range(len(U)):
+        e = np.zeros_like(U)
+        e[k] = eps
+        plus = openloop._shooting_objective(step, x0, U + e, gradient=False)[0]
+        minus = openloop._shooting_objective(step, x0, U - e, gradient=False)[0]
+        fd[k] = (plus - minus) / (2 * eps)
+    assert np.abs(fd - grad).max() < 1e-7 * np.abs(grad).max()  # FD error ~ 1e-10 / eps
+    # and the state gradient of one interval, along a random direction
+    x1, cost, stages = step.forward(x0, U[0], 0.0)
+    ybar = rng.standard_normal(p.n)
+    xbar, ubar = step.adjoint(stages, U[0], 0.0, ybar)
+    d = rng.standard_normal(p.n)
+
+    def J(x):
+        x_next, c, _ = step.forward(x, U[0], 0.0)
+        return ybar @ x_next + c
+
+    assert (J(x0 + eps * d) - J(x0 - eps * d)) / (2 * eps) == pytest.approx(xbar @ d, rel=1e-7)
+
+
+def test_ros34pw2_is_third_order_with_an_inexact_matrix(readme):
+    """The W-method keeps order 3 although its matrix is the Jacobian at the origin, not
+    along the nonlinear trajectory: fitted slope of the objective error under step halving."""
+    p, x0 = readme
+    U = np.linspace(-3.0, 1.0, 10)[:, None]  # jumps at every interval boundary
+    values = {s: openloop._shooting_objective(openloop._hold_step(p, 0.2, s), x0, U,
+                                              gradient=False)[0] for s in (16, 32, 64, 256)}
+    steps = np.array([16, 32, 64])  # asymptotic from about 16 steps per interval here
+    errors = np.array([abs(values[s] - values[256]) for s in steps])
+    slope = -np.polyfit(np.log(steps), np.log(errors), 1)[0]
+    assert slope == pytest.approx(3.0, abs=0.3)
+
+
+def test_auto_chooses_shooting_for_large_n():
+    p = pr.allen_cahn(n=openloop.AUTO_SHOOTING_ABOVE_N + 1)
+    x0 = p.initial_states["bump"]
+    res = open_loop_optimum(p, x0, 0.2, intervals=2, dt=0.05, substeps=2)
+    assert res.formulation == "shooting" and res.success, res.message
+    assert res.substeps == 2 and res.u.shape == (2, 1)
+    uncontrolled = pr.simulate(p, x0, 0.2, method="radau", dt=0.05, hold=0.1)
+    assert res.cost < uncontrolled.cost
 
 
 def test_open_loop_bad_input(small):
@@ -55,3 +149,11 @@ def test_open_loop_bad_input(small):
         open_loop_optimum(small, np.zeros(15), intervals=0)
     with pytest.raises(ValueError, match=r"hessian must be one of \['limited-memory', 'exact'\]"):
         open_loop_optimum(small, np.zeros(15), hessian="bfgs")
+    with pytest.raises(ValueError, match=r"formulation must be one of \['auto', 'collocation', "
+                                         r"'shooting'\], got 'shoot'"):
+        open_loop_optimum(small, np.zeros(15), formulation="shoot")
+    assert FORMULATIONS == ("auto", "collocation", "shooting")
+    with pytest.raises(ValueError, match=r"substeps=0 must be a positive int or None"):
+        open_loop_optimum(small, np.zeros(15), formulation="shooting", substeps=0)
+    with pytest.raises(ValueError, match=r"T=-1.0 must be positive"):
+        open_loop_optimum(small, np.zeros(15), -1.0)

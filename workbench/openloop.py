@@ -1,31 +1,65 @@
-"""Open-loop optimal control of the full model with CasADi ``Opti`` and Ipopt (validation).
+"""Open-loop optimal control of the full model (validation of feedback costs).
 
 The discounted finite-horizon problem
 
     minimize  int_0^T g(y, u) exp(-lambda t) dt   s.t.  y' = f(y, u),  y(0) = x0,
               lo <= u <= hi,  u piecewise constant on ``intervals`` equal intervals,
 
-is transcribed by direct collocation (Radau IIA, L-stable, so the stiff diffusion sets no
-step restriction; PAPER.md section 5) and solved with Ipopt. Its optimal cost is a lower bound
-for the cost of every feedback whose control is piecewise constant on the same intervals
-(or on a refinement that the optimizer could also represent), up to the transcription error.
-To compare like with like, the optimal control is re-simulated with the same stiff
-integrator and trapezoidal rule as any feedback (:func:`problems.simulate`).
+is solved in one of two formulations:
+
+* ``'collocation'``: direct collocation (Radau IIA, L-stable, so the stiff diffusion sets no
+  step restriction) with CasADi ``Opti`` and Ipopt. States at every collocation point are
+  unknowns, so the NLP has about ``n * intervals * elements * degree`` variables.
+* ``'shooting'``: single shooting over the ``intervals * m`` controls. Each hold interval is
+  integrated by a fixed number of steps of the linearly implicit Rosenbrock-W method
+  ROS34PW2 (Rang and Angermann, BIT 45 (2005); 4 stages, order 3, L-stable, and of order 3
+  for *any* matrix in its linear systems). Its matrix is ``I - gamma h A`` with ``A`` the
+  sparse Jacobian at the set point, factored once by SuperLU, so a step costs four sparse
+  triangular solves and four evaluations of ``f`` and ``g``. The running cost is integrated
+  with the same stages (a quadrature of order 3). The gradient is the exact derivative of
+  this discrete objective, by its discrete adjoint (four transposed solves and four
+  vector-Jacobian products per step); L-BFGS-B handles the control bounds. Memory is
+  ``O(n * intervals * substeps)`` for the stored stages, not an NLP in the states.
+
+The optimal cost is a lower bound for the cost of every feedback whose control is piecewise
+constant on the same intervals (or on a refinement the optimizer could also represent), up
+to the discretization error. To compare like with like, the optimal control is re-simulated
+with the same stiff integrator and trapezoidal rule as any feedback
+(:func:`problems.simulate`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import sys
 import time
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import scipy.optimize
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 import problems
 
-__all__ = ["OpenLoopResult", "open_loop_optimum", "HESSIANS"]
+__all__ = ["OpenLoopResult", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
 
 HESSIANS = ("limited-memory", "exact")
+FORMULATIONS = ("auto", "collocation", "shooting")
+
+# 'auto' uses collocation up to this state dimension and shooting above it. Measured with
+# 100 intervals (benchmarks/bench_openloop.py): shooting is several times faster from n = 16
+# on diffusion-dominated problems (1-D and 2-D), about as fast for Burgers at n = 61
+# (bang-bang control, 64 steps per interval) and slower on the small advection-diffusion
+# example; so the paper's problems (n = 61) and the README's (n = 40) keep collocation.
+AUTO_SHOOTING_ABOVE_N = 100
+
+# Relative accuracy of the shooting objective aimed at when ``substeps`` is chosen
+# automatically (doubling the steps per interval until the objective changes by less).
+_SHOOTING_RTOL = 1e-6
+_MAX_SUBSTEPS = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,16 +76,24 @@ class OpenLoopResult:
         Cost of ``u`` re-simulated with ``problems.simulate(method='radau', hold=...)`` and the
         trapezoidal rule on the grid of spacing ``dt`` (comparable with feedback costs).
     objective : float
-        Ipopt's optimal objective (collocation quadrature).
+        The optimizer's optimal objective: the collocation quadrature, or for shooting the
+        ROS34PW2 quadrature of the same integral.
     trajectory : problems.Trajectory
         The re-simulation.
     success : bool
     status : str
-        Ipopt's return status.
+        Ipopt's return status (collocation) or L-BFGS-B's message (shooting).
     iterations : int
     solve_time : float
-        Seconds in Ipopt.
+        Seconds in the optimizer (for shooting including its integrations).
     message : str
+    formulation : str
+        ``'collocation'`` or ``'shooting'`` (what ``'auto'`` chose).
+    evaluations : int
+        Objective evaluations: Ipopt's (collocation) or objective-and-gradient evaluations,
+        each one forward and one adjoint integration (shooting).
+    substeps : int
+        ROS34PW2 steps per control interval (shooting); collocation elements per interval.
     """
 
     t: np.ndarray
@@ -64,6 +106,9 @@ class OpenLoopResult:
     iterations: int
     solve_time: float
     message: str
+    formulation: str
+    evaluations: int
+    substeps: int
 
     def control(self, t: float) -> np.ndarray:
         """The optimal control at time ``t`` (piecewise constant), shape (m,)."""
@@ -92,64 +137,274 @@ def _radau_coefficients(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return tau, C, B
 
 
-def open_loop_optimum(
-    problem: problems.Problem,
-    x0: np.ndarray,
-    T: float = 5.0,
-    *,
-    intervals: int = 100,
-    elements: int = 1,
-    degree: int = 3,
-    initial_guess: problems.Trajectory | None = None,
-    dt: float = 1e-2,
-    tol: float = 1e-8,
-    max_iter: int = 500,
-    hessian: str = "limited-memory",
-) -> OpenLoopResult:
-    """Solve the discounted open-loop optimal control problem of ``problem`` on ``[0, T]``.
+# ROS34PW2 (Rang & Angermann 2005) in the form
+#   (I - gamma h A) k_i = h f(y + sum_j alpha_ij k_j) + h A sum_j gamma_ij k_j,
+#   y_next = y + sum_i b_i k_i.
+_GAMMA = 0.435866521508459
+_ALPHA = np.array([
+    [0.0, 0.0, 0.0, 0.0],
+    [0.87173304301691801, 0.0, 0.0, 0.0],
+    [0.84457060015369423, -0.11299064236484185, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+])
+_GAMMAS = np.array([
+    [0.0, 0.0, 0.0, 0.0],
+    [-0.87173304301691801, 0.0, 0.0, 0.0],
+    [-0.90338057013044082, 0.054180672388095326, 0.0, 0.0],
+    [0.24212380706095346, -1.2232505839045147, 0.54526025533510214, 0.0],
+])
+_B = np.array([0.24212380706095346, -1.2232505839045147, 1.5452602553351020, _GAMMA])
+_C = _ALPHA.sum(axis=1)  # stage times as fractions of the step
 
-    Parameters
-    ----------
-    problem : problems.Problem
-        Its ``control_bounds`` bound the control (as for the HJB control set).
-    x0 : array_like, shape (n,)
-    T : float
-        Horizon.
-    intervals : int
-        Number of equal control intervals (the control is constant on each).
-    elements : int
-        Collocation elements per control interval.
-    degree : int
-        Radau collocation degree (order ``2 degree - 1``).
-    initial_guess : problems.Trajectory, optional
-        A trajectory (typically the LQR closed loop) whose states and controls start Ipopt;
-        default: the uncontrolled run.
-    dt : float
-        Output grid of the re-simulation (a divisor of ``T / intervals``).
-    tol, max_iter : float, int
-        Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit.
-    hessian : {'limited-memory', 'exact'}
-        Ipopt's Hessian. A cost of a spatial integral (``(c'y)^2``) has a dense ``n x n``
-        state Hessian at every collocation point, and the exact-Hessian KKT solves then
-        dominate. Measured with one element per interval: Burgers, n = 61, 500 intervals,
-        x02: exact 151 s (11 iterations), limited-memory 40 s (13), same optimum to 1e-8;
-        the README's problem, n = 40, 200 intervals: exact 13 s, limited-memory 8 s. (With
-        two elements per interval the latter took 255 s and ended at Ipopt's acceptable
-        level, hence ``elements=1``.)
 
-    Returns
-    -------
-    OpenLoopResult
-        Ipopt's output is silenced; its status and iteration count are in the result.
+class _Evaluator:
+    """A ``casadi.Function`` called through preallocated NumPy buffers (no ``DM`` round trips,
+    which cost more than the evaluation itself for large ``n``). Returns copies; the buffers
+    are scratch space, so one evaluator must not be called from two threads at once."""
+
+    def __init__(self, fn: ca.Function):
+        self._fn = fn
+        self._buf, self._eval = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for a, value in zip(self._args, args):
+            a[:] = np.ravel(value)
+        self._eval()
+        return [r.copy() for r in self._res]
+
+
+@dataclass(frozen=True, eq=False)
+class _HoldStep:
+    """One hold interval under a constant control: ``(x, u, t0) -> (x(t0 + hold), cost)``.
+
+    ``cost`` is ``int_{t0}^{t0 + hold} exp(-discount t) g(y, u) dt``. Both come from
+    ``substeps`` ROS34PW2 steps of size ``h = hold / substeps`` with the matrix
+    ``W = I - gamma h A`` (``A`` sparse, ``W`` factored once). :meth:`adjoint` is the exact
+    derivative of that discrete map.
+
+    This is the building block a closed-loop simulator can share: the forward step alone is
+    a fixed-step L-stable stiff integrator of order 3 with sparse linear algebra.
     """
-    x0 = np.asarray(x0, dtype=float).reshape(-1)
-    if x0.shape != (problem.n,):
-        raise ValueError(f"x0 must have shape ({problem.n},), got shape {x0.shape}")
-    for name, value in (("intervals", intervals), ("elements", elements), ("degree", degree)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name}={value!r} must be a positive int")
-    if hessian not in HESSIANS:
-        raise ValueError(f"hessian must be one of {list(HESSIANS)}, got {hessian!r}")
+
+    n: int
+    m: int
+    hold: float
+    substeps: int
+    discount: float
+    A: sp.csr_matrix
+    AT: sp.csr_matrix
+    lu: spla.SuperLU
+    fg: _Evaluator  # (y, u) -> (f, g)
+    vjp: _Evaluator  # (y, u, fbar, gbar) -> (f_y' fbar + gbar g_y, f_u' fbar + gbar g_u)
+
+    @property
+    def h(self) -> float:
+        """Step size."""
+        return self.hold / self.substeps
+
+    def forward(self, x: np.ndarray, u: np.ndarray, t0: float) -> tuple[np.ndarray, float, np.ndarray]:
+        """State at ``t0 + hold`` (n,), discounted cost over the interval, stages (substeps, 4, n)."""
+        h, lam = self.h, self.discount
+        stages = np.empty((self.substeps, 4, self.n))
+        y = np.array(x, dtype=float)
+        cost = 0.0
+        for s in range(self.substeps):
+            t = t0 + s * h
+            k = []
+            for i in range(4):
+                Y = stages[s, i]
+                Y[:] = y
+                mix = np.zeros(self.n) if i else None
+                for j in range(i):
+                    if _ALPHA[i, j]:
+                        Y += _ALPHA[i, j] * k[j]
+                    if _GAMMAS[i, j]:
+                        mix += _GAMMAS[i, j] * k[j]
+                fY, gY = self.fg(Y, u)
+                rhs = h * fY
+                if i:
+                    rhs += h * (self.A @ mix)
+                k.append(self.lu.solve(rhs))
+                cost += h * _B[i] * np.exp(-lam * (t + _C[i] * h)) * gY[0]
+            for i in range(4):
+                y += _B[i] * k[i]
+        return y, cost, stages
+
+    def adjoint(
+        self, stages: np.ndarray, u: np.ndarray, t0: float, ybar: np.ndarray, cbar: float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gradients ``(dJ/dx, dJ/du)`` of ``J = ybar' x(t0 + hold) + cbar cost``, shapes (n,), (m,)."""
+        h, lam = self.h, self.discount
+        ybar = np.array(ybar, dtype=float)
+        ubar = np.zeros(self.m)
+        for s in range(self.substeps - 1, -1, -1):
+            t = t0 + s * h
+            kbar = [_B[i] * ybar for i in range(4)]
+            for i in range(3, -1, -1):
+                rbar = self.lu.solve(kbar[i], trans="T")
+                weight = cbar * h * _B[i] * np.exp(-lam * (t + _C[i] * h))
+                Ybar, ub = self.vjp(stages[s, i], u, h * rbar, weight)
+                ubar += ub
+                ybar += Ybar
+                if i:
+                    mixbar = h * (self.AT @ rbar)
+                    for j in range(i):
+                        kbar[j] = kbar[j] + _ALPHA[i, j] * Ybar + _GAMMAS[i, j] * mixbar
+        return ybar, ubar
+
+
+def _hold_step(problem: problems.Problem, hold: float, substeps: int) -> _HoldStep:
+    """The shooting integrator of one hold interval (see :class:`_HoldStep`)."""
+    y, u = problem.state, problem.control
+    f, g = problem.rhs, problem.cost
+    fbar, gbar = type(y).sym("fbar", problem.n), type(y).sym("gbar")
+    vjp = ca.Function("vjp", [y, u, fbar, gbar], [
+        ca.densify(ca.jtimes(f, y, fbar, True) + gbar * ca.gradient(g, y)),
+        ca.densify(ca.jtimes(f, u, fbar, True) + gbar * ca.gradient(g, u)),
+    ])
+    ys, us = problem.set_point
+    jac = problem.functions.f_y(ys, us)  # sparse DM
+    A = sp.csr_matrix(jac.sparse()) if jac.nnz() else sp.csr_matrix((problem.n, problem.n))
+    return _HoldStep(n=problem.n, m=problem.m, hold=hold, substeps=substeps,
+                     discount=problem.discount, A=A, AT=A.T.tocsr(),
+                     lu=_factor(A, hold / substeps),
+                     fg=_Evaluator(ca.Function("fg", [y, u], [ca.densify(f), ca.densify(g)])),
+                     vjp=_Evaluator(vjp))
+
+
+def _factor(A: sp.csr_matrix, h: float) -> spla.SuperLU:
+    """SuperLU of ``W = I - gamma h A`` (minimum degree on ``A' + A``: about half the fill of
+    the default COLAMD for a 5-point Laplacian)."""
+    W = (sp.identity(A.shape[0], format="csc") - _GAMMA * h * A).tocsc()
+    return spla.splu(W, permc_spec="MMD_AT_PLUS_A")
+
+
+def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
+    """The same integrator with ``substeps`` steps per interval (only ``W`` is refactored)."""
+    return dataclasses.replace(step, substeps=substeps, lu=_factor(step.A, step.hold / substeps))
+
+
+def _shooting_objective(step: _HoldStep, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
+    """Discounted cost of the piecewise-constant control ``U`` (N, m), and its gradient (N, m)."""
+    N = U.shape[0]
+    x, total, tapes = x0, 0.0, []
+    for k in range(N):
+        x, cost, stages = step.forward(x, U[k], k * step.hold)
+        total += cost
+        if gradient:
+            tapes.append(stages)
+    if not np.isfinite(total) or not np.all(np.isfinite(x)):
+        return np.inf, (np.zeros_like(U) if gradient else None)
+    if not gradient:
+        return total, None
+    grad = np.empty_like(U)
+    xbar = np.zeros(step.n)
+    for k in range(N - 1, -1, -1):
+        xbar, grad[k] = step.adjoint(tapes[k], U[k], k * step.hold, xbar)
+        tapes[k] = None
+    return total, grad
+
+
+def _doubled(x0, U, step, value) -> tuple[_HoldStep, float, float]:
+    """Twice the steps per interval, the objective of ``U`` with them, and the estimated
+    relative error of ``value`` (the objective with ``step``): for order 3 the error of the
+    coarser run is about 8/7 of the change."""
+    finer = _resized(step, 2 * step.substeps)
+    fine_value, _ = _shooting_objective(finer, x0, U, gradient=False)
+    error = 8 / 7 * abs(fine_value - value) / abs(fine_value) if np.isfinite(value) else np.inf
+    return finer, fine_value, float(error)
+
+
+def _choose_substeps(step, x0, U) -> _HoldStep:
+    """Fewest steps per interval (``step``'s times a power of 2, at most the cap) accurate
+    enough for ``U``."""
+    value, _ = _shooting_objective(step, x0, U, gradient=False)
+    while step.substeps < _MAX_SUBSTEPS:
+        finer, fine_value, error = _doubled(x0, U, step, value)
+        if error <= _SHOOTING_RTOL:
+            break
+        step, value = finer, fine_value
+    return step
+
+
+def _initial_controls(problem, T, intervals, initial_guess) -> np.ndarray:
+    lo, hi = problem.control_bounds
+    if initial_guess is None:
+        U = np.tile(problem.set_point[1], (intervals, 1))
+    else:
+        t_int = (T / intervals) * (np.arange(intervals) + 0.5)
+        U = np.stack([np.interp(t_int, initial_guess.t, initial_guess.u[:, i])
+                      for i in range(problem.m)], axis=1)
+    return np.clip(U, lo, hi)
+
+
+def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, substeps, progress):
+    U = _initial_controls(problem, T, intervals, initial_guess).ravel()
+    start = time.perf_counter()
+    hold, m = T / intervals, problem.m
+    step = _hold_step(problem, hold, substeps or 1)
+    if substeps is None:
+        step = _choose_substeps(step, x0, U.reshape(intervals, m))
+    lo = np.repeat(problem.control_bounds[0][None], intervals, 0).ravel()
+    hi = np.repeat(problem.control_bounds[1][None], intervals, 0).ravel()
+    last, count = {}, {"iterations": 0, "evaluations": 0}
+
+    def fun(v):
+        value, grad = _shooting_objective(last["step"], x0, v.reshape(intervals, m), gradient=True)
+        last.update(x=v.copy(), value=value, grad=grad.ravel())
+        count["evaluations"] += 1
+        return value, grad.ravel()
+
+    def callback(intermediate_result):
+        count["iterations"] += 1
+        if progress:
+            print(f"shooting: iteration {count['iterations']:3d}  objective {last['value']:.10g}"
+                  f"  projected gradient {_projected_gradient(last['x'], last['grad'], lo, hi):.2e}"
+                  f"  ({last['step'].substeps} steps per interval)  "
+                  f"{time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+
+    while True:
+        last["step"] = step
+        res = scipy.optimize.minimize(
+            fun, U, jac=True, method="L-BFGS-B", bounds=scipy.optimize.Bounds(lo, hi),
+            callback=callback,
+            options={"gtol": tol, "ftol": 1e-14, "maxiter": max(1, max_iter - count["iterations"]),
+                     "maxfun": 2 * max_iter + 10},
+        )
+        U = res.x
+        # checked again at the optimum, whose jumps between intervals can need more steps
+        # than the (often constant) initial control; re-optimized from there if so
+        finer, _, error = _doubled(x0, U.reshape(intervals, m), step, res.fun)
+        if (substeps is not None or error <= _SHOOTING_RTOL or step.substeps >= _MAX_SUBSTEPS
+                or not res.success):
+            break
+        step = finer
+    pg = _projected_gradient(res.x, res.jac, lo, hi)
+    status = (f"{res.message} (largest projected gradient {pg:.1e}; estimated relative error "
+              f"of the objective {error:.0e})")
+    if substeps is None and error > _SHOOTING_RTOL:
+        warnings.warn(f"shooting objective's estimated relative error {error:.1e} exceeds "
+                      f"{_SHOOTING_RTOL:g} with {step.substeps} steps per interval (the cap); "
+                      f"pass more intervals or formulation='collocation'", RuntimeWarning,
+                      stacklevel=3)
+    return (U.reshape(intervals, m), float(res.fun), bool(res.success), status,
+            count["iterations"], count["evaluations"], time.perf_counter() - start,
+            step.substeps)
+
+
+def _projected_gradient(x, grad, lo, hi) -> float:
+    """Largest component of the gradient projected on the box (zero at a KKT point)."""
+    return float(np.abs(np.clip(x - grad, lo, hi) - x).max())
+
+
+def _collocation(problem, x0, T, *, intervals, elements, degree, initial_guess, dt, tol,
+                 max_iter, hessian):
     n, m = problem.n, problem.m
     lo, hi = problem.control_bounds
     E = intervals * elements
@@ -188,8 +443,7 @@ def open_loop_optimum(
     interp = lambda times, arr: np.stack([np.interp(times, guess.t, arr[:, k]) for k in range(arr.shape[1])])
     opti.set_initial(X0, interp(t_el, guess.y))
     opti.set_initial(Xc, interp(t_col.ravel(), guess.y))
-    t_int = (T / intervals) * (np.arange(intervals) + 0.5)
-    opti.set_initial(U, np.clip(interp(t_int, guess.u), lo[:, None], hi[:, None]))
+    opti.set_initial(U, _initial_controls(problem, T, intervals, guess).T)
     ipopt = {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
              "constr_viol_tol": tol}
     if hessian == "limited-memory":
@@ -207,7 +461,120 @@ def open_loop_optimum(
         obj = float(opti.debug.value(objective))
     solve_time = time.perf_counter() - start
     status = str(stats.get("return_status", "unknown"))
-    success = bool(stats.get("success", False))
+    evaluations = int(stats.get("n_call_nlp_f", -1))
+    return (u_opt, obj, bool(stats.get("success", False)), status,
+            int(stats.get("iter_count", -1)), evaluations, solve_time, elements)
+
+
+def open_loop_optimum(
+    problem: problems.Problem,
+    x0: np.ndarray,
+    T: float = 5.0,
+    *,
+    intervals: int = 100,
+    formulation: str = "auto",
+    elements: int = 1,
+    degree: int = 3,
+    substeps: int | None = None,
+    initial_guess: problems.Trajectory | None = None,
+    dt: float = 1e-2,
+    tol: float = 1e-8,
+    max_iter: int = 500,
+    hessian: str = "limited-memory",
+    progress: bool = False,
+) -> OpenLoopResult:
+    """Solve the discounted open-loop optimal control problem of ``problem`` on ``[0, T]``.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+        Its ``control_bounds`` bound the control (as for the HJB control set).
+    x0 : array_like, shape (n,)
+    T : float
+        Horizon.
+    intervals : int
+        Number of equal control intervals (the control is constant on each).
+    formulation : {'auto', 'collocation', 'shooting'}
+        Radau collocation with Ipopt (NLP in states and controls, for small ``n``) or single
+        shooting with a sparse Rosenbrock-W integrator, its exact discrete adjoint and
+        L-BFGS-B (NLP in the controls only, for large ``n``); see the module docstring.
+        ``'auto'`` takes collocation for ``n <= AUTO_SHOOTING_ABOVE_N`` and shooting above.
+    elements : int
+        Collocation elements per control interval (collocation only).
+    degree : int
+        Radau collocation degree (order ``2 degree - 1``; collocation only).
+    substeps : int, optional
+        ROS34PW2 steps per control interval (shooting only). Default: doubled from 1 until
+        doubling changes the objective by less than ``0.875e-6`` relative (an estimated
+        error below ``1e-6`` for a method of order 3), at most 64; checked for the initial
+        control, and again at the optimum (then re-optimized from there if it fails).
+    initial_guess : problems.Trajectory, optional
+        A trajectory (typically the LQR closed loop) whose controls (and, for collocation,
+        states) start the optimizer; default: the uncontrolled run (control ``u*``).
+    dt : float
+        Output grid of the re-simulation (a divisor of ``T / intervals``).
+    tol, max_iter : float, int
+        Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit;
+        for shooting, L-BFGS-B's tolerance on the largest projected gradient component and
+        its iteration limit.
+    hessian : {'limited-memory', 'exact'}
+        Ipopt's Hessian (collocation only). A cost of a spatial integral (``(c'y)^2``) has a
+        dense ``n x n`` state Hessian at every collocation point, and the exact-Hessian KKT
+        solves then dominate. Measured with one element per interval: Burgers, n = 61, 500
+        intervals, x02: exact 151 s (11 iterations), limited-memory 40 s (13), same optimum
+        to 1e-8; the README's problem, n = 40, 200 intervals: exact 13 s, limited-memory 8 s.
+        (With two elements per interval the latter took 255 s and ended at Ipopt's
+        acceptable level, hence ``elements=1``.)
+    progress : bool
+        Print one line per shooting iteration (objective, projected gradient, time) to
+        stderr.
+
+    Returns
+    -------
+    OpenLoopResult
+        Ipopt's output is silenced; its status and iteration count are in the result. A run
+        that did not converge has ``success=False`` and warns (``RuntimeWarning``).
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or options.
+    """
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.shape != (problem.n,):
+        raise ValueError(f"x0 must have shape ({problem.n},), got shape {x0.shape}")
+    for name, value in (("intervals", intervals), ("elements", elements), ("degree", degree),
+                        ("max_iter", max_iter)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name}={value!r} must be a positive int")
+    if substeps is not None and (not isinstance(substeps, (int, np.integer)) or substeps < 1):
+        raise ValueError(f"substeps={substeps!r} must be a positive int or None (automatic)")
+    if hessian not in HESSIANS:
+        raise ValueError(f"hessian must be one of {list(HESSIANS)}, got {hessian!r}")
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation must be one of {list(FORMULATIONS)}, got {formulation!r}")
+    T = float(T)
+    if not (np.isfinite(T) and T > 0):
+        raise ValueError(f"T={T} must be positive and finite")
+    if formulation == "auto":
+        formulation = "collocation" if problem.n <= AUTO_SHOOTING_ABOVE_N else "shooting"
+    if formulation == "collocation":
+        u_opt, obj, success, status, iterations, evaluations, solve_time, sub = _collocation(
+            problem, x0, T, intervals=intervals, elements=elements, degree=degree,
+            initial_guess=initial_guess, dt=dt, tol=tol, max_iter=max_iter, hessian=hessian)
+        message = f"Ipopt: {status} after {iterations} iterations"
+    else:
+        u_opt, obj, success, status, iterations, evaluations, solve_time, sub = _shooting(
+            problem, x0, T, intervals=intervals, initial_guess=initial_guess, tol=tol,
+            max_iter=max_iter, substeps=substeps, progress=progress)
+        message = (f"L-BFGS-B: {status} after {iterations} iterations, {evaluations} gradients "
+                   f"({sub} ROS34PW2 steps per interval)")
+    if progress:
+        print(f"open loop ({formulation}): {message}, objective {obj:.10g}, "
+              f"{solve_time:.1f} s", file=sys.stderr, flush=True)
+    if not success:
+        warnings.warn(f"open-loop optimum did not converge: {message}", RuntimeWarning,
+                      stacklevel=2)
     t_nodes = (T / intervals) * np.arange(intervals + 1)
     trajectory = problems.simulate(
         problem, x0, T, control=lambda t: _piecewise_constant(u_opt, T, t), method="radau",
@@ -215,7 +582,6 @@ def open_loop_optimum(
     )
     return OpenLoopResult(
         t=t_nodes, u=u_opt, cost=trajectory.cost, objective=obj, trajectory=trajectory,
-        success=success, status=status, iterations=int(stats.get("iter_count", -1)),
-        solve_time=solve_time,
-        message=f"Ipopt: {status} after {stats.get('iter_count', '?')} iterations",
+        success=success, status=status, iterations=iterations, solve_time=solve_time,
+        message=message, formulation=formulation, evaluations=evaluations, substeps=sub,
     )
