@@ -1,9 +1,11 @@
 """Open-loop optimum: single shooting against Radau collocation, and the n = 10^4 showcase.
 
-Part 1 (both formulations run): the README's 1-D reaction-diffusion problem (n = 20) and the
-2-D showcase on a 10 x 10 mesh (n = 100), 100 intervals. Same optimum? Each optimal control
-is re-simulated accurately (Radau, rtol 1e-10, 100 output steps per interval) as the oracle
-for both objectives; the time ratio is collocation / shooting.
+Part 1 (both formulations run, 100 intervals): the README's 1-D reaction-diffusion problem
+at n = 20 (small) and n = 160 (mid), the paper's Burgers problem at n = 61 (bang-bang
+control, the hard case for shooting) and the 2-D showcase on a 6 x 6 mesh. Same optimum?
+Each optimal control is re-simulated accurately (Radau, rtol 1e-10, 100 output steps per
+interval) as the oracle for both objectives; the time ratio is collocation / shooting (CPU
+seconds, less sensitive to other jobs on the machine than wall seconds).
 
 Part 2: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4 states) from ``'bump'``, T = 5,
 100 intervals, shooting. Targets: optimum in at most 5 minutes, peak memory at most 4 GB
@@ -22,20 +24,27 @@ Run: ``PYTHONPATH=. python benchmarks/bench_openloop.py [--skip-showcase] [--res
 
 from __future__ import annotations
 
-import argparse
-import resource
-import sys
-import time
-from unittest import mock
+import os
 
-import casadi as ca
-import numpy as np
-import scipy.integrate
-import scipy.sparse as sp
+# One BLAS thread, as in the tests: on 2 shared cores multithreaded BLAS made the dense
+# re-simulation of n = 160 about 40 times slower.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-import problems
-from workbench import openloop
-from workbench.openloop import open_loop_optimum
+import argparse  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from unittest import mock  # noqa: E402
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy.integrate  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+
+import problems  # noqa: E402
+from workbench import openloop  # noqa: E402
+from workbench.openloop import open_loop_optimum  # noqa: E402
 
 TIME_TARGET = 300.0  # seconds
 MEMORY_TARGET = 4.0  # GB
@@ -98,40 +107,48 @@ def compare(name, p, x0, T, intervals):
     hold = T / intervals
     results = {}
     for formulation in ("collocation", "shooting"):
-        start = time.perf_counter()
+        cpu, start = time.process_time(), time.perf_counter()
         res = open_loop_optimum(p, x0, T, intervals=intervals, formulation=formulation, dt=hold / 5)
-        elapsed = time.perf_counter() - start
+        cpu, elapsed = time.process_time() - cpu, time.perf_counter() - start
         fine = problems.simulate(p, x0, T, control=res.control, method="radau", dt=hold / 100,
                                  hold=hold, rtol=1e-10, atol=1e-12)
-        results[formulation] = (res, elapsed, fine.cost)
-        print(f"| {name} | {p.n} | {formulation} | {elapsed:.1f} | {res.iterations} | "
+        results[formulation] = (res, cpu, fine.cost)
+        print(f"| {name} | {p.n} | {formulation} | {elapsed:.1f} | {cpu:.1f} | {res.iterations} | "
               f"{res.evaluations} | {res.substeps} | {res.objective:.10f} | {res.cost:.10f} | "
-              f"{fine.cost:.10f} | {abs(res.objective - fine.cost) / fine.cost:.1e} | {res.status[:40]} |",
-              flush=True)
+              f"{fine.cost:.10f} | {abs(res.objective - fine.cost) / fine.cost:.1e} | "
+              f"{res.success} |", flush=True)
     (col, t_col, c_col), (sho, t_sho, c_sho) = results["collocation"], results["shooting"]
-    return dict(name=name, n=p.n, ratio=t_col / t_sho, cost_gap=abs(c_col - c_sho) / c_col,
-                du=float(np.abs(col.u - sho.u).max()))
+    return dict(name=name, n=p.n, ratio=t_col / t_sho, cost_gap=(c_sho - c_col) / c_col,
+                du=float(np.abs(col.u - sho.u).max()), umax=float(np.abs(col.u).max()))
 
 
 def part1() -> None:
     print("\n## Shooting against collocation (100 intervals)\n")
-    print("| problem | n | formulation | time s | iterations | evaluations | substeps | "
-          "objective | cost (dt = hold/5) | oracle cost | abs(objective - oracle) / oracle | status |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    p1, x1 = readme_problem(20)
-    p2 = problems.reaction_diffusion_2d(n=10)
-    rows = [compare("README 1-D, T = 2", p1, x1, 2.0, 100),
-            compare("reaction_diffusion_2d(n=10), T = 5", p2, p2.initial_states["bump"], 5.0, 100)]
-    print("\n| problem | n | time collocation / shooting | oracle costs: relative gap | max abs(u_col - u_sho) |")
-    print("|---|---|---|---|---|")
+    print("| problem | n | formulation | wall s | CPU s | iterations | evaluations | substeps | "
+          "objective | cost (dt = hold/5) | oracle cost | abs(objective - oracle) / oracle | success |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    p, x = readme_problem(20)
+    rows.append(compare("README 1-D, T = 2", p, x, 2.0, 100))
+    p = problems.burgers(n=61)
+    rows.append(compare("burgers x02, T = 5", p, p.initial_states["x02"], 5.0, 100))
+    p = problems.reaction_diffusion_2d(n=6)
+    rows.append(compare("reaction_diffusion_2d(n=6), T = 5", p, p.initial_states["bump"], 5.0, 100))
+    p, x = readme_problem(160)
+    rows.append(compare("README 1-D, T = 2", p, x, 2.0, 100))
+    print("\n| problem | n | CPU collocation / shooting | oracle costs: (shooting - collocation) / collocation | "
+          "max abs(u_col - u_sho) | max abs(u) |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['name']} | {r['n']} | {r['ratio']:.2f} | {r['cost_gap']:.1e} | {r['du']:.1e} |")
+        print(f"| {r['name']} | {r['n']} | {r['ratio']:.2f} | {r['cost_gap']:.1e} | {r['du']:.1e} | "
+              f"{r['umax']:.2f} |")
 
 
-def part2(resimulate: str) -> None:
-    print("\n## Showcase: reaction_diffusion_2d(n=100), n = 10^4, T = 5, 100 intervals, shooting\n")
+def part2(resimulate: str, mesh: int = 100) -> None:
+    print(f"\n## Showcase: reaction_diffusion_2d(n={mesh}), n = {mesh**2}, T = 5, 100 intervals, "
+          f"shooting\n")
     start = time.perf_counter()
-    p = problems.reaction_diffusion_2d(n=100)
+    p = problems.reaction_diffusion_2d(n=mesh)
     x0 = p.initial_states["bump"]
     T, intervals = 5.0, 100
     hold = T / intervals
@@ -157,6 +174,8 @@ def part2(resimulate: str) -> None:
     cpu = time.process_time() - cpu
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB
     resim = total - res.solve_time
+    # oracle for the objective: the same control re-simulated with a 10 times finer cost grid
+    fine = sim(p, x0, T, control=res.control, method="radau", dt=hold / 50, hold=hold)
     print("| quantity | value |\n|---|---|")
     rows = [
         ("problem build (CasADi, s)", f"{build:.1f}"),
@@ -173,6 +192,8 @@ def part2(resimulate: str) -> None:
         ("objective (shooting quadrature)", f"{res.objective:.10f}"),
         ("re-simulated cost (dt = hold/5)", f"{res.cost:.10f}"),
         ("abs(objective - cost) / cost", f"{abs(res.objective - res.cost) / res.cost:.1e}"),
+        ("oracle: re-simulated cost with dt = hold/50 (after the memory reading)", f"{fine.cost:.10f}"),
+        ("abs(objective - oracle) / oracle", f"{abs(res.objective - fine.cost) / fine.cost:.1e}"),
         ("uncontrolled cost", f"{uncontrolled.cost:.10f}"),
         (f"proportional output feedback u = -{k:g} z cost", f"{proportional.cost:.10f}"),
         ("optimum below both", str(res.cost < min(uncontrolled.cost, proportional.cost))),
@@ -191,13 +212,19 @@ def part2(resimulate: str) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-showcase", action="store_true", help="part 1 only")
+    parser.add_argument("--skip-comparison", action="store_true", help="part 2 only")
+    parser.add_argument("--showcase-mesh", type=int, default=100,
+                        help="mesh of part 2 (n = mesh^2; the target is for 100)")
     parser.add_argument("--resimulate", choices=("standin", "project"), default="standin",
                         help="re-simulation at n = 10^4 (see the module docstring)")
     args = parser.parse_args()
-    print(f"open-loop benchmark; 'auto' takes shooting above n = {openloop.AUTO_SHOOTING_ABOVE_N}")
-    part1()
+    print(f"open-loop benchmark; 'auto' takes shooting above n = {openloop.AUTO_SHOOTING_ABOVE_N}; "
+          f"load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    if not args.skip_comparison:
+        part1()
     if not args.skip_showcase:
-        part2(args.resimulate)
+        part2(args.resimulate, args.showcase_mesh)
+    print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
     return 0
 
 
