@@ -157,3 +157,17 @@ def test_open_loop_bad_input(small):
         open_loop_optimum(small, np.zeros(15), formulation="shooting", substeps=0)
     with pytest.raises(ValueError, match=r"T=-1.0 must be positive"):
         open_loop_optimum(small, np.zeros(15), -1.0)
+
+
+def test_shooting_says_when_it_falls_short(readme, monkeypatch):
+    p, x0 = readme
+    with pytest.warns(RuntimeWarning, match="did not converge: L-BFGS-B"):
+        res = open_loop_optimum(p, x0, 0.5, intervals=5, formulation="shooting", substeps=1,
+                                max_iter=1, dt=0.05)
+    assert not res.success and res.iterations == 1
+    # the accuracy target cannot be met within the cap on the steps per interval
+    monkeypatch.setattr(openloop, "_MAX_SUBSTEPS", 1)
+    with pytest.warns(RuntimeWarning, match=r"estimated relative error .* exceeds 1e-06 with 1 "
+                                            r"steps per interval \(the cap\)"):
+        res = open_loop_optimum(p, x0, 2.0, intervals=4, formulation="shooting", dt=0.05)
+    assert res.success and res.substeps == 1

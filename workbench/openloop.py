@@ -388,7 +388,7 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
     pg = _projected_gradient(res.x, res.jac, lo, hi)
     status = (f"{res.message} (largest projected gradient {pg:.1e}; estimated relative error "
               f"of the objective {error:.0e})")
-    if substeps is None and error > _SHOOTING_RTOL:
+    if substeps is None and res.success and error > _SHOOTING_RTOL:
         warnings.warn(f"shooting objective's estimated relative error {error:.1e} exceeds "
                       f"{_SHOOTING_RTOL:g} with {step.substeps} steps per interval (the cap); "
                       f"pass more intervals or formulation='collocation'", RuntimeWarning,
