@@ -1,0 +1,232 @@
+"""Open-loop optimum: single shooting against Radau collocation, and the n = 10^4 showcase.
+
+Part 1 (both formulations run, 100 intervals): the README's 1-D reaction-diffusion problem
+at n = 20 (small) and n = 160 (mid), the paper's Burgers problem at n = 61 (bang-bang
+control, the hard case for shooting) and the 2-D showcase on a 6 x 6 mesh. Same optimum?
+Each optimal control is re-simulated accurately (Radau, rtol 1e-10, 100 output steps per
+interval) as the oracle for both objectives; the time ratio is collocation / shooting (CPU
+seconds, less sensitive to other jobs on the machine than wall seconds).
+
+Part 2: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4 states) from ``'bump'``, T = 5,
+100 intervals, shooting. Targets: optimum in at most 5 minutes, peak memory at most 4 GB
+(``ru_maxrss`` of this process, which includes everything it did before). Sanity checks:
+the optimum must cost less than the uncontrolled run and a proportional output feedback.
+The baseline for the time ratio is one uncontrolled simulation with SciPy's BDF and a
+sparse Jacobian.
+
+``problems.simulate`` forms dense Jacobians, so at n = 10^4 it is far too slow; until it is
+sparse-aware, ``--resimulate standin`` (default) re-simulates with the sparse SciPy BDF
+stand-in below (same hold, output grid and segment-wise trapezoidal cost) by substituting
+it for ``problems.simulate`` during part 2. ``--resimulate project`` uses the project's.
+
+Run: ``PYTHONPATH=. python benchmarks/bench_openloop.py [--skip-showcase] [--resimulate ...]``
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread, as in the tests: on 2 shared cores multithreaded BLAS made the dense
+# re-simulation of n = 160 about 40 times slower.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from unittest import mock  # noqa: E402
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy.integrate  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+
+import problems  # noqa: E402
+from workbench import openloop  # noqa: E402
+from workbench.openloop import open_loop_optimum  # noqa: E402
+
+TIME_TARGET = 300.0  # seconds
+MEMORY_TARGET = 4.0  # GB
+
+
+def readme_problem(n: int = 20):
+    """The README's reaction-diffusion example and its initial state."""
+    mesh = problems.Mesh1D.dirichlet(0.0, 1.0, n=n)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    rhs = 0.1 * (mesh.second_derivative() @ w) + 0.5 * w - w**3 + mesh.indicator(0.2, 0.4) * u
+    z = mesh.average_weights(0.6, 0.9) @ w
+    p = problems.Problem(state=w, control=u, rhs=rhs, cost=10 * z**2 + 0.01 * u**2, output=z,
+                         discount=0.5, control_bounds=(-3.0, 3.0), mesh=mesh, name="readme")
+    return p, 0.3 * np.sin(np.pi * mesh.x)
+
+
+def sparse_simulate(problem, x0, T, *, control=None, feedback=None, method="radau", dt=1e-2,
+                    hold=None, rtol=1e-8, atol=1e-10):
+    """Stand-in for ``problems.simulate(..., hold=hold)``: SciPy BDF with a sparse AD Jacobian,
+    restarted on every hold interval, segment-wise trapezoidal cost on the grid ``dt``."""
+    start = time.perf_counter()
+    n = problem.n
+    sparsity = problem.functions.f_y.sparsity_out(0)
+    rows, colind = np.array(sparsity.row()), np.array(sparsity.colind())
+    f = openloop._Evaluator(ca.Function("f", [problem.state, problem.control], [ca.densify(problem.rhs)]))
+    J = openloop._Evaluator(ca.Function("J", [problem.state, problem.control],
+                                        [ca.jacobian(problem.rhs, problem.state)]))
+    steps = int(round(T / dt))
+    per = int(round(hold / dt))
+    t = dt * np.arange(steps + 1)
+    y = np.empty((steps + 1, n))
+    u = np.empty((steps + 1, problem.m))
+    y[0] = x0
+    nfev = 0
+    for k0 in range(0, steps, per):
+        k1 = min(k0 + per, steps)
+        uk = np.ravel(feedback(y[k0]) if feedback is not None else control(t[k0]))
+        u[k0:k1] = uk
+        sol = scipy.integrate.solve_ivp(
+            lambda s, yy: f(yy, uk)[0], (t[k0], t[k1]), y[k0], method="BDF",
+            t_eval=t[k0 : k1 + 1], rtol=rtol, atol=atol,
+            jac=lambda s, yy: sp.csc_matrix((J(yy, uk)[0], rows, colind), shape=(n, n)))
+        if sol.status != 0:
+            raise RuntimeError(f"stand-in BDF failed at t={t[k0]}: {sol.message}")
+        nfev += sol.nfev
+        y[k0 + 1 : k1 + 1] = sol.y.T[1:]
+    u[-1] = u[-2]
+    decay = np.exp(-problem.discount * t)
+    cost = float(np.sum(0.5 * dt * (problem.g(y[:-1], u[:-1]) * decay[:-1]
+                                     + problem.g(y[1:], u[:-1]) * decay[1:])))
+    running = problem.g(y, u)
+    return problems.Trajectory(
+        t=t, y=y, u=u, z=problem.h(y), running_cost=running, cost=cost, piecewise=True,
+        discount=problem.discount, method="bdf (sparse stand-in)", dt=dt, status=0,
+        message="reached T", nfev=nfev, elapsed=time.perf_counter() - start)
+
+
+def compare(name, p, x0, T, intervals):
+    """Both formulations on one problem; prints one row per formulation and the ratio."""
+    hold = T / intervals
+    results = {}
+    for formulation in ("collocation", "shooting"):
+        cpu, start = time.process_time(), time.perf_counter()
+        res = open_loop_optimum(p, x0, T, intervals=intervals, formulation=formulation, dt=hold / 5)
+        cpu, elapsed = time.process_time() - cpu, time.perf_counter() - start
+        fine = problems.simulate(p, x0, T, control=res.control, method="radau", dt=hold / 100,
+                                 hold=hold, rtol=1e-10, atol=1e-12)
+        results[formulation] = (res, cpu, fine.cost)
+        print(f"| {name} | {p.n} | {formulation} | {elapsed:.1f} | {cpu:.1f} | {res.iterations} | "
+              f"{res.evaluations} | {res.substeps} | {res.objective:.10f} | {res.cost:.10f} | "
+              f"{fine.cost:.10f} | {abs(res.objective - fine.cost) / fine.cost:.1e} | "
+              f"{res.success} |", flush=True)
+    (col, t_col, c_col), (sho, t_sho, c_sho) = results["collocation"], results["shooting"]
+    return dict(name=name, n=p.n, ratio=t_col / t_sho, cost_gap=(c_sho - c_col) / c_col,
+                du=float(np.abs(col.u - sho.u).max()), umax=float(np.abs(col.u).max()))
+
+
+def part1() -> None:
+    print("\n## Shooting against collocation (100 intervals)\n")
+    print("| problem | n | formulation | wall s | CPU s | iterations | evaluations | substeps | "
+          "objective | cost (dt = hold/5) | oracle cost | abs(objective - oracle) / oracle | success |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    p, x = readme_problem(20)
+    rows.append(compare("README 1-D, T = 2", p, x, 2.0, 100))
+    p = problems.burgers(n=61)
+    rows.append(compare("burgers x02, T = 5", p, p.initial_states["x02"], 5.0, 100))
+    p = problems.reaction_diffusion_2d(n=6)
+    rows.append(compare("reaction_diffusion_2d(n=6), T = 5", p, p.initial_states["bump"], 5.0, 100))
+    p, x = readme_problem(160)
+    rows.append(compare("README 1-D, T = 2", p, x, 2.0, 100))
+    print("\n| problem | n | CPU collocation / shooting | oracle costs: (shooting - collocation) / collocation | "
+          "max abs(u_col - u_sho) | max abs(u) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['name']} | {r['n']} | {r['ratio']:.2f} | {r['cost_gap']:.1e} | {r['du']:.1e} | "
+              f"{r['umax']:.2f} |")
+
+
+def part2(resimulate: str, mesh: int = 100) -> None:
+    print(f"\n## Showcase: reaction_diffusion_2d(n={mesh}), n = {mesh**2}, T = 5, 100 intervals, "
+          f"shooting\n")
+    start = time.perf_counter()
+    p = problems.reaction_diffusion_2d(n=mesh)
+    x0 = p.initial_states["bump"]
+    T, intervals = 5.0, 100
+    hold = T / intervals
+    build = time.perf_counter() - start
+    sim = sparse_simulate if resimulate == "standin" else problems.simulate
+    start = time.perf_counter()
+    uncontrolled = sim(p, x0, T, control=lambda t: p.set_point[1], method="radau", dt=hold / 5, hold=hold)
+    baseline = time.perf_counter() - start
+    k = 5.0
+    lo, hi = p.control_bounds
+    proportional = sim(p, x0, T, feedback=lambda y: np.clip(-k * p.h(y), lo, hi), method="radau",
+                       dt=hold / 5, hold=hold)
+    cpu = time.process_time()
+    start = time.perf_counter()
+    if resimulate == "standin":
+        with mock.patch.object(problems, "simulate", sparse_simulate):
+            res = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting",
+                                    dt=hold / 5, progress=True)
+    else:
+        res = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting",
+                                dt=hold / 5, progress=True)
+    total = time.perf_counter() - start
+    cpu = time.process_time() - cpu
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB
+    resim = total - res.solve_time
+    # oracle for the objective: the same control re-simulated with a 10 times finer cost grid
+    fine = sim(p, x0, T, control=res.control, method="radau", dt=hold / 50, hold=hold)
+    print("| quantity | value |\n|---|---|")
+    rows = [
+        ("problem build (CasADi, s)", f"{build:.1f}"),
+        ("re-simulation integrator", res.trajectory.method),
+        ("baseline: one uncontrolled simulation, SciPy BDF sparse (s)", f"{baseline:.1f}"),
+        ("optimizer time, wall (s)", f"{res.solve_time:.1f}"),
+        ("open_loop_optimum total incl. re-simulation, wall (s) / CPU (s)", f"{total:.1f} / {cpu:.1f}"),
+        ("re-simulation of the optimum (s)", f"{resim:.1f}"),
+        ("optimizer time / baseline simulation", f"{res.solve_time / baseline:.2f}"),
+        ("status", res.status),
+        ("success", str(res.success)),
+        ("iterations / gradient evaluations / ROS34PW2 steps per interval",
+         f"{res.iterations} / {res.evaluations} / {res.substeps}"),
+        ("objective (shooting quadrature)", f"{res.objective:.10f}"),
+        ("re-simulated cost (dt = hold/5)", f"{res.cost:.10f}"),
+        ("abs(objective - cost) / cost", f"{abs(res.objective - res.cost) / res.cost:.1e}"),
+        ("oracle: re-simulated cost with dt = hold/50 (after the memory reading)", f"{fine.cost:.10f}"),
+        ("abs(objective - oracle) / oracle", f"{abs(res.objective - fine.cost) / fine.cost:.1e}"),
+        ("uncontrolled cost", f"{uncontrolled.cost:.10f}"),
+        (f"proportional output feedback u = -{k:g} z cost", f"{proportional.cost:.10f}"),
+        ("optimum below both", str(res.cost < min(uncontrolled.cost, proportional.cost))),
+        ("max abs(u)", f"{np.abs(res.u).max():.4f}"),
+        ("peak memory ru_maxrss (GB)", f"{peak:.2f}"),
+    ]
+    for key, value in rows:
+        print(f"| {key} | {value} |")
+    print("\n| target | measured | met |\n|---|---|---|")
+    print(f"| open-loop optimum <= {TIME_TARGET:.0f} s (wall, incl. re-simulation) | {total:.1f} s | "
+          f"{'yes' if total <= TIME_TARGET else 'no'} |")
+    print(f"| peak memory <= {MEMORY_TARGET:.0f} GB | {peak:.2f} GB | "
+          f"{'yes' if peak <= MEMORY_TARGET else 'no'} |")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--skip-showcase", action="store_true", help="part 1 only")
+    parser.add_argument("--skip-comparison", action="store_true", help="part 2 only")
+    parser.add_argument("--showcase-mesh", type=int, default=100,
+                        help="mesh of part 2 (n = mesh^2; the target is for 100)")
+    parser.add_argument("--resimulate", choices=("standin", "project"), default="standin",
+                        help="re-simulation at n = 10^4 (see the module docstring)")
+    args = parser.parse_args()
+    print(f"open-loop benchmark; 'auto' takes shooting above n = {openloop.AUTO_SHOOTING_ABOVE_N}; "
+          f"load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    if not args.skip_comparison:
+        part1()
+    if not args.skip_showcase:
+        part2(args.resimulate, args.showcase_mesh)
+    print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
