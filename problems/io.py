@@ -1,14 +1,16 @@
 """Saving and loading problems: one ``.npz`` file with a JSON header.
 
-A :class:`~problems.Problem` holds CasADi expressions, which do not pickle; :func:`save`
-writes them as one serialized :class:`casadi.Function` ``(state, control) -> (rhs, cost,
-output)`` (CasADi's own text format), the arrays (control bounds, set point, initial states)
-as NumPy arrays and the rest (name, discount, mesh) as JSON. :func:`load` rebuilds the
-problem from fresh symbols of the same kind (SX or MX), so every function of the loaded
-problem returns the same numbers as the original's. The file is read without pickle.
+A :class:`~problems.Problem` holds CasADi expressions, which do not pickle on their own;
+:func:`save` writes them as one serialized :class:`casadi.Function` ``(state, control) ->
+(rhs, cost, output)`` (CasADi's own format, zlib-compressed), the arrays (control bounds, set
+point, initial states) as NumPy arrays and the rest (name, discount, mesh) as JSON.
+:func:`load` rebuilds the problem from fresh symbols of the same kind (SX or MX), so every
+function of the loaded problem returns the same numbers as the original's. The file is read
+without pickle. ``pickle.dumps(problem)`` goes through the same serialization
+(``Problem.__reduce__``), so problems can be sent to Dask workers and ``multiprocessing``.
 
 :func:`write_container` / :func:`read_container` are the container itself (a JSON header
-plus named arrays), shared by :func:`reduction.save`.
+plus named arrays), shared by :func:`reduction.save`; ``hjb.io`` writes the same layout.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import dataclasses
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -26,10 +30,13 @@ import numpy as np
 from .fd import Boundary, Mesh1D, Mesh2D
 from .problem import Problem
 
-__all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION"]
+__all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION", "problem_state",
+           "problem_from_state", "encode_function", "decode_function", "prefixed", "unprefixed"]
 
-#: Version of the container layout; :func:`read_container` refuses other versions.
-FORMAT_VERSION = 1
+#: Version of the container layout; :func:`read_container` refuses versions it cannot read.
+#: Version 2 stores the CasADi function as zlib-compressed bytes (version 1: as text).
+FORMAT_VERSION = 2
+_READABLE = (1, 2)
 _FORMAT = "hjbmor"
 _MESHES = {"Mesh1D": Mesh1D, "Mesh2D": Mesh2D}
 
@@ -86,25 +93,54 @@ def read_container(
     path = Path(path)
     kinds = (kind,) if isinstance(kind, str) else tuple(kind)
     kind = " or ".join(kinds)
+    if not path.is_file():
+        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {kind} was expected)")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
-        if isinstance(exc, FileNotFoundError):
-            raise
-        raise ValueError(f"path={str(path)!r} is not a saved {kind} ({exc})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(
+            f"path={str(path)!r} is not a saved {kind}, or the file is truncated or damaged "
+            f"({type(exc).__name__}: {exc}); save it again"
+        ) from None
     try:
         header = json.loads(str(arrays.pop("__header__")))
-    except (KeyError, json.JSONDecodeError):
+        if not isinstance(header, dict):
+            raise ValueError
+    except (KeyError, ValueError):
         raise ValueError(f"path={str(path)!r} is not a saved {kind}: no hjbmor header") from None
-    if header.get("format") != _FORMAT or header.get("version") != FORMAT_VERSION:
+    if header.get("format") != _FORMAT or header.get("version") not in _READABLE:
         raise ValueError(
             f"path={str(path)!r} has format {header.get('format')!r} version "
-            f"{header.get('version')!r}; this code reads {_FORMAT!r} version {FORMAT_VERSION}"
+            f"{header.get('version')!r}; this code reads {_FORMAT!r} versions {list(_READABLE)}"
         )
     if header.get("kind") not in kinds:
         raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    return header["kind"], header["meta"], arrays
+    return header["kind"], header.get("meta", {}), arrays
+
+
+def prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The arrays under keys ``prefix + key`` (to nest one object's arrays in another's)."""
+    return {prefix + k: v for k, v in arrays.items()}
+
+
+def unprefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The arrays whose keys start with ``prefix``, without it (inverse of :func:`prefixed`)."""
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+
+def encode_function(fn: ca.Function) -> np.ndarray:
+    """A :class:`casadi.Function` as a uint8 array (its serialization, zlib-compressed)."""
+    return np.frombuffer(zlib.compress(fn.serialize().encode("ascii"), 1), dtype=np.uint8)
+
+
+def decode_function(data: np.ndarray, what: str = "function") -> ca.Function:
+    """Inverse of :func:`encode_function` (also reads version 1's text arrays)."""
+    try:
+        text = str(data) if data.dtype.kind == "U" else zlib.decompress(data.tobytes()).decode("ascii")
+        return ca.Function.deserialize(text)
+    except (zlib.error, UnicodeDecodeError, RuntimeError) as exc:
+        raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
 
 
 def _mesh_to_json(mesh: Any) -> dict | None:
@@ -132,6 +168,56 @@ def _mesh_from_json(data: dict | None) -> Any:
     return _MESHES[data["type"]](**fields)
 
 
+def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(meta, arrays)`` of a problem without its mesh (see :func:`problem_from_state`)."""
+    if not isinstance(problem, Problem):
+        raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
+    output = problem.output if problem.output is not None else type(problem.state)(0, 1)
+    fn = ca.Function("problem", [problem.state, problem.control],
+                     [problem.rhs, problem.cost, output], ["y", "u"], ["f", "g", "h"])
+    lo, hi = problem.control_bounds
+    ys, us = problem.set_point
+    names = list(problem.initial_states)
+    meta = {
+        "name": problem.name, "discount": problem.discount, "symbols": type(problem.state).__name__,
+        "has_output": problem.output is not None, "initial_states": names,
+    }
+    arrays = {
+        "casadi": encode_function(fn), "control_lo": lo, "control_hi": hi,
+        "set_point_y": ys, "set_point_u": us,
+    }
+    arrays.update({f"x0_{i}": problem.initial_states[k] for i, k in enumerate(names)})
+    return meta, arrays
+
+
+def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh: Any = None) -> Problem:
+    """The problem of :func:`problem_state`; its functions give the original's numbers."""
+    try:
+        fn = decode_function(arrays["casadi"], "expressions of the problem")
+        symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
+        rhs, cost, output = fn(*symbols)
+        return Problem(
+            state=symbols[0], control=symbols[1], rhs=rhs, cost=cost,
+            output=output if meta["has_output"] else None, discount=meta["discount"],
+            control_bounds=(arrays["control_lo"], arrays["control_hi"]),
+            set_point=(arrays["set_point_y"], arrays["set_point_u"]), name=meta["name"],
+            mesh=mesh,
+            initial_states={k: arrays[f"x0_{i}"] for i, k in enumerate(meta["initial_states"])},
+        )
+    except KeyError as exc:
+        raise ValueError(f"the stored problem lacks the entry {exc}; save it again") from None
+
+
+def _restore_problem(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh: Any) -> Problem:
+    return problem_from_state(meta, arrays, mesh)
+
+
+def reduce_problem(problem: Problem) -> tuple:
+    """``Problem.__reduce__``: pickle the serialized expressions, the arrays and the mesh."""
+    meta, arrays = problem_state(problem)
+    return _restore_problem, (meta, arrays, problem.mesh)
+
+
 def save(problem: Problem, path: str | os.PathLike) -> Path:
     """Save a problem to ``path`` (an ``.npz`` file with a JSON header).
 
@@ -153,38 +239,20 @@ def save(problem: Problem, path: str | os.PathLike) -> Path:
     >>> bool((q.f(p.initial_states["x02"], [1.0]) == p.f(p.initial_states["x02"], [1.0])).all())
     True
     """
-    if not isinstance(problem, Problem):
-        raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
-    output = problem.output if problem.output is not None else type(problem.state)(0, 1)
-    fn = ca.Function("problem", [problem.state, problem.control],
-                     [problem.rhs, problem.cost, output], ["y", "u"], ["f", "g", "h"])
-    lo, hi = problem.control_bounds
-    ys, us = problem.set_point
-    names = list(problem.initial_states)
-    meta = {
-        "name": problem.name, "discount": problem.discount, "symbols": type(problem.state).__name__,
-        "has_output": problem.output is not None, "mesh": _mesh_to_json(problem.mesh),
-        "initial_states": names,
-    }
-    arrays = {
-        "casadi": np.array(fn.serialize()), "control_lo": lo, "control_hi": hi,
-        "set_point_y": ys, "set_point_u": us,
-    }
-    arrays.update({f"x0_{i}": problem.initial_states[k] for i, k in enumerate(names)})
+    meta, arrays = problem_state(problem)
+    meta["mesh"] = _mesh_to_json(problem.mesh)
     return write_container(path, "Problem", meta, arrays)
 
 
 def load(path: str | os.PathLike) -> Problem:
-    """Load a problem saved by :func:`save`; its functions give the original's numbers."""
+    """Load a problem saved by :func:`save`; its functions give the original's numbers.
+
+    Raises
+    ------
+    FileNotFoundError
+        No file at ``path``.
+    ValueError
+        Not a saved problem (another kind, another version, a truncated or damaged file).
+    """
     _, meta, arrays = read_container(path, "Problem")
-    fn = ca.Function.deserialize(str(arrays["casadi"]))
-    symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
-    rhs, cost, output = fn(*symbols)
-    return Problem(
-        state=symbols[0], control=symbols[1], rhs=rhs, cost=cost,
-        output=output if meta["has_output"] else None, discount=meta["discount"],
-        control_bounds=(arrays["control_lo"], arrays["control_hi"]),
-        set_point=(arrays["set_point_y"], arrays["set_point_u"]), name=meta["name"],
-        mesh=_mesh_from_json(meta["mesh"]),
-        initial_states={k: arrays[f"x0_{i}"] for i, k in enumerate(meta["initial_states"])},
-    )
+    return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))

@@ -741,3 +741,10 @@ class Problem:
             )
         R.setflags(write=False)
         return R
+
+    # -- pickling -------------------------------------------------------------------------
+    def __reduce__(self) -> tuple:
+        """Pickle by the serialization of :func:`problems.save` (SX does not pickle itself)."""
+        from .io import reduce_problem
+
+        return reduce_problem(self)
