@@ -222,3 +222,10 @@ class Basis:
     def biorthogonality_error(self) -> float:
         """``max |W'V - I_l|``."""
         return float(np.max(np.abs(self.W.T @ self.V - np.eye(self.rank))))
+
+    # -- pickling -------------------------------------------------------------------------
+    def __reduce__(self) -> tuple:
+        """Pickle the vectors, values and ``info`` (a plain dict; its entries must pickle)."""
+        from .io import reduce_basis
+
+        return reduce_basis(self)

@@ -173,6 +173,12 @@ class ReducedModel:
         """``V z`` for rows of ``Z`` (N, l); see :meth:`Basis.lift`."""
         return self.basis.lift(Z)
 
+    def __reduce__(self) -> tuple:
+        """Pickle by the serialization of :func:`reduction.save` (problems and basis by theirs)."""
+        from .io import reduce_model
+
+        return reduce_model(self)
+
     @property
     def control_cost(self) -> np.ndarray:
         """R of the reduced problem, for ``hjb.solve_polynomial(..., minimizer="exact",
@@ -187,6 +193,29 @@ class ReducedModel:
         ndarray, shape (m, m)
         """
         return self.problem.control_affine_cost()
+
+
+class DEIMEntries:
+    """``DEIMTerm.entries``: ``f_P`` compiled to NumPy (CasADi's ``map`` where that fails).
+
+    Pickles as the serialized ``f_P`` and compiles it again (the same code, the same numbers).
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self.compiled = numpy_function(function)
+
+    def __call__(self, YS: np.ndarray, UT: np.ndarray) -> np.ndarray:
+        if self.compiled is not None:
+            return self.compiled(YS, UT)[0]
+        K = YS.shape[1]
+        fn = self.function if K == 1 else self.function.map(K)
+        return np.asarray(fn(YS, UT).full(), dtype=float)
+
+    def __reduce__(self) -> tuple:
+        from .io import reduce_entries
+
+        return reduce_entries(self)
 
 
 def _functions_sx(problem: problems.Problem):
@@ -383,14 +412,7 @@ def _deim_term(
     cores = [_nonlinear_core(sel[i], ca.vertcat(ys, us)) for i in range(indices.size)]
     projector = projector * np.array([c[0] for c in cores])
     f_P = ca.Function("f_P", [ys, us], [ca.vertcat(*[c[1] for c in cores])])
-    compiled = numpy_function(f_P)
-    if compiled is not None:
-        def entries(YS, UT):
-            return compiled(YS, UT)[0]
-    else:
-        def entries(YS, UT):
-            K = YS.shape[1]
-            return np.asarray((f_P if K == 1 else f_P.map(K))(YS, UT).full(), dtype=float)
+    entries = DEIMEntries(f_P)
     lift = V[inputs]
     # N_P = f_P - (its affine part at 0); that part is subtracted once, in the polynomial.
     P0 = np.asarray(f_P(np.zeros(inputs.size), zu).full(), dtype=float)

@@ -99,5 +99,5 @@ def test_basis_round_trip_is_exact(tmp_path):
     assert "lqr" in reduction.load(reduction.save(reduction.riccati_basis(p, 1), tmp_path / "r.npz")).info["not_saved"]
     with pytest.raises(ValueError, match="holds a Basis, not a Problem"):
         pr.load(tmp_path / "b.npz")
-    with pytest.raises(TypeError, match="basis must be a reduction.Basis"):
+    with pytest.raises(TypeError, match="obj must be a reduction.Basis or a reduction.ReducedModel"):
         reduction.save(p, tmp_path / "x.npz")
