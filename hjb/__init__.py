@@ -17,6 +17,9 @@ least-squares collocation, with the exact minimizer for control-affine problems:
 Both results share :class:`HJBResult` (``value``, ``gradient``, ``feedback``, ``converged``,
 ``iterations``, ``residual``, ``residuals``, ``timings``, ``message``).
 
+``hjb.save(sol, path)`` / ``hjb.load(path, f=model.f, g=model.g)`` store a solution (``f``
+and ``g`` are not stored: pass them to ``load`` for ``feedback``); the results also pickle.
+
 ``f(X, U) -> (n, l)`` and ``g(X, U) -> (n,)`` are vectorized NumPy callables; this package
 never imports casadi (or the other stages of the pipeline).
 """
@@ -24,6 +27,7 @@ never imports casadi (or the other stages of the pipeline).
 from .controls import control_grid, snap
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
+from .io import load, save
 from .polynomial import ConditioningWarning, PolynomialSolution, solve_polynomial
 from .protocol import HJBResult
 from .result import ConvergenceWarning, HJBSolution, Timings
@@ -42,4 +46,6 @@ __all__ = [
     "HJBResult",
     "ConditioningWarning",
     "memory_estimate",
+    "save",
+    "load",
 ]

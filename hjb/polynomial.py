@@ -213,6 +213,12 @@ class PolynomialSolution:
         _, arg = _min_over_set(self.f, self.g, X, P, self.controls)
         return self.controls[arg]
 
+    def __reduce__(self) -> tuple:
+        """Pickle by the serialization of :func:`hjb.save`, with ``f`` and ``g`` as they are."""
+        from .io import reduce_solution
+
+        return reduce_solution(self)
+
 
 def _steps(lo_u: np.ndarray, hi_u: np.ndarray) -> np.ndarray:
     """Control step per component for :func:`hjb.affine.split` (half the box width)."""

@@ -206,6 +206,12 @@ class HJBSolution:
                              "(the values are NaN there); feedback gives NaN there")
         return index
 
+    def __reduce__(self) -> tuple:
+        """Pickle by the serialization of :func:`hjb.save`, with ``f`` and ``g`` as they are."""
+        from .io import reduce_solution
+
+        return reduce_solution(self)
+
     def _feedback_index(self, X: np.ndarray) -> np.ndarray:
         if X.shape[0] == 0 or not np.isfinite(self.dt):  # no dt: the solve never got there
             return np.full(X.shape[0], -1, dtype=np.int64)
