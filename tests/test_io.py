@@ -259,3 +259,131 @@ def test_reduced_model_bad_input(tmp_path):
     (tmp_path / "cut.npz").write_bytes(raw[:-100])
     with pytest.raises(ValueError, match="is not a saved Basis or ReducedModel, or the file is truncated"):
         reduction.load(tmp_path / "cut.npz")
+
+
+# -- HJB solutions ----------------------------------------------------------------------------
+def _lq(X, U):
+    return -X + U
+
+
+def _cost(X, U):
+    return X[:, 0] ** 2 + U[:, 0] ** 2
+
+
+def _same_solution(a, b, *, dynamics=True):
+    for field in dataclasses.fields(a):
+        x, y = getattr(a, field.name), getattr(b, field.name)
+        if field.name in ("f", "g"):
+            assert (y is x) if dynamics else isinstance(y, hjb.io.MissingDynamics)
+        elif isinstance(x, np.ndarray):
+            assert y.dtype == x.dtype and y.flags.writeable == x.flags.writeable, field.name
+            np.testing.assert_array_equal(y, x)
+        elif field.name == "space":
+            for key in ("lo", "hi", "indices", "offsets", "anchor"):
+                np.testing.assert_array_equal(getattr(y, key), getattr(x, key))
+            assert (y.family, y.index_set, y.degree) == (x.family, x.index_set, x.degree)
+        else:
+            assert type(y) is type(x) and (y == x or (x != x and y != y)), field.name
+
+
+@pytest.fixture(scope="module")
+def solutions():
+    grid = hjb.solve(_lq, _cost, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-1, 1, 21),
+                     discount=1.0, progress=False)
+    poly = hjb.solve_polynomial(_lq, _cost, [-1], [1], np.linspace(-1, 1, 21)[:, None],
+                                discount=1.0, degree=4, minimizer="exact",
+                                control_cost=np.eye(1), progress=False)
+    return {"grid": grid, "polynomial": poly}
+
+
+@pytest.mark.parametrize("kind", ["grid", "polynomial"])
+def test_solution_round_trip_is_exact(kind, solutions, tmp_path):
+    sol = solutions[kind]
+    X = np.linspace(-1.2, 1.2, 25)[:, None]
+    path = hjb.save(sol, tmp_path / "s.npz")
+    bare = hjb.load(path)
+    _same_solution(sol, bare, dynamics=False)
+    np.testing.assert_array_equal(bare.value(X), sol.value(X))
+    np.testing.assert_array_equal(bare.gradient(X), sol.gradient(X))
+    with pytest.raises(ValueError, match=r"without f and g.*hjb.load\(path, f=model.f, g=model.g\)"):
+        bare.feedback(X)
+    for again in (hjb.load(path, f=_lq, g=_cost), _pickled(sol)):
+        _same_solution(sol, dataclasses.replace(again, f=_lq, g=_cost))
+        assert again.f is _lq and again.g is _cost  # module functions pickle by name
+        np.testing.assert_array_equal(again.feedback(X), sol.feedback(X))
+    # a bare solution pickles too (and still says what to pass)
+    with pytest.raises(ValueError, match="without f and g"):
+        _pickled(bare).feedback(X)
+
+
+def test_non_finite_fields_round_trip(solutions, tmp_path):
+    sol = dataclasses.replace(solutions["grid"], residual=np.inf, dt=float("nan"), converged=False,
+                              status="time_limit", message="not converged: stopped")
+    for q in (hjb.load(hjb.save(sol, tmp_path / "s.npz")), _pickled(sol)):
+        assert q.residual == np.inf and np.isnan(q.dt) and q.status == "time_limit" and not q.converged
+
+
+def test_solution_of_a_reduced_model_pickles_with_its_dynamics(tmp_path):
+    p = pr.advection_diffusion(n=21)
+    model = reduction.project(p, reduction.riccati_basis(p, 2))
+    lo, hi = reduction.reduced_box(model.basis, 0.3)
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (9, 9)),
+                    np.linspace(-2, 2, 9)[:, None], discount=p.discount, progress=False)
+    X = np.random.default_rng(0).uniform(lo, hi, (20, 2))
+    again = _pickled(sol)  # f and g are the model's bound methods: the model pickles
+    assert isinstance(again.f.__self__, reduction.ReducedModel) and again.f.__self__ is again.g.__self__
+    np.testing.assert_array_equal(again.value(X), sol.value(X))
+    np.testing.assert_array_equal(again.feedback(X), sol.feedback(X))
+    loaded = hjb.load(hjb.save(sol, tmp_path / "s.npz"), f=model.f, g=model.g)
+    np.testing.assert_array_equal(loaded.feedback(X), sol.feedback(X))
+
+
+def test_solution_bad_files_and_arguments(solutions, tmp_path):
+    sol = solutions["grid"]
+    path = hjb.save(sol, tmp_path / "s.npz")
+    assert hjb.io.FORMAT_VERSION == pr.io.FORMAT_VERSION  # the same container layout
+    with pytest.raises(TypeError, match="pass both f and g"):
+        hjb.load(path, f=_lq)
+    with pytest.raises(TypeError, match="g must be callable, got int"):
+        hjb.load(path, f=_lq, g=3)
+    with pytest.raises(TypeError, match="solution must be an hjb.HJBSolution or hjb.PolynomialSolution, got Grid"):
+        hjb.save(sol.grid, tmp_path / "x.npz")
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        hjb.load(tmp_path / "missing.npz")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        hjb.save(sol, tmp_path / "no" / "s.npz")
+    with pytest.raises(ValueError, match="holds a Problem, not a HJBSolution or PolynomialSolution"):
+        hjb.load(pr.save(pr.burgers(n=5), tmp_path / "p.npz"))
+    with pytest.raises(ValueError, match="holds a HJBSolution, not a Basis or ReducedModel"):
+        reduction.load(path)
+    header, arrays = _arrays(path)
+    _write(tmp_path / "future.npz", dict(header, version=3), arrays)
+    with pytest.raises(ValueError, match=r"version 3; this code reads 'hjbmor' versions \[2\]"):
+        hjb.load(tmp_path / "future.npz")
+    raw = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) - 10])
+    with pytest.raises(ValueError, match="truncated or damaged"):
+        hjb.load(tmp_path / "cut.npz")
+    _write(tmp_path / "short.npz", header, {k: v for k, v in arrays.items() if k != "values"})
+    with pytest.raises(ValueError, match="the saved HJBSolution does not match this code"):
+        hjb.load(tmp_path / "short.npz")
+
+
+def test_readme_saving_and_loading_block_runs(tmp_path, monkeypatch):
+    import pathlib
+    import re
+
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    code = re.search(r"## Saving and loading.*?```python\n(.*?)```", readme, re.S).group(1)
+    assert len(code.strip().splitlines()) == 3
+    p = pr.advection_diffusion(n=11)
+    model = reduction.project(p, reduction.riccati_basis(p, 1))
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform([-1], [1], [9]), np.linspace(-1, 1, 5)[:, None],
+                    discount=0.1, progress=False)
+    namespace = {"problems": pr, "reduction": reduction, "hjb": hjb, "p": p, "model": model, "sol": sol}
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README saving and loading", "exec"), namespace)
+    X = np.linspace(-1, 1, 7)[:, None]
+    np.testing.assert_array_equal(namespace["sol"].feedback(X), sol.feedback(X))
+    np.testing.assert_array_equal(namespace["model"].f(X, X), model.f(X, X))
+    assert namespace["p"] is not p and namespace["sol"] is not sol
