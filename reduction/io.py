@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -184,8 +185,6 @@ def _model_state(model: ReducedModel) -> tuple[dict[str, Any], dict[str, np.ndar
 
 def _model_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], problem, basis,
                       full) -> ReducedModel:
-    from types import MappingProxyType
-
     return ReducedModel(
         problem=problem, basis=basis, full=full, structure=meta["structure"],
         degrees=tuple(meta["degrees"]),

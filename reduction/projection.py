@@ -199,7 +199,16 @@ class DEIMEntries:
     """``DEIMTerm.entries``: ``f_P`` compiled to NumPy (CasADi's ``map`` where that fails).
 
     Pickles as the serialized ``f_P`` and compiles it again (the same code, the same numbers).
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``f_P``: ``(y_S, u) ->`` the nonlinear cores of the selected entries of f.
+    compiled : reduction.sxeval.NumpyFunction or None
+        ``f_P`` compiled to NumPy, None where that is not possible.
     """
+
+    __slots__ = ("function", "compiled")
 
     def __init__(self, function: ca.Function):
         self.function = function
