@@ -5,7 +5,8 @@ A :class:`Problem` is a frozen description of ``y' = f(y, u)`` with running cost
 AD Jacobians, the linearization and the adjoint. :mod:`problems.fd` has the finite-difference
 building blocks; the shipped problems are :func:`advection_diffusion` and :func:`burgers`
 (the paper's examples), :func:`allen_cahn`, :func:`heat_2d` and the 2-D showcase
-:func:`reaction_diffusion_2d`.
+:func:`reaction_diffusion_2d`. A problem may declare parameters (:class:`Parameter`,
+:mod:`problems.parametric`; e.g. :func:`parametric_burgers`).
 """
 
 from .fd import BOUNDARY_KINDS, FIRST_DERIVATIVE_SCHEMES, Boundary, Mesh1D, Mesh2D
@@ -19,6 +20,7 @@ from .library import (
     heat_2d,
     reaction_diffusion_2d,
 )
+from .parametric import Parameter, parametric_burgers
 from .problem import SPARSE_MIN_N, LowRankSymmetric, LinearSystem, Problem, ProblemFunctions
 from .simulate import (
     SIMULATION_METHODS,
@@ -33,6 +35,8 @@ from .simulate import (
 
 __all__ = [
     "Problem",
+    "Parameter",
+    "parametric_burgers",
     "Mesh1D",
     "Mesh2D",
     "advection_diffusion",

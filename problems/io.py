@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .fd import Boundary, Mesh1D, Mesh2D
+from .parametric import Parameter
 from .problem import Problem
 
 __all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION", "problem_state",
@@ -173,8 +174,10 @@ def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarra
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     output = problem.output if problem.output is not None else type(problem.state)(0, 1)
-    fn = ca.Function("problem", [problem.state, problem.control],
-                     [problem.rhs, problem.cost, output], ["y", "u"], ["f", "g", "h"])
+    params = [p.symbol for p in problem.parameters]
+    fn = ca.Function("problem", [problem.state, problem.control, *params],
+                     [problem.rhs, problem.cost, output],
+                     ["y", "u", *[f"p_{p.name}" for p in problem.parameters]], ["f", "g", "h"])
     lo, hi = problem.control_bounds
     ys, us = problem.set_point
     names = list(problem.initial_states)
@@ -182,6 +185,9 @@ def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarra
         "name": problem.name, "discount": problem.discount, "symbols": type(problem.state).__name__,
         "has_output": problem.output is not None, "initial_states": names,
     }
+    if problem.parameters:  # absent for problems without parameters (files as before)
+        meta["parameters"] = [{"name": p.name, "default": p.default, "bounds": list(p.bounds)}
+                              for p in problem.parameters]
     arrays = {
         "casadi": encode_function(fn), "control_lo": lo, "control_hi": hi,
         "set_point_y": ys, "set_point_u": us,
@@ -196,6 +202,10 @@ def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh
         fn = decode_function(arrays["casadi"], "expressions of the problem")
         symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
         rhs, cost, output = fn(*symbols)
+        parameters = tuple(
+            Parameter(d["name"], symbols[2 + i], d["default"], tuple(d["bounds"]))
+            for i, d in enumerate(meta.get("parameters", []))
+        )
         return Problem(
             state=symbols[0], control=symbols[1], rhs=rhs, cost=cost,
             output=output if meta["has_output"] else None, discount=meta["discount"],
@@ -203,6 +213,7 @@ def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh
             set_point=(arrays["set_point_y"], arrays["set_point_u"]), name=meta["name"],
             mesh=mesh,
             initial_states={k: arrays[f"x0_{i}"] for i, k in enumerate(meta["initial_states"])},
+            parameters=parameters,
         )
     except KeyError as exc:
         raise ValueError(f"the stored problem lacks the entry {exc}; save it again") from None

@@ -22,6 +22,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from .parametric import Parameter, check_parameters, substitute
+
 __all__ = ["Problem", "ProblemFunctions", "LinearSystem", "LowRankSymmetric", "SPARSE_MIN_N"]
 
 _Symbolic = (ca.SX, ca.MX)
@@ -374,6 +376,11 @@ class Problem:
         Spatial mesh of the state (:class:`problems.Mesh1D` or :class:`problems.Mesh2D`).
     initial_states : mapping of str to ndarray, optional
         Named initial states, each shape (n,).
+    parameters : tuple of problems.Parameter, optional
+        Scalar parameters (symbol, default, range) that ``rhs``, ``cost`` and ``output`` may
+        use (:mod:`problems.parametric`). The compiled functions, and so every method, take
+        them at their defaults; :meth:`at` substitutes other values, :meth:`augmented`
+        makes them constant states.
 
     Examples
     --------
@@ -398,6 +405,7 @@ class Problem:
     name: str = "problem"
     mesh: Any = field(default=None, repr=False)
     initial_states: Mapping[str, np.ndarray] = field(default_factory=dict, repr=False)
+    parameters: tuple[Parameter, ...] = field(default=(), repr=False)
     functions: ProblemFunctions = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -444,13 +452,23 @@ class Problem:
         setattr_("control_bounds", (lo, hi))
         setattr_("set_point", (ys, us))
         setattr_("initial_states", MappingProxyType(states))
+        setattr_("parameters", check_parameters(self.parameters, type(self.state)))
         setattr_("functions", self._compile())
 
     # -- construction -----------------------------------------------------------------
+    def _expressions(self) -> tuple[Any, Any, Any]:
+        """``(rhs, cost, output)`` with the parameters at their defaults."""
+        if not self.parameters:
+            return self.rhs, self.cost, self.output
+        rhs, cost, output = substitute([self.rhs, self.cost, self.output], self.parameters,
+                                       [p.default for p in self.parameters])
+        return rhs, cost, output
+
     def _compile(self) -> ProblemFunctions:
         y, u = self.state, self.control
-        z = self.output if self.output is not None else ca.SX(0, 1) if isinstance(y, ca.SX) else ca.MX(0, 1)
-        if self.output is not None and ca.depends_on(z, u):
+        rhs, g, output = self._expressions()
+        z = output if output is not None else ca.SX(0, 1) if isinstance(y, ca.SX) else ca.MX(0, 1)
+        if output is not None and ca.depends_on(z, u):
             raise ValueError("output must depend on the state only, but it depends on the control")
 
         def function(name, inputs, outputs, labels_in, labels_out):
@@ -459,25 +477,25 @@ class Problem:
             except RuntimeError as exc:
                 if "free variables" in str(exc) or "free" in str(exc):
                     raise ValueError(
-                        f"the expression for {name} depends on symbols other than the state "
-                        f"and control; substitute them or make them part of the state"
+                        f"the expression for {name} depends on symbols other than the state, "
+                        f"the control and the declared parameters; substitute them, make them "
+                        f"part of the state or declare them (parameters=)"
                     ) from None
                 raise
 
-        g = self.cost
         gy = ca.gradient(g, y)
         adj = type(y).sym("p", y.shape[0])
         direction = type(y).sym("v", y.shape[0])
         gu = ca.gradient(g, u)
         small = y.shape[0] < SPARSE_MIN_N
         return ProblemFunctions(
-            f=function("f", [y, u], [self.rhs], ["y", "u"], ["f"]),
+            f=function("f", [y, u], [rhs], ["y", "u"], ["f"]),
             g=function("g", [y, u], [g], ["y", "u"], ["g"]),
             h=function("h", [y], [z], ["y"], ["z"]),
-            f_y=function("f_y", [y, u], [ca.jacobian(self.rhs, y)], ["y", "u"], ["f_y"]),
-            f_u=function("f_u", [y, u], [ca.jacobian(self.rhs, u)], ["y", "u"], ["f_u"]),
+            f_y=function("f_y", [y, u], [ca.jacobian(rhs, y)], ["y", "u"], ["f_y"]),
+            f_u=function("f_u", [y, u], [ca.jacobian(rhs, u)], ["y", "u"], ["f_u"]),
             f_y_vjp=function(
-                "f_y_vjp", [y, u, adj], [ca.jtimes(self.rhs, y, adj, True)], ["y", "u", "p"], ["vjp"]
+                "f_y_vjp", [y, u, adj], [ca.jtimes(rhs, y, adj, True)], ["y", "u", "p"], ["vjp"]
             ),
             g_y=function("g_y", [y, u], [gy], ["y", "u"], ["g_y"]),
             g_u=function("g_u", [y, u], [gu], ["y", "u"], ["g_u"]),
@@ -495,7 +513,8 @@ class Problem:
 
     def _hessian_function(self) -> ca.Function:
         y, u = self.state, self.control
-        gy, gu = ca.gradient(self.cost, y), ca.gradient(self.cost, u)
+        cost = self._expressions()[1]
+        gy, gu = ca.gradient(cost, y), ca.gradient(cost, u)
         return ca.Function(
             "g_hess", [y, u], [ca.jacobian(gy, y), ca.jacobian(gu, u), ca.jacobian(gy, u)],
             ["y", "u"], ["g_yy", "g_uu", "g_yu"],
@@ -647,7 +666,7 @@ class Problem:
                 f"dense form (O(n^2) memory)"
             )
         g_yy = ca.Function("g_yy", [self.state, self.control],
-                           [ca.hessian(self.cost, self.state)[0]])
+                           [ca.hessian(self._expressions()[1], self.state)[0]])
         return sp.csc_array(0.5 * g_yy(y0, u0).sparse())
 
     def linearize(
@@ -718,13 +737,14 @@ class Problem:
             is not positive definite.
         """
         y, u = self.state, self.control
-        fu = ca.jacobian(self.rhs, u)
+        rhs, cost, _ = self._expressions()
+        fu = ca.jacobian(rhs, u)
         if ca.depends_on(fu, u):
             raise ValueError(
                 f"problem {self.name!r} is not control-affine: df/du depends on u; the exact "
                 "minimizer needs f(y, u) = f0(y) + B(y) u (use minimizer='set')"
             )
-        guu = ca.hessian(self.cost, u)[0]
+        guu = ca.hessian(cost, u)[0]
         if ca.depends_on(guu, ca.vertcat(y, u)):
             raise ValueError(
                 f"the running cost of problem {self.name!r} is not quadratic in u with a "
@@ -741,6 +761,48 @@ class Problem:
             )
         R.setflags(write=False)
         return R
+
+    # -- parameters -----------------------------------------------------------------------
+    def at(self, **values: float) -> "Problem":
+        """The non-parametric problem with the parameters at ``values`` (others: defaults).
+
+        Parameters
+        ----------
+        **values : float
+            ``name=value`` for parameters in :attr:`parameters`, each inside its bounds.
+
+        Returns
+        -------
+        Problem
+            No parameters; its expressions are this problem's with the values substituted
+            (name ``'<name>[nu=0.25]'``). Without parameters: the problem itself.
+
+        Raises
+        ------
+        ValueError
+            An unknown name, or a value outside the parameter's bounds.
+        """
+        from .parametric import at
+
+        return at(self, values)
+
+    def augmented(self) -> "Problem":
+        """The problem in the state ``(y, p)`` (n + q states) with ``p' = 0``.
+
+        Its trajectories from ``(x, p0)`` are this problem's at ``p0``; set point and
+        initial states get the defaults appended; no mesh, no parameters. Without
+        parameters: the problem itself.
+        """
+        from .parametric import augmented
+
+        return augmented(self)
+
+    @property
+    def parameter_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` of the parameters, shapes (q,)."""
+        lo = np.array([p.bounds[0] for p in self.parameters], dtype=float)
+        hi = np.array([p.bounds[1] for p in self.parameters], dtype=float)
+        return lo, hi
 
     # -- pickling -------------------------------------------------------------------------
     def __reduce__(self) -> tuple:

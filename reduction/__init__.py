@@ -7,7 +7,9 @@ the paper build one from a problem (or from plain arrays):
 * :func:`pod` / :func:`pod_from_snapshots`: POD of state snapshots (``u = sin t``);
 * :func:`pod_adjoint`: POD of adjoint snapshots along the same run;
 * :func:`balanced_truncation` / :func:`balanced_truncation_from_matrices`: square-root BT;
-* :func:`riccati_basis` / :func:`riccati_basis_from_matrices`: eigenvectors of the LQR P.
+* :func:`riccati_basis` / :func:`riccati_basis_from_matrices`: eigenvectors of the LQR P;
+* :func:`greedy_riccati_basis` (beyond the paper): Riccati factors of several linearization
+  points chosen where an error indicator is largest, compressed by an SVD.
 
 :func:`project` gives the reduced problem (again a :class:`problems.Problem`) with fast NumPy
 callables for the HJB: polynomial terms projected exactly, the others hyper-reduced by DEIM
@@ -30,6 +32,7 @@ from .balanced import (
 from .basis import BASIS_METHODS, Basis
 from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
 from .errors import ProjectionErrors, projection_errors, reduced_lqr
+from .greedy import greedy_riccati_basis
 from .io import load, save
 from .methods import compute_basis
 from .pod import ADJOINT_SNAPSHOTS, pod, pod_adjoint, pod_from_snapshots, snapshot_trajectory
@@ -58,6 +61,7 @@ __all__ = [
     "balanced_truncation_from_matrices",
     "riccati_basis",
     "riccati_basis_from_matrices",
+    "greedy_riccati_basis",
     "lqr",
     "LQRResult",
     "project",

@@ -9,12 +9,15 @@ import problems
 
 from .balanced import balanced_truncation
 from .basis import BASIS_METHODS, Basis
+from .greedy import greedy_riccati_basis
 from .pod import pod, pod_adjoint
 from .riccati import riccati_basis
 
 __all__ = ["compute_basis"]
 
 _BUILDERS = {"POD": pod, "PODadj": pod_adjoint, "BT": balanced_truncation, "Ricc": riccati_basis}
+# Beyond the paper's four (its options must include candidates=).
+_OPTIONAL = {"RiccGreedy": greedy_riccati_basis}
 
 
 def compute_basis(
@@ -29,9 +32,10 @@ def compute_basis(
     Parameters
     ----------
     problem : problems.Problem
-    method : {'POD', 'PODadj', 'BT', 'Ricc'}
+    method : {'POD', 'PODadj', 'BT', 'Ricc', 'RiccGreedy'}
         :func:`reduction.pod`, :func:`reduction.pod_adjoint`,
-        :func:`reduction.balanced_truncation`, :func:`reduction.riccati_basis`.
+        :func:`reduction.balanced_truncation`, :func:`reduction.riccati_basis`,
+        :func:`reduction.greedy_riccati_basis` (needs ``options={'candidates': ...}``).
     rank : int
     options : mapping, optional
         Keyword arguments of that function (an unknown one raises ``TypeError``).
@@ -40,6 +44,8 @@ def compute_basis(
     -------
     Basis
     """
-    if method not in _BUILDERS:
-        raise ValueError(f"method must be one of {list(BASIS_METHODS)}, got {method!r}")
-    return _BUILDERS[method](problem, rank, **dict(options or {}))
+    builders = {**_BUILDERS, **_OPTIONAL}
+    if method not in builders:
+        raise ValueError(f"method must be one of {list(BASIS_METHODS)}, got {method!r} (or "
+                         f"{list(_OPTIONAL)})")
+    return builders[method](problem, rank, **dict(options or {}))

@@ -34,20 +34,33 @@ class Registry:
     what : str
         The option's name in error messages (``'solver'``, ``'methods entry'``).
     entries : mapping of str to object or ``"module:attribute"``
-        In the order shown to users.
+        In the order shown to users; :attr:`names` (and iteration) are these.
+    optional : mapping of str to object or ``"module:attribute"``, optional
+        Entries that are valid and looked up like the others but not among :attr:`names`,
+        so that defaults built from :attr:`names` (a study's methods) leave them out.
     """
 
-    def __init__(self, what: str, entries: dict[str, Any]):
+    def __init__(self, what: str, entries: dict[str, Any], *, optional: dict[str, Any] | None = None):
         self.what = what
         self._entries = dict(entries)
+        self._optional = dict(optional or {})
+        both = set(self._entries) & set(self._optional)
+        if both:
+            raise ValueError(f"names {sorted(both)} are both default and optional entries")
 
     def __repr__(self) -> str:
-        return f"Registry({self.what!r}, {list(self._entries)})"
+        extra = f", optional={list(self._optional)}" if self._optional else ""
+        return f"Registry({self.what!r}, {list(self._entries)}{extra})"
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The valid names, in order."""
+        """The default entries' names, in order (what a study runs unless told otherwise)."""
         return tuple(self._entries)
+
+    @property
+    def optional_names(self) -> tuple[str, ...]:
+        """Entries that are valid but only run when asked for by name."""
+        return tuple(self._optional)
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._entries)
@@ -56,17 +69,20 @@ class Registry:
         return len(self._entries)
 
     def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and name in self._entries
+        return isinstance(name, str) and (name in self._entries or name in self._optional)
 
     def check(self, name: Any, *, what: str | None = None) -> str:
         """``name`` if it is registered, else ``ValueError`` listing the valid names."""
         if name not in self:
-            raise ValueError(f"{what or self.what} must be one of {list(self._entries)}, got {name!r}")
+            extra = f" (or an optional entry: {list(self._optional)})" if self._optional else ""
+            raise ValueError(f"{what or self.what} must be one of {list(self._entries)}, got "
+                             f"{name!r}{extra}")
         return name
 
     def __getitem__(self, name: str) -> Any:
         """The entry for ``name`` (imported if registered as ``"module:attribute"``)."""
-        entry = self._entries[self.check(name)]
+        self.check(name)
+        entry = self._entries[name] if name in self._entries else self._optional[name]
         if isinstance(entry, str) and ":" in entry:
             module, _, attribute = entry.partition(":")
             entry = getattr(importlib.import_module(module), attribute)
@@ -82,13 +98,17 @@ PROBLEMS = Registry("problem", {
     "reaction_diffusion_2d": "problems:reaction_diffusion_2d",
 })
 
-#: Basis methods, in the order of the paper's Table 1. Each entry maps
-#: ``(problem, snapshot_T, snapshot_dt)`` to the options of ``reduction.compute_basis``.
+#: Basis methods, in the order of the paper's Table 1 (the default of a study), and the
+#: optional ``'RiccGreedy'`` (run when named). Each entry maps ``(problem, snapshot_T,
+#: snapshot_dt, snapshot_integrator)`` to the options of ``reduction.compute_basis``.
 METHODS = Registry("methods entry", {
     "POD": "workbench.pipeline:snapshot_options",
     "PODadj": "workbench.pipeline:adjoint_snapshot_options",
     "BT": "workbench.pipeline:no_options",
     "Ricc": "workbench.pipeline:no_options",
+}, optional={
+    # beyond the paper: the greedy multi-point Riccati basis (reduction.greedy_riccati_basis)
+    "RiccGreedy": "workbench.greedy:greedy_options",
 })
 
 #: Reduced HJB solvers, called as ``solver(f, g, grid, controls, discount=, progress=,
