@@ -9,7 +9,9 @@ the paper build one from a problem (or from plain arrays):
 * :func:`balanced_truncation` / :func:`balanced_truncation_from_matrices`: square-root BT;
 * :func:`riccati_basis` / :func:`riccati_basis_from_matrices`: eigenvectors of the LQR P;
 * :func:`greedy_riccati_basis` (beyond the paper): Riccati factors of several linearization
-  points chosen where an error indicator is largest, compressed by an SVD.
+  points chosen where an error indicator is largest, compressed by an SVD;
+* :func:`parametric_basis`: one basis over a parameter sample of a parametric problem
+  (:mod:`problems.parametric`); :func:`project` keeps its parameters as reduced coordinates.
 
 :func:`project` gives the reduced problem (again a :class:`problems.Problem`) with fast NumPy
 callables for the HJB: polynomial terms projected exactly, the others hyper-reduced by DEIM
@@ -33,6 +35,7 @@ from .basis import BASIS_METHODS, Basis
 from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
 from .errors import ProjectionErrors, projection_errors, reduced_lqr
 from .greedy import greedy_riccati_basis
+from .parametric import FixedParameter, augmented_basis, parametric_basis
 from .io import load, save
 from .methods import compute_basis
 from .pod import ADJOINT_SNAPSHOTS, pod, pod_adjoint, pod_from_snapshots, snapshot_trajectory
@@ -62,6 +65,9 @@ __all__ = [
     "riccati_basis",
     "riccati_basis_from_matrices",
     "greedy_riccati_basis",
+    "parametric_basis",
+    "augmented_basis",
+    "FixedParameter",
     "lqr",
     "LQRResult",
     "project",

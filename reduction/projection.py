@@ -532,6 +532,14 @@ def project(
         the error bound and the errors measured against the exact projection at 64 test
         points lifted from the box.
 
+        For a problem with q parameters (:mod:`problems.parametric`) the parameters stay
+        symbolic: the result is the projection of ``problem.augmented()`` (state ``(y, p)``,
+        ``p' = 0``) onto ``reduction.parametric.augmented_basis(basis, problem)``, a model of
+        rank ``l + q`` in ``(W'y, p)`` whose ``full`` is the augmented problem (its
+        ``basis`` has ``n + q`` rows). ``deim_box`` may then have shape (l,) (the parameter
+        bounds are appended) or (l + q,); ``deim_snapshots`` are states of the augmented
+        problem, shape (K, n + q).
+
     Raises
     ------
     ValueError
@@ -552,6 +560,12 @@ def project(
         raise ValueError(
             f"basis has n={basis.n} rows but problem {problem.name!r} has n={problem.n} "
             f"states; build the basis from this problem"
+        )
+    if problem.parameters:
+        return _project_parametric(
+            problem, basis, structure=structure, max_degree=max_degree, seed=seed,
+            deim_rank=deim_rank, deim_tol=deim_tol, deim_method=deim_method,
+            deim_snapshots=deim_snapshots, deim_box=deim_box, deim_samples=deim_samples,
         )
     max_degree = _check_int("max_degree", max_degree, 1)
     deim_samples = _check_int("deim_samples", deim_samples, 1)
@@ -650,6 +664,21 @@ def project(
         polynomials=polys, deim=term, evaluation=evaluation,
         timings=MappingProxyType(dict(timings, total=time.perf_counter() - t_start)),
     )
+
+
+def _project_parametric(problem: problems.Problem, basis: Basis, *, deim_box, **options):
+    """``project`` of the augmented problem onto ``blockdiag(V, I_q)`` (parameters as states)."""
+    from .parametric import augmented_basis
+
+    aug = augmented_basis(basis, problem)
+    if deim_box is not None:
+        lo, hi = _check_box(deim_box, basis.rank) if np.size(deim_box[0]) in (1, basis.rank) \
+            else _check_box(deim_box, aug.rank)
+        if lo.size == basis.rank:
+            plo, phi = problem.parameter_bounds
+            lo, hi = np.concatenate([lo, plo]), np.concatenate([hi, phi])
+        deim_box = (lo, hi)
+    return project(problem.augmented(), aug, deim_box=deim_box, **options)
 
 
 def _reduced_error(poly_f: PolynomialMap, term: DEIMTerm, Zt, Ut, exact) -> float:
