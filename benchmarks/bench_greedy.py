@@ -14,7 +14,8 @@ states of nonlinear problems):
 For each rank l the bases are: ``Ricc`` (one point, the set point), ``RiccGreedy-hjb``
 (:func:`reduction.greedy_riccati_basis` with the HJB-residual indicator
 :class:`workbench.greedy.HJBResidual` on snapshots every 0.25 of the uncontrolled and LQR
-runs from the test state), ``RiccGreedy-gap`` (indicator
+runs from the test state), ``RiccGreedy-hjbCL`` (the same on the LQR closed-loop snapshots
+only, where the controlled state goes), ``RiccGreedy-gap`` (indicator
 :class:`workbench.greedy.ClosedLoopGap` on the test state and the problem's named initial
 states), ``PODadj`` (adjoint snapshots of ``u = sin t`` on [0, 2 pi], Radau, dt 0.01). Every
 basis is evaluated the same way: the study's HJB grid (41, 15, 9 nodes per axis for
@@ -72,7 +73,7 @@ NODES = {1: 41, 2: 15, 3: 9}
 # The feedback's minimizer: exact (clipped formula over [lo, hi]) rather than the discrete set,
 # so that the control set's quantization does not hide differences between bases.
 MINIMIZER = "exact"
-METHODS = ("Ricc", "RiccGreedy-hjb", "RiccGreedy-gap", "PODadj")
+METHODS = ("Ricc", "RiccGreedy-hjb", "RiccGreedy-hjbCL", "RiccGreedy-gap", "PODadj")
 
 
 def case(name: str):
@@ -132,6 +133,7 @@ def greedy_part(names, ranks, trials, log):
         log(f"[{name}] reference runs and open-loop optimum")
         Y = reference_runs(p, x0, DT)
         C = reference_runs(p, x0, 0.25)
+        C_cl = C[C.shape[0] // 2:]  # training_states: the uncontrolled run, then the LQR run
         ol = open_loop(p, x0)
         log(f"[{name}] open loop: cost {ol['cost']:.6g} (objective {ol['objective']:.6g}, "
             f"{ol['seconds']:.0f} s)")
@@ -150,6 +152,10 @@ def greedy_part(names, ranks, trials, log):
             bases["RiccGreedy-hjb"] = reduction.greedy_riccati_basis(
                 p, r, candidates=C, indicator=hjb_ind[r], max_trials=trials)
             seconds["RiccGreedy-hjb"] = time.perf_counter() - t
+            t = time.perf_counter()
+            bases["RiccGreedy-hjbCL"] = reduction.greedy_riccati_basis(
+                p, r, candidates=C_cl, indicator=hjb_ind[r], max_trials=trials)
+            seconds["RiccGreedy-hjbCL"] = time.perf_counter() - t
             t = time.perf_counter()
             gap_r = ClosedLoopGap(states=gap.states, optima=gap.optima, objectives=gap.objectives,
                                   hjb=HJBResidual(controls=U, nodes=NODES[r], minimizer=MINIMIZER,
@@ -171,8 +177,9 @@ def greedy_part(names, ranks, trials, log):
                            seconds=seconds[m], seconds_ratio=seconds[m] / t_ricc)
                 if m.startswith("RiccGreedy"):
                     info = b.info
-                    row.update(points=list(info["points"]),
+                    row.update(points=list(info["points"]), indicator_name=info["indicator"],
                                history=[float(h) for h in info["indicator_history"]],
+                               tried=[float(s.mean) for s in info["steps"]],
                                trials=[s.status for s in info["steps"]],
                                skipped=len(info["skipped"]), message=info["message"])
                 rows.append(row)
@@ -248,6 +255,14 @@ def print_greedy(rows) -> None:
         o = next(r for r in rows if r["case"] == name)
         print(f"  {name}: open-loop objective (Ipopt) {o['objective']:.6f}, re-simulated "
               f"{o['optimum']:.6f}")
+    print("\nGreedy loops: mean of the loop's own indicator after each kept point, and every "
+          "trial (a accepted, r rejected, s skipped: mean of the trial basis)")
+    for row in rows:
+        if "history" not in row:
+            continue
+        trials = " ".join(f"{st[0]}:{m:.4g}" for st, m in zip(row["trials"], row["tried"]))
+        print(f"  {row['case']:<11} l={row['rank']} {row['method']:<17} "
+              f"{' -> '.join(f'{h:.4g}' for h in row['history'])}   [{trials}]")
 
 
 def print_parametric(rows, extra) -> None:

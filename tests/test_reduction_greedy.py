@@ -194,3 +194,22 @@ def test_hjb_residual_indicator_drives_the_loop(allen, candidates):
     assert b.info["indicator"] == "hjb_residual"
     with pytest.raises(ValueError, match=r"solver must be one of \['grid', 'polynomial'\]"):
         HJBResidual(solver="poly")
+
+
+def test_closed_loop_gap_is_the_relative_gap_to_the_open_loop_optimum():
+    from workbench.greedy import ClosedLoopGap, HJBResidual
+
+    p = problems.allen_cahn(n=11)
+    X = np.array([np.cos(np.pi * p.mesh.x / 2), 0.5 * np.cos(np.pi * p.mesh.x / 2)])
+    gap = ClosedLoopGap.from_states(p, X, T=1.0, dt=0.05, hold=0.1,
+                                    hjb_settings=HJBResidual(nodes=21, minimizer="exact"))
+    assert gap.optima.shape == (2,) and np.all(np.abs(gap.objectives - gap.optima) < 1e-2 * gap.optima)
+    basis = reduction.riccati_basis(p, 1)
+    values, info = gap(p, basis, X)
+    np.testing.assert_allclose(values, (info["costs"] - gap.optima) / gap.optima)
+    # a bounded held feedback cannot beat the open-loop optimum on the same intervals
+    assert np.all(values > -1e-4) and info["converged"]
+    with pytest.raises(ValueError, match=r"knows the optima of its 2 states only"):
+        gap(p, basis, X[:1])
+    b = greedy_riccati_basis(p, 1, candidates=X, indicator=gap, max_trials=1)
+    assert b.info["indicator"] == "closed_loop_gap" and len(b.info["steps"]) == 1
