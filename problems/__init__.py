@@ -27,6 +27,7 @@ from .simulate import (
     adjoint,
     discounted_cost,
     euler_stability_limit,
+    problem_fingerprint,
     simulate,
 )
 
@@ -35,5 +36,5 @@ __all__ = [
     "FIRST_DERIVATIVE_SCHEMES", "BURGERS_STENCILS",
     "advection_diffusion", "burgers", "allen_cahn", "heat_2d", "reaction_diffusion_2d", "REACTIONS",
     "Trajectory", "Adjoint", "simulate", "adjoint", "discounted_cost",
-    "euler_stability_limit", "StabilityWarning", "SIMULATION_METHODS",
+    "euler_stability_limit", "problem_fingerprint", "StabilityWarning", "SIMULATION_METHODS",
 ]

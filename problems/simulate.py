@@ -1,23 +1,43 @@
 """Simulation of a problem under open-loop or feedback control, discounted cost, adjoint.
 
-Two integrators:
+Integrators (``method``):
 
 * ``'euler'``: explicit Euler on the uniform grid ``t_k = k dt``, as in the paper. Before
   stepping, ``dt`` is checked against the stability limit of the linearization (see
   :func:`euler_stability_limit`).
-* ``'radau'`` / ``'bdf'``: SciPy's stiff integrators with the AD Jacobian ``f_y``, tolerances
-  ``rtol``/``atol``, output on the grid ``t_k = k dt``. Use these for cost evaluation. A
-  discontinuous feedback (an HJB feedback over a discrete control set) should be applied with
-  a zero-order hold, ``hold=tau``: the control is sampled every ``tau`` and held constant.
+* ``'radau'``: Radau IIA of order 5 with error control (``rtol``, ``atol``) and the sparse AD
+  Jacobian ``f_y``, output on the grid ``t_k = k dt``. With a zero-order hold
+  (``hold=tau``: the control is sampled every ``tau`` and held, the way to apply a
+  discontinuous feedback such as an HJB feedback over a discrete control set) or a constant
+  control, one integrator (:class:`problems.integrators.HeldRadau`) is set up for the whole
+  run and steps every hold interval without restarting: step size, Jacobian and LU factors
+  carry over. A control ``u(t)`` or feedback ``u(y)`` applied continuously goes to SciPy's
+  ``Radau``.
+* ``'bdf'``: SciPy's variable-order BDF with the same Jacobian. A multistep method must
+  restart after every jump of the control, so with a hold it restarts on every interval
+  (slower; use ``'radau'`` for held loops).
+
+Jacobians are ``scipy.sparse`` (SuperLU) above
+:data:`problems.integrators.DENSE_MAX` states and dense below, never formed as dense
+matrices at large ``n``. Memory is linear in ``n``: the trajectory (``8 K n`` bytes for
+``K`` output points) plus the LU factors.
 
 The cost ``int_0^T g(y, u) exp(-discount t) dt`` is the trapezoidal rule on the output grid.
-Where the control is piecewise constant (explicit Euler, or a hold), each segment
-``[t_k, t_{k+1}]`` is integrated with the control held there, ``g(y_k, u_k)`` and
+Where the control is piecewise constant (explicit Euler, a hold, or a constant control), each
+segment ``[t_k, t_{k+1}]`` is integrated with the control held there, ``g(y_k, u_k)`` and
 ``g(y_{k+1}, u_k)`` at its ends, so the jumps of ``u`` cost no accuracy.
+
+Runs never hand on non-finite numbers: non-finite inputs (``x0``, a control or feedback
+value) raise ``ValueError`` naming the input; a run whose states become non-finite or exceed
+:data:`BLOWUP` in magnitude raises ``FloatingPointError`` with the reason (an unstable
+explicit step, or the integrator's own message). Each :class:`Trajectory` records the
+problem that made it (name and :func:`problem_fingerprint`), and :func:`adjoint` refuses a
+trajectory of another problem.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 import warnings
 from collections.abc import Callable
@@ -26,8 +46,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.integrate
 import scipy.linalg
+import scipy.sparse
 import scipy.sparse.linalg
 
+from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem
 
 __all__ = [
@@ -37,11 +59,20 @@ __all__ = [
     "adjoint",
     "discounted_cost",
     "euler_stability_limit",
+    "problem_fingerprint",
+    "euler_step_limit",
     "SIMULATION_METHODS",
     "StabilityWarning",
+    "BLOWUP",
 ]
 
 SIMULATION_METHODS = ("euler", "radau", "bdf")
+
+#: States or costs beyond this magnitude count as a blow-up: a cubic term of such a state
+#: is within a factor 1e8 of float64 overflow, so the numbers no longer mean anything.
+BLOWUP = 1e100
+
+_IVP_NAMES = {"radau": "Radau", "bdf": "BDF"}
 
 
 class StabilityWarning(UserWarning):
@@ -64,17 +95,23 @@ class Trajectory:
     cost : float
         Discounted cost by the trapezoidal rule (segment-wise if ``piecewise``).
     piecewise : bool
-        True if the control is piecewise constant on the output grid (Euler, or a hold).
+        True if the control is piecewise constant on the output grid (Euler, a hold, or a
+        constant control).
     discount : float
     method : str
     dt : float
     status : int
-        0 success; the integrator's failure code otherwise.
+        0 success (a failed run raises instead).
     message : str
+        What the integrator did (steps, factorizations).
     nfev : int
         Right-hand-side evaluations.
     elapsed : float
         Wall time in seconds.
+    problem_name : str
+        ``problem.name`` of the problem simulated.
+    fingerprint : str
+        :func:`problem_fingerprint` of that problem.
     """
 
     t: np.ndarray
@@ -91,11 +128,43 @@ class Trajectory:
     message: str
     nfev: int
     elapsed: float
+    problem_name: str
+    fingerprint: str
 
     @property
     def success(self) -> bool:
         """True if the integrator reached ``T``."""
         return self.status == 0
+
+
+def problem_fingerprint(problem: Problem) -> str:
+    """A short hash identifying the problem's dynamics, cost and output.
+
+    The compiled ``f``, ``g`` and ``h`` evaluated at one fixed pseudo-random point (seeded),
+    together with ``n, m, p`` and the discount, hashed with SHA-256. Two problems built
+    the same way get the same fingerprint; problems that differ in ``f``, ``g``, ``h`` or the
+    discount almost surely do not. One evaluation of each function, so it stays cheap at any
+    ``n`` (serializing the functions would take seconds at n = 10^4).
+
+    Returns
+    -------
+    str
+        16 hexadecimal digits.
+    """
+    rng = np.random.default_rng(20261214)
+    y = rng.uniform(-0.5, 0.5, problem.n)
+    u = rng.uniform(-0.5, 0.5, problem.m)
+    fn = problem.functions
+    parts = [
+        np.array([problem.n, problem.m, problem.p, problem.discount], dtype=float),
+        np.asarray(fn.f(y, u), dtype=float),
+        np.asarray(fn.g(y, u), dtype=float),
+        np.asarray(fn.h(y), dtype=float),
+    ]
+    sha = hashlib.sha256()
+    for a in parts:
+        sha.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return sha.hexdigest()[:16]
 
 
 def discounted_cost(t: np.ndarray, running_cost: np.ndarray, discount: float) -> float:
@@ -112,56 +181,93 @@ def _held_cost(problem: Problem, t: np.ndarray, y: np.ndarray, u: np.ndarray) ->
     return float(np.sum(0.5 * np.diff(t) * (left + right)))
 
 
-def euler_stability_limit(A: np.ndarray) -> float:
+def euler_stability_limit(A) -> float:
     """Largest ``dt`` with ``|1 + dt mu| <= 1`` for every stable eigenvalue ``mu`` of ``A``.
 
     Explicit Euler on ``y' = Ay`` is stable iff ``dt <= -2 Re(mu) / |mu|^2`` for each
     eigenvalue with ``Re(mu) < 0``. Eigenvalues with ``Re(mu) >= 0`` grow in the exact flow too
-    and set no limit. Dense eigenvalues up to n = 2000, an ARPACK estimate of the extreme
-    eigenvalue beyond.
+    and set no limit. All eigenvalues (dense) up to n = 300; beyond, ARPACK's six eigenvalues
+    of largest magnitude (relative tolerance 1e-6), which set the limit of diffusion-dominated
+    operators. A sparse ``A`` is never densified above n = 300.
 
     Parameters
     ----------
-    A : ndarray, shape (n, n)
+    A : ndarray or scipy.sparse matrix, shape (n, n)
 
     Returns
     -------
     float
         ``inf`` if no eigenvalue has a negative real part.
     """
-    A = np.asarray(A, dtype=float)
-    if A.shape[0] <= 2000:
-        mu = scipy.linalg.eigvals(A)
+    sparse = scipy.sparse.issparse(A)
+    if not sparse:
+        A = np.asarray(A, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"A must be a square matrix, got shape {A.shape}")
+    n = A.shape[0]
+    if n <= 300:
+        mu = scipy.linalg.eigvals(A.toarray() if sparse else A)
     else:
-        mu = scipy.sparse.linalg.eigs(A, k=6, which="LM", return_eigenvectors=False)
+        try:
+            mu = scipy.sparse.linalg.eigs(A, k=6, which="LM", return_eigenvectors=False, tol=1e-6)
+        except scipy.sparse.linalg.ArpackNoConvergence as exc:  # use what converged
+            mu = exc.eigenvalues
+            if mu.size == 0:
+                raise RuntimeError(
+                    "ARPACK found no eigenvalue of A for explicit Euler's stability limit; "
+                    "pass check_stability=False and a small dt, or use method='radau'"
+                ) from None
     mu = mu[mu.real < -1e-14 * max(1.0, np.abs(mu).max())]
     if mu.size == 0:
         return float("inf")
     return float(np.min(-2.0 * mu.real / np.abs(mu) ** 2))
 
 
-def _control_of(problem: Problem, control, feedback) -> tuple[Callable, bool]:
+def euler_step_limit(problem: Problem) -> float:
+    """Explicit Euler's stability limit for ``problem``: :func:`euler_stability_limit` of
+    ``f_y`` at the set point (a ``scipy.sparse`` matrix above
+    :data:`problems.integrators.DENSE_MAX` states, never densified)."""
+    J = problem.functions.f_y(*problem.set_point)
+    return euler_stability_limit(J.sparse() if problem.n > DENSE_MAX else J.full())
+
+
+def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
+    """``u_of(t, y)`` with checks of shape and finiteness, and the control's kind:
+    ``'constant'``, ``'open-loop'`` (``u(t)``) or ``'feedback'``."""
     if control is not None and feedback is not None:
         raise ValueError("pass either control=u(t) or feedback=u(y), not both")
     m = problem.m
 
-    def checked(value, what):
+    def checked(value, what, t, y):
         v = np.asarray(value, dtype=float).reshape(-1)
         if v.shape != (m,):
             raise ValueError(f"{what} must return shape ({m},), got shape {np.shape(value)}")
+        if not np.all(np.isfinite(v)):
+            if not np.all(np.isfinite(y)):
+                raise FloatingPointError(
+                    f"the integrator evaluated the {what} at a non-finite state at t={t:.6g}"
+                )
+            raise ValueError(
+                f"{what} returned a non-finite control {v} at t={t:.6g} (the state there is "
+                f"finite); fix the {what} or the range it is evaluated on"
+            )
         return v
 
     if feedback is not None:
         if not callable(feedback):
             raise TypeError(f"feedback must be a callable y -> u, got {type(feedback).__name__}")
-        return (lambda t, y: checked(feedback(y), "feedback")), True
-    if control is None:
-        u_star = problem.set_point[1]
-        return (lambda t, y: u_star), False
+        return (lambda t, y: checked(feedback(y), "feedback", t, y)), "feedback"
     if callable(control):
-        return (lambda t, y: checked(control(t), "control")), False
-    u_const = checked(control, "control")
-    return (lambda t, y: u_const), False
+        return (lambda t, y: checked(control(t), "control", t, y)), "open-loop"
+    if control is None:
+        u_const = np.array(problem.set_point[1])
+    else:
+        u_const = np.asarray(control, dtype=float).reshape(-1)
+        if u_const.shape != (m,):
+            raise ValueError(f"control must have shape ({m},), got shape {np.shape(control)}")
+        if not np.all(np.isfinite(u_const)):
+            raise ValueError(f"control={u_const} is not finite; pass a finite constant control")
+    return (lambda t, y: u_const), "constant"
 
 
 def simulate(
@@ -191,7 +297,9 @@ def simulate(
     feedback : callable ``y -> (m,)``, optional
         State feedback ``u(y)`` (exclusive with ``control``).
     method : {'euler', 'radau', 'bdf'}
-        Explicit Euler (the paper's scheme) or a stiff SciPy integrator with the AD Jacobian.
+        Explicit Euler (the paper's scheme), Radau IIA (order 5; one integrator for a whole
+        held or constant-control run) or SciPy's BDF; the implicit ones use the sparse AD
+        Jacobian. See the module docstring.
     dt : float
         Euler step, and the output grid spacing for all methods (``T`` is rounded to a
         multiple of ``dt``).
@@ -200,10 +308,12 @@ def simulate(
         of ``hold`` (a multiple of ``dt``) and held constant in between. Use it for
         discontinuous feedback. Default: the control is evaluated continuously.
     rtol, atol : float
-        Tolerances of the stiff integrators.
+        Local error tolerances of the implicit integrators.
     check_stability : bool
         For ``'euler'``: raise if ``dt`` exceeds the stability limit of the linearization at
-        the set point (warn within 5 % below it).
+        the set point (warn within 5 % below it). Without the check, a run whose states grow
+        by more than 1e6 (relative to ``max(1, |x0|)``) with ``dt`` beyond the limit still
+        raises ``FloatingPointError``: that growth is the step's instability.
 
     Returns
     -------
@@ -212,15 +322,24 @@ def simulate(
     Raises
     ------
     ValueError
-        Bad shapes, ``dt`` beyond the explicit stability limit.
+        Bad shapes; non-finite ``x0``, control or feedback value; ``dt`` beyond the explicit
+        stability limit.
     FloatingPointError
-        The states became non-finite (the run is never handed on with NaNs).
+        The run blew up: states non-finite or beyond :data:`BLOWUP` (with explicit Euler the
+        message says whether ``dt`` exceeds the stability limit), or the implicit integrator
+        failed (its reason is passed on). A run is never handed on with such numbers.
     """
     if method not in SIMULATION_METHODS:
         raise ValueError(f"method must be one of {list(SIMULATION_METHODS)}, got {method!r}")
     x0 = np.asarray(x0, dtype=float).reshape(-1) if np.size(x0) == problem.n else np.asarray(x0)
     if x0.shape != (problem.n,):
         raise ValueError(f"x0 must have shape ({problem.n},), got shape {np.shape(x0)}")
+    if not np.all(np.isfinite(x0)):
+        bad = np.flatnonzero(~np.isfinite(x0))
+        raise ValueError(
+            f"x0 has non-finite entries at indices {bad[:5].tolist()}"
+            f"{' ...' if bad.size > 5 else ''} ({x0[bad[0]]}); pass a finite initial state"
+        )
     T, dt = float(T), float(dt)
     if not (np.isfinite(T) and T > 0):
         raise ValueError(f"T={T} must be positive and finite")
@@ -228,39 +347,59 @@ def simulate(
         raise ValueError(f"dt={dt} must be positive and at most T={T}")
     steps = max(1, int(round(T / dt)))
     t = dt * np.arange(steps + 1)
-    u_of, is_feedback = _control_of(problem, control, feedback)
+    u_of, kind = _control_of(problem, control, feedback)
+    per = None
+    if hold is not None:
+        if method == "euler":
+            raise ValueError("hold applies to 'radau'/'bdf'; explicit Euler holds u over each step")
+        hold = float(hold)
+        per = int(round(hold / dt))
+        if per < 1 or abs(per * dt - hold) > 1e-9 * hold:
+            raise ValueError(f"hold={hold} must be a positive multiple of dt={dt}")
     start = time.perf_counter()
     if method == "euler":
-        if hold is not None:
-            raise ValueError("hold applies to 'radau'/'bdf'; explicit Euler holds u over each step")
         if check_stability:
             _check_euler_step(problem, dt)
-        y, u, nfev = _euler(problem, x0, t, u_of)
-        status, message = 0, "explicit Euler reached T"
+        y, u, nfev, status, message = _euler(problem, x0, t, u_of)
+        if status == 0 and not check_stability:
+            status, message = _unchecked_growth(problem, x0, t, y)
+        piecewise = True
+    elif method == "radau" and (per is not None or kind == "constant"):
+        y, u, nfev, status, message = _held_radau(
+            problem, x0, t, u_of, per=per or steps, rtol=rtol, atol=atol
+        )
+        piecewise = True
+    elif per is not None:
+        y, u, nfev, status, message = _restarted(
+            problem, x0, t, u_of, method=method, per=per, rtol=rtol, atol=atol
+        )
+        piecewise = True
     else:
-        y, u, nfev, status, message = _stiff(
-            problem, x0, t, u_of, method=method, hold=hold, rtol=rtol, atol=atol
+        y, u, nfev, status, message = _continuous(
+            problem, x0, t, u_of, method=method, rtol=rtol, atol=atol
         )
-    if not np.all(np.isfinite(y)):
-        bad = int(np.argmax(~np.all(np.isfinite(y), axis=1)))
-        raise FloatingPointError(
-            f"{method} produced non-finite states at t={t[bad]:.4g} (dt={dt}); "
-            f"reduce dt or use method='radau'"
-        )
+        piecewise = kind == "constant"
+    if status != 0:
+        raise FloatingPointError(message)
     running = problem.g(y, u)
     z = problem.h(y) if problem.p else np.zeros((len(t), 0))
-    piecewise = method == "euler" or hold is not None
     cost = _held_cost(problem, t, y, u) if piecewise else discounted_cost(t, running, problem.discount)
+    if not (np.isfinite(cost) and abs(cost) <= BLOWUP):
+        why = (_euler_reason(problem, dt) if method == "euler" else
+               "the running cost g is not finite or huge along the run")
+        raise FloatingPointError(
+            f"{method}: the cost {cost:.3g} overflows (beyond {BLOWUP:.0e}); {why}"
+        )
     return Trajectory(
         t=t, y=y, u=u, z=z, running_cost=running, cost=cost, piecewise=piecewise,
-        discount=problem.discount,
-        method=method, dt=dt, status=status, message=message, nfev=nfev,
-        elapsed=time.perf_counter() - start,
+        discount=problem.discount, method=method, dt=dt, status=status, message=message,
+        nfev=nfev, elapsed=time.perf_counter() - start, problem_name=problem.name,
+        fingerprint=problem_fingerprint(problem),
     )
 
 
 def _check_euler_step(problem: Problem, dt: float) -> None:
-    limit = euler_stability_limit(problem.linearize().A)
+    limit = euler_step_limit(problem)
     if dt > limit:
         raise ValueError(
             f"dt={dt:.4g} exceeds explicit Euler's stability limit {limit:.4g} for this problem "
@@ -275,69 +414,135 @@ def _check_euler_step(problem: Problem, dt: float) -> None:
         )
 
 
+def _blown_up(v: np.ndarray) -> bool:
+    s = float(v @ v)
+    return not s <= BLOWUP * BLOWUP  # also true for nan and inf
+
+
+def _blowup_what(v: np.ndarray) -> str:
+    return "became non-finite" if not np.all(np.isfinite(v)) else f"exceeded {BLOWUP:.0e}"
+
+
+def _euler_reason(problem: Problem, dt: float) -> str:
+    """Why an explicit Euler run blew up: the step, or the solution itself."""
+    limit = euler_step_limit(problem)
+    if dt > limit:
+        return (f"dt={dt:.4g} exceeds explicit Euler's stability limit {limit:.4g} for this "
+                f"problem, so the step was unstable; pass dt <= {limit:.3g} or method='radau'")
+    return (f"dt={dt:.4g} is within explicit Euler's stability limit {limit:.4g} at the set "
+            f"point, so the solution itself blows up (or the step is unstable far from the set "
+            f"point); check the model, the control or the feedback, or try method='radau'")
+
+
+def _unchecked_growth(problem: Problem, x0: np.ndarray, t: np.ndarray, y: np.ndarray):
+    """After an unchecked Euler run: growth by more than 1e6 with a step beyond the
+    stability limit is the step's instability, not the solution's."""
+    peak = np.abs(y).max(axis=1)
+    growth = peak.max() / max(1.0, np.abs(x0).max())
+    dt = t[1] - t[0]
+    if growth > 1e6 and dt > euler_step_limit(problem):
+        k = int(np.argmax(peak))
+        return -1, (f"euler: the states grew by a factor {growth:.2g} (to {peak[k]:.3g} at "
+                    f"t={t[k]:.4g}); {_euler_reason(problem, dt)}")
+    return 0, f"explicit Euler reached T in {len(t) - 1} steps"
+
+
 def _euler(problem: Problem, x0: np.ndarray, t: np.ndarray, u_of) -> tuple:
-    f = problem.functions.f
+    f = FastCall(problem.functions.f)
     K = len(t)
     y = np.empty((K, problem.n))
     u = np.empty((K, problem.m))
     y[0] = x0
     for k in range(K - 1):
         u[k] = u_of(t[k], y[k])
-        y[k + 1] = y[k] + (t[k + 1] - t[k]) * np.asarray(f(y[k], u[k])).reshape(-1)
-        if not np.all(np.isfinite(y[k + 1])):
-            y[k + 1 :] = np.nan
-            u[k + 1 :] = np.nan
-            return y, u, k + 1
+        y[k + 1] = y[k] + (t[k + 1] - t[k]) * f(y[k], u[k])
+        if _blown_up(y[k + 1]):
+            message = (f"euler: the states {_blowup_what(y[k + 1])} at t={t[k + 1]:.4g}; "
+                       f"{_euler_reason(problem, t[1] - t[0])}")
+            return y, u, k + 1, -1, message
     u[-1] = u_of(t[-1], y[-1])
-    return y, u, K - 1
+    return y, u, K - 1, 0, f"explicit Euler reached T in {K - 1} steps"
 
 
-def _stiff(problem, x0, t, u_of, *, method, hold, rtol, atol):
-    fn = problem.functions
-    ivp_method = {"radau": "Radau", "bdf": "BDF"}[method]
-    nfev = 0
-    if hold is None:
-
-        def rhs(s, y):
-            return np.asarray(fn.f(y, u_of(s, y))).reshape(-1)
-
-        def jac(s, y):
-            return np.asarray(fn.f_y(y, u_of(s, y)))
-
-        sol = scipy.integrate.solve_ivp(
-            rhs, (t[0], t[-1]), x0, method=ivp_method, t_eval=t, jac=jac, rtol=rtol, atol=atol
+def _held_radau(problem, x0, t, u_of, *, per, rtol, atol):
+    stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol)
+    K = len(t)
+    y = np.empty((K, problem.n))
+    u = np.empty((K, problem.m))
+    y[0] = x0
+    for k0 in range(0, K - 1, per):
+        k1 = min(k0 + per, K - 1)
+        uk = u_of(t[k0], y[k0])
+        u[k0:k1] = uk
+        Y, status, reason = stepper.advance(
+            y[k0], uk, t[k1] - t[k0], t[k0 + 1 : k1 + 1] - t[k0], t0=t[k0]
         )
-        y = np.full((len(t), problem.n), np.nan)
-        y[: sol.y.shape[1]] = sol.y.T
-        u = np.array([u_of(s, yk) for s, yk in zip(t, y)]) if sol.status == 0 else np.full((len(t), problem.m), np.nan)
-        return y, u, sol.nfev, sol.status, sol.message
+        y[k0 + 1 : k1 + 1] = Y
+        if status == 0 and _blown_up(Y[-1]):
+            status, reason = -1, f"the states {_blowup_what(Y[-1])} by t={t[k1]:.4g}"
+        if status != 0:
+            return y, u, stepper.nfev, -1, f"radau failed in [{t[k0]:.4g}, {t[k1]:.4g}]: {reason}"
+    u[-1] = u_of(t[-1], y[-1])
+    message = (f"Radau IIA (one integrator for {-(-(K - 1) // per)} hold intervals) reached T: "
+               f"{stepper.nsteps} steps, {stepper.nrejected} rejected, {stepper.njev} "
+               f"Jacobians, {stepper.nlu} LU factorizations")
+    return y, u, stepper.nfev, 0, message
 
-    hold = float(hold)
-    dt = t[1] - t[0]
-    per = int(round(hold / dt))
-    if per < 1 or abs(per * dt - hold) > 1e-9 * hold:
-        raise ValueError(f"hold={hold} must be a positive multiple of dt={dt}")
+
+def _ivp_functions(problem: Problem, u_of):
+    """Right-hand side and Jacobian callables for ``solve_ivp`` (sparse above DENSE_MAX)."""
+    f = FastCall(problem.functions.f)
+    jac = SparseJacobian(problem.functions.f_y, dense=problem.n <= DENSE_MAX)
+    rhs = lambda s, y: f(y, u_of(s, y)).copy()  # noqa: E731 - solve_ivp keeps the array
+    return rhs, (lambda s, y: jac(y, u_of(s, y)))
+
+
+def _ivp_failure(method, sol, y_last) -> str:
+    t_fail = sol.t[-1] if sol.t.size else 0.0
+    return (f"{method} failed at t={t_fail:.4g}: {sol.message} (max |y| there: "
+            f"{np.max(np.abs(y_last)):.3g})")
+
+
+def _continuous(problem, x0, t, u_of, *, method, rtol, atol):
+    rhs, jac = _ivp_functions(problem, u_of)
+    sol = scipy.integrate.solve_ivp(
+        rhs, (t[0], t[-1]), x0, method=_IVP_NAMES[method], t_eval=t, jac=jac, rtol=rtol,
+        atol=atol,
+    )
+    if sol.status != 0 or sol.y.shape[1] != len(t):
+        last = sol.y[:, -1] if sol.y.size else x0
+        return None, None, sol.nfev, -1, _ivp_failure(method, sol, last)
+    y = np.ascontiguousarray(sol.y.T)
+    if _blown_up(y[-1]) or not np.all(np.isfinite(y)):
+        return y, None, sol.nfev, -1, f"{method}: the states {_blowup_what(y[-1])} by T"
+    u = np.array([u_of(s, yk) for s, yk in zip(t, y)])
+    return y, u, sol.nfev, 0, f"{method} (SciPy) reached T: {sol.nfev} evaluations of f, {sol.nlu} LU"
+
+
+def _restarted(problem, x0, t, u_of, *, method, per, rtol, atol):
+    """One ``solve_ivp`` per hold interval (for BDF, which cannot step over a jump of u)."""
     y = np.empty((len(t), problem.n))
     u = np.empty((len(t), problem.m))
     y[0] = x0
-    status, message = 0, "reached T"
+    nfev = 0
     for k0 in range(0, len(t) - 1, per):
         k1 = min(k0 + per, len(t) - 1)
         uk = u_of(t[k0], y[k0])
         u[k0:k1] = uk
+        rhs, jac = _ivp_functions(problem, lambda s, yy, uk=uk: uk)
         sol = scipy.integrate.solve_ivp(
-            lambda s, yy: np.asarray(fn.f(yy, uk)).reshape(-1),
-            (t[k0], t[k1]), y[k0], method=ivp_method, t_eval=t[k0 : k1 + 1],
-            jac=lambda s, yy: np.asarray(fn.f_y(yy, uk)), rtol=rtol, atol=atol,
+            rhs, (t[k0], t[k1]), y[k0], method=_IVP_NAMES[method], t_eval=t[k0 : k1 + 1],
+            jac=jac, rtol=rtol, atol=atol,
         )
         nfev += sol.nfev
         if sol.status != 0 or sol.y.shape[1] != k1 - k0 + 1:
-            y[k0 + 1 :] = np.nan
-            u[k0:] = np.nan
-            return y, u, nfev, sol.status or -1, f"failed at t={t[k0]:.4g}: {sol.message}"
+            last = sol.y[:, -1] if sol.y.size else y[k0]
+            return y, u, nfev, -1, _ivp_failure(method, sol, last)
         y[k0 + 1 : k1 + 1] = sol.y.T[1:]
+        if _blown_up(y[k1]):
+            return y, u, nfev, -1, f"{method}: the states {_blowup_what(y[k1])} by t={t[k1]:.4g}"
     u[-1] = u_of(t[-1], y[-1])
-    return y, u, nfev, status, message
+    return y, u, nfev, 0, f"{method} (SciPy, restarted on each of {-(-(len(t) - 1) // per)} hold intervals) reached T"
 
 
 @dataclass(frozen=True, eq=False)
@@ -364,6 +569,22 @@ class Adjoint:
         return self.p[0]
 
 
+def _check_provenance(problem: Problem, trajectory: Trajectory) -> None:
+    if not isinstance(trajectory, Trajectory):
+        raise TypeError(f"trajectory must be a problems.Trajectory, got {type(trajectory).__name__}")
+    if trajectory.y.shape[1] != problem.n:
+        raise ValueError(
+            f"trajectory has states of size {trajectory.y.shape[1]}, the problem has n={problem.n}"
+        )
+    mine = problem_fingerprint(problem)
+    if trajectory.fingerprint != mine:
+        raise ValueError(
+            f"trajectory was simulated with problem {trajectory.problem_name!r} (fingerprint "
+            f"{trajectory.fingerprint}), not with this problem {problem.name!r} ({mine}); pass "
+            f"a trajectory from problems.simulate(problem, ...)"
+        )
+
+
 def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, atol: float = 1e-10) -> Adjoint:
     """Solve the adjoint ``-p' = f_y(y, u)' p + exp(-discount t) g_y(y, u)``, ``p(T) = 0``.
 
@@ -372,8 +593,13 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
     the exact discrete adjoint is returned: with ``s_k`` the derivative of the segment-wise
     trapezoidal cost with respect to ``y_k``, ``p_K = s_K`` and
     ``p_k = (I + dt f_y(y_k, u_k))' p_{k+1} + s_k``, a consistent discretization of the
-    continuous adjoint that gives the gradient of the *discrete* cost to rounding. For a stiff-integrator trajectory the continuous adjoint
-    is integrated backward with the state interpolated linearly between output points.
+    continuous adjoint that gives the gradient of the *discrete* cost to rounding; each
+    step is one reverse-mode product ``f_y' p`` (no Jacobian is formed). For an
+    implicit-integrator trajectory the continuous adjoint is integrated backward by the same
+    SciPy method, with the state interpolated linearly between output points (the control
+    too, or held where the trajectory's control is piecewise constant) and the sparse
+    ``f_y'`` as its Jacobian. Memory: ``p`` and ``g_y`` along the trajectory, ``16 K n``
+    bytes, plus the LU factors; linear in ``n``.
     The paper writes the adjoint without the discount factor (its linear example has
     ``discount = 0``, where the two agree).
 
@@ -381,19 +607,18 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
     ----------
     problem : Problem
     trajectory : Trajectory
-        From :func:`simulate` with this problem.
+        From :func:`simulate` with this problem (checked by its fingerprint).
+    rtol, atol : float
+        Tolerances of the backward integration (implicit trajectories).
 
     Returns
     -------
     Adjoint
     """
+    _check_provenance(problem, trajectory)
     y, u, t = trajectory.y, trajectory.u, trajectory.t
-    if y.shape[1] != problem.n:
-        raise ValueError(
-            f"trajectory has states of size {y.shape[1]}, the problem has n={problem.n}"
-        )
     lam = problem.discount
-    vjp = problem.functions.f_y_vjp  # f_y' p by reverse mode: O(n) memory, no Jacobians kept
+    vjp = FastCall(problem.functions.f_y_vjp)  # f_y' p by reverse mode: O(n) memory
     gy = np.atleast_2d(problem.g_y(y, u))  # (K, n)
     if trajectory.method == "euler":
         dts = np.diff(t)
@@ -405,25 +630,38 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
         p = np.empty_like(y)
         p[-1] = s[-1]
         for k in range(len(t) - 2, -1, -1):
-            p[k] = p[k + 1] + dts[k] * np.asarray(vjp(y[k], u[k], p[k + 1])).reshape(-1) + s[k]
+            p[k] = p[k + 1] + dts[k] * vjp(y[k], u[k], p[k + 1]) + s[k]
         return Adjoint(t=t, p=p, method="discrete")
 
-    def interp(arr, s):
-        k = int(np.clip(np.searchsorted(t, s) - 1, 0, len(t) - 2))
-        w = (s - t[k]) / (t[k + 1] - t[k])
-        return (1 - w) * arr[k] + w * arr[k + 1]
+    K = len(t)
 
-    f_y = problem.functions.f_y
-    ivp_method = {"radau": "Radau", "bdf": "BDF"}[trajectory.method]
-    # In reversed time s = T - t: dp/ds = f_y' p + exp(-lam t) g_y.
+    def locate(tt):
+        k = int(np.clip(np.searchsorted(t, tt, side="right") - 1, 0, K - 2))
+        return k, (tt - t[k]) / (t[k + 1] - t[k])
+
+    def state(tt):
+        k, w = locate(tt)
+        return (1 - w) * y[k] + w * y[k + 1], k, w
+
+    def control(k, w):
+        return u[k] if trajectory.piecewise else (1 - w) * u[k] + w * u[k + 1]
+
+    jacobian = SparseJacobian(problem.functions.f_y, dense=problem.n <= DENSE_MAX)
     T = t[-1]
-    # the state and control are interpolated linearly between output points
+
+    # In reversed time s = T - t: dp/ds = f_y' p + exp(-lam t) g_y.
+    def rhs(s, p):
+        ys, k, w = state(T - s)
+        return vjp(ys, control(k, w), p) + np.exp(-lam * (T - s)) * ((1 - w) * gy[k] + w * gy[k + 1])
+
+    def jac(s, p):
+        ys, k, w = state(T - s)
+        return jacobian(ys, control(k, w)).T
+
     sol = scipy.integrate.solve_ivp(
-        lambda s, p: np.asarray(vjp(interp(y, T - s), interp(u, T - s), p)).reshape(-1)
-        + np.exp(-lam * (T - s)) * interp(gy, T - s),
-        (0.0, T), np.zeros(problem.n), method=ivp_method, t_eval=(T - t)[::-1],
-        jac=lambda s, p: np.asarray(f_y(interp(y, T - s), interp(u, T - s))).T, rtol=rtol, atol=atol,
+        rhs, (0.0, T), np.zeros(problem.n), method=_IVP_NAMES[trajectory.method],
+        t_eval=(T - t)[::-1], jac=jac, rtol=rtol, atol=atol,
     )
     if sol.status != 0:
-        raise RuntimeError(f"adjoint integration failed: {sol.message}")
+        raise RuntimeError(f"adjoint integration failed at t={T - sol.t[-1]:.4g}: {sol.message}")
     return Adjoint(t=t, p=sol.y.T[::-1].copy(), method=trajectory.method)

@@ -4,6 +4,15 @@ The snapshot setup of the paper is ``u(t) = sin t`` on ``[0, 2 pi]`` with explic
 The paper does not give the snapshot initial state; here it is the parameter ``x0``, by
 default the problem's set point (zero for both paper examples). The inner product is the
 Euclidean one, as in the paper, and the basis is orthonormal (``V = W``).
+
+Large models: the default integrator ``method='auto'`` is explicit Euler while ``dt`` is
+within its stability limit (the paper's setting) and Radau IIA with the sparse Jacobian
+otherwise (a fine mesh makes explicit Euler's limit shrink like ``h^2``); the choice and its
+reason are in ``Basis.info``. An implicit run stores at most ``max_snapshots + 1`` snapshots
+(every ``T / max_snapshots``), an Euler run every step (its exact discrete adjoint needs
+them). Memory for ``K`` snapshots of ``n`` states: the snapshot matrix ``8 K n`` bytes (twice
+that for POD-adjoint: states and adjoint), the SVD about three times the matrix, the basis
+``8 n min(K, n)`` bytes; all linear in ``n``. The SVD takes ``O(n K^2)`` operations.
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ from typing import Any
 import numpy as np
 import problems
 from numpy.typing import ArrayLike
+from problems.simulate import euler_step_limit, problem_fingerprint
 
 from .basis import Basis, check_rank
 
@@ -27,6 +37,9 @@ __all__ = [
 
 #: Snapshot sets of :func:`pod_adjoint`.
 ADJOINT_SNAPSHOTS = ("adjoint", "combined")
+
+#: Integrators of the snapshot run: ``'auto'`` or one of ``problems.SIMULATION_METHODS``.
+SNAPSHOT_METHODS = ("auto", *problems.SIMULATION_METHODS)
 
 # Singular values below this multiple of max(K, n) eps s_1 count as zero (numpy's matrix_rank).
 _RANK_EPS = np.finfo(float).eps
@@ -108,7 +121,8 @@ def snapshot_trajectory(
     T: float = 2 * np.pi,
     x0: ArrayLike | str | None = None,
     dt: float = 1e-3,
-    method: str = "euler",
+    method: str = "auto",
+    max_snapshots: int = 500,
 ) -> problems.Trajectory:
     """The snapshot run of the paper: ``u(t) = sin t`` on ``[0, 2 pi]``, explicit Euler.
 
@@ -123,16 +137,32 @@ def snapshot_trajectory(
         Initial state, or the name of one of ``problem.initial_states``; default the set
         point ``y*`` (zero for the paper's examples; the paper does not state it).
     dt : float
-        Step (and snapshot spacing), default ``1e-3`` (the explicit Euler limit of the
+        Euler step (and snapshot spacing), default ``1e-3`` (the explicit Euler limit of the
         paper's examples at n = 61 is about 2.5e-3).
-    method : {'euler', 'radau', 'bdf'}
-        Integrator of :func:`problems.simulate`.
+    method : {'auto', 'euler', 'radau', 'bdf'}
+        Integrator of :func:`problems.simulate`. ``'auto'``: explicit Euler if ``dt`` is at
+        most 0.95 times its stability limit (:func:`problems.euler_stability_limit` of the
+        linearization at the set point), else ``'radau'`` with the sparse Jacobian.
+    max_snapshots : int
+        Implicit runs store snapshots every ``max(dt, T / max_snapshots)`` (the integrator
+        chooses its own steps); Euler runs store every step.
 
     Returns
     -------
     problems.Trajectory
-        ``K = round(T / dt) + 1`` states as rows.
+        ``K = round(T / dt) + 1`` states as rows (at most ``max_snapshots + 1`` for an
+        implicit run); ``trajectory.method`` is the integrator used.
     """
+    return _snapshot_run(problem, control=control, T=T, x0=x0, dt=dt, method=method,
+                         max_snapshots=max_snapshots)[0]
+
+
+def _snapshot_run(problem, *, control, T, x0, dt, method, max_snapshots):
+    """The snapshot trajectory and why its integrator was chosen."""
+    if method not in SNAPSHOT_METHODS:
+        raise ValueError(f"method must be one of {list(SNAPSHOT_METHODS)}, got {method!r}")
+    if isinstance(max_snapshots, bool) or not isinstance(max_snapshots, (int, np.integer)) or max_snapshots < 1:
+        raise ValueError(f"max_snapshots={max_snapshots!r} must be a positive int, e.g. 500")
     if control is None:
         m = problem.m
         control = lambda t: np.full(m, np.sin(t))  # noqa: E731
@@ -145,7 +175,22 @@ def snapshot_trajectory(
                 f"{sorted(problem.initial_states)}; pass an array of shape ({problem.n},)"
             )
         x0 = problem.initial_states[x0]
-    return problems.simulate(problem, x0, T, control=control, method=method, dt=dt)
+    reason = "requested"
+    if method == "auto":
+        limit = euler_step_limit(problem)
+        if float(dt) <= 0.95 * limit:
+            method = "euler"
+            reason = f"dt={dt:g} is within explicit Euler's stability limit {limit:.3g}"
+        else:
+            method = "radau"
+            reason = (f"dt={dt:g} exceeds 0.95 times explicit Euler's stability limit "
+                      f"{limit:.3g}; implicit Radau IIA with the sparse Jacobian")
+    if method == "euler":
+        run = problems.simulate(problem, x0, T, control=control, method="euler", dt=dt)
+    else:
+        spacing = max(float(dt), float(T) / max_snapshots)
+        run = problems.simulate(problem, x0, T, control=control, method=method, dt=spacing)
+    return run, reason
 
 
 def pod(
@@ -157,7 +202,8 @@ def pod(
     T: float = 2 * np.pi,
     x0: ArrayLike | str | None = None,
     dt: float = 1e-3,
-    method: str = "euler",
+    method: str = "auto",
+    max_snapshots: int = 500,
     trajectory: problems.Trajectory | None = None,
 ) -> Basis:
     """POD basis from state snapshots of the problem under a prescribed input.
@@ -168,23 +214,25 @@ def pod(
     rank : int, optional
         Basis size; or pass ``energy_tol`` (see :func:`pod_from_snapshots`).
     energy_tol : float, optional
-    control, T, x0, dt, method
+    control, T, x0, dt, method, max_snapshots
         The snapshot run, see :func:`snapshot_trajectory` (paper: ``sin t``, ``[0, 2 pi]``,
-        explicit Euler; ``x0`` defaults to the set point).
+        explicit Euler; ``x0`` defaults to the set point; ``method='auto'`` switches to
+        Radau IIA where explicit Euler would be unstable).
     trajectory : problems.Trajectory, optional
         Use these states instead of running the simulation (the run options are ignored).
 
     Returns
     -------
     Basis
-        ``method='POD'``; ``info['trajectory']`` is the snapshot run.
+        ``method='POD'``; ``info`` has ``'trajectory'`` (the snapshot run), ``'integrator'``
+        (its method) and ``'integrator_reason'``.
     """
-    if trajectory is None:
-        trajectory = snapshot_trajectory(problem, control=control, T=T, x0=x0, dt=dt, method=method)
-    _check_trajectory(problem, trajectory)
+    trajectory, reason = _trajectory(problem, trajectory, control=control, T=T, x0=x0, dt=dt,
+                                     method=method, max_snapshots=max_snapshots)
     return pod_from_snapshots(
         trajectory.y, rank, energy_tol=energy_tol, method="POD",
-        info={"trajectory": trajectory},
+        info={"trajectory": trajectory, "integrator": trajectory.method,
+              "integrator_reason": reason},
     )
 
 
@@ -198,7 +246,8 @@ def pod_adjoint(
     T: float = 2 * np.pi,
     x0: ArrayLike | str | None = None,
     dt: float = 1e-3,
-    method: str = "euler",
+    method: str = "auto",
+    max_snapshots: int = 500,
     trajectory: problems.Trajectory | None = None,
     adjoint: problems.Adjoint | None = None,
 ) -> Basis:
@@ -214,9 +263,10 @@ def pod_adjoint(
     ``snapshots='combined'`` uses state and adjoint snapshots together, each set scaled to
     unit Frobenius norm so that neither dominates by its units.
 
-    Cost: :func:`problems.adjoint` evaluates and holds the K Jacobians, ``8 K n^2`` bytes
-    (190 MB and 3.5 s for the paper's n = 61, dt = 1e-3 run); for n in the hundreds pass a
-    larger ``dt`` or a shorter ``T``, and reuse the adjoint across variants (``adjoint=``).
+    Cost: :func:`problems.adjoint` needs no Jacobian for an Euler run (one reverse-mode
+    product ``f_y' p`` per step) and the sparse ``f_y`` for an implicit one; the adjoint
+    snapshots take ``8 K n`` bytes like the states (linear in ``n``). Reuse the adjoint
+    across variants (``adjoint=``).
 
     Parameters
     ----------
@@ -225,7 +275,7 @@ def pod_adjoint(
     energy_tol : float, optional
         See :func:`pod_from_snapshots`.
     snapshots : {'adjoint', 'combined'}
-    control, T, x0, dt, method, trajectory
+    control, T, x0, dt, method, max_snapshots, trajectory
         The snapshot run, see :func:`pod`.
     adjoint : problems.Adjoint, optional
         The adjoint along ``trajectory`` (requires ``trajectory``), to reuse it, e.g. from
@@ -234,13 +284,13 @@ def pod_adjoint(
     Returns
     -------
     Basis
-        ``method='PODadj'``; ``info`` has ``'trajectory'``, ``'adjoint'`` and ``'snapshot_set'``.
+        ``method='PODadj'``; ``info`` has ``'trajectory'``, ``'adjoint'``,
+        ``'snapshot_set'``, ``'integrator'`` and ``'integrator_reason'``.
     """
     if snapshots not in ADJOINT_SNAPSHOTS:
         raise ValueError(f"snapshots must be one of {list(ADJOINT_SNAPSHOTS)}, got {snapshots!r}")
-    if trajectory is None:
-        trajectory = snapshot_trajectory(problem, control=control, T=T, x0=x0, dt=dt, method=method)
-    _check_trajectory(problem, trajectory)
+    trajectory, reason = _trajectory(problem, trajectory, control=control, T=T, x0=x0, dt=dt,
+                                     method=method, max_snapshots=max_snapshots)
     if adjoint is None:
         adj = problems.adjoint(problem, trajectory)
     elif not isinstance(adjoint, problems.Adjoint):
@@ -265,11 +315,15 @@ def pod_adjoint(
         S = P
     return pod_from_snapshots(
         S, rank, energy_tol=energy_tol, method="PODadj",
-        info={"trajectory": trajectory, "adjoint": adj, "snapshot_set": snapshots},
+        info={"trajectory": trajectory, "adjoint": adj, "snapshot_set": snapshots,
+              "integrator": trajectory.method, "integrator_reason": reason},
     )
 
 
-def _check_trajectory(problem: problems.Problem, trajectory: problems.Trajectory) -> None:
+def _trajectory(problem, trajectory, **run):
+    """The given trajectory (checked to come from this problem) or a new snapshot run."""
+    if trajectory is None:
+        return _snapshot_run(problem, **run)
     if not isinstance(trajectory, problems.Trajectory):
         raise TypeError(
             f"trajectory must be a problems.Trajectory, got {type(trajectory).__name__}"
@@ -279,3 +333,11 @@ def _check_trajectory(problem: problems.Problem, trajectory: problems.Trajectory
             f"trajectory has states of size {trajectory.y.shape[1]}, the problem has "
             f"n={problem.n}; simulate this problem"
         )
+    mine = problem_fingerprint(problem)
+    if trajectory.fingerprint != mine:
+        raise ValueError(
+            f"trajectory was simulated with problem {trajectory.problem_name!r} (fingerprint "
+            f"{trajectory.fingerprint}), not with this problem {problem.name!r} ({mine}); "
+            f"simulate this problem"
+        )
+    return trajectory, "given trajectory"

@@ -140,3 +140,38 @@ def test_pod_adjoint_snapshot_sets(linear, linear_run):
     other = problems.advection_diffusion(n=21)
     with pytest.raises(ValueError, match="trajectory has states of size 61"):
         reduction.pod(other, 2, trajectory=linear_run)
+
+
+# -- integrator choice, large models, provenance ------------------------------------------
+def test_paper_snapshot_run_stays_explicit_euler(linear):
+    b = reduction.pod(linear, 2)
+    assert b.info["integrator"] == "euler" and b.info["trajectory"].method == "euler"
+    assert "within explicit Euler's stability limit 0.00225" in b.info["integrator_reason"]
+
+
+def test_pod_adjoint_switches_to_radau_where_euler_is_unstable():
+    # n = 301: explicit Euler's limit is about 1e-4 < dt = 1e-3, so 'auto' picks Radau and
+    # stores at most max_snapshots + 1 snapshots
+    p = problems.advection_diffusion(n=301)
+    b = reduction.pod_adjoint(p, 4, max_snapshots=100)
+    assert b.info["integrator"] == "radau"
+    assert "exceeds 0.95 times explicit Euler's stability limit 0.000106" in b.info["integrator_reason"]
+    assert b.info["snapshots"] == 101 and b.info["adjoint"].method == "radau"
+    np.testing.assert_allclose(b.V.T @ b.V, np.eye(4), atol=1e-12)
+    # twice the snapshots give the same leading subspace (the thinning costs little accuracy)
+    b2 = reduction.pod_adjoint(p, 4, max_snapshots=200)
+    sines = np.sqrt(np.clip(1 - np.linalg.svd(b.V[:, :2].T @ b2.V[:, :2], compute_uv=False) ** 2, 0, 1))
+    assert sines.max() < 1e-3  # quadrature of the time correlation: O(spacing^2)
+    with pytest.raises(ValueError, match=r"method must be one of \['auto', 'euler', 'radau', 'bdf'\]"):
+        reduction.pod(p, 2, method="rk4")
+    with pytest.raises(ValueError, match="max_snapshots=0 must be a positive int"):
+        reduction.pod(p, 2, max_snapshots=0)
+
+
+def test_pod_refuses_a_trajectory_of_another_problem(linear):
+    other = problems.allen_cahn()  # same n = 61
+    run = reduction.snapshot_trajectory(other, T=0.1)
+    with pytest.raises(ValueError, match="simulated with problem 'allen_cahn'"):
+        reduction.pod(linear, 2, trajectory=run)
+    with pytest.raises(ValueError, match="simulated with problem 'allen_cahn'"):
+        reduction.pod_adjoint(linear, 2, trajectory=run)

@@ -100,10 +100,15 @@ def test_euler_step_beyond_stability_limit_raises(advdiff):
 
 def test_unchecked_euler_blowup_never_returns_nans(advdiff):
     x0 = advdiff.initial_states["figure"]
+    unstable = r"dt=0.01 exceeds explicit Euler's stability limit 0.00225.*so the step was unstable"
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        with pytest.raises(FloatingPointError, match="non-finite states"):
-            pr.simulate(advdiff, x0, 50.0, dt=1e-2, check_stability=False)
+        warnings.simplefilter("error")  # no overflow warnings on the way
+        for T in (50.0, 1.0, 0.1):  # states overflow / cost overflows / states grow by 1e7
+            with pytest.raises(FloatingPointError, match=unstable):
+                pr.simulate(advdiff, x0, T, dt=1e-2, check_stability=False)
+    # growth within a stable step is the solution's, and is handed on
+    tr = pr.simulate(advdiff, x0, 0.1, dt=2e-3, check_stability=False)
+    assert np.all(np.isfinite(tr.y)) and np.isfinite(tr.cost)
 
 
 def test_stability_limit_of_diagonal():
@@ -157,3 +162,183 @@ def test_adjoint_size_mismatch(advdiff, burgers):
     tr = pr.simulate(pr.advection_diffusion(n=11), np.zeros(11), 0.01, dt=1e-3)
     with pytest.raises(ValueError, match="states of size 11"):
         pr.adjoint(burgers, tr)
+
+
+# -- non-finite inputs and blow-ups -----------------------------------------------------
+def _blowup_problem():
+    # w' = w^2 + u blows up at t = 1 from w(0) = 1 (u = 0)
+    import casadi as ca
+
+    w, u = ca.SX.sym("w"), ca.SX.sym("u")
+    return pr.Problem(state=w, control=u, rhs=w**2 + u, cost=w**2 + u**2, name="riccati_blowup")
+
+
+def test_non_finite_inputs_are_named(burgers):
+    x0 = burgers.initial_states["x01"].copy()
+    x0[3] = np.nan
+    with pytest.raises(ValueError, match=r"x0 has non-finite entries at indices \[3\]"):
+        pr.simulate(burgers, x0, 0.1)
+    x0 = burgers.initial_states["x01"]
+    for method, kw in [("euler", {}), ("radau", {"hold": 0.01}), ("radau", {}), ("bdf", {"hold": 0.01})]:
+        with pytest.raises(ValueError, match="feedback returned a non-finite control"):
+            pr.simulate(burgers, x0, 0.1, feedback=lambda y: np.array([np.nan]), method=method,
+                        dt=1e-2 if method != "euler" else 1e-3, **kw)
+    with pytest.raises(ValueError, match=r"control returned a non-finite control \[inf\] at t=0"):
+        pr.simulate(burgers, x0, 0.1, control=lambda t: np.array([np.inf]))
+    with pytest.raises(ValueError, match=r"control=\[nan\] is not finite"):
+        pr.simulate(burgers, x0, 0.1, control=np.nan)
+
+
+@pytest.mark.parametrize("kw", [dict(hold=0.1), dict(), dict(control=lambda t: np.array([0.0]))])
+def test_radau_blowup_passes_on_the_integrators_reason(kw):
+    p = _blowup_problem()
+    with pytest.raises(FloatingPointError, match=r"radau failed .*(step size|exceeded 1e\+100)") as err:
+        pr.simulate(p, np.array([1.0]), 2.0, method="radau", dt=0.1, **kw)
+    assert "reduce dt" not in str(err.value)
+
+
+def test_euler_blowup_of_the_solution_itself():
+    p = _blowup_problem()
+    with pytest.raises(FloatingPointError, match="within explicit Euler's stability limit .* the solution itself blows up"):
+        pr.simulate(p, np.array([1.0]), 2.0, dt=1e-3, check_stability=False)
+
+
+# -- provenance -------------------------------------------------------------------------
+def test_fingerprint_identifies_the_problem(burgers):
+    fp = pr.problem_fingerprint(burgers)
+    assert fp == pr.problem_fingerprint(pr.burgers()) and len(fp) == 16  # same build, same hash
+    others = [pr.burgers(nu=0.21), pr.burgers(discount=0.5), pr.burgers(output_weight=99.0),
+              pr.allen_cahn(), pr.advection_diffusion()]
+    assert len({fp, *map(pr.problem_fingerprint, others)}) == 6
+
+
+def test_adjoint_refuses_a_trajectory_of_another_problem(burgers):
+    other = pr.allen_cahn()  # also n = 61
+    tr = pr.simulate(other, other.initial_states["bump"], 0.01)
+    assert tr.problem_name == "allen_cahn" and tr.fingerprint == pr.problem_fingerprint(other)
+    with pytest.raises(ValueError, match=r"simulated with problem 'allen_cahn' \(fingerprint [0-9a-f]{16}\), not with this problem 'burgers'"):
+        pr.adjoint(burgers, tr)
+
+
+# -- the persistent Radau for held loops ------------------------------------------------
+def _restarted_radau(problem, x0, T, feedback, dt, hold, rtol, atol):
+    """Reference: one SciPy Radau run per hold interval (independent of HeldRadau)."""
+    import scipy.integrate
+
+    fn = problem.functions
+    t = dt * np.arange(int(round(T / dt)) + 1)
+    per = int(round(hold / dt))
+    y = np.empty((len(t), problem.n))
+    u = np.empty((len(t), problem.m))
+    y[0] = x0
+    for k0 in range(0, len(t) - 1, per):
+        k1 = k0 + per
+        uk = feedback(y[k0])
+        u[k0:k1] = uk
+        sol = scipy.integrate.solve_ivp(
+            lambda s, yy: np.asarray(fn.f(yy, uk)).ravel(), (t[k0], t[k1]), y[k0], method="Radau",
+            t_eval=t[k0:k1 + 1], jac=lambda s, yy: fn.f_y(yy, uk).full(), rtol=rtol, atol=atol)
+        y[k0 + 1:k1 + 1] = sol.y.T[1:]
+    u[-1] = feedback(y[-1])
+    decay = np.exp(-problem.discount * t)
+    return float(np.sum(0.5 * np.diff(t) * (problem.g(y[:-1], u[:-1]) * decay[:-1]
+                                            + problem.g(y[1:], u[:-1]) * decay[1:])))
+
+
+def test_held_radau_cost_matches_restarted_scipy(burgers):
+    # LQR snapped to 41 controls (a discontinuous feedback), hold 0.01 as in Table 2
+    import reduction
+
+    lin = burgers.linearize()
+    K = reduction.lqr(lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount).K
+    U = np.linspace(-5, 5, 41)
+    fb = lambda y: np.array([U[np.argmin(np.abs(U + K[0] @ y))]])  # noqa: E731
+    x0 = burgers.initial_states["x02"]
+    ref = _restarted_radau(burgers, x0, 0.5, fb, 1e-3, 1e-2, rtol=1e-12, atol=1e-14)
+    tr = pr.simulate(burgers, x0, 0.5, feedback=fb, method="radau", dt=1e-3, hold=1e-2)
+    assert tr.piecewise and "one integrator for 50 hold intervals" in tr.message
+    assert tr.cost == pytest.approx(ref, rel=1e-9)
+    bdf = pr.simulate(burgers, x0, 0.5, feedback=fb, method="bdf", dt=1e-3, hold=1e-2)
+    assert "restarted on each of 50 hold intervals" in bdf.message
+    assert bdf.cost == pytest.approx(ref, rel=1e-6)
+
+
+@pytest.mark.parametrize("rtol", [1e-5, 1e-7, 1e-9])
+def test_held_radau_error_in_units_of_tolerance(advdiff, rtol):
+    # exact zero-order hold of the linear model; the global error stays within a few tolerances
+    import scipy.linalg
+
+    lin = advdiff.linearize()
+    dt = 0.02
+    fb = lambda y: np.array([-5.0 * (lin.C @ y)[0]])  # noqa: E731
+    x0 = advdiff.initial_states["figure"]
+    atol = 1e-3 * rtol
+    tr = pr.simulate(advdiff, x0, 0.4, feedback=fb, method="radau", dt=dt, hold=dt, rtol=rtol, atol=atol)
+    n = lin.n
+    M = scipy.linalg.expm(np.block([[lin.A, lin.B], [np.zeros((1, n + 1))]]) * dt)
+    y = x0.copy()
+    worst = 0.0
+    for k in range(len(tr.t) - 1):
+        y = M[:n, :n] @ y + M[:n, n:] @ fb(y)
+        worst = max(worst, np.max(np.abs(tr.y[k + 1] - y) / (atol + rtol * np.abs(y))))
+    assert worst < 5
+
+
+def test_dense_and_sparse_linear_algebra_agree(burgers, monkeypatch):
+    import sys
+
+    x0 = burgers.initial_states["x02"]
+    fb = lambda y: np.array([-2.0 * y.sum() / 30])  # noqa: E731
+    runs = {}
+    for dense_max in (10**6, 0):
+        monkeypatch.setattr(sys.modules["problems.integrators"], "DENSE_MAX", dense_max)
+        monkeypatch.setattr(sys.modules["problems.simulate"], "DENSE_MAX", dense_max)
+        held = pr.simulate(burgers, x0, 0.3, feedback=fb, method="radau", dt=1e-2, hold=1e-2)
+        cont = pr.simulate(burgers, x0, 0.3, control=np.sin, method="radau", dt=1e-2)
+        runs[dense_max] = (held, cont, pr.adjoint(burgers, cont))
+    for a, b in zip(runs[10**6][:2], runs[0][:2]):
+        np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-10)
+    # the backward solve's step choices differ with the rounding of the LU: agree to its tolerance
+    np.testing.assert_allclose(runs[10**6][2].p, runs[0][2].p, rtol=0, atol=1e-6 * np.abs(runs[0][2].p).max())
+
+
+class _NoDense(__import__("scipy.sparse", fromlist=["csr_matrix"]).csr_matrix):
+    def toarray(self, *args, **kwargs):
+        raise AssertionError("densified")
+
+    todense = toarray
+
+
+def test_stability_limit_of_a_large_sparse_matrix_never_densifies():
+    import scipy.sparse
+
+    n = 1000
+    d = -np.linspace(1.0, 400.0, n)  # limit 2 / 400
+    A = _NoDense(scipy.sparse.diags(d).tocsr())
+    assert pr.euler_stability_limit(A) == pytest.approx(2 / 400, rel=1e-6)
+    # a 1-D Laplacian at n = 1000: ARPACK agrees with the dense eigenvalues
+    L = scipy.sparse.diags([np.ones(n - 1), -2 * np.ones(n), np.ones(n - 1)], [-1, 0, 1]) * 1e4
+    assert pr.euler_stability_limit(L.tocsc()) == pytest.approx(pr.euler_stability_limit(L.toarray()), rel=1e-6)
+
+
+def test_large_sparse_closed_loop_runs_without_dense_jacobians(monkeypatch):
+    # n = 400 > DENSE_MAX: the held loop and the continuous run use scipy.sparse Jacobians
+    import scipy.sparse
+    import problems.integrators as integ
+
+    p = pr.heat_2d(n=20)
+    seen = []
+    real_call = integ.SparseJacobian.__call__
+
+    def spy(self, y, u):
+        J = real_call(self, y, u)
+        seen.append(scipy.sparse.issparse(J))
+        return J
+
+    monkeypatch.setattr(integ.SparseJacobian, "__call__", spy)
+    x0 = p.initial_states["bump"]
+    fb = lambda y: np.clip(np.array([-50 * y.mean()]), -5, 5)  # noqa: E731
+    tr = pr.simulate(p, x0, 0.2, feedback=fb, method="radau", dt=0.01, hold=0.02)
+    ref = pr.simulate(p, x0, 0.2, feedback=fb, method="bdf", dt=0.01, hold=0.02, rtol=1e-10, atol=1e-12)
+    assert seen and all(seen)
+    assert tr.cost == pytest.approx(ref.cost, rel=1e-6)

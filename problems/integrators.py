@@ -1,0 +1,365 @@
+"""Integrator plumbing for :func:`problems.simulate`: fast calls and a persistent Radau IIA.
+
+* :class:`FastCall` evaluates a compiled CasADi function through its zero-copy buffer
+  interface (``Function.buffer``): about 1.5 microseconds per call instead of about 60 for
+  ``Function.__call__`` with NumPy arguments, which dominates explicit Euler and small
+  implicit steps.
+* :class:`HeldRadau` integrates ``y' = f(y, u)`` with ``u`` held constant on consecutive
+  intervals (a zero-order hold) by the 3-stage Radau IIA method of order 5, with the error
+  control, simplified Newton iteration and dense output of SciPy's ``Radau`` (Hairer and
+  Wanner, *Solving ODEs II*, section IV.8). It is set up once per closed loop: the step
+  size, the Jacobian and its LU factors carry over from one hold interval to the next, so
+  the integrator never restarts. A one-step method needs no history, so a jump of ``u`` at
+  an interval boundary costs nothing but a fresh ``f``. Each interval is cut into equal
+  steps (``tau / k``), so a step size that suits the whole loop reuses one factorization.
+  The Jacobian is the sparse AD ``f_y`` (SuperLU) above :data:`DENSE_MAX` states, dense
+  LAPACK below; memory is O(nnz of the LU factors), linear in ``n`` for banded problems.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+import scipy.linalg.lapack
+import scipy.sparse
+import scipy.sparse.linalg
+
+__all__ = ["FastCall", "HeldRadau", "DENSE_MAX"]
+
+#: States up to which the implicit steps use dense LAPACK LU (SuperLU above).
+DENSE_MAX = 200
+
+
+class FastCall:
+    """Repeated evaluation of a :class:`casadi.Function` with dense inputs, no copies in.
+
+    ``FastCall(fn)(a, b, ...)`` writes the inputs into preallocated buffers, runs the
+    function and returns its first output's nonzeros (a view that the next call
+    overwrites; copy it to keep it).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        Inputs dense (their sizes are ``fn.nnz_in(i)``).
+    outputs : int
+        Number of outputs to bind (the first ``outputs``).
+    """
+
+    def __init__(self, fn: ca.Function, outputs: int = 1) -> None:
+        self.fn = fn
+        self._buffer, self._trigger = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._res = [np.zeros(fn.nnz_out(i)) for i in range(outputs)]
+        for i, a in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buffer.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> np.ndarray:
+        for a, x in zip(self._args, args):
+            a[:] = x.reshape(-1) if isinstance(x, np.ndarray) else x  # column-major input = C order of (cols, rows)
+        self._trigger()
+        return self._res[0]
+
+
+class SparseJacobian:
+    """``(y, u) -> f_y(y, u)`` as a ``scipy.sparse.csc_matrix`` (or dense ndarray), no densifying."""
+
+    def __init__(self, fn: ca.Function, *, dense: bool) -> None:
+        self._call = FastCall(fn)
+        sp = fn.sparsity_out(0)
+        colind, row = sp.get_ccs()
+        self._indptr = np.asarray(colind, dtype=np.int32)
+        self._indices = np.asarray(row, dtype=np.int32)
+        self.shape = sp.shape
+        self.dense = dense
+
+    def __call__(self, y: np.ndarray, u: np.ndarray):
+        data = self._call(y, u).copy()
+        J = scipy.sparse.csc_matrix((data, self._indices, self._indptr), shape=self.shape)
+        return J.toarray() if self.dense else J
+
+
+# Radau IIA (order 5) constants, as in SciPy's Radau: nodes C, error weights E, the
+# eigendecomposition A^-1 = T diag(MU_REAL, MU_COMPLEX, conj) T^-1, dense-output matrix P.
+_S6 = 6**0.5
+_C = np.array([(4 - _S6) / 10, (4 + _S6) / 10, 1.0])
+_E = np.array([-13 - 7 * _S6, -13 + 7 * _S6, -1.0]) / 3
+_MU_REAL = 3 + 3 ** (2 / 3) - 3 ** (1 / 3)
+_MU_COMPLEX = 3 + 0.5 * (3 ** (1 / 3) - 3 ** (2 / 3)) - 0.5j * (3 ** (5 / 6) + 3 ** (7 / 6))
+_T = np.array([[0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
+               [0.25021312296533332, 0.20412935229379994, -0.38294211275726192],
+               [1.0, 1.0, 0.0]])
+_TI = np.array([[4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
+                [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
+                [0.50287263494578682, -2.57192694985560522, 0.59603920482822492]])
+_TI_REAL = _TI[0]
+_TI_COMPLEX = _TI[1] + 1j * _TI[2]
+_P = np.array([[13 / 3 + 7 * _S6 / 3, -23 / 3 - 22 * _S6 / 3, 10 / 3 + 5 * _S6],
+               [13 / 3 - 7 * _S6 / 3, -23 / 3 + 22 * _S6 / 3, 10 / 3 - 5 * _S6],
+               [1 / 3, -8 / 3, 10 / 3]])
+_NEWTON_MAXITER = 6
+_MIN_FACTOR, _MAX_FACTOR = 0.2, 10.0
+
+
+def _rms(x: np.ndarray) -> float:
+    v = x.reshape(-1)
+    return math.sqrt(float(v @ v) / v.size)
+
+
+class HeldRadau:
+    """Radau IIA for ``y' = f(y, u)`` with ``u`` held on consecutive intervals.
+
+    Steps are ``tau / 2^j`` on an interval of length ``tau``: halving on rejection keeps the
+    steps aligned with the interval's end, doubling waits for an aligned position, and the
+    LU factors of the few levels in use are kept until the Jacobian is renewed.
+
+    Parameters
+    ----------
+    functions : problems.ProblemFunctions
+        Uses ``f``, ``f.map(3)`` and ``f_y``.
+    n, m : int
+        State and control sizes.
+    rtol, atol : float
+        Local error tolerances (SciPy's weighted RMS norm).
+    """
+
+
+    def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float) -> None:
+        self.n, self.m = n, m
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.dense = n <= DENSE_MAX
+        # Renew the Jacobian after a step whose Newton rate exceeds this (Hairer's THET:
+        # larger when factorizations are expensive).
+        self._theta = 1e-3 if self.dense else 0.1
+        self._cache = 16  # factorized step levels kept (least recently used dropped)
+        self._f = FastCall(functions.f)
+        self._f3 = FastCall(functions.f.map(3))
+        self._jac = SparseJacobian(functions.f_y, dense=self.dense)
+        self._u3 = np.zeros((3, m))
+        self.newton_tol = max(10 * np.finfo(float).eps / self.rtol, min(0.03, self.rtol**0.5))
+        self.h = None  # desired step size
+        self.h_old = None
+        self.error_old = None
+        self.J = None
+        self.current_jac = False
+        self._lu: dict = {}  # step size -> (LU_real, LU_complex), for the current J
+        self._poly = None  # (y_old, Q, h) of the last accepted step, for Newton's initial guess
+        self._f_end = None  # f at the end of the last step (with that step's u)
+        self.nfev = self.njev = self.nlu = self.nsteps = self.nrejected = 0
+
+    # -- linear algebra -----------------------------------------------------------------
+    def _factor(self, h: float):
+        if h in self._lu:
+            self._lu[h] = self._lu.pop(h)  # most recently used last
+            return self._lu[h]
+        if len(self._lu) >= self._cache:
+            del self._lu[next(iter(self._lu))]  # the least recently used
+        self.nlu += 2
+        if self.dense:
+            eye = np.eye(self.n)
+            real = scipy.linalg.lu_factor(_MU_REAL / h * eye - self.J, check_finite=False)
+            cplx = scipy.linalg.lu_factor(_MU_COMPLEX / h * eye - self.J, check_finite=False)
+        else:
+            eye = scipy.sparse.eye(self.n, format="csc")
+            # minimum degree on A + A' (PDE Jacobians are structurally near symmetric): about
+            # half the fill of SuperLU's default COLAMD on a 2-D Laplacian
+            real = scipy.sparse.linalg.splu(((_MU_REAL / h) * eye - self.J).tocsc(),
+                                            permc_spec="MMD_AT_PLUS_A")
+            cplx = scipy.sparse.linalg.splu(((_MU_COMPLEX / h) * eye - self.J).tocsc(),
+                                            permc_spec="MMD_AT_PLUS_A")
+        self._lu[h] = (real, cplx)
+        return self._lu[h]
+
+    def _solve(self, lu, b: np.ndarray) -> np.ndarray:
+        if self.dense:
+            getrs = scipy.linalg.lapack.zgetrs if np.iscomplexobj(lu[0]) else scipy.linalg.lapack.dgetrs
+            return getrs(lu[0], lu[1], b)[0]
+        return lu.solve(b)
+
+    def _fun(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        self.nfev += 1
+        return self._f(y, u).copy()
+
+    def _new_jacobian(self, y: np.ndarray, u: np.ndarray) -> None:
+        self.njev += 1
+        self.J = self._jac(y, u)
+        self.current_jac = True
+        self._lu = {}
+
+    # -- stepping -----------------------------------------------------------------------
+    def _initial_step(self, y: np.ndarray, f: np.ndarray, u: np.ndarray, tau: float) -> float:
+        # SciPy's select_initial_step for an error estimator of order 3
+        scale = self.atol + np.abs(y) * self.rtol
+        d0, d1 = _rms(y / scale), _rms(f / scale)
+        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        h0 = min(h0, tau)
+        f1 = self._fun(y + h0 * f, u)
+        d2 = _rms((f1 - f) / scale) / h0
+        if d1 <= 1e-15 and d2 <= 1e-15:
+            h1 = max(1e-6, h0 * 1e-3)
+        else:
+            h1 = (0.01 / max(d1, d2)) ** 0.25
+        return min(100 * h0, h1, tau)
+
+    def _newton(self, y, u, h, Z0, scale, lu):
+        M_real, M_complex = _MU_REAL / h, _MU_COMPLEX / h
+        W = _TI @ Z0
+        Z = Z0
+        dW = np.empty_like(W)
+        dW_norm_old = rate = None
+        converged = False
+        self._u3[:] = u
+        for k in range(_NEWTON_MAXITER):
+            self.nfev += 3
+            F = self._f3(y + Z, self._u3).reshape(3, self.n)
+            if not math.isfinite(F.sum()):
+                break
+            f_real = _TI_REAL @ F - M_real * W[0]
+            f_complex = _TI_COMPLEX @ F - M_complex * (W[1] + 1j * W[2])
+            dW[0] = self._solve(lu[0], f_real)
+            dc = self._solve(lu[1], f_complex)
+            dW[1], dW[2] = dc.real, dc.imag
+            dW_norm = _rms(dW / scale)
+            if dW_norm_old is not None:
+                rate = dW_norm / dW_norm_old
+            if rate is not None and (
+                rate >= 1 or rate ** (_NEWTON_MAXITER - k) / (1 - rate) * dW_norm > self.newton_tol
+            ):
+                break
+            W += dW
+            Z = _T @ W
+            if dW_norm == 0 or rate is not None and rate / (1 - rate) * dW_norm < self.newton_tol:
+                converged = True
+                break
+            dW_norm_old = dW_norm
+        return converged, k + 1, Z, rate
+
+    def _predict(self, h: float, error_norm: float) -> float:
+        if self.error_old is None or self.h_old is None or error_norm == 0:
+            multiplier = 1.0
+        else:
+            multiplier = h / self.h_old * (self.error_old / error_norm) ** 0.25
+        with np.errstate(divide="ignore"):
+            return min(1.0, multiplier) * error_norm**-0.25
+
+    @staticmethod
+    def _level(tau: float, h: float) -> int:
+        """Smallest ``j >= 0`` with ``tau / 2^j <= h``."""
+        return max(0, math.ceil(math.log2(tau / h) - 1e-9)) if h < tau else 0
+
+    def advance(
+        self, y: np.ndarray, u: np.ndarray, tau: float, offsets: np.ndarray, *, t0: float = 0.0
+    ) -> tuple[np.ndarray, int, str]:
+        """Integrate over ``[0, tau]`` from ``y`` with ``u`` held; states at ``offsets``.
+
+        Parameters
+        ----------
+        y : ndarray, shape (n,)
+        u : ndarray, shape (m,)
+        tau : float
+            Interval length.
+        offsets : ndarray, shape (k,)
+            Increasing times in ``(0, tau]`` (relative to the interval's start), the last
+            equal to ``tau``.
+        t0 : float
+            Absolute start time (for the minimal step and messages).
+
+        Returns
+        -------
+        Y : ndarray, shape (k, n)
+        status : int
+            0 success, -1 failure (``Y`` is NaN from the failure on).
+        message : str
+        """
+        u = np.asarray(u, dtype=float).reshape(self.m)
+        y = np.array(y, dtype=float)
+        out = np.full((len(offsets), self.n), np.nan)
+        f = self._fun(y, u)
+        if not np.all(np.isfinite(f)):
+            return out, -1, f"f(y, u) is not finite at t={t0:.6g}"
+        if self.J is None:
+            self._new_jacobian(y, u)
+        if self.h is None:
+            self.h = self._initial_step(y, f, u, tau)
+        jump = None if self._f_end is None else f - self._f_end  # f's jump with u
+        min_step = 10 * np.spacing(t0 + tau)
+        level = self._level(tau, self.h / 0.8)  # up to 25 % above the desired step
+        pos, j, rejected = 0, 0, False  # position: pos steps of tau / 2^level done
+        while pos < 2**level:
+            h = tau / 2**level
+            if h < min_step:
+                return out, -1, (f"Radau's step size fell below {min_step:.2g} at "
+                                 f"t={t0 + pos * h:.6g} (the solution is too stiff or blows up)")
+            t = pos * h
+            lu = self._factor(h)
+            if self._poly is None:
+                Z0 = np.zeros((3, self.n))
+            else:  # extrapolate the last step's collocation polynomial
+                y_prev, Q, h_prev = self._poly
+                x = 1.0 + h * _C / h_prev
+                Z0 = (y_prev[:, None] + Q @ np.vstack([x, x * x, x**3])).T - y
+                if pos == 0 and jump is not None:
+                    Z0 += (h * _C)[:, None] * jump
+            scale = self.atol + np.abs(y) * self.rtol
+            converged, n_iter, Z, rate = self._newton(y, u, h, Z0, scale, lu)
+            if not converged:
+                if not self.current_jac:
+                    self._new_jacobian(y, u)
+                    continue
+                level, pos = level + 1, 2 * pos
+                self.h = 0.5 * h
+                self.nrejected += 1
+                continue
+            y_new = y + Z[-1]
+            ZE = (_E @ Z) / h
+            error = self._solve(lu[0], f + ZE)
+            scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
+            error_norm = _rms(error / scale)
+            safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
+            if rejected and error_norm > 1:
+                error = self._solve(lu[0], self._fun(y + error, u) + ZE)
+                error_norm = _rms(error / scale)
+            if error_norm > 1:
+                self.h = h * max(_MIN_FACTOR, safety * self._predict(h, error_norm))
+                finer = max(level + 1, self._level(tau, self.h))
+                pos, level = pos * 2 ** (finer - level), finer
+                rejected = True
+                self.nrejected += 1
+                continue
+            # accepted
+            self.h = h * min(_MAX_FACTOR, safety * self._predict(h, error_norm))
+            self.h_old, self.error_old = h, error_norm
+            Q = Z.T @ _P
+            pos += 1
+            t_new = tau if pos == 2**level else pos * h
+            j_end = j
+            while j_end < len(offsets) and offsets[j_end] <= t_new + 1e-12 * tau:
+                j_end += 1
+            if j_end > j:
+                x = (offsets[j:j_end] - t) / h
+                out[j:j_end] = y + (Q @ np.vstack([x, x * x, x**3])).T
+                if j_end == len(offsets) and pos == 2**level:
+                    out[-1] = y_new
+                j = j_end
+            f = self._fun(y_new, u)
+            if not np.all(np.isfinite(y_new)) or not math.isfinite(f.sum()):
+                return out, -1, f"Radau produced non-finite states at t={t0 + t_new:.6g}"
+            if n_iter > 2 and rate > self._theta:
+                self._new_jacobian(y_new, u)
+            else:
+                self.current_jac = False
+            self._poly = (y, Q, h)
+            self._f_end = f
+            self.nsteps += 1
+            y, rejected = y_new, False
+            # next level: finer at once, coarser only where the coarser grid is aligned
+            want = self._level(tau, self.h / 0.8)
+            while want < level and pos % 2 == 0:
+                level, pos = level - 1, pos // 2
+            if want > level:
+                pos, level = pos * 2 ** (want - level), want
+        return out, 0, "reached the end of the interval"
