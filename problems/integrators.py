@@ -5,7 +5,8 @@
   ``Function.__call__`` with NumPy arguments, which dominates explicit Euler and small
   implicit steps.
 * :class:`HeldRadau` integrates ``y' = f(y, u)`` with ``u`` held constant on consecutive
-  intervals (a zero-order hold) by the 3-stage Radau IIA method of order 5, with the error
+  intervals (a zero-order hold), or with an open-loop ``u(t)`` evaluated at the stages, by
+  the 3-stage Radau IIA method of order 5, with the error
   control, simplified Newton iteration and dense output of SciPy's ``Radau`` (Hairer and
   Wanner, *Solving ODEs II*, section IV.8). It is set up once per closed loop: the step
   size, the Jacobian and its LU factors carry over from one hold interval to the next, so
@@ -37,39 +38,52 @@ class FastCall:
     """Repeated evaluation of a :class:`casadi.Function` with dense inputs, no copies in.
 
     ``FastCall(fn)(a, b, ...)`` writes the inputs into preallocated buffers, runs the
-    function and returns its first output's nonzeros (a view that the next call
-    overwrites; copy it to keep it).
+    function and returns its first output as a dense vector in column-major order (a view
+    that the next call overwrites; copy it to keep it). Structural zeros of the output are
+    filled in; inputs must be dense (as the symbols of a :class:`problems.Problem` are).
 
     Parameters
     ----------
     fn : casadi.Function
-        Inputs dense (their sizes are ``fn.nnz_in(i)``).
-    outputs : int
-        Number of outputs to bind (the first ``outputs``).
     """
 
-    def __init__(self, fn: ca.Function, outputs: int = 1) -> None:
+    def __init__(self, fn: ca.Function) -> None:
         self.fn = fn
         self._buffer, self._trigger = fn.buffer()
+        for i in range(fn.n_in()):
+            if fn.nnz_in(i) != fn.numel_in(i):
+                raise ValueError(f"input {i} of {fn.name()} is sparse; FastCall needs dense inputs")
         self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
-        self._res = [np.zeros(fn.nnz_out(i)) for i in range(outputs)]
+        self._res = np.zeros(fn.nnz_out(0))
+        self._dense = None
+        if fn.nnz_out(0) != fn.numel_out(0):
+            self._dense = np.zeros(fn.numel_out(0))
+            self._where = np.asarray(fn.sparsity_out(0).find(), dtype=np.intp)
         for i, a in enumerate(self._args):
             self._buffer.set_arg(i, memoryview(a))
-        for i, r in enumerate(self._res):
-            self._buffer.set_res(i, memoryview(r))
+        self._buffer.set_res(0, memoryview(self._res))
 
     def __call__(self, *args) -> np.ndarray:
         for a, x in zip(self._args, args):
             a[:] = x.reshape(-1) if isinstance(x, np.ndarray) else x  # column-major input = C order of (cols, rows)
         self._trigger()
-        return self._res[0]
+        if self._dense is None:
+            return self._res
+        self._dense[self._where] = self._res
+        return self._dense
 
 
 class SparseJacobian:
-    """``(y, u) -> f_y(y, u)`` as a ``scipy.sparse.csc_matrix`` (or dense ndarray), no densifying."""
+    """``(y, u) -> f_y(y, u)`` as a ``scipy.sparse.csc_matrix`` with CasADi's sparsity
+    pattern (no dense intermediate), or as a dense ndarray if ``dense``."""
 
     def __init__(self, fn: ca.Function, *, dense: bool) -> None:
-        self._call = FastCall(fn)
+        self._buffer, self._trigger = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._data = np.zeros(fn.nnz_out(0))
+        for i, a in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(a))
+        self._buffer.set_res(0, memoryview(self._data))
         sp = fn.sparsity_out(0)
         colind, row = sp.get_ccs()
         self._indptr = np.asarray(colind, dtype=np.int32)
@@ -78,7 +92,10 @@ class SparseJacobian:
         self.dense = dense
 
     def __call__(self, y: np.ndarray, u: np.ndarray):
-        data = self._call(y, u).copy()
+        self._args[0][:] = y
+        self._args[1][:] = u
+        self._trigger()
+        data = self._data.copy()
         J = scipy.sparse.csc_matrix((data, self._indices, self._indptr), shape=self.shape)
         return J.toarray() if self.dense else J
 
@@ -101,6 +118,8 @@ _TI_COMPLEX = _TI[1] + 1j * _TI[2]
 _P = np.array([[13 / 3 + 7 * _S6 / 3, -23 / 3 - 22 * _S6 / 3, 10 / 3 + 5 * _S6],
                [13 / 3 - 7 * _S6 / 3, -23 / 3 + 22 * _S6 / 3, 10 / 3 - 5 * _S6],
                [1 / 3, -8 / 3, 10 / 3]])
+_POWERS = np.array([[1.0], [2.0], [3.0]])  # x -> (x, x^2, x^3) of the dense output
+_DGETRS, _ZGETRS = scipy.linalg.lapack.dgetrs, scipy.linalg.lapack.zgetrs
 _NEWTON_MAXITER = 6
 _MIN_FACTOR, _MAX_FACTOR = 0.2, 10.0
 
@@ -139,46 +158,43 @@ class HeldRadau:
         self._f = FastCall(functions.f)
         self._f3 = FastCall(functions.f.map(3))
         self._jac = SparseJacobian(functions.f_y, dense=self.dense)
-        self._u3 = np.zeros((3, m))
         self.newton_tol = max(10 * np.finfo(float).eps / self.rtol, min(0.03, self.rtol**0.5))
         self.h = None  # desired step size
         self.h_old = None
         self.error_old = None
         self.J = None
         self.current_jac = False
-        self._lu: dict = {}  # step size -> (LU_real, LU_complex), for the current J
+        self._lu: dict = {}  # step size -> (solve_real, solve_complex), for the current J
         self._poly = None  # (y_old, Q, h) of the last accepted step, for Newton's initial guess
         self._f_end = None  # f at the end of the last step (with that step's u)
         self.nfev = self.njev = self.nlu = self.nsteps = self.nrejected = 0
 
     # -- linear algebra -----------------------------------------------------------------
     def _factor(self, h: float):
-        if h in self._lu:
-            self._lu[h] = self._lu.pop(h)  # most recently used last
-            return self._lu[h]
+        lu = self._lu.get(h)
+        if lu is not None:
+            if next(reversed(self._lu)) != h:
+                self._lu[h] = self._lu.pop(h)  # most recently used last
+            return lu
         if len(self._lu) >= self._cache:
             del self._lu[next(iter(self._lu))]  # the least recently used
         self.nlu += 2
         if self.dense:
             eye = np.eye(self.n)
-            real = scipy.linalg.lu_factor(_MU_REAL / h * eye - self.J, check_finite=False)
-            cplx = scipy.linalg.lu_factor(_MU_COMPLEX / h * eye - self.J, check_finite=False)
+            lu, piv = scipy.linalg.lu_factor(_MU_REAL / h * eye - self.J, check_finite=False)
+            real = lambda b, lu=lu, piv=piv: _DGETRS(lu, piv, b)[0]  # noqa: E731
+            lu, piv = scipy.linalg.lu_factor(_MU_COMPLEX / h * eye - self.J, check_finite=False)
+            cplx = lambda b, lu=lu, piv=piv: _ZGETRS(lu, piv, b)[0]  # noqa: E731
         else:
             eye = scipy.sparse.eye(self.n, format="csc")
             # minimum degree on A + A' (PDE Jacobians are structurally near symmetric): about
             # half the fill of SuperLU's default COLAMD on a 2-D Laplacian
             real = scipy.sparse.linalg.splu(((_MU_REAL / h) * eye - self.J).tocsc(),
-                                            permc_spec="MMD_AT_PLUS_A")
+                                            permc_spec="MMD_AT_PLUS_A").solve
             cplx = scipy.sparse.linalg.splu(((_MU_COMPLEX / h) * eye - self.J).tocsc(),
-                                            permc_spec="MMD_AT_PLUS_A")
+                                            permc_spec="MMD_AT_PLUS_A").solve
         self._lu[h] = (real, cplx)
         return self._lu[h]
-
-    def _solve(self, lu, b: np.ndarray) -> np.ndarray:
-        if self.dense:
-            getrs = scipy.linalg.lapack.zgetrs if np.iscomplexobj(lu[0]) else scipy.linalg.lapack.dgetrs
-            return getrs(lu[0], lu[1], b)[0]
-        return lu.solve(b)
 
     def _fun(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         self.nfev += 1
@@ -205,23 +221,22 @@ class HeldRadau:
             h1 = (0.01 / max(d1, d2)) ** 0.25
         return min(100 * h0, h1, tau)
 
-    def _newton(self, y, u, h, Z0, scale, lu):
+    def _newton(self, y, u3, h, Z0, scale, lu):
         M_real, M_complex = _MU_REAL / h, _MU_COMPLEX / h
         W = _TI @ Z0
         Z = Z0
         dW = np.empty_like(W)
         dW_norm_old = rate = None
         converged = False
-        self._u3[:] = u
         for k in range(_NEWTON_MAXITER):
             self.nfev += 3
-            F = self._f3(y + Z, self._u3).reshape(3, self.n)
+            F = self._f3(y + Z, u3).reshape(3, self.n)
             if not math.isfinite(F.sum()):
                 break
             f_real = _TI_REAL @ F - M_real * W[0]
             f_complex = _TI_COMPLEX @ F - M_complex * (W[1] + 1j * W[2])
-            dW[0] = self._solve(lu[0], f_real)
-            dc = self._solve(lu[1], f_complex)
+            dW[0] = lu[0](f_real)
+            dc = lu[1](f_complex)
             dW[1], dW[2] = dc.real, dc.imag
             dW_norm = _rms(dW / scale)
             if dW_norm_old is not None:
@@ -252,14 +267,16 @@ class HeldRadau:
         return max(0, math.ceil(math.log2(tau / h) - 1e-9)) if h < tau else 0
 
     def advance(
-        self, y: np.ndarray, u: np.ndarray, tau: float, offsets: np.ndarray, *, t0: float = 0.0
+        self, y: np.ndarray, u, tau: float, offsets: np.ndarray, *, t0: float = 0.0
     ) -> tuple[np.ndarray, int, str]:
         """Integrate over ``[0, tau]`` from ``y`` with ``u`` held; states at ``offsets``.
 
         Parameters
         ----------
         y : ndarray, shape (n,)
-        u : ndarray, shape (m,)
+        u : ndarray, shape (m,), or callable
+            The control held on the interval, or an open-loop control ``u(t) -> (m,)`` of the
+            absolute time, evaluated at the stages (``f(y, u(t))`` is then non-autonomous).
         tau : float
             Interval length.
         offsets : ndarray, shape (k,)
@@ -275,16 +292,24 @@ class HeldRadau:
             0 success, -1 failure (``Y`` is NaN from the failure on).
         message : str
         """
-        u = np.asarray(u, dtype=float).reshape(self.m)
+        if callable(u):
+            control = u
+            at = lambda s: np.asarray(control(t0 + s), dtype=float).reshape(self.m)  # noqa: E731
+            stages = lambda s, h: np.array([at(s + c * h) for c in _C])  # noqa: E731
+        else:
+            held = np.asarray(u, dtype=float).reshape(self.m)
+            held3 = np.tile(held, (3, 1))
+            at = lambda s: held  # noqa: E731
+            stages = lambda s, h: held3  # noqa: E731
         y = np.array(y, dtype=float)
         out = np.full((len(offsets), self.n), np.nan)
-        f = self._fun(y, u)
-        if not np.all(np.isfinite(f)):
+        f = self._fun(y, at(0.0))
+        if not math.isfinite(f.sum()):
             return out, -1, f"f(y, u) is not finite at t={t0:.6g}"
         if self.J is None:
-            self._new_jacobian(y, u)
+            self._new_jacobian(y, at(0.0))
         if self.h is None:
-            self.h = self._initial_step(y, f, u, tau)
+            self.h = self._initial_step(y, f, at(0.0), tau)
         jump = None if self._f_end is None else f - self._f_end  # f's jump with u
         min_step = 10 * np.spacing(t0 + tau)
         level = self._level(tau, self.h / 0.8)  # up to 25 % above the desired step
@@ -301,14 +326,14 @@ class HeldRadau:
             else:  # extrapolate the last step's collocation polynomial
                 y_prev, Q, h_prev = self._poly
                 x = 1.0 + h * _C / h_prev
-                Z0 = (y_prev[:, None] + Q @ np.vstack([x, x * x, x**3])).T - y
+                Z0 = (y_prev[:, None] + Q @ (x ** _POWERS)).T - y
                 if pos == 0 and jump is not None:
                     Z0 += (h * _C)[:, None] * jump
             scale = self.atol + np.abs(y) * self.rtol
-            converged, n_iter, Z, rate = self._newton(y, u, h, Z0, scale, lu)
+            converged, n_iter, Z, rate = self._newton(y, stages(t, h), h, Z0, scale, lu)
             if not converged:
                 if not self.current_jac:
-                    self._new_jacobian(y, u)
+                    self._new_jacobian(y, at(t))
                     continue
                 level, pos = level + 1, 2 * pos
                 self.h = 0.5 * h
@@ -316,12 +341,12 @@ class HeldRadau:
                 continue
             y_new = y + Z[-1]
             ZE = (_E @ Z) / h
-            error = self._solve(lu[0], f + ZE)
+            error = lu[0](f + ZE)
             scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
             error_norm = _rms(error / scale)
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1:
-                error = self._solve(lu[0], self._fun(y + error, u) + ZE)
+                error = lu[0](self._fun(y + error, at(t)) + ZE)
                 error_norm = _rms(error / scale)
             if error_norm > 1:
                 self.h = h * max(_MIN_FACTOR, safety * self._predict(h, error_norm))
@@ -341,15 +366,15 @@ class HeldRadau:
                 j_end += 1
             if j_end > j:
                 x = (offsets[j:j_end] - t) / h
-                out[j:j_end] = y + (Q @ np.vstack([x, x * x, x**3])).T
+                out[j:j_end] = y + (Q @ (x ** _POWERS)).T
                 if j_end == len(offsets) and pos == 2**level:
                     out[-1] = y_new
                 j = j_end
-            f = self._fun(y_new, u)
-            if not np.all(np.isfinite(y_new)) or not math.isfinite(f.sum()):
+            f = self._fun(y_new, at(t_new))
+            if not math.isfinite(y_new.sum()) or not math.isfinite(f.sum()):
                 return out, -1, f"Radau produced non-finite states at t={t0 + t_new:.6g}"
             if n_iter > 2 and rate > self._theta:
-                self._new_jacobian(y_new, u)
+                self._new_jacobian(y_new, at(t_new))
             else:
                 self.current_jac = False
             self._poly = (y, Q, h)

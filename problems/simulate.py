@@ -8,11 +8,11 @@ Integrators (``method``):
 * ``'radau'``: Radau IIA of order 5 with error control (``rtol``, ``atol``) and the sparse AD
   Jacobian ``f_y``, output on the grid ``t_k = k dt``. With a zero-order hold
   (``hold=tau``: the control is sampled every ``tau`` and held, the way to apply a
-  discontinuous feedback such as an HJB feedback over a discrete control set) or a constant
-  control, one integrator (:class:`problems.integrators.HeldRadau`) is set up for the whole
-  run and steps every hold interval without restarting: step size, Jacobian and LU factors
-  carry over. A control ``u(t)`` or feedback ``u(y)`` applied continuously goes to SciPy's
-  ``Radau``.
+  discontinuous feedback such as an HJB feedback over a discrete control set), one
+  integrator (:class:`problems.integrators.HeldRadau`) is set up for the whole run and steps
+  every hold interval without restarting: step size, Jacobian and LU factors carry over.
+  The same integrator runs a constant or open-loop control ``u(t)`` (evaluated at its
+  stages). A feedback ``u(y)`` applied continuously (no hold) goes to SciPy's ``Radau``.
 * ``'bdf'``: SciPy's variable-order BDF with the same Jacobian. A multistep method must
   restart after every jump of the control, so with a hold it restarts on every interval
   (slower; use ``'radau'`` for held loops).
@@ -173,11 +173,32 @@ def discounted_cost(t: np.ndarray, running_cost: np.ndarray, discount: float) ->
     return float(np.trapezoid(np.asarray(running_cost) * np.exp(-discount * t), t))
 
 
+def _rows(fn, *arrays: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """``fn`` at the rows of ``arrays`` (each (K, .)): returns (K, nnz of fn's output).
+
+    ``fn.map(chunk)`` through the buffer interface, ``ceil(K / chunk)`` calls; a map over
+    all ``K`` rows costs far more to build and call for long trajectories.
+    """
+    K = arrays[0].shape[0]
+    chunk = max(1, min(chunk, K))
+    call = FastCall(fn.map(chunk) if chunk > 1 else fn)
+    width = fn.nnz_out(0)
+    out = np.empty((K, width))
+    pads = [np.zeros((chunk, a.shape[1])) for a in arrays]
+    for s in range(0, K, chunk):
+        e = min(s + chunk, K)
+        for pad, a in zip(pads, arrays):
+            pad[: e - s] = a[s:e]
+        out[s:e] = call(*pads).reshape(chunk, width)[: e - s]
+    return out
+
+
 def _held_cost(problem: Problem, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> float:
     """Segment-wise trapezoid with ``u[k]`` held on ``[t_k, t_{k+1}]``."""
     decay = np.exp(-problem.discount * t)
-    left = problem.g(y[:-1], u[:-1]) * decay[:-1]
-    right = problem.g(y[1:], u[:-1]) * decay[1:]
+    g = problem.functions.g
+    left = _rows(g, y[:-1], u[:-1])[:, 0] * decay[:-1]
+    right = _rows(g, y[1:], u[:-1])[:, 0] * decay[1:]
     return float(np.sum(0.5 * np.diff(t) * (left + right)))
 
 
@@ -247,9 +268,10 @@ def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
                 raise FloatingPointError(
                     f"the integrator evaluated the {what} at a non-finite state at t={t:.6g}"
                 )
+            where = " (the state there is finite)" if what == "feedback" else ""
             raise ValueError(
-                f"{what} returned a non-finite control {v} at t={t:.6g} (the state there is "
-                f"finite); fix the {what} or the range it is evaluated on"
+                f"{what} returned a non-finite control {v} at t={t:.6g}{where}; fix the "
+                f"{what} or the range it is evaluated on"
             )
         return v
 
@@ -298,7 +320,7 @@ def simulate(
         State feedback ``u(y)`` (exclusive with ``control``).
     method : {'euler', 'radau', 'bdf'}
         Explicit Euler (the paper's scheme), Radau IIA (order 5; one integrator for a whole
-        held or constant-control run) or SciPy's BDF; the implicit ones use the sparse AD
+        held, constant or open-loop run) or SciPy's BDF; the implicit ones use the sparse AD
         Jacobian. See the module docstring.
     dt : float
         Euler step, and the output grid spacing for all methods (``T`` is rounded to a
@@ -364,11 +386,12 @@ def simulate(
         if status == 0 and not check_stability:
             status, message = _unchecked_growth(problem, x0, t, y)
         piecewise = True
-    elif method == "radau" and (per is not None or kind == "constant"):
+    elif method == "radau" and (per is not None or kind != "feedback"):
         y, u, nfev, status, message = _held_radau(
-            problem, x0, t, u_of, per=per or steps, rtol=rtol, atol=atol
+            problem, x0, t, u_of, per=per or steps, rtol=rtol, atol=atol,
+            open_loop=per is None and kind == "open-loop",
         )
-        piecewise = True
+        piecewise = per is not None or kind == "constant"
     elif per is not None:
         y, u, nfev, status, message = _restarted(
             problem, x0, t, u_of, method=method, per=per, rtol=rtol, atol=atol
@@ -381,8 +404,8 @@ def simulate(
         piecewise = kind == "constant"
     if status != 0:
         raise FloatingPointError(message)
-    running = problem.g(y, u)
-    z = problem.h(y) if problem.p else np.zeros((len(t), 0))
+    running = _rows(problem.functions.g, y, u)[:, 0]
+    z = _rows(problem.functions.h, y) if problem.p else np.zeros((len(t), 0))
     cost = _held_cost(problem, t, y, u) if piecewise else discounted_cost(t, running, problem.discount)
     if not (np.isfinite(cost) and abs(cost) <= BLOWUP):
         why = (_euler_reason(problem, dt) if method == "euler" else
@@ -464,28 +487,38 @@ def _euler(problem: Problem, x0: np.ndarray, t: np.ndarray, u_of) -> tuple:
     return y, u, K - 1, 0, f"explicit Euler reached T in {K - 1} steps"
 
 
-def _held_radau(problem, x0, t, u_of, *, per, rtol, atol):
+def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop):
+    """One :class:`HeldRadau` for the run: ``u`` sampled and held every ``per`` output
+    steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run."""
     stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol)
     K = len(t)
+    dt = t[1] - t[0]
     y = np.empty((K, problem.n))
     u = np.empty((K, problem.m))
     y[0] = x0
     for k0 in range(0, K - 1, per):
         k1 = min(k0 + per, K - 1)
-        uk = u_of(t[k0], y[k0])
-        u[k0:k1] = uk
+        if open_loop:
+            uk = lambda s: u_of(s, x0)  # noqa: E731 - the state is not used
+        else:
+            uk = u_of(t[k0], y[k0])
+            u[k0:k1] = uk
+        # interval length and offsets from integers: equal intervals, equal step sizes
         Y, status, reason = stepper.advance(
-            y[k0], uk, t[k1] - t[k0], t[k0 + 1 : k1 + 1] - t[k0], t0=t[k0]
+            y[k0], uk, (k1 - k0) * dt, dt * np.arange(1, k1 - k0 + 1), t0=t[k0]
         )
         y[k0 + 1 : k1 + 1] = Y
         if status == 0 and _blown_up(Y[-1]):
             status, reason = -1, f"the states {_blowup_what(Y[-1])} by t={t[k1]:.4g}"
         if status != 0:
             return y, u, stepper.nfev, -1, f"radau failed in [{t[k0]:.4g}, {t[k1]:.4g}]: {reason}"
+    if open_loop:
+        u[:] = [u_of(s, x0) for s in t]
     u[-1] = u_of(t[-1], y[-1])
-    message = (f"Radau IIA (one integrator for {-(-(K - 1) // per)} hold intervals) reached T: "
-               f"{stepper.nsteps} steps, {stepper.nrejected} rejected, {stepper.njev} "
-               f"Jacobians, {stepper.nlu} LU factorizations")
+    what = "u(t) at the stages" if open_loop else f"{-(-(K - 1) // per)} hold intervals"
+    message = (f"Radau IIA (one integrator for {what}) reached T: {stepper.nsteps} steps, "
+               f"{stepper.nrejected} rejected, {stepper.njev} Jacobians, {stepper.nlu} LU "
+               f"factorizations")
     return y, u, stepper.nfev, 0, message
 
 
@@ -619,14 +652,14 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
     y, u, t = trajectory.y, trajectory.u, trajectory.t
     lam = problem.discount
     vjp = FastCall(problem.functions.f_y_vjp)  # f_y' p by reverse mode: O(n) memory
-    gy = np.atleast_2d(problem.g_y(y, u))  # (K, n)
+    gy = _rows(problem.functions.g_y, y, u)  # (K, n)
     if trajectory.method == "euler":
         dts = np.diff(t)
         decay = np.exp(-lam * t)
         # source s_k: g(y_k, u_k) ends segment k on the left, g(y_k, u_{k-1}) segment k-1
         s = np.zeros_like(y)
         s[:-1] += (0.5 * dts * decay[:-1])[:, None] * gy[:-1]
-        s[1:] += (0.5 * dts * decay[1:])[:, None] * np.atleast_2d(problem.g_y(y[1:], u[:-1]))
+        s[1:] += (0.5 * dts * decay[1:])[:, None] * _rows(problem.functions.g_y, y[1:], u[:-1])
         p = np.empty_like(y)
         p[-1] = s[-1]
         for k in range(len(t) - 2, -1, -1):

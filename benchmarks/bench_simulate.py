@@ -1,0 +1,265 @@
+"""Simulation at scale: held closed loops without restarts, snapshots and closed loops at n = 10^4.
+
+``python benchmarks/bench_simulate.py [--parts burgers,showcase,paper] [--T-showcase 5]``
+
+* ``burgers``: the Table 2 closed loop (Burgers n = 61, hold 0.01, T = 5, output dt = 1e-3,
+  LQR snapped to the 41-value control set, from ``x01`` and ``x02``). Baseline: the former
+  implementation, one SciPy ``solve_ivp(method='Radau')`` per hold interval with the dense
+  AD Jacobian (kept below as ``restarted_loop``). New: ``problems.simulate(method='radau',
+  hold=0.01)`` (one Radau IIA integrator for the whole loop). Oracle: the baseline at
+  ``rtol=1e-12, atol=1e-14``. Target: at least 5x faster, same accuracy.
+* ``showcase``: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4), in a subprocess for its
+  own peak memory. ``reduction.pod_adjoint(p, 4)`` (target <= 60 s; oracle: the adjoint's
+  gradient against a central difference of the snapshot cost; baseline: the former default,
+  which refused to run); then an HJB feedback (POD basis l = 2 from the same snapshot run,
+  ``reduction.project``, a box around the uncontrolled run, ``hjb.solve`` on 41^2 nodes,
+  ``workbench.HJBFeedback``; built outside the timing) and its closed loop to T (target
+  <= 60 s; oracle: the same loop at ``rtol=1e-10``; baseline: the restarted SciPy loop with
+  sparse Jacobians on the first 0.5 time units). Peak memory target <= 4 GB.
+* ``paper``: wall time of ``python -m workbench paper`` with a fresh output directory
+  (target <= 90 s on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.integrate
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+
+import problems  # noqa: E402
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+
+
+def held_cost(problem, t, y, u) -> float:
+    decay = np.exp(-problem.discount * t)
+    return float(np.sum(0.5 * np.diff(t) * (problem.g(y[:-1], u[:-1]) * decay[:-1]
+                                            + problem.g(y[1:], u[:-1]) * decay[1:])))
+
+
+def restarted_loop(problem, x0, T, feedback, *, dt, hold, rtol, atol, sparse=False):
+    """The former held loop: one ``solve_ivp`` (Radau) per hold interval, AD Jacobian.
+
+    Returns (cost, u, seconds). ``sparse=False`` is the former ``simulate(method='radau',
+    hold=...)`` (dense ``f_y``, ``Problem.g``/``h`` on the whole trajectory).
+    """
+    fn = problem.functions
+    t = dt * np.arange(int(round(T / dt)) + 1)
+    per = int(round(hold / dt))
+    y = np.empty((len(t), problem.n))
+    u = np.empty((len(t), problem.m))
+    y[0] = x0
+    start, cpu = time.perf_counter(), time.process_time()
+    for k0 in range(0, len(t) - 1, per):
+        k1 = min(k0 + per, len(t) - 1)
+        uk = feedback(y[k0])
+        u[k0:k1] = uk
+        jac = ((lambda s, yy: fn.f_y(yy, uk).sparse()) if sparse
+               else (lambda s, yy: np.asarray(fn.f_y(yy, uk))))
+        sol = scipy.integrate.solve_ivp(
+            lambda s, yy: np.asarray(fn.f(yy, uk)).reshape(-1), (t[k0], t[k1]), y[k0],
+            method="Radau", t_eval=t[k0:k1 + 1], jac=jac, rtol=rtol, atol=atol)
+        if sol.status != 0:
+            raise RuntimeError(sol.message)
+        y[k0 + 1:k1 + 1] = sol.y.T[1:]
+    u[-1] = feedback(y[-1])
+    # the former simulate's post-processing: running cost, output, held cost
+    problem.g(y, u), problem.h(y)
+    cost = held_cost(problem, t, y, u)
+    return cost, u, (time.perf_counter() - start, time.process_time() - cpu)
+
+
+def part_burgers() -> list[dict]:
+    import hjb
+    import reduction
+
+    p = problems.burgers()
+    lin = p.linearize()
+    K = reduction.lqr(lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount).K
+    U = np.linspace(-5.0, 5.0, 41)[:, None]
+    fb = lambda y: U[hjb.snap(U, -(K @ y)[None])[0]]  # noqa: E731
+    T, dt, hold = 5.0, 1e-3, 1e-2
+    rows = []
+    for s in ("x01", "x02"):
+        x0 = p.initial_states[s]
+        ref, u_ref, (ref_s, _) = restarted_loop(p, x0, T, fb, dt=dt, hold=hold, rtol=1e-12,
+                                                atol=1e-14)
+        old, u_old, (old_s, old_cpu) = restarted_loop(p, x0, T, fb, dt=dt, hold=hold, rtol=1e-8,
+                                                      atol=1e-10)
+        start, cpu = time.perf_counter(), time.process_time()
+        tr = problems.simulate(p, x0, T, feedback=fb, method="radau", dt=dt, hold=hold)
+        new_s, new_cpu = time.perf_counter() - start, time.process_time() - cpu
+        rows.append(dict(state=s, old_s=old_s, new_s=new_s, ratio=old_s / new_s,
+                         old_cpu=old_cpu, new_cpu=new_cpu, cpu_ratio=old_cpu / new_cpu,
+                         old_err=abs(old / ref - 1), new_err=abs(tr.cost / ref - 1), cost=tr.cost,
+                         ref=ref, ref_s=ref_s,
+                         switches=int(np.sum(np.any(tr.u[:-1:10] != u_ref[:-1:10], axis=1))),
+                         message=tr.message))
+    return rows
+
+
+def part_showcase(T_loop: float) -> dict:
+    import hjb
+    import reduction
+    import workbench
+
+    out: dict = {}
+    start = time.perf_counter()
+    p = problems.reaction_diffusion_2d(n=100)
+    out["build_s"] = time.perf_counter() - start
+    out["n"] = p.n
+    # the former default: explicit Euler with dt = 1e-3 (checked)
+    try:
+        problems.simulate(p, np.zeros(p.n), 2 * np.pi, control=np.sin, dt=1e-3)
+        out["old_default"] = "ran"
+    except ValueError as exc:
+        out["old_default"] = str(exc).split(";")[0]
+    start = time.perf_counter()
+    basis = reduction.pod_adjoint(p, 4)
+    out["pod_adjoint_s"] = time.perf_counter() - start
+    out["pod_adjoint_peak_mb"] = peak_mb()
+    run, adj = basis.info["trajectory"], basis.info["adjoint"]
+    out["integrator"] = basis.info["integrator"]
+    out["snapshots"] = basis.info["snapshots"]
+    out["forward_s"] = run.elapsed
+    # oracle: the adjoint's gradient against a central difference of the snapshot cost
+    d = np.random.default_rng(0).standard_normal(p.n) * 0.01
+    eps = 1e-3
+    costs = [problems.simulate(p, run.y[0] + sgn * eps * d, run.t[-1], control=np.sin,
+                               method="radau", dt=run.dt).cost for sgn in (1, -1)]
+    fd = (costs[0] - costs[1]) / (2 * eps)
+    out["gradient_err"] = abs(adj.gradient @ d - fd) / abs(fd)
+
+    # HJB feedback from a POD basis of the same snapshot run (not timed with the loop)
+    start = time.perf_counter()
+    pod = reduction.pod(p, 2, trajectory=run)
+    model = reduction.project(p, pod)
+    x0 = p.initial_states["bump"]
+    free = problems.simulate(p, x0, T_loop, method="radau", dt=0.05)
+    lo, hi = reduction.box_from_states(pod, np.vstack([free.y, run.y]), margin=0.2)
+    controls = np.linspace(-5.0, 5.0, 41)[:, None]
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41, 41)), controls,
+                    discount=p.discount, progress=False)
+    fb = workbench.HJBFeedback(p, pod.W, sol.gradient, controls, lo, hi)
+    out["feedback_build_s"] = time.perf_counter() - start
+    out["hjb_message"] = sol.message
+    out["uncontrolled_cost"] = free.cost
+
+    spent = [0.0, 0]
+
+    def timed(y):
+        s = time.perf_counter()
+        v = fb(y)
+        spent[0] += time.perf_counter() - s
+        spent[1] += 1
+        return v
+
+    kw = dict(feedback=timed, method="radau", dt=0.01, hold=0.01)
+    start = time.perf_counter()
+    tr = problems.simulate(p, x0, T_loop, **kw)
+    out["loop_s"] = time.perf_counter() - start
+    out["loop_feedback_s"], out["loop_feedback_calls"] = spent
+    out["loop_cost"] = tr.cost
+    out["loop_message"] = tr.message
+    ref = problems.simulate(p, x0, T_loop, rtol=1e-10, atol=1e-12, **dict(kw, feedback=fb))
+    out["loop_ref_cost"] = ref.cost
+    out["loop_err"] = abs(tr.cost / ref.cost - 1)
+    # baseline on the first 0.5 time units: restarted SciPy Radau with sparse Jacobians
+    T0 = min(0.5, T_loop)
+    start = time.perf_counter()
+    prefix = problems.simulate(p, x0, T0, **dict(kw, feedback=fb))
+    out["prefix_new_s"] = time.perf_counter() - start
+    base_cost, _, (out["prefix_old_s"], _) = restarted_loop(p, x0, T0, fb, dt=0.01, hold=0.01,
+                                                            rtol=1e-8, atol=1e-10, sparse=True)
+    out["prefix_T"] = T0
+    out["prefix_cost_diff"] = abs(prefix.cost / base_cost - 1)
+    out["peak_mb"] = peak_mb()
+    return out
+
+
+def part_paper() -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "workbench", "paper", "--out", tmp, "--no-progress"],
+                       cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        return time.perf_counter() - start
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--parts", default="burgers,showcase,paper")
+    parser.add_argument("--T-showcase", type=float, default=5.0, help="closed-loop horizon at n = 10^4")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:  # the showcase in its own process (its own peak memory)
+        print(json.dumps(part_showcase(args.T_showcase)))
+        return 0
+    parts = args.parts.split(",")
+    ok = True
+    if "burgers" in parts:
+        rows = part_burgers()
+        print("Burgers n = 61, hold 0.01, T = 5, LQR snapped to 41 controls "
+              "(oracle: restarted SciPy Radau at rtol 1e-12)")
+        print(f"{'state':6} {'restarted s':>11} {'held s':>8} {'speed-up':>8} {'CPU s old/new':>14} "
+              f"{'CPU x':>6} {'rel err old':>11} {'rel err new':>11} {'ctrl diffs':>10}  target >= 5x")
+        for r in rows:
+            print(f"{r['state']:6} {r['old_s']:11.3f} {r['new_s']:8.3f} {r['ratio']:7.1f}x "
+                  f"{r['old_cpu']:6.2f}/{r['new_cpu']:<6.2f} {r['cpu_ratio']:5.1f}x "
+                  f"{r['old_err']:11.1e} {r['new_err']:11.1e} {r['switches']:10d}  "
+                  f"{'met' if r['ratio'] >= 5 else 'NOT met'}")
+            ok &= r["ratio"] >= 5
+        print(f"  ({rows[0]['message']})")
+    if "showcase" in parts:
+        res = subprocess.run([sys.executable, __file__, "--child", "--T-showcase", str(args.T_showcase)],
+                             cwd=ROOT, check=True, capture_output=True, text=True)
+        out = json.loads(res.stdout.strip().splitlines()[-1])
+        print(f"\nreaction_diffusion_2d(n=100): n = {out['n']} (built in {out['build_s']:.1f} s)")
+        print(f"  former default: {out['old_default']}")
+        met = out["pod_adjoint_s"] <= 60
+        print(f"  pod_adjoint(p, 4)       {out['pod_adjoint_s']:7.1f} s  ({out['integrator']}, "
+              f"{out['snapshots']} snapshots, forward run {out['forward_s']:.1f} s); gradient vs "
+              f"central difference: rel err {out['gradient_err']:.1e}   target <= 60 s "
+              f"{'met' if met else 'NOT met'}")
+        ok &= met
+        met = out["loop_s"] <= 60
+        print(f"  HJB feedback built in {out['feedback_build_s']:.1f} s ({out['hjb_message']})")
+        print(f"  closed loop to T={args.T_showcase:g}    {out['loop_s']:7.1f} s  (feedback calls "
+              f"{out['loop_feedback_calls']}, {out['loop_feedback_s']:.1f} s of it); cost "
+              f"{out['loop_cost']:.6g} vs rtol 1e-10: rel err {out['loop_err']:.1e} "
+              f"(uncontrolled {out['uncontrolled_cost']:.6g})   target <= 60 s "
+              f"{'met' if met else 'NOT met'}")
+        ok &= met
+        print(f"  first {out['prefix_T']:g} time units: held {out['prefix_new_s']:.1f} s, "
+              f"restarted SciPy (sparse) {out['prefix_old_s']:.1f} s = "
+              f"{out['prefix_old_s'] / out['prefix_new_s']:.1f}x; costs differ by "
+              f"{out['prefix_cost_diff']:.1e}")
+        met = out["peak_mb"] <= 4000
+        print(f"  peak memory {out['peak_mb']:.0f} MB (after pod_adjoint "
+              f"{out['pod_adjoint_peak_mb']:.0f} MB)   target <= 4 GB {'met' if met else 'NOT met'}")
+        print(f"  ({out['loop_message']})")
+        ok &= met
+    if "paper" in parts:
+        seconds = part_paper()
+        met = seconds <= 90
+        print(f"\npython -m workbench paper (fresh output): {seconds:.0f} s   target <= 90 s "
+              f"{'met' if met else 'NOT met'}")
+        ok &= met
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
