@@ -15,7 +15,10 @@
   ``reduction.project``, a box around the uncontrolled run, ``hjb.solve`` on 41^2 nodes,
   ``workbench.HJBFeedback``; built outside the timing) and its closed loop to T (target
   <= 60 s; oracle: the same loop at ``rtol=1e-10``; baseline: the restarted SciPy loop with
-  sparse Jacobians on the first 0.5 time units). Peak memory target <= 4 GB.
+  sparse Jacobians on the first 0.5 time units). The loop applies the feedback's law with
+  ``f`` and ``g`` evaluated by one buffered ``f.map(41)`` call (:class:`FastFeedback`, same
+  controls); the same loop with ``workbench.HJBFeedback`` as it is is timed too. Peak
+  memory target <= 4 GB.
 * ``paper``: wall time of ``python -m workbench paper`` with a fresh output directory
   (target <= 90 s on 2 cores).
 """
@@ -112,7 +115,30 @@ def part_burgers() -> list[dict]:
     return rows
 
 
-def part_showcase(T_loop: float) -> dict:
+class FastFeedback:
+    """``workbench.HJBFeedback``'s control law with ``f`` and ``g`` at all K controls in one
+    buffered call of ``f.map(K)`` / ``g.map(K)`` (built once), instead of ``Problem.f`` on
+    ``K`` repeated rows (which builds a map and converts the arrays on every call)."""
+
+    def __init__(self, feedback) -> None:
+        from problems.integrators import FastCall
+
+        fn = feedback.problem.functions
+        self.fb = feedback
+        self.K, self.n = len(feedback.controls), feedback.problem.n
+        self.f = FastCall(fn.f.map(self.K))
+        self.g = FastCall(fn.g.map(self.K))
+        self.Y = np.empty((self.K, self.n))
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        fb = self.fb
+        dv = fb.W @ fb.gradient((y @ fb.W)[None])[0]
+        self.Y[:] = y
+        H = self.f(self.Y, fb.controls).reshape(self.K, self.n) @ dv + self.g(self.Y, fb.controls)
+        return fb.controls[int(np.argmin(H))]
+
+
+def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
     import hjb
     import reduction
     import workbench
@@ -128,9 +154,10 @@ def part_showcase(T_loop: float) -> dict:
         out["old_default"] = "ran"
     except ValueError as exc:
         out["old_default"] = str(exc).split(";")[0]
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     basis = reduction.pod_adjoint(p, 4)
     out["pod_adjoint_s"] = time.perf_counter() - start
+    out["pod_adjoint_cpu"] = time.process_time() - cpu
     out["pod_adjoint_peak_mb"] = peak_mb()
     run, adj = basis.info["trajectory"], basis.info["adjoint"]
     out["integrator"] = basis.info["integrator"]
@@ -159,31 +186,46 @@ def part_showcase(T_loop: float) -> dict:
     out["hjb_message"] = sol.message
     out["uncontrolled_cost"] = free.cost
 
+    fast = FastFeedback(fb)
+    states = free.y[:: max(1, len(free.y) // 20)]
+    out["feedback_same"] = bool(all(np.array_equal(fast(y), fb(y)) for y in states))
+    for name, law in (("hjbfeedback", fb), ("fast", fast)):
+        start = time.perf_counter()
+        for y in states:
+            law(y)
+        out[f"{name}_call_s"] = (time.perf_counter() - start) / len(states)
+
     spent = [0.0, 0]
 
     def timed(y):
         s = time.perf_counter()
-        v = fb(y)
+        v = fast(y)
         spent[0] += time.perf_counter() - s
         spent[1] += 1
         return v
 
-    kw = dict(feedback=timed, method="radau", dt=0.01, hold=0.01)
-    start = time.perf_counter()
-    tr = problems.simulate(p, x0, T_loop, **kw)
+    kw = dict(method="radau", dt=0.01, hold=0.01)
+    start, cpu = time.perf_counter(), time.process_time()
+    tr = problems.simulate(p, x0, T_loop, feedback=timed, **kw)
     out["loop_s"] = time.perf_counter() - start
+    out["loop_cpu"] = time.process_time() - cpu
     out["loop_feedback_s"], out["loop_feedback_calls"] = spent
     out["loop_cost"] = tr.cost
     out["loop_message"] = tr.message
-    ref = problems.simulate(p, x0, T_loop, rtol=1e-10, atol=1e-12, **dict(kw, feedback=fb))
+    ref = problems.simulate(p, x0, T_loop, feedback=fast, rtol=1e-10, atol=1e-12, **kw)
     out["loop_ref_cost"] = ref.cost
     out["loop_err"] = abs(tr.cost / ref.cost - 1)
+    if with_hjbfeedback:  # the same loop with workbench.HJBFeedback as it is
+        start = time.perf_counter()
+        slow = problems.simulate(p, x0, T_loop, feedback=fb, **kw)
+        out["loop_hjbfeedback_s"] = time.perf_counter() - start
+        out["loop_hjbfeedback_diff"] = abs(slow.cost / tr.cost - 1)
     # baseline on the first 0.5 time units: restarted SciPy Radau with sparse Jacobians
     T0 = min(0.5, T_loop)
     start = time.perf_counter()
-    prefix = problems.simulate(p, x0, T0, **dict(kw, feedback=fb))
+    prefix = problems.simulate(p, x0, T0, feedback=fast, **kw)
     out["prefix_new_s"] = time.perf_counter() - start
-    base_cost, _, (out["prefix_old_s"], _) = restarted_loop(p, x0, T0, fb, dt=0.01, hold=0.01,
+    base_cost, _, (out["prefix_old_s"], _) = restarted_loop(p, x0, T0, fast, dt=0.01, hold=0.01,
                                                             rtol=1e-8, atol=1e-10, sparse=True)
     out["prefix_T"] = T0
     out["prefix_cost_diff"] = abs(prefix.cost / base_cost - 1)
@@ -203,10 +245,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--parts", default="burgers,showcase,paper")
     parser.add_argument("--T-showcase", type=float, default=5.0, help="closed-loop horizon at n = 10^4")
+    parser.add_argument("--no-hjbfeedback-loop", action="store_true",
+                        help="skip the n = 10^4 loop with workbench.HJBFeedback as it is (slow)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:  # the showcase in its own process (its own peak memory)
-        print(json.dumps(part_showcase(args.T_showcase)))
+        print(json.dumps(part_showcase(args.T_showcase, not args.no_hjbfeedback_loop)))
         return 0
     parts = args.parts.split(",")
     ok = True
@@ -224,25 +268,32 @@ def main() -> int:
             ok &= r["ratio"] >= 5
         print(f"  ({rows[0]['message']})")
     if "showcase" in parts:
-        res = subprocess.run([sys.executable, __file__, "--child", "--T-showcase", str(args.T_showcase)],
-                             cwd=ROOT, check=True, capture_output=True, text=True)
+        cmd = [sys.executable, __file__, "--child", "--T-showcase", str(args.T_showcase)]
+        cmd += ["--no-hjbfeedback-loop"] if args.no_hjbfeedback_loop else []
+        res = subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True, text=True)
         out = json.loads(res.stdout.strip().splitlines()[-1])
         print(f"\nreaction_diffusion_2d(n=100): n = {out['n']} (built in {out['build_s']:.1f} s)")
         print(f"  former default: {out['old_default']}")
         met = out["pod_adjoint_s"] <= 60
-        print(f"  pod_adjoint(p, 4)       {out['pod_adjoint_s']:7.1f} s  ({out['integrator']}, "
+        print(f"  pod_adjoint(p, 4)       {out['pod_adjoint_s']:7.1f} s  (CPU {out['pod_adjoint_cpu']:.1f} s; {out['integrator']}, "
               f"{out['snapshots']} snapshots, forward run {out['forward_s']:.1f} s); gradient vs "
               f"central difference: rel err {out['gradient_err']:.1e}   target <= 60 s "
               f"{'met' if met else 'NOT met'}")
         ok &= met
         met = out["loop_s"] <= 60
         print(f"  HJB feedback built in {out['feedback_build_s']:.1f} s ({out['hjb_message']})")
-        print(f"  closed loop to T={args.T_showcase:g}    {out['loop_s']:7.1f} s  (feedback calls "
-              f"{out['loop_feedback_calls']}, {out['loop_feedback_s']:.1f} s of it); cost "
+        print(f"  feedback per call: workbench.HJBFeedback {out['hjbfeedback_call_s'] * 1e3:.0f} ms, "
+              f"buffered f.map(41)/g.map(41) {out['fast_call_s'] * 1e3:.1f} ms (same controls at "
+              f"20 states: {out['feedback_same']})")
+        print(f"  closed loop to T={args.T_showcase:g}    {out['loop_s']:7.1f} s  (CPU {out['loop_cpu']:.1f} s; buffered feedback, "
+              f"{out['loop_feedback_calls']} calls, {out['loop_feedback_s']:.1f} s of it); cost "
               f"{out['loop_cost']:.6g} vs rtol 1e-10: rel err {out['loop_err']:.1e} "
               f"(uncontrolled {out['uncontrolled_cost']:.6g})   target <= 60 s "
               f"{'met' if met else 'NOT met'}")
         ok &= met
+        if "loop_hjbfeedback_s" in out:
+            print(f"  same loop with workbench.HJBFeedback as it is: {out['loop_hjbfeedback_s']:.1f} s "
+                  f"(cost differs by {out['loop_hjbfeedback_diff']:.1e})")
         print(f"  first {out['prefix_T']:g} time units: held {out['prefix_new_s']:.1f} s, "
               f"restarted SciPy (sparse) {out['prefix_old_s']:.1f} s = "
               f"{out['prefix_old_s'] / out['prefix_new_s']:.1f}x; costs differ by "

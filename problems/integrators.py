@@ -6,15 +6,16 @@
   implicit steps.
 * :class:`HeldRadau` integrates ``y' = f(y, u)`` with ``u`` held constant on consecutive
   intervals (a zero-order hold), or with an open-loop ``u(t)`` evaluated at the stages, by
-  the 3-stage Radau IIA method of order 5, with the error
-  control, simplified Newton iteration and dense output of SciPy's ``Radau`` (Hairer and
-  Wanner, *Solving ODEs II*, section IV.8). It is set up once per closed loop: the step
-  size, the Jacobian and its LU factors carry over from one hold interval to the next, so
-  the integrator never restarts. A one-step method needs no history, so a jump of ``u`` at
-  an interval boundary costs nothing but a fresh ``f``. Each interval is cut into equal
-  steps (``tau / k``), so a step size that suits the whole loop reuses one factorization.
+  the 3-stage Radau IIA method of order 5 with the error control, simplified Newton
+  iteration and dense output of SciPy's ``Radau`` (Hairer and Wanner, *Solving ODEs II*,
+  section IV.8). It is set up once per closed loop: the step size, the Jacobian and its LU
+  factors carry over from one hold interval to the next, so the integrator never restarts
+  (a one-step method needs no history, so a jump of ``u`` at an interval boundary costs only
+  a fresh ``f``). Steps are ``tau / 2^j`` on an interval of length ``tau``, so equal
+  intervals use the same few step sizes, each factorized once while the Jacobian is kept.
   The Jacobian is the sparse AD ``f_y`` (SuperLU) above :data:`DENSE_MAX` states, dense
-  LAPACK below; memory is O(nnz of the LU factors), linear in ``n`` for banded problems.
+  LAPACK below. Memory: the LU factors of up to 16 step sizes, linear in ``n`` for banded
+  Jacobians (about 12 MB of factors per step size for the 2-D showcase at n = 10^4).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import scipy.linalg.lapack
 import scipy.sparse
 import scipy.sparse.linalg
 
-__all__ = ["FastCall", "HeldRadau", "DENSE_MAX"]
+__all__ = ["FastCall", "SparseJacobian", "HeldRadau", "DENSE_MAX"]
 
 #: States up to which the implicit steps use dense LAPACK LU (SuperLU above).
 DENSE_MAX = 200
@@ -145,7 +146,6 @@ class HeldRadau:
     rtol, atol : float
         Local error tolerances (SciPy's weighted RMS norm).
     """
-
 
     def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float) -> None:
         self.n, self.m = n, m

@@ -124,7 +124,8 @@ def snapshot_trajectory(
     method: str = "auto",
     max_snapshots: int = 500,
 ) -> problems.Trajectory:
-    """The snapshot run of the paper: ``u(t) = sin t`` on ``[0, 2 pi]``, explicit Euler.
+    """The snapshot run of the paper: ``u(t) = sin t`` on ``[0, 2 pi]``, explicit Euler
+    (Radau IIA by default where explicit Euler would be unstable).
 
     Parameters
     ----------
@@ -175,7 +176,7 @@ def _snapshot_run(problem, *, control, T, x0, dt, method, max_snapshots):
                 f"{sorted(problem.initial_states)}; pass an array of shape ({problem.n},)"
             )
         x0 = problem.initial_states[x0]
-    reason = "requested"
+    reason = f"method={method!r} requested"
     if method == "auto":
         limit = euler_step_limit(problem)
         if float(dt) <= 0.95 * limit:
@@ -185,8 +186,9 @@ def _snapshot_run(problem, *, control, T, x0, dt, method, max_snapshots):
             method = "radau"
             reason = (f"dt={dt:g} exceeds 0.95 times explicit Euler's stability limit "
                       f"{limit:.3g}; implicit Radau IIA with the sparse Jacobian")
-    if method == "euler":
-        run = problems.simulate(problem, x0, T, control=control, method="euler", dt=dt)
+    if method == "euler":  # 'auto' has checked the step already
+        run = problems.simulate(problem, x0, T, control=control, method="euler", dt=dt,
+                                check_stability=reason.endswith("requested"))
     else:
         spacing = max(float(dt), float(T) / max_snapshots)
         run = problems.simulate(problem, x0, T, control=control, method=method, dt=spacing)
