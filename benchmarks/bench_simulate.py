@@ -233,12 +233,16 @@ def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
     return out
 
 
-def part_paper() -> float:
+def part_paper() -> tuple[float, float]:
+    """Wall and CPU seconds (user + system of the run and its workers)."""
     with tempfile.TemporaryDirectory() as tmp:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         subprocess.run([sys.executable, "-m", "workbench", "paper", "--out", tmp, "--no-progress"],
                        cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-        return time.perf_counter() - start
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return time.perf_counter() - start, cpu
 
 
 def main() -> int:
@@ -304,9 +308,10 @@ def main() -> int:
         print(f"  ({out['loop_message']})")
         ok &= met
     if "paper" in parts:
-        seconds = part_paper()
+        seconds, cpu = part_paper()
         met = seconds <= 90
-        print(f"\npython -m workbench paper (fresh output): {seconds:.0f} s   target <= 90 s "
+        print(f"\npython -m workbench paper (fresh output): {seconds:.0f} s (CPU {cpu:.0f} s; "
+              f"1-min load average at the end {open('/proc/loadavg').read().split()[0]})   target <= 90 s "
               f"{'met' if met else 'NOT met'}")
         ok &= met
     return 0 if ok else 1
