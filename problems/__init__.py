@@ -28,6 +28,7 @@ from .simulate import (
     adjoint,
     discounted_cost,
     euler_stability_limit,
+    problem_fingerprint,
     simulate,
 )
 
@@ -49,4 +50,5 @@ __all__ = [
     "SPARSE_MIN_N",
     "save",
     "load",
+    "problem_fingerprint",
 ]
