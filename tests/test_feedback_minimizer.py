@@ -183,3 +183,25 @@ def test_exact_minimizer_closes_the_control_set_gap_on_burgers():
     # within 2 % of x'Px of the linearization (0.01997; the open-loop optimum of the
     # nonlinear model with this hold is 0.02030, measured)
     assert cost["exact"] < 1.02 * lq.value(x0), cost
+
+
+def test_set_feedback_matches_the_hamiltonian_formula_and_pickles(burgers):
+    """The buffered evaluation gives the argmin of f(y,u).W Dv(W'y) + g(y,u) over the set,
+    the same as Problem.f / Problem.g on the repeated rows, and survives pickling."""
+    import pickle
+
+    p = burgers
+    rng = np.random.default_rng(3)
+    W = np.linalg.qr(rng.standard_normal((p.n, 2)))[0]
+    controls = np.linspace(-5, 5, 41)[:, None]
+    fb = HJBFeedback(problem=p, W=W, gradient=lambda Z: np.tanh(3 * Z), controls=controls)
+    Y = 0.3 * rng.standard_normal((6, p.n))
+    U, H = fb.values(Y)
+    for y, u, h in zip(Y, U, H):
+        dv = W @ np.tanh(3 * (y @ W))
+        ham = p.f(np.repeat(y[None], 41, 0), controls) @ dv + p.g(np.repeat(y[None], 41, 0), controls)
+        assert u[0] == controls[np.argmin(ham), 0]
+        assert h == pytest.approx(ham.min(), rel=1e-12, abs=1e-14)
+    q = pickle.loads(pickle.dumps(HJBFeedback(problem=p, W=W, gradient=np.negative, controls=controls)))
+    np.testing.assert_array_equal(q.values(Y)[0], HJBFeedback(problem=p, W=W, gradient=np.negative,
+                                                               controls=controls).values(Y)[0])

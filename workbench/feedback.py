@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 
 import problems
 from hjb.affine import split
+from problems.integrators import FastCall
 from hjb.polynomial import MINIMIZERS
 
 __all__ = ["HJBFeedback", "outside_fraction", "linear_feedback"]
@@ -69,6 +70,10 @@ class HJBFeedback:
     controls: np.ndarray
     minimizer: str = "set"
     _control_cost: np.ndarray | None = field(default=None, init=False, repr=False)
+    # f and g at all K controls of one state, compiled once (CasADi's buffer interface: no
+    # per-call map construction or DM conversion, which dominate at n = 10^4).
+    _f_all: Any = field(default=None, init=False, repr=False, compare=False)
+    _g_all: Any = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_solution(cls, problem: problems.Problem, basis: Any, solution: Any, *,
@@ -109,6 +114,14 @@ class HJBFeedback:
 
     def __post_init__(self) -> None:
         self._validate()
+        K = len(self.controls)
+        fn = self.problem.functions
+        object.__setattr__(self, "_f_all", FastCall(fn.f.map(K) if K > 1 else fn.f))
+        object.__setattr__(self, "_g_all", FastCall(fn.g.map(K) if K > 1 else fn.g))
+
+    def __reduce__(self):
+        # the compiled buffers do not pickle; rebuild them from the fields
+        return (_rebuild, (self.problem, self.W, self.gradient, self.controls, self.minimizer))
 
     def _validate(self) -> None:
         """Check W, controls, gradient and minimizer; R of the exact minimizer."""
@@ -189,12 +202,13 @@ class HJBFeedback:
         dv = self.costate(Y)  # (N, n): W Dv_l(W'y)
         if self.minimizer == "exact":
             return self._exact(Y, dv)
-        N, K = Y.shape[0], self.controls.shape[0]
-        Yk = np.repeat(Y, K, axis=0)
-        Uk = np.tile(self.controls, (N, 1))
-        F = self.problem.f(Yk, Uk).reshape(N, K, -1)
-        G = np.asarray(self.problem.g(Yk, Uk)).reshape(N, K)
-        H = np.einsum("nkj,nj->nk", F, dv) + G
+        (N, n), K = Y.shape, self.controls.shape[0]
+        H = np.empty((N, K))
+        Yk = np.empty((K, n))
+        for i in range(N):  # one buffered call of f and g on all K controls per state
+            Yk[:] = Y[i]
+            F = self._f_all(Yk, self.controls).reshape(K, n)
+            H[i] = F @ dv[i] + self._g_all(Yk, self.controls)
         k = np.argmin(H, axis=1)
         return self.controls[k], H[np.arange(N), k]
 
@@ -214,6 +228,11 @@ class HJBFeedback:
             raise ValueError(f"y must have shape ({self.problem.n},) (one state of problem "
                              f"{self.problem.name!r}), got shape {y.shape}")
         return self.values(y[None, :])[0][0]
+
+
+def _rebuild(problem, W, gradient, controls, minimizer) -> HJBFeedback:
+    return HJBFeedback(problem=problem, W=W, gradient=gradient, controls=controls,
+                       minimizer=minimizer)
 
 
 def linear_feedback(K: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
