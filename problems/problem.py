@@ -60,16 +60,46 @@ def _as_column(name: str, expr: Any, *, allow_none: bool = False):
     return expr
 
 
-def _as_vector(name: str, value: Any, size: int, default: float) -> np.ndarray:
+def _as_vector(
+    name: str, value: Any, size: int, default: float, *, allow_inf: bool = False
+) -> np.ndarray:
+    """``value`` as a float vector of shape (size,): a scalar fills it, None gives
+    ``default``; NaN is refused, and so is inf unless ``allow_inf``."""
     if value is None:
         return np.full(size, float(default))
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be a number or an array of numbers of shape ({size},), "
+                        f"got {value!r} ({err})") from None
+    if np.iscomplexobj(np.asarray(value)):
+        raise TypeError(f"{name} must be real, got the complex value {value!r}")
     if arr.ndim == 0:
         arr = np.full(size, float(arr))
     arr = arr.reshape(-1) if arr.size == size else arr
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got shape {np.shape(value)}")
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if bad.any():
+        what = "NaN" if allow_inf else "NaN or inf"
+        raise ValueError(
+            f"{name} contains {what} at indices {np.flatnonzero(bad)[:5].tolist()} "
+            f"(value {arr[bad][0]}); pass {'numbers (+-inf for no bound)' if allow_inf else 'finite numbers'}"
+        )
     return arr
+
+
+def _as_pair(name: str, value: Any) -> tuple[Any, Any]:
+    """``value`` as ``(first, second)``; None gives ``(None, None)``."""
+    if value is None:
+        return None, None
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise TypeError(f"{name} must be a pair (first, second) or None, got {value!r}")
+    return value[0], value[1]
+
+
+def _symbol_kind(expr: Any) -> str:
+    return "SX" if isinstance(expr, ca.SX) else "MX"
 
 
 @dataclass(frozen=True, eq=False)
@@ -410,6 +440,7 @@ class Problem:
                     f"got {type(sym).__name__}"
                 )
             setattr_(name, _as_column(name, sym))
+        self._check_one_symbol_type()
         n, m = self.state.shape[0], self.control.shape[0]
         rhs = _as_column("rhs", self.rhs)
         if rhs.shape != (n, 1):
@@ -421,17 +452,28 @@ class Problem:
         if self.cost.numel() != 1:
             raise ValueError(f"cost must be scalar, got shape {self.cost.shape}")
         output = _as_column("output", self.output, allow_none=True)
+        if isinstance(self.discount, (bool, np.bool_)) or not isinstance(
+            self.discount, (int, float, np.integer, np.floating)
+        ):
+            raise TypeError(f"discount must be a real number, got {type(self.discount).__name__} "
+                            f"{self.discount!r}; pass e.g. discount=0.5")
         discount = float(self.discount)
         if not (np.isfinite(discount) and discount >= 0):
             raise ValueError(f"discount={self.discount} must be finite and >= 0")
-        lo, hi = self.control_bounds if self.control_bounds is not None else (None, None)
-        lo = _as_vector("control_bounds[0]", lo, m, -np.inf)
-        hi = _as_vector("control_bounds[1]", hi, m, np.inf)
-        if np.any(lo > hi):
-            raise ValueError(f"control_bounds=({lo}, {hi}) has lo > hi")
-        ys, us = self.set_point if self.set_point is not None else (None, None)
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a str, got {type(self.name).__name__} {self.name!r}")
+        lo, hi = _as_pair("control_bounds", self.control_bounds)
+        lo = _as_vector("control_bounds[0]", lo, m, -np.inf, allow_inf=True)
+        hi = _as_vector("control_bounds[1]", hi, m, np.inf, allow_inf=True)
+        if np.any(lo > hi) or np.any(lo == np.inf) or np.any(hi == -np.inf):
+            raise ValueError(f"control_bounds=({lo}, {hi}) is an empty box (lo > hi or an "
+                             "infinite bound on the wrong side); pass lo <= hi")
+        ys, us = _as_pair("set_point", self.set_point)
         ys = _as_vector("set_point[0]", ys, n, 0.0)
         us = _as_vector("set_point[1]", us, m, 0.0)
+        if not isinstance(self.initial_states, Mapping):
+            raise TypeError(f"initial_states must be a mapping of names to states of shape "
+                            f"({n},), got {type(self.initial_states).__name__}")
         states = {}
         for key, x in self.initial_states.items():
             states[str(key)] = _as_vector(f"initial_states[{key!r}]", x, n, 0.0)
@@ -445,6 +487,18 @@ class Problem:
         setattr_("set_point", (ys, us))
         setattr_("initial_states", MappingProxyType(states))
         setattr_("functions", self._compile())
+
+    def _check_one_symbol_type(self) -> None:
+        """TypeError if the expressions mix SX and MX (CasADi's own errors do not say so)."""
+        kind = _symbol_kind(self.state)
+        for name in ("control", "rhs", "cost", "output"):
+            expr = getattr(self, name)
+            if isinstance(expr, _Symbolic) and _symbol_kind(expr) != kind:
+                raise TypeError(
+                    f"{name} is a CasADi {_symbol_kind(expr)} expression but state is {kind}; "
+                    f"build state, control, rhs, cost and output from symbols of one type "
+                    f"(all ca.SX.sym or all ca.MX.sym)"
+                )
 
     # -- construction -----------------------------------------------------------------
     def _compile(self) -> ProblemFunctions:
@@ -519,7 +573,13 @@ class Problem:
 
     # -- NumPy-facing evaluation ------------------------------------------------------
     def _rows(self, name: str, arr: Any, width: int) -> tuple[np.ndarray, bool]:
-        a = np.asarray(arr, dtype=float)
+        try:
+            a = np.asarray(arr, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"{name} must be an array of numbers of shape ({width},) or (N, "
+                            f"{width}), got {type(arr).__name__} ({err})") from None
+        if np.iscomplexobj(arr):
+            raise TypeError(f"{name} must be real, got a complex array; pass its real part")
         single = a.ndim <= 1
         if a.ndim == 0 and width == 1:
             a = a.reshape(1, 1)
@@ -546,20 +606,41 @@ class Problem:
         return Y, U, single_y and single_u
 
     @staticmethod
+    def _nan_rows(args: list[np.ndarray]) -> np.ndarray | None:
+        """Rows with a NaN in any argument (None if there are none)."""
+        bad = np.zeros(args[0].shape[0], dtype=bool)
+        for a in args:
+            bad |= np.isnan(a).any(axis=1)
+        return bad if bad.any() else None
+
+    @staticmethod
     def _map(fn: ca.Function, args: list[np.ndarray], single: bool) -> list[np.ndarray]:
-        """Evaluate ``fn`` at the rows of each argument, one vectorized call."""
+        """Evaluate ``fn`` at the rows of each argument, one vectorized call.
+
+        A row with a NaN in any argument gives NaN in every output entry of that row (CasADi
+        drops terms that do not depend on an input, so ``f_i`` would stay finite); no rows
+        give empty outputs (CasADi's ``map`` refuses ``N = 0``).
+        """
         N = args[0].shape[0]
+        if N == 0:
+            return [np.zeros((0, fn.size1_out(i))) for i in range(fn.n_out())]
         mapped = fn if N == 1 else fn.map(N)
         res = mapped(*[a.T for a in args])
         res = res if isinstance(res, tuple) else (res,)
+        bad = Problem._nan_rows(args)
         out = []
         for r in res:
             r = np.asarray(r.full() if isinstance(r, ca.DM) else r, dtype=float)
+            if bad is not None:
+                r[:, bad] = np.nan
             out.append(r[:, 0] if single else r.T)
         return out
 
     def f(self, Y: Any, U: Any) -> np.ndarray:
-        """Right-hand side at rows of ``Y`` (N, n) and ``U`` (N, m); returns (N, n) or (n,)."""
+        """Right-hand side at rows of ``Y`` (N, n) and ``U`` (N, m); returns (N, n) or (n,).
+
+        A row with NaN in ``Y`` or ``U`` gives a row of NaN (all evaluation methods).
+        """
         Y, U, single = self._pair(Y, U)
         return self._map(self.functions.f, [Y, U], single)[0]
 
@@ -576,10 +657,15 @@ class Problem:
 
     def _jac(self, fn: ca.Function, Y: Any, U: Any, shape: tuple[int, int]) -> np.ndarray:
         Y, U, single = self._pair(Y, U)
+        if Y.shape[0] == 0:
+            return np.zeros((0, *shape))
         mapped = fn if Y.shape[0] == 1 else fn.map(Y.shape[0])
         r = mapped(Y.T, U.T)
         r = r.sparse().toarray()  # (rows, N * cols), blocks side by side; 5x faster than full()
         r = r.reshape(shape[0], Y.shape[0], shape[1]).transpose(1, 0, 2)
+        bad = self._nan_rows([Y, U])
+        if bad is not None:
+            r[bad] = np.nan
         return r[0] if single else r
 
     def f_y(self, Y: Any, U: Any) -> np.ndarray:
