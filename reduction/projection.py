@@ -54,6 +54,18 @@ STRUCTURES = ("auto", "polynomial", "deim", "casadi")
 _DEIM_TEST_POINTS = 64
 
 
+def _real(name: str, value: ArrayLike) -> np.ndarray:
+    """``value`` as a float array; TypeError naming ``name`` for non-numeric or complex data."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be an array of numbers, got {type(value).__name__} "
+                        f"({err})") from None
+    if np.iscomplexobj(value):
+        raise TypeError(f"{name} must be real, got a complex array; pass its real part")
+    return arr
+
+
 @dataclass(frozen=True, eq=False)
 class ReducedModel:
     """A problem projected onto a basis.
@@ -104,8 +116,7 @@ class ReducedModel:
     def _pair(self, X: ArrayLike, U: ArrayLike) -> tuple[np.ndarray, bool]:
         """Stack ``(y_l, u)`` as columns: returns ``XiT`` of shape (l + m, N)."""
         l, m = self.rank, self.problem.m
-        X = np.asarray(X, dtype=float)
-        U = np.asarray(U, dtype=float)
+        X, U = _real("X", X), _real("U", U)
         single = X.ndim <= 1 and U.ndim <= 1
         X2 = X.reshape(1, -1) if X.ndim <= 1 else X
         U2 = U.reshape(1, -1) if U.ndim <= 1 else U
@@ -113,7 +124,7 @@ class ReducedModel:
             raise ValueError(f"X must have shape ({l},) or (N, {l}), got shape {X.shape}")
         if U2.ndim != 2 or U2.shape[1] != m:
             raise ValueError(f"U must have shape ({m},) or (N, {m}), got shape {U.shape}")
-        N = max(X2.shape[0], U2.shape[0])
+        N = X2.shape[0] if U2.shape[0] == 1 else U2.shape[0]
         if X2.shape[0] not in (1, N) or U2.shape[0] not in (1, N):
             raise ValueError(
                 f"X and U must have the same number of rows (or one), got {X2.shape[0]} and "
@@ -126,6 +137,9 @@ class ReducedModel:
 
     def f(self, X: ArrayLike, U: ArrayLike) -> np.ndarray:
         """Reduced right-hand side at rows ``X`` (N, l), ``U`` (N, m) (one row broadcasts).
+
+        A row with NaN in ``X`` or ``U`` gives a row of NaN (also in g and h); ``N = 0``
+        gives an empty result.
 
         Returns
         -------
@@ -144,26 +158,37 @@ class ReducedModel:
 
     def h(self, X: ArrayLike) -> np.ndarray:
         """Reduced output ``h(V y_l)`` at rows ``X`` (N, l); returns (N, p) or (p,)."""
-        X = np.asarray(X, dtype=float)
+        X = _real("X", X)
         U = np.zeros((1, self.problem.m))
         XiT, _ = self._pair(X, U)
         out = self._eval(2, XiT)
         return out[0] if X.ndim == 1 else out
 
     def _eval(self, which: int, XiT: np.ndarray) -> np.ndarray:
-        """Evaluate f, g or h (``which`` = 0, 1, 2) at the columns of ``XiT``; rows out."""
+        """Evaluate f, g or h (``which`` = 0, 1, 2) at the columns of ``XiT``; rows out.
+
+        Columns with a NaN give NaN rows: neither the polynomial (a term absent from it)
+        nor CasADi (which drops what an output does not depend on) would propagate it.
+        """
         kind = self.evaluation[which]
         l = self.rank
+        N = XiT.shape[1]
+        if N == 0:
+            sizes = (l, 1, self.problem.p)
+            return np.zeros((0, sizes[which]))
         if kind in ("polynomial", "deim"):
             out = self.polynomials[which].evaluate_columns(XiT[:l] if which == 2 else XiT)
             if kind == "deim":
                 out += self.deim.evaluate_columns(XiT)
-            return out.T
-        fn = (self.problem.functions.f, self.problem.functions.g, self.problem.functions.h)[which]
-        N = XiT.shape[1]
-        args = [XiT[:l]] if which == 2 else [XiT[:l], XiT[l:]]
-        res = (fn if N == 1 else fn.map(N))(*args)
-        return np.asarray(res.full(), dtype=float).T
+            out = out.T
+        else:
+            fn = (self.problem.functions.f, self.problem.functions.g, self.problem.functions.h)[which]
+            args = [XiT[:l]] if which == 2 else [XiT[:l], XiT[l:]]
+            res = (fn if N == 1 else fn.map(N))(*args)
+            out = np.asarray(res.full(), dtype=float).T
+        if np.isnan(XiT.min()):  # one fast pass (min propagates NaN); the mask only if needed
+            out[np.isnan(XiT).any(axis=0)] = np.nan
+        return out
 
     def reduce(self, X: ArrayLike) -> np.ndarray:
         """``W'x`` for rows of ``X`` (N, n); see :meth:`Basis.reduce`."""
