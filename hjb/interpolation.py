@@ -29,7 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from .grid import Grid
+from .grid import Grid, as_points
 
 __all__ = ["INTERPOLATIONS", "Interpolator"]
 
@@ -281,7 +281,7 @@ class Interpolator:
         return int(self.offsets.size)
 
     def _points(self, X: ArrayLike) -> np.ndarray:
-        X = np.asarray(X, dtype=float)
+        X = as_points(X)
         if X.ndim != 2 or X.shape[1] != self.grid.ndim:
             raise ValueError(
                 f"X must have shape (n, {self.grid.ndim}), got {X.shape}; pass one point per row"

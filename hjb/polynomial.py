@@ -36,6 +36,7 @@ from scipy.linalg.lapack import dtrcon
 
 from .affine import AffineSplit, check_control_cost, split
 from .controls import as_control_set, snap
+from .grid import as_points
 from .linearize import linearize, lqr_gain
 from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace
 from .result import ConvergenceWarning, Timings
@@ -174,7 +175,7 @@ class PolynomialSolution:
         return self.space.size
 
     def _points(self, X: ArrayLike) -> np.ndarray:
-        X = np.asarray(X, dtype=float)
+        X = as_points(X)
         d = self.space.ndim
         if X.ndim == 1 and X.size == d:
             X = X[None, :]
@@ -643,9 +644,12 @@ def _equilibrium(f, g, lo, hi, controls, R, equilibrium, discount):
     explicit = equilibrium is not None
     x = np.zeros(lo.size) if not explicit else np.asarray(equilibrium, dtype=float).reshape(-1)
     where = "equilibrium" if explicit else "the default equilibrium (the origin)"
-    if x.size != lo.size or not np.all(np.isfinite(x)):
-        raise ValueError(f"equilibrium must be a finite state of shape ({lo.size},), got "
-                         f"{np.shape(equilibrium)}")
+    if x.size != lo.size:
+        raise ValueError(f"equilibrium must be a state of shape ({lo.size},), got shape "
+                         f"{np.shape(equilibrium)}; pass one entry per state dimension")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"equilibrium must be finite, got {x.tolist()}; pass the zero-cost "
+                         "equilibrium state (or omit it for the origin)")
     if np.any(x < lo) or np.any(x > hi):
         if discount == 0 or explicit:
             raise ValueError(f"{where} {x.tolist()} lies outside the box lo={lo.tolist()}, "

@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .grid import Grid
+from .grid import Grid, as_points
 from .interpolation import Interpolator
 from .stepping import steps
 
@@ -135,7 +135,7 @@ class HJBSolution:
         return Interpolator.on(self.grid, self.interpolation)
 
     def _points(self, X: ArrayLike) -> np.ndarray:
-        X = np.asarray(X, dtype=float)
+        X = as_points(X)
         if X.ndim == 1 and X.size == self.grid.ndim:
             X = X[None, :]
         if X.ndim != 2 or X.shape[1] != self.grid.ndim:

@@ -41,9 +41,21 @@ def _where_bad(arr: np.ndarray) -> int:
     return int(np.flatnonzero(bad)[0])
 
 
+def _called(name: str, fn: Callable, X: np.ndarray, U: np.ndarray):
+    """``fn(X, U)``; a shape or type error inside it is re-raised with the shapes passed."""
+    try:
+        return fn(X, U)
+    except (ValueError, TypeError, IndexError) as err:
+        raise type(err)(
+            f"{name}(X, U) failed for X of shape {X.shape} and U of shape {U.shape}: {err}; "
+            f"{name} must take X with one column per state and U with one column per control "
+            "(check the width of controls)"
+        ) from err
+
+
 def call_f(f: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``f(X, U)`` checked to have shape (n, l) and finite entries."""
-    F = np.asarray(f(X, U), dtype=float)
+    F = np.asarray(_called("f", f, X, U), dtype=float)
     if F.shape != X.shape:
         raise ValueError(
             f"f(X, U) returned shape {F.shape} for X of shape {X.shape} and U of shape "
@@ -60,7 +72,7 @@ def call_f(f: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
 
 def call_g(g: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``g(X, U)`` checked to have shape (n,) and finite entries."""
-    G = np.asarray(g(X, U), dtype=float)
+    G = np.asarray(_called("g", g, X, U), dtype=float)
     if G.shape != (X.shape[0],):
         raise ValueError(
             f"g(X, U) returned shape {G.shape} for X of shape {X.shape} and U of shape "
