@@ -32,6 +32,7 @@ import platform
 import re
 import tempfile
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -196,6 +197,24 @@ def _encode(value: Any, where: str) -> Any:
                     f"JSON-ready (dict, list, str, bool, int, float, None)")
 
 
+def _check_settings(value: Any, where: str) -> None:
+    """TypeError/ValueError naming the first setting with no canonical JSON form."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where}: key {k!r} is a {type(k).__name__}; setting keys must be str")
+            _check_settings(v, f"{where}[{k!r}]")
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            _check_settings(v, f"{where}[{i}]")
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where}={value!r} is not finite; a cache key needs finite settings "
+                         "(NaN has no canonical JSON form), pass a finite number or None")
+    elif not (value is None or isinstance(value, str | bool | int | float)):
+        raise TypeError(f"{where} is a {type(value).__name__} ({value!r:.60}); settings must be "
+                        f"JSON-ready (dict, list, str, bool, int, float, None)")
+
+
 def _decode(value: Any) -> Any:
     if isinstance(value, dict):
         if value.keys() == {"__float__"}:
@@ -254,7 +273,15 @@ class Cache:
         return {"schema": SCHEMA_VERSION, "code": self.version, "settings": settings}
 
     def key(self, settings: dict) -> str:
-        """SHA-256 hex digest of the canonical JSON of settings, schema and code version."""
+        """SHA-256 hex digest of the canonical JSON of settings, schema and code version.
+
+        Raises
+        ------
+        TypeError, ValueError
+            A setting that has no canonical JSON form (not JSON-ready, or a non-finite
+            float), named by its key.
+        """
+        _check_settings(settings, "settings")
         return _sha(canonical_json(self._envelope(settings)))
 
     def paths(self, key: str) -> tuple[pathlib.Path, pathlib.Path]:
@@ -274,6 +301,11 @@ class Cache:
             If the directory cannot be written (nothing is left behind).
         """
         key = self.key(settings)
+        if not isinstance(numbers, dict):
+            raise TypeError(f"numbers must be a dict of str keys, got {type(numbers).__name__}")
+        if arrays is not None and not isinstance(arrays, Mapping):
+            raise TypeError(f"arrays must be a mapping of names to arrays (or None), got "
+                            f"{type(arrays).__name__}")
         encoded = _encode(numbers, "numbers")
         packed = {}
         for name, value in (arrays or {}).items():
