@@ -98,6 +98,14 @@ class HJBFeedback:
         -------
         HJBFeedback
         """
+        if not isinstance(problem, problems.Problem):
+            raise TypeError(f"problem must be the full problems.Problem, got {type(problem).__name__}")
+        if not hasattr(basis, "W"):
+            raise TypeError(f"basis must be a reduction.Basis (with the test basis W), got "
+                            f"{type(basis).__name__}; for a plain matrix use HJBFeedback(W=...)")
+        if not callable(getattr(solution, "gradient", None)):
+            raise TypeError(f"solution must be an hjb.HJBSolution or hjb.PolynomialSolution, got "
+                            f"{type(solution).__name__}")
         W = np.asarray(basis.W, dtype=float)
         if W.ndim != 2 or W.shape[0] != problem.n:
             raise ValueError(f"basis.W must have shape ({problem.n}, l) for a problem with n = "
@@ -125,6 +133,9 @@ class HJBFeedback:
 
     def _validate(self) -> None:
         """Check W, controls, gradient and minimizer; R of the exact minimizer."""
+        if not isinstance(self.problem, problems.Problem):
+            raise TypeError(f"problem must be the full problems.Problem, got "
+                            f"{type(self.problem).__name__}")
         n, m = self.problem.n, self.problem.m
         W = np.asarray(self.W)
         if W.ndim != 2 or W.shape[0] != n:
@@ -151,7 +162,11 @@ class HJBFeedback:
 
     def _states(self, Y: ArrayLike) -> np.ndarray:
         n = self.problem.n
-        Y = np.asarray(Y, dtype=float)
+        try:
+            Y = np.asarray(Y, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"Y must be an array of states of shape (N, {n}), got "
+                            f"{type(Y).__name__} ({err})") from None
         if Y.ndim == 1 and Y.size == n:
             Y = Y[None, :]
         if Y.ndim != 2 or Y.shape[1] != n:
@@ -223,7 +238,11 @@ class HJBFeedback:
 
     def __call__(self, y: ArrayLike) -> np.ndarray:
         """The control at one state ``y`` (n,), shape (m,)."""
-        y = np.asarray(y, dtype=float)
+        try:
+            y = np.asarray(y, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"y must be a state of shape ({self.problem.n},), got "
+                            f"{type(y).__name__} ({err})") from None
         if y.shape != (self.problem.n,):
             raise ValueError(f"y must have shape ({self.problem.n},) (one state of problem "
                              f"{self.problem.name!r}), got shape {y.shape}")

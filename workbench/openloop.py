@@ -540,9 +540,14 @@ def open_loop_optimum(
     ValueError
         Bad shapes or options.
     """
+    if not isinstance(problem, problems.Problem):
+        raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.shape != (problem.n,):
         raise ValueError(f"x0 must have shape ({problem.n},), got shape {x0.shape}")
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating)) \
+            or not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol={tol!r} must be a positive finite number (Ipopt's tolerance)")
     for name, value in (("intervals", intervals), ("elements", elements), ("degree", degree),
                         ("max_iter", max_iter)):
         if not isinstance(value, (int, np.integer)) or value < 1:

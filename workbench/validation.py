@@ -198,6 +198,16 @@ def validate_feedbacks(
     ValidationResult, OpenLoopResult
     """
     INTEGRATORS.check(integrator)
+    if not isinstance(feedbacks, Mapping):
+        raise TypeError(f"feedbacks must be a mapping of names to callables y -> u, got "
+                        f"{type(feedbacks).__name__}; pass e.g. {{'HJB': feedback}}")
+    for name, fb in feedbacks.items():
+        if not callable(fb):
+            raise TypeError(f"feedbacks[{name!r}] is a {type(fb).__name__}, not a callable y -> u")
+    for name, value in (("T", T), ("hold", hold)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                or not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}={value!r} must be a positive finite number")
     intervals = int(round(T / hold))
     if intervals < 1 or abs(intervals * hold - T) > 1e-9 * T:
         raise ValueError(f"T={T} must be a positive multiple of hold={hold}")
