@@ -25,13 +25,13 @@ def _floats(name: str, value) -> tuple[float, ...]:
 def as_points(X: ArrayLike) -> np.ndarray:
     """Evaluation points ``X`` as a float array; TypeError naming X for non-numeric or
     complex input (NumPy would say "could not convert" or drop the imaginary part)."""
+    if np.iscomplexobj(X):
+        raise TypeError("X must be real, got a complex array; pass its real part")
     try:
         arr = np.asarray(X, dtype=float)
     except (TypeError, ValueError) as err:
         raise TypeError(f"X must be an array of numbers of shape (n, l), got "
                         f"{type(X).__name__} ({err})") from None
-    if np.iscomplexobj(X):
-        raise TypeError("X must be real, got a complex array; pass its real part")
     return arr
 
 

@@ -67,13 +67,13 @@ def _as_vector(
     ``default``; NaN is refused, and so is inf unless ``allow_inf``."""
     if value is None:
         return np.full(size, float(default))
+    if np.iscomplexobj(value):
+        raise TypeError(f"{name} must be real, got the complex value {value!r}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{name} must be a number or an array of numbers of shape ({size},), "
                         f"got {value!r} ({err})") from None
-    if np.iscomplexobj(np.asarray(value)):
-        raise TypeError(f"{name} must be real, got the complex value {value!r}")
     if arr.ndim == 0:
         arr = np.full(size, float(arr))
     arr = arr.reshape(-1) if arr.size == size else arr
@@ -573,13 +573,13 @@ class Problem:
 
     # -- NumPy-facing evaluation ------------------------------------------------------
     def _rows(self, name: str, arr: Any, width: int) -> tuple[np.ndarray, bool]:
+        if np.iscomplexobj(arr):
+            raise TypeError(f"{name} must be real, got a complex array; pass its real part")
         try:
             a = np.asarray(arr, dtype=float)
         except (TypeError, ValueError) as err:
             raise TypeError(f"{name} must be an array of numbers of shape ({width},) or (N, "
                             f"{width}), got {type(arr).__name__} ({err})") from None
-        if np.iscomplexobj(arr):
-            raise TypeError(f"{name} must be real, got a complex array; pass its real part")
         single = a.ndim <= 1
         if a.ndim == 0 and width == 1:
             a = a.reshape(1, 1)

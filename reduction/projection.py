@@ -56,13 +56,13 @@ _DEIM_TEST_POINTS = 64
 
 def _real(name: str, value: ArrayLike) -> np.ndarray:
     """``value`` as a float array; TypeError naming ``name`` for non-numeric or complex data."""
+    if np.iscomplexobj(value):
+        raise TypeError(f"{name} must be real, got a complex array; pass its real part")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{name} must be an array of numbers, got {type(value).__name__} "
                         f"({err})") from None
-    if np.iscomplexobj(value):
-        raise TypeError(f"{name} must be real, got a complex array; pass its real part")
     return arr
 
 

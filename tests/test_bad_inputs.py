@@ -1,0 +1,452 @@
+"""Bad inputs across the packages: every one gets a clear error (or a warning), none a number.
+
+One table, :data:`CASES`, of ``(id, build the bad input, expected exception or warning type,
+fragment of the message[, fragment the message must not contain])``, over ``hjb``,
+``problems``, ``reduction`` and ``workbench``; then the property that no public evaluation
+returns a finite number for a NaN input (NaN out, or a clear error), empty batches, and the
+command line's usage errors (exit status 2, one line, before computing anything).
+
+Covered elsewhere because they need their own machinery: the interpolation kernels under
+numba's bounds checking (``test_hjb_guards.py``) and a sweep worker killed by the system
+(``test_workbench_cache.py``, a Dask cluster).
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import hjb
+import problems
+import reduction
+from hjb.testing import linear_quadratic
+from workbench import sweep
+from workbench.cache import Cache
+from workbench.feedback import HJBFeedback
+from workbench.openloop import open_loop_optimum
+from workbench.validation import validate_feedbacks
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ----- the shared small objects (built once) -------------------------------------------------
+@pytest.fixture(scope="module")
+def o(tmp_path_factory) -> SimpleNamespace:
+    lq = linear_quadratic([[0, 1], [-0.5, -0.2]], [[0], [1]], np.eye(2), [[1.0]], discount=0.5)
+    grid = hjb.Grid.uniform([-1, -1], [1, 1], [21, 21])
+    controls = np.linspace(-3, 3, 31)
+    solutions = {
+        kind: hjb.solve(lq.f, lq.g, grid, controls, discount=0.5, interpolation=kind,
+                        progress=False)
+        for kind in ("cubic", "linear")
+    }
+    poly = hjb.solve_polynomial(lq.f, lq.g, [-1, -1], [1, 1], controls[:, None], discount=0.5,
+                                degree=4, progress=False)
+    ad = problems.advection_diffusion(n=20)
+    basis = reduction.compute_basis(ad, "BT", 2)
+    model = reduction.project(ad, basis)
+    lo, hi = reduction.reduced_box(basis, 0.6)
+    reduced = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, [11, 11]),
+                        np.linspace(-2, 2, 11), discount=0.0, progress=False)
+    feedback = HJBFeedback.from_solution(ad, basis, reduced)
+    burgers = problems.burgers(n=20)
+    y, u = ca.SX.sym("y", 2), ca.SX.sym("u")
+    ym, um = ca.MX.sym("y", 2), ca.MX.sym("u")
+    return SimpleNamespace(
+        lq=lq, grid=grid, controls=controls, solutions=solutions, poly=poly, ad=ad,
+        basis=basis, model=model, reduced=reduced, feedback=feedback, burgers=burgers,
+        y=y, u=u, ym=ym, um=um, cache=Cache(tmp_path_factory.mktemp("cache"), version="test"),
+    )
+
+
+def _solve(o, **kw):
+    kw = {"discount": 0.5, "progress": False, **kw}
+    return hjb.solve(o.lq.f, o.lq.g, kw.pop("grid", o.grid), kw.pop("controls", o.controls), **kw)
+
+
+def _polynomial(o, **kw):
+    return hjb.solve_polynomial(o.lq.f, o.lq.g, [-1, -1], [1, 1], o.controls[:, None],
+                                **{"discount": 0.5, "degree": 4, "progress": False, **kw})
+
+
+def _problem(o, **kw):
+    """A 2-state SX problem with the given fields replaced."""
+    kw = {"state": o.y, "control": o.u, "rhs": -o.y + o.u, "cost": ca.sumsqr(o.y) + o.u**2, **kw}
+    return problems.Problem(**kw)
+
+
+def _feet_leave_the_box():
+    # x' = 1 + x/4 + u/4 > 0 everywhere; Courant number 8 (within MAX_COURANT) on 9 nodes
+    f = lambda X, U: 1.0 + 0.25 * X + 0.25 * U  # noqa: E731
+    g = lambda X, U: X[:, 0] ** 2 + U[:, 0] ** 2  # noqa: E731
+    grid, controls = hjb.Grid.uniform([-1], [1], [9]), np.linspace(-1, 1, 5)
+    ref = hjb.solve(f, g, grid, controls, discount=1.0, progress=False)
+    hjb.solve(f, g, grid, controls, discount=1.0, dt=8 * ref.dt / ref.courant, progress=False)
+
+
+def _blowup():
+    w, u = ca.SX.sym("w"), ca.SX.sym("u")
+    return problems.Problem(state=w, control=u, rhs=w**2 + u, cost=w**2 + u**2, name="blowup")
+
+
+def _with_nan(x, i=3):
+    x = np.array(x, dtype=float)
+    x[i] = np.nan
+    return x
+
+
+def _W_with_nan(o):
+    W = np.array(o.basis.W)
+    W[0, 0] = np.nan
+    return W
+
+
+def _other_trajectory(o):
+    other = problems.burgers(n=20, nu=0.3)  # same name and size, another problem
+    return problems.simulate(other, other.initial_states["x01"], 0.01)
+
+
+# ----- the table ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Bad:
+    id: str
+    build: Callable[[SimpleNamespace], Any]
+    error: type
+    match: str
+    absent: str | None = None  # a fragment the message must not contain (a wrong hint)
+
+
+CASES = [
+    # -- hjb: silently wrong numbers before -------------------------------------------------
+    Bad("hjb.solve dt=1", lambda o: _solve(o, dt=1.0), ValueError,
+        r"dt=1.0 gives the Courant number dt max_j \(max\|f_j\| / dx_j\) = .* above MAX_COURANT=10"),
+    Bad("hjb.solve dt=100", lambda o: _solve(o, dt=100.0), ValueError,
+        r"dt=100.0 gives the Courant number .*; pass dt <= "),
+    Bad("hjb.solve dt sends the feet out", lambda o: _feet_leave_the_box(), ValueError,
+        r"sends \d+ % of the feet .* outside the box"),
+    Bad("hjb.Grid lo > hi", lambda o: hjb.Grid(lo=(1, 1), hi=(-1, -1), shape=(5, 5)), ValueError,
+        r"lo\[0\]=1.0 must be below hi\[0\]=-1.0"),
+    Bad("hjb.Grid NaN lo", lambda o: hjb.Grid(lo=(np.nan, 0), hi=(1, 1), shape=(5, 5)), ValueError,
+        r"lo=\[nan, 0.0\] and hi=\[1.0, 1.0\] must be finite"),
+    Bad("hjb.solve huge grid", lambda o: _solve(o, grid=hjb.Grid.uniform([0] * 4, [1] * 4, [10**6] * 4)),
+        ValueError, r"needs about .* GB with stored feet"),
+    # -- hjb: misleading messages before ----------------------------------------------------
+    Bad("hjb.solve equilibrium NaN", lambda o: _solve(o, equilibrium=[np.nan, 0]), ValueError,
+        r"equilibrium must be finite, got \[nan, 0.0\]", absent="got (2,)"),
+    Bad("hjb.solve_polynomial equilibrium NaN", lambda o: _polynomial(o, equilibrium=[np.nan, 0]),
+        ValueError, r"equilibrium must be finite, got \[nan, 0.0\]", absent="got (2,)"),
+    Bad("hjb.solve_polynomial equilibrium shape", lambda o: _polynomial(o, equilibrium=[0.0]),
+        ValueError, r"equilibrium must be a state of shape \(2,\), got shape \(1,\)"),
+    Bad("hjb.Grid one node, linear", lambda o: _solve(o, grid=hjb.Grid.uniform([-1, -1], [1, 1], [1, 5]),
+                                                      interpolation="linear"),
+        ValueError, r"shape\[0\]=1 is below 2; pass at least 2 nodes", absent="interpolation='linear'"),
+    Bad("hjb.solve controls of the wrong width", lambda o: _solve(o, controls=np.zeros((3, 2))),
+        ValueError, r"f\(X, U\) failed for X of shape \(1, 2\) and U of shape \(1, 2\): .*check the "
+                    r"width of controls"),
+    Bad("hjb.solve discount str", lambda o: _solve(o, discount="0.5"), TypeError,
+        "discount must be a real number, got str"),
+    Bad("HJBSolution.value of text", lambda o: o.solutions["cubic"].value("ab"), TypeError,
+        r"X must be an array of numbers of shape \(n, l\), got str"),
+    Bad("HJBSolution.value complex", lambda o: o.solutions["cubic"].value([[0.1 + 1j, 0]]), TypeError,
+        "X must be real"),
+    Bad("PolynomialSolution.value complex", lambda o: o.poly.value([[0.1 + 1j, 0]]), TypeError,
+        "X must be real"),
+    Bad("HJBSolution.value wrong width", lambda o: o.solutions["cubic"].value([[0.1, 0.2, 0.3]]),
+        ValueError, r"X must have shape \(n, 2\), got \(1, 3\)"),
+    # -- HJBFeedback ------------------------------------------------------------------------
+    Bad("HJBFeedback NaN state", lambda o: o.feedback(_with_nan(np.zeros(o.ad.n))), ValueError,
+        r"Y contains NaN or inf in 1 of 1 states"),
+    Bad("HJBFeedback NaN W", lambda o: HJBFeedback(problem=o.ad, W=_W_with_nan(o),
+                                                   gradient=o.reduced.gradient, controls=o.reduced.controls),
+        ValueError, "W contains NaN or inf"),
+    Bad("HJBFeedback NaN gradient",
+        lambda o: HJBFeedback(problem=o.ad, W=o.basis.W, gradient=lambda Z: np.full(Z.shape, np.nan),
+                              controls=o.reduced.controls)(np.zeros(o.ad.n)),
+        ValueError, r"gradient\(W'y\) returned \[nan, nan\] \(non-finite\)"),
+    Bad("HJBFeedback state of the wrong length", lambda o: o.feedback(np.zeros(o.ad.n + 1)), ValueError,
+        r"y must have shape \(20,\) \(one state of problem 'advection_diffusion'\), got shape \(21,\)"),
+    Bad("HJBFeedback W of the wrong width",
+        lambda o: HJBFeedback(problem=o.ad, W=np.zeros((o.ad.n, 3)), gradient=o.reduced.gradient,
+                              controls=o.reduced.controls)(np.zeros(o.ad.n)),
+        ValueError, r"gradient\(W'y\) failed for reduced coordinates of shape \(1, 3\) \(W has shape "
+                    r"\(20, 3\)\)", absent="matmul"),
+    Bad("HJBFeedback 1-D controls",
+        lambda o: HJBFeedback(problem=o.ad, W=o.basis.W, gradient=o.reduced.gradient,
+                              controls=np.linspace(-2, 2, 5)),
+        ValueError, r"controls must have shape \(K, 1\) .*got shape \(5,\); pass controls\[:, None\]"),
+    Bad("HJBFeedback problem not a Problem",
+        lambda o: HJBFeedback.from_solution(o.model, o.basis, o.reduced), TypeError,
+        "problem must be the full problems.Problem, got ReducedModel"),
+    Bad("HJBFeedback basis not a Basis", lambda o: HJBFeedback.from_solution(o.ad, o.basis.W, o.reduced),
+        TypeError, "basis must be a reduction.Basis"),
+    Bad("HJBFeedback state of text", lambda o: o.feedback("abc"), TypeError,
+        r"y must be a state of shape \(20,\), got str"),
+    # -- problems: silently wrong numbers before ---------------------------------------------
+    Bad("simulate unstable step, unchecked",
+        lambda o: problems.simulate(o.ad, o.ad.initial_states["figure"], 1.0, dt=0.1,
+                                    check_stability=False),
+        FloatingPointError, "so the step was unstable; pass dt <= "),
+    Bad("Problem control_bounds NaN", lambda o: _problem(o, control_bounds=(np.nan, 1)), ValueError,
+        r"control_bounds\[0\] contains NaN at indices \[0\]"),
+    Bad("Problem control_bounds lo > hi", lambda o: _problem(o, control_bounds=(1, -1)), ValueError,
+        "is an empty box"),
+    Bad("Problem control_bounds not a pair", lambda o: _problem(o, control_bounds=(0, 1, 2)), TypeError,
+        r"control_bounds must be a pair \(first, second\) or None, got \(0, 1, 2\)"),
+    Bad("Problem control_bounds text", lambda o: _problem(o, control_bounds=("a", 1)), TypeError,
+        r"control_bounds\[0\] must be a number"),
+    Bad("Problem control_bounds complex", lambda o: _problem(o, control_bounds=(-1j, 1)), TypeError,
+        r"control_bounds\[0\] must be real"),
+    Bad("Problem set_point inf", lambda o: _problem(o, set_point=([np.inf, 0], 0)), ValueError,
+        r"set_point\[0\] contains NaN or inf at indices \[0\]"),
+    Bad("Problem set_point NaN control", lambda o: _problem(o, set_point=(None, np.nan)), ValueError,
+        r"set_point\[1\] contains NaN or inf"),
+    Bad("Problem initial state NaN", lambda o: _problem(o, initial_states={"a": [0, np.nan]}), ValueError,
+        r"initial_states\['a'\] contains NaN or inf at indices \[1\]"),
+    Bad("Problem initial_states not a mapping", lambda o: _problem(o, initial_states=[[0, 0]]), TypeError,
+        "initial_states must be a mapping"),
+    Bad("Problem discount str", lambda o: _problem(o, discount="0.5"), TypeError,
+        "discount must be a real number, got str '0.5'"),
+    Bad("Problem discount bool", lambda o: _problem(o, discount=True), TypeError,
+        "discount must be a real number, got bool"),
+    Bad("Problem discount negative", lambda o: _problem(o, discount=-1.0), ValueError,
+        r"discount=-1.0 must be finite and >= 0"),
+    Bad("Problem name not str", lambda o: _problem(o, name=3), TypeError, "name must be a str, got int"),
+    Bad("advection_diffusion nu=-1", lambda o: problems.advection_diffusion(nu=-1), ValueError,
+        r"nu=-1.0 must be positive and finite: it is the diffusion coefficient"),
+    Bad("burgers nu=0", lambda o: problems.burgers(nu=0.0), ValueError, r"nu=0.0 must be positive"),
+    Bad("adjoint of another problem's trajectory", lambda o: problems.adjoint(o.burgers, _other_trajectory(o)),
+        ValueError, r"simulated with problem 'burgers' \(fingerprint [0-9a-f]{16}\), not with this "
+                    r"problem 'burgers' \([0-9a-f]{16}\)"),
+    # -- problems: misleading messages before ------------------------------------------------
+    Bad("simulate NaN x0", lambda o: problems.simulate(o.burgers, _with_nan(np.zeros(20)), 0.1), ValueError,
+        r"x0 has non-finite entries at indices \[3\]", absent="reduce dt"),
+    Bad("simulate feedback returns NaN",
+        lambda o: problems.simulate(o.burgers, np.zeros(20), 0.1, feedback=lambda y: np.array([np.nan])),
+        ValueError, r"feedback returned a non-finite control \[nan\] at t=0", absent="reduce dt"),
+    Bad("simulate constant NaN control", lambda o: problems.simulate(o.burgers, np.zeros(20), 0.1, control=np.nan),
+        ValueError, r"control=\[nan\] is not finite", absent="reduce dt"),
+    Bad("simulate radau blows up", lambda o: problems.simulate(_blowup(), np.array([1.0]), 2.0, method="radau", dt=0.1),
+        FloatingPointError, r"radau failed in \[0, 2\]", absent="method='radau'"),
+    Bad("Problem MX state, SX control", lambda o: _problem(o, state=o.ym, rhs=-o.ym, cost=ca.sumsqr(o.ym)),
+        TypeError, "control is a CasADi SX expression but state is MX; build state, control, rhs, cost "
+                   "and output from symbols of one type"),
+    Bad("Problem MX symbols, SX cost",
+        lambda o: _problem(o, state=o.ym, control=o.um, rhs=-o.ym + o.um, cost=ca.sumsqr(o.y)),
+        TypeError, "cost is a CasADi SX expression but state is MX"),
+    Bad("Problem MX symbols, SX output",
+        lambda o: _problem(o, state=o.ym, control=o.um, rhs=-o.ym + o.um, cost=ca.sumsqr(o.ym), output=o.y[0]),
+        TypeError, "output is a CasADi SX expression but state is MX"),
+    Bad("Problem.f of text", lambda o: o.ad.f("ab", 0.0), TypeError,
+        r"Y must be an array of numbers of shape \(20,\) or \(N, 20\)"),
+    Bad("Problem.f complex", lambda o: o.ad.f(np.zeros(20) + 1j, 0.0), TypeError, "Y must be real"),
+    Bad("Problem.f rows differ", lambda o: o.ad.f(np.zeros((3, 20)), np.zeros((2, 1))), ValueError,
+        "Y and U must have the same number of rows, got 3 and 2"),
+    Bad("Problem.linearize at NaN", lambda o: o.ad.linearize(_with_nan(np.zeros(20))), ValueError,
+        r"y0 contains NaN or inf at indices \[3\]"),
+    # -- reduction ---------------------------------------------------------------------------
+    Bad("ReducedModel.f wrong width", lambda o: o.model.f(np.zeros((4, 3)), np.zeros((4, 1))), ValueError,
+        r"X must have shape \(2,\) or \(N, 2\), got shape \(4, 3\)"),
+    Bad("ReducedModel.g of text", lambda o: o.model.g("ab", 0.0), TypeError, "X must be an array of numbers"),
+    Bad("ReducedModel.f complex control", lambda o: o.model.f([0.0, 0.0], [1j]), TypeError, "U must be real"),
+    # -- workbench ---------------------------------------------------------------------------
+    Bad("sweep jobs above the cores", lambda o: sweep._plan(sweep.default_jobs() + 1, 3, None),
+        sweep.SweepWarning, r"jobs=\d+ exceeds the \d+ available cores; .*at most \d+ start"),
+    Bad("sweep jobs=0", lambda o: sweep._plan(0, 3, None), ValueError, "jobs=0 must be a positive int"),
+    Bad("Cache.store object array", lambda o: o.cache.store({"case": "obj"}, {"x": 1.0},
+                                                            {"a": np.array([np.ones(2), np.ones(1)], dtype=object)}),
+        TypeError, r"arrays\['a'\] has dtype object"),
+    Bad("Cache.store numbers a set", lambda o: o.cache.store({"case": "set"}, {"x": {1, 2}}), TypeError,
+        r"numbers\['x'\] is a set"),
+    Bad("Cache.store NaN setting", lambda o: o.cache.store({"tol": float("nan")}, {"x": 1.0}), ValueError,
+        r"settings\['tol'\]=nan is not finite", absent="JSON compliant"),
+    Bad("Cache.key of an array setting", lambda o: o.cache.key({"x0": np.zeros(2)}), TypeError,
+        r"settings\['x0'\] is a ndarray"),
+    Bad("open_loop_optimum tol=-1", lambda o: open_loop_optimum(o.ad, np.zeros(20), 1.0, intervals=4, tol=-1),
+        ValueError, r"tol=-1 must be a positive finite number"),
+    Bad("validate_feedbacks a list", lambda o: validate_feedbacks(o.ad, np.zeros(20), [o.feedback], 1.0),
+        TypeError, "feedbacks must be a mapping of names to callables"),
+    Bad("validate_feedbacks hold=-1", lambda o: validate_feedbacks(o.ad, np.zeros(20), {"HJB": o.feedback}, 1.0,
+                                                                   hold=-1),
+        ValueError, r"hold=-1 must be a positive finite number"),
+]
+
+
+def test_case_ids_are_unique():
+    ids = [c.id for c in CASES]
+    assert len(ids) == len(set(ids))
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input_is_refused_clearly(case, o):
+    if issubclass(case.error, Warning):
+        with pytest.warns(case.error, match=case.match) as record:
+            case.build(o)
+        message = " ".join(str(w.message) for w in record if issubclass(w.category, case.error))
+    else:
+        with pytest.raises(case.error, match=case.match) as err:
+            case.build(o)
+        message = str(err.value)
+    if case.absent is not None:
+        assert case.absent not in message
+
+
+def test_cache_refusals_leave_nothing_behind_and_nan_numbers_round_trip(o, tmp_path):
+    cache = Cache(tmp_path, version="test")
+    with pytest.raises(TypeError, match="dtype object"):
+        cache.store({"case": 1}, {"x": 1.0}, {"a": np.array([None, 1])})
+    with pytest.raises(ValueError, match="not finite"):
+        cache.store({"tol": float("inf")}, {"x": 1.0})
+    assert list(tmp_path.iterdir()) == []
+    cache.store({"case": 2}, {"x": float("nan"), "y": [float("inf"), 1.0]})
+    numbers = cache.load({"case": 2}).numbers
+    assert np.isnan(numbers["x"]) and numbers["y"] == [float("inf"), 1.0]
+
+
+def test_jobs_are_capped_at_the_cases(o):
+    with pytest.warns(sweep.SweepWarning):
+        assert sweep._plan(sweep.default_jobs() + 1000, 3, None) == 3
+
+
+# ----- NaN in: NaN out, or a clear error ---------------------------------------------------------
+def _nan_points(d: int, rng: np.random.Generator, N: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Points in the unit box, half of them with NaN in one or more coordinates (every
+    coordinate gets a NaN somewhere)."""
+    X = rng.uniform(-0.9, 0.9, (N, d))
+    bad = np.arange(N) % 2 == 1
+    for k, i in enumerate(np.flatnonzero(bad)):
+        X[i, k % d] = np.nan
+        X[i, rng.random(d) < 0.3] = np.nan
+    return X, bad
+
+
+def _assert_nan_rows(out, bad, name):
+    out = np.asarray(out, dtype=float).reshape(bad.size, -1)
+    assert np.all(np.isnan(out[bad])), f"{name}: a NaN input gave {out[bad]}"
+    assert np.all(np.isfinite(out[~bad])), name
+
+
+@pytest.mark.parametrize("kind", ["cubic", "linear", "polynomial"])
+@pytest.mark.parametrize("name", ["value", "gradient", "feedback"])
+def test_hjb_evaluations_at_nan_points(o, kind, name):
+    X, bad = _nan_points(2, np.random.default_rng(0))
+    if kind == "polynomial":  # refuses the batch with a clear error
+        with pytest.raises(ValueError, match="X contains NaN or inf; pass finite points"):
+            getattr(o.poly, name)(X)
+        np.asarray(getattr(o.poly, name)(X[~bad]))  # the finite rows alone work
+        return
+    _assert_nan_rows(getattr(o.solutions[kind], name)(X), bad, name)
+
+
+@pytest.mark.parametrize("minimizer", ["set", "exact"])
+def test_hjb_feedback_at_nan_states(o, minimizer):
+    fb = HJBFeedback.from_solution(o.ad, o.basis, o.reduced, minimizer=minimizer)
+    y = np.random.default_rng(1).uniform(-0.1, 0.1, o.ad.n)
+    assert np.all(np.isfinite(fb(y)))
+    for i in range(o.ad.n):
+        with pytest.raises(ValueError, match=r"Y contains NaN or inf in 1 of 1 states"):
+            fb(_with_nan(y, i))
+
+
+def _problem_evaluations(p):
+    return {
+        "f": lambda Y, U: p.f(Y, U), "g": lambda Y, U: p.g(Y, U), "h": lambda Y, U: p.h(Y),
+        "f_y": lambda Y, U: p.f_y(Y, U), "f_u": lambda Y, U: p.f_u(Y, U),
+        "g_y": lambda Y, U: p.g_y(Y, U), "g_u": lambda Y, U: p.g_u(Y, U),
+    }
+
+
+@pytest.mark.parametrize("name", ["f", "g", "h", "f_y", "f_u", "g_y", "g_u"])
+def test_problem_evaluations_at_nan_inputs(o, name):
+    # The cost of advection_diffusion sees the state only through the output region: CasADi
+    # alone would give a finite g (and finite rows of f) at a NaN elsewhere.
+    p, fn = o.ad, _problem_evaluations(o.ad)[name]
+    rng = np.random.default_rng(2)
+    Y = rng.uniform(-0.2, 0.2, (p.n + 2, p.n))
+    U = rng.uniform(-1, 1, (p.n + 2, 1))
+    Y[np.arange(p.n), np.arange(p.n)] = np.nan  # NaN at each coordinate in turn
+    U[p.n] = np.nan
+    bad = np.arange(p.n + 2) < p.n + (name != "h")  # h takes no control
+    _assert_nan_rows(fn(Y, U), bad, name)
+    single = fn(Y[0], U[0])  # one point: NaN out as well
+    assert np.all(np.isnan(single))
+
+
+@pytest.fixture(scope="module")
+def reduced_models(o):
+    rd = problems.reaction_diffusion_2d(n=6, reaction="exp")
+    models = {
+        "polynomial": reduction.project(o.burgers, reduction.compute_basis(o.burgers, "BT", 2)),
+        "deim": reduction.project(rd, reduction.compute_basis(rd, "BT", 2)),
+        "casadi": reduction.project(o.ad, o.basis, structure="casadi"),
+    }
+    for kind, model in models.items():
+        assert model.evaluation[0] == kind
+    return models
+
+
+@pytest.mark.parametrize("kind", ["polynomial", "deim", "casadi"])
+@pytest.mark.parametrize("name", ["f", "g", "h"])
+def test_reduced_model_evaluations_at_nan_inputs(reduced_models, kind, name):
+    model = reduced_models[kind]
+    X, bad = _nan_points(2, np.random.default_rng(3))
+    U = np.random.default_rng(4).uniform(-1, 1, (X.shape[0], 1))
+    if name != "h":
+        U[0] = np.nan  # a NaN control alone
+        bad = bad.copy()
+        bad[0] = True
+    out = model.h(X) if name == "h" else getattr(model, name)(X, U)
+    _assert_nan_rows(out, bad, f"{kind} {name}")
+    single = model.h(X[1]) if name == "h" else getattr(model, name)(X[1], U[1])
+    assert np.all(np.isnan(single))
+
+
+# ----- empty batches: empty results, not CasADi's "Degenerate map operation" -------------------
+def test_empty_batches(o, reduced_models):
+    p = o.ad
+    Y, U = np.zeros((0, p.n)), np.zeros((0, 1))
+    shapes = {
+        "f": (p.f(Y, U), (0, p.n)), "f, one control": (p.f(Y, 0.0), (0, p.n)),
+        "g": (p.g(Y, U), (0,)), "h": (p.h(Y), (0, p.p)), "f_y": (p.f_y(Y, U), (0, p.n, p.n)),
+        "f_u": (p.f_u(Y, U), (0, p.n, 1)), "g_y": (p.g_y(Y, U), (0, p.n)), "g_u": (p.g_u(Y, U), (0, 1)),
+        "HJBFeedback.values": (o.feedback.values(Y)[0], (0, 1)),
+    }
+    X = np.zeros((0, 2))
+    for kind, model in reduced_models.items():
+        shapes[f"{kind} f"] = (model.f(X, U), (0, 2))
+        shapes[f"{kind} f, one control"] = (model.f(X, [0.0]), (0, 2))
+        shapes[f"{kind} g"] = (model.g(X, U), (0,))
+        shapes[f"{kind} h"] = (model.h(X), (0, model.problem.p))
+    for sol_name, sol in (("grid", o.solutions["cubic"]), ("polynomial", o.poly)):
+        for name, shape in (("value", (0,)), ("gradient", (0, 2)), ("feedback", (0, 1))):
+            shapes[f"{sol_name} {name}"] = (getattr(sol, name)(X), shape)
+    for label, (out, shape) in shapes.items():
+        assert np.shape(out) == shape, label
+
+
+# ----- the command line: usage errors exit 2 with one line, before computing --------------------
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["paper", "--jobs", "0"], r"--jobs 0: pass N >= 1 worker processes"),
+        (["paper", "--jobs", "1", "--scheduler", "localhost:1"], r"with --scheduler the existing"),
+        (["paper", "--jobs", "abc"], r"argument --jobs: invalid int value: 'abc'"),
+        (["study", "no_such_module_xyz:build"], r"problem module 'no_such_module_xyz'"),
+    ],
+)
+def test_command_line_usage_errors(argv, match, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "workbench", *argv, "--out", str(tmp_path)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=120,
+                         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert out.returncode == 2, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert re.search(match, last) and last.startswith("python -m workbench"), out.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing computed or written
