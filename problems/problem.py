@@ -392,18 +392,32 @@ class Problem:
     output : casadi.SX or casadi.MX, shape (p, 1), optional
         ``h(y)``; depends on the state only.
     discount : float
-        ``lambda >= 0``.
+        ``lambda >= 0``, a real number (not a string or bool).
     control_bounds : (lo, hi), optional
         Box of admissible control values, each scalar or shape (m,); default unbounded.
-        Used by the HJB control set and open-loop optimization; simulation does not clip.
+        ``-inf``/``inf`` leave a side open; NaN is refused. Used by the HJB control set and
+        open-loop optimization; simulation does not clip.
     set_point : (y_star, u_star), optional
-        Point of linearization (default zeros), shapes (n,) and (m,).
+        Point of linearization (default zeros), shapes (n,) and (m,), finite.
     name : str
         Short name for reports.
     mesh : optional
         Spatial mesh of the state (:class:`problems.Mesh1D` or :class:`problems.Mesh2D`).
     initial_states : mapping of str to ndarray, optional
-        Named initial states, each shape (n,).
+        Named initial states, each shape (n,), finite.
+
+    Raises
+    ------
+    TypeError
+        A field of the wrong type, or expressions that mix CasADi SX and MX.
+    ValueError
+        Wrong shapes, NaN bounds, a non-finite set point or initial state, a negative
+        discount, or expressions depending on other symbols.
+
+    Notes
+    -----
+    The NumPy evaluation methods (:meth:`f`, :meth:`g`, :meth:`h` and the derivatives) give
+    a row of NaN for a row of ``Y`` or ``U`` with a NaN, and empty results for ``N = 0``.
 
     Examples
     --------
