@@ -2,7 +2,7 @@
 
 A :class:`StudyCase` is one basis method and rank: basis, reduced model, HJB box, reduced HJB
 solve, and the full-order closed loops under ``u_hat(x) = argmin_u {f(x,u) . W Dv_l(W'x) +
-g(x,u)}`` from each initial state (with a :class:`ValueTest`, also the value function's
+g(x,u)}`` (over the control set, or exactly with ``minimizer='exact'``) from each initial state (with a :class:`ValueTest`, also the value function's
 errors against ``x'Px`` of the linearization). A :class:`BaselineCase` is one reference row
 for one initial state (:data:`workbench.registry.BASELINES`). :func:`run_any` maps a case to
 ``(numbers, arrays)``; the source files this module imports are the cache's code version
@@ -163,7 +163,7 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
     p, basis = red.problem, red.basis
     lo, hi = hjb_box(rc, basis, states=case.box_states, T=case.T)
     sol = solve_case(rc, red, lo, hi)
-    fb = HJBFeedback.from_solution(p, basis, sol)
+    fb = HJBFeedback.from_solution(p, basis, sol, minimizer=rc.minimizer)
     per = int(round(case.hold / case.dt))
     cost, umax, bounded, outside, sim_seconds, status = {}, {}, {}, {}, {}, {}
     arrays: dict = {}

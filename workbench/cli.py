@@ -81,10 +81,27 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--controls", default=None,
                            help="control set: COUNT values over the problem's bounds, or LO:HI:COUNT "
                                 "(write --controls=-2:2:41 for a negative LO)")
-            p.add_argument("--solver", default=None, help="reduced HJB solver (default: grid)")
+            p.add_argument("--solver", default=None, metavar="{grid,polynomial}",
+                           help="reduced HJB solver (default: grid)")
+            p.add_argument("--minimizer", default=None, metavar="{set,exact}",
+                           help="argmin of the Hamiltonian in the feedback (and the polynomial solver): over the "
+                                "control set (default) or exact over its interval (control-affine problems)")
+            p.add_argument("--degree", default=None,
+                           help="polynomial solver's degree: N for every rank, N1,N2,... per rank, or "
+                                "RANK:N[:INDEX_SET],... (default: workbench.settings.DEFAULT_POLYNOMIAL)")
+            p.add_argument("--index-set", default=None, metavar="{total,hyperbolic}",
+                           help="polynomial solver's index set for --degree N or N1,N2,... (default: total)")
         else:
             p.add_argument("--quick", action="store_true",
                            help="small HJB grids and a coarse hold (for tests; not for comparison with the paper)")
+            p.add_argument("--solver", default="grid", metavar="{grid,polynomial}",
+                           help="HJB solver of the tables (default: grid, the paper's; polynomial: l = 1, 2, 3, "
+                                "4, 6, 8)")
+            p.add_argument("--minimizer", default="set", metavar="{set,exact}",
+                           help="argmin of the Hamiltonian in the tables' feedbacks (default: set, the paper's)")
+            p.add_argument("--extended", action="store_true",
+                           help="also the polynomial solver's columns at l = 6, 8 and the exact minimizer's rows "
+                                "for every method (Table 2 shows Ricc's by default)")
         _common(p)
     return parser
 
@@ -193,6 +210,35 @@ def _controls(text: str | None):
         raise UsageError(f"--controls {text!r}: pass COUNT or LO:HI:COUNT") from None
 
 
+def _degree(text: str | None, index_set: str | None, ranks: tuple):
+    """``--degree`` (and ``--index-set``) as ``((rank, degree, index_set), ...)`` for ``ranks``."""
+    if text is None:
+        if index_set is not None:
+            raise UsageError("--index-set goes with --degree N or N1,N2,...; pass --degree too")
+        return None
+    kind = index_set or "total"
+    try:
+        if ":" in text:
+            if index_set is not None:
+                raise UsageError("--index-set goes with --degree N or N1,N2,...; write RANK:N:INDEX_SET instead")
+            out = []
+            for item in text.split(","):
+                parts = item.split(":")
+                if len(parts) not in (2, 3):
+                    raise ValueError(item)
+                out.append((int(parts[0]), int(parts[1])) + ((parts[2],) if len(parts) == 3 else ()))
+            return tuple(out)
+        values = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise UsageError(f"--degree {text!r}: pass N, N1,N2,... or RANK:N[:INDEX_SET],...") from None
+    if len(values) == 1:
+        values = values * len(ranks)
+    if len(values) != len(ranks):
+        raise UsageError(f"--degree {text!r}: pass one degree for all ranks or one per rank ({len(ranks)} for "
+                         f"ranks {list(ranks)})")
+    return tuple((r, d, kind) for r, d in zip(ranks, values))
+
+
 def _check_paths(out: pathlib.Path, json_path: pathlib.Path | None) -> None:
     """One-line errors for an unusable --out or --json, before anything runs."""
     if out.exists() and not out.is_dir():
@@ -268,18 +314,19 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     states = _load_states(args.initial_states, problem, module) if args.initial_states else None
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else None
     ranks, grid, controls = _ints(args.ranks, "ranks"), _grid(args.grid), _controls(args.controls)
+    polynomial = _degree(args.degree, args.index_set, ranks or StudySettings().reduction.ranks)
     out = args.out or pathlib.Path("results") / f"study-{problem.name}"
     _check_paths(out, args.json)
     progress = Progress(not args.no_progress)
+    choices = dict(methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls, solver=args.solver,
+                   minimizer=args.minimizer, polynomial=polynomial)
     with _usage():
         base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None})
         # the checks of study() run before its sweep: the dry run raises what a real one would
-        study(problem, states, methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls,
-              solver=args.solver, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
+        study(problem, states, **choices, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
               progress=progress, dry_run=True)
     cache = _open_cache(out, progress)
-    result = study(problem, states, methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls,
-                   solver=args.solver, settings=base, cache=cache, jobs=args.jobs,
+    result = study(problem, states, **choices, settings=base, cache=cache, jobs=args.jobs,
                    scheduler=args.scheduler, progress=progress)
     doc = result.to_json()
     _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress)
@@ -288,7 +335,7 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     figures: list = []
     _try_write("the figures", out / "figures",
                lambda: figures.extend(study_figures(result, out=out / "figures")), progress)
-    command = "python -m workbench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "python -m workbench study"
+    command = getattr(args, "command_line", "") or "python -m workbench study"
     _try_write("the report", out / "report.md",
                lambda: write_study_report(result, out, figures=figures, command=command), progress)
     print(study_markdown(result), file=stdout)
@@ -298,18 +345,22 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
 
 def run(args: argparse.Namespace, *, stdout=None) -> dict:
     """Execute a parsed paper command; returns the JSON documents it produced."""
-    from .paper import paper_scheme, run_experiments, table1_json, table1_settings, table2_json, table2_settings
+    from .paper import (beside, paper_scheme, run_experiments, table1_json, table1_settings, table2_json,
+                        table2_settings)
     from .paper.figures import make_figures
     from .paper.report import (summary_markdown, table1_markdown, table2_markdown, validation_markdown,
                                write_report)
     from .sweep import Progress
+    from .validation import combine
 
     stdout = stdout or sys.stdout
+    with _usage():
+        s1 = table1_settings(args.quick, solver=args.solver, minimizer=args.minimizer)
+        s2 = table2_settings(args.quick, solver=args.solver, minimizer=args.minimizer)
     out = args.out or pathlib.Path("results/quick" if args.quick else "results")
     _check_paths(out, args.json)
     progress = Progress(not args.no_progress)
     cache = _open_cache(out, progress)
-    s1, s2 = table1_settings(args.quick), table2_settings(args.quick)
     cmd = args.command
     docs: dict = {}
     timings: dict = {}
@@ -317,25 +368,30 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     start = time.perf_counter()
     want1 = cmd in ("table1", "figures", "paper")
     want2 = cmd in ("table2", "validate", "figures", "paper")
-    variants = (paper_scheme(s1),) if cmd == "paper" else ()  # report column only
-    ran = run_experiments(s1 if want1 else None, s2 if want2 else None, variants=variants, name=cmd,
-                          cache=cache, jobs=args.jobs, scheduler=args.scheduler, progress=progress)
+    # report column only; the paper's scheme is a grid scheme
+    variants = (paper_scheme(s1),) if cmd == "paper" and s1.reduction.solver == "grid" else ()
+    extra1, extra2 = beside(s1 if cmd in ("table1", "paper") else None,
+                            s2 if cmd in ("table2", "validate", "paper") else None, extended=args.extended)
+    ran = run_experiments(s1 if want1 else None, s2 if want2 else None, variants=variants,
+                          table1_extra=extra1, table2_extra=extra2, name=cmd, cache=cache, jobs=args.jobs,
+                          scheduler=args.scheduler, progress=progress)
     t1, t2 = ran.table1, ran.table2
+    x1, x2 = ran.table1_extra, ran.table2_extra
     variant = ran.variants[0] if ran.variants else None
     timings["sweep"] = time.perf_counter() - start
     write = lambda name, doc: _try_write("the JSON", out / name, lambda: _write_json(out / name, doc), progress)  # noqa: E731
     if t1 is not None:
-        docs["table1"] = table1_json(t1)
+        docs["table1"] = table1_json(t1, x1)
         write("table1.json", docs["table1"])
         if cmd == "table1":
-            print(table1_markdown(t1), file=stdout)
+            print(table1_markdown(t1, extra=x1), file=stdout)
     if t2 is not None:
-        docs["table2"] = table2_json(t2)
+        docs["table2"] = table2_json(t2, x2)
         write("table2.json", docs["table2"])
         if cmd == "table2":
-            print(table2_markdown(t2), file=stdout)
+            print(table2_markdown(t2, x2), file=stdout)
     if cmd in ("validate", "paper"):
-        v = t2.gaps
+        v = combine(t2.gaps, *(e.gaps for e in x2))
         docs["validation"] = v.to_json({"rtol": s2.validation_rtol, "intervals": s2.intervals, "hold": s2.hold})
         write("validation.json", docs["validation"])
         if cmd == "validate":
@@ -353,17 +409,20 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
             print("\n".join(str(f) for f in figures), file=stdout)
     if cmd == "paper":
         timings["total"] = time.perf_counter() - start
-        docs["table1_paper_scheme"] = table1_json(variant)
-        write("table1_paper_scheme.json", docs["table1_paper_scheme"])
+        if variant is not None:
+            docs["table1_paper_scheme"] = table1_json(variant)
+            write("table1_paper_scheme.json", docs["table1_paper_scheme"])
         path = out / "report.md"
+        command = getattr(args, "command_line", "")
         _try_write("the report", path, lambda: write_report(out, t1=t1, t2=t2, v=v, variant=variant,
-                                                            figures=figures, timings=timings, quick=args.quick),
+                                                            figures=figures, timings=timings, quick=args.quick,
+                                                            extra1=x1, extra2=x2, command=command),
                    progress)
         _try_write("the summary", out / "summary.md",
-                   lambda: (out / "summary.md").write_text(summary_markdown(t1, t2)), progress)
-        print(table1_markdown(t1, variant), file=stdout)
+                   lambda: (out / "summary.md").write_text(summary_markdown(t1, t2, x1, x2)), progress)
+        print(table1_markdown(t1, variant, x1), file=stdout)
         print(file=stdout)
-        print(table2_markdown(t2), file=stdout)
+        print(table2_markdown(t2, x2), file=stdout)
         print(file=stdout)
         print(validation_markdown(v, t2), file=stdout)
         progress(f"[paper] report: {path} (total {timings['total']:.0f} s)")
@@ -382,6 +441,7 @@ def _one_line_warnings(message, category, filename, lineno, file=None, line=None
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m workbench``; returns the exit status."""
     args = _parser().parse_args(argv)
+    args.command_line = "python -m workbench " + " ".join(sys.argv[1:] if argv is None else argv)
     if args.command == "demo":
         from .demo import run_demo
 

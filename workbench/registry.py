@@ -9,12 +9,13 @@ checks ``method``:
 >>> SOLVERS.check("polynomal")
 Traceback (most recent call last):
 ...
-ValueError: solver must be one of ['grid'], got 'polynomal'
+ValueError: solver must be one of ['grid', 'polynomial'], got 'polynomal'
 
 Registries: :data:`PROBLEMS` (shipped problem constructors), :data:`METHODS` (basis
-methods), :data:`SOLVERS` (reduced HJB solvers), :data:`INTEGRATORS` (stiff integrators of
-the closed loops), :data:`SNAPSHOT_INTEGRATORS` (the POD snapshot runs), :data:`BOXES` (HJB domain constructions), :data:`BASELINES` (reference
-rows of a study).
+methods), :data:`SOLVERS` (reduced HJB solvers), :data:`MINIMIZERS` (the argmin of the
+Hamiltonian), :data:`INDEX_SETS` (polynomial spaces), :data:`INTEGRATORS` (stiff integrators
+of the closed loops), :data:`SNAPSHOT_INTEGRATORS` (the POD snapshot runs), :data:`BOXES`
+(HJB domain constructions), :data:`BASELINES` (reference rows of a study).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ import importlib
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["Registry", "PROBLEMS", "METHODS", "SOLVERS", "INTEGRATORS", "SNAPSHOT_INTEGRATORS", "BOXES", "BASELINES"]
+__all__ = ["Registry", "PROBLEMS", "METHODS", "SOLVERS", "MINIMIZERS", "INDEX_SETS", "INTEGRATORS",
+           "SNAPSHOT_INTEGRATORS", "BOXES", "BASELINES"]
 
 
 class Registry:
@@ -91,10 +93,25 @@ METHODS = Registry("methods entry", {
     "Ricc": "workbench.pipeline:no_options",
 })
 
-#: Reduced HJB solvers, called as ``solver(f, g, grid, controls, discount=, progress=,
-#: **hjb_options)`` and returning an ``hjb.HJBSolution``.
+#: Reduced HJB solvers, called as ``solver(case, reduced, lo, hi)`` (a
+#: :class:`~workbench.settings.ReductionCase`, its :class:`~workbench.pipeline.Reduced`
+#: model and the box) and returning an ``hjb.HJBResult``.
 SOLVERS = Registry("solver", {
-    "grid": "hjb:solve",  # semi-Lagrangian scheme on a tensor grid
+    "grid": "workbench.pipeline:grid_solve",  # hjb.solve: semi-Lagrangian scheme on a tensor grid
+    "polynomial": "workbench.pipeline:polynomial_solve",  # hjb.solve_polynomial: policy iteration
+})
+
+#: The argmin of the Hamiltonian ``f(x,u) . p + g(x,u)`` in the feedback (and in the HJB
+#: solve of a solver that supports it: ``'polynomial'``).
+MINIMIZERS = Registry("minimizer", {
+    "set": "over the discrete control set (the paper's)",
+    "exact": "exactly over the control set's bounding box (control-affine f, quadratic control cost)",
+})
+
+#: Index sets of the polynomial solver's space (``hjb.solve_polynomial(index_set=...)``).
+INDEX_SETS = Registry("index_set", {
+    "total": "|a|_1 <= degree",
+    "hyperbolic": "prod(a_i + 1) <= degree + 1",
 })
 
 #: Integrators of the full-order closed loops (``problems.simulate(method=...)``): the stiff

@@ -7,6 +7,7 @@ reported as not holding.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pathlib
@@ -18,7 +19,7 @@ from typing import Any
 from .settings import as_dict
 
 __all__ = ["costs_markdown", "references_markdown", "gaps_markdown", "values_markdown",
-           "findings", "study_markdown", "write_study_report", "fmt"]
+           "findings", "study_markdown", "write_study_report", "fmt", "row_label", "discretization"]
 
 
 def fmt(x: Any, digits: int = 4) -> str:
@@ -40,22 +41,55 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
-def costs_markdown(result, paper: Mapping | None = None) -> str:
-    """Closed-loop cost of each HJB feedback by initial state and rank (``paper``: numbers
-    to show in parentheses, ``{method: {state: {rank: value}}}``)."""
-    s = result.settings
-    ranks, states = s.reduction.ranks, s.initial_states
-    rows = []
-    for m in s.reduction.methods:
-        cells = []
-        for x in states:
-            for r in ranks:
-                cell = fmt(result.entry(m, r).numbers["cost"][x])
-                if paper is not None:
-                    cell += f" ({fmt(paper.get(m, {}).get(x, {}).get(r))})"
-                cells.append(cell)
-        rows.append([f"HJB {m}"] + cells)
-    return _table(["feedback"] + [f"{x}, l={r}" for x in states for r in ranks], rows)
+def row_label(reduction, method: str) -> str:
+    """``'HJB Ricc'``, or ``'HJB Ricc, exact minimizer'``."""
+    return f"HJB {method}" + (", exact minimizer" if reduction.minimizer == "exact" else "")
+
+
+def costs_markdown(result, paper: Mapping | None = None, extra: Sequence = ()) -> str:
+    """Closed-loop cost of each HJB feedback by initial state and rank.
+
+    ``paper``: numbers to show in parentheses, ``{method: {state: {rank: value}}}`` (in the
+    rows with the discrete minimizer, where it has a number). ``extra``: more studies of the
+    same problem and initial states shown in the same table (e.g. the exact minimizer, the
+    polynomial solver at other ranks): a method's rows with the same minimizer are merged, a
+    minimizer other than the first study's gets its own row, and the ranks of a solver other
+    than the first study's get their own columns (marked with the solver's name); a cell
+    that two studies have is the first one's.
+    """
+    results = (result, *extra)
+    states = result.settings.initial_states
+    main = result.settings.reduction.solver
+    cols = sorted({(r, res.settings.reduction.solver) for res in results for r in res.settings.reduction.ranks},
+                  key=lambda c: (c[0], c[1] != main))
+    rows: dict = {}
+    for res in results:
+        red = res.settings.reduction
+        for m in red.methods:
+            cells = rows.setdefault((m, red.minimizer), {})
+            for r in red.ranks:
+                for x in states:
+                    cells.setdefault((x, r, red.solver), res.entry(m, r).numbers["cost"][x])
+    methods = list(dict.fromkeys(m for m, _ in rows))
+    out = []
+    for m in methods:
+        for mz in ("set", "exact"):
+            if (m, mz) not in rows:
+                continue
+            cells = rows[(m, mz)]
+            line = []
+            for x in states:
+                for r, solver in cols:
+                    c = cells.get((x, r, solver))
+                    cell = "" if c is None else fmt(c)
+                    theirs = paper.get(m, {}).get(x, {}).get(r) if paper is not None and mz == "set" else None
+                    if theirs is not None and solver == main and c is not None:
+                        cell += f" ({fmt(theirs)})"
+                    line.append(cell)
+            out.append([row_label(dataclasses.replace(result.settings.reduction, minimizer=mz), m)] + line)
+    head = ["feedback"] + [f"{x}, l={r}" + (f" ({solver})" if solver != main else "")
+                           for x in states for r, solver in cols]
+    return _table(head, out)
 
 
 def references_markdown(result, paper_lqr: Mapping | None = None) -> str:
@@ -110,9 +144,21 @@ def gaps_markdown(result, v=None) -> str:
     return "\n".join(lines)
 
 
-def values_markdown(result, paper: Mapping | None = None, variant=None) -> str:
+def discretization(numbers: Mapping) -> str:
+    """The HJB discretization of a case's numbers: ``'13x13'`` (grid nodes) or
+    ``'total deg 8, K = 3002'`` (polynomial space)."""
+    if "degree" in numbers:
+        return f"{numbers['index_set']} deg {numbers['degree']}, K = {numbers['basis_size']}"
+    return "x".join(map(str, numbers["grid_shape"]))
+
+
+def values_markdown(result, paper: Mapping | None = None, variant=None, extra: Sequence = ()) -> str:
     """Value-function errors against ``x'Px`` by method and rank, split into the basis'
-    projection error and the solver's error (needs a value test)."""
+    projection error and the solver's error (needs a value test).
+
+    ``variant``: the same study with other HJB options, two more columns. ``extra``: more
+    studies (e.g. the polynomial solver at higher ranks) whose rows follow each method's.
+    """
     s = result.settings
     if s.value_test is None:
         return ""
@@ -120,20 +166,24 @@ def values_markdown(result, paper: Mapping | None = None, variant=None) -> str:
         "projection: reduced ARE vs x'Px", "HJB vs reduced ARE"]
     if variant is not None:
         head += ["paper's scheme: v_hat vs x'Px", "paper's scheme: HJB vs reduced ARE"]
-    head += ["mean x'Px (oracle)", "mean reduced-ARE value", "HJB grid", "dt", "iterations", "HJB time [s]"]
+    head += ["mean x'Px (oracle)", "mean reduced-ARE value", "HJB discretization", "dt", "iterations",
+             "HJB time [s]"]
     rows = []
     for m in s.reduction.methods:
-        for r in s.reduction.ranks:
-            n = result.entry(m, r).numbers
-            row = [m, str(r), fmt(n["hjb_error"])]
+        entries = [(result, r) for r in s.reduction.ranks] + [
+            (x, r) for x in extra if m in x.settings.reduction.methods for r in x.settings.reduction.ranks]
+        for res, r in entries:
+            n = res.entry(m, r).numbers
+            solver = res.settings.reduction.solver
+            row = [m, str(r) + ("" if solver == s.reduction.solver else f" ({solver})"), fmt(n["hjb_error"])]
             if paper is not None:
                 row.append(fmt(paper.get(m, {}).get(r)))
             row += [fmt(n["projection_error"]), fmt(n["discretization_error"])]
             if variant is not None:
-                vn = variant.entry(m, r).numbers
-                row += [fmt(vn["hjb_error"]), fmt(vn["discretization_error"])]
-            row += [_g(n["mean_exact_value"]), _g(n["mean_reduced_value"]),
-                    "x".join(map(str, n["grid_shape"])), f"{n['hjb_dt']:.2g}",
+                vn = variant.entry(m, r).numbers if res is result else None
+                row += [fmt(vn["hjb_error"]), fmt(vn["discretization_error"])] if vn else ["-", "-"]
+            row += [_g(n["mean_exact_value"]), _g(n["mean_reduced_value"]), discretization(n),
+                    f"{n['hjb_dt']:.2g}" if "hjb_dt" in n else "-",
                     f"{n['iterations']}" + ("" if n["converged"] else " (not converged)"),
                     f"{n['hjb_seconds']:.1f}"]
             rows.append(row)

@@ -1,11 +1,13 @@
 """Frozen settings shared by every experiment: how each basis, box and HJB is built.
 
 :class:`ReductionSettings` is the one shape of an experiment's reduction settings (methods,
-ranks, HJB grid per rank, control set, box, snapshot run, solver); its :meth:`case`
-gives the :class:`ReductionCase` of one method and rank, which holds only the fields that
-influence that case's basis and HJB solution. Cases are plain frozen dataclasses of
+ranks, HJB grid or polynomial space per rank, control set, box, snapshot run, solver,
+minimizer); its :meth:`case` gives the :class:`ReductionCase` of one method and rank, which
+holds only the fields that influence that case's basis, HJB solution and feedback. Cases are plain frozen dataclasses of
 numbers, strings and tuples (plus the problem's :class:`~workbench.problemspec.ProblemSpec`),
-so they pickle to worker processes, and their JSON (:func:`as_dict`) is the cache key.
+so they pickle to worker processes, and their JSON (:func:`as_dict`) is the cache key. A
+field added later is declared with ``metadata=OMIT_DEFAULT`` and left out of the JSON while it
+has its default, so the cases that existed before it keep their keys.
 """
 
 from __future__ import annotations
@@ -19,9 +21,19 @@ from typing import Any
 import numpy as np
 
 from .problemspec import ProblemSpec
-from .registry import BOXES, METHODS, SNAPSHOT_INTEGRATORS, SOLVERS
+from .registry import BOXES, INDEX_SETS, METHODS, MINIMIZERS, SNAPSHOT_INTEGRATORS, SOLVERS
 
-__all__ = ["ReductionSettings", "ReductionCase", "as_dict", "freeze_options", "normalize_controls", "plain"]
+__all__ = ["ReductionSettings", "ReductionCase", "as_dict", "freeze_options", "normalize_controls",
+           "normalize_polynomial", "plain", "OMIT_DEFAULT", "DEFAULT_POLYNOMIAL"]
+
+#: Field metadata: leave the field out of :func:`as_dict` while it has its default value.
+OMIT_DEFAULT = {"omit_default": True}
+
+#: Polynomial space per rank of the ``'polynomial'`` solver, ``(rank, degree, index_set)``:
+#: total degree up to l = 6 (``binom(l + degree, l)`` functions, at most 3003), the
+#: hyperbolic cross beyond.
+DEFAULT_POLYNOMIAL = ((1, 12, "total"), (2, 10, "total"), (3, 8, "total"), (4, 8, "total"),
+                      (5, 8, "total"), (6, 8, "total"), (7, 16, "hyperbolic"), (8, 16, "hyperbolic"))
 
 
 def freeze_options(options: Mapping[str, Any] | tuple | None, *, name: str) -> tuple:
@@ -52,7 +64,8 @@ def freeze_options(options: Mapping[str, Any] | tuple | None, *, name: str) -> t
 def _jsonable(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)
-                if f.metadata.get("key", True)}
+                if f.metadata.get("key", True)
+                and not (f.metadata.get("omit_default") and getattr(value, f.name) == f.default)}
     if isinstance(value, tuple | list):
         return [_jsonable(v) for v in value]
     if isinstance(value, Mapping):
@@ -66,7 +79,8 @@ def as_dict(obj: Any) -> dict:
     """Settings or case as a JSON-ready dict (tuples become lists), plus its ``kind``.
 
     Fields declared with ``metadata={'key': False}`` (a problem's serialized payload) are
-    left out: they are carried along, not part of the identity.
+    left out: they are carried along, not part of the identity; fields declared with
+    ``metadata=OMIT_DEFAULT`` are left out while they have their default value.
     """
     d = _jsonable(obj)
     d["kind"] = type(obj).__name__
@@ -129,9 +143,29 @@ def normalize_controls(controls: Any) -> tuple:
     return tuple(out)
 
 
+def normalize_polynomial(polynomial: Any) -> tuple:
+    """``((rank, degree[, index_set]), ...)`` as a sorted tuple of ``(rank, degree, index_set)``
+    (index set ``'total'`` when not given)."""
+    if not isinstance(polynomial, tuple | list):
+        raise ValueError(f"polynomial must be ((rank, degree, index_set), ...), got {polynomial!r}")
+    out = {}
+    for entry in polynomial:
+        ok = isinstance(entry, tuple | list) and len(entry) in (2, 3)
+        if ok:
+            rank, degree = entry[0], entry[1]
+            index_set = entry[2] if len(entry) == 3 else "total"
+            ok = all(not isinstance(v, bool) and isinstance(v, int) and v >= 1 for v in (rank, degree))
+        if not ok:
+            raise ValueError(f"polynomial entries must be (rank, degree) or (rank, degree, index_set) with "
+                             f"positive int rank and degree, got {entry!r}")
+        INDEX_SETS.check(index_set, what=f"polynomial[{rank}] index_set")
+        out[int(rank)] = (int(rank), int(degree), str(index_set))
+    return tuple(out[r] for r in sorted(out))
+
+
 @dataclass(frozen=True)
 class ReductionCase:
-    """How one method and rank builds its basis, box and HJB solution.
+    """How one method and rank builds its basis, box, HJB solution and feedback.
 
     Attributes
     ----------
@@ -140,11 +174,21 @@ class ReductionCase:
         A key of :data:`workbench.registry.METHODS`.
     rank : int
     nodes : int
-        HJB nodes per axis (grid ``(nodes,) * rank``).
+        HJB nodes per axis of the ``'grid'`` solver (grid ``(nodes,) * rank``); 0 for the
+        ``'polynomial'`` solver.
     controls : tuple of (lo, hi, count)
         One triple per control component.
     box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, solver, hjb_options
         See :class:`ReductionSettings`.
+    minimizer : str
+        :data:`workbench.registry.MINIMIZERS`: of the feedback, and of the HJB solve for the
+        ``'polynomial'`` solver (the ``'grid'`` solver minimizes over the set).
+    degree, index_set : int, str
+        The ``'polynomial'`` solver's space (0 and ``''`` for the grid solver).
+
+    ``minimizer``, ``degree`` and ``index_set`` are left out of the cache key while they have
+    their defaults, so the grid cases with the discrete minimizer keep the keys they had
+    before these fields existed.
     """
 
     problem: ProblemSpec
@@ -160,15 +204,27 @@ class ReductionCase:
     snapshot_integrator: str
     solver: str
     hjb_options: tuple
+    minimizer: str = dataclasses.field(default="set", metadata=OMIT_DEFAULT)
+    degree: int = dataclasses.field(default=0, metadata=OMIT_DEFAULT)
+    index_set: str = dataclasses.field(default="", metadata=OMIT_DEFAULT)
 
     def nodes_shape(self) -> tuple[int, ...]:
         """HJB grid shape ``(nodes,) * rank``."""
         return (self.nodes,) * self.rank
 
+    @property
+    def size(self) -> int:
+        """Unknowns of the HJB solve: grid nodes, or polynomial basis functions."""
+        if self.solver == "polynomial":
+            from hjb.polyspace import multi_indices
+
+            return int(multi_indices(self.rank, self.degree, self.index_set).shape[0])
+        return self.nodes ** self.rank
+
 
 @dataclass(frozen=True)
 class ReductionSettings:
-    """Methods, ranks and everything that builds each basis, box and reduced HJB.
+    """Methods, ranks and everything that builds each basis, box, reduced HJB and feedback.
 
     Attributes
     ----------
@@ -177,7 +233,8 @@ class ReductionSettings:
         ``'Ricc'``), distinct.
     ranks : tuple of int
     grid : tuple of (rank, nodes)
-        HJB nodes per axis for each rank (odd, so the origin is a node).
+        HJB nodes per axis for each rank (odd, so the origin is a node), for the ``'grid'``
+        solver (which needs an entry for every rank).
     controls : (lo, hi, count) or tuple of such triples
         Discrete control set: ``count`` equidistant values per control component; empty
         (the default): 21 values per component over the problem's ``control_bounds``
@@ -191,9 +248,20 @@ class ReductionSettings:
         POD / POD-adjoint snapshot run: ``u = sin t`` on ``[0, snapshot_T]`` from the set
         point with ``problems.simulate(method=snapshot_integrator, dt=snapshot_dt)``.
     solver : str
-        :data:`workbench.registry.SOLVERS` (``'grid'``: ``hjb.solve``).
+        :data:`workbench.registry.SOLVERS`: ``'grid'`` (``hjb.solve`` on ``grid``) or
+        ``'polynomial'`` (``hjb.solve_polynomial`` in the space ``polynomial``).
     hjb_options : tuple of (name, value)
-        Extra keywords of the solver; empty means its defaults.
+        Extra keywords of the solver (``hjb.solve`` or ``hjb.solve_polynomial``); empty
+        means its defaults.
+    polynomial : tuple of (rank, degree, index_set)
+        The ``'polynomial'`` solver's space per rank (:data:`workbench.registry.INDEX_SETS`;
+        ``(rank, degree)`` means the total degree), which needs an entry for every rank;
+        default :data:`DEFAULT_POLYNOMIAL` (ranks 1 to 8).
+    minimizer : str
+        :data:`workbench.registry.MINIMIZERS`: ``'set'`` (the paper's; the argmin over the
+        control set) or ``'exact'`` (the exact argmin over its bounding box, for
+        control-affine problems with quadratic control cost), in the full-order feedback and
+        in the ``'polynomial'`` solver's improvement step.
     """
 
     methods: tuple = METHODS.names
@@ -208,6 +276,8 @@ class ReductionSettings:
     snapshot_integrator: str = "euler"
     solver: str = "grid"
     hjb_options: tuple = ()
+    polynomial: tuple = DEFAULT_POLYNOMIAL
+    minimizer: str = "set"
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__.__get__(self)
@@ -219,17 +289,25 @@ class ReductionSettings:
         ranks = tuple(self.ranks)
         if not ranks or any(isinstance(r, bool) or not isinstance(r, int) or r < 1 for r in ranks):
             raise ValueError(f"ranks must be positive ints, got {self.ranks!r}")
+        SOLVERS.check(self.solver)
+        MINIMIZERS.check(self.minimizer)
         grid = dict(self.grid)
         missing = [r for r in ranks if r not in grid]
-        if missing:
+        if missing and self.solver == "grid":
             raise ValueError(
                 f"grid has no nodes-per-axis entry for ranks {missing}; pass grid=((rank, nodes), ...) "
                 f"covering ranks {list(ranks)}"
             )
         for r, nodes in grid.items():
             check_positive(f"grid[{r}]", nodes, integer=True)
+        polynomial = normalize_polynomial(self.polynomial)
+        missing = [r for r in ranks if r not in {e[0] for e in polynomial}]
+        if missing and self.solver == "polynomial":
+            raise ValueError(
+                f"polynomial has no (rank, degree, index_set) entry for ranks {missing}; pass "
+                f"polynomial=((rank, degree, index_set), ...) covering ranks {list(ranks)}"
+            )
         BOXES.check(self.box)
-        SOLVERS.check(self.solver)
         SNAPSHOT_INTEGRATORS.check(self.snapshot_integrator)
         check_positive("a", self.a)
         if not (isinstance(self.box_margin, int | float) and math.isfinite(self.box_margin)
@@ -240,18 +318,32 @@ class ReductionSettings:
         set_("methods", methods)
         set_("ranks", ranks)
         set_("grid", tuple(sorted((int(r), int(n)) for r, n in grid.items())))
+        set_("polynomial", polynomial)
         set_("controls", normalize_controls(self.controls))
         set_("hjb_options", freeze_options(self.hjb_options, name="hjb_options"))
 
     def case(self, problem: ProblemSpec, method: str, rank: int) -> ReductionCase:
-        """The reduction of one method and rank."""
+        """The reduction of one method and rank.
+
+        Raises
+        ------
+        ValueError
+            Empty ``controls``; an ``hjb_options`` name the solver does not take.
+        """
         if not self.controls:
             raise ValueError("controls=() means the problem's control bounds, which workbench.study "
                              "fills in; pass controls=(lo, hi, count) to build cases directly")
+        from .pipeline import check_hjb_options
+
+        check_hjb_options(self.solver, self.hjb_options)
+        if self.solver == "polynomial":
+            _, degree, index_set = next(e for e in self.polynomial if e[0] == rank)
+            space = dict(nodes=0, degree=degree, index_set=index_set)
+        else:
+            space = dict(nodes=dict(self.grid)[rank])
         return ReductionCase(
-            problem=problem, method=method, rank=rank, nodes=dict(self.grid)[rank],
-            controls=self.controls, box=self.box, a=self.a, box_margin=self.box_margin,
-            snapshot_T=self.snapshot_T, snapshot_dt=self.snapshot_dt,
+            problem=problem, method=method, rank=rank, controls=self.controls, box=self.box, a=self.a,
+            box_margin=self.box_margin, snapshot_T=self.snapshot_T, snapshot_dt=self.snapshot_dt,
             snapshot_integrator=self.snapshot_integrator, solver=self.solver,
-            hjb_options=self.hjb_options,
+            hjb_options=self.hjb_options, minimizer=self.minimizer, **space,
         )

@@ -32,7 +32,7 @@ from .problemspec import ProblemSpec
 from .registry import BASELINES, INTEGRATORS
 from .settings import ReductionSettings, as_dict, check_positive, plain
 
-__all__ = ["study", "StudySettings", "StudyResult", "default_nodes", "sweep_order"]
+__all__ = ["study", "StudySettings", "StudyResult", "default_nodes", "sweep_order", "work"]
 
 #: HJB nodes per axis by rank when ``grid`` is not given (about 2e3 to 3e3 nodes).
 DEFAULT_NODES = {1: 41, 2: 15, 3: 9, 4: 7}
@@ -58,7 +58,8 @@ class StudySettings:
     Attributes
     ----------
     reduction : ReductionSettings
-        Methods, ranks, HJB grid per rank, control set, box, snapshot run, solver.
+        Methods, ranks, HJB grid or polynomial space per rank, control set, box, snapshot
+        run, solver, minimizer.
     initial_states : tuple of str
         The tables' columns (names of the problem's initial states); empty: all of the
         problem's initial states (:func:`study` fills them in).
@@ -167,12 +168,20 @@ class StudySettings:
         return out
 
 
+def work(case: Any) -> float:
+    """A rough measure of an HJB solve's cost, to order a sweep: the grid's nodes, or for the
+    polynomial solver ``K^2 / 300`` (K basis functions; its least squares cost ``3 K^3`` per
+    iteration)."""
+    if case.solver == "polynomial":
+        return case.size ** 2 / 300
+    return float(case.size)
+
+
 def sweep_order(cases: Sequence[Any]) -> list:
-    """Open-loop optima first (the slowest), then HJB cases by grid size, then the rest;
+    """Open-loop optima first (the slowest), then HJB cases by :func:`work`, then the rest;
     identical cases once."""
     opt = [c for c in cases if isinstance(c, BaselineCase) and c.baseline == "open_loop"]
-    hjb_cases = sorted((c for c in cases if isinstance(c, StudyCase)),
-                       key=lambda c: -(c.reduction.nodes ** c.reduction.rank))
+    hjb_cases = sorted((c for c in cases if isinstance(c, StudyCase)), key=lambda c: -work(c.reduction))
     rest = [c for c in cases if c not in opt and not isinstance(c, StudyCase)]
     return list(dict.fromkeys(opt + hjb_cases + rest))
 
@@ -288,6 +297,18 @@ def _grid_from(ranks: tuple, grid) -> tuple:
     return tuple(zip(ranks, (int(n) for n in grid)))
 
 
+def _polynomial_from(ranks: tuple, polynomial) -> tuple:
+    if isinstance(polynomial, int | np.integer) and not isinstance(polynomial, bool):
+        return tuple((r, int(polynomial), "total") for r in ranks)
+    polynomial = tuple(polynomial)
+    if polynomial and all(isinstance(e, tuple | list) for e in polynomial):
+        return polynomial
+    if len(polynomial) != len(ranks):
+        raise ValueError(f"polynomial={polynomial!r}: pass one degree for all ranks, one per rank "
+                         f"({len(ranks)} for ranks {list(ranks)}), or ((rank, degree, index_set), ...)")
+    return tuple((r, d, "total") for r, d in zip(ranks, polynomial))
+
+
 def _with_states(problem, initial_states):
     """The problem whose ``initial_states`` are exactly the study's."""
     if initial_states is None:
@@ -315,6 +336,8 @@ def study(
     grid: Any = None,
     controls: Any = None,
     solver: str | None = None,
+    minimizer: str | None = None,
+    polynomial: Any = None,
     settings: StudySettings | None = None,
     cache: Any = None,
     jobs: int | None = None,
@@ -344,7 +367,14 @@ def study(
         Discrete control set; an int is the count per component over the problem's
         ``control_bounds``; default 21 values per component over the bounds.
     solver : str, optional
-        :data:`workbench.registry.SOLVERS` (default ``'grid'``).
+        :data:`workbench.registry.SOLVERS`: ``'grid'`` (the default) or ``'polynomial'``.
+    minimizer : str, optional
+        :data:`workbench.registry.MINIMIZERS`: ``'set'`` (the default, the paper's) or
+        ``'exact'``, in the feedback and in the polynomial solver.
+    polynomial : int, sequence of int, or ((rank, degree[, index_set]), ...), optional
+        The polynomial solver's degree: one for every rank, one per rank, or entries (total
+        degree unless an index set is given); default
+        :data:`workbench.settings.DEFAULT_POLYNOMIAL`.
     settings : StudySettings, optional
         Everything else (hold, output grid, integrator, box, snapshot run, baselines,
         open-loop transcription, HJB options); the keywords above override it.
@@ -396,6 +426,10 @@ def study(
         red_changes["controls"] = _controls_from(p, controls)
     if solver is not None:
         red_changes["solver"] = solver
+    if minimizer is not None:
+        red_changes["minimizer"] = minimizer
+    if polynomial is not None:
+        red_changes["polynomial"] = _polynomial_from(new_ranks, polynomial)
     changes: dict = {"reduction": dataclasses.replace(red, **red_changes)}
     if T is not None:
         changes["T"] = T
@@ -408,6 +442,8 @@ def study(
                          f"{list(p.initial_states)}")
     if s.value_test is None and not s.initial_states:
         raise ValueError("a study needs initial states (closed loops) or a value_test")
+    if s.reduction.minimizer == "exact":
+        p.control_affine_cost()  # ValueError now, not in every worker
     spec = ProblemSpec.from_problem(p)
     cases, baselines = s.cases(spec), s.baseline_cases(spec)
     if dry_run:

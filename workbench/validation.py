@@ -31,7 +31,7 @@ from .registry import INTEGRATORS
 from .settings import plain
 
 __all__ = ["Gap", "ValidationResult", "validate_feedbacks", "study_gaps", "VERDICTS",
-           "within_bounds"]
+           "within_bounds", "feedback_name", "combine"]
 
 #: Verdicts of a :class:`Gap`.
 VERDICTS = ("ok", "bug", "unbounded", "no optimum")
@@ -147,6 +147,17 @@ class ValidationResult:
                       "bugs": [g.message for g in self.bugs]})
 
 
+def combine(main: ValidationResult, *more: ValidationResult) -> ValidationResult:
+    """``main``'s gaps followed by the gaps of ``more`` that ``main`` does not have (same
+    name and state), e.g. a table's and those of the rows shown beside it."""
+    seen = {(g.name, g.state) for g in main.gaps}
+    gaps = list(main.gaps)
+    for v in more:
+        gaps += [g for g in v.gaps if (g.name, g.state) not in seen]
+        seen |= {(g.name, g.state) for g in v.gaps}
+    return ValidationResult(gaps=tuple(gaps), optima=main.optima, rtol=main.rtol)
+
+
 def _optimum_numbers(res: OpenLoopResult) -> dict:
     return dict(cost=res.cost, objective=res.objective, status=res.status,
                 iterations=res.iterations, solve_time=res.solve_time, success=res.success)
@@ -215,9 +226,21 @@ def validate_feedbacks(
     return ValidationResult(gaps=tuple(gaps), optima={state: plain(opt)}, rtol=rtol), res
 
 
+def feedback_name(reduction, method: str, rank: int) -> str:
+    """``'Ricc l=4'``, with the solver and minimizer when they are not the defaults
+    (``'Ricc l=6 polynomial exact'``)."""
+    name = f"{method} l={rank}"
+    if reduction.solver != "grid":
+        name += f" {reduction.solver}"
+    if reduction.minimizer != "set":
+        name += f" {reduction.minimizer}"
+    return name
+
+
 def study_gaps(result) -> ValidationResult:
     """Gaps of every feedback of a study (HJB per method and rank, LQR, LQR snapped,
-    uncontrolled) to the open-loop optimum of the same initial state.
+    uncontrolled) to the open-loop optimum of the same initial state; HJB feedbacks are
+    named by :func:`feedback_name`.
 
     Parameters
     ----------
@@ -238,7 +261,7 @@ def study_gaps(result) -> ValidationResult:
         for m in s.reduction.methods:
             for r in s.reduction.ranks:
                 n = result.entry(m, r).numbers
-                gaps.append(_gap(f"{m} l={r}", x, n["cost"][x], n["max_control"][x],
+                gaps.append(_gap(feedback_name(s.reduction, m, r), x, n["cost"][x], n["max_control"][x],
                                  n["bounded"][x], optima[x], rtol))
         for kind in ("LQR", "LQR_snapped", "uncontrolled"):
             if result.has_baseline(kind):

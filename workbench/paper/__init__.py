@@ -8,7 +8,9 @@ package.
 """
 
 from .experiments import Experiments, run_experiments, table1, table1_json, table2, table2_json
-from .settings import paper_scheme, table1_problem, table1_settings, table2_problem, table2_settings
+from .settings import (beside, exact_rows, paper_scheme, polynomial_columns, table1_problem, table1_settings,
+                       table2_problem, table2_settings)
 
 __all__ = ["run_experiments", "table1", "table2", "Experiments", "table1_settings", "table2_settings",
-           "table1_problem", "table2_problem", "paper_scheme", "table1_json", "table2_json"]
+           "table1_problem", "table2_problem", "paper_scheme", "exact_rows", "polynomial_columns", "beside",
+           "table1_json", "table2_json"]

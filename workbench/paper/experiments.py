@@ -1,8 +1,10 @@
 """Both tables in one sweep (slowest cases first), and the one-table shortcuts.
 
 :func:`run_experiments` is what ``python -m workbench paper`` runs: the Table 1 study of the
-linear example, the Table 2 study of Burgers and Table 1 variants (e.g. the paper's HJB
-scheme) share one Dask sweep; :func:`table1` and :func:`table2` run one of them.
+linear example, the Table 2 study of Burgers, Table 1 variants (e.g. the paper's HJB
+scheme) and the studies shown beside either table (the exact minimizer's rows, the
+polynomial solver's columns) share one Dask sweep; :func:`table1` and :func:`table2` run one
+of them.
 """
 
 from __future__ import annotations
@@ -34,12 +36,17 @@ class Experiments:
         Table 1 under the variant settings, in the order given.
     seconds : float
         Wall time of the joint sweep (also the ``seconds`` of each result).
+    table1_extra, table2_extra : tuple of StudyResult
+        Studies shown beside Table 1 / Table 2 (rows or columns of the same table), in the
+        order given.
     """
 
     table1: StudyResult | None
     table2: StudyResult | None
     variants: tuple
     seconds: float
+    table1_extra: tuple = ()
+    table2_extra: tuple = ()
 
 
 def run_experiments(
@@ -47,6 +54,8 @@ def run_experiments(
     table2: StudySettings | None = None,
     *,
     variants: Sequence[StudySettings] = (),
+    table1_extra: Sequence[StudySettings] = (),
+    table2_extra: Sequence[StudySettings] = (),
     cache: Any = None,
     jobs: int | None = None,
     scheduler: Any = None,
@@ -62,6 +71,10 @@ def run_experiments(
         :func:`~workbench.paper.settings.table2_settings`; omit one to run only the other.
     variants : sequence of StudySettings
         More Table 1 studies (e.g. other ``hjb_options``) in the same sweep.
+    table1_extra, table2_extra : sequence of StudySettings
+        Studies of the linear example / of Burgers shown beside Table 1 / Table 2
+        (:func:`~workbench.paper.settings.exact_rows`,
+        :func:`~workbench.paper.settings.polynomial_columns`).
     cache : workbench.Cache, optional
     jobs, scheduler
         See :func:`workbench.sweep.run_cases`.
@@ -74,24 +87,28 @@ def run_experiments(
     Experiments
     """
     start = time.perf_counter()
-    spec1 = ProblemSpec.from_problem(table1_problem()) if table1 is not None or variants else None
-    spec2 = ProblemSpec.from_problem(table2_problem()) if table2 is not None else None
-    plans = [(s, spec1) for s in ([table1] if table1 is not None else []) + list(variants)]
-    if table2 is not None:
-        plans.append((table2, spec2))
-    built = [(s, spec, s.cases(spec), s.baseline_cases(spec)) for s, spec in plans]
-    order = sweep_order([c for _, _, cs, bs in built for c in cs + bs])
+    need1 = table1 is not None or variants or table1_extra
+    need2 = table2 is not None or table2_extra
+    spec1 = ProblemSpec.from_problem(table1_problem()) if need1 else None
+    spec2 = ProblemSpec.from_problem(table2_problem()) if need2 else None
+    plans = ([("table1", table1, spec1)] if table1 is not None else []) + [
+        ("variant", s, spec1) for s in variants] + [("table1_extra", s, spec1) for s in table1_extra] + (
+        [("table2", table2, spec2)] if table2 is not None else []) + [
+        ("table2_extra", s, spec2) for s in table2_extra]
+    built = [(tag, s, spec, s.cases(spec), s.baseline_cases(spec)) for tag, s, spec in plans]
+    order = sweep_order([c for *_, cs, bs in built for c in cs + bs])
     results = run_cases(name, order, run_any, cache=cache, jobs=jobs, scheduler=scheduler,
                         progress=progress)
     by_case = dict(zip(order, results))
     seconds = time.perf_counter() - start
-    out = [StudyResult(name=spec.name, problem=spec, settings=s, cases=cs,
-                       results=[by_case[c] for c in cs], baselines=bs,
-                       baseline_results=[by_case[c] for c in bs], seconds=seconds)
-           for s, spec, cs, bs in built]
-    r2 = out.pop() if table2 is not None else None
-    r1 = out.pop(0) if table1 is not None else None
-    return Experiments(table1=r1, table2=r2, variants=tuple(out), seconds=seconds)
+    out: dict = {"table1": [], "variant": [], "table1_extra": [], "table2": [], "table2_extra": []}
+    for tag, s, spec, cs, bs in built:
+        out[tag].append(StudyResult(name=spec.name, problem=spec, settings=s, cases=cs,
+                                    results=[by_case[c] for c in cs], baselines=bs,
+                                    baseline_results=[by_case[c] for c in bs], seconds=seconds))
+    return Experiments(table1=(out["table1"] or [None])[0], table2=(out["table2"] or [None])[0],
+                       variants=tuple(out["variant"]), seconds=seconds,
+                       table1_extra=tuple(out["table1_extra"]), table2_extra=tuple(out["table2_extra"]))
 
 
 def table1(settings: StudySettings | None = None, *, cache: Any = None, jobs: int | None = None,
@@ -111,25 +128,44 @@ def table2(settings: StudySettings | None = None, *, cache: Any = None, jobs: in
                            progress=progress, name="table2").table2
 
 
-def table1_json(t1: StudyResult) -> dict:
+def _beside_json(result: StudyResult, rows: dict) -> dict:
+    r = result.settings.reduction
+    return {"solver": r.solver, "minimizer": r.minimizer, "ranks": list(r.ranks), "rows": rows}
+
+
+def table1_json(t1: StudyResult, extra: Sequence[StudyResult] = ()) -> dict:
     """``{"table": "1", "settings", "rows": {method: {hjb_error, projection_error,
-    discretization_error: [per rank], paper: [per rank]}}}``."""
+    discretization_error: [per rank], paper: [per rank]}}}``; with ``extra`` (studies shown
+    beside it) also ``"beside": [{solver, minimizer, ranks, rows}]``."""
     from ..settings import as_dict
 
+    keys = ("hjb_error", "projection_error", "discretization_error")
     s = t1.settings
-    rows = {m: dict(**{k: t1.column(m, k) for k in ("hjb_error", "projection_error", "discretization_error")},
+    rows = {m: dict(**{k: t1.column(m, k) for k in keys},
                     paper=[TABLE1[m].get(r) for r in s.reduction.ranks])
             for m in s.reduction.methods}
-    return {"table": "1", "settings": dict(as_dict(s), problem=as_dict(t1.problem)), "rows": rows}
+    doc = {"table": "1", "settings": dict(as_dict(s), problem=as_dict(t1.problem)), "rows": rows}
+    if extra:
+        doc["beside"] = [_beside_json(e, {m: {k: e.column(m, k) for k in keys}
+                                          for m in e.settings.reduction.methods}) for e in extra]
+    return doc
 
 
-def table2_json(t2: StudyResult) -> dict:
+def table2_json(t2: StudyResult, extra: Sequence[StudyResult] = ()) -> dict:
     """The study's JSON (:meth:`StudyResult.to_json`) with ``"table": "2"`` and the paper's
-    numbers (``"paper"``)."""
+    numbers (``"paper"``); with ``extra`` also ``"beside": [{solver, minimizer, ranks, rows:
+    {method: {state: [cost per rank]}}, gaps}]``."""
     s = t2.settings
     paper: dict = {}
     for m in s.reduction.methods:
         paper[m] = {x: [TABLE2[m][x].get(r) for r in s.reduction.ranks] if x in TABLE2.get(m, {}) else None
                     for x in s.initial_states}
     paper["LQR"] = {x: TABLE2["LQR"].get(x) for x in s.initial_states}
-    return dict({"table": "2"}, **t2.to_json(), paper=paper)
+    doc = dict({"table": "2"}, **t2.to_json(), paper=paper)
+    if extra:
+        doc["beside"] = []
+        for e in extra:
+            d = e.to_json()
+            rows = {m: d["rows"][m] for m in e.settings.reduction.methods}
+            doc["beside"].append(dict(_beside_json(e, rows), gaps=d["gaps"]))
+    return doc

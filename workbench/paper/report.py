@@ -26,15 +26,19 @@ def _paper2() -> dict:
     return {m: v for m, v in PAPER2.items() if m != "LQR"}
 
 
-def table1_markdown(t1, variant=None) -> str:
+def table1_markdown(t1, variant=None, extra=()) -> str:
     """Table 1 by method and l: ours, the paper's, the error split and the oracles
-    (``variant``: the paper's-scheme Table 1, two more columns)."""
-    return values_markdown(t1, paper=PAPER1, variant=variant)
+    (``variant``: the paper's-scheme Table 1, two more columns; ``extra``: studies whose
+    rows follow each method's, e.g. the polynomial solver at l = 6, 8)."""
+    return values_markdown(t1, paper=PAPER1, variant=variant, extra=extra)
 
 
-def table2_markdown(t2) -> str:
-    """Table 2: ours (paper's in parentheses), then the reference rows with their oracles."""
-    return costs_markdown(t2, paper=_paper2()) + "\n\n" + references_markdown(t2, paper_lqr=PAPER2["LQR"])
+def table2_markdown(t2, extra=()) -> str:
+    """Table 2: ours (paper's in parentheses; ``extra``: rows and columns beside them, e.g.
+    the exact minimizer, the polynomial solver at l = 6, 8), then the reference rows with
+    their oracles."""
+    return (costs_markdown(t2, paper=_paper2(), extra=extra) + "\n\n"
+            + references_markdown(t2, paper_lqr=PAPER2["LQR"]))
 
 
 def validation_markdown(v, t2) -> str:
@@ -42,28 +46,48 @@ def validation_markdown(v, t2) -> str:
     return gaps_markdown(t2, v)
 
 
-def summary_markdown(t1=None, t2=None) -> str:
+def _columns1(t1, extra) -> list:
+    """(study, rank) of Table 1's compact columns: the table's ranks, then the extra ranks."""
+    cols = [(t1, r) for r in t1.settings.reduction.ranks]
+    for e in extra:
+        cols += [(e, r) for r in e.settings.reduction.ranks if r not in {c[1] for c in cols}]
+    return cols
+
+
+def summary_markdown(t1=None, t2=None, extra1=(), extra2=()) -> str:
     """Compact tables for the README: ours beside the paper's, with the oracle parts.
 
-    Table 1 cells: ``HJB / projection-only (paper)``; Table 2 cells: ``ours (paper)``.
+    Table 1 cells: ``HJB / projection-only (paper)``; Table 2 cells: ``ours (paper)``;
+    ``extra1`` / ``extra2``: studies shown beside them (:func:`table2_markdown`).
     """
     lines = []
     if t1 is not None:
         s, vt = t1.settings.reduction, t1.settings.value_test
+        cols = _columns1(t1, extra1)
+        main = s.solver
+        head = [f"l = {r}" + ("" if e.settings.reduction.solver == main else f" ({e.settings.reduction.solver})")
+                for e, r in cols]
         lines += ["Table 1 (linear example): mean relative error of v_hat against x'Px over "
                   f"{vt.vectors} test vectors; each cell is *ours* / *projection only* (reduced ARE, no "
                   "HJB) (*paper*).", "",
-                  "| method | " + " | ".join(f"l = {r}" for r in s.ranks) + " |",
-                  "|" + "|".join(["---"] * (len(s.ranks) + 1)) + "|"]
+                  "| method | " + " | ".join(head) + " |",
+                  "|" + "|".join(["---"] * (len(cols) + 1)) + "|"]
         for m in s.methods:
-            lines.append(f"| {m} | " + " | ".join(
-                f"{fmt(t1.entry(m, r).numbers['hjb_error'])} / {fmt(t1.entry(m, r).numbers['projection_error'])} "
-                f"({fmt(PAPER1[m].get(r))})" for r in s.ranks) + " |")
+            cells = []
+            for e, r in cols:
+                if m not in e.settings.reduction.methods:
+                    cells.append("")
+                    continue
+                n = e.entry(m, r).numbers
+                theirs = PAPER1[m].get(r)
+                cells.append(f"{fmt(n['hjb_error'])} / {fmt(n['projection_error'])}"
+                             + (f" ({fmt(theirs)})" if theirs is not None else ""))
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
         lines.append("")
     if t2 is not None:
         n = t2.problem.build().n
         lines += [f"Table 2 (Burgers, n = {n}): closed-loop cost on [0, {t2.settings.T:g}], *ours* (*paper*).",
-                  "", table2_markdown(t2), ""]
+                  "", table2_markdown(t2, extra2), ""]
     return "\n".join(lines)
 
 
@@ -313,17 +337,115 @@ def _discussion2(t2) -> list[str]:
     return parts
 
 
-def discussion(t1, t2, v, variant=None) -> str:
+def _spaces(result) -> str:
+    """The polynomial spaces of a study per rank (from its first method's numbers)."""
+    r = result.settings.reduction
+    out = []
+    for k in r.ranks:
+        n = result.entry(r.methods[0], k).numbers
+        out.append(f"l = {k}: {n['index_set']} degree {n['degree']}, K = {n['basis_size']}")
+    return "; ".join(out)
+
+
+def _discussion1_beside(t1, extra) -> list[str]:
+    """Table 1's polynomial columns: the HJB error against the projection-only error."""
+    parts = []
+    for e in extra:
+        r = e.settings.reduction
+        if r.solver != "polynomial":
+            continue
+        ns = {(m, k): e.entry(m, k).numbers for m in r.methods for k in r.ranks}
+        diff = {key: abs(n["hjb_error"] - n["projection_error"]) for key, n in ns.items()}
+        (wm, wk), worst = max(diff.items(), key=lambda kv: kv[1])
+        within = sum(d <= 0.005 for d in diff.values())
+        conv = sum(bool(n["converged"]) for n in ns.values())
+        secs = [n["hjb_seconds"] for n in ns.values()]
+        text = (f"- **Beyond the grid.** The polynomial solver (`solver='polynomial'`, {r.minimizer} minimizer; "
+                f"{_spaces(e)}) extends Table 1 to l = {_ranks_text(r.ranks)}: the HJB error against x'Px differs "
+                f"from the projection-only error by at most {fmt(worst)} ({wm}, l = {wk}); {within} of {len(diff)} "
+                f"entries are within 0.005 of it; {conv} of {len(ns)} solves converged, in {min(secs):.0f} to "
+                f"{max(secs):.0f} s each.")
+        if within == len(diff):
+            text += " Table 1 stays the projection error of each basis beyond the grid's ranks."
+        if "Ricc" in r.methods:
+            text += (" The Riccati basis' projection error is "
+                     + ", ".join(f"{fmt(ns[('Ricc', k)]['projection_error'])} at l = {k}" for k in r.ranks) + ".")
+        parts.append(text)
+    return parts
+
+
+def _pct(cost: float, optimum: float) -> float:
+    return 100 * (cost / optimum - 1)
+
+
+def _span(xs) -> str:
+    xs = list(xs)
+    return f"{min(xs):+.2f} %" if max(xs) - min(xs) < 5e-3 else f"{min(xs):+.2f} to {max(xs):+.2f} %"
+
+
+def _discussion2_beside(t2, extra) -> list[str]:
+    """Table 2's exact-minimizer rows and polynomial columns: their gaps to the optimum."""
+    s = t2.settings
+    states = s.initial_states
+    if not extra or not t2.has_baseline("open_loop"):
+        return []
+    ol = {x: t2.baseline("open_loop", x).numbers["cost"] for x in states}
+    lo, hi, count = s.reduction.controls[0]
+    parts = []
+    for e in extra:
+        r = e.settings.reduction
+        same = r.solver == s.reduction.solver
+        ranks = [k for k in r.ranks if k >= 2] or list(r.ranks)
+        gaps = {(m, x): [_pct(e.entry(m, k).numbers["cost"][x], ol[x]) for k in ranks]
+                for m in r.methods for x in states}
+        if r.minimizer == "exact" and same:
+            text = (f"- **The exact minimizer.** With `minimizer='exact'` the feedback takes the exact argmin of the "
+                    f"Hamiltonian over [{lo:g}, {hi:g}] instead of the {count} values"
+                    + (" (from the same HJB solutions: the grid solver minimizes over the set)"
+                       if r.solver == "grid" else "") + f". At l >= 2 the gaps to the open-loop optimum are "
+                    + "; ".join(f"HJB {m} " + ", ".join(
+                        f"{x} {_span(gaps[(m, x)])} (with the control set "
+                        f"{_span(_pct(t2.entry(m, k).numbers['cost'][x], ol[x]) for k in ranks)})" for x in states)
+                        for m in r.methods) + ".")
+            if "Ricc" in r.methods and 4 in r.ranks:
+                g4 = {x: _pct(e.entry("Ricc", 4).numbers["cost"][x], ol[x]) for x in states}
+                text += (" Ricc at l = 4: " + ", ".join(f"{x} {g:+.3f} %" for x, g in g4.items())
+                         + f"; within 0.5 % of the optimum from every initial state: "
+                         f"{_yes(all(abs(g) <= 0.5 for g in g4.values()))}.")
+            x = states[0]
+            ge = _mean(g for m in r.methods for g in gaps[(m, x)])
+            gs = _mean(_pct(t2.entry(m, k).numbers["cost"][x], ol[x]) for m in r.methods for k in ranks)
+            if gs > 0 and ge < 0.25 * gs:
+                text += (f" From {x} the exact argmin removes {100 * (1 - ge / gs):.0f} % of the discrete feedbacks' "
+                         "mean gap: that gap is the control set's.")
+            parts.append(text)
+        elif r.solver == "polynomial" and not same:
+            text = (f"- **Beyond the grid ({r.minimizer} minimizer).** The polynomial solver ({_spaces(e)}) at "
+                    f"l = {_ranks_text(r.ranks)}: gaps to the open-loop optimum "
+                    + "; ".join(f"HJB {m} " + ", ".join(f"{x} {_span(gaps[(m, x)])}" for x in states)
+                                for m in r.methods) + ".")
+            conv = sum(bool(e.entry(m, k).numbers["converged"]) for m in r.methods for k in r.ranks)
+            text += f" {conv} of {len(r.methods) * len(r.ranks)} solves converged."
+            if r.minimizer == "exact" and "Ricc" in r.methods and 6 in r.ranks:
+                g6 = {x: _pct(e.entry("Ricc", 6).numbers["cost"][x], ol[x]) for x in states}
+                text += (" Ricc at l = 6: " + ", ".join(f"{x} {g:+.3f} %" for x, g in g6.items())
+                         + f"; within 0.5 % from every initial state: {_yes(all(abs(g) <= 0.5 for g in g6.values()))}.")
+            parts.append(text)
+    return parts
+
+
+def discussion(t1, t2, v, variant=None, extra1=(), extra2=()) -> str:
     """The report's discussion of every difference from the paper, from our numbers.
 
     ``variant``: Table 1 computed with the paper's HJB scheme (multilinear interpolation,
-    explicit Euler foot) on the same grids, if it was run.
+    explicit Euler foot) on the same grids, if it was run. ``extra1``, ``extra2``: the
+    studies shown beside Table 1 and Table 2.
     """
     parts = []
     if t1 is not None:
-        parts += _discussion1(t1, variant)
+        parts += _discussion1(t1, variant) + _discussion1_beside(t1, extra1)
     if t2 is not None:
-        parts += _discussion2(t2)
+        parts += _discussion2(t2) + _discussion2_beside(t2, extra2)
     if v is not None and v.gaps:
         n_ok = sum(g.verdict == "ok" for g in v.gaps)
         parts.append("\n### Open-loop validation\n")
@@ -336,25 +458,43 @@ def discussion(t1, t2, v, variant=None) -> str:
 
 
 def solver_line(result) -> str:
-    """One sentence on the HJB solves of a study: scheme, convergence, time steps."""
+    """One sentence on the HJB solves of a study: scheme or space, convergence, time steps."""
     ns = [r.numbers for r in result.results]
     first = ns[0]
     conv = sum(bool(n["converged"]) for n in ns)
-    dts = [n["hjb_dt"] for n in ns]
     r = result.settings.reduction
+    if r.solver == "polynomial":
+        return (f"HJB solves: solver 'polynomial' (policy iteration, least-squares collocation at "
+                f"{first['points'] / first['basis_size']:.0f} {first['sampling']} points per basis function, "
+                f"{first['minimizer']} minimizer; {_spaces(result)}); {conv} of {len(ns)} converged; largest "
+                f"condition estimate {max(n['condition'] for n in ns):.1e}; feedback: {r.minimizer} minimizer.")
+    dts = [n["hjb_dt"] for n in ns]
     return (f"HJB solves: solver '{r.solver}' ({first['method']} iteration, {first['interpolation']} "
             f"interpolation, {first['scheme']} foot, time step tied to the grid: {min(dts):.2g} to "
             f"{max(dts):.2g}); {conv} of {len(ns)} converged; grids per l: "
-            + ", ".join(f"l = {k}: {n}^{k}" for k, n in r.grid if k in r.ranks) + ".")
+            + ", ".join(f"l = {k}: {n}^{k}" for k, n in r.grid if k in r.ranks) + "."
+            + ("" if r.minimizer == "set" else f" Feedback: {r.minimizer} minimizer."))
+
+
+def _beside_lines(extra) -> list[str]:
+    out = []
+    for e in extra:
+        r = e.settings.reduction
+        out.append(f"Beside it, {', '.join(r.methods)} at l = {_ranks_text(r.ranks)} ({r.solver} solver, "
+                   f"{r.minimizer} minimizer): " + solver_line(e))
+    return out
 
 
 def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, figures=(),
-                 timings=None, quick: bool = False) -> pathlib.Path:
-    """Write ``out/report.md`` with the tables, figures, settings and discussion."""
+                 timings=None, quick: bool = False, extra1=(), extra2=(), command: str = "") -> pathlib.Path:
+    """Write ``out/report.md`` with the tables, figures, settings and discussion
+    (``extra1``, ``extra2``: the studies shown beside Table 1 and Table 2; ``command``: the
+    command line that made it)."""
     out = pathlib.Path(out)
+    command = command or f"python -m workbench paper{' --quick' if quick else ''}"
     lines = ["# Reproduction of Alla, Schmidt, Haasdonk: MOR + HJB feedback control",
              "",
-             f"Generated by `python -m workbench paper{' --quick' if quick else ''}` on "
+             f"Generated by `{command}` on "
              f"{time.strftime('%Y-%m-%d %H:%M')} ({platform.python_version()}, {platform.machine()}).",
              ""]
     if quick:
@@ -368,27 +508,37 @@ def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, f
                   "(reduced ARE, no HJB), the next column the HJB solver's error against that exact "
                   "reduced value." + (" The two 'paper's scheme' columns solve the same HJB with the "
                                       "paper's multilinear interpolation and Euler foot on the same grids."
-                                      if variant is not None else ""), "", table1_markdown(t1, variant), "",
-                  solver_line(t1), ""]
+                                      if variant is not None else "")
+                  + (" Rows marked with a solver's name come from that solver (beyond the grid's ranks)."
+                     if extra1 else ""), "", table1_markdown(t1, variant, extra1), "",
+                  solver_line(t1), *_beside_lines(extra1), ""]
     if t2 is not None:
         s = t2.settings
         lines += [f"## Table 2: Burgers, closed-loop cost of the full model (n = {t2.problem.build().n}) "
                   "under each feedback", "",
-                  "Ours (paper's in parentheses).", "", table2_markdown(t2), "", solver_line(t2),
+                  "Ours (paper's in parentheses)."
+                  + (" Rows 'exact minimizer': the feedback's exact argmin over the control set's interval "
+                     "instead of its discrete values; columns marked with a solver's name come from that "
+                     "solver." if extra2 else ""), "", table2_markdown(t2, extra2), "", solver_line(t2),
+                  *_beside_lines(extra2),
                   f"Closed loops: {s.integrator}, zero-order hold {s.hold:g}, trapezoidal cost on the output "
                   f"grid {s.dt:g}; open-loop optimum: Radau collocation (degree {s.open_loop_degree}) on "
                   f"{s.intervals} control intervals, Ipopt.", ""]
     if v is not None and t2 is not None and v.gaps:
         lines += ["## Open-loop validation: gap of each feedback to the open-loop optimum", "",
                   validation_markdown(v, t2), ""]
-    lines += ["## Discussion", "", discussion(t1, t2, v, variant), ""]
+    lines += ["## Discussion", "", discussion(t1, t2, v, variant, extra1, extra2), ""]
     if figures:
         lines += ["## Figures", ""]
         for f in figures:
             f = pathlib.Path(f)
             lines += [f"![{f.stem}]({f.relative_to(out) if f.is_relative_to(out) else f})", ""]
     lines += ["## Settings", ""]
-    for name, res in (("Table 1", t1), ("Table 1, paper's scheme", variant), ("Table 2", t2)):
+    named = [("Table 1", t1), ("Table 1, paper's scheme", variant)] + [
+        (f"Beside Table 1 ({e.settings.reduction.solver}, {e.settings.reduction.minimizer})", e) for e in extra1] + [
+        ("Table 2", t2)] + [
+        (f"Beside Table 2 ({e.settings.reduction.solver}, {e.settings.reduction.minimizer})", e) for e in extra2]
+    for name, res in named:
         if res is not None:
             lines += [f"{name}:", "", *settings_lines(res), ""]
     path = out / "report.md"
