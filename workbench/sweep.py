@@ -104,7 +104,11 @@ class Progress:
 def _label(case: Any) -> str:
     red = getattr(case, "reduction", None)
     if red is not None:
-        return f"{red.method} l={red.rank}"
+        label = f"{red.method} l={red.rank}"
+        for name, default in (("solver", "grid"), ("minimizer", "set")):
+            value = getattr(red, name, default)
+            label += f" {value}" if value != default else ""
+        return label
     parts = [getattr(case, k) for k in ("method", "baseline") if hasattr(case, k)]
     if hasattr(case, "rank"):
         parts.append(f"l={case.rank}")
