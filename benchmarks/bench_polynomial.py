@@ -105,18 +105,21 @@ def paper_case(l: int):
 
 
 def burgers_case(l: int):
-    from workbench.pipeline import control_set, reduce_case
-    from workbench.settings import Table2Settings
-    from workbench.table2 import reference_trajectories
+    """Table 2's Ricc case of rank l (HJB grid 13^l, box around the reference runs): the study
+    case, its reduced model, box and control set."""
+    import dataclasses
 
-    import reduction
+    from workbench.paper.settings import table2_problem, table2_settings
+    from workbench.pipeline import control_set, hjb_box, reduce_case
+    from workbench.problemspec import ProblemSpec
 
-    s = Table2Settings(methods=("Ricc",), ranks=(l,), grid=((l, 13),))
-    case = s.cases()[0]
-    red = reduce_case(case)
-    Y = reference_trajectories(case.problem, case.problem_options, case.box_states, case.T)
-    lo, hi = reduction.box_from_states(red.basis, Y, coverage=1.0, margin=case.box_margin)
-    return case, red, lo, hi, control_set(case)
+    s = table2_settings()
+    s = dataclasses.replace(s, reduction=dataclasses.replace(s.reduction, methods=("Ricc",), ranks=(l,),
+                                                             grid=((l, 13),)))
+    [case] = s.cases(ProblemSpec.from_problem(table2_problem()))
+    red = reduce_case(case.reduction)
+    lo, hi = hjb_box(case.reduction, red.basis, states=case.box_states, T=case.T)
+    return case, red, lo, hi, control_set(case.reduction)
 
 
 # ----- baselines -----------------------------------------------------------------------------
@@ -147,7 +150,8 @@ def closed_loop(case, red, gradient, minimizers) -> dict:
     p = red.problem
     out = {}
     for mz in minimizers:
-        fb = HJBFeedback(problem=p, W=red.basis.W, gradient=gradient, controls=control_set(case), minimizer=mz)
+        fb = HJBFeedback(problem=p, W=red.basis.W, gradient=gradient, controls=control_set(case.reduction),
+                         minimizer=mz)
         for s in ("x01", "x02"):
             tr = problems.simulate(p, p.initial_states[s], case.T, feedback=fb,
                                    method=case.integrator, dt=case.dt, hold=case.hold)
@@ -156,11 +160,12 @@ def closed_loop(case, red, gradient, minimizers) -> dict:
 
 
 def open_loop() -> dict:
-    from workbench.settings import Table2Settings
-    from workbench.table2 import run_baseline
+    from workbench.cases import run_baseline
+    from workbench.paper.settings import table2_problem, table2_settings
+    from workbench.problemspec import ProblemSpec
 
     out = {}
-    for b in Table2Settings().baseline_cases():
+    for b in table2_settings().baseline_cases(ProblemSpec.from_problem(table2_problem())):
         if b.baseline in ("open_loop", "LQR_snapped") and b.initial_state in ("x01", "x02"):
             t = time.perf_counter()
             numbers, _ = run_baseline(b)

@@ -1,4 +1,6 @@
-"""End-to-end: ``python -m workbench paper --quick``, its JSON, findings, cache and report.
+"""End-to-end: ``python -m workbench paper --quick``, its JSON, findings, cache and report;
+then ``--extended`` (the polynomial solver's columns) and ``--solver polynomial`` on the same
+cache.
 
 One module-scoped quick run (a few minutes on 2 cores) feeds every test here; the module is
 marked slow (``python -m pytest -m slow``, the second step of ``.ci/run``).
@@ -16,6 +18,7 @@ from types import SimpleNamespace
 import pytest
 
 from workbench.paper.values import TABLE1, TABLE2
+from workbench.report import fmt
 
 pytestmark = pytest.mark.slow
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -48,8 +51,8 @@ def _finite(xs):
 
 def test_quick_run_progress(quick):
     err = quick.proc.stderr
-    assert "[paper] 0 of 59 cases from the cache, 59 to run on 2 Dask worker processes" in err
-    assert "[paper] 59/59" in err and "elapsed" in err and "[paper] report:" in err
+    assert "[paper] 0 of 63 cases from the cache, 63 to run on 2 Dask worker processes" in err
+    assert "[paper] 63/63" in err and "elapsed" in err and "[paper] report:" in err
     assert "Traceback" not in err
 
 
@@ -69,7 +72,7 @@ def test_table1_json_layout(quick):
 
 def test_table2_json_layout(quick):
     t2 = quick.t2
-    assert set(t2) == {"table", "study", "settings", "rows", "gaps", "paper"} and t2["table"] == "2"
+    assert set(t2) == {"table", "study", "settings", "rows", "gaps", "paper", "beside"} and t2["table"] == "2"
     assert t2["study"] == "burgers"
     assert list(t2["rows"]) == METHODS2 + ["LQR", "uncontrolled", "open_loop", "LQR_snapped"]
     for m in METHODS2:
@@ -79,7 +82,13 @@ def test_table2_json_layout(quick):
         assert t2["paper"][m] == {x: [TABLE2[m][x][r] for r in (1, 2, 3, 4)] for x in STATES}
     for kind in ("LQR", "uncontrolled", "open_loop", "LQR_snapped"):
         assert list(t2["rows"][kind]) == STATES and _finite(list(t2["rows"][kind].values()))
-    assert t2["gaps"] == quick.val["rows"]  # the study's gaps are the validation's
+    # the study's gaps are the validation's, which also has the exact minimizer's rows beside it
+    assert {k: v for k, v in quick.val["rows"].items() if not k.endswith(" exact")} == t2["gaps"]
+    [exact] = t2["beside"]
+    assert (exact["solver"], exact["minimizer"], exact["ranks"], list(exact["rows"])) == (
+        "grid", "exact", [1, 2, 3, 4], ["Ricc"])
+    assert all(len(exact["rows"]["Ricc"][x]) == 4 and _finite(exact["rows"]["Ricc"][x]) for x in STATES)
+    assert set(exact["gaps"]) == {f"Ricc l={r} exact" for r in (1, 2, 3, 4)}
     assert t2["paper"]["LQR"] == TABLE2["LQR"]
     # the paper subcommand's --json holds all three documents
     assert [d["table"] for d in quick.paper] == ["1", "2", "validation"]
@@ -174,7 +183,7 @@ def test_second_run_reuses_the_cache(quick):
     cache = quick.out / "cache"
     before = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
     proc = _workbench("table2", "--quick", "--out", quick.out, "--json", quick.out / "again.json")
-    assert "26 of 26 cases from the cache, 0 to run" in proc.stderr
+    assert "30 of 30 cases from the cache, 0 to run" in proc.stderr
     assert json.loads((quick.out / "again.json").read_text()) == quick.t2
     assert {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == before  # nothing rewritten
     assert "| HJB Ricc |" in proc.stdout
@@ -217,8 +226,50 @@ def test_no_progress_silences_stderr(quick, tmp_path):
 
 def test_validate_and_figures_subcommands_from_the_cache(quick, tmp_path):
     proc = _workbench("validate", "--quick", "--out", quick.out, "--json", tmp_path / "v.json")
-    assert "26 of 26 cases from the cache, 0 to run" in proc.stderr
+    assert "30 of 30 cases from the cache, 0 to run" in proc.stderr
     assert json.loads((tmp_path / "v.json").read_text()) == quick.val
     assert "| Ricc l=1 |" in proc.stdout and "Flagged as bugs: 0." in proc.stdout
     proc = _workbench("figures", "--quick", "--out", quick.out, "--no-progress")
     assert len(proc.stdout.split()) == 7 and all(line.endswith(".png") for line in proc.stdout.split())
+
+
+def test_exact_minimizer_rows_and_their_sentences(quick):
+    """The exact rows are bounded feedbacks no better than the optimum, and the report's
+    sentence on Ricc at l = 4 prints their gaps and the verdict they give."""
+    val = quick.val["rows"]
+    gaps = {x: 100 * val["Ricc l=4 exact"][x]["gap"] for x in STATES}
+    assert all(val[f"Ricc l={r} exact"][x]["verdict"] == "ok" for r in (1, 2, 3, 4) for x in STATES)
+    report = (quick.out / "report.md").read_text()
+    within = "yes" if all(abs(g) <= 0.5 for g in gaps.values()) else "no"
+    assert (f"Ricc at l = 4: x01 {gaps['x01']:+.3f} %, x02 {gaps['x02']:+.3f} %; within 0.5 % of the optimum "
+            f"from every initial state: {within}.") in report
+    assert "| HJB Ricc, exact minimizer |" in report
+
+
+def test_extended_and_polynomial_tables_from_the_same_cache(quick, tmp_path):
+    """``paper --extended`` adds the polynomial columns (l = 6, 8) and every method's exact
+    rows, computing only those; ``table1 --solver polynomial`` runs Table 1 with the
+    polynomial solver at l = 1, 2, 3, 4, 6, 8, reusing the l = 6, 8 cases."""
+    proc = _workbench("paper", "--quick", "--extended", "--out", quick.out, "--json", tmp_path / "x.json")
+    assert "[paper] 63 of 99 cases from the cache, 36 to run" in proc.stderr
+    t1, t2, val = json.loads((tmp_path / "x.json").read_text())
+    [poly1] = t1["beside"]
+    assert (poly1["solver"], poly1["ranks"], list(poly1["rows"])) == ("polynomial", [6, 8], METHODS1)
+    assert t1["rows"] == quick.t1["rows"] and t2["rows"] == quick.t2["rows"]  # the paper's cells unchanged
+    assert [(b["solver"], b["minimizer"]) for b in t2["beside"]] == [
+        ("grid", "exact"), ("polynomial", "set"), ("polynomial", "exact")]
+    assert not val["bugs"] and "Ricc l=6 polynomial exact" in val["rows"]
+    report = (quick.out / "report.md").read_text()
+    assert "x01, l=6 (polynomial)" in report and "| 8 (polynomial) |" in report
+    diff = {(m, r): abs(poly1["rows"][m]["hjb_error"][i] - poly1["rows"][m]["projection_error"][i])
+            for m in METHODS1 for i, r in enumerate((6, 8))}
+    (wm, wr), worst = max(diff.items(), key=lambda kv: kv[1])
+    assert f"differs from the projection-only error by at most {fmt(worst)} ({wm}, l = {wr})" in report
+    proc = _workbench("table1", "--quick", "--solver", "polynomial", "--out", quick.out, "--json",
+                      tmp_path / "p1.json")
+    assert "[table1] 9 of 25 cases from the cache, 16 to run" in proc.stderr
+    p1 = json.loads((tmp_path / "p1.json").read_text())
+    assert p1["settings"]["reduction"]["solver"] == "polynomial" and p1["settings"]["reduction"]["ranks"] == [
+        1, 2, 3, 4, 6, 8]
+    assert all(p1["rows"][m]["hjb_error"][4:] == poly1["rows"][m]["hjb_error"] for m in METHODS1)
+    assert "| Ricc | 8 |" in proc.stdout

@@ -176,7 +176,14 @@ def _main(user, args, capsys, monkeypatch):
     (["--methods", "PCA"], r"methods entry must be one of \['POD', 'PODadj', 'BT', 'Ricc'\], got 'PCA'"),
     (["--jobs", "0"], r"--jobs 0: pass N >= 1"),
     (["--jobs", "2", "--scheduler", "tcp://127.0.0.1:1"], r"with --scheduler the existing cluster"),
-    (["--solver", "polynomal"], r"solver must be one of \['grid'\], got 'polynomal'"),
+    (["--solver", "polynomal"], r"solver must be one of \['grid', 'polynomial'\], got 'polynomal'"),
+    (["--minimizer", "exakt"], r"minimizer must be one of \['set', 'exact'\], got 'exakt'"),
+    (["--index-set", "hyperbolic"], r"--index-set goes with --degree N or N1,N2,\.\.\.; pass --degree too"),
+    (["--degree", "x"], r"--degree 'x': pass N, N1,N2,\.\.\. or RANK:N\[:INDEX_SET\]"),
+    (["--degree", "4,5,6"], r"--degree '4,5,6': pass one degree for all ranks or one per rank \(2 for ranks \[1, 2\]\)"),
+    (["--solver", "polynomial", "--degree", "4:6"],
+     r"polynomial has no \(rank, degree, index_set\) entry for ranks \[1, 2\]"),
+    (["--degree", "2:4:cross"], r"polynomial\[2\] index_set must be one of \['total', 'hyperbolic'\], got 'cross'"),
     (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
 ])
 def test_bad_arguments_exit_2_with_one_line_before_computing(user, args, message, capsys, monkeypatch):

@@ -42,7 +42,7 @@ TABLE1_POLYNOMIAL_QUICK = ((1, 8, "total"), (2, 6, "total"), (3, 6, "total"), (4
 TABLE2_POLYNOMIAL = ((1, 8, "total"), (2, 8, "total"), (3, 6, "total"), (4, 6, "total"), (6, 6, "total"),
                      (8, 4, "total"))
 TABLE2_POLYNOMIAL_QUICK = ((1, 6, "total"), (2, 4, "total"), (3, 4, "total"), (4, 4, "total"),
-                           (6, 2, "total"), (8, 2, "total"))
+                           (6, 4, "total"), (8, 4, "total"))
 
 
 def table1_problem():
