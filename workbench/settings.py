@@ -3,9 +3,10 @@
 :class:`ReductionSettings` is the one shape of an experiment's reduction settings (methods,
 ranks, HJB grid or polynomial space per rank, control set, box, snapshot run, solver,
 minimizer); its :meth:`case` gives the :class:`ReductionCase` of one method and rank, which
-holds only the fields that influence that case's basis, HJB solution and feedback. Cases are plain frozen dataclasses of
-numbers, strings and tuples (plus the problem's :class:`~workbench.problemspec.ProblemSpec`),
-so they pickle to worker processes, and their JSON (:func:`as_dict`) is the cache key. A
+holds only the fields that influence that case's basis, HJB solution and feedback. Cases
+are plain frozen dataclasses of numbers, strings and tuples (plus the problem's
+:class:`~workbench.problemspec.ProblemSpec`), so they pickle to worker processes, and their
+JSON (:func:`as_dict`) is the cache key. A
 field added later is declared with ``metadata=OMIT_DEFAULT`` and left out of the JSON while it
 has its default, so the cases that existed before it keep their keys.
 """
@@ -31,9 +32,10 @@ OMIT_DEFAULT = {"omit_default": True}
 
 #: Polynomial space per rank of the ``'polynomial'`` solver, ``(rank, degree, index_set)``:
 #: total degree up to l = 6 (``binom(l + degree, l)`` functions, at most 3003), the
-#: hyperbolic cross beyond.
+#: hyperbolic cross of degree 24 beyond (2839 functions at l = 8). The paper's experiments
+#: choose their own (:mod:`workbench.paper.settings`).
 DEFAULT_POLYNOMIAL = ((1, 12, "total"), (2, 10, "total"), (3, 8, "total"), (4, 8, "total"),
-                      (5, 8, "total"), (6, 8, "total"), (7, 16, "hyperbolic"), (8, 16, "hyperbolic"))
+                      (5, 8, "total"), (6, 8, "total"), (7, 24, "hyperbolic"), (8, 24, "hyperbolic"))
 
 
 def freeze_options(options: Mapping[str, Any] | tuple | None, *, name: str) -> tuple:
@@ -214,7 +216,8 @@ class ReductionCase:
 
     @property
     def size(self) -> int:
-        """Unknowns of the HJB solve: grid nodes, or polynomial basis functions."""
+        """Unknowns of the HJB solve: grid nodes, or the multi-indices of the polynomial space
+        (the solver drops the constant when it anchors V at an equilibrium)."""
         if self.solver == "polynomial":
             from hjb.polyspace import multi_indices
 
