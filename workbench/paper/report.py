@@ -379,8 +379,10 @@ def _pct(cost: float, optimum: float) -> float:
 
 
 def _span(xs) -> str:
+    """``'+0.05 %'`` or ``'+0.01 to +0.05 %'`` (one number when both ends print alike)."""
     xs = list(xs)
-    return f"{min(xs):+.2f} %" if max(xs) - min(xs) < 5e-3 else f"{min(xs):+.2f} to {max(xs):+.2f} %"
+    a, b = f"{min(xs):+.2f}", f"{max(xs):+.2f}"
+    return f"{a} %" if a == b else f"{a} to {b} %"
 
 
 def _discussion2_beside(t2, extra) -> list[str]:
