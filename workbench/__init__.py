@@ -3,12 +3,15 @@
 ``problems`` -> ``reduction`` -> ``hjb`` -> **workbench**. What a user of the pipeline calls:
 
 * :class:`HJBFeedback` (``HJBFeedback.from_solution(problem, basis, solution)``): the
-  full-order feedback ``u(x) = argmin_u {f(x,u) . W Dv_l(W'x) + g(x,u)}``;
+  full-order feedback ``u(x) = argmin_u {f(x,u) . W Dv_l(W'x) + g(x,u)}`` of either solver's
+  value function (``hjb.solve`` or ``hjb.solve_polynomial``), over the control set or, with
+  ``minimizer="exact"``, exactly;
 * :func:`open_loop_optimum` and :func:`validate_feedbacks`: the bounded open-loop optimum
   (Ipopt) and the gap of feedbacks to it;
-* :func:`study`: bases x ranks, reduced HJBs, closed loops of the full model, LQR,
-  uncontrolled and open-loop references, gaps and verdicts, cached and run on Dask
-  (``python -m workbench study MODULE:FUNCTION`` from the command line).
+* :func:`study`: bases x ranks, reduced HJBs (``solver="grid" | "polynomial"``), closed
+  loops of the full model, LQR, uncontrolled and open-loop references, gaps and verdicts,
+  cached and run on Dask (``python -m workbench study MODULE:FUNCTION`` from the command
+  line).
 
 Names are imported on first use, so ``import workbench`` is cheap and imports neither
 matplotlib nor the paper's app (:mod:`workbench.paper`, used by ``python -m workbench

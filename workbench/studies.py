@@ -1,8 +1,10 @@
 """A study of one problem: bases x ranks, reduced HJBs, full-order closed loops, references.
 
 For every basis method and rank a :class:`StudyCase` builds the basis, the reduced model
-and its HJB box, solves the reduced HJB equation, and simulates the full model under the
-feedback ``u_hat(x) = argmin_u {f(x,u) . W Dv_l(W'x) + g(x,u)}`` from each initial state
+and its HJB box, solves the reduced HJB equation (on a grid, ``hjb.solve``, or with a
+polynomial value function, ``hjb.solve_polynomial``), and simulates the full model under the
+feedback ``u_hat(x) = argmin_u {f(x,u) . W Dv_l(W'x) + g(x,u)}`` (over the control set, or
+exactly with ``minimizer='exact'``) from each initial state
 (stiff integrator, zero-order hold, trapezoidal discounted cost). Reference rows
 (:class:`BaselineCase`, :data:`workbench.registry.BASELINES`) per initial state: the
 full-order LQR law of the linearization (unbounded), the same law snapped to the control
