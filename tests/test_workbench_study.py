@@ -219,6 +219,12 @@ def test_paper_commands_check_paths_first(user, capsys, monkeypatch):
     assert code == 2 and err.strip() == "python -m workbench table2: error: --out afile: is a file, not a directory"
     code, err = _main(user, ["paper", "--quick", "--out", user.dir / "p", "--json", "."], capsys, monkeypatch)
     assert code == 2 and "--json .: is a directory" in err and not (user.dir / "p" / "cache").exists()
+    for option, message in (("--solver", "solver must be one of ['grid', 'polynomial'], got 'polynomal'"),
+                            ("--minimizer", "minimizer must be one of ['set', 'exact'], got 'polynomal'")):
+        code, err = _main(user, ["table1", "--quick", option, "polynomal", "--out", user.dir / "p"], capsys,
+                          monkeypatch)
+        assert code == 2 and err.strip() == f"python -m workbench table1: error: {message}", err
+        assert not (user.dir / "p" / "cache").exists()
 
 
 # -- interruption -------------------------------------------------------------------------------
