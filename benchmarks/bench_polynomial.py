@@ -105,8 +105,8 @@ def paper_case(l: int):
 
 
 def burgers_case(l: int):
-    """Table 2's Ricc case of rank l (HJB grid 13^l, box around the reference runs): the study
-    case, its reduced model, box and control set."""
+    """Table 2's Ricc case of rank l (HJB grid 13^l, box around the reference runs from x01, x02
+    and the figure's state): the study case, its reduced model, box and control set."""
     import dataclasses
 
     from workbench.paper.settings import table2_problem, table2_settings
@@ -115,7 +115,7 @@ def burgers_case(l: int):
 
     s = table2_settings()
     s = dataclasses.replace(s, reduction=dataclasses.replace(s.reduction, methods=("Ricc",), ranks=(l,),
-                                                             grid=((l, 13),)))
+                                                             grid=((l, 13),)), figure_cases=())
     [case] = s.cases(ProblemSpec.from_problem(table2_problem()))
     red = reduce_case(case.reduction)
     lo, hi = hjb_box(case.reduction, red.basis, states=case.box_states, T=case.T)
