@@ -30,6 +30,7 @@ from .simulate import (
     adjoint,
     discounted_cost,
     euler_stability_limit,
+    problem_fingerprint,
     simulate,
 )
 
@@ -53,4 +54,5 @@ __all__ = [
     "SPARSE_MIN_N",
     "save",
     "load",
+    "problem_fingerprint",
 ]

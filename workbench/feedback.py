@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 
 import problems
 from hjb.affine import split
+from problems.integrators import FastCall
 from hjb.polynomial import MINIMIZERS
 
 __all__ = ["HJBFeedback", "outside_fraction", "linear_feedback"]
@@ -69,6 +70,10 @@ class HJBFeedback:
     controls: np.ndarray
     minimizer: str = "set"
     _control_cost: np.ndarray | None = field(default=None, init=False, repr=False)
+    # f and g at all K controls of one state, compiled once (CasADi's buffer interface: no
+    # per-call map construction or DM conversion, which dominate at n = 10^4).
+    _f_all: Any = field(default=None, init=False, repr=False, compare=False)
+    _g_all: Any = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_solution(cls, problem: problems.Problem, basis: Any, solution: Any, *,
@@ -93,6 +98,14 @@ class HJBFeedback:
         -------
         HJBFeedback
         """
+        if not isinstance(problem, problems.Problem):
+            raise TypeError(f"problem must be the full problems.Problem, got {type(problem).__name__}")
+        if not hasattr(basis, "W"):
+            raise TypeError(f"basis must be a reduction.Basis (with the test basis W), got "
+                            f"{type(basis).__name__}; for a plain matrix use HJBFeedback(W=...)")
+        if not callable(getattr(solution, "gradient", None)):
+            raise TypeError(f"solution must be an hjb.HJBSolution or hjb.PolynomialSolution, got "
+                            f"{type(solution).__name__}")
         W = np.asarray(basis.W, dtype=float)
         if W.ndim != 2 or W.shape[0] != problem.n:
             raise ValueError(f"basis.W must have shape ({problem.n}, l) for a problem with n = "
@@ -109,9 +122,20 @@ class HJBFeedback:
 
     def __post_init__(self) -> None:
         self._validate()
+        K = len(self.controls)
+        fn = self.problem.functions
+        object.__setattr__(self, "_f_all", FastCall(fn.f.map(K) if K > 1 else fn.f))
+        object.__setattr__(self, "_g_all", FastCall(fn.g.map(K) if K > 1 else fn.g))
+
+    def __reduce__(self):
+        # the compiled buffers do not pickle; rebuild them from the fields
+        return (_rebuild, (self.problem, self.W, self.gradient, self.controls, self.minimizer))
 
     def _validate(self) -> None:
         """Check W, controls, gradient and minimizer; R of the exact minimizer."""
+        if not isinstance(self.problem, problems.Problem):
+            raise TypeError(f"problem must be the full problems.Problem, got "
+                            f"{type(self.problem).__name__}")
         n, m = self.problem.n, self.problem.m
         W = np.asarray(self.W)
         if W.ndim != 2 or W.shape[0] != n:
@@ -138,7 +162,11 @@ class HJBFeedback:
 
     def _states(self, Y: ArrayLike) -> np.ndarray:
         n = self.problem.n
-        Y = np.asarray(Y, dtype=float)
+        try:
+            Y = np.asarray(Y, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"Y must be an array of states of shape (N, {n}), got "
+                            f"{type(Y).__name__} ({err})") from None
         if Y.ndim == 1 and Y.size == n:
             Y = Y[None, :]
         if Y.ndim != 2 or Y.shape[1] != n:
@@ -189,12 +217,13 @@ class HJBFeedback:
         dv = self.costate(Y)  # (N, n): W Dv_l(W'y)
         if self.minimizer == "exact":
             return self._exact(Y, dv)
-        N, K = Y.shape[0], self.controls.shape[0]
-        Yk = np.repeat(Y, K, axis=0)
-        Uk = np.tile(self.controls, (N, 1))
-        F = self.problem.f(Yk, Uk).reshape(N, K, -1)
-        G = np.asarray(self.problem.g(Yk, Uk)).reshape(N, K)
-        H = np.einsum("nkj,nj->nk", F, dv) + G
+        (N, n), K = Y.shape, self.controls.shape[0]
+        H = np.empty((N, K))
+        Yk = np.empty((K, n))
+        for i in range(N):  # one buffered call of f and g on all K controls per state
+            Yk[:] = Y[i]
+            F = self._f_all(Yk, self.controls).reshape(K, n)
+            H[i] = F @ dv[i] + self._g_all(Yk, self.controls)
         k = np.argmin(H, axis=1)
         return self.controls[k], H[np.arange(N), k]
 
@@ -209,11 +238,20 @@ class HJBFeedback:
 
     def __call__(self, y: ArrayLike) -> np.ndarray:
         """The control at one state ``y`` (n,), shape (m,)."""
-        y = np.asarray(y, dtype=float)
+        try:
+            y = np.asarray(y, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"y must be a state of shape ({self.problem.n},), got "
+                            f"{type(y).__name__} ({err})") from None
         if y.shape != (self.problem.n,):
             raise ValueError(f"y must have shape ({self.problem.n},) (one state of problem "
                              f"{self.problem.name!r}), got shape {y.shape}")
         return self.values(y[None, :])[0][0]
+
+
+def _rebuild(problem, W, gradient, controls, minimizer) -> HJBFeedback:
+    return HJBFeedback(problem=problem, W=W, gradient=gradient, controls=controls,
+                       minimizer=minimizer)
 
 
 def linear_feedback(K: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
