@@ -1,6 +1,6 @@
 """Accuracy and speed of ``hjb.solve`` (defaults only) against exact answers and a NumPy baseline.
 
-Two case families (issue 4), error = mean relative error at seeded test points:
+Two case families, error = mean relative error at seeded test points:
 
 1. ``paper-l``: the paper's linear advection-diffusion example (n = 61) reduced with the
    Riccati basis (l leading eigenvectors of the ARE solution P); exact answer ``z' P_l z``
@@ -51,7 +51,7 @@ sys.path.insert(0, str(ROOT))
 import hjb  # noqa: E402
 from hjb.testing import manufactured  # noqa: E402
 
-# Grid nodes per axis of each case (the only per-case choice), and the issue's targets:
+# Grid nodes per axis of each case (the only per-case choice), and the targets:
 # (mean relative error, wall seconds).
 CASES = {
     "paper-2": (21, (0.005, 1.0)),

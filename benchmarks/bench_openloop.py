@@ -12,14 +12,10 @@ Part 2: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4 states) from ``'bump
 (``ru_maxrss`` of this process, which includes everything it did before). Sanity checks:
 the optimum must cost less than the uncontrolled run and a proportional output feedback.
 The baseline for the time ratio is one uncontrolled simulation with SciPy's BDF and a
-sparse Jacobian.
+sparse AD Jacobian, restarted on every hold interval (``scipy_simulate`` below); the
+re-simulations of the optimum use ``problems.simulate`` (sparse Radau IIA).
 
-``problems.simulate`` forms dense Jacobians, so at n = 10^4 it is far too slow; until it is
-sparse-aware, ``--resimulate standin`` (default) re-simulates with the sparse SciPy BDF
-stand-in below (same hold, output grid and segment-wise trapezoidal cost) by substituting
-it for ``problems.simulate`` during part 2. ``--resimulate project`` uses the project's.
-
-Run: ``PYTHONPATH=. python benchmarks/bench_openloop.py [--skip-showcase] [--resimulate ...]``
+Run: ``PYTHONPATH=. python benchmarks/bench_openloop.py [--skip-showcase] [--skip-comparison]``
 """
 
 from __future__ import annotations
@@ -35,7 +31,6 @@ import argparse  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from unittest import mock  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
@@ -61,10 +56,10 @@ def readme_problem(n: int = 20):
     return p, 0.3 * np.sin(np.pi * mesh.x)
 
 
-def sparse_simulate(problem, x0, T, *, control=None, feedback=None, method="radau", dt=1e-2,
-                    hold=None, rtol=1e-8, atol=1e-10):
-    """Stand-in for ``problems.simulate(..., hold=hold)``: SciPy BDF with a sparse AD Jacobian,
-    restarted on every hold interval, segment-wise trapezoidal cost on the grid ``dt``."""
+def scipy_simulate(problem, x0, T, *, control=None, feedback=None, method="radau", dt=1e-2,
+                   hold=None, rtol=1e-8, atol=1e-10):
+    """The baseline of ``problems.simulate(..., hold=hold)``: SciPy BDF with a sparse AD
+    Jacobian, restarted on every hold interval, segment-wise trapezoidal cost on ``dt``."""
     start = time.perf_counter()
     n = problem.n
     sparsity = problem.functions.f_y.sparsity_out(0)
@@ -88,7 +83,7 @@ def sparse_simulate(problem, x0, T, *, control=None, feedback=None, method="rada
             t_eval=t[k0 : k1 + 1], rtol=rtol, atol=atol,
             jac=lambda s, yy: sp.csc_matrix((J(yy, uk)[0], rows, colind), shape=(n, n)))
         if sol.status != 0:
-            raise RuntimeError(f"stand-in BDF failed at t={t[k0]}: {sol.message}")
+            raise RuntimeError(f"SciPy BDF failed at t={t[k0]}: {sol.message}")
         nfev += sol.nfev
         y[k0 + 1 : k1 + 1] = sol.y.T[1:]
     u[-1] = u[-2]
@@ -98,7 +93,7 @@ def sparse_simulate(problem, x0, T, *, control=None, feedback=None, method="rada
     running = problem.g(y, u)
     return problems.Trajectory(
         t=t, y=y, u=u, z=problem.h(y), running_cost=running, cost=cost, piecewise=True,
-        discount=problem.discount, method="bdf (sparse stand-in)", dt=dt, status=0,
+        discount=problem.discount, method="scipy bdf (sparse)", dt=dt, status=0,
         message="reached T", nfev=nfev, elapsed=time.perf_counter() - start)
 
 
@@ -144,7 +139,7 @@ def part1() -> None:
               f"{r['umax']:.2f} |")
 
 
-def part2(resimulate: str, mesh: int = 100) -> None:
+def part2(mesh: int = 100) -> None:
     print(f"\n## Showcase: reaction_diffusion_2d(n={mesh}), n = {mesh**2}, T = 5, 100 intervals, "
           f"shooting\n")
     start = time.perf_counter()
@@ -153,23 +148,21 @@ def part2(resimulate: str, mesh: int = 100) -> None:
     T, intervals = 5.0, 100
     hold = T / intervals
     build = time.perf_counter() - start
-    sim = sparse_simulate if resimulate == "standin" else problems.simulate
+    sim = problems.simulate
+    start = time.perf_counter()
+    scipy_simulate(p, x0, T, control=lambda t: p.set_point[1], dt=hold / 5, hold=hold)
+    baseline = time.perf_counter() - start
     start = time.perf_counter()
     uncontrolled = sim(p, x0, T, control=lambda t: p.set_point[1], method="radau", dt=hold / 5, hold=hold)
-    baseline = time.perf_counter() - start
+    simulate_time = time.perf_counter() - start
     k = 5.0
     lo, hi = p.control_bounds
     proportional = sim(p, x0, T, feedback=lambda y: np.clip(-k * p.h(y), lo, hi), method="radau",
                        dt=hold / 5, hold=hold)
     cpu = time.process_time()
     start = time.perf_counter()
-    if resimulate == "standin":
-        with mock.patch.object(problems, "simulate", sparse_simulate):
-            res = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting",
-                                    dt=hold / 5, progress=True)
-    else:
-        res = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting",
-                                dt=hold / 5, progress=True)
+    res = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting",
+                            dt=hold / 5, progress=True)
     total = time.perf_counter() - start
     cpu = time.process_time() - cpu
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB
@@ -181,6 +174,8 @@ def part2(resimulate: str, mesh: int = 100) -> None:
         ("problem build (CasADi, s)", f"{build:.1f}"),
         ("re-simulation integrator", res.trajectory.method),
         ("baseline: one uncontrolled simulation, SciPy BDF sparse (s)", f"{baseline:.1f}"),
+        ("the same with problems.simulate, Radau (s) / ratio to the baseline",
+         f"{simulate_time:.1f} / {simulate_time / baseline:.2f}"),
         ("optimizer time, wall (s)", f"{res.solve_time:.1f}"),
         ("open_loop_optimum total incl. re-simulation, wall (s) / CPU (s)", f"{total:.1f} / {cpu:.1f}"),
         ("re-simulation of the optimum (s)", f"{resim:.1f}"),
@@ -215,15 +210,13 @@ def main() -> int:
     parser.add_argument("--skip-comparison", action="store_true", help="part 2 only")
     parser.add_argument("--showcase-mesh", type=int, default=100,
                         help="mesh of part 2 (n = mesh^2; the target is for 100)")
-    parser.add_argument("--resimulate", choices=("standin", "project"), default="standin",
-                        help="re-simulation at n = 10^4 (see the module docstring)")
     args = parser.parse_args()
     print(f"open-loop benchmark; 'auto' takes shooting above n = {openloop.AUTO_SHOOTING_ABOVE_N}; "
           f"load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     if not args.skip_comparison:
         part1()
     if not args.skip_showcase:
-        part2(args.resimulate, args.showcase_mesh)
+        part2(args.showcase_mesh)
     print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
     return 0
 

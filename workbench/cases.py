@@ -11,6 +11,7 @@ for one initial state (:data:`workbench.registry.BASELINES`). :func:`run_any` ma
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +20,7 @@ import numpy as np
 
 from .problemspec import ProblemSpec
 from .registry import BASELINES
-from .settings import ReductionCase, check_positive, plain
+from .settings import OMIT_DEFAULT, ReductionCase, check_positive, plain
 
 __all__ = ["StudyCase", "BaselineCase", "ValueTest", "run_case", "run_baseline", "run_any"]
 
@@ -78,8 +79,9 @@ class BaselineCase:
 
     ``'LQR'``: the full-order LQR law of the linearization, unbounded, held;
     ``'LQR_snapped'``: the same law snapped to the control set ``controls``;
-    ``'uncontrolled'``; ``'open_loop'``: Ipopt, bounded, piecewise constant on ``intervals``
-    equal intervals (Radau collocation, ``elements`` per interval, ``degree``).
+    ``'uncontrolled'``; ``'open_loop'``: bounded, piecewise constant on ``intervals`` equal
+    intervals (:func:`workbench.open_loop_optimum` with ``formulation``: Radau collocation,
+    ``elements`` per interval, ``degree``, Ipopt; or single shooting, L-BFGS-B).
     """
 
     problem: ProblemSpec
@@ -95,6 +97,7 @@ class BaselineCase:
     degree: int = 3
     ipopt_tol: float = 1e-8
     ipopt_max_iter: int = 500
+    formulation: str = dataclasses.field(default="auto", metadata=OMIT_DEFAULT)
 
 
 # -- runners (pure functions of a case; they run in worker processes) ----------------------
@@ -246,9 +249,11 @@ def open_loop_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
                               dt=case.dt)
     res = open_loop_optimum(p, x0, case.T, intervals=case.intervals, elements=case.elements,
                             degree=case.degree, initial_guess=guess if guess.success else None,
-                            dt=case.dt, tol=case.ipopt_tol, max_iter=case.ipopt_max_iter)
+                            dt=case.dt, tol=case.ipopt_tol, max_iter=case.ipopt_max_iter,
+                            formulation=case.formulation)
     numbers = dict(objective=res.objective, success=res.success, status=res.status,
-                   iterations=res.iterations, solve_time=res.solve_time, message=res.message)
+                   iterations=res.iterations, solve_time=res.solve_time, message=res.message,
+                   formulation=res.formulation)
     return res.trajectory, numbers, {}
 
 

@@ -41,6 +41,21 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
+def open_loop_method(settings) -> str:
+    """One sentence fragment: how the study's open-loop optimum is computed."""
+    form = getattr(settings, "open_loop_formulation", "auto")
+    if form == "shooting":
+        return (f"single shooting (ROS34PW2, exact discrete adjoint, L-BFGS-B) on "
+                f"{settings.intervals} control intervals")
+    text = (f"Radau collocation (degree {settings.open_loop_degree}, {settings.open_loop_elements} "
+            f"element(s) per interval) on {settings.intervals} control intervals, Ipopt")
+    return text if form == "collocation" else text + " (single shooting instead for n > 100)"
+
+
+def _optimizer(numbers: Mapping) -> str:
+    return "L-BFGS-B" if numbers.get("formulation") == "shooting" else "Ipopt"
+
+
 def row_label(reduction, method: str) -> str:
     """``'HJB Ricc'``, or ``'HJB Ricc, exact minimizer'``."""
     return f"HJB {method}" + (", exact minimizer" if reduction.minimizer == "exact" else "")
@@ -94,7 +109,7 @@ def costs_markdown(result, paper: Mapping | None = None, extra: Sequence = ()) -
 
 def references_markdown(result, paper_lqr: Mapping | None = None) -> str:
     """The reference rows with their oracles: LQR (``x'Px``, continuous cost, max |u|),
-    LQR snapped to the control set, no control, the open-loop optimum (Ipopt's objective)."""
+    LQR snapped to the control set, no control, the open-loop optimum (the optimizer's objective)."""
     s = result.settings
     states = s.initial_states
     rows = []
@@ -116,8 +131,8 @@ def references_markdown(result, paper_lqr: Mapping | None = None) -> str:
     if result.has_baseline("open_loop"):
         ol = {x: result.baseline("open_loop", x).numbers for x in states}
         rows.append(["open-loop optimum (bounded)"] + [fmt(ol[x]["cost"]) for x in states] + [
-            "Ipopt objective: " + ", ".join(f"{x} {_g(ol[x]['objective'], 6)} ({ol[x]['status']}, "
-                                            f"{ol[x]['iterations']} it.)" for x in states)])
+            "objective: " + ", ".join(f"{x} {_g(ol[x]['objective'], 6)} ({_optimizer(ol[x])} "
+                                      f"{str(ol[x]['status']).split(' (')[0]}, {ol[x]['iterations']} it.)" for x in states)])
     if not rows:
         return ""
     return _table(["reference"] + list(states) + ["oracle / notes"], rows)
@@ -138,7 +153,7 @@ def gaps_markdown(result, v=None) -> str:
         rows.append([name] + [f"{100 * g.gap:+.3f}" for g in gs] + [", ".join(sorted({g.verdict for g in gs}))])
     lines = [_table(["feedback"] + [f"{x} gap [%]" for x in states] + ["verdict"], rows), ""]
     tol = ", ".join(f"{x} {100 * by[(names[0], x)].tolerance:.3f} %" for x in states)
-    lines.append(f"Tolerance (rtol + \\|Ipopt objective - re-simulated optimum\\| / optimum): {tol}. "
+    lines.append(f"Tolerance (rtol + \\|optimizer's objective - re-simulated optimum\\| / optimum): {tol}. "
                  f"Flagged as bugs: {len(v.bugs)}.")
     lines += [f"- {g.message}" for g in v.gaps if g.verdict in ("bug", "unbounded", "no optimum")]
     return "\n".join(lines)
@@ -265,7 +280,7 @@ def findings(result) -> list[str]:
         if counts["unbounded"]:
             text += f", {counts['unbounded']} use controls outside the bounds (not comparable)"
         if counts["no optimum"]:
-            text += f", {counts['no optimum']} have no optimum to compare with (Ipopt failed)"
+            text += f", {counts['no optimum']} have no optimum to compare with (the open-loop solve failed)"
         out.append(text + ".")
     if s.value_test is not None:
         worst = max((hjb[k]["discretization_error"], k) for k in hjb)

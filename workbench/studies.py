@@ -32,7 +32,7 @@ import numpy as np
 from .cases import BaselineCase, StudyCase, ValueTest, run_any
 from .problemspec import ProblemSpec
 from .registry import BASELINES, INTEGRATORS
-from .settings import ReductionSettings, as_dict, check_positive, plain
+from .settings import OMIT_DEFAULT, ReductionSettings, as_dict, check_positive, plain
 
 __all__ = ["study", "StudySettings", "StudyResult", "default_nodes", "sweep_order", "work"]
 
@@ -79,7 +79,10 @@ class StudySettings:
         gaps and verdicts.
     open_loop_elements, open_loop_degree, ipopt_tol, ipopt_max_iter
         Open-loop transcription; its control intervals equal the hold (``T / hold``), so
-        every held feedback is a feasible point of it.
+        every held feedback is a feasible point of it. For shooting, ``ipopt_tol`` and
+        ``ipopt_max_iter`` are L-BFGS-B's tolerance and iteration limit.
+    open_loop_formulation : {'auto', 'collocation', 'shooting'}
+        ``formulation`` of :func:`workbench.open_loop_optimum`.
     validation_rtol : float
         Relative allowance of the open-loop check beyond the transcription error.
     value_test : ValueTest or None
@@ -98,6 +101,7 @@ class StudySettings:
     open_loop_degree: int = 3
     ipopt_tol: float = 1e-8
     ipopt_max_iter: int = 500
+    open_loop_formulation: str = dataclasses.field(default="auto", metadata=OMIT_DEFAULT)
     validation_rtol: float = 1e-4
     value_test: ValueTest | None = None
 
@@ -106,6 +110,10 @@ class StudySettings:
         if not isinstance(self.reduction, ReductionSettings):
             raise TypeError(f"reduction must be a ReductionSettings, got {type(self.reduction).__name__}")
         INTEGRATORS.check(self.integrator)
+        from .openloop import FORMULATIONS
+        if self.open_loop_formulation not in FORMULATIONS:
+            raise ValueError(f"open_loop_formulation must be one of {list(FORMULATIONS)}, "
+                             f"got {self.open_loop_formulation!r}")
         for name in ("T", "dt", "hold", "validation_rtol"):
             check_positive(name, getattr(self, name))
         _multiple("hold", self.hold, "dt", self.dt)
@@ -158,7 +166,8 @@ class StudySettings:
         if "open_loop" in self.baselines:
             out += [BaselineCase(baseline="open_loop", initial_state=s, intervals=self.intervals,
                                  elements=self.open_loop_elements, degree=self.open_loop_degree,
-                                 ipopt_tol=self.ipopt_tol, ipopt_max_iter=self.ipopt_max_iter, **common)
+                                 ipopt_tol=self.ipopt_tol, ipopt_max_iter=self.ipopt_max_iter,
+                                 formulation=self.open_loop_formulation, **common)
                     for s in self.initial_states]
         states = self.initial_states + self.figure_states
         out += [BaselineCase(baseline=b, initial_state=s, **common)

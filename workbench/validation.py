@@ -66,7 +66,7 @@ class Gap:
         The feedback's control stayed in the bounds.
     verdict : str
         ``'ok'``; ``'bug'`` (bounded and ``gap < -tolerance``); ``'unbounded'`` (not
-        comparable); ``'no optimum'`` (Ipopt failed, no bound available).
+        comparable); ``'no optimum'`` (the open-loop solve failed, no bound available).
     """
 
     name: str

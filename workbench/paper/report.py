@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from ..report import costs_markdown, fmt, gaps_markdown, references_markdown, settings_lines, values_markdown
+from ..report import (costs_markdown, fmt, gaps_markdown, open_loop_method, references_markdown, settings_lines,
+                      values_markdown)
 from ..report import _g as g5
 from .values import TABLE1 as PAPER1
 from .values import TABLE2 as PAPER2
@@ -524,8 +525,7 @@ def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, f
                      "solver." if extra2 else ""), "", table2_markdown(t2, extra2), "", solver_line(t2),
                   *_beside_lines(extra2),
                   f"Closed loops: {s.integrator}, zero-order hold {s.hold:g}, trapezoidal cost on the output "
-                  f"grid {s.dt:g}; open-loop optimum: Radau collocation (degree {s.open_loop_degree}) on "
-                  f"{s.intervals} control intervals, Ipopt.", ""]
+                  f"grid {s.dt:g}; open-loop optimum: {open_loop_method(s)}.", ""]
     if v is not None and t2 is not None and v.gaps:
         lines += ["## Open-loop validation: gap of each feedback to the open-loop optimum", "",
                   validation_markdown(v, t2), ""]

@@ -106,7 +106,7 @@ def table2_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
         hold=5e-2 if quick else 1e-2, integrator="radau",
         baselines=("LQR", "uncontrolled", "open_loop", "LQR_snapped"),
         open_loop_elements=1, open_loop_degree=3, ipopt_tol=1e-8, ipopt_max_iter=500,
-        validation_rtol=1e-4,
+        open_loop_formulation="shooting", validation_rtol=1e-4,
     )
 
 
