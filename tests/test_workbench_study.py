@@ -185,6 +185,8 @@ def _main(user, args, capsys, monkeypatch):
      r"polynomial has no \(rank, degree, index_set\) entry for ranks \[1, 2\]"),
     (["--degree", "2:4:cross"], r"polynomial\[2\] index_set must be one of \['total', 'hyperbolic'\], got 'cross'"),
     (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
+    (["--open-loop", "shoot"], r"open_loop_formulation must be one of \['auto', 'collocation', 'shooting'\], "
+                               r"got 'shoot'"),
 ])
 def test_bad_arguments_exit_2_with_one_line_before_computing(user, args, message, capsys, monkeypatch):
     import re

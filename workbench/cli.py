@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
                                 "RANK:N[:INDEX_SET],... (default: workbench.settings.DEFAULT_POLYNOMIAL)")
             p.add_argument("--index-set", default=None, metavar="{total,hyperbolic}",
                            help="polynomial solver's index set for --degree N or N1,N2,... (default: total)")
+            p.add_argument("--open-loop", default=None, metavar="{auto,collocation,shooting}",
+                           help="formulation of the open-loop optimum (default: auto, collocation up to "
+                                "n = 100 and single shooting above)")
         else:
             p.add_argument("--quick", action="store_true",
                            help="small HJB grids and a coarse hold (for tests; not for comparison with the paper)")
@@ -321,7 +324,8 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     choices = dict(methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls, solver=args.solver,
                    minimizer=args.minimizer, polynomial=polynomial)
     with _usage():
-        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None})
+        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt),
+                                                  ("open_loop_formulation", args.open_loop)) if v is not None})
         # the checks of study() run before its sweep: the dry run raises what a real one would
         study(problem, states, **choices, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
               progress=progress, dry_run=True)
