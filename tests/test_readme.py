@@ -35,3 +35,32 @@ def test_quick_start_and_feedback_example_run():
     exec(compile(study, "README study", "exec"), namespace)
     doc = namespace["result"].to_json()
     assert list(doc["rows"]["Ricc"]) == ["x0"] and not namespace["result"].gaps.bugs
+
+
+def test_large_models_example_runs():
+    """The 'Large models' block: sparse A, a low-rank Riccati basis with its residual, DEIM
+    for the exp term with a measured error, single shooting."""
+    import scipy.sparse as sp
+
+    code = re.search(r"## Large models.*?```python\n(.*?)```", README, re.S).group(1)
+    namespace: dict = {}
+    exec(compile("import numpy as np\nimport problems, reduction, workbench\n" + code,
+                 "README large models", "exec"), namespace)
+    assert sp.issparse(namespace["lin"].A)
+    info = namespace["basis"].info
+    assert info["solver"] == "lowrank" and info["residual"] < 1e-8
+    model = namespace["model"]
+    assert model.structure == "deim" and model.deim.reduced_error < 1e-3
+    best = namespace["best"]
+    assert best.formulation == "shooting" and best.success
+    # the optimum beats no control on the same intervals
+    x0, p = namespace["x0"], namespace["p"]
+    free = _uncontrolled_cost(p, x0)
+    assert best.cost < free
+
+
+def _uncontrolled_cost(p, x0) -> float:
+    import problems
+
+    return problems.simulate(p, x0, 2.0, control=lambda t: p.set_point[1], method="radau",
+                             dt=0.02, hold=0.1).cost
