@@ -24,8 +24,8 @@ l = 1, 2, 3) on the box around the uncontrolled and LQR runs from the test state
 ``minimizer='exact'``, so that the 41-value set's quantization does not hide differences)
 held every 0.05 on [0, 5] (Radau, output every 0.01). The
 oracle is the bounded open-loop optimum on the same 100 hold intervals
-(``workbench.open_loop_optimum``), re-simulated like the feedbacks (its Ipopt objective is
-printed beside it). The gap is ``(J - J_ol) / J_ol``. Columns ``ind0`` / ``ind`` are the mean
+(``workbench.open_loop_optimum``), single shooting, re-simulated like the feedbacks (the
+optimizer's objective printed beside it). The gap is ``(J - J_ol) / J_ol``. Columns ``ind0`` / ``ind`` are the mean
 HJB-residual indicator over the training snapshots of the one-point and of the final basis.
 
 Part ``parametric``: ``problems.parametric_burgers(nu=(0.1, 0.3))`` from x02, rank 3, at
@@ -73,6 +73,9 @@ NODES = {1: 41, 2: 15, 3: 9}
 # The feedback's minimizer: exact (clipped formula over [lo, hi]) rather than the discrete set,
 # so that the control set's quantization does not hide differences between bases.
 MINIMIZER = "exact"
+# The oracle: single shooting (its objective is the exact cost of its piecewise-constant
+# control to about 1e-6; Radau collocation on 100 intervals was 0.27 % off for Burgers).
+OPEN_LOOP = "shooting"
 METHODS = ("Ricc", "RiccGreedy-hjb", "RiccGreedy-hjbCL", "RiccGreedy-gap", "PODadj")
 
 
@@ -115,7 +118,7 @@ def open_loop(p, x0):
     K = reduction.LQRResult.from_problem(p).K
     guess = problems.simulate(p, x0, T, feedback=linear_feedback(K), method="radau", dt=DT)
     t = time.perf_counter()
-    res = open_loop_optimum(p, x0, T, intervals=int(round(T / HOLD)), dt=DT,
+    res = open_loop_optimum(p, x0, T, intervals=int(round(T / HOLD)), dt=DT, formulation=OPEN_LOOP,
                             initial_guess=guess if guess.success else None)
     return dict(cost=res.trajectory.cost, objective=res.objective, success=bool(res.success),
                 seconds=time.perf_counter() - t)
@@ -140,7 +143,8 @@ def greedy_part(names, ranks, trials, log):
         hjb_ind = {r: HJBResidual(controls=U, nodes=NODES[r], box_states=Y, minimizer=MINIMIZER) for r in ranks}
         gap = ClosedLoopGap.from_states(p, train, T=T, dt=DT, hold=HOLD,
                                         hjb_settings=HJBResidual(controls=U, box_states=Y,
-                                                                 minimizer=MINIMIZER))
+                                                                 minimizer=MINIMIZER),
+                                        open_loop={"formulation": OPEN_LOOP})
         log(f"[{name}] gap indicator: optima of {train.shape[0]} training states "
             f"{np.round(gap.optima, 6).tolist()}")
         for r in ranks:
@@ -253,7 +257,7 @@ def print_greedy(rows) -> None:
               f"{row['indicator0']:>9.4g} {pts:<14} {row['seconds_ratio']:>8.0f}")
     for name in dict.fromkeys(r["case"] for r in rows):
         o = next(r for r in rows if r["case"] == name)
-        print(f"  {name}: open-loop objective (Ipopt) {o['objective']:.6f}, re-simulated "
+        print(f"  {name}: open-loop objective (shooting) {o['objective']:.6f}, re-simulated "
               f"{o['optimum']:.6f}")
     print("\nGreedy loops: mean of the loop's own indicator after each kept point, and every "
           "trial (a accepted, r rejected, s skipped: mean of the trial basis)")

@@ -1,9 +1,16 @@
-"""Run every benchmark in this folder: ``python benchmarks/run_all.py [--quick]``.
+"""Run every benchmark in this folder: ``python benchmarks/run_all.py [--quick] [--only NAME,...]``.
 
-Each script prints its own table with the NumPy baseline it is compared against, run in the
-same process: ``bench_reduction.py`` (reduced-model evaluation rate), ``table1_projection.py``
-(projection-only part of the paper's Table 1, no timing) and ``bench_hjb.py`` (HJB accuracy
-and speed; ``--quick`` runs its l = 2, 3 cases only).
+Each script prints its own table with the baseline it is compared against, run in the same
+process (see ``benchmarks/README.md`` for what each measures and the last recorded run):
+``bench_reduction.py`` (reduced-model evaluation rate), ``table1_projection.py`` (projection-
+only part of the paper's Table 1, no timing), ``bench_hjb.py`` (grid HJB solver),
+``bench_polynomial.py`` (polynomial HJB solver, l = 4 to 10), ``bench_lowrank.py`` (sparse
+linearization, low-rank Riccati and balanced truncation up to n = 10^5), ``bench_deim.py``
+(projection and DEIM at n = 10^4), ``bench_simulate.py`` (held closed loops, snapshots and
+closed loops at n = 10^4), ``bench_openloop.py`` (shooting against collocation, the n = 10^4
+open-loop optimum), ``bench_sweep.py`` (Dask sweep, interruption, import time) and
+``bench_greedy.py`` (greedy and parametric bases). The full run takes about an hour on two
+cores, ``--quick`` about 15 minutes.
 """
 
 from __future__ import annotations
@@ -16,19 +23,42 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
+#: (script, arguments of the full run, arguments of --quick)
+RUNS = (
+    ("bench_reduction.py", [], []),
+    ("table1_projection.py", [], []),
+    ("bench_hjb.py", [], ["--quick"]),
+    ("bench_polynomial.py", [], ["--quick"]),
+    ("bench_lowrank.py", [], ["--quick"]),
+    ("bench_deim.py", [], ["--quick"]),
+    ("bench_simulate.py", ["--parts", "burgers,showcase"], ["--parts", "burgers"]),
+    ("bench_openloop.py", [], ["--skip-showcase"]),
+    ("bench_sweep.py", [], ["--repeats", "1"]),
+    ("bench_greedy.py", [], ["--quick"]),
+)
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short HJB benchmark (about 1 minute)")
+    parser.add_argument("--quick", action="store_true", help="the short variant of each benchmark")
+    parser.add_argument("--only", default=None, help="comma-separated script names (with or without .py)")
     args = parser.parse_args()
-    runs = [["bench_reduction.py"], ["table1_projection.py"],
-            ["bench_hjb.py"] + (["--quick"] if args.quick else [])]
+    names = [r[0] for r in RUNS]
+    only = None
+    if args.only:
+        only = {o if o.endswith(".py") else o + ".py" for o in args.only.split(",") if o}
+        unknown = sorted(only - set(names))
+        if unknown:
+            parser.error(f"--only: unknown benchmark(s) {unknown}; choose from {names}")
     failed = 0
-    for cmd in runs:
+    for script, full, quick in RUNS:
+        if only is not None and script not in only:
+            continue
+        cmd = [script, *(quick if args.quick else full)]
         start = time.perf_counter()
         print(f"\n=== {' '.join(cmd)} ===", flush=True)
-        code = subprocess.call([sys.executable, str(HERE / cmd[0]), *cmd[1:]], cwd=HERE.parent)
-        print(f"=== {cmd[0]}: exit {code}, {time.perf_counter() - start:.0f} s ===", flush=True)
+        code = subprocess.call([sys.executable, str(HERE / script), *cmd[1:]], cwd=HERE.parent)
+        print(f"=== {script}: exit {code}, {time.perf_counter() - start:.0f} s ===", flush=True)
         failed += code != 0
     return 1 if failed else 0
 

@@ -135,10 +135,8 @@ def _one_blas_thread():
     """One BLAS thread while a case runs, wherever it runs: the cases are small dense
     problems, several run side by side, and a case's numbers then do not depend on where
     it ran (a multithreaded BLAS changes the last bits of a sum)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - installed with pymor; the environment variable then
-        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
     return threadpool_limits(limits=1, user_api="blas")
 
 
