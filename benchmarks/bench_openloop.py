@@ -59,8 +59,8 @@ def readme_problem(n: int = 20):
 def scipy_simulate(problem, x0, T, *, control=None, feedback=None, method="radau", dt=1e-2,
                    hold=None, rtol=1e-8, atol=1e-10):
     """The baseline of ``problems.simulate(..., hold=hold)``: SciPy BDF with a sparse AD
-    Jacobian, restarted on every hold interval, segment-wise trapezoidal cost on ``dt``."""
-    start = time.perf_counter()
+    Jacobian, restarted on every hold interval; returns the segment-wise trapezoidal cost on
+    the grid ``dt``."""
     n = problem.n
     sparsity = problem.functions.f_y.sparsity_out(0)
     rows, colind = np.array(sparsity.row()), np.array(sparsity.colind())
@@ -73,7 +73,6 @@ def scipy_simulate(problem, x0, T, *, control=None, feedback=None, method="radau
     y = np.empty((steps + 1, n))
     u = np.empty((steps + 1, problem.m))
     y[0] = x0
-    nfev = 0
     for k0 in range(0, steps, per):
         k1 = min(k0 + per, steps)
         uk = np.ravel(feedback(y[k0]) if feedback is not None else control(t[k0]))
@@ -84,17 +83,12 @@ def scipy_simulate(problem, x0, T, *, control=None, feedback=None, method="radau
             jac=lambda s, yy: sp.csc_matrix((J(yy, uk)[0], rows, colind), shape=(n, n)))
         if sol.status != 0:
             raise RuntimeError(f"SciPy BDF failed at t={t[k0]}: {sol.message}")
-        nfev += sol.nfev
         y[k0 + 1 : k1 + 1] = sol.y.T[1:]
     u[-1] = u[-2]
     decay = np.exp(-problem.discount * t)
     cost = float(np.sum(0.5 * dt * (problem.g(y[:-1], u[:-1]) * decay[:-1]
                                      + problem.g(y[1:], u[:-1]) * decay[1:])))
-    running = problem.g(y, u)
-    return problems.Trajectory(
-        t=t, y=y, u=u, z=problem.h(y), running_cost=running, cost=cost, piecewise=True,
-        discount=problem.discount, method="scipy bdf (sparse)", dt=dt, status=0,
-        message="reached T", nfev=nfev, elapsed=time.perf_counter() - start)
+    return cost
 
 
 def compare(name, p, x0, T, intervals):
@@ -150,7 +144,7 @@ def part2(mesh: int = 100) -> None:
     build = time.perf_counter() - start
     sim = problems.simulate
     start = time.perf_counter()
-    scipy_simulate(p, x0, T, control=lambda t: p.set_point[1], dt=hold / 5, hold=hold)
+    baseline_cost = scipy_simulate(p, x0, T, control=lambda t: p.set_point[1], dt=hold / 5, hold=hold)
     baseline = time.perf_counter() - start
     start = time.perf_counter()
     uncontrolled = sim(p, x0, T, control=lambda t: p.set_point[1], method="radau", dt=hold / 5, hold=hold)
@@ -176,6 +170,8 @@ def part2(mesh: int = 100) -> None:
         ("baseline: one uncontrolled simulation, SciPy BDF sparse (s)", f"{baseline:.1f}"),
         ("the same with problems.simulate, Radau (s) / ratio to the baseline",
          f"{simulate_time:.1f} / {simulate_time / baseline:.2f}"),
+        ("uncontrolled cost: problems.simulate vs SciPy BDF, relative difference",
+         f"{abs(uncontrolled.cost - baseline_cost) / baseline_cost:.1e}"),
         ("optimizer time, wall (s)", f"{res.solve_time:.1f}"),
         ("open_loop_optimum total incl. re-simulation, wall (s) / CPU (s)", f"{total:.1f} / {cpu:.1f}"),
         ("re-simulation of the optimum (s)", f"{resim:.1f}"),

@@ -15,10 +15,10 @@
   ``reduction.project``, a box around the uncontrolled run, ``hjb.solve`` on 41^2 nodes,
   ``workbench.HJBFeedback``; built outside the timing) and its closed loop to T (target
   <= 60 s; oracle: the same loop at ``rtol=1e-10``; baseline: the restarted SciPy loop with
-  sparse Jacobians on the first 0.5 time units). The loop applies the feedback's law with
-  ``f`` and ``g`` evaluated by one buffered ``f.map(41)`` call (:class:`FastFeedback`, same
-  controls); the same loop with ``workbench.HJBFeedback`` as it is is timed too. Peak
-  memory target <= 4 GB.
+  sparse Jacobians on the first 0.5 time units). The loop applies ``workbench.HJBFeedback``
+  (``f`` and ``g`` at all 41 controls by one buffered CasADi call); the same loop with
+  :class:`FastFeedback`, this script's minimal NumPy version of that law, is timed beside it
+  (same controls). Peak memory target <= 4 GB.
 * ``paper``: wall time of ``python -m workbench paper`` with a fresh output directory
   (target <= 90 s on 2 cores).
 """
@@ -181,7 +181,7 @@ def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
     controls = np.linspace(-5.0, 5.0, 41)[:, None]
     sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41, 41)), controls,
                     discount=p.discount, progress=False)
-    fb = workbench.HJBFeedback(p, pod.W, sol.gradient, controls, lo, hi)
+    fb = workbench.HJBFeedback.from_solution(p, pod, sol)
     out["feedback_build_s"] = time.perf_counter() - start
     out["hjb_message"] = sol.message
     out["uncontrolled_cost"] = free.cost
@@ -199,7 +199,7 @@ def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
 
     def timed(y):
         s = time.perf_counter()
-        v = fast(y)
+        v = fb(y)
         spent[0] += time.perf_counter() - s
         spent[1] += 1
         return v
@@ -212,20 +212,20 @@ def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
     out["loop_feedback_s"], out["loop_feedback_calls"] = spent
     out["loop_cost"] = tr.cost
     out["loop_message"] = tr.message
-    ref = problems.simulate(p, x0, T_loop, feedback=fast, rtol=1e-10, atol=1e-12, **kw)
+    ref = problems.simulate(p, x0, T_loop, feedback=fb, rtol=1e-10, atol=1e-12, **kw)
     out["loop_ref_cost"] = ref.cost
     out["loop_err"] = abs(tr.cost / ref.cost - 1)
-    if with_hjbfeedback:  # the same loop with workbench.HJBFeedback as it is
+    if with_hjbfeedback:  # the same loop with the script's minimal law
         start = time.perf_counter()
-        slow = problems.simulate(p, x0, T_loop, feedback=fb, **kw)
+        slow = problems.simulate(p, x0, T_loop, feedback=fast, **kw)
         out["loop_hjbfeedback_s"] = time.perf_counter() - start
         out["loop_hjbfeedback_diff"] = abs(slow.cost / tr.cost - 1)
     # baseline on the first 0.5 time units: restarted SciPy Radau with sparse Jacobians
     T0 = min(0.5, T_loop)
     start = time.perf_counter()
-    prefix = problems.simulate(p, x0, T0, feedback=fast, **kw)
+    prefix = problems.simulate(p, x0, T0, feedback=fb, **kw)
     out["prefix_new_s"] = time.perf_counter() - start
-    base_cost, _, (out["prefix_old_s"], _) = restarted_loop(p, x0, T0, fast, dt=0.01, hold=0.01,
+    base_cost, _, (out["prefix_old_s"], _) = restarted_loop(p, x0, T0, fb, dt=0.01, hold=0.01,
                                                             rtol=1e-8, atol=1e-10, sparse=True)
     out["prefix_T"] = T0
     out["prefix_cost_diff"] = abs(prefix.cost / base_cost - 1)
@@ -250,7 +250,7 @@ def main() -> int:
     parser.add_argument("--parts", default="burgers,showcase,paper")
     parser.add_argument("--T-showcase", type=float, default=5.0, help="closed-loop horizon at n = 10^4")
     parser.add_argument("--no-hjbfeedback-loop", action="store_true",
-                        help="skip the n = 10^4 loop with workbench.HJBFeedback as it is (slow)")
+                        help="skip the n = 10^4 loop with the script's minimal feedback law")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:  # the showcase in its own process (its own peak memory)
@@ -289,14 +289,14 @@ def main() -> int:
         print(f"  feedback per call: workbench.HJBFeedback {out['hjbfeedback_call_s'] * 1e3:.0f} ms, "
               f"buffered f.map(41)/g.map(41) {out['fast_call_s'] * 1e3:.1f} ms (same controls at "
               f"20 states: {out['feedback_same']})")
-        print(f"  closed loop to T={args.T_showcase:g}    {out['loop_s']:7.1f} s  (CPU {out['loop_cpu']:.1f} s; buffered feedback, "
+        print(f"  closed loop to T={args.T_showcase:g}    {out['loop_s']:7.1f} s  (CPU {out['loop_cpu']:.1f} s; workbench.HJBFeedback, "
               f"{out['loop_feedback_calls']} calls, {out['loop_feedback_s']:.1f} s of it); cost "
               f"{out['loop_cost']:.6g} vs rtol 1e-10: rel err {out['loop_err']:.1e} "
               f"(uncontrolled {out['uncontrolled_cost']:.6g})   target <= 60 s "
               f"{'met' if met else 'NOT met'}")
         ok &= met
         if "loop_hjbfeedback_s" in out:
-            print(f"  same loop with workbench.HJBFeedback as it is: {out['loop_hjbfeedback_s']:.1f} s "
+            print(f"  same loop with the minimal NumPy law (FastFeedback): {out['loop_hjbfeedback_s']:.1f} s "
                   f"(cost differs by {out['loop_hjbfeedback_diff']:.1e})")
         print(f"  first {out['prefix_T']:g} time units: held {out['prefix_new_s']:.1f} s, "
               f"restarted SciPy (sparse) {out['prefix_old_s']:.1f} s = "
