@@ -7,6 +7,8 @@ mesh size is ``n`` and the discount is ``discount`` throughout. ``allen_cahn`` a
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
@@ -123,7 +125,18 @@ def burgers(
     Initial states: ``'x01' = 0.2 * 1_omega`` (0.2 B), ``'x02' = 0.2 (1 - x)^2`` and
     ``'figure' = 0.2 (1 - x^2)``.
     """
-    nu = _check_diffusion(nu)
+    return _burgers_problem(n, _check_diffusion(nu), coefficient, stencil=stencil, domain=domain,
+                            control_region=control_region, output_weight=output_weight,
+                            control_weight=control_weight, discount=discount,
+                            control_bounds=control_bounds)
+
+
+def _burgers_problem(n: int, nu: Any, coefficient: Any, *, stencil: str, domain: tuple,
+                     control_region: tuple, output_weight: float, control_weight: float,
+                     discount: float, control_bounds: tuple, parameters: tuple = ()) -> Problem:
+    """:func:`burgers` with ``nu`` and ``coefficient`` numbers or CasADi symbols (declared in
+    ``parameters``): the one definition behind :func:`burgers` and
+    :func:`problems.parametric_burgers`."""
     mesh = Mesh1D.dirichlet(*domain, n)
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     b = mesh.indicator(*control_region)
@@ -135,6 +148,7 @@ def burgers(
         output=z, discount=discount, control_bounds=control_bounds, name="burgers",
         mesh=mesh,
         initial_states={"x01": 0.2 * b, "x02": 0.2 * (1 - x) ** 2, "figure": 0.2 * (1 - x**2)},
+        parameters=parameters,
     )
 
 

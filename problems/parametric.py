@@ -217,21 +217,16 @@ def parametric_burgers(
         ``parametric_burgers(nu=(a, b)).at(nu=v)`` has the same f, g and h, bitwise, as
         ``problems.burgers(nu=v)``.
     """
-    from .fd import Mesh1D
-    from .library import _burgers_term, _check_diffusion
-    from .problem import Problem
+    import inspect
+
+    from .library import _burgers_problem, _check_diffusion, burgers
 
     unknown = sorted(set(options) - set(_BURGERS_OPTIONS))
     if unknown:
         raise TypeError(f"parametric_burgers() got unexpected keywords {unknown}; the options of "
                         f"problems.burgers are {list(_BURGERS_OPTIONS)}")
-    domain = options.get("domain", (-1.0, 1.0))
-    control_region = options.get("control_region", (-0.7, -0.5))
-    stencil = options.get("stencil", "conservative")
-    output_weight = options.get("output_weight", 100.0)
-    control_weight = options.get("control_weight", 0.1)
-    mesh = Mesh1D.dirichlet(*domain, n)
-    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    defaults = {k: v.default for k, v in inspect.signature(burgers).parameters.items()
+                if k in _BURGERS_OPTIONS}
     params = []
     if nu is not None:
         lo, hi = nu
@@ -242,14 +237,4 @@ def parametric_burgers(
                                 coefficient))
     nu_ = params[0].symbol if nu is not None else _check_diffusion(default_nu)
     c_ = params[-1].symbol if coefficient is not None else float(default_coefficient)
-    b = mesh.indicator(*control_region)
-    z = mesh.integral_weights() @ w
-    rhs = nu_ * (mesh.second_derivative() @ w) - c_ * _burgers_term(mesh, w, stencil) + b * u
-    x = mesh.x
-    return Problem(
-        state=w, control=u, rhs=rhs, cost=output_weight * z**2 + control_weight * u**2,
-        output=z, discount=options.get("discount", 1.0),
-        control_bounds=options.get("control_bounds", (-5.0, 5.0)), name="burgers", mesh=mesh,
-        initial_states={"x01": 0.2 * b, "x02": 0.2 * (1 - x) ** 2, "figure": 0.2 * (1 - x**2)},
-        parameters=tuple(params),
-    )
+    return _burgers_problem(n, nu_, c_, parameters=tuple(params), **{**defaults, **options})
