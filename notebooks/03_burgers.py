@@ -19,7 +19,7 @@
 # each reduced model gives the full-order feedback `u(x) = argmin_u {f(x,u) . W Dv_l(W'x) + g(x,u)}`;
 # its closed loop on the full nonlinear model is simulated to T = 5 (Radau, zero-order hold).
 # The reference rows: LQR of the linearization (unbounded), no control, and the bounded
-# open-loop optimum (Ipopt), which no bounded held feedback may beat.
+# open-loop optimum (single shooting on the hold intervals), which no bounded held feedback may beat.
 #
 # Set `WORKBENCH_NOTEBOOK_QUICK=1` for small settings (the test suite does).
 
