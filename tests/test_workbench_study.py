@@ -246,12 +246,19 @@ def _wait(predicate, timeout: float, what: str) -> None:
         time.sleep(0.05)
 
 
+def _terminal_signals() -> None:
+    """SIGINT as in a terminal's foreground job. A test runner started in the background
+    (``cmd &`` without job control) ignores SIGINT, and an ignored signal stays ignored in
+    its children, where Ctrl-C could then not be tested."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_study(user, out, *extra):
     """The user's study on 2 Dask workers, in a session of its own."""
     args = [sys.executable, "-m", "workbench", "study", "my_pde.py:make_problem", "--initial-states",
             ":states", *ARGS, "--out", str(out), "--jobs", "2", *extra]
     proc = subprocess.Popen(args, cwd=user.dir, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True, preexec_fn=_terminal_signals)
     entries = lambda: len(list((out / "cache").glob("*.json"))) if (out / "cache").exists() else 0  # noqa: E731
     _wait(lambda: entries() >= 1 or proc.poll() is not None, 300, "a first finished case")
     assert proc.poll() is None, f"the study ended before it could be interrupted: {proc.communicate()}"
