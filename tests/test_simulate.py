@@ -90,7 +90,7 @@ def test_zero_order_hold(advdiff):
 
 def test_euler_step_beyond_stability_limit_raises(advdiff):
     limit = pr.euler_stability_limit(advdiff.linearize().A)
-    assert 2.0e-3 < limit < 2.5e-3  # about 2.5e-3 for n = 61 (explicit Euler, Burgers)
+    assert 2.0e-3 < limit < 2.5e-3  # the step size the paper suggests for explicit Euler at n = 61
     x0 = advdiff.initial_states["figure"]
     with pytest.raises(ValueError, match=r"dt=0.003 exceeds explicit Euler's stability limit 0.00225"):
         pr.simulate(advdiff, x0, 1.0, dt=3e-3)

@@ -49,7 +49,11 @@ def open_loop_method(settings) -> str:
                 f"{settings.intervals} control intervals")
     text = (f"Radau collocation (degree {settings.open_loop_degree}, {settings.open_loop_elements} "
             f"element(s) per interval) on {settings.intervals} control intervals, Ipopt")
-    return text if form == "collocation" else text + " (single shooting instead for n > 100)"
+    if form == "collocation":
+        return text
+    from .openloop import AUTO_SHOOTING_ABOVE_N
+
+    return text + f" (single shooting instead for n > {AUTO_SHOOTING_ABOVE_N})"
 
 
 def _optimizer(numbers: Mapping) -> str:
