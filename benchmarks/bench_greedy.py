@@ -73,8 +73,9 @@ NODES = {1: 41, 2: 15, 3: 9}
 # The feedback's minimizer: exact (clipped formula over [lo, hi]) rather than the discrete set,
 # so that the control set's quantization does not hide differences between bases.
 MINIMIZER = "exact"
-# The oracle: single shooting (its objective is the exact cost of its piecewise-constant
-# control to about 1e-6; Radau collocation on 100 intervals was 0.27 % off for Burgers).
+# The oracle: single shooting. Radau collocation on the same 100 intervals reached the same
+# re-simulated cost (to 4e-8 for Burgers) with an objective 0.27 % below it there; shooting's
+# objective is within 0.05 % of it, the rest being the trapezoidal rule on the output grid.
 OPEN_LOOP = "shooting"
 METHODS = ("Ricc", "RiccGreedy-hjb", "RiccGreedy-hjbCL", "RiccGreedy-gap", "PODadj")
 
