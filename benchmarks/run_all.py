@@ -9,8 +9,8 @@ linearization, low-rank Riccati and balanced truncation up to n = 10^5), ``bench
 (projection and DEIM at n = 10^4), ``bench_simulate.py`` (held closed loops, snapshots and
 closed loops at n = 10^4), ``bench_openloop.py`` (shooting against collocation, the n = 10^4
 open-loop optimum), ``bench_sweep.py`` (Dask sweep, interruption, import time) and
-``bench_greedy.py`` (greedy and parametric bases). The full run takes about an hour on two
-cores, ``--quick`` about 15 minutes.
+``bench_greedy.py`` (greedy and parametric bases). The full run takes about 45 minutes on
+two idle cores, ``--quick`` about 20.
 """
 
 from __future__ import annotations
