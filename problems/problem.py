@@ -62,6 +62,19 @@ def _as_column(name: str, expr: Any, *, allow_none: bool = False):
     return expr
 
 
+def real_array(name: str, value: Any, *, shape: str = "") -> np.ndarray:
+    """``value`` as a float array; TypeError naming ``name`` for non-numeric or complex data
+    (NumPy would say "could not convert" or drop the imaginary part). ``shape`` completes
+    the message ("must be an array of numbers{shape}")."""
+    if np.iscomplexobj(value):
+        raise TypeError(f"{name} must be real, got a complex array; pass its real part")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be an array of numbers{shape}, got {type(value).__name__} "
+                        f"({err})") from None
+
+
 def _as_vector(
     name: str, value: Any, size: int, default: float, *, allow_inf: bool = False
 ) -> np.ndarray:
@@ -606,13 +619,7 @@ class Problem:
 
     # -- NumPy-facing evaluation ------------------------------------------------------
     def _rows(self, name: str, arr: Any, width: int) -> tuple[np.ndarray, bool]:
-        if np.iscomplexobj(arr):
-            raise TypeError(f"{name} must be real, got a complex array; pass its real part")
-        try:
-            a = np.asarray(arr, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise TypeError(f"{name} must be an array of numbers of shape ({width},) or (N, "
-                            f"{width}), got {type(arr).__name__} ({err})") from None
+        a = real_array(name, arr, shape=f" of shape ({width},) or (N, {width})")
         single = a.ndim <= 1
         if a.ndim == 0 and width == 1:
             a = a.reshape(1, 1)

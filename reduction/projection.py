@@ -38,6 +38,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import problems
+from problems.problem import real_array
 from numpy.typing import ArrayLike
 
 from .basis import Basis
@@ -52,18 +53,6 @@ STRUCTURES = ("auto", "polynomial", "deim", "casadi")
 
 # Test points of the DEIM error estimate (lifted, independent of the snapshots).
 _DEIM_TEST_POINTS = 64
-
-
-def _real(name: str, value: ArrayLike) -> np.ndarray:
-    """``value`` as a float array; TypeError naming ``name`` for non-numeric or complex data."""
-    if np.iscomplexobj(value):
-        raise TypeError(f"{name} must be real, got a complex array; pass its real part")
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"{name} must be an array of numbers, got {type(value).__name__} "
-                        f"({err})") from None
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +105,7 @@ class ReducedModel:
     def _pair(self, X: ArrayLike, U: ArrayLike) -> tuple[np.ndarray, bool]:
         """Stack ``(y_l, u)`` as columns: returns ``XiT`` of shape (l + m, N)."""
         l, m = self.rank, self.problem.m
-        X, U = _real("X", X), _real("U", U)
+        X, U = real_array("X", X), real_array("U", U)
         single = X.ndim <= 1 and U.ndim <= 1
         X2 = X.reshape(1, -1) if X.ndim <= 1 else X
         U2 = U.reshape(1, -1) if U.ndim <= 1 else U
@@ -158,7 +147,7 @@ class ReducedModel:
 
     def h(self, X: ArrayLike) -> np.ndarray:
         """Reduced output ``h(V y_l)`` at rows ``X`` (N, l); returns (N, p) or (p,)."""
-        X = _real("X", X)
+        X = real_array("X", X)
         U = np.zeros((1, self.problem.m))
         XiT, _ = self._pair(X, U)
         out = self._eval(2, XiT)
