@@ -145,13 +145,15 @@ def test_registries_match_what_they_dispatch_to():
     from hjb.polynomial import MINIMIZERS as HJB_MINIMIZERS
     from hjb.polyspace import INDEX_SETS as HJB_INDEX_SETS
     from workbench.pipeline import HJB_FUNCTIONS
-    from workbench.registry import INDEX_SETS, MINIMIZERS
+    from workbench.openloop import FORMULATIONS
+    from workbench.registry import INDEX_SETS, MINIMIZERS, OPEN_LOOP_FORMULATIONS
 
     assert set(METHODS) == set(BASIS_METHODS)
     assert HJB_FUNCTIONS[SOLVERS["grid"]] is hjb.solve
     assert HJB_FUNCTIONS[SOLVERS["polynomial"]] is hjb.solve_polynomial
     assert set(HJB_FUNCTIONS) == {SOLVERS[name] for name in SOLVERS}
     assert MINIMIZERS.names == HJB_MINIMIZERS and INDEX_SETS.names == HJB_INDEX_SETS
+    assert OPEN_LOOP_FORMULATIONS.names == FORMULATIONS
     assert set(INTEGRATORS) <= set(SIMULATION_METHODS)
     for name in PROBLEMS:
         assert callable(PROBLEMS[name]) and PROBLEMS[name] is getattr(problems, name)

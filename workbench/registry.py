@@ -24,7 +24,7 @@ import importlib
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["Registry", "PROBLEMS", "METHODS", "SOLVERS", "MINIMIZERS", "INDEX_SETS", "INTEGRATORS",
+__all__ = ["Registry", "PROBLEMS", "METHODS", "SOLVERS", "MINIMIZERS", "INDEX_SETS", "OPEN_LOOP_FORMULATIONS", "INTEGRATORS",
            "SNAPSHOT_INTEGRATORS", "BOXES", "BASELINES"]
 
 
@@ -126,6 +126,13 @@ SOLVERS = Registry("solver", {
 MINIMIZERS = Registry("minimizer", {
     "set": "over the discrete control set (the paper's)",
     "exact": "exactly over the control set's bounding box (control-affine f, quadratic control cost)",
+})
+
+#: Formulations of the open-loop optimum (``workbench.open_loop_optimum(formulation=...)``).
+OPEN_LOOP_FORMULATIONS = Registry("open_loop_formulation", {
+    "auto": "collocation for small n, single shooting above workbench.openloop.AUTO_SHOOTING_ABOVE_N",
+    "collocation": "Radau collocation of states and controls, Ipopt",
+    "shooting": "single shooting in the controls (ROS34PW2, exact discrete adjoint), L-BFGS-B",
 })
 
 #: Index sets of the polynomial solver's space (``hjb.solve_polynomial(index_set=...)``).

@@ -31,7 +31,7 @@ import numpy as np
 
 from .cases import BaselineCase, StudyCase, ValueTest, run_any
 from .problemspec import ProblemSpec
-from .registry import BASELINES, INTEGRATORS
+from .registry import BASELINES, INTEGRATORS, OPEN_LOOP_FORMULATIONS
 from .settings import OMIT_DEFAULT, ReductionSettings, as_dict, check_positive, plain
 
 __all__ = ["study", "StudySettings", "StudyResult", "default_nodes", "sweep_order", "work"]
@@ -110,10 +110,7 @@ class StudySettings:
         if not isinstance(self.reduction, ReductionSettings):
             raise TypeError(f"reduction must be a ReductionSettings, got {type(self.reduction).__name__}")
         INTEGRATORS.check(self.integrator)
-        from .openloop import FORMULATIONS
-        if self.open_loop_formulation not in FORMULATIONS:
-            raise ValueError(f"open_loop_formulation must be one of {list(FORMULATIONS)}, "
-                             f"got {self.open_loop_formulation!r}")
+        OPEN_LOOP_FORMULATIONS.check(self.open_loop_formulation)
         for name in ("T", "dt", "hold", "validation_rtol"):
             check_positive(name, getattr(self, name))
         _multiple("hold", self.hold, "dt", self.dt)
