@@ -386,14 +386,14 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
             break
         step = finer
     pg = _projected_gradient(res.x, res.jac, lo, hi)
-    status = (f"{res.message} (largest projected gradient {pg:.1e}; estimated relative error "
-              f"of the objective {error:.0e})")
+    status = str(res.message)
+    detail = f"largest projected gradient {pg:.1e}; estimated relative error of the objective {error:.0e}"
     if substeps is None and res.success and error > _SHOOTING_RTOL:
         warnings.warn(f"shooting objective's estimated relative error {error:.1e} exceeds "
                       f"{_SHOOTING_RTOL:g} with {step.substeps} steps per interval (the cap); "
                       f"pass more intervals or formulation='collocation'", RuntimeWarning,
                       stacklevel=3)
-    return (U.reshape(intervals, m), float(res.fun), bool(res.success), status,
+    return (U.reshape(intervals, m), float(res.fun), bool(res.success), status, detail,
             count["iterations"], count["evaluations"], time.perf_counter() - start,
             step.substeps)
 
@@ -569,11 +569,11 @@ def open_loop_optimum(
             initial_guess=initial_guess, dt=dt, tol=tol, max_iter=max_iter, hessian=hessian)
         message = f"Ipopt: {status} after {iterations} iterations"
     else:
-        u_opt, obj, success, status, iterations, evaluations, solve_time, sub = _shooting(
+        u_opt, obj, success, status, detail, iterations, evaluations, solve_time, sub = _shooting(
             problem, x0, T, intervals=intervals, initial_guess=initial_guess, tol=tol,
             max_iter=max_iter, substeps=substeps, progress=progress)
         message = (f"L-BFGS-B: {status} after {iterations} iterations, {evaluations} gradients "
-                   f"({sub} ROS34PW2 steps per interval)")
+                   f"({sub} ROS34PW2 steps per interval; {detail})")
     if progress:
         print(f"open loop ({formulation}): {message}, objective {obj:.10g}, "
               f"{solve_time:.1f} s", file=sys.stderr, flush=True)

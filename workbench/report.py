@@ -136,7 +136,7 @@ def references_markdown(result, paper_lqr: Mapping | None = None) -> str:
         ol = {x: result.baseline("open_loop", x).numbers for x in states}
         rows.append(["open-loop optimum (bounded)"] + [fmt(ol[x]["cost"]) for x in states] + [
             "objective: " + ", ".join(f"{x} {_g(ol[x]['objective'], 6)} ({_optimizer(ol[x])} "
-                                      f"{str(ol[x]['status']).split(' (')[0]}, {ol[x]['iterations']} it.)" for x in states)])
+                                      f"{ol[x]['status']}, {ol[x]['iterations']} it.)" for x in states)])
     if not rows:
         return ""
     return _table(["reference"] + list(states) + ["oracle / notes"], rows)
