@@ -33,8 +33,6 @@ __all__ = ["Parameter", "check_parameters", "parametric_burgers", "PARAMETRIC_BU
 _Symbolic = (ca.SX, ca.MX)
 #: Parameters :func:`parametric_burgers` can make symbolic.
 PARAMETRIC_BURGERS = ("nu", "coefficient")
-_BURGERS_OPTIONS = ("stencil", "domain", "control_region", "output_weight", "control_weight",
-                    "discount", "control_bounds")
 
 
 @dataclass(frozen=True, eq=False)
@@ -221,12 +219,13 @@ def parametric_burgers(
 
     from .library import _burgers_problem, _check_diffusion, burgers
 
-    unknown = sorted(set(options) - set(_BURGERS_OPTIONS))
+    # burgers' keywords other than those that can be parameters, with their defaults
+    defaults = {k: v.default for k, v in inspect.signature(burgers).parameters.items()
+                if v.kind is inspect.Parameter.KEYWORD_ONLY and k not in PARAMETRIC_BURGERS}
+    unknown = sorted(set(options) - set(defaults))
     if unknown:
         raise TypeError(f"parametric_burgers() got unexpected keywords {unknown}; the options of "
-                        f"problems.burgers are {list(_BURGERS_OPTIONS)}")
-    defaults = {k: v.default for k, v in inspect.signature(burgers).parameters.items()
-                if k in _BURGERS_OPTIONS}
+                        f"problems.burgers are {list(defaults)}")
     params = []
     if nu is not None:
         lo, hi = nu
