@@ -109,7 +109,7 @@ def closed_loop(p, basis, x0, U, box_states, nodes):
     lo, hi = reduction.box_from_states(basis, box_states, coverage=1.0, margin=0.2)
     model = reduction.project(p, basis, deim_box=(lo, hi))
     sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (nodes,) * basis.rank), U,
-                    discount=p.discount, progress=False)
+                    discount=p.discount, settings=hjb.GridSettings(progress=False))
     fb = HJBFeedback.from_solution(p, basis, sol, minimizer=MINIMIZER)
     tr = problems.simulate(p, x0, T, feedback=fb, method="radau", dt=DT, hold=HOLD)
     return (tr.cost if tr.success else float("nan")), bool(sol.converged)
@@ -207,7 +207,8 @@ def parametric_part(values, log):
     plo, phi = p.parameter_bounds
     t = time.perf_counter()
     grid = hjb.Grid.uniform(np.r_[lo, plo], np.r_[hi, phi], (nodes,) * r + (p_nodes,))
-    sol_range = hjb.solve(model.f, model.g, grid, U, discount=p.discount, progress=False)
+    sol_range = hjb.solve(model.f, model.g, grid, U, discount=p.discount,
+                          settings=hjb.GridSettings(progress=False))
     t_range = time.perf_counter() - t
     fb_range = HJBFeedback.from_solution(aug, model.basis, sol_range, minimizer=MINIMIZER)
     log(f"[parametric] one HJB on {grid.shape} nodes: converged {sol_range.converged}, "
@@ -226,7 +227,7 @@ def parametric_part(values, log):
         lo_v, hi_v = reduction.box_from_states(pb, Y[v], coverage=1.0, margin=0.2)
         sl = reduction.FixedParameter.of(model, p, nu=v)
         sol = hjb.solve(sl.f, sl.g, hjb.Grid.uniform(lo_v, hi_v, (nodes,) * r), U,
-                        discount=p.discount, progress=False)
+                        discount=p.discount, settings=hjb.GridSettings(progress=False))
         fb = HJBFeedback.from_solution(q, pb, sol, minimizer=MINIMIZER)
         tr = problems.simulate(q, x0, T, feedback=fb, method="radau", dt=DT, hold=HOLD)
         out["param-fixed"] = (tr.cost, bool(sol.converged), time.perf_counter() - t)

@@ -161,7 +161,8 @@ def run_case(name: str, budget: float) -> dict:
     t = time.perf_counter()
     for kw in (dict(evaluation="direct"), dict(evaluation="krylov")):
         hjb.solve(warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]),
-                  np.linspace(-1, 1, 5), discount=0.0, progress=False, **kw)
+                  np.linspace(-1, 1, 5), discount=0.0,
+                  settings=hjb.GridSettings(progress=False, **kw))
     warmup = time.perf_counter() - t
 
     n, target = CASES[name]
@@ -171,7 +172,7 @@ def run_case(name: str, budget: float) -> dict:
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t = time.perf_counter()
     sol = hjb.solve(case["f"], case["g"], grid, case["controls"], discount=case["discount"],
-                    progress=False)
+                    settings=hjb.GridSettings(progress=False))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     estimate = hjb.memory_estimate(grid, len(case["controls"]), case["controls"].shape[1]) / 2**20
@@ -234,14 +235,15 @@ def run_memory_case(l: int, nodes: int, K: int, storage: str, out: str) -> dict:
 
     warm = hjb.testing.linear_quadratic([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2), [[1.0]])
     hjb.solve(warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
-              discount=0.0, progress=False, evaluation="krylov", storage=storage)
+              discount=0.0,
+              settings=hjb.GridSettings(progress=False, evaluation="krylov", storage=storage))
     case = paper_case(l)
     controls = np.linspace(-2, 2, K)[:, None]
     grid = hjb.Grid.uniform(case["lo"], case["hi"], [nodes] * l)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t = time.perf_counter()
     sol = hjb.solve(case["f"], case["g"], grid, controls, discount=case["discount"],
-                    storage=storage, progress=False)
+                    settings=hjb.GridSettings(storage=storage, progress=False))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     np.save(out, np.asarray(sol.values))
@@ -321,7 +323,8 @@ def study() -> None:
             for kw in combos + [dict(courant=0.25), dict(courant=1.0), dict(method="value")]:
                 t = time.perf_counter()
                 sol = hjb.solve(case["f"], case["g"], grid, case["controls"],
-                                discount=case["discount"], progress=False, **kw)
+                                discount=case["discount"],
+                                settings=hjb.GridSettings(progress=False, **kw))
                 wall = time.perf_counter() - t
                 err = np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"]))
                 label = ",".join(f"{k}={v}" if k == "courant" else f"{v}" for k, v in kw.items())
@@ -342,7 +345,8 @@ def study_evaluation() -> None:
         for evaluation in ("direct", "krylov"):
             t = time.perf_counter()
             sol = hjb.solve(case["f"], case["g"], grid, case["controls"],
-                            discount=case["discount"], progress=False, evaluation=evaluation)
+                            discount=case["discount"],
+                            settings=hjb.GridSettings(progress=False, evaluation=evaluation))
             wall = time.perf_counter() - t
             err = np.mean(np.abs(sol.value(case["Z"]) - case["exact"]) / np.abs(case["exact"]))
             cells.append(f"{evaluation}: {sol.timings.evaluate:.2f}s ({wall:.2f}s) "

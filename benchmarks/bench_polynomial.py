@@ -179,12 +179,12 @@ def open_loop() -> dict:
 def warm_up() -> float:
     t = time.perf_counter()
     p = smooth_manufactured(2)
-    hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount, degree=3,
-                         minimizer="exact", control_cost=p.R, progress=False)
-    hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount, degree=3,
-                         progress=False)
-    hjb.solve(p.f, p.g, hjb.Grid.uniform(p.lo, p.hi, [9, 9]), p.controls(3),
-              discount=p.discount, progress=False)
+    hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                         settings=hjb.PolynomialSettings(degree=3, minimizer="exact", progress=False))
+    hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                         settings=hjb.PolynomialSettings(degree=3, progress=False))
+    hjb.solve(p.f, p.g, hjb.Grid.uniform(p.lo, p.hi, [9, 9]), p.controls(3), discount=p.discount,
+              settings=hjb.GridSettings(progress=False))
     return time.perf_counter() - t
 
 
@@ -193,14 +193,11 @@ def _solve(spec, f, g, lo, hi, controls, discount, R, **extra):
     t = time.perf_counter()
     if "grid" in spec:
         sol = hjb.solve(f, g, hjb.Grid.uniform(lo, hi, [spec["grid"]] * len(lo)), controls,
-                        discount=discount, progress=False)
+                        discount=discount, settings=hjb.GridSettings(progress=False))
     else:
         minimizer = spec.get("minimizer", "exact")
-        sol = hjb.solve_polynomial(f, g, lo, hi, controls, discount=discount,
-                                   degree=spec["degree"], index_set=spec.get("index_set", "total"),
-                                   minimizer=minimizer,
-                                   control_cost=R if minimizer == "exact" else None,
-                                   progress=False, **extra)
+        sol = hjb.solve_polynomial(f, g, (lo, hi), controls, discount=discount,
+                                   settings=hjb.PolynomialSettings(degree=spec["degree"], index_set=spec.get("index_set", "total"), minimizer=minimizer, progress=False, **extra))
     return sol, time.perf_counter() - t
 
 

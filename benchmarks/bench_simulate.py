@@ -180,7 +180,7 @@ def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
     lo, hi = reduction.box_from_states(pod, np.vstack([free.y, run.y]), margin=0.2)
     controls = np.linspace(-5.0, 5.0, 41)[:, None]
     sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41, 41)), controls,
-                    discount=p.discount, progress=False)
+                    discount=p.discount, settings=hjb.GridSettings(progress=False))
     fb = workbench.HJBFeedback.from_solution(p, pod, sol)
     out["feedback_build_s"] = time.perf_counter() - start
     out["hjb_message"] = sol.message

@@ -5,14 +5,15 @@ Quick start::
     import numpy as np, hjb
     grid = hjb.Grid.uniform([-1, -1], [1, 1], [41, 41])
     controls = hjb.control_grid((-2, 2, 301))          # (K, m) discrete control set
-    sol = hjb.solve(f, g, grid, controls, discount=0.0)
+    sol = hjb.solve(f, g, grid, controls, discount=0.0,
+                    settings=hjb.GridSettings(tol=1e-8))   # how to solve: one object
     sol.value(X), sol.gradient(X), sol.feedback(X)    # X of shape (n, l)
 
 Beyond the grid (l >= 5), a global polynomial value function by policy iteration with
 least-squares collocation, with the exact minimizer for control-affine problems::
 
-    sol = hjb.solve_polynomial(f, g, lo, hi, controls, discount=1.0, degree=6,
-                               minimizer="exact", control_cost=R)
+    sol = hjb.solve_polynomial(f, g, (lo, hi), controls, discount=1.0,
+                               settings=hjb.PolynomialSettings(degree=6, minimizer="exact"))
 
 Both results share :class:`HJBResult` (``value``, ``gradient``, ``feedback``, ``converged``,
 ``iterations``, ``residual``, ``residuals``, ``timings``, ``message``).
@@ -21,7 +22,8 @@ Both results share :class:`HJBResult` (``value``, ``gradient``, ``feedback``, ``
 and ``g`` are not stored: pass them to ``load`` for ``feedback``); the results also pickle.
 
 ``f(X, U) -> (n, l)`` and ``g(X, U) -> (n,)`` are vectorized NumPy callables; this package
-never imports casadi (or the other stages of the pipeline).
+never imports casadi or the other stages of the pipeline, except the NumPy-only serializer
+:mod:`problems.container` that every package shares.
 """
 
 from .controls import control_grid, snap
@@ -30,16 +32,19 @@ from .interpolation import INTERPOLATIONS, Interpolator
 from .io import load, save
 from .polynomial import ConditioningWarning, PolynomialSolution, solve_polynomial
 from .protocol import HJBResult
-from .result import ConvergenceWarning, HJBSolution, Timings
-from .solver import EVALUATIONS, METHODS, default_dt, memory_estimate, solve
-from .stepping import SCHEMES
+from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
+from .settings import GridSettings, PolynomialSettings
+from .solver import default_dt, memory_estimate, solve
 
 __all__ = [
     "Grid",
+    "GridSettings",
+    "PolynomialSettings",
     "solve",
     "control_grid",
     "snap",
     "HJBSolution",
+    "GridDetails",
     "ConvergenceWarning",
     "solve_polynomial",
     "PolynomialSolution",

@@ -10,33 +10,37 @@ an error that says so. ``pickle`` uses the same serialization (``__reduce__``) a
 ``f`` and ``g`` (they must pickle themselves: a ``reduction.ReducedModel``'s ``f`` and
 ``g`` do, a lambda does not under the standard pickle).
 
-The container (a JSON header plus named arrays in an ``.npz``) has the layout of
-``problems.io``'s, written here again because ``hjb`` imports nothing of the other stages.
+The container (a JSON header plus named arrays in an ``.npz``) is
+:mod:`problems.container`, the project's one serializer (NumPy only). Files of format
+version 2 (before the solutions carried their settings) load too: their settings are
+rebuilt from the fields they stored.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import json
 import os
-import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from problems.container import read_container, write_container
+
+from .grid import Grid
 from .polynomial import PolynomialSolution
-from .result import HJBSolution
+from .polyspace import PolynomialSpace
+from .result import GridDetails, HJBSolution, Timings
+from .settings import GridSettings, PolynomialSettings
 
-__all__ = ["save", "load", "MissingDynamics", "FORMAT_VERSION"]
+__all__ = ["save", "load", "MissingDynamics"]
 
-#: Version of the container layout (the same as ``problems.io.FORMAT_VERSION``).
-FORMAT_VERSION = 2
-_FORMAT = "hjbmor"
 _KINDS = {"HJBSolution": HJBSolution, "PolynomialSolution": PolynomialSolution}
 _CALLABLES = ("f", "g")
+#: The only classes a file may name (nothing else is imported or constructed on load).
+_CLASSES = {f"{c.__module__}:{c.__qualname__}": c
+            for c in (Grid, Timings, GridDetails, PolynomialSpace)}
+_SETTINGS = {c.__name__: c for c in (GridSettings, PolynomialSettings)}
 
 
 class MissingDynamics:
@@ -66,53 +70,6 @@ class MissingDynamics:
         return f"MissingDynamics({self.name!r}, not stored in {self.source})"
 
 
-# -- the container (same layout as problems.io) ---------------------------------------------
-def _write(path: str | os.PathLike, kind: str, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
-    path = Path(path)
-    text = json.dumps({"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta},
-                      allow_nan=False)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __header__=np.array(text), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _read(path: str | os.PathLike) -> tuple[str, dict, dict[str, np.ndarray]]:
-    path = Path(path)
-    kind = " or ".join(_KINDS)
-    if not path.is_file():
-        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {kind} was expected)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(
-            f"path={str(path)!r} is not a saved {kind}, or the file is truncated or damaged "
-            f"({type(exc).__name__}: {exc}); save it again"
-        ) from None
-    try:
-        header = json.loads(str(arrays.pop("__header__")))
-        if not isinstance(header, dict):
-            raise ValueError
-    except (KeyError, ValueError):
-        raise ValueError(f"path={str(path)!r} is not a saved {kind}: no hjbmor header") from None
-    if header.get("format") != _FORMAT or header.get("version") != FORMAT_VERSION:
-        raise ValueError(
-            f"path={str(path)!r} has format {header.get('format')!r} version "
-            f"{header.get('version')!r}; this code reads {_FORMAT!r} versions [{FORMAT_VERSION}]"
-        )
-    if header.get("kind") not in _KINDS:
-        raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    return header["kind"], header.get("meta", {}), arrays
-
-
 # -- fields: JSON for ints, strings, bools, None; arrays for floats and ndarrays --------------
 def _encode(value: Any, key: str, arrays: dict[str, np.ndarray]) -> Any:
     if value is None or isinstance(value, bool | str):
@@ -133,13 +90,15 @@ def _encode(value: Any, key: str, arrays: dict[str, np.ndarray]) -> Any:
         items = [_encode(v, f"{key}.{i}", arrays) for i, v in enumerate(value)]
         return {"tuple": items} if isinstance(value, tuple) else items
     cls = type(value)
-    if dataclasses.is_dataclass(value) and cls.__module__.split(".")[0] == "hjb":
+    if cls in _SETTINGS.values():
+        return {"settings": cls.__name__, "fields": value.to_dict()}
+    if f"{cls.__module__}:{cls.__qualname__}" in _CLASSES:
         fields = {f.name: _encode(getattr(value, f.name), f"{key}.{f.name}", arrays)
                   for f in dataclasses.fields(value)}
         return {"dataclass": f"{cls.__module__}:{cls.__qualname__}", "fields": fields}
     raise TypeError(
         f"cannot save the field {key!r} of type {cls.__name__}: only numbers, strings, "
-        "arrays, tuples and hjb dataclasses are supported"
+        "arrays, tuples, settings and the hjb classes " + str(sorted(_CLASSES)) + " are supported"
     )
 
 
@@ -167,10 +126,15 @@ def _decode(value: Any, arrays: dict[str, np.ndarray]) -> Any:
         return a
     if "tuple" in value:
         return tuple(_decode(v, arrays) for v in value["tuple"])
-    module, name = value["dataclass"].split(":")
-    if module.split(".")[0] != "hjb":
-        raise ValueError(f"the stored class {value['dataclass']!r} is not part of hjb")
-    cls = getattr(importlib.import_module(module), name)
+    if "settings" in value:
+        if value["settings"] not in _SETTINGS:
+            raise ValueError(f"the stored settings class {value['settings']!r} is not one of "
+                             f"{sorted(_SETTINGS)}")
+        return _SETTINGS[value["settings"]].from_dict(value["fields"])
+    if value.get("dataclass") not in _CLASSES:
+        raise ValueError(f"the stored class {value.get('dataclass')!r} is not one of "
+                         f"{sorted(_CLASSES)}")
+    cls = _CLASSES[value["dataclass"]]
     return _construct(cls, {k: _decode(v, arrays) for k, v in value["fields"].items()})
 
 
@@ -187,9 +151,35 @@ def _state(solution: HJBSolution | PolynomialSolution) -> tuple[str, dict, dict[
 
 
 def _restore(kind: str, meta: dict, arrays: dict[str, np.ndarray], f: Callable,
-             g: Callable) -> HJBSolution | PolynomialSolution:
+             g: Callable, version: int = 3) -> HJBSolution | PolynomialSolution:
     fields = {k: _decode(v, arrays) for k, v in meta["fields"].items()}
+    if version < 3:
+        fields = _upgrade(kind, fields)
     return _construct(_KINDS[kind], dict(fields, f=f, g=g))
+
+
+def _upgrade(kind: str, fields: dict[str, Any]) -> dict[str, Any]:
+    """The fields of a version-2 solution (settings stored one by one) in today's shape."""
+    if kind == "HJBSolution":
+        dt = fields.pop("dt")
+        fields["settings"] = GridSettings(
+            method=fields.pop("method"), interpolation=fields.pop("interpolation"),
+            scheme=fields.pop("scheme"), tol=fields.pop("tol"),
+            dt=dt if np.isfinite(dt) and dt > 0 else None)
+        fields["details"] = GridDetails(
+            dt=dt, courant=fields.pop("courant"), feet_outside=fields.pop("feet_outside"),
+            storage=fields.pop("storage"), evaluation=fields.pop("evaluation"),
+            linear_solves=fields.pop("linear_solves"))
+        return fields
+    space, sampling = fields["space"], fields.pop("sampling")
+    points = fields["points"]
+    fields["settings"] = PolynomialSettings(
+        degree=space.degree, index_set=space.index_set, family=space.family,
+        points=points if sampling == "given" else int(points.shape[0]),
+        sampling="halton" if sampling == "given" else sampling,
+        weighting=fields.pop("weighting"), regularization=fields.pop("regularization"),
+        minimizer=fields.pop("minimizer"), tol=fields.pop("tol"))
+    return fields
 
 
 def reduce_solution(solution: HJBSolution | PolynomialSolution) -> tuple:
@@ -219,7 +209,7 @@ def save(solution: HJBSolution | PolynomialSolution, path: str | os.PathLike) ->
     >>> f = lambda X, U: -X + U
     >>> g = lambda X, U: X[:, 0] ** 2 + U[:, 0] ** 2
     >>> sol = hjb.solve(f, g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-1, 1, 21),
-    ...                 discount=1.0, progress=False)
+    ...                 discount=1.0, settings=hjb.GridSettings(progress=False))
     >>> path = hjb.save(sol, os.path.join(tempfile.mkdtemp(), "sol.npz"))
     >>> again = hjb.load(path, f=f, g=g)
     >>> X = np.array([[0.3], [-0.7]])
@@ -227,7 +217,7 @@ def save(solution: HJBSolution | PolynomialSolution, path: str | os.PathLike) ->
     True
     """
     kind, meta, arrays = _state(solution)
-    return _write(path, kind, meta, arrays)
+    return write_container(path, kind, meta, arrays)
 
 
 def load(path: str | os.PathLike, *, f: Callable | None = None,
@@ -261,13 +251,13 @@ def load(path: str | os.PathLike, *, f: Callable | None = None,
     for name, fn in (("f", f), ("g", g)):
         if fn is not None and not callable(fn):
             raise TypeError(f"{name} must be callable, got {type(fn).__name__}")
-    kind, meta, arrays = _read(path)
+    kind, version, meta, arrays = read_container(path, tuple(_KINDS))
     source = repr(str(path))
     if f is None:
         f, g = MissingDynamics("f", source), MissingDynamics("g", source)
     try:
-        return _restore(kind, meta, arrays, f, g)
-    except (KeyError, TypeError, AttributeError, ImportError) as exc:
+        return _restore(kind, meta, arrays, f, g, version)
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
         raise ValueError(
             f"path={str(path)!r}: the saved {kind} does not match this code "
             f"({type(exc).__name__}: {exc}); save it again"

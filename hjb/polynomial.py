@@ -27,12 +27,14 @@ import sys
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dtrcon
+
+from problems.container import check_choice, real_array
 
 from .affine import AffineSplit, check_control_cost, split
 from .controls import as_control_set, snap
@@ -40,6 +42,7 @@ from .grid import as_points
 from .linearize import linearize, lqr_gain
 from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace
 from .result import ConvergenceWarning, Timings
+from .settings import PolynomialSettings
 from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
@@ -83,9 +86,14 @@ class PolynomialSolution:
         Box, index set, family and the anchor where V = 0 (the equilibrium, if any).
     controls : ndarray, shape (K_u, m)
         The control set; ``minimizer="exact"`` minimizes over its bounding box.
-    minimizer : str
+    discount : float
+    equilibrium : ndarray, shape (d,), or None
+        The zero-cost equilibrium (anchor of V, LQR start).
+    settings : PolynomialSettings
+        How the solve ran (``minimizer``, ``regularization``, ``sampling``, ``weighting``
+        and ``tol`` are also properties).
     control_cost : ndarray, shape (m, m), or None
-        R of the exact minimizer.
+        R of the exact minimizer (read off g).
     converged : bool
         True if ``residual <= tol``.
     iterations : int
@@ -104,15 +112,10 @@ class PolynomialSolution:
         Largest condition estimate (LAPACK ``trcon``, 1-norm, column-scaled) of the
         least-squares matrices over the evaluations.
     conditions : ndarray, shape (iterations,)
-    regularization : float
     points : ndarray, shape (M, d)
         Collocation points (read-only).
     policy : ndarray, shape (M, m)
         The final policy at the points.
-    sampling, weighting : str
-    discount, tol : float
-    equilibrium : ndarray, shape (d,), or None
-        The zero-cost equilibrium (anchor of V, LQR start).
     timings : Timings
         ``steps``: calls of f and g for the policy (and the control-affine split),
         ``evaluate``: assembly and least squares, ``improve``: values, gradients and the
@@ -124,7 +127,9 @@ class PolynomialSolution:
     coefficients: np.ndarray
     space: PolynomialSpace
     controls: np.ndarray
-    minimizer: str
+    discount: float
+    equilibrium: np.ndarray | None
+    settings: PolynomialSettings
     control_cost: np.ndarray | None
     converged: bool
     iterations: int
@@ -134,18 +139,37 @@ class PolynomialSolution:
     fit_residuals: np.ndarray
     condition: float
     conditions: np.ndarray
-    regularization: float
     points: np.ndarray = field(repr=False)
     policy: np.ndarray = field(repr=False)
-    sampling: str
-    weighting: str
-    discount: float
-    tol: float
-    equilibrium: np.ndarray | None
     timings: Timings
     message: str
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
+
+    @property
+    def minimizer(self) -> str:
+        """``settings.minimizer``."""
+        return self.settings.minimizer
+
+    @property
+    def regularization(self) -> float:
+        """``settings.regularization``."""
+        return self.settings.regularization
+
+    @property
+    def sampling(self) -> str:
+        """``settings.sampling``, or ``"given"`` for points passed in the settings."""
+        return "given" if isinstance(self.settings.points, tuple) else self.settings.sampling
+
+    @property
+    def weighting(self) -> str:
+        """``settings.weighting``."""
+        return self.settings.weighting
+
+    @property
+    def tol(self) -> float:
+        """``settings.tol``."""
+        return self.settings.tol
 
     @property
     def lo(self) -> np.ndarray:
@@ -331,12 +355,6 @@ def _check_number(name, value, *, allow_zero=False) -> float:
     return v
 
 
-def _check_choice(name, value, choices) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
-    return value
-
-
 class _Progress:
     def __init__(self, enabled: bool, t0: float):
         self.enabled, self.t0 = enabled, t0
@@ -351,32 +369,19 @@ class _Progress:
 def solve_polynomial(
     f: Callable[[np.ndarray, np.ndarray], np.ndarray],
     g: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    lo: ArrayLike,
-    hi: ArrayLike,
+    box: tuple[ArrayLike, ArrayLike],
     controls: ArrayLike,
     *,
     discount: float,
-    degree: int,
-    index_set: str = "total",
-    family: str = "legendre",
-    points: int | ArrayLike | None = None,
-    sampling: str = "halton",
-    weighting: str = "relative",
-    regularization: float = 0.0,
-    minimizer: str = "set",
-    control_cost: ArrayLike | None = None,
-    tol: float = 1e-6,
-    max_iterations: int = 50,
     equilibrium: ArrayLike | None = None,
-    initial_policy: Callable[[np.ndarray], np.ndarray] | None = None,
-    progress: bool = True,
-    memory_limit: float = 6e9,
+    settings: PolynomialSettings = PolynomialSettings(),
 ) -> PolynomialSolution:
     """Solve the discounted infinite-horizon HJB with a polynomial value function.
 
     Policy iteration: each evaluation solves ``discount V - DV . f(x, u_pi) = g(x, u_pi)``
     for the coefficients of V by least squares at collocation points; each improvement takes
-    ``u_pi(x) = argmin_u { DV(x) . f(x, u) + g(x, u) }`` at the points.
+    ``u_pi(x) = argmin_u { DV(x) . f(x, u) + g(x, u) }`` at the points. The arguments are
+    the problem; the space, the points and the iteration are ``settings``.
 
     Parameters
     ----------
@@ -384,57 +389,25 @@ def solve_polynomial(
         Dynamics, vectorized: ``f(X, U) -> (n, d)`` for X of shape (n, d), U of shape (n, m).
     g : callable
         Running cost, vectorized: ``g(X, U) -> (n,)``.
-    lo, hi : array_like, shape (d,)
-        The box.
+    box : (lo, hi), each array_like of shape (d,)
+        The box (e.g. ``reduction.reduced_box(basis, a)``).
     controls : array_like, shape (K_u, m)
-        Discrete control set; ``minimizer="exact"`` uses its bounding box
+        Discrete control set; ``settings.minimizer="exact"`` uses its bounding box
         ``[controls.min(0), controls.max(0)]``.
     discount : float
         lambda >= 0. For 0, ``equilibrium`` must be a zero-cost equilibrium in the box:
         V = 0 is imposed there and the initial policy must stabilize it.
-    degree : int
-        Polynomial degree (``index_set`` decides which products enter).
-    index_set : {"total", "hyperbolic"}, default "total"
-        ``|a|_1 <= degree`` (``binom(d + degree, d)`` functions) or the hyperbolic cross
-        ``prod(a_i + 1) <= degree + 1`` (far fewer in high dimension, but it misses mixed
-        terms such as ``x_1^2 x_2^2``).
-    family : {"legendre", "chebyshev"}, default "legendre"
-    points : int or array_like of shape (M, d), optional
-        Number of collocation points (default ``OVERSAMPLING`` times the number of basis
-        functions, at least that number), or the points themselves (inside the box).
-    sampling : {"halton", "sobol"}, default "halton"
-        Scrambled (seed 0) quasi-random points on the box.
-    weighting : {"relative", "uniform"}, default "relative"
-        Row weights of the least squares. ``"relative"``: ``1 / (|g_j| + RELATIVE_FLOOR
-        max_j |g_j|)``, i.e. the residual relative to the running cost, which keeps the
-        small values near the equilibrium accurate (measured 2-3x smaller relative errors
-        of V than ``"uniform"`` on the manufactured problems).
-    regularization : float, default 0
-        Tikhonov weight alpha on the column-scaled coefficients (columns of unit norm):
-        ``min |A c - b|^2 + alpha^2 |S c|^2``.
-    minimizer : {"set", "exact"}, default "set"
-        Improvement over the discrete set, or the exact minimizer of a control-affine
-        problem with running cost ``g0(x) + s(x)'u + u'Ru`` (:mod:`hjb.affine`; needs
-        ``control_cost``). The structure is checked at the points and refused clearly if
-        f and g do not have it.
-    control_cost : array_like, shape (m, m), optional
-        R, symmetric positive definite (``minimizer="exact"`` only), e.g.
-        ``reduced_model.control_cost``.
-    tol : float, default 1e-6
-        Stop when the policy-improvement gap per unit time (``residual``) is at most tol.
-    max_iterations : int, default 50
     equilibrium : array_like, shape (d,), optional
         Zero-cost equilibrium (default: the origin, when it is one): V = 0 is imposed there
         (the basis vanishes at it; exact for g >= 0), and it is the point of the LQR
         initial policy. Required in the box for discount 0.
-    initial_policy : callable, optional
-        ``initial_policy(X) -> U`` (n, m); snapped to the set (``"set"``) or clipped to the
-        box (``"exact"``). Default: the LQR policy of a finite-difference linearization at
-        the equilibrium; for discount > 0 without one, the greedy ``argmin_u g(x, u)``.
-    progress : bool, default True
-        Print iteration, residual, condition and elapsed time to stderr after 2 s.
-    memory_limit : float, default 6e9
-        Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
+    settings : PolynomialSettings, default PolynomialSettings()
+        :class:`hjb.PolynomialSettings`: degree, index set and family of the space, the
+        collocation points, sampling and weighting, regularization, the minimizer,
+        tolerance and iteration limit, memory limit, progress, initial policy. With
+        ``minimizer="exact"`` the constant R of ``u'Ru`` in g is read off g by second
+        differences in u (exact for a g quadratic in u) and f and g are checked to have
+        that structure at the points.
 
     Returns
     -------
@@ -460,33 +433,23 @@ def solve_polynomial(
     if not callable(f) or not callable(g):
         raise TypeError(f"f and g must be callables (X, U) -> array, got {type(f).__name__} "
                         f"and {type(g).__name__}")
+    if not isinstance(settings, PolynomialSettings):
+        raise TypeError(f"settings must be an hjb.PolynomialSettings, got {type(settings).__name__} "
+                        "(hjb.GridSettings go to hjb.solve)")
+    lo, hi = _box(box)
     controls = as_control_set(controls)
     m = controls.shape[1]
     discount = _check_number("discount", discount, allow_zero=True)
-    index_set = _check_choice("index_set", index_set, INDEX_SETS)
-    family = _check_choice("family", family, FAMILIES)
-    sampling = _check_choice("sampling", sampling, SAMPLINGS)
-    weighting = _check_choice("weighting", weighting, WEIGHTINGS)
-    minimizer = _check_choice("minimizer", minimizer, MINIMIZERS)
-    regularization = _check_number("regularization", regularization, allow_zero=True)
-    tol = _check_number("tol", tol)
-    memory_limit = _check_number("memory_limit", memory_limit)
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
-            or max_iterations < 1:
-        raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1")
-    if initial_policy is not None and not callable(initial_policy):
-        raise TypeError(f"initial_policy must be a callable X -> U, got {type(initial_policy).__name__}")
+    degree, index_set, family = settings.degree, settings.index_set, settings.family
+    sampling, weighting, minimizer = settings.sampling, settings.weighting, settings.minimizer
+    regularization, tol, memory_limit = settings.regularization, settings.tol, settings.memory_limit
+    max_iterations, progress = settings.max_iterations, settings.progress
+    initial_policy = settings.initial_policy
+    points = settings.points if not isinstance(settings.points, tuple) else np.array(settings.points)
     R = None
     if minimizer == "exact":
-        if control_cost is None:
-            raise ValueError(
-                "minimizer='exact' needs control_cost=R, the constant matrix of u'Ru in g "
-                "(e.g. reduced_model.control_cost); pass it or use minimizer='set'"
-            )
-        R = check_control_cost(control_cost, m)
-    elif control_cost is not None:
-        raise ValueError("control_cost is used by minimizer='exact' only; drop it or pass "
-                         "minimizer='exact'")
+        R = check_control_cost(control_cost_of(g, lo, hi, controls), m,
+                               name="the control cost R read off g")
     lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
     # The box (validated by the space; the anchor is set below once the equilibrium is known).
     probe = PolynomialSpace.create(lo, hi, degree, index_set=index_set, family=family)
@@ -621,13 +584,54 @@ def solve_polynomial(
     for a in arrays.values():
         a.flags.writeable = False
     return PolynomialSolution(
-        space=space, minimizer=minimizer, control_cost=R, converged=converged,
-        iterations=len(residuals), residual=float(residual), equation_residual=float(equation),
-        condition=float(condition), regularization=regularization, points=X, sampling=sampling,
-        weighting=weighting, discount=discount, tol=tol, equilibrium=eq_state,
+        space=space, discount=discount, equilibrium=eq_state, settings=settings, control_cost=R,
+        converged=converged, iterations=len(residuals), residual=float(residual),
+        equation_residual=float(equation), condition=float(condition), points=X,
         timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
         message=message, f=f, g=g, **arrays,
     )
+
+
+def _box(box: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` of ``box`` as float vectors (the space validates them further)."""
+    if not (isinstance(box, (tuple, list)) and len(box) == 2):
+        raise TypeError(f"box must be a pair (lo, hi) of arrays of shape (d,), got "
+                        f"{type(box).__name__}" + (f" of length {len(box)}" if hasattr(box, "__len__") else ""))
+    lo, hi = (real_array(name, v).reshape(-1) for name, v in zip(("box[0] (lo)", "box[1] (hi)"), box))
+    return lo, hi
+
+
+def control_cost_of(g: Callable, lo: ArrayLike, hi: ArrayLike, controls: np.ndarray) -> np.ndarray:
+    """The constant R of ``g(x, u) = g0(x) + s(x)'u + u'Ru``, read off g by second differences.
+
+    ``g(x, u0 + h_j e_j + h_k e_k) - g(x, u0 + h_j e_j) - g(x, u0 + h_k e_k) + g(x, u0) =
+    2 h_j h_k R_jk`` for any x and u0 (exact for g quadratic in u, up to rounding); taken at
+    16 quasi-random points of the box with u0 the centre of the controls' bounding box and
+    h the half widths, and the median over the points. Whether g really has this form is
+    checked afterwards, at the collocation points (:func:`hjb.affine.split`).
+
+    Returns
+    -------
+    ndarray, shape (m, m)
+    """
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+    m = controls.shape[1]
+    u0, h = 0.5 * (lo_u + hi_u), _steps(lo_u, hi_u)
+    X = _collocation(lo, hi, 16, "halton")
+    n = X.shape[0]
+
+    def G(shift: np.ndarray) -> np.ndarray:
+        return call_g(g, X, np.repeat((u0 + shift)[None, :], n, axis=0))
+
+    g00 = G(np.zeros(m))
+    one = [G(h[j] * np.eye(m)[j]) for j in range(m)]
+    R = np.empty((m, m))
+    for j in range(m):
+        for k in range(j, m):
+            both = G(h[j] * np.eye(m)[j] + h[k] * np.eye(m)[k])
+            R[j, k] = R[k, j] = float(np.median(both - one[j] - one[k] + g00)) / (2 * h[j] * h[k])
+    return R
 
 
 def _scales(f, g, lo, hi, controls):

@@ -10,9 +10,10 @@ from numpy.typing import ArrayLike
 
 from .grid import Grid, as_points
 from .interpolation import Interpolator
+from .settings import GridSettings
 from .stepping import steps
 
-__all__ = ["HJBSolution", "Timings", "ConvergenceWarning"]
+__all__ = ["HJBSolution", "GridDetails", "Timings", "ConvergenceWarning"]
 
 
 class ConvergenceWarning(RuntimeWarning):
@@ -45,8 +46,41 @@ class Timings:
 
 
 @dataclass(frozen=True)
+class GridDetails:
+    """What :func:`hjb.solve` chose and measured on the way (beyond its settings).
+
+    Attributes
+    ----------
+    dt : float
+        Time step of the scheme (the given one, or from the Courant number).
+    courant : float
+        Its Courant number ``dt max_j (max|f_j| / dx_j)`` (max over nodes and controls).
+    feet_outside : float
+        Fraction of node-control pairs whose foot left the box (projected onto it).
+    storage : str
+        ``"stored"`` or ``"recompute"``: feet and costs kept in memory or recomputed per sweep.
+    evaluation : str
+        Policy-evaluation solver used: ``"direct"`` or ``"krylov"`` (``""`` for value
+        iteration).
+    linear_solves : int
+        Policy evaluations (0 for value iteration).
+    """
+
+    dt: float
+    courant: float
+    feet_outside: float
+    storage: str
+    evaluation: str
+    linear_solves: int
+
+
+@dataclass(frozen=True)
 class HJBSolution:
     """Discrete value function of the semi-Lagrangian scheme and what the solve did.
+
+    The problem (grid, controls, discount, equilibrium, f, g) and the settings it ran with
+    are fields, so ``hjb.solve(sol.f, sol.g, sol.grid, sol.controls, discount=sol.discount,
+    equilibrium=sol.equilibrium, settings=sol.settings)`` solves it again.
 
     Attributes
     ----------
@@ -56,6 +90,11 @@ class HJBSolution:
         Index into ``controls`` of the minimizing control at each node (read-only).
     grid : Grid
     controls : ndarray, shape (K, m)
+    discount : float
+    equilibrium : ndarray, shape (l,), or None
+        State at which V is pinned to 0 (discount = 0), or that gave the LQR initial policy.
+    settings : GridSettings
+        How the solve ran (method, interpolation, scheme, tolerance, limits, ...).
     converged : bool
         True if the residual reached the tolerance.
     status : str
@@ -76,29 +115,10 @@ class HJBSolution:
         Residual after each iteration.
     timings : Timings
     message : str
-    method : str
-        ``"policy"`` or ``"value"``.
-    dt : float
-        Time step of the scheme.
-    courant : float
-        Its Courant number ``dt max_j (max|f_j| / dx_j)`` (max over nodes and controls).
-    feet_outside : float
-        Fraction of node-control pairs whose foot left the box (projected onto it).
-    discount : float
-    interpolation : str
-    scheme : str
-        ``"heun"`` or ``"euler"``.
-    equilibrium : ndarray, shape (l,), or None
-        State at which V is pinned to 0 (discount = 0), or that gave the LQR initial policy.
-    linear_solves : int
-        Policy evaluations (0 for value iteration).
-    evaluation : str
-        Policy-evaluation solver used: ``"direct"`` or ``"krylov"`` (``""`` for value
-        iteration).
-    tol : float
-        The residual tolerance of the solve.
-    storage : str
-        ``"stored"`` or ``"recompute"``: feet and costs kept in memory or recomputed per sweep.
+    details : GridDetails
+        The time step and its Courant number, the feet outside the box, the storage and
+        policy-evaluation solver chosen, the number of evaluations (also as properties:
+        ``sol.dt``, ``sol.courant``, ...).
     f, g : callable
         The dynamics and running cost of the solve (used by :meth:`feedback`).
     """
@@ -107,6 +127,9 @@ class HJBSolution:
     policy: np.ndarray
     grid: Grid
     controls: np.ndarray
+    discount: float
+    equilibrium: np.ndarray | None
+    settings: GridSettings
     converged: bool
     status: str
     phase: str
@@ -115,20 +138,59 @@ class HJBSolution:
     residuals: np.ndarray
     timings: Timings
     message: str
-    method: str
-    dt: float
-    courant: float
-    feet_outside: float
-    discount: float
-    interpolation: str
-    scheme: str
-    equilibrium: np.ndarray | None
-    linear_solves: int
-    evaluation: str
-    tol: float
-    storage: str
+    details: GridDetails
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
+
+    @property
+    def method(self) -> str:
+        """``"policy"`` or ``"value"`` (``settings.method``)."""
+        return self.settings.method
+
+    @property
+    def interpolation(self) -> str:
+        """``settings.interpolation``."""
+        return self.settings.interpolation
+
+    @property
+    def scheme(self) -> str:
+        """``"heun"`` or ``"euler"`` (``settings.scheme``)."""
+        return self.settings.scheme
+
+    @property
+    def tol(self) -> float:
+        """The residual tolerance (``settings.tol``)."""
+        return self.settings.tol
+
+    @property
+    def dt(self) -> float:
+        """Time step of the scheme (``details.dt``)."""
+        return self.details.dt
+
+    @property
+    def courant(self) -> float:
+        """Courant number of ``dt`` (``details.courant``)."""
+        return self.details.courant
+
+    @property
+    def feet_outside(self) -> float:
+        """``details.feet_outside``."""
+        return self.details.feet_outside
+
+    @property
+    def storage(self) -> str:
+        """``details.storage``."""
+        return self.details.storage
+
+    @property
+    def evaluation(self) -> str:
+        """``details.evaluation``."""
+        return self.details.evaluation
+
+    @property
+    def linear_solves(self) -> int:
+        """``details.linear_solves``."""
+        return self.details.linear_solves
 
     @property
     def _interpolator(self) -> Interpolator:

@@ -13,6 +13,7 @@ fit in memory).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -29,16 +30,14 @@ from .controls import as_control_set, snap
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
-from .result import ConvergenceWarning, HJBSolution, Timings
+from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
+from .settings import EVALUATIONS, MAX_COURANT, METHODS, STORAGES, GridSettings
+from .settings import _number as _check_positive
 from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
 
 __all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "STORAGES",
            "MAX_COURANT", "MAX_OUTSIDE"]
 
-METHODS = ("policy", "value")
-EVALUATIONS = ("auto", "direct", "krylov")
-#: Feet and costs of all node-control pairs kept in memory, or recomputed in every sweep.
-STORAGES = ("auto", "stored", "recompute")
 
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
 # fill-in in 3-D/4-D makes matrix-free BiCGSTAB far cheaper.
@@ -48,9 +47,6 @@ DIRECT_MAX_NONZEROS = 20_000
 WARMUP_TOL = 1e-2
 # Failed policy evaluations repaired by value iteration before value iteration finishes.
 MAX_RESTARTS = 3
-#: Largest Courant number ``dt max_j |f_j| / dx_j`` accepted for a given ``dt`` (and for
-#: ``courant``): feet cross at most this many cells per step.
-MAX_COURANT = 10.0
 #: Largest fraction of feet outside the box (before the projection) accepted for a given dt.
 MAX_OUTSIDE = 0.5
 _MAX_ITERATIONS = {"policy": 100, "value": 100_000}
@@ -228,22 +224,6 @@ def default_dt(speed: np.ndarray, spacing: tuple[float, ...], courant: float) ->
     return float(courant * np.min(dx[moving] / speed[moving]))
 
 
-def _check_choice(name: str, value, choices: tuple) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
-    return value
-
-
-def _check_positive(name: str, value, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
-    v = float(value)
-    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name}={value!r} must be finite and {bound}")
-    return v
-
-
 def _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g_scale):
     """The zero-cost equilibrium: required (and a grid node) for discount = 0."""
     explicit = equilibrium is not None
@@ -392,26 +372,15 @@ def solve(
     controls: ArrayLike,
     *,
     discount: float = 0.0,
-    method: str = "policy",
-    interpolation: str = "cubic",
-    scheme: str = "heun",
-    dt: float | None = None,
-    courant: float = 0.5,
-    tol: float = 1e-6,
-    max_iterations: int | None = None,
-    time_limit: float | None = None,
-    evaluation: str = "auto",
     equilibrium: ArrayLike | None = None,
-    initial_policy: Callable[[np.ndarray], np.ndarray] | None = None,
-    progress: bool = True,
-    memory_limit: float = 6e9,
-    storage: str = "auto",
+    settings: GridSettings = GridSettings(),
 ) -> HJBSolution:
     """Solve the discounted infinite-horizon HJB on a grid by the semi-Lagrangian scheme.
 
     Finds V on the nodes with ``V_i = min_k { exp(-discount dt) I[V](y_ik) + c_ik }``
     (the paper, section 1), where y_ik and c_ik are the foot and running cost of one step
-    of length dt from node x_i with control u_k.
+    of length dt from node x_i with control u_k. The arguments are the problem; how it is
+    solved (iteration, interpolation, time step, tolerance, limits) is ``settings``.
 
     Parameters
     ----------
@@ -428,72 +397,21 @@ def solve(
         ``equilibrium`` must be a grid node at which some control gives ``f = 0, g = 0``;
         V is pinned to 0 there (otherwise the scheme's fixed point is only defined up to a
         constant) and policy iteration starts from a stabilizing policy.
-    method : {"policy", "value"}, default "policy"
-        Policy iteration (Alla, Falcone, Kalise 2015): evaluate the policy by a linear
-        solve, improve by the argmin over the controls, until the Bellman residual meets
-        ``tol``. Value iteration: repeated sweeps ``V <- T(V)`` from V = 0.
-    interpolation : {"cubic", "linear"}, default "cubic"
-        Tensor cubic Lagrange (O(dx**4), needs 4 nodes per axis) or the paper's multilinear
-        interpolation (O(dx**2), monotone; first-order numerical diffusion near the
-        equilibrium).
-    scheme : {"heun", "euler"}, default "heun"
-        One-step foot and running-cost quadrature: Heun with the trapezoidal rule
-        (O(dt**2)) or the paper's explicit Euler with the rectangle rule (O(dt)).
-    dt : float, optional
-        Time step. Default: ``courant * min_j dx_j / max|f_j|`` with the maximum over all
-        nodes and controls (:func:`default_dt`). A given dt is refused (``ValueError``) if
-        its Courant number ``dt max_j (max|f_j| / dx_j)`` exceeds ``MAX_COURANT`` (10: feet
-        would cross more than 10 cells per step, and the time-stepping error swamps the
-        grid), or if more than ``MAX_OUTSIDE`` (half) of the feet ``x_i + dt f(x_i, u_k)``
-        leave the box (the solution would mostly be the boundary projection). The Courant
-        number and the fraction of feet outside are recorded in the result.
-    courant : float, default 0.5
-        Courant number of the default time step (ignored if ``dt`` is given), at most
-        ``MAX_COURANT``. 0.5 was measured 3-4x more accurate than 1 where the O(dt**2) error
-        dominates (the paper's linear example) at the same cost, and within 10 % elsewhere
-        (``benchmarks/bench_hjb.py --study``).
-    tol : float, default 1e-6
-        Stop when the relative Bellman residual per unit time
-        ``max|T(V) - V| / (dt max|V|)`` is at most ``tol``. With discount lambda > 0 it
-        bounds the relative error of the discrete fixed point by about ``tol / lambda``.
-    max_iterations : int, optional
-        Bound of every phase: policy-iteration steps, and sweeps of each value iteration
-        (``method="value"``, the warm-up for ``discount = 0`` without an LQR policy, and the
-        repair after a failed policy evaluation). Default 100 policy-iteration steps and
-        100000 sweeps per value iteration. A warm-up that hits the bound hands its policy
-        to policy iteration; any other phase that hits it ends the solve, flagged.
-    time_limit : float, optional
-        Seconds for the whole solve, checked between iterations and inside long phases
-        (between blocks of the feet and costs and of each sweep, and per Krylov product).
-        When it passes, the solve returns the last iterate, flagged ``converged=False``
-        (values NaN if no iteration finished).
-    evaluation : {"auto", "direct", "krylov"}, default "auto"
-        Policy evaluation: sparse LU (``"direct"``), or matrix-free BiCGSTAB from the
-        previous values (``"krylov"``), solved to 1 % of the current residual (inexact
-        policy iteration). ``"auto"``: LU while the matrix has at most
-        ``DIRECT_MAX_NONZEROS`` entries (``N 4**l`` for cubic), else Krylov.
     equilibrium : array_like, shape (l,), optional
         Zero-cost equilibrium state. Default: the origin, used when it is one. It gives the
         initial policy (LQR of a central-difference linearization of f and quadratic model
         of g there, for the ARE shifted by ``discount / 2``, snapped to the control set)
         and, for ``discount = 0``, the node where V = 0 is imposed.
-    initial_policy : callable, optional
-        ``initial_policy(X) -> U`` of shape (n, m), snapped to the nearest control; replaces
-        the LQR policy. For ``discount = 0`` it must stabilize the equilibrium.
-        Without an LQR policy: for ``discount > 0`` the greedy ``argmin_u g(x, u)``; for
-        ``discount = 0`` the greedy policy of value iteration from V = 0 once its residual
-        is below ``WARMUP_TOL``.
-    progress : bool, default True
-        Print iteration, residual and elapsed time to stderr during solves longer than 2 s.
-        ``progress=False`` silences only these lines, never the ``ConvergenceWarning``.
-    memory_limit : float, default 6e9
-        Bytes; grids whose :func:`memory_estimate` exceeds it are refused before allocating.
-    storage : {"auto", "stored", "recompute"}, default "auto"
-        ``"stored"``: feet and costs of all node-control pairs computed once and kept
-        (``N K (l + 1) 8`` bytes). ``"recompute"``: recomputed from f and g block by block
-        in every sweep (the same blocks, so bitwise the same values; costs one pass of f
-        and g per sweep). ``"auto"``: stored if that fits in ``memory_limit``, else
-        recompute.
+    settings : GridSettings, default GridSettings()
+        How to solve: :class:`hjb.GridSettings` (policy or value iteration, interpolation,
+        time-step scheme, dt or Courant number, tolerance, iteration and time limits,
+        policy evaluation, storage, memory limit, progress, initial policy). A given dt is
+        refused (``ValueError``) if its Courant number ``dt max_j (max|f_j| / dx_j)``
+        exceeds ``MAX_COURANT`` or if more than ``MAX_OUTSIDE`` (half) of the feet leave
+        the box; the Courant number and the fraction of feet outside are recorded in the
+        result. Without an LQR policy, the start is the greedy ``argmin_u g(x, u)`` for
+        ``discount > 0``, and for ``discount = 0`` the greedy policy of value iteration from
+        V = 0 once its residual is below ``WARMUP_TOL``.
 
     Returns
     -------
@@ -520,33 +438,18 @@ def solve(
     if not isinstance(grid, Grid):
         raise TypeError(f"grid must be an hjb.Grid (use hjb.Grid.uniform(lo, hi, shape)), got "
                         f"{type(grid).__name__}")
+    if not isinstance(settings, GridSettings):
+        raise TypeError(f"settings must be an hjb.GridSettings, got {type(settings).__name__} "
+                        "(hjb.PolynomialSettings go to hjb.solve_polynomial)")
     controls = as_control_set(controls)
     discount = _check_positive("discount", discount, allow_zero=True)
-    method = _check_choice("method", method, METHODS)
-    interpolation = _check_choice("interpolation", interpolation, INTERPOLATIONS)
-    scheme = _check_choice("scheme", scheme, SCHEMES)
-    evaluation = _check_choice("evaluation", evaluation, EVALUATIONS)
-    storage = _check_choice("storage", storage, STORAGES)
-    courant = _check_positive("courant", courant)
-    if courant > MAX_COURANT:
-        raise ValueError(f"courant={courant!r} exceeds MAX_COURANT={MAX_COURANT:g} (feet would "
-                         "cross more cells per step than the scheme is accurate for); pass "
-                         f"courant <= {MAX_COURANT:g} (default 0.5)")
-    tol = _check_positive("tol", tol)
-    memory_limit = _check_positive("memory_limit", memory_limit)
-    if dt is not None:
-        dt = _check_positive("dt", dt)
-    if time_limit is not None:
-        time_limit = _check_positive("time_limit", time_limit)
-    if max_iterations is not None and (
-            isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer))
-            or max_iterations < 1):
-        raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1 (or None for "
-                         "the defaults)")
-    caps = ((_MAX_ITERATIONS["policy"], _MAX_ITERATIONS["value"]) if max_iterations is None
-            else (int(max_iterations), int(max_iterations)))
-    if initial_policy is not None and not callable(initial_policy):
-        raise TypeError(f"initial_policy must be a callable X -> U, got {type(initial_policy).__name__}")
+    method, interpolation, scheme = settings.method, settings.interpolation, settings.scheme
+    evaluation, storage, courant = settings.evaluation, settings.storage, settings.courant
+    tol, memory_limit, dt, time_limit = (settings.tol, settings.memory_limit, settings.dt,
+                                         settings.time_limit)
+    progress, initial_policy = settings.progress, settings.initial_policy
+    caps = ((_MAX_ITERATIONS["policy"], _MAX_ITERATIONS["value"])
+            if settings.max_iterations is None else (settings.max_iterations,) * 2)
     N = grid.size
     K, m = controls.shape
 
@@ -566,9 +469,8 @@ def solve(
     eq = _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g_scale)
     pinned = eq.node if (eq is not None and discount == 0) else None
     budget = _Budget.start(t0, time_limit)
-    common = dict(grid=grid, controls=controls, method=method, discount=discount,
-                  interpolation=interpolation, scheme=scheme, eq=eq, tol=tol, f=f, g=g,
-                  storage=storage, t0=t0)
+    common = dict(grid=grid, controls=controls, discount=discount, settings=settings, eq=eq,
+                  f=f, g=g, storage=storage, t0=t0)
 
     t_steps = time.perf_counter()
     stored = storage == "stored"
@@ -667,9 +569,9 @@ def solve(
         V, policy, _ = _value_iteration(stage, V, policy, tol, caps[1], "value iteration",
                                         report, log)
         how = f"value iteration from V = 0: {log.sweeps} sweeps"
-    return _finish(common, stage, V, policy, log, how, solver, setup=setup, t_steps=t_steps,
-                   courant_number=courant_number, outside=outside, report=report,
-                   fmax=float(speed.max()))
+    details = _details(common, stage.dt, courant_number, outside, evaluation=solver)
+    return _finish(common, stage, V, policy, log, how, details, setup=setup, t_steps=t_steps,
+                   report=report, fmax=float(speed.max()))
 
 
 def _choose_storage(grid, K, m, *, interpolation, evaluation, storage, memory_limit) -> str:
@@ -836,8 +738,8 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
     return V, arg, why
 
 
-def _result(common, *, values, policy, converged, status, phase, residuals, message, dt,
-            timings, linear_solves, evaluation, courant_number, outside) -> HJBSolution:
+def _result(common, *, values, policy, status, phase, residuals, message, timings,
+            details) -> HJBSolution:
     grid, controls = common["grid"], common["controls"].copy()
     values = np.asarray(values, dtype=float).reshape(grid.shape).copy()
     pol = np.asarray(policy, dtype=np.int64).reshape(grid.shape).copy()
@@ -846,16 +748,18 @@ def _result(common, *, values, policy, converged, status, phase, residuals, mess
         a.flags.writeable = False
     eq = common["eq"]
     return HJBSolution(
-        values=values, policy=pol, grid=grid, controls=controls, converged=converged,
-        status=status, phase=phase, iterations=len(hist),
+        values=values, policy=pol, grid=grid, controls=controls, discount=common["discount"],
+        equilibrium=None if eq is None else eq.state.copy(), settings=common["settings"],
+        converged=status == "converged", status=status, phase=phase, iterations=len(hist),
         residual=float(hist[-1]) if len(hist) else np.inf, residuals=hist, timings=timings,
-        message=message, method=common["method"], dt=float(dt), courant=float(courant_number),
-        feet_outside=float(outside), discount=common["discount"],
-        interpolation=common["interpolation"], scheme=common["scheme"],
-        equilibrium=None if eq is None else eq.state.copy(), linear_solves=linear_solves,
-        evaluation=evaluation, tol=common["tol"], storage=common["storage"], f=common["f"],
-        g=common["g"],
+        message=message, details=details, f=common["f"], g=common["g"],
     )
+
+
+def _details(common, dt, courant_number, outside, evaluation="", linear_solves=0) -> GridDetails:
+    return GridDetails(dt=float(dt), courant=float(courant_number), feet_outside=float(outside),
+                       storage=common["storage"], evaluation=evaluation,
+                       linear_solves=int(linear_solves))
 
 
 def _unfinished(common, during, time_limit, *, dt, courant_number, outside, t_steps):
@@ -865,17 +769,16 @@ def _unfinished(common, during, time_limit, *, dt, courant_number, outside, t_st
                f"after {total:.1f} s); no iteration ran, the values are NaN")
     warnings.warn(message + "; increase time_limit", ConvergenceWarning, stacklevel=3)
     N = common["grid"].size
-    return _result(common, values=np.full(N, np.nan), policy=np.full(N, -1), converged=False,
-                   status="time_limit", phase="setup", residuals=[], message=message, dt=dt,
+    return _result(common, values=np.full(N, np.nan), policy=np.full(N, -1),
+                   status="time_limit", phase="setup", residuals=[], message=message,
                    timings=Timings(setup=total - t_steps, steps=t_steps, improve=0.0,
                                    evaluate=0.0, total=total),
-                   linear_solves=0, evaluation="", courant_number=courant_number,
-                   outside=outside)
+                   details=_details(common, dt, courant_number, outside))
 
 
-def _finish(common, stage, V, policy, log, how, solver, *, setup, t_steps, courant_number,
-            outside, report, fmax) -> HJBSolution:
-    tol = common["tol"]
+def _finish(common, stage, V, policy, log, how, details, *, setup, t_steps, report,
+            fmax) -> HJBSolution:
+    tol = common["settings"].tol
     hist = log.residuals
     residual = float(hist[-1]) if len(hist) else np.inf
     converged = bool(residual <= tol)
@@ -900,9 +803,8 @@ def _finish(common, stage, V, policy, log, how, solver, *, setup, t_steps, coura
     if not len(hist):
         V = np.full(stage.grid.size, np.nan)
     total = time.perf_counter() - common["t0"]
-    return _result(common, values=V, policy=policy, converged=converged, status=status,
-                   phase=phase, residuals=hist, message=message, dt=stage.dt,
+    return _result(common, values=V, policy=policy, status=status, phase=phase,
+                   residuals=hist, message=message,
                    timings=Timings(setup=setup, steps=t_steps, improve=log.improve,
                                    evaluate=log.evaluate, total=total),
-                   linear_solves=log.solves, evaluation=solver,
-                   courant_number=courant_number, outside=outside)
+                   details=dataclasses.replace(details, linear_solves=log.solves))

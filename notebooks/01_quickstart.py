@@ -88,7 +88,8 @@ solutions = {}
 for name, b in bases.items():
     lo, hi = reduction.reduced_box(b, 0.5)
     grid = hjb.Grid.uniform(lo, hi, (NODES, NODES))
-    sol = hjb.solve(models[name].f, models[name].g, grid, controls, discount=p.discount, progress=False)
+    sol = hjb.solve(models[name].f, models[name].g, grid, controls, discount=p.discount,
+                    settings=hjb.GridSettings(progress=False))
     solutions[name] = sol
     v, vx = sol.value(b.reduce(x0)[None])[0], full.value(x0)
     print(f"{name}: {sol.message}; v_hat(x0) = {v:.5f}, x'Px = {vx:.5f} (LQR oracle of the linearization)")

@@ -7,32 +7,34 @@ building blocks; the shipped problems are :func:`advection_diffusion` and :func:
 (the paper's examples), :func:`allen_cahn`, :func:`heat_2d` and the 2-D showcase
 :func:`reaction_diffusion_2d`. A problem may declare parameters (:class:`Parameter`,
 :mod:`problems.parametric`; e.g. :func:`parametric_burgers`).
+
+``import problems`` is cheap: the names load on first use, so that
+:mod:`problems.container` (the NumPy-only serializer that :mod:`hjb` uses too) imports
+without CasADi.
 """
 
-from .fd import BOUNDARY_KINDS, FIRST_DERIVATIVE_SCHEMES, Boundary, Mesh1D, Mesh2D
-from .io import load, save
-from .library import (
-    BURGERS_STENCILS,
-    REACTIONS,
-    advection_diffusion,
-    allen_cahn,
-    burgers,
-    heat_2d,
-    reaction_diffusion_2d,
-)
-from .parametric import Parameter, parametric_burgers
-from .problem import SPARSE_MIN_N, LowRankSymmetric, LinearSystem, Problem, ProblemFunctions
-from .simulate import (
-    SIMULATION_METHODS,
-    Adjoint,
-    StabilityWarning,
-    Trajectory,
-    adjoint,
-    discounted_cost,
-    euler_stability_limit,
-    problem_fingerprint,
-    simulate,
-)
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: Where each public name lives (module of this package).
+_WHERE = {
+    **dict.fromkeys(("BOUNDARY_KINDS", "FIRST_DERIVATIVE_SCHEMES", "Boundary", "Mesh1D",
+                     "Mesh2D"), "fd"),
+    **dict.fromkeys(("load", "save"), "io"),
+    **dict.fromkeys(("BURGERS_STENCILS", "REACTIONS", "advection_diffusion", "allen_cahn",
+                     "burgers", "heat_2d", "reaction_diffusion_2d"), "library"),
+    **dict.fromkeys(("Parameter", "parametric_burgers"), "parametric"),
+    **dict.fromkeys(("SPARSE_MIN_N", "LowRankSymmetric", "LinearSystem", "Problem",
+                     "ProblemFunctions"), "problem"),
+    **dict.fromkeys(("SIMULATION_METHODS", "Adjoint", "StabilityWarning", "Trajectory",
+                     "adjoint", "discounted_cost", "euler_stability_limit",
+                     "problem_fingerprint", "simulate"), "simulate"),
+    **dict.fromkeys(("check_choice", "real_array"), "container"),
+}
+_SUBMODULES = ("container", "fd", "integrators", "io", "library", "parametric", "problem",
+               "simulate")
 
 __all__ = [
     "Problem",
@@ -56,3 +58,18 @@ __all__ = [
     "load",
     "problem_fingerprint",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'problems' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE) | set(_SUBMODULES))

@@ -9,17 +9,14 @@ function of the loaded problem returns the same numbers as the original's. The f
 without pickle. ``pickle.dumps(problem)`` goes through the same serialization
 (``Problem.__reduce__``), so problems can be sent to Dask workers and ``multiprocessing``.
 
-:func:`write_container` / :func:`read_container` are the container itself (a JSON header
-plus named arrays), shared by :func:`reduction.save`; ``hjb.io`` writes the same layout.
+The container itself (a JSON header plus named arrays) is :mod:`problems.container`, the one
+serializer that :func:`reduction.save` and :func:`hjb.save` use too.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import tempfile
-import zipfile
 import zlib
 from pathlib import Path
 from typing import Any
@@ -27,107 +24,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .container import read_container, write_container
 from .fd import Boundary, Mesh1D, Mesh2D
 from .parametric import Parameter
 from .problem import Problem
 
-__all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION", "problem_state",
-           "problem_from_state", "encode_function", "decode_function", "prefixed", "unprefixed"]
+__all__ = ["save", "load", "problem_state", "problem_from_state", "encode_function",
+           "decode_function", "mesh_to_json", "mesh_from_json"]
 
-#: Version of the container layout; :func:`read_container` refuses versions it cannot read.
-#: Version 2 stores the CasADi function as zlib-compressed bytes (version 1: as text).
-FORMAT_VERSION = 2
-_READABLE = (1, 2)
-_FORMAT = "hjbmor"
 _MESHES = {"Mesh1D": Mesh1D, "Mesh2D": Mesh2D}
-
-
-def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
-                    arrays: dict[str, np.ndarray]) -> Path:
-    """Write ``meta`` (JSON) and ``arrays`` to ``path`` atomically; returns the path.
-
-    Parameters
-    ----------
-    path : str or PathLike
-        Written as given (no suffix is added; ``.npz`` is the convention).
-    kind : str
-        What the file holds (``'Problem'``, ``'Basis'``, ...), checked on reading.
-    meta : dict
-        JSON-serializable header (finite floats, strings, lists, dicts).
-    arrays : dict of str to ndarray
-        Numeric arrays (no object arrays).
-    """
-    path = Path(path)
-    header = {"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta}
-    try:
-        text = json.dumps(header, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"cannot save this {kind}: its header is not JSON ({exc})") from None
-    for key, a in arrays.items():
-        if np.asarray(a).dtype == object:
-            raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def read_container(
-    path: str | os.PathLike, kind: str | tuple[str, ...]
-) -> tuple[str, dict[str, Any], dict[str, np.ndarray]]:
-    """Read a file written by :func:`write_container`; returns ``(kind, meta, arrays)``.
-
-    ``kind`` is the kind expected, or a tuple of accepted kinds.
-
-    Raises
-    ------
-    ValueError
-        The file is not such a container, has another version, or holds another kind.
-    """
-    path = Path(path)
-    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
-    kind = " or ".join(kinds)
-    if not path.is_file():
-        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {kind} was expected)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(
-            f"path={str(path)!r} is not a saved {kind}, or the file is truncated or damaged "
-            f"({type(exc).__name__}: {exc}); save it again"
-        ) from None
-    try:
-        header = json.loads(str(arrays.pop("__header__")))
-        if not isinstance(header, dict):
-            raise ValueError
-    except (KeyError, ValueError):
-        raise ValueError(f"path={str(path)!r} is not a saved {kind}: no hjbmor header") from None
-    if header.get("format") != _FORMAT or header.get("version") not in _READABLE:
-        raise ValueError(
-            f"path={str(path)!r} has format {header.get('format')!r} version "
-            f"{header.get('version')!r}; this code reads {_FORMAT!r} versions {list(_READABLE)}"
-        )
-    if header.get("kind") not in kinds:
-        raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    return header["kind"], header.get("meta", {}), arrays
-
-
-def prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The arrays under keys ``prefix + key`` (to nest one object's arrays in another's)."""
-    return {prefix + k: v for k, v in arrays.items()}
-
-
-def unprefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The arrays whose keys start with ``prefix``, without it (inverse of :func:`prefixed`)."""
-    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 def encode_function(fn: ca.Function) -> np.ndarray:
@@ -144,7 +49,8 @@ def decode_function(data: np.ndarray, what: str = "function") -> ca.Function:
         raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
 
 
-def _mesh_to_json(mesh: Any) -> dict | None:
+def mesh_to_json(mesh: Any) -> dict | None:
+    """A shipped mesh (``Mesh1D``, ``Mesh2D``) as JSON, None for no mesh."""
     if mesh is None:
         return None
     if type(mesh).__name__ not in _MESHES or not isinstance(mesh, tuple(_MESHES.values())):
@@ -155,7 +61,8 @@ def _mesh_to_json(mesh: Any) -> dict | None:
     return {"type": type(mesh).__name__, "fields": dataclasses.asdict(mesh)}
 
 
-def _mesh_from_json(data: dict | None) -> Any:
+def mesh_from_json(data: dict | None) -> Any:
+    """Inverse of :func:`mesh_to_json`."""
     if data is None:
         return None
     fields = dict(data["fields"])
@@ -251,7 +158,7 @@ def save(problem: Problem, path: str | os.PathLike) -> Path:
     True
     """
     meta, arrays = problem_state(problem)
-    meta["mesh"] = _mesh_to_json(problem.mesh)
+    meta["mesh"] = mesh_to_json(problem.mesh)
     return write_container(path, "Problem", meta, arrays)
 
 
@@ -265,5 +172,5 @@ def load(path: str | os.PathLike) -> Problem:
     ValueError
         Not a saved problem (another kind, another version, a truncated or damaged file).
     """
-    _, meta, arrays = read_container(path, "Problem")
-    return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))
+    _, _, meta, arrays = read_container(path, "Problem")
+    return problem_from_state(meta, arrays, mesh_from_json(meta.get("mesh")))

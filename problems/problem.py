@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from .container import real_array
 from .parametric import Parameter, check_parameters, substitute
 
 __all__ = ["Problem", "ProblemFunctions", "LinearSystem", "LowRankSymmetric", "SPARSE_MIN_N"]
@@ -60,19 +61,6 @@ def _as_column(name: str, expr: Any, *, allow_none: bool = False):
             return expr.T
         raise ValueError(f"{name} must be a column vector, got shape {expr.shape}")
     return expr
-
-
-def real_array(name: str, value: Any, *, shape: str = "") -> np.ndarray:
-    """``value`` as a float array; TypeError naming ``name`` for non-numeric or complex data
-    (NumPy would say "could not convert" or drop the imaginary part). ``shape`` completes
-    the message ("must be an array of numbers{shape}")."""
-    if np.iscomplexobj(value):
-        raise TypeError(f"{name} must be real, got a complex array; pass its real part")
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"{name} must be an array of numbers{shape}, got {type(value).__name__} "
-                        f"({err})") from None
 
 
 def _as_vector(

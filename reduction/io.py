@@ -26,17 +26,14 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from problems.container import prefixed, read_container, unprefixed, write_container
 from problems.io import (
-    _mesh_from_json,
-    _mesh_to_json,
     decode_function,
     encode_function,
-    prefixed,
+    mesh_from_json,
+    mesh_to_json,
     problem_from_state,
     problem_state,
-    read_container,
-    unprefixed,
-    write_container,
 )
 
 from .basis import Basis
@@ -234,7 +231,7 @@ def save(obj: Basis | ReducedModel, path: str | os.PathLike) -> Path:
     meta, arrays = _model_state(obj)
     for key, problem in (("problem", obj.problem), ("full", obj.full)):
         pmeta, parrays = problem_state(problem)
-        meta[key] = dict(pmeta, mesh=_mesh_to_json(problem.mesh))
+        meta[key] = dict(pmeta, mesh=mesh_to_json(problem.mesh))
         arrays.update(prefixed(f"{key}.", parrays))
     bmeta, barrays = _basis_state(obj.basis)
     meta["basis"] = bmeta
@@ -253,13 +250,13 @@ def load(path: str | os.PathLike) -> Basis | ReducedModel:
         Not a saved basis or model (another kind, another version, a truncated or damaged
         file).
     """
-    kind, meta, arrays = read_container(path, KINDS)
+    kind, _, meta, arrays = read_container(path, KINDS)
     try:
         if kind == "Basis":
             return _basis_from_state(meta, arrays)
         problems_ = [
             problem_from_state(meta[key], unprefixed(f"{key}.", arrays),
-                               _mesh_from_json(meta[key].get("mesh")))
+                               mesh_from_json(meta[key].get("mesh")))
             for key in ("problem", "full")
         ]
         basis = _basis_from_state(meta["basis"], unprefixed("basis.", arrays))

@@ -38,7 +38,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import problems
-from problems.problem import real_array
+from problems.container import real_array
 from numpy.typing import ArrayLike
 
 from .basis import Basis

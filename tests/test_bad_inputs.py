@@ -45,18 +45,19 @@ def o(tmp_path_factory) -> SimpleNamespace:
     grid = hjb.Grid.uniform([-1, -1], [1, 1], [21, 21])
     controls = np.linspace(-3, 3, 31)
     solutions = {
-        kind: hjb.solve(lq.f, lq.g, grid, controls, discount=0.5, interpolation=kind,
-                        progress=False)
+        kind: hjb.solve(lq.f, lq.g, grid, controls, discount=0.5,
+                        settings=hjb.GridSettings(interpolation=kind, progress=False))
         for kind in ("cubic", "linear")
     }
-    poly = hjb.solve_polynomial(lq.f, lq.g, [-1, -1], [1, 1], controls[:, None], discount=0.5,
-                                degree=4, progress=False)
+    poly = hjb.solve_polynomial(lq.f, lq.g, ([-1, -1], [1, 1]), controls[:, None], discount=0.5,
+                                settings=hjb.PolynomialSettings(degree=4, progress=False))
     ad = problems.advection_diffusion(n=20)
     basis = reduction.compute_basis(ad, "BT", 2)
     model = reduction.project(ad, basis)
     lo, hi = reduction.reduced_box(basis, 0.6)
     reduced = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, [11, 11]),
-                        np.linspace(-2, 2, 11), discount=0.0, progress=False)
+                        np.linspace(-2, 2, 11), discount=0.0,
+                        settings=hjb.GridSettings(progress=False))
     feedback = HJBFeedback.from_solution(ad, basis, reduced)
     burgers = problems.burgers(n=20)
     y, u = ca.SX.sym("y", 2), ca.SX.sym("u")
@@ -70,12 +71,15 @@ def o(tmp_path_factory) -> SimpleNamespace:
 
 def _solve(o, **kw):
     kw = {"discount": 0.5, "progress": False, **kw}
-    return hjb.solve(o.lq.f, o.lq.g, kw.pop("grid", o.grid), kw.pop("controls", o.controls), **kw)
+    return hjb.solve(o.lq.f, o.lq.g, kw.pop("grid", o.grid), kw.pop("controls", o.controls),
+                     discount=kw.pop("discount"), equilibrium=kw.pop("equilibrium", None),
+                     settings=hjb.GridSettings(**kw))
 
 
 def _polynomial(o, **kw):
-    return hjb.solve_polynomial(o.lq.f, o.lq.g, [-1, -1], [1, 1], o.controls[:, None],
-                                **{"discount": 0.5, "degree": 4, "progress": False, **kw})
+    kw = {"discount": 0.5, "degree": 4, "progress": False, **kw}
+    return hjb.solve_polynomial(o.lq.f, o.lq.g, ([-1, -1], [1, 1]), o.controls[:, None],
+                                discount=kw.pop("discount"), settings=hjb.PolynomialSettings(**kw))
 
 
 def _problem(o, **kw):
@@ -89,8 +93,9 @@ def _feet_leave_the_box():
     f = lambda X, U: 1.0 + 0.25 * X + 0.25 * U  # noqa: E731
     g = lambda X, U: X[:, 0] ** 2 + U[:, 0] ** 2  # noqa: E731
     grid, controls = hjb.Grid.uniform([-1], [1], [9]), np.linspace(-1, 1, 5)
-    ref = hjb.solve(f, g, grid, controls, discount=1.0, progress=False)
-    hjb.solve(f, g, grid, controls, discount=1.0, dt=8 * ref.dt / ref.courant, progress=False)
+    ref = hjb.solve(f, g, grid, controls, discount=1.0, settings=hjb.GridSettings(progress=False))
+    hjb.solve(f, g, grid, controls, discount=1.0,
+              settings=hjb.GridSettings(dt=8 * ref.dt / ref.courant, progress=False))
 
 
 def _blowup():

@@ -72,9 +72,9 @@ def test_exact_feedback_of_a_reduced_polynomial_solution(linear):
     model = reduction.project(p, basis)
     np.testing.assert_allclose(model.control_cost, [[0.1]])
     lo_s, hi_s = reduction.reduced_box(basis, 0.2, method="sampled")  # the bound never binds
-    sol = hjb.solve_polynomial(model.f, model.g, lo_s, hi_s, np.linspace(-2, 2, 3)[:, None],
-                               discount=0.0, degree=2, minimizer="exact",
-                               control_cost=model.control_cost, progress=False)
+    sol = hjb.solve_polynomial(model.f, model.g, (lo_s, hi_s), np.linspace(-2, 2, 3)[:, None],
+                               discount=0.0,
+                               settings=hjb.PolynomialSettings(degree=2, minimizer="exact", progress=False))
     assert sol.converged
     X = reduction.cube_samples(p.n, 0.05, 20, seed=3)
     U = _feedback(p, basis, sol.gradient, np.linspace(-2, 2, 3)[:, None], minimizer="exact").values(X)[0]
@@ -149,7 +149,7 @@ def test_shapes_are_named(linear):
     # W of the wrong width for the value function: the gradient's own error, with W's shape
     sol = hjb.solve(lambda X, U: -X + U, lambda X, U: (X**2).sum(1) + (U**2).sum(1),
                     hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
-                    discount=1.0, progress=False)
+                    discount=1.0, settings=hjb.GridSettings(progress=False))
     wrong = HJBFeedback(problem=p, W=basis.W, gradient=sol.gradient, controls=controls)
     with pytest.raises(ValueError, match=rf"W has shape \({p.n}, 3\).*one column per coordinate"):
         wrong(np.zeros(p.n))
@@ -171,8 +171,8 @@ def test_exact_minimizer_closes_the_control_set_gap_on_burgers():
     Y = problems.simulate(p, x0, 5.0, feedback=lambda y: -(lq.K @ y), method="radau", dt=0.05).y
     lo, hi = reduction.box_from_states(basis, Y, margin=0.2)
     controls = np.linspace(-5, 5, 41)[:, None]
-    sol = hjb.solve_polynomial(model.f, model.g, lo, hi, controls, discount=p.discount, degree=4,
-                               minimizer="exact", control_cost=model.control_cost, progress=False)
+    sol = hjb.solve_polynomial(model.f, model.g, (lo, hi), controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact", progress=False))
     assert sol.converged
     cost = {}
     for minimizer in ("set", "exact"):

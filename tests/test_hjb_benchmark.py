@@ -16,9 +16,8 @@ def test_baseline_is_the_papers_value_iteration():
     case = bench.build_case("paper-2")
     grid = hjb.Grid.uniform(case["lo"], case["hi"], [11, 11])
     dt = 0.01
-    ref = hjb.solve(case["f"], case["g"], grid, case["controls"], discount=0.0, dt=dt,
-                    method="value", interpolation="linear", scheme="euler", tol=1e-8,
-                    progress=False)
+    ref = hjb.solve(case["f"], case["g"], grid, case["controls"], discount=0.0,
+                    settings=hjb.GridSettings(dt=dt, method="value", interpolation="linear", scheme="euler", tol=1e-8, progress=False))
     V, sweeps, _, converged, _, _ = bench.baseline_value_iteration(
         case["f"], case["g"], grid, case["controls"], discount=0.0, dt=dt, tol=1e-8,
         budget=60.0, pinned=grid.node_index([0.0, 0.0]))

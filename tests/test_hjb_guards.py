@@ -36,7 +36,8 @@ def _blowup_grid(L):
 
 
 def test_blowup_problem_converges_on_a_small_box():
-    sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(1.0), BLOWUP_CONTROLS, progress=False)
+    sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(1.0), BLOWUP_CONTROLS,
+                    settings=hjb.GridSettings(progress=False))
     assert sol.converged and sol.status == "converged" and sol.phase == ""
 
 
@@ -44,7 +45,7 @@ def test_blowup_on_too_large_box_stops_at_max_iterations_with_the_phase():
     with pytest.warns(hjb.ConvergenceWarning,
                       match=r"repair value iteration stopped after 5 sweeps \(max_iterations=5\)"):
         sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
-                        max_iterations=5, progress=False)
+                        settings=hjb.GridSettings(max_iterations=5, progress=False))
     assert not sol.converged and sol.status == "max_iterations"
     assert sol.phase == "repair value iteration" and sol.phase in sol.message
     assert "no progress" in sol.message and "shrink it" in sol.message
@@ -60,7 +61,7 @@ def test_blowup_on_too_large_box_stops_at_time_limit(method, phase):
     with pytest.warns(hjb.ConvergenceWarning, match=rf"{phase} stopped after \d+ sweeps "
                                                     r"\(time_limit=0.5 s, after"):
         sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
-                        method=method, time_limit=0.5, progress=False)
+                        settings=hjb.GridSettings(method=method, time_limit=0.5, progress=False))
     assert not sol.converged and sol.status == "time_limit" and sol.phase == phase
     assert sol.iterations == len(sol.residuals) > 0
 
@@ -70,11 +71,11 @@ def test_progress_false_silences_progress_but_not_the_warning(capsys, monkeypatc
     monkeypatch.setattr(solver, "_PROGRESS_EVERY", 0.0)
     with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
         hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
-                  max_iterations=3, progress=False)
+                  settings=hjb.GridSettings(max_iterations=3, progress=False))
     assert capsys.readouterr().err == ""
     with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
         hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
-                  max_iterations=3, progress=True)
+                  settings=hjb.GridSettings(max_iterations=3, progress=True))
     assert "repair value iteration: iteration" in capsys.readouterr().err
 
 
@@ -84,11 +85,12 @@ def test_warmup_is_bounded_by_max_iterations_and_hands_over():
     g = lambda X, U: X[:, 0] ** 2
     grid = hjb.Grid.uniform([-1], [1], [81])
     controls = np.linspace(-1, 1, 21)
-    ref = hjb.solve(f, g, grid, controls, progress=False)
+    ref = hjb.solve(f, g, grid, controls, settings=hjb.GridSettings(progress=False))
     warm = re.search(r"from the policy of (\d+) value-iteration sweeps", ref.message)
     assert ref.converged and warm and int(warm.group(1)) > 10
     # Bounded warm-up: its policy goes to policy iteration, which still converges.
-    sol = hjb.solve(f, g, grid, controls, max_iterations=10, progress=False)
+    sol = hjb.solve(f, g, grid, controls,
+                    settings=hjb.GridSettings(max_iterations=10, progress=False))
     assert sol.converged and "the policy of 10 value-iteration sweeps" in sol.message
     assert np.abs(sol.values - ref.values).max() < 1e-8 * np.abs(ref.values).max()
     # On the blow-up box (no LQR policy either: g has no u term) the warm-up is cut short,
@@ -96,7 +98,8 @@ def test_warmup_is_bounded_by_max_iterations_and_hands_over():
     with pytest.warns(hjb.ConvergenceWarning, match="warm-up value iteration stopped after 3 "
                                                     r"sweeps \(max_iterations=3\)"):
         sol = hjb.solve(_blowup_f, lambda X, U: (X**2).sum(axis=1), _blowup_grid(12.0),
-                        BLOWUP_CONTROLS, max_iterations=3, progress=False)
+                        BLOWUP_CONTROLS,
+                        settings=hjb.GridSettings(max_iterations=3, progress=False))
     assert not sol.converged and sol.phase != "warm-up value iteration"
     assert sol.message.startswith(f"not converged: {sol.phase} stopped after 3 ")
     assert sol.iterations <= 3 * (solver.MAX_RESTARTS + 3)
@@ -106,7 +109,7 @@ def test_time_limit_during_setup_gives_nan_values():
     p = manufactured(2)
     with pytest.warns(hjb.ConvergenceWarning, match="setup stopped while computing"):
         sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount,
-                        time_limit=1e-9, progress=False)
+                        settings=hjb.GridSettings(time_limit=1e-9, progress=False))
     assert not sol.converged and sol.status == "time_limit" and sol.phase == "setup"
     assert sol.iterations == 0 and np.all(np.isnan(sol.values))
     X = p.test_points(5)
@@ -118,7 +121,8 @@ def test_time_limit_is_validated(bad):
     p = manufactured(1)
     error = TypeError if isinstance(bad, str) else ValueError
     with pytest.raises(error, match="time_limit"):
-        hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount, time_limit=bad)
+        hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount,
+                  settings=hjb.GridSettings(time_limit=bad))
 
 
 def test_reduced_blowup_problem_on_the_papers_box_is_flagged():
@@ -137,8 +141,8 @@ def test_reduced_blowup_problem_on_the_papers_box_is_flagged():
     with pytest.warns(hjb.ConvergenceWarning, match=r"stopped after \d+ (sweeps|steps) "
                                                     r"\((max_iterations=10|time_limit=30 s)"):
         sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, [7, 7, 7]),
-                        np.linspace(-5, 5, 11), discount=p.discount, max_iterations=10,
-                        time_limit=30.0, progress=False)
+                        np.linspace(-5, 5, 11), discount=p.discount,
+                        settings=hjb.GridSettings(max_iterations=10, time_limit=30.0, progress=False))
     assert not sol.converged and sol.phase in sol.message
     assert sol.status in ("max_iterations", "time_limit")
 
@@ -150,28 +154,33 @@ LQ_CONTROLS = np.linspace(-3, 3, 31)
 
 
 def test_default_dt_records_its_courant_number_and_feet_outside():
-    sol = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, progress=False)
+    sol = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5,
+                    settings=hjb.GridSettings(progress=False))
     assert sol.courant == pytest.approx(0.5)
     assert 0.0 <= sol.feet_outside < 0.2  # a layer at the outflow boundary
-    fast = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, progress=False,
-                     dt=4 * sol.dt)
+    fast = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5,
+                     settings=hjb.GridSettings(progress=False, dt=4 * sol.dt))
     assert fast.courant == pytest.approx(2.0) and fast.converged
 
 
 @pytest.mark.parametrize("dt", [1.0, 100.0])
 def test_dt_beyond_the_courant_bound_is_refused(dt):
-    ref = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, progress=False)
+    ref = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5,
+                    settings=hjb.GridSettings(progress=False))
     largest = solver.MAX_COURANT * ref.dt / ref.courant
     with pytest.raises(ValueError, match=rf"dt={dt} gives the Courant number .* above "
                                          rf"MAX_COURANT=10.*pass dt <= {largest:.3g}"):
-        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, dt=dt, progress=False)
-    ok = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, dt=largest, progress=False)
+        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5,
+                  settings=hjb.GridSettings(dt=dt, progress=False))
+    ok = hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5,
+                   settings=hjb.GridSettings(dt=largest, progress=False))
     assert ok.courant == pytest.approx(solver.MAX_COURANT)
 
 
 def test_courant_beyond_the_bound_is_refused():
     with pytest.raises(ValueError, match=r"courant=20.0 exceeds MAX_COURANT=10"):
-        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5, courant=20.0)
+        hjb.solve(LQ.f, LQ.g, LQ_GRID, LQ_CONTROLS, discount=0.5,
+                  settings=hjb.GridSettings(courant=20.0))
 
 
 def test_dt_sending_most_feet_out_of_the_box_is_refused():
@@ -180,11 +189,12 @@ def test_dt_sending_most_feet_out_of_the_box_is_refused():
     g = lambda X, U: X[:, 0] ** 2 + U[:, 0] ** 2
     grid = hjb.Grid.uniform([-1], [1], [9])
     controls = np.linspace(-1, 1, 5)
-    ref = hjb.solve(f, g, grid, controls, discount=1.0, progress=False)
+    ref = hjb.solve(f, g, grid, controls, discount=1.0, settings=hjb.GridSettings(progress=False))
     assert ref.feet_outside < 0.5
     dt = 8 * ref.dt / ref.courant  # Courant number 8: within MAX_COURANT, 8 of 8 cells
     with pytest.raises(ValueError, match=r"dt=.* sends \d+ % of the feet .* outside the box"):
-        hjb.solve(f, g, grid, controls, discount=1.0, dt=dt, progress=False)
+        hjb.solve(f, g, grid, controls, discount=1.0,
+                  settings=hjb.GridSettings(dt=dt, progress=False))
 
 
 # ----- grids ----------------------------------------------------------------------------------
@@ -228,7 +238,7 @@ def test_cubic_on_too_few_nodes_suggests_linear_only_where_it_works():
                                          r"interpolation='linear'"):
         hjb.Interpolator.on(hjb.Grid.uniform([0], [1], [3]), "cubic")
     sol = hjb.solve(LQ.f, LQ.g, hjb.Grid.uniform([-1, -1], [1, 1], [2, 3]), LQ_CONTROLS,
-                    discount=0.5, interpolation="linear", progress=False)
+                    discount=0.5, settings=hjb.GridSettings(interpolation="linear", progress=False))
     assert sol.values.shape == (2, 3)
 
 
@@ -245,7 +255,7 @@ def test_bad_equilibrium_says_what_is_wrong(eq, match):
 def test_no_public_evaluation_is_finite_at_a_nan_point(interpolation, l):
     p = manufactured(l)
     sol = hjb.solve(p.f, p.g, p.grid(7), p.controls, discount=p.discount,
-                    interpolation=interpolation, progress=False)
+                    settings=hjb.GridSettings(interpolation=interpolation, progress=False))
     rng = np.random.default_rng(l)
     X = rng.uniform(-1.5, 1.5, (60, l))
     nan_rows = rng.random(60) < 0.5
@@ -327,12 +337,14 @@ def test_recompute_gives_bitwise_the_stored_values(case, monkeypatch):
     # Small blocks so that the recomputing mode really works block by block.
     monkeypatch.setattr("hjb.stepping.PAIRS_PER_CHUNK", 3000)
     p = manufactured(case["l"])
-    kw = dict(discount=p.discount, method=case["method"], interpolation=case["interpolation"],
+    kw = dict(method=case["method"], interpolation=case["interpolation"],
               progress=False, tol=1e-8, max_iterations=case.get("max_iterations"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # value iteration: 300 sweeps
-        a = hjb.solve(p.f, p.g, p.grid(case["n"]), p.controls, storage="stored", **kw)
-        b = hjb.solve(p.f, p.g, p.grid(case["n"]), p.controls, storage="recompute", **kw)
+        a = hjb.solve(p.f, p.g, p.grid(case["n"]), p.controls, discount=p.discount,
+                      settings=hjb.GridSettings(storage="stored", **kw))
+        b = hjb.solve(p.f, p.g, p.grid(case["n"]), p.controls, discount=p.discount,
+                      settings=hjb.GridSettings(storage="recompute", **kw))
     assert a.converged == b.converged == (case["method"] == "policy")
     assert a.storage == "stored" and b.storage == "recompute"
     np.testing.assert_array_equal(a.values, b.values)
@@ -346,8 +358,10 @@ def test_recompute_with_discount_zero_and_repairs_matches_stored(monkeypatch):
     p = linear_quadratic([[0, 1], [0, 0]], np.eye(2), np.eye(2), np.diag([1.0, 0.5]))
     controls = hjb.control_grid((-2.5, 2.5, 11), (-2.5, 2.5, 11))
     grid = hjb.Grid.uniform([-1, -1], [1, 1], [17, 17])
-    a = hjb.solve(p.f, p.g, grid, controls, progress=False, storage="stored")
-    b = hjb.solve(p.f, p.g, grid, controls, progress=False, storage="recompute")
+    a = hjb.solve(p.f, p.g, grid, controls,
+                  settings=hjb.GridSettings(progress=False, storage="stored"))
+    b = hjb.solve(p.f, p.g, grid, controls,
+                  settings=hjb.GridSettings(progress=False, storage="recompute"))
     assert a.converged and "repaired" in a.message
     np.testing.assert_array_equal(a.values, b.values)
     assert b.message == a.message
@@ -361,14 +375,15 @@ def test_auto_storage_recomputes_when_the_stored_feet_do_not_fit():
     recompute = hjb.memory_estimate(grid, K, 1, storage="recompute")
     assert recompute < stored
     limit = 0.5 * (stored + recompute)
-    sol = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, memory_limit=limit,
-                    progress=False)
+    sol = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount,
+                    settings=hjb.GridSettings(memory_limit=limit, progress=False))
     assert sol.storage == "recompute" and sol.converged
     with pytest.raises(ValueError, match=r"pass storage='recompute' \(or 'auto'\)"):
-        hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, memory_limit=limit,
-                  storage="stored")
+        hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount,
+                  settings=hjb.GridSettings(memory_limit=limit, storage="stored"))
     with pytest.raises(ValueError, match=r"storage must be one of \['auto', 'stored', 'recompute'\]"):
-        hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, storage="disk")
+        hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount,
+                  settings=hjb.GridSettings(storage="disk"))
 
 
 def test_memory_estimate_of_recompute_does_not_grow_with_the_controls():

@@ -127,8 +127,8 @@ def test_control_cost_validation():
 def test_polynomial_value_in_the_span_is_reproduced():
     """V = z'Pz + c|z|^4 (degree 4) with cubic damping: degree 4 must reproduce it."""
     p = manufactured(3)
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount, degree=4,
-                               minimizer="exact", control_cost=[[p.R]], progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact", progress=False))
     assert sol.converged and sol.condition < 1e6
     Z = p.test_points(100, fraction=1.0)
     rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
@@ -145,10 +145,8 @@ def test_polynomial_value_in_the_span_is_reproduced():
 ])
 def test_every_space_and_sampling_reproduces_a_polynomial_value(family, index_set, degree, sampling):
     p = manufactured(2)
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount,
-                               degree=degree, index_set=index_set, family=family,
-                               sampling=sampling, minimizer="exact", control_cost=p.R,
-                               progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=degree, index_set=index_set, family=family, sampling=sampling, minimizer="exact", progress=False))
     assert sol.converged and (sol.family, sol.index_set, sol.sampling) == (family, index_set, sampling)
     Z = p.test_points(50, fraction=1.0)
     np.testing.assert_allclose(sol.value(Z), p.value(Z), rtol=1e-8)
@@ -168,8 +166,8 @@ def test_linear_quadratic_against_the_are(discount, R, rng):
     corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * d, indexing="ij")).reshape(d, -1).T
     c = 1.5 * np.abs(lq.optimal_control(corners)).sum(axis=0)  # the bounds never bind
     controls = np.array([-c, c])
-    sol = hjb.solve_polynomial(lq.f, lq.g, lo, hi, controls, discount=discount, degree=2,
-                               minimizer="exact", control_cost=R, progress=False)
+    sol = hjb.solve_polynomial(lq.f, lq.g, (lo, hi), controls, discount=discount,
+                               settings=hjb.PolynomialSettings(degree=2, minimizer="exact", progress=False))
     assert sol.converged, sol.message
     X = rng.uniform(-1, 1, (50, d))
     np.testing.assert_allclose(sol.value(X), lq.value(X), rtol=1e-8)
@@ -184,8 +182,8 @@ def test_error_decreases_with_the_degree():
     degrees = [2, 4, 6, 8]
     errors = []
     for k in degrees:
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                                   degree=k, minimizer="exact", control_cost=p.R, progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=k, minimizer="exact", progress=False))
         assert sol.converged, sol.message
         errors.append(float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z))))
     assert all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
@@ -196,10 +194,11 @@ def test_error_decreases_with_the_degree():
 
 def test_set_minimizer_returns_controls_of_the_set_and_matches_exact_closely():
     p = manufactured(2)
-    kw = dict(discount=p.discount, degree=4, progress=False)
-    exact = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, minimizer="exact",
-                                 control_cost=[[p.R]], **kw)
-    coarse = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, **kw)
+    kw = dict(degree=4, progress=False)
+    exact = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                                 settings=hjb.PolynomialSettings(minimizer="exact", **kw))
+    coarse = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                                  settings=hjb.PolynomialSettings(**kw))
     assert coarse.converged and coarse.minimizer == "set"
     Z = p.test_points(50)
     U = coarse.feedback(Z)
@@ -211,9 +210,10 @@ def test_set_minimizer_returns_controls_of_the_set_and_matches_exact_closely():
 
 def test_both_solvers_share_the_interface():
     p = manufactured(2)
-    grid_sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount, progress=False)
-    poly_sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount,
-                                    degree=4, progress=False)
+    grid_sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount,
+                         settings=hjb.GridSettings(progress=False))
+    poly_sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                                    settings=hjb.PolynomialSettings(degree=4, progress=False))
     Z = p.test_points(5)
     for sol in (grid_sol, poly_sol):
         assert isinstance(sol, hjb.HJBResult)
@@ -226,9 +226,8 @@ def test_both_solvers_share_the_interface():
 def test_non_convergence_is_reported():
     p = smooth_manufactured(2)
     with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                                   degree=4, minimizer="exact", control_cost=p.R,
-                                   max_iterations=1, progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=4, minimizer="exact", max_iterations=1, progress=False))
     assert not sol.converged and sol.iterations == 1 and sol.residual > sol.tol
     assert "not converged" in sol.message
 
@@ -237,14 +236,16 @@ def test_singular_least_squares_raise():
     lq = linear_quadratic(-np.eye(2), np.eye(2), np.eye(2), np.eye(2), discount=0.0)
     zero_f = lambda X, U: np.zeros_like(X)  # noqa: E731
     with pytest.raises(ValueError, match="singular: .* vanish"):
-        hjb.solve_polynomial(zero_f, lq.g, -np.ones(2), np.ones(2), np.linspace(-1, 1, 5)[:, None]
-                             @ np.ones((1, 2)), discount=0.0, degree=2,
-                             initial_policy=lambda X: np.zeros_like(X), progress=False)
+        hjb.solve_polynomial(zero_f, lq.g, (-np.ones(2), np.ones(2)),
+                             np.linspace(-1, 1, 5)[:, None]
+                             @ np.ones((1, 2)),
+                             discount=0.0,
+                             settings=hjb.PolynomialSettings(degree=2, initial_policy=lambda X: np.zeros_like(X), progress=False))
     same = np.tile([[0.3, -0.2]], (40, 1))  # every collocation point the same
     with pytest.raises(ValueError, match=r"singular \(condition estimate"):
-        hjb.solve_polynomial(lq.f, lq.g, -np.ones(2), np.ones(2), np.array([[-2.0, -2], [2, 2]]),
-                             discount=0.0, degree=2, minimizer="exact", control_cost=np.eye(2),
-                             points=same, progress=False)
+        hjb.solve_polynomial(lq.f, lq.g, (-np.ones(2), np.ones(2)), np.array([[-2.0, -2], [2, 2]]),
+                             discount=0.0,
+                             settings=hjb.PolynomialSettings(degree=2, minimizer="exact", points=same, progress=False))
 
 
 def test_ill_conditioned_least_squares_warn(rng):
@@ -253,47 +254,48 @@ def test_ill_conditioned_least_squares_warn(rng):
     pts = rng.uniform(-1, 1, (300, 3))
     pts[:, 2] *= 1e-5
     with pytest.warns(ConditioningWarning, match="ill-conditioned"):
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                                   degree=4, minimizer="exact", control_cost=p.R, points=pts,
-                                   progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=4, minimizer="exact", points=pts, progress=False))
     assert not sol.converged and sol.condition > hjb.polynomial.CONDITION_LIMIT
     assert "ill-conditioned" in sol.message
     # a regularization restores a well-conditioned problem
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                               degree=4, minimizer="exact", control_cost=p.R, points=pts,
-                               regularization=1e-3, progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact", points=pts, regularization=1e-3, progress=False))
     assert sol.condition < hjb.polynomial.CONDITION_LIMIT
 
 
 def test_invalid_arguments():
     p = smooth_manufactured(2)
-    args = (p.f, p.g, p.lo, p.hi, p.controls(3))
-    kw = dict(discount=p.discount, degree=3, progress=False)
+    args = (p.f, p.g, (p.lo, p.hi), p.controls(3))
+    S = hjb.PolynomialSettings
     with pytest.raises(ValueError, match=r"minimizer must be one of \['set', 'exact'\]"):
-        hjb.solve_polynomial(*args, minimizer="argmin", **kw)
+        S(minimizer="argmin")
     with pytest.raises(ValueError, match=r"index_set must be one of \['total', 'hyperbolic'\]"):
-        hjb.solve_polynomial(*args, index_set="sparse", **kw)
+        S(index_set="sparse")
     with pytest.raises(ValueError, match=r"weighting must be one of"):
-        hjb.solve_polynomial(*args, weighting="none", **kw)
-    with pytest.raises(ValueError, match="needs control_cost"):
-        hjb.solve_polynomial(*args, minimizer="exact", **kw)
-    with pytest.raises(ValueError, match="used by minimizer='exact' only"):
-        hjb.solve_polynomial(*args, control_cost=p.R, **kw)
-    with pytest.raises(ValueError, match="fewer than the 9 basis functions"):
-        hjb.solve_polynomial(*args, points=5, **kw)
+        S(weighting="none")
     with pytest.raises(ValueError, match="degree=0 must be an int >= 1"):
-        hjb.solve_polynomial(*args, discount=p.discount, degree=0, progress=False)
-    with pytest.raises(TypeError, match="keyword"):
-        hjb.solve_polynomial(*args, discount=p.discount, degree=3, tolerance=1e-3)
+        S(degree=0)
+    with pytest.raises(TypeError, match="tolerance"):
+        S(tolerance=1e-3)
+    with pytest.raises(ValueError, match="fewer than the 9 basis functions"):
+        hjb.solve_polynomial(*args, discount=p.discount, settings=S(degree=3, points=5, progress=False))
+    with pytest.raises(TypeError, match="settings must be an hjb.PolynomialSettings"):
+        hjb.solve_polynomial(*args, discount=p.discount, settings=hjb.GridSettings())
+    with pytest.raises(TypeError, match="keyword"):  # the options live in the settings now
+        hjb.solve_polynomial(*args, discount=p.discount, degree=3)
+    with pytest.raises(TypeError, match=r"box must be a pair \(lo, hi\)"):
+        hjb.solve_polynomial(p.f, p.g, p.lo, p.controls(3), discount=p.discount)
     with pytest.raises(ValueError, match="minimizer='exact' needs a control-affine problem"):
-        hjb.solve_polynomial(p.f, lambda X, U: p.g(X, U) + (U**4).sum(axis=1), p.lo, p.hi,
-                             p.controls(3), minimizer="exact", control_cost=p.R, **kw)
+        hjb.solve_polynomial(p.f, lambda X, U: p.g(X, U) + (U**4).sum(axis=1), (p.lo, p.hi),
+                             p.controls(3), discount=p.discount,
+                             settings=S(degree=3, minimizer="exact", progress=False))
 
 
 def test_discount_zero_needs_an_equilibrium():
     lq = linear_quadratic(-np.eye(2), np.eye(2), np.eye(2), np.eye(2))
     shifted = lambda X, U: lq.g(X, U) + 1.0  # noqa: E731  (no zero-cost state)
     with pytest.raises(ValueError, match="not a zero-cost equilibrium"):
-        hjb.solve_polynomial(lq.f, shifted, -np.ones(2), np.ones(2),
-                             np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0, degree=2,
-                             minimizer="exact", control_cost=np.eye(2), progress=False)
+        hjb.solve_polynomial(lq.f, shifted, (-np.ones(2), np.ones(2)),
+                             np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0,
+                             settings=hjb.PolynomialSettings(degree=2, minimizer="exact", progress=False))

@@ -22,7 +22,7 @@ def _lq1_error(p, n, *, interpolation="cubic", scheme="heun", K=2001):
     umax = 1.2 * np.abs(p.optimal_control([[1.0]])).max()
     controls = np.linspace(-umax, umax, K)[:, None]
     sol = hjb.solve(p.f, p.g, grid, controls, discount=p.discount,
-                    interpolation=interpolation, scheme=scheme, progress=False)
+                    settings=hjb.GridSettings(interpolation=interpolation, scheme=scheme, progress=False))
     assert sol.converged, sol.message
     X = np.linspace(-0.5, 0.5, 101)[:, None]
     return np.abs(sol.value(X) - p.value(X)).max() / p.value(X).max()
@@ -64,7 +64,7 @@ def test_lq_2d_converges_with_at_least_second_order(discount):
     errs = []
     for n in ns:
         sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1, -1], [1, 1], [n, n]), controls,
-                        discount=discount, progress=False)
+                        discount=discount, settings=hjb.GridSettings(progress=False))
         assert sol.converged, sol.message
         errs.append(np.abs(sol.value(X) - p.value(X)).max() / p.value(X).max())
     # At least the second order of Heun's step (dt ~ dx); on these grids the fit is steeper
@@ -80,7 +80,8 @@ def test_manufactured_2d_converges():
     ns = [11, 15, 21, 31]
     errs = []
     for n in ns:
-        sol = hjb.solve(p.f, p.g, p.grid(n), p.controls, discount=p.discount, progress=False)
+        sol = hjb.solve(p.f, p.g, p.grid(n), p.controls, discount=p.discount,
+                        settings=hjb.GridSettings(progress=False))
         assert sol.converged, sol.message
         errs.append(np.abs(sol.value(X) - p.value(X)).max() / p.value(X).max())
     # Cubic interpolation error dx^4/dt ~ dx^3 dominates on these grids.
@@ -118,9 +119,11 @@ def test_value_and_policy_iteration_agree(discount):
     l = p.A.shape[0]
     grid = hjb.Grid.uniform([-1] * l, [1] * l, [15] * l)
     controls = np.linspace(-3, 3, 61)[:, None]
-    kw = dict(discount=discount, progress=False, tol=1e-8)
-    pi = hjb.solve(p.f, p.g, grid, controls, method="policy", **kw)
-    vi = hjb.solve(p.f, p.g, grid, controls, method="value", **kw)
+    kw = dict(progress=False, tol=1e-8)
+    pi = hjb.solve(p.f, p.g, grid, controls, discount=discount,
+                   settings=hjb.GridSettings(method="policy", **kw))
+    vi = hjb.solve(p.f, p.g, grid, controls, discount=discount,
+                   settings=hjb.GridSettings(method="value", **kw))
     assert pi.converged and vi.converged
     assert pi.iterations < vi.iterations / 10
     scale = np.abs(pi.values).max()
@@ -131,9 +134,11 @@ def test_value_and_policy_iteration_agree(discount):
 
 def test_direct_and_krylov_policy_evaluation_agree():
     p = manufactured(2)
-    kw = dict(discount=p.discount, progress=False, tol=1e-8)
-    a = hjb.solve(p.f, p.g, p.grid(15), p.controls, evaluation="direct", **kw)
-    b = hjb.solve(p.f, p.g, p.grid(15), p.controls, evaluation="krylov", **kw)
+    kw = dict(progress=False, tol=1e-8)
+    a = hjb.solve(p.f, p.g, p.grid(15), p.controls, discount=p.discount,
+                  settings=hjb.GridSettings(evaluation="direct", **kw))
+    b = hjb.solve(p.f, p.g, p.grid(15), p.controls, discount=p.discount,
+                  settings=hjb.GridSettings(evaluation="krylov", **kw))
     assert a.converged and b.converged
     assert np.abs(a.values - b.values).max() < 1e-6 * np.abs(a.values).max()
     assert "direct" in a.message and "krylov" in b.message
@@ -145,7 +150,7 @@ def test_feedback_1d_bang_bang_closed_form():
     g = lambda X, U: X[:, 0] ** 2
     grid = hjb.Grid.uniform([-1], [1], [81])
     controls = np.linspace(-1, 1, 21)[:, None]
-    sol = hjb.solve(f, g, grid, controls, discount=0.0, progress=False)
+    sol = hjb.solve(f, g, grid, controls, discount=0.0, settings=hjb.GridSettings(progress=False))
     assert sol.converged, sol.message
     X = np.linspace(-0.9, 0.9, 181)[:, None]
     away = np.abs(X[:, 0]) > 3 * grid.spacing[0]  # away from the switching point x = 0
@@ -171,7 +176,7 @@ def test_double_integrator_with_two_dimensional_controls():
     for k in (21, 41):
         controls = hjb.control_grid((-umax[0], umax[0], k), (-umax[1], umax[1], k))
         sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1, -1], [1, 1], [17, 17]), controls,
-                        discount=0.0, progress=False)
+                        discount=0.0, settings=hjb.GridSettings(progress=False))
         assert sol.converged, sol.message
         errs.append(np.abs(sol.value(X) - p.value(X)).max() / p.value(X).max())
         step = 2 * umax / (k - 1)
@@ -189,8 +194,8 @@ def test_improper_initial_policy_is_repaired_by_value_iteration():
     controls = hjb.control_grid((-umax[0], umax[0], 21), (-umax[1], umax[1], 21))
     grid = hjb.Grid.uniform([-1, -1], [1, 1], [33, 33])
     for evaluation in ("direct", "krylov"):
-        sol = hjb.solve(p.f, p.g, grid, controls, discount=0.0, progress=False,
-                        evaluation=evaluation)
+        sol = hjb.solve(p.f, p.g, grid, controls, discount=0.0,
+                        settings=hjb.GridSettings(progress=False, evaluation=evaluation))
         assert sol.converged, sol.message
         assert "repaired by value iteration" in sol.message and "improper" in sol.message
         assert np.all(np.isfinite(sol.values))
@@ -206,8 +211,8 @@ def test_discounted_problem_without_equilibrium_starts_greedy():
     p = 0.5 * (-(2 + lam) + np.sqrt((2 + lam) ** 2 + 4))
     q = -0.6 / (lam + p + 1)
     r = (0.09 - q**2 / 4) / lam
-    sol = hjb.solve(f, g, hjb.Grid.uniform([-1], [1], [41]), np.linspace(-2, 2, 401),
-                    discount=lam, progress=False)
+    sol = hjb.solve(f, g, hjb.Grid.uniform([-1], [1], [41]), np.linspace(-2, 2, 401), discount=lam,
+                    settings=hjb.GridSettings(progress=False))
     assert sol.converged and "greedy" in sol.message and sol.equilibrium is None
     X = np.linspace(-0.5, 0.5, 51)[:, None]
     exact = p * X[:, 0] ** 2 + q * X[:, 0] + r
@@ -215,11 +220,13 @@ def test_discounted_problem_without_equilibrium_starts_greedy():
 
 
 def test_hjb_never_imports_casadi_or_other_stages():
+    # hjb's one import from another package is the NumPy-only serializer problems.container.
     import subprocess
     import sys
 
     code = ("import sys, hjb, hjb.testing; "
-            "bad = [m for m in ('casadi', 'problems', 'reduction', 'workbench') if m in sys.modules]; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('casadi', 'problems', "
+            "'reduction', 'workbench') and m not in ('problems', 'problems.container')]; "
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -228,7 +235,7 @@ def test_hjb_never_imports_casadi_or_other_stages():
 def test_result_is_frozen_and_describes_the_solve():
     p = _lq1(0.5)
     sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-3, 3, 31),
-                    discount=0.5, progress=False)
+                    discount=0.5, settings=hjb.GridSettings(progress=False))
     assert sol.converged and sol.method == "policy" and sol.interpolation == "cubic"
     assert sol.scheme == "heun" and sol.discount == 0.5 and sol.dt > 0 and sol.tol == 1e-6
     assert sol.evaluation in ("direct", "krylov") and sol.linear_solves == sol.iterations
@@ -247,18 +254,20 @@ def test_default_dt_follows_grid_and_dynamics():
     controls = np.linspace(-3, 3, 31)
     for n, courant in [(21, 1.0), (41, 1.0), (41, 0.5)]:
         grid = hjb.Grid.uniform([-1], [1], [n])
-        sol = hjb.solve(p.f, p.g, grid, controls, discount=0.5, courant=courant, progress=False)
+        sol = hjb.solve(p.f, p.g, grid, controls, discount=0.5,
+                        settings=hjb.GridSettings(courant=courant, progress=False))
         speed = np.abs(p.f(grid.nodes()[:, None, :].repeat(31, 1).reshape(-1, 1),
                            np.tile(controls[:, None], (n, 1)))).max()
         assert sol.dt == pytest.approx(courant * grid.spacing[0] / speed)
-    sol = hjb.solve(p.f, p.g, grid, controls, discount=0.5, dt=0.01, progress=False)
+    sol = hjb.solve(p.f, p.g, grid, controls, discount=0.5,
+                    settings=hjb.GridSettings(dt=0.01, progress=False))
     assert sol.dt == 0.01
 
 
 def test_points_outside_the_box_are_projected():
     p = _lq1(0.5)
     sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-3, 3, 31),
-                    discount=0.5, progress=False)
+                    discount=0.5, settings=hjb.GridSettings(progress=False))
     np.testing.assert_allclose(sol.value([[3.0], [-5.0]]), sol.value([[1.0], [-1.0]]))
     np.testing.assert_allclose(sol.feedback([[3.0]]), sol.feedback([[1.0]]))
     np.testing.assert_allclose(sol.gradient([[3.0]]), sol.gradient([[1.0]]))
@@ -269,9 +278,10 @@ def test_initial_policy_is_used_and_snapped():
     grid = hjb.Grid.uniform([-1], [1], [21])
     controls = np.linspace(-3, 3, 31)
     gain = 3.0  # stabilizing: 0.5 - 3 < 0
-    sol = hjb.solve(p.f, p.g, grid, controls, discount=0.0, progress=False,
-                    initial_policy=lambda X: -gain * X)
-    ref = hjb.solve(p.f, p.g, grid, controls, discount=0.0, progress=False)
+    sol = hjb.solve(p.f, p.g, grid, controls, discount=0.0,
+                    settings=hjb.GridSettings(progress=False, initial_policy=lambda X: -gain * X))
+    ref = hjb.solve(p.f, p.g, grid, controls, discount=0.0,
+                    settings=hjb.GridSettings(progress=False))
     assert "given initial policy" in sol.message and "LQR" in ref.message
     assert np.abs(sol.values - ref.values).max() < 1e-8 * np.abs(ref.values).max()
 
@@ -280,7 +290,8 @@ def test_non_convergence_warns_and_says_so():
     p = _lq1(0.5)
     with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
         sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-3, 3, 31),
-                        discount=0.5, method="value", max_iterations=5, progress=False)
+                        discount=0.5,
+                        settings=hjb.GridSettings(method="value", max_iterations=5, progress=False))
     assert not sol.converged and sol.iterations == 5 and "not converged" in sol.message
 
 
@@ -291,18 +302,18 @@ def test_progress_goes_to_stderr_and_can_be_silenced(capsys, monkeypatch):
     monkeypatch.setattr(solver, "_PROGRESS_EVERY", 0.0)
     p = _lq1(0.5)
     args = (p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-3, 3, 31))
-    hjb.solve(*args, discount=0.5, progress=True)
+    hjb.solve(*args, discount=0.5, settings=hjb.GridSettings(progress=True))
     out = capsys.readouterr()
     assert "iteration" in out.err and "residual" in out.err and "elapsed" in out.err
     assert out.out == ""
-    hjb.solve(*args, discount=0.5, progress=False)
+    hjb.solve(*args, discount=0.5, settings=hjb.GridSettings(progress=False))
     assert capsys.readouterr().err == ""
 
 
 def test_discount_zero_pins_the_equilibrium():
     p = _lq1(0.0)
     sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-3, 3, 31),
-                    discount=0.0, progress=False)
+                    discount=0.0, settings=hjb.GridSettings(progress=False))
     assert sol.values[10] == 0.0
     np.testing.assert_allclose(sol.equilibrium, [0.0])
 
@@ -312,7 +323,7 @@ def test_inputs_are_not_mutated():
     controls = np.linspace(-3, 3, 31)[:, None]
     before = controls.copy()
     hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [21]), controls, discount=0.5,
-              progress=False)
+              settings=hjb.GridSettings(progress=False))
     np.testing.assert_array_equal(controls, before)
 
 
@@ -327,7 +338,9 @@ G = lambda X, U: (X**2).sum(axis=1) + (U**2).sum(axis=1)
 def _solve(**kw):
     args = dict(f=F, g=G, grid=GRID, controls=CONTROLS, discount=0.5, progress=False)
     args.update(kw)
-    return hjb.solve(args.pop("f"), args.pop("g"), args.pop("grid"), args.pop("controls"), **args)
+    return hjb.solve(args.pop("f"), args.pop("g"), args.pop("grid"), args.pop("controls"),
+                     discount=args.pop("discount"), equilibrium=args.pop("equilibrium", None),
+                     settings=hjb.GridSettings(**args))
 
 
 @pytest.mark.parametrize(

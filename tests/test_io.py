@@ -289,10 +289,10 @@ def _same_solution(a, b, *, dynamics=True):
 @pytest.fixture(scope="module")
 def solutions():
     grid = hjb.solve(_lq, _cost, hjb.Grid.uniform([-1], [1], [21]), np.linspace(-1, 1, 21),
-                     discount=1.0, progress=False)
-    poly = hjb.solve_polynomial(_lq, _cost, [-1], [1], np.linspace(-1, 1, 21)[:, None],
-                                discount=1.0, degree=4, minimizer="exact",
-                                control_cost=np.eye(1), progress=False)
+                     discount=1.0, settings=hjb.GridSettings(progress=False))
+    poly = hjb.solve_polynomial(_lq, _cost, ([-1], [1]), np.linspace(-1, 1, 21)[:, None],
+                                discount=1.0,
+                                settings=hjb.PolynomialSettings(degree=4, minimizer="exact", progress=False))
     return {"grid": grid, "polynomial": poly}
 
 
@@ -328,7 +328,8 @@ def test_solution_of_a_reduced_model_pickles_with_its_dynamics(tmp_path):
     model = reduction.project(p, reduction.riccati_basis(p, 2))
     lo, hi = reduction.reduced_box(model.basis, 0.3)
     sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (9, 9)),
-                    np.linspace(-2, 2, 9)[:, None], discount=p.discount, progress=False)
+                    np.linspace(-2, 2, 9)[:, None], discount=p.discount,
+                    settings=hjb.GridSettings(progress=False))
     X = np.random.default_rng(0).uniform(lo, hi, (20, 2))
     again = _pickled(sol)  # f and g are the model's bound methods: the model pickles
     assert isinstance(again.f.__self__, reduction.ReducedModel) and again.f.__self__ is again.g.__self__
@@ -378,8 +379,9 @@ def test_readme_saving_and_loading_block_runs(tmp_path, monkeypatch):
     assert len(code.strip().splitlines()) == 3
     p = pr.advection_diffusion(n=11)
     model = reduction.project(p, reduction.riccati_basis(p, 1))
-    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform([-1], [1], [9]), np.linspace(-1, 1, 5)[:, None],
-                    discount=0.1, progress=False)
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform([-1], [1], [9]),
+                    np.linspace(-1, 1, 5)[:, None], discount=0.1,
+                    settings=hjb.GridSettings(progress=False))
     namespace = {"problems": pr, "reduction": reduction, "hjb": hjb, "p": p, "model": model, "sol": sol}
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README saving and loading", "exec"), namespace)

@@ -164,12 +164,12 @@ def test_one_hjb_over_the_range_matches_the_hjb_at_each_node():
     lo, hi = np.array([-0.4, -0.1]), np.array([0.4, 0.1])
     grid = hjb.Grid.uniform(np.r_[lo, 0.1], np.r_[hi, 0.3], (11, 11, 5))
     dt = 0.02
-    sol = hjb.solve(model.f, model.g, grid, U, discount=fam.discount, dt=dt, tol=1e-9,
-                    progress=False)
+    sol = hjb.solve(model.f, model.g, grid, U, discount=fam.discount,
+                    settings=hjb.GridSettings(dt=dt, tol=1e-9, progress=False))
     Z = hjb.Grid.uniform(lo, hi, (11, 11)).nodes()
     for nu in (0.1, 0.2, 0.3):
         sl = reduction.FixedParameter.of(model, fam, nu=nu)
         ref = hjb.solve(sl.f, sl.g, hjb.Grid.uniform(lo, hi, (11, 11)), U, discount=fam.discount,
-                        dt=dt, tol=1e-9, progress=False)
+                        settings=hjb.GridSettings(dt=dt, tol=1e-9, progress=False))
         v = sol.value(np.hstack([Z, np.full((len(Z), 1), nu)]))
         np.testing.assert_allclose(v, ref.value(Z), rtol=1e-8, atol=1e-10 * np.abs(v).max())

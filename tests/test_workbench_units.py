@@ -57,8 +57,8 @@ def test_feedback_from_solution_uses_the_basis_gradient_and_control_set(linear):
     model = reduction.project(p, b1)
     lo, hi = reduction.reduced_box(b1, 0.2)
     controls = np.linspace(-2, 2, 21)[:, None]
-    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41,)), controls, discount=p.discount,
-                    progress=False)
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41,)), controls,
+                    discount=p.discount, settings=hjb.GridSettings(progress=False))
     fb = HJBFeedback.from_solution(p, b1, sol)
     np.testing.assert_array_equal(fb.W, b1.W)
     np.testing.assert_array_equal(fb.controls, sol.controls)

@@ -1,0 +1,303 @@
+"""How an HJB equation is solved: one frozen, validated settings object per solver.
+
+The problem's data (f, g, the box or grid, the control set, the discount, the equilibrium)
+are the solver's arguments; everything about *how* it is solved is one settings object:
+
+>>> import hjb
+>>> hjb.GridSettings(tol=1e-8).tol
+1e-08
+>>> hjb.GridSettings.paper().scheme            # the paper's Euler step, linear interpolation
+'euler'
+>>> hjb.GridSettings(method="polcy")
+Traceback (most recent call last):
+...
+ValueError: method must be one of ['policy', 'value'], got 'polcy'
+
+Change one by ``settings.replace(tol=1e-8)``. A result carries the settings it ran with
+(``solution.settings``), so a solve is reproducible from its result. :meth:`to_dict` is the
+canonical JSON form (the cache key of a study); ``progress`` and ``initial_policy`` are not
+part of it: they do not change the fixed point the solver converges to.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+
+from problems.container import check_choice
+
+__all__ = ["GridSettings", "PolynomialSettings", "METHODS", "EVALUATIONS", "STORAGES",
+           "MAX_COURANT"]
+
+#: Policy iteration or value iteration (grid solver).
+METHODS = ("policy", "value")
+#: Policy evaluation of the grid solver: sparse LU, matrix-free Krylov, or chosen by size.
+EVALUATIONS = ("auto", "direct", "krylov")
+#: Feet and costs of all node-control pairs kept in memory, or recomputed in every sweep.
+STORAGES = ("auto", "stored", "recompute")
+#: Largest Courant number ``dt max_j |f_j| / dx_j`` accepted (feet cross at most this many
+#: cells per step).
+MAX_COURANT = 10.0
+# Not part of the canonical form (they do not change the answer).
+_NOT_KEY = {"key": False}
+
+
+def _number(name: str, value: Any, *, allow_zero: bool = False, optional: bool = False) -> float | None:
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name}={value!r} must be finite and {'>= 0' if allow_zero else '> 0'}")
+    return v
+
+
+def _count(name: str, value: Any, *, optional: bool = False, least: int = 1) -> int | None:
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        extra = " (or None for the defaults)" if optional else ""
+        raise ValueError(f"{name}={value!r} must be an int >= {least}{extra}")
+    return int(value)
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+class _Settings:
+    """Shared behaviour: replace, canonical dict, construction from a dict."""
+
+    _CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {}
+
+    def replace(self, **changes: Any):
+        """A copy with ``changes`` (validated like the constructor)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The canonical JSON form: every field that can change the answer."""
+        out = {}
+        for f in dataclasses.fields(self):
+            if not f.metadata.get("key", True):
+                continue
+            v = getattr(self, f.name)
+            out[f.name] = [list(r) for r in v] if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]):
+        """Inverse of :meth:`to_dict` (missing entries take their defaults).
+
+        Raises
+        ------
+        ValueError
+            An entry that is not a field of these settings (named, with the valid names).
+        """
+        if not isinstance(data, dict):
+            raise TypeError(f"{cls.__name__}.from_dict needs a dict, got {type(data).__name__}")
+        valid = [f.name for f in dataclasses.fields(cls) if f.metadata.get("key", True)]
+        bad = sorted(set(data) - set(valid))
+        if bad:
+            raise ValueError(f"{bad} are not {cls.__name__} fields; valid: {valid}")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class GridSettings(_Settings):
+    """How :func:`hjb.solve` solves the semi-Lagrangian scheme on a grid.
+
+    Attributes
+    ----------
+    method : {"policy", "value"}, default "policy"
+        Policy iteration (Alla, Falcone, Kalise 2015): evaluate the policy by a linear
+        solve, improve by the argmin over the controls, until the Bellman residual meets
+        ``tol``. Value iteration: repeated sweeps ``V <- T(V)`` from V = 0.
+    interpolation : {"cubic", "linear"}, default "cubic"
+        Tensor cubic Lagrange (O(dx**4), needs 4 nodes per axis) or the paper's multilinear
+        interpolation (O(dx**2), monotone; first-order numerical diffusion near the
+        equilibrium).
+    scheme : {"heun", "euler"}, default "heun"
+        One-step foot and running-cost quadrature: Heun with the trapezoidal rule
+        (O(dt**2)) or the paper's explicit Euler with the rectangle rule (O(dt)).
+    dt : float, optional
+        Time step. Default: ``courant * min_j dx_j / max|f_j|`` with the maximum over all
+        nodes and controls (:func:`hjb.solver.default_dt`). A given dt is refused by the
+        solve if its Courant number exceeds :data:`MAX_COURANT` or if more than half of the
+        feet leave the box.
+    courant : float, default 0.5
+        Courant number of the default time step (ignored if ``dt`` is given), at most
+        :data:`MAX_COURANT`. 0.5 was measured 3-4x more accurate than 1 where the O(dt**2)
+        error dominates, at the same cost (``benchmarks/bench_hjb.py --study``).
+    tol : float, default 1e-6
+        Stop when the relative Bellman residual per unit time
+        ``max|T(V) - V| / (dt max|V|)`` is at most ``tol``. With discount lambda > 0 it
+        bounds the relative error of the discrete fixed point by about ``tol / lambda``.
+    max_iterations : int, optional
+        Bound of every phase: policy-iteration steps, and sweeps of each value iteration.
+        Default 100 policy-iteration steps and 100000 sweeps per value iteration.
+    time_limit : float, optional
+        Seconds for the whole solve; when it passes, the solve returns the last iterate,
+        flagged ``converged=False`` (values NaN if no iteration finished).
+    evaluation : {"auto", "direct", "krylov"}, default "auto"
+        Policy evaluation: sparse LU (``"direct"``), or matrix-free Krylov from the previous
+        values (``"krylov"``), solved to 1 % of the current residual. ``"auto"``: LU while
+        the matrix has at most ``hjb.solver.DIRECT_MAX_NONZEROS`` entries, else Krylov.
+    storage : {"auto", "stored", "recompute"}, default "auto"
+        Feet and costs of all node-control pairs kept (``N K (l + 1) 8`` bytes) or
+        recomputed block by block in every sweep (bitwise the same values); ``"auto"``:
+        stored if that fits in ``memory_limit``.
+    memory_limit : float, default 6e9
+        Bytes; grids whose :func:`hjb.memory_estimate` exceeds it are refused before
+        allocating.
+    progress : bool, default True
+        Print iteration, residual and elapsed time to stderr during solves longer than 2 s
+        (never silences the ``ConvergenceWarning``).
+    initial_policy : callable, optional
+        ``initial_policy(X) -> U`` of shape (n, m), snapped to the nearest control; replaces
+        the LQR policy of the linearization at the equilibrium. For ``discount = 0`` it must
+        stabilize the equilibrium. A starting point only: not saved, not in :meth:`to_dict`.
+    """
+
+    method: str = "policy"
+    interpolation: str = "cubic"
+    scheme: str = "heun"
+    dt: float | None = None
+    courant: float = 0.5
+    tol: float = 1e-6
+    max_iterations: int | None = None
+    time_limit: float | None = None
+    evaluation: str = "auto"
+    storage: str = "auto"
+    memory_limit: float = 6e9
+    progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
+    initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
+        default=None, repr=False, compare=False, metadata=_NOT_KEY)
+
+    def __post_init__(self) -> None:
+        from .interpolation import INTERPOLATIONS
+        from .stepping import SCHEMES
+
+        set_ = object.__setattr__.__get__(self)
+        check_choice("method", self.method, METHODS)
+        check_choice("interpolation", self.interpolation, INTERPOLATIONS)
+        check_choice("scheme", self.scheme, SCHEMES)
+        check_choice("evaluation", self.evaluation, EVALUATIONS)
+        check_choice("storage", self.storage, STORAGES)
+        courant = _number("courant", self.courant)
+        if courant > MAX_COURANT:
+            raise ValueError(f"courant={courant!r} exceeds MAX_COURANT={MAX_COURANT:g} (feet would "
+                             "cross more cells per step than the scheme is accurate for); pass "
+                             f"courant <= {MAX_COURANT:g} (default 0.5)")
+        set_("courant", courant)
+        set_("dt", _number("dt", self.dt, optional=True))
+        set_("tol", _number("tol", self.tol))
+        set_("time_limit", _number("time_limit", self.time_limit, optional=True))
+        set_("memory_limit", _number("memory_limit", self.memory_limit))
+        set_("max_iterations", _count("max_iterations", self.max_iterations, optional=True))
+        set_("progress", _flag("progress", self.progress))
+        if self.initial_policy is not None and not callable(self.initial_policy):
+            raise TypeError(f"initial_policy must be a callable X -> U, got "
+                            f"{type(self.initial_policy).__name__}")
+
+    @classmethod
+    def paper(cls, **changes: Any) -> "GridSettings":
+        """The paper's scheme: explicit Euler step with the rectangle rule and multilinear
+        interpolation (O(dt + dx**2)); other fields as given."""
+        return cls(**{"scheme": "euler", "interpolation": "linear", **changes})
+
+
+@dataclass(frozen=True)
+class PolynomialSettings(_Settings):
+    """How :func:`hjb.solve_polynomial` solves the HJB with a global polynomial value function.
+
+    Attributes
+    ----------
+    degree : int, default 6
+        Polynomial degree (``index_set`` decides which products enter).
+    index_set : {"total", "hyperbolic"}, default "total"
+        ``|a|_1 <= degree`` (``binom(d + degree, d)`` functions) or the hyperbolic cross
+        ``prod(a_i + 1) <= degree + 1`` (far fewer in high dimension, but it misses mixed
+        terms such as ``x_1^2 x_2^2``).
+    family : {"legendre", "chebyshev"}, default "legendre"
+    points : int, tuple of points, or None
+        Number of collocation points (default ``OVERSAMPLING`` times the number of basis
+        functions, at least that number), or the points themselves (an (M, d) array, kept
+        as a tuple of tuples; inside the box).
+    sampling : {"halton", "sobol"}, default "halton"
+        Scrambled (seed 0) quasi-random points on the box.
+    weighting : {"relative", "uniform"}, default "relative"
+        Row weights of the least squares. ``"relative"``: ``1 / (|g_j| + RELATIVE_FLOOR
+        max_j |g_j|)``, the residual relative to the running cost.
+    regularization : float, default 0
+        Tikhonov weight alpha on the column-scaled coefficients.
+    minimizer : {"set", "exact"}, default "set"
+        Improvement over the discrete set, or the exact minimizer of a control-affine
+        problem with running cost ``g0(x) + s(x)'u + u'Ru`` over the set's bounding box
+        (:mod:`hjb.affine`; R is read off g by second differences in u and the structure is
+        checked at the points).
+    tol : float, default 1e-6
+        Stop when the policy-improvement gap per unit time is at most tol.
+    max_iterations : int, default 50
+    memory_limit : float, default 6e9
+        Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
+    progress : bool, default True
+        Print iteration, residual, condition and elapsed time to stderr after 2 s.
+    initial_policy : callable, optional
+        ``initial_policy(X) -> U`` (n, m); snapped to the set (``"set"``) or clipped to the
+        box (``"exact"``). Default: the LQR policy at the equilibrium. Not saved, not in
+        :meth:`to_dict`.
+    """
+
+    degree: int = 6
+    index_set: str = "total"
+    family: str = "legendre"
+    points: int | tuple | None = None
+    sampling: str = "halton"
+    weighting: str = "relative"
+    regularization: float = 0.0
+    minimizer: str = "set"
+    tol: float = 1e-6
+    max_iterations: int = 50
+    memory_limit: float = 6e9
+    progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
+    initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
+        default=None, repr=False, compare=False, metadata=_NOT_KEY)
+
+    def __post_init__(self) -> None:
+        from .polynomial import MINIMIZERS, SAMPLINGS, WEIGHTINGS
+        from .polyspace import FAMILIES, INDEX_SETS
+
+        set_ = object.__setattr__.__get__(self)
+        set_("degree", _count("degree", self.degree))
+        check_choice("index_set", self.index_set, INDEX_SETS)
+        check_choice("family", self.family, FAMILIES)
+        check_choice("sampling", self.sampling, SAMPLINGS)
+        check_choice("weighting", self.weighting, WEIGHTINGS)
+        check_choice("minimizer", self.minimizer, MINIMIZERS)
+        set_("regularization", _number("regularization", self.regularization, allow_zero=True))
+        set_("tol", _number("tol", self.tol))
+        set_("max_iterations", _count("max_iterations", self.max_iterations))
+        set_("memory_limit", _number("memory_limit", self.memory_limit))
+        set_("progress", _flag("progress", self.progress))
+        if self.initial_policy is not None and not callable(self.initial_policy):
+            raise TypeError(f"initial_policy must be a callable X -> U, got "
+                            f"{type(self.initial_policy).__name__}")
+        pts = self.points
+        if pts is None or (isinstance(pts, (int, np.integer)) and not isinstance(pts, bool)):
+            set_("points", None if pts is None else _count("points", pts))
+            return
+        try:
+            X = np.array(pts, dtype=float)
+        except (TypeError, ValueError):
+            X = np.empty(0)
+        if X.ndim != 2 or X.shape[0] == 0 or not np.all(np.isfinite(X)):
+            raise ValueError(f"points must be an int, None, or a finite array of shape (M, d), "
+                             f"got {type(pts).__name__} of shape {np.shape(X)}")
+        set_("points", tuple(map(tuple, X.tolist())))
