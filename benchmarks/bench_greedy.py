@@ -64,6 +64,7 @@ sys.path.insert(0, str(ROOT))
 import hjb  # noqa: E402
 import problems  # noqa: E402
 import reduction  # noqa: E402
+from workbench import GridHJB, default_nodes  # noqa: E402
 from workbench.feedback import HJBFeedback, linear_feedback  # noqa: E402
 from workbench.greedy import ClosedLoopGap, HJBResidual, training_states  # noqa: E402
 from workbench.openloop import open_loop_optimum  # noqa: E402
@@ -141,10 +142,11 @@ def greedy_part(names, ranks, trials, log):
         ol = open_loop(p, x0)
         log(f"[{name}] open loop: cost {ol['cost']:.6g} (objective {ol['objective']:.6g}, "
             f"{ol['seconds']:.0f} s)")
-        hjb_ind = {r: HJBResidual(controls=U, nodes=NODES[r], box_states=Y, minimizer=MINIMIZER) for r in ranks}
+        hjb_ind = {r: HJBResidual(controls=U, hjb=GridHJB(NODES[r], minimizer=MINIMIZER), box_states=Y)
+                   for r in ranks}
+        every = {r: GridHJB(default_nodes(r), minimizer=MINIMIZER) for r in range(1, max(ranks) + 1)}
         gap = ClosedLoopGap.from_states(p, train, T=T, dt=DT, hold=HOLD,
-                                        hjb_settings=HJBResidual(controls=U, box_states=Y,
-                                                                 minimizer=MINIMIZER),
+                                        hjb_settings=HJBResidual(controls=U, box_states=Y, hjb=every),
                                         open_loop={"formulation": OPEN_LOOP})
         log(f"[{name}] gap indicator: optima of {train.shape[0]} training states "
             f"{np.round(gap.optima, 6).tolist()}")
@@ -163,7 +165,7 @@ def greedy_part(names, ranks, trials, log):
             seconds["RiccGreedy-hjbCL"] = time.perf_counter() - t
             t = time.perf_counter()
             gap_r = ClosedLoopGap(states=gap.states, optima=gap.optima, objectives=gap.objectives,
-                                  hjb=HJBResidual(controls=U, nodes=NODES[r], minimizer=MINIMIZER,
+                                  hjb=HJBResidual(controls=U, hjb=GridHJB(NODES[r], minimizer=MINIMIZER),
                                                   box_states=gap.hjb.box_states))
             bases["RiccGreedy-gap"] = reduction.greedy_riccati_basis(
                 p, r, candidates=gap.states, indicator=gap_r, max_trials=min(trials, 3))

@@ -26,11 +26,13 @@ never imports casadi or the other stages of the pipeline, except the NumPy-only 
 :mod:`problems.container` that every package shares.
 """
 
+from .affine import split as affine_split
 from .controls import control_grid, snap
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .io import load, save
-from .polynomial import ConditioningWarning, PolynomialSolution, solve_polynomial
+from .polynomial import MINIMIZERS, ConditioningWarning, PolynomialSolution, solve_polynomial
+from .polyspace import INDEX_SETS
 from .protocol import HJBResult
 from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
 from .settings import GridSettings, PolynomialSettings

@@ -49,7 +49,10 @@ __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MIN
            "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
-MINIMIZERS = ("set", "exact")
+MINIMIZERS = {
+    "set": "over the discrete control set (the paper's)",
+    "exact": "exactly over the control set's bounding box (control-affine f, quadratic control cost)",
+}
 #: Quasi-random collocation points (scrambled with seed 0, so deterministic).
 SAMPLINGS = ("halton", "sobol")
 #: Row weights of the least squares: ``1 / (|g_j| + RELATIVE_FLOOR max|g|)`` or none.

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike
 __all__ = ["PolynomialSpace", "INDEX_SETS", "FAMILIES", "multi_indices"]
 
 #: Multi-index sets: ``|a|_1 <= degree`` or ``prod(a_i + 1) <= degree + 1``.
-INDEX_SETS = ("total", "hyperbolic")
+INDEX_SETS = {"total": "|a|_1 <= degree", "hyperbolic": "prod(a_i + 1) <= degree + 1"}
 #: 1-D polynomial families.
 FAMILIES = ("legendre", "chebyshev")
 

@@ -301,3 +301,10 @@ class PolynomialSettings(_Settings):
             raise ValueError(f"points must be an int, None, or a finite array of shape (M, d), "
                              f"got {type(pts).__name__} of shape {np.shape(X)}")
         set_("points", tuple(map(tuple, X.tolist())))
+
+    def size(self, d: int) -> int:
+        """Basis functions of this space in dimension ``d`` (before the anchoring at an
+        equilibrium drops the constant)."""
+        from .polyspace import multi_indices
+
+        return int(multi_indices(int(d), self.degree, self.index_set).shape[0])

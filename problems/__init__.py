@@ -22,19 +22,21 @@ from typing import Any
 _WHERE = {
     **dict.fromkeys(("BOUNDARY_KINDS", "FIRST_DERIVATIVE_SCHEMES", "Boundary", "Mesh1D",
                      "Mesh2D"), "fd"),
-    **dict.fromkeys(("load", "save"), "io"),
+    **dict.fromkeys(("load", "save", "problem_state", "problem_from_state", "encode_function",
+                     "decode_function", "mesh_to_json", "mesh_from_json"), "io"),
+    **dict.fromkeys(("FastCall",), "integrators"),
     **dict.fromkeys(("BURGERS_STENCILS", "REACTIONS", "advection_diffusion", "allen_cahn",
                      "burgers", "heat_2d", "reaction_diffusion_2d"), "library"),
-    **dict.fromkeys(("Parameter", "parametric_burgers"), "parametric"),
+    **dict.fromkeys(("Parameter", "parametric_burgers", "parameter_values"), "parametric"),
     **dict.fromkeys(("SPARSE_MIN_N", "LowRankSymmetric", "LinearSystem", "Problem",
                      "ProblemFunctions"), "problem"),
     **dict.fromkeys(("SIMULATION_METHODS", "Adjoint", "StabilityWarning", "Trajectory",
                      "adjoint", "discounted_cost", "euler_stability_limit",
-                     "problem_fingerprint", "simulate"), "simulate"),
+                     "problem_fingerprint", "simulate", "euler_step_limit"), "simulation"),
     **dict.fromkeys(("check_choice", "real_array"), "container"),
 }
 _SUBMODULES = ("container", "fd", "integrators", "io", "library", "parametric", "problem",
-               "simulate")
+               "simulation")
 
 __all__ = [
     "Problem",

@@ -35,17 +35,21 @@ READABLE_VERSIONS = (1, 2, 3)
 _FORMAT = "hjbmor"
 
 
-def check_choice(name: str, value: Any, choices: Iterable[str]) -> str:
-    """``value`` if it is one of ``choices``, else ``ValueError`` listing them.
+def check_choice(name: str, value: Any, choices: Iterable[str], *, optional: Iterable[str] = ()) -> str:
+    """``value`` if it is one of ``choices`` (or ``optional``), else ``ValueError`` listing them.
+
+    ``optional`` are valid choices listed apart ("or an optional entry: [...]"), e.g. those
+    a default leaves out.
 
     >>> check_choice("method", "polcy", ("policy", "value"))
     Traceback (most recent call last):
     ...
     ValueError: method must be one of ['policy', 'value'], got 'polcy'
     """
-    choices = tuple(choices)
-    if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+    choices, optional = tuple(choices), tuple(optional)
+    if not isinstance(value, str) or value not in choices + optional:
+        extra = f" (or an optional entry: {list(optional)})" if optional else ""
+        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}{extra}")
     return value
 
 

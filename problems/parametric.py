@@ -118,7 +118,7 @@ def substitute(exprs: list, parameters: tuple[Parameter, ...], values: Sequence[
     return [None if e is None else next(done) for e in exprs]
 
 
-def values_of(problem: "Problem", values: Mapping[str, Any]) -> list[float]:
+def parameter_values(problem: "Problem", values: Mapping[str, Any]) -> list[float]:
     """Every parameter's value: the given ones (checked against the bounds), else defaults."""
     names = [p.name for p in problem.parameters]
     unknown = sorted(set(values) - set(names))
@@ -146,7 +146,7 @@ def at(problem: "Problem", values: Mapping[str, Any]) -> "Problem":
         if values:
             raise ValueError(f"problem {problem.name!r} has no parameters, got {sorted(values)}")
         return problem
-    vals = values_of(problem, values)
+    vals = parameter_values(problem, values)
     rhs, cost, output = substitute([problem.rhs, problem.cost, problem.output],
                                    problem.parameters, vals)
     label = ", ".join(f"{p.name}={v:g}" for p, v in zip(problem.parameters, vals))

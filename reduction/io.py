@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 from problems.container import prefixed, read_container, unprefixed, write_container
-from problems.io import (
+from problems import (
     decode_function,
     encode_function,
     mesh_from_json,

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from problems.problem import LowRankSymmetric
+from problems import LowRankSymmetric
 from pymor.core.logger import log_levels
 from pymor.solvers.matrix_equations.adi import ADILyapunovSolver
 from pymor.solvers.matrix_equations.equations import LyapunovEquation, RiccatiEquation

@@ -97,7 +97,7 @@ def parametric_basis(
     factors, tops, residuals, values = [], [], [], []
     for s in samples:
         q = problem.at(**s)
-        values.append(tuple(float(v) for v in problems.parametric.values_of(problem, s)))
+        values.append(tuple(float(v) for v in problems.parameter_values(problem, s)))
         if method == "Ricc":
             F, w, res = riccati_factor(q, **dict(options or {}))
             factors.append(F), tops.append(float(w[0])), residuals.append(res.residual)
@@ -176,7 +176,7 @@ class FixedParameter:
             raise ValueError(f"model must be the reduced model of the parametric problem "
                              f"{problem.name!r} (reduction.project of it); got a model of rank "
                              f"{model.rank} for n={model.full.n}")
-        v = np.array(problems.parametric.values_of(problem, values))
+        v = np.array(problems.parameter_values(problem, values))
         v.setflags(write=False)
         return cls(model=model, values=v)
 

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import problems
 from numpy.typing import ArrayLike
-from problems.simulate import euler_step_limit, problem_fingerprint
+from problems import euler_step_limit, problem_fingerprint
 
 from .basis import Basis, check_rank
 

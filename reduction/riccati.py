@@ -21,7 +21,7 @@ import problems
 import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
-from problems.problem import LowRankSymmetric
+from problems import LowRankSymmetric
 
 from .basis import Basis, check_rank
 from .solvers import (

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from problems.problem import SPARSE_MIN_N
+from problems import SPARSE_MIN_N
 
 __all__ = [
     "BACKENDS", "SOLVERS", "SPARSE_MIN_N", "check_backend", "check_solver", "choose_solver",

@@ -183,26 +183,28 @@ def test_compute_basis_and_the_registry_know_the_greedy_basis(allen, candidates)
 
 
 def test_hjb_residual_indicator_drives_the_loop(allen, candidates):
+    from workbench import GridHJB
     from workbench.greedy import HJBResidual
 
-    ind = HJBResidual(nodes=21)
+    ind = HJBResidual(hjb=GridHJB(21))
     values, info = ind(allen, reduction.riccati_basis(allen, 1), candidates)
     assert values.shape == (5,) and np.all(values >= 0) and info["converged"]
     b = greedy_riccati_basis(allen, 1, candidates=candidates, indicator=ind, max_trials=3)
     h = b.info["indicator_history"]
     assert h[0] == pytest.approx(np.mean(values)) and len(h) >= 2 and all(np.diff(h) < 0)
     assert b.info["indicator"] == "hjb_residual"
-    with pytest.raises(ValueError, match=r"solver must be one of \['grid', 'polynomial'\]"):
-        HJBResidual(solver="poly")
+    with pytest.raises(TypeError, match=r"hjb must be a workbench.GridHJB or PolynomialHJB"):
+        HJBResidual(hjb="poly")
 
 
 def test_closed_loop_gap_is_the_relative_gap_to_the_open_loop_optimum():
+    from workbench import GridHJB
     from workbench.greedy import ClosedLoopGap, HJBResidual
 
     p = problems.allen_cahn(n=11)
     X = np.array([np.cos(np.pi * p.mesh.x / 2), 0.5 * np.cos(np.pi * p.mesh.x / 2)])
     gap = ClosedLoopGap.from_states(p, X, T=1.0, dt=0.05, hold=0.1,
-                                    hjb_settings=HJBResidual(nodes=21, minimizer="exact"))
+                                    hjb_settings=HJBResidual(hjb=GridHJB(21, minimizer="exact")))
     assert gap.optima.shape == (2,) and np.all(np.abs(gap.objectives - gap.optima) < 1e-2 * gap.optima)
     basis = reduction.riccati_basis(p, 1)
     values, info = gap(p, basis, X)

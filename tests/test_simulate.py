@@ -292,7 +292,7 @@ def test_dense_and_sparse_linear_algebra_agree(burgers, monkeypatch):
     runs = {}
     for dense_max in (10**6, 0):
         monkeypatch.setattr(sys.modules["problems.integrators"], "DENSE_MAX", dense_max)
-        monkeypatch.setattr(sys.modules["problems.simulate"], "DENSE_MAX", dense_max)
+        monkeypatch.setattr(sys.modules["problems.simulation"], "DENSE_MAX", dense_max)
         held = pr.simulate(burgers, x0, 0.3, feedback=fb, method="radau", dt=1e-2, hold=1e-2)
         cont = pr.simulate(burgers, x0, 0.3, control=np.sin, method="radau", dt=1e-2)
         runs[dense_max] = (held, cont, pr.adjoint(burgers, cont))

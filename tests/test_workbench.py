@@ -195,7 +195,7 @@ def test_corrupt_and_foreign_cache_files_are_reported_not_used(quick, tmp_path):
     entries = sorted((out / "cache").glob("*.json"))
     docs = {p: json.loads(p.read_text())["settings"] for p in entries}
     t1 = [p for p, d in docs.items() if d["kind"] == "StudyCase" and d["value_test"] is not None
-          and d["reduction"]["hjb_options"] == []]  # not the paper-scheme variant
+          and d["reduction"]["hjb"]["settings"]["scheme"] == "heun"]  # not the paper-scheme variant
     assert len(t1) == 16
     t1[0].write_text(t1[0].read_text()[:100])  # truncated JSON
     npz = t1[1].with_suffix(".npz")
@@ -269,7 +269,7 @@ def test_extended_and_polynomial_tables_from_the_same_cache(quick, tmp_path):
                       tmp_path / "p1.json")
     assert "[table1] 9 of 25 cases from the cache, 16 to run" in proc.stderr
     p1 = json.loads((tmp_path / "p1.json").read_text())
-    assert p1["settings"]["reduction"]["solver"] == "polynomial" and p1["settings"]["reduction"]["ranks"] == [
-        1, 2, 3, 4, 6, 8]
+    assert {e["solver"] for _, e in p1["settings"]["reduction"]["hjb"]} == {"polynomial"}
+    assert p1["settings"]["reduction"]["ranks"] == [1, 2, 3, 4, 6, 8]
     assert all(p1["rows"][m]["hjb_error"][4:] == poly1["rows"][m]["hjb_error"] for m in METHODS1)
     assert "| Ricc | 8 |" in proc.stdout

@@ -73,8 +73,8 @@ def test_case_keys_change_only_with_their_own_settings():
     c = Cache.__new__(Cache)  # key() needs only the version
     c.version = "v"
     keys = {(k.reduction.method, k.reduction.rank): c.key(as_dict(k)) for k in s.cases(spec)}
-    grid = tuple((r, n + 2) if r == 4 else (r, n) for r, n in s.reduction.grid)
-    s2 = replace(s, reduction=replace(s.reduction, grid=grid))
+    table = {r: replace(e, nodes=e.nodes + 2) if r == 4 else e for r, e in s.reduction.hjb}
+    s2 = replace(s, reduction=replace(s.reduction, hjb=table))
     keys2 = {(k.reduction.method, k.reduction.rank): c.key(as_dict(k)) for k in s2.cases(spec)}
     changed = {mk for mk in keys if keys[mk] != keys2[mk]}
     assert changed == {(m, 4) for m in s.reduction.methods}  # only the l = 4 cases see the grid change
@@ -89,7 +89,7 @@ def test_case_keys_change_only_with_their_own_settings():
 def test_code_fingerprint_covers_every_imported_source_file():
     names = {str(p.relative_to(ROOT)) for p in source_files()}
     for needed in ("workbench/validation.py", "workbench/cases.py", "workbench/feedback.py",
-                   "workbench/openloop.py", "workbench/pipeline.py", "problems/simulate.py",
+                   "workbench/openloop.py", "workbench/pipeline.py", "problems/simulation.py",
                    "reduction/projection.py", "hjb/solver.py", "hjb/interpolation.py"):
         assert needed in names, needed
     for unrelated in ("workbench/report.py", "workbench/figures.py", "workbench/cli.py",

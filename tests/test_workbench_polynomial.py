@@ -17,7 +17,9 @@ import problems
 from workbench.cache import Cache
 from workbench.cases import StudyCase, ValueTest, run_case
 from workbench.problemspec import ProblemSpec
-from workbench.settings import ReductionSettings, as_dict
+import hjb
+from workbench import GridHJB, PolynomialHJB
+from workbench.settings import ReductionSettings, as_dict, hjb_table
 from workbench.studies import StudySettings, study
 
 #: Grid nodes per axis and polynomial total degree per rank of the cross-validation.
@@ -32,8 +34,9 @@ COST_RTOL = 0.01
 
 def _case(spec, method, rank, solver, *, minimizer="set", states=(), box="paper", value_test=None,
           controls=(-2.0, 2.0, 101), T=1.0):
-    red = ReductionSettings(methods=(method,), ranks=(rank,), grid=GRID, polynomial=DEGREE, controls=controls,
-                            box=box, a=0.2 if box == "paper" else 0.8, solver=solver, minimizer=minimizer)
+    table = hjb_table((rank,), solver, grid=GRID, polynomial=DEGREE, minimizer=minimizer)
+    red = ReductionSettings(methods=(method,), ranks=(rank,), hjb=table, controls=controls,
+                            box=box, a=0.2 if box == "paper" else 0.8)
     return StudyCase(reduction=red.case(spec, method, rank), initial_states=states,
                      box_states=states if box == "trajectories" else (), T=T, dt=0.01, hold=0.05,
                      integrator="radau", value_test=value_test)
@@ -88,47 +91,50 @@ def test_burgers_closed_loops_of_both_solvers_agree(burgers, method, rank):
         assert cost[solver, "exact"]["x01"] < cost[solver, "set"]["x01"], (solver, cost)
 
 
-def test_new_case_fields_stay_out_of_the_old_keys(linear):
-    """A grid case with the discrete minimizer has the JSON (the cache key) it had before the
-    solver's and minimizer's fields existed; the other choices are in theirs."""
-    old = {"a", "box", "box_margin", "controls", "hjb_options", "kind", "method", "nodes", "problem", "rank",
-           "snapshot_T", "snapshot_dt", "snapshot_integrator", "solver"}
+def test_the_cache_key_is_the_solver_settings_canonical_form(linear):
+    """A case's JSON (its cache key) holds the rank's solver: its kind, nodes or space, the
+    canonical form of its hjb settings (without progress and the initial policy, which do not
+    change the answer) and the feedback's minimizer."""
     grid = as_dict(_case(linear, "Ricc", 2, "grid").reduction)
-    assert set(grid) == old
+    assert set(grid) == {"a", "box", "box_margin", "controls", "hjb", "kind", "method", "problem",
+                         "rank", "snapshot_T", "snapshot_dt", "snapshot_integrator"}
+    assert grid["hjb"] == {"nodes": 31, "settings": hjb.GridSettings().to_dict(), "minimizer": "set",
+                           "solver": "grid"}
+    assert "progress" not in grid["hjb"]["settings"]
     exact = as_dict(_case(linear, "Ricc", 2, "grid", minimizer="exact").reduction)
-    assert set(exact) == old | {"minimizer"} and exact["minimizer"] == "exact"
-    poly = as_dict(_case(linear, "Ricc", 4, "polynomial").reduction)
-    assert set(poly) == old | {"degree", "index_set"} and (poly["degree"], poly["index_set"], poly["nodes"]) == (
-        8, "total", 0)
+    assert {k: v for k, v in exact.items() if k != "hjb"} == {k: v for k, v in grid.items() if k != "hjb"}
+    assert exact["hjb"] == dict(grid["hjb"], minimizer="exact")
+    poly = as_dict(_case(linear, "Ricc", 4, "polynomial").reduction)["hjb"]
+    assert poly["solver"] == "polynomial" and (poly["settings"]["degree"], poly["settings"]["index_set"]) == (8, "total")
 
 
 def test_settings_of_the_polynomial_solver_are_checked():
     with pytest.raises(ValueError, match=r"^solver must be one of \['grid', 'polynomial'\], got 'poly'$"):
-        ReductionSettings(solver="poly")
+        hjb_table((2,), "poly")
     with pytest.raises(ValueError, match=r"^minimizer must be one of \['set', 'exact'\], got 'exakt'$"):
-        ReductionSettings(minimizer="exakt")
+        GridHJB(15, minimizer="exakt")
     with pytest.raises(ValueError, match=r"polynomial has no \(rank, degree, index_set\) entry for ranks \[9\]"):
-        ReductionSettings(solver="polynomial", ranks=(2, 9))
+        ReductionSettings().with_hjb("polynomial", ranks=(2, 9))
     with pytest.raises(ValueError, match=r"polynomial\[3\] index_set must be one of \['total', 'hyperbolic'\], "
                                          r"got 'cross'"):
-        ReductionSettings(polynomial=((3, 4, "cross"),))
+        hjb_table((3,), "polynomial", polynomial=((3, 4, "cross"),))
     with pytest.raises(ValueError, match=r"polynomial entries must be \(rank, degree\) or \(rank, degree, "
                                          r"index_set\) with positive int rank and degree, got \(3, 0\)"):
-        ReductionSettings(polynomial=((3, 0),))
-    # the grid is needed for the grid solver only, the polynomial space for the polynomial one
-    s = ReductionSettings(solver="polynomial", ranks=(6,), polynomial=((6, 4),), controls=(-1, 1, 5))
-    assert s.polynomial == ((6, 4, "total"),)
+        hjb_table((3,), "polynomial", polynomial=((3, 0),))
+    with pytest.raises(TypeError, match="settings must be an hjb.PolynomialSettings, got GridSettings"):
+        PolynomialHJB(hjb.GridSettings())
+    # the polynomial space is the polynomial solver's, per rank
+    s = ReductionSettings(ranks=(6,), hjb={6: PolynomialHJB(hjb.PolynomialSettings(degree=4))},
+                          controls=(-1, 1, 5))
+    assert s.solver == "polynomial" and s.minimizer == "set"
     spec = ProblemSpec(name="p", fingerprint="0" * 64)
     assert s.case(spec, "Ricc", 6).size == 210  # binom(10, 4) multi-indices
-    with pytest.raises(ValueError, match=r"grid has no nodes-per-axis entry for ranks \[6\]"):
+    with pytest.raises(ValueError, match=r"hjb has no solver for ranks \[6\]"):
         ReductionSettings(ranks=(6,))
-    # hjb_options are checked against the solver's keywords when a case is built
-    bad = ReductionSettings(solver="polynomial", ranks=(2,), controls=(-1, 1, 5), hjb_options={"scheme": "euler"})
-    with pytest.raises(ValueError, match=r"hjb_options \['scheme'\] are not options of solver 'polynomial' "
-                                         r"\(hjb.solve_polynomial\); valid: \[.*'family'"):
-        bad.case(spec, "Ricc", 2)
-    with pytest.raises(ValueError, match=r"hjb_options \['degree'\] are not options of solver 'grid'"):
-        ReductionSettings(ranks=(2,), controls=(-1, 1, 5), hjb_options={"degree": 3}).case(spec, "Ricc", 2)
+    mixed = ReductionSettings(ranks=(2, 6), hjb={2: GridHJB(15), 6: s.solver_at(6)}, controls=(-1, 1, 5))
+    assert mixed.solver == "mixed" and mixed.case(spec, "Ricc", 2).solver == "grid"
+    with pytest.raises(ValueError, match="the ranks use different solvers; pass solver= to with_hjb"):
+        mixed.with_hjb(minimizer="exact")
 
 
 def test_study_with_the_polynomial_solver_and_the_exact_minimizer(tmp_path):
@@ -138,11 +144,13 @@ def test_study_with_the_polynomial_solver_and_the_exact_minimizer(tmp_path):
     p = problems.burgers(n=21)
     states = {"x01": p.initial_states["x01"]}
     settings = StudySettings(T=1.0, hold=0.05, dt=0.01, baselines=("open_loop", "LQR_snapped"))
-    kw = dict(methods=("Ricc",), ranks=(2, 3), controls=(-5.0, 5.0, 41), solver="polynomial",
-              minimizer="exact", polynomial=(6, 4), settings=settings, jobs=1, progress=False)
+    kw = dict(methods=("Ricc",), ranks=(2, 3), controls=(-5.0, 5.0, 41),
+              hjb={"solver": "polynomial", "minimizer": "exact", "polynomial": ((2, 6), (3, 4))},
+              settings=settings, jobs=1, progress=False)
     first = study(p, states, cache=Cache(tmp_path), **kw)
     r = first.settings.reduction
-    assert (r.solver, r.minimizer, r.polynomial) == ("polynomial", "exact", ((2, 6, "total"), (3, 4, "total")))
+    assert (r.solver, r.minimizer) == ("polynomial", "exact")
+    assert [(e.settings.degree, e.settings.index_set) for _, e in r.hjb] == [(6, "total"), (4, "total")]
     for rank, size in ((2, 27), (3, 34)):
         n = first.entry("Ricc", rank).numbers
         assert n["converged"] and n["minimizer"] == "exact" and n["basis_size"] == size
@@ -156,7 +164,7 @@ def test_study_with_the_polynomial_solver_and_the_exact_minimizer(tmp_path):
     assert all(res.cached for res in again.results + again.baseline_results)
     assert again.to_json() == first.to_json()
     doc = first.to_json()
-    assert doc["settings"]["reduction"]["minimizer"] == "exact"
+    assert [e["settings"]["minimizer"] for _, e in doc["settings"]["reduction"]["hjb"]] == ["exact", "exact"]
 
 
 USER_FILE = textwrap.dedent('''
@@ -195,8 +203,9 @@ def test_cli_study_with_the_polynomial_solver(tmp_path, capsys, monkeypatch):
                  "--degree", "6", "--index-set", "hyperbolic", "--out", str(out), "--jobs", "1", "--no-progress"])
     assert code == 0, capsys.readouterr().err
     doc = json.loads((out / "study.json").read_text())
-    r = doc["settings"]["reduction"]
-    assert (r["solver"], r["minimizer"], r["polynomial"]) == ("polynomial", "exact", [[2, 6, "hyperbolic"]])
+    [[rank, entry]] = doc["settings"]["reduction"]["hjb"]
+    assert (rank, entry["solver"], entry["settings"]["minimizer"], entry["settings"]["degree"],
+            entry["settings"]["index_set"]) == (2, "polynomial", "exact", 6, "hyperbolic")
     assert "Ricc l=2 polynomial exact" in doc["gaps"]
     assert "| HJB Ricc, exact minimizer |" in (out / "report.md").read_text()
     # the exact minimizer on a problem that is not control-affine: one line, nothing computed

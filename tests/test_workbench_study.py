@@ -91,7 +91,8 @@ def test_study_of_a_user_problem_from_a_file(user):
     for m in ("Ricc", "POD"):
         for x in ("bump", "step"):
             assert all(c < doc["rows"]["uncontrolled"][x] for c in doc["rows"][m][x])
-    assert doc["settings"]["T"] == 1.0 and doc["settings"]["reduction"]["grid"] == [[1, 21], [2, 9]]
+    assert doc["settings"]["T"] == 1.0
+    assert [(r, e["nodes"]) for r, e in doc["settings"]["reduction"]["hjb"]] == [(1, 21), (2, 9)]
     report = (user.out / "report.md").read_text()
     for needle in ("## Closed-loop costs", "| HJB Ricc |", "open-loop optimum", "## Gap", "## Findings",
                    "## Figures", "## Settings"):

@@ -12,6 +12,7 @@ import pytest
 import hjb
 import problems
 import reduction
+from workbench import GridHJB
 from workbench.feedback import HJBFeedback, outside_fraction
 from workbench.openloop import OpenLoopResult
 from workbench.problemspec import ProblemSpec
@@ -140,35 +141,36 @@ def test_registry_is_lookup_and_validation():
 
 def test_registries_match_what_they_dispatch_to():
     from reduction.basis import BASIS_METHODS
-    from problems.simulate import SIMULATION_METHODS
+    from problems import SIMULATION_METHODS
 
-    from hjb.polynomial import MINIMIZERS as HJB_MINIMIZERS
-    from hjb.polyspace import INDEX_SETS as HJB_INDEX_SETS
-    from workbench.pipeline import HJB_FUNCTIONS
+    from workbench import GridHJB, PolynomialHJB
     from workbench.openloop import FORMULATIONS
     from workbench.registry import INDEX_SETS, MINIMIZERS, OPEN_LOOP_FORMULATIONS
 
     assert set(METHODS) == set(BASIS_METHODS)
-    assert HJB_FUNCTIONS[SOLVERS["grid"]] is hjb.solve
-    assert HJB_FUNCTIONS[SOLVERS["polynomial"]] is hjb.solve_polynomial
-    assert set(HJB_FUNCTIONS) == {SOLVERS[name] for name in SOLVERS}
-    assert MINIMIZERS.names == HJB_MINIMIZERS and INDEX_SETS.names == HJB_INDEX_SETS
-    assert OPEN_LOOP_FORMULATIONS.names == FORMULATIONS
+    assert SOLVERS["grid"] is GridHJB and SOLVERS["polynomial"] is PolynomialHJB
+    assert all(SOLVERS[name].solver == name for name in SOLVERS)
+    # the owners' lists, read (not copied): one list per concept
+    assert MINIMIZERS.names == tuple(hjb.MINIMIZERS) and INDEX_SETS.names == tuple(hjb.INDEX_SETS)
+    assert OPEN_LOOP_FORMULATIONS.names == tuple(FORMULATIONS)
+    assert MINIMIZERS.describe("exact") == hjb.MINIMIZERS["exact"]
     assert set(INTEGRATORS) <= set(SIMULATION_METHODS)
     for name in PROBLEMS:
         assert callable(PROBLEMS[name]) and PROBLEMS[name] is getattr(problems, name)
     for name in BASELINES:
         assert callable(BASELINES[name])
     with pytest.raises(ValueError, match=r"solver must be one of \['grid', 'polynomial'\], got 'polynomal'"):
-        ReductionSettings(solver="polynomal")
+        ReductionSettings().with_hjb("polynomal")
 
 
 # -- settings -----------------------------------------------------------------------------------
 def test_settings_validation_names_the_argument():
     with pytest.raises(ValueError, match=r"methods entry must be one of \['POD', 'PODadj', 'BT', 'Ricc'\], got 'PCA'"):
         ReductionSettings(methods=("PCA",))
-    with pytest.raises(ValueError, match=r"grid has no nodes-per-axis entry for ranks \[5\]"):
+    with pytest.raises(ValueError, match=r"hjb has no solver for ranks \[5\]"):
         ReductionSettings(ranks=(1, 5))
+    with pytest.raises(TypeError, match=r"hjb\[2\] must be a workbench.GridHJB or PolynomialHJB, got int"):
+        ReductionSettings(hjb={1: GridHJB(41), 2: 15, 3: GridHJB(9)})
     with pytest.raises(ValueError, match=r"box must be one of \['paper', 'trajectories'\]"):
         ReductionSettings(box="cube")
     with pytest.raises(ValueError, match=r"controls=\(lo, hi, count\) needs finite lo < hi"):
@@ -179,10 +181,14 @@ def test_settings_validation_names_the_argument():
         StudySettings(integrator="euler")
     with pytest.raises(ValueError, match=r"baselines entry must be one of"):
         StudySettings(baselines=("LQG",))
-    with pytest.raises(TypeError, match="hjb_options"):
-        ReductionSettings(hjb_options={"initial_policy": object()})
-    s = ReductionSettings(hjb_options={"tol": 1e-7, "interpolation": "linear"}, controls=(-1, 1, 5))
-    assert s.hjb_options == (("interpolation", "linear"), ("tol", 1e-7))
+    with pytest.raises(TypeError, match="settings must be an hjb.GridSettings, got PolynomialSettings"):
+        GridHJB(15, hjb.PolynomialSettings())
+    with pytest.raises(ValueError, match=r"nodes=1 must be an int >= 2"):
+        GridHJB(1)
+    fine = hjb.GridSettings(tol=1e-7, interpolation="linear", progress=False)
+    s = ReductionSettings(controls=(-1, 1, 5)).with_hjb(settings=fine)
+    assert all(e.settings == fine for _, e in s.hjb) and s.solver == "grid"
+    assert [e.nodes for _, e in s.hjb] == [41, 15, 9]  # the nodes per axis are kept
     assert s.controls == ((-1.0, 1.0, 5),)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.a = 0.3
@@ -195,13 +201,15 @@ def test_study_checks_its_arguments_before_computing():
     q = problems.advection_diffusion(n=11)
     with pytest.raises(ValueError, match=r"has no initial_states; pass initial_states="):
         study(dataclasses.replace(q, initial_states={}), dry_run=True)
-    with pytest.raises(ValueError, match=r"grid=\(41, 9\): pass one nodes-per-axis count"):
-        study(q, {"x": np.ones(11)}, ranks=(1, 2, 3), grid=(41, 9), dry_run=True)
+    with pytest.raises(ValueError, match=r"hjb has no solver for ranks \[3\]"):
+        study(q, {"x": np.ones(11)}, ranks=(1, 2, 3), hjb={1: GridHJB(41), 2: GridHJB(9)}, dry_run=True)
+    with pytest.raises(TypeError, match=r"hjb must be 'grid' or 'polynomial'"):
+        study(q, {"x": np.ones(11)}, hjb=15, dry_run=True)
     with pytest.raises(ValueError, match=r"jobs=0 must be a positive int"):
         study(q, {"x": np.ones(11)}, jobs=0, dry_run=True)
     with pytest.raises(TypeError, match="problem must be a problems.Problem"):
         study("burgers", dry_run=True)
-    assert study(q, {"x": np.ones(11)}, ranks=(1, 2), grid=(41, 9), dry_run=True) is None
+    assert study(q, {"x": np.ones(11)}, hjb={1: GridHJB(41), 2: GridHJB(9)}, dry_run=True) is None
 
 
 # -- problem specs --------------------------------------------------------------------------------

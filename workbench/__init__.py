@@ -26,14 +26,16 @@ from typing import TYPE_CHECKING, Any
 
 __all__ = [
     "HJBFeedback", "open_loop_optimum", "OpenLoopResult", "validate_feedbacks", "ValidationResult",
-    "Gap", "study", "StudySettings", "ReductionSettings", "ValueTest", "StudyResult", "Cache",
+    "Gap", "study", "StudySettings", "ReductionSettings", "GridHJB", "PolynomialHJB", "ValueTest",
+    "StudyResult", "Cache",
 ]
 
 _WHERE = {
     "HJBFeedback": "feedback", "open_loop_optimum": "openloop", "OpenLoopResult": "openloop",
     "validate_feedbacks": "validation", "ValidationResult": "validation", "Gap": "validation",
     "study": "studies", "StudySettings": "studies", "StudyResult": "studies", "ValueTest": "cases",
-    "ReductionSettings": "settings", "Cache": "cache",
+    "ReductionSettings": "settings", "Cache": "cache", "GridHJB": "solvers",
+    "PolynomialHJB": "solvers", "hjb_table": "settings", "default_nodes": "settings",
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
@@ -41,7 +43,8 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
     from .cases import ValueTest
     from .feedback import HJBFeedback
     from .openloop import OpenLoopResult, open_loop_optimum
-    from .settings import ReductionSettings
+    from .settings import ReductionSettings, default_nodes, hjb_table
+    from .solvers import GridHJB, PolynomialHJB
     from .studies import StudyResult, StudySettings, study
     from .validation import Gap, ValidationResult, validate_feedbacks
 

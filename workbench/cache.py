@@ -109,9 +109,11 @@ def _walk(tree: ast.AST):
         todo.extend(ast.iter_child_nodes(node))
 
 
-def _imports(path: pathlib.Path, module: str) -> set[str]:
+def _imports(path: pathlib.Path, module: str, *, lazy: bool = True) -> set[str]:
     """Modules imported anywhere in a file (top level or inside functions), and the
-    ``"module:attribute"`` names of lazy imports."""
+    ``"module:attribute"`` names of lazy imports; with ``lazy``, for a package's
+    ``__init__``, the submodules named in it (the names it loads on first use, for code that
+    imports the package itself)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     out: set[str] = set()
@@ -131,6 +133,10 @@ def _imports(path: pathlib.Path, module: str) -> set[str]:
             m = _LAZY.match(node.value)
             if m:
                 out.add(m.group(1))
+            elif lazy and path.name == "__init__.py" and node.value.isidentifier():
+                # a lazy package's map of names to its submodules: a submodule it can load
+                if _module_file(f"{module}.{node.value}") is not None:
+                    out.add(f"{module}.{node.value}")
     return out
 
 
@@ -139,18 +145,22 @@ def source_files(modules: tuple[str, ...] = COMPUTE_MODULES) -> tuple[pathlib.Pa
     """Every source file of this repository that ``modules`` import, transitively
     (parent packages' ``__init__`` included), sorted."""
     seen: dict[str, pathlib.Path] = {}
-    todo = list(modules)
+    expanded: set[str] = set()
+    todo = [(m, True) for m in modules]
     while todo:
-        name = todo.pop()
-        if name in seen:
+        name, imported = todo.pop()
+        if name in expanded or (name in seen and not imported):
             continue
         path = _module_file(name)
         if path is None:
             continue
         seen[name] = path
         parts = name.split(".")
-        todo.extend(".".join(parts[:k]) for k in range(1, len(parts)))  # parent packages
-        todo.extend(_imports(path, name))
+        # parent packages run their __init__, but their lazy names load only when used
+        todo.extend((".".join(parts[:k]), False) for k in range(1, len(parts)))
+        todo.extend((m, True) for m in _imports(path, name, lazy=imported))
+        if imported:
+            expanded.add(name)
     return tuple(sorted(set(seen.values())))
 
 

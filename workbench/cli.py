@@ -242,6 +242,34 @@ def _degree(text: str | None, index_set: str | None, ranks: tuple):
     return tuple((r, d, kind) for r, d in zip(ranks, values))
 
 
+def _hjb_table(args: argparse.Namespace, ranks: tuple, grid: Any, polynomial: tuple | None) -> dict:
+    """The study's ``{rank: GridHJB | PolynomialHJB}`` from --solver, --minimizer, --grid and
+    --degree (each refused where the solver does not use it)."""
+    from .settings import hjb_table
+
+    solver, minimizer = args.solver or "grid", args.minimizer or "set"
+    if solver == "grid" and polynomial is not None:
+        raise UsageError("--degree is the polynomial solver's; pass --solver polynomial or drop --degree")
+    if solver == "polynomial" and grid is not None:
+        raise UsageError("--grid is the grid solver's nodes per axis; pass --solver grid or drop --grid")
+    if grid is not None and not isinstance(grid, tuple):
+        grid = tuple((r, grid) for r in ranks)
+    elif grid is not None and grid and not isinstance(grid[0], tuple):
+        if len(grid) != len(ranks):
+            raise UsageError(f"--grid: pass one count for all ranks, one per rank ({len(ranks)} for "
+                             f"ranks {list(ranks)}), or RANK:N,...")
+        grid = tuple(zip(ranks, grid))
+    return dict(hjb_table(ranks, solver, grid=grid, polynomial=polynomial, minimizer=minimizer))
+
+
+def _jobs(args: argparse.Namespace) -> Any:
+    """``study``'s ``jobs``: --jobs N, or the --scheduler address (not both)."""
+    if args.scheduler is not None and args.jobs is not None:
+        raise UsageError("--jobs sets the embedded cluster's processes; with --scheduler the cluster's "
+                         "own workers run the cases: pass one of them")
+    return args.scheduler if args.scheduler is not None else args.jobs
+
+
 def _check_paths(out: pathlib.Path, json_path: pathlib.Path | None) -> None:
     """One-line errors for an unusable --out or --json, before anything runs."""
     if out.exists() and not out.is_dir():
@@ -314,24 +342,26 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
 
     stdout = stdout or sys.stdout
     problem, module = load_target(args.target)
+    jobs = _jobs(args)
     states = _load_states(args.initial_states, problem, module) if args.initial_states else None
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else None
     ranks, grid, controls = _ints(args.ranks, "ranks"), _grid(args.grid), _controls(args.controls)
-    polynomial = _degree(args.degree, args.index_set, ranks or StudySettings().reduction.ranks)
+    ranks = ranks or StudySettings().reduction.ranks
+    polynomial = _degree(args.degree, args.index_set, ranks)
     out = args.out or pathlib.Path("results") / f"study-{problem.name}"
     _check_paths(out, args.json)
     progress = Progress(not args.no_progress)
-    choices = dict(methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls, solver=args.solver,
-                   minimizer=args.minimizer, polynomial=polynomial)
     with _usage():
+        table = _hjb_table(args, ranks, grid, polynomial)
+        choices = dict(methods=methods, ranks=ranks, T=args.T, hjb=table, controls=controls)
         base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt),
                                                   ("open_loop_formulation", args.open_loop)) if v is not None})
         # the checks of study() run before its sweep: the dry run raises what a real one would
-        study(problem, states, **choices, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
-              progress=progress, dry_run=True)
+        study(problem, states, **choices, settings=base, cache=None, jobs=jobs, progress=progress,
+              dry_run=True)
     cache = _open_cache(out, progress)
-    result = study(problem, states, **choices, settings=base, cache=cache, jobs=args.jobs,
-                   scheduler=args.scheduler, progress=progress)
+    result = study(problem, states, **choices, settings=base, cache=cache, jobs=jobs,
+                   progress=progress)
     doc = result.to_json()
     _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress)
     if args.json is not None:
@@ -375,7 +405,8 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     # report column only; the paper's scheme is a grid scheme
     variants = (paper_scheme(s1),) if cmd == "paper" and s1.reduction.solver == "grid" else ()
     extra1, extra2 = beside(s1 if cmd in ("table1", "paper") else None,
-                            s2 if cmd in ("table2", "validate", "paper") else None, extended=args.extended)
+                            s2 if cmd in ("table2", "validate", "paper") else None, extended=args.extended,
+                            quick=args.quick)
     ran = run_experiments(s1 if want1 else None, s2 if want2 else None, variants=variants,
                           table1_extra=extra1, table2_extra=extra2, name=cmd, cache=cache, jobs=args.jobs,
                           scheduler=args.scheduler, progress=progress)

@@ -27,10 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+import hjb
 import problems
-from hjb.affine import split
-from problems.integrators import FastCall
-from hjb.polynomial import MINIMIZERS
+from problems import FastCall
 
 __all__ = ["HJBFeedback", "outside_fraction", "linear_feedback"]
 
@@ -155,8 +154,7 @@ class HJBFeedback:
         if not callable(self.gradient):
             raise TypeError(f"gradient must be a callable (N, l) -> (N, l), got "
                             f"{type(self.gradient).__name__}")
-        if self.minimizer not in MINIMIZERS:
-            raise ValueError(f"minimizer must be one of {list(MINIMIZERS)}, got {self.minimizer!r}")
+        problems.check_choice("minimizer", self.minimizer, hjb.MINIMIZERS)
         if self.minimizer == "exact":
             object.__setattr__(self, "_control_cost", self.problem.control_affine_cost())
 
@@ -231,7 +229,7 @@ class HJBFeedback:
         """Exact minimizer over the controls' bounding box and the minimized Hamiltonian."""
         lo_u, hi_u = self.controls.min(axis=0), self.controls.max(axis=0)
         half = 0.5 * (hi_u - lo_u)
-        parts = split(self.problem.f, self.problem.g, Y, self._control_cost,
+        parts = hjb.affine_split(self.problem.f, self.problem.g, Y, self._control_cost,
                       scale=np.where(half > 0, half, 1.0), check=False)
         U = parts.minimize(dv, lo_u, hi_u)
         return U, (parts.f(U) * dv).sum(axis=1) + parts.g(U)

@@ -20,9 +20,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -32,13 +32,10 @@ import problems
 import reduction
 
 from .feedback import HJBFeedback, linear_feedback
+from .settings import default_nodes
+from .solvers import GridHJB, PolynomialHJB
 
-__all__ = ["HJBResidual", "ClosedLoopGap", "training_states", "greedy_options", "HJB_SOLVERS"]
-
-#: Reduced HJB solvers of the indicators.
-HJB_SOLVERS = ("grid", "polynomial")
-# Nodes per axis of the grid solver by rank (the study's defaults).
-_NODES = {1: 41, 2: 15, 3: 9, 4: 7}
+__all__ = ["HJBResidual", "ClosedLoopGap", "training_states", "greedy_options"]
 
 
 def _controls(problem: problems.Problem, controls: Any) -> np.ndarray:
@@ -64,41 +61,40 @@ class HJBResidual:
     ----------
     controls : ndarray, shape (K, m), optional
         Control set of the HJB; default 21 values per component over the control bounds.
-    solver : {'grid', 'polynomial'}
-        ``hjb.solve`` on ``(nodes,) * l`` nodes or ``hjb.solve_polynomial`` of ``degree``.
-    nodes : int, optional
-        Grid nodes per axis; default 41, 15, 9, 7 for l = 1..4 (5 beyond).
-    degree : int
-    minimizer : {'set', 'exact'}
-        As in :class:`workbench.HJBFeedback` (and the polynomial solver).
+    hjb : workbench.GridHJB, workbench.PolynomialHJB, or mapping of rank to them, optional
+        The reduced HJB solver and the feedback's minimizer: one for every rank, or one per
+        rank; default (and for ranks the mapping lacks) the grid solver with
+        ``workbench.settings.default_nodes(rank)`` nodes per axis (41, 15, 9, 7 for
+        l = 1..4, 5 beyond) and the set minimizer.
     margin : float
         The box spans the reduced coordinates of the candidates and ``box_states``, each
         side widened by ``margin`` times its width.
     box_states : ndarray, shape (M, n), optional
         More states the box must contain (e.g. the closed loops' trajectories).
-    hjb_options : mapping
-        More keywords of the solver.
     """
 
     controls: np.ndarray | None = field(default=None, repr=False)
-    solver: str = "grid"
-    nodes: int | None = None
-    degree: int = 6
-    minimizer: str = "set"
+    hjb: Any = None
     margin: float = 0.2
     box_states: np.ndarray | None = field(default=None, repr=False)
-    hjb_options: Mapping[str, Any] = field(default_factory=dict)
     name = "hjb_residual"
 
     def __post_init__(self) -> None:
-        if self.solver not in HJB_SOLVERS:
-            raise ValueError(f"solver must be one of {list(HJB_SOLVERS)}, got {self.solver!r}")
-        if self.minimizer not in ("set", "exact"):
-            raise ValueError(f"minimizer must be one of ['set', 'exact'], got {self.minimizer!r}")
+        entries = dict(self.hjb).values() if isinstance(self.hjb, Mapping) else [self.hjb]
+        if self.hjb is not None and not all(isinstance(e, GridHJB | PolynomialHJB) for e in entries):
+            raise TypeError(f"hjb must be a workbench.GridHJB or PolynomialHJB, a mapping of rank "
+                            f"to them, or None for the grid solver's defaults; got {self.hjb!r:.80}")
+        if isinstance(self.hjb, Mapping):
+            object.__setattr__(self, "hjb", tuple(sorted(self.hjb.items())))
         if not (isinstance(self.margin, (int, float)) and np.isfinite(self.margin)
                 and self.margin >= 0):
             raise ValueError(f"margin={self.margin!r} must be finite and >= 0")
-        object.__setattr__(self, "hjb_options", MappingProxyType(dict(self.hjb_options)))
+
+    def solver_at(self, rank: int) -> GridHJB | PolynomialHJB:
+        """The HJB solver used at ``rank``."""
+        if isinstance(self.hjb, tuple):
+            return dict(self.hjb).get(rank) or GridHJB(default_nodes(rank))
+        return GridHJB(default_nodes(rank)) if self.hjb is None else self.hjb
 
     def solve(self, problem: problems.Problem, basis: reduction.Basis, states: np.ndarray):
         """Reduced model, HJB solution, full-order feedback and box for ``basis``.
@@ -123,18 +119,9 @@ class HJBResidual:
         lo, hi = reduction.box_from_states(basis, X, coverage=1.0, margin=self.margin)
         model = reduction.project(problem, basis, deim_box=(lo, hi))
         U = _controls(problem, self.controls)
-        options = dict(self.hjb_options)
-        options.setdefault("progress", False)
-        if self.solver == "grid":
-            nodes = self.nodes or _NODES.get(basis.rank, 5)
-            sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (nodes,) * basis.rank), U,
-                            discount=problem.discount, **options)
-        else:
-            if self.minimizer == "exact":
-                options.setdefault("control_cost", model.control_cost)
-            sol = hjb.solve_polynomial(model.f, model.g, lo, hi, U, discount=problem.discount,
-                                       degree=self.degree, minimizer=self.minimizer, **options)
-        fb = HJBFeedback.from_solution(problem, basis, sol, minimizer=self.minimizer)
+        entry = self.solver_at(basis.rank)
+        sol = entry.solve(model.f, model.g, (lo, hi), U, discount=problem.discount)
+        fb = HJBFeedback.from_solution(problem, basis, sol, minimizer=entry.minimizer)
         return model, sol, fb, (lo, hi)
 
     def __call__(self, problem: problems.Problem, basis: reduction.Basis, candidates: np.ndarray):
@@ -216,9 +203,7 @@ class ClosedLoopGap:
                                     **dict(open_loop or {}))
             optima.append(res.trajectory.cost)
             objectives.append(res.objective)
-        hjb_settings = HJBResidual(**{**{f: getattr(settings, f) for f in
-                                         ("controls", "solver", "nodes", "degree", "minimizer",
-                                          "margin", "hjb_options")}, "box_states": runs})
+        hjb_settings = dataclasses.replace(settings, box_states=runs)
         return cls(states=X, optima=np.array(optima), objectives=np.array(objectives),
                    hjb=hjb_settings, T=T, dt=dt, hold=hold, integrator=integrator)
 

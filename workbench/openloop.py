@@ -47,7 +47,11 @@ import problems
 __all__ = ["OpenLoopResult", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
 
 HESSIANS = ("limited-memory", "exact")
-FORMULATIONS = ("auto", "collocation", "shooting")
+FORMULATIONS = {
+    "auto": "collocation for small n, single shooting above AUTO_SHOOTING_ABOVE_N",
+    "collocation": "Radau collocation of states and controls, Ipopt",
+    "shooting": "single shooting in the controls (ROS34PW2, exact discrete adjoint), L-BFGS-B",
+}
 
 # 'auto' uses collocation up to this state dimension and shooting above it. Measured with
 # 100 intervals (benchmarks/bench_openloop.py): shooting is several times faster from n = 16

@@ -9,7 +9,6 @@ runs.
 from __future__ import annotations
 
 import functools
-import inspect
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -21,11 +20,10 @@ import problems
 import reduction
 
 from .problemspec import ProblemSpec
-from .registry import BOXES, METHODS, SOLVERS
+from .registry import BOXES, METHODS
 from .settings import plain
 
-__all__ = ["Reduced", "reduce_case", "solve_case", "grid_solve", "polynomial_solve", "check_hjb_options",
-           "control_set", "full_lqr", "plain"]
+__all__ = ["Reduced", "reduce_case", "solve_case", "control_set", "full_lqr", "plain"]
 
 _BOX_DT = 0.05  # output spacing of the reference trajectories that span a 'trajectories' box
 
@@ -154,55 +152,12 @@ def control_set(case: Any) -> np.ndarray:
     return hjb.control_grid(*case.controls)
 
 
-def _options(case: Any) -> dict:
-    options = dict(case.hjb_options)
-    options.setdefault("progress", False)
-    return options
-
-
-def grid_solve(case: Any, red: Reduced, lo: np.ndarray, hi: np.ndarray) -> hjb.HJBSolution:
-    """``hjb.solve`` on ``Grid.uniform(lo, hi, (case.nodes,) * rank)`` over the control set
-    (registry entry ``'grid'``; the grid solver minimizes over the set whatever
-    ``case.minimizer``)."""
-    grid = hjb.Grid.uniform(lo, hi, case.nodes_shape())
-    return hjb.solve(red.model.f, red.model.g, grid, control_set(case), discount=red.problem.discount,
-                     **_options(case))
-
-
-def polynomial_solve(case: Any, red: Reduced, lo: np.ndarray, hi: np.ndarray) -> hjb.PolynomialSolution:
-    """``hjb.solve_polynomial`` on the box with ``case.degree`` and ``case.index_set``, and the
-    improvement step of ``case.minimizer`` (``'exact'``: with the reduced model's R,
-    ``ReducedModel.control_cost``) (registry entry ``'polynomial'``)."""
-    exact = case.minimizer == "exact"
-    return hjb.solve_polynomial(red.model.f, red.model.g, lo, hi, control_set(case),
-                                discount=red.problem.discount, degree=case.degree,
-                                index_set=case.index_set, minimizer=case.minimizer,
-                                control_cost=red.model.control_cost if exact else None, **_options(case))
-
-
-#: Keywords of the hjb solvers that the workbench sets itself (not ``hjb_options``).
-_SET_BY_THE_CASE = {"f", "g", "grid", "lo", "hi", "controls", "discount", "degree", "index_set",
-                    "minimizer", "control_cost"}
-#: The hjb function behind each registered solver (whose keywords ``hjb_options`` may set).
-HJB_FUNCTIONS = {grid_solve: hjb.solve, polynomial_solve: hjb.solve_polynomial}
-
-
-def check_hjb_options(solver: str, options: Any) -> None:
-    """``ValueError`` if an ``hjb_options`` name is not a keyword of ``solver``'s hjb function
-    (or one the workbench sets from the case), listing the valid names."""
-    fn = HJB_FUNCTIONS[SOLVERS[solver]]
-    valid = sorted(set(inspect.signature(fn).parameters) - _SET_BY_THE_CASE)
-    bad = sorted(k for k, _ in options if k not in valid)
-    if bad:
-        raise ValueError(f"hjb_options {bad} are not options of solver {solver!r} (hjb.{fn.__name__}); "
-                         f"valid: {valid}")
-
-
 def solve_case(case: Any, red: Reduced, lo: np.ndarray, hi: np.ndarray) -> hjb.HJBResult:
-    """The reduced HJB on the box ``[lo, hi]`` with the solver ``case.solver``
-    (:data:`workbench.registry.SOLVERS`: its defaults plus ``case.hjb_options``), the
-    problem's discount, progress off."""
-    return SOLVERS[case.solver](case, red, lo, hi)
+    """The reduced HJB on the box ``[lo, hi]`` with the case's solver (``case.hjb``: a
+    :class:`~workbench.GridHJB` or :class:`~workbench.PolynomialHJB`), the problem's
+    discount."""
+    return case.hjb.solve(red.model.f, red.model.g, (lo, hi), control_set(case),
+                          discount=red.problem.discount)
 
 
 def hjb_numbers(sol: hjb.HJBResult) -> dict:

@@ -24,6 +24,8 @@ import importlib
 from collections.abc import Iterator
 from typing import Any
 
+from problems.container import check_choice
+
 __all__ = ["Registry", "PROBLEMS", "METHODS", "SOLVERS", "MINIMIZERS", "INDEX_SETS", "OPEN_LOOP_FORMULATIONS", "INTEGRATORS",
            "SNAPSHOT_INTEGRATORS", "BOXES", "BASELINES"]
 
@@ -35,20 +37,39 @@ class Registry:
     ----------
     what : str
         The option's name in error messages (``'solver'``, ``'methods entry'``).
-    entries : mapping of str to object or ``"module:attribute"``
-        In the order shown to users; :attr:`names` (and iteration) are these.
+    entries : mapping of str to object or ``"module:attribute"``, or ``"module:attribute"``
+        In the order shown to users; :attr:`names` (and iteration) are these. A string
+        names the owner's own mapping of choices to descriptions (e.g.
+        ``"hjb:MINIMIZERS"``), read on first use: the owner keeps the one list.
     optional : mapping of str to object or ``"module:attribute"``, optional
         Entries that are valid and looked up like the others but not among :attr:`names`,
         so that defaults built from :attr:`names` (a study's methods) leave them out.
+    only : tuple of str, optional
+        With an owner's mapping: the subset of its choices this registry offers.
     """
 
-    def __init__(self, what: str, entries: dict[str, Any], *, optional: dict[str, Any] | None = None):
+    def __init__(self, what: str, entries: dict[str, Any] | str, *,
+                 optional: dict[str, Any] | None = None, only: tuple[str, ...] | None = None):
         self.what = what
-        self._entries = dict(entries)
+        self._source = entries if isinstance(entries, str) else dict(entries)
+        self._only = only
         self._optional = dict(optional or {})
-        both = set(self._entries) & set(self._optional)
-        if both:
-            raise ValueError(f"names {sorted(both)} are both default and optional entries")
+        if isinstance(self._source, dict):
+            both = set(self._source) & set(self._optional)
+            if both:
+                raise ValueError(f"names {sorted(both)} are both default and optional entries")
+
+    @property
+    def _entries(self) -> dict[str, Any]:
+        if isinstance(self._source, dict):
+            return self._source
+        owned = _resolve(self._source)
+        if self._only is None:
+            return dict(owned)
+        missing = [k for k in self._only if k not in owned]
+        if missing:
+            raise RuntimeError(f"{self._source} has no entries {missing}")
+        return {k: owned[k] for k in self._only}
 
     def __repr__(self) -> str:
         extra = f", optional={list(self._optional)}" if self._optional else ""
@@ -74,21 +95,27 @@ class Registry:
         return isinstance(name, str) and (name in self._entries or name in self._optional)
 
     def check(self, name: Any, *, what: str | None = None) -> str:
-        """``name`` if it is registered, else ``ValueError`` listing the valid names."""
-        if name not in self:
-            extra = f" (or an optional entry: {list(self._optional)})" if self._optional else ""
-            raise ValueError(f"{what or self.what} must be one of {list(self._entries)}, got "
-                             f"{name!r}{extra}")
-        return name
+        """``name`` if it is registered, else ``ValueError`` listing the valid names
+        (:func:`problems.check_choice`, the one maker of that message)."""
+        return check_choice(what or self.what, name, self.names, optional=self.optional_names)
+
+    def describe(self, name: str) -> str:
+        """The owner's description of ``name`` (a string entry that is not an import path)."""
+        entry = self._entries.get(self.check(name), "")
+        return entry if isinstance(entry, str) and ":" not in entry else ""
 
     def __getitem__(self, name: str) -> Any:
         """The entry for ``name`` (imported if registered as ``"module:attribute"``)."""
         self.check(name)
         entry = self._entries[name] if name in self._entries else self._optional[name]
-        if isinstance(entry, str) and ":" in entry:
-            module, _, attribute = entry.partition(":")
-            entry = getattr(importlib.import_module(module), attribute)
+        if isinstance(entry, str) and ":" in entry and " " not in entry:
+            entry = _resolve(entry)
         return entry
+
+
+def _resolve(path: str) -> Any:
+    module, _, attribute = path.partition(":")
+    return getattr(importlib.import_module(module), attribute)
 
 
 #: Shipped problems, built by name (``PROBLEMS[name](**options)``).
@@ -113,47 +140,32 @@ METHODS = Registry("methods entry", {
     "RiccGreedy": "workbench.greedy:greedy_options",
 })
 
-#: Reduced HJB solvers, called as ``solver(case, reduced, lo, hi)`` (a
-#: :class:`~workbench.settings.ReductionCase`, its :class:`~workbench.pipeline.Reduced`
-#: model and the box) and returning an ``hjb.HJBResult``.
+#: Reduced HJB solvers of a study's rank: the class that holds one rank's choice
+#: (:class:`workbench.GridHJB`: nodes per axis and ``hjb.GridSettings``;
+#: :class:`workbench.PolynomialHJB`: ``hjb.PolynomialSettings``).
 SOLVERS = Registry("solver", {
-    "grid": "workbench.pipeline:grid_solve",  # hjb.solve: semi-Lagrangian scheme on a tensor grid
-    "polynomial": "workbench.pipeline:polynomial_solve",  # hjb.solve_polynomial: policy iteration
+    "grid": "workbench.solvers:GridHJB",  # hjb.solve: semi-Lagrangian scheme on a tensor grid
+    "polynomial": "workbench.solvers:PolynomialHJB",  # hjb.solve_polynomial: policy iteration
 })
 
 #: The argmin of the Hamiltonian ``f(x,u) . p + g(x,u)`` in the feedback (and in the HJB
-#: solve of a solver that supports it: ``'polynomial'``).
-MINIMIZERS = Registry("minimizer", {
-    "set": "over the discrete control set (the paper's)",
-    "exact": "exactly over the control set's bounding box (control-affine f, quadratic control cost)",
-})
+#: solve of a solver that supports it: ``'polynomial'``); owned by :mod:`hjb`.
+MINIMIZERS = Registry("minimizer", "hjb:MINIMIZERS")
 
-#: Formulations of the open-loop optimum (``workbench.open_loop_optimum(formulation=...)``).
-OPEN_LOOP_FORMULATIONS = Registry("open_loop_formulation", {
-    "auto": "collocation for small n, single shooting above workbench.openloop.AUTO_SHOOTING_ABOVE_N",
-    "collocation": "Radau collocation of states and controls, Ipopt",
-    "shooting": "single shooting in the controls (ROS34PW2, exact discrete adjoint), L-BFGS-B",
-})
+#: Formulations of the open-loop optimum (``workbench.open_loop_optimum(formulation=...)``),
+#: owned by :mod:`workbench.openloop`.
+OPEN_LOOP_FORMULATIONS = Registry("open_loop_formulation", "workbench.openloop:FORMULATIONS")
 
-#: Index sets of the polynomial solver's space (``hjb.solve_polynomial(index_set=...)``).
-INDEX_SETS = Registry("index_set", {
-    "total": "|a|_1 <= degree",
-    "hyperbolic": "prod(a_i + 1) <= degree + 1",
-})
+#: Index sets of the polynomial solver's space (``hjb.PolynomialSettings(index_set=...)``),
+#: owned by :mod:`hjb`.
+INDEX_SETS = Registry("index_set", "hjb:INDEX_SETS")
 
 #: Integrators of the full-order closed loops (``problems.simulate(method=...)``): the stiff
 #: ones, whose step is not limited by the diffusion.
-INTEGRATORS = Registry("integrator", {
-    "radau": "Radau IIA (order 5), AD Jacobian",
-    "bdf": "BDF (orders 1-5), AD Jacobian",
-})
+INTEGRATORS = Registry("integrator", "problems:SIMULATION_METHODS", only=("radau", "bdf"))
 
 #: Integrators of the POD snapshot runs (the paper: explicit Euler with a small step).
-SNAPSHOT_INTEGRATORS = Registry("snapshot_integrator", {
-    "euler": "explicit Euler (the paper's; refuses a step beyond its stability limit)",
-    "radau": "Radau IIA, for stiff problems",
-    "bdf": "BDF, for stiff problems",
-})
+SNAPSHOT_INTEGRATORS = Registry("snapshot_integrator", "problems:SIMULATION_METHODS")
 
 #: HJB boxes: ``'paper'`` is ``[-a |w_i|_1, a |w_i|_1]``; ``'trajectories'`` spans the
 #: reduced coordinates of the uncontrolled and LQR closed loops from the box states.

@@ -60,9 +60,9 @@ def _optimizer(numbers: Mapping) -> str:
     return "L-BFGS-B" if numbers.get("formulation") == "shooting" else "Ipopt"
 
 
-def row_label(reduction, method: str) -> str:
+def row_label(minimizer: str, method: str) -> str:
     """``'HJB Ricc'``, or ``'HJB Ricc, exact minimizer'``."""
-    return f"HJB {method}" + (", exact minimizer" if reduction.minimizer == "exact" else "")
+    return f"HJB {method}" + (", exact minimizer" if minimizer == "exact" else "")
 
 
 def costs_markdown(result, paper: Mapping | None = None, extra: Sequence = ()) -> str:
@@ -79,16 +79,17 @@ def costs_markdown(result, paper: Mapping | None = None, extra: Sequence = ()) -
     results = (result, *extra)
     states = result.settings.initial_states
     main = result.settings.reduction.solver
-    cols = sorted({(r, res.settings.reduction.solver) for res in results for r in res.settings.reduction.ranks},
-                  key=lambda c: (c[0], c[1] != main))
+    cols = sorted({(r, res.settings.reduction.solver_at(r).solver) for res in results
+                   for r in res.settings.reduction.ranks}, key=lambda c: (c[0], c[1] != main))
     rows: dict = {}
     for res in results:
         red = res.settings.reduction
         for m in red.methods:
-            cells = rows.setdefault((m, red.minimizer), {})
             for r in red.ranks:
+                entry = red.solver_at(r)
+                cells = rows.setdefault((m, entry.minimizer), {})
                 for x in states:
-                    cells.setdefault((x, r, red.solver), res.entry(m, r).numbers["cost"][x])
+                    cells.setdefault((x, r, entry.solver), res.entry(m, r).numbers["cost"][x])
     methods = list(dict.fromkeys(m for m, _ in rows))
     out = []
     for m in methods:
@@ -105,7 +106,7 @@ def costs_markdown(result, paper: Mapping | None = None, extra: Sequence = ()) -
                     if theirs is not None and solver == main and c is not None:
                         cell += f" ({fmt(theirs)})"
                     line.append(cell)
-            out.append([row_label(dataclasses.replace(result.settings.reduction, minimizer=mz), m)] + line)
+            out.append([row_label(mz, m)] + line)
     head = ["feedback"] + [f"{x}, l={r}" + (f" ({solver})" if solver != main else "")
                            for x in states for r, solver in cols]
     return _table(head, out)

@@ -23,9 +23,11 @@ import numpy as np
 
 from .problemspec import ProblemSpec
 from .registry import BOXES, INDEX_SETS, METHODS, MINIMIZERS, SNAPSHOT_INTEGRATORS, SOLVERS
+from .solvers import QUIET_GRID, QUIET_POLYNOMIAL, GridHJB, PolynomialHJB
 
 __all__ = ["ReductionSettings", "ReductionCase", "as_dict", "freeze_options", "normalize_controls",
-           "normalize_polynomial", "plain", "OMIT_DEFAULT", "DEFAULT_POLYNOMIAL"]
+           "normalize_polynomial", "hjb_table", "plain", "OMIT_DEFAULT", "DEFAULT_POLYNOMIAL",
+           "DEFAULT_NODES", "default_nodes"]
 
 #: Field metadata: leave the field out of :func:`as_dict` while it has its default value.
 OMIT_DEFAULT = {"omit_default": True}
@@ -36,6 +38,13 @@ OMIT_DEFAULT = {"omit_default": True}
 #: choose their own (:mod:`workbench.paper.settings`).
 DEFAULT_POLYNOMIAL = ((1, 12, "total"), (2, 10, "total"), (3, 8, "total"), (4, 8, "total"),
                       (5, 8, "total"), (6, 8, "total"), (7, 24, "hyperbolic"), (8, 24, "hyperbolic"))
+#: HJB nodes per axis of the ``'grid'`` solver by rank (about 2e3 to 3e3 nodes).
+DEFAULT_NODES = {1: 41, 2: 15, 3: 9, 4: 7}
+
+
+def default_nodes(rank: int) -> int:
+    """Default HJB nodes per axis for ``rank`` (5 beyond rank 4)."""
+    return DEFAULT_NODES.get(rank, 5)
 
 
 def freeze_options(options: Mapping[str, Any] | tuple | None, *, name: str) -> tuple:
@@ -165,6 +174,50 @@ def normalize_polynomial(polynomial: Any) -> tuple:
     return tuple(out[r] for r in sorted(out))
 
 
+def hjb_table(ranks: tuple, solver: str = "grid", *, grid: Any = None, polynomial: Any = None,
+              minimizer: str = "set", settings: Any = None) -> tuple:
+    """The per-rank HJB solvers ``((rank, GridHJB | PolynomialHJB), ...)`` of one solver.
+
+    Parameters
+    ----------
+    ranks : tuple of int
+    solver : {'grid', 'polynomial'}
+        :data:`workbench.registry.SOLVERS`.
+    grid : mapping or pairs of (rank, nodes), optional
+        Nodes per axis (``'grid'``); default :data:`DEFAULT_NODES` (5 beyond rank 4).
+    polynomial : ((rank, degree[, index_set]), ...), optional
+        The space per rank (``'polynomial'``); default :data:`DEFAULT_POLYNOMIAL`.
+    minimizer : {'set', 'exact'}
+        The feedback's (and the polynomial solve's) minimizer.
+    settings : hjb.GridSettings or hjb.PolynomialSettings, optional
+        The solver's settings (the polynomial space and minimizer are set per rank);
+        default without progress lines.
+    """
+    SOLVERS.check(solver)
+    MINIMIZERS.check(minimizer)
+    ranks = tuple(ranks)
+    if solver == "grid":
+        base = QUIET_GRID if settings is None else settings
+        nodes = {r: default_nodes(r) for r in ranks} | dict(grid or {})
+        for r, n in nodes.items():
+            check_positive(f"grid[{r}]", n, integer=True)
+        return tuple((r, GridHJB(nodes[r], base, minimizer)) for r in ranks)
+    base = QUIET_POLYNOMIAL if settings is None else settings
+    if not hasattr(base, "degree"):
+        raise TypeError(f"settings must be an hjb.PolynomialSettings for solver='polynomial', got "
+                        f"{type(base).__name__}")
+    spaces = {e[0]: e for e in normalize_polynomial(DEFAULT_POLYNOMIAL if polynomial is None
+                                                    else polynomial)}
+    missing = [r for r in ranks if r not in spaces]
+    if missing:
+        raise ValueError(
+            f"polynomial has no (rank, degree, index_set) entry for ranks {missing}; pass "
+            f"polynomial=((rank, degree, index_set), ...) covering ranks {list(ranks)}"
+        )
+    return tuple((r, PolynomialHJB(base.replace(degree=spaces[r][1], index_set=spaces[r][2],
+                                                minimizer=minimizer))) for r in ranks)
+
+
 @dataclass(frozen=True)
 class ReductionCase:
     """How one method and rank builds its basis, box, HJB solution and feedback.
@@ -175,28 +228,18 @@ class ReductionCase:
     method : str
         A key of :data:`workbench.registry.METHODS`.
     rank : int
-    nodes : int
-        HJB nodes per axis of the ``'grid'`` solver (grid ``(nodes,) * rank``); 0 for the
-        ``'polynomial'`` solver.
     controls : tuple of (lo, hi, count)
         One triple per control component.
-    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, solver, hjb_options
+    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator
         See :class:`ReductionSettings`.
-    minimizer : str
-        :data:`workbench.registry.MINIMIZERS`: of the feedback, and of the HJB solve for the
-        ``'polynomial'`` solver (the ``'grid'`` solver minimizes over the set).
-    degree, index_set : int, str
-        The ``'polynomial'`` solver's space (0 and ``''`` for the grid solver).
-
-    ``minimizer``, ``degree`` and ``index_set`` are left out of the cache key while they have
-    their defaults, so the grid cases with the discrete minimizer keep the keys they had
-    before these fields existed.
+    hjb : GridHJB or PolynomialHJB
+        The reduced HJB solver of this rank (its type picks the solver) and the feedback's
+        minimizer.
     """
 
     problem: ProblemSpec
     method: str
     rank: int
-    nodes: int
     controls: tuple
     box: str
     a: float
@@ -204,25 +247,23 @@ class ReductionCase:
     snapshot_T: float
     snapshot_dt: float
     snapshot_integrator: str
-    solver: str
-    hjb_options: tuple
-    minimizer: str = dataclasses.field(default="set", metadata=OMIT_DEFAULT)
-    degree: int = dataclasses.field(default=0, metadata=OMIT_DEFAULT)
-    index_set: str = dataclasses.field(default="", metadata=OMIT_DEFAULT)
+    hjb: GridHJB | PolynomialHJB
 
-    def nodes_shape(self) -> tuple[int, ...]:
-        """HJB grid shape ``(nodes,) * rank``."""
-        return (self.nodes,) * self.rank
+    @property
+    def solver(self) -> str:
+        """``'grid'`` or ``'polynomial'``."""
+        return self.hjb.solver
+
+    @property
+    def minimizer(self) -> str:
+        """The feedback's minimizer."""
+        return self.hjb.minimizer
 
     @property
     def size(self) -> int:
         """Unknowns of the HJB solve: grid nodes, or the multi-indices of the polynomial space
         (the solver drops the constant when it anchors V at an equilibrium)."""
-        if self.solver == "polynomial":
-            from hjb.polyspace import multi_indices
-
-            return int(multi_indices(self.rank, self.degree, self.index_set).shape[0])
-        return self.nodes ** self.rank
+        return self.hjb.size(self.rank)
 
 
 @dataclass(frozen=True)
@@ -235,9 +276,12 @@ class ReductionSettings:
         Keys of :data:`workbench.registry.METHODS` (``'POD'``, ``'PODadj'``, ``'BT'``,
         ``'Ricc'``), distinct.
     ranks : tuple of int
-    grid : tuple of (rank, nodes)
-        HJB nodes per axis for each rank (odd, so the origin is a node), for the ``'grid'``
-        solver (which needs an entry for every rank).
+    hjb : mapping of rank to GridHJB or PolynomialHJB
+        The reduced HJB solver per rank (:class:`workbench.GridHJB`: nodes per axis and
+        ``hjb.GridSettings``; :class:`workbench.PolynomialHJB`: ``hjb.PolynomialSettings``),
+        each with the feedback's minimizer; an entry for every rank. Stored as sorted
+        ``(rank, solver)`` pairs. Default: the grid solver with :data:`DEFAULT_NODES`;
+        :func:`hjb_table` and :meth:`with_hjb` build others.
     controls : (lo, hi, count) or tuple of such triples
         Discrete control set: ``count`` equidistant values per control component; empty
         (the default): 21 values per component over the problem's ``control_bounds``
@@ -250,26 +294,11 @@ class ReductionSettings:
     snapshot_T, snapshot_dt, snapshot_integrator
         POD / POD-adjoint snapshot run: ``u = sin t`` on ``[0, snapshot_T]`` from the set
         point with ``problems.simulate(method=snapshot_integrator, dt=snapshot_dt)``.
-    solver : str
-        :data:`workbench.registry.SOLVERS`: ``'grid'`` (``hjb.solve`` on ``grid``) or
-        ``'polynomial'`` (``hjb.solve_polynomial`` in the space ``polynomial``).
-    hjb_options : tuple of (name, value)
-        Extra keywords of the solver (``hjb.solve`` or ``hjb.solve_polynomial``); empty
-        means its defaults.
-    polynomial : tuple of (rank, degree, index_set)
-        The ``'polynomial'`` solver's space per rank (:data:`workbench.registry.INDEX_SETS`;
-        ``(rank, degree)`` means the total degree), which needs an entry for every rank;
-        default :data:`DEFAULT_POLYNOMIAL` (ranks 1 to 8).
-    minimizer : str
-        :data:`workbench.registry.MINIMIZERS`: ``'set'`` (the paper's; the argmin over the
-        control set) or ``'exact'`` (the exact argmin over its bounding box, for
-        control-affine problems with quadratic control cost), in the full-order feedback and
-        in the ``'polynomial'`` solver's improvement step.
     """
 
     methods: tuple = METHODS.names
     ranks: tuple = (1, 2, 3)
-    grid: tuple = ((1, 41), (2, 15), (3, 9), (4, 7))
+    hjb: Any = hjb_table((1, 2, 3, 4))
     controls: tuple = ()
     box: str = "trajectories"
     a: float = 0.2
@@ -277,10 +306,6 @@ class ReductionSettings:
     snapshot_T: float = 2 * math.pi
     snapshot_dt: float = 1e-3
     snapshot_integrator: str = "euler"
-    solver: str = "grid"
-    hjb_options: tuple = ()
-    polynomial: tuple = DEFAULT_POLYNOMIAL
-    minimizer: str = "set"
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__.__get__(self)
@@ -292,24 +317,20 @@ class ReductionSettings:
         ranks = tuple(self.ranks)
         if not ranks or any(isinstance(r, bool) or not isinstance(r, int) or r < 1 for r in ranks):
             raise ValueError(f"ranks must be positive ints, got {self.ranks!r}")
-        SOLVERS.check(self.solver)
-        MINIMIZERS.check(self.minimizer)
-        grid = dict(self.grid)
-        missing = [r for r in ranks if r not in grid]
-        if missing and self.solver == "grid":
-            raise ValueError(
-                f"grid has no nodes-per-axis entry for ranks {missing}; pass grid=((rank, nodes), ...) "
-                f"covering ranks {list(ranks)}"
-            )
-        for r, nodes in grid.items():
-            check_positive(f"grid[{r}]", nodes, integer=True)
-        polynomial = normalize_polynomial(self.polynomial)
-        missing = [r for r in ranks if r not in {e[0] for e in polynomial}]
-        if missing and self.solver == "polynomial":
-            raise ValueError(
-                f"polynomial has no (rank, degree, index_set) entry for ranks {missing}; pass "
-                f"polynomial=((rank, degree, index_set), ...) covering ranks {list(ranks)}"
-            )
+        table = dict(self.hjb) if isinstance(self.hjb, Mapping | tuple | list) else None
+        if table is None:
+            raise TypeError(f"hjb must map ranks to workbench.GridHJB or PolynomialHJB, got "
+                            f"{type(self.hjb).__name__}")
+        for r, entry in table.items():
+            if not isinstance(entry, GridHJB | PolynomialHJB):
+                raise TypeError(f"hjb[{r!r}] must be a workbench.GridHJB or PolynomialHJB, got "
+                                f"{type(entry).__name__} (e.g. workbench.GridHJB(15) or "
+                                "workbench.PolynomialHJB(hjb.PolynomialSettings(degree=8)))")
+        missing = [r for r in ranks if r not in table]
+        if missing:
+            raise ValueError(f"hjb has no solver for ranks {missing}; pass hjb={{rank: "
+                             f"workbench.GridHJB(nodes) or PolynomialHJB(...)}} covering ranks "
+                             f"{list(ranks)} (or use ReductionSettings.with_hjb)")
         BOXES.check(self.box)
         SNAPSHOT_INTEGRATORS.check(self.snapshot_integrator)
         check_positive("a", self.a)
@@ -320,10 +341,53 @@ class ReductionSettings:
         check_positive("snapshot_dt", self.snapshot_dt)
         set_("methods", methods)
         set_("ranks", ranks)
-        set_("grid", tuple(sorted((int(r), int(n)) for r, n in grid.items())))
-        set_("polynomial", polynomial)
+        set_("hjb", tuple(sorted(table.items())))
         set_("controls", normalize_controls(self.controls))
-        set_("hjb_options", freeze_options(self.hjb_options, name="hjb_options"))
+
+    def solver_at(self, rank: int) -> GridHJB | PolynomialHJB:
+        """The HJB solver of ``rank``."""
+        return dict(self.hjb)[rank]
+
+    def _uniform(self, name: str) -> str:
+        kinds = {getattr(self.solver_at(r), name) for r in self.ranks}
+        return kinds.pop() if len(kinds) == 1 else "mixed"
+
+    @property
+    def solver(self) -> str:
+        """``'grid'`` or ``'polynomial'`` if every rank uses it, else ``'mixed'``."""
+        return self._uniform("solver")
+
+    @property
+    def minimizer(self) -> str:
+        """``'set'`` or ``'exact'`` if every rank's feedback uses it, else ``'mixed'``."""
+        return self._uniform("minimizer")
+
+    def with_hjb(self, solver: str | None = None, *, ranks: tuple | None = None, grid: Any = None,
+                 polynomial: Any = None, minimizer: str | None = None,
+                 settings: Any = None) -> "ReductionSettings":
+        """A copy with the HJB table rebuilt by :func:`hjb_table` (and ``ranks``).
+
+        What is not given is kept from this table where the ranks have entries of the same
+        solver: the solver and minimizer (if uniform), the nodes per axis, the polynomial
+        spaces and the settings.
+        """
+        ranks = self.ranks if ranks is None else tuple(ranks)
+        solver = self.solver if solver is None else solver
+        minimizer = self.minimizer if minimizer is None else minimizer
+        for name, value in (("solver", solver), ("minimizer", minimizer)):
+            if value == "mixed":
+                raise ValueError(f"the ranks use different {name}s; pass {name}= to with_hjb")
+        same = {r: e for r, e in self.hjb if e.solver == solver}
+        if settings is None and same:
+            settings = next(iter(same.values())).settings
+        if solver == "grid":
+            grid = {r: e.nodes for r, e in same.items()} | dict(grid or {})
+        elif polynomial is None:
+            known = {r: (r, e.settings.degree, e.settings.index_set) for r, e in same.items()}
+            polynomial = tuple(({e[0]: e for e in DEFAULT_POLYNOMIAL} | known).values())
+        table = hjb_table(ranks, solver, grid=grid, polynomial=polynomial, minimizer=minimizer,
+                          settings=settings)
+        return dataclasses.replace(self, ranks=ranks, hjb=table)
 
     def case(self, problem: ProblemSpec, method: str, rank: int) -> ReductionCase:
         """The reduction of one method and rank.
@@ -331,22 +395,13 @@ class ReductionSettings:
         Raises
         ------
         ValueError
-            Empty ``controls``; an ``hjb_options`` name the solver does not take.
+            Empty ``controls``.
         """
         if not self.controls:
             raise ValueError("controls=() means the problem's control bounds, which workbench.study "
                              "fills in; pass controls=(lo, hi, count) to build cases directly")
-        from .pipeline import check_hjb_options
-
-        check_hjb_options(self.solver, self.hjb_options)
-        if self.solver == "polynomial":
-            _, degree, index_set = next(e for e in self.polynomial if e[0] == rank)
-            space = dict(nodes=0, degree=degree, index_set=index_set)
-        else:
-            space = dict(nodes=dict(self.grid)[rank])
         return ReductionCase(
             problem=problem, method=method, rank=rank, controls=self.controls, box=self.box, a=self.a,
             box_margin=self.box_margin, snapshot_T=self.snapshot_T, snapshot_dt=self.snapshot_dt,
-            snapshot_integrator=self.snapshot_integrator, solver=self.solver,
-            hjb_options=self.hjb_options, minimizer=self.minimizer, **space,
+            snapshot_integrator=self.snapshot_integrator, hjb=self.solver_at(rank),
         )

@@ -32,19 +32,13 @@ import numpy as np
 from .cases import BaselineCase, StudyCase, ValueTest, run_any
 from .problemspec import ProblemSpec
 from .registry import BASELINES, INTEGRATORS, OPEN_LOOP_FORMULATIONS
-from .settings import OMIT_DEFAULT, ReductionSettings, as_dict, check_positive, plain
+from .settings import (OMIT_DEFAULT, ReductionSettings, as_dict, check_positive, default_nodes,
+                       plain)
 
-__all__ = ["study", "StudySettings", "StudyResult", "default_nodes", "sweep_order", "work"]
+__all__ = ["study", "StudySettings", "StudyResult", "sweep_order", "work"]
 
-#: HJB nodes per axis by rank when ``grid`` is not given (about 2e3 to 3e3 nodes).
-DEFAULT_NODES = {1: 41, 2: 15, 3: 9, 4: 7}
 #: Values per control component when ``controls`` is not given.
 DEFAULT_CONTROL_COUNT = 21
-
-
-def default_nodes(rank: int) -> int:
-    """Default HJB nodes per axis for ``rank`` (5 beyond rank 4)."""
-    return DEFAULT_NODES.get(rank, 5)
 
 
 def _multiple(name: str, value: float, of_name: str, of: float) -> None:
@@ -291,30 +285,31 @@ def _controls_from(problem, controls) -> tuple:
     return tuple((float(lo[i]), float(hi[i]), count) for i in range(problem.m))
 
 
-def _grid_from(ranks: tuple, grid) -> tuple:
-    if grid is None:
-        return tuple((r, default_nodes(r)) for r in ranks)
-    if isinstance(grid, int | np.integer) and not isinstance(grid, bool):
-        return tuple((r, int(grid)) for r in ranks)
-    grid = tuple(grid)
-    if grid and all(isinstance(g, tuple | list) and len(g) == 2 for g in grid):
-        return tuple((int(r), int(n)) for r, n in grid)
-    if len(grid) != len(ranks):
-        raise ValueError(f"grid={grid!r}: pass one nodes-per-axis count for all ranks, one per rank "
-                         f"({len(ranks)} for ranks {list(ranks)}), or ((rank, nodes), ...)")
-    return tuple(zip(ranks, (int(n) for n in grid)))
+def _with_hjb(red: ReductionSettings, ranks: tuple | None, hjb: Any) -> ReductionSettings:
+    """``red`` with the ranks and HJB table of :func:`study`'s ``ranks`` and ``hjb``."""
+    import hjb as _hjb
 
+    from .solvers import GridHJB, PolynomialHJB
 
-def _polynomial_from(ranks: tuple, polynomial) -> tuple:
-    if isinstance(polynomial, int | np.integer) and not isinstance(polynomial, bool):
-        return tuple((r, int(polynomial), "total") for r in ranks)
-    polynomial = tuple(polynomial)
-    if polynomial and all(isinstance(e, tuple | list) for e in polynomial):
-        return polynomial
-    if len(polynomial) != len(ranks):
-        raise ValueError(f"polynomial={polynomial!r}: pass one degree for all ranks, one per rank "
-                         f"({len(ranks)} for ranks {list(ranks)}), or ((rank, degree, index_set), ...)")
-    return tuple((r, d, "total") for r, d in zip(ranks, polynomial))
+    if hjb is None:
+        return red if ranks is None else red.with_hjb(ranks=ranks)
+    if isinstance(hjb, str):
+        return red.with_hjb(hjb, ranks=ranks)
+    if isinstance(hjb, _hjb.GridSettings | _hjb.PolynomialSettings):
+        solver = "grid" if isinstance(hjb, _hjb.GridSettings) else "polynomial"
+        minimizer = getattr(hjb, "minimizer", None)
+        return red.with_hjb(solver, ranks=ranks, settings=hjb, minimizer=minimizer)
+    if isinstance(hjb, Mapping) and all(isinstance(k, str) for k in hjb):
+        return red.with_hjb(ranks=ranks, **hjb)
+    if isinstance(hjb, Mapping) and all(isinstance(v, GridHJB | PolynomialHJB) for v in hjb.values()):
+        ranks = tuple(hjb) if ranks is None else ranks
+        return dataclasses.replace(red, ranks=ranks, hjb=dict(hjb))
+    raise TypeError(
+        f"hjb must be 'grid' or 'polynomial', an hjb.GridSettings or hjb.PolynomialSettings, "
+        f"a mapping of rank to workbench.GridHJB / PolynomialHJB, or the keywords of "
+        f"ReductionSettings.with_hjb (solver, grid, polynomial, minimizer, settings); got "
+        f"{type(hjb).__name__} {hjb!r:.80}"
+    )
 
 
 def _with_states(problem, initial_states):
@@ -341,15 +336,11 @@ def study(
     methods: Sequence[str] | None = None,
     ranks: Sequence[int] | None = None,
     T: float | None = None,
-    grid: Any = None,
+    hjb: Any = None,
     controls: Any = None,
-    solver: str | None = None,
-    minimizer: str | None = None,
-    polynomial: Any = None,
     settings: StudySettings | None = None,
     cache: Any = None,
-    jobs: int | None = None,
-    scheduler: Any = None,
+    jobs: Any = None,
     progress: Any = True,
     dry_run: bool = False,
 ) -> StudyResult | None:
@@ -368,31 +359,27 @@ def study(
         Default ``(1, 2, 3)`` (``settings.reduction.ranks``).
     T : float, optional
         Horizon of the closed loops (a multiple of the hold; default 5).
-    grid : int, sequence of int, or ((rank, nodes), ...), optional
-        HJB nodes per axis: one count for every rank, one per rank, or pairs; default
-        :func:`default_nodes`.
+    hjb : str, hjb settings, or mapping, optional
+        The reduced HJB solver per rank: ``'grid'`` or ``'polynomial'`` (the solver with
+        its defaults, :data:`workbench.settings.DEFAULT_NODES` and
+        :data:`~workbench.settings.DEFAULT_POLYNOMIAL`); an ``hjb.GridSettings`` or
+        ``hjb.PolynomialSettings`` (that solver with these settings at every rank); a mapping
+        of rank to :class:`workbench.GridHJB` / :class:`workbench.PolynomialHJB`; or the
+        keywords of :meth:`ReductionSettings.with_hjb` (e.g. ``{'solver': 'grid',
+        'minimizer': 'exact', 'grid': {2: 21}}``). Default: ``settings``' table (the grid
+        solver), extended to ``ranks``.
     controls : int or (lo, hi, count) or tuple of triples, optional
         Discrete control set; an int is the count per component over the problem's
         ``control_bounds``; default 21 values per component over the bounds.
-    solver : str, optional
-        :data:`workbench.registry.SOLVERS`: ``'grid'`` (the default) or ``'polynomial'``.
-    minimizer : str, optional
-        :data:`workbench.registry.MINIMIZERS`: ``'set'`` (the default, the paper's) or
-        ``'exact'``, in the feedback and in the polynomial solver.
-    polynomial : int, sequence of int, or ((rank, degree[, index_set]), ...), optional
-        The polynomial solver's degree: one for every rank, one per rank, or entries (total
-        degree unless an index set is given); default
-        :data:`workbench.settings.DEFAULT_POLYNOMIAL`.
     settings : StudySettings, optional
         Everything else (hold, output grid, integrator, box, snapshot run, baselines,
         open-loop transcription, HJB options); the keywords above override it.
     cache : workbench.Cache, optional
         Reuse and store results (default: none, everything is computed).
-    jobs : int, optional
-        Worker processes of the embedded Dask ``LocalCluster`` (default: the cores;
-        ``jobs=1`` runs in this process).
-    scheduler : str or distributed.Client, optional
-        An existing Dask cluster instead of the embedded one.
+    jobs : int, str or distributed.Client, optional
+        Where the cases run: an int is the worker processes of the embedded Dask
+        ``LocalCluster`` (default: the cores; ``jobs=1`` runs in this process); a scheduler
+        address or a ``distributed.Client`` is an existing cluster.
     progress : bool or workbench.sweep.Progress
     dry_run : bool
         Check everything (arguments, settings, initial states, jobs) and return None
@@ -418,26 +405,12 @@ def study(
         raise TypeError(f"settings must be a StudySettings, got {type(settings).__name__}")
     base = settings if settings is not None else StudySettings()
     p = _with_states(problem, initial_states)
-    red = base.reduction
+    red = _with_hjb(base.reduction, None if ranks is None else tuple(ranks), hjb)
     red_changes: dict = {}
     if methods is not None:
         red_changes["methods"] = tuple(methods)
-    new_ranks = tuple(ranks) if ranks is not None else red.ranks
-    if grid is not None:
-        red_changes["grid"] = _grid_from(new_ranks, grid)
-    elif ranks is not None:
-        known = dict(red.grid)
-        red_changes["grid"] = tuple((r, known.get(r, default_nodes(r))) for r in new_ranks)
-    if ranks is not None:
-        red_changes["ranks"] = new_ranks
     if controls is not None or not red.controls:
         red_changes["controls"] = _controls_from(p, controls)
-    if solver is not None:
-        red_changes["solver"] = solver
-    if minimizer is not None:
-        red_changes["minimizer"] = minimizer
-    if polynomial is not None:
-        red_changes["polynomial"] = _polynomial_from(new_ranks, polynomial)
     changes: dict = {"reduction": dataclasses.replace(red, **red_changes)}
     if T is not None:
         changes["T"] = T
@@ -450,19 +423,21 @@ def study(
                          f"{list(p.initial_states)}")
     if s.value_test is None and not s.initial_states:
         raise ValueError("a study needs initial states (closed loops) or a value_test")
-    if s.reduction.minimizer == "exact":
+    if "exact" in {e.minimizer for _, e in s.reduction.hjb}:
         p.control_affine_cost()  # ValueError now, not in every worker
+    jobs_and_scheduler = ((jobs, None) if jobs is None or isinstance(jobs, int | np.integer)
+                          else (None, jobs))
     spec = ProblemSpec.from_problem(p)
     cases, baselines = s.cases(spec), s.baseline_cases(spec)
     if dry_run:
         from .sweep import check_jobs
 
-        check_jobs(jobs, scheduler)
+        check_jobs(*jobs_and_scheduler)
         return None
     start = time.perf_counter()
     order = sweep_order(cases + baselines)
-    results = run_cases(p.name, order, run_any, cache=cache, jobs=jobs, scheduler=scheduler,
-                        progress=progress)
+    results = run_cases(p.name, order, run_any, cache=cache, jobs=jobs_and_scheduler[0],
+                        scheduler=jobs_and_scheduler[1], progress=progress)
     by_case = dict(zip(order, results))
     return StudyResult(name=p.name, problem=spec, settings=s, cases=cases,
                        results=[by_case[c] for c in cases], baselines=baselines,

@@ -240,10 +240,11 @@ def feedback_name(reduction, method: str, rank: int) -> str:
     """``'Ricc l=4'``, with the solver and minimizer when they are not the defaults
     (``'Ricc l=6 polynomial exact'``)."""
     name = f"{method} l={rank}"
-    if reduction.solver != "grid":
-        name += f" {reduction.solver}"
-    if reduction.minimizer != "set":
-        name += f" {reduction.minimizer}"
+    entry = reduction.solver_at(rank)
+    if entry.solver != "grid":
+        name += f" {entry.solver}"
+    if entry.minimizer != "set":
+        name += f" {entry.minimizer}"
     return name
 
 

@@ -21,11 +21,11 @@ import math
 import numpy as np
 
 from ..registry import METHODS
-from ..settings import ReductionSettings
+from ..settings import ReductionSettings, hjb_table
 from ..studies import StudySettings, ValueTest
 
 __all__ = ["table1_settings", "table2_settings", "table1_problem", "table2_problem", "paper_scheme",
-           "exact_rows", "polynomial_columns", "beside", "FIGURE_RANK", "EXTENDED_RANKS", "TABLE1_POLYNOMIAL",
+           "exact_rows", "polynomial_columns", "beside", "table1_spaces", "table2_spaces", "FIGURE_RANK", "EXTENDED_RANKS", "TABLE1_POLYNOMIAL",
            "TABLE2_POLYNOMIAL"]
 
 #: Rank of the value and control figures of Table 1 (the paper's l = 3).
@@ -63,6 +63,16 @@ def table2_problem():
     return problems.burgers()
 
 
+def table1_spaces(quick: bool = False) -> tuple:
+    """The polynomial solver's spaces of Table 1 (:data:`TABLE1_POLYNOMIAL`, or the quick ones)."""
+    return TABLE1_POLYNOMIAL_QUICK if quick else TABLE1_POLYNOMIAL
+
+
+def table2_spaces(quick: bool = False) -> tuple:
+    """The polynomial solver's spaces of Table 2 (:data:`TABLE2_POLYNOMIAL`, or the quick ones)."""
+    return TABLE2_POLYNOMIAL_QUICK if quick else TABLE2_POLYNOMIAL
+
+
 def _ranks(solver: str) -> tuple:
     return (1, 2, 3, 4) + (EXTENDED_RANKS if solver == "polynomial" else ())
 
@@ -76,10 +86,11 @@ def table1_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
     """
     grid = ((1, 51), (2, 21), (3, 9), (4, 7)) if quick else ((1, 201), (2, 61), (3, 25), (4, 13))
     controls = (-2.0, 2.0, 101 if quick else 301)
-    red = ReductionSettings(methods=METHODS.names, ranks=_ranks(solver), grid=grid, controls=controls,
+    table = hjb_table(_ranks(solver), solver, grid=grid, polynomial=table1_spaces(quick),
+                      minimizer=minimizer)
+    red = ReductionSettings(methods=METHODS.names, ranks=_ranks(solver), hjb=table, controls=controls,
                             box="paper", a=_A, box_margin=0.0, snapshot_T=2 * math.pi,
-                            snapshot_dt=1e-3, solver=solver, minimizer=minimizer,
-                            polynomial=TABLE1_POLYNOMIAL_QUICK if quick else TABLE1_POLYNOMIAL)
+                            snapshot_dt=1e-3)
     return StudySettings(
         reduction=red, initial_states=(), figure_states=("control_figure",),
         figure_cases=tuple((m, FIGURE_RANK) for m in METHODS.names),
@@ -96,10 +107,11 @@ def table2_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
     ``minimizer``: of the feedback and the polynomial solver (the paper's: ``'set'``).
     """
     grid = ((1, 41), (2, 15), (3, 9), (4, 7)) if quick else ((1, 201), (2, 51), (3, 21), (4, 13))
-    red = ReductionSettings(methods=("Ricc", "POD", "BT", "PODadj"), ranks=_ranks(solver), grid=grid,
+    table = hjb_table(_ranks(solver), solver, grid=grid, polynomial=table2_spaces(quick),
+                      minimizer=minimizer)
+    red = ReductionSettings(methods=("Ricc", "POD", "BT", "PODadj"), ranks=_ranks(solver), hjb=table,
                             controls=(-5.0, 5.0, 41), box="trajectories", a=0.8, box_margin=0.2,
-                            snapshot_T=2 * math.pi, snapshot_dt=1e-3, solver=solver, minimizer=minimizer,
-                            polynomial=TABLE2_POLYNOMIAL_QUICK if quick else TABLE2_POLYNOMIAL)
+                            snapshot_T=2 * math.pi, snapshot_dt=1e-3)
     return StudySettings(
         reduction=red, initial_states=("x01", "x02"), figure_states=("figure",),
         figure_cases=(("Ricc", 4),), T=5.0, dt=1e-2 if quick else 1e-3,
@@ -112,9 +124,12 @@ def table2_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
 
 def paper_scheme(settings: StudySettings) -> StudySettings:
     """Table 1 settings with the paper's HJB scheme (multilinear interpolation, explicit
-    Euler foot) on the same grids, without the figure runs."""
-    options = dict(settings.reduction.hjb_options, interpolation="linear", scheme="euler")
-    red = dataclasses.replace(settings.reduction, hjb_options=options)
+    Euler foot: ``hjb.GridSettings.paper()``) on the same grids, without the figure runs."""
+    r = settings.reduction
+    table = {k: dataclasses.replace(e, settings=e.settings.replace(interpolation="linear",
+                                                                   scheme="euler"))
+             for k, e in r.hjb}
+    red = dataclasses.replace(r, hjb=table)
     return dataclasses.replace(settings, reduction=red, figure_cases=(), figure_states=(),
                                baselines=())
 
@@ -129,23 +144,26 @@ def _beside(settings: StudySettings, reduction: ReductionSettings) -> StudySetti
 def exact_rows(settings: StudySettings, *, methods: tuple = ("Ricc",)) -> StudySettings:
     """The table's settings with the exact minimizer (same solver, grids and ranks), for
     ``methods``: the rows beside the paper's discrete-set rows."""
-    red = dataclasses.replace(settings.reduction, minimizer="exact",
-                              methods=tuple(m for m in settings.reduction.methods if m in methods))
+    r = settings.reduction
+    red = dataclasses.replace(r.with_hjb(minimizer="exact"),
+                              methods=tuple(m for m in r.methods if m in methods))
     return _beside(settings, red)
 
 
-def polynomial_columns(settings: StudySettings, *, minimizer: str = "set", ranks: tuple = EXTENDED_RANKS,
-                       methods: tuple | None = None) -> StudySettings:
-    """The table's settings with the polynomial solver at ``ranks`` (default l = 6, 8): the
-    columns beyond the grids' l <= 4 (``settings.reduction.polynomial`` gives the spaces)."""
+def polynomial_columns(settings: StudySettings, *, spaces: tuple, minimizer: str = "set",
+                       ranks: tuple = EXTENDED_RANKS, methods: tuple | None = None) -> StudySettings:
+    """The table's settings with the polynomial solver at ``ranks`` (default l = 6, 8) in
+    ``spaces`` (``(rank, degree, index_set)``, e.g. :func:`table2_spaces`): the columns
+    beyond the grids' l <= 4."""
     r = settings.reduction
-    red = dataclasses.replace(r, solver="polynomial", minimizer=minimizer, ranks=tuple(ranks),
-                              methods=r.methods if methods is None else tuple(m for m in r.methods if m in methods))
+    red = r.with_hjb("polynomial", ranks=tuple(ranks), polynomial=spaces, minimizer=minimizer)
+    red = dataclasses.replace(red, methods=r.methods if methods is None else
+                              tuple(m for m in r.methods if m in methods))
     return _beside(settings, red)
 
 
 def beside(table1: StudySettings | None, table2: StudySettings | None, *,
-           extended: bool = False) -> tuple[tuple, tuple]:
+           extended: bool = False, quick: bool = False) -> tuple[tuple, tuple]:
     """The studies shown beside Table 1 and Table 2 in the paper run.
 
     Table 2 gets the exact minimizer's rows for Ricc (:func:`exact_rows`; for every method
@@ -162,9 +180,11 @@ def beside(table1: StudySettings | None, table2: StudySettings | None, *,
         extra2.append(exact_rows(table2, methods=METHODS.names if extended else ("Ricc",)))
     if extended:
         if table1 is not None and table1.reduction.solver == "grid":
-            extra1.append(polynomial_columns(table1, minimizer=table1.reduction.minimizer))
+            extra1.append(polynomial_columns(table1, spaces=table1_spaces(quick),
+                                             minimizer=table1.reduction.minimizer))
         if table2 is not None and table2.reduction.solver == "grid":
-            extra2 += [polynomial_columns(table2, minimizer=m) for m in ("set", "exact")]
+            extra2 += [polynomial_columns(table2, spaces=table2_spaces(quick), minimizer=m)
+                       for m in ("set", "exact")]
     return tuple(extra1), tuple(extra2)
 
 

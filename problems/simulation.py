@@ -66,7 +66,11 @@ __all__ = [
     "BLOWUP",
 ]
 
-SIMULATION_METHODS = ("euler", "radau", "bdf")
+SIMULATION_METHODS = {
+    "euler": "explicit Euler (refuses a step beyond its stability limit)",
+    "radau": "Radau IIA (order 5), AD Jacobian; sparse LU for large n",
+    "bdf": "BDF (orders 1-5), AD Jacobian",
+}
 
 #: States or costs beyond this magnitude count as a blow-up: a cubic term of such a state
 #: is within a factor 1e8 of float64 overflow, so the numbers no longer mean anything.
