@@ -29,6 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
+from problems.container import check_choice
+
 from .grid import Grid, as_points
 
 __all__ = ["INTERPOLATIONS", "Interpolator"]
@@ -241,8 +243,7 @@ class Interpolator:
     @classmethod
     def on(cls, grid: Grid, kind: str = "cubic") -> "Interpolator":
         """Interpolator of kind ``kind`` (one of :data:`INTERPOLATIONS`) on ``grid``."""
-        if kind not in INTERPOLATIONS:
-            raise ValueError(f"interpolation must be one of {list(INTERPOLATIONS)}, got {kind!r}")
+        check_choice("interpolation", kind, INTERPOLATIONS)
         width = _WIDTH[kind]
         if min(grid.shape) < width:
             other = [k for k, w in _WIDTH.items() if w <= min(grid.shape)]

@@ -15,6 +15,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 
+from problems.container import check_choice
+
 __all__ = ["PolynomialSpace", "INDEX_SETS", "FAMILIES", "multi_indices"]
 
 #: Multi-index sets: ``|a|_1 <= degree`` or ``prod(a_i + 1) <= degree + 1``.
@@ -29,8 +31,7 @@ def multi_indices(d: int, degree: int, kind: str = "total") -> np.ndarray:
     Sorted by total degree, then lexicographically (the constant comes first).
     ``total``: ``K = binom(d + degree, d)``; ``hyperbolic``: ``prod(a_i + 1) <= degree + 1``.
     """
-    if kind not in INDEX_SETS:
-        raise ValueError(f"index_set must be one of {list(INDEX_SETS)}, got {kind!r}")
+    check_choice("index_set", kind, INDEX_SETS)
     out: list[tuple[int, ...]] = []
 
     def grow(prefix: tuple[int, ...], budget: int) -> None:
@@ -114,8 +115,7 @@ class PolynomialSpace:
             For an unknown ``index_set`` or ``family``, a degree below 1, or a box with
             ``lo >= hi``.
         """
-        if family not in FAMILIES:
-            raise ValueError(f"family must be one of {list(FAMILIES)}, got {family!r}")
+        check_choice("family", family, FAMILIES)
         if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 1:
             raise ValueError(f"degree={degree!r} must be an int >= 1")
         lo = np.array(lo, dtype=float).reshape(-1)

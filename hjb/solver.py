@@ -26,6 +26,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 
+from problems.container import check_choice
+
 from .controls import as_control_set, snap
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
@@ -197,8 +199,7 @@ def memory_estimate(grid: Grid, n_controls: int, n_inputs: int, *, interpolation
     interpreter and libraries (~150 MB) are not counted. Python integers throughout: no
     overflow for huge grids.
     """
-    if storage not in STORAGES[1:]:
-        raise ValueError(f"storage must be one of {list(STORAGES[1:])}, got {storage!r}")
+    check_choice("storage", storage, STORAGES[1:])
     N, l = int(grid.size), int(grid.ndim)
     K, m = int(n_controls), int(n_inputs)
     width = {"linear": 2, "cubic": 4}[interpolation]

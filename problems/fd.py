@@ -20,6 +20,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from .container import check_choice
+
 __all__ = ["Boundary", "Mesh1D", "Mesh2D", "FIRST_DERIVATIVE_SCHEMES", "BOUNDARY_KINDS"]
 
 FIRST_DERIVATIVE_SCHEMES = ("backward", "forward", "central")
@@ -74,8 +76,7 @@ class Boundary:
     alpha: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kind not in BOUNDARY_KINDS:
-            raise ValueError(f"kind must be one of {list(BOUNDARY_KINDS)}, got {self.kind!r}")
+        check_choice("kind", self.kind, BOUNDARY_KINDS)
         alpha = float(self.alpha)
         if not np.isfinite(alpha):
             raise ValueError(f"alpha={self.alpha!r} must be finite")
@@ -151,8 +152,7 @@ def _second_difference(n: int, h: float, left: Boundary = _DIRICHLET,
 
 def _first_difference(n: int, h: float, scheme: str, left: Boundary = _DIRICHLET,
                       right: Boundary = _DIRICHLET) -> sp.csc_matrix:
-    if scheme not in FIRST_DERIVATIVE_SCHEMES:
-        raise ValueError(f"scheme must be one of {list(FIRST_DERIVATIVE_SCHEMES)}, got {scheme!r}")
+    check_choice("scheme", scheme, FIRST_DERIVATIVE_SCHEMES)
     if scheme == "backward":  # (w_i - w_{i-1}) / h
         diagonals, offsets, scale = [1.0, -1.0], [0, -1], 1.0 / h
     elif scheme == "forward":  # (w_{i+1} - w_i) / h

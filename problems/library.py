@@ -12,6 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .container import check_choice
 from .fd import Mesh1D, Mesh2D
 from .problem import Problem
 
@@ -80,8 +81,7 @@ def advection_diffusion(
 
 def _burgers_term(mesh: Mesh1D, w, stencil: str):
     """Discrete ``w w_x`` (all stencils quadratic in ``w``)."""
-    if stencil not in BURGERS_STENCILS:
-        raise ValueError(f"stencil must be one of {list(BURGERS_STENCILS)}, got {stencil!r}")
+    check_choice("stencil", stencil, BURGERS_STENCILS)
     central = mesh.first_derivative(scheme="central")
     if stencil == "conservative":  # (w^2/2)_x, central: (w_{i+1}^2 - w_{i-1}^2) / (4h)
         return 0.5 * (central @ (w * w))
@@ -245,8 +245,7 @@ def reaction_diffusion_2d(
     no shift). Initial states: ``'bump'`` ``0.5 sin(pi x) sin(pi y)`` and ``'patch'``
     ``1`` on ``[0.6, 0.9]^2``.
     """
-    if reaction not in REACTIONS:
-        raise ValueError(f"reaction must be one of {list(REACTIONS)}, got {reaction!r}")
+    check_choice("reaction", reaction, REACTIONS)
     nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")

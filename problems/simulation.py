@@ -49,6 +49,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
+from .container import check_choice
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem
 
@@ -355,8 +356,7 @@ def simulate(
         message says whether ``dt`` exceeds the stability limit), or the implicit integrator
         failed (its reason is passed on). A run is never handed on with such numbers.
     """
-    if method not in SIMULATION_METHODS:
-        raise ValueError(f"method must be one of {list(SIMULATION_METHODS)}, got {method!r}")
+    check_choice("method", method, SIMULATION_METHODS)
     x0 = np.asarray(x0, dtype=float).reshape(-1) if np.size(x0) == problem.n else np.asarray(x0)
     if x0.shape != (problem.n,):
         raise ValueError(f"x0 must have shape ({problem.n},), got shape {np.shape(x0)}")

@@ -22,10 +22,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import problems
 import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
+
+import problems
+from problems.container import check_choice
 
 from .basis import Basis, check_rank
 from .solvers import (
@@ -340,8 +342,7 @@ def balanced_truncation(
     -------
     Basis
     """
-    if observation not in OBSERVATIONS:
-        raise ValueError(f"observation must be one of {list(OBSERVATIONS)}, got {observation!r}")
+    check_choice("observation", observation, OBSERVATIONS)
     path = choose_solver(solver, problem.n)
     lin = problem.linearize(sparse=path == "lowrank")
     if observation == "output":

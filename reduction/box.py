@@ -37,6 +37,8 @@ import warnings
 import numpy as np
 from numpy.typing import ArrayLike
 
+from problems.container import check_choice
+
 from .basis import Basis
 
 __all__ = ["reduced_box", "box_from_states", "cube_samples", "lifted_radius", "BoxWarning",
@@ -175,8 +177,7 @@ def reduced_box(
         ``|V y|_inf`` over the corners against ``a`` and what to do (``'sampled'``, a
         smaller ``a``).
     """
-    if method not in BOX_METHODS:
-        raise ValueError(f"method must be one of {list(BOX_METHODS)}, got {method!r}")
+    check_choice("method", method, BOX_METHODS)
     a = _radius(a)
     if isinstance(max_lift, bool) or not isinstance(max_lift, (int, float, np.integer, np.floating)) \
             or not max_lift > 0:

@@ -19,14 +19,15 @@ reduced right-hand side: rank, rows, error bound and measured errors.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
-
-import warnings
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
+
+from problems.container import check_choice
 
 __all__ = ["DEIM_METHODS", "DEIMBasis", "DEIMTerm", "deim_basis", "deim_indices"]
 
@@ -57,8 +58,7 @@ def deim_indices(U: ArrayLike, *, method: str = "qdeim") -> np.ndarray:
     ndarray of int, shape (m,)
         Distinct row indices; ``U[indices]`` is invertible.
     """
-    if method not in DEIM_METHODS:
-        raise ValueError(f"method must be one of {list(DEIM_METHODS)}, got {method!r}")
+    check_choice("method", method, DEIM_METHODS)
     U = np.asarray(U, dtype=float)
     if U.ndim != 2 or U.shape[1] < 1 or U.shape[1] > U.shape[0]:
         raise ValueError(f"U must have shape (r, m) with 1 <= m <= r, got shape {U.shape}")
@@ -134,8 +134,7 @@ def _deim_basis(
     """See :func:`deim_basis`; errors name the options ``prefix + 'rank'`` etc.; ``scale``
     bounds the magnitudes whose rounding S carries."""
     rank_name = f"{prefix}rank"
-    if method not in DEIM_METHODS:
-        raise ValueError(f"{prefix}method must be one of {list(DEIM_METHODS)}, got {method!r}")
+    check_choice(f"{prefix}method", method, DEIM_METHODS)
     if S.ndim != 2 or S.shape[0] < 1:
         raise ValueError(
             f"snapshots must have shape (K, r) with one snapshot per row, got shape {S.shape}"

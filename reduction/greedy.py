@@ -45,9 +45,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import problems
 import scipy.linalg
 from numpy.typing import ArrayLike
+
+import problems
+from problems.container import check_choice
 
 from .basis import Basis, check_rank
 from .errors import reduced_lqr
@@ -108,12 +110,6 @@ class GreedyStep:
     maximum: float
     message: str
     seconds: float
-
-
-def _check_choice(name: str, value: Any, choices: tuple) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
-    return value
 
 
 def _candidates(problem: problems.Problem, candidates: Any) -> np.ndarray:
@@ -430,12 +426,12 @@ def greedy_riccati_basis(
     for name, value in (("max_points", max_points), ("max_trials", max_trials)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name}={value!r} must be an int >= 1")
-    _check_choice("weighting", weighting, WEIGHTINGS)
-    _check_choice("acceptance", acceptance, ACCEPTANCES)
+    check_choice("weighting", weighting, WEIGHTINGS)
+    check_choice("acceptance", acceptance, ACCEPTANCES)
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol >= 0):
         raise ValueError(f"tol={tol!r} must be a finite number >= 0")
     if isinstance(indicator, str):
-        _check_choice("indicator", indicator, INDICATORS)
+        check_choice("indicator", indicator, INDICATORS)
         indicator_name = indicator
         indicator = LQRResidual.for_problem(problem)
     elif callable(indicator):

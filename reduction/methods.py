@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import problems
+from problems.container import check_choice
 
 from .balanced import balanced_truncation
 from .basis import BASIS_METHODS, Basis
@@ -45,7 +46,5 @@ def compute_basis(
     Basis
     """
     builders = {**_BUILDERS, **_OPTIONAL}
-    if method not in builders:
-        raise ValueError(f"method must be one of {list(BASIS_METHODS)}, got {method!r} (or "
-                         f"{list(_OPTIONAL)})")
+    check_choice("method", method, BASIS_METHODS, optional=tuple(_OPTIONAL))
     return builders[method](problem, rank, **dict(options or {}))

@@ -20,8 +20,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import problems
 from numpy.typing import ArrayLike
+
+import problems
+from problems.container import check_choice
 
 from .basis import Basis, check_rank
 from .greedy import compress_factors, riccati_factor
@@ -88,10 +90,8 @@ def parametric_basis(
     """
     from .methods import compute_basis
 
-    if method not in PARAMETRIC_METHODS:
-        raise ValueError(f"method must be one of {list(PARAMETRIC_METHODS)}, got {method!r}")
-    if weighting not in _WEIGHTINGS:
-        raise ValueError(f"weighting must be one of {list(_WEIGHTINGS)}, got {weighting!r}")
+    check_choice("method", method, PARAMETRIC_METHODS)
+    check_choice("weighting", weighting, _WEIGHTINGS)
     check_rank(rank, problem.n, what="states (the state dimension n)")
     samples = _samples(problem, samples)
     factors, tops, residuals, values = [], [], [], []

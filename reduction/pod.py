@@ -21,9 +21,11 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import problems
 from numpy.typing import ArrayLike
+
+import problems
 from problems import euler_step_limit, problem_fingerprint
+from problems.container import check_choice
 
 from .basis import Basis, check_rank
 
@@ -160,8 +162,7 @@ def snapshot_trajectory(
 
 def _snapshot_run(problem, *, control, T, x0, dt, method, max_snapshots):
     """The snapshot trajectory and why its integrator was chosen."""
-    if method not in SNAPSHOT_METHODS:
-        raise ValueError(f"method must be one of {list(SNAPSHOT_METHODS)}, got {method!r}")
+    check_choice("method", method, SNAPSHOT_METHODS)
     if isinstance(max_snapshots, bool) or not isinstance(max_snapshots, (int, np.integer)) or max_snapshots < 1:
         raise ValueError(f"max_snapshots={max_snapshots!r} must be a positive int, e.g. 500")
     if control is None:
@@ -289,8 +290,7 @@ def pod_adjoint(
         ``method='PODadj'``; ``info`` has ``'trajectory'``, ``'adjoint'``,
         ``'snapshot_set'``, ``'integrator'`` and ``'integrator_reason'``.
     """
-    if snapshots not in ADJOINT_SNAPSHOTS:
-        raise ValueError(f"snapshots must be one of {list(ADJOINT_SNAPSHOTS)}, got {snapshots!r}")
+    check_choice("snapshots", snapshots, ADJOINT_SNAPSHOTS)
     trajectory, reason = _trajectory(problem, trajectory, control=control, T=T, x0=x0, dt=dt,
                                      method=method, max_snapshots=max_snapshots)
     if adjoint is None:

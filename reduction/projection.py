@@ -37,9 +37,10 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import problems
-from problems.container import real_array
 from numpy.typing import ArrayLike
+
+import problems
+from problems.container import check_choice, real_array
 
 from .basis import Basis
 from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
@@ -566,10 +567,8 @@ def project(
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     if not isinstance(basis, Basis):
         raise TypeError(f"basis must be a reduction.Basis, got {type(basis).__name__}")
-    if structure not in STRUCTURES:
-        raise ValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
-    if deim_method not in DEIM_METHODS:
-        raise ValueError(f"deim_method must be one of {list(DEIM_METHODS)}, got {deim_method!r}")
+    check_choice("structure", structure, STRUCTURES)
+    check_choice("deim_method", deim_method, DEIM_METHODS)
     if basis.n != problem.n:
         raise ValueError(
             f"basis has n={basis.n} rows but problem {problem.name!r} has n={problem.n} "

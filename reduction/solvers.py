@@ -26,7 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+
 from problems import SPARSE_MIN_N
+from problems.container import check_choice
 
 __all__ = [
     "BACKENDS", "SOLVERS", "SPARSE_MIN_N", "check_backend", "check_solver", "choose_solver",
@@ -126,8 +128,7 @@ class LowRankSolution:
 
 def check_solver(solver: str) -> str:
     """Validate ``solver`` against :data:`SOLVERS`."""
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {list(SOLVERS)}, got {solver!r}")
+    check_choice("solver", solver, SOLVERS)
     return solver
 
 
@@ -146,8 +147,7 @@ def has_slycot() -> bool:
 
 def check_backend(backend: str) -> str:
     """Validate ``backend`` against :data:`BACKENDS` (and slycot's presence for ``'slycot'``)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
+    check_choice("backend", backend, BACKENDS)
     if backend == "slycot" and not has_slycot():
         raise ValueError(
             "backend='slycot' needs the slycot package, which is not installed; "

@@ -79,7 +79,8 @@ def _solve(o, **kw):
 def _polynomial(o, **kw):
     kw = {"discount": 0.5, "degree": 4, "progress": False, **kw}
     return hjb.solve_polynomial(o.lq.f, o.lq.g, ([-1, -1], [1, 1]), o.controls[:, None],
-                                discount=kw.pop("discount"), settings=hjb.PolynomialSettings(**kw))
+                                discount=kw.pop("discount"), equilibrium=kw.pop("equilibrium", None),
+                                settings=hjb.PolynomialSettings(**kw))
 
 
 def _problem(o, **kw):

@@ -4,6 +4,7 @@ import concurrent.futures
 import dataclasses
 import json
 import multiprocessing
+import pathlib
 import pickle
 import zipfile
 
@@ -77,7 +78,7 @@ def test_version_1_files_still_load(tmp_path):
     # version 1 stored the CasADi function as text; version 2 compresses it
     p = pr.burgers(n=9)
     header, arrays = _arrays(pr.save(p, tmp_path / "p.npz"))
-    assert header["version"] == pr.io.FORMAT_VERSION == 2 and arrays["casadi"].dtype == np.uint8
+    assert header["version"] == pr.container.FORMAT_VERSION == 3 and arrays["casadi"].dtype == np.uint8
     fn = ca.Function("problem", [p.state, p.control], [p.rhs, p.cost, p.output], ["y", "u"], ["f", "g", "h"])
     _write(tmp_path / "v1.npz", dict(header, version=1), dict(arrays, casadi=np.array(fn.serialize())))
     _same_numbers(p, pr.load(tmp_path / "v1.npz"), np.random.default_rng(2))
@@ -96,7 +97,7 @@ def test_bad_files_are_refused(tmp_path):
         pr.load(tmp_path / "plain.npz")
     header, arrays = _arrays(path)
     _write(tmp_path / "future.npz", dict(header, version=99), arrays)
-    with pytest.raises(ValueError, match=r"version 99; this code reads 'hjbmor' versions \[1, 2\]"):
+    with pytest.raises(ValueError, match=r"version 99; this code reads 'hjbmor' versions \[1, 2, 3\]"):
         pr.load(tmp_path / "future.npz")
     raw = path.read_bytes()
     (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
@@ -317,8 +318,9 @@ def test_solution_round_trip_is_exact(kind, solutions, tmp_path):
 
 
 def test_non_finite_fields_round_trip(solutions, tmp_path):
-    sol = dataclasses.replace(solutions["grid"], residual=np.inf, dt=float("nan"), converged=False,
-                              status="time_limit", message="not converged: stopped")
+    grid = solutions["grid"]
+    sol = dataclasses.replace(grid, residual=np.inf, details=dataclasses.replace(grid.details, dt=float("nan")),
+                              converged=False, status="time_limit", message="not converged: stopped")
     for q in (hjb.load(hjb.save(sol, tmp_path / "s.npz")), _pickled(sol)):
         assert q.residual == np.inf and np.isnan(q.dt) and q.status == "time_limit" and not q.converged
 
@@ -342,7 +344,6 @@ def test_solution_of_a_reduced_model_pickles_with_its_dynamics(tmp_path):
 def test_solution_bad_files_and_arguments(solutions, tmp_path):
     sol = solutions["grid"]
     path = hjb.save(sol, tmp_path / "s.npz")
-    assert hjb.io.FORMAT_VERSION == pr.io.FORMAT_VERSION  # the same container layout
     with pytest.raises(TypeError, match="pass both f and g"):
         hjb.load(path, f=_lq)
     with pytest.raises(TypeError, match="g must be callable, got int"):
@@ -358,8 +359,8 @@ def test_solution_bad_files_and_arguments(solutions, tmp_path):
     with pytest.raises(ValueError, match="holds a HJBSolution, not a Basis or ReducedModel"):
         reduction.load(path)
     header, arrays = _arrays(path)
-    _write(tmp_path / "future.npz", dict(header, version=3), arrays)
-    with pytest.raises(ValueError, match=r"version 3; this code reads 'hjbmor' versions \[2\]"):
+    _write(tmp_path / "future.npz", dict(header, version=4), arrays)
+    with pytest.raises(ValueError, match=r"version 4; this code reads 'hjbmor' versions \[1, 2, 3\]"):
         hjb.load(tmp_path / "future.npz")
     raw = path.read_bytes()
     (tmp_path / "cut.npz").write_bytes(raw[: len(raw) - 10])
@@ -389,3 +390,45 @@ def test_readme_saving_and_loading_block_runs(tmp_path, monkeypatch):
     np.testing.assert_array_equal(namespace["sol"].feedback(X), sol.feedback(X))
     np.testing.assert_array_equal(namespace["model"].f(X, X), model.f(X, X))
     assert namespace["p"] is not p and namespace["sol"] is not sol
+
+
+# -- format 2 (before the settings objects): files saved by version 0.1 still load -----------
+DATA = pathlib.Path(__file__).parent / "data"
+
+
+def _v2_dynamics():
+    return (lambda X, U: -X + U), (lambda X, U: X[:, 0] ** 2 + 0.5 * U[:, 0] ** 2)
+
+
+def test_format_2_solutions_load_with_their_settings_rebuilt():
+    # saved by version 0.1: hjb.solve(f, g, Grid.uniform([-1], [1], [21]), linspace(-1, 1, 21),
+    # discount=1) and solve_polynomial(..., degree=6, minimizer="exact", control_cost=[[0.5]])
+    f, g = _v2_dynamics()
+    grid = hjb.load(DATA / "format2_grid_solution.npz", f=f, g=g)
+    assert grid.settings == hjb.GridSettings(dt=grid.dt) and grid.details.evaluation == "direct"
+    again = hjb.solve(f, g, grid.grid, grid.controls, discount=grid.discount,
+                      equilibrium=grid.equilibrium, settings=grid.settings.replace(progress=False))
+    np.testing.assert_allclose(again.values, grid.values, rtol=0, atol=1e-12)
+    poly = hjb.load(DATA / "format2_polynomial_solution.npz", f=f, g=g)
+    s = poly.settings
+    assert (s.degree, s.minimizer, s.points, poly.sampling) == (6, "exact", 18, "halton")
+    again = hjb.solve_polynomial(f, g, (poly.lo, poly.hi), poly.controls, discount=poly.discount,
+                                 settings=s.replace(progress=False))
+    np.testing.assert_allclose(again.coefficients, poly.coefficients, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(again.control_cost, [[0.5]])  # R read off g: exact here
+    p = pr.load(DATA / "format2_burgers.npz")
+    _same_numbers(pr.burgers(n=11), p, np.random.default_rng(3))
+
+
+def test_a_solve_is_reproducible_from_its_result():
+    f, g = _v2_dynamics()
+    settings = hjb.GridSettings(interpolation="linear", scheme="euler", tol=1e-9, progress=False)
+    sol = hjb.solve(f, g, hjb.Grid.uniform([-1], [1], [31]), np.linspace(-1, 1, 11), discount=0.5,
+                    settings=settings)
+    again = hjb.solve(sol.f, sol.g, sol.grid, sol.controls, discount=sol.discount,
+                      equilibrium=sol.equilibrium, settings=sol.settings)
+    assert sol.settings is settings
+    np.testing.assert_array_equal(again.values, sol.values)
+    assert hjb.GridSettings.from_dict(settings.to_dict()) == settings
+    with pytest.raises(ValueError, match=r"\['tolerance'\] are not GridSettings fields; valid: \['method'"):
+        hjb.GridSettings.from_dict({"tolerance": 1e-3})

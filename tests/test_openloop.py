@@ -152,7 +152,7 @@ def test_open_loop_bad_input(small):
     with pytest.raises(ValueError, match=r"formulation must be one of \['auto', 'collocation', "
                                          r"'shooting'\], got 'shoot'"):
         open_loop_optimum(small, np.zeros(15), formulation="shoot")
-    assert FORMULATIONS == ("auto", "collocation", "shooting")
+    assert tuple(FORMULATIONS) == ("auto", "collocation", "shooting")
     with pytest.raises(ValueError, match=r"substeps=0 must be a positive int or None"):
         open_loop_optimum(small, np.zeros(15), formulation="shooting", substeps=0)
     with pytest.raises(ValueError, match=r"T=-1.0 must be positive"):

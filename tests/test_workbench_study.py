@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+from workbench import GridHJB
 from workbench.cache import Cache
 from workbench.cli import load_target
 from workbench.report import findings
@@ -44,7 +45,7 @@ USER_FILE = textwrap.dedent('''
 ''')
 ARGS = ["--methods", "Ricc,POD", "--ranks", "1,2", "--grid", "21,9", "--controls", "11",
         "--T", "1", "--hold", "0.1", "--dt", "0.05"]
-SETTINGS = dict(methods=("Ricc", "POD"), ranks=(1, 2), grid=(21, 9), controls=11, T=1.0,
+SETTINGS = dict(methods=("Ricc", "POD"), ranks=(1, 2), hjb={1: GridHJB(21), 2: GridHJB(9)}, controls=11, T=1.0,
                 settings=StudySettings(hold=0.1, dt=0.05))
 
 
@@ -127,7 +128,7 @@ def test_study_function_on_a_local_cluster_started_by_the_test(user, problem_and
     few = dict(SETTINGS, methods=("Ricc",), settings=dataclasses.replace(
         SETTINGS["settings"], baselines=("LQR", "uncontrolled")))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        res = study(p, states, scheduler=cluster.scheduler_address, progress=False, **few)
+        res = study(p, states, jobs=cluster.scheduler_address, progress=False, **few)
     assert not any(r.cached for r in res.results)
     doc = res.to_json()
     assert list(doc["rows"]) == ["Ricc", "LQR", "uncontrolled"] and doc["gaps"] == {}
@@ -182,9 +183,10 @@ def _main(user, args, capsys, monkeypatch):
     (["--index-set", "hyperbolic"], r"--index-set goes with --degree N or N1,N2,\.\.\.; pass --degree too"),
     (["--degree", "x"], r"--degree 'x': pass N, N1,N2,\.\.\. or RANK:N\[:INDEX_SET\]"),
     (["--degree", "4,5,6"], r"--degree '4,5,6': pass one degree for all ranks or one per rank \(2 for ranks \[1, 2\]\)"),
+    # the options of the other solver are refused, not ignored (ARGS pass --grid)
     (["--solver", "polynomial", "--degree", "4:6"],
-     r"polynomial has no \(rank, degree, index_set\) entry for ranks \[1, 2\]"),
-    (["--degree", "2:4:cross"], r"polynomial\[2\] index_set must be one of \['total', 'hyperbolic'\], got 'cross'"),
+     r"--grid is the grid solver's nodes per axis; pass --solver grid or drop --grid"),
+    (["--degree", "2:4"], r"--degree is the polynomial solver's; pass --solver polynomial or drop --degree"),
     (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
     (["--open-loop", "shoot"], r"open_loop_formulation must be one of \['auto', 'collocation', 'shooting'\], "
                                r"got 'shoot'"),

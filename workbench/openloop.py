@@ -43,6 +43,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import problems
+from problems.container import check_choice
 
 __all__ = ["OpenLoopResult", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
 
@@ -558,10 +559,8 @@ def open_loop_optimum(
             raise ValueError(f"{name}={value!r} must be a positive int")
     if substeps is not None and (not isinstance(substeps, (int, np.integer)) or substeps < 1):
         raise ValueError(f"substeps={substeps!r} must be a positive int or None (automatic)")
-    if hessian not in HESSIANS:
-        raise ValueError(f"hessian must be one of {list(HESSIANS)}, got {hessian!r}")
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {list(FORMULATIONS)}, got {formulation!r}")
+    check_choice("hessian", hessian, HESSIANS)
+    check_choice("formulation", formulation, FORMULATIONS)
     T = float(T)
     if not (np.isfinite(T) and T > 0):
         raise ValueError(f"T={T} must be positive and finite")
