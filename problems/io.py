@@ -11,11 +11,16 @@ without pickle. ``pickle.dumps(problem)`` goes through the same serialization
 
 :func:`write_container` / :func:`read_container` are the container itself (a JSON header
 plus named arrays), shared by :func:`reduction.save`; ``hjb.io`` writes the same layout.
+:func:`container_bytes` / :func:`container_from_bytes` are the same container in memory, and
+:func:`content_digest` is the SHA-256 of its content in a canonical form (the same for the
+same meta and arrays, whatever the file's zip timestamps).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import io
 import json
 import os
 import tempfile
@@ -31,8 +36,9 @@ from .fd import Boundary, Mesh1D, Mesh2D
 from .parametric import Parameter
 from .problem import Problem
 
-__all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION", "problem_state",
-           "problem_from_state", "encode_function", "decode_function", "prefixed", "unprefixed"]
+__all__ = ["save", "load", "write_container", "read_container", "container_bytes", "container_from_bytes",
+           "content_digest", "FORMAT_VERSION", "problem_state", "problem_from_state", "encode_function",
+           "decode_function", "prefixed", "unprefixed"]
 
 #: Version of the container layout; :func:`read_container` refuses versions it cannot read.
 #: Version 2 stores the CasADi function as zlib-compressed bytes (version 1: as text).
@@ -40,6 +46,22 @@ FORMAT_VERSION = 2
 _READABLE = (1, 2)
 _FORMAT = "hjbmor"
 _MESHES = {"Mesh1D": Mesh1D, "Mesh2D": Mesh2D}
+
+
+def _header_text(kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
+    header = {"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta}
+    try:
+        text = json.dumps(header, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"cannot save this {kind}: its header is not JSON ({exc})") from None
+    for key, a in arrays.items():
+        if np.asarray(a).dtype == object:
+            raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
+    return text
+
+
+def _dump(fh, text: str, arrays: dict[str, np.ndarray]) -> None:
+    np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
 
 
 def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
@@ -58,25 +80,51 @@ def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
         Numeric arrays (no object arrays).
     """
     path = Path(path)
-    header = {"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta}
-    try:
-        text = json.dumps(header, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"cannot save this {kind}: its header is not JSON ({exc})") from None
-    for key, a in arrays.items():
-        if np.asarray(a).dtype == object:
-            raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
+    text = _header_text(kind, meta, arrays)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
+            _dump(fh, text, arrays)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def container_bytes(kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> bytes:
+    """The bytes :func:`write_container` would write (read them with :func:`container_from_bytes`)."""
+    fh = io.BytesIO()
+    _dump(fh, _header_text(kind, meta, arrays), arrays)
+    return fh.getvalue()
+
+
+def _parse(source: Any, where: str, kinds: tuple[str, ...]) -> tuple[str, dict[str, Any], dict[str, np.ndarray]]:
+    kind = " or ".join(kinds)
+    try:
+        with np.load(source, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(
+            f"{where} is not a saved {kind}, or the file is truncated or damaged "
+            f"({type(exc).__name__}: {exc}); save it again"
+        ) from None
+    try:
+        header = json.loads(str(arrays.pop("__header__")))
+        if not isinstance(header, dict):
+            raise ValueError
+    except (KeyError, ValueError):
+        raise ValueError(f"{where} is not a saved {kind}: no hjbmor header") from None
+    if header.get("format") != _FORMAT or header.get("version") not in _READABLE:
+        raise ValueError(
+            f"{where} has format {header.get('format')!r} version "
+            f"{header.get('version')!r}; this code reads {_FORMAT!r} versions {list(_READABLE)}"
+        )
+    if header.get("kind") not in kinds:
+        raise ValueError(f"{where} holds a {header.get('kind')}, not a {kind}")
+    return header["kind"], header.get("meta", {}), arrays
 
 
 def read_container(
@@ -93,31 +141,38 @@ def read_container(
     """
     path = Path(path)
     kinds = (kind,) if isinstance(kind, str) else tuple(kind)
-    kind = " or ".join(kinds)
     if not path.is_file():
-        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {kind} was expected)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(
-            f"path={str(path)!r} is not a saved {kind}, or the file is truncated or damaged "
-            f"({type(exc).__name__}: {exc}); save it again"
-        ) from None
-    try:
-        header = json.loads(str(arrays.pop("__header__")))
-        if not isinstance(header, dict):
-            raise ValueError
-    except (KeyError, ValueError):
-        raise ValueError(f"path={str(path)!r} is not a saved {kind}: no hjbmor header") from None
-    if header.get("format") != _FORMAT or header.get("version") not in _READABLE:
-        raise ValueError(
-            f"path={str(path)!r} has format {header.get('format')!r} version "
-            f"{header.get('version')!r}; this code reads {_FORMAT!r} versions {list(_READABLE)}"
-        )
-    if header.get("kind") not in kinds:
-        raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    return header["kind"], header.get("meta", {}), arrays
+        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {' or '.join(kinds)} was expected)")
+    return _parse(path, f"path={str(path)!r}", kinds)
+
+
+def container_from_bytes(
+    data: bytes, kind: str | tuple[str, ...], what: str = "the data"
+) -> tuple[str, dict[str, Any], dict[str, np.ndarray]]:
+    """:func:`read_container` of the bytes of :func:`container_bytes` (``what`` names them in errors)."""
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise TypeError(f"data must be bytes, got {type(data).__name__}")
+    return _parse(io.BytesIO(bytes(data)), what, kinds)
+
+
+def content_digest(kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 (hex) of a container's content in a canonical form.
+
+    The kind and ``meta`` as JSON with sorted keys, then every array by sorted name with its
+    dtype, shape and C-order bytes: equal for equal content (a file written again, or its
+    bytes read back), different when any number, name or shape differs.
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps([_FORMAT, kind, meta], sort_keys=True, allow_nan=False,
+                        separators=(",", ":")).encode())
+    for key in sorted(arrays):
+        a = np.asarray(arrays[key])
+        if a.dtype == object:
+            raise TypeError(f"array {key!r}: object arrays have no canonical bytes")
+        h.update(json.dumps([key, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes(order="C"))
+    return h.hexdigest()
 
 
 def prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -169,8 +224,13 @@ def _mesh_from_json(data: dict | None) -> Any:
     return _MESHES[data["type"]](**fields)
 
 
-def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(meta, arrays)`` of a problem without its mesh (see :func:`problem_from_state`)."""
+def problem_state(problem: Problem, *, mesh: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(meta, arrays)`` of a problem (see :func:`problem_from_state`): the file's content.
+
+    ``mesh=True`` puts the mesh (a :class:`Mesh1D` or :class:`Mesh2D`, or None) in
+    ``meta['mesh']`` as JSON (``TypeError`` for another type); without it the mesh is left
+    out (pickling passes the mesh object itself).
+    """
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     output = problem.output if problem.output is not None else type(problem.state)(0, 1)
@@ -193,11 +253,18 @@ def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarra
         "set_point_y": ys, "set_point_u": us,
     }
     arrays.update({f"x0_{i}": problem.initial_states[k] for i, k in enumerate(names)})
+    if mesh:
+        meta["mesh"] = _mesh_to_json(problem.mesh)
     return meta, arrays
 
 
 def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh: Any = None) -> Problem:
-    """The problem of :func:`problem_state`; its functions give the original's numbers."""
+    """The problem of :func:`problem_state`; its functions give the original's numbers.
+
+    ``mesh``: the problem's mesh; default the one in ``meta['mesh']`` (if any).
+    """
+    if mesh is None:
+        mesh = _mesh_from_json(meta.get("mesh"))
     try:
         fn = decode_function(arrays["casadi"], "expressions of the problem")
         symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
@@ -250,9 +317,7 @@ def save(problem: Problem, path: str | os.PathLike) -> Path:
     >>> bool((q.f(p.initial_states["x02"], [1.0]) == p.f(p.initial_states["x02"], [1.0])).all())
     True
     """
-    meta, arrays = problem_state(problem)
-    meta["mesh"] = _mesh_to_json(problem.mesh)
-    return write_container(path, "Problem", meta, arrays)
+    return write_container(path, "Problem", *problem_state(problem, mesh=True))
 
 
 def load(path: str | os.PathLike) -> Problem:
@@ -266,4 +331,4 @@ def load(path: str | os.PathLike) -> Problem:
         Not a saved problem (another kind, another version, a truncated or damaged file).
     """
     _, meta, arrays = read_container(path, "Problem")
-    return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))
+    return problem_from_state(meta, arrays)

@@ -27,8 +27,6 @@ from typing import Any
 
 import numpy as np
 from problems.io import (
-    _mesh_from_json,
-    _mesh_to_json,
     decode_function,
     encode_function,
     prefixed,
@@ -233,8 +231,7 @@ def save(obj: Basis | ReducedModel, path: str | os.PathLike) -> Path:
         )
     meta, arrays = _model_state(obj)
     for key, problem in (("problem", obj.problem), ("full", obj.full)):
-        pmeta, parrays = problem_state(problem)
-        meta[key] = dict(pmeta, mesh=_mesh_to_json(problem.mesh))
+        meta[key], parrays = problem_state(problem, mesh=True)
         arrays.update(prefixed(f"{key}.", parrays))
     bmeta, barrays = _basis_state(obj.basis)
     meta["basis"] = bmeta
@@ -258,8 +255,7 @@ def load(path: str | os.PathLike) -> Basis | ReducedModel:
         if kind == "Basis":
             return _basis_from_state(meta, arrays)
         problems_ = [
-            problem_from_state(meta[key], unprefixed(f"{key}.", arrays),
-                               _mesh_from_json(meta[key].get("mesh")))
+            problem_from_state(meta[key], unprefixed(f"{key}.", arrays))
             for key in ("problem", "full")
         ]
         basis = _basis_from_state(meta["basis"], unprefixed("basis.", arrays))
