@@ -214,18 +214,95 @@ def test_problem_spec_rebuilds_the_same_problem_and_fingerprints_its_content(rng
     ps._BUILT.clear()  # a worker's view: only the payload
     q = spec.build()
     assert q is not p and q.n == p.n and list(q.initial_states) == list(p.initial_states)
+    assert q.mesh == p.mesh and q.name == p.name and q.discount == p.discount
     Y, U = rng.normal(size=(6, p.n)), rng.normal(size=(6, 1))
     np.testing.assert_array_equal(q.f(Y, U), p.f(Y, U))  # same operations, same bits
     np.testing.assert_array_equal(q.g(Y, U), p.g(Y, U))
+    np.testing.assert_array_equal(q.h(Y), p.h(Y))
     np.testing.assert_array_equal(q.linearize().A, p.linearize().A)
     assert ProblemSpec.from_problem(problems.burgers(n=15)).fingerprint == spec.fingerprint  # deterministic
     assert ProblemSpec.from_problem(problems.burgers(n=15, discount=0.5)).fingerprint != spec.fingerprint
     moved = dataclasses.replace(p, initial_states={"x01": 2 * p.initial_states["x01"]})
     assert ProblemSpec.from_problem(moved).fingerprint != spec.fingerprint
+    # what a report reads about the problem comes from the payload, nothing is built
     ps._BUILT.clear()
-    bad = dataclasses.replace(spec, payload=spec.payload[:-1] + bytes([spec.payload[-1] ^ 1]))
+    assert (spec.n, spec.discount, list(spec.initial_states)) == (p.n, p.discount, list(p.initial_states))
+    np.testing.assert_array_equal(spec.initial_states["x02"], p.initial_states["x02"])
+    assert not ps._BUILT
+    ps._BUILT.clear()
+    middle = len(spec.payload) // 2  # inside the stored arrays: the zip's checksum fails
+    bad = dataclasses.replace(spec, payload=spec.payload[:middle] + bytes([spec.payload[middle] ^ 1])
+                              + spec.payload[middle + 1:])
     with pytest.raises(ValueError, match=r"payload is corrupt|payload does not match its fingerprint"):
         bad.build()
+    other = dataclasses.replace(spec, payload=ProblemSpec.from_problem(moved).payload)
+    ps._BUILT.clear()
+    with pytest.raises(ValueError, match=r"payload does not match its fingerprint"):
+        other.build()
+
+
+def test_problem_spec_is_the_saved_file_without_pickle(tmp_path):
+    """The payload is the container problems.save writes (read with allow_pickle=False), the
+    fingerprint the digest of its content; the module uses no pickle."""
+    import io
+
+    import workbench.problemspec as ps
+    from problems.io import content_digest, problem_state
+
+    p = problems.burgers(n=9)
+    spec = ProblemSpec.from_problem(p)
+    with np.load(io.BytesIO(spec.payload), allow_pickle=False) as data:
+        assert "__header__" in data.files and data["casadi"].dtype == np.uint8
+    assert spec.fingerprint == content_digest("Problem", *problem_state(p, mesh=True))
+    (tmp_path / "p.npz").write_bytes(spec.payload)
+    q = problems.load(tmp_path / "p.npz")
+    assert q.mesh == p.mesh and ProblemSpec.from_problem(q).fingerprint == spec.fingerprint
+    assert ProblemSpec.from_problem(problems.load(problems.save(p, tmp_path / "again.npz"))).fingerprint \
+        == spec.fingerprint
+    source = pathlib.Path(ps.__file__).read_text()
+    assert "import pickle" not in source and "pickle." not in source
+    with pytest.raises(TypeError, match=r"mesh of type object: only \['Mesh1D', 'Mesh2D'\]"):
+        ProblemSpec.from_problem(dataclasses.replace(p, mesh=object()))
+
+
+def _numbers_in_a_worker(spec, Y, U):
+    import workbench.problemspec as ps
+
+    assert not ps._BUILT  # a fresh process: the problem comes from the payload
+    q = spec.build()
+    return q.f(Y, U), q.g(Y, U), q.at(nu=0.25).f(Y, U), q.linearize().A
+
+
+def test_a_worker_process_rebuilds_the_same_numbers_to_the_last_bit(rng):
+    import concurrent.futures
+    import multiprocessing
+
+    p = problems.parametric_burgers(n=12)
+    spec = ProblemSpec.from_problem(p)
+    Y, U = rng.normal(size=(4, p.n)), rng.normal(size=(4, 1))
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        got = pool.submit(_numbers_in_a_worker, spec, Y, U).result(timeout=120)
+    for a, b in zip(got, (p.f(Y, U), p.g(Y, U), p.at(nu=0.25).f(Y, U), p.linearize().A)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_problem_spec_of_a_parametric_problem_keeps_its_parameters(rng):
+    import workbench.problemspec as ps
+
+    p = problems.parametric_burgers(n=8, coefficient=(4.0, 6.0))
+    spec = ProblemSpec.from_problem(p)  # was: CasADi's "variables [nu] are free"
+    ps._BUILT.clear()
+    q = spec.build()
+    assert [(a.name, a.default, a.bounds) for a in q.parameters] == [
+        (a.name, a.default, a.bounds) for a in p.parameters]
+    Y, U = rng.normal(size=(5, p.n)), rng.normal(size=(5, 1))
+    for values in ({}, {"nu": 0.25}, {"nu": 0.1, "coefficient": 6.0}):
+        np.testing.assert_array_equal(q.at(**values).f(Y, U), p.at(**values).f(Y, U))
+        np.testing.assert_array_equal(q.at(**values).g(Y, U), p.at(**values).g(Y, U))
+    assert ProblemSpec.from_problem(problems.parametric_burgers(n=8, coefficient=(4.0, 6.0))).fingerprint \
+        == spec.fingerprint
+    wider = problems.parametric_burgers(n=8, nu=(0.1, 0.4), coefficient=(4.0, 6.0))
+    assert ProblemSpec.from_problem(wider).fingerprint != spec.fingerprint  # the ranges are content
 
 
 # -- the import boundary --------------------------------------------------------------------------

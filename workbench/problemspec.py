@@ -1,25 +1,27 @@
-"""A problem as a case field: a content fingerprint (the cache key) and a picklable payload.
+"""A problem as a case field: a content fingerprint (the cache key) and its saved file's bytes.
 
 CasADi expressions do not pickle on their own, and a worker on another machine cannot
-import a user's script. :class:`ProblemSpec` therefore carries the problem itself: its
-expressions as one serialized ``casadi.Function`` ``(y, u) -> (f, g, h)`` plus the numbers
-of the :class:`problems.Problem` (discount, bounds, set point, mesh, initial states). A
-worker rebuilds the problem from it (the same operations in the same order, so the same
-numbers to the last bit). The fingerprint is the SHA-256 of that content: a case's cache
-key changes exactly when its problem does, whether the problem is shipped or a user's.
+import a user's script. :class:`ProblemSpec` therefore carries the problem itself, in the
+one serialization of a problem, :func:`problems.io.problem_state` (the ``.npz`` + JSON
+container of :func:`problems.save`: its expressions and parameters as one serialized
+``casadi.Function``, the bounds, set point and initial states as arrays, the name, discount,
+parameters and mesh as JSON). A worker rebuilds the problem with
+:func:`problems.io.problem_from_state` (the same operations in the same order, so the same
+numbers to the last bit). The fingerprint is :func:`problems.io.content_digest` of that
+content: a case's cache key changes exactly when its problem does, whether the problem is
+shipped or a user's, parametric or not. Nothing is pickled: the payload is the container's
+bytes, and a rebuild checks them against the fingerprint.
 """
 
 from __future__ import annotations
 
-import hashlib
-import pickle
-import zlib
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["ProblemSpec"]
 
+_KIND = "Problem"
 # Problems built or registered in this process, by fingerprint (a Problem is immutable).
 _BUILT: OrderedDict = OrderedDict()
 _KEEP = 8
@@ -44,9 +46,10 @@ class ProblemSpec:
     name : str
         ``problem.name``.
     fingerprint : str
-        SHA-256 (hex) of the serialized expressions and numbers.
+        SHA-256 (hex) of the problem's content, :func:`problems.io.content_digest`.
     payload : bytes
-        The compressed content; not part of the case's identity (``metadata key=False``).
+        The problem's container (the bytes :func:`problems.save` writes); not part of the
+        case's identity (``metadata key=False``).
     """
 
     name: str
@@ -55,68 +58,59 @@ class ProblemSpec:
 
     @classmethod
     def from_problem(cls, problem: Any) -> "ProblemSpec":
-        """The spec of ``problem`` (a :class:`problems.Problem`)."""
-        import casadi as ca
-        import numpy as np
-
+        """The spec of ``problem`` (a :class:`problems.Problem`, parametric or not; its mesh a
+        :class:`problems.Mesh1D`, :class:`problems.Mesh2D` or None)."""
         import problems
+        from problems.io import container_bytes, content_digest, problem_state
 
         if not isinstance(problem, problems.Problem):
             raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
-        y, u = problem.state, problem.control
-        empty = (ca.SX if isinstance(y, ca.SX) else ca.MX)(0, 1)
-        out = problem.output if problem.output is not None else empty
-        fn = ca.Function("problem", [y, u], [problem.rhs, problem.cost, out])
-        lo, hi = problem.control_bounds
-        ys, us = problem.set_point
-        try:
-            mesh = pickle.dumps(problem.mesh, protocol=4)
-        except Exception as exc:  # noqa: BLE001 - any unpicklable mesh gets the same advice
-            raise TypeError(f"problem.mesh of type {type(problem.mesh).__name__} does not pickle "
-                            f"({exc}); pass a problems.Mesh1D / Mesh2D or mesh=None") from None
-        content = dict(
-            function=fn.serialize(), kind="SX" if isinstance(y, ca.SX) else "MX",
-            n=problem.n, m=problem.m, has_output=problem.output is not None,
-            discount=float(problem.discount), lo=np.asarray(lo).tolist(), hi=np.asarray(hi).tolist(),
-            y_star=np.asarray(ys).tolist(), u_star=np.asarray(us).tolist(), name=problem.name,
-            mesh=mesh,
-            initial_states=[(k, np.asarray(v, dtype=float).tobytes()) for k, v in problem.initial_states.items()],
-        )
-        raw = pickle.dumps(content, protocol=4)
-        fingerprint = hashlib.sha256(raw).hexdigest()
+        meta, arrays = problem_state(problem, mesh=True)
+        fingerprint = content_digest(_KIND, meta, arrays)
         _remember(fingerprint, problem)
-        return cls(name=problem.name, fingerprint=fingerprint, payload=zlib.compress(raw, 6))
+        return cls(name=problem.name, fingerprint=fingerprint, payload=container_bytes(_KIND, meta, arrays))
+
+    def content(self) -> tuple[dict, dict]:
+        """``(meta, arrays)`` of the payload (:func:`problems.io.problem_state`), checked
+        against the fingerprint; reads numbers only (no CasADi, no problem is built)."""
+        from problems.io import container_from_bytes, content_digest
+
+        if not self.payload:
+            raise ValueError(f"problem {self.name!r} ({self.fingerprint[:12]}...) has no payload and "
+                             "was not built in this process; make the spec with ProblemSpec.from_problem")
+        what = f"the payload of problem {self.name!r}"
+        try:
+            _, meta, arrays = container_from_bytes(self.payload, _KIND, what)
+        except ValueError as exc:
+            raise ValueError(f"problem {self.name!r}: payload is corrupt ({exc})") from None
+        if content_digest(_KIND, meta, arrays) != self.fingerprint:
+            raise ValueError(f"problem {self.name!r}: payload does not match its fingerprint")
+        return meta, arrays
 
     def build(self) -> Any:
         """The problem (memoized per process by fingerprint)."""
         if self.fingerprint in _BUILT:
             _BUILT.move_to_end(self.fingerprint)
             return _BUILT[self.fingerprint]
-        if not self.payload:
-            raise ValueError(f"problem {self.name!r} ({self.fingerprint[:12]}...) has no payload and "
-                             "was not built in this process; make the spec with ProblemSpec.from_problem")
-        import casadi as ca
-        import numpy as np
+        from problems.io import problem_from_state
 
-        import problems
-
-        try:
-            raw = zlib.decompress(self.payload)
-        except zlib.error as exc:
-            raise ValueError(f"problem {self.name!r}: payload is corrupt ({exc})") from None
-        if hashlib.sha256(raw).hexdigest() != self.fingerprint:
-            raise ValueError(f"problem {self.name!r}: payload does not match its fingerprint")
-        c = pickle.loads(raw)
-        fn = ca.Function.deserialize(c["function"])
-        sym = ca.SX if c["kind"] == "SX" else ca.MX
-        y, u = sym.sym("y", c["n"]), sym.sym("u", c["m"])
-        rhs, cost, out = fn(y, u)
-        problem = problems.Problem(
-            state=y, control=u, rhs=rhs, cost=cost, output=out if c["has_output"] else None,
-            discount=c["discount"], control_bounds=(np.array(c["lo"]), np.array(c["hi"])),
-            set_point=(np.array(c["y_star"]), np.array(c["u_star"])), name=c["name"],
-            mesh=pickle.loads(c["mesh"]),
-            initial_states={k: np.frombuffer(v, dtype=float).copy() for k, v in c["initial_states"]},
-        )
+        problem = problem_from_state(*self.content())
         _remember(self.fingerprint, problem)
         return problem
+
+    # What a report states about the problem, read from the payload (nothing is built).
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return int(self.content()[1]["set_point_y"].size)
+
+    @property
+    def discount(self) -> float:
+        """Discount rate."""
+        return float(self.content()[0]["discount"])
+
+    @property
+    def initial_states(self) -> dict:
+        """The problem's initial states, ``{name: ndarray (n,)}``."""
+        meta, arrays = self.content()
+        return {k: arrays[f"x0_{i}"] for i, k in enumerate(meta["initial_states"])}
