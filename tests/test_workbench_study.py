@@ -295,3 +295,64 @@ def test_a_killed_parent_takes_its_workers_with_it(user, tmp_path):
     os.kill(proc.pid, signal.SIGKILL)  # the study process we started, by its id
     proc.communicate(timeout=60)
     _wait(lambda: not _session(proc.pid), 60, "the exit of the orphaned workers")
+
+
+# -- a parametric problem: studied at its parameters' defaults ------------------------------------
+PARAMETRIC_FILE = textwrap.dedent('''
+    import problems
+
+
+    def small():
+        return problems.parametric_burgers(n=8)
+
+
+    def x01(problem):
+        return {"x01": problem.initial_states["x01"]}
+''')
+FEW = dict(methods=("Ricc",), ranks=(1,), grid=21, controls=11, T=1.0,
+           settings=StudySettings(hold=0.1, dt=0.05, baselines=("LQR", "uncontrolled")))
+
+
+@pytest.fixture(scope="module")
+def parametric():
+    import problems
+
+    p = problems.parametric_burgers(n=8)
+    return p, study(p, _x01(p), jobs=1, progress=False, **FEW)
+
+
+def _x01(problem):
+    return {"x01": problem.initial_states["x01"]}
+
+
+def test_a_parametric_problem_is_studied_at_its_defaults(parametric):
+    """``study`` of a parametric problem is the study of ``problem.at()``: the same numbers,
+    to the bit, as the problem built with the default values; other values via ``at``."""
+    import problems
+
+    p, res = parametric
+    assert res.name == "burgers[nu=0.2]" and res.problem.build().parameters == ()
+    nominal = problems.burgers(n=8)
+    nominal = study(nominal, _x01(nominal), jobs=1, progress=False, **FEW)
+    assert res.to_json()["rows"] == nominal.to_json()["rows"]
+    other = study(p.at(nu=0.25), _x01(p), jobs=1, progress=False, **FEW)
+    assert other.name == "burgers[nu=0.25]"
+    assert other.to_json()["rows"] == study(problems.burgers(n=8, nu=0.25), _x01(p), jobs=1, progress=False,
+                                            **FEW).to_json()["rows"]
+    assert other.to_json()["rows"] != res.to_json()["rows"]
+
+
+def test_a_parametric_problem_from_the_command_line(parametric, tmp_path):
+    p, res = parametric
+    shipped, _ = load_target("problems:parametric_burgers")
+    assert [a.name for a in shipped.parameters] == ["nu"]
+    (tmp_path / "tiny.py").write_text(PARAMETRIC_FILE)
+    _workbench("study", "tiny.py:small", "--initial-states", ":x01", "--methods", "Ricc", "--ranks", "1", "--grid", "21",
+               "--controls", "11", "--T", "1", "--hold", "0.1", "--dt", "0.05", "--jobs", "1",
+               "--out", tmp_path / "out", "--json", tmp_path / "doc.json", "--no-progress", cwd=tmp_path)
+    doc = json.loads((tmp_path / "doc.json").read_text())
+    assert doc["study"] == "burgers[nu=0.2]"
+    ours = res.to_json()["rows"]
+    for kind in ("Ricc", "LQR", "uncontrolled"):
+        assert doc["rows"][kind] == ours[kind]  # the same numbers as the API's, to the bit
+    assert {g["verdict"] for by_state in doc["gaps"].values() for g in by_state.values()} <= {"ok", "unbounded"}

@@ -356,6 +356,12 @@ def study(
     """Bases x ranks, reduced HJBs and full-order closed loops of a problem, with the LQR,
     uncontrolled and open-loop references, through the cache on Dask.
 
+    A parametric problem (built with ``parameters=``, e.g. :func:`problems.parametric_burgers`)
+    is studied at its parameters' defaults, its nominal values: the study of
+    ``problem.at()``, named ``'<name>[nu=0.2]'``. For other values pass ``problem.at(nu=...)``;
+    one feedback over the whole parameter range (the augmented problem, ``Problem.augmented``,
+    and :mod:`reduction.parametric`) is not a study.
+
     Parameters
     ----------
     problem : problems.Problem
@@ -417,7 +423,7 @@ def study(
     if settings is not None and not isinstance(settings, StudySettings):
         raise TypeError(f"settings must be a StudySettings, got {type(settings).__name__}")
     base = settings if settings is not None else StudySettings()
-    p = _with_states(problem, initial_states)
+    p = _with_states(problem.at(), initial_states)  # a parametric problem at its defaults
     red = base.reduction
     red_changes: dict = {}
     if methods is not None:
