@@ -124,6 +124,8 @@ def _value_numbers(case: StudyCase, red, sol) -> tuple[dict, dict]:
     u_red = pe.reduced_lqr.feedback(basis.reduce(X))
     lo_u = np.array([c[0] for c in case.reduction.controls])
     hi_u = np.array([c[1] for c in case.reduction.controls])
+    # where in the paper's box [-a |w_i|_1, a |w_i|_1] (a of the case) the test states' W'x lie
+    fraction = np.abs(basis.reduce(X)) / reduction.reduced_box(basis, case.reduction.a, max_lift=np.inf)[1]
     numbers = dict(
         hjb_error=float(np.mean(np.abs(v - pe.full) / pe.full)),
         projection_error=pe.mean,
@@ -134,6 +136,8 @@ def _value_numbers(case: StudyCase, red, sol) -> tuple[dict, dict]:
         saturated=float(np.mean(np.any((u_red < lo_u) | (u_red > hi_u), axis=1))),
         reduced_are_residual=pe.reduced_lqr.residual,
         full_are_residual=full.residual,
+        box_fraction_max=float(fraction.max()),
+        box_fraction_mean=float(fraction.mean()),
     )
     arrays = dict(v_hjb=v, v_exact=pe.full, v_reduced=pe.reduced, ei_hjb=v_e,
                   ei_exact=pe_e.full, ei_reduced=pe_e.reduced,
@@ -150,7 +154,9 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
         Per state: ``cost``, ``max_control``, ``bounded`` (the control stayed in the
         problem's bounds), ``outside`` (fraction of the held samples whose ``W'x`` is outside
         the box), simulation seconds and status; the box, HJB diagnostics, timings; with a
-        value test its errors.
+        value test its errors, and ``box_fraction_max`` / ``box_fraction_mean``: max and mean
+        of ``|(W'x)_i| / (a |w_i|_1)`` over its test states and components (where in the
+        paper's box their reduced coordinates lie).
     arrays : dict
         ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
         (Euclidean norm of the state); with a value test the values at the test states.

@@ -20,7 +20,7 @@ from .values import TABLE1 as PAPER1
 from .values import TABLE2 as PAPER2
 
 __all__ = ["table1_markdown", "table2_markdown", "validation_markdown", "summary_markdown",
-           "write_report", "discussion", "findings1", "findings2"]
+           "write_report", "discussion", "findings1", "findings2", "box_fractions"]
 
 
 def _paper2() -> dict:
@@ -86,7 +86,7 @@ def summary_markdown(t1=None, t2=None, extra1=(), extra2=()) -> str:
             lines.append(f"| {m} | " + " | ".join(cells) + " |")
         lines.append("")
     if t2 is not None:
-        n = t2.problem.build().n
+        n = t2.problem.n
         lines += [f"Table 2 (Burgers, n = {n}): closed-loop cost on [0, {t2.settings.T:g}], *ours* (*paper*).",
                   "", table2_markdown(t2, extra2), ""]
     return "\n".join(lines)
@@ -166,9 +166,17 @@ def _ranks_text(ranks) -> str:
     return ", ".join(map(str, ranks))
 
 
-def _discussion1(t1, variant) -> list[str]:
-    from .settings import box_fractions
+def box_fractions(t1) -> tuple[float, float]:
+    """Max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over the value test's states, components,
+    methods and ranks (where in the paper's box the test states' reduced coordinates lie),
+    from the numbers of Table 1's cases (a case of rank l has l components per state)."""
+    s = t1.settings.reduction
+    ns = [(k, t1.entry(m, k).numbers) for m in s.methods for k in s.ranks]
+    return (max(n["box_fraction_max"] for _, n in ns),
+            sum(k * n["box_fraction_mean"] for k, n in ns) / sum(k for k, _ in ns))
 
+
+def _discussion1(t1, variant) -> list[str]:
     s = t1.settings.reduction
     vt = t1.settings.value_test
     f1 = findings1(t1)
@@ -240,7 +248,7 @@ def _discussion1(t1, variant) -> list[str]:
         else:
             text += ", not the largest at that rank (" + ", ".join(f"{m} {fmt(x)}" for m, x in others.items()) + ")."
         parts.append(text)
-    discount = t1.problem.build().discount
+    discount = t1.problem.discount
     parts.append(
         f"- **Discount shift.** lambda = {discount:g} here"
         + (", so the paper's ARE shift (A - lambda I instead of A - lambda/2 I) makes no difference for Table 1."
@@ -258,7 +266,7 @@ def _discussion2(t2) -> list[str]:
     r = s.reduction
     states = s.initial_states
     f2 = findings2(t2)
-    p = t2.problem.build()
+    x0 = t2.problem.initial_states
     parts = ["\n### Table 2\n"]
     lq = {x: t2.baseline("LQR", x).numbers for x in states}
     ol = {x: t2.baseline("open_loop", x).numbers for x in states}
@@ -274,7 +282,7 @@ def _discussion2(t2) -> list[str]:
         if len(paired) >= 2:
             a, b = paired[0], paired[1]
             theirs, ours = PAPER2["LQR"][b] / PAPER2["LQR"][a], lq[b]["cost"] / lq[a]["cost"]
-            xa, xb = p.initial_states[a], p.initial_states[b]
+            xa, xb = x0[a], x0[b]
             text += (f" The ratio of the two states' LQR costs is {theirs:.3g} in the paper and {ours:.3g} here "
                      f"(max |{b}| = {np.abs(xb).max():.2g}, sum |{b}| / sum |{a}| = "
                      f"{np.abs(xb).sum() / np.abs(xa).sum():.3g}).")
@@ -517,7 +525,7 @@ def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, f
                   solver_line(t1), *_beside_lines(extra1), ""]
     if t2 is not None:
         s = t2.settings
-        lines += [f"## Table 2: Burgers, closed-loop cost of the full model (n = {t2.problem.build().n}) "
+        lines += [f"## Table 2: Burgers, closed-loop cost of the full model (n = {t2.problem.n}) "
                   "under each feedback", "",
                   "Ours (paper's in parentheses)."
                   + (" Rows 'exact minimizer': the feedback's exact argmin over the control set's interval "

@@ -18,8 +18,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
-
 from ..registry import METHODS
 from ..settings import ReductionSettings
 from ..studies import StudySettings, ValueTest
@@ -167,22 +165,3 @@ def beside(table1: StudySettings | None, table2: StudySettings | None, *,
             extra2 += [polynomial_columns(table2, minimizer=m) for m in ("set", "exact")]
     return tuple(extra1), tuple(extra2)
 
-
-def box_fractions(result) -> tuple[float, float]:
-    """Max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over the value test's states, components,
-    methods and ranks: where in the paper's box the test states' reduced coordinates lie."""
-    import reduction
-
-    from ..pipeline import full_basis
-
-    s = result.settings
-    r, vt = s.reduction, s.value_test
-    p = result.problem.build()
-    X = reduction.cube_samples(p.n, vt.a, vt.vectors, seed=vt.seed)
-    fr = []
-    for m in r.methods:
-        for k in r.ranks:
-            b = full_basis(result.problem, m, r.snapshot_T, r.snapshot_dt, r.snapshot_integrator).truncate(k)
-            fr.append((np.abs(b.reduce(X)) / reduction.reduced_box(b, r.a)[1]).ravel())
-    allf = np.concatenate(fr)
-    return float(allf.max()), float(allf.mean())
