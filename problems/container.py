@@ -14,6 +14,8 @@ never imports CasADi) uses it too: ``import problems.container`` does not load t
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import tempfile
@@ -24,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["write_container", "read_container", "check_choice", "real_array", "prefixed",
-           "unprefixed", "FORMAT_VERSION", "READABLE_VERSIONS"]
+__all__ = ["write_container", "read_container", "container_bytes", "container_from_bytes",
+           "content_digest", "check_choice", "real_array", "prefixed", "unprefixed",
+           "FORMAT_VERSION", "READABLE_VERSIONS"]
 
 #: Version of the container layout written. 1: CasADi functions as text; 2: as
 #: zlib-compressed bytes; 3: HJB solutions carry their solver settings.
@@ -66,6 +69,22 @@ def real_array(name: str, value: Any, *, shape: str = "") -> np.ndarray:
                         f"({err})") from None
 
 
+def _header_text(kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
+    header = {"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta}
+    try:
+        text = json.dumps(header, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"cannot save this {kind}: its header is not JSON ({exc})") from None
+    for key, a in arrays.items():
+        if np.asarray(a).dtype == object:
+            raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
+    return text
+
+
+def _dump(fh: Any, text: str, arrays: dict[str, np.ndarray]) -> None:
+    np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
+
+
 def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
                     arrays: dict[str, np.ndarray]) -> Path:
     """Write ``meta`` (JSON) and ``arrays`` to ``path`` atomically; returns the path.
@@ -83,25 +102,56 @@ def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
         Numeric arrays (no object arrays).
     """
     path = Path(path)
-    header = {"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta}
-    try:
-        text = json.dumps(header, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"cannot save this {kind}: its header is not JSON ({exc})") from None
-    for key, a in arrays.items():
-        if np.asarray(a).dtype == object:
-            raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
+    text = _header_text(kind, meta, arrays)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
+            _dump(fh, text, arrays)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def container_bytes(kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> bytes:
+    """The bytes :func:`write_container` would write (read them with :func:`container_from_bytes`)."""
+    fh = io.BytesIO()
+    _dump(fh, _header_text(kind, meta, arrays), arrays)
+    return fh.getvalue()
+
+
+def _parse(source: Any, where: str, kinds: tuple[str, ...]
+           ) -> tuple[str, int, dict[str, Any], dict[str, np.ndarray]]:
+    kind = " or ".join(kinds)
+    try:
+        with np.load(source, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(
+            f"{where} is not a saved {kind}, or the file is truncated or damaged "
+            f"({type(exc).__name__}: {exc}); save it again"
+        ) from None
+    try:
+        header = json.loads(str(arrays.pop("__header__")))
+        if not isinstance(header, dict):
+            raise ValueError
+    except (KeyError, ValueError):
+        raise ValueError(f"{where} is not a saved {kind}: no hjbmor header") from None
+    version = header.get("version")
+    if header.get("format") != _FORMAT or version not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{where} has format {header.get('format')!r} version {version!r}; this code reads "
+            f"{_FORMAT!r} versions {list(READABLE_VERSIONS)}"
+        )
+    if header.get("kind") not in kinds:
+        raise ValueError(f"{where} holds a {header.get('kind')}, not a {kind}")
+    meta = header.get("meta", {})
+    if not isinstance(meta, dict):
+        raise ValueError(f"{where}: the header's meta is not a JSON object; save it again")
+    return header["kind"], int(version), meta, arrays
 
 
 def read_container(
@@ -121,35 +171,40 @@ def read_container(
     """
     path = Path(path)
     kinds = (kind,) if isinstance(kind, str) else tuple(kind)
-    kind = " or ".join(kinds)
     if not path.is_file():
-        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {kind} was expected)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(
-            f"path={str(path)!r} is not a saved {kind}, or the file is truncated or damaged "
-            f"({type(exc).__name__}: {exc}); save it again"
-        ) from None
-    try:
-        header = json.loads(str(arrays.pop("__header__")))
-        if not isinstance(header, dict):
-            raise ValueError
-    except (KeyError, ValueError):
-        raise ValueError(f"path={str(path)!r} is not a saved {kind}: no hjbmor header") from None
-    version = header.get("version")
-    if header.get("format") != _FORMAT or version not in READABLE_VERSIONS:
-        raise ValueError(
-            f"path={str(path)!r} has format {header.get('format')!r} version {version!r}; this "
-            f"code reads {_FORMAT!r} versions {list(READABLE_VERSIONS)}"
-        )
-    if header.get("kind") not in kinds:
-        raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    meta = header.get("meta", {})
-    if not isinstance(meta, dict):
-        raise ValueError(f"path={str(path)!r}: the header's meta is not a JSON object; save it again")
-    return header["kind"], int(version), meta, arrays
+        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {' or '.join(kinds)} "
+                                "was expected)")
+    return _parse(path, f"path={str(path)!r}", kinds)
+
+
+def container_from_bytes(
+    data: bytes, kind: str | tuple[str, ...], what: str = "the data"
+) -> tuple[str, int, dict[str, Any], dict[str, np.ndarray]]:
+    """:func:`read_container` of the bytes of :func:`container_bytes` (``what`` names them in
+    errors)."""
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise TypeError(f"data must be bytes, got {type(data).__name__}")
+    return _parse(io.BytesIO(bytes(data)), what, kinds)
+
+
+def content_digest(kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 (hex) of a container's content in a canonical form.
+
+    The kind and ``meta`` as JSON with sorted keys, then every array by sorted name with its
+    dtype, shape and C-order bytes: equal for equal content (a file written again, or its
+    bytes read back), different when any number, name or shape differs.
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps([_FORMAT, kind, meta], sort_keys=True, allow_nan=False,
+                        separators=(",", ":")).encode())
+    for key in sorted(arrays):
+        a = np.asarray(arrays[key])
+        if a.dtype == object:
+            raise TypeError(f"array {key!r}: object arrays have no canonical bytes")
+        h.update(json.dumps([key, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes(order="C"))
+    return h.hexdigest()
 
 
 def prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -11,6 +11,8 @@ without pickle. ``pickle.dumps(problem)`` goes through the same serialization
 
 The container itself (a JSON header plus named arrays) is :mod:`problems.container`, the one
 serializer that :func:`reduction.save` and :func:`hjb.save` use too.
+:func:`content_digest` (in :mod:`problems.container`) of a problem's state is its
+fingerprint in a study's cache key.
 """
 
 from __future__ import annotations
@@ -76,8 +78,13 @@ def mesh_from_json(data: dict | None) -> Any:
     return _MESHES[data["type"]](**fields)
 
 
-def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(meta, arrays)`` of a problem without its mesh (see :func:`problem_from_state`)."""
+def problem_state(problem: Problem, *, mesh: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(meta, arrays)`` of a problem (see :func:`problem_from_state`): the file's content.
+
+    ``mesh=True`` puts the mesh (a :class:`Mesh1D` or :class:`Mesh2D`, or None) in
+    ``meta['mesh']`` as JSON (``TypeError`` for another type); without it the mesh is left
+    out (pickling passes the mesh object itself).
+    """
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     output = problem.output if problem.output is not None else type(problem.state)(0, 1)
@@ -100,11 +107,18 @@ def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarra
         "set_point_y": ys, "set_point_u": us,
     }
     arrays.update({f"x0_{i}": problem.initial_states[k] for i, k in enumerate(names)})
+    if mesh:
+        meta["mesh"] = mesh_to_json(problem.mesh)
     return meta, arrays
 
 
 def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh: Any = None) -> Problem:
-    """The problem of :func:`problem_state`; its functions give the original's numbers."""
+    """The problem of :func:`problem_state`; its functions give the original's numbers.
+
+    ``mesh``: the problem's mesh; default the one in ``meta['mesh']`` (if any).
+    """
+    if mesh is None:
+        mesh = mesh_from_json(meta.get("mesh"))
     try:
         fn = decode_function(arrays["casadi"], "expressions of the problem")
         symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
@@ -157,9 +171,7 @@ def save(problem: Problem, path: str | os.PathLike) -> Path:
     >>> bool((q.f(p.initial_states["x02"], [1.0]) == p.f(p.initial_states["x02"], [1.0])).all())
     True
     """
-    meta, arrays = problem_state(problem)
-    meta["mesh"] = mesh_to_json(problem.mesh)
-    return write_container(path, "Problem", meta, arrays)
+    return write_container(path, "Problem", *problem_state(problem, mesh=True))
 
 
 def load(path: str | os.PathLike) -> Problem:
@@ -173,4 +185,4 @@ def load(path: str | os.PathLike) -> Problem:
         Not a saved problem (another kind, another version, a truncated or damaged file).
     """
     _, _, meta, arrays = read_container(path, "Problem")
-    return problem_from_state(meta, arrays, mesh_from_json(meta.get("mesh")))
+    return problem_from_state(meta, arrays)

@@ -26,15 +26,8 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from problems import decode_function, encode_function, problem_from_state, problem_state
 from problems.container import prefixed, read_container, unprefixed, write_container
-from problems import (
-    decode_function,
-    encode_function,
-    mesh_from_json,
-    mesh_to_json,
-    problem_from_state,
-    problem_state,
-)
 
 from .basis import Basis
 from .deim import DEIMBasis, DEIMTerm
@@ -230,8 +223,7 @@ def save(obj: Basis | ReducedModel, path: str | os.PathLike) -> Path:
         )
     meta, arrays = _model_state(obj)
     for key, problem in (("problem", obj.problem), ("full", obj.full)):
-        pmeta, parrays = problem_state(problem)
-        meta[key] = dict(pmeta, mesh=mesh_to_json(problem.mesh))
+        meta[key], parrays = problem_state(problem, mesh=True)
         arrays.update(prefixed(f"{key}.", parrays))
     bmeta, barrays = _basis_state(obj.basis)
     meta["basis"] = bmeta
@@ -255,8 +247,7 @@ def load(path: str | os.PathLike) -> Basis | ReducedModel:
         if kind == "Basis":
             return _basis_from_state(meta, arrays)
         problems_ = [
-            problem_from_state(meta[key], unprefixed(f"{key}.", arrays),
-                               mesh_from_json(meta[key].get("mesh")))
+            problem_from_state(meta[key], unprefixed(f"{key}.", arrays))
             for key in ("problem", "full")
         ]
         basis = _basis_from_state(meta["basis"], unprefixed("basis.", arrays))
