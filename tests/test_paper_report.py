@@ -21,8 +21,8 @@ def table1():
     """A small Table 1 (n = 15, POD and Ricc at l = 1, 2) and its paper's-scheme variant,
     run as the paper run runs them."""
     s = table1_settings(True)
-    red = dataclasses.replace(s.reduction, methods=("POD", "Ricc"), ranks=(1, 2), grid=((1, 21), (2, 9)),
-                              controls=(-2.0, 2.0, 21))
+    red = dataclasses.replace(s.reduction.with_hjb(ranks=(1, 2), grid={1: 21, 2: 9}),
+                              methods=("POD", "Ricc"), controls=(-2.0, 2.0, 21))
     s = dataclasses.replace(s, reduction=red, figure_states=(), figure_cases=(), baselines=())
     small = problems.advection_diffusion(n=15)
     with pytest.MonkeyPatch.context() as mp:

@@ -198,8 +198,8 @@ def _discussion1(t1, variant) -> list[str]:
         ours_d = [t1.entry(m, r).numbers["discretization_error"] for m in s.methods for r in s.ranks]
         worse = sum(a > b for a, b in zip(dv, ours_d))
         text = ("- **The paper's solver.** The same HJBs solved with the paper's scheme (multilinear "
-                "interpolation, explicit Euler foot; `hjb_options={'interpolation': 'linear', 'scheme': "
-                f"'euler'}}`) on the same grids have solver errors {fmt(min(dv))} to {fmt(max(dv))} against the "
+                "interpolation, explicit Euler foot: `hjb.GridSettings.paper()`) on the same grids"
+                f" have solver errors {fmt(min(dv))} to {fmt(max(dv))} against the "
                 f"reduced ARE (larger than ours in {worse} of {len(dv)} entries), and total errors "
                 + "; ".join(f"{m} " + ", ".join(fmt(x) for x in pv[m]) for m in s.methods)
                 + f" (l = {_ranks_text(s.ranks)}); {above} of {len(dv)} entries exceed the paper's. The test "
@@ -483,7 +483,7 @@ def solver_line(result) -> str:
     return (f"HJB solves: solver '{r.solver}' ({first['method']} iteration, {first['interpolation']} "
             f"interpolation, {first['scheme']} foot, time step tied to the grid: {min(dts):.2g} to "
             f"{max(dts):.2g}); {conv} of {len(ns)} converged; grids per l: "
-            + ", ".join(f"l = {k}: {n}^{k}" for k, n in r.grid if k in r.ranks) + "."
+            + ", ".join(f"l = {k}: {e.nodes}^{k}" for k, e in r.hjb if k in r.ranks) + "."
             + ("" if r.minimizer == "set" else f" Feedback: {r.minimizer} minimizer."))
 
 
