@@ -67,7 +67,7 @@ import reduction  # noqa: E402
 from workbench import GridHJB, default_nodes  # noqa: E402
 from workbench.feedback import HJBFeedback, linear_feedback  # noqa: E402
 from workbench.greedy import ClosedLoopGap, HJBResidual, training_states  # noqa: E402
-from workbench.openloop import open_loop_optimum  # noqa: E402
+from workbench.openloop import OpenLoopSettings, open_loop_optimum  # noqa: E402
 
 T, HOLD, DT = 5.0, 0.05, 0.01
 NODES = {1: 41, 2: 15, 3: 9}
@@ -120,8 +120,9 @@ def open_loop(p, x0):
     K = reduction.LQRResult.from_problem(p).K
     guess = problems.simulate(p, x0, T, feedback=linear_feedback(K), method="radau", dt=DT)
     t = time.perf_counter()
-    res = open_loop_optimum(p, x0, T, intervals=int(round(T / HOLD)), dt=DT, formulation=OPEN_LOOP,
-                            initial_guess=guess if guess.success else None)
+    res = open_loop_optimum(p, x0, T, intervals=int(round(T / HOLD)), dt=DT,
+                            initial_guess=guess if guess.success else None,
+                            settings=OpenLoopSettings(formulation=OPEN_LOOP))
     return dict(cost=res.trajectory.cost, objective=res.objective, success=bool(res.success),
                 seconds=time.perf_counter() - t)
 
@@ -147,7 +148,7 @@ def greedy_part(names, ranks, trials, log):
         every = {r: GridHJB(default_nodes(r), minimizer=MINIMIZER) for r in range(1, max(ranks) + 1)}
         gap = ClosedLoopGap.from_states(p, train, T=T, dt=DT, hold=HOLD,
                                         hjb_settings=HJBResidual(controls=U, box_states=Y, hjb=every),
-                                        open_loop={"formulation": OPEN_LOOP})
+                                        open_loop=OpenLoopSettings(formulation=OPEN_LOOP))
         log(f"[{name}] gap indicator: optima of {train.shape[0]} training states "
             f"{np.round(gap.optima, 6).tolist()}")
         for r in ranks:
@@ -156,19 +157,21 @@ def greedy_part(names, ranks, trials, log):
             t_ricc = time.perf_counter() - t
             bases, seconds = {"Ricc": ricc}, {"Ricc": t_ricc}
             t = time.perf_counter()
+            loop = reduction.GreedySettings(max_trials=trials)
             bases["RiccGreedy-hjb"] = reduction.greedy_riccati_basis(
-                p, r, candidates=C, indicator=hjb_ind[r], max_trials=trials)
+                p, r, candidates=C, indicator=hjb_ind[r], settings=loop)
             seconds["RiccGreedy-hjb"] = time.perf_counter() - t
             t = time.perf_counter()
             bases["RiccGreedy-hjbCL"] = reduction.greedy_riccati_basis(
-                p, r, candidates=C_cl, indicator=hjb_ind[r], max_trials=trials)
+                p, r, candidates=C_cl, indicator=hjb_ind[r], settings=loop)
             seconds["RiccGreedy-hjbCL"] = time.perf_counter() - t
             t = time.perf_counter()
             gap_r = ClosedLoopGap(states=gap.states, optima=gap.optima, objectives=gap.objectives,
                                   hjb=HJBResidual(controls=U, hjb=GridHJB(NODES[r], minimizer=MINIMIZER),
                                                   box_states=gap.hjb.box_states))
             bases["RiccGreedy-gap"] = reduction.greedy_riccati_basis(
-                p, r, candidates=gap.states, indicator=gap_r, max_trials=min(trials, 3))
+                p, r, candidates=gap.states, indicator=gap_r,
+                settings=reduction.GreedySettings(max_trials=min(trials, 3)))
             seconds["RiccGreedy-gap"] = time.perf_counter() - t
             t = time.perf_counter()
             bases["PODadj"] = pod_adjoint(p, r)

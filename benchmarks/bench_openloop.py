@@ -39,7 +39,7 @@ import scipy.sparse as sp  # noqa: E402
 
 import problems  # noqa: E402
 from workbench import openloop  # noqa: E402
-from workbench.openloop import open_loop_optimum  # noqa: E402
+from workbench.openloop import OpenLoopSettings, open_loop_optimum  # noqa: E402
 
 TIME_TARGET = 300.0  # seconds
 MEMORY_TARGET = 4.0  # GB
@@ -97,7 +97,8 @@ def compare(name, p, x0, T, intervals):
     results = {}
     for formulation in ("collocation", "shooting"):
         cpu, start = time.process_time(), time.perf_counter()
-        res = open_loop_optimum(p, x0, T, intervals=intervals, formulation=formulation, dt=hold / 5)
+        res = open_loop_optimum(p, x0, T, intervals=intervals, dt=hold / 5,
+                                settings=OpenLoopSettings(formulation=formulation))
         cpu, elapsed = time.process_time() - cpu, time.perf_counter() - start
         fine = problems.simulate(p, x0, T, control=res.control, method="radau", dt=hold / 100,
                                  hold=hold, rtol=1e-10, atol=1e-12)
@@ -155,8 +156,8 @@ def part2(mesh: int = 100) -> None:
                        dt=hold / 5, hold=hold)
     cpu = time.process_time()
     start = time.perf_counter()
-    res = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting",
-                            dt=hold / 5, progress=True)
+    res = open_loop_optimum(p, x0, T, intervals=intervals, dt=hold / 5,
+                            settings=OpenLoopSettings(formulation="shooting", progress=True))
     total = time.perf_counter() - start
     cpu = time.process_time() - cpu
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB

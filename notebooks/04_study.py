@@ -73,14 +73,17 @@ print(f"n = {p.n}; spectral abscissa of A = {np.linalg.eigvals(p.linearize().A).
 # %% [markdown]
 # ## 2. The study
 # Bases x ranks, one reduced HJB each, closed loops of the full model from each initial
-# state, and the reference rows. Everything not passed as a keyword is in a frozen
-# `StudySettings` (hold, output grid, box, open-loop transcription, ...).
+# state, and the reference rows. The reduced HJB solver is one entry per rank
+# (`workbench.GridHJB(nodes, hjb.GridSettings(...))`); everything not passed as a keyword
+# is in a frozen `StudySettings` (hold, output grid, box, open-loop transcription, ...).
 
 # %%
 settings = workbench.StudySettings(hold=0.1, dt=0.05) if QUICK else workbench.StudySettings(hold=0.05, dt=0.01)
+nodes = (21, 9) if QUICK else (81, 25)  # HJB grid nodes per axis at l = 1, 2
 result = workbench.study(
-    p, states, methods=("Ricc", "PODadj", "POD"), ranks=(1, 2), T=2.0 if QUICK else 3.0,
-    grid=(21, 9) if QUICK else (81, 25), controls=11 if QUICK else 41, settings=settings,
+    p, states, methods=("Ricc", "PODadj", "POD"), T=2.0 if QUICK else 3.0,
+    hjb={rank: workbench.GridHJB(n) for rank, n in zip((1, 2), nodes)},
+    controls=11 if QUICK else 41, settings=settings,
     cache=workbench.Cache(OUT / "cache"), jobs=JOBS, progress=not QUICK,
 )
 print(study_markdown(result))

@@ -34,7 +34,7 @@ from .balanced import (
 from .basis import BASIS_METHODS, Basis
 from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
 from .errors import ProjectionErrors, projection_errors, reduced_lqr
-from .greedy import greedy_riccati_basis
+from .greedy import GreedySettings, greedy_riccati_basis
 from .parametric import FixedParameter, augmented_basis, parametric_basis
 from .io import load, save
 from .methods import compute_basis
@@ -65,6 +65,7 @@ __all__ = [
     "riccati_basis",
     "riccati_basis_from_matrices",
     "greedy_riccati_basis",
+    "GreedySettings",
     "parametric_basis",
     "augmented_basis",
     "FixedParameter",

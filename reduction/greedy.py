@@ -57,7 +57,7 @@ from .riccati import LQRResult, _signs, lqr, riccati_basis
 from .solvers import LowRankOptions, NotConvergedError, check_solver, choose_solver
 
 __all__ = [
-    "greedy_riccati_basis", "riccati_factor", "compress_factors", "LQRResidual", "GreedyStep",
+    "greedy_riccati_basis", "GreedySettings", "riccati_factor", "compress_factors", "LQRResidual", "GreedyStep",
     "INDICATORS", "WEIGHTINGS", "ACCEPTANCES",
 ]
 
@@ -326,60 +326,17 @@ def _summary(values: np.ndarray) -> tuple[float, float]:
     return float(np.mean(values)), float(np.max(values))
 
 
-def greedy_riccati_basis(
-    problem: problems.Problem,
-    rank: int,
-    *,
-    candidates: ArrayLike,
-    indicator: str | Callable = "lqr_residual",
-    max_points: int = 4,
-    max_trials: int = 8,
-    weighting: str = "normalized",
-    acceptance: str = "improve",
-    loop_rank: int | None = None,
-    tol: float = 0.0,
-    backend: str = "scipy",
-    solver: str = "auto",
-    lowrank: LowRankOptions | None = None,
-    progress: bool = False,
-) -> Basis:
-    """Riccati basis from several linearization points chosen greedily by an error indicator.
+@dataclass(frozen=True)
+class GreedySettings:
+    """How :func:`greedy_riccati_basis` runs its loop (frozen, validated).
 
-    See the module docstring for the loop. With ``max_points=1`` (or when no trial point is
-    accepted) the result is :func:`reduction.riccati_basis` itself, with the loop's ``info``.
-
-    Parameters
+    Attributes
     ----------
-    problem : problems.Problem
-    rank : int
-        Size l of the returned basis.
-    candidates : array_like, shape (N, n)
-        Training states: where the indicator is evaluated and the points are chosen from
-        (e.g. snapshots of uncontrolled and LQR closed-loop runs from large initial states).
-    indicator : 'lqr_residual' or callable
-        ``indicator(problem, basis, candidates) -> values (N,)`` or ``(values, info)``,
-        larger meaning worse (:class:`LQRResidual`, or ``workbench.greedy.HJBResidual`` and
-        ``workbench.greedy.ClosedLoopGap``, which solve the reduced HJB for each basis).
-    max_points : int
-        Most linearization points, the set point included.
-    max_trials : int
-        Most ARE solves and indicator evaluations after the first basis.
-    weighting : {'normalized', 'eigenvalues'}
-        Weights of the points' factors in the union: every ``P_i`` scaled to largest
-        eigenvalue 1, or as it is (the SVD then ranks by the eigenvalues of ``sum P_i``).
-    acceptance : {'improve', 'always'}
-        Keep a trial point only if the mean indicator over the candidates falls, or always
-        (a finite mean).
-    loop_rank : int, optional
-        Rank at which the loop evaluates the indicator (default ``rank``). The returned
-        basis holds every vector of the compressed union, so :meth:`Basis.truncate` gives
-        other ranks; those are not chosen for their rank.
-    tol : float
-        Stop once the mean indicator is at most ``tol``.
+    settings : GreedySettings
+        The loop: most points and trials, the weighting of the points' factors, the
+        acceptance rule, the loop's rank, the tolerance, progress.
     backend, solver, lowrank
         The ARE solves, as in :func:`reduction.riccati_basis`.
-    progress : bool
-        One line per trial on stderr.
 
     Returns
     -------
@@ -412,7 +369,8 @@ def greedy_riccati_basis(
     >>> import numpy as np, problems, reduction
     >>> p = problems.allen_cahn(n=21)
     >>> X = np.array([a * np.cos(np.pi * p.mesh.x / 2) for a in (0.5, 1.0)])
-    >>> b = reduction.greedy_riccati_basis(p, 2, candidates=X, max_points=2)
+    >>> b = reduction.greedy_riccati_basis(p, 2, candidates=X,
+    ...                                    settings=reduction.GreedySettings(max_points=2))
     >>> b.method, b.rank, len(b.info["indicator_history"]) >= 1
     ('RiccGreedy', 2, True)
     """
@@ -420,16 +378,13 @@ def greedy_riccati_basis(
     if not isinstance(problem, problems.Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     check_rank(rank, problem.n, what="states (the state dimension n)")
-    loop_rank = rank if loop_rank is None else loop_rank
+    if not isinstance(settings, GreedySettings):
+        raise TypeError(f"settings must be a reduction.GreedySettings, got {type(settings).__name__}")
+    max_points, max_trials, tol = settings.max_points, settings.max_trials, settings.tol
+    weighting, acceptance, progress = settings.weighting, settings.acceptance, settings.progress
+    loop_rank = rank if settings.loop_rank is None else settings.loop_rank
     check_rank(loop_rank, problem.n, what="states (the state dimension n)")
     X = _candidates(problem, candidates)
-    for name, value in (("max_points", max_points), ("max_trials", max_trials)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name}={value!r} must be an int >= 1")
-    check_choice("weighting", weighting, WEIGHTINGS)
-    check_choice("acceptance", acceptance, ACCEPTANCES)
-    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"tol={tol!r} must be a finite number >= 0")
     if isinstance(indicator, str):
         check_choice("indicator", indicator, INDICATORS)
         indicator_name = indicator

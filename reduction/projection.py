@@ -391,14 +391,16 @@ def _nonlinear_core(e: ca.SX, v: ca.SX) -> tuple[float, ca.SX]:
             return a, e
 
 
-def _deim_term(
-    problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapshots, box, samples, seed
-):
-    """DEIM of the remainder N on ``rows`` of f.
+def _deim_term(problem, basis, f_fn, xi, f_x, rows, options: dict):
+    """DEIM of the remainder N on ``rows`` of f; ``options``: the DEIM ``rank``, ``tol``,
+    ``method`` and where it samples (``snapshots``, ``box``, ``samples``, ``seed``).
 
     Returns the term, the affine correction ``(fold0, fold1)`` for the reduced polynomial, the
     CasADi function ``f_P`` and the test data ``(Zt, Ut, F)`` with ``F = W'f(V Zt, Ut)``.
     """
+    rank, tol, method = options["rank"], options["tol"], options["method"]
+    snapshots, box = options["snapshots"], options["box"]
+    samples, seed = options["samples"], options["seed"]
     n, m, l = problem.n, problem.m, basis.rank
     V, W = basis.V, basis.W
     zy, zu = np.zeros(n), np.zeros(m)
@@ -632,8 +634,8 @@ def project(
             t = time.perf_counter()
             term, (fold0, fold1), f_P, test = _deim_term(
                 problem, basis, f_fn, xi, f_x, np.flatnonzero(~poly_rows),
-                rank=deim_rank, tol=deim_tol, method=deim_method, snapshots=deim_snapshots,
-                box=box, samples=deim_samples, seed=seed,
+                dict(rank=deim_rank, tol=deim_tol, method=deim_method, snapshots=deim_snapshots,
+                     box=box, samples=deim_samples, seed=seed),
             )
             entries[0] = entries[0] + fold0
             entries[1] = entries[1] + fold1

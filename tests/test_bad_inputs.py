@@ -32,7 +32,7 @@ from hjb.testing import linear_quadratic
 from workbench import sweep
 from workbench.cache import Cache
 from workbench.feedback import HJBFeedback
-from workbench.openloop import open_loop_optimum
+from workbench.openloop import OpenLoopSettings, open_loop_optimum
 from workbench.validation import validate_feedbacks
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -276,7 +276,9 @@ CASES = [
         r"settings\['tol'\]=nan is not finite", absent="JSON compliant"),
     Bad("Cache.key of an array setting", lambda o: o.cache.key({"x0": np.zeros(2)}), TypeError,
         r"settings\['x0'\] is a ndarray"),
-    Bad("open_loop_optimum tol=-1", lambda o: open_loop_optimum(o.ad, np.zeros(20), 1.0, intervals=4, tol=-1),
+    Bad("open_loop_optimum tol=-1", lambda o: open_loop_optimum(o.ad, np.zeros(20), 1.0,
+                                                                intervals=4,
+                                                                settings=OpenLoopSettings(tol=-1)),
         ValueError, r"tol=-1 must be a positive finite number"),
     Bad("validate_feedbacks a list", lambda o: validate_feedbacks(o.ad, np.zeros(20), [o.feedback], 1.0),
         TypeError, "feedbacks must be a mapping of names to callables"),

@@ -6,7 +6,7 @@ import scipy.linalg
 
 import problems as pr
 from workbench import openloop
-from workbench.openloop import FORMULATIONS, open_loop_optimum
+from workbench.openloop import FORMULATIONS, OpenLoopSettings, open_loop_optimum
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,8 @@ def test_open_loop_approaches_lqr_value(small):
 def test_open_loop_respects_bounds(formulation):
     p = pr.advection_diffusion(n=15, control_bounds=(-0.5, 0.5))
     x0 = 0.2 * p.linearize().B[:, 0]
-    res = open_loop_optimum(p, x0, 2.0, intervals=20, formulation=formulation, substeps=4)
+    res = open_loop_optimum(p, x0, 2.0, intervals=20,
+                            settings=OpenLoopSettings(formulation=formulation, substeps=4))
     assert res.success, res.message
     assert res.formulation == formulation
     assert np.all(np.abs(res.u) <= 0.5 + 1e-7)
@@ -70,8 +71,10 @@ def test_shooting_matches_collocation(readme):
     p, x0 = readme
     T, intervals = 1.0, 10
     hold = T / intervals
-    col = open_loop_optimum(p, x0, T, intervals=intervals, formulation="collocation", dt=hold / 10)
-    sho = open_loop_optimum(p, x0, T, intervals=intervals, formulation="shooting", dt=hold / 10)
+    col = open_loop_optimum(p, x0, T, intervals=intervals, dt=hold / 10,
+                            settings=OpenLoopSettings(formulation="collocation"))
+    sho = open_loop_optimum(p, x0, T, intervals=intervals, dt=hold / 10,
+                            settings=OpenLoopSettings(formulation="shooting"))
     assert col.success and sho.success, (col.message, sho.message)
     assert sho.formulation == "shooting" and sho.evaluations >= sho.iterations > 0
     assert sho.substeps >= 1
@@ -135,7 +138,7 @@ def test_ros34pw2_is_third_order_with_an_inexact_matrix(readme):
 def test_auto_chooses_shooting_for_large_n():
     p = pr.allen_cahn(n=openloop.AUTO_SHOOTING_ABOVE_N + 1)
     x0 = p.initial_states["bump"]
-    res = open_loop_optimum(p, x0, 0.2, intervals=2, dt=0.05, substeps=2)
+    res = open_loop_optimum(p, x0, 0.2, intervals=2, dt=0.05, settings=OpenLoopSettings(substeps=2))
     assert res.formulation == "shooting" and res.success, res.message
     assert res.substeps == 2 and res.u.shape == (2, 1)
     uncontrolled = pr.simulate(p, x0, 0.2, method="radau", dt=0.05, hold=0.1)
@@ -148,13 +151,14 @@ def test_open_loop_bad_input(small):
     with pytest.raises(ValueError, match="intervals=0"):
         open_loop_optimum(small, np.zeros(15), intervals=0)
     with pytest.raises(ValueError, match=r"hessian must be one of \['limited-memory', 'exact'\]"):
-        open_loop_optimum(small, np.zeros(15), hessian="bfgs")
+        open_loop_optimum(small, np.zeros(15), settings=OpenLoopSettings(hessian="bfgs"))
     with pytest.raises(ValueError, match=r"formulation must be one of \['auto', 'collocation', "
                                          r"'shooting'\], got 'shoot'"):
-        open_loop_optimum(small, np.zeros(15), formulation="shoot")
+        open_loop_optimum(small, np.zeros(15), settings=OpenLoopSettings(formulation="shoot"))
     assert tuple(FORMULATIONS) == ("auto", "collocation", "shooting")
     with pytest.raises(ValueError, match=r"substeps=0 must be a positive int or None"):
-        open_loop_optimum(small, np.zeros(15), formulation="shooting", substeps=0)
+        open_loop_optimum(small, np.zeros(15),
+                          settings=OpenLoopSettings(formulation="shooting", substeps=0))
     with pytest.raises(ValueError, match=r"T=-1.0 must be positive"):
         open_loop_optimum(small, np.zeros(15), -1.0)
 
@@ -162,12 +166,13 @@ def test_open_loop_bad_input(small):
 def test_shooting_says_when_it_falls_short(readme, monkeypatch):
     p, x0 = readme
     with pytest.warns(RuntimeWarning, match="did not converge: L-BFGS-B"):
-        res = open_loop_optimum(p, x0, 0.5, intervals=5, formulation="shooting", substeps=1,
-                                max_iter=1, dt=0.05)
+        res = open_loop_optimum(p, x0, 0.5, intervals=5, dt=0.05,
+                                settings=OpenLoopSettings(formulation="shooting", substeps=1, max_iter=1))
     assert not res.success and res.iterations == 1
     # the accuracy target cannot be met within the cap on the steps per interval
     monkeypatch.setattr(openloop, "_MAX_SUBSTEPS", 1)
     with pytest.warns(RuntimeWarning, match=r"estimated relative error .* exceeds 1e-06 with 1 "
                                             r"steps per interval \(the cap\)"):
-        res = open_loop_optimum(p, x0, 2.0, intervals=4, formulation="shooting", dt=0.05)
+        res = open_loop_optimum(p, x0, 2.0, intervals=4, dt=0.05,
+                                settings=OpenLoopSettings(formulation="shooting"))
     assert res.success and res.substeps == 1

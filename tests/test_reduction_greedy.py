@@ -7,7 +7,7 @@ import pytest
 
 import problems
 import reduction
-from reduction.greedy import LQRResidual, compress_factors, greedy_riccati_basis, riccati_factor
+from reduction.greedy import GreedySettings, LQRResidual, compress_factors, greedy_riccati_basis, riccati_factor
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def _lqr_P(problem, y):
 
 def test_one_point_is_the_riccati_basis(allen, candidates):
     ref = reduction.riccati_basis(allen, 3)
-    b = greedy_riccati_basis(allen, 3, candidates=candidates, max_points=1)
+    b = greedy_riccati_basis(allen, 3, candidates=candidates, settings=GreedySettings(max_points=1))
     assert b.method == "RiccGreedy" and b.rank == 3
     np.testing.assert_array_equal(b.trial, ref.trial)
     np.testing.assert_array_equal(b.values, ref.values)
@@ -48,7 +48,8 @@ def test_compressing_one_factor_gives_the_riccati_basis_up_to_sign(allen):
 
 
 def test_union_is_the_eigenbasis_of_the_weighted_sum(allen, candidates):
-    b = greedy_riccati_basis(allen, 3, candidates=candidates, acceptance="always", max_points=3)
+    b = greedy_riccati_basis(allen, 3, candidates=candidates,
+                             settings=GreedySettings(acceptance="always", max_points=3))
     states = b.info["states"]
     assert len(b.info["points"]) == 3 and b.info["points"][0] == -1
     np.testing.assert_array_equal(states[1:], candidates[list(b.info["points"][1:])])
@@ -65,8 +66,8 @@ def test_union_is_the_eigenbasis_of_the_weighted_sum(allen, candidates):
 
 
 def test_every_direction_is_orthonormal_to_the_others(allen, candidates):
-    b = greedy_riccati_basis(allen, 3, candidates=candidates, acceptance="always", max_points=4,
-                             weighting="eigenvalues")
+    b = greedy_riccati_basis(allen, 3, candidates=candidates,
+                             settings=GreedySettings(acceptance="always", max_points=4, weighting="eigenvalues"))
     assert b.galerkin and b.available == allen.n and len(b.info["points"]) == 4
     G = b.trial.T @ b.trial
     assert np.abs(G - np.eye(b.available)).max() < 1e-12
@@ -75,7 +76,7 @@ def test_every_direction_is_orthonormal_to_the_others(allen, candidates):
 
 
 def test_improve_keeps_only_points_that_lower_the_mean_indicator(allen, candidates):
-    b = greedy_riccati_basis(allen, 2, candidates=candidates, max_trials=5)
+    b = greedy_riccati_basis(allen, 2, candidates=candidates, settings=GreedySettings(max_trials=5))
     h = np.array(b.info["indicator_history"])
     assert np.all(np.diff(h) < 0)
     accepted = [s for s in b.info["steps"] if s.status == "accepted"]
@@ -118,8 +119,8 @@ def test_unstabilizable_point_is_skipped_and_the_loop_goes_on():
     def indicator(problem, basis, candidates):
         return np.array([3.0, 2.0, 1.0])
 
-    b = greedy_riccati_basis(p, 1, candidates=X, indicator=indicator, acceptance="always",
-                             max_points=2)
+    b = greedy_riccati_basis(p, 1, candidates=X, indicator=indicator,
+                             settings=GreedySettings(acceptance="always", max_points=2))
     first = b.info["steps"][0]
     assert first.candidate == 0 and first.status == "skipped"
     assert np.isnan(first.are_residual)
@@ -131,7 +132,8 @@ def test_indicator_info_and_bad_indicators(allen, candidates):
     def good(problem, basis, X):
         return np.linalg.norm(X - basis.lift(basis.reduce(X)), axis=1), {"rank": basis.rank}
 
-    b = greedy_riccati_basis(allen, 2, candidates=candidates, indicator=good, max_points=2)
+    b = greedy_riccati_basis(allen, 2, candidates=candidates, indicator=good,
+                             settings=GreedySettings(max_points=2))
     assert b.info["indicator_info"][0] == {"rank": 2} and b.info["indicator"] == "function"
     with pytest.raises(ValueError, match=r"returned shape \(3,\) for 5 candidates"):
         greedy_riccati_basis(allen, 2, candidates=candidates, indicator=lambda p, b, X: np.ones(3))
@@ -149,12 +151,18 @@ def test_indicator_info_and_bad_indicators(allen, candidates):
     (dict(max_points=0), ValueError, r"max_points=0 must be an int >= 1"),
     (dict(candidates=np.ones((2, 5))), ValueError, r"candidates must have shape \(N, 21\)"),
     (dict(candidates=np.full((2, 21), np.nan)), ValueError, r"candidates contain NaN"),
-    (dict(loop_rank=0), ValueError, r"rank=0 must be at least 1"),
+    (dict(loop_rank=0), ValueError, r"loop_rank=0 must be an int >= 1 or None"),
+    (dict(loop_rank=30), ValueError, r"rank=30 exceeds the 21 states"),
+    (dict(settings=dict(max_points=2)), TypeError, r"settings must be a reduction.GreedySettings, got dict"),
 ])
 def test_bad_arguments_name_the_argument(allen, candidates, kwargs, exc, match):
-    args = dict(candidates=candidates) | kwargs
+    fields = {"weighting", "acceptance", "max_points", "loop_rank"}
+    args = dict(candidates=candidates) | {k: v for k, v in kwargs.items() if k not in fields}
     with pytest.raises(exc, match=match):
-        greedy_riccati_basis(allen, 2, **args)
+        greedy_riccati_basis(allen, 2, **args,
+                             **({"settings": GreedySettings(**{k: v for k, v in kwargs.items()
+                                                                if k in fields})}
+                                if fields & set(kwargs) else {}))
 
 
 def test_lqr_residual_without_control_structure_needs_bounds():
@@ -189,7 +197,8 @@ def test_hjb_residual_indicator_drives_the_loop(allen, candidates):
     ind = HJBResidual(hjb=GridHJB(21))
     values, info = ind(allen, reduction.riccati_basis(allen, 1), candidates)
     assert values.shape == (5,) and np.all(values >= 0) and info["converged"]
-    b = greedy_riccati_basis(allen, 1, candidates=candidates, indicator=ind, max_trials=3)
+    b = greedy_riccati_basis(allen, 1, candidates=candidates, indicator=ind,
+                             settings=GreedySettings(max_trials=3))
     h = b.info["indicator_history"]
     assert h[0] == pytest.approx(np.mean(values)) and len(h) >= 2 and all(np.diff(h) < 0)
     assert b.info["indicator"] == "hjb_residual"
@@ -213,5 +222,6 @@ def test_closed_loop_gap_is_the_relative_gap_to_the_open_loop_optimum():
     assert np.all(values > -1e-4) and info["converged"]
     with pytest.raises(ValueError, match=r"knows the optima of its 2 states only"):
         gap(p, basis, X[:1])
-    b = greedy_riccati_basis(p, 1, candidates=X, indicator=gap, max_trials=1)
+    b = greedy_riccati_basis(p, 1, candidates=X, indicator=gap,
+                             settings=GreedySettings(max_trials=1))
     assert b.info["indicator"] == "closed_loop_gap" and len(b.info["steps"]) == 1

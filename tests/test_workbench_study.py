@@ -188,7 +188,7 @@ def _main(user, args, capsys, monkeypatch):
      r"--grid is the grid solver's nodes per axis; pass --solver grid or drop --grid"),
     (["--degree", "2:4"], r"--degree is the polynomial solver's; pass --solver polynomial or drop --degree"),
     (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
-    (["--open-loop", "shoot"], r"open_loop_formulation must be one of \['auto', 'collocation', 'shooting'\], "
+    (["--open-loop", "shoot"], r"formulation must be one of \['auto', 'collocation', 'shooting'\], "
                                r"got 'shoot'"),
 ])
 def test_bad_arguments_exit_2_with_one_line_before_computing(user, args, message, capsys, monkeypatch):

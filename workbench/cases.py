@@ -20,7 +20,7 @@ import numpy as np
 
 from .problemspec import ProblemSpec
 from .registry import BASELINES
-from .settings import OMIT_DEFAULT, ReductionCase, check_positive, plain
+from .settings import ReductionCase, check_positive, plain
 
 __all__ = ["StudyCase", "BaselineCase", "ValueTest", "run_case", "run_baseline", "run_any"]
 
@@ -80,8 +80,8 @@ class BaselineCase:
     ``'LQR'``: the full-order LQR law of the linearization, unbounded, held;
     ``'LQR_snapped'``: the same law snapped to the control set ``controls``;
     ``'uncontrolled'``; ``'open_loop'``: bounded, piecewise constant on ``intervals`` equal
-    intervals (:func:`workbench.open_loop_optimum` with ``formulation``: Radau collocation,
-    ``elements`` per interval, ``degree``, Ipopt; or single shooting, L-BFGS-B).
+    intervals (:func:`workbench.open_loop_optimum` with the settings ``open_loop``: Radau
+    collocation and Ipopt, or single shooting and L-BFGS-B).
     """
 
     problem: ProblemSpec
@@ -93,11 +93,7 @@ class BaselineCase:
     integrator: str
     controls: tuple = ()
     intervals: int = 0
-    elements: int = 1
-    degree: int = 3
-    ipopt_tol: float = 1e-8
-    ipopt_max_iter: int = 500
-    formulation: str = dataclasses.field(default="auto", metadata=OMIT_DEFAULT)
+    open_loop: Any = None  # workbench.OpenLoopSettings of the 'open_loop' row
 
 
 # -- runners (pure functions of a case; they run in worker processes) ----------------------
@@ -253,10 +249,9 @@ def open_loop_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
     lq = full_lqr(case.problem)
     guess = problems.simulate(p, x0, case.T, feedback=linear_law(lq.K), method=case.integrator,
                               dt=case.dt)
-    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals, elements=case.elements,
-                            degree=case.degree, initial_guess=guess if guess.success else None,
-                            dt=case.dt, tol=case.ipopt_tol, max_iter=case.ipopt_max_iter,
-                            formulation=case.formulation)
+    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals,
+                            initial_guess=guess if guess.success else None, dt=case.dt,
+                            settings=case.open_loop)
     numbers = dict(objective=res.objective, success=res.success, status=res.status,
                    iterations=res.iterations, solve_time=res.solve_time, message=res.message,
                    formulation=res.formulation)

@@ -354,8 +354,10 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     with _usage():
         table = _hjb_table(args, ranks, grid, polynomial)
         choices = dict(methods=methods, ranks=ranks, T=args.T, hjb=table, controls=controls)
-        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt),
-                                                  ("open_loop_formulation", args.open_loop)) if v is not None})
+        from .openloop import OpenLoopSettings
+
+        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None},
+                             open_loop=OpenLoopSettings(formulation=args.open_loop or "auto"))
         # the checks of study() run before its sweep: the dry run raises what a real one would
         study(problem, states, **choices, settings=base, cache=None, jobs=jobs, progress=progress,
               dry_run=True)

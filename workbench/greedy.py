@@ -176,15 +176,16 @@ class ClosedLoopGap:
         hold: float = 5e-2,
         integrator: str = "radau",
         hjb_settings: HJBResidual | None = None,
-        open_loop: Mapping[str, Any] | None = None,
+        open_loop: Any = None,
     ) -> "ClosedLoopGap":
         """Open-loop optima from ``states`` (k, n) and the box states of their runs.
 
         The box of the HJB spans the uncontrolled and LQR closed-loop runs from the states
         (on ``[0, T]``); the open-loop problem has ``T / hold`` control intervals, started
-        from the LQR closed loop (``workbench.open_loop_optimum``, keywords ``open_loop``).
+        from the LQR closed loop (``workbench.open_loop_optimum`` with the
+        ``workbench.OpenLoopSettings`` ``open_loop``, default ``OpenLoopSettings()``).
         """
-        from .openloop import open_loop_optimum
+        from .openloop import OpenLoopSettings, open_loop_optimum
 
         X = np.atleast_2d(np.asarray(states, dtype=float))
         if X.ndim != 2 or X.shape[1] != problem.n:
@@ -200,7 +201,7 @@ class ClosedLoopGap:
                                       dt=dt)
             res = open_loop_optimum(problem, x, T, intervals=int(round(T / hold)), dt=dt,
                                     initial_guess=guess if guess.success else None,
-                                    **dict(open_loop or {}))
+                                    settings=open_loop or OpenLoopSettings())
             optima.append(res.trajectory.cost)
             objectives.append(res.objective)
         hjb_settings = dataclasses.replace(settings, box_states=runs)
@@ -279,4 +280,5 @@ def greedy_options(problem: problems.Problem, T: float, dt: float, integrator: s
                          f"{problem.name!r} to train on")
     X = np.array(list(problem.initial_states.values()))
     return dict(candidates=training_states(problem, X, T=T, integrator="radau"),
-                indicator=HJBResidual(), loop_rank=min(3, problem.n))
+                indicator=HJBResidual(),
+                settings=reduction.GreedySettings(loop_rank=min(3, problem.n)))

@@ -45,7 +45,7 @@ import scipy.sparse.linalg as spla
 import problems
 from problems.container import check_choice
 
-__all__ = ["OpenLoopResult", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
+__all__ = ["OpenLoopResult", "OpenLoopSettings", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
 
 HESSIANS = ("limited-memory", "exact")
 FORMULATIONS = {
@@ -471,34 +471,12 @@ def _collocation(problem, x0, T, *, intervals, elements, degree, initial_guess, 
             int(stats.get("iter_count", -1)), evaluations, solve_time, elements)
 
 
-def open_loop_optimum(
-    problem: problems.Problem,
-    x0: np.ndarray,
-    T: float = 5.0,
-    *,
-    intervals: int = 100,
-    formulation: str = "auto",
-    elements: int = 1,
-    degree: int = 3,
-    substeps: int | None = None,
-    initial_guess: problems.Trajectory | None = None,
-    dt: float = 1e-2,
-    tol: float = 1e-8,
-    max_iter: int = 500,
-    hessian: str = "limited-memory",
-    progress: bool = False,
-) -> OpenLoopResult:
-    """Solve the discounted open-loop optimal control problem of ``problem`` on ``[0, T]``.
+@dataclass(frozen=True)
+class OpenLoopSettings:
+    """How :func:`open_loop_optimum` solves the open-loop problem (frozen, validated).
 
-    Parameters
+    Attributes
     ----------
-    problem : problems.Problem
-        Its ``control_bounds`` bound the control (as for the HJB control set).
-    x0 : array_like, shape (n,)
-    T : float
-        Horizon.
-    intervals : int
-        Number of equal control intervals (the control is constant on each).
     formulation : {'auto', 'collocation', 'shooting'}
         Radau collocation with Ipopt (NLP in states and controls, for small ``n``) or single
         shooting with a sparse Rosenbrock-W integrator, its exact discrete adjoint and
@@ -513,11 +491,6 @@ def open_loop_optimum(
         doubling changes the objective by less than ``0.875e-6`` relative (an estimated
         error below ``1e-6`` for a method of order 3), at most 64; checked for the initial
         control, and again at the optimum (then re-optimized from there if it fails).
-    initial_guess : problems.Trajectory, optional
-        A trajectory (typically the LQR closed loop) whose controls (and, for collocation,
-        states) start the optimizer; default: the uncontrolled run (control ``u*``).
-    dt : float
-        Output grid of the re-simulation (a divisor of ``T / intervals``).
     tol, max_iter : float, int
         Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit;
         for shooting, L-BFGS-B's tolerance on the largest projected gradient component and
@@ -532,7 +505,68 @@ def open_loop_optimum(
         acceptable level, hence ``elements=1``.)
     progress : bool
         Print one line per shooting iteration (objective, projected gradient, time) to
-        stderr.
+        stderr. Not part of a study's cache key.
+    """
+
+    formulation: str = "auto"
+    elements: int = 1
+    degree: int = 3
+    substeps: int | None = None
+    tol: float = 1e-8
+    max_iter: int = 500
+    hessian: str = "limited-memory"
+    progress: bool = dataclasses.field(default=False, compare=False, metadata={"key": False})
+
+    def __post_init__(self) -> None:
+        check_choice("formulation", self.formulation, FORMULATIONS)
+        check_choice("hessian", self.hessian, HESSIANS)
+        tol = self.tol
+        if isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating)) \
+                or not (np.isfinite(tol) and tol > 0):
+            raise ValueError(f"tol={tol!r} must be a positive finite number (Ipopt's tolerance)")
+        for name in ("elements", "degree", "max_iter"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}={value!r} must be a positive int")
+        s = self.substeps
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1):
+            raise ValueError(f"substeps={s!r} must be a positive int or None (automatic)")
+        object.__setattr__(self, "tol", float(tol))
+
+    def replace(self, **changes) -> "OpenLoopSettings":
+        """A copy with ``changes`` (validated like the constructor)."""
+        return dataclasses.replace(self, **changes)
+
+
+def open_loop_optimum(
+    problem: problems.Problem,
+    x0: np.ndarray,
+    T: float = 5.0,
+    *,
+    intervals: int = 100,
+    initial_guess: problems.Trajectory | None = None,
+    dt: float = 1e-2,
+    settings: OpenLoopSettings = OpenLoopSettings(),
+) -> OpenLoopResult:
+    """Solve the discounted open-loop optimal control problem of ``problem`` on ``[0, T]``.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+        Its ``control_bounds`` bound the control (as for the HJB control set).
+    x0 : array_like, shape (n,)
+    T : float
+        Horizon.
+    intervals : int
+        Number of equal control intervals (the control is constant on each).
+    initial_guess : problems.Trajectory, optional
+        A trajectory (typically the LQR closed loop) whose controls (and, for collocation,
+        states) start the optimizer; default: the uncontrolled run (control ``u*``).
+    dt : float
+        Output grid of the re-simulation (a divisor of ``T / intervals``).
+    settings : OpenLoopSettings
+        The transcription (collocation or shooting, elements, degree, substeps), the
+        optimizer's tolerance and iteration limit, the Hessian, progress.
 
     Returns
     -------
@@ -550,17 +584,12 @@ def open_loop_optimum(
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.shape != (problem.n,):
         raise ValueError(f"x0 must have shape ({problem.n},), got shape {x0.shape}")
-    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating)) \
-            or not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol={tol!r} must be a positive finite number (Ipopt's tolerance)")
-    for name, value in (("intervals", intervals), ("elements", elements), ("degree", degree),
-                        ("max_iter", max_iter)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name}={value!r} must be a positive int")
-    if substeps is not None and (not isinstance(substeps, (int, np.integer)) or substeps < 1):
-        raise ValueError(f"substeps={substeps!r} must be a positive int or None (automatic)")
-    check_choice("hessian", hessian, HESSIANS)
-    check_choice("formulation", formulation, FORMULATIONS)
+    if not isinstance(settings, OpenLoopSettings):
+        raise TypeError(f"settings must be a workbench.OpenLoopSettings, got {type(settings).__name__}")
+    if isinstance(intervals, bool) or not isinstance(intervals, (int, np.integer)) or intervals < 1:
+        raise ValueError(f"intervals={intervals!r} must be a positive int")
+    formulation, tol, max_iter = settings.formulation, settings.tol, settings.max_iter
+    progress = settings.progress
     T = float(T)
     if not (np.isfinite(T) and T > 0):
         raise ValueError(f"T={T} must be positive and finite")
@@ -568,13 +597,14 @@ def open_loop_optimum(
         formulation = "collocation" if problem.n <= AUTO_SHOOTING_ABOVE_N else "shooting"
     if formulation == "collocation":
         u_opt, obj, success, status, iterations, evaluations, solve_time, sub = _collocation(
-            problem, x0, T, intervals=intervals, elements=elements, degree=degree,
-            initial_guess=initial_guess, dt=dt, tol=tol, max_iter=max_iter, hessian=hessian)
+            problem, x0, T, intervals=intervals, elements=settings.elements,
+            degree=settings.degree, initial_guess=initial_guess, dt=dt, tol=tol,
+            max_iter=max_iter, hessian=settings.hessian)
         message = f"Ipopt: {status} after {iterations} iterations"
     else:
         u_opt, obj, success, status, detail, iterations, evaluations, solve_time, sub = _shooting(
             problem, x0, T, intervals=intervals, initial_guess=initial_guess, tol=tol,
-            max_iter=max_iter, substeps=substeps, progress=progress)
+            max_iter=max_iter, substeps=settings.substeps, progress=progress)
         message = (f"L-BFGS-B: {status} after {iterations} iterations, {evaluations} gradients "
                    f"({sub} ROS34PW2 steps per interval; {detail})")
     if progress:

@@ -43,11 +43,12 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 def open_loop_method(settings) -> str:
     """One sentence fragment: how the study's open-loop optimum is computed."""
-    form = getattr(settings, "open_loop_formulation", "auto")
+    ol = settings.open_loop
+    form = ol.formulation
     if form == "shooting":
         return (f"single shooting (ROS34PW2, exact discrete adjoint, L-BFGS-B) on "
                 f"{settings.intervals} control intervals")
-    text = (f"Radau collocation (degree {settings.open_loop_degree}, {settings.open_loop_elements} "
+    text = (f"Radau collocation (degree {ol.degree}, {ol.elements} "
             f"element(s) per interval) on {settings.intervals} control intervals, Ipopt")
     if form == "collocation":
         return text

@@ -31,7 +31,8 @@ import numpy as np
 
 from .cases import BaselineCase, StudyCase, ValueTest, run_any
 from .problemspec import ProblemSpec
-from .registry import BASELINES, INTEGRATORS, OPEN_LOOP_FORMULATIONS
+from .openloop import OpenLoopSettings
+from .registry import BASELINES, INTEGRATORS
 from .settings import (OMIT_DEFAULT, ReductionSettings, as_dict, check_positive, default_nodes,
                        plain)
 
@@ -71,12 +72,10 @@ class StudySettings:
     baselines : tuple of str
         Reference rows (:data:`workbench.registry.BASELINES`); ``'open_loop'`` gives the
         gaps and verdicts.
-    open_loop_elements, open_loop_degree, ipopt_tol, ipopt_max_iter
-        Open-loop transcription; its control intervals equal the hold (``T / hold``), so
-        every held feedback is a feasible point of it. For shooting, ``ipopt_tol`` and
-        ``ipopt_max_iter`` are L-BFGS-B's tolerance and iteration limit.
-    open_loop_formulation : {'auto', 'collocation', 'shooting'}
-        ``formulation`` of :func:`workbench.open_loop_optimum`.
+    open_loop : workbench.OpenLoopSettings
+        How the open-loop optimum is solved (:func:`workbench.open_loop_optimum`: collocation
+        or shooting, the optimizer's tolerance and iteration limit); its control intervals
+        equal the hold (``T / hold``), so every held feedback is a feasible point of it.
     validation_rtol : float
         Relative allowance of the open-loop check beyond the transcription error.
     value_test : ValueTest or None
@@ -91,11 +90,7 @@ class StudySettings:
     hold: float = 5e-2
     integrator: str = "radau"
     baselines: tuple = BASELINES.names
-    open_loop_elements: int = 1
-    open_loop_degree: int = 3
-    ipopt_tol: float = 1e-8
-    ipopt_max_iter: int = 500
-    open_loop_formulation: str = dataclasses.field(default="auto", metadata=OMIT_DEFAULT)
+    open_loop: OpenLoopSettings = OpenLoopSettings()
     validation_rtol: float = 1e-4
     value_test: ValueTest | None = None
 
@@ -104,7 +99,9 @@ class StudySettings:
         if not isinstance(self.reduction, ReductionSettings):
             raise TypeError(f"reduction must be a ReductionSettings, got {type(self.reduction).__name__}")
         INTEGRATORS.check(self.integrator)
-        OPEN_LOOP_FORMULATIONS.check(self.open_loop_formulation)
+        if not isinstance(self.open_loop, OpenLoopSettings):
+            raise TypeError(f"open_loop must be a workbench.OpenLoopSettings, got "
+                            f"{type(self.open_loop).__name__}")
         for name in ("T", "dt", "hold", "validation_rtol"):
             check_positive(name, getattr(self, name))
         _multiple("hold", self.hold, "dt", self.dt)
@@ -156,9 +153,7 @@ class StudySettings:
         out = []
         if "open_loop" in self.baselines:
             out += [BaselineCase(baseline="open_loop", initial_state=s, intervals=self.intervals,
-                                 elements=self.open_loop_elements, degree=self.open_loop_degree,
-                                 ipopt_tol=self.ipopt_tol, ipopt_max_iter=self.ipopt_max_iter,
-                                 formulation=self.open_loop_formulation, **common)
+                                 open_loop=self.open_loop, **common)
                     for s in self.initial_states]
         states = self.initial_states + self.figure_states
         out += [BaselineCase(baseline=b, initial_state=s, **common)

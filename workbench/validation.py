@@ -26,7 +26,7 @@ import numpy as np
 
 import problems
 
-from .openloop import OpenLoopResult, open_loop_optimum
+from .openloop import OpenLoopResult, OpenLoopSettings, open_loop_optimum
 from .registry import INTEGRATORS
 from .settings import plain
 
@@ -174,15 +174,14 @@ def validate_feedbacks(
     integrator: str = "radau",
     rtol: float = 1e-4,
     state: str = "x0",
-    open_loop: OpenLoopResult | None = None,
-    **open_loop_options,
+    open_loop: OpenLoopResult | OpenLoopSettings | None = None,
 ) -> tuple[ValidationResult, OpenLoopResult]:
     """Check feedbacks of a problem against its open-loop optimum.
 
     Each feedback is simulated with ``problems.simulate(method=integrator, hold=hold,
     dt=dt)``; the open-loop problem uses ``intervals = T / hold`` (so a held feedback is a
     feasible point of it), the problem's control bounds, and the LQR-free default initial
-    guess unless ``initial_guess=`` is passed.
+    guess.
 
     Parameters
     ----------
@@ -198,11 +197,9 @@ def validate_feedbacks(
         Relative allowance beyond the transcription error.
     state : str
         Label of ``x0`` in the result.
-    open_loop : OpenLoopResult, optional
-        A precomputed optimum with the same intervals (skips the solve).
-    **open_loop_options
-        Passed to :func:`workbench.open_loop_optimum` (``elements``, ``degree``, ``tol``,
-        ``max_iter``, ``initial_guess``, ``hessian``).
+    open_loop : OpenLoopResult or OpenLoopSettings, optional
+        A precomputed optimum with the same intervals (skips the solve), or the settings of
+        :func:`workbench.open_loop_optimum` (default ``OpenLoopSettings()``).
 
     Returns
     -------
@@ -223,8 +220,11 @@ def validate_feedbacks(
     if intervals < 1 or abs(intervals * hold - T) > 1e-9 * T:
         raise ValueError(f"T={T} must be a positive multiple of hold={hold}")
     dt = hold / 10 if dt is None else float(dt)
-    res = open_loop if open_loop is not None else open_loop_optimum(
-        problem, x0, T, intervals=intervals, dt=dt, **open_loop_options)
+    if isinstance(open_loop, OpenLoopResult):
+        res = open_loop
+    else:
+        res = open_loop_optimum(problem, x0, T, intervals=intervals, dt=dt,
+                                settings=OpenLoopSettings() if open_loop is None else open_loop)
     if len(res.u) != intervals:
         raise ValueError(f"open_loop has {len(res.u)} intervals, T / hold = {intervals}")
     opt = _optimum_numbers(res)

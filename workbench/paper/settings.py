@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from ..openloop import OpenLoopSettings
 from ..registry import METHODS
 from ..settings import ReductionSettings, hjb_table
 from ..studies import StudySettings, ValueTest
@@ -115,8 +116,8 @@ def table2_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
         figure_cases=(("Ricc", 4),), T=5.0, dt=1e-2 if quick else 1e-3,
         hold=5e-2 if quick else 1e-2, integrator="radau",
         baselines=("LQR", "uncontrolled", "open_loop", "LQR_snapped"),
-        open_loop_elements=1, open_loop_degree=3, ipopt_tol=1e-8, ipopt_max_iter=500,
-        open_loop_formulation="shooting", validation_rtol=1e-4,
+        open_loop=OpenLoopSettings(formulation="shooting", elements=1, degree=3, tol=1e-8,
+                                   max_iter=500), validation_rtol=1e-4,
     )
 
 
