@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["write_container", "read_container", "container_bytes", "container_from_bytes",
-           "content_digest", "check_choice", "real_array", "prefixed", "unprefixed",
+           "content_digest", "check_choice", "positive_number", "real_array", "prefixed", "unprefixed",
            "FORMAT_VERSION", "READABLE_VERSIONS"]
 
 #: Version of the container layout written. 1: CasADi functions as text; 2: as
@@ -54,6 +54,17 @@ def check_choice(name: str, value: Any, choices: Iterable[str], *, optional: Ite
         extra = f" (or an optional entry: {list(optional)})" if optional else ""
         raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}{extra}")
     return value
+
+
+def positive_number(name: str, value: Any, *, why: str = "") -> float:
+    """``value`` as a positive finite float, else TypeError (not a real number) or ValueError
+    naming ``name`` and the value, followed by ``why`` (what the number means, the fix)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name}={v!r} must be positive and finite" + (f": {why}" if why else ""))
+    return v
 
 
 def real_array(name: str, value: Any, *, shape: str = "") -> np.ndarray:

@@ -12,7 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .container import check_choice
+from .container import check_choice, positive_number
 from .fd import Mesh1D, Mesh2D
 from .problem import Problem
 
@@ -29,15 +29,8 @@ def _check_diffusion(nu: float) -> float:
     """The diffusion coefficient must be positive: ``nu <= 0`` makes the PDE ill-posed
     (backward heat equation) or purely hyperbolic, which these central stencils do not
     discretize stably."""
-    if isinstance(nu, bool) or not isinstance(nu, int | float | np.integer | np.floating):
-        raise TypeError(f"nu must be a real number, got {type(nu).__name__} {nu!r}")
-    nu = float(nu)
-    if not (np.isfinite(nu) and nu > 0):
-        raise ValueError(
-            f"nu={nu!r} must be positive and finite: it is the diffusion coefficient, and "
-            f"nu <= 0 gives an ill-posed (backward) or undamped PDE; pass e.g. nu=0.2"
-        )
-    return nu
+    return positive_number("nu", nu, why="it is the diffusion coefficient, and nu <= 0 gives an "
+                           "ill-posed (backward) or undamped PDE; pass e.g. nu=0.2")
 
 
 

@@ -37,7 +37,7 @@ import warnings
 import numpy as np
 from numpy.typing import ArrayLike
 
-from problems.container import check_choice
+from problems.container import check_choice, positive_number
 
 from .basis import Basis
 
@@ -80,15 +80,8 @@ def lifted_radius(basis: Basis, lo: ArrayLike, hi: ArrayLike) -> float:
 
 
 def _radius(a: float) -> float:
-    if isinstance(a, bool) or not isinstance(a, (int, float, np.integer, np.floating)):
-        raise TypeError(f"a must be a positive number, got {type(a).__name__} {a!r}")
-    a = float(a)
-    if not (np.isfinite(a) and a > 0):
-        raise ValueError(
-            f"a={a} must be positive and finite: it is the radius of the set |x|_inf <= a "
-            f"(the paper uses a = 0.2)"
-        )
-    return a
+    return positive_number("a", a, why="it is the radius of the set |x|_inf <= a (the paper uses "
+                           "a = 0.2)")
 
 
 def cube_samples(n: int, a: float, count: int, *, seed: int = 0) -> np.ndarray:

@@ -57,7 +57,8 @@ from .riccati import LQRResult, _signs, lqr, riccati_basis
 from .solvers import LowRankOptions, NotConvergedError, check_solver, choose_solver
 
 __all__ = [
-    "greedy_riccati_basis", "GreedySettings", "riccati_factor", "compress_factors", "LQRResidual", "GreedyStep",
+    "greedy_riccati_basis", "GreedySettings", "riccati_factor", "compress_factors", "LQRResidual",
+    "GreedyStep",
     "INDICATORS", "WEIGHTINGS", "ACCEPTANCES",
 ]
 
@@ -332,6 +333,77 @@ class GreedySettings:
 
     Attributes
     ----------
+    max_points : int
+        Most linearization points, the set point included.
+    max_trials : int
+        Most ARE solves and indicator evaluations after the first basis.
+    weighting : {'normalized', 'eigenvalues'}
+        Weights of the points' factors in the union: every ``P_i`` scaled to largest
+        eigenvalue 1, or as it is (the SVD then ranks by the eigenvalues of ``sum P_i``).
+    acceptance : {'improve', 'always'}
+        Keep a trial point only if the mean indicator over the candidates falls, or always
+        (a finite mean).
+    loop_rank : int, optional
+        Rank at which the loop evaluates the indicator (default: the basis' rank). The
+        returned basis holds every vector of the compressed union, so :meth:`Basis.truncate`
+        gives other ranks; those are not chosen for their rank.
+    tol : float
+        Stop once the mean indicator is at most ``tol``.
+    progress : bool
+        One line per trial on stderr.
+    """
+
+    max_points: int = 4
+    max_trials: int = 8
+    weighting: str = "normalized"
+    acceptance: str = "improve"
+    loop_rank: int | None = None
+    tol: float = 0.0
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("max_points", "max_trials"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}={value!r} must be an int >= 1")
+        check_choice("weighting", self.weighting, WEIGHTINGS)
+        check_choice("acceptance", self.acceptance, ACCEPTANCES)
+        tol = self.tol
+        if isinstance(tol, bool) or not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol >= 0):
+            raise ValueError(f"tol={tol!r} must be a finite number >= 0")
+        lr = self.loop_rank
+        if lr is not None and (isinstance(lr, bool) or not isinstance(lr, (int, np.integer)) or lr < 1):
+            raise ValueError(f"loop_rank={lr!r} must be an int >= 1 or None (the basis' rank)")
+
+
+def greedy_riccati_basis(
+    problem: problems.Problem,
+    rank: int,
+    *,
+    candidates: ArrayLike,
+    indicator: str | Callable = "lqr_residual",
+    settings: GreedySettings = GreedySettings(),
+    backend: str = "scipy",
+    solver: str = "auto",
+    lowrank: LowRankOptions | None = None,
+) -> Basis:
+    """Riccati basis from several linearization points chosen greedily by an error indicator.
+
+    See the module docstring for the loop. With ``max_points=1`` (or when no trial point is
+    accepted) the result is :func:`reduction.riccati_basis` itself, with the loop's ``info``.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    rank : int
+        Size l of the returned basis.
+    candidates : array_like, shape (N, n)
+        Training states: where the indicator is evaluated and the points are chosen from
+        (e.g. snapshots of uncontrolled and LQR closed-loop runs from large initial states).
+    indicator : 'lqr_residual' or callable
+        ``indicator(problem, basis, candidates) -> values (N,)`` or ``(values, info)``,
+        larger meaning worse (:class:`LQRResidual`, or ``workbench.greedy.HJBResidual`` and
+        ``workbench.greedy.ClosedLoopGap``, which solve the reduced HJB for each basis).
     settings : GreedySettings
         The loop: most points and trials, the weighting of the points' factors, the
         acceptance rule, the loop's rank, the tolerance, progress.
