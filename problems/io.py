@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .fd import Boundary, Mesh1D, Mesh2D
+from .safeload import RefusedFunction, deserialize_function
 from .parametric import Parameter
 from .problem import Problem
 
@@ -136,11 +137,24 @@ def encode_function(fn: ca.Function) -> np.ndarray:
 
 
 def decode_function(data: np.ndarray, what: str = "function") -> ca.Function:
-    """Inverse of :func:`encode_function` (also reads version 1's text arrays)."""
+    """Inverse of :func:`encode_function` (also reads version 1's text arrays).
+
+    Only plain SX/MX function serializations are deserialized: the stream is read first by
+    :func:`problems.safeload.check_function`, which refuses any External, jit, plugin or
+    unknown node by name before CasADi sees it (loading a file never loads code).
+    """
+    if not isinstance(data, np.ndarray) or data.dtype.kind not in "Uu" or data.ndim > 1:
+        raise ValueError(f"the stored CasADi {what} is not a uint8 or text array "
+                         f"(got {getattr(data, 'dtype', type(data).__name__)}); save it again")
     try:
         text = str(data) if data.dtype.kind == "U" else zlib.decompress(data.tobytes()).decode("ascii")
-        return ca.Function.deserialize(text)
-    except (zlib.error, UnicodeDecodeError, RuntimeError) as exc:
+    except (zlib.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
+    try:
+        return deserialize_function(text)
+    except RefusedFunction as exc:
+        raise RefusedFunction(f"the stored CasADi {what} is refused, not loaded: {exc}") from None
+    except RuntimeError as exc:
         raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
 
 
@@ -266,4 +280,7 @@ def load(path: str | os.PathLike) -> Problem:
         Not a saved problem (another kind, another version, a truncated or damaged file).
     """
     _, meta, arrays = read_container(path, "Problem")
-    return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))
+    try:
+        return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))
+    except ValueError as exc:
+        raise type(exc)(f"path={str(path)!r}: {exc}") from None

@@ -268,3 +268,7 @@ def load(path: str | os.PathLike) -> Basis | ReducedModel:
         raise ValueError(
             f"path={str(path)!r}: the saved {kind} lacks the entry {exc}; save it again"
         ) from None
+    except ValueError as exc:
+        if str(exc).startswith("path="):
+            raise
+        raise type(exc)(f"path={str(path)!r}: {exc}") from None

@@ -99,6 +99,7 @@ class ProblemSpec:
         import numpy as np
 
         import problems
+        from problems.safeload import deserialize_function
 
         try:
             raw = zlib.decompress(self.payload)
@@ -107,7 +108,7 @@ class ProblemSpec:
         if hashlib.sha256(raw).hexdigest() != self.fingerprint:
             raise ValueError(f"problem {self.name!r}: payload does not match its fingerprint")
         c = pickle.loads(raw)
-        fn = ca.Function.deserialize(c["function"])
+        fn = deserialize_function(c["function"])  # plain SX/MX only (never loads code)
         sym = ca.SX if c["kind"] == "SX" else ca.MX
         y, u = sym.sym("y", c["n"]), sym.sym("u", c["m"])
         rhs, cost, out = fn(y, u)
