@@ -211,8 +211,10 @@ class PolynomialSolution:
             lo_u, hi_u = self.controls.min(axis=0), self.controls.max(axis=0)
             parts = split(self.f, self.g, X, self.control_cost, scale=_steps(lo_u, hi_u), check=False)
             return parts.minimize(P, lo_u, hi_u)
-        _, arg = _min_over_set(self.f, self.g, X, P, self.controls)
-        return self.controls[arg]
+        Hmin, arg = _min_over_set(self.f, self.g, X, P, self.controls)
+        out = self.controls[arg].astype(float)
+        out[~np.isfinite(Hmin)] = np.nan  # no minimizer where H is NaN (argmin would say 0)
+        return out
 
     def __reduce__(self) -> tuple:
         """Pickle by the serialization of :func:`hjb.save`, with ``f`` and ``g`` as they are."""
@@ -242,6 +244,7 @@ def _min_over_set(f, g, X, P, controls) -> tuple[np.ndarray, np.ndarray]:
              + call_g(g, XX, UU).reshape(r, K))
         arg[s:s + r] = np.argmin(H, axis=1)
         Hmin[s:s + r] = H[np.arange(r), arg[s:s + r]]
+        Hmin[s:s + r][np.isnan(H).any(axis=1)] = np.nan  # a NaN entry: no valid argmin
     return Hmin, arg
 
 

@@ -178,9 +178,10 @@ class HJBSolution:
         (or where every Q-value is NaN, e.g. NaN values of an unfinished solve) gets a NaN
         control.
         """
-        X = self._points(X)
+        finite = np.all(np.isfinite(as_points(X)), axis=-1).reshape(-1)  # before clipping:
+        X = self._points(X)                                            # inf -> NaN control
         out = np.full((X.shape[0], self.controls.shape[1]), np.nan)
-        ok = np.flatnonzero(np.all(np.isfinite(X), axis=1))
+        ok = np.flatnonzero(finite)
         index = self._feedback_index(X[ok])
         out[ok[index >= 0]] = self.controls[index[index >= 0]]
         return out
@@ -194,10 +195,11 @@ class HJBSolution:
             If a point has a NaN coordinate or has no finite Q-value (there is no index to
             return; :meth:`feedback` returns NaN there).
         """
+        X0 = as_points(X)
         X = self._points(X)
-        bad = np.flatnonzero(~np.all(np.isfinite(X), axis=1))
+        bad = np.flatnonzero(~np.all(np.isfinite(X0), axis=-1).reshape(-1))
         if bad.size:
-            raise ValueError(f"X[{int(bad[0])}]={X[bad[0]].tolist()} is not finite; "
+            raise ValueError(f"X[{int(bad[0])}]={X0.reshape(X.shape)[bad[0]].tolist()} is not finite; "
                              "feedback_index needs finite points (feedback gives NaN there)")
         index = self._feedback_index(X)
         bad = np.flatnonzero(index < 0)

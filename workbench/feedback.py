@@ -224,6 +224,15 @@ class HJBFeedback:
             Yk[:] = Y[i]
             F = self._f_all(Yk, self.controls).reshape(K, n)
             H[i] = F @ dv[i] + self._g_all(Yk, self.controls)
+        bad = np.flatnonzero(~np.all(np.isfinite(H), axis=1))
+        if bad.size:  # argmin over NaN would return the first control
+            i = int(bad[0])
+            raise ValueError(
+                f"the Hamiltonian f(y, u) . Dv + g(y, u) is not finite at Y[{i}] (|y|_inf = "
+                f"{np.max(np.abs(Y[i])):.3g}) for {int(np.sum(~np.isfinite(H[i])))} of {K} "
+                f"controls ({bad.size} of {N} states): f or g overflows there; pass states "
+                "where the problem's f and g are finite"
+            )
         k = np.argmin(H, axis=1)
         return self.controls[k], H[np.arange(N), k]
 
