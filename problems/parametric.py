@@ -82,8 +82,13 @@ class Parameter:
         object.__setattr__(self, "bounds", (lo, hi))
 
 
-def check_parameters(parameters: Any, kind: type) -> tuple[Parameter, ...]:
-    """Validated parameters of a problem whose symbols are of ``kind`` (SX or MX)."""
+def check_parameters(parameters: Any, kind: type, state: Any = None,
+                     control: Any = None) -> tuple[Parameter, ...]:
+    """Validated parameters of a problem whose symbols are of ``kind`` (SX or MX).
+
+    A parameter's symbol must be none of the state's or the control's symbols (it would be
+    substituted by its default and drop out of the dynamics), nor another parameter's.
+    """
     if parameters is None:
         return ()
     if isinstance(parameters, Parameter) or not isinstance(parameters, Sequence):
@@ -99,6 +104,19 @@ def check_parameters(parameters: Any, kind: type) -> tuple[Parameter, ...]:
     names = [p.name for p in out]
     if len(set(names)) != len(names):
         raise ValueError(f"parameter names must be distinct, got {names}")
+    for i, p in enumerate(out):
+        for what, sym in (("state", state), ("control", control)):
+            if sym is not None and ca.depends_on(sym, p.symbol):
+                k = next(j for j in range(sym.numel()) if ca.depends_on(sym[j], p.symbol))
+                raise ValueError(
+                    f"parameter {p.name!r} has the symbol {p.symbol} of the {what} "
+                    f"({what}[{k}]); a parameter needs its own symbol, e.g. "
+                    f"ca.{kind.__name__}.sym({p.name!r})"
+                )
+        for q in out[:i]:
+            if ca.depends_on(q.symbol, p.symbol):
+                raise ValueError(f"parameters {q.name!r} and {p.name!r} share the symbol "
+                                 f"{p.symbol}; give each parameter its own symbol")
     return out
 
 

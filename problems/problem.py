@@ -521,7 +521,8 @@ class Problem:
         setattr_("control_bounds", (lo, hi))
         setattr_("set_point", (ys, us))
         setattr_("initial_states", MappingProxyType(states))
-        setattr_("parameters", check_parameters(self.parameters, type(self.state)))
+        setattr_("parameters", check_parameters(self.parameters, type(self.state), self.state,
+                                                self.control))
         setattr_("functions", self._compile())
 
     def _check_one_symbol_type(self) -> None:
