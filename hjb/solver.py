@@ -33,7 +33,7 @@ from .result import ConvergenceWarning, HJBSolution, Timings
 from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
 
 __all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "STORAGES",
-           "MAX_COURANT", "MAX_OUTSIDE"]
+           "MAX_COURANT", "MAX_OUTSIDE", "WARN_COURANT", "CourantWarning"]
 
 METHODS = ("policy", "value")
 EVALUATIONS = ("auto", "direct", "krylov")
@@ -51,6 +51,13 @@ MAX_RESTARTS = 3
 #: Largest Courant number ``dt max_j |f_j| / dx_j`` accepted for a given ``dt`` (and for
 #: ``courant``): feet cross at most this many cells per step.
 MAX_COURANT = 10.0
+#: Above this Courant number a solve warns (``CourantWarning``): accepted, but the
+#: discretization error of the scheme is large.
+WARN_COURANT = 2.0
+
+
+class CourantWarning(RuntimeWarning):
+    """The time step of a solve has a Courant number above ``WARN_COURANT``."""
 #: Largest fraction of feet outside the box (before the projection) accepted for a given dt.
 MAX_OUTSIDE = 0.5
 _MAX_ITERATIONS = {"policy": 100, "value": 100_000}
@@ -591,6 +598,14 @@ def solve(
             f"{courant * unit:.3g} (courant={courant:g})"
         )
     courant_number = dt / unit
+    if courant_number > WARN_COURANT * (1 + 1e-12):
+        warnings.warn(
+            f"dt={dt:.3g} gives the Courant number {courant_number:.3g} (above "
+            f"WARN_COURANT={WARN_COURANT:g}; MAX_COURANT={MAX_COURANT:g}): feet cross up to "
+            f"{courant_number:.3g} cells per step and the time-discretization error grows with "
+            f"it, while 'converged' only says that the discrete scheme was solved; pass "
+            f"dt <= {WARN_COURANT * unit:.3g}, or omit dt for the default {courant * unit:.3g}",
+            CourantWarning, stacklevel=2)
     beta = float(np.exp(-discount * dt))
     feet = costs = None
     try:
