@@ -266,9 +266,188 @@ def load(path: str | os.PathLike, *, f: Callable | None = None,
     if f is None:
         f, g = MissingDynamics("f", source), MissingDynamics("g", source)
     try:
-        return _restore(kind, meta, arrays, f, g)
-    except (KeyError, TypeError, AttributeError, ImportError) as exc:
+        solution = _restore(kind, meta, arrays, f, g)
+    except (KeyError, TypeError, AttributeError, ImportError, ValueError) as exc:
         raise ValueError(
             f"path={str(path)!r}: the saved {kind} does not match this code "
             f"({type(exc).__name__}: {exc}); save it again"
         ) from None
+    try:
+        _validate_solution(solution)
+    except _Invalid as exc:
+        raise ValueError(f"path={str(path)!r}: the saved {kind} is inconsistent: {exc}; "
+                         "the file was edited or damaged, save it again") from None
+    return solution
+
+
+# -- validation of a loaded solution (before any kernel reads its arrays) ----------------------
+class _Invalid(Exception):
+    pass
+
+
+def _array(name: str, a: Any, ndim: int, kind: str = "f", finite: bool = True) -> np.ndarray:
+    if not isinstance(a, np.ndarray):
+        raise _Invalid(f"{name} is a {type(a).__name__}, not an array")
+    if a.ndim != ndim:
+        raise _Invalid(f"{name} has shape {a.shape}, {ndim} axes expected")
+    dtype = np.float64 if kind == "f" else np.int64
+    if a.dtype != dtype:
+        raise _Invalid(f"{name} has dtype {a.dtype}, {np.dtype(dtype)} expected")
+    if finite and kind == "f" and not np.all(np.isfinite(a)):
+        raise _Invalid(f"{name} holds {int(np.sum(~np.isfinite(a)))} non-finite entries")
+    return a
+
+
+def _number(name: str, v: Any, *, lo: float = -np.inf, allow_nan: bool = False) -> float:
+    """A number >= lo; finite unless ``allow_nan`` (then NaN and +inf pass: a failed solve)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise _Invalid(f"{name}={v!r} is not a number")
+    if (np.isnan(v) or v == np.inf) and allow_nan:
+        return float(v)
+    if not np.isfinite(v) or v < lo:
+        raise _Invalid(f"{name}={v!r} is not a finite number >= {lo}")
+    return float(v)
+
+
+def _choice(name: str, v: Any, choices: tuple) -> None:
+    if v not in choices:
+        raise _Invalid(f"{name}={v!r} is not one of {list(choices)}")
+
+
+def _validate_common(sol: Any) -> tuple[int, int]:
+    from .result import Timings
+
+    controls = _array("controls", sol.controls, 2)
+    if controls.shape[0] < 1 or controls.shape[1] < 1:
+        raise _Invalid(f"controls has shape {controls.shape}; (K, m) with K, m >= 1 expected")
+    if not isinstance(sol.converged, (bool, np.bool_)):
+        raise _Invalid(f"converged={sol.converged!r} is not a bool")
+    if isinstance(sol.iterations, bool) or not isinstance(sol.iterations, (int, np.integer)) \
+            or sol.iterations < 0:
+        raise _Invalid(f"iterations={sol.iterations!r} is not a count")
+    residuals = _array("residuals", sol.residuals, 1, finite=False)
+    if residuals.size != sol.iterations:
+        raise _Invalid(f"residuals has {residuals.size} entries for iterations={sol.iterations}")
+    if not isinstance(sol.timings, Timings):
+        raise _Invalid(f"timings is a {type(sol.timings).__name__}")
+    if not isinstance(sol.message, str):
+        raise _Invalid("message is not a string")
+    _number("discount", sol.discount, lo=0.0)
+    _number("tol", sol.tol, lo=0.0)
+    return controls.shape
+
+
+def _validate_solution(sol: HJBSolution | PolynomialSolution) -> None:
+    """Every array of a loaded solution against the others: shapes, dtypes, finiteness,
+    choices, the degree against the index set (the kernels index without bounds checks)."""
+    K_u, m = _validate_common(sol)
+    if isinstance(sol, PolynomialSolution):
+        _validate_polynomial(sol, m)
+    else:
+        _validate_grid_solution(sol, K_u)
+
+
+def _validate_polynomial(sol: PolynomialSolution, m: int) -> None:
+    import math
+
+    from .polynomial import MINIMIZERS, SAMPLINGS, WEIGHTINGS
+    from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace, multi_indices
+
+    space = sol.space
+    if type(space) is not PolynomialSpace:
+        raise _Invalid(f"space is a {type(space).__name__}")
+    lo, hi = _array("space.lo", space.lo, 1), _array("space.hi", space.hi, 1)
+    d = lo.size
+    if d < 1 or hi.shape != lo.shape or np.any(lo >= hi):
+        raise _Invalid(f"the box lo={lo.tolist()}, hi={hi.tolist()} is not lo < hi")
+    _choice("space.family", space.family, FAMILIES)
+    _choice("space.index_set", space.index_set, INDEX_SETS)
+    p = space.degree
+    if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 1:
+        raise _Invalid(f"degree={p!r} is not an int >= 1")
+    idx = _array("space.indices", space.indices, 2, kind="i")
+    K = idx.shape[0]
+    if idx.shape[1] != d:
+        raise _Invalid(f"space.indices has shape {idx.shape} for a box of dimension {d}")
+    if K < 1 or idx.min() < 0 or idx.max() > p:
+        raise _Invalid(f"space.indices holds entries outside 0..degree={p}")
+    anchored = space.anchor is not None
+    if anchored:
+        anchor = _array("space.anchor", space.anchor, 1)
+        if anchor.shape != (d,):
+            raise _Invalid(f"space.anchor has shape {anchor.shape}, ({d},) expected")
+    if space.index_set == "total":
+        inside = idx.sum(axis=1) <= p
+        expected = math.comb(d + p, d) - anchored
+    else:
+        inside = np.prod(idx + 1, axis=1, dtype=float) <= p + 1
+        expected = None if K < d * p + 1 - anchored else multi_indices(d, int(p), "hyperbolic").shape[0] - anchored
+    if not np.all(inside) or expected != K or np.unique(idx, axis=0).shape[0] != K \
+            or (anchored and np.any(idx.sum(axis=1) == 0)):
+        raise _Invalid(f"degree={p} with index_set={space.index_set!r} in dimension {d} "
+                       f"gives {expected} basis functions{' (anchored)' if anchored else ''}; "
+                       f"the file holds {K} indices that are not that set")
+    coefficients = _array("coefficients", sol.coefficients, 1)
+    if coefficients.shape != (K,):
+        raise _Invalid(f"coefficients has shape {coefficients.shape}; the space of degree {p} "
+                       f"has K={K} basis functions")
+    offsets = _array("space.offsets", space.offsets, 1)
+    if offsets.shape != (K,):
+        raise _Invalid(f"space.offsets has shape {offsets.shape}, ({K},) expected")
+    if anchored:
+        raw = space._raw_values(space.anchor[None, :])[0]
+        if not np.allclose(raw, offsets, rtol=1e-12, atol=1e-12):
+            raise _Invalid("space.offsets are not the basis values at the anchor")
+    elif np.any(offsets != 0):
+        raise _Invalid("space.offsets are not zero without an anchor")
+    _choice("minimizer", sol.minimizer, MINIMIZERS)
+    _choice("sampling", sol.sampling, SAMPLINGS)
+    _choice("weighting", sol.weighting, WEIGHTINGS)
+    if sol.control_cost is not None:
+        R = _array("control_cost", sol.control_cost, 2)
+        if R.shape != (m, m):
+            raise _Invalid(f"control_cost has shape {R.shape}, ({m}, {m}) expected")
+    points = _array("points", sol.points, 2)
+    if points.shape[1] != d:
+        raise _Invalid(f"points has shape {points.shape}, (M, {d}) expected")
+    policy = _array("policy", sol.policy, 2, finite=False)
+    if policy.shape != (points.shape[0], m):
+        raise _Invalid(f"policy has shape {policy.shape}, ({points.shape[0]}, {m}) expected")
+    if sol.equilibrium is not None and _array("equilibrium", sol.equilibrium, 1).shape != (d,):
+        raise _Invalid(f"equilibrium has shape {sol.equilibrium.shape}, ({d},) expected")
+    for name in ("residual", "equation_residual", "condition", "regularization"):
+        _number(name, getattr(sol, name), allow_nan=True)
+    for name in ("fit_residuals", "conditions"):
+        if _array(name, getattr(sol, name), 1, finite=False).size != sol.iterations:
+            raise _Invalid(f"{name} has {getattr(sol, name).size} entries for "
+                           f"iterations={sol.iterations}")
+
+
+def _validate_grid_solution(sol: HJBSolution, K_u: int) -> None:
+    from .grid import Grid
+    from .interpolation import INTERPOLATIONS
+    from .solver import METHODS
+    from .stepping import SCHEMES
+
+    if type(sol.grid) is not Grid:
+        raise _Invalid(f"grid is a {type(sol.grid).__name__}")
+    shape = tuple(sol.grid.shape)
+    values = _array("values", sol.values, len(shape), finite=bool(sol.converged))
+    if values.shape != shape:
+        raise _Invalid(f"values has shape {values.shape}; the grid has shape {shape}")
+    policy = _array("policy", sol.policy, len(shape), kind="i")
+    if policy.shape != shape:
+        raise _Invalid(f"policy has shape {policy.shape}; the grid has shape {shape}")
+    if policy.size and (policy.min() < -1 or policy.max() >= K_u):
+        raise _Invalid(f"policy holds indices outside 0..{K_u - 1} (the controls)")
+    _choice("interpolation", sol.interpolation, INTERPOLATIONS)
+    if sol.interpolation == "cubic" and min(shape) < 4:
+        raise _Invalid(f"cubic interpolation on a grid of shape {shape} (4 nodes per axis needed)")
+    _choice("scheme", sol.scheme, SCHEMES)
+    _choice("method", sol.method, METHODS)
+    dt = _number("dt", sol.dt, lo=0.0, allow_nan=True)
+    if dt == 0.0:
+        raise _Invalid("dt=0")
+    _number("courant", sol.courant, lo=0.0, allow_nan=True)
+    if sol.equilibrium is not None and _array("equilibrium", sol.equilibrium, 1).shape != (len(shape),):
+        raise _Invalid(f"equilibrium has shape {sol.equilibrium.shape}, ({len(shape)},) expected")
