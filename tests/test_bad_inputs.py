@@ -65,6 +65,7 @@ def o(tmp_path_factory) -> SimpleNamespace:
         lq=lq, grid=grid, controls=controls, solutions=solutions, poly=poly, ad=ad,
         basis=basis, model=model, reduced=reduced, feedback=feedback, burgers=burgers,
         y=y, u=u, ym=ym, um=um, cache=Cache(tmp_path_factory.mktemp("cache"), version="test"),
+        tmp=tmp_path_factory.mktemp("edited"),
     )
 
 
@@ -115,6 +116,48 @@ def _other_trajectory(o):
     return problems.simulate(other, other.initial_states["x01"], 0.01)
 
 
+def _edited(o, which, fields=None, **arrays):
+    """Save a solution (``"poly"`` or ``"cubic"``), edit its header fields (dotted names) and
+    arrays, load it with f and g and evaluate value and feedback (the kernels' inputs)."""
+    import json
+
+    sol = o.poly if which == "poly" else o.solutions[which]
+    path = hjb.save(sol, o.tmp / f"{which}-{len(list(o.tmp.iterdir()))}.npz")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    header = json.loads(str(data["__header__"]))
+    for key, value in (fields or {}).items():
+        node = header["meta"]["fields"]
+        *parents, last = key.split(".")
+        for k in parents:
+            node = node[k]["fields"]
+        node[last] = value
+    data["__header__"] = np.array(json.dumps(header))
+    for key, edit in arrays.items():
+        key = key.replace("__", ".")
+        data[key] = edit(data[key])
+    np.savez(path, **data)
+    loaded = hjb.load(path, f=o.lq.f, g=o.lq.g)
+    X = np.array([[0.3, -0.2]])
+    return loaded.value(X), loaded.gradient(X), loaded.feedback(X)
+
+
+def _set(a, index, value):
+    a = np.array(a)
+    a[index] = value
+    return a
+
+
+def _shared_symbol_parameters():
+    k = ca.SX.sym("k")
+    return (problems.Parameter("b", k, 1.0, (0.0, 2.0)), problems.Parameter("c", k, 1.0, (0.0, 2.0)))
+
+
+def _paper_scheme_at_the_cap(o):
+    ref = _solve(o, scheme="euler", interpolation="linear")
+    return _solve(o, scheme="euler", interpolation="linear", dt=9.9 * ref.dt / ref.courant)
+
+
 # ----- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bad:
@@ -126,6 +169,70 @@ class Bad:
 
 
 CASES = [
+    # -- loading an edited solution: refused before a kernel reads it ------------------------
+    Bad("hjb.load poly 3 of 14 coefficients", lambda o: _edited(o, "poly", coefficients=lambda a: a[:3]),
+        ValueError, r"path=.*inconsistent: coefficients has shape \(3,\); the space of degree 4 has K=14"),
+    Bad("hjb.load poly degree edited 4 -> 1", lambda o: _edited(o, "poly", {"space.degree": 1}),
+        ValueError, r"inconsistent: space.indices holds entries outside 0..degree=1"),
+    Bad("hjb.load poly degree edited 4 -> 6", lambda o: _edited(o, "poly", {"space.degree": 6}),
+        ValueError, r"degree=6 with index_set='total' in dimension 2 gives 27 basis functions "
+                    r"\(anchored\); the file holds 14"),
+    Bad("hjb.load poly NaN coefficient", lambda o: _edited(o, "poly", coefficients=lambda a: _set(a, 2, np.nan)),
+        ValueError, r"coefficients holds 1 non-finite entries"),
+    Bad("hjb.load poly index beyond the degree", lambda o: _edited(
+        o, "poly", space__indices=lambda a: _set(a, (-1, 0), 9)), ValueError, r"outside 0..degree=4"),
+    Bad("hjb.load poly duplicated index", lambda o: _edited(
+        o, "poly", space__indices=lambda a: _set(a, -1, a[-2])), ValueError, r"indices that are not that set"),
+    Bad("hjb.load poly int32 indices", lambda o: _edited(o, "poly", space__indices=lambda a: a.astype(np.int32)),
+        ValueError, r"space.indices has dtype int32, int64 expected"),
+    Bad("hjb.load poly float32 coefficients", lambda o: _edited(o, "poly", coefficients=lambda a: a.astype(np.float32)),
+        ValueError, r"coefficients has dtype float32, float64 expected"),
+    Bad("hjb.load poly 1-D controls", lambda o: _edited(o, "poly", controls=lambda a: a[:, 0]),
+        ValueError, r"controls has shape \(31,\), 2 axes expected"),
+    Bad("hjb.load poly empty controls", lambda o: _edited(o, "poly", controls=lambda a: a[:0]),
+        ValueError, r"controls has shape \(0, 1\); \(K, m\) with K, m >= 1 expected"),
+    Bad("hjb.load poly unknown family", lambda o: _edited(o, "poly", {"space.family": "hermite"}),
+        ValueError, r"space.family='hermite' is not one of \['legendre', 'chebyshev'\]"),
+    Bad("hjb.load poly reversed box", lambda o: _edited(o, "poly", space__lo=lambda a: -a * 3),
+        ValueError, r"is not lo < hi"),
+    Bad("hjb.load poly points of another dimension", lambda o: _edited(o, "poly", points=lambda a: a[:, :1]),
+        ValueError, r"points has shape \(\d+, 1\), \(M, 2\) expected"),
+    Bad("hjb.load poly unknown minimizer", lambda o: _edited(o, "poly", {"minimizer": "best"}),
+        ValueError, r"minimizer='best' is not one of"),
+    Bad("hjb.load poly offsets edited", lambda o: _edited(o, "poly", space__offsets=lambda a: a + 1),
+        ValueError, r"space.offsets are not the basis values at the anchor"),
+    Bad("hjb.load grid values of another shape", lambda o: _edited(o, "cubic", values=lambda a: a[:-1]),
+        ValueError, r"values has shape \(20, 21\); the grid has shape \(21, 21\)"),
+    Bad("hjb.load grid shape edited", lambda o: _edited(o, "cubic", {"grid.shape": {"tuple": [5, 5]}}),
+        ValueError, r"values has shape \(21, 21\); the grid has shape \(5, 5\)"),
+    Bad("hjb.load grid NaN values of a converged solve", lambda o: _edited(
+        o, "cubic", values=lambda a: _set(a, (3, 3), np.nan)), ValueError, r"values holds 1 non-finite"),
+    Bad("hjb.load grid policy beyond the controls", lambda o: _edited(o, "cubic", policy=lambda a: a + 40),
+        ValueError, r"policy holds indices outside 0..30"),
+    Bad("hjb.load grid float policy", lambda o: _edited(o, "cubic", policy=lambda a: a.astype(float)),
+        ValueError, r"policy has dtype float64, int64 expected"),
+    Bad("hjb.load grid unknown interpolation", lambda o: _edited(o, "cubic", {"interpolation": "quintic"}),
+        ValueError, r"interpolation='quintic' is not one of"),
+    Bad("hjb.load grid NaN control", lambda o: _edited(o, "cubic", controls=lambda a: _set(a, 0, np.nan)),
+        ValueError, r"controls holds 1 non-finite"),
+    Bad("hjb.load grid residuals not matching iterations", lambda o: _edited(o, "cubic", residuals=lambda a: a[:1]),
+        ValueError, r"residuals has 1 entries for iterations="),
+    # -- silently wrong before ------------------------------------------------------------------
+    Bad("HJBFeedback set minimizer at 1e200", lambda o: o.feedback(np.full(20, 1e200)), ValueError,
+        r"Hamiltonian .* is not finite at Y\[0\] \(\|y\|_inf = 1e\+200\)"),
+    Bad("HJBFeedback set minimizer at 1e300", lambda o: o.feedback.values(np.full((2, 20), 1e300)), ValueError,
+        r"not finite at Y\[0\] .*\(2 of 2 states\)"),
+    Bad("Parameter with the control's symbol", lambda o: _problem(
+        o, parameters=(problems.Parameter("k", o.u, 1.0, (0.0, 2.0)),)), ValueError,
+        r"parameter 'k' has the symbol u of the control \(control\[0\]\); .*ca.SX.sym\('k'\)"),
+    Bad("Parameter with a state's symbol", lambda o: _problem(
+        o, state=ca.vertcat(o.y[0], o.y[1]), rhs=-o.y + o.u,
+        parameters=(problems.Parameter("k", o.y[1], 1.0, (0.0, 2.0)),)), ValueError,
+        r"parameter 'k' has the symbol y_1 of the state \(state\[1\]\)"),
+    Bad("two Parameters with one symbol", lambda o: _problem(o, parameters=_shared_symbol_parameters()),
+        ValueError, r"parameters 'b' and 'c' share the symbol k; give each parameter its own symbol"),
+    Bad("paper scheme just under the Courant cap", _paper_scheme_at_the_cap, hjb.solver.CourantWarning,
+        r"Courant number 9.9 \(above WARN_COURANT=2; MAX_COURANT=10\).*'converged' only says"),
     # -- hjb: silently wrong numbers before -------------------------------------------------
     Bad("hjb.solve dt=1", lambda o: _solve(o, dt=1.0), ValueError,
         r"dt=1.0 gives the Courant number dt max_j \(max\|f_j\| / dx_j\) = .* above MAX_COURANT=10"),
@@ -354,6 +461,26 @@ def test_hjb_feedback_at_nan_states(o, minimizer):
     for i in range(o.ad.n):
         with pytest.raises(ValueError, match=r"Y contains NaN or inf in 1 of 1 states"):
             fb(_with_nan(y, i))
+
+
+@pytest.mark.parametrize("kind", ["cubic", "linear"])
+def test_grid_feedback_at_infinite_points_is_nan(o, kind):
+    # before: the point was clipped onto the box first, and inf got the corner's control
+    sol = o.solutions[kind]
+    X = np.array([[np.inf, 0.1], [0.2, -np.inf], [0.3, -0.2], [1e300, 0.0]])
+    U = sol.feedback(X)
+    assert np.isnan(U[:2]).all() and np.isfinite(U[2:]).all()
+    with pytest.raises(ValueError, match=r"X\[0\]=\[inf, 0.1\] is not finite"):
+        sol.feedback_index(X)
+
+
+def test_polynomial_set_feedback_with_nan_values_is_nan(o):
+    # before: argmin over NaN Hamiltonians returned the first control
+    import dataclasses
+
+    bad = dataclasses.replace(o.poly, coefficients=np.full_like(o.poly.coefficients, np.nan))
+    assert np.isnan(bad.feedback(np.array([[0.3, -0.2], [0.0, 0.5]]))).all()
+    assert np.isfinite(o.poly.feedback(np.array([[0.3, -0.2]]))).all()
 
 
 def _problem_evaluations(p):
