@@ -20,6 +20,7 @@ import dataclasses
 import importlib
 import json
 import os
+import stat
 import tempfile
 import zipfile
 from pathlib import Path
@@ -71,17 +72,40 @@ def _write(path: str | os.PathLike, kind: str, meta: dict, arrays: dict[str, np.
     path = Path(path)
     text = json.dumps({"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta},
                       allow_nan=False)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    target = _write_target(path)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, __header__=np.array(text), **arrays)
-        os.replace(tmp, path)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if target.exists():
+            os.chmod(tmp, stat.S_IMODE(os.stat(target).st_mode))
+        os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _write_target(path: Path) -> Path:
+    """``problems.io.write_target`` (hjb imports no other stage): the regular file a save
+    replaces, through a symlink; a directory, device, FIFO or socket is refused."""
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        mode = None
+    if mode is not None and not stat.S_ISREG(mode):
+        kind = ("a directory" if stat.S_ISDIR(mode) else "a character device" if stat.S_ISCHR(mode)
+                else "a block device" if stat.S_ISBLK(mode) else "a FIFO (named pipe)"
+                if stat.S_ISFIFO(mode) else "a socket")
+        via = f" (the target of the symlink {str(path)!r})" if target != path else ""
+        raise ValueError(f"path={str(target)!r}{via} is {kind}, not a regular file; a save "
+                         "would replace it; pass the path of a regular file")
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"path={str(path)!r}: directory {str(target.parent)!r} does not exist")
+    return target
 
 
 def _read(path: str | os.PathLike) -> tuple[str, dict, dict[str, np.ndarray]]:

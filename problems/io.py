@@ -18,11 +18,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import stat
 import tempfile
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
@@ -33,7 +34,8 @@ from .parametric import Parameter
 from .problem import Problem
 
 __all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION", "problem_state",
-           "problem_from_state", "encode_function", "decode_function", "prefixed", "unprefixed"]
+           "problem_from_state", "encode_function", "decode_function", "prefixed", "unprefixed",
+           "replace_file", "replace_text", "write_target"]
 
 #: Version of the container layout; :func:`read_container` refuses versions it cannot read.
 #: Version 2 stores the CasADi function as zlib-compressed bytes (version 1: as text).
@@ -67,17 +69,73 @@ def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
     for key, a in arrays.items():
         if np.asarray(a).dtype == object:
             raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    replace_file(path, lambda fh: np.savez(fh, __header__=np.array(text),
+                                           **{k: np.asarray(v) for k, v in arrays.items()}))
+    return path
+
+
+_KINDS_OF_FILES = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+                   (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                   (stat.S_ISSOCK, "a socket"))
+
+
+def write_target(path: str | os.PathLike) -> Path:
+    """The regular file a write to ``path`` replaces: ``path``, or a symlink's final target.
+
+    Raises
+    ------
+    FileNotFoundError
+        The directory of the target does not exist.
+    ValueError
+        The target exists and is not a regular file (a directory, device, FIFO or socket):
+        replacing it would destroy it.
+    """
+    path = Path(path)
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        mode = None
+    for test, kind in _KINDS_OF_FILES:
+        if mode is not None and test(mode):
+            via = f" (the target of the symlink {str(path)!r})" if target != path else ""
+            raise ValueError(f"path={str(target)!r}{via} is {kind}, not a regular file; a save "
+                             "would replace it; pass the path of a regular file")
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"path={str(path)!r}: directory {str(target.parent)!r} does not exist")
+    return target
+
+
+def replace_file(path: str | os.PathLike, write: Callable[[Any], Any], *,
+                 prefix: str | None = None) -> Path:
+    """Write ``path`` atomically: ``write(fh)`` into a temporary file beside the target, flush
+    and fsync, then rename it over the target (see :func:`write_target`: through a symlink,
+    never over a non-regular file). On any error (a full disk, an interrupt) the temporary
+    file is removed and the old content of ``path`` is untouched; the error propagates.
+
+    Returns the path written (the symlink's target for a symlink). ``prefix``: of the
+    temporary file's name (default ``.<name>.``).
+    """
+    target = write_target(path)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=prefix or f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
-        os.replace(tmp, path)
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if target.exists():
+            os.chmod(tmp, stat.S_IMODE(os.stat(target).st_mode))
+        os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+    return target
+
+
+def replace_text(path: str | os.PathLike, text: str) -> Path:
+    """:func:`replace_file` with ``text`` (UTF-8)."""
+    data = text.encode("utf-8")
+    return replace_file(path, lambda fh: fh.write(data))
 
 
 def read_container(

@@ -30,7 +30,6 @@ import os
 import pathlib
 import platform
 import re
-import tempfile
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -230,19 +229,10 @@ def _sha(text: str | bytes) -> str:
 
 
 def _write_atomic(path: pathlib.Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix + ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """``problems.io.replace_file``: temporary file, fsync, rename; never over a non-regular file."""
+    from problems.io import replace_file
+
+    replace_file(path, lambda fh: fh.write(data), prefix=".tmp-")
 
 
 class Cache:
