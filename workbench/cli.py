@@ -279,16 +279,42 @@ class _usage:
 
 def _write_json(path: pathlib.Path, doc) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1, allow_nan=True))
+    from problems.io import replace_text
+
+    replace_text(path, json.dumps(doc, indent=1, allow_nan=True))
 
 
-def _try_write(what: str, path: pathlib.Path, write, progress) -> bool:
+def _write_text(path: pathlib.Path, text: str) -> None:
+    from problems.io import replace_text
+
+    replace_text(path, text)
+
+
+class _OutputError(Exception):
+    """Some outputs could not be written (the message lists them); exit status 1."""
+
+
+def _try_write(what: str, path: pathlib.Path, write, progress, failed: list | None = None) -> bool:
+    """Run ``write``; on an OSError (a full disk, permissions) or a refused path say so on
+    stderr (also without progress) and append it to ``failed`` (the command then exits 1)."""
     try:
         write()
         return True
-    except OSError as exc:
-        progress(f"[output] could not write {what} {path}: {exc.strerror or exc}")
+    except (OSError, ValueError) as exc:
+        text = f"could not write {what} {path}: {getattr(exc, 'strerror', None) or exc}"
+        print(f"[output] {text}", file=sys.stderr, flush=True)
+        if failed is not None:
+            failed.append(text)
         return False
+
+
+def _check_written(failed: list, out: pathlib.Path) -> None:
+    if failed:
+        raise _OutputError(
+            f"{len(failed)} output(s) could not be written ({'; '.join(failed)}); the files "
+            f"already in {out} are unchanged (writes are atomic) and the finished cases are in "
+            f"the cache {out / 'cache'} if it could be written: free space and run the same "
+            "command again")
 
 
 def _open_cache(out: pathlib.Path, progress):
@@ -333,16 +359,20 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     result = study(problem, states, **choices, settings=base, cache=cache, jobs=args.jobs,
                    scheduler=args.scheduler, progress=progress)
     doc = result.to_json()
-    _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress)
+    failed: list[str] = []
+    _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress,
+               failed)
     if args.json is not None:
-        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress)
+        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress, failed)
     figures: list = []
     _try_write("the figures", out / "figures",
-               lambda: figures.extend(study_figures(result, out=out / "figures")), progress)
+               lambda: figures.extend(study_figures(result, out=out / "figures")), progress, failed)
     command = getattr(args, "command_line", "") or "python -m workbench study"
     _try_write("the report", out / "report.md",
-               lambda: write_study_report(result, out, figures=figures, command=command), progress)
+               lambda: write_study_report(result, out, figures=figures, command=command), progress,
+               failed)
     print(study_markdown(result), file=stdout)
+    _check_written(failed, out)
     progress(f"[study] report: {out / 'report.md'} ({result.seconds:.0f} s)")
     return doc
 
@@ -383,7 +413,9 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     x1, x2 = ran.table1_extra, ran.table2_extra
     variant = ran.variants[0] if ran.variants else None
     timings["sweep"] = time.perf_counter() - start
-    write = lambda name, doc: _try_write("the JSON", out / name, lambda: _write_json(out / name, doc), progress)  # noqa: E731
+    failed: list[str] = []
+    write = lambda name, doc: _try_write("the JSON", out / name, lambda: _write_json(out / name, doc), progress,  # noqa: E731
+                                         failed)
     if t1 is not None:
         docs["table1"] = table1_json(t1, x1)
         write("table1.json", docs["table1"])
@@ -406,7 +438,7 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     if cmd in ("figures", "paper"):
         t = time.perf_counter()
         _try_write("the figures", out / "figures",
-                   lambda: figures.extend(make_figures(t1, t2, out=out / "figures")), progress)
+                   lambda: figures.extend(make_figures(t1, t2, out=out / "figures")), progress, failed)
         timings["figures"] = time.perf_counter() - t
         progress(f"[figures] {len(figures)} PNG files in {out / 'figures'} ({timings['figures']:.1f} s)")
         if cmd == "figures":
@@ -421,9 +453,10 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         _try_write("the report", path, lambda: write_report(out, t1=t1, t2=t2, v=v, variant=variant,
                                                             figures=figures, timings=timings, quick=args.quick,
                                                             extra1=x1, extra2=x2, command=command),
-                   progress)
+                   progress, failed)
         _try_write("the summary", out / "summary.md",
-                   lambda: (out / "summary.md").write_text(summary_markdown(t1, t2, x1, x2)), progress)
+                   lambda: _write_text(out / "summary.md", summary_markdown(t1, t2, x1, x2)), progress,
+                   failed)
         print(table1_markdown(t1, variant, x1), file=stdout)
         print(file=stdout)
         print(table2_markdown(t2, x2), file=stdout)
@@ -434,7 +467,8 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         single = {"table1": "table1", "table2": "table2", "validate": "validation"}
         doc = docs[single[cmd]] if cmd in single else [
             docs[k] for k in ("table1", "table2", "validation") if k in docs]
-        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress)
+        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress, failed)
+    _check_written(failed, out)
     return docs
 
 
@@ -472,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"python -m workbench {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except SweepError as exc:
+    except (SweepError, _OutputError) as exc:
         print(f"python -m workbench {args.command}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

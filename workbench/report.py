@@ -338,5 +338,7 @@ def write_study_report(result, out: str | pathlib.Path, *, figures: Sequence = (
             lines += [f"![{f.stem}]({f.relative_to(out) if f.is_relative_to(out) else f})", ""]
     lines += ["## Settings", "", *settings_lines(result), ""]
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    from problems.io import replace_text
+
+    replace_text(path, "\n".join(lines))
     return path

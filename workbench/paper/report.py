@@ -544,5 +544,7 @@ def write_report(out: pathlib.Path, *, t1=None, t2=None, v=None, variant=None, f
         if res is not None:
             lines += [f"{name}:", "", *settings_lines(res), ""]
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    from problems.io import replace_text
+
+    replace_text(path, "\n".join(lines))
     return path
