@@ -41,6 +41,13 @@ def _check_interval(name: str, lo: float, hi: float) -> tuple[float, float]:
     return lo, hi
 
 
+def _numbers(name: str, values) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}={values!r} must be numbers") from None
+
+
 def _check_n(name: str, n: int) -> int:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
         raise TypeError(f"{name} must be an int, got {type(n).__name__} {n!r}")
@@ -186,6 +193,15 @@ class Mesh1D:
     n: int
     left: Boundary = _DIRICHLET
     right: Boundary = _DIRICHLET
+
+    def __post_init__(self) -> None:
+        # validated here (not only in the named constructors): Mesh1D(5, 0, -3) is refused
+        lo, hi = _check_interval("(lo, hi)", *_numbers("Mesh1D (lo, hi)", (self.lo, self.hi)))
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "n", _check_n("n", self.n))
+        object.__setattr__(self, "left", _as_boundary("left", self.left))
+        object.__setattr__(self, "right", _as_boundary("right", self.right))
 
     @classmethod
     def dirichlet(cls, lo: float, hi: float, n: int) -> "Mesh1D":
@@ -335,6 +351,23 @@ class Mesh2D:
     y_interval: tuple[float, float]
     shape: tuple[int, int]
     boundaries: tuple[Boundary, Boundary, Boundary, Boundary] = (_DIRICHLET,) * 4
+
+    def __post_init__(self) -> None:
+        for name in ("x_interval", "y_interval"):
+            value = _numbers(name, getattr(self, name))
+            if len(value) != 2:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be (lo, hi)")
+            object.__setattr__(self, name, _check_interval(name, *value))
+        if isinstance(self.shape, (str, bytes)) or not hasattr(self.shape, "__len__") or len(self.shape) != 2:
+            raise ValueError(f"shape={self.shape!r} must be (nx, ny)")
+        object.__setattr__(self, "shape", (_check_n("shape[0]", self.shape[0]),
+                                           _check_n("shape[1]", self.shape[1])))
+        b = self.boundaries
+        if isinstance(b, (str, Boundary)) or not hasattr(b, "__len__") or len(b) != 4:
+            raise ValueError(f"boundaries={b!r} must be 4 boundary conditions (left, right, "
+                             "bottom, top)")
+        object.__setattr__(self, "boundaries", tuple(
+            _as_boundary(f"boundaries[{i}]", v) for i, v in enumerate(b)))
 
     @classmethod
     def dirichlet(

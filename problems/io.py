@@ -230,15 +230,20 @@ def _mesh_to_json(mesh: Any) -> dict | None:
 def _mesh_from_json(data: dict | None) -> Any:
     if data is None:
         return None
-    fields = dict(data["fields"])
-    if data["type"] == "Mesh1D":
-        fields["left"] = Boundary(**fields["left"])
-        fields["right"] = Boundary(**fields["right"])
-    else:
-        fields["boundaries"] = tuple(Boundary(**b) for b in fields["boundaries"])
-        for key in ("x_interval", "y_interval", "shape"):
-            fields[key] = tuple(fields[key])
-    return _MESHES[data["type"]](**fields)
+    try:
+        fields = dict(data["fields"])
+        if data["type"] == "Mesh1D":
+            fields["left"] = Boundary(**fields["left"])
+            fields["right"] = Boundary(**fields["right"])
+        else:
+            fields["boundaries"] = tuple(Boundary(**b) for b in fields["boundaries"])
+            for key in ("x_interval", "y_interval", "shape"):
+                fields[key] = tuple(fields[key])
+        return _MESHES[data["type"]](**fields)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        kind = data.get("type") if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"the stored mesh ({kind!r}) is damaged ({type(exc).__name__}: {exc}); "
+                         "save it again") from None
 
 
 def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -340,5 +345,8 @@ def load(path: str | os.PathLike) -> Problem:
     _, meta, arrays = read_container(path, "Problem")
     try:
         return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))
-    except ValueError as exc:
-        raise type(exc)(f"path={str(path)!r}: {exc}") from None
+    except (ValueError, TypeError, AttributeError, IndexError) as exc:
+        kind = type(exc) if isinstance(exc, ValueError) else ValueError
+        raise kind(f"path={str(path)!r}: {exc}" if isinstance(exc, ValueError) else
+                   f"path={str(path)!r}: the stored problem is damaged ({type(exc).__name__}: "
+                   f"{exc}); save it again") from None

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from numbers import Number
 from typing import Any
 
 import casadi as ca
@@ -477,6 +478,11 @@ class Problem:
             setattr_(name, _as_column(name, sym))
         self._check_one_symbol_type()
         n, m = self.state.shape[0], self.control.shape[0]
+        if ca.depends_on(self.state, self.control):
+            k = next(j for j in range(m) if ca.depends_on(self.state, self.control[j]))
+            raise ValueError(
+                f"control[{k}]={self.control[k]} is also a symbol of the state; the control needs "
+                f"symbols of its own, e.g. ca.{_symbol_kind(self.state)}.sym('u', {m})")
         rhs = _as_column("rhs", self.rhs)
         if rhs.shape != (n, 1):
             raise ValueError(f"rhs must have the state's shape ({n}, 1), got {rhs.shape}")
@@ -511,6 +517,9 @@ class Problem:
                             f"({n},), got {type(self.initial_states).__name__}")
         states = {}
         for key, x in self.initial_states.items():
+            if str(key) in states:
+                raise ValueError(f"initial_states has two keys named {str(key)!r} (e.g. 1 and '1'); "
+                                 "the names are strings, pass distinct names")
             states[str(key)] = _as_vector(f"initial_states[{key!r}]", x, n, 0.0)
             states[str(key)].setflags(write=False)
         for arr in (lo, hi, ys, us):
@@ -523,6 +532,7 @@ class Problem:
         setattr_("initial_states", MappingProxyType(states))
         setattr_("parameters", check_parameters(self.parameters, type(self.state), self.state,
                                                 self.control))
+        _check_mesh(self.mesh, n)
         setattr_("functions", self._compile())
 
     def _check_one_symbol_type(self) -> None:
@@ -918,3 +928,19 @@ class Problem:
         from .io import reduce_problem
 
         return reduce_problem(self)
+
+
+def _check_mesh(mesh: Any, n: int) -> None:
+    """The mesh is None or a mesh (``problems.Mesh1D``/``Mesh2D``, or another class with the
+    attribute ``n``) whose unknowns are the n states."""
+    if mesh is None:
+        return
+    count = getattr(mesh, "n", None)
+    if isinstance(mesh, (str, bytes, np.ndarray, Number)) or isinstance(count, bool) \
+            or not isinstance(count, (int, np.integer)):
+        raise TypeError(f"mesh must be a mesh of the state's unknowns (a problems.Mesh1D or "
+                        f"Mesh2D: an object with an int attribute n) or None, got "
+                        f"{type(mesh).__name__} {mesh!r:.60}")
+    if mesh.n != n:
+        raise ValueError(f"mesh has {mesh.n} unknowns but the state has n={n}; pass the mesh the "
+                         "expressions were built on (or mesh=None)")
