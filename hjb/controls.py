@@ -57,6 +57,8 @@ def as_control_set(controls: ArrayLike) -> np.ndarray:
 
     A 1-D array of K values means m = 1.
     """
+    if np.iscomplexobj(controls):
+        raise TypeError("controls must be real, got a complex array; pass its real part")
     try:
         c = np.asarray(controls, dtype=float)
     except (TypeError, ValueError) as err:

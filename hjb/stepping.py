@@ -53,9 +53,16 @@ def _called(name: str, fn: Callable, X: np.ndarray, U: np.ndarray):
         ) from err
 
 
+def _real(name: str, value) -> np.ndarray:
+    if np.iscomplexobj(value):
+        raise TypeError(f"{name}(X, U) returned complex values; {name} must return real numbers "
+                        f"(take the real part inside {name})")
+    return np.asarray(value, dtype=float)
+
+
 def call_f(f: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``f(X, U)`` checked to have shape (n, l) and finite entries."""
-    F = np.asarray(_called("f", f, X, U), dtype=float)
+    F = _real("f", _called("f", f, X, U))
     if F.shape != X.shape:
         raise ValueError(
             f"f(X, U) returned shape {F.shape} for X of shape {X.shape} and U of shape "
@@ -72,7 +79,7 @@ def call_f(f: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
 
 def call_g(g: Callable, X: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``g(X, U)`` checked to have shape (n,) and finite entries."""
-    G = np.asarray(_called("g", g, X, U), dtype=float)
+    G = _real("g", _called("g", g, X, U))
     if G.shape != (X.shape[0],):
         raise ValueError(
             f"g(X, U) returned shape {G.shape} for X of shape {X.shape} and U of shape "

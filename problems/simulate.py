@@ -50,7 +50,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
-from .problem import Problem
+from .problem import Problem, real_array
 
 __all__ = [
     "Trajectory",
@@ -353,7 +353,8 @@ def simulate(
     """
     if method not in SIMULATION_METHODS:
         raise ValueError(f"method must be one of {list(SIMULATION_METHODS)}, got {method!r}")
-    x0 = np.asarray(x0, dtype=float).reshape(-1) if np.size(x0) == problem.n else np.asarray(x0)
+    x0 = real_array("x0", x0)
+    x0 = x0.reshape(-1) if x0.size == problem.n else x0
     if x0.shape != (problem.n,):
         raise ValueError(f"x0 must have shape ({problem.n},), got shape {np.shape(x0)}")
     if not np.all(np.isfinite(x0)):
