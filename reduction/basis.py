@@ -23,6 +23,9 @@ BASIS_METHODS = ("POD", "PODadj", "BT", "Ricc")
 
 # Default tolerance of the biorthogonality check in :meth:`Basis.from_vectors`.
 _BIORTHOGONALITY_TOL = 1e-8
+#: Largest ``max |W'V - I|`` any Basis accepts (``from_vectors`` asks for 1e-8; the
+#: reductors' own bases are checked by their tests).
+_CHECK_TOL = 1e-4
 
 
 def check_rank(rank: Any, available: int, *, what: str = "vectors") -> int:
@@ -106,6 +109,20 @@ class Basis:
                 f"trial and test must be matrices of the same shape (n, k), got shapes "
                 f"{np.shape(self.trial)} and {np.shape(self.test)}"
             )
+        for name, a in (("trial", trial), ("test", test)):
+            if not np.all(np.isfinite(a)):
+                bad = np.argwhere(~np.isfinite(a))[0]
+                raise ValueError(f"{name} has {int(np.sum(~np.isfinite(a)))} non-finite entries "
+                                 f"(first at {tuple(int(i) for i in bad)}); a basis needs finite vectors")
+        k = min(trial.shape[1], int(self.rank)) if isinstance(self.rank, (int, np.integer)) else 0
+        if k:
+            err = float(np.max(np.abs(test[:, :k].T @ trial[:, :k] - np.eye(k))))
+            if not err <= _CHECK_TOL:
+                raise ValueError(
+                    f"W'V of the first rank={k} vectors differs from the identity by {err:.3g} "
+                    f"(> {_CHECK_TOL:g}): the reduced model W'f(Vx) would be wrong; rescale W to "
+                    "W @ inv(V.T @ W) (or orthonormalize V for a Galerkin basis), or use "
+                    "Basis.from_vectors")
         same = self.test is self.trial
         trial = _readonly(trial)
         object.__setattr__(self, "trial", trial)

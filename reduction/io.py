@@ -197,6 +197,30 @@ def _model_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], probl
     )
 
 
+def _check_model(model: ReducedModel) -> None:
+    """A loaded model's problem, basis and full problem belong together: the sizes agree and
+    (without DEIM, whose f is an approximation) ``f_r(x, u) = W' f(V x, u)`` at 3 points."""
+    p, b, full = model.problem, model.basis, model.full
+    if b.n != full.n or p.n != b.rank or p.m != full.m:
+        raise ValueError(f"the saved model does not fit together: basis of {b.n} x {b.rank} "
+                         f"vectors, full problem {full.name!r} of n={full.n}, m={full.m}, reduced "
+                         f"problem of n={p.n}, m={p.m}; save the model again")
+    if model.deim is not None:
+        return
+    rng = np.random.default_rng(0)
+    lo, hi = full.control_bounds
+    u = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0) + 0.0
+    V, W = b.V, b.W
+    for _ in range(3):
+        x = 0.1 * rng.standard_normal(p.n)
+        fr, ff = np.asarray(p.f(x, u), dtype=float).reshape(-1), W.T @ np.asarray(full.f(V @ x, u), dtype=float).reshape(-1)
+        if not np.allclose(fr, ff, rtol=1e-6, atol=1e-9 * max(1.0, float(np.abs(ff).max()))):
+            raise ValueError(
+                f"the saved model's reduced f is not the projection W'f(Vx) of its full problem "
+                f"{full.name!r} on its basis (max difference {float(np.abs(fr - ff).max()):.3g} at "
+                f"a test point): the basis or the full problem was swapped; save the model again")
+
+
 def reduce_model(model: ReducedModel) -> tuple:
     """``ReducedModel.__reduce__``: the state of :func:`save`, problems and basis as objects."""
     meta, arrays = _model_state(model)
@@ -263,7 +287,9 @@ def load(path: str | os.PathLike) -> Basis | ReducedModel:
             for key in ("problem", "full")
         ]
         basis = _basis_from_state(meta["basis"], unprefixed("basis.", arrays))
-        return _model_from_state(meta, arrays, problems_[0], basis, problems_[1])
+        model = _model_from_state(meta, arrays, problems_[0], basis, problems_[1])
+        _check_model(model)
+        return model
     except KeyError as exc:
         raise ValueError(
             f"path={str(path)!r}: the saved {kind} lacks the entry {exc}; save it again"
