@@ -17,6 +17,7 @@ import inspect
 import json
 import os
 import pathlib
+import re
 import signal
 import sys
 import time
@@ -144,6 +145,9 @@ def load_target(target: str) -> tuple[Any, Any]:
         raise UsageError(f"{target!r}: pass MODULE_OR_FILE:FUNCTION (e.g. my_pde.py:make_problem) or one "
                          f"of the shipped problems {list(PROBLEMS.names)}")
     where, _, name = target.rpartition(":")
+    if not where or not name:
+        raise UsageError(f"{target!r}: pass MODULE_OR_FILE:FUNCTION with both parts (e.g. "
+                         "my_pde.py:make_problem)")
     module = _import_from(where, "problem module")
     if not hasattr(module, name):
         raise UsageError(f"{where} has no attribute {name!r}")
@@ -355,6 +359,11 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
         # the checks of study() run before its sweep: the dry run raises what a real one would
         study(problem, states, **choices, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
               progress=progress, dry_run=True)
+    if (args.degree is not None or args.index_set is not None) \
+            and (args.solver or StudySettings().reduction.solver) != "polynomial":
+        raise UsageError(f"--degree/--index-set set the polynomial solver's space, and the solver is "
+                         f"{args.solver or StudySettings().reduction.solver!r}; pass --solver polynomial "
+                         "(or --grid for the grid solver)")
     cache = _open_cache(out, progress)
     result = study(problem, states, **choices, settings=base, cache=cache, jobs=args.jobs,
                    scheduler=args.scheduler, progress=progress)
@@ -495,6 +504,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.jobs is not None and args.jobs < 1:
             raise UsageError(f"--jobs {args.jobs}: pass N >= 1 worker processes")
+        if args.scheduler is not None and not re.fullmatch(r"([a-z]+://)?[^\s:/]+:\d+/?", args.scheduler):
+            raise UsageError(f"--scheduler {args.scheduler!r}: pass the Dask scheduler's address "
+                             "HOST:PORT (e.g. tcp://127.0.0.1:8786)")
         if args.jobs is not None and args.scheduler is not None:
             raise UsageError("--jobs sets the embedded cluster's processes; with --scheduler the existing "
                              "cluster's workers run the cases, pass one of them")

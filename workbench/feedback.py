@@ -152,6 +152,17 @@ class HJBFeedback:
                              f"{U.shape}{hint}")
         if not np.all(np.isfinite(U)):
             raise ValueError("controls contains NaN or inf; pass finite control values")
+        lo, hi = self.problem.control_bounds
+        slack = 1e-9 * np.maximum(1.0, np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0)),
+                                                  np.abs(np.where(np.isfinite(hi), hi, 0))))
+        outside = np.flatnonzero(np.any((U < lo - slack) | (U > hi + slack), axis=1))
+        if outside.size:
+            k = int(outside[0])
+            raise ValueError(
+                f"controls[{k}]={U[k].tolist()} is outside the control bounds of problem "
+                f"{self.problem.name!r} (lo={np.asarray(lo).tolist()}, hi={np.asarray(hi).tolist()}; "
+                f"{outside.size} of {U.shape[0]} controls): the feedback would apply inputs the "
+                "problem excludes; pass controls within the bounds (solve the HJB on them)")
         if not callable(self.gradient):
             raise TypeError(f"gradient must be a callable (N, l) -> (N, l), got "
                             f"{type(self.gradient).__name__}")

@@ -323,6 +323,10 @@ def _with_states(problem, initial_states):
         states = dict(problem.initial_states)
     elif isinstance(initial_states, Mapping):
         states = {str(k): np.asarray(v, dtype=float) for k, v in initial_states.items()}
+        if len(states) != len(initial_states):
+            names = [k for k in initial_states if list(map(str, initial_states)).count(str(k)) > 1]
+            raise ValueError(f"initial_states has keys {names!r} with the same name as strings "
+                             f"({str(names[0])!r}): one column of the tables each; pass distinct names")
     else:
         raise TypeError(f"initial_states must be a mapping of name to state (n,), got "
                         f"{type(initial_states).__name__}")
@@ -410,10 +414,11 @@ def study(
     """
     import problems as _problems
 
-    from .sweep import run_cases
+    from .sweep import check_cache, run_cases
 
     if not isinstance(problem, _problems.Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
+    check_cache(cache)
     if settings is not None and not isinstance(settings, StudySettings):
         raise TypeError(f"settings must be a StudySettings, got {type(settings).__name__}")
     base = settings if settings is not None else StudySettings()

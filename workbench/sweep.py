@@ -190,7 +190,7 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
             return
         try:
             client = Client(scheduler, timeout="30s")
-        except (OSError, TimeoutError) as exc:
+        except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, or a bad address (ValueError)
             raise SweepError(f"cannot reach the Dask scheduler at {scheduler} ({type(exc).__name__}: "
                              f"{exc})") from None
         try:
@@ -245,6 +245,14 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
                 _kill(pids)
                 with contextlib.suppress(Exception):
                     cluster.close(timeout=1)
+
+
+def check_cache(cache: Any) -> None:
+    """``TypeError`` unless ``cache`` is a :class:`workbench.Cache` or None."""
+    if cache is not None and not isinstance(cache, Cache):
+        hint = f"; pass workbench.Cache({cache!r})" if isinstance(cache, (str, os.PathLike)) else ""
+        raise TypeError(f"cache must be a workbench.Cache or None, got {type(cache).__name__} "
+                        f"{cache!r:.60}{hint}")
 
 
 def check_jobs(jobs: int | None, scheduler: Any) -> None:
@@ -313,6 +321,7 @@ def run_cases(
     KeyboardInterrupt
         On Ctrl-C, after stopping the workers (finished cases are cached).
     """
+    check_cache(cache)
     report = progress if isinstance(progress, Progress) else Progress(bool(progress))
     if _in_spawned_import():
         raise RuntimeError(f"run_cases was called while a worker process imported the main script: {_GUARD}")
