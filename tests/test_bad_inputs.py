@@ -148,6 +148,46 @@ def _set(a, index, value):
     return a
 
 
+def _edited_problem(o, edit):
+    """A saved advection-diffusion problem (n=20, a Mesh1D) whose JSON header ``edit`` changes."""
+    import json
+
+    path = problems.save(o.ad, o.tmp / f"problem-{len(list(o.tmp.iterdir()))}.npz")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    header = json.loads(str(data["__header__"]))
+    edit(header)
+    data["__header__"] = np.array(json.dumps(header))
+    np.savez(path, **data)
+    return path
+
+
+def _study(o, **kw):
+    from workbench.studies import study
+
+    kw = {"initial_states": None, "methods": ("BT",), "ranks": (2,), "progress": False, "dry_run": True, **kw}
+    return study(o.ad, kw.pop("initial_states"), **kw)
+
+
+def _bounded_ad(o):
+    import dataclasses
+
+    return dataclasses.replace(o.ad, control_bounds=(-1.0, 1.0))
+
+
+def _swapped_model(o, what):
+    """A saved reduced model of advection-diffusion with its basis or full problem swapped."""
+    import dataclasses
+
+    if what == "basis":
+        other = dataclasses.replace(o.model, basis=reduction.compute_basis(o.ad, "POD", 2))
+    elif what == "full":
+        other = dataclasses.replace(o.model, full=dataclasses.replace(o.ad, rhs=2 * o.ad.rhs))
+    else:
+        other = dataclasses.replace(o.model, full=problems.advection_diffusion(n=12))
+    return reduction.save(other, o.tmp / f"model-{what}-{len(list(o.tmp.iterdir()))}.npz")
+
+
 def _shared_symbol_parameters():
     k = ca.SX.sym("k")
     return (problems.Parameter("b", k, 1.0, (0.0, 2.0)), problems.Parameter("c", k, 1.0, (0.0, 2.0)))
@@ -217,6 +257,75 @@ CASES = [
         ValueError, r"controls holds 1 non-finite"),
     Bad("hjb.load grid residuals not matching iterations", lambda o: _edited(o, "cubic", residuals=lambda a: a[:1]),
         ValueError, r"residuals has 1 entries for iterations="),
+    # -- accepted without a word before ----------------------------------------------------------
+    Bad("Problem with a mesh of another size", lambda o: _problem(o, mesh=problems.Mesh1D.dirichlet(0, 1, 50)),
+        ValueError, r"mesh has 50 unknowns but the state has n=2; pass the mesh the expressions were built on"),
+    Bad("Problem mesh='mesh'", lambda o: _problem(o, mesh="mesh"), TypeError,
+        r"mesh must be a mesh of the state's unknowns .* got str 'mesh'"),
+    Bad("Mesh1D(5, 0, -3) reversed", lambda o: problems.Mesh1D(5, 0, -3), ValueError,
+        r"\(lo, hi\)=\(5.0, 0.0\) is empty or inverted; pass \(lo, hi\) with lo < hi"),
+    Bad("Mesh1D n=2", lambda o: problems.Mesh1D(0.0, 1.0, 2), ValueError, r"n=2 is too small"),
+    Bad("Mesh2D one-entry shape", lambda o: problems.Mesh2D((0, 1), (0, 1), (5,)), ValueError,
+        r"shape=\(5,\) must be \(nx, ny\)"),
+    Bad("problems.load mesh of another size", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"]["fields"].update(n=50))), ValueError,
+        r"path=.*mesh has 50 unknowns but the state has n=20"),
+    Bad("problems.load mesh without boundaries", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"].update(type="Mesh2D"))), ValueError,
+        r"path=.*the stored mesh \('Mesh2D'\) is damaged \(KeyError: 'boundaries'\); save it again"),
+    Bad("problems.load mesh with a stray field", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"]["fields"].update(spacing=0.1))), ValueError,
+        r"path=.*the stored mesh \('Mesh1D'\) is damaged \(TypeError: .*spacing"),
+    Bad("problems.load initial_states not a list", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"].update(initial_states=7))), ValueError,
+        r"path=.*the stored problem is damaged \(TypeError"),
+    Bad("Basis with NaN vectors", lambda o: reduction.Basis(trial=_W_with_nan(o), test=o.basis.W, rank=2,
+                                                            method="x", values=np.ones(2)),
+        ValueError, r"trial has 1 non-finite entries \(first at \(0, 0\)\); a basis needs finite vectors"),
+    Bad("Basis with W'V = 4I", lambda o: reduction.Basis(trial=2 * o.basis.V, test=2 * o.basis.W, rank=2,
+                                                         method="x", values=np.ones(2)),
+        ValueError, r"W'V of the first rank=2 vectors differs from the identity by 3 .*rescale W"),
+    Bad("Problem initial_states 1 and '1'", lambda o: _problem(o, initial_states={1: [0, 0], "1": [1, 1]}),
+        ValueError, r"initial_states has two keys named '1' \(e.g. 1 and '1'\)"),
+    Bad("study initial_states 1 and '1'", lambda o: _study(o, initial_states={1: np.zeros(20), "1": np.ones(20)}),
+        ValueError, r"initial_states has keys \[1, '1'\] with the same name as strings"),
+    Bad("hjb.solve complex controls", lambda o: _solve(o, controls=o.controls + 0j), TypeError,
+        r"controls must be real, got a complex array"),
+    Bad("hjb.solve complex f", lambda o: hjb.solve(lambda X, U: o.lq.f(X, U) + 0j, o.lq.g, o.grid, o.controls,
+                                                   discount=0.5, progress=False),
+        TypeError, r"f\(X, U\) returned complex values; f must return real numbers"),
+    Bad("hjb.solve complex g", lambda o: hjb.solve(o.lq.f, lambda X, U: o.lq.g(X, U) + 0j, o.grid, o.controls,
+                                                   discount=0.5, progress=False),
+        TypeError, r"g\(X, U\) returned complex values"),
+    Bad("solve_polynomial complex f", lambda o: hjb.solve_polynomial(
+        lambda X, U: o.lq.f(X, U) + 0j, o.lq.g, [-1, -1], [1, 1], o.controls[:, None], discount=0.5, degree=2,
+        progress=False), TypeError, r"f\(X, U\) returned complex values"),
+    Bad("simulate complex x0", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"] + 0j, 0.1),
+        TypeError, r"x0 must be real, got a complex array"),
+    Bad("HJBFeedback controls outside the bounds", lambda o: HJBFeedback.from_solution(_bounded_ad(o), o.basis,
+                                                                                     o.reduced), ValueError,
+        r"controls\[0\]=\[-2.0\] is outside the control bounds of problem .*\(lo=\[-1.0\], hi=\[1.0\]; 6 of 11 "
+        r"controls\)"),
+    Bad("reduction.load model with another basis", lambda o: reduction.load(_swapped_model(o, "basis")), ValueError,
+        r"path=.*reduced f is not the projection W'f\(Vx\) of its full problem .*swapped"),
+    Bad("reduction.load model with another full problem", lambda o: reduction.load(_swapped_model(o, "full")),
+        ValueError, r"path=.*reduced f is not the projection W'f\(Vx\) of its full problem"),
+    Bad("reduction.load model with a full problem of another size", lambda o: reduction.load(
+        _swapped_model(o, "size")), ValueError, r"path=.*does not fit together: basis of 20 x 2 vectors, full "
+                                                r"problem .* of n=12"),
+    # -- unclear before ----------------------------------------------------------------------------
+    Bad("simulate constant control 1e60", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
+                                                                      0.1, control=1e60),
+        FloatingPointError, r"the states exceeded 1e\+100", absent="cannot convert float infinity"),
+    Bad("study cache='dir'", lambda o: _study(o, cache="dir"), TypeError,
+        r"cache must be a workbench.Cache or None, got str 'dir'; pass workbench.Cache\('dir'\)"),
+    Bad("run_cases cache='dir'", lambda o: sweep.run_cases("t", [], print, cache="dir", progress=False), TypeError,
+        r"cache must be a workbench.Cache or None, got str"),
+    Bad("Problem control=w[0]", lambda o: problems.Problem(state=o.y, control=o.y[0], rhs=-o.y, cost=ca.sumsqr(o.y)),
+        ValueError, r"control\[0\]=y_0 is also a symbol of the state; the control needs symbols of its own, "
+                    r"e.g. ca.SX.sym\('u', 1\)", absent="not independent"),
+    Bad("hjb.load poly empty controls feedback", lambda o: _edited(o, "poly", controls=lambda a: a[:, :0]),
+        ValueError, r"controls has shape \(31, 0\)", absent="ZeroDivisionError"),
     # -- silently wrong before ------------------------------------------------------------------
     Bad("HJBFeedback set minimizer at 1e200", lambda o: o.feedback(np.full(20, 1e200)), ValueError,
         r"Hamiltonian .* is not finite at Y\[0\] \(\|y\|_inf = 1e\+200\)"),
@@ -567,6 +676,11 @@ def test_empty_batches(o, reduced_models):
         (["paper", "--jobs", "1", "--scheduler", "localhost:1"], r"with --scheduler the existing"),
         (["paper", "--jobs", "abc"], r"argument --jobs: invalid int value: 'abc'"),
         (["study", "no_such_module_xyz:build"], r"problem module 'no_such_module_xyz'"),
+        (["study", ":"], r"':': pass MODULE_OR_FILE:FUNCTION with both parts"),
+        (["study", "burgers", "--degree", "4"], r"--degree/--index-set set the polynomial solver's space, and "
+                                                r"the solver is 'grid'; pass --solver polynomial"),
+        (["study", "burgers", "--scheduler", "notanaddress"], r"--scheduler 'notanaddress': pass the Dask "
+                                                              r"scheduler's address HOST:PORT"),
     ],
 )
 def test_command_line_usage_errors(argv, match, tmp_path):
