@@ -23,6 +23,7 @@ the error of V on the manufactured problems by a factor of 10 to 20.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
@@ -221,6 +222,46 @@ class PolynomialSolution:
         from .io import reduce_solution
 
         return reduce_solution(self)
+
+
+def basis_size(d: int, degree: int, index_set: str = "total") -> int:
+    """Number of multi-indices of :func:`hjb.polyspace.multi_indices` without building them:
+    ``binom(d + degree, d)`` (total), or the d-tuples with ``prod(a_i + 1) <= degree + 1``."""
+    if index_set == "total":
+        return math.comb(d + degree, d)
+    memo: dict[tuple[int, int], int] = {}
+
+    def count(k: int, n: int) -> int:  # k-tuples of a_i >= 0 with prod(a_i + 1) <= n
+        if k == 0:
+            return 1
+        if (k, n) not in memo:
+            total, j = 0, 1
+            while j <= n:  # blocks of equal n // j
+                q = n // j
+                j2 = n // q
+                total += (j2 - j + 1) * count(k - 1, q)
+                j = j2 + 1
+            memo[k, n] = total
+        return memo[k, n]
+
+    return count(d, degree + 1)
+
+
+def _check_size(d: int, degree: object, index_set: str, points: object, memory_limit: float) -> None:
+    """Refuse, with the estimate, a space whose least squares exceed ``memory_limit`` (before
+    the multi-indices or any table are allocated)."""
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 1 or d < 1:
+        return  # PolynomialSpace.create raises the argument's error
+    K = basis_size(int(d), int(degree), index_set)
+    M = OVERSAMPLING * K if points is None or isinstance(points, bool) or not isinstance(points, (int, np.integer)) \
+        else max(int(points), K)
+    need = 2.0 * (M + K) * (K + 1) * 8 + 16.0 * K * d  # least squares and the indices
+    if need > memory_limit:
+        raise ValueError(
+            f"degree={degree} with index_set={index_set!r} in dimension {d} has K={K:.4g} basis "
+            f"functions; {M:.4g} points x K need about {need / 1e9:.3g} GB (memory_limit="
+            f"{memory_limit / 1e9:.1f} GB); lower the degree, use index_set='hyperbolic', fewer "
+            "points, or a larger memory_limit")
 
 
 def _steps(lo_u: np.ndarray, hi_u: np.ndarray) -> np.ndarray:
@@ -491,6 +532,7 @@ def solve_polynomial(
         raise ValueError("control_cost is used by minimizer='exact' only; drop it or pass "
                          "minimizer='exact'")
     lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+    _check_size(np.size(lo), degree, index_set, points, memory_limit)  # before building the basis
     # The box (validated by the space; the anchor is set below once the equilibrium is known).
     probe = PolynomialSpace.create(lo, hi, degree, index_set=index_set, family=family)
     lo, hi, d = probe.lo, probe.hi, probe.ndim
