@@ -24,6 +24,22 @@ BURGERS_STENCILS = ("conservative", "advective", "skew", "upwind")
 #: Reaction terms of :func:`reaction_diffusion_2d`.
 REACTIONS = ("cubic", "exp")
 
+#: Largest state dimension a shipped problem is built with: its CasADi expressions take about
+#: ``BYTES_PER_STATE`` each (3.8-6 kB measured for heat_2d at 1,600-6,400 states), so 10^6
+#: states need about 4 GB before any solve.
+MAX_STATES = 10**6
+BYTES_PER_STATE = 4e3
+
+
+def _check_states(name: str, mesh: Any, hint: str) -> None:
+    """Refuse, with the memory estimate, a mesh whose problem would not fit (before CasADi
+    allocates the expressions)."""
+    if mesh.n > MAX_STATES:
+        raise ValueError(
+            f"{name}: {mesh.n:,} states (over MAX_STATES={MAX_STATES:,}); building the CasADi "
+            f"expressions needs about {mesh.n * BYTES_PER_STATE / 1e9:.3g} GB; {hint}")
+
+
 def _check_diffusion(nu: float) -> float:
     """The diffusion coefficient must be positive: ``nu <= 0`` makes the PDE ill-posed
     (backward heat equation) or purely hyperbolic, which these central stencils do not
@@ -64,6 +80,7 @@ def advection_diffusion(
     """
     nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(*domain, n)
+    _check_states(f"advection_diffusion(n={n})", mesh, f"pass n <= {MAX_STATES:,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     c = mesh.average_weights(*output_region)
     z = c @ w
@@ -138,6 +155,7 @@ def _burgers_problem(n: int, nu: Any, coefficient: Any, *, stencil: str, domain:
     ``parameters``): the one definition behind :func:`burgers` and
     :func:`problems.parametric_burgers`."""
     mesh = Mesh1D.dirichlet(*domain, n)
+    _check_states(f"burgers(n={n})", mesh, f"pass n <= {MAX_STATES:,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     b = mesh.indicator(*control_region)
     z = mesh.integral_weights() @ w
@@ -169,6 +187,7 @@ def allen_cahn(
     """
     nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(-1.0, 1.0, n)
+    _check_states(f"allen_cahn(n={n})", mesh, f"pass n <= {MAX_STATES:,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     rhs = nu * (mesh.second_derivative() @ w) + w - w**3 + mesh.indicator(*control_region) * u
     return Problem(
@@ -200,6 +219,7 @@ def heat_2d(
     """
     nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
+    _check_states(f"heat_2d(n={n}, n x n nodes)", mesh, f"pass n <= {int(MAX_STATES ** 0.5):,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     z = mesh.average_weights(*output_region) @ w
     rhs = nu * (mesh.laplacian() @ w) + mesh.indicator(*control_region) * u
@@ -249,6 +269,7 @@ def reaction_diffusion_2d(
         raise ValueError(f"reaction must be one of {list(REACTIONS)}, got {reaction!r}")
     nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
+    _check_states(f"reaction_diffusion_2d(n={n}, n x n nodes)", mesh, f"pass n <= {int(MAX_STATES ** 0.5):,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     r = mu * w - w**3 if reaction == "cubic" else mu * (ca.exp(w) - 1)
     rhs = nu * (mesh.laplacian() @ w) + r + mesh.indicator(*control_region) * u

@@ -305,6 +305,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     check_stability: bool = True,
+    memory_limit: float = 6e9,
 ) -> Trajectory:
     """Simulate ``y' = f(y, u)``, ``y(0) = x0`` on ``[0, T]``.
 
@@ -336,6 +337,9 @@ def simulate(
         the set point (warn within 5 % below it). Without the check, a run whose states grow
         by more than 1e6 (relative to ``max(1, |x0|)``) with ``dt`` beyond the limit still
         raises ``FloatingPointError``: that growth is the step's instability.
+    memory_limit : float, default 6e9
+        Bytes; a trajectory (``T / dt + 1`` time points) beyond it is refused before
+        allocating.
 
     Returns
     -------
@@ -369,6 +373,12 @@ def simulate(
     if not (np.isfinite(dt) and 0 < dt <= T):
         raise ValueError(f"dt={dt} must be positive and at most T={T}")
     steps = max(1, int(round(T / dt)))
+    need = 8.0 * (steps + 1) * (problem.n + problem.m + problem.p + 1)  # t, y, u, z
+    if not need <= memory_limit:
+        raise ValueError(
+            f"T={T:g} with dt={dt:g} is {steps + 1:,} time points of {problem.n} states: the "
+            f"trajectory needs about {need / 1e9:.3g} GB (memory_limit={memory_limit / 1e9:.3g} GB); "
+            "pass a shorter T, a larger dt or a larger memory_limit")
     t = dt * np.arange(steps + 1)
     u_of, kind = _control_of(problem, control, feedback)
     per = None
