@@ -326,6 +326,18 @@ CASES = [
                     r"e.g. ca.SX.sym\('u', 1\)", absent="not independent"),
     Bad("hjb.load poly empty controls feedback", lambda o: _edited(o, "poly", controls=lambda a: a[:, :0]),
         ValueError, r"controls has shape \(31, 0\)", absent="ZeroDivisionError"),
+    # -- memory: estimated and refused before allocating ---------------------------------------
+    Bad("solve_polynomial degree=10**6", lambda o: _polynomial(o, degree=10**6), ValueError,
+        r"degree=1000000 with index_set='total' in dimension 2 has K=5e\+11 basis functions; .* GB "
+        r"\(memory_limit=6.0 GB\); lower the degree"),
+    Bad("solve_polynomial d=8 degree 30", lambda o: hjb.solve_polynomial(
+        lambda X, U: -X, lambda X, U: (X**2).sum(axis=1), -np.ones(8), np.ones(8), o.controls[:, None],
+        discount=0.5, degree=30, progress=False), ValueError, r"dimension 8 has K=4.89e\+07 basis functions",
+        absent="MemoryError"),
+    Bad("heat_2d(n=2000)", lambda o: problems.heat_2d(n=2000), ValueError,
+        r"heat_2d\(n=2000, n x n nodes\): 4,000,000 states .* needs about 16 GB; pass n <= 1,000"),
+    Bad("simulate T=1e9", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"], 1e9),
+        ValueError, r"T=1e\+09 with dt=0.001 is 1,000,000,000,001 time points .* GB \(memory_limit=6 GB\)"),
     # -- silently wrong before ------------------------------------------------------------------
     Bad("HJBFeedback set minimizer at 1e200", lambda o: o.feedback(np.full(20, 1e200)), ValueError,
         r"Hamiltonian .* is not finite at Y\[0\] \(\|y\|_inf = 1e\+200\)"),
