@@ -33,9 +33,9 @@ _WHERE = {
     **dict.fromkeys(("SIMULATION_METHODS", "Adjoint", "StabilityWarning", "Trajectory",
                      "adjoint", "discounted_cost", "euler_stability_limit",
                      "problem_fingerprint", "simulate", "euler_step_limit"), "simulation"),
-    **dict.fromkeys(("check_choice", "real_array"), "container"),
+    **dict.fromkeys(("check_choice", "real_array", "replace_file", "replace_text"), "container"),
 }
-_SUBMODULES = ("container", "fd", "integrators", "io", "library", "parametric", "problem",
+_SUBMODULES = ("container", "fd", "integrators", "io", "library", "parametric", "problem", "safeload",
                "simulation")
 
 __all__ = [

@@ -21,13 +21,14 @@ import dataclasses
 import os
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
 
 from .container import read_container, write_container
 from .fd import Boundary, Mesh1D, Mesh2D
+from .safeload import RefusedFunction, deserialize_function
 from .parametric import Parameter
 from .problem import Problem
 
@@ -43,11 +44,24 @@ def encode_function(fn: ca.Function) -> np.ndarray:
 
 
 def decode_function(data: np.ndarray, what: str = "function") -> ca.Function:
-    """Inverse of :func:`encode_function` (also reads version 1's text arrays)."""
+    """Inverse of :func:`encode_function` (also reads version 1's text arrays).
+
+    Only plain SX/MX function serializations are deserialized: the stream is read first by
+    :func:`problems.safeload.check_function`, which refuses any External, jit, plugin or
+    unknown node by name before CasADi sees it (loading a file never loads code).
+    """
+    if not isinstance(data, np.ndarray) or data.dtype.kind not in "Uu" or data.ndim > 1:
+        raise ValueError(f"the stored CasADi {what} is not a uint8 or text array "
+                         f"(got {getattr(data, 'dtype', type(data).__name__)}); save it again")
     try:
         text = str(data) if data.dtype.kind == "U" else zlib.decompress(data.tobytes()).decode("ascii")
-        return ca.Function.deserialize(text)
-    except (zlib.error, UnicodeDecodeError, RuntimeError) as exc:
+    except (zlib.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
+    try:
+        return deserialize_function(text)
+    except RefusedFunction as exc:
+        raise RefusedFunction(f"the stored CasADi {what} is refused, not loaded: {exc}") from None
+    except RuntimeError as exc:
         raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
 
 
@@ -67,15 +81,20 @@ def mesh_from_json(data: dict | None) -> Any:
     """Inverse of :func:`mesh_to_json`."""
     if data is None:
         return None
-    fields = dict(data["fields"])
-    if data["type"] == "Mesh1D":
-        fields["left"] = Boundary(**fields["left"])
-        fields["right"] = Boundary(**fields["right"])
-    else:
-        fields["boundaries"] = tuple(Boundary(**b) for b in fields["boundaries"])
-        for key in ("x_interval", "y_interval", "shape"):
-            fields[key] = tuple(fields[key])
-    return _MESHES[data["type"]](**fields)
+    try:
+        fields = dict(data["fields"])
+        if data["type"] == "Mesh1D":
+            fields["left"] = Boundary(**fields["left"])
+            fields["right"] = Boundary(**fields["right"])
+        else:
+            fields["boundaries"] = tuple(Boundary(**b) for b in fields["boundaries"])
+            for key in ("x_interval", "y_interval", "shape"):
+                fields[key] = tuple(fields[key])
+        return _MESHES[data["type"]](**fields)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        kind = data.get("type") if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"the stored mesh ({kind!r}) is damaged ({type(exc).__name__}: {exc}); "
+                         "save it again") from None
 
 
 def problem_state(problem: Problem, *, mesh: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -185,4 +204,10 @@ def load(path: str | os.PathLike) -> Problem:
         Not a saved problem (another kind, another version, a truncated or damaged file).
     """
     _, _, meta, arrays = read_container(path, "Problem")
-    return problem_from_state(meta, arrays)
+    try:
+        return problem_from_state(meta, arrays)
+    except (ValueError, TypeError, AttributeError, IndexError) as exc:
+        kind = type(exc) if isinstance(exc, ValueError) else ValueError
+        raise kind(f"path={str(path)!r}: {exc}" if isinstance(exc, ValueError) else
+                   f"path={str(path)!r}: the stored problem is damaged ({type(exc).__name__}: "
+                   f"{exc}); save it again") from None

@@ -66,6 +66,7 @@ def o(tmp_path_factory) -> SimpleNamespace:
         lq=lq, grid=grid, controls=controls, solutions=solutions, poly=poly, ad=ad,
         basis=basis, model=model, reduced=reduced, feedback=feedback, burgers=burgers,
         y=y, u=u, ym=ym, um=um, cache=Cache(tmp_path_factory.mktemp("cache"), version="test"),
+        tmp=tmp_path_factory.mktemp("edited"),
     )
 
 
@@ -121,6 +122,88 @@ def _other_trajectory(o):
     return problems.simulate(other, other.initial_states["x01"], 0.01)
 
 
+def _edited(o, which, fields=None, **arrays):
+    """Save a solution (``"poly"`` or ``"cubic"``), edit its header fields (dotted names) and
+    arrays, load it with f and g and evaluate value and feedback (the kernels' inputs)."""
+    import json
+
+    sol = o.poly if which == "poly" else o.solutions[which]
+    path = hjb.save(sol, o.tmp / f"{which}-{len(list(o.tmp.iterdir()))}.npz")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    header = json.loads(str(data["__header__"]))
+    for key, value in (fields or {}).items():
+        node = header["meta"]["fields"]
+        *parents, last = key.split(".")
+        for k in parents:
+            node = node[k]["fields"]
+        node[last] = value
+    data["__header__"] = np.array(json.dumps(header))
+    for key, edit in arrays.items():
+        key = key.replace("__", ".")
+        data[key] = edit(data[key])
+    np.savez(path, **data)
+    loaded = hjb.load(path, f=o.lq.f, g=o.lq.g)
+    X = np.array([[0.3, -0.2]])
+    return loaded.value(X), loaded.gradient(X), loaded.feedback(X)
+
+
+def _set(a, index, value):
+    a = np.array(a)
+    a[index] = value
+    return a
+
+
+def _edited_problem(o, edit):
+    """A saved advection-diffusion problem (n=20, a Mesh1D) whose JSON header ``edit`` changes."""
+    import json
+
+    path = problems.save(o.ad, o.tmp / f"problem-{len(list(o.tmp.iterdir()))}.npz")
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    header = json.loads(str(data["__header__"]))
+    edit(header)
+    data["__header__"] = np.array(json.dumps(header))
+    np.savez(path, **data)
+    return path
+
+
+def _study(o, **kw):
+    from workbench.studies import study
+
+    kw = {"initial_states": None, "methods": ("BT",), "ranks": (2,), "progress": False, "dry_run": True, **kw}
+    return study(o.ad, kw.pop("initial_states"), **kw)
+
+
+def _bounded_ad(o):
+    import dataclasses
+
+    return dataclasses.replace(o.ad, control_bounds=(-1.0, 1.0))
+
+
+def _swapped_model(o, what):
+    """A saved reduced model of advection-diffusion with its basis or full problem swapped."""
+    import dataclasses
+
+    if what == "basis":
+        other = dataclasses.replace(o.model, basis=reduction.compute_basis(o.ad, "POD", 2))
+    elif what == "full":
+        other = dataclasses.replace(o.model, full=dataclasses.replace(o.ad, rhs=2 * o.ad.rhs))
+    else:
+        other = dataclasses.replace(o.model, full=problems.advection_diffusion(n=12))
+    return reduction.save(other, o.tmp / f"model-{what}-{len(list(o.tmp.iterdir()))}.npz")
+
+
+def _shared_symbol_parameters():
+    k = ca.SX.sym("k")
+    return (problems.Parameter("b", k, 1.0, (0.0, 2.0)), problems.Parameter("c", k, 1.0, (0.0, 2.0)))
+
+
+def _paper_scheme_at_the_cap(o):
+    ref = _solve(o, scheme="euler", interpolation="linear")
+    return _solve(o, scheme="euler", interpolation="linear", dt=9.9 * ref.dt / ref.courant)
+
+
 # ----- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bad:
@@ -132,6 +215,151 @@ class Bad:
 
 
 CASES = [
+    # -- loading an edited solution: refused before a kernel reads it ------------------------
+    Bad("hjb.load poly 3 of 14 coefficients", lambda o: _edited(o, "poly", coefficients=lambda a: a[:3]),
+        ValueError, r"path=.*inconsistent: coefficients has shape \(3,\); the space of degree 4 has K=14"),
+    Bad("hjb.load poly degree edited 4 -> 1", lambda o: _edited(o, "poly", {"space.degree": 1}),
+        ValueError, r"inconsistent: space.indices holds entries outside 0..degree=1"),
+    Bad("hjb.load poly degree edited 4 -> 6", lambda o: _edited(o, "poly", {"space.degree": 6}),
+        ValueError, r"degree=6 with index_set='total' in dimension 2 gives 27 basis functions "
+                    r"\(anchored\); the file holds 14"),
+    Bad("hjb.load poly NaN coefficient", lambda o: _edited(o, "poly", coefficients=lambda a: _set(a, 2, np.nan)),
+        ValueError, r"coefficients holds 1 non-finite entries"),
+    Bad("hjb.load poly index beyond the degree", lambda o: _edited(
+        o, "poly", space__indices=lambda a: _set(a, (-1, 0), 9)), ValueError, r"outside 0..degree=4"),
+    Bad("hjb.load poly duplicated index", lambda o: _edited(
+        o, "poly", space__indices=lambda a: _set(a, -1, a[-2])), ValueError, r"indices that are not that set"),
+    Bad("hjb.load poly int32 indices", lambda o: _edited(o, "poly", space__indices=lambda a: a.astype(np.int32)),
+        ValueError, r"space.indices has dtype int32, int64 expected"),
+    Bad("hjb.load poly float32 coefficients", lambda o: _edited(o, "poly", coefficients=lambda a: a.astype(np.float32)),
+        ValueError, r"coefficients has dtype float32, float64 expected"),
+    Bad("hjb.load poly 1-D controls", lambda o: _edited(o, "poly", controls=lambda a: a[:, 0]),
+        ValueError, r"controls has shape \(31,\), 2 axes expected"),
+    Bad("hjb.load poly empty controls", lambda o: _edited(o, "poly", controls=lambda a: a[:0]),
+        ValueError, r"controls has shape \(0, 1\); \(K, m\) with K, m >= 1 expected"),
+    Bad("hjb.load poly unknown family", lambda o: _edited(o, "poly", {"space.family": "hermite"}),
+        ValueError, r"space.family='hermite' is not one of \['legendre', 'chebyshev'\]"),
+    Bad("hjb.load poly reversed box", lambda o: _edited(o, "poly", space__lo=lambda a: -a * 3),
+        ValueError, r"is not lo < hi"),
+    Bad("hjb.load poly points of another dimension", lambda o: _edited(o, "poly", points=lambda a: a[:, :1]),
+        ValueError, r"points has shape \(\d+, 1\), \(M, 2\) expected"),
+    Bad("hjb.load poly unknown minimizer", lambda o: _edited(o, "poly", {"settings.minimizer": "best"}),
+        ValueError, r"poly-\d+\.npz.*minimizer must be one of \[.*\], got 'best'"),
+    Bad("hjb.load poly offsets edited", lambda o: _edited(o, "poly", space__offsets=lambda a: a + 1),
+        ValueError, r"space.offsets are not the basis values at the anchor"),
+    Bad("hjb.load grid values of another shape", lambda o: _edited(o, "cubic", values=lambda a: a[:-1]),
+        ValueError, r"values has shape \(20, 21\); the grid has shape \(21, 21\)"),
+    Bad("hjb.load grid shape edited", lambda o: _edited(o, "cubic", {"grid.shape": {"tuple": [5, 5]}}),
+        ValueError, r"values has shape \(21, 21\); the grid has shape \(5, 5\)"),
+    Bad("hjb.load grid NaN values of a converged solve", lambda o: _edited(
+        o, "cubic", values=lambda a: _set(a, (3, 3), np.nan)), ValueError, r"values holds 1 non-finite"),
+    Bad("hjb.load grid policy beyond the controls", lambda o: _edited(o, "cubic", policy=lambda a: a + 40),
+        ValueError, r"policy holds indices outside 0..30"),
+    Bad("hjb.load grid float policy", lambda o: _edited(o, "cubic", policy=lambda a: a.astype(float)),
+        ValueError, r"policy has dtype float64, int64 expected"),
+    Bad("hjb.load grid unknown interpolation", lambda o: _edited(o, "cubic", {"settings.interpolation": "quintic"}),
+        ValueError, r"cubic-\d+\.npz.*interpolation must be one of \[.*\], got 'quintic'"),
+    Bad("hjb.load grid NaN control", lambda o: _edited(o, "cubic", controls=lambda a: _set(a, 0, np.nan)),
+        ValueError, r"controls holds 1 non-finite"),
+    Bad("hjb.load grid residuals not matching iterations", lambda o: _edited(o, "cubic", residuals=lambda a: a[:1]),
+        ValueError, r"residuals has 1 entries for iterations="),
+    # -- accepted without a word before ----------------------------------------------------------
+    Bad("Problem with a mesh of another size", lambda o: _problem(o, mesh=problems.Mesh1D.dirichlet(0, 1, 50)),
+        ValueError, r"mesh has 50 unknowns but the state has n=2; pass the mesh the expressions were built on"),
+    Bad("Problem mesh='mesh'", lambda o: _problem(o, mesh="mesh"), TypeError,
+        r"mesh must be a mesh of the state's unknowns .* got str 'mesh'"),
+    Bad("Mesh1D(5, 0, -3) reversed", lambda o: problems.Mesh1D(5, 0, -3), ValueError,
+        r"\(lo, hi\)=\(5.0, 0.0\) is empty or inverted; pass \(lo, hi\) with lo < hi"),
+    Bad("Mesh1D n=2", lambda o: problems.Mesh1D(0.0, 1.0, 2), ValueError, r"n=2 is too small"),
+    Bad("Mesh2D one-entry shape", lambda o: problems.Mesh2D((0, 1), (0, 1), (5,)), ValueError,
+        r"shape=\(5,\) must be \(nx, ny\)"),
+    Bad("problems.load mesh of another size", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"]["fields"].update(n=50))), ValueError,
+        r"path=.*mesh has 50 unknowns but the state has n=20"),
+    Bad("problems.load mesh without boundaries", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"].update(type="Mesh2D"))), ValueError,
+        r"path=.*the stored mesh \('Mesh2D'\) is damaged \(KeyError: 'boundaries'\); save it again"),
+    Bad("problems.load mesh with a stray field", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"]["fields"].update(spacing=0.1))), ValueError,
+        r"path=.*the stored mesh \('Mesh1D'\) is damaged \(TypeError: .*spacing"),
+    Bad("problems.load initial_states not a list", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"].update(initial_states=7))), ValueError,
+        r"path=.*the stored problem is damaged \(TypeError"),
+    Bad("Basis with NaN vectors", lambda o: reduction.Basis(trial=_W_with_nan(o), test=o.basis.W, rank=2,
+                                                            method="x", values=np.ones(2)),
+        ValueError, r"trial has 1 non-finite entries \(first at \(0, 0\)\); a basis needs finite vectors"),
+    Bad("Basis with W'V = 4I", lambda o: reduction.Basis(trial=2 * o.basis.V, test=2 * o.basis.W, rank=2,
+                                                         method="x", values=np.ones(2)),
+        ValueError, r"W'V of the first rank=2 vectors differs from the identity by 3 .*rescale W"),
+    Bad("Problem initial_states 1 and '1'", lambda o: _problem(o, initial_states={1: [0, 0], "1": [1, 1]}),
+        ValueError, r"initial_states has two keys named '1' \(e.g. 1 and '1'\)"),
+    Bad("study initial_states 1 and '1'", lambda o: _study(o, initial_states={1: np.zeros(20), "1": np.ones(20)}),
+        ValueError, r"initial_states has keys \[1, '1'\] with the same name as strings"),
+    Bad("hjb.solve complex controls", lambda o: _solve(o, controls=o.controls + 0j), TypeError,
+        r"controls must be real, got a complex array"),
+    Bad("hjb.solve complex f", lambda o: hjb.solve(lambda X, U: o.lq.f(X, U) + 0j, o.lq.g, o.grid, o.controls,
+                                                   discount=0.5, settings=hjb.GridSettings(progress=False)),
+        TypeError, r"f\(X, U\) returned complex values; f must return real numbers"),
+    Bad("hjb.solve complex g", lambda o: hjb.solve(o.lq.f, lambda X, U: o.lq.g(X, U) + 0j, o.grid, o.controls,
+                                                   discount=0.5, settings=hjb.GridSettings(progress=False)),
+        TypeError, r"g\(X, U\) returned complex values"),
+    Bad("solve_polynomial complex f", lambda o: hjb.solve_polynomial(
+        lambda X, U: o.lq.f(X, U) + 0j, o.lq.g, ([-1, -1], [1, 1]), o.controls[:, None], discount=0.5,
+        settings=hjb.PolynomialSettings(degree=2, progress=False)), TypeError, r"f\(X, U\) returned complex values"),
+    Bad("simulate complex x0", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"] + 0j, 0.1),
+        TypeError, r"x0 must be real, got a complex array"),
+    Bad("HJBFeedback controls outside the bounds", lambda o: HJBFeedback.from_solution(_bounded_ad(o), o.basis,
+                                                                                     o.reduced), ValueError,
+        r"controls\[0\]=\[-2.0\] is outside the control bounds of problem .*\(lo=\[-1.0\], hi=\[1.0\]; 6 of 11 "
+        r"controls\)"),
+    Bad("reduction.load model with another basis", lambda o: reduction.load(_swapped_model(o, "basis")), ValueError,
+        r"path=.*reduced f is not the projection W'f\(Vx\) of its full problem .*swapped"),
+    Bad("reduction.load model with another full problem", lambda o: reduction.load(_swapped_model(o, "full")),
+        ValueError, r"path=.*reduced f is not the projection W'f\(Vx\) of its full problem"),
+    Bad("reduction.load model with a full problem of another size", lambda o: reduction.load(
+        _swapped_model(o, "size")), ValueError, r"path=.*does not fit together: basis of 20 x 2 vectors, full "
+                                                r"problem .* of n=12"),
+    # -- unclear before ----------------------------------------------------------------------------
+    Bad("simulate constant control 1e60", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
+                                                                      0.1, control=1e60),
+        FloatingPointError, r"the states exceeded 1e\+100", absent="cannot convert float infinity"),
+    Bad("study cache='dir'", lambda o: _study(o, cache="dir"), TypeError,
+        r"cache must be a workbench.Cache or None, got str 'dir'; pass workbench.Cache\('dir'\)"),
+    Bad("run_cases cache='dir'", lambda o: sweep.run_cases("t", [], print, cache="dir", progress=False), TypeError,
+        r"cache must be a workbench.Cache or None, got str"),
+    Bad("Problem control=w[0]", lambda o: problems.Problem(state=o.y, control=o.y[0], rhs=-o.y, cost=ca.sumsqr(o.y)),
+        ValueError, r"control\[0\]=y_0 is also a symbol of the state; the control needs symbols of its own, "
+                    r"e.g. ca.SX.sym\('u', 1\)", absent="not independent"),
+    Bad("hjb.load poly empty controls feedback", lambda o: _edited(o, "poly", controls=lambda a: a[:, :0]),
+        ValueError, r"controls has shape \(31, 0\)", absent="ZeroDivisionError"),
+    # -- memory: estimated and refused before allocating ---------------------------------------
+    Bad("solve_polynomial degree=10**6", lambda o: _polynomial(o, degree=10**6), ValueError,
+        r"degree=1000000 with index_set='total' in dimension 2 has K=5e\+11 basis functions; .* GB "
+        r"\(memory_limit=6.0 GB\); lower the degree"),
+    Bad("solve_polynomial d=8 degree 30", lambda o: hjb.solve_polynomial(
+        lambda X, U: -X, lambda X, U: (X**2).sum(axis=1), (-np.ones(8), np.ones(8)), o.controls[:, None],
+        discount=0.5, settings=hjb.PolynomialSettings(degree=30, progress=False)), ValueError, r"dimension 8 has K=4.89e\+07 basis functions",
+        absent="MemoryError"),
+    Bad("heat_2d(n=2000)", lambda o: problems.heat_2d(n=2000), ValueError,
+        r"heat_2d\(n=2000, n x n nodes\): 4,000,000 states .* needs about 16 GB; pass n <= 1,000"),
+    Bad("simulate T=1e9", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"], 1e9),
+        ValueError, r"T=1e\+09 with dt=0.001 is 1,000,000,000,001 time points .* GB \(memory_limit=6 GB\)"),
+    # -- silently wrong before ------------------------------------------------------------------
+    Bad("HJBFeedback set minimizer at 1e200", lambda o: o.feedback(np.full(20, 1e200)), ValueError,
+        r"Hamiltonian .* is not finite at Y\[0\] \(\|y\|_inf = 1e\+200\)"),
+    Bad("HJBFeedback set minimizer at 1e300", lambda o: o.feedback.values(np.full((2, 20), 1e300)), ValueError,
+        r"not finite at Y\[0\] .*\(2 of 2 states\)"),
+    Bad("Parameter with the control's symbol", lambda o: _problem(
+        o, parameters=(problems.Parameter("k", o.u, 1.0, (0.0, 2.0)),)), ValueError,
+        r"parameter 'k' has the symbol u of the control \(control\[0\]\); .*ca.SX.sym\('k'\)"),
+    Bad("Parameter with a state's symbol", lambda o: _problem(
+        o, state=ca.vertcat(o.y[0], o.y[1]), rhs=-o.y + o.u,
+        parameters=(problems.Parameter("k", o.y[1], 1.0, (0.0, 2.0)),)), ValueError,
+        r"parameter 'k' has the symbol y_1 of the state \(state\[1\]\)"),
+    Bad("two Parameters with one symbol", lambda o: _problem(o, parameters=_shared_symbol_parameters()),
+        ValueError, r"parameters 'b' and 'c' share the symbol k; give each parameter its own symbol"),
+    Bad("paper scheme just under the Courant cap", _paper_scheme_at_the_cap, hjb.solver.CourantWarning,
+        r"Courant number 9.9 \(above WARN_COURANT=2; MAX_COURANT=10\).*'converged' only says"),
     # -- hjb: silently wrong numbers before -------------------------------------------------
     Bad("hjb.solve dt=1", lambda o: _solve(o, dt=1.0), ValueError,
         r"dt=1.0 gives the Courant number dt max_j \(max\|f_j\| / dx_j\) = .* above MAX_COURANT=10"),
@@ -364,6 +592,26 @@ def test_hjb_feedback_at_nan_states(o, minimizer):
             fb(_with_nan(y, i))
 
 
+@pytest.mark.parametrize("kind", ["cubic", "linear"])
+def test_grid_feedback_at_infinite_points_is_nan(o, kind):
+    # before: the point was clipped onto the box first, and inf got the corner's control
+    sol = o.solutions[kind]
+    X = np.array([[np.inf, 0.1], [0.2, -np.inf], [0.3, -0.2], [1e300, 0.0]])
+    U = sol.feedback(X)
+    assert np.isnan(U[:2]).all() and np.isfinite(U[2:]).all()
+    with pytest.raises(ValueError, match=r"X\[0\]=\[inf, 0.1\] is not finite"):
+        sol.feedback_index(X)
+
+
+def test_polynomial_set_feedback_with_nan_values_is_nan(o):
+    # before: argmin over NaN Hamiltonians returned the first control
+    import dataclasses
+
+    bad = dataclasses.replace(o.poly, coefficients=np.full_like(o.poly.coefficients, np.nan))
+    assert np.isnan(bad.feedback(np.array([[0.3, -0.2], [0.0, 0.5]]))).all()
+    assert np.isfinite(o.poly.feedback(np.array([[0.3, -0.2]]))).all()
+
+
 def _problem_evaluations(p):
     return {
         "f": lambda Y, U: p.f(Y, U), "g": lambda Y, U: p.g(Y, U), "h": lambda Y, U: p.h(Y),
@@ -448,6 +696,11 @@ def test_empty_batches(o, reduced_models):
         (["paper", "--jobs", "1", "--scheduler", "localhost:1"], r"with --scheduler the existing"),
         (["paper", "--jobs", "abc"], r"argument --jobs: invalid int value: 'abc'"),
         (["study", "no_such_module_xyz:build"], r"problem module 'no_such_module_xyz'"),
+        (["study", ":"], r"':': pass MODULE_OR_FILE:FUNCTION with both parts"),
+        (["study", "burgers", "--degree", "4"], r"--degree is the polynomial solver's; pass --solver polynomial "
+                                                r"or drop --degree"),
+        (["study", "burgers", "--scheduler", "notanaddress"], r"--scheduler 'notanaddress': pass the Dask "
+                                                              r"scheduler's address HOST:PORT"),
     ],
 )
 def test_command_line_usage_errors(argv, match, tmp_path):

@@ -151,6 +151,17 @@ class HJBFeedback:
                              f"{U.shape}{hint}")
         if not np.all(np.isfinite(U)):
             raise ValueError("controls contains NaN or inf; pass finite control values")
+        lo, hi = self.problem.control_bounds
+        slack = 1e-9 * np.maximum(1.0, np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0)),
+                                                  np.abs(np.where(np.isfinite(hi), hi, 0))))
+        outside = np.flatnonzero(np.any((U < lo - slack) | (U > hi + slack), axis=1))
+        if outside.size:
+            k = int(outside[0])
+            raise ValueError(
+                f"controls[{k}]={U[k].tolist()} is outside the control bounds of problem "
+                f"{self.problem.name!r} (lo={np.asarray(lo).tolist()}, hi={np.asarray(hi).tolist()}; "
+                f"{outside.size} of {U.shape[0]} controls): the feedback would apply inputs the "
+                "problem excludes; pass controls within the bounds (solve the HJB on them)")
         if not callable(self.gradient):
             raise TypeError(f"gradient must be a callable (N, l) -> (N, l), got "
                             f"{type(self.gradient).__name__}")
@@ -222,6 +233,15 @@ class HJBFeedback:
             Yk[:] = Y[i]
             F = self._f_all(Yk, self.controls).reshape(K, n)
             H[i] = F @ dv[i] + self._g_all(Yk, self.controls)
+        bad = np.flatnonzero(~np.all(np.isfinite(H), axis=1))
+        if bad.size:  # argmin over NaN would return the first control
+            i = int(bad[0])
+            raise ValueError(
+                f"the Hamiltonian f(y, u) . Dv + g(y, u) is not finite at Y[{i}] (|y|_inf = "
+                f"{np.max(np.abs(Y[i])):.3g}) for {int(np.sum(~np.isfinite(H[i])))} of {K} "
+                f"controls ({bad.size} of {N} states): f or g overflows there; pass states "
+                "where the problem's f and g are finite"
+            )
         k = np.argmin(H, axis=1)
         return self.controls[k], H[np.arange(N), k]
 
