@@ -176,10 +176,12 @@ def _stencils_parallel(X, lo, inv_dx, shape, strides, width, offsets, cols, weig
 
 
 @nb.njit(cache=True)
-def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
-               qmin, argmin, qcur, start, stop):
+def _min_block(values, feet, costs, beta, geometry, current, out, start, stop):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
+    # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
+    lo, inv_dx, shape, strides, width, offsets = geometry
+    qmin, argmin, qcur = out
     K, l = feet.shape[1], feet.shape[2]
     w = np.empty((l, width))
     dw = np.empty((l, width))
@@ -200,12 +202,11 @@ def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, off
 
 
 @nb.njit(cache=True, parallel=True)
-def _min_parallel(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
-                  qmin, argmin, qcur, nblocks):
+def _min_parallel(values, feet, costs, beta, geometry, current, out, nblocks):
     n = feet.shape[0]
     for blk in nb.prange(nblocks):
-        _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
-                   qmin, argmin, qcur, blk * n // nblocks, (blk + 1) * n // nblocks)
+        _min_block(values, feet, costs, beta, geometry, current, out,
+                   blk * n // nblocks, (blk + 1) * n // nblocks)
 
 
 # Below this many stencil-point operations a kernel runs serially: launching the thread
@@ -385,5 +386,5 @@ class Interpolator:
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
         _launch(_min_block, _min_parallel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
-                v, feet, costs, float(beta), *self._args, cur, qmin, argmin, qcur)
+                v, feet, costs, float(beta), self._args, cur, (qmin, argmin, qcur))
         return qmin, argmin, qcur

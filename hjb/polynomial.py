@@ -496,8 +496,8 @@ def solve_polynomial(
     parts: AffineSplit | None = None
     if minimizer == "exact":
         parts = split(f, g, X, R, scale=_steps(lo_u, hi_u), check=True)
-    U, start = _initial_policy(f, g, X, controls, R, parts, lo_u, hi_u, eq_state, eq_control,
-                               discount, initial_policy, lo, hi)
+    U, start = _initial_policy(f, g, X, controls, parts, (lo_u, hi_u), (eq_state, eq_control),
+                               discount, initial_policy, (lo, hi))
     t_steps += time.perf_counter() - ts
     report = _Progress(progress, t0)
     setup = time.perf_counter() - t0 - t_steps
@@ -685,9 +685,10 @@ def _equilibrium(f, g, lo, hi, controls, R, equilibrium, discount):
     return x, cand[j].copy()
 
 
-def _initial_policy(f, g, X, controls, R, parts, lo_u, hi_u, eq_state, eq_control, discount,
-                    initial_policy, lo, hi):
+def _initial_policy(f, g, X, controls, parts, control_box, equilibrium, discount, initial_policy,
+                    box):
     """Controls at the points to start with, and a note for the message."""
+    (lo_u, hi_u), (eq_state, eq_control), (lo, hi) = control_box, equilibrium, box
     M, m = X.shape[0], controls.shape[1]
 
     def admissible(U):

@@ -180,13 +180,13 @@ def test_compute_basis_and_the_registry_know_the_greedy_basis(allen, candidates)
     from workbench.registry import METHODS
 
     b = reduction.compute_basis(allen, "RiccGreedy", 2, options={"candidates": candidates,
-                                                                  "max_points": 1})
+                                                                  "settings": GreedySettings(max_points=1)})
     np.testing.assert_array_equal(b.V, reduction.riccati_basis(allen, 2).V)
     assert "RiccGreedy" in METHODS and "RiccGreedy" not in METHODS.names
     assert METHODS.optional_names == ("RiccGreedy",)
     with pytest.raises(ValueError, match=r"got 'PCA' \(or an optional entry: \['RiccGreedy'\]\)"):
         METHODS.check("PCA")
-    with pytest.raises(ValueError, match=r"or \['RiccGreedy'\]"):
+    with pytest.raises(ValueError, match=r"or an optional entry: \['RiccGreedy'\]"):
         reduction.compute_basis(allen, "Greedy", 2)
 
 

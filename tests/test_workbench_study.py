@@ -312,7 +312,7 @@ PARAMETRIC_FILE = textwrap.dedent('''
     def x01(problem):
         return {"x01": problem.initial_states["x01"]}
 ''')
-FEW = dict(methods=("Ricc",), ranks=(1,), grid=21, controls=11, T=1.0,
+FEW = dict(methods=("Ricc",), ranks=(1,), hjb={1: GridHJB(21)}, controls=11, T=1.0,
            settings=StudySettings(hold=0.1, dt=0.05, baselines=("LQR", "uncontrolled")))
 
 
