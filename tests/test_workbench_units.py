@@ -5,6 +5,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -270,8 +271,9 @@ def test_problem_spec_is_the_saved_file_without_pickle(tmp_path):
         == spec.fingerprint
     source = pathlib.Path(ps.__file__).read_text()
     assert "import pickle" not in source and "pickle." not in source
-    with pytest.raises(TypeError, match=r"mesh of type object: only \['Mesh1D', 'Mesh2D'\]"):
-        ProblemSpec.from_problem(dataclasses.replace(p, mesh=object()))
+    mesh_like = types.SimpleNamespace(n=p.n)  # a Problem takes it; a file cannot hold it
+    with pytest.raises(TypeError, match=r"mesh of type SimpleNamespace: only \['Mesh1D', 'Mesh2D'\]"):
+        ProblemSpec.from_problem(dataclasses.replace(p, mesh=mesh_like))
 
 
 def _numbers_in_a_worker(spec, Y, U):
