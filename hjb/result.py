@@ -98,8 +98,9 @@ class HJBSolution:
     converged : bool
         True if the residual reached the tolerance.
     status : str
-        ``"converged"``, or why the solve stopped: ``"max_iterations"``, ``"time_limit"``
-        or ``"non-finite"`` (the values overflowed).
+        ``"converged"``, or why the solve stopped: ``"max_iterations"``, ``"time_limit"``,
+        ``"stalled"`` (value iteration's residual stopped falling) or ``"non-finite"`` (the
+        values overflowed).
     phase : str
         The phase that stopped the solve (``""`` when converged): ``"setup"``,
         ``"initial policy"``, ``"warm-up value iteration"``, ``"policy iteration"``,

@@ -566,7 +566,7 @@ def solve(
                     stage, V, policy, max(tol, WARMUP_TOL), caps[1], "warm-up value iteration",
                     report, log)
                 start = f"the policy of {log.sweeps} value-iteration sweeps ({start})"
-                if why in ("time_limit", "non-finite"):
+                if why in ("time_limit", "non-finite", "stalled"):
                     start_policy = None
         if start_policy is not None:
             policy = np.asarray(start_policy, dtype=np.int64)
@@ -627,6 +627,7 @@ class _Log:
     failure: str = ""  # why the last failed policy evaluation failed
     note: str = ""
     stops: list = field(default_factory=list)  # (phase, status, text) of phases cut short
+    stall: str = ""  # why value iteration gave up as stalled
 
     def stop(self, phase: str, count: int, unit: str, status: str, residual: float,
              first: float = np.nan) -> None:
@@ -635,6 +636,8 @@ class _Log:
             why = f"max_iterations={count}"
         elif status == "time_limit":
             why = f"time_limit={self.limit:g} s, after {time.perf_counter() - self.t0:.1f} s"
+        elif status == "stalled":
+            why = f"stalled: {self.stall}"
         else:
             why = "its values became non-finite"
         after = f" after {count} {unit}" if unit else ""
@@ -645,6 +648,18 @@ class _Log:
                 and np.isfinite(residual) and residual > 0.5 * first):
             text += f" (from {first:.1e}: no progress)"
         self.stops.append((phase, status, text))
+
+
+def _stall_window(beta: float) -> int:
+    """Sweeps between two checks of value iteration's progress (see :func:`_value_iteration`).
+
+    Three contraction lengths of the discounted sweep (``beta**W = e**-3``: a contraction
+    lowers the residual twenty-fold in that many sweeps), and at least 1000 sweeps (discount
+    0: no contraction bound; progress comes from the target set).
+    """
+    if beta < 1.0:
+        return int(min(10**7, max(1000, np.ceil(3.0 / -np.log(beta)))))
+    return 1000
 
 
 def _relative(diff: float, V: np.ndarray, dt: float) -> float:
@@ -683,7 +698,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 V, policy, why = _value_iteration(
                     stage, V, policy, tol if last else max(tol, WARMUP_TOL), cap_vi,
                     "repair value iteration", report, log)
-                if why in ("time_limit", "non-finite") or last or (
+                if why in ("time_limit", "non-finite", "stalled") or last or (
                         not why and log.residuals[-1] <= tol):
                     return V, policy
                 res = log.residuals[-1] if log.residuals else np.inf
@@ -721,17 +736,35 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
     """Sweeps ``V <- T(V)`` until the relative residual per unit time is <= tol.
 
     Returns the values, their greedy policy (``policy`` if no sweep finished) and why it
-    stopped early: ``""`` (tol reached), ``"max_iterations"``, ``"time_limit"`` or
-    ``"non-finite"``.
+    stopped early: ``""`` (tol reached), ``"max_iterations"``, ``"time_limit"``,
+    ``"stalled"`` (no progress over :func:`_stall_window` sweeps) or ``"non-finite"``.
     """
     arg = policy
     t = time.perf_counter()
     count, res, first, why = 0, np.inf, np.nan, ""
+    window = _stall_window(stage.beta)
+    best = before = np.inf  # best residual so far, and at the start of the window
     try:
         while True:
             if count >= max_sweeps:
                 why = "max_iterations"
                 break
+            if count and count % window == 0:
+                # Stalled: at the last window's rate (geometric, which is optimistic for the
+                # 1/k decay of values that grow without bound) tol is beyond max_sweeps.
+                if np.isfinite(before):
+                    rate = np.log(before / best) if best < before else 0.0
+                    more = window * np.log(best / tol) / rate if rate > 0 else np.inf
+                    if count + more > max_sweeps:
+                        why = "stalled"
+                        log.stall = (
+                            f"the best residual went from {before:.2e} to {best:.2e} over the "
+                            f"last {window} sweeps; at that rate tol={tol:.1e} needs about "
+                            f"{more:.2g} more sweeps, beyond the cap of {max_sweeps}" if rate > 0
+                            else f"the best residual stayed at {best:.2e} over the last "
+                                 f"{window} sweeps: no progress")
+                        break
+                before = best
             qmin, arg_new, _, _ = stage.minimize(V)
             count += 1
             if not np.all(np.isfinite(qmin)):
@@ -740,6 +773,7 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
             res = _relative(float(np.abs(qmin - V).max()), qmin, stage.dt)
             first = res if np.isnan(first) else first
             V, arg = qmin, arg_new
+            best = min(best, res)
             log.sweeps += 1
             log.residuals.append(res)
             report(len(log.residuals), res, phase=phase)
@@ -808,7 +842,7 @@ def _finish(common, stage, V, policy, log, how, details, *, setup, t_steps, repo
         message = (f"not converged: {text}; {how}; residual {residual:.2e} > tol {tol:.1e}"
                    + (f"; earlier: {'; '.join(earlier.values())}" if earlier else "")
                    + (f"; {log.note}" if log.note else ""))
-        if status == "non-finite" or "no progress" in text:
+        if status in ("non-finite", "stalled") or "no progress" in text:
             message += (f"; dt={stage.dt:.3g} from max|f|={fmax:.3g} on the box: if the "
                         "dynamics blow up in part of the box, shrink it (for a reduced model, "
                         "e.g. a sampled box of reduced coordinates)")

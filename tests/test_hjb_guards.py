@@ -66,6 +66,34 @@ def test_blowup_on_too_large_box_stops_at_time_limit(method, phase):
     assert sol.iterations == len(sol.residuals) > 0
 
 
+@pytest.mark.parametrize("method, phase", [("policy", "repair value iteration"),
+                                           ("value", "value iteration")])
+def test_blowup_with_the_default_caps_stops_as_stalled(method, phase):
+    # The default caps are 100000 sweeps per phase: the stall check gives up after a few
+    # thousand, when the last window's rate cannot reach tol within the cap.
+    with pytest.warns(hjb.ConvergenceWarning, match=rf"{phase} stopped after \d+ sweeps \(stalled: "
+                                                    r"the best residual (went from .* beyond the cap|stayed at .* no progress)"):
+        sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
+                        settings=hjb.GridSettings(method=method, progress=False))
+    assert not sol.converged and sol.status == "stalled" and sol.phase == phase
+    window = solver._stall_window(np.exp(-sol.discount * sol.dt))
+    assert sol.iterations <= (solver.MAX_RESTARTS + 1) * 3 * window
+    assert sol.iterations == len(sol.residuals) and np.all(np.isfinite(sol.values))
+    assert "shrink it" in sol.message
+
+
+def test_a_slow_discounted_contraction_is_not_taken_for_a_stall():
+    # f = 0, g = x^2, discount 0.02, dt = 0.01: value iteration contracts by exactly
+    # beta = exp(-2e-4) per sweep, about 50000 sweeps to tol; V = x^2 / 0.02.
+    grid = hjb.Grid.uniform([-1], [1], [41])
+    sol = hjb.solve(lambda X, U: 0.0 * X, lambda X, U: X[:, 0] ** 2, grid, np.linspace(-1, 1, 3),
+                    discount=0.02,
+                    settings=hjb.GridSettings(method="value", dt=0.01, scheme="euler", progress=False))
+    window = solver._stall_window(np.exp(-0.02 * 0.01))
+    assert sol.converged and sol.status == "converged" and sol.iterations > 2 * window
+    np.testing.assert_allclose(sol.values, grid.nodes()[:, 0] ** 2 / 0.02, rtol=1e-4, atol=1e-6)
+
+
 def test_progress_false_silences_progress_but_not_the_warning(capsys, monkeypatch):
     monkeypatch.setattr(solver, "_PROGRESS_AFTER", 0.0)
     monkeypatch.setattr(solver, "_PROGRESS_EVERY", 0.0)
