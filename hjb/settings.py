@@ -28,7 +28,7 @@ from typing import Any, Callable, ClassVar
 
 import numpy as np
 
-from problems.container import check_choice
+from problems.container import check_choice, flag, real_number, whole_number
 
 __all__ = ["GridSettings", "PolynomialSettings", "METHODS", "EVALUATIONS", "STORAGES",
            "MAX_COURANT"]
@@ -44,32 +44,6 @@ STORAGES = ("auto", "stored", "recompute")
 MAX_COURANT = 10.0
 # Not part of the canonical form (they do not change the answer).
 _NOT_KEY = {"key": False}
-
-
-def _number(name: str, value: Any, *, allow_zero: bool = False, optional: bool = False) -> float | None:
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name}={value!r} must be finite and {'>= 0' if allow_zero else '> 0'}")
-    return v
-
-
-def _count(name: str, value: Any, *, optional: bool = False, least: int = 1) -> int | None:
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-        extra = " (or None for the defaults)" if optional else ""
-        raise ValueError(f"{name}={value!r} must be an int >= {least}{extra}")
-    return int(value)
-
-
-def _flag(name: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
 
 
 class _Settings:
@@ -190,18 +164,18 @@ class GridSettings(_Settings):
         check_choice("scheme", self.scheme, SCHEMES)
         check_choice("evaluation", self.evaluation, EVALUATIONS)
         check_choice("storage", self.storage, STORAGES)
-        courant = _number("courant", self.courant)
+        courant = real_number("courant", self.courant)
         if courant > MAX_COURANT:
             raise ValueError(f"courant={courant!r} exceeds MAX_COURANT={MAX_COURANT:g} (feet would "
                              "cross more cells per step than the scheme is accurate for); pass "
                              f"courant <= {MAX_COURANT:g} (default 0.5)")
         set_("courant", courant)
-        set_("dt", _number("dt", self.dt, optional=True))
-        set_("tol", _number("tol", self.tol))
-        set_("time_limit", _number("time_limit", self.time_limit, optional=True))
-        set_("memory_limit", _number("memory_limit", self.memory_limit))
-        set_("max_iterations", _count("max_iterations", self.max_iterations, optional=True))
-        set_("progress", _flag("progress", self.progress))
+        set_("dt", real_number("dt", self.dt, optional=True))
+        set_("tol", real_number("tol", self.tol))
+        set_("time_limit", real_number("time_limit", self.time_limit, optional=True))
+        set_("memory_limit", real_number("memory_limit", self.memory_limit))
+        set_("max_iterations", whole_number("max_iterations", self.max_iterations, optional=True))
+        set_("progress", flag("progress", self.progress))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "
                             f"{type(self.initial_policy).__name__}")
@@ -275,23 +249,23 @@ class PolynomialSettings(_Settings):
         from .polyspace import FAMILIES, INDEX_SETS
 
         set_ = object.__setattr__.__get__(self)
-        set_("degree", _count("degree", self.degree))
+        set_("degree", whole_number("degree", self.degree))
         check_choice("index_set", self.index_set, INDEX_SETS)
         check_choice("family", self.family, FAMILIES)
         check_choice("sampling", self.sampling, SAMPLINGS)
         check_choice("weighting", self.weighting, WEIGHTINGS)
         check_choice("minimizer", self.minimizer, MINIMIZERS)
-        set_("regularization", _number("regularization", self.regularization, allow_zero=True))
-        set_("tol", _number("tol", self.tol))
-        set_("max_iterations", _count("max_iterations", self.max_iterations))
-        set_("memory_limit", _number("memory_limit", self.memory_limit))
-        set_("progress", _flag("progress", self.progress))
+        set_("regularization", real_number("regularization", self.regularization, allow_zero=True))
+        set_("tol", real_number("tol", self.tol))
+        set_("max_iterations", whole_number("max_iterations", self.max_iterations))
+        set_("memory_limit", real_number("memory_limit", self.memory_limit))
+        set_("progress", flag("progress", self.progress))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "
                             f"{type(self.initial_policy).__name__}")
         pts = self.points
         if pts is None or (isinstance(pts, (int, np.integer)) and not isinstance(pts, bool)):
-            set_("points", None if pts is None else _count("points", pts))
+            set_("points", None if pts is None else whole_number("points", pts))
             return
         try:
             X = np.array(pts, dtype=float)

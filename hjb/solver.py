@@ -34,7 +34,7 @@ from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
 from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
 from .settings import EVALUATIONS, MAX_COURANT, METHODS, STORAGES, GridSettings
-from .settings import _number as _check_positive
+from problems.container import real_number
 from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
 
 __all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "STORAGES",
@@ -450,7 +450,7 @@ def solve(
         raise TypeError(f"settings must be an hjb.GridSettings, got {type(settings).__name__} "
                         "(hjb.PolynomialSettings go to hjb.solve_polynomial)")
     controls = as_control_set(controls)
-    discount = _check_positive("discount", discount, allow_zero=True)
+    discount = real_number("discount", discount, allow_zero=True)
     method, interpolation, scheme = settings.method, settings.interpolation, settings.scheme
     evaluation, storage, courant = settings.evaluation, settings.storage, settings.courant
     tol, memory_limit, dt, time_limit = (settings.tol, settings.memory_limit, settings.dt,

@@ -28,8 +28,9 @@ from typing import Any, Callable
 import numpy as np
 
 __all__ = ["write_container", "read_container", "container_bytes", "container_from_bytes",
-           "content_digest", "check_choice", "positive_number", "real_array", "prefixed", "unprefixed",
-           "replace_file", "replace_text", "write_target", "FORMAT_VERSION", "READABLE_VERSIONS"]
+           "content_digest", "check_choice", "positive_number", "real_number", "whole_number",
+           "flag", "real_array", "prefixed", "unprefixed", "replace_file", "replace_text",
+           "write_target", "FORMAT_VERSION", "READABLE_VERSIONS"]
 
 #: Version of the container layout written. 1: CasADi functions as text; 2: as
 #: zlib-compressed bytes; 3: HJB solutions carry their solver settings.
@@ -66,6 +67,42 @@ def positive_number(name: str, value: Any, *, why: str = "") -> float:
     if not (np.isfinite(v) and v > 0):
         raise ValueError(f"{name}={v!r} must be positive and finite" + (f": {why}" if why else ""))
     return v
+
+
+def real_number(name: str, value: Any, *, allow_zero: bool = False,
+                optional: bool = False) -> float | None:
+    """``value`` as a finite float > 0 (``>= 0`` with ``allow_zero``; None passes with
+    ``optional``), else TypeError (not a real number) or ValueError naming ``name``."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:
+        v = float("inf")
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name}={value!r} must be finite and {'>= 0' if allow_zero else '> 0'}")
+    return v
+
+
+def whole_number(name: str, value: Any, *, least: int = 1, optional: bool = False,
+                 none: str = "the defaults") -> int | None:
+    """``value`` as an int >= ``least`` (None passes with ``optional``: it means ``none``),
+    else ValueError naming ``name``."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
+        extra = f" (or None for {none})" if optional else ""
+        raise ValueError(f"{name}={value!r} must be an int >= {least}{extra}")
+    return int(value)
+
+
+def flag(name: str, value: Any) -> bool:
+    """``value`` as a bool (Python or NumPy), else TypeError naming ``name``."""
+    if not isinstance(value, bool | np.bool_):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def real_array(name: str, value: Any, *, shape: str = "") -> np.ndarray:

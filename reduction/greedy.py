@@ -49,7 +49,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike
 
 import problems
-from problems.container import check_choice
+from problems.container import check_choice, flag, real_number, whole_number
 
 from .basis import Basis, check_rank
 from .errors import reduced_lqr
@@ -362,18 +362,15 @@ class GreedySettings:
     progress: bool = False
 
     def __post_init__(self) -> None:
+        set_ = object.__setattr__.__get__(self)
         for name in ("max_points", "max_trials"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name}={value!r} must be an int >= 1")
+            set_(name, whole_number(name, getattr(self, name)))
         check_choice("weighting", self.weighting, WEIGHTINGS)
         check_choice("acceptance", self.acceptance, ACCEPTANCES)
-        tol = self.tol
-        if isinstance(tol, bool) or not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol >= 0):
-            raise ValueError(f"tol={tol!r} must be a finite number >= 0")
-        lr = self.loop_rank
-        if lr is not None and (isinstance(lr, bool) or not isinstance(lr, (int, np.integer)) or lr < 1):
-            raise ValueError(f"loop_rank={lr!r} must be an int >= 1 or None (the basis' rank)")
+        set_("tol", real_number("tol", self.tol, allow_zero=True))
+        set_("loop_rank", whole_number("loop_rank", self.loop_rank, optional=True,
+                                           none="the basis' rank"))
+        set_("progress", flag("progress", self.progress))
 
 
 def greedy_riccati_basis(

@@ -29,6 +29,7 @@ import hjb
 import problems
 import reduction
 from hjb.testing import linear_quadratic
+import workbench
 from workbench import sweep
 from workbench.cache import Cache
 from workbench.feedback import HJBFeedback
@@ -507,12 +508,35 @@ CASES = [
     Bad("open_loop_optimum tol=-1", lambda o: open_loop_optimum(o.ad, np.zeros(20), 1.0,
                                                                 intervals=4,
                                                                 settings=OpenLoopSettings(tol=-1)),
-        ValueError, r"tol=-1 must be a positive finite number"),
+        ValueError, r"tol=-1 must be finite and > 0"),
     Bad("validate_feedbacks a list", lambda o: validate_feedbacks(o.ad, np.zeros(20), [o.feedback], 1.0),
         TypeError, "feedbacks must be a mapping of names to callables"),
     Bad("validate_feedbacks hold=-1", lambda o: validate_feedbacks(o.ad, np.zeros(20), {"HJB": o.feedback}, 1.0,
                                                                    hold=-1),
         ValueError, r"hold=-1 must be a positive finite number"),
+    # the settings objects and the seam between hjb and workbench
+    Bad("OpenLoopSettings tol=10**400 (an int beyond the float range)",
+        lambda o: OpenLoopSettings(tol=10**400), ValueError, r"tol=1000.* must be finite and > 0"),
+    Bad("OpenLoopSettings progress='yes'", lambda o: OpenLoopSettings(progress="yes"), TypeError,
+        r"progress must be True or False, got 'yes'"),
+    Bad("GreedySettings progress=1", lambda o: reduction.GreedySettings(progress=1), TypeError,
+        r"progress must be True or False, got 1"),
+    Bad("GreedySettings tol=nan", lambda o: reduction.GreedySettings(tol=float("nan")), ValueError,
+        r"tol=nan must be finite and >= 0"),
+    Bad("hjb.solve settings=dict", lambda o: hjb.solve(o.lq.f, o.lq.g, o.grid, o.controls, discount=0.5,
+                                                       settings={"tol": 1e-3}),
+        TypeError, r"settings must be an hjb.GridSettings, got dict"),
+    Bad("GridSettings.from_dict unknown field", lambda o: hjb.GridSettings.from_dict({"tol": 1e-3, "nope": 1}),
+        ValueError, r"\['nope'\] are not GridSettings fields; valid: \['method'"),
+    Bad("hjb_table ranks=(0,)", lambda o: workbench.hjb_table((0,)), ValueError,
+        r"ranks must be positive ints, got \(0,\)"),
+    Bad("hjb_table ranks repeated", lambda o: workbench.hjb_table((2, 2)), ValueError,
+        r"ranks must be distinct, got \(2, 2\)"),
+    Bad("ReductionSettings hjb=(rank, solver) unpaired", lambda o: workbench.ReductionSettings(
+        ranks=(1,), hjb=(1, workbench.GridHJB(9))), TypeError, r"hjb as a sequence must hold \(rank, solver\) pairs"),
+    Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
+        ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
+        r"hjb names a rank twice: ranks \[1, 1\]"),
 ]
 
 

@@ -156,7 +156,7 @@ def test_open_loop_bad_input(small):
                                          r"'shooting'\], got 'shoot'"):
         open_loop_optimum(small, np.zeros(15), settings=OpenLoopSettings(formulation="shoot"))
     assert tuple(FORMULATIONS) == ("auto", "collocation", "shooting")
-    with pytest.raises(ValueError, match=r"substeps=0 must be a positive int or None"):
+    with pytest.raises(ValueError, match=r"substeps=0 must be an int >= 1 \(or None for automatic\)"):
         open_loop_optimum(small, np.zeros(15),
                           settings=OpenLoopSettings(formulation="shooting", substeps=0))
     with pytest.raises(ValueError, match=r"T=-1.0 must be positive"):

@@ -151,7 +151,7 @@ def test_indicator_info_and_bad_indicators(allen, candidates):
     (dict(max_points=0), ValueError, r"max_points=0 must be an int >= 1"),
     (dict(candidates=np.ones((2, 5))), ValueError, r"candidates must have shape \(N, 21\)"),
     (dict(candidates=np.full((2, 21), np.nan)), ValueError, r"candidates contain NaN"),
-    (dict(loop_rank=0), ValueError, r"loop_rank=0 must be an int >= 1 or None"),
+    (dict(loop_rank=0), ValueError, r"loop_rank=0 must be an int >= 1 \(or None for the basis. rank\)"),
     (dict(loop_rank=30), ValueError, r"rank=30 exceeds the 21 states"),
     (dict(settings=dict(max_points=2)), TypeError, r"settings must be a reduction.GreedySettings, got dict"),
 ])

@@ -43,7 +43,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import problems
-from problems.container import check_choice
+from problems.container import check_choice, flag, real_number, whole_number
 
 __all__ = ["OpenLoopResult", "OpenLoopSettings", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
 
@@ -520,18 +520,13 @@ class OpenLoopSettings:
     def __post_init__(self) -> None:
         check_choice("formulation", self.formulation, FORMULATIONS)
         check_choice("hessian", self.hessian, HESSIANS)
-        tol = self.tol
-        if isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating)) \
-                or not (np.isfinite(tol) and tol > 0):
-            raise ValueError(f"tol={tol!r} must be a positive finite number (Ipopt's tolerance)")
+        set_ = object.__setattr__.__get__(self)
+        set_("tol", real_number("tol", self.tol))  # Ipopt's tolerance
         for name in ("elements", "degree", "max_iter"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name}={value!r} must be a positive int")
-        s = self.substeps
-        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1):
-            raise ValueError(f"substeps={s!r} must be a positive int or None (automatic)")
-        object.__setattr__(self, "tol", float(tol))
+            set_(name, whole_number(name, getattr(self, name)))
+        set_("substeps", whole_number("substeps", self.substeps, optional=True,
+                                          none="automatic"))
+        set_("progress", flag("progress", self.progress))
 
     def replace(self, **changes) -> "OpenLoopSettings":
         """A copy with ``changes`` (validated like the constructor)."""

@@ -42,6 +42,34 @@ DEFAULT_POLYNOMIAL = ((1, 12, "total"), (2, 10, "total"), (3, 8, "total"), (4, 8
 DEFAULT_NODES = {1: 41, 2: 15, 3: 9, 4: 7}
 
 
+def _check_ranks(ranks: Any) -> tuple:
+    ranks = tuple(ranks)
+    if not ranks or any(isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 1
+                        for r in ranks):
+        raise ValueError(f"ranks must be positive ints, got {ranks!r}")
+    if len(set(ranks)) != len(ranks):
+        raise ValueError(f"ranks must be distinct, got {ranks!r}")
+    return tuple(int(r) for r in ranks)
+
+
+def _rank_table(table: Any) -> dict:
+    """``hjb`` (a mapping or pairs of rank and solver) as a dict; pairs that repeat a rank or
+    are not pairs are refused."""
+    if isinstance(table, Mapping):
+        return dict(table)
+    if not isinstance(table, tuple | list):
+        raise TypeError(f"hjb must map ranks to workbench.GridHJB or PolynomialHJB, got "
+                        f"{type(table).__name__}")
+    pairs = list(table)
+    if any(not isinstance(p, tuple | list) or len(p) != 2 for p in pairs):
+        raise TypeError(f"hjb as a sequence must hold (rank, solver) pairs, got {table!r}; e.g. "
+                        "hjb={1: workbench.GridHJB(41)} or ((1, workbench.GridHJB(41)),)")
+    ranks = [p[0] for p in pairs]
+    if len(set(ranks)) != len(ranks):
+        raise ValueError(f"hjb names a rank twice: ranks {ranks}; give one solver per rank")
+    return dict(pairs)
+
+
 def default_nodes(rank: int) -> int:
     """Default HJB nodes per axis for ``rank`` (5 beyond rank 4)."""
     return DEFAULT_NODES.get(rank, 5)
@@ -184,9 +212,11 @@ def hjb_table(ranks: tuple, solver: str = "grid", *, grid: Any = None, polynomia
     solver : {'grid', 'polynomial'}
         :data:`workbench.registry.SOLVERS`.
     grid : mapping or pairs of (rank, nodes), optional
-        Nodes per axis (``'grid'``); default :data:`DEFAULT_NODES` (5 beyond rank 4).
+        Nodes per axis (read with ``solver='grid'``, ignored otherwise, so that one call
+        site can hold both tables); default :data:`DEFAULT_NODES` (5 beyond rank 4).
     polynomial : ((rank, degree[, index_set]), ...), optional
-        The space per rank (``'polynomial'``); default :data:`DEFAULT_POLYNOMIAL`.
+        The space per rank (read with ``solver='polynomial'``, ignored otherwise); default
+        :data:`DEFAULT_POLYNOMIAL`.
     minimizer : {'set', 'exact'}
         The feedback's (and the polynomial solve's) minimizer.
     settings : hjb.GridSettings or hjb.PolynomialSettings, optional
@@ -195,7 +225,7 @@ def hjb_table(ranks: tuple, solver: str = "grid", *, grid: Any = None, polynomia
     """
     SOLVERS.check(solver)
     MINIMIZERS.check(minimizer)
-    ranks = tuple(ranks)
+    ranks = _check_ranks(ranks)
     if solver == "grid":
         base = QUIET_GRID if settings is None else settings
         nodes = {r: default_nodes(r) for r in ranks} | dict(grid or {})
@@ -314,13 +344,8 @@ class ReductionSettings:
             raise ValueError(f"methods must be distinct entries of {list(METHODS.names)}, got {self.methods!r}")
         for m in methods:
             METHODS.check(m)
-        ranks = tuple(self.ranks)
-        if not ranks or any(isinstance(r, bool) or not isinstance(r, int) or r < 1 for r in ranks):
-            raise ValueError(f"ranks must be positive ints, got {self.ranks!r}")
-        table = dict(self.hjb) if isinstance(self.hjb, Mapping | tuple | list) else None
-        if table is None:
-            raise TypeError(f"hjb must map ranks to workbench.GridHJB or PolynomialHJB, got "
-                            f"{type(self.hjb).__name__}")
+        ranks = _check_ranks(self.ranks)
+        table = _rank_table(self.hjb)
         for r, entry in table.items():
             if not isinstance(entry, GridHJB | PolynomialHJB):
                 raise TypeError(f"hjb[{r!r}] must be a workbench.GridHJB or PolynomialHJB, got "
