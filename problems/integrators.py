@@ -254,12 +254,13 @@ class HeldRadau:
         return converged, k + 1, Z, rate
 
     def _predict(self, h: float, error_norm: float) -> float:
-        if self.error_old is None or self.h_old is None or error_norm == 0:
+        if error_norm == 0:  # an exact step (e.g. linear dynamics with a constant control)
+            return np.inf    # the caller caps the growth at _MAX_FACTOR
+        if self.error_old is None or self.h_old is None or self.error_old == 0:
             multiplier = 1.0
         else:
             multiplier = h / self.h_old * (self.error_old / error_norm) ** 0.25
-        with np.errstate(divide="ignore"):
-            return min(1.0, multiplier) * error_norm**-0.25
+        return min(1.0, multiplier) * error_norm**-0.25
 
     @staticmethod
     def _level(tau: float, h: float) -> int:

@@ -64,3 +64,16 @@ def test_held_radau_reports_failure_instead_of_numbers():
     assert status == -1 and "step size fell below" in message
     assert Y[0, 0] == pytest.approx(2.0, rel=1e-6)  # w(0.5) = 1 / (1 - 0.5) before the blow-up
     assert np.isnan(Y[1, 0])
+
+
+def test_held_radau_takes_exact_steps_without_dividing_by_zero():
+    # x' = u with a constant control: every Radau step is exact (error estimate 0); the step
+    # size grows by the capped factor instead of 0 ** -0.25 raising ZeroDivisionError.
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    p = problems.Problem(state=x, control=u, rhs=u, cost=x**2, discount=0.0, control_bounds=(-1.0, 1.0),
+                   name="integrator")
+    tr = problems.simulate(p, np.zeros(1), 4.0, control=lambda t: np.ones(1), method="radau", dt=0.05,
+                     hold=0.1)
+    assert tr.success
+    np.testing.assert_allclose(tr.y[:, 0], tr.t, atol=1e-12)
+    np.testing.assert_allclose(tr.cost, 4.0**3 / 3, rtol=1e-3)  # trapezoidal rule of t^2

@@ -176,3 +176,90 @@ def test_shooting_says_when_it_falls_short(readme, monkeypatch):
         res = open_loop_optimum(p, x0, 2.0, intervals=4, dt=0.05,
                                 settings=OpenLoopSettings(formulation="shooting"))
     assert res.success and res.substeps == 1
+
+
+# ----- a problem with two local optima ---------------------------------------------------
+def _double_well():
+    """x' = u, |u| <= 1, from x = 0: wells at x = -1 (cost +0.2) and x = +1 (cost -0.2), a
+    bump just right of 0 so that the gradient at u = 0 points to the worse well."""
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    q = (x**2 - 1) ** 2 - 0.2 * x + 0.5 * ca.exp(-((x - 0.2) ** 2) / 0.02) + 0.01 * u**2
+    p = pr.Problem(state=x, control=u, rhs=u, cost=q + 0.2, discount=0.0,
+                   control_bounds=(-1.0, 1.0), name="double_well")
+    return p, np.zeros(1)
+
+
+def test_multi_start_finds_the_better_of_two_local_optima():
+    p, x0 = _double_well()
+    T, N = 4.0, 40
+    right = pr.simulate(p, x0, T, control=lambda t: np.ones(1), method="radau", dt=0.05)
+    one = open_loop_optimum(p, x0, T, intervals=N, dt=0.05,
+                            settings=OpenLoopSettings(starts=("uncontrolled",)))
+    both = open_loop_optimum(p, x0, T, intervals=N, dt=0.05, initial_guess={"right": right},
+                             settings=OpenLoopSettings(starts=("uncontrolled",)))
+    assert one.success and one.trajectory.y[-1, 0] < -0.5   # the worse well
+    assert both.success and both.start == "right" and both.trajectory.y[-1, 0] > 0.5
+    assert [s.name for s in both.starts] == ["right", "uncontrolled"]
+    objectives = {s.name: s.objective for s in both.starts}
+    assert objectives["uncontrolled"] == pytest.approx(one.objective, rel=1e-9)
+    assert both.objective == min(objectives.values()) < one.objective - 0.5
+    assert both.spread > 0.1 and one.spread == 0.0
+    # the certificate: first-order optimal, and the quadrature against the re-simulation
+    assert both.optimality < 1e-6 and both.discretization_error < 1e-2
+    assert "best of 2 starts" in both.message
+
+
+def test_the_lqr_start_falls_back_to_the_uncontrolled_run_and_says_so():
+    # x' = u^3 has B = 0 at the set point: no LQR law, so that start is skipped.
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    p = pr.Problem(state=x, control=u, rhs=u**3, cost=x**2 + 0.01 * u**2, discount=0.0,
+                   control_bounds=(-1.0, 1.0), name="cubic_input")
+    res = open_loop_optimum(p, np.ones(1), 2.0, intervals=10, dt=0.05,
+                            settings=OpenLoopSettings(starts=("lqr",)))
+    assert [s.name for s in res.starts] == ["lqr", "uncontrolled (fallback)"]
+    assert res.starts[0].status.startswith("skipped: no LQR law ((A, B) is not stabilizable")
+    assert res.start == "uncontrolled (fallback)" and np.isinf(res.starts[0].objective)
+
+
+def test_starts_are_validated():
+    with pytest.raises(ValueError, match=r"starts must be one of \['uncontrolled', 'lqr'\], got 'zero'"):
+        OpenLoopSettings(starts=("zero",))
+    with pytest.raises(ValueError, match=r"names a start twice"):
+        OpenLoopSettings(starts=("lqr", "lqr"))
+    p, x0 = _double_well()
+    with pytest.raises(ValueError, match=r"has no start: settings.starts=\(\)"):
+        open_loop_optimum(p, x0, 1.0, intervals=4, settings=OpenLoopSettings(starts=()))
+    with pytest.raises(TypeError, match=r"initial_guess\['a'\] must be a problems.Trajectory"):
+        open_loop_optimum(p, x0, 1.0, intervals=4, initial_guess={"a": np.zeros(3)})
+
+
+def test_a_feedback_below_a_local_optimum_triggers_a_reoptimization():
+    from workbench.validation import validate_feedbacks
+
+    p, x0 = _double_well()
+    T, hold = 4.0, 0.1
+    local = open_loop_optimum(p, x0, T, intervals=40, dt=0.01,
+                              settings=OpenLoopSettings(starts=("uncontrolled",)))
+    to_the_right = lambda y: np.clip(3.0 * (1.0 - y), -1.0, 1.0)
+    v, res = validate_feedbacks(p, x0, {"right": to_the_right}, T, hold=hold, dt=0.01,
+                                open_loop=local)
+    [gap] = v.gaps
+    assert res.cost < local.cost - 0.5 and res.start == "right"
+    assert gap.verdict == "ok" and not v.bugs and gap.optimum == pytest.approx(res.cost)
+    assert len(v.notes) == 1 and "which replaces the optimum" in v.notes[0]
+    assert v.to_json()["notes"] == list(v.notes)
+
+
+def test_a_violation_the_reoptimization_cannot_explain_stands(monkeypatch):
+    from workbench import validation
+
+    p, x0 = _double_well()
+    T, hold = 4.0, 0.1
+    local = open_loop_optimum(p, x0, T, intervals=40, dt=0.01,
+                              settings=OpenLoopSettings(starts=("uncontrolled",)))
+    # an optimizer that cannot leave the worse well stands in for a real violation
+    monkeypatch.setattr(validation, "open_loop_optimum", lambda *a, **k: local)
+    v, res = validation.validate_feedbacks(p, x0, {"right": lambda y: np.clip(3.0 * (1.0 - y), -1, 1)},
+                                           T, hold=hold, dt=0.01, open_loop=local)
+    assert res is local and [g.verdict for g in v.gaps] == ["bug"]
+    assert "not better: the violation stands" in v.notes[0]

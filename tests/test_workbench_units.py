@@ -102,7 +102,8 @@ def test_gap_verdicts():
 
 def test_validate_feedbacks_on_a_small_problem():
     """Clipped LQR and u = 0 stay above the bounded optimum; an optimum that is not optimal
-    (inflated by hand) is exposed as a bug; unbounded LQR is not compared."""
+    (inflated by hand) is beaten by a feedback, re-optimized from its control and replaced;
+    unbounded LQR is not compared."""
     p = problems.advection_diffusion(n=11, discount=0.5, control_bounds=(-0.3, 0.3))
     lin = p.linearize()
     lq = reduction.lqr(lin.A, lin.B, lin.Q, lin.R, discount=p.discount)
@@ -119,9 +120,11 @@ def test_validate_feedbacks_on_a_small_problem():
     assert all(g.gap > -g.tolerance for g in res.gaps if g.bounded)
     assert res.to_json()["bugs"] == []
     fake = dataclasses.replace(opt, cost=opt.cost * 1.5, objective=opt.cost * 1.5)
-    res2, _ = validate_feedbacks(p, x0, {"clipped LQR": feedbacks["clipped LQR"]}, 2.0, hold=0.1,
-                                 open_loop=fake)
-    assert [g.verdict for g in res2.gaps] == ["bug"] and len(res2.to_json()["bugs"]) == 1
+    res2, again = validate_feedbacks(p, x0, {"clipped LQR": feedbacks["clipped LQR"]}, 2.0,
+                                     hold=0.1, open_loop=fake)
+    assert [g.verdict for g in res2.gaps] == ["ok"] and res2.to_json()["bugs"] == []
+    assert again.start == "clipped LQR" and again.cost == pytest.approx(opt.cost, rel=1e-6)
+    assert "which replaces the optimum" in res2.notes[0]
     with pytest.raises(ValueError, match="T=2.0 must be a positive multiple of hold=0.3"):
         validate_feedbacks(p, x0, feedbacks, 2.0, hold=0.3)
     with pytest.raises(ValueError, match=r"integrator must be one of \['radau', 'bdf'\], got 'euler'"):

@@ -25,14 +25,15 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 __all__ = [
-    "HJBFeedback", "open_loop_optimum", "OpenLoopResult", "OpenLoopSettings", "validate_feedbacks", "ValidationResult",
+    "HJBFeedback", "open_loop_optimum", "OpenLoopResult", "OpenLoopSettings", "OpenLoopStart",
+    "validate_feedbacks", "ValidationResult",
     "Gap", "study", "StudySettings", "ReductionSettings", "GridHJB", "PolynomialHJB", "ValueTest",
     "StudyResult", "Cache",
 ]
 
 _WHERE = {
     "HJBFeedback": "feedback", "open_loop_optimum": "openloop", "OpenLoopResult": "openloop",
-    "OpenLoopSettings": "openloop",
+    "OpenLoopSettings": "openloop", "OpenLoopStart": "openloop",
     "validate_feedbacks": "validation", "ValidationResult": "validation", "Gap": "validation",
     "study": "studies", "StudySettings": "studies", "StudyResult": "studies", "ValueTest": "cases",
     "ReductionSettings": "settings", "Cache": "cache", "GridHJB": "solvers",
@@ -43,7 +44,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs
     from .cache import Cache
     from .cases import ValueTest
     from .feedback import HJBFeedback
-    from .openloop import OpenLoopResult, OpenLoopSettings, open_loop_optimum
+    from .openloop import OpenLoopResult, OpenLoopSettings, OpenLoopStart, open_loop_optimum
     from .settings import ReductionSettings, default_nodes, hjb_table
     from .solvers import GridHJB, PolynomialHJB
     from .studies import StudyResult, StudySettings, study

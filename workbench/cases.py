@@ -238,23 +238,19 @@ def uncontrolled_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
 
 
 def open_loop_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
-    """The bounded open-loop optimum on ``case.intervals`` intervals, started from the LQR
-    closed loop (or from the uncontrolled run if that fails)."""
-    import problems
-
+    """The bounded open-loop optimum on ``case.intervals`` intervals, from the starts of
+    ``case.open_loop`` (a study's default: the LQR closed loop, or the uncontrolled run if
+    that fails)."""
     from .openloop import open_loop_optimum
-    from .pipeline import full_lqr, linear_law
 
     x0 = p.initial_states[case.initial_state]
-    lq = full_lqr(case.problem)
-    guess = problems.simulate(p, x0, case.T, feedback=linear_law(lq.K), method=case.integrator,
-                              dt=case.dt)
-    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals,
-                            initial_guess=guess if guess.success else None, dt=case.dt,
+    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals, dt=case.dt,
                             settings=case.open_loop)
     numbers = dict(objective=res.objective, success=res.success, status=res.status,
                    iterations=res.iterations, solve_time=res.solve_time, message=res.message,
-                   formulation=res.formulation)
+                   formulation=res.formulation, start=res.start, optimality=res.optimality,
+                   discretization_error=res.discretization_error,
+                   starts={st.name: st.objective for st in res.starts})
     return res.trajectory, numbers, {}
 
 

@@ -387,7 +387,8 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
         from .openloop import OpenLoopSettings
 
         base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None},
-                             open_loop=OpenLoopSettings(formulation=args.open_loop or "auto"))
+                             open_loop=OpenLoopSettings(formulation=args.open_loop or "auto",
+                                                        starts=("lqr",)))
         # the checks of study() run before its sweep: the dry run raises what a real one would
         study(problem, states, **choices, settings=base, cache=None, jobs=jobs, progress=progress,
               dry_run=True)

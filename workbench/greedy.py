@@ -183,7 +183,8 @@ class ClosedLoopGap:
         The box of the HJB spans the uncontrolled and LQR closed-loop runs from the states
         (on ``[0, T]``); the open-loop problem has ``T / hold`` control intervals, started
         from the LQR closed loop (``workbench.open_loop_optimum`` with the
-        ``workbench.OpenLoopSettings`` ``open_loop``, default ``OpenLoopSettings()``).
+        ``workbench.OpenLoopSettings`` ``open_loop``, default
+        ``OpenLoopSettings(starts=('lqr',))``).
         """
         from .openloop import OpenLoopSettings, open_loop_optimum
 
@@ -194,14 +195,10 @@ class ClosedLoopGap:
         runs = training_states(problem, X, T=T, every=hold, integrator=integrator)
         if settings.box_states is not None:
             runs = np.vstack([runs, settings.box_states])
-        K = reduction.LQRResult.from_problem(problem).K
         optima, objectives = [], []
         for x in X:
-            guess = problems.simulate(problem, x, T, feedback=linear_feedback(K), method=integrator,
-                                      dt=dt)
             res = open_loop_optimum(problem, x, T, intervals=int(round(T / hold)), dt=dt,
-                                    initial_guess=guess if guess.success else None,
-                                    settings=open_loop or OpenLoopSettings())
+                                    settings=open_loop or OpenLoopSettings(starts=("lqr",)))
             optima.append(res.trajectory.cost)
             objectives.append(res.objective)
         hjb_settings = dataclasses.replace(settings, box_states=runs)

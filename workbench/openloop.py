@@ -21,10 +21,14 @@ is solved in one of two formulations:
   vector-Jacobian products per step); L-BFGS-B handles the control bounds. Memory is
   ``O(n * intervals * substeps)`` for the stored stages, not an NLP in the states.
 
-The optimal cost is a lower bound for the cost of every feedback whose control is piecewise
-constant on the same intervals (or on a refinement the optimizer could also represent), up
-to the discretization error. To compare like with like, the optimal control is re-simulated
-with the same stiff integrator and trapezoidal rule as any feedback
+Both optimizers are local. The result is the best *local* optimum over several starts
+(:attr:`OpenLoopSettings.starts`: the uncontrolled run, the LQR closed loop, and any given
+guesses), and every start's objective is reported, so the spread shows how non-convex the
+problem is. It bounds the cost of a feedback whose control is piecewise constant on the same
+intervals only if it is the global optimum, up to the discretization error; the result says
+how close to first-order optimal it is (``optimality``) and estimates its discretization
+error (``discretization_error``). To compare like with like, the optimal control is
+re-simulated with the same stiff integrator and trapezoidal rule as any feedback
 (:func:`problems.simulate`).
 """
 
@@ -34,6 +38,7 @@ import dataclasses
 import sys
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import casadi as ca
@@ -43,15 +48,22 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import problems
+import reduction
 from problems.container import check_choice, flag, real_number, whole_number
 
-__all__ = ["OpenLoopResult", "OpenLoopSettings", "open_loop_optimum", "HESSIANS", "FORMULATIONS"]
+__all__ = ["OpenLoopResult", "OpenLoopSettings", "OpenLoopStart", "open_loop_optimum", "HESSIANS",
+           "FORMULATIONS", "STARTS"]
 
 HESSIANS = ("limited-memory", "exact")
 FORMULATIONS = {
     "auto": "collocation for small n, single shooting above AUTO_SHOOTING_ABOVE_N",
     "collocation": "Radau collocation of states and controls, Ipopt",
     "shooting": "single shooting in the controls (ROS34PW2, exact discrete adjoint), L-BFGS-B",
+}
+#: Starts of the open-loop optimizer (:attr:`OpenLoopSettings.starts`).
+STARTS = {
+    "uncontrolled": "the uncontrolled run (control u* on every interval)",
+    "lqr": "the LQR closed loop of the linearization at the set point (clipped to the bounds)",
 }
 
 # 'auto' uses collocation up to this state dimension and shooting above it. Measured with
@@ -99,6 +111,17 @@ class OpenLoopResult:
         each one forward and one adjoint integration (shooting).
     substeps : int
         ROS34PW2 steps per control interval (shooting); collocation elements per interval.
+    start : str
+        The start the optimum came from (see :attr:`OpenLoopSettings.starts`).
+    starts : tuple of OpenLoopStart
+        Every start that ran, in order: its objective, status, iterations and time.
+    optimality : float
+        First-order optimality measure at the optimum: the largest projected-gradient
+        component (shooting), or Ipopt's dual infeasibility (collocation); 0 at a KKT point.
+    discretization_error : float
+        Estimated relative discretization error of the optimum, ``|objective - cost| /
+        |cost|``: the transcription's quadrature against the re-simulation of the same
+        control with another integrator.
     """
 
     t: np.ndarray
@@ -114,10 +137,47 @@ class OpenLoopResult:
     formulation: str
     evaluations: int
     substeps: int
+    start: str = ""
+    starts: tuple = ()
+    optimality: float = float("nan")
+    discretization_error: float = float("nan")
+
+    @property
+    def spread(self) -> float:
+        """Relative spread of the finite objectives over the starts (0 for one start)."""
+        values = [st.objective for st in self.starts if np.isfinite(st.objective)]
+        if len(values) < 2:
+            return 0.0
+        return float((max(values) - min(values)) / max(abs(min(values)), 1e-300))
 
     def control(self, t: float) -> np.ndarray:
         """The optimal control at time ``t`` (piecewise constant), shape (m,)."""
         return _piecewise_constant(self.u, self.t[-1], t)
+
+
+@dataclass(frozen=True)
+class OpenLoopStart:
+    """One start of :func:`open_loop_optimum`: where it began and where it ended.
+
+    Attributes
+    ----------
+    name : str
+        ``'uncontrolled'``, ``'lqr'``, or the name of a given initial guess.
+    objective : float
+        The optimizer's objective at its end (``inf`` if the start was skipped).
+    success : bool
+    status : str
+        The optimizer's status, or why the start was skipped.
+    iterations : int
+    solve_time : float
+    """
+
+    name: str
+    objective: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
 
 
 def _piecewise_constant(u: np.ndarray, T: float, t: float) -> np.ndarray:
@@ -398,9 +458,12 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
                       f"{_SHOOTING_RTOL:g} with {step.substeps} steps per interval (the cap); "
                       f"pass more intervals or formulation='collocation'", RuntimeWarning,
                       stacklevel=3)
-    return (U.reshape(intervals, m), float(res.fun), bool(res.success), status, detail,
-            count["iterations"], count["evaluations"], time.perf_counter() - start,
-            step.substeps)
+    return dict(u=U.reshape(intervals, m), objective=float(res.fun), success=bool(res.success),
+                status=status, message=f"L-BFGS-B: {status} after {count['iterations']} "
+                f"iterations, {count['evaluations']} gradients ({step.substeps} ROS34PW2 steps "
+                f"per interval; {detail})", iterations=count["iterations"],
+                evaluations=count["evaluations"], solve_time=time.perf_counter() - start,
+                substeps=step.substeps, optimality=pg)
 
 
 def _projected_gradient(x, grad, lo, hi) -> float:
@@ -466,9 +529,13 @@ def _collocation(problem, x0, T, *, intervals, elements, degree, initial_guess, 
         obj = float(opti.debug.value(objective))
     solve_time = time.perf_counter() - start
     status = str(stats.get("return_status", "unknown"))
-    evaluations = int(stats.get("n_call_nlp_f", -1))
-    return (u_opt, obj, bool(stats.get("success", False)), status,
-            int(stats.get("iter_count", -1)), evaluations, solve_time, elements)
+    iterations = int(stats.get("iter_count", -1))
+    history = stats.get("iterations") or {}
+    dual = history.get("inf_du") or [np.nan]
+    return dict(u=u_opt, objective=obj, success=bool(stats.get("success", False)), status=status,
+                message=f"Ipopt: {status} after {iterations} iterations", iterations=iterations,
+                evaluations=int(stats.get("n_call_nlp_f", -1)), solve_time=solve_time,
+                substeps=elements, optimality=float(dual[-1]))
 
 
 @dataclass(frozen=True)
@@ -503,9 +570,14 @@ class OpenLoopSettings:
         to 1e-8; the README's problem, n = 40, 200 intervals: exact 13 s, limited-memory 8 s.
         (With two elements per interval the latter took 255 s and ended at Ipopt's
         acceptable level, hence ``elements=1``.)
+    starts : tuple of {'uncontrolled', 'lqr'}
+        Where the optimizer starts (:data:`STARTS`), besides any ``initial_guess``: the
+        uncontrolled run (control ``u*``) and the LQR closed loop of the linearization
+        (unbounded, the controls clipped to the bounds). Each runs to its end and the best
+        objective wins; empty runs only the given guesses.
     progress : bool
-        Print one line per shooting iteration (objective, projected gradient, time) to
-        stderr. Not part of a study's cache key.
+        Print one line per start and per shooting iteration (objective, projected gradient,
+        time) to stderr. Not part of a study's cache key.
     """
 
     formulation: str = "auto"
@@ -515,6 +587,7 @@ class OpenLoopSettings:
     tol: float = 1e-8
     max_iter: int = 500
     hessian: str = "limited-memory"
+    starts: tuple = ("uncontrolled", "lqr")
     progress: bool = dataclasses.field(default=False, compare=False, metadata={"key": False})
 
     def __post_init__(self) -> None:
@@ -527,6 +600,12 @@ class OpenLoopSettings:
         set_("substeps", whole_number("substeps", self.substeps, optional=True,
                                           none="automatic"))
         set_("progress", flag("progress", self.progress))
+        starts = (self.starts,) if isinstance(self.starts, str) else tuple(self.starts)
+        for name in starts:
+            check_choice("starts", name, STARTS)
+        if len(set(starts)) != len(starts):
+            raise ValueError(f"starts={starts!r} names a start twice")
+        set_("starts", starts)
 
     def replace(self, **changes) -> "OpenLoopSettings":
         """A copy with ``changes`` (validated like the constructor)."""
@@ -554,9 +633,9 @@ def open_loop_optimum(
         Horizon.
     intervals : int
         Number of equal control intervals (the control is constant on each).
-    initial_guess : problems.Trajectory, optional
-        A trajectory (typically the LQR closed loop) whose controls (and, for collocation,
-        states) start the optimizer; default: the uncontrolled run (control ``u*``).
+    initial_guess : problems.Trajectory or mapping of str to problems.Trajectory, optional
+        Trajectories (e.g. a feedback's closed loop) whose controls (and, for collocation,
+        states) start the optimizer, run before ``settings.starts``; the best start wins.
     dt : float
         Output grid of the re-simulation (a divisor of ``T / intervals``).
     settings : OpenLoopSettings
@@ -566,8 +645,9 @@ def open_loop_optimum(
     Returns
     -------
     OpenLoopResult
-        Ipopt's output is silenced; its status and iteration count are in the result. A run
-        that did not converge has ``success=False`` and warns (``RuntimeWarning``).
+        The best local optimum over the starts (every start's objective in ``starts``).
+        Ipopt's output is silenced; its status and iteration count are in the result. A best
+        run that did not converge has ``success=False`` and warns (``RuntimeWarning``).
 
     Raises
     ------
@@ -590,21 +670,44 @@ def open_loop_optimum(
         raise ValueError(f"T={T} must be positive and finite")
     if formulation == "auto":
         formulation = "collocation" if problem.n <= AUTO_SHOOTING_ABOVE_N else "shooting"
-    if formulation == "collocation":
-        u_opt, obj, success, status, iterations, evaluations, solve_time, sub = _collocation(
-            problem, x0, T, intervals=intervals, elements=settings.elements,
-            degree=settings.degree, initial_guess=initial_guess, dt=dt, tol=tol,
-            max_iter=max_iter, hessian=settings.hessian)
-        message = f"Ipopt: {status} after {iterations} iterations"
-    else:
-        u_opt, obj, success, status, detail, iterations, evaluations, solve_time, sub = _shooting(
-            problem, x0, T, intervals=intervals, initial_guess=initial_guess, tol=tol,
-            max_iter=max_iter, substeps=settings.substeps, progress=progress)
-        message = (f"L-BFGS-B: {status} after {iterations} iterations, {evaluations} gradients "
-                   f"({sub} ROS34PW2 steps per interval; {detail})")
-    if progress:
-        print(f"open loop ({formulation}): {message}, objective {obj:.10g}, "
-              f"{solve_time:.1f} s", file=sys.stderr, flush=True)
+    runs, records = [], []
+    for name, guess in _starts(problem, x0, T, dt, settings.starts, initial_guess):
+        if isinstance(guess, str):  # the start could not be built: the reason
+            records.append(OpenLoopStart(name, np.inf, False, f"skipped: {guess}", 0, 0.0))
+            continue
+        if formulation == "collocation":
+            run = _collocation(problem, x0, T, intervals=intervals, elements=settings.elements,
+                               degree=settings.degree, initial_guess=guess, dt=dt, tol=tol,
+                               max_iter=max_iter, hessian=settings.hessian)
+        else:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                run = _shooting(problem, x0, T, intervals=intervals, initial_guess=guess,
+                                tol=tol, max_iter=max_iter, substeps=settings.substeps,
+                                progress=progress)
+            run["warnings"] = caught
+        run["start"] = name
+        runs.append(run)
+        records.append(OpenLoopStart(name, run["objective"], run["success"], run["status"],
+                                     run["iterations"], run["solve_time"]))
+        if progress:
+            print(f"open loop ({formulation}) from {name}: {run['message']}, objective "
+                  f"{run['objective']:.10g}, {run['solve_time']:.1f} s", file=sys.stderr,
+                  flush=True)
+    if not runs:
+        raise ValueError(f"open_loop_optimum has no start: settings.starts={settings.starts!r} "
+                         f"and no initial_guess ({'; '.join(r.status for r in records)}); pass "
+                         "starts=('uncontrolled',) or an initial_guess")
+    # The best objective; a converged run wins over a failed one with a lower objective.
+    best = min(runs, key=lambda r: (not r["success"], r["objective"]))
+    for w in best.get("warnings", ()):
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    u_opt, obj, success = best["u"], best["objective"], best["success"]
+    message = best["message"]
+    if len(records) > 1:
+        message += f"; best of {len(records)} starts (" + ", ".join(
+            f"{r.name} {r.objective:.8g}" if np.isfinite(r.objective) else f"{r.name} {r.status}"
+            for r in records) + ")"
     if not success:
         warnings.warn(f"open-loop optimum did not converge: {message}", RuntimeWarning,
                       stacklevel=2)
@@ -613,8 +716,46 @@ def open_loop_optimum(
         problem, x0, T, control=lambda t: _piecewise_constant(u_opt, T, t), method="radau",
         dt=dt, hold=T / intervals,
     )
+    cost = trajectory.cost
     return OpenLoopResult(
-        t=t_nodes, u=u_opt, cost=trajectory.cost, objective=obj, trajectory=trajectory,
-        success=success, status=status, iterations=iterations, solve_time=solve_time,
-        message=message, formulation=formulation, evaluations=evaluations, substeps=sub,
+        t=t_nodes, u=u_opt, cost=cost, objective=obj, trajectory=trajectory,
+        success=success, status=best["status"], iterations=best["iterations"],
+        solve_time=sum(r.solve_time for r in records), message=message,
+        formulation=formulation, evaluations=best["evaluations"], substeps=best["substeps"],
+        start=best["start"], starts=tuple(records), optimality=best["optimality"],
+        discretization_error=float(abs(obj - cost) / max(abs(cost), 1e-300)),
     )
+
+
+def _starts(problem, x0, T, dt, names, initial_guess) -> list:
+    """``[(name, trajectory or None or the reason it failed), ...]``: the given guesses, then
+    the named starts (None: the uncontrolled run)."""
+    out = []
+    if isinstance(initial_guess, problems.Trajectory):
+        out.append(("initial_guess", initial_guess))
+    elif isinstance(initial_guess, Mapping):
+        for name, guess in initial_guess.items():
+            if not isinstance(guess, problems.Trajectory):
+                raise TypeError(f"initial_guess[{name!r}] must be a problems.Trajectory, got "
+                                f"{type(guess).__name__}")
+            out.append((str(name), guess))
+    elif initial_guess is not None:
+        raise TypeError(f"initial_guess must be a problems.Trajectory or a mapping of names to "
+                        f"them, got {type(initial_guess).__name__}")
+    for name in names:
+        if name == "uncontrolled":
+            out.append((name, None))
+            continue
+        try:
+            K = reduction.LQRResult.from_problem(problem).K
+        except (ValueError, RuntimeError, np.linalg.LinAlgError) as err:
+            out.append((name, f"no LQR law ({err})"))
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            guess = problems.simulate(problem, x0, T, feedback=lambda y, K=K: -(K @ y),
+                                      method="radau", dt=dt)
+        out.append((name, guess if guess.success else "the LQR closed loop failed to simulate"))
+    if out and all(isinstance(guess, str) for _, guess in out) and "uncontrolled" not in names:
+        out.append(("uncontrolled (fallback)", None))
+    return out

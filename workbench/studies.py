@@ -76,6 +76,10 @@ class StudySettings:
         How the open-loop optimum is solved (:func:`workbench.open_loop_optimum`: collocation
         or shooting, the optimizer's tolerance and iteration limit); its control intervals
         equal the hold (``T / hold``), so every held feedback is a feasible point of it.
+        A study starts it from the LQR closed loop only (``starts=('lqr',)``; the
+        uncontrolled run as the fallback), where the function's default adds the uncontrolled
+        start: measured on Burgers (100 intervals, x01 and x02) both starts reach the same
+        optimum to 1e-9, and the uncontrolled one takes 2-4x longer.
     validation_rtol : float
         Relative allowance of the open-loop check beyond the transcription error.
     value_test : ValueTest or None
@@ -90,7 +94,7 @@ class StudySettings:
     hold: float = 5e-2
     integrator: str = "radau"
     baselines: tuple = BASELINES.names
-    open_loop: OpenLoopSettings = OpenLoopSettings()
+    open_loop: OpenLoopSettings = OpenLoopSettings(starts=("lqr",))
     validation_rtol: float = 1e-4
     value_test: ValueTest | None = None
 

@@ -19,6 +19,7 @@ problem: their gap is reported but never flagged.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -123,11 +124,15 @@ class ValidationResult:
         Per initial state: the open-loop optimum's ``cost``, ``objective``, ``status``,
         ``iterations``, ``solve_time``, ``success``.
     rtol : float
+    notes : tuple of str
+        What the check did beyond the first optimum: re-optimizations from a feedback that
+        beat it, and whether they replaced the optimum or confirmed the violation.
     """
 
     gaps: tuple
     optima: dict
     rtol: float
+    notes: tuple = ()
 
     @property
     def bugs(self) -> list[Gap]:
@@ -144,7 +149,7 @@ class ValidationResult:
                 max_control=g.max_control, bounded=g.bounded, verdict=g.verdict)
         return plain({"table": "validation", "settings": settings or {"rtol": self.rtol},
                       "open_loop": self.optima, "rows": rows,
-                      "bugs": [g.message for g in self.bugs]})
+                      "bugs": [g.message for g in self.bugs], "notes": list(self.notes)})
 
 
 def combine(main: ValidationResult, *more: ValidationResult) -> ValidationResult:
@@ -155,12 +160,16 @@ def combine(main: ValidationResult, *more: ValidationResult) -> ValidationResult
     for v in more:
         gaps += [g for g in v.gaps if (g.name, g.state) not in seen]
         seen |= {(g.name, g.state) for g in v.gaps}
-    return ValidationResult(gaps=tuple(gaps), optima=main.optima, rtol=main.rtol)
+    notes = tuple(main.notes) + tuple(n for v in more for n in v.notes if n not in main.notes)
+    return ValidationResult(gaps=tuple(gaps), optima=main.optima, rtol=main.rtol, notes=notes)
 
 
 def _optimum_numbers(res: OpenLoopResult) -> dict:
     return dict(cost=res.cost, objective=res.objective, status=res.status,
-                iterations=res.iterations, solve_time=res.solve_time, success=res.success)
+                iterations=res.iterations, solve_time=res.solve_time, success=res.success,
+                start=res.start, optimality=res.optimality,
+                discretization_error=res.discretization_error,
+                starts={st.name: st.objective for st in res.starts})
 
 
 def validate_feedbacks(
@@ -180,8 +189,12 @@ def validate_feedbacks(
 
     Each feedback is simulated with ``problems.simulate(method=integrator, hold=hold,
     dt=dt)``; the open-loop problem uses ``intervals = T / hold`` (so a held feedback is a
-    feasible point of it), the problem's control bounds, and the LQR-free default initial
-    guess.
+    feasible point of it), the problem's control bounds, and the starts of its settings (by
+    default the uncontrolled run and the LQR closed loop). The optimum is a local one: a
+    bounded feedback that costs less than it beyond the tolerance triggers a re-optimization
+    from that feedback's own control. If that finds a lower cost, it becomes the optimum
+    (and every gap is measured against it); otherwise the feedback is flagged as a bug. The
+    result's ``notes`` say which happened.
 
     Parameters
     ----------
@@ -227,13 +240,38 @@ def validate_feedbacks(
                                 settings=OpenLoopSettings() if open_loop is None else open_loop)
     if len(res.u) != intervals:
         raise ValueError(f"open_loop has {len(res.u)} intervals, T / hold = {intervals}")
-    opt = _optimum_numbers(res)
-    gaps = []
-    for name, fb in feedbacks.items():
-        tr = problems.simulate(problem, x0, T, feedback=fb, method=integrator, dt=dt, hold=hold)
-        gaps.append(_gap(name, state, tr.cost, np.max(np.abs(tr.u)),
-                         within_bounds(tr.u, *problem.control_bounds), opt, rtol))
-    return ValidationResult(gaps=tuple(gaps), optima={state: plain(opt)}, rtol=rtol), res
+    runs = {name: problems.simulate(problem, x0, T, feedback=fb, method=integrator, dt=dt,
+                                    hold=hold) for name, fb in feedbacks.items()}
+
+    def gaps_to(optimum: OpenLoopResult) -> list[Gap]:
+        opt = _optimum_numbers(optimum)
+        return [_gap(name, state, tr.cost, np.max(np.abs(tr.u)),
+                     within_bounds(tr.u, *problem.control_bounds), opt, rtol)
+                for name, tr in runs.items()]
+
+    # A feedback below a local optimum is a bug only if the optimizer, started from that
+    # feedback's own control, cannot do better than it; otherwise the optimum is replaced.
+    again_settings = (open_loop if isinstance(open_loop, OpenLoopSettings) else
+                      OpenLoopSettings(formulation=res.formulation)).replace(starts=())
+    gaps, notes, tried = gaps_to(res), [], set()
+    while (suspect := next((g for g in gaps if g.verdict == "bug" and g.name not in tried), None)):
+        tried.add(suspect.name)
+        again = open_loop_optimum(problem, x0, T, intervals=intervals, dt=dt,
+                                  initial_guess={suspect.name: runs[suspect.name]},
+                                  settings=again_settings)
+        if again.success and again.cost < res.cost:
+            notes.append(f"{suspect.name} from {state} cost {suspect.cost:.8g}, below the "
+                         f"open-loop optimum {res.cost:.8g} (start {res.start!r}); re-optimized "
+                         f"from its control: {again.cost:.8g}, which replaces the optimum")
+            res = dataclasses.replace(again, starts=res.starts + again.starts,
+                                      solve_time=res.solve_time + again.solve_time)
+            gaps = gaps_to(res)
+        else:
+            notes.append(f"{suspect.name} from {state} cost {suspect.cost:.8g}, below the "
+                         f"open-loop optimum {res.cost:.8g}; re-optimized from its control: "
+                         f"{again.cost:.8g} ({again.status}), not better: the violation stands")
+    return ValidationResult(gaps=tuple(gaps), optima={state: plain(_optimum_numbers(res))},
+                            rtol=rtol, notes=tuple(notes)), res
 
 
 def feedback_name(reduction, method: str, rank: int) -> str:

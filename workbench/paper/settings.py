@@ -117,7 +117,7 @@ def table2_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
         hold=5e-2 if quick else 1e-2, integrator="radau",
         baselines=("LQR", "uncontrolled", "open_loop", "LQR_snapped"),
         open_loop=OpenLoopSettings(formulation="shooting", elements=1, degree=3, tol=1e-8,
-                                   max_iter=500), validation_rtol=1e-4,
+                                   max_iter=500, starts=("lqr",)), validation_rtol=1e-4,
     )
 
 
