@@ -9,10 +9,12 @@ produces such a control, so its cost is at least the optimum, up to
   quadrature as the feedbacks; ``|objective - cost|`` of the optimum measures the gap
   between Ipopt's collocation and that re-simulation;
 * ``rtol``, a relative allowance for integrator tolerances;
-* local optimality: Ipopt finds a local optimum of a nonconvex problem (a feedback beating
-  it would reveal that, and is flagged too).
+* local optimality: the optimizers find local optima of a nonconvex problem; the optimum
+  is the best over several starts, and a feedback beating it first triggers a
+  re-optimization from its own control (:func:`validate_feedbacks`).
 
-A bounded feedback whose cost is below ``optimum (1 - tolerance)`` is flagged as a bug.
+A bounded feedback whose cost stays below ``optimum (1 - tolerance)`` after that is flagged
+as a bug.
 Feedbacks whose control leaves the bounds (the unbounded LQR law) solve a different
 problem: their gap is reported but never flagged.
 """
@@ -92,7 +94,7 @@ class Gap:
             return (f"{self.name} from {self.state}: gap {pct}, not comparable: its control reaches "
                     f"|u| = {self.max_control:.3g}, outside the bounds of the open-loop problem")
         if self.verdict == "no optimum":
-            return f"{self.name} from {self.state}: the open-loop solve failed, no lower bound"
+            return f"{self.name} from {self.state}: the open-loop solve failed, no reference optimum"
         return f"{self.name} from {self.state}: gap {pct} (tolerance {100 * self.tolerance:.3f} %)"
 
 
