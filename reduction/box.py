@@ -97,7 +97,8 @@ def cube_samples(n: int, a: float, count: int, *, seed: int = 0) -> np.ndarray:
 
 
 def box_from_states(
-    basis: Basis, states: ArrayLike, *, coverage: float = 1.0, margin: float = 0.1
+    basis: Basis, states: ArrayLike, *, coverage: float = 1.0, margin: float = 0.1,
+    max_lift: float = MAX_LIFT,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Data-driven box around the reduced coordinates ``W'x`` of given states.
 
@@ -110,10 +111,20 @@ def box_from_states(
         ``(1 - coverage) / 2`` and ``(1 + coverage) / 2`` quantiles (1: min and max).
     margin : float
         Each side is moved out by ``margin`` times the width.
+    max_lift : float, default MAX_LIFT (10)
+        Warn when the box's corners lift to full states with ``|V y|_inf`` above
+        ``max_lift`` times the largest ``|x|_inf`` of the states (:func:`lifted_radius`);
+        ``np.inf`` never warns.
 
     Returns
     -------
     lo, hi : ndarray, shape (l,)
+
+    Warns
+    -----
+    BoxWarning
+        If the box lifts beyond ``max_lift`` times the states' extent: the HJB grid then
+        reaches full states the samples never visited.
     """
     X = np.asarray(states, dtype=float)
     if X.ndim != 2 or X.shape[1] != basis.n or X.shape[0] < 1:
@@ -123,11 +134,26 @@ def box_from_states(
         raise ValueError(f"coverage={coverage} must lie in (0, 1]")
     if not (np.isfinite(margin) and margin >= 0):
         raise ValueError(f"margin={margin} must be finite and >= 0")
+    if isinstance(max_lift, bool) or not isinstance(max_lift, (int, float, np.integer, np.floating)) \
+            or not max_lift > 0:
+        raise ValueError(f"max_lift={max_lift!r} must be a positive number (np.inf: never warn)")
     Z = basis.reduce(X)
     q = 0.5 * (1.0 - coverage)
     lo, hi = np.quantile(Z, q, axis=0), np.quantile(Z, 1.0 - q, axis=0)
     width = np.maximum(hi - lo, 1e-12 * np.maximum(1.0, np.abs(Z).max()))
-    return lo - margin * width, hi + margin * width
+    lo, hi = lo - margin * width, hi + margin * width
+    extent = float(np.abs(X).max())
+    if np.isfinite(max_lift) and extent > 0:
+        lift = lifted_radius(basis, lo, hi)
+        if lift > max_lift * extent:
+            warnings.warn(
+                f"the box of the {basis.method} basis (rank {basis.rank}) fitted to {X.shape[0]} "
+                f"states lifts to full states with |V y|_inf up to {lift:.3g} = "
+                f"{lift / extent:.3g} times the states' largest |x|_inf = {extent:.3g} (warning "
+                f"above max_lift={max_lift:g}): its corners are full states far from any sample, "
+                "where nonlinear dynamics may blow up; use a smaller margin or coverage, a basis "
+                "of lower rank, or pass max_lift=np.inf to silence this", BoxWarning, stacklevel=2)
+    return lo, hi
 
 
 def reduced_box(
@@ -180,7 +206,7 @@ def reduced_box(
         lo, hi = -r, r.copy()
     else:
         X = cube_samples(basis.n, a, samples, seed=seed)
-        lo, hi = box_from_states(basis, X, coverage=coverage, margin=margin)
+        lo, hi = box_from_states(basis, X, coverage=coverage, margin=margin, max_lift=np.inf)
         lo, hi = np.maximum(lo, -r), np.minimum(hi, r)
     lift = lifted_radius(basis, lo, hi)
     if lift > max_lift * a:

@@ -63,3 +63,27 @@ def test_max_lift_is_validated(bad):
 def test_lifted_radius_checks_shapes():
     with pytest.raises(ValueError, match=r"lo and hi must have shape \(3,\)"):
         lifted_radius(_basis(), [0.0], [1.0])
+
+
+def test_box_from_states_warns_when_its_corners_lift_far_from_the_states():
+    # States along the first axis only; W = e1, V = e1 + 30 e2 (W'V = 1): the box of W'x is
+    # [-1.2, 1.2] (margin 0.1 of the width 2) and lifts to |V y|_inf = 36, 36 times the
+    # states' extent.
+    n = 4
+    V, W = np.zeros((n, 1)), np.zeros((n, 1))
+    V[0, 0], V[1, 0], W[0, 0] = 1.0, 30.0, 1.0
+    wild = reduction.Basis.from_vectors(V, W)
+    X = np.zeros((21, n))
+    X[:, 0] = np.linspace(-1, 1, 21)
+    lo, hi = reduction.box_from_states(wild, X, max_lift=np.inf)
+    lift = lifted_radius(wild, lo, hi)
+    assert lift == pytest.approx(36.0)
+    with pytest.warns(BoxWarning, match=rf"fitted to 21 states lifts to full states with \|V y\|_inf "
+                                        rf"up to 36 = 36 times the states' largest \|x\|_inf = 1"):
+        reduction.box_from_states(wild, X)
+    tame = _basis(n=n, l=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BoxWarning)
+        reduction.box_from_states(tame, X)
+    with pytest.raises(ValueError, match="max_lift"):
+        reduction.box_from_states(tame, X, max_lift=0)

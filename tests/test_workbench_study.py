@@ -17,7 +17,7 @@ import pytest
 from workbench import GridHJB
 from workbench.cache import Cache
 from workbench.cli import load_target
-from workbench.report import findings
+from workbench.report import findings, fmt
 from workbench.studies import StudySettings, study
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -146,14 +146,19 @@ def test_report_sentences_follow_the_numbers(user, problem_and_states):
     # the same study with POD's l = 2 cost from 'step' raised above its l = 1 cost and above u = 0
     i = next(k for k, c in enumerate(res.cases) if (c.reduction.method, c.reduction.rank) == ("POD", 2))
     free = res.baseline("uncontrolled", "step").numbers["cost"]
-    numbers = dict(res.results[i].numbers, cost=dict(res.results[i].numbers["cost"], step=2 * free))
+    numbers = dict(res.results[i].numbers, cost=dict(res.results[i].numbers["cost"], step=2 * free),
+                   outside=dict(res.results[i].numbers["outside"], step=0.42))
     results = list(res.results)
     results[i] = dataclasses.replace(results[i], numbers=numbers)
     worse = dataclasses.replace(res, results=results)
     text = " ".join(findings(worse))
     assert "for Ricc; they do somewhere for POD." in text
-    assert "From step, 3 of 4 HJB feedbacks cost less than no control" in text
+    assert ("From step, 3 of 4 HJB feedbacks cost less than no control "
+            f"({fmt(free)}); POD l=2 cost as much or more than no control.") in text
     assert "for Ricc and POD." not in text
+    assert ("Warning: more than 10 % of the held samples lie outside the HJB box for POD l=2 from "
+            "step (42 %)") in text
+    assert "Warning: more than" not in " ".join(findings(res))
 
 
 # -- arguments and paths are checked before anything runs ---------------------------------

@@ -218,6 +218,10 @@ def _list(items: Sequence[str]) -> str:
     return ", ".join(items[:-1]) + " and " + items[-1]
 
 
+#: Share of a closed loop's held samples outside the HJB box above which the findings warn.
+OUTSIDE_WARNING = 0.1
+
+
 def findings(result) -> list[str]:
     """Sentences about a study's numbers, each computed from them.
 
@@ -252,7 +256,9 @@ def findings(result) -> list[str]:
         if result.has_baseline("uncontrolled"):
             free = result.baseline("uncontrolled", x).numbers["cost"]
             beat = sum(c < free for c in costs.values())
-            out.append(f"From {x}, {beat} of {len(hjb)} HJB feedbacks cost less than no control ({fmt(free)}).")
+            worse = [f"{m} l={r}" for (m, r), c in costs.items() if not c < free]
+            out.append(f"From {x}, {beat} of {len(hjb)} HJB feedbacks cost less than no control ({fmt(free)})"
+                       + (f"; {_list(worse)} cost as much or more than no control." if worse else "."))
     if len(ranks) > 1 and states:
         falling = [m for m in methods
                    if all(all(math.isfinite(c) for c in result.costs(m, x))
@@ -274,6 +280,13 @@ def findings(result) -> list[str]:
         out.append(f"Along the closed loops the reduced coordinates W'x left the HJB box in at most "
                    f"{100 * worst_out:.1f} % of the held samples ({om} l={orr} from {ox}); outside the box the "
                    "gradient at the nearest box point is used.")
+        far = [f"{m} l={r} from {x} ({100 * n['outside'][x]:.0f} %)" for (m, r), n in hjb.items()
+               for x in states if n["outside"][x] > OUTSIDE_WARNING]
+        if far:
+            out.append(f"Warning: more than {100 * OUTSIDE_WARNING:.0f} % of the held samples lie outside the "
+                       f"HJB box for {_list(far)}: there the feedback extrapolates the value function "
+                       "from the box's boundary, and its cost says little about the HJB solution; grow "
+                       "the box (a larger box_margin, or box='trajectories' over longer runs).")
         failed = [f"{m} l={r} from {x}" for (m, r), n in hjb.items() for x in states
                   if not math.isfinite(n["cost"][x])]
         if failed:
