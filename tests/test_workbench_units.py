@@ -343,3 +343,20 @@ def test_study_figures_leave_the_matplotlib_backend_alone(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["svg", "False"]
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_snapshot_integrator_auto_never_asks_for_a_refused_euler_run():
+    from workbench.pipeline import snapshot_method
+    from workbench.settings import ReductionSettings
+
+    p = problems.burgers(n=20)
+    limit = problems.euler_step_limit(p)
+    assert snapshot_method(p, 0.5 * limit) == "euler" and snapshot_method(p, 2 * limit) == "radau"
+    assert ReductionSettings().snapshot_integrator == "auto"
+    with pytest.raises(ValueError, match=r"snapshot_integrator must be one of \['euler', 'radau', "
+                                         r"'bdf'\], got 'rk4' \(or an optional entry: \['auto'\]\)"):
+        ReductionSettings(snapshot_integrator="rk4")
+    # explicit Euler beyond its limit is refused by simulate; 'auto' takes Radau there
+    with pytest.raises(ValueError, match="method='radau'"):
+        problems.simulate(p, np.zeros(p.n), 0.1, control=lambda t: np.ones(1), method="euler",
+                          dt=2 * limit)

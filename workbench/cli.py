@@ -11,6 +11,7 @@ status 130.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import importlib.util
 import inspect
@@ -92,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
                                 "RANK:N[:INDEX_SET],... (default: workbench.settings.DEFAULT_POLYNOMIAL)")
             p.add_argument("--index-set", default=None, metavar="{total,hyperbolic}",
                            help="polynomial solver's index set for --degree N or N1,N2,... (default: total)")
+            p.add_argument("--snapshot-integrator", default=None, metavar="{auto,euler,radau,bdf}",
+                           help="integrator of the POD snapshot run (default: auto, explicit Euler where "
+                                "it is stable at the snapshot step, Radau otherwise)")
             p.add_argument("--open-loop", default=None, metavar="{auto,collocation,shooting}",
                            help="formulation of the open-loop optimum (default: auto, collocation up to "
                                 "n = 100 and single shooting above)")
@@ -386,7 +390,11 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
         choices = dict(methods=methods, ranks=ranks, T=args.T, hjb=table, controls=controls)
         from .openloop import OpenLoopSettings
 
+        reduction = StudySettings().reduction
+        if args.snapshot_integrator is not None:
+            reduction = dataclasses.replace(reduction, snapshot_integrator=args.snapshot_integrator)
         base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None},
+                             reduction=reduction,
                              open_loop=OpenLoopSettings(formulation=args.open_loop or "auto",
                                                         starts=("lqr",)))
         # the checks of study() run before its sweep: the dry run raises what a real one would

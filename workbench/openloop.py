@@ -60,6 +60,9 @@ FORMULATIONS = {
     "collocation": "Radau collocation of states and controls, Ipopt",
     "shooting": "single shooting in the controls (ROS34PW2, exact discrete adjoint), L-BFGS-B",
 }
+#: Largest default output step of the re-simulation (see :func:`open_loop_optimum`).
+DEFAULT_DT = 1e-3
+
 #: Starts of the open-loop optimizer (:attr:`OpenLoopSettings.starts`).
 STARTS = {
     "uncontrolled": "the uncontrolled run (control u* on every interval)",
@@ -619,7 +622,7 @@ def open_loop_optimum(
     *,
     intervals: int = 100,
     initial_guess: problems.Trajectory | None = None,
-    dt: float = 1e-2,
+    dt: float | None = None,
     settings: OpenLoopSettings = OpenLoopSettings(),
 ) -> OpenLoopResult:
     """Solve the discounted open-loop optimal control problem of ``problem`` on ``[0, T]``.
@@ -636,8 +639,12 @@ def open_loop_optimum(
     initial_guess : problems.Trajectory or mapping of str to problems.Trajectory, optional
         Trajectories (e.g. a feedback's closed loop) whose controls (and, for collocation,
         states) start the optimizer, run before ``settings.starts``; the best start wins.
-    dt : float
-        Output grid of the re-simulation (a divisor of ``T / intervals``).
+    dt : float, optional
+        Output grid of the re-simulation's trapezoidal cost (a divisor of ``T / intervals``).
+        Default: the largest divisor of the interval length not above ``DEFAULT_DT`` (1e-3):
+        the trapezoidal rule's error is ``O(dt^2)``, measured 1.2e-3 relative at ``dt = 1e-2``
+        on Burgers (x02, T = 5) against 1e-5 at ``1e-3``. A feedback compared with the
+        optimum should be costed on the same grid (:func:`workbench.validate_feedbacks` does).
     settings : OpenLoopSettings
         The transcription (collocation or shooting, elements, degree, substeps), the
         optimizer's tolerance and iteration limit, the Hessian, progress.
@@ -668,6 +675,9 @@ def open_loop_optimum(
     T = float(T)
     if not (np.isfinite(T) and T > 0):
         raise ValueError(f"T={T} must be positive and finite")
+    if dt is None:
+        hold = T / intervals
+        dt = hold / max(1, int(np.ceil(hold / DEFAULT_DT - 1e-9)))
     if formulation == "auto":
         formulation = "collocation" if problem.n <= AUTO_SHOOTING_ABOVE_N else "shooting"
     runs, records = [], []

@@ -78,8 +78,17 @@ def full_basis(spec: ProblemSpec, method: str, snapshot_T: float, snapshot_dt: f
     linearization at the set point.
     """
     p = spec.build()
+    if snapshot_integrator == "auto":
+        snapshot_integrator = snapshot_method(p, snapshot_dt)
     options = METHODS[method](p, snapshot_T, snapshot_dt, snapshot_integrator)
     return reduction.compute_basis(p, method, 1, options=options)
+
+
+def snapshot_method(problem: problems.Problem, dt: float) -> str:
+    """``'euler'`` if explicit Euler is stable at ``dt`` for ``problem`` (its linearization at
+    the set point, :func:`problems.euler_step_limit`), else ``'radau'``: the snapshot
+    integrator ``'auto'``. A method whose snapshots need no run (BT, Ricc) never asks."""
+    return "euler" if dt <= problems.euler_step_limit(problem) else "radau"
 
 
 def reduce_case(case: Any) -> Reduced:

@@ -164,8 +164,12 @@ INDEX_SETS = Registry("index_set", "hjb:INDEX_SETS")
 #: ones, whose step is not limited by the diffusion.
 INTEGRATORS = Registry("integrator", "problems:SIMULATION_METHODS", only=("radau", "bdf"))
 
-#: Integrators of the POD snapshot runs (the paper: explicit Euler with a small step).
-SNAPSHOT_INTEGRATORS = Registry("snapshot_integrator", "problems:SIMULATION_METHODS")
+#: Integrators of the POD snapshot runs (the paper: explicit Euler with a small step);
+#: ``'auto'`` (a study's default) takes explicit Euler where it is stable at ``snapshot_dt``
+#: and Radau IIA where it is not.
+SNAPSHOT_INTEGRATORS = Registry("snapshot_integrator", "problems:SIMULATION_METHODS", optional={
+    "auto": "explicit Euler where it is stable at snapshot_dt (problems.euler_step_limit), "
+            "Radau IIA otherwise"})
 
 #: HJB boxes: ``'paper'`` is ``[-a |w_i|_1, a |w_i|_1]``; ``'trajectories'`` spans the
 #: reduced coordinates of the uncontrolled and LQR closed loops from the box states.

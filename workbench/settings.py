@@ -323,7 +323,10 @@ class ReductionSettings:
     a, box_margin : float
     snapshot_T, snapshot_dt, snapshot_integrator
         POD / POD-adjoint snapshot run: ``u = sin t`` on ``[0, snapshot_T]`` from the set
-        point with ``problems.simulate(method=snapshot_integrator, dt=snapshot_dt)``.
+        point with ``problems.simulate(method=snapshot_integrator, dt=snapshot_dt)``;
+        ``'auto'`` (default) is explicit Euler where it is stable at ``snapshot_dt`` and
+        Radau IIA otherwise (:func:`workbench.pipeline.snapshot_method`), so a study never
+        asks for a refused Euler run.
     """
 
     methods: tuple = METHODS.names
@@ -335,7 +338,7 @@ class ReductionSettings:
     box_margin: float = 0.2
     snapshot_T: float = 2 * math.pi
     snapshot_dt: float = 1e-3
-    snapshot_integrator: str = "euler"
+    snapshot_integrator: str = "auto"
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__.__get__(self)
