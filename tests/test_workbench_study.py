@@ -3,6 +3,7 @@ function, on a Dask cluster started by the test; the report's sentences against 
 path errors before any computation; Ctrl-C, SIGTERM and a killed parent."""
 import dataclasses
 import json
+import math
 import os
 import pathlib
 import signal
@@ -14,10 +15,11 @@ import time
 import numpy as np
 import pytest
 
+import problems
 from workbench import GridHJB
 from workbench.cache import Cache
 from workbench.cli import load_target
-from workbench.report import findings, fmt
+from workbench.report import findings, fmt, study_markdown
 from workbench.studies import StudySettings, study
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -364,3 +366,42 @@ def test_a_parametric_problem_from_the_command_line(parametric, tmp_path):
     for kind in ("Ricc", "LQR", "uncontrolled"):
         assert doc["rows"][kind] == ours[kind]  # the same numbers as the API's, to the bit
     assert {g["verdict"] for by_state in doc["gaps"].values() for g in by_state.values()} <= {"ok", "unbounded"}
+
+
+# -- partial results: a failed case does not hide the others -------------------------------
+UNSTABLE_FILE = textwrap.dedent('''
+    import problems
+
+
+    def unstable():
+        return problems.allen_cahn(n=10)   # unstable origin: balanced truncation refuses it
+''')
+
+
+def test_a_failed_case_leaves_the_others_in_the_result_and_the_report(tmp_path):
+    from workbench.sweep import SweepWarning
+
+    p = problems.allen_cahn(n=10)
+    x01 = {"bump": p.initial_states["bump"]}
+    few = dict(methods=("Ricc", "BT"), ranks=(1,), hjb={1: GridHJB(21)}, controls=11, T=1.0,
+               settings=StudySettings(hold=0.1, dt=0.05, baselines=("uncontrolled",)))
+    with pytest.warns(SweepWarning, match=r"1 of 3 cases failed, their rows are NaN .*BT l=1: "
+                                          r"ValueError: .*shift"):
+        res = study(p, x01, jobs=1, progress=False, **few)
+    [(name, error)] = res.failures
+    assert name == "BT l=1" and error.startswith("ValueError: ") and "shift" in error
+    assert math.isnan(res.costs("BT", "bump")[0]) and math.isfinite(res.costs("Ricc", "bump")[0])
+    doc = res.to_json()
+    assert doc["failures"] == {"BT l=1": error} and math.isfinite(doc["rows"]["Ricc"]["bump"][0])
+    text = study_markdown(res)
+    assert text.startswith("**1 case(s) failed**; their entries are `nan` below:\n\n- BT l=1: ValueError")
+    # the command line writes the report and the JSON, then exits 1 naming the failure
+    (tmp_path / "unstable.py").write_text(UNSTABLE_FILE)
+    proc = _workbench("study", "unstable.py:unstable", "--methods", "Ricc,BT",
+                      "--ranks", "1", "--grid", "21", "--controls", "11", "--T", "1", "--hold", "0.1",
+                      "--dt", "0.05", "--jobs", "1", "--out", tmp_path / "out", "--no-progress",
+                      cwd=tmp_path, check=False)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "1 case(s) failed, the report and JSON hold the others" in proc.stderr
+    saved = json.loads((tmp_path / "out" / "study.json").read_text())
+    assert list(saved["failures"]) == ["BT l=1"] and "BT l=1: ValueError" in (tmp_path / "out" / "report.md").read_text()

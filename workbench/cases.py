@@ -279,6 +279,31 @@ def run_baseline(case: BaselineCase) -> tuple[dict, dict]:
     return plain(numbers), arrays
 
 
+_VALUE_KEYS = ("hjb_error", "projection_error", "discretization_error", "mean_exact_value",
+               "mean_reduced_value", "mean_hjb_value", "saturated", "reduced_are_residual",
+               "full_are_residual", "box_fraction_max", "box_fraction_mean")
+
+
+def failed_numbers(case: StudyCase | BaselineCase, error: str) -> dict:
+    """The numbers of a case that raised ``error``: NaN costs, unbounded, not converged, and
+    the error as its message (:func:`workbench.sweep.run_cases` adds ``failed``), so that
+    tables, findings and the JSON show the failure where its numbers would be."""
+    nan = float("nan")
+    if isinstance(case, BaselineCase):
+        return dict(cost=nan, max_control=nan, bounded=False, simulation_status=f"FAILED: {error}",
+                    objective=nan, success=False, status="failed", message=error)
+    states = case.initial_states
+    numbers = dict(cost=dict.fromkeys(states, nan), max_control=dict.fromkeys(states, nan),
+                   bounded=dict.fromkeys(states, False), outside=dict.fromkeys(states, nan),
+                   simulation_seconds=dict.fromkeys(states, nan),
+                   simulation_status=dict.fromkeys(states, f"FAILED: {error}"),
+                   converged=False, iterations=0, residual=nan, hjb_seconds=nan,
+                   message=f"FAILED: {error}", grid_shape=[], grid_lo=[], grid_hi=[])
+    if case.value_test is not None:
+        numbers.update(dict.fromkeys(_VALUE_KEYS, nan))
+    return numbers
+
+
 def run_any(case: StudyCase | BaselineCase) -> tuple[dict, dict]:
     """Dispatch a study's case to its runner."""
     if isinstance(case, BaselineCase):

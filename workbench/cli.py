@@ -419,6 +419,12 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     print(study_markdown(result), file=stdout)
     _check_written(failed, out)
     progress(f"[study] report: {out / 'report.md'} ({result.seconds:.0f} s)")
+    if result.failures:
+        from .sweep import SweepError
+
+        raise SweepError(f"{len(result.failures)} case(s) failed, the report and JSON hold the "
+                         f"others ({out / 'report.md'}): "
+                         + "; ".join(f"{name}: {error}" for name, error in result.failures))
     return doc
 
 

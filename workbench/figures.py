@@ -52,6 +52,8 @@ def _runs(result, x: str):
     for kind in ("uncontrolled", "LQR", "open_loop"):
         if result.has_baseline(kind):
             a = result.baseline(kind, x).arrays
+            if "u" not in a:  # the case failed
+                continue
             color, ls = _REFERENCE[kind]
             runs.append((kind, a["t"], a["ynorm"], a["u"], dict(color=color, ls=ls)))
     for m in s.reduction.methods:

@@ -312,7 +312,11 @@ def findings(result) -> list[str]:
 
 def study_markdown(result) -> str:
     """Tables and findings of a study (no figures, no settings)."""
-    parts = ["## Closed-loop costs of the full model", "", costs_markdown(result), ""]
+    parts = []
+    if result.failures:
+        parts += [f"**{len(result.failures)} case(s) failed**; their entries are `nan` below:", ""]
+        parts += [f"- {name}: {error}" for name, error in result.failures] + [""]
+    parts += ["## Closed-loop costs of the full model", "", costs_markdown(result), ""]
     refs = references_markdown(result)
     if refs:
         parts += [refs, ""]

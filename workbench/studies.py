@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .cases import BaselineCase, StudyCase, ValueTest, run_any
+from .cases import BaselineCase, StudyCase, ValueTest, failed_numbers, run_any
 from .problemspec import ProblemSpec
 from .openloop import OpenLoopSettings
 from .registry import BASELINES, INTEGRATORS
@@ -237,6 +237,15 @@ class StudyResult:
         """True if the reference row ``kind`` was run."""
         return any(c.baseline == kind for c in self.baselines)
 
+    @property
+    def failures(self) -> list[tuple[str, str]]:
+        """``(case, error)`` of every case that raised (its numbers are NaN)."""
+        from .sweep import _label
+
+        return [(_label(c), r.numbers["failed"])
+                for c, r in zip(self.cases + self.baselines, self.results + self.baseline_results)
+                if "failed" in r.numbers]
+
     def costs(self, method: str, state: str) -> list[float]:
         """Closed-loop costs of one method over the ranks."""
         return [self.entry(method, r).numbers["cost"][state] for r in self.settings.reduction.ranks]
@@ -268,6 +277,8 @@ class StudyResult:
             doc["values"] = {m: {k: self.column(m, k) for k in
                                  ("hjb_error", "projection_error", "discretization_error")}
                              for m in s.reduction.methods}
+        if self.failures:
+            doc["failures"] = dict(self.failures)
         return plain(doc)
 
 
@@ -402,7 +413,9 @@ def study(
     Raises
     ------
     workbench.sweep.SweepError
-        If any case failed (after all others finished).
+        If every case to run failed. If only some did, the result holds the others: the
+        failed ones have NaN numbers and their error (``StudyResult.failures``), and the
+        study warns (``SweepWarning``).
     """
     import problems as _problems
 
@@ -447,7 +460,7 @@ def study(
     start = time.perf_counter()
     order = sweep_order(cases + baselines)
     results = run_cases(p.name, order, run_any, cache=cache, jobs=jobs_and_scheduler[0],
-                        scheduler=jobs_and_scheduler[1], progress=progress)
+                        scheduler=jobs_and_scheduler[1], progress=progress, failed=failed_numbers)
     by_case = dict(zip(order, results))
     return StudyResult(name=p.name, problem=spec, settings=s, cases=cases,
                        results=[by_case[c] for c in cases], baselines=baselines,

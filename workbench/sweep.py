@@ -289,6 +289,7 @@ def run_cases(
     jobs: int | None = None,
     scheduler: Any = None,
     progress: Progress | bool = True,
+    failed: Callable[[Any, str], dict] | None = None,
 ) -> list[CachedResult]:
     """Results of ``runner(case)`` for every case, from the cache where possible.
 
@@ -308,6 +309,9 @@ def run_cases(
         Address of an existing Dask scheduler (or a client of it) instead.
     progress : Progress or bool
         Per finished case on stderr (``False`` silences it).
+    failed : callable ``(case, error text) -> numbers``, optional
+        Partial results: a case that raised gets these numbers (and no arrays, not cached)
+        and the sweep warns (``SweepWarning``) instead of raising, unless every case failed.
 
     Returns
     -------
@@ -317,7 +321,8 @@ def run_cases(
     Raises
     ------
     SweepError
-        After all other cases finished (and were cached), if any case raised.
+        After all other cases finished (and were cached), if any case raised (with
+        ``failed``: if every case to run raised).
     KeyboardInterrupt
         On Ctrl-C, after stopping the workers (finished cases are cached).
     """
@@ -341,6 +346,7 @@ def run_cases(
     report(f"[{name}] {n - len(todo)} of {n} cases from the cache, {len(todo)} to run"
            + (f" on {where}" if todo else ""))
     failures: list[str] = []
+    failed_at: dict[int, str] = {}
     unwritten: list[str] = []
     write_error: list[str] = []
     done = n - len(todo)
@@ -368,6 +374,7 @@ def run_cases(
             text = ("its worker process died (killed by the system, e.g. out of memory: the case "
                     "needs more memory than a worker has)")
         failures.append(f"{_label(cases[i])}: {text}")
+        failed_at[i] = text
         report(f"[{name}] {_label(cases[i])} FAILED: {text}")
 
     threads = max(1, default_jobs() // workers) if workers else 0  # 0: the cluster's own setting
@@ -401,7 +408,13 @@ def run_cases(
         warnings.warn(f"[{name}] {len(unwritten)} cache entries could not be written "
                       f"({write_error[0]}); their results are kept for this run only: "
                       f"{', '.join(unwritten)}", SweepWarning, stacklevel=2)
-    if failures:
+    if failures and (failed is None or len(failed_at) == len(todo)):
         raise SweepError(f"{len(failures)} of {n} {name} cases failed (the others are cached): "
                          + "; ".join(failures))
+    if failures:
+        for i, text in failed_at.items():
+            results[i] = CachedResult(numbers=dict(failed(cases[i], text), failed=text),
+                                      arrays={}, cached=False, key="")
+        warnings.warn(f"[{name}] {len(failures)} of {n} cases failed, their rows are NaN (the "
+                      f"others are cached): " + "; ".join(failures), SweepWarning, stacklevel=2)
     return results  # type: ignore[return-value]
