@@ -405,3 +405,27 @@ def test_a_failed_case_leaves_the_others_in_the_result_and_the_report(tmp_path):
     assert "1 case(s) failed, the report and JSON hold the others" in proc.stderr
     saved = json.loads((tmp_path / "out" / "study.json").read_text())
     assert list(saved["failures"]) == ["BT l=1"] and "BT l=1: ValueError" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_study_reoptimizes_the_open_loop_from_a_feedback_that_beats_it():
+    """An open-loop row that is not optimal (its numbers inflated by hand, as a worse local
+    optimum would be) is beaten by the HJB feedback: the study re-optimizes from the
+    feedback's control and replaces the row; the verdict is then ok."""
+    from workbench.studies import confirm_violations
+
+    p = problems.allen_cahn(n=10)
+    settings = StudySettings(hold=0.1, dt=0.05, baselines=("uncontrolled", "open_loop"))
+    res = study(p, {"bump": p.initial_states["bump"]}, methods=("Ricc",), ranks=(1,),
+                hjb={1: GridHJB(41)}, controls=21, T=1.0, settings=settings, jobs=1, progress=False)
+    ol = res.baseline("open_loop", "bump").numbers
+    assert "reoptimized" not in ol and not res.gaps.bugs and res.gaps.notes == ()
+    i = next(k for k, c in enumerate(res.baselines) if c.baseline == "open_loop")
+    rows = list(res.baseline_results)
+    rows[i] = dataclasses.replace(rows[i], numbers=dict(ol, cost=1.5 * ol["cost"], objective=1.5 * ol["cost"]))
+    worse = dataclasses.replace(res, baseline_results=tuple(rows))
+    assert [g.name for g in worse.gaps.bugs] == ["Ricc l=1"]
+    fixed = confirm_violations(worse)
+    again = fixed.baseline("open_loop", "bump").numbers
+    assert again["reoptimized"].startswith("from Ricc l=1's control") and again["start"] == "Ricc l=1"
+    assert again["cost"] == pytest.approx(ol["cost"], rel=1e-4) and not fixed.gaps.bugs
+    assert any("was re-optimized from Ricc l=1's control" in line for line in findings(fixed))

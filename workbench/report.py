@@ -301,6 +301,7 @@ def findings(result) -> list[str]:
         if counts["no optimum"]:
             text += f", {counts['no optimum']} have no optimum to compare with (the open-loop solve failed)"
         out.append(text + ".")
+        out += [note[0].upper() + note[1:] + "." for note in v.notes]
     if s.value_test is not None:
         worst = max((hjb[k]["discretization_error"], k) for k in hjb)
         dominates = [k for k, n in hjb.items() if n["projection_error"] > n["discretization_error"]]

@@ -462,8 +462,70 @@ def study(
     results = run_cases(p.name, order, run_any, cache=cache, jobs=jobs_and_scheduler[0],
                         scheduler=jobs_and_scheduler[1], progress=progress, failed=failed_numbers)
     by_case = dict(zip(order, results))
-    return StudyResult(name=p.name, problem=spec, settings=s, cases=cases,
-                       results=[by_case[c] for c in cases], baselines=baselines,
-                       baseline_results=[by_case[c] for c in baselines],
-                       seconds=time.perf_counter() - start)
+    result = StudyResult(name=p.name, problem=spec, settings=s, cases=cases,
+                         results=[by_case[c] for c in cases], baselines=baselines,
+                         baseline_results=[by_case[c] for c in baselines],
+                         seconds=time.perf_counter() - start)
+    result = confirm_violations(result, progress=progress)
+    return dataclasses.replace(result, seconds=time.perf_counter() - start)
+
+
+def confirm_violations(result: StudyResult, *, progress: Any = False) -> StudyResult:
+    """Re-optimize the open loop from every HJB feedback that beats it (a gap below minus
+    the tolerance), as :func:`workbench.validate_feedbacks` does: a lower cost replaces the
+    open-loop row's numbers (``reoptimized`` says from which feedback and what it was), and
+    a violation that remains is a bug. Returns ``result`` itself when nothing beats it."""
+    import problems as _problems
+
+    from .openloop import open_loop_optimum
+    from .validation import study_gaps
+
+    s = result.settings
+    if not result.has_baseline("open_loop"):
+        return result
+    tried: set = set()
+    while True:
+        bugs = [g for g in study_gaps(result).bugs if (g.name, g.state) not in tried
+                and (g.name, g.state) in _hjb_runs(result)]
+        if not bugs:
+            return result
+        g = bugs[0]
+        tried.add((g.name, g.state))
+        (m, r) = _hjb_runs(result)[(g.name, g.state)]
+        p = result.problem.build()
+        arrays = result.entry(m, r).arrays
+        t, u = np.asarray(arrays["t"]), np.asarray(arrays[f"u_{g.state}"]).reshape(len(arrays["t"]), -1)
+        held = lambda tt: u[min(int(np.searchsorted(t, tt + 1e-12, side="right")) - 1, len(t) - 1)]
+        guess = _problems.simulate(p, p.initial_states[g.state], s.T, control=held,
+                                   method=s.integrator, dt=s.dt, hold=s.hold)
+        i = next(k for k, c in enumerate(result.baselines)
+                 if c.baseline == "open_loop" and c.initial_state == g.state)
+        case, old = result.baselines[i], result.baseline_results[i].numbers
+        report = progress if callable(progress) else (lambda text: None)
+        report(f"[study] {g.name} from {g.state} beats the open-loop optimum ({g.cost:.8g} < "
+               f"{old['cost']:.8g}): re-optimizing from its control")
+        again = open_loop_optimum(p, p.initial_states[g.state], s.T, intervals=case.intervals,
+                                  dt=s.dt, initial_guess={g.name: guess},
+                                  settings=case.open_loop.replace(starts=()))
+        if not (again.success and again.cost < old["cost"]):
+            continue
+        numbers = dict(old, cost=again.cost, objective=again.objective, status=again.status,
+                       iterations=again.iterations, solve_time=old["solve_time"] + again.solve_time,
+                       success=again.success, message=again.message, start=again.start,
+                       optimality=again.optimality,
+                       discretization_error=again.discretization_error,
+                       reoptimized=f"from {g.name}'s control: {again.cost:.8g}, below the first "
+                                   f"optimum {old['cost']:.8g}")
+        rows = list(result.baseline_results)
+        rows[i] = dataclasses.replace(rows[i], numbers=plain(numbers))
+        result = dataclasses.replace(result, baseline_results=tuple(rows))
+
+
+def _hjb_runs(result: StudyResult) -> dict:
+    """``{(feedback name, state): (method, rank)}`` of a study's HJB closed loops."""
+    from .validation import feedback_name
+
+    red = result.settings.reduction
+    return {(feedback_name(red, m, r), x): (m, r) for m in red.methods for r in red.ranks
+            for x in result.settings.initial_states}
 

@@ -319,6 +319,8 @@ def study_gaps(result) -> ValidationResult:
                 n = result.baseline(kind, x).numbers
                 gaps.append(_gap(kind, x, n["cost"], n["max_control"], n["bounded"], optima[x], rtol))
     keep = ("cost", "objective", "status", "iterations", "solve_time", "success")
+    notes = tuple(f"the open-loop optimum from {x} was re-optimized {optima[x]['reoptimized']}"
+                  for x in s.initial_states if "reoptimized" in optima[x])
     return ValidationResult(gaps=tuple(gaps),
                             optima={x: {k: optima[x][k] for k in keep} for x in s.initial_states},
-                            rtol=rtol)
+                            rtol=rtol, notes=notes)
