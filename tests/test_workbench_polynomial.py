@@ -18,6 +18,7 @@ from workbench.cache import Cache
 from workbench.cases import StudyCase, ValueTest, run_case
 from workbench.problemspec import ProblemSpec
 import hjb
+import workbench.solvers
 from workbench import GridHJB, PolynomialHJB
 from workbench.settings import ReductionSettings, as_dict, hjb_table
 from workbench.studies import StudySettings, study
@@ -98,9 +99,10 @@ def test_the_cache_key_is_the_solver_settings_canonical_form(linear):
     grid = as_dict(_case(linear, "Ricc", 2, "grid").reduction)
     assert set(grid) == {"a", "box", "box_margin", "controls", "hjb", "kind", "method", "problem",
                          "rank", "snapshot_T", "snapshot_dt", "snapshot_integrator"}
-    assert grid["hjb"] == {"nodes": 31, "settings": hjb.GridSettings().to_dict(), "minimizer": "set",
+    assert grid["hjb"] == {"nodes": 31, "settings": workbench.solvers.QUIET_GRID.to_dict(), "minimizer": "set",
                            "solver": "grid"}
     assert "progress" not in grid["hjb"]["settings"]
+    assert grid["hjb"]["settings"]["time_limit"] == workbench.solvers.STUDY_TIME_LIMIT == 600
     exact = as_dict(_case(linear, "Ricc", 2, "grid", minimizer="exact").reduction)
     assert {k: v for k, v in exact.items() if k != "hjb"} == {k: v for k, v in grid.items() if k != "hjb"}
     assert exact["hjb"] == dict(grid["hjb"], minimizer="exact")

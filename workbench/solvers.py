@@ -17,10 +17,15 @@ import numpy as np
 import hjb
 import problems
 
-__all__ = ["GridHJB", "PolynomialHJB", "QUIET_GRID", "QUIET_POLYNOMIAL"]
+__all__ = ["GridHJB", "PolynomialHJB", "QUIET_GRID", "QUIET_POLYNOMIAL", "STUDY_TIME_LIMIT"]
 
-#: The grid solver's defaults in a study (progress lines off: cases run in parallel).
-QUIET_GRID = hjb.GridSettings(progress=False)
+#: Seconds a study's grid HJB solve may take by default: a case that cannot converge
+#: (a stalled evaluation, a box where the dynamics blow up) stops with status
+#: ``"time_limit"`` and its message instead of holding the study for hours.
+STUDY_TIME_LIMIT = 600.0
+#: The grid solver's defaults in a study (progress lines off: cases run in parallel; at
+#: most :data:`STUDY_TIME_LIMIT` seconds per solve).
+QUIET_GRID = hjb.GridSettings(progress=False, time_limit=STUDY_TIME_LIMIT)
 #: The polynomial solver's defaults in a study, at ``degree`` 6.
 QUIET_POLYNOMIAL = hjb.PolynomialSettings(progress=False)
 

@@ -410,6 +410,12 @@ def study(
     StudyResult
         Frozen; ``to_json()`` gives the tables' layout.
 
+    Notes
+    -----
+    An HJB feedback that beats the open-loop row of its initial state beyond the tolerance
+    makes the study re-optimize the open loop from that feedback's control
+    (:func:`confirm_violations`); a lower cost replaces the row.
+
     Raises
     ------
     workbench.sweep.SweepError
