@@ -26,6 +26,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 
 from .controls import as_control_set, snap
+from .evaluation import gmres, multilinear_ilu
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
@@ -43,6 +44,17 @@ STORAGES = ("auto", "stored", "recompute")
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
 # fill-in in 3-D/4-D makes matrix-free BiCGSTAB far cheaper.
 DIRECT_MAX_NONZEROS = 20_000
+# Matrix-free policy evaluation: GMRES with this many Krylov vectors per cycle (BiCGSTAB
+# stalled for thousands of products at beta close to 1: benchmarks/bench_hjb.py --evaluation),
+# and at most this many products per evaluation.
+GMRES_RESTART = 60
+MAX_PRODUCTS = 2000
+# Its right preconditioner: incomplete LU of I - beta P_lin with the multilinear P_lin at the
+# policy's feet (drop tolerance, fill factor), built at the first Krylov evaluation of a solve
+# and kept while an evaluation needs at most REBUILD_PRODUCTS products.
+ILU_DROP_TOL = 1e-2
+ILU_FILL_FACTOR = 3.0
+REBUILD_PRODUCTS = 60
 # Residual at which value iteration hands over to policy iteration when discount = 0 and
 # no LQR policy is available.
 WARMUP_TOL = 1e-2
@@ -322,15 +334,19 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
 
 
 def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
-                     target: float) -> tuple[np.ndarray | None, int, str]:
+                     target: float, preconditioner: Callable | None = None
+                     ) -> tuple[np.ndarray | None, int, str, Callable | None]:
     """Solve ``V = beta P_pi V + c_pi`` (V pinned to 0 at the equilibrium for discount 0).
 
     ``Y`` (N, l) and ``c`` (N,) are the feet and costs of the policy. ``"direct"``: sparse
-    LU of ``I - beta P_pi``. ``"krylov"``: BiCGSTAB from ``V0``, matrix-free (``P_pi V`` is
-    the interpolant at the policy's feet), to a 2-norm of the linear residual ``<= target``
-    (which bounds its sup norm); GMRES(60) takes over if BiCGSTAB stops early. Returns the
-    values (None if the system is singular or the solve diverged: an improper policy for
-    discount 0), the Krylov products and a note. The time limit is checked per product.
+    LU of ``I - beta P_pi``. ``"krylov"``: GMRES(``GMRES_RESTART``) from ``V0``
+    (:func:`hjb.evaluation.gmres`), matrix-free (``P_pi V`` is the interpolant at the
+    policy's feet), to a 2-norm of the linear residual ``<= target`` (which bounds its sup
+    norm), at most ``MAX_PRODUCTS`` products, right-preconditioned by ``preconditioner`` (a
+    :func:`hjb.evaluation.multilinear_ilu` of an earlier policy) or, if None, by a new one of
+    this policy. Returns the values (None if the system is singular or the solve diverged:
+    an improper policy for discount 0), the Krylov products, a note and the preconditioner
+    used (None for ``"direct"``). The time limit is checked per product.
     """
     N = stage.grid.size
     c = np.array(c, dtype=float)
@@ -341,7 +357,8 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
         # singular and inconsistent.
         stay = np.flatnonzero(np.all(Y == stage.nodes, axis=1))
         if np.any(c[stay] > 0):
-            return None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at positive cost"
+            return (None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at "
+                    "positive cost", preconditioner)
         fixed = np.union1d(fixed, stay).astype(np.int64)
     e = np.asarray(fixed, dtype=np.int64)
     c[e] = 0.0
@@ -355,34 +372,35 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
             try:
                 V = spla.spsolve(M, c)
             except (spla.MatrixRankWarning, RuntimeError):
-                return None, 0, "singular policy evaluation"
-        return (V, 0, "") if np.all(np.isfinite(V)) else (None, 0, "singular policy evaluation")
+                return None, 0, "singular policy evaluation", None
+        return (V, 0, "", None) if np.all(np.isfinite(V)) else (
+            None, 0, "singular policy evaluation", None)
     interp_at = stage.interp.at(Y)
     beta = stage.beta
-    count = [0]
 
     def matvec(v):
         stage.budget.check()
         v = np.asarray(v).reshape(-1)
-        count[0] += 1
         out = v - beta * interp_at(v)
         out[e] = v[e]
         return out
 
-    op = spla.LinearOperator((N, N), matvec=matvec, dtype=float)
+    if preconditioner is None:
+        preconditioner = multilinear_ilu(stage.grid, Y, beta, e, drop_tol=ILU_DROP_TOL,
+                                         fill_factor=ILU_FILL_FACTOR)
     with np.errstate(over="ignore", invalid="ignore"):
-        r0 = float(np.linalg.norm(c - matvec(V0)))
-        V, info = spla.bicgstab(op, c, x0=V0, rtol=0.0, atol=target, maxiter=1000)
-        if info != 0 and np.all(np.isfinite(V)):
-            V, info = spla.gmres(op, c, x0=V, rtol=0.0, atol=target, restart=60, maxiter=5)
-        if not np.all(np.isfinite(V)):
-            return None, count[0], "policy evaluation diverged"
-        if info != 0:
-            r = float(np.linalg.norm(c - matvec(V)))
+        V, products, r = gmres(matvec, c, V0, atol=target, restart=GMRES_RESTART,
+                               max_products=MAX_PRODUCTS, precondition=preconditioner)
+        if not (np.isfinite(r) and np.all(np.isfinite(V))):
+            return None, products, "policy evaluation diverged", None
+        if r > target:
+            r0 = float(np.linalg.norm(c - matvec(V0)))
+            products += 1
             if not r <= 0.1 * r0:  # no progress: singular and inconsistent (improper policy)
-                return None, count[0], "policy evaluation made no progress"
-            return V, count[0], f"the Krylov solver missed its target after {count[0]} products"
-    return V, count[0], ""
+                return None, products, "policy evaluation made no progress", None
+            return (V, products, f"the Krylov solver missed its target after {products} "
+                    "products", None)
+    return V, products, "", preconditioner
 
 
 def solve(
@@ -738,6 +756,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     cap_pi, cap_vi = caps
     res, changed, first = np.inf, True, np.nan
     phase = "policy iteration"
+    precond = None  # the Krylov evaluation's preconditioner, kept while it works
     try:
         Y, c = stage.columns(policy)
         while True:
@@ -751,11 +770,14 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             rel = max(0.1 * tol, min(0.01 * res, 1e-3)) if changed else 0.1 * tol
             target = rel * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
             try:
-                V_new, products, note = _evaluate_policy(stage, Y, c, V, solver, target)
+                V_new, products, note, precond = _evaluate_policy(stage, Y, c, V, solver, target,
+                                                                  precond)
             finally:
                 log.solves += 1
                 log.evaluate += time.perf_counter() - t
             log.products += products
+            if products > REBUILD_PRODUCTS:
+                precond = None
             if V_new is None:
                 # An improper policy (discount 0: some nodes never reach the equilibrium).
                 # Value iteration from the last finite values repairs it.

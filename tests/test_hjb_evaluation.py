@@ -1,0 +1,63 @@
+"""The Krylov policy evaluation (GMRES, ILU of the multilinear matrix) against a direct sparse solve."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+import hjb
+from hjb.evaluation import gmres, multilinear_ilu
+from hjb.testing import manufactured
+
+
+def _system(shape, beta, *, pinned=None, seed=0):
+    # A policy's feet: each node moved by up to half a cell along a smooth field, as in a solve.
+    grid = hjb.Grid.uniform([-1.0] * len(shape), [1.0] * len(shape), shape)
+    X = grid.nodes()
+    rng = np.random.default_rng(seed)
+    drift = -X + 0.3 * np.sin(3.0 * X[:, ::-1]) + 0.05 * rng.standard_normal(X.shape)
+    Y = grid.clip(X + 0.5 * np.min(grid.spacing) * drift / np.abs(drift).max())
+    c = np.sum(X**2, axis=1) * 1e-3 + 1e-4
+    fixed = np.array([] if pinned is None else [pinned], dtype=np.int64)
+    c[fixed] = 0.0
+    P = hjb.Interpolator.on(grid, "cubic").matrix(Y)
+    for i in fixed:
+        P.data[P.indptr[i]:P.indptr[i + 1]] = 0.0
+    A = (sp.identity(grid.size, format="csr") - beta * P).tocsr()
+    return grid, Y, c, fixed, A
+
+
+@pytest.mark.parametrize("shape, beta, pinned", [((9, 9, 9), 0.9995, None), ((9, 9, 9), 1.0, 364),
+                                                 ((7, 7, 7, 7), 0.9999, None),
+                                                 ((7, 7, 7, 7), 1.0, 1200)])
+def test_preconditioned_gmres_agrees_with_a_direct_sparse_solve(shape, beta, pinned):
+    grid, Y, c, fixed, A = _system(shape, beta, pinned=pinned)
+    V_direct = spla.spsolve(A.tocsc(), c)
+    M = multilinear_ilu(grid, Y, beta, fixed, drop_tol=1e-2, fill_factor=3.0)
+    assert M is not None
+    atol = 1e-12 * np.linalg.norm(c)
+    V, products, r = gmres(lambda v: A @ v, c, np.zeros_like(c), atol=atol, restart=60,
+                           max_products=2000, precondition=M)
+    assert r <= atol
+    assert np.abs(V - V_direct).max() <= 1e-10 * np.abs(V_direct).max()
+    # the preconditioner is what keeps the products few (beta close to 1)
+    assert products < 100
+
+
+def test_gmres_without_preconditioner_reports_the_true_residual():
+    _, _, c, _, A = _system((9, 9), 0.99)
+    V, products, r = gmres(lambda v: A @ v, c, np.zeros_like(c), atol=1e-12, restart=10,
+                           max_products=5000)
+    assert r == pytest.approx(np.linalg.norm(c - A @ V), rel=1e-12)
+    assert r <= 1e-12
+
+
+def test_policy_evaluation_keeps_the_preconditioner_while_it_works():
+    import hjb.solver as solver
+
+    p = manufactured(3)
+    kw = dict(discount=p.discount, progress=False, tol=1e-8)
+    a = hjb.solve(p.f, p.g, p.grid(9), p.controls, evaluation="direct", **kw)
+    b = hjb.solve(p.f, p.g, p.grid(9), p.controls, evaluation="krylov", **kw)
+    assert a.converged and b.converged
+    assert np.abs(a.values - b.values).max() <= 10 * kw["tol"] * b.dt * np.abs(a.values).max()
+    assert solver.REBUILD_PRODUCTS < solver.MAX_PRODUCTS
