@@ -173,21 +173,90 @@ def _stencils_parallel(X, lo, inv_dx, shape, strides, width, offsets, cols, weig
                         blk * n // nblocks, (blk + 1) * n // nblocks)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always", fastmath={"contract"})
+def _axis_weights_only(x, lo, inv_dx, n, width, w):
+    """:func:`_axis_weights` without the derivative weights."""
+    s = (x - lo) * inv_dx
+    if s != s:
+        for k in range(width):
+            w[k] = np.nan
+        return 0
+    if s < 0.0:
+        s = 0.0
+    elif s > n - 1.0:
+        s = n - 1.0
+    i = int(np.floor(s))
+    if i > n - 2:
+        i = n - 2
+    if width == 2:
+        t = s - i
+        w[0] = 1.0 - t
+        w[1] = t
+        return i
+    base = i - 1
+    if base < 0:
+        base = 0
+    elif base > n - 4:
+        base = n - 4
+    t = s - base
+    a, b, c, d = t, t - 1.0, t - 2.0, t - 3.0
+    bc = b * c
+    ad = a * d
+    w[0] = -bc * d * (1.0 / 6.0)
+    w[1] = ad * c * 0.5
+    w[2] = -ad * b * 0.5
+    w[3] = a * bc * (1.0 / 6.0)
+    return base
+
+
+@nb.njit(cache=True, fastmath={"contract", "reassoc"})
 def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
                qmin, argmin, qcur, start, stop):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
+    # Per pair: the tensor weights of all axes but the last (width**(l-1) products), then
+    # width independent multiply-add chains over the stencil's rows (contiguous in the last
+    # axis: SIMD-friendly), then one dot with the last axis' weights.
     K, l = feet.shape[1], feet.shape[2]
     w = np.empty((l, width))
-    dw = np.empty((l, width))
-    buf = np.empty(offsets.shape[0] // width)
+    rows = offsets.shape[0] // width
+    row = np.empty(rows, dtype=np.int64)
+    for j in range(rows):
+        row[j] = offsets[j * width]
+    wexp = np.empty(rows)
+    stencil = np.empty((width, rows))
+    cached = -1
     for i in range(start, stop):
         best = np.nan
         kbest = -1
         for k in range(K):
-            first = _locate(feet[i, k], lo, inv_dx, shape, strides, width, w, dw)
-            q = beta * _contract(values, first, offsets, w, width, buf) + costs[i, k]
+            first = 0
+            for d in range(l):
+                first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d], width,
+                                            w[d]) * strides[d]
+            wexp[0] = 1.0
+            count = 1
+            for d in range(l - 1):
+                for j in range(count - 1, -1, -1):  # expand in place, back to front
+                    wj = wexp[j]
+                    for m in range(width - 1, -1, -1):
+                        wexp[j * width + m] = wj * w[d, m]
+                count *= width
+            if first != cached:  # the stencil's values, one contiguous column per last-axis node
+                cached = first
+                for j in range(rows):
+                    b = first + row[j]
+                    for m in range(width):
+                        stencil[m, j] = values[b + m]
+            wl = w[l - 1]
+            interp = 0.0
+            for m in range(width):
+                col = stencil[m]
+                acc = 0.0
+                for j in range(rows):
+                    acc += wexp[j] * col[j]
+                interp += wl[m] * acc
+            q = beta * interp + costs[i, k]
             if q < best or (kbest < 0 and q == q):
                 best = q
                 kbest = k
