@@ -29,6 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
+from problems.container import check_choice
+
 from .grid import Grid, as_points
 
 __all__ = ["INTERPOLATIONS", "Interpolator"]
@@ -210,13 +212,15 @@ def _axis_weights_only(x, lo, inv_dx, n, width, w):
 
 
 @nb.njit(cache=True, fastmath={"contract", "reassoc"})
-def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
-               qmin, argmin, qcur, start, stop):
+def _min_block(values, feet, costs, beta, geometry, current, out, start, stop):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
+    # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
     # Per pair: the tensor weights of all axes but the last (width**(l-1) products), then
     # width independent multiply-add chains over the stencil's rows (contiguous in the last
     # axis: SIMD-friendly), then one dot with the last axis' weights.
+    lo, inv_dx, shape, strides, width, offsets = geometry
+    qmin, argmin, qcur = out
     K, l = feet.shape[1], feet.shape[2]
     w = np.empty((l, width))
     rows = offsets.shape[0] // width
@@ -267,12 +271,11 @@ def _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, off
 
 
 @nb.njit(cache=True, parallel=True)
-def _min_parallel(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
-                  qmin, argmin, qcur, nblocks):
+def _min_parallel(values, feet, costs, beta, geometry, current, out, nblocks):
     n = feet.shape[0]
     for blk in nb.prange(nblocks):
-        _min_block(values, feet, costs, beta, lo, inv_dx, shape, strides, width, offsets, current,
-                   qmin, argmin, qcur, blk * n // nblocks, (blk + 1) * n // nblocks)
+        _min_block(values, feet, costs, beta, geometry, current, out,
+                   blk * n // nblocks, (blk + 1) * n // nblocks)
 
 
 # Below this many stencil-point operations a kernel runs serially: launching the thread
@@ -310,8 +313,7 @@ class Interpolator:
     @classmethod
     def on(cls, grid: Grid, kind: str = "cubic") -> "Interpolator":
         """Interpolator of kind ``kind`` (one of :data:`INTERPOLATIONS`) on ``grid``."""
-        if kind not in INTERPOLATIONS:
-            raise ValueError(f"interpolation must be one of {list(INTERPOLATIONS)}, got {kind!r}")
+        check_choice("interpolation", kind, INTERPOLATIONS)
         width = _WIDTH[kind]
         if min(grid.shape) < width:
             other = [k for k, w in _WIDTH.items() if w <= min(grid.shape)]
@@ -453,5 +455,5 @@ class Interpolator:
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
         _launch(_min_block, _min_parallel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
-                v, feet, costs, float(beta), *self._args, cur, qmin, argmin, qcur)
+                v, feet, costs, float(beta), self._args, cur, (qmin, argmin, qcur))
         return qmin, argmin, qcur

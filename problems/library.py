@@ -12,6 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .container import check_choice, positive_number
 from .fd import Mesh1D, Mesh2D
 from .problem import Problem
 
@@ -24,19 +25,28 @@ BURGERS_STENCILS = ("conservative", "advective", "skew", "upwind")
 #: Reaction terms of :func:`reaction_diffusion_2d`.
 REACTIONS = ("cubic", "exp")
 
+#: Largest state dimension a shipped problem is built with: its CasADi expressions take about
+#: ``BYTES_PER_STATE`` each (3.8-6 kB measured for heat_2d at 1,600-6,400 states), so 10^6
+#: states need about 4 GB before any solve.
+MAX_STATES = 10**6
+BYTES_PER_STATE = 4e3
+
+
+def _check_states(name: str, mesh: Any, hint: str) -> None:
+    """Refuse, with the memory estimate, a mesh whose problem would not fit (before CasADi
+    allocates the expressions)."""
+    if mesh.n > MAX_STATES:
+        raise ValueError(
+            f"{name}: {mesh.n:,} states (over MAX_STATES={MAX_STATES:,}); building the CasADi "
+            f"expressions needs about {mesh.n * BYTES_PER_STATE / 1e9:.3g} GB; {hint}")
+
+
 def _check_diffusion(nu: float) -> float:
     """The diffusion coefficient must be positive: ``nu <= 0`` makes the PDE ill-posed
     (backward heat equation) or purely hyperbolic, which these central stencils do not
     discretize stably."""
-    if isinstance(nu, bool) or not isinstance(nu, int | float | np.integer | np.floating):
-        raise TypeError(f"nu must be a real number, got {type(nu).__name__} {nu!r}")
-    nu = float(nu)
-    if not (np.isfinite(nu) and nu > 0):
-        raise ValueError(
-            f"nu={nu!r} must be positive and finite: it is the diffusion coefficient, and "
-            f"nu <= 0 gives an ill-posed (backward) or undamped PDE; pass e.g. nu=0.2"
-        )
-    return nu
+    return positive_number("nu", nu, why="it is the diffusion coefficient, and nu <= 0 gives an "
+                           "ill-posed (backward) or undamped PDE; pass e.g. nu=0.2")
 
 
 
@@ -64,6 +74,7 @@ def advection_diffusion(
     """
     nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(*domain, n)
+    _check_states(f"advection_diffusion(n={n})", mesh, f"pass n <= {MAX_STATES:,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     c = mesh.average_weights(*output_region)
     z = c @ w
@@ -80,8 +91,7 @@ def advection_diffusion(
 
 def _burgers_term(mesh: Mesh1D, w, stencil: str):
     """Discrete ``w w_x`` (all stencils quadratic in ``w``)."""
-    if stencil not in BURGERS_STENCILS:
-        raise ValueError(f"stencil must be one of {list(BURGERS_STENCILS)}, got {stencil!r}")
+    check_choice("stencil", stencil, BURGERS_STENCILS)
     central = mesh.first_derivative(scheme="central")
     if stencil == "conservative":  # (w^2/2)_x, central: (w_{i+1}^2 - w_{i-1}^2) / (4h)
         return 0.5 * (central @ (w * w))
@@ -138,6 +148,7 @@ def _burgers_problem(n: int, nu: Any, coefficient: Any, *, stencil: str, domain:
     ``parameters``): the one definition behind :func:`burgers` and
     :func:`problems.parametric_burgers`."""
     mesh = Mesh1D.dirichlet(*domain, n)
+    _check_states(f"burgers(n={n})", mesh, f"pass n <= {MAX_STATES:,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     b = mesh.indicator(*control_region)
     z = mesh.integral_weights() @ w
@@ -169,6 +180,7 @@ def allen_cahn(
     """
     nu = _check_diffusion(nu)
     mesh = Mesh1D.dirichlet(-1.0, 1.0, n)
+    _check_states(f"allen_cahn(n={n})", mesh, f"pass n <= {MAX_STATES:,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     rhs = nu * (mesh.second_derivative() @ w) + w - w**3 + mesh.indicator(*control_region) * u
     return Problem(
@@ -200,6 +212,7 @@ def heat_2d(
     """
     nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
+    _check_states(f"heat_2d(n={n}, n x n nodes)", mesh, f"pass n <= {int(MAX_STATES ** 0.5):,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     z = mesh.average_weights(*output_region) @ w
     rhs = nu * (mesh.laplacian() @ w) + mesh.indicator(*control_region) * u
@@ -245,10 +258,10 @@ def reaction_diffusion_2d(
     no shift). Initial states: ``'bump'`` ``0.5 sin(pi x) sin(pi y)`` and ``'patch'``
     ``1`` on ``[0.6, 0.9]^2``.
     """
-    if reaction not in REACTIONS:
-        raise ValueError(f"reaction must be one of {list(REACTIONS)}, got {reaction!r}")
+    check_choice("reaction", reaction, REACTIONS)
     nu = _check_diffusion(nu)
     mesh = Mesh2D.dirichlet((0.0, 1.0), (0.0, 1.0), (n, n))
+    _check_states(f"reaction_diffusion_2d(n={n}, n x n nodes)", mesh, f"pass n <= {int(MAX_STATES ** 0.5):,}")
     w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
     r = mu * w - w**3 if reaction == "cubic" else mu * (ca.exp(w) - 1)
     rhs = nu * (mesh.laplacian() @ w) + r + mesh.indicator(*control_region) * u

@@ -82,8 +82,13 @@ class Parameter:
         object.__setattr__(self, "bounds", (lo, hi))
 
 
-def check_parameters(parameters: Any, kind: type) -> tuple[Parameter, ...]:
-    """Validated parameters of a problem whose symbols are of ``kind`` (SX or MX)."""
+def check_parameters(parameters: Any, kind: type, state: Any = None,
+                     control: Any = None) -> tuple[Parameter, ...]:
+    """Validated parameters of a problem whose symbols are of ``kind`` (SX or MX).
+
+    A parameter's symbol must be none of the state's or the control's symbols (it would be
+    substituted by its default and drop out of the dynamics), nor another parameter's.
+    """
     if parameters is None:
         return ()
     if isinstance(parameters, Parameter) or not isinstance(parameters, Sequence):
@@ -99,6 +104,19 @@ def check_parameters(parameters: Any, kind: type) -> tuple[Parameter, ...]:
     names = [p.name for p in out]
     if len(set(names)) != len(names):
         raise ValueError(f"parameter names must be distinct, got {names}")
+    for i, p in enumerate(out):
+        for what, sym in (("state", state), ("control", control)):
+            if sym is not None and ca.depends_on(sym, p.symbol):
+                k = next(j for j in range(sym.numel()) if ca.depends_on(sym[j], p.symbol))
+                raise ValueError(
+                    f"parameter {p.name!r} has the symbol {p.symbol} of the {what} "
+                    f"({what}[{k}]); a parameter needs its own symbol, e.g. "
+                    f"ca.{kind.__name__}.sym({p.name!r})"
+                )
+        for q in out[:i]:
+            if ca.depends_on(q.symbol, p.symbol):
+                raise ValueError(f"parameters {q.name!r} and {p.name!r} share the symbol "
+                                 f"{p.symbol}; give each parameter its own symbol")
     return out
 
 
@@ -118,7 +136,7 @@ def substitute(exprs: list, parameters: tuple[Parameter, ...], values: Sequence[
     return [None if e is None else next(done) for e in exprs]
 
 
-def values_of(problem: "Problem", values: Mapping[str, Any]) -> list[float]:
+def parameter_values(problem: "Problem", values: Mapping[str, Any]) -> list[float]:
     """Every parameter's value: the given ones (checked against the bounds), else defaults."""
     names = [p.name for p in problem.parameters]
     unknown = sorted(set(values) - set(names))
@@ -146,7 +164,7 @@ def at(problem: "Problem", values: Mapping[str, Any]) -> "Problem":
         if values:
             raise ValueError(f"problem {problem.name!r} has no parameters, got {sorted(values)}")
         return problem
-    vals = values_of(problem, values)
+    vals = parameter_values(problem, values)
     rhs, cost, output = substitute([problem.rhs, problem.cost, problem.output],
                                    problem.parameters, vals)
     label = ", ".join(f"{p.name}={v:g}" for p, v in zip(problem.parameters, vals))

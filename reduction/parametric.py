@@ -20,8 +20,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import problems
 from numpy.typing import ArrayLike
+
+import problems
+from problems.container import check_choice
 
 from .basis import Basis, check_rank
 from .greedy import compress_factors, riccati_factor
@@ -88,16 +90,14 @@ def parametric_basis(
     """
     from .methods import compute_basis
 
-    if method not in PARAMETRIC_METHODS:
-        raise ValueError(f"method must be one of {list(PARAMETRIC_METHODS)}, got {method!r}")
-    if weighting not in _WEIGHTINGS:
-        raise ValueError(f"weighting must be one of {list(_WEIGHTINGS)}, got {weighting!r}")
+    check_choice("method", method, PARAMETRIC_METHODS)
+    check_choice("weighting", weighting, _WEIGHTINGS)
     check_rank(rank, problem.n, what="states (the state dimension n)")
     samples = _samples(problem, samples)
     factors, tops, residuals, values = [], [], [], []
     for s in samples:
         q = problem.at(**s)
-        values.append(tuple(float(v) for v in problems.parametric.values_of(problem, s)))
+        values.append(tuple(float(v) for v in problems.parameter_values(problem, s)))
         if method == "Ricc":
             F, w, res = riccati_factor(q, **dict(options or {}))
             factors.append(F), tops.append(float(w[0])), residuals.append(res.residual)
@@ -176,7 +176,7 @@ class FixedParameter:
             raise ValueError(f"model must be the reduced model of the parametric problem "
                              f"{problem.name!r} (reduction.project of it); got a model of rank "
                              f"{model.rank} for n={model.full.n}")
-        v = np.array(problems.parametric.values_of(problem, values))
+        v = np.array(problems.parameter_values(problem, values))
         v.setflags(write=False)
         return cls(model=model, values=v)
 

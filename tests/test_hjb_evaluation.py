@@ -55,9 +55,9 @@ def test_policy_evaluation_keeps_the_preconditioner_while_it_works():
     import hjb.solver as solver
 
     p = manufactured(3)
-    kw = dict(discount=p.discount, progress=False, tol=1e-8)
-    a = hjb.solve(p.f, p.g, p.grid(9), p.controls, evaluation="direct", **kw)
-    b = hjb.solve(p.f, p.g, p.grid(9), p.controls, evaluation="krylov", **kw)
+    settings = hjb.GridSettings(progress=False, tol=1e-8)
+    a, b = (hjb.solve(p.f, p.g, p.grid(9), p.controls, discount=p.discount,
+                      settings=settings.replace(evaluation=e)) for e in ("direct", "krylov"))
     assert a.converged and b.converged
-    assert np.abs(a.values - b.values).max() <= 10 * kw["tol"] * b.dt * np.abs(a.values).max()
+    assert np.abs(a.values - b.values).max() <= 10 * settings.tol * b.dt * np.abs(a.values).max()
     assert solver.REBUILD_PRODUCTS < solver.MAX_PRODUCTS

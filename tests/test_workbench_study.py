@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+from workbench import GridHJB
 from workbench.cache import Cache
 from workbench.cli import load_target
 from workbench.report import findings
@@ -44,7 +45,7 @@ USER_FILE = textwrap.dedent('''
 ''')
 ARGS = ["--methods", "Ricc,POD", "--ranks", "1,2", "--grid", "21,9", "--controls", "11",
         "--T", "1", "--hold", "0.1", "--dt", "0.05"]
-SETTINGS = dict(methods=("Ricc", "POD"), ranks=(1, 2), grid=(21, 9), controls=11, T=1.0,
+SETTINGS = dict(methods=("Ricc", "POD"), ranks=(1, 2), hjb={1: GridHJB(21), 2: GridHJB(9)}, controls=11, T=1.0,
                 settings=StudySettings(hold=0.1, dt=0.05))
 
 
@@ -91,7 +92,8 @@ def test_study_of_a_user_problem_from_a_file(user):
     for m in ("Ricc", "POD"):
         for x in ("bump", "step"):
             assert all(c < doc["rows"]["uncontrolled"][x] for c in doc["rows"][m][x])
-    assert doc["settings"]["T"] == 1.0 and doc["settings"]["reduction"]["grid"] == [[1, 21], [2, 9]]
+    assert doc["settings"]["T"] == 1.0
+    assert [(r, e["nodes"]) for r, e in doc["settings"]["reduction"]["hjb"]] == [(1, 21), (2, 9)]
     report = (user.out / "report.md").read_text()
     for needle in ("## Closed-loop costs", "| HJB Ricc |", "open-loop optimum", "## Gap", "## Findings",
                    "## Figures", "## Settings"):
@@ -126,7 +128,7 @@ def test_study_function_on_a_local_cluster_started_by_the_test(user, problem_and
     few = dict(SETTINGS, methods=("Ricc",), settings=dataclasses.replace(
         SETTINGS["settings"], baselines=("LQR", "uncontrolled")))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        res = study(p, states, scheduler=cluster.scheduler_address, progress=False, **few)
+        res = study(p, states, jobs=cluster.scheduler_address, progress=False, **few)
     assert not any(r.cached for r in res.results)
     doc = res.to_json()
     assert list(doc["rows"]) == ["Ricc", "LQR", "uncontrolled"] and doc["gaps"] == {}
@@ -181,11 +183,12 @@ def _main(user, args, capsys, monkeypatch):
     (["--index-set", "hyperbolic"], r"--index-set goes with --degree N or N1,N2,\.\.\.; pass --degree too"),
     (["--degree", "x"], r"--degree 'x': pass N, N1,N2,\.\.\. or RANK:N\[:INDEX_SET\]"),
     (["--degree", "4,5,6"], r"--degree '4,5,6': pass one degree for all ranks or one per rank \(2 for ranks \[1, 2\]\)"),
+    # the options of the other solver are refused, not ignored (ARGS pass --grid)
     (["--solver", "polynomial", "--degree", "4:6"],
-     r"polynomial has no \(rank, degree, index_set\) entry for ranks \[1, 2\]"),
-    (["--degree", "2:4:cross"], r"polynomial\[2\] index_set must be one of \['total', 'hyperbolic'\], got 'cross'"),
+     r"--grid is the grid solver's nodes per axis; pass --solver grid or drop --grid"),
+    (["--degree", "2:4"], r"--degree is the polynomial solver's; pass --solver polynomial or drop --degree"),
     (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
-    (["--open-loop", "shoot"], r"open_loop_formulation must be one of \['auto', 'collocation', 'shooting'\], "
+    (["--open-loop", "shoot"], r"formulation must be one of \['auto', 'collocation', 'shooting'\], "
                                r"got 'shoot'"),
 ])
 def test_bad_arguments_exit_2_with_one_line_before_computing(user, args, message, capsys, monkeypatch):
@@ -295,3 +298,64 @@ def test_a_killed_parent_takes_its_workers_with_it(user, tmp_path):
     os.kill(proc.pid, signal.SIGKILL)  # the study process we started, by its id
     proc.communicate(timeout=60)
     _wait(lambda: not _session(proc.pid), 60, "the exit of the orphaned workers")
+
+
+# -- a parametric problem: studied at its parameters' defaults ------------------------------------
+PARAMETRIC_FILE = textwrap.dedent('''
+    import problems
+
+
+    def small():
+        return problems.parametric_burgers(n=8)
+
+
+    def x01(problem):
+        return {"x01": problem.initial_states["x01"]}
+''')
+FEW = dict(methods=("Ricc",), ranks=(1,), hjb={1: GridHJB(21)}, controls=11, T=1.0,
+           settings=StudySettings(hold=0.1, dt=0.05, baselines=("LQR", "uncontrolled")))
+
+
+@pytest.fixture(scope="module")
+def parametric():
+    import problems
+
+    p = problems.parametric_burgers(n=8)
+    return p, study(p, _x01(p), jobs=1, progress=False, **FEW)
+
+
+def _x01(problem):
+    return {"x01": problem.initial_states["x01"]}
+
+
+def test_a_parametric_problem_is_studied_at_its_defaults(parametric):
+    """``study`` of a parametric problem is the study of ``problem.at()``: the same numbers,
+    to the bit, as the problem built with the default values; other values via ``at``."""
+    import problems
+
+    p, res = parametric
+    assert res.name == "burgers[nu=0.2]" and res.problem.build().parameters == ()
+    nominal = problems.burgers(n=8)
+    nominal = study(nominal, _x01(nominal), jobs=1, progress=False, **FEW)
+    assert res.to_json()["rows"] == nominal.to_json()["rows"]
+    other = study(p.at(nu=0.25), _x01(p), jobs=1, progress=False, **FEW)
+    assert other.name == "burgers[nu=0.25]"
+    assert other.to_json()["rows"] == study(problems.burgers(n=8, nu=0.25), _x01(p), jobs=1, progress=False,
+                                            **FEW).to_json()["rows"]
+    assert other.to_json()["rows"] != res.to_json()["rows"]
+
+
+def test_a_parametric_problem_from_the_command_line(parametric, tmp_path):
+    p, res = parametric
+    shipped, _ = load_target("problems:parametric_burgers")
+    assert [a.name for a in shipped.parameters] == ["nu"]
+    (tmp_path / "tiny.py").write_text(PARAMETRIC_FILE)
+    _workbench("study", "tiny.py:small", "--initial-states", ":x01", "--methods", "Ricc", "--ranks", "1", "--grid", "21",
+               "--controls", "11", "--T", "1", "--hold", "0.1", "--dt", "0.05", "--jobs", "1",
+               "--out", tmp_path / "out", "--json", tmp_path / "doc.json", "--no-progress", cwd=tmp_path)
+    doc = json.loads((tmp_path / "doc.json").read_text())
+    assert doc["study"] == "burgers[nu=0.2]"
+    ours = res.to_json()["rows"]
+    for kind in ("Ricc", "LQR", "uncontrolled"):
+        assert doc["rows"][kind] == ours[kind]  # the same numbers as the API's, to the bit
+    assert {g["verdict"] for by_state in doc["gaps"].values() for g in by_state.values()} <= {"ok", "unbounded"}

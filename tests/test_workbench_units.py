@@ -5,6 +5,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import pytest
 import hjb
 import problems
 import reduction
+from workbench import GridHJB
 from workbench.feedback import HJBFeedback, outside_fraction
 from workbench.openloop import OpenLoopResult
 from workbench.problemspec import ProblemSpec
@@ -57,8 +59,8 @@ def test_feedback_from_solution_uses_the_basis_gradient_and_control_set(linear):
     model = reduction.project(p, b1)
     lo, hi = reduction.reduced_box(b1, 0.2)
     controls = np.linspace(-2, 2, 21)[:, None]
-    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41,)), controls, discount=p.discount,
-                    progress=False)
+    sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (41,)), controls,
+                    discount=p.discount, settings=hjb.GridSettings(progress=False))
     fb = HJBFeedback.from_solution(p, b1, sol)
     np.testing.assert_array_equal(fb.W, b1.W)
     np.testing.assert_array_equal(fb.controls, sol.controls)
@@ -140,35 +142,36 @@ def test_registry_is_lookup_and_validation():
 
 def test_registries_match_what_they_dispatch_to():
     from reduction.basis import BASIS_METHODS
-    from problems.simulate import SIMULATION_METHODS
+    from problems import SIMULATION_METHODS
 
-    from hjb.polynomial import MINIMIZERS as HJB_MINIMIZERS
-    from hjb.polyspace import INDEX_SETS as HJB_INDEX_SETS
-    from workbench.pipeline import HJB_FUNCTIONS
+    from workbench import GridHJB, PolynomialHJB
     from workbench.openloop import FORMULATIONS
     from workbench.registry import INDEX_SETS, MINIMIZERS, OPEN_LOOP_FORMULATIONS
 
     assert set(METHODS) == set(BASIS_METHODS)
-    assert HJB_FUNCTIONS[SOLVERS["grid"]] is hjb.solve
-    assert HJB_FUNCTIONS[SOLVERS["polynomial"]] is hjb.solve_polynomial
-    assert set(HJB_FUNCTIONS) == {SOLVERS[name] for name in SOLVERS}
-    assert MINIMIZERS.names == HJB_MINIMIZERS and INDEX_SETS.names == HJB_INDEX_SETS
-    assert OPEN_LOOP_FORMULATIONS.names == FORMULATIONS
+    assert SOLVERS["grid"] is GridHJB and SOLVERS["polynomial"] is PolynomialHJB
+    assert all(SOLVERS[name].solver == name for name in SOLVERS)
+    # the owners' lists, read (not copied): one list per concept
+    assert MINIMIZERS.names == tuple(hjb.MINIMIZERS) and INDEX_SETS.names == tuple(hjb.INDEX_SETS)
+    assert OPEN_LOOP_FORMULATIONS.names == tuple(FORMULATIONS)
+    assert MINIMIZERS.describe("exact") == hjb.MINIMIZERS["exact"]
     assert set(INTEGRATORS) <= set(SIMULATION_METHODS)
     for name in PROBLEMS:
         assert callable(PROBLEMS[name]) and PROBLEMS[name] is getattr(problems, name)
     for name in BASELINES:
         assert callable(BASELINES[name])
     with pytest.raises(ValueError, match=r"solver must be one of \['grid', 'polynomial'\], got 'polynomal'"):
-        ReductionSettings(solver="polynomal")
+        ReductionSettings().with_hjb("polynomal")
 
 
 # -- settings -----------------------------------------------------------------------------------
 def test_settings_validation_names_the_argument():
     with pytest.raises(ValueError, match=r"methods entry must be one of \['POD', 'PODadj', 'BT', 'Ricc'\], got 'PCA'"):
         ReductionSettings(methods=("PCA",))
-    with pytest.raises(ValueError, match=r"grid has no nodes-per-axis entry for ranks \[5\]"):
+    with pytest.raises(ValueError, match=r"hjb has no solver for ranks \[5\]"):
         ReductionSettings(ranks=(1, 5))
+    with pytest.raises(TypeError, match=r"hjb\[2\] must be a workbench.GridHJB or PolynomialHJB, got int"):
+        ReductionSettings(hjb={1: GridHJB(41), 2: 15, 3: GridHJB(9)})
     with pytest.raises(ValueError, match=r"box must be one of \['paper', 'trajectories'\]"):
         ReductionSettings(box="cube")
     with pytest.raises(ValueError, match=r"controls=\(lo, hi, count\) needs finite lo < hi"):
@@ -179,10 +182,14 @@ def test_settings_validation_names_the_argument():
         StudySettings(integrator="euler")
     with pytest.raises(ValueError, match=r"baselines entry must be one of"):
         StudySettings(baselines=("LQG",))
-    with pytest.raises(TypeError, match="hjb_options"):
-        ReductionSettings(hjb_options={"initial_policy": object()})
-    s = ReductionSettings(hjb_options={"tol": 1e-7, "interpolation": "linear"}, controls=(-1, 1, 5))
-    assert s.hjb_options == (("interpolation", "linear"), ("tol", 1e-7))
+    with pytest.raises(TypeError, match="settings must be an hjb.GridSettings, got PolynomialSettings"):
+        GridHJB(15, hjb.PolynomialSettings())
+    with pytest.raises(ValueError, match=r"nodes=1 must be an int >= 2"):
+        GridHJB(1)
+    fine = hjb.GridSettings(tol=1e-7, interpolation="linear", progress=False)
+    s = ReductionSettings(controls=(-1, 1, 5)).with_hjb(settings=fine)
+    assert all(e.settings == fine for _, e in s.hjb) and s.solver == "grid"
+    assert [e.nodes for _, e in s.hjb] == [41, 15, 9]  # the nodes per axis are kept
     assert s.controls == ((-1.0, 1.0, 5),)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.a = 0.3
@@ -195,13 +202,15 @@ def test_study_checks_its_arguments_before_computing():
     q = problems.advection_diffusion(n=11)
     with pytest.raises(ValueError, match=r"has no initial_states; pass initial_states="):
         study(dataclasses.replace(q, initial_states={}), dry_run=True)
-    with pytest.raises(ValueError, match=r"grid=\(41, 9\): pass one nodes-per-axis count"):
-        study(q, {"x": np.ones(11)}, ranks=(1, 2, 3), grid=(41, 9), dry_run=True)
+    with pytest.raises(ValueError, match=r"hjb has no solver for ranks \[3\]"):
+        study(q, {"x": np.ones(11)}, ranks=(1, 2, 3), hjb={1: GridHJB(41), 2: GridHJB(9)}, dry_run=True)
+    with pytest.raises(TypeError, match=r"hjb must be 'grid' or 'polynomial'"):
+        study(q, {"x": np.ones(11)}, hjb=15, dry_run=True)
     with pytest.raises(ValueError, match=r"jobs=0 must be a positive int"):
         study(q, {"x": np.ones(11)}, jobs=0, dry_run=True)
     with pytest.raises(TypeError, match="problem must be a problems.Problem"):
         study("burgers", dry_run=True)
-    assert study(q, {"x": np.ones(11)}, ranks=(1, 2), grid=(41, 9), dry_run=True) is None
+    assert study(q, {"x": np.ones(11)}, hjb={1: GridHJB(41), 2: GridHJB(9)}, dry_run=True) is None
 
 
 # -- problem specs --------------------------------------------------------------------------------
@@ -214,18 +223,97 @@ def test_problem_spec_rebuilds_the_same_problem_and_fingerprints_its_content(rng
     ps._BUILT.clear()  # a worker's view: only the payload
     q = spec.build()
     assert q is not p and q.n == p.n and list(q.initial_states) == list(p.initial_states)
+    assert q.mesh == p.mesh and q.name == p.name and q.discount == p.discount
     Y, U = rng.normal(size=(6, p.n)), rng.normal(size=(6, 1))
     np.testing.assert_array_equal(q.f(Y, U), p.f(Y, U))  # same operations, same bits
     np.testing.assert_array_equal(q.g(Y, U), p.g(Y, U))
+    np.testing.assert_array_equal(q.h(Y), p.h(Y))
     np.testing.assert_array_equal(q.linearize().A, p.linearize().A)
     assert ProblemSpec.from_problem(problems.burgers(n=15)).fingerprint == spec.fingerprint  # deterministic
     assert ProblemSpec.from_problem(problems.burgers(n=15, discount=0.5)).fingerprint != spec.fingerprint
     moved = dataclasses.replace(p, initial_states={"x01": 2 * p.initial_states["x01"]})
     assert ProblemSpec.from_problem(moved).fingerprint != spec.fingerprint
+    # what a report reads about the problem comes from the payload, nothing is built
     ps._BUILT.clear()
-    bad = dataclasses.replace(spec, payload=spec.payload[:-1] + bytes([spec.payload[-1] ^ 1]))
+    assert (spec.n, spec.discount, list(spec.initial_states)) == (p.n, p.discount, list(p.initial_states))
+    np.testing.assert_array_equal(spec.initial_states["x02"], p.initial_states["x02"])
+    assert not ps._BUILT
+    ps._BUILT.clear()
+    middle = len(spec.payload) // 2  # inside the stored arrays: the zip's checksum fails
+    bad = dataclasses.replace(spec, payload=spec.payload[:middle] + bytes([spec.payload[middle] ^ 1])
+                              + spec.payload[middle + 1:])
     with pytest.raises(ValueError, match=r"payload is corrupt|payload does not match its fingerprint"):
         bad.build()
+    other = dataclasses.replace(spec, payload=ProblemSpec.from_problem(moved).payload)
+    ps._BUILT.clear()
+    with pytest.raises(ValueError, match=r"payload does not match its fingerprint"):
+        other.build()
+
+
+def test_problem_spec_is_the_saved_file_without_pickle(tmp_path):
+    """The payload is the container problems.save writes (read with allow_pickle=False), the
+    fingerprint the digest of its content; the module uses no pickle."""
+    import io
+
+    import workbench.problemspec as ps
+    from problems import problem_state
+    from problems.container import content_digest
+
+    p = problems.burgers(n=9)
+    spec = ProblemSpec.from_problem(p)
+    with np.load(io.BytesIO(spec.payload), allow_pickle=False) as data:
+        assert "__header__" in data.files and data["casadi"].dtype == np.uint8
+    assert spec.fingerprint == content_digest("Problem", *problem_state(p, mesh=True))
+    (tmp_path / "p.npz").write_bytes(spec.payload)
+    q = problems.load(tmp_path / "p.npz")
+    assert q.mesh == p.mesh and ProblemSpec.from_problem(q).fingerprint == spec.fingerprint
+    assert ProblemSpec.from_problem(problems.load(problems.save(p, tmp_path / "again.npz"))).fingerprint \
+        == spec.fingerprint
+    source = pathlib.Path(ps.__file__).read_text()
+    assert "import pickle" not in source and "pickle." not in source
+    mesh_like = types.SimpleNamespace(n=p.n)  # a Problem takes it; a file cannot hold it
+    with pytest.raises(TypeError, match=r"mesh of type SimpleNamespace: only \['Mesh1D', 'Mesh2D'\]"):
+        ProblemSpec.from_problem(dataclasses.replace(p, mesh=mesh_like))
+
+
+def _numbers_in_a_worker(spec, Y, U):
+    import workbench.problemspec as ps
+
+    assert not ps._BUILT  # a fresh process: the problem comes from the payload
+    q = spec.build()
+    return q.f(Y, U), q.g(Y, U), q.at(nu=0.25).f(Y, U), q.linearize().A
+
+
+def test_a_worker_process_rebuilds_the_same_numbers_to_the_last_bit(rng):
+    import concurrent.futures
+    import multiprocessing
+
+    p = problems.parametric_burgers(n=12)
+    spec = ProblemSpec.from_problem(p)
+    Y, U = rng.normal(size=(4, p.n)), rng.normal(size=(4, 1))
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        got = pool.submit(_numbers_in_a_worker, spec, Y, U).result(timeout=120)
+    for a, b in zip(got, (p.f(Y, U), p.g(Y, U), p.at(nu=0.25).f(Y, U), p.linearize().A)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_problem_spec_of_a_parametric_problem_keeps_its_parameters(rng):
+    import workbench.problemspec as ps
+
+    p = problems.parametric_burgers(n=8, coefficient=(4.0, 6.0))
+    spec = ProblemSpec.from_problem(p)  # was: CasADi's "variables [nu] are free"
+    ps._BUILT.clear()
+    q = spec.build()
+    assert [(a.name, a.default, a.bounds) for a in q.parameters] == [
+        (a.name, a.default, a.bounds) for a in p.parameters]
+    Y, U = rng.normal(size=(5, p.n)), rng.normal(size=(5, 1))
+    for values in ({}, {"nu": 0.25}, {"nu": 0.1, "coefficient": 6.0}):
+        np.testing.assert_array_equal(q.at(**values).f(Y, U), p.at(**values).f(Y, U))
+        np.testing.assert_array_equal(q.at(**values).g(Y, U), p.at(**values).g(Y, U))
+    assert ProblemSpec.from_problem(problems.parametric_burgers(n=8, coefficient=(4.0, 6.0))).fingerprint \
+        == spec.fingerprint
+    wider = problems.parametric_burgers(n=8, nu=(0.1, 0.4), coefficient=(4.0, 6.0))
+    assert ProblemSpec.from_problem(wider).fingerprint != spec.fingerprint  # the ranges are content
 
 
 # -- the import boundary --------------------------------------------------------------------------

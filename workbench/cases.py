@@ -20,7 +20,7 @@ import numpy as np
 
 from .problemspec import ProblemSpec
 from .registry import BASELINES
-from .settings import OMIT_DEFAULT, ReductionCase, check_positive, plain
+from .settings import ReductionCase, check_positive, plain
 
 __all__ = ["StudyCase", "BaselineCase", "ValueTest", "run_case", "run_baseline", "run_any"]
 
@@ -80,8 +80,8 @@ class BaselineCase:
     ``'LQR'``: the full-order LQR law of the linearization, unbounded, held;
     ``'LQR_snapped'``: the same law snapped to the control set ``controls``;
     ``'uncontrolled'``; ``'open_loop'``: bounded, piecewise constant on ``intervals`` equal
-    intervals (:func:`workbench.open_loop_optimum` with ``formulation``: Radau collocation,
-    ``elements`` per interval, ``degree``, Ipopt; or single shooting, L-BFGS-B).
+    intervals (:func:`workbench.open_loop_optimum` with the settings ``open_loop``: Radau
+    collocation and Ipopt, or single shooting and L-BFGS-B).
     """
 
     problem: ProblemSpec
@@ -93,11 +93,7 @@ class BaselineCase:
     integrator: str
     controls: tuple = ()
     intervals: int = 0
-    elements: int = 1
-    degree: int = 3
-    ipopt_tol: float = 1e-8
-    ipopt_max_iter: int = 500
-    formulation: str = dataclasses.field(default="auto", metadata=OMIT_DEFAULT)
+    open_loop: Any = None  # workbench.OpenLoopSettings of the 'open_loop' row
 
 
 # -- runners (pure functions of a case; they run in worker processes) ----------------------
@@ -124,6 +120,8 @@ def _value_numbers(case: StudyCase, red, sol) -> tuple[dict, dict]:
     u_red = pe.reduced_lqr.feedback(basis.reduce(X))
     lo_u = np.array([c[0] for c in case.reduction.controls])
     hi_u = np.array([c[1] for c in case.reduction.controls])
+    # where in the paper's box [-a |w_i|_1, a |w_i|_1] (a of the case) the test states' W'x lie
+    fraction = np.abs(basis.reduce(X)) / reduction.reduced_box(basis, case.reduction.a, max_lift=np.inf)[1]
     numbers = dict(
         hjb_error=float(np.mean(np.abs(v - pe.full) / pe.full)),
         projection_error=pe.mean,
@@ -134,6 +132,8 @@ def _value_numbers(case: StudyCase, red, sol) -> tuple[dict, dict]:
         saturated=float(np.mean(np.any((u_red < lo_u) | (u_red > hi_u), axis=1))),
         reduced_are_residual=pe.reduced_lqr.residual,
         full_are_residual=full.residual,
+        box_fraction_max=float(fraction.max()),
+        box_fraction_mean=float(fraction.mean()),
     )
     arrays = dict(v_hjb=v, v_exact=pe.full, v_reduced=pe.reduced, ei_hjb=v_e,
                   ei_exact=pe_e.full, ei_reduced=pe_e.reduced,
@@ -150,7 +150,9 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
         Per state: ``cost``, ``max_control``, ``bounded`` (the control stayed in the
         problem's bounds), ``outside`` (fraction of the held samples whose ``W'x`` is outside
         the box), simulation seconds and status; the box, HJB diagnostics, timings; with a
-        value test its errors.
+        value test its errors, and ``box_fraction_max`` / ``box_fraction_mean``: max and mean
+        of ``|(W'x)_i| / (a |w_i|_1)`` over its test states and components (where in the
+        paper's box their reduced coordinates lie).
     arrays : dict
         ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
         (Euclidean norm of the state); with a value test the values at the test states.
@@ -247,10 +249,9 @@ def open_loop_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
     lq = full_lqr(case.problem)
     guess = problems.simulate(p, x0, case.T, feedback=linear_law(lq.K), method=case.integrator,
                               dt=case.dt)
-    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals, elements=case.elements,
-                            degree=case.degree, initial_guess=guess if guess.success else None,
-                            dt=case.dt, tol=case.ipopt_tol, max_iter=case.ipopt_max_iter,
-                            formulation=case.formulation)
+    res = open_loop_optimum(p, x0, case.T, intervals=case.intervals,
+                            initial_guess=guess if guess.success else None, dt=case.dt,
+                            settings=case.open_loop)
     numbers = dict(objective=res.objective, success=res.success, status=res.status,
                    iterations=res.iterations, solve_time=res.solve_time, message=res.message,
                    formulation=res.formulation)

@@ -27,10 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+import hjb
 import problems
-from hjb.affine import split
-from problems.integrators import FastCall
-from hjb.polynomial import MINIMIZERS
+from problems import FastCall
 
 __all__ = ["HJBFeedback", "outside_fraction", "linear_feedback"]
 
@@ -152,11 +151,21 @@ class HJBFeedback:
                              f"{U.shape}{hint}")
         if not np.all(np.isfinite(U)):
             raise ValueError("controls contains NaN or inf; pass finite control values")
+        lo, hi = self.problem.control_bounds
+        slack = 1e-9 * np.maximum(1.0, np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0)),
+                                                  np.abs(np.where(np.isfinite(hi), hi, 0))))
+        outside = np.flatnonzero(np.any((U < lo - slack) | (U > hi + slack), axis=1))
+        if outside.size:
+            k = int(outside[0])
+            raise ValueError(
+                f"controls[{k}]={U[k].tolist()} is outside the control bounds of problem "
+                f"{self.problem.name!r} (lo={np.asarray(lo).tolist()}, hi={np.asarray(hi).tolist()}; "
+                f"{outside.size} of {U.shape[0]} controls): the feedback would apply inputs the "
+                "problem excludes; pass controls within the bounds (solve the HJB on them)")
         if not callable(self.gradient):
             raise TypeError(f"gradient must be a callable (N, l) -> (N, l), got "
                             f"{type(self.gradient).__name__}")
-        if self.minimizer not in MINIMIZERS:
-            raise ValueError(f"minimizer must be one of {list(MINIMIZERS)}, got {self.minimizer!r}")
+        problems.check_choice("minimizer", self.minimizer, hjb.MINIMIZERS)
         if self.minimizer == "exact":
             object.__setattr__(self, "_control_cost", self.problem.control_affine_cost())
 
@@ -224,6 +233,15 @@ class HJBFeedback:
             Yk[:] = Y[i]
             F = self._f_all(Yk, self.controls).reshape(K, n)
             H[i] = F @ dv[i] + self._g_all(Yk, self.controls)
+        bad = np.flatnonzero(~np.all(np.isfinite(H), axis=1))
+        if bad.size:  # argmin over NaN would return the first control
+            i = int(bad[0])
+            raise ValueError(
+                f"the Hamiltonian f(y, u) . Dv + g(y, u) is not finite at Y[{i}] (|y|_inf = "
+                f"{np.max(np.abs(Y[i])):.3g}) for {int(np.sum(~np.isfinite(H[i])))} of {K} "
+                f"controls ({bad.size} of {N} states): f or g overflows there; pass states "
+                "where the problem's f and g are finite"
+            )
         k = np.argmin(H, axis=1)
         return self.controls[k], H[np.arange(N), k]
 
@@ -231,7 +249,7 @@ class HJBFeedback:
         """Exact minimizer over the controls' bounding box and the minimized Hamiltonian."""
         lo_u, hi_u = self.controls.min(axis=0), self.controls.max(axis=0)
         half = 0.5 * (hi_u - lo_u)
-        parts = split(self.problem.f, self.problem.g, Y, self._control_cost,
+        parts = hjb.affine_split(self.problem.f, self.problem.g, Y, self._control_cost,
                       scale=np.where(half > 0, half, 1.0), check=False)
         U = parts.minimize(dv, lo_u, hi_u)
         return U, (parts.f(U) * dv).sum(axis=1) + parts.g(U)
