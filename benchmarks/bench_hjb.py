@@ -414,6 +414,74 @@ def study_kernel() -> None:
                   flush=True)
 
 
+# ----- the paper's l = 4 cases (Table 1 and Table 2 of `python -m workbench paper`) ---------
+def paper_l4_case(table: str, method: str):
+    """The reduced HJB of one l = 4 row of the paper run: model, box, controls, settings."""
+    import dataclasses
+
+    from workbench.paper.settings import (table1_problem, table1_settings, table2_problem,
+                                          table2_settings)
+    from workbench.pipeline import control_set, hjb_box, reduce_case
+    from workbench.problemspec import ProblemSpec
+
+    settings, problem = ((table1_settings, table1_problem) if table == "1" else
+                         (table2_settings, table2_problem))
+    settings = settings()
+    spec = ProblemSpec.from_problem(problem())
+    case = next(c for c in settings.cases(spec)
+                if c.reduction.method == method and c.reduction.rank == 4)
+    rc = case.reduction
+    red = reduce_case(rc)
+    lo, hi = hjb_box(rc, red.basis, states=case.box_states, T=case.T)
+    grid = hjb.Grid.uniform(lo, hi, [rc.hjb.nodes] * 4)
+    return dict(f=red.model.f, g=red.model.g, grid=grid, controls=control_set(rc),
+                discount=red.problem.discount,
+                settings=dataclasses.replace(rc.hjb.settings, progress=False))
+
+
+PAPER_L4 = [("1", m) for m in ("POD", "PODadj", "BT", "Ricc")] + [
+    ("2", m) for m in ("Ricc", "POD", "BT", "PODadj")]
+
+
+def run_paper_l4(table: str, method: str) -> dict:
+    """One solve of a paper l = 4 case (warm kernels): time, products per evaluation."""
+    warm = hjb.testing.linear_quadratic([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2), [[1.0]])
+    hjb.solve(warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
+              settings=hjb.GridSettings(progress=False, evaluation="krylov"))
+    c = paper_l4_case(table, method)
+    t = time.perf_counter()
+    sol = hjb.solve(c["f"], c["g"], c["grid"], c["controls"], discount=c["discount"],
+                    settings=c["settings"])
+    wall = time.perf_counter() - t
+    return dict(case=f"Table {table} {method} l=4", nodes=c["grid"].size,
+                controls=len(c["controls"]), wall=wall, converged=sol.converged,
+                iterations=sol.iterations, products=list(sol.details.krylov_products),
+                improve=sol.timings.improve, evaluate=sol.timings.evaluate,
+                steps=sol.timings.steps, residual=float(sol.residuals[-1]),
+                values=np.asarray(sol.values).ravel()[::97].tolist())
+
+
+def paper_l4_study(names: list[str] | None = None) -> None:
+    """Every Table 1 and 2 l = 4 grid solve of the paper run, one process each."""
+    rows = []
+    for table, method in PAPER_L4:
+        if names and f"{table}-{method}" not in names:
+            continue
+        out = subprocess.run([sys.executable, __file__, "--one-paper", f"{table},{method}"],
+                             capture_output=True, text=True, check=True)
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(f"  done {rows[-1]['case']}: {rows[-1]['wall']:.1f} s", file=sys.stderr, flush=True)
+    head = (f"{'case':<20}{'nodes':>7}{'K':>5}{'iter':>6}{'wall s':>8}{'improve':>9}"
+            f"{'evaluate':>9}{'steps':>7}{'conv':>6}  Krylov products per evaluation (max)")
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        p = r["products"]
+        print(f"{r['case']:<20}{r['nodes']:>7}{r['controls']:>5}{r['iterations']:>6}"
+              f"{r['wall']:>8.1f}{r['improve']:>9.1f}{r['evaluate']:>9.1f}{r['steps']:>7.1f}"
+              f"{'yes' if r['converged'] else 'NO':>6}  {p} ({max(p) if p else 0})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="l = 2, 3 only, 5 s baseline budget")
@@ -426,7 +494,18 @@ def main() -> None:
                              "vs stored")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     parser.add_argument("--one-memory", help=argparse.SUPPRESS)
+    parser.add_argument("--paper", nargs="?", const="",
+                        help="the paper run's l = 4 grid solves (Table 1 and 2; optionally "
+                             "comma-separated table-method names, e.g. 2-POD,1-Ricc): time and "
+                             "Krylov products per evaluation")
+    parser.add_argument("--one-paper", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.one_paper:
+        print(json.dumps(run_paper_l4(*args.one_paper.split(","))))
+        return
+    if args.paper is not None:
+        paper_l4_study([n for n in args.paper.split(",") if n])
+        return
     if args.one_memory:
         l, nodes, K, storage, out = args.one_memory.split(",")
         print(json.dumps(run_memory_case(int(l), int(nodes), int(K), storage, out)))

@@ -64,6 +64,9 @@ class GridDetails:
         iteration).
     linear_solves : int
         Policy evaluations (0 for value iteration).
+    krylov_products : tuple of int, default ()
+        Matrix-vector products of each Krylov policy evaluation, in order (empty for
+        ``"direct"`` and value iteration).
     """
 
     dt: float
@@ -72,6 +75,7 @@ class GridDetails:
     storage: str
     evaluation: str
     linear_solves: int
+    krylov_products: tuple = ()
 
 
 @dataclass(frozen=True)

@@ -641,6 +641,7 @@ class _Log:
     sweeps: int = 0  # value-iteration sweeps
     solves: int = 0
     products: int = 0
+    per_solve: list = field(default_factory=list)  # Krylov products of each evaluation
     restarts: int = 0
     failure: str = ""  # why the last failed policy evaluation failed
     note: str = ""
@@ -694,6 +695,8 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 log.solves += 1
                 log.evaluate += time.perf_counter() - t
             log.products += products
+            if solver == "krylov":
+                log.per_solve.append(int(products))
             if products > REBUILD_PRODUCTS:
                 precond = None
             if V_new is None:
@@ -845,4 +848,5 @@ def _finish(common, stage, V, policy, log, how, details, *, setup, t_steps, repo
                    residuals=hist, message=message,
                    timings=Timings(setup=setup, steps=t_steps, improve=log.improve,
                                    evaluate=log.evaluate, total=total),
-                   details=dataclasses.replace(details, linear_solves=log.solves))
+                   details=dataclasses.replace(details, linear_solves=log.solves,
+                                               krylov_products=tuple(log.per_solve)))
