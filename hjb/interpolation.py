@@ -119,6 +119,35 @@ def _contract(values, first, offsets, w, width, buf):
     return buf[0]
 
 
+@nb.njit(cache=True, inline="always")
+def _expand(w, naxes, width, wexp):
+    """Tensor weights of axes ``0 .. naxes - 1``: ``wexp[c] = prod_d w[d, digit_d(c)]``.
+
+    Expanded in place, back to front, with the width's loop written out (a loop over a
+    runtime width of 2 or 4 cost more than the 4**l multiply-adds of the contraction).
+    """
+    wexp[0] = 1.0
+    count = 1
+    if width == 4:
+        for d in range(naxes):
+            w0, w1, w2, w3 = w[d, 0], w[d, 1], w[d, 2], w[d, 3]
+            for j in range(count - 1, -1, -1):
+                wj = wexp[j]
+                wexp[4 * j + 3] = wj * w3
+                wexp[4 * j + 2] = wj * w2
+                wexp[4 * j + 1] = wj * w1
+                wexp[4 * j] = wj * w0
+            count *= 4
+    else:
+        for d in range(naxes):
+            w0, w1 = w[d, 0], w[d, 1]
+            for j in range(count - 1, -1, -1):
+                wj = wexp[j]
+                wexp[2 * j + 1] = wj * w1
+                wexp[2 * j] = wj * w0
+            count *= 2
+
+
 # Each kernel: a serial "block" over points [start, stop) and a parallel driver over blocks.
 @nb.njit(cache=True)
 def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
@@ -154,14 +183,7 @@ def _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights
     wexp = np.empty(nstencil)
     for p in range(start, stop):
         first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
-        wexp[0] = 1.0
-        count = 1
-        for d in range(l):
-            for j in range(count - 1, -1, -1):  # expand in place, back to front
-                wj = wexp[j]
-                for k in range(width - 1, -1, -1):
-                    wexp[j * width + k] = wj * w[d, k]
-            count *= width
+        _expand(w, l, width, wexp)
         for c in range(nstencil):
             cols[p, c] = first + offsets[c]
             weights[p, c] = wexp[c]
@@ -238,14 +260,7 @@ def _min_block(values, feet, costs, beta, geometry, current, out, start, stop):
             for d in range(l):
                 first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d], width,
                                             w[d]) * strides[d]
-            wexp[0] = 1.0
-            count = 1
-            for d in range(l - 1):
-                for j in range(count - 1, -1, -1):  # expand in place, back to front
-                    wj = wexp[j]
-                    for m in range(width - 1, -1, -1):
-                        wexp[j * width + m] = wj * w[d, m]
-                count *= width
+            _expand(w, l - 1, width, wexp)
             if first != cached:  # the stencil's values, one contiguous column per last-axis node
                 cached = first
                 for j in range(rows):
