@@ -234,13 +234,17 @@ def _axis_weights_only(x, lo, inv_dx, n, width, w):
 
 
 @nb.njit(cache=True, fastmath={"contract", "reassoc"})
-def _min_block(values, feet, costs, beta, geometry, current, out, start, stop):
+def _min_block(values, feet, costs, beta, geometry, current, window, out, start, stop):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
     # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
+    # window > 0: first the controls current[i] +- window and every (2 window + 1)-th
+    # other one; all the others only if the minimum of those is on an inner edge of the
+    # window or outside it (or all are NaN).
     # Per pair: the tensor weights of all axes but the last (width**(l-1) products), then
     # width independent multiply-add chains over the stencil's rows (contiguous in the last
-    # axis: SIMD-friendly), then one dot with the last axis' weights.
+    # axis: SIMD-friendly), then one dot with the last axis' weights. The stencil's values
+    # are gathered only when its first node changes (rarely from one control to the next).
     lo, inv_dx, shape, strides, width, offsets = geometry
     qmin, argmin, qcur = out
     K, l = feet.shape[1], feet.shape[2]
@@ -255,41 +259,59 @@ def _min_block(values, feet, costs, beta, geometry, current, out, start, stop):
     for i in range(start, stop):
         best = np.nan
         kbest = -1
-        for k in range(K):
-            first = 0
-            for d in range(l):
-                first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d], width,
-                                            w[d]) * strides[d]
-            _expand(w, l - 1, width, wexp)
-            if first != cached:  # the stencil's values, one contiguous column per last-axis node
-                cached = first
-                for j in range(rows):
-                    b = first + row[j]
-                    for m in range(width):
-                        stencil[m, j] = values[b + m]
-            wl = w[l - 1]
-            interp = 0.0
-            for m in range(width):
-                col = stencil[m]
-                acc = 0.0
-                for j in range(rows):
-                    acc += wexp[j] * col[j]
-                interp += wl[m] * acc
-            q = beta * interp + costs[i, k]
-            if q < best or (kbest < 0 and q == q):
-                best = q
-                kbest = k
-            if k == current[i]:
-                qcur[i] = q
+        c = current[i]
+        k0, k1 = 0, K
+        if window > 0 and 0 <= c < K:
+            k0, k1 = max(0, c - window), min(K, c + window + 1)
+        step = 2 * window + 1
+        for part in range(5):
+            if part == 0:
+                a, b, by = k0, k1, 1
+            elif part == 1:  # every step-th control outside the window
+                if window == 0:
+                    break
+                a, b, by = (k1 + step - 1) // step * step, K, step
+            elif part == 2:
+                a, b, by = 0, k0, step
+            elif part == 3:
+                if not (kbest < 0 or kbest < k0 + (k0 > 0) or kbest > k1 - 1 - (k1 < K)):
+                    break  # the minimum is inside the window: a local minimum, kept
+                a, b, by = 0, k0, 1
+            else:
+                a, b, by = k1, K, 1
+            for k in range(a, b, by):
+                first = 0
+                for d in range(l):
+                    first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d],
+                                                width, w[d]) * strides[d]
+                _expand(w, l - 1, width, wexp)
+                if first != cached:  # one contiguous column per last-axis node
+                    cached = first
+                    for j in range(rows):
+                        bj = first + row[j]
+                        for m in range(width):
+                            stencil[m, j] = values[bj + m]
+                interp = 0.0
+                for m in range(width):
+                    acc = 0.0
+                    for j in range(rows):
+                        acc += wexp[j] * stencil[m, j]
+                    interp += w[l - 1, m] * acc
+                q = beta * interp + costs[i, k]
+                if q < best or (kbest < 0 and q == q):
+                    best = q
+                    kbest = k
+                if k == c:
+                    qcur[i] = q
         qmin[i] = best
         argmin[i] = kbest
 
 
 @nb.njit(cache=True, parallel=True)
-def _min_parallel(values, feet, costs, beta, geometry, current, out, nblocks):
+def _min_parallel(values, feet, costs, beta, geometry, current, window, out, nblocks):
     n = feet.shape[0]
     for blk in nb.prange(nblocks):
-        _min_block(values, feet, costs, beta, geometry, current, out,
+        _min_block(values, feet, costs, beta, geometry, current, window, out,
                    blk * n // nblocks, (blk + 1) * n // nblocks)
 
 
@@ -434,7 +456,7 @@ class Interpolator:
         return apply
 
     def min_over_controls(self, values: ArrayLike, feet: np.ndarray, costs: np.ndarray, beta: float,
-                          current: np.ndarray | None = None
+                          current: np.ndarray | None = None, *, window: int = 0
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Minimum over k of ``beta * I[V](feet[:, k]) + costs[:, k]``.
 
@@ -448,6 +470,12 @@ class Interpolator:
             Discount factor of one step, ``exp(-discount * dt)``.
         current : ndarray of int, shape (n,), optional
             A control index per point whose Q-value is returned as well.
+        window : int, default 0
+            0: every control. ``w > 0``: the controls ``current - w .. current + w`` (indices
+            into the K controls, clipped) and every ``(2 w + 1)``-th other one first, and
+            all the others only at points whose minimum over those lies on an inner edge of
+            that window or outside it (or where all are NaN): exact unless Q has a second,
+            lower minimum narrower than the window (for a sorted 1-D control set).
 
         Returns
         -------
@@ -466,9 +494,11 @@ class Interpolator:
             raise ValueError(f"feet must have shape (n, K, {self.grid.ndim}) and costs (n, K), "
                              f"got {feet.shape} and {costs.shape}")
         cur = np.full(n, -1, dtype=np.int64) if current is None else np.asarray(current, np.int64)
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 0:
+            raise ValueError(f"window={window!r} must be an int >= 0 (0: every control)")
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
         _launch(_min_block, _min_parallel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
-                v, feet, costs, float(beta), self._args, cur, (qmin, argmin, qcur))
+                v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur

@@ -163,6 +163,15 @@ class GridSettings(_Settings):
         ``initial_policy(X) -> U`` of shape (n, m), snapped to the nearest control; replaces
         the LQR policy of the linearization at the equilibrium. For ``discount = 0`` it must
         stabilize the equilibrium. A starting point only: not saved, not in :meth:`to_dict`.
+    control_window : int, optional
+        Policy iteration with a sorted 1-D control set: after the first step, an
+        improvement searches the controls within this many indices of the current one,
+        and all of them only at nodes where that window's minimum is on its inner edge;
+        convergence is always confirmed by an improvement over every control, so the
+        solve meets the same residual ``tol``. Default ``max(2, K // 64)`` for K controls;
+        0 searches every control in every step. Other control sets (m > 1, unsorted)
+        always search every control. It changes the path, not the fixed point: not in
+        :meth:`to_dict`.
     """
 
     method: str = "policy"
@@ -179,6 +188,7 @@ class GridSettings(_Settings):
     progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
+    control_window: int | None = field(default=None, compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
         from .interpolation import INTERPOLATIONS
@@ -202,6 +212,8 @@ class GridSettings(_Settings):
         set_("memory_limit", _number("memory_limit", self.memory_limit))
         set_("max_iterations", _count("max_iterations", self.max_iterations, optional=True))
         set_("progress", _flag("progress", self.progress))
+        set_("control_window", _count("control_window", self.control_window, optional=True,
+                                      least=0))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "
                             f"{type(self.initial_policy).__name__}")
@@ -269,6 +281,7 @@ class PolynomialSettings(_Settings):
     progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
+    control_window: int | None = field(default=None, compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
         from .polynomial import MINIMIZERS, SAMPLINGS, WEIGHTINGS

@@ -114,6 +114,7 @@ class _Stage:
     pinned: int | None  # node where V = 0 is imposed (discount = 0)
     pinned_control: int | None
     budget: _Budget
+    window: int = 0  # control_window of the local improvements (0: every control)
 
     @property
     def storage(self) -> str:
@@ -138,9 +139,10 @@ class _Stage:
         return F, C
 
     def minimize(self, V: np.ndarray, current: np.ndarray | None = None, *,
-                 columns: bool = False):
+                 columns: bool = False, window: int = 0):
         """Min over the controls of the Q-values; with ``columns`` also the feet and costs of
-        the argmin and of ``current`` per node, ``(Y_arg, c_arg, Y_cur, c_cur)``."""
+        the argmin and of ``current`` per node, ``(Y_arg, c_arg, Y_cur, c_cur)``. ``window``:
+        of :meth:`Interpolator.min_over_controls` (needs ``current``)."""
         N, l = self.nodes.shape
         qmin, arg, qcur = np.empty(N), np.empty(N, dtype=np.int64), np.full(N, np.nan)
         cols = (np.empty((N, l)), np.empty(N), np.empty((N, l)), np.empty(N)) if columns else None
@@ -149,7 +151,8 @@ class _Stage:
             self.budget.check()
             F, C = self.block(s)
             cur = None if current is None else current[s]
-            q, a, qc = self.interp.min_over_controls(V, F, C, self.beta, current=cur)
+            q, a, qc = self.interp.min_over_controls(V, F, C, self.beta, current=cur,
+                                                     window=window if cur is not None else 0)
             if p is not None and s.start <= p < s.stop:
                 q[p - s.start] = qc[p - s.start] = 0.0
                 a[p - s.start] = self.pinned_control
@@ -319,6 +322,16 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
     if discount > 0:
         return greedy(), f"the greedy policy argmin_u g ({reason})"
     return None, reason
+
+
+def _control_window(controls: np.ndarray, given: int | None) -> int:
+    """The local improvements' window: ``given`` (default ``max(2, K // 64)``) for a
+    strictly increasing 1-D control set, else 0 (every control)."""
+    K, m = controls.shape
+    if m != 1 or K < 2 or not np.all(np.diff(controls[:, 0]) > 0):
+        return 0
+    w = max(2, K // 64) if given is None else int(given)
+    return w if 2 * w + 1 < K else 0
 
 
 def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
@@ -559,7 +572,7 @@ def solve(
     stage = _Stage(f=f, g=g, grid=grid, controls=controls, nodes=nodes, interp=interp, dt=dt,
                    discount=discount, scheme=scheme, beta=beta, feet=feet, costs=costs,
                    pinned=pinned, pinned_control=None if pinned is None else eq.control_index,
-                   budget=budget)
+                   budget=budget, window=_control_window(controls, settings.control_window))
     report = _Progress(progress, t0, method)
     setup = time.perf_counter() - t0 - t_steps
 
@@ -676,6 +689,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     res, changed, first = np.inf, True, np.nan
     phase = "policy iteration"
     precond = None  # the Krylov evaluation's preconditioner, kept while it works
+    full = True  # the first improvement searches every control
     try:
         Y, c = stage.columns(policy)
         while True:
@@ -718,14 +732,21 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             log.note = note
             log.steps += 1
             t = time.perf_counter()
+            # Local improvement (stage.window) after the first step, unless the last local
+            # one changed nothing; a residual <= tol is confirmed over every control.
+            window = 0 if full else stage.window
             try:
-                qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True)
+                qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True, window=window)
+                res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
+                if window and res <= tol and np.all(np.isfinite(qmin)):
+                    window = 0
+                    qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True)
+                    res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
             finally:
                 log.improve += time.perf_counter() - t
             if not np.all(np.isfinite(qmin)):
                 log.stop(phase, log.steps, "steps", "non-finite", res, first)
                 return V, policy
-            res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
             first = res if np.isnan(first) else first
             log.residuals.append(res)
             report(len(log.residuals), res, phase=phase)
@@ -734,6 +755,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
             changed = bool(np.any(better))
+            full = bool(window) and not changed
             policy = np.where(better, arg, policy)
             Y = np.where(better[:, None], cols[0], cols[2])
             c = np.where(better, cols[1], cols[3])

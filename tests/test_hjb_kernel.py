@@ -53,3 +53,35 @@ def test_nan_foot_gives_nan_only_where_every_control_is_nan():
     q, arg, _ = interp.min_over_controls(V, feet, costs, 1.0, current=current)
     assert np.isnan(q[1]) and arg[1] == -1
     assert np.all(np.isfinite(q[[0, 2, 3]])) and arg[2] in (1, 2)
+
+
+def test_window_search_is_bounded_by_the_full_search_and_the_current_control():
+    interp, V, feet, costs, current = _inputs(3, "cubic", K=41)
+    full = interp.min_over_controls(V, feet, costs, 0.97, current=current)
+    local = interp.min_over_controls(V, feet, costs, 0.97, current=current, window=3)
+    np.testing.assert_array_equal(local[2], full[2])  # the current control's Q-value
+    assert np.all(full[0] <= local[0]) and np.all(local[0] <= local[2])
+    # from the argmin, a window search returns the full search's minimum
+    again = interp.min_over_controls(V, feet, costs, 0.97, current=full[1], window=3)
+    np.testing.assert_array_equal(again[0], full[0])
+    np.testing.assert_array_equal(again[1], full[1])
+
+
+def test_window_must_be_a_nonnegative_int():
+    interp, V, feet, costs, current = _inputs(2, "linear", n=4, K=3)
+    with pytest.raises(ValueError, match="window=-1"):
+        interp.min_over_controls(V, feet, costs, 1.0, current=current, window=-1)
+
+
+def test_local_improvements_reach_the_full_search_fixed_point():
+    from hjb.testing import manufactured
+
+    p = manufactured(2)
+    settings = hjb.GridSettings(progress=False, tol=1e-8)
+    a, b = (hjb.solve(p.f, p.g, p.grid(15), p.controls, discount=p.discount,
+                      settings=settings.replace(control_window=w)) for w in (0, None))
+    assert a.converged and b.converged
+    assert np.abs(a.values - b.values).max() <= 10 * settings.tol * a.dt * np.abs(a.values).max()
+    with pytest.raises(ValueError, match="control_window=-2"):
+        hjb.GridSettings(control_window=-2)
+    assert "control_window" not in hjb.GridSettings().to_dict()
