@@ -414,6 +414,100 @@ def study_kernel() -> None:
                   flush=True)
 
 
+# ----- the improvement sweep against the machine's roofline ---------------------------------
+def sweep_flops(l: int, width: int) -> int:
+    """Floating-point operations per node-control pair of the fused improvement kernel.
+
+    1-D weights (about 12 per axis), the tensor weights of all axes but the last
+    (``width + ... + width**(l-1)`` products), ``width`` dots of length ``width**(l-1)``
+    (``2 width**l``), the last axis' dot (``2 width``) and ``beta I + c`` (2).
+    """
+    return 12 * l + sum(width**d for d in range(1, l)) + 2 * width**l + 2 * width + 2
+
+
+def sweep_bytes(l: int) -> int:
+    """Bytes streamed per node-control pair: the foot (8 l) and the cost (8). The values
+    (8 N bytes, 228 kB at 13^4) stay in cache; a stencil is gathered only when its first
+    node changes from one control to the next (measured: 46 179 times in 8.6 M pairs)."""
+    return 8 * l + 8
+
+
+def kernel_study(n: int = 13) -> None:
+    """Fused min over the controls on ``paper-4`` (n^4 nodes, 301 controls) against the
+    measured one-core matmul peak and memory bandwidth, 1 and 2 numba threads, and the
+    NumPy fancy-indexing computation (on a subset) in the same run."""
+    import numba
+
+    from hjb.stepping import steps, velocities
+
+    rng = np.random.default_rng(0)
+    A, B = rng.standard_normal((1500, 1500)), rng.standard_normal((1500, 1500))
+    A @ B
+    t = time.perf_counter()
+    for _ in range(3):
+        A @ B
+    peak = 3 * 2 * 1500**3 / (time.perf_counter() - t)
+    big = rng.standard_normal(2**25)  # 256 MB
+    t = time.perf_counter()
+    for _ in range(3):
+        float(big.sum())
+    bandwidth = 3 * big.nbytes / (time.perf_counter() - t)
+    del big
+    case = build_case("paper-4")
+    grid = hjb.Grid.uniform(case["lo"], case["hi"], [n] * 4)
+    X = grid.nodes()
+    F, speed = velocities(case["f"], X, case["controls"])
+    dt = hjb.solver.default_dt(speed, grid.spacing, 0.5)
+    feet, costs = steps(case["f"], case["g"], X, case["controls"], grid, dt=dt, discount=0.0,
+                        scheme="heun", velocities=F)
+    V = np.sum(X**2, axis=1) + 1e-3 * rng.standard_normal(grid.size)
+    pairs = feet.shape[0] * feet.shape[1]
+    rows = []
+    before = numba.get_num_threads()
+    for kind, width in (("cubic", 4), ("linear", 2)):
+        interp = hjb.Interpolator.on(grid, kind)
+        interp.min_over_controls(V, feet[:64], costs[:64], 1.0)
+        flops = sweep_flops(4, width)
+        ref = None
+        for threads in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            numba.set_num_threads(threads)
+            interp.min_over_controls(V, feet, costs, 1.0)  # compiles the threaded driver
+            best = np.inf
+            for _ in range(3):
+                t = time.perf_counter()
+                q = interp.min_over_controls(V, feet, costs, 1.0)
+                best = min(best, time.perf_counter() - t)
+            ref = q if ref is None else ref
+            rows.append((kind, threads, best, flops * pairs / best,
+                         bool(np.array_equal(q[0], ref[0]) and np.array_equal(q[1], ref[1]))))
+        numba.set_num_threads(before)
+        sub = slice(0, grid.size // 16)
+        t = time.perf_counter()
+        q_np = _numpy_min_over_controls(V, feet[sub], costs[sub], 1.0, grid, width)
+        t_np = (time.perf_counter() - t) * grid.size / (sub.stop - sub.start)
+        rows.append((kind, "NumPy", t_np, flops * pairs / t_np,
+                     float(np.abs(q_np - ref[0][sub]).max())))
+    print(f"kernel: fused min over {feet.shape[1]} controls at {grid.size} nodes ({pairs} pairs), "
+          f"machine: matmul {peak / 1e9:.1f} GFLOP/s (one BLAS thread), sum {bandwidth / 1e9:.1f} GB/s")
+    print(f"per pair: cubic {sweep_flops(4, 4)} flops, linear {sweep_flops(4, 2)} flops; "
+          f"{sweep_bytes(4)} bytes streamed (intensity {sweep_flops(4, 4) / sweep_bytes(4):.1f} and "
+          f"{sweep_flops(4, 2) / sweep_bytes(4):.1f} flop/byte)")
+    head = (f"{'interp':<8}{'threads':>8}{'sweep s':>9}{'GFLOP/s':>9}{'of peak':>9}"
+            f"{'vs 1 thread':>12}{'vs NumPy':>10}  same values")
+    print(head)
+    print("-" * len(head))
+    for kind in ("cubic", "linear"):
+        mine = [r for r in rows if r[0] == kind]
+        one, numpy_t = mine[0][2], mine[-1][2]
+        for r in mine:
+            same = (f"max diff {r[4]:.1e}" if r[1] == "NumPy" else
+                    ("bitwise" if r[4] else "DIFFERENT"))
+            print(f"{kind:<8}{r[1]!s:>8}{r[2]:>9.3f}{r[3] / 1e9:>9.2f}{100 * r[3] / peak:>8.1f}%"
+                  f"{one / r[2]:>11.2f}x{numpy_t / r[2]:>9.1f}x  {same}")
+    print("(NumPy: the same min with fancy indexing on 1/16 of the nodes, scaled; "
+          "GFLOP/s counts the flops above)")
+
+
 # ----- the paper's l = 4 cases (Table 1 and Table 2 of `python -m workbench paper`) ---------
 def paper_l4_case(table: str, method: str):
     """The reduced HJB of one l = 4 row of the paper run: model, box, controls, settings."""
@@ -453,12 +547,20 @@ def run_paper_l4(table: str, method: str) -> dict:
     sol = hjb.solve(c["f"], c["g"], c["grid"], c["controls"], discount=c["discount"],
                     settings=c["settings"])
     wall = time.perf_counter() - t
+    # the same solve searching every control in every improvement (control_window=0)
+    t = time.perf_counter()
+    full = hjb.solve(c["f"], c["g"], c["grid"], c["controls"], discount=c["discount"],
+                     settings=c["settings"].replace(control_window=0))
+    wall_full = time.perf_counter() - t
+    V, W = np.asarray(sol.values), np.asarray(full.values)
     return dict(case=f"Table {table} {method} l=4", nodes=c["grid"].size,
                 controls=len(c["controls"]), wall=wall, converged=sol.converged,
                 iterations=sol.iterations, products=list(sol.details.krylov_products),
                 improve=sol.timings.improve, evaluate=sol.timings.evaluate,
                 steps=sol.timings.steps, residual=float(sol.residuals[-1]),
-                values=np.asarray(sol.values).ravel()[::97].tolist())
+                wall_full=wall_full, converged_full=full.converged,
+                iterations_full=full.iterations, tol=sol.settings.tol,
+                difference=float(np.abs(V - W).max() / (sol.dt * np.abs(W).max())))
 
 
 def paper_l4_study(names: list[str] | None = None) -> None:
@@ -472,14 +574,22 @@ def paper_l4_study(names: list[str] | None = None) -> None:
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(f"  done {rows[-1]['case']}: {rows[-1]['wall']:.1f} s", file=sys.stderr, flush=True)
     head = (f"{'case':<20}{'nodes':>7}{'K':>5}{'iter':>6}{'wall s':>8}{'improve':>9}"
-            f"{'evaluate':>9}{'steps':>7}{'conv':>6}  Krylov products per evaluation (max)")
+            f"{'evaluate':>9}{'steps':>7}{'conv':>6}{'full s':>8}{'iter':>6}{'ratio':>7}"
+            f"{'diff/tol':>9}  Krylov products per evaluation (max)")
     print(head)
     print("-" * len(head))
     for r in rows:
         p = r["products"]
+        conv = ("yes" if r["converged"] else "NO") + ("" if r["converged_full"] else "/NO")
         print(f"{r['case']:<20}{r['nodes']:>7}{r['controls']:>5}{r['iterations']:>6}"
               f"{r['wall']:>8.1f}{r['improve']:>9.1f}{r['evaluate']:>9.1f}{r['steps']:>7.1f}"
-              f"{'yes' if r['converged'] else 'NO':>6}  {p} ({max(p) if p else 0})")
+              f"{conv:>6}{r['wall_full']:>8.1f}{r['iterations_full']:>6}"
+              f"{r['wall_full'] / r['wall']:>6.2f}x{r['difference'] / r['tol']:>9.2f}"
+              f"  {p} ({max(p) if p else 0})")
+    print("wall = hjb.solve with the defaults (warm kernels); full s, iter = the same solve with "
+          "control_window=0 (every control in every improvement) in the same process; "
+          "ratio = full / default; diff/tol = max|V - V_full| / (dt max|V_full|) / tol. "
+          "steps = feet and costs (f and g); improve and evaluate: the policy-iteration phases.")
 
 
 def main() -> None:
@@ -499,9 +609,15 @@ def main() -> None:
                              "comma-separated table-method names, e.g. 2-POD,1-Ricc): time and "
                              "Krylov products per evaluation")
     parser.add_argument("--one-paper", help=argparse.SUPPRESS)
+    parser.add_argument("--kernel", action="store_true",
+                        help="the improvement sweep against the measured matmul peak and "
+                             "memory bandwidth, 1 and 2 threads, and NumPy")
     args = parser.parse_args()
     if args.one_paper:
         print(json.dumps(run_paper_l4(*args.one_paper.split(","))))
+        return
+    if args.kernel:
+        kernel_study()
         return
     if args.paper is not None:
         paper_l4_study([n for n in args.paper.split(",") if n])

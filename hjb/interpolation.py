@@ -239,8 +239,8 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
     # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
     # window > 0: first the controls current[i] +- window and every (2 window + 1)-th
-    # other one; all the others only if the minimum of those is on an inner edge of the
-    # window or outside it (or all are NaN).
+    # other one (from both ends of the set); all the others only if the minimum of those
+    # is on an inner edge of the window or outside it (or all are NaN).
     # Per pair: the tensor weights of all axes but the last (width**(l-1) products), then
     # width independent multiply-add chains over the stencil's rows (contiguous in the last
     # axis: SIMD-friendly), then one dot with the last axis' weights. The stencil's values
@@ -267,10 +267,10 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
         for part in range(5):
             if part == 0:
                 a, b, by = k0, k1, 1
-            elif part == 1:  # every step-th control outside the window
+            elif part == 1:  # every step-th control outside the window, and the last one
                 if window == 0:
                     break
-                a, b, by = (k1 + step - 1) // step * step, K, step
+                a, b, by = K - 1 - (K - 1 - k1) // step * step, K, step
             elif part == 2:
                 a, b, by = 0, k0, step
             elif part == 3:
@@ -472,7 +472,8 @@ class Interpolator:
             A control index per point whose Q-value is returned as well.
         window : int, default 0
             0: every control. ``w > 0``: the controls ``current - w .. current + w`` (indices
-            into the K controls, clipped) and every ``(2 w + 1)``-th other one first, and
+            into the K controls, clipped) and every ``(2 w + 1)``-th other one (counted from
+            both ends: the first and last control are always searched) first, and
             all the others only at points whose minimum over those lies on an inner edge of
             that window or outside it (or where all are NaN): exact unless Q has a second,
             lower minimum narrower than the window (for a sorted 1-D control set).

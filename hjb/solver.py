@@ -690,6 +690,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     phase = "policy iteration"
     precond = None  # the Krylov evaluation's preconditioner, kept while it works
     full = True  # the first improvement searches every control
+    tighten, last_res = 1.0, np.inf  # the evaluation's target, shrunk while the residual stalls
     try:
         Y, c = stage.columns(policy)
         while True:
@@ -700,8 +701,9 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             c_scale = float(np.abs(c).max()) / stage.dt
             # Inexact policy iteration: solve to 1 % of the last residual (at most 1e-3), and
             # to the final tol / 10 once the policy stopped changing.
+            # A residual that stalls with an unchanged policy is the evaluation's: tighten it.
             rel = max(0.1 * tol, min(0.01 * res, 1e-3)) if changed else 0.1 * tol
-            target = rel * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
+            target = rel * tighten * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
             try:
                 V_new, products, note, precond = _evaluate_policy(stage, Y, c, V, solver, target,
                                                                   precond)
@@ -755,6 +757,10 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
             changed = bool(np.any(better))
+            if not changed and window == 0 and res > 0.5 * last_res:
+                tighten *= 0.01
+            if window == 0:
+                last_res = res
             full = bool(window) and not changed
             policy = np.where(better, arg, policy)
             Y = np.where(better[:, None], cols[0], cols[2])
