@@ -168,8 +168,10 @@ class GridSettings(_Settings):
         improvement searches the controls within this many indices of the current one,
         and all of them only at nodes where that window's minimum is on its inner edge;
         convergence is always confirmed by an improvement over every control, so the
-        solve meets the same residual ``tol``. Default ``max(2, K // 64)`` for K controls;
-        0 searches every control in every step. Other control sets (m > 1, unsorted)
+        solve meets the same residual ``tol``. Default ``K // 64`` for K >= 128 controls
+        (measured: 301 controls, Table 1 at l = 4: the same values bitwise, a fifth of the
+        improvement time), else 0: every control in every step (at 41 controls the
+        local steps needed more iterations than they saved). Other control sets (m > 1, unsorted)
         always search every control. It changes the path, not the fixed point: not in
         :meth:`to_dict`.
     """

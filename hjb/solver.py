@@ -325,12 +325,12 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
 
 
 def _control_window(controls: np.ndarray, given: int | None) -> int:
-    """The local improvements' window: ``given`` (default ``max(2, K // 64)``) for a
-    strictly increasing 1-D control set, else 0 (every control)."""
+    """The local improvements' window: ``given`` (default ``K // 64`` for K >= 128
+    controls, else 0) for a strictly increasing 1-D control set, else 0 (every control)."""
     K, m = controls.shape
     if m != 1 or K < 2 or not np.all(np.diff(controls[:, 0]) > 0):
         return 0
-    w = max(2, K // 64) if given is None else int(given)
+    w = (K // 64 if K >= 128 else 0) if given is None else int(given)
     return w if 2 * w + 1 < K else 0
 
 
