@@ -56,10 +56,10 @@ from hjb.testing import manufactured  # noqa: E402
 CASES = {
     "paper-2": (21, (0.005, 1.0)),
     "paper-3": (11, (0.01, 10.0)),
-    "paper-4": (9, (0.02, 60.0)),
+    "paper-4": (13, (0.02, 6.0)),
     "manufactured-2": (21, (0.01, 2.0)),
     "manufactured-3": (21, (0.02, 20.0)),
-    "manufactured-4": (13, (0.03, 120.0)),
+    "manufactured-4": (13, (0.03, 5.0)),
 }
 QUICK = ["paper-2", "paper-3", "manufactured-2", "manufactured-3"]
 

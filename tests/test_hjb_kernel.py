@@ -85,3 +85,25 @@ def test_local_improvements_reach_the_full_search_fixed_point():
     with pytest.raises(ValueError, match="control_window=-2"):
         hjb.GridSettings(control_window=-2)
     assert "control_window" not in hjb.GridSettings().to_dict()
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_thread_count_does_not_change_a_solve_bitwise():
+    from hjb.testing import manufactured
+
+    p = manufactured(3)
+    grid = p.grid(11)
+    assert grid.size * len(p.controls) * 4**3 >= PARALLEL_WORK  # threaded improvement sweeps
+    settings = hjb.GridSettings(progress=False, evaluation="krylov")
+    before = numba.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            out[threads] = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount,
+                                     settings=settings)
+    finally:
+        numba.set_num_threads(before)
+    assert out[1].converged and out[1].iterations == out[2].iterations
+    np.testing.assert_array_equal(out[1].values, out[2].values)
+    np.testing.assert_array_equal(out[1].policy, out[2].policy)
