@@ -172,8 +172,9 @@ class GridSettings(_Settings):
         (measured: 301 controls, Table 1 at l = 4: the same values bitwise, a fifth of the
         improvement time), else 0: every control in every step (at 41 controls the
         local steps needed more iterations than they saved). Other control sets (m > 1, unsorted)
-        always search every control. It changes the path, not the fixed point: not in
-        :meth:`to_dict`.
+        always search every control. The residual history records a local step's residual
+        over the controls it searched (a lower bound). It changes the path, not the fixed
+        point: not in :meth:`to_dict`.
     """
 
     method: str = "policy"

@@ -758,7 +758,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
             changed = bool(np.any(better))
             if not changed and window == 0 and res > 0.5 * last_res:
-                tighten *= 0.01
+                tighten = max(1e-6, 0.01 * tighten)
             if window == 0:
                 last_res = res
             full = bool(window) and not changed
