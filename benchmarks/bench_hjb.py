@@ -24,8 +24,15 @@ baseline, ``storage="stored"`` (both fit in 6 GB here), each in its own process 
 RSS; error against ``z' P_5 z`` of the reduced ARE, and the largest difference between the
 two modes' values (they must be identical).
 
-Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--memory] [--cases paper-2,...]``
-(from the repository root; ``--study`` prints the measurements behind the defaults).
+The paper run's l = 4 grid solves (``--paper``): every Table 1 and Table 2 case of
+``python -m workbench paper`` at l = 4, built by the workbench pipeline, with its time per
+phase and Krylov products per policy evaluation, against the same solve with
+``control_window=0`` in the same process. The improvement sweep (``--kernel``): against the
+matmul peak and memory bandwidth measured in the same run, 1 and 2 threads, and NumPy.
+
+Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--memory] [--paper] [--kernel]
+[--cases paper-2,...]`` (from the repository root; ``--study`` prints the measurements
+behind the defaults).
 """
 
 from __future__ import annotations

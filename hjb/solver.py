@@ -46,7 +46,7 @@ __all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "
 # fill-in in 3-D/4-D makes matrix-free Krylov far cheaper.
 DIRECT_MAX_NONZEROS = 20_000
 # Matrix-free policy evaluation: GMRES with this many Krylov vectors per cycle (BiCGSTAB
-# stalled for thousands of products at beta close to 1: benchmarks/bench_hjb.py --evaluation),
+# stalled for thousands of products at beta close to 1: benchmarks/bench_hjb.py --paper),
 # and at most this many products per evaluation.
 GMRES_RESTART = 60
 MAX_PRODUCTS = 2000
