@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 from problems.container import check_choice
 
 from .controls import as_control_set, snap
+from .evaluation import gmres, multilinear_ilu
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
@@ -42,8 +43,19 @@ __all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "
 
 
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
-# fill-in in 3-D/4-D makes matrix-free BiCGSTAB far cheaper.
+# fill-in in 3-D/4-D makes matrix-free Krylov far cheaper.
 DIRECT_MAX_NONZEROS = 20_000
+# Matrix-free policy evaluation: GMRES with this many Krylov vectors per cycle (BiCGSTAB
+# stalled for thousands of products at beta close to 1: benchmarks/bench_hjb.py --paper),
+# and at most this many products per evaluation.
+GMRES_RESTART = 60
+MAX_PRODUCTS = 2000
+# Its right preconditioner: incomplete LU of I - beta P_lin with the multilinear P_lin at the
+# policy's feet (drop tolerance, fill factor), built at the first Krylov evaluation of a solve
+# and kept while an evaluation needs at most REBUILD_PRODUCTS products.
+ILU_DROP_TOL = 1e-2
+ILU_FILL_FACTOR = 3.0
+REBUILD_PRODUCTS = 60
 # Residual at which value iteration hands over to policy iteration when discount = 0 and
 # no LQR policy is available.
 WARMUP_TOL = 1e-2
@@ -102,6 +114,7 @@ class _Stage:
     pinned: int | None  # node where V = 0 is imposed (discount = 0)
     pinned_control: int | None
     budget: _Budget
+    window: int = 0  # control_window of the local improvements (0: every control)
 
     @property
     def storage(self) -> str:
@@ -126,9 +139,10 @@ class _Stage:
         return F, C
 
     def minimize(self, V: np.ndarray, current: np.ndarray | None = None, *,
-                 columns: bool = False):
+                 columns: bool = False, window: int = 0):
         """Min over the controls of the Q-values; with ``columns`` also the feet and costs of
-        the argmin and of ``current`` per node, ``(Y_arg, c_arg, Y_cur, c_cur)``."""
+        the argmin and of ``current`` per node, ``(Y_arg, c_arg, Y_cur, c_cur)``. ``window``:
+        of :meth:`Interpolator.min_over_controls` (needs ``current``)."""
         N, l = self.nodes.shape
         qmin, arg, qcur = np.empty(N), np.empty(N, dtype=np.int64), np.full(N, np.nan)
         cols = (np.empty((N, l)), np.empty(N), np.empty((N, l)), np.empty(N)) if columns else None
@@ -137,7 +151,8 @@ class _Stage:
             self.budget.check()
             F, C = self.block(s)
             cur = None if current is None else current[s]
-            q, a, qc = self.interp.min_over_controls(V, F, C, self.beta, current=cur)
+            q, a, qc = self.interp.min_over_controls(V, F, C, self.beta, current=cur,
+                                                     window=window if cur is not None else 0)
             if p is not None and s.start <= p < s.stop:
                 q[p - s.start] = qc[p - s.start] = 0.0
                 a[p - s.start] = self.pinned_control
@@ -309,16 +324,30 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
     return None, reason
 
 
+def _control_window(controls: np.ndarray, given: int | None) -> int:
+    """The local improvements' window: ``given`` (default ``K // 64`` for K >= 128
+    controls, else 0) for a strictly increasing 1-D control set, else 0 (every control)."""
+    K, m = controls.shape
+    if m != 1 or K < 2 or not np.all(np.diff(controls[:, 0]) > 0):
+        return 0
+    w = (K // 64 if K >= 128 else 0) if given is None else int(given)
+    return w if 2 * w + 1 < K else 0
+
+
 def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
-                     target: float) -> tuple[np.ndarray | None, int, str]:
+                     target: float, preconditioner: Callable | None = None
+                     ) -> tuple[np.ndarray | None, int, str, Callable | None]:
     """Solve ``V = beta P_pi V + c_pi`` (V pinned to 0 at the equilibrium for discount 0).
 
     ``Y`` (N, l) and ``c`` (N,) are the feet and costs of the policy. ``"direct"``: sparse
-    LU of ``I - beta P_pi``. ``"krylov"``: BiCGSTAB from ``V0``, matrix-free (``P_pi V`` is
-    the interpolant at the policy's feet), to a 2-norm of the linear residual ``<= target``
-    (which bounds its sup norm); GMRES(60) takes over if BiCGSTAB stops early. Returns the
-    values (None if the system is singular or the solve diverged: an improper policy for
-    discount 0), the Krylov products and a note. The time limit is checked per product.
+    LU of ``I - beta P_pi``. ``"krylov"``: GMRES(``GMRES_RESTART``) from ``V0``
+    (:func:`hjb.evaluation.gmres`), matrix-free (``P_pi V`` is the interpolant at the
+    policy's feet), to a 2-norm of the linear residual ``<= target`` (which bounds its sup
+    norm), at most ``MAX_PRODUCTS`` products, right-preconditioned by ``preconditioner`` (a
+    :func:`hjb.evaluation.multilinear_ilu` of an earlier policy) or, if None, by a new one of
+    this policy. Returns the values (None if the system is singular or the solve diverged:
+    an improper policy for discount 0), the Krylov products, a note and the preconditioner
+    used (None for ``"direct"``). The time limit is checked per product.
     """
     N = stage.grid.size
     c = np.array(c, dtype=float)
@@ -329,7 +358,8 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
         # singular and inconsistent.
         stay = np.flatnonzero(np.all(Y == stage.nodes, axis=1))
         if np.any(c[stay] > 0):
-            return None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at positive cost"
+            return (None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at "
+                    "positive cost", preconditioner)
         fixed = np.union1d(fixed, stay).astype(np.int64)
     e = np.asarray(fixed, dtype=np.int64)
     c[e] = 0.0
@@ -343,34 +373,35 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
             try:
                 V = spla.spsolve(M, c)
             except (spla.MatrixRankWarning, RuntimeError):
-                return None, 0, "singular policy evaluation"
-        return (V, 0, "") if np.all(np.isfinite(V)) else (None, 0, "singular policy evaluation")
+                return None, 0, "singular policy evaluation", None
+        return (V, 0, "", None) if np.all(np.isfinite(V)) else (
+            None, 0, "singular policy evaluation", None)
     interp_at = stage.interp.at(Y)
     beta = stage.beta
-    count = [0]
 
     def matvec(v):
         stage.budget.check()
         v = np.asarray(v).reshape(-1)
-        count[0] += 1
         out = v - beta * interp_at(v)
         out[e] = v[e]
         return out
 
-    op = spla.LinearOperator((N, N), matvec=matvec, dtype=float)
+    if preconditioner is None:
+        preconditioner = multilinear_ilu(stage.grid, Y, beta, e, drop_tol=ILU_DROP_TOL,
+                                         fill_factor=ILU_FILL_FACTOR)
     with np.errstate(over="ignore", invalid="ignore"):
-        r0 = float(np.linalg.norm(c - matvec(V0)))
-        V, info = spla.bicgstab(op, c, x0=V0, rtol=0.0, atol=target, maxiter=1000)
-        if info != 0 and np.all(np.isfinite(V)):
-            V, info = spla.gmres(op, c, x0=V, rtol=0.0, atol=target, restart=60, maxiter=5)
-        if not np.all(np.isfinite(V)):
-            return None, count[0], "policy evaluation diverged"
-        if info != 0:
-            r = float(np.linalg.norm(c - matvec(V)))
+        V, products, r = gmres(matvec, c, V0, atol=target, restart=GMRES_RESTART,
+                               max_products=MAX_PRODUCTS, precondition=preconditioner)
+        if not (np.isfinite(r) and np.all(np.isfinite(V))):
+            return None, products, "policy evaluation diverged", None
+        if r > target:
+            r0 = float(np.linalg.norm(c - matvec(V0)))
+            products += 1
             if not r <= 0.1 * r0:  # no progress: singular and inconsistent (improper policy)
-                return None, count[0], "policy evaluation made no progress"
-            return V, count[0], f"the Krylov solver missed its target after {count[0]} products"
-    return V, count[0], ""
+                return None, products, "policy evaluation made no progress", None
+            return (V, products, f"the Krylov solver missed its target after {products} "
+                    "products", None)
+    return V, products, "", preconditioner
 
 
 def solve(
@@ -541,7 +572,7 @@ def solve(
     stage = _Stage(f=f, g=g, grid=grid, controls=controls, nodes=nodes, interp=interp, dt=dt,
                    discount=discount, scheme=scheme, beta=beta, feet=feet, costs=costs,
                    pinned=pinned, pinned_control=None if pinned is None else eq.control_index,
-                   budget=budget)
+                   budget=budget, window=_control_window(controls, settings.control_window))
     report = _Progress(progress, t0, method)
     setup = time.perf_counter() - t0 - t_steps
 
@@ -623,6 +654,7 @@ class _Log:
     sweeps: int = 0  # value-iteration sweeps
     solves: int = 0
     products: int = 0
+    per_solve: list = field(default_factory=list)  # Krylov products of each evaluation
     restarts: int = 0
     failure: str = ""  # why the last failed policy evaluation failed
     note: str = ""
@@ -671,6 +703,9 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     cap_pi, cap_vi = caps
     res, changed, first = np.inf, True, np.nan
     phase = "policy iteration"
+    precond = None  # the Krylov evaluation's preconditioner, kept while it works
+    full = True  # the first improvement searches every control
+    tighten, last_res = 1.0, np.inf  # the evaluation's target, shrunk while the residual stalls
     try:
         Y, c = stage.columns(policy)
         while True:
@@ -681,14 +716,20 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             c_scale = float(np.abs(c).max()) / stage.dt
             # Inexact policy iteration: solve to 1 % of the last residual (at most 1e-3), and
             # to the final tol / 10 once the policy stopped changing.
+            # A residual that stalls with an unchanged policy is the evaluation's: tighten it.
             rel = max(0.1 * tol, min(0.01 * res, 1e-3)) if changed else 0.1 * tol
-            target = rel * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
+            target = rel * tighten * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
             try:
-                V_new, products, note = _evaluate_policy(stage, Y, c, V, solver, target)
+                V_new, products, note, precond = _evaluate_policy(stage, Y, c, V, solver, target,
+                                                                  precond)
             finally:
                 log.solves += 1
                 log.evaluate += time.perf_counter() - t
             log.products += products
+            if solver == "krylov":
+                log.per_solve.append(int(products))
+            if products > REBUILD_PRODUCTS:
+                precond = None
             if V_new is None:
                 # An improper policy (discount 0: some nodes never reach the equilibrium).
                 # Value iteration from the last finite values repairs it.
@@ -708,14 +749,21 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             log.note = note
             log.steps += 1
             t = time.perf_counter()
+            # Local improvement (stage.window) after the first step, unless the last local
+            # one changed nothing; a residual <= tol is confirmed over every control.
+            window = 0 if full else stage.window
             try:
-                qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True)
+                qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True, window=window)
+                res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
+                if window and res <= tol and np.all(np.isfinite(qmin)):
+                    window = 0
+                    qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True)
+                    res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
             finally:
                 log.improve += time.perf_counter() - t
             if not np.all(np.isfinite(qmin)):
                 log.stop(phase, log.steps, "steps", "non-finite", res, first)
                 return V, policy
-            res = _relative(float(np.abs(qmin - V).max()), V, stage.dt)
             first = res if np.isnan(first) else first
             log.residuals.append(res)
             report(len(log.residuals), res, phase=phase)
@@ -724,6 +772,11 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
             changed = bool(np.any(better))
+            if not changed and window == 0 and res > 0.5 * last_res:
+                tighten = max(1e-6, 0.01 * tighten)
+            if window == 0:
+                last_res = res
+            full = bool(window) and not changed
             policy = np.where(better, arg, policy)
             Y = np.where(better[:, None], cols[0], cols[2])
             c = np.where(better, cols[1], cols[3])
@@ -857,4 +910,5 @@ def _finish(common, stage, V, policy, log, how, details, *, setup, t_steps, repo
                    residuals=hist, message=message,
                    timings=Timings(setup=setup, steps=t_steps, improve=log.improve,
                                    evaluate=log.evaluate, total=total),
-                   details=dataclasses.replace(details, linear_solves=log.solves))
+                   details=dataclasses.replace(details, linear_solves=log.solves,
+                                               krylov_products=tuple(log.per_solve)))

@@ -1,0 +1,109 @@
+"""The fused improvement kernel (Interpolator.min_over_controls): values and thread invariance."""
+import numba
+import numpy as np
+import pytest
+
+import hjb
+from hjb.interpolation import PARALLEL_WORK
+
+
+def _inputs(l, kind, n=600, K=9, seed=0):
+    rng = np.random.default_rng(seed)
+    grid = hjb.Grid.uniform([-1.0] * l, [1.0] * l, [7] * l)
+    V = rng.standard_normal(grid.size)
+    feet = np.clip(rng.uniform(-1.1, 1.1, (n, K, l)), -1.0, 1.0)
+    costs = rng.uniform(size=(n, K))
+    current = rng.integers(0, K, n)
+    return hjb.Interpolator.on(grid, kind), V, feet, costs, current
+
+
+@pytest.mark.parametrize("l, kind", [(1, "cubic"), (2, "linear"), (3, "cubic"), (4, "cubic"),
+                                     (4, "linear")])
+def test_min_over_controls_is_the_min_of_the_interpolation_matrix_products(l, kind):
+    interp, V, feet, costs, current = _inputs(l, kind)
+    q, arg, qc = interp.min_over_controls(V, feet, costs, 0.97, current=current)
+    Q = np.stack([0.97 * (interp.matrix(feet[:, k]) @ V) + costs[:, k]
+                  for k in range(feet.shape[1])], axis=1)
+    scale = np.abs(Q).max()
+    assert np.abs(q - Q.min(axis=1)).max() <= 1e-13 * scale
+    assert np.abs(qc - Q[np.arange(len(q)), current]).max() <= 1e-13 * scale
+    np.testing.assert_array_equal(Q[np.arange(len(q)), arg] - q <= 1e-13 * scale, True)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_thread_count_does_not_change_the_values_bitwise():
+    interp, V, feet, costs, current = _inputs(4, "cubic", n=800)
+    assert feet.shape[0] * feet.shape[1] * interp.stencil_size >= PARALLEL_WORK  # threaded path
+    before = numba.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            out[threads] = interp.min_over_controls(V, feet, costs, 0.97, current=current)
+    finally:
+        numba.set_num_threads(before)
+    for a, b in zip(out[1], out[2]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_nan_foot_gives_nan_only_where_every_control_is_nan():
+    interp, V, feet, costs, current = _inputs(4, "cubic", n=4, K=3)
+    feet[1, :, 2] = np.nan
+    feet[2, 0, 0] = np.nan
+    q, arg, _ = interp.min_over_controls(V, feet, costs, 1.0, current=current)
+    assert np.isnan(q[1]) and arg[1] == -1
+    assert np.all(np.isfinite(q[[0, 2, 3]])) and arg[2] in (1, 2)
+
+
+def test_window_search_is_bounded_by_the_full_search_and_the_current_control():
+    interp, V, feet, costs, current = _inputs(3, "cubic", K=41)
+    full = interp.min_over_controls(V, feet, costs, 0.97, current=current)
+    local = interp.min_over_controls(V, feet, costs, 0.97, current=current, window=3)
+    np.testing.assert_array_equal(local[2], full[2])  # the current control's Q-value
+    assert np.all(full[0] <= local[0]) and np.all(local[0] <= local[2])
+    # from the argmin, a window search returns the full search's minimum
+    again = interp.min_over_controls(V, feet, costs, 0.97, current=full[1], window=3)
+    np.testing.assert_array_equal(again[0], full[0])
+    np.testing.assert_array_equal(again[1], full[1])
+
+
+def test_window_must_be_a_nonnegative_int():
+    interp, V, feet, costs, current = _inputs(2, "linear", n=4, K=3)
+    with pytest.raises(ValueError, match="window=-1"):
+        interp.min_over_controls(V, feet, costs, 1.0, current=current, window=-1)
+
+
+def test_local_improvements_reach_the_full_search_fixed_point():
+    from hjb.testing import manufactured
+
+    p = manufactured(2)
+    settings = hjb.GridSettings(progress=False, tol=1e-8)
+    a, b = (hjb.solve(p.f, p.g, p.grid(15), p.controls, discount=p.discount,
+                      settings=settings.replace(control_window=w)) for w in (0, None))
+    assert a.converged and b.converged
+    assert np.abs(a.values - b.values).max() <= 10 * settings.tol * a.dt * np.abs(a.values).max()
+    with pytest.raises(ValueError, match="control_window=-2"):
+        hjb.GridSettings(control_window=-2)
+    assert "control_window" not in hjb.GridSettings().to_dict()
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_thread_count_does_not_change_a_solve_bitwise():
+    from hjb.testing import manufactured
+
+    p = manufactured(3)
+    grid = p.grid(11)
+    assert grid.size * len(p.controls) * 4**3 >= PARALLEL_WORK  # threaded improvement sweeps
+    settings = hjb.GridSettings(progress=False, evaluation="krylov")
+    before = numba.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            out[threads] = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount,
+                                     settings=settings)
+    finally:
+        numba.set_num_threads(before)
+    assert out[1].converged and out[1].iterations == out[2].iterations
+    np.testing.assert_array_equal(out[1].values, out[2].values)
+    np.testing.assert_array_equal(out[1].policy, out[2].policy)
