@@ -122,7 +122,9 @@ class GridSettings(_Settings):
     evaluation : {"auto", "direct", "krylov"}, default "auto"
         Policy evaluation: sparse LU (``"direct"``), or matrix-free Krylov from the previous
         values (``"krylov"``), solved to 1 % of the current residual. ``"auto"``: LU while
-        the matrix has at most ``hjb.solver.DIRECT_MAX_NONZEROS`` entries, else Krylov.
+        the matrix has at most ``hjb.solver.DIRECT_MAX_NONZEROS`` entries (on 1-D and 2-D
+        grids ``DIRECT_MAX_NONZEROS_LOW_DIMENSION``, where the LU has little fill), else
+        Krylov.
     storage : {"auto", "stored", "recompute"}, default "auto"
         Feet and costs of all node-control pairs kept (``N K (l + 1) 8`` bytes) or
         recomputed block by block in every sweep (bitwise the same values); ``"auto"``:

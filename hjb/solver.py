@@ -45,6 +45,16 @@ __all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
 # fill-in in 3-D/4-D makes matrix-free Krylov far cheaper.
 DIRECT_MAX_NONZEROS = 20_000
+# On 1-D and 2-D grids the LU of I - beta P is banded (1-D) or nearly so (2-D), with little
+# fill, while Krylov stalls on fine grids (a Courant-limited dt makes beta P_pi close to a
+# singular matrix: a 1-D grid of 1e5 nodes took > 1800 GMRES products in 60 s). Direct up
+# to these many entries.
+DIRECT_MAX_NONZEROS_LOW_DIMENSION = {1: 40_000_000, 2: 4_000_000}
+
+
+def _direct(N: int, ndim: int, stencil: int) -> bool:
+    """``evaluation='auto'``: sparse LU for this grid, or matrix-free Krylov."""
+    return N * stencil <= DIRECT_MAX_NONZEROS_LOW_DIMENSION.get(ndim, DIRECT_MAX_NONZEROS)
 # Matrix-free policy evaluation: GMRES with this many Krylov vectors per cycle (BiCGSTAB
 # stalled for thousands of products at beta close to 1: benchmarks/bench_hjb.py --paper),
 # and at most this many products per evaluation.
@@ -207,6 +217,17 @@ class _Progress:
         print(f"hjb.solve[{self.method}]{where}: iteration {iteration}, residual {residual:.3e}, "
               f"elapsed {now:.1f} s", file=sys.stderr, flush=True)
 
+    def evaluation(self, products: int) -> None:
+        """A line within a long policy evaluation (same pacing as the iterations)."""
+        if not self.enabled:
+            return
+        now = time.perf_counter() - self.t0
+        if now < _PROGRESS_AFTER or now - self.last < _PROGRESS_EVERY:
+            return
+        self.last = now
+        print(f"hjb.solve[{self.method}] policy evaluation: {products} Krylov products, "
+              f"elapsed {now:.1f} s", file=sys.stderr, flush=True)
+
 
 def memory_estimate(grid: Grid, n_controls: int, n_inputs: int, *, interpolation: str = "cubic",
                     evaluation: str = "auto", storage: str = "stored") -> int:
@@ -229,7 +250,7 @@ def memory_estimate(grid: Grid, n_controls: int, n_inputs: int, *, interpolation
     chunk = PAIRS_PER_CHUNK * (10 * l + 2 * m + 4) * 8
     vectors = 80 * N * 8 + N * l * 8  # values, policy, Q, Krylov work vectors; the nodes
     nnz = N * width**l
-    direct = evaluation == "direct" or (evaluation == "auto" and nnz <= DIRECT_MAX_NONZEROS)
+    direct = evaluation == "direct" or (evaluation == "auto" and _direct(N, l, width**l))
     matrix = 13 * nnz * 12 if direct else 0
     return int(stage + chunk + vectors + matrix)
 
@@ -335,7 +356,8 @@ def _control_window(controls: np.ndarray, given: int | None) -> int:
 
 
 def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
-                     target: float, preconditioner: Callable | None = None
+                     target: float, preconditioner: Callable | None = None,
+                     progress: "_Progress | None" = None
                      ) -> tuple[np.ndarray | None, int, str, Callable | None]:
     """Solve ``V = beta P_pi V + c_pi`` (V pinned to 0 at the equilibrium for discount 0).
 
@@ -347,7 +369,9 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
     :func:`hjb.evaluation.multilinear_ilu` of an earlier policy) or, if None, by a new one of
     this policy. Returns the values (None if the system is singular or the solve diverged:
     an improper policy for discount 0), the Krylov products, a note and the preconditioner
-    used (None for ``"direct"``). The time limit is checked per product.
+    used (None for ``"direct"``). The time limit is checked per product (an interrupted
+    evaluation's products ride on the ``_OutOfTime`` exception), and ``progress`` reports a
+    long evaluation's products.
     """
     N = stage.grid.size
     c = np.array(c, dtype=float)
@@ -379,8 +403,17 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
     interp_at = stage.interp.at(Y)
     beta = stage.beta
 
+    count = [0]
+
     def matvec(v):
-        stage.budget.check()
+        try:
+            stage.budget.check()
+        except _OutOfTime as exc:
+            exc.products = count[0]  # the products of this evaluation, for the message
+            raise
+        count[0] += 1
+        if progress is not None:
+            progress.evaluation(count[0])
         v = np.asarray(v).reshape(-1)
         out = v - beta * interp_at(v)
         out[e] = v[e]
@@ -582,7 +615,7 @@ def solve(
     policy = np.zeros(N, dtype=np.int64)
     if method == "policy":
         solver = evaluation if evaluation != "auto" else (
-            "direct" if N * interp.stencil_size <= DIRECT_MAX_NONZEROS else "krylov")
+            "direct" if _direct(N, grid.ndim, interp.stencil_size) else "krylov")
         try:
             start_policy, start = _initial_policy(f, g, grid, controls, nodes, eq, discount,
                                                   initial_policy, stage.greedy)
@@ -721,7 +754,10 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             target = rel * tighten * stage.dt * max(float(np.abs(V).max()), c_scale, 1e-300)
             try:
                 V_new, products, note, precond = _evaluate_policy(stage, Y, c, V, solver, target,
-                                                                  precond)
+                                                                  precond, report)
+            except _OutOfTime as exc:
+                log.products += getattr(exc, "products", 0)
+                raise
             finally:
                 log.solves += 1
                 log.evaluate += time.perf_counter() - t

@@ -419,3 +419,19 @@ def test_memory_estimate_of_recompute_does_not_grow_with_the_controls():
     few, many = (hjb.memory_estimate(grid, K, 1, storage="recompute") for K in (41, 301))
     assert few == many < 1e9
     assert hjb.memory_estimate(grid, 301, 1, storage="stored") > 5e9
+
+
+def test_an_evaluation_cut_by_the_time_limit_counts_its_products_and_reports_progress(capsys, monkeypatch):
+    # A fine 1-D grid with a Courant-limited dt, forced to Krylov: the first evaluation is
+    # cut by the time limit; the message counts its products, progress lines show them.
+    monkeypatch.setattr(solver, "_PROGRESS_AFTER", 0.0)
+    monkeypatch.setattr(solver, "_PROGRESS_EVERY", 0.0)
+    lq = linear_quadratic([[0.5]], [[1.0]], [[1.0]], [[0.1]], discount=0.0)
+    grid = hjb.Grid.uniform([-1], [1], [20_001])
+    with pytest.warns(hjb.ConvergenceWarning, match=r"time_limit=1 s"):
+        sol = hjb.solve(lq.f, lq.g, grid, np.linspace(-3, 3, 21), discount=0.0,
+                        settings=hjb.GridSettings(evaluation="krylov", time_limit=1.0))
+    products = int(re.search(r"krylov evaluation, (\d+) Krylov products", sol.message).group(1))
+    assert sol.status == "time_limit" and products > 0
+    assert re.search(r"policy evaluation: \d+ Krylov products, elapsed", capsys.readouterr().err)
+    assert solver._direct(20_001, 1, 4) and not solver._direct(13**4, 4, 256)
