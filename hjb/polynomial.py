@@ -43,7 +43,8 @@ from .result import ConvergenceWarning, Timings
 from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
-           "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR"]
+           "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR",
+           "STATUSES", "INDICATOR_POINTS", "STALL_WINDOW", "error_indicator"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
 MINIMIZERS = ("set", "exact")
@@ -61,6 +62,15 @@ CONDITION_LIMIT = 1e8
 #: Cholesky; beyond it the least squares use QR.
 NORMAL_CONDITION_LIMIT = 1e10
 _PROGRESS_AFTER = 2.0
+#: Fresh points (scrambled Halton, seed 1: not the collocation points) of the a-posteriori
+#: error indicator.
+INDICATOR_POINTS = 2000
+#: Iterations without a 10 % decrease of the smallest residual after which the policy
+#: iteration counts as stalled.
+STALL_WINDOW = 8
+#: ``status`` of a :class:`PolynomialSolution`: the first is success, the others say why not.
+STATUSES = ("converged", "max_iterations", "cycle", "stalled", "inaccurate", "ill-conditioned",
+            "non-finite")
 
 
 class ConditioningWarning(RuntimeWarning):
@@ -119,6 +129,22 @@ class PolynomialSolution:
         minimization at the points (with the calls of f and g of the set minimizer).
     message : str
     f, g : callable
+    status : str
+        One of ``STATUSES``: ``"converged"``, or why not: ``"max_iterations"``, ``"cycle"``
+        (the set minimizer returned a policy of an earlier iteration), ``"stalled"`` (the
+        residual did not decrease by 10 % in ``STALL_WINDOW`` iterations, or the policy stopped
+        changing above tol), ``"inaccurate"`` (``indicator > indicator_tol``),
+        ``"ill-conditioned"``, ``"non-finite"``.
+    indicator : float
+        A-posteriori error indicator: the root mean square over ``INDICATOR_POINTS`` fresh
+        points x (not the collocation points) of ``|discount V(x) - min_u H(x, u)| / (g(x,
+        u_V(x)) + RELATIVE_FLOOR max g)``, the HJB residual relative to the running cost at the
+        greedy control (a bound ``|r| <= eps g`` along the optimal trajectories gives
+        ``|V_h - V| <= eps V`` to first order).
+    indicator_max : float
+        The largest of those ratios.
+    indicator_tol : float or None
+        The accuracy requested of ``indicator`` (None: not checked).
     """
 
     coefficients: np.ndarray
@@ -146,6 +172,10 @@ class PolynomialSolution:
     message: str
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
+    status: str = ""
+    indicator: float = float("nan")
+    indicator_max: float = float("nan")
+    indicator_tol: float | None = None
 
     @property
     def lo(self) -> np.ndarray:
@@ -371,6 +401,7 @@ def solve_polynomial(
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = None,
     progress: bool = True,
     memory_limit: float = 6e9,
+    indicator_tol: float | None = None,
 ) -> PolynomialSolution:
     """Solve the discounted infinite-horizon HJB with a polynomial value function.
 
@@ -435,6 +466,10 @@ def solve_polynomial(
         Print iteration, residual, condition and elapsed time to stderr after 2 s.
     memory_limit : float, default 6e9
         Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
+    indicator_tol : float, optional
+        Accuracy asked of the a-posteriori indicator (``indicator``, the HJB residual relative
+        to g at fresh points, e.g. 0.01): above it the result is ``status="inaccurate"``, not
+        converged. Default: reported, not checked.
 
     Returns
     -------
@@ -450,7 +485,9 @@ def solve_polynomial(
     Warns
     -----
     ConvergenceWarning
-        The tolerance was not met within ``max_iterations`` (``converged`` is False).
+        The tolerance was not met: within ``max_iterations``, or the policy iteration cycled
+        or stalled (detected and stopped), or the indicator exceeds ``indicator_tol``; the
+        message names the phase and the reason (``converged`` is False, ``status`` says why).
     ConditioningWarning
         A least-squares condition estimate exceeded ``CONDITION_LIMIT`` (``converged`` is
         False and the message says so).
@@ -471,6 +508,8 @@ def solve_polynomial(
     regularization = _check_number("regularization", regularization, allow_zero=True)
     tol = _check_number("tol", tol)
     memory_limit = _check_number("memory_limit", memory_limit)
+    if indicator_tol is not None:
+        indicator_tol = _check_number("indicator_tol", indicator_tol)
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
             or max_iterations < 1:
         raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1")
@@ -540,6 +579,10 @@ def solve_polynomial(
     t_eval = t_imp = 0.0
     c = np.zeros(K)
     note = ""
+    stop = ""  # "cycle" or "stalled", detected below
+    seen: dict[bytes, int] = {}  # set minimizer: policy (control indices) -> its evaluation
+    if parts is None:
+        seen[snap(controls, U).astype(np.int32).tobytes()] = 1
     equation = np.inf
     for k in range(1, max_iterations + 1):
         ts = time.perf_counter()
@@ -559,7 +602,7 @@ def solve_polynomial(
         del A
         t_eval += time.perf_counter() - te
         if not np.all(np.isfinite(c_new)):
-            note = "policy evaluation returned non-finite coefficients"
+            note = f"policy evaluation {k} returned non-finite coefficients"
             break
         c = c_new
         conds.append(cond)
@@ -586,34 +629,74 @@ def solve_polynomial(
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = Hmin < Hpi - 1e-12 * scale
             U = np.where(better[:, None], U_new, U)
+            key = snap(controls, U).astype(np.int32).tobytes()
+            if not better.any():
+                stop = (f"stalled: policy improvement {k} changes no control although the "
+                        f"residual {res:.2e} > tol {tol:.1e}")
+                break
+            if key in seen:
+                j = seen[key]
+                stop = (f"cycle: policy improvement {k} returns the policy evaluated at "
+                        f"iteration {j} (period {k + 1 - j}; residuals since "
+                        f"{', '.join(f'{r:.2e}' for r in residuals[j - 1:])})")
+                break
+            seen[key] = k + 1
         else:
             U = U_new
+        if k > STALL_WINDOW and min(residuals[-STALL_WINDOW:]) > 0.9 * min(residuals[:-STALL_WINDOW]):
+            stop = (f"stalled: the residual did not decrease by 10 % in the last {STALL_WINDOW} "
+                    f"policy evaluations (smallest {min(residuals):.2e}, last {res:.2e})")
+            break
 
     residual = residuals[-1] if residuals else np.inf
     condition = max(conds) if conds else np.inf
     ill = condition > CONDITION_LIMIT
-    converged = residual <= tol and not ill and not note
+    ti = time.perf_counter()
+    indicator, indicator_max = _indicator(f, g, space, c, controls, R, lo_u, hi_u, discount)
+    t_imp += time.perf_counter() - ti
+    inaccurate = indicator_tol is not None and not indicator <= indicator_tol
+    converged = residual <= tol and not ill and not note and not stop and not inaccurate
     how = (f"policy iteration from {start}, {minimizer} minimizer, {K} {index_set}-degree-{degree} "
            f"{family} functions, {M} {sampling} points: {len(residuals)} evaluations, condition "
-           f"<= {condition:.1e}, HJB residual {equation:.1e}")
+           f"<= {condition:.1e}, HJB residual {equation:.1e} (collocation points), indicator "
+           f"{indicator:.1e} (rms, {INDICATOR_POINTS} fresh points; max {indicator_max:.1e})")
+    if note:
+        status = "non-finite"
+    elif stop:
+        status = stop.split(":")[0]
+    elif residual > tol:
+        status = "max_iterations"
+    elif ill:
+        status = "ill-conditioned"
+    elif inaccurate:
+        status = "inaccurate"
+    else:
+        status = "converged"
     if converged:
         message = f"converged: {how}; residual {residual:.2e} <= tol {tol:.1e}"
     else:
         reasons = []
         if note:
-            reasons.append(note)
-        if residual > tol:
-            reasons.append(f"residual {residual:.2e} > tol {tol:.1e}")
+            reasons.append(f"policy evaluation: {note}")
+        if stop:
+            reasons.append(f"policy iteration {stop}")
+        elif residual > tol:
+            reasons.append(f"policy iteration: residual {residual:.2e} > tol {tol:.1e} after "
+                           f"max_iterations={max_iterations}")
         if ill:
-            reasons.append(f"ill-conditioned least squares (condition estimate {condition:.1e} > "
-                           f"{CONDITION_LIMIT:.0e}): pass more points, a lower degree or a "
-                           "positive regularization")
-        message = f"not converged: {how}; " + "; ".join(reasons)
+            reasons.append(f"policy evaluation: ill-conditioned least squares (condition "
+                           f"estimate {condition:.1e} > {CONDITION_LIMIT:.0e}): pass more points, "
+                           "a lower degree or a positive regularization")
+        if inaccurate:
+            reasons.append(f"a-posteriori check: indicator {indicator:.2e} > indicator_tol "
+                           f"{indicator_tol:.1e} (raise the degree or the points)")
+        message = f"not converged ({status}): {how}; " + "; ".join(reasons)
         if ill:
             warnings.warn(message, ConditioningWarning, stacklevel=2)
-        if residual > tol or note:
-            warnings.warn(message + "; increase max_iterations or check the problem",
-                          ConvergenceWarning, stacklevel=2)
+        if residual > tol or note or stop or inaccurate:
+            hint = ("; increase max_iterations or check the problem" if status == "max_iterations"
+                    else "")
+            warnings.warn(message + hint, ConvergenceWarning, stacklevel=2)
     total = time.perf_counter() - t0
     arrays = dict(coefficients=np.array(c), residuals=np.array(residuals, dtype=float),
                   fit_residuals=np.array(fits, dtype=float), conditions=np.array(conds, dtype=float),
@@ -626,8 +709,40 @@ def solve_polynomial(
         condition=float(condition), regularization=regularization, points=X, sampling=sampling,
         weighting=weighting, discount=discount, tol=tol, equilibrium=eq_state,
         timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
-        message=message, f=f, g=g, **arrays,
+        message=message, f=f, g=g, status=status, indicator=float(indicator),
+        indicator_max=float(indicator_max), indicator_tol=indicator_tol, **arrays,
     )
+
+
+def error_indicator(solution: PolynomialSolution) -> tuple[float, float]:
+    """The a-posteriori indicator of a solution's coefficients: ``(rms, max)`` over
+    ``INDICATOR_POINTS`` fresh points of ``|discount V - min_u H| / (g + RELATIVE_FLOOR max
+    g)`` (as ``solution.indicator``, ``solution.indicator_max``; recomputed, so it also checks
+    coefficients changed with ``dataclasses.replace``)."""
+    lo_u, hi_u = solution.controls.min(axis=0), solution.controls.max(axis=0)
+    return _indicator(solution.f, solution.g, solution.space, solution.coefficients,
+                      solution.controls, solution.control_cost, lo_u, hi_u, solution.discount)
+
+
+def _indicator(f, g, space, c, controls, R, lo_u, hi_u, discount) -> tuple[float, float]:
+    """RMS and max over fresh points of ``|discount V - min_u H| / (g(x, u_V) + floor max g)``."""
+    from scipy.stats import qmc
+
+    T = qmc.Halton(space.ndim, scramble=True, seed=1).random(INDICATOR_POINTS)
+    X = space.lo + T * (space.hi - space.lo)
+    V, P = space.evaluate(c, X), space.gradient(c, X)
+    if R is not None:
+        parts = split(f, g, X, R, scale=_steps(lo_u, hi_u), check=False)
+        U = parts.minimize(P, lo_u, hi_u)
+        G = parts.g(U)
+        Hmin = (P * parts.f(U)).sum(axis=1) + G
+    else:
+        Hmin, arg = _min_over_set(f, g, X, P, controls)
+        G = call_g(g, X, controls[arg])
+    ratio = np.abs(discount * V - Hmin) / (np.abs(G) + RELATIVE_FLOOR * max(float(np.abs(G).max()), 1e-300))
+    if not np.all(np.isfinite(ratio)):
+        return np.inf, np.inf
+    return float(np.sqrt(np.mean(ratio**2))), float(ratio.max())
 
 
 def _scales(f, g, lo, hi, controls):

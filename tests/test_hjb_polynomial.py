@@ -297,3 +297,37 @@ def test_discount_zero_needs_an_equilibrium():
         hjb.solve_polynomial(lq.f, shifted, -np.ones(2), np.ones(2),
                              np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0, degree=2,
                              minimizer="exact", control_cost=np.eye(2), progress=False)
+
+
+# ----- honest status: cycles, stagnation and the a-posteriori indicator ----------------------
+def test_a_set_minimizer_that_alternates_is_stopped_as_a_cycle():
+    """b = 4, one input, 21 controls, degree 6 in d = 3: the improvement returns the policy of
+    an earlier evaluation (measured at iteration 5, residual 7e-6 > tol)."""
+    p = smooth_manufactured(3, m=1, b=4.0)
+    with pytest.warns(hjb.ConvergenceWarning, match=r"policy iteration cycle: policy improvement"):
+        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(21), discount=p.discount,
+                                   degree=6, progress=False)
+    assert sol.status == "cycle" and not sol.converged
+    assert sol.iterations < 50 and sol.residual > sol.tol
+    assert "not converged (cycle)" in sol.message
+
+
+def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
+    import dataclasses
+
+    from hjb.polynomial import error_indicator
+
+    p = manufactured(3)
+    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount, degree=4,
+                               minimizer="exact", control_cost=[[p.R]], progress=False)
+    assert sol.status == "converged" and sol.indicator < 1e-8 and sol.indicator_max < 1e-7
+    assert error_indicator(sol) == (sol.indicator, sol.indicator_max)
+    wrong = dataclasses.replace(sol, coefficients=1.1 * sol.coefficients)
+    assert error_indicator(wrong)[0] > 0.05  # V 10 % off: the residual is ~10 % of g
+    # asking for an accuracy the space cannot give: not converged, and said so
+    q = smooth_manufactured(3)
+    with pytest.warns(hjb.ConvergenceWarning, match="a-posteriori check: indicator"):
+        low = hjb.solve_polynomial(q.f, q.g, q.lo, q.hi, q.controls(3), discount=q.discount,
+                                   degree=2, minimizer="exact", control_cost=q.R,
+                                   indicator_tol=1e-3, progress=False)
+    assert low.status == "inaccurate" and not low.converged and low.indicator > 1e-3
