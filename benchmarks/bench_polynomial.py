@@ -19,7 +19,14 @@ Case families (each in its own subprocess; the numba kernels are warmed up first
    closed-loop cost of the full-order feedback ``workbench.HJBFeedback`` (Radau, hold 0.01,
    T = 5) from x01 and x02 against the bounded open-loop optimum (Ipopt, 500 intervals),
    computed in the same run.
-5. ``*-grid``: ``hjb.solve`` at l = 4 on the same problem in the same run (13^4 nodes; the
+5. ``hard-d``: the same manufactured family with the nonlinearity FIXED (``a = 1``, ``b = 1``,
+   the d = 4 strength, for every d), one input, 21 controls; ``-set``: the control-set
+   minimizer; ``-sat``: a control bound at 0.3 max|u*| (binds on 46 % of the box, 21 % of the
+   inner half; ``q`` from the saturated minimum); ``-m2``: two inputs. Beside the solver's
+   error the best weighted least-squares fit of the true V in the same space (same points,
+   relative weights ``1 / (V + RELATIVE_FLOOR max V)``) and the ratio. ``--refine none``
+   runs them with the plain policy iteration (default: ``refine="rollout"``).
+6. ``*-grid``: ``hjb.solve`` at l = 4 on the same problem in the same run (13^4 nodes; the
    paper case 9^4 as in ``bench_hjb.py``).
 
 Baselines in the same run: the grid solver at l = 4 (time and accuracy side by side); for
@@ -63,6 +70,18 @@ CASES = {
     "manufactured-4-grid": dict(kind="manufactured", d=4, grid=13, target=(None, None)),
     "manufactured-6": dict(kind="manufactured", d=6, degree=8, target=(0.02, 120.0)),
     "manufactured-8": dict(kind="manufactured", d=8, degree=6, target=(0.05, 600.0)),
+    "hard-3": dict(kind="hard", d=3, degree=8, target=(None, None)),
+    "hard-3-set": dict(kind="hard", d=3, degree=8, minimizer="set", target=(None, None)),
+    "hard-4": dict(kind="hard", d=4, degree=8, target=(None, None)),
+    "hard-4-set": dict(kind="hard", d=4, degree=8, minimizer="set", target=(None, None)),
+    "hard-4-sat": dict(kind="hard", d=4, degree=8, saturation=0.3, target=(None, None)),
+    "hard-4-sat-set": dict(kind="hard", d=4, degree=8, saturation=0.3, minimizer="set",
+                           target=(None, None)),
+    "hard-4-m2": dict(kind="hard", d=4, degree=8, m=2, target=(None, None)),
+    "hard-6": dict(kind="hard", d=6, degree=6, target=(0.02, 150.0)),
+    "hard-6-set": dict(kind="hard", d=6, degree=6, minimizer="set", target=(0.02, 150.0)),
+    "hard-8": dict(kind="hard", d=8, degree=6, target=(0.05, 600.0)),
+    "hard-8-set": dict(kind="hard", d=8, degree=6, minimizer="set", target=(0.05, 600.0)),
     "lq-10": dict(kind="lq", d=10, degree=2, target=(0.005, 120.0)),
     "lq-10-deg4": dict(kind="lq", d=10, degree=4, target=(0.005, 120.0)),
     "paper-4": dict(kind="paper", l=4, degree=6, target=(None, None)),
@@ -73,6 +92,7 @@ CASES = {
     "burgers-4-grid": dict(kind="burgers", l=4, grid=13, target=(0.005, None)),
     "burgers-6": dict(kind="burgers", l=6, degree=6, target=(0.005, None)),
 }
+HARD = [c for c in CASES if c.startswith("hard-")]
 QUICK = ["manufactured-4", "manufactured-4-grid", "manufactured-6", "lq-10", "lq-10-deg4", "paper-4",
          "paper-4-grid", "paper-6", "paper-8"]
 
@@ -142,6 +162,16 @@ def lstsq_baseline(sol) -> dict:
                 difference=float(np.abs(c_ours - c_ref).max() / np.abs(c_ref).max()))
 
 
+def best_fit(sol, value, Z) -> float:
+    """Mean relative error at Z of the best weighted least-squares fit of the true V in the
+    solution's space, at its points, with relative weights ``1 / (V + RELATIVE_FLOOR max V)``."""
+    X = sol.points
+    V = value(X)
+    w = 1.0 / (np.abs(V) + RELATIVE_FLOOR * np.abs(V).max())
+    c, _, _ = _least_squares(sol.space.basis_values(X) * w[:, None], V * w, 0.0, sol.space)
+    return float(np.mean(np.abs(sol.space.evaluate(c, Z) - value(Z)) / value(Z)))
+
+
 def closed_loop(case, red, gradient, minimizers) -> dict:
     import problems
     from workbench.feedback import HJBFeedback
@@ -204,7 +234,7 @@ def _solve(spec, f, g, lo, hi, controls, discount, R, **extra):
     return sol, time.perf_counter() - t
 
 
-def run_case(name: str) -> dict:
+def run_case(name: str, refine: str | None = None) -> dict:
     import resource
 
     if name == "open-loop":
@@ -215,7 +245,18 @@ def run_case(name: str) -> dict:
     kind = spec["kind"]
     row = dict(case=name, kind=kind, solver="grid" if "grid" in spec else "polynomial",
                target=spec["target"], warmup=warmup)
-    if kind == "manufactured":
+    if kind == "hard":
+        p = smooth_manufactured(spec["d"], m=spec.get("m", 1), a=1.0, b=1.0,
+                                saturation=spec.get("saturation"))
+        how = refine or spec.get("refine", "rollout")
+        sol, wall = _solve(spec, p.f, p.g, p.lo, p.hi, p.controls(21), p.discount, p.R, refine=how,
+                           rollout_controls="box" if spec.get("minimizer") == "set" else "set")
+        Z = p.test_points(200)
+        rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
+        row.update(d=spec["d"], error=float(rel.mean()), error_max=float(rel.max()),
+                   best=best_fit(sol, p.value, Z), refine=how, metric="mean rel. error of V")
+        controls = p.controls(21)
+    elif kind == "manufactured":
         p = smooth_manufactured(spec["d"])
         sol, wall = _solve(spec, p.f, p.g, p.lo, p.hi, p.controls(21), p.discount, p.R)
         Z = p.test_points(200)
@@ -223,6 +264,7 @@ def run_case(name: str) -> dict:
         row.update(d=spec["d"], error=float(rel.mean()), error_max=float(rel.max()),
                    metric="mean rel. error of V")
         if "grid" not in spec:
+            row["best"] = best_fit(sol, p.value, Z)
             quad, _ = _solve(dict(degree=2), p.f, p.g, p.lo, p.hi, p.controls(21), p.discount, p.R)
             row["quadratic_error"] = float(np.mean(np.abs(quad.value(Z) - p.value(Z)) / p.value(Z)))
         controls = p.controls(21)
@@ -268,7 +310,8 @@ def run_case(name: str) -> dict:
     else:
         row.update(size=int(sol.size), points=int(sol.points.shape[0]),
                    condition=float(sol.condition), degree=sol.degree, index_set=sol.index_set,
-                   equation_residual=sol.equation_residual, lstsq=lstsq_baseline(sol))
+                   equation_residual=sol.equation_residual, lstsq=lstsq_baseline(sol),
+                   status=sol.status, indicator=sol.indicator)
         if row["d"] > 4:
             grid = hjb.Grid.uniform(-np.ones(row["d"]), np.ones(row["d"]), [13] * row["d"])
             row["grid_gb"] = hjb.memory_estimate(grid, len(controls), controls.shape[1]) / 1e9
@@ -278,6 +321,12 @@ def run_case(name: str) -> dict:
 # ----- the table -------------------------------------------------------------------------------
 def _ok(row, opt) -> tuple[str, str]:
     err_t, time_t = row["target"]
+    if row["kind"] == "hard":
+        value = (f"{100 * row['error']:.3f}% best {100 * row['best']:.3f}% "
+                 f"x{row['error'] / row['best']:.2f}")
+        ok = row["error"] <= 2 * row["best"] and (
+            err_t is None or (row["error"] <= err_t and row["wall"] <= time_t))
+        return value, "yes" if ok else "NO"
     if row["kind"] == "burgers":
         gaps = {s: row["costs"][f"exact-{s}"] / opt[f"open_loop-{s}"]["cost"] - 1 for s in ("x01", "x02")}
         row["gaps"] = gaps
@@ -285,7 +334,11 @@ def _ok(row, opt) -> tuple[str, str]:
         if err_t is None:
             return value, "-"
         return value, "yes" if max(abs(g) for g in gaps.values()) <= err_t and row["converged"] else "NO"
-    value = (f"{100 * row['error']:.3f}%" if row["kind"] in ("manufactured", "lq")
+    if row["kind"] == "manufactured" and "best" in row:
+        row_best = f" best {100 * row['best']:.3f}%"
+    else:
+        row_best = ""
+    value = (f"{100 * row['error']:.3f}%{row_best}" if row["kind"] in ("manufactured", "lq")
              else f"{row['error']:.4f}")
     if err_t is None:
         return value, "-"
@@ -306,12 +359,15 @@ def print_table(rows: list[dict], opt: dict | None) -> None:
         target = "-" if err_t is None else (
             (f"<={err_t:g}" if r["kind"] == "paper" else f"<={100 * err_t:g}%")
             + (f" <={time_t:g}s" if time_t else ""))
+        if r["kind"] == "hard":
+            target = "<=2x best" + ("" if err_t is None else f", {target}")
         if r["solver"] == "grid":
             solver = f"grid {CASES[r['case']]['grid']}^{r['d']}"
             base = ""
         else:
             spec = CASES[r["case"]]
-            solver = (f"{r['index_set'][:5]} deg {r['degree']} {spec.get('minimizer', 'exact')}")
+            solver = (f"{r['index_set'][:5]} deg {r['degree']} {spec.get('minimizer', 'exact')}"
+                      + (f" {r['refine'][:4]}" if "refine" in r else ""))
             b = r["lstsq"]
             base = (f"lstsq {b['scipy']:.2f}s / ours {b['ours']:.2f}s = "
                     f"{b['scipy'] / max(b['ours'], 1e-9):.1f}x (diff {b['difference']:.0e})")
@@ -340,6 +396,9 @@ def print_table(rows: list[dict], opt: dict | None) -> None:
         if r["kind"] == "manufactured" and "quadratic_error" in r:
             extra = (f"max rel. error {100 * r['error_max']:.2f}%, degree-2 error "
                      f"{100 * r['quadratic_error']:.1f}% (V is not polynomial); ")
+        if r["kind"] == "hard":
+            extra = (f"max rel. error {100 * r['error_max']:.2f}%, status {r['status']}, "
+                     f"indicator {r['indicator']:.2e}; ")
         if r["kind"] == "lq":
             extra = (f"max rel. error {r['error_max']:.1e}, ARE {r['are_seconds']:.3f} s, "
                      f"max Re eig(A) {r['open_loop_growth']:.2f}; ")
@@ -357,12 +416,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip d = 8 and the Burgers cases")
     parser.add_argument("--cases", help="comma-separated case names, e.g. manufactured-4,lq-10")
+    parser.add_argument("--hard", action="store_true", help="only the hard-* cases")
+    parser.add_argument("--json", help="also write the rows to this JSON file")
+    parser.add_argument("--refine", choices=hjb.polynomial.REFINEMENTS,
+                        help="refine= of the hard-* cases (default: rollout)")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(run_case(args.one)))
+        print(json.dumps(run_case(args.one, args.refine)))
         return
-    names = args.cases.split(",") if args.cases else (QUICK if args.quick else list(CASES))
+    names = args.cases.split(",") if args.cases else (
+        HARD if args.hard else QUICK if args.quick else list(CASES))
     unknown = [c for c in names if c not in CASES]
     if unknown:
         parser.error(f"unknown cases {unknown}; choose from {list(CASES)}")
@@ -370,8 +434,9 @@ def main() -> None:
         names = ["open-loop"] + names
     rows = []
     for name in names:
-        out = subprocess.run([sys.executable, __file__, "--one", name], capture_output=True,
-                             text=True)
+        cmd = [sys.executable, __file__, "--one", name] + (
+            ["--refine", args.refine] if args.refine else [])
+        out = subprocess.run(cmd, capture_output=True, text=True)
         if out.returncode != 0:
             print(out.stderr, file=sys.stderr)
             raise SystemExit(f"case {name} failed")
@@ -379,6 +444,8 @@ def main() -> None:
         print(f"  done {name}: {rows[-1]['wall']:.1f} s", file=sys.stderr, flush=True)
     opt = next((r["open_loop"] for r in rows if r["case"] == "open-loop"), None)
     print_table(rows, opt)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,10 @@ and ``g(z, u) = q(z) + u'Ru`` such that
 
 solves ``lambda V + max_u {-f . DV - g} = 0`` exactly, with the feedback
 ``u* = -R^{-1} B'DV / 2``: ``q = lambda V - DV . (Az - k z**3) + DV'B R^{-1} B'DV / 4``.
-No polynomial represents V exactly (its Taylor series in ``b |z|^2`` converges only for
+With ``saturate=True`` the control box ``[-c, c]^m`` binds: then (diagonal R) ``u* =
+clip(-R^{-1} B'DV / 2, -c, c)`` and ``q = lambda V - DV . (Az - k z**3) - sum_i h_i(B'DV)``
+with ``h(s) = min_{|u| <= c} (s u + r u^2)`` (``-s^2 / 4r``, or ``r c^2 - c|s|`` where it
+saturates; C^1, so V is still a classical solution). No polynomial represents V exactly (its Taylor series in ``b |z|^2`` converges only for
 ``b |z|^2 < 1``), so the error of a polynomial solver decreases with the degree but never
 vanishes. Used by the tests and ``benchmarks/bench_polynomial.py``.
 """
@@ -55,6 +58,7 @@ class SmoothManufactured:
     hi: np.ndarray
     control_lo: np.ndarray
     control_hi: np.ndarray
+    saturate: bool = False
 
     @property
     def ndim(self) -> int:
@@ -87,6 +91,10 @@ class SmoothManufactured:
         Z = np.asarray(Z, dtype=float)
         DV = self.gradient(Z)
         BDV = DV @ self.B
+        if self.saturate:
+            r, c = np.diag(self.R)[None, :], self.control_hi[None, :]
+            h = np.where(np.abs(BDV) <= 2 * r * c, -BDV**2 / (4 * r), r * c**2 - c * np.abs(BDV))
+            return self.discount * self.value(Z) - (DV * self.drift(Z)).sum(axis=1) - h.sum(axis=1)
         return (self.discount * self.value(Z) - (DV * self.drift(Z)).sum(axis=1)
                 + (BDV * np.linalg.solve(self.R, BDV.T).T).sum(axis=1) / 4.0)
 
@@ -95,8 +103,10 @@ class SmoothManufactured:
         return self.state_cost(Z) + ((U @ self.R) * U).sum(axis=1)
 
     def optimal_control(self, Z: ArrayLike) -> np.ndarray:
-        """Exact feedback ``-R^{-1} B'DV / 2``, shape (n, d) -> (n, m)."""
-        return -np.linalg.solve(self.R, (self.gradient(Z) @ self.B).T).T / 2.0
+        """Exact feedback ``-R^{-1} B'DV / 2`` (clipped to the control box if ``saturate``),
+        shape (n, d) -> (n, m)."""
+        u = -np.linalg.solve(self.R, (self.gradient(Z) @ self.B).T).T / 2.0
+        return np.clip(u, self.control_lo, self.control_hi) if self.saturate else u
 
     def controls(self, count: int = 21) -> np.ndarray:
         """Product control set with ``count`` values per component on the control box,
@@ -111,14 +121,17 @@ class SmoothManufactured:
 
 
 def smooth_manufactured(d: int, *, m: int = 2, a: float = 1.0, b: float | None = None,
-                        damping: float = 0.5, discount: float = 0.5) -> SmoothManufactured:
+                        damping: float = 0.5, discount: float = 0.5,
+                        saturation: float | None = None) -> SmoothManufactured:
     """The manufactured problem in dimension d on ``[-1, 1]^d``.
 
     ``P = diag(linspace(1, 0.5, d))``, ``A = -0.5 I + 0.8 (E_+1 - E_-1)`` (a stable
     rotation), ``B[i, j] = cos((i + 1)(j + 1))``, ``R = diag(linspace(1, 2, m))``, cubic
     damping ``k = 0.5``, ``a = 1`` and ``b = 4 / d`` (so ``b |z|^2 <= 4`` on every box),
     ``lambda = 0.5``. The control box is ``[-c, c]^m`` with c the smallest multiple of 0.5
-    above ``max |u*|`` on the box.
+    above ``max |u*|`` on the box. ``saturation=s`` in (0, 1): the control box is ``s`` times
+    ``max |u*|`` of the unconstrained problem instead, and binds (q from the saturated
+    minimum, see the module docstring).
 
     Raises
     ------
@@ -146,6 +159,19 @@ def smooth_manufactured(d: int, *, m: int = 2, a: float = 1.0, b: float | None =
     if qmin < 0:
         raise ValueError(f"q(z) = {qmin:.3g} < 0 on the box: change a, b, damping or the discount")
     umax = np.abs(probe.optimal_control(Z)).max(axis=0)
-    c = 0.5 * np.ceil(umax / 0.5 + 1e-12)
-    return SmoothManufactured(A, B, P, R, float(damping), float(a), b, float(discount), lo, hi,
-                              -c, c)
+    if saturation is None:
+        c = 0.5 * np.ceil(umax / 0.5 + 1e-12)
+        return SmoothManufactured(A, B, P, R, float(damping), float(a), b, float(discount), lo,
+                                  hi, -c, c)
+    if not 0 < saturation < 1:
+        raise ValueError(f"saturation={saturation!r} must lie in (0, 1) (the fraction of max|u*| "
+                         "kept as the control bound)")
+    if np.count_nonzero(R - np.diag(np.diag(R))):
+        raise ValueError("saturation needs a diagonal R")
+    c = saturation * umax
+    out = SmoothManufactured(A, B, P, R, float(damping), float(a), b, float(discount), lo, hi,
+                             -c, c, True)
+    qmin = float(out.state_cost(Z).min())
+    if qmin < 0:
+        raise ValueError(f"q(z) = {qmin:.3g} < 0 on the box with saturation={saturation}: raise it")
+    return out

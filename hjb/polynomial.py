@@ -44,7 +44,8 @@ from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
            "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR",
-           "STATUSES", "INDICATOR_POINTS", "STALL_WINDOW", "error_indicator"]
+           "STATUSES", "INDICATOR_POINTS", "STALL_WINDOW", "error_indicator", "REFINEMENTS",
+           "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
 MINIMIZERS = ("set", "exact")
@@ -68,6 +69,14 @@ INDICATOR_POINTS = 2000
 #: Iterations without a 10 % decrease of the smallest residual after which the policy
 #: iteration counts as stalled.
 STALL_WINDOW = 8
+#: After the policy iteration: nothing, or ``"rollout"``: the closed-loop cost of the greedy
+#: policy of V simulated from every collocation point (RK4), and V refitted to those values.
+REFINEMENTS = ("none", "rollout")
+#: Controls of the rollouts of ``minimizer="set"``: the set itself, or its bounding box (the
+#: set's best control refined by the vertex of a parabola along each control axis).
+ROLLOUT_CONTROLS = ("set", "box")
+#: Largest number of RK4 steps of a rollout.
+ROLLOUT_MAX_STEPS = 2000
 #: ``status`` of a :class:`PolynomialSolution`: the first is success, the others say why not.
 STATUSES = ("converged", "max_iterations", "cycle", "stalled", "inaccurate", "ill-conditioned",
             "non-finite")
@@ -145,6 +154,16 @@ class PolynomialSolution:
         The largest of those ratios.
     indicator_tol : float or None
         The accuracy requested of ``indicator`` (None: not checked).
+    refine : str
+        One of ``REFINEMENTS``.
+    rollout_controls : str
+        One of ``ROLLOUT_CONTROLS``.
+    rollout_fits : ndarray, shape (rollout_rounds,)
+        Relative weighted residual of each refit to the simulated values (empty without).
+    rollout_steps : int
+        RK4 steps of the longest rollout (summed over the rounds).
+    rollout_seconds : float
+        Time of the rollouts and refits (not in ``timings``).
     """
 
     coefficients: np.ndarray
@@ -176,6 +195,11 @@ class PolynomialSolution:
     indicator: float = float("nan")
     indicator_max: float = float("nan")
     indicator_tol: float | None = None
+    refine: str = "none"
+    rollout_fits: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    rollout_steps: int = 0
+    rollout_seconds: float = 0.0
+    rollout_controls: str = "set"
 
     @property
     def lo(self) -> np.ndarray:
@@ -402,6 +426,11 @@ def solve_polynomial(
     progress: bool = True,
     memory_limit: float = 6e9,
     indicator_tol: float | None = None,
+    refine: str = "none",
+    rollout_rounds: int = 1,
+    rollout_step: float | None = None,
+    rollout_tol: float = 1e-3,
+    rollout_controls: str = "set",
 ) -> PolynomialSolution:
     """Solve the discounted infinite-horizon HJB with a polynomial value function.
 
@@ -470,6 +499,29 @@ def solve_polynomial(
         Accuracy asked of the a-posteriori indicator (``indicator``, the HJB residual relative
         to g at fresh points, e.g. 0.01): above it the result is ``status="inaccurate"``, not
         converged. Default: reported, not checked.
+    refine : {"none", "rollout"}, default "none"
+        ``"rollout"``: after the policy iteration, simulate the closed loop of the greedy
+        policy of V from every collocation point (RK4 on the state and the discounted cost;
+        the tail ``e^{-discount t} V(x(t))`` is added at the end) and refit V to these values
+        by weighted least squares (``weighting``) in the same space, ``rollout_rounds`` times.
+        The collocated residual fit measures the equation, not V, and lands several times
+        above the best fit of V in the space (docs/method.md); the simulated values are the
+        value of a near-optimal policy (second order in the policy error), so the refit
+        lands near the best fit.
+    rollout_rounds : int, default 1
+    rollout_step : float, optional
+        RK4 step; default ``0.5 / rate`` with ``rate = max_j |f(x_j, u_j)| / |x_j - x_eq|``
+        over the collocation points.
+    rollout_tol : float, default 1e-3
+        A rollout stops when ``e^{-discount t} |V(x(t))| <= rollout_tol`` times its
+        accumulated cost, or after ``ROLLOUT_MAX_STEPS`` steps.
+    rollout_controls : {"set", "box"}, default "set"
+        ``minimizer="set"`` only: the rollouts use the set's best control (the value of the
+        discrete-control feedback, which near the equilibrium can be far from that of the
+        continuous problem), or ``"box"``: the control set read as a discretization of its
+        bounding box, the best control refined along each axis by the vertex of the parabola
+        through it and its two neighbours (exact for control-affine f with quadratic control
+        cost; needs a product set with >= 3 values per component, e.g. ``control_grid``).
 
     Returns
     -------
@@ -510,6 +562,24 @@ def solve_polynomial(
     memory_limit = _check_number("memory_limit", memory_limit)
     if indicator_tol is not None:
         indicator_tol = _check_number("indicator_tol", indicator_tol)
+    refine = _check_choice("refine", refine, REFINEMENTS)
+    if isinstance(rollout_rounds, bool) or not isinstance(rollout_rounds, (int, np.integer)) \
+            or rollout_rounds < 1:
+        raise ValueError(f"rollout_rounds={rollout_rounds!r} must be an int >= 1")
+    if rollout_step is not None:
+        rollout_step = _check_number("rollout_step", rollout_step)
+    rollout_tol = _check_number("rollout_tol", rollout_tol)
+    rollout_controls = _check_choice("rollout_controls", rollout_controls, ROLLOUT_CONTROLS)
+    spacing = None
+    if rollout_controls == "box" and minimizer == "set":
+        axes = [np.unique(controls[:, i]) for i in range(m)]
+        if min(a.size for a in axes) < 3 or int(np.prod([a.size for a in axes])) != controls.shape[0]:
+            raise ValueError(
+                f"rollout_controls='box' needs a product control set with >= 3 values per "
+                f"component, got {controls.shape[0]} controls with "
+                f"{[a.size for a in axes]} distinct values per component; build it with "
+                "hjb.control_grid or use rollout_controls='set'")
+        spacing = np.array([np.diff(a).min() for a in axes])
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
             or max_iterations < 1:
         raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1")
@@ -649,6 +719,38 @@ def solve_polynomial(
             break
 
     residual = residuals[-1] if residuals else np.inf
+    rollout_fits, rollout_steps, t_roll = [], 0, 0.0
+    if refine == "rollout" and not note:
+        tr = time.perf_counter()
+        x0 = eq_state if eq_state is not None else 0.5 * (lo + hi)
+        F = parts.f(U) if parts is not None else call_f(f, X, U)
+        dist = np.linalg.norm(X - x0[None, :], axis=1)
+        rate = float(np.max(np.linalg.norm(F, axis=1) / np.maximum(dist, 1e-12 * np.abs(hi - lo).max())))
+        dt = rollout_step if rollout_step is not None else 0.5 / max(rate, 1e-300)
+        Phi = space.basis_values(X)
+        for _ in range(rollout_rounds):
+            Vr, steps = _rollout(f, g, space, c, X, controls, R, lo_u, hi_u, discount, dt,
+                                 rollout_tol, spacing)
+            rollout_steps += steps
+            if weighting == "relative":
+                w = 1.0 / (np.abs(Vr) + RELATIVE_FLOOR * max(float(np.abs(Vr).max()), 1e-300))
+            else:
+                w = np.ones_like(Vr)
+            c_new, cond, fit = _least_squares(Phi * w[:, None], Vr * w, regularization, space)
+            if not np.all(np.isfinite(c_new)):
+                note = "the rollout refit returned non-finite coefficients"
+                break
+            c = c_new
+            conds.append(cond)
+            rollout_fits.append(fit)
+            report(len(residuals) + len(rollout_fits), residual, cond, fit)
+        del Phi
+        P = space.gradient(c, X)
+        if parts is not None:
+            U = parts.minimize(P, lo_u, hi_u)
+        else:
+            U = controls[_min_over_set(f, g, X, P, controls)[1]]
+        t_roll = time.perf_counter() - tr
     condition = max(conds) if conds else np.inf
     ill = condition > CONDITION_LIMIT
     ti = time.perf_counter()
@@ -657,7 +759,9 @@ def solve_polynomial(
     inaccurate = indicator_tol is not None and not indicator <= indicator_tol
     converged = residual <= tol and not ill and not note and not stop and not inaccurate
     how = (f"policy iteration from {start}, {minimizer} minimizer, {K} {index_set}-degree-{degree} "
-           f"{family} functions, {M} {sampling} points: {len(residuals)} evaluations, condition "
+           f"{family} functions, {M} {sampling} points: {len(residuals)} evaluations, "
+           + (f"{len(rollout_fits)} rollout refits ({rollout_steps} RK4 steps, {t_roll:.1f} s), "
+              if rollout_fits else "") + f"condition "
            f"<= {condition:.1e}, HJB residual {equation:.1e} (collocation points), indicator "
            f"{indicator:.1e} (rms, {INDICATOR_POINTS} fresh points; max {indicator_max:.1e})")
     if note:
@@ -710,8 +814,85 @@ def solve_polynomial(
         weighting=weighting, discount=discount, tol=tol, equilibrium=eq_state,
         timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
         message=message, f=f, g=g, status=status, indicator=float(indicator),
-        indicator_max=float(indicator_max), indicator_tol=indicator_tol, **arrays,
+        indicator_max=float(indicator_max), indicator_tol=indicator_tol, refine=refine,
+        rollout_fits=_frozen(np.array(rollout_fits, dtype=float)), rollout_steps=int(rollout_steps),
+        rollout_seconds=float(t_roll), rollout_controls=rollout_controls, **arrays,
     )
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def _parabolic(f, g, X, P, U, h, lo_u, hi_u):
+    """Refine the controls U (n, m) along each axis by the vertex of the parabola of
+    ``H = P . f + g`` through ``u_i - h_i, u_i, u_i + h_i`` (within ``[lo_u, hi_u]``)."""
+    U = U.copy()
+    for i in range(U.shape[1]):
+        c = np.clip(U[:, i], lo_u[i] + h[i], hi_u[i] - h[i])
+        H = []
+        for shift in (-h[i], 0.0, h[i]):
+            V = U.copy()
+            V[:, i] = c + shift
+            H.append((P * call_f(f, X, V)).sum(axis=1) + call_g(g, X, V))
+        Hm, H0, Hp = H
+        curv = Hm - 2.0 * H0 + Hp
+        safe = np.where(curv > 0, curv, 1.0)
+        vertex = np.where(curv > 0, c - 0.5 * h[i] * (Hp - Hm) / safe,
+                          c + h[i] * (np.argmin(np.stack(H), axis=0) - 1))
+        U[:, i] = np.clip(np.clip(vertex, c - h[i], c + h[i]), lo_u[i], hi_u[i])
+    return U
+
+
+def _rollout(f, g, space, c, X0, controls, R, lo_u, hi_u, discount, dt, tail_tol, spacing=None):
+    """Discounted closed-loop cost of the greedy policy of V = space(c) from the rows of X0.
+
+    RK4 on ``x' = f(x, u_V(x))``, ``J' = e^{-discount t} g(x, u_V(x))``; a trajectory stops
+    when ``e^{-discount t} |V(x)| <= tail_tol J`` (then the tail is added) or after
+    ``ROLLOUT_MAX_STEPS``. The feedback is evaluated at the projection onto the box.
+    Returns ``(J + e^{-discount t} V(x(t)), steps)``.
+    """
+    lo, hi = space.lo, space.hi
+
+    def rhs(x):
+        xc = np.clip(x, lo, hi)
+        P = space.gradient(c, xc)
+        if R is not None:
+            parts = split(f, g, x, R, scale=_steps(lo_u, hi_u), check=False)
+            u = parts.minimize(P, lo_u, hi_u)
+            return parts.f(u), parts.g(u)
+        _, arg = _min_over_set(f, g, x, P, controls)
+        u = controls[arg]
+        if spacing is not None:
+            u = _parabolic(f, g, x, P, u, spacing, lo_u, hi_u)
+        return call_f(f, x, u), call_g(g, x, u)
+
+    x = np.array(X0, dtype=float)
+    n = x.shape[0]
+    J = np.zeros(n)
+    out = np.zeros(n)
+    active = np.arange(n)
+    t = 0.0
+    steps = 0
+    while active.size and steps < ROLLOUT_MAX_STEPS:
+        xa = x[active]
+        e0, eh, e1 = np.exp(-discount * t), np.exp(-discount * (t + 0.5 * dt)), np.exp(-discount * (t + dt))
+        k1, j1 = rhs(xa)
+        k2, j2 = rhs(xa + 0.5 * dt * k1)
+        k3, j3 = rhs(xa + 0.5 * dt * k2)
+        k4, j4 = rhs(xa + dt * k3)
+        x[active] = xa + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        J[active] += dt / 6.0 * (e0 * j1 + 2.0 * eh * (j2 + j3) + e1 * j4)
+        t += dt
+        steps += 1
+        tail = np.exp(-discount * t) * space.evaluate(c, np.clip(x[active], lo, hi))
+        done = np.abs(tail) <= tail_tol * np.abs(J[active])
+        if steps == ROLLOUT_MAX_STEPS:
+            done[:] = True
+        out[active[done]] = J[active[done]] + tail[done]
+        active = active[~done]
+    return out, steps
 
 
 def error_indicator(solution: PolynomialSolution) -> tuple[float, float]:

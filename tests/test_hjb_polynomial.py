@@ -1,6 +1,7 @@
 """hjb.solve_polynomial: exact solutions, convergence in the degree, the exact minimizer,
 and the failures it must report (non-convergence, singular and ill-conditioned least squares)."""
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -331,3 +332,49 @@ def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
                                    degree=2, minimizer="exact", control_cost=q.R,
                                    indicator_tol=1e-3, progress=False)
     assert low.status == "inaccurate" and not low.converged and low.indicator > 1e-3
+
+
+# ----- the rollout refit reaches the best fit of its space -----------------------------------
+def _best_fit_error(sol, p, Z):
+    from hjb.polynomial import RELATIVE_FLOOR, _least_squares
+
+    V = p.value(sol.points)
+    w = 1.0 / (V + RELATIVE_FLOOR * V.max())
+    c, _, _ = _least_squares(sol.space.basis_values(sol.points) * w[:, None], V * w, 0.0, sol.space)
+    return float(np.mean(np.abs(sol.space.evaluate(c, Z) - p.value(Z)) / p.value(Z)))
+
+
+@pytest.mark.parametrize("minimizer", ["exact", "set"])
+def test_rollout_refit_is_within_2x_of_the_best_fit(minimizer):
+    """b = 1 fixed, one input, d = 3, degree 6: the collocated policy iteration alone is
+    several times above the best weighted fit of the true V; the rollout refit within 2x."""
+    p = smooth_manufactured(3, m=1, b=1.0)
+    Z = p.test_points(200)
+    kw = dict(minimizer="exact", control_cost=p.R) if minimizer == "exact" else {}
+    errors = {}
+    for refine in ("none", "rollout"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # the set minimizer may cycle
+            sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(21), discount=p.discount,
+                                       degree=6, refine=refine, progress=False,
+                                       rollout_controls="box" if minimizer == "set" else "set", **kw)
+        errors[refine] = float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)))
+    best = _best_fit_error(sol, p, Z)
+    assert sol.refine == "rollout" and sol.rollout_fits.shape == (1,) and sol.rollout_steps > 0
+    assert errors["rollout"] <= 2.0 * best, (errors, best)
+    assert errors["none"] > 2.0 * best, (errors, best)  # what the refit is for
+
+
+def test_saturating_manufactured_problem_is_an_exact_solution():
+    p = smooth_manufactured(3, m=1, b=1.0, saturation=0.3)
+    X = np.random.default_rng(0).uniform(-1, 1, (40, 3))
+    U = p.optimal_control(X)
+    assert np.mean(np.abs(U[:, 0]) >= p.control_hi[0] - 1e-12) > 0.2  # the bound binds
+    us = np.linspace(p.control_lo[0], p.control_hi[0], 4001)[:, None]
+    DV = p.gradient(X)
+    for x, dv, u in zip(X, DV, U):
+        XX = np.repeat(x[None], len(us), axis=0)
+        H = p.f(XX, us) @ dv + p.g(XX, us)
+        h_star = p.f(x[None], u[None]) @ dv + p.g(x[None], u[None])
+        assert h_star[0] <= H.min() + 1e-12
+        assert abs(p.discount * p.value(x[None])[0] - h_star[0]) < 1e-10
