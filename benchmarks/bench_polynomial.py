@@ -254,7 +254,11 @@ def run_case(name: str, refine: str | None = None) -> dict:
         Z = p.test_points(200)
         rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
         row.update(d=spec["d"], error=float(rel.mean()), error_max=float(rel.max()),
-                   best=best_fit(sol, p.value, Z), refine=how, metric="mean rel. error of V")
+                   best=best_fit(sol, p.value, Z), refine=how, metric="mean rel. error of V",
+                   rollout_seconds=sol.rollout_seconds)
+        if sol.collocation_coefficients is not None:  # the policy iteration alone, same run
+            v0 = sol.space.evaluate(sol.collocation_coefficients, Z)
+            row["collocation_error"] = float(np.mean(np.abs(v0 - p.value(Z)) / p.value(Z)))
         controls = p.controls(21)
     elif kind == "manufactured":
         p = smooth_manufactured(spec["d"])
@@ -399,6 +403,11 @@ def print_table(rows: list[dict], opt: dict | None) -> None:
         if r["kind"] == "hard":
             extra = (f"max rel. error {100 * r['error_max']:.2f}%, status {r['status']}, "
                      f"indicator {r['indicator']:.2e}; ")
+            if "collocation_error" in r:
+                extra += (f"policy iteration alone {100 * r['collocation_error']:.3f}% "
+                          f"(x{r['collocation_error'] / r['best']:.2f} best) in "
+                          f"{r['wall'] - r['rollout_seconds']:.1f} s, rollout refit "
+                          f"{r['rollout_seconds']:.1f} s; ")
         if r["kind"] == "lq":
             extra = (f"max rel. error {r['error_max']:.1e}, ARE {r['are_seconds']:.3f} s, "
                      f"max Re eig(A) {r['open_loop_growth']:.2f}; ")

@@ -158,6 +158,9 @@ class PolynomialSolution:
         One of ``REFINEMENTS``.
     rollout_controls : str
         One of ``ROLLOUT_CONTROLS``.
+    collocation_coefficients : ndarray, shape (K,), or None
+        With ``refine="rollout"``: the coefficients of the policy iteration before the refit
+        (read-only); None without.
     rollout_fits : ndarray, shape (rollout_rounds,)
         Relative weighted residual of each refit to the simulated values (empty without).
     rollout_steps : int
@@ -200,6 +203,7 @@ class PolynomialSolution:
     rollout_steps: int = 0
     rollout_seconds: float = 0.0
     rollout_controls: str = "set"
+    collocation_coefficients: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def lo(self) -> np.ndarray:
@@ -429,7 +433,7 @@ def solve_polynomial(
     refine: str = "none",
     rollout_rounds: int = 1,
     rollout_step: float | None = None,
-    rollout_tol: float = 1e-3,
+    rollout_tol: float = 1e-2,
     rollout_controls: str = "set",
 ) -> PolynomialSolution:
     """Solve the discounted infinite-horizon HJB with a polynomial value function.
@@ -512,7 +516,7 @@ def solve_polynomial(
     rollout_step : float, optional
         RK4 step; default ``0.5 / rate`` with ``rate = max_j |f(x_j, u_j)| / |x_j - x_eq|``
         over the collocation points.
-    rollout_tol : float, default 1e-3
+    rollout_tol : float, default 1e-2
         A rollout stops when ``e^{-discount t} |V(x(t))| <= rollout_tol`` times its
         accumulated cost, or after ``ROLLOUT_MAX_STEPS`` steps.
     rollout_controls : {"set", "box"}, default "set"
@@ -720,7 +724,9 @@ def solve_polynomial(
 
     residual = residuals[-1] if residuals else np.inf
     rollout_fits, rollout_steps, t_roll = [], 0, 0.0
+    c_collocation = None
     if refine == "rollout" and not note:
+        c_collocation = _frozen(np.array(c))
         tr = time.perf_counter()
         x0 = eq_state if eq_state is not None else 0.5 * (lo + hi)
         F = parts.f(U) if parts is not None else call_f(f, X, U)
@@ -816,7 +822,8 @@ def solve_polynomial(
         message=message, f=f, g=g, status=status, indicator=float(indicator),
         indicator_max=float(indicator_max), indicator_tol=indicator_tol, refine=refine,
         rollout_fits=_frozen(np.array(rollout_fits, dtype=float)), rollout_steps=int(rollout_steps),
-        rollout_seconds=float(t_roll), rollout_controls=rollout_controls, **arrays,
+        rollout_seconds=float(t_roll), rollout_controls=rollout_controls,
+        collocation_coefficients=c_collocation, **arrays,
     )
 
 

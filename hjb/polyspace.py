@@ -193,38 +193,6 @@ class PolynomialSpace:
         _gradient_kernel(L, D, self.indices, np.ascontiguousarray(coefficients, dtype=float), out)
         return out
 
-    def derivatives_at(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Gradients and Hessians of every basis function at one point x, shapes (K, d) and
-        (K, d, d) (from the 1-D derivatives of the family, exact up to round-off)."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        d, p = self.ndim, self.degree
-        t = (2.0 * x - (self.lo + self.hi)) / (self.hi - self.lo)
-        J = 2.0 / (self.hi - self.lo)
-        kind = np.polynomial.legendre.Legendre if self.family == "legendre" else \
-            np.polynomial.chebyshev.Chebyshev
-        n = np.arange(p + 1)
-        scale = np.sqrt(2 * n + 1.0) if self.family == "legendre" else np.where(n > 0, np.sqrt(2.0), 1.0)
-        T = np.empty((3, d, p + 1))  # value, first and second derivative of p_n at t_i
-        for k in range(p + 1):
-            b = kind.basis(k)
-            for r in range(3):
-                T[r, :, k] = scale[k] * b.deriv(r)(t) * J**r if r else scale[k] * b(t)
-        idx = self.indices
-        cols = np.arange(d)
-        V = T[0][cols[None, :], idx]  # (K, d)
-        D1 = T[1][cols[None, :], idx]
-        D2 = T[2][cols[None, :], idx]
-        grad = np.empty((self.size, d))
-        hess = np.empty((self.size, d, d))
-        for i in range(d):
-            rest = np.prod(np.delete(V, i, axis=1), axis=1)
-            grad[:, i] = D1[:, i] * rest
-            hess[:, i, i] = D2[:, i] * rest
-            for j in range(i + 1, d):
-                rest2 = np.prod(np.delete(V, [i, j], axis=1), axis=1)
-                hess[:, i, j] = hess[:, j, i] = D1[:, i] * D1[:, j] * rest2
-        return grad, hess
-
     def transport(self, X: np.ndarray, F: np.ndarray, discount: float) -> np.ndarray:
         """Rows of the generalized HJB operator: ``discount phi_a(x) - D phi_a(x) . F(x)``.
 

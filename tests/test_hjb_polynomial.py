@@ -284,6 +284,13 @@ def test_invalid_arguments():
         hjb.solve_polynomial(*args, points=5, **kw)
     with pytest.raises(ValueError, match="degree=0 must be an int >= 1"):
         hjb.solve_polynomial(*args, discount=p.discount, degree=0, progress=False)
+    with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout'\]"):
+        hjb.solve_polynomial(*args, refine="rollouts", **kw)
+    with pytest.raises(ValueError, match=r"rollout_controls='box' needs a product control set"):
+        hjb.solve_polynomial(*args[:4], np.array([[-1.0], [1.0]]), refine="rollout",
+                             rollout_controls="box", **kw)
+    with pytest.raises(ValueError, match="rollout_rounds=0 must be an int >= 1"):
+        hjb.solve_polynomial(*args, refine="rollout", rollout_rounds=0, **kw)
     with pytest.raises(TypeError, match="keyword"):
         hjb.solve_polynomial(*args, discount=p.discount, degree=3, tolerance=1e-3)
     with pytest.raises(ValueError, match="minimizer='exact' needs a control-affine problem"):

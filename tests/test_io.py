@@ -293,10 +293,13 @@ def solutions():
     poly = hjb.solve_polynomial(_lq, _cost, [-1], [1], np.linspace(-1, 1, 21)[:, None],
                                 discount=1.0, degree=4, minimizer="exact",
                                 control_cost=np.eye(1), progress=False)
-    return {"grid": grid, "polynomial": poly}
+    rollout = hjb.solve_polynomial(_lq, _cost, [-1], [1], np.linspace(-1, 1, 21)[:, None],
+                                   discount=1.0, degree=4, refine="rollout",
+                                   rollout_controls="box", progress=False)
+    return {"grid": grid, "polynomial": poly, "rollout": rollout}
 
 
-@pytest.mark.parametrize("kind", ["grid", "polynomial"])
+@pytest.mark.parametrize("kind", ["grid", "polynomial", "rollout"])
 def test_solution_round_trip_is_exact(kind, solutions, tmp_path):
     sol = solutions[kind]
     X = np.linspace(-1.2, 1.2, 25)[:, None]
