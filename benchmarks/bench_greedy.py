@@ -64,9 +64,10 @@ sys.path.insert(0, str(ROOT))
 import hjb  # noqa: E402
 import problems  # noqa: E402
 import reduction  # noqa: E402
+from workbench import GridHJB, default_nodes  # noqa: E402
 from workbench.feedback import HJBFeedback, linear_feedback  # noqa: E402
 from workbench.greedy import ClosedLoopGap, HJBResidual, training_states  # noqa: E402
-from workbench.openloop import open_loop_optimum  # noqa: E402
+from workbench.openloop import OpenLoopSettings, open_loop_optimum  # noqa: E402
 
 T, HOLD, DT = 5.0, 0.05, 0.01
 NODES = {1: 41, 2: 15, 3: 9}
@@ -109,7 +110,7 @@ def closed_loop(p, basis, x0, U, box_states, nodes):
     lo, hi = reduction.box_from_states(basis, box_states, coverage=1.0, margin=0.2)
     model = reduction.project(p, basis, deim_box=(lo, hi))
     sol = hjb.solve(model.f, model.g, hjb.Grid.uniform(lo, hi, (nodes,) * basis.rank), U,
-                    discount=p.discount, progress=False)
+                    discount=p.discount, settings=hjb.GridSettings(progress=False))
     fb = HJBFeedback.from_solution(p, basis, sol, minimizer=MINIMIZER)
     tr = problems.simulate(p, x0, T, feedback=fb, method="radau", dt=DT, hold=HOLD)
     return (tr.cost if tr.success else float("nan")), bool(sol.converged)
@@ -119,8 +120,9 @@ def open_loop(p, x0):
     K = reduction.LQRResult.from_problem(p).K
     guess = problems.simulate(p, x0, T, feedback=linear_feedback(K), method="radau", dt=DT)
     t = time.perf_counter()
-    res = open_loop_optimum(p, x0, T, intervals=int(round(T / HOLD)), dt=DT, formulation=OPEN_LOOP,
-                            initial_guess=guess if guess.success else None)
+    res = open_loop_optimum(p, x0, T, intervals=int(round(T / HOLD)), dt=DT,
+                            initial_guess=guess if guess.success else None,
+                            settings=OpenLoopSettings(formulation=OPEN_LOOP))
     return dict(cost=res.trajectory.cost, objective=res.objective, success=bool(res.success),
                 seconds=time.perf_counter() - t)
 
@@ -141,11 +143,12 @@ def greedy_part(names, ranks, trials, log):
         ol = open_loop(p, x0)
         log(f"[{name}] open loop: cost {ol['cost']:.6g} (objective {ol['objective']:.6g}, "
             f"{ol['seconds']:.0f} s)")
-        hjb_ind = {r: HJBResidual(controls=U, nodes=NODES[r], box_states=Y, minimizer=MINIMIZER) for r in ranks}
+        hjb_ind = {r: HJBResidual(controls=U, hjb=GridHJB(NODES[r], minimizer=MINIMIZER), box_states=Y)
+                   for r in ranks}
+        every = {r: GridHJB(default_nodes(r), minimizer=MINIMIZER) for r in range(1, max(ranks) + 1)}
         gap = ClosedLoopGap.from_states(p, train, T=T, dt=DT, hold=HOLD,
-                                        hjb_settings=HJBResidual(controls=U, box_states=Y,
-                                                                 minimizer=MINIMIZER),
-                                        open_loop={"formulation": OPEN_LOOP})
+                                        hjb_settings=HJBResidual(controls=U, box_states=Y, hjb=every),
+                                        open_loop=OpenLoopSettings(formulation=OPEN_LOOP))
         log(f"[{name}] gap indicator: optima of {train.shape[0]} training states "
             f"{np.round(gap.optima, 6).tolist()}")
         for r in ranks:
@@ -154,19 +157,21 @@ def greedy_part(names, ranks, trials, log):
             t_ricc = time.perf_counter() - t
             bases, seconds = {"Ricc": ricc}, {"Ricc": t_ricc}
             t = time.perf_counter()
+            loop = reduction.GreedySettings(max_trials=trials)
             bases["RiccGreedy-hjb"] = reduction.greedy_riccati_basis(
-                p, r, candidates=C, indicator=hjb_ind[r], max_trials=trials)
+                p, r, candidates=C, indicator=hjb_ind[r], settings=loop)
             seconds["RiccGreedy-hjb"] = time.perf_counter() - t
             t = time.perf_counter()
             bases["RiccGreedy-hjbCL"] = reduction.greedy_riccati_basis(
-                p, r, candidates=C_cl, indicator=hjb_ind[r], max_trials=trials)
+                p, r, candidates=C_cl, indicator=hjb_ind[r], settings=loop)
             seconds["RiccGreedy-hjbCL"] = time.perf_counter() - t
             t = time.perf_counter()
             gap_r = ClosedLoopGap(states=gap.states, optima=gap.optima, objectives=gap.objectives,
-                                  hjb=HJBResidual(controls=U, nodes=NODES[r], minimizer=MINIMIZER,
+                                  hjb=HJBResidual(controls=U, hjb=GridHJB(NODES[r], minimizer=MINIMIZER),
                                                   box_states=gap.hjb.box_states))
             bases["RiccGreedy-gap"] = reduction.greedy_riccati_basis(
-                p, r, candidates=gap.states, indicator=gap_r, max_trials=min(trials, 3))
+                p, r, candidates=gap.states, indicator=gap_r,
+                settings=reduction.GreedySettings(max_trials=min(trials, 3)))
             seconds["RiccGreedy-gap"] = time.perf_counter() - t
             t = time.perf_counter()
             bases["PODadj"] = pod_adjoint(p, r)
@@ -207,7 +212,8 @@ def parametric_part(values, log):
     plo, phi = p.parameter_bounds
     t = time.perf_counter()
     grid = hjb.Grid.uniform(np.r_[lo, plo], np.r_[hi, phi], (nodes,) * r + (p_nodes,))
-    sol_range = hjb.solve(model.f, model.g, grid, U, discount=p.discount, progress=False)
+    sol_range = hjb.solve(model.f, model.g, grid, U, discount=p.discount,
+                          settings=hjb.GridSettings(progress=False))
     t_range = time.perf_counter() - t
     fb_range = HJBFeedback.from_solution(aug, model.basis, sol_range, minimizer=MINIMIZER)
     log(f"[parametric] one HJB on {grid.shape} nodes: converged {sol_range.converged}, "
@@ -226,7 +232,7 @@ def parametric_part(values, log):
         lo_v, hi_v = reduction.box_from_states(pb, Y[v], coverage=1.0, margin=0.2)
         sl = reduction.FixedParameter.of(model, p, nu=v)
         sol = hjb.solve(sl.f, sl.g, hjb.Grid.uniform(lo_v, hi_v, (nodes,) * r), U,
-                        discount=p.discount, progress=False)
+                        discount=p.discount, settings=hjb.GridSettings(progress=False))
         fb = HJBFeedback.from_solution(q, pb, sol, minimizer=MINIMIZER)
         tr = problems.simulate(q, x0, T, feedback=fb, method="radau", dt=DT, hold=HOLD)
         out["param-fixed"] = (tr.cost, bool(sol.converged), time.perf_counter() - t)

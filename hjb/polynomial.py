@@ -23,16 +23,19 @@ the error of V on the manufactured problems by a factor of 10 to 20.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dtrcon
+
+from problems.container import check_choice, real_array
 
 from .affine import AffineSplit, check_control_cost, split
 from .controls import as_control_set, snap
@@ -40,6 +43,7 @@ from .grid import as_points
 from .linearize import linearize, lqr_gain
 from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace
 from .result import ConvergenceWarning, Timings
+from .settings import PolynomialSettings
 from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
@@ -48,7 +52,10 @@ __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MIN
            "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
-MINIMIZERS = ("set", "exact")
+MINIMIZERS = {
+    "set": "over the discrete control set (the paper's)",
+    "exact": "exactly over the control set's bounding box (control-affine f, quadratic control cost)",
+}
 #: Quasi-random collocation points (scrambled with seed 0, so deterministic).
 SAMPLINGS = ("halton", "sobol")
 #: Row weights of the least squares: ``1 / (|g_j| + RELATIVE_FLOOR max|g|)`` or none.
@@ -102,9 +109,14 @@ class PolynomialSolution:
         Box, index set, family and the anchor where V = 0 (the equilibrium, if any).
     controls : ndarray, shape (K_u, m)
         The control set; ``minimizer="exact"`` minimizes over its bounding box.
-    minimizer : str
+    discount : float
+    equilibrium : ndarray, shape (d,), or None
+        The zero-cost equilibrium (anchor of V, LQR start).
+    settings : PolynomialSettings
+        How the solve ran (``minimizer``, ``regularization``, ``sampling``, ``weighting``
+        and ``tol`` are also properties).
     control_cost : ndarray, shape (m, m), or None
-        R of the exact minimizer.
+        R of the exact minimizer (read off g).
     converged : bool
         True if ``residual <= tol``.
     iterations : int
@@ -123,15 +135,10 @@ class PolynomialSolution:
         Largest condition estimate (LAPACK ``trcon``, 1-norm, column-scaled) of the
         least-squares matrices over the evaluations.
     conditions : ndarray, shape (iterations,)
-    regularization : float
     points : ndarray, shape (M, d)
         Collocation points (read-only).
     policy : ndarray, shape (M, m)
         The final policy at the points.
-    sampling, weighting : str
-    discount, tol : float
-    equilibrium : ndarray, shape (d,), or None
-        The zero-cost equilibrium (anchor of V, LQR start).
     timings : Timings
         ``steps``: calls of f and g for the policy (and the control-affine split),
         ``evaluate``: assembly and least squares, ``improve``: values, gradients and the
@@ -142,7 +149,7 @@ class PolynomialSolution:
         One of ``STATUSES``: ``"converged"``, or why not: ``"max_iterations"``, ``"cycle"``
         (the set minimizer returned a policy of an earlier iteration), ``"stalled"`` (the
         residual did not decrease by 10 % in ``STALL_WINDOW`` iterations, or the policy stopped
-        changing above tol), ``"inaccurate"`` (``indicator > indicator_tol``),
+        changing above tol), ``"inaccurate"`` (``indicator > settings.indicator_tol``),
         ``"ill-conditioned"``, ``"non-finite"``.
     indicator : float
         A-posteriori error indicator: the root mean square over ``INDICATOR_POINTS`` fresh
@@ -152,17 +159,12 @@ class PolynomialSolution:
         ``|V_h - V| <= eps V`` to first order).
     indicator_max : float
         The largest of those ratios.
-    indicator_tol : float or None
-        The accuracy requested of ``indicator`` (None: not checked).
-    refine : str
-        One of ``REFINEMENTS``.
-    rollout_controls : str
-        One of ``ROLLOUT_CONTROLS``.
     collocation_coefficients : ndarray, shape (K,), or None
-        With ``refine="rollout"``: the coefficients of the policy iteration before the refit
-        (read-only); None without.
-    rollout_fits : ndarray, shape (rollout_rounds,)
-        Relative weighted residual of each refit to the simulated values (empty without).
+        With ``settings.refine="rollout"``: the coefficients of the policy iteration before
+        the refit (read-only); None without.
+    rollout_fits : ndarray, shape (rounds,)
+        Relative weighted residual of each rollout refit to the simulated values (empty
+        without).
     rollout_steps : int
         RK4 steps of the longest rollout (summed over the rounds).
     rollout_seconds : float
@@ -172,7 +174,9 @@ class PolynomialSolution:
     coefficients: np.ndarray
     space: PolynomialSpace
     controls: np.ndarray
-    minimizer: str
+    discount: float
+    equilibrium: np.ndarray | None
+    settings: PolynomialSettings
     control_cost: np.ndarray | None
     converged: bool
     iterations: int
@@ -182,28 +186,49 @@ class PolynomialSolution:
     fit_residuals: np.ndarray
     condition: float
     conditions: np.ndarray
-    regularization: float
     points: np.ndarray = field(repr=False)
     policy: np.ndarray = field(repr=False)
-    sampling: str
-    weighting: str
-    discount: float
-    tol: float
-    equilibrium: np.ndarray | None
     timings: Timings
     message: str
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
-    status: str = ""
-    indicator: float = float("nan")
-    indicator_max: float = float("nan")
-    indicator_tol: float | None = None
-    refine: str = "none"
-    rollout_fits: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
-    rollout_steps: int = 0
-    rollout_seconds: float = 0.0
-    rollout_controls: str = "set"
-    collocation_coefficients: np.ndarray | None = field(default=None, repr=False)
+    status: str
+    indicator: float
+    indicator_max: float
+    collocation_coefficients: np.ndarray | None = field(repr=False)
+    rollout_fits: np.ndarray = field(repr=False)
+    rollout_steps: int
+    rollout_seconds: float
+
+    @property
+    def minimizer(self) -> str:
+        """``settings.minimizer``."""
+        return self.settings.minimizer
+
+    @property
+    def regularization(self) -> float:
+        """``settings.regularization``."""
+        return self.settings.regularization
+
+    @property
+    def sampling(self) -> str:
+        """``settings.sampling``, or ``"given"`` for points passed in the settings."""
+        return "given" if isinstance(self.settings.points, tuple) else self.settings.sampling
+
+    @property
+    def weighting(self) -> str:
+        """``settings.weighting``."""
+        return self.settings.weighting
+
+    @property
+    def tol(self) -> float:
+        """``settings.tol``."""
+        return self.settings.tol
+
+    @property
+    def refine(self) -> str:
+        """``settings.refine``."""
+        return self.settings.refine
 
     @property
     def lo(self) -> np.ndarray:
@@ -269,14 +294,56 @@ class PolynomialSolution:
             lo_u, hi_u = self.controls.min(axis=0), self.controls.max(axis=0)
             parts = split(self.f, self.g, X, self.control_cost, scale=_steps(lo_u, hi_u), check=False)
             return parts.minimize(P, lo_u, hi_u)
-        _, arg = _min_over_set(self.f, self.g, X, P, self.controls)
-        return self.controls[arg]
+        Hmin, arg = _min_over_set(self.f, self.g, X, P, self.controls)
+        out = self.controls[arg].astype(float)
+        out[~np.isfinite(Hmin)] = np.nan  # no minimizer where H is NaN (argmin would say 0)
+        return out
 
     def __reduce__(self) -> tuple:
         """Pickle by the serialization of :func:`hjb.save`, with ``f`` and ``g`` as they are."""
         from .io import reduce_solution
 
         return reduce_solution(self)
+
+
+def basis_size(d: int, degree: int, index_set: str = "total") -> int:
+    """Number of multi-indices of :func:`hjb.polyspace.multi_indices` without building them:
+    ``binom(d + degree, d)`` (total), or the d-tuples with ``prod(a_i + 1) <= degree + 1``."""
+    if index_set == "total":
+        return math.comb(d + degree, d)
+    memo: dict[tuple[int, int], int] = {}
+
+    def count(k: int, n: int) -> int:  # k-tuples of a_i >= 0 with prod(a_i + 1) <= n
+        if k == 0:
+            return 1
+        if (k, n) not in memo:
+            total, j = 0, 1
+            while j <= n:  # blocks of equal n // j
+                q = n // j
+                j2 = n // q
+                total += (j2 - j + 1) * count(k - 1, q)
+                j = j2 + 1
+            memo[k, n] = total
+        return memo[k, n]
+
+    return count(d, degree + 1)
+
+
+def _check_size(d: int, degree: object, index_set: str, points: object, memory_limit: float) -> None:
+    """Refuse, with the estimate, a space whose least squares exceed ``memory_limit`` (before
+    the multi-indices or any table are allocated)."""
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 1 or d < 1:
+        return  # PolynomialSpace.create raises the argument's error
+    K = basis_size(int(d), int(degree), index_set)
+    M = OVERSAMPLING * K if points is None or isinstance(points, bool) or not isinstance(points, (int, np.integer)) \
+        else max(int(points), K)
+    need = 2.0 * (M + K) * (K + 1) * 8 + 16.0 * K * d  # least squares and the indices
+    if need > memory_limit:
+        raise ValueError(
+            f"degree={degree} with index_set={index_set!r} in dimension {d} has K={K:.4g} basis "
+            f"functions; {M:.4g} points x K need about {need / 1e9:.3g} GB (memory_limit="
+            f"{memory_limit / 1e9:.1f} GB); lower the degree, use index_set='hyperbolic', fewer "
+            "points, or a larger memory_limit")
 
 
 def _steps(lo_u: np.ndarray, hi_u: np.ndarray) -> np.ndarray:
@@ -300,6 +367,7 @@ def _min_over_set(f, g, X, P, controls) -> tuple[np.ndarray, np.ndarray]:
              + call_g(g, XX, UU).reshape(r, K))
         arg[s:s + r] = np.argmin(H, axis=1)
         Hmin[s:s + r] = H[np.arange(r), arg[s:s + r]]
+        Hmin[s:s + r][np.isnan(H).any(axis=1)] = np.nan  # a NaN entry: no valid argmin
     return Hmin, arg
 
 
@@ -389,12 +457,6 @@ def _check_number(name, value, *, allow_zero=False) -> float:
     return v
 
 
-def _check_choice(name, value, choices) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
-    return value
-
-
 class _Progress:
     def __init__(self, enabled: bool, t0: float):
         self.enabled, self.t0 = enabled, t0
@@ -409,38 +471,19 @@ class _Progress:
 def solve_polynomial(
     f: Callable[[np.ndarray, np.ndarray], np.ndarray],
     g: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    lo: ArrayLike,
-    hi: ArrayLike,
+    box: tuple[ArrayLike, ArrayLike],
     controls: ArrayLike,
     *,
     discount: float,
-    degree: int,
-    index_set: str = "total",
-    family: str = "legendre",
-    points: int | ArrayLike | None = None,
-    sampling: str = "halton",
-    weighting: str = "relative",
-    regularization: float = 0.0,
-    minimizer: str = "set",
-    control_cost: ArrayLike | None = None,
-    tol: float = 1e-6,
-    max_iterations: int = 50,
     equilibrium: ArrayLike | None = None,
-    initial_policy: Callable[[np.ndarray], np.ndarray] | None = None,
-    progress: bool = True,
-    memory_limit: float = 6e9,
-    indicator_tol: float | None = None,
-    refine: str = "none",
-    rollout_rounds: int = 1,
-    rollout_step: float | None = None,
-    rollout_tol: float = 1e-2,
-    rollout_controls: str = "set",
+    settings: PolynomialSettings = PolynomialSettings(),
 ) -> PolynomialSolution:
     """Solve the discounted infinite-horizon HJB with a polynomial value function.
 
     Policy iteration: each evaluation solves ``discount V - DV . f(x, u_pi) = g(x, u_pi)``
     for the coefficients of V by least squares at collocation points; each improvement takes
-    ``u_pi(x) = argmin_u { DV(x) . f(x, u) + g(x, u) }`` at the points.
+    ``u_pi(x) = argmin_u { DV(x) . f(x, u) + g(x, u) }`` at the points. The arguments are
+    the problem; the space, the points and the iteration are ``settings``.
 
     Parameters
     ----------
@@ -448,84 +491,25 @@ def solve_polynomial(
         Dynamics, vectorized: ``f(X, U) -> (n, d)`` for X of shape (n, d), U of shape (n, m).
     g : callable
         Running cost, vectorized: ``g(X, U) -> (n,)``.
-    lo, hi : array_like, shape (d,)
-        The box.
+    box : (lo, hi), each array_like of shape (d,)
+        The box (e.g. ``reduction.reduced_box(basis, a)``).
     controls : array_like, shape (K_u, m)
-        Discrete control set; ``minimizer="exact"`` uses its bounding box
+        Discrete control set; ``settings.minimizer="exact"`` uses its bounding box
         ``[controls.min(0), controls.max(0)]``.
     discount : float
         lambda >= 0. For 0, ``equilibrium`` must be a zero-cost equilibrium in the box:
         V = 0 is imposed there and the initial policy must stabilize it.
-    degree : int
-        Polynomial degree (``index_set`` decides which products enter).
-    index_set : {"total", "hyperbolic"}, default "total"
-        ``|a|_1 <= degree`` (``binom(d + degree, d)`` functions) or the hyperbolic cross
-        ``prod(a_i + 1) <= degree + 1`` (far fewer in high dimension, but it misses mixed
-        terms such as ``x_1^2 x_2^2``).
-    family : {"legendre", "chebyshev"}, default "legendre"
-    points : int or array_like of shape (M, d), optional
-        Number of collocation points (default ``OVERSAMPLING`` times the number of basis
-        functions, at least that number), or the points themselves (inside the box).
-    sampling : {"halton", "sobol"}, default "halton"
-        Scrambled (seed 0) quasi-random points on the box.
-    weighting : {"relative", "uniform"}, default "relative"
-        Row weights of the least squares. ``"relative"``: ``1 / (|g_j| + RELATIVE_FLOOR
-        max_j |g_j|)``, i.e. the residual relative to the running cost, which keeps the
-        small values near the equilibrium accurate (measured 2-3x smaller relative errors
-        of V than ``"uniform"`` on the manufactured problems).
-    regularization : float, default 0
-        Tikhonov weight alpha on the column-scaled coefficients (columns of unit norm):
-        ``min |A c - b|^2 + alpha^2 |S c|^2``.
-    minimizer : {"set", "exact"}, default "set"
-        Improvement over the discrete set, or the exact minimizer of a control-affine
-        problem with running cost ``g0(x) + s(x)'u + u'Ru`` (:mod:`hjb.affine`; needs
-        ``control_cost``). The structure is checked at the points and refused clearly if
-        f and g do not have it.
-    control_cost : array_like, shape (m, m), optional
-        R, symmetric positive definite (``minimizer="exact"`` only), e.g.
-        ``reduced_model.control_cost``.
-    tol : float, default 1e-6
-        Stop when the policy-improvement gap per unit time (``residual``) is at most tol.
-    max_iterations : int, default 50
     equilibrium : array_like, shape (d,), optional
         Zero-cost equilibrium (default: the origin, when it is one): V = 0 is imposed there
         (the basis vanishes at it; exact for g >= 0), and it is the point of the LQR
         initial policy. Required in the box for discount 0.
-    initial_policy : callable, optional
-        ``initial_policy(X) -> U`` (n, m); snapped to the set (``"set"``) or clipped to the
-        box (``"exact"``). Default: the LQR policy of a finite-difference linearization at
-        the equilibrium; for discount > 0 without one, the greedy ``argmin_u g(x, u)``.
-    progress : bool, default True
-        Print iteration, residual, condition and elapsed time to stderr after 2 s.
-    memory_limit : float, default 6e9
-        Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
-    indicator_tol : float, optional
-        Accuracy asked of the a-posteriori indicator (``indicator``, the HJB residual relative
-        to g at fresh points, e.g. 0.01): above it the result is ``status="inaccurate"``, not
-        converged. Default: reported, not checked.
-    refine : {"none", "rollout"}, default "none"
-        ``"rollout"``: after the policy iteration, simulate the closed loop of the greedy
-        policy of V from every collocation point (RK4 on the state and the discounted cost;
-        the tail ``e^{-discount t} V(x(t))`` is added at the end) and refit V to these values
-        by weighted least squares (``weighting``) in the same space, ``rollout_rounds`` times.
-        The collocated residual fit measures the equation, not V, and lands several times
-        above the best fit of V in the space (docs/method.md); the simulated values are the
-        value of a near-optimal policy (second order in the policy error), so the refit
-        lands near the best fit.
-    rollout_rounds : int, default 1
-    rollout_step : float, optional
-        RK4 step; default ``0.5 / rate`` with ``rate = max_j |f(x_j, u_j)| / |x_j - x_eq|``
-        over the collocation points.
-    rollout_tol : float, default 1e-2
-        A rollout stops when ``e^{-discount t} |V(x(t))| <= rollout_tol`` times its
-        accumulated cost, or after ``ROLLOUT_MAX_STEPS`` steps.
-    rollout_controls : {"set", "box"}, default "set"
-        ``minimizer="set"`` only: the rollouts use the set's best control (the value of the
-        discrete-control feedback, which near the equilibrium can be far from that of the
-        continuous problem), or ``"box"``: the control set read as a discretization of its
-        bounding box, the best control refined along each axis by the vertex of the parabola
-        through it and its two neighbours (exact for control-affine f with quadratic control
-        cost; needs a product set with >= 3 values per component, e.g. ``control_grid``).
+    settings : PolynomialSettings, default PolynomialSettings()
+        :class:`hjb.PolynomialSettings`: degree, index set and family of the space, the
+        collocation points, sampling and weighting, regularization, the minimizer,
+        tolerance and iteration limit, memory limit, progress, initial policy. With
+        ``minimizer="exact"`` the constant R of ``u'Ru`` in g is read off g by second
+        differences in u (exact for a g quadratic in u) and f and g are checked to have
+        that structure at the points.
 
     Returns
     -------
@@ -553,54 +537,36 @@ def solve_polynomial(
     if not callable(f) or not callable(g):
         raise TypeError(f"f and g must be callables (X, U) -> array, got {type(f).__name__} "
                         f"and {type(g).__name__}")
+    if not isinstance(settings, PolynomialSettings):
+        raise TypeError(f"settings must be an hjb.PolynomialSettings, got {type(settings).__name__} "
+                        "(hjb.GridSettings go to hjb.solve)")
+    lo, hi = _box(box)
     controls = as_control_set(controls)
     m = controls.shape[1]
     discount = _check_number("discount", discount, allow_zero=True)
-    index_set = _check_choice("index_set", index_set, INDEX_SETS)
-    family = _check_choice("family", family, FAMILIES)
-    sampling = _check_choice("sampling", sampling, SAMPLINGS)
-    weighting = _check_choice("weighting", weighting, WEIGHTINGS)
-    minimizer = _check_choice("minimizer", minimizer, MINIMIZERS)
-    regularization = _check_number("regularization", regularization, allow_zero=True)
-    tol = _check_number("tol", tol)
-    memory_limit = _check_number("memory_limit", memory_limit)
-    if indicator_tol is not None:
-        indicator_tol = _check_number("indicator_tol", indicator_tol)
-    refine = _check_choice("refine", refine, REFINEMENTS)
-    if isinstance(rollout_rounds, bool) or not isinstance(rollout_rounds, (int, np.integer)) \
-            or rollout_rounds < 1:
-        raise ValueError(f"rollout_rounds={rollout_rounds!r} must be an int >= 1")
-    if rollout_step is not None:
-        rollout_step = _check_number("rollout_step", rollout_step)
-    rollout_tol = _check_number("rollout_tol", rollout_tol)
-    rollout_controls = _check_choice("rollout_controls", rollout_controls, ROLLOUT_CONTROLS)
+    degree, index_set, family = settings.degree, settings.index_set, settings.family
+    sampling, weighting, minimizer = settings.sampling, settings.weighting, settings.minimizer
+    regularization, tol, memory_limit = settings.regularization, settings.tol, settings.memory_limit
+    max_iterations, progress = settings.max_iterations, settings.progress
+    initial_policy = settings.initial_policy
+    indicator_tol = settings.indicator_tol
+    points = settings.points if not isinstance(settings.points, tuple) else np.array(settings.points)
+    R = None
+    if minimizer == "exact":
+        R = check_control_cost(control_cost_of(g, lo, hi, controls), m,
+                               name="the control cost R read off g")
+    lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
     spacing = None
-    if rollout_controls == "box" and minimizer == "set":
+    if settings.refine == "rollout" and settings.rollout_controls == "box" and minimizer == "set":
         axes = [np.unique(controls[:, i]) for i in range(m)]
         if min(a.size for a in axes) < 3 or int(np.prod([a.size for a in axes])) != controls.shape[0]:
             raise ValueError(
-                f"rollout_controls='box' needs a product control set with >= 3 values per "
-                f"component, got {controls.shape[0]} controls with "
+                f"settings.rollout_controls='box' needs a product control set with >= 3 values "
+                f"per component, got {controls.shape[0]} controls with "
                 f"{[a.size for a in axes]} distinct values per component; build it with "
                 "hjb.control_grid or use rollout_controls='set'")
         spacing = np.array([np.diff(a).min() for a in axes])
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
-            or max_iterations < 1:
-        raise ValueError(f"max_iterations={max_iterations!r} must be an int >= 1")
-    if initial_policy is not None and not callable(initial_policy):
-        raise TypeError(f"initial_policy must be a callable X -> U, got {type(initial_policy).__name__}")
-    R = None
-    if minimizer == "exact":
-        if control_cost is None:
-            raise ValueError(
-                "minimizer='exact' needs control_cost=R, the constant matrix of u'Ru in g "
-                "(e.g. reduced_model.control_cost); pass it or use minimizer='set'"
-            )
-        R = check_control_cost(control_cost, m)
-    elif control_cost is not None:
-        raise ValueError("control_cost is used by minimizer='exact' only; drop it or pass "
-                         "minimizer='exact'")
-    lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+    _check_size(np.size(lo), degree, index_set, points, memory_limit)  # before building the basis
     # The box (validated by the space; the anchor is set below once the equilibrium is known).
     probe = PolynomialSpace.create(lo, hi, degree, index_set=index_set, family=family)
     lo, hi, d = probe.lo, probe.hi, probe.ndim
@@ -643,8 +609,8 @@ def solve_polynomial(
     parts: AffineSplit | None = None
     if minimizer == "exact":
         parts = split(f, g, X, R, scale=_steps(lo_u, hi_u), check=True)
-    U, start = _initial_policy(f, g, X, controls, R, parts, lo_u, hi_u, eq_state, eq_control,
-                               discount, initial_policy, lo, hi)
+    U, start = _initial_policy(f, g, X, controls, parts, (lo_u, hi_u), (eq_state, eq_control),
+                               discount, initial_policy, (lo, hi))
     t_steps += time.perf_counter() - ts
     report = _Progress(progress, t0)
     setup = time.perf_counter() - t0 - t_steps
@@ -723,39 +689,15 @@ def solve_polynomial(
             break
 
     residual = residuals[-1] if residuals else np.inf
+    n_eval = len(conds)
     rollout_fits, rollout_steps, t_roll = [], 0, 0.0
     c_collocation = None
-    if refine == "rollout" and not note:
-        c_collocation = _frozen(np.array(c))
+    if settings.refine == "rollout" and not note:
+        c_collocation = np.array(c)
         tr = time.perf_counter()
-        x0 = eq_state if eq_state is not None else 0.5 * (lo + hi)
-        F = parts.f(U) if parts is not None else call_f(f, X, U)
-        dist = np.linalg.norm(X - x0[None, :], axis=1)
-        rate = float(np.max(np.linalg.norm(F, axis=1) / np.maximum(dist, 1e-12 * np.abs(hi - lo).max())))
-        dt = rollout_step if rollout_step is not None else 0.5 / max(rate, 1e-300)
-        Phi = space.basis_values(X)
-        for _ in range(rollout_rounds):
-            Vr, steps = _rollout(f, g, space, c, X, controls, R, lo_u, hi_u, discount, dt,
-                                 rollout_tol, spacing)
-            rollout_steps += steps
-            if weighting == "relative":
-                w = 1.0 / (np.abs(Vr) + RELATIVE_FLOOR * max(float(np.abs(Vr).max()), 1e-300))
-            else:
-                w = np.ones_like(Vr)
-            c_new, cond, fit = _least_squares(Phi * w[:, None], Vr * w, regularization, space)
-            if not np.all(np.isfinite(c_new)):
-                note = "the rollout refit returned non-finite coefficients"
-                break
-            c = c_new
-            conds.append(cond)
-            rollout_fits.append(fit)
-            report(len(residuals) + len(rollout_fits), residual, cond, fit)
-        del Phi
-        P = space.gradient(c, X)
-        if parts is not None:
-            U = parts.minimize(P, lo_u, hi_u)
-        else:
-            U = controls[_min_over_set(f, g, X, P, controls)[1]]
+        c, U, rollout_steps, note = _refine_by_rollouts(
+            (f, g, parts), space, c, (X, U), (controls, R, lo_u, hi_u, spacing), discount,
+            eq_state, settings, (conds, rollout_fits), report)
         t_roll = time.perf_counter() - tr
     condition = max(conds) if conds else np.inf
     ill = condition > CONDITION_LIMIT
@@ -765,7 +707,7 @@ def solve_polynomial(
     inaccurate = indicator_tol is not None and not indicator <= indicator_tol
     converged = residual <= tol and not ill and not note and not stop and not inaccurate
     how = (f"policy iteration from {start}, {minimizer} minimizer, {K} {index_set}-degree-{degree} "
-           f"{family} functions, {M} {sampling} points: {len(residuals)} evaluations, "
+           f"{family} functions, {M} {sampling} points: {n_eval} evaluations, "
            + (f"{len(rollout_fits)} rollout refits ({rollout_steps} RK4 steps, {t_roll:.1f} s), "
               if rollout_fits else "") + f"condition "
            f"<= {condition:.1e}, HJB residual {equation:.1e} (collocation points), indicator "
@@ -787,7 +729,7 @@ def solve_polynomial(
     else:
         reasons = []
         if note:
-            reasons.append(f"policy evaluation: {note}")
+            reasons.append(note)
         if stop:
             reasons.append(f"policy iteration {stop}")
         elif residual > tol:
@@ -810,26 +752,63 @@ def solve_polynomial(
     total = time.perf_counter() - t0
     arrays = dict(coefficients=np.array(c), residuals=np.array(residuals, dtype=float),
                   fit_residuals=np.array(fits, dtype=float), conditions=np.array(conds, dtype=float),
-                  policy=np.array(U, dtype=float), controls=controls.copy())
+                  policy=np.array(U, dtype=float), controls=controls.copy(),
+                  rollout_fits=np.array(rollout_fits, dtype=float))
+    if c_collocation is not None:
+        arrays["collocation_coefficients"] = c_collocation
     for a in arrays.values():
         a.flags.writeable = False
     return PolynomialSolution(
-        space=space, minimizer=minimizer, control_cost=R, converged=converged,
-        iterations=len(residuals), residual=float(residual), equation_residual=float(equation),
-        condition=float(condition), regularization=regularization, points=X, sampling=sampling,
-        weighting=weighting, discount=discount, tol=tol, equilibrium=eq_state,
+        space=space, discount=discount, equilibrium=eq_state, settings=settings, control_cost=R,
+        converged=converged, iterations=len(residuals), residual=float(residual),
+        equation_residual=float(equation), condition=float(condition), points=X,
         timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
         message=message, f=f, g=g, status=status, indicator=float(indicator),
-        indicator_max=float(indicator_max), indicator_tol=indicator_tol, refine=refine,
-        rollout_fits=_frozen(np.array(rollout_fits, dtype=float)), rollout_steps=int(rollout_steps),
-        rollout_seconds=float(t_roll), rollout_controls=rollout_controls,
-        collocation_coefficients=c_collocation, **arrays,
+        indicator_max=float(indicator_max), rollout_steps=int(rollout_steps),
+        rollout_seconds=float(t_roll), **dict({"collocation_coefficients": None}, **arrays),
     )
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
+def _refine_by_rollouts(problem, space, c, state, control_data, discount, eq_state, settings,
+                        records, report):
+    """``settings.rollout_rounds`` rounds of: simulate the greedy closed loop of V from every
+    collocation point (:func:`_rollout`), refit V to the simulated values by weighted least
+    squares. Appends the condition estimates and fits to ``records``; returns ``(c, U at the
+    points, RK4 steps, note)`` (note: non-empty if a refit failed)."""
+    (f, g, parts), (X, U), (controls, R, lo_u, hi_u, spacing) = problem, state, control_data
+    conds, fits = records
+    lo, hi = space.lo, space.hi
+    x0 = eq_state if eq_state is not None else 0.5 * (lo + hi)
+    F = parts.f(U) if parts is not None else call_f(f, X, U)
+    dist = np.linalg.norm(X - x0[None, :], axis=1)
+    rate = float(np.max(np.linalg.norm(F, axis=1)
+                        / np.maximum(dist, 1e-12 * np.abs(hi - lo).max())))
+    dt = settings.rollout_step if settings.rollout_step is not None else 0.5 / max(rate, 1e-300)
+    Phi = space.basis_values(X)
+    steps, note = 0, ""
+    for _ in range(settings.rollout_rounds):
+        Vr, n = _rollout((f, g), space, c, X, (controls, R, lo_u, hi_u, spacing), discount,
+                         (dt, settings.rollout_tol))
+        steps += n
+        if settings.weighting == "relative":
+            w = 1.0 / (np.abs(Vr) + RELATIVE_FLOOR * max(float(np.abs(Vr).max()), 1e-300))
+        else:
+            w = np.ones_like(Vr)
+        c_new, cond, fit = _least_squares(Phi * w[:, None], Vr * w, settings.regularization, space)
+        if not np.all(np.isfinite(c_new)):
+            note = "rollout refit: the least squares returned non-finite coefficients"
+            break
+        c = c_new
+        conds.append(cond)
+        fits.append(fit)
+        report(len(conds), float("nan"), cond, fit)
+    del Phi
+    P = space.gradient(c, X)
+    if parts is not None:
+        U = parts.minimize(P, lo_u, hi_u)
+    else:
+        U = controls[_min_over_set(f, g, X, P, controls)[1]]
+    return c, U, steps, note
 
 
 def _parabolic(f, g, X, P, U, h, lo_u, hi_u):
@@ -852,14 +831,15 @@ def _parabolic(f, g, X, P, U, h, lo_u, hi_u):
     return U
 
 
-def _rollout(f, g, space, c, X0, controls, R, lo_u, hi_u, discount, dt, tail_tol, spacing=None):
+def _rollout(problem, space, c, X0, control_data, discount, stepping):
     """Discounted closed-loop cost of the greedy policy of V = space(c) from the rows of X0.
 
-    RK4 on ``x' = f(x, u_V(x))``, ``J' = e^{-discount t} g(x, u_V(x))``; a trajectory stops
-    when ``e^{-discount t} |V(x)| <= tail_tol J`` (then the tail is added) or after
-    ``ROLLOUT_MAX_STEPS``. The feedback is evaluated at the projection onto the box.
-    Returns ``(J + e^{-discount t} V(x(t)), steps)``.
+    RK4 with step ``dt`` on ``x' = f(x, u_V(x))``, ``J' = e^{-discount t} g(x, u_V(x))``; a
+    trajectory stops when ``e^{-discount t} |V(x)| <= tail_tol J`` (then the tail is added) or
+    after ``ROLLOUT_MAX_STEPS``. The feedback is evaluated at the projection onto the box.
+    Returns ``(J + e^{-discount t} V(x(t)), steps)``, shapes (n,) and int.
     """
+    (f, g), (controls, R, lo_u, hi_u, spacing), (dt, tail_tol) = problem, control_data, stepping
     lo, hi = space.lo, space.hi
 
     def rhs(x):
@@ -884,7 +864,8 @@ def _rollout(f, g, space, c, X0, controls, R, lo_u, hi_u, discount, dt, tail_tol
     steps = 0
     while active.size and steps < ROLLOUT_MAX_STEPS:
         xa = x[active]
-        e0, eh, e1 = np.exp(-discount * t), np.exp(-discount * (t + 0.5 * dt)), np.exp(-discount * (t + dt))
+        e0, eh, e1 = (np.exp(-discount * t), np.exp(-discount * (t + 0.5 * dt)),
+                      np.exp(-discount * (t + dt)))
         k1, j1 = rhs(xa)
         k2, j2 = rhs(xa + 0.5 * dt * k1)
         k3, j3 = rhs(xa + 0.5 * dt * k2)
@@ -908,8 +889,9 @@ def error_indicator(solution: PolynomialSolution) -> tuple[float, float]:
     g)`` (as ``solution.indicator``, ``solution.indicator_max``; recomputed, so it also checks
     coefficients changed with ``dataclasses.replace``)."""
     lo_u, hi_u = solution.controls.min(axis=0), solution.controls.max(axis=0)
+    R = solution.control_cost if solution.minimizer == "exact" else None
     return _indicator(solution.f, solution.g, solution.space, solution.coefficients,
-                      solution.controls, solution.control_cost, lo_u, hi_u, solution.discount)
+                      solution.controls, R, lo_u, hi_u, solution.discount)
 
 
 def _indicator(f, g, space, c, controls, R, lo_u, hi_u, discount) -> tuple[float, float]:
@@ -931,6 +913,48 @@ def _indicator(f, g, space, c, controls, R, lo_u, hi_u, discount) -> tuple[float
     if not np.all(np.isfinite(ratio)):
         return np.inf, np.inf
     return float(np.sqrt(np.mean(ratio**2))), float(ratio.max())
+
+
+def _box(box: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` of ``box`` as float vectors (the space validates them further)."""
+    if not (isinstance(box, (tuple, list)) and len(box) == 2):
+        raise TypeError(f"box must be a pair (lo, hi) of arrays of shape (d,), got "
+                        f"{type(box).__name__}" + (f" of length {len(box)}" if hasattr(box, "__len__") else ""))
+    lo, hi = (real_array(name, v).reshape(-1) for name, v in zip(("box[0] (lo)", "box[1] (hi)"), box))
+    return lo, hi
+
+
+def control_cost_of(g: Callable, lo: ArrayLike, hi: ArrayLike, controls: np.ndarray) -> np.ndarray:
+    """The constant R of ``g(x, u) = g0(x) + s(x)'u + u'Ru``, read off g by second differences.
+
+    ``g(x, u0 + h_j e_j + h_k e_k) - g(x, u0 + h_j e_j) - g(x, u0 + h_k e_k) + g(x, u0) =
+    2 h_j h_k R_jk`` for any x and u0 (exact for g quadratic in u, up to rounding); taken at
+    16 quasi-random points of the box with u0 the centre of the controls' bounding box and
+    h the half widths, and the median over the points. Whether g really has this form is
+    checked afterwards, at the collocation points (:func:`hjb.affine.split`).
+
+    Returns
+    -------
+    ndarray, shape (m, m)
+    """
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+    m = controls.shape[1]
+    u0, h = 0.5 * (lo_u + hi_u), _steps(lo_u, hi_u)
+    X = _collocation(lo, hi, 16, "halton")
+    n = X.shape[0]
+
+    def G(shift: np.ndarray) -> np.ndarray:
+        return call_g(g, X, np.repeat((u0 + shift)[None, :], n, axis=0))
+
+    g00 = G(np.zeros(m))
+    one = [G(h[j] * np.eye(m)[j]) for j in range(m)]
+    R = np.empty((m, m))
+    for j in range(m):
+        for k in range(j, m):
+            both = G(h[j] * np.eye(m)[j] + h[k] * np.eye(m)[k])
+            R[j, k] = R[k, j] = float(np.median(both - one[j] - one[k] + g00)) / (2 * h[j] * h[k])
+    return R
 
 
 def _scales(f, g, lo, hi, controls):
@@ -981,9 +1005,10 @@ def _equilibrium(f, g, lo, hi, controls, R, equilibrium, discount):
     return x, cand[j].copy()
 
 
-def _initial_policy(f, g, X, controls, R, parts, lo_u, hi_u, eq_state, eq_control, discount,
-                    initial_policy, lo, hi):
+def _initial_policy(f, g, X, controls, parts, control_box, equilibrium, discount, initial_policy,
+                    box):
     """Controls at the points to start with, and a note for the message."""
+    (lo_u, hi_u), (eq_state, eq_control), (lo, hi) = control_box, equilibrium, box
     M, m = X.shape[0], controls.shape[1]
 
     def admissible(U):

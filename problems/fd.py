@@ -20,6 +20,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
+from .container import check_choice
+
 __all__ = ["Boundary", "Mesh1D", "Mesh2D", "FIRST_DERIVATIVE_SCHEMES", "BOUNDARY_KINDS"]
 
 FIRST_DERIVATIVE_SCHEMES = ("backward", "forward", "central")
@@ -39,6 +41,13 @@ def _check_interval(name: str, lo: float, hi: float) -> tuple[float, float]:
             f"{name}=({lo}, {hi}) is empty or inverted; pass (lo, hi) with lo < hi"
         )
     return lo, hi
+
+
+def _numbers(name: str, values) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}={values!r} must be numbers") from None
 
 
 def _check_n(name: str, n: int) -> int:
@@ -74,8 +83,7 @@ class Boundary:
     alpha: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kind not in BOUNDARY_KINDS:
-            raise ValueError(f"kind must be one of {list(BOUNDARY_KINDS)}, got {self.kind!r}")
+        check_choice("kind", self.kind, BOUNDARY_KINDS)
         alpha = float(self.alpha)
         if not np.isfinite(alpha):
             raise ValueError(f"alpha={self.alpha!r} must be finite")
@@ -151,8 +159,7 @@ def _second_difference(n: int, h: float, left: Boundary = _DIRICHLET,
 
 def _first_difference(n: int, h: float, scheme: str, left: Boundary = _DIRICHLET,
                       right: Boundary = _DIRICHLET) -> sp.csc_matrix:
-    if scheme not in FIRST_DERIVATIVE_SCHEMES:
-        raise ValueError(f"scheme must be one of {list(FIRST_DERIVATIVE_SCHEMES)}, got {scheme!r}")
+    check_choice("scheme", scheme, FIRST_DERIVATIVE_SCHEMES)
     if scheme == "backward":  # (w_i - w_{i-1}) / h
         diagonals, offsets, scale = [1.0, -1.0], [0, -1], 1.0 / h
     elif scheme == "forward":  # (w_{i+1} - w_i) / h
@@ -186,6 +193,15 @@ class Mesh1D:
     n: int
     left: Boundary = _DIRICHLET
     right: Boundary = _DIRICHLET
+
+    def __post_init__(self) -> None:
+        # validated here (not only in the named constructors): Mesh1D(5, 0, -3) is refused
+        lo, hi = _check_interval("(lo, hi)", *_numbers("Mesh1D (lo, hi)", (self.lo, self.hi)))
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "n", _check_n("n", self.n))
+        object.__setattr__(self, "left", _as_boundary("left", self.left))
+        object.__setattr__(self, "right", _as_boundary("right", self.right))
 
     @classmethod
     def dirichlet(cls, lo: float, hi: float, n: int) -> "Mesh1D":
@@ -335,6 +351,23 @@ class Mesh2D:
     y_interval: tuple[float, float]
     shape: tuple[int, int]
     boundaries: tuple[Boundary, Boundary, Boundary, Boundary] = (_DIRICHLET,) * 4
+
+    def __post_init__(self) -> None:
+        for name in ("x_interval", "y_interval"):
+            value = _numbers(name, getattr(self, name))
+            if len(value) != 2:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be (lo, hi)")
+            object.__setattr__(self, name, _check_interval(name, *value))
+        if isinstance(self.shape, (str, bytes)) or not hasattr(self.shape, "__len__") or len(self.shape) != 2:
+            raise ValueError(f"shape={self.shape!r} must be (nx, ny)")
+        object.__setattr__(self, "shape", (_check_n("shape[0]", self.shape[0]),
+                                           _check_n("shape[1]", self.shape[1])))
+        b = self.boundaries
+        if isinstance(b, (str, Boundary)) or not hasattr(b, "__len__") or len(b) != 4:
+            raise ValueError(f"boundaries={b!r} must be 4 boundary conditions (left, right, "
+                             "bottom, top)")
+        object.__setattr__(self, "boundaries", tuple(
+            _as_boundary(f"boundaries[{i}]", v) for i, v in enumerate(b)))
 
     @classmethod
     def dirichlet(

@@ -9,125 +9,33 @@ function of the loaded problem returns the same numbers as the original's. The f
 without pickle. ``pickle.dumps(problem)`` goes through the same serialization
 (``Problem.__reduce__``), so problems can be sent to Dask workers and ``multiprocessing``.
 
-:func:`write_container` / :func:`read_container` are the container itself (a JSON header
-plus named arrays), shared by :func:`reduction.save`; ``hjb.io`` writes the same layout.
+The container itself (a JSON header plus named arrays) is :mod:`problems.container`, the one
+serializer that :func:`reduction.save` and :func:`hjb.save` use too.
+:func:`content_digest` (in :mod:`problems.container`) of a problem's state is its
+fingerprint in a study's cache key.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import tempfile
-import zipfile
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
 
+from .container import read_container, write_container
 from .fd import Boundary, Mesh1D, Mesh2D
+from .safeload import RefusedFunction, deserialize_function
 from .parametric import Parameter
 from .problem import Problem
 
-__all__ = ["save", "load", "write_container", "read_container", "FORMAT_VERSION", "problem_state",
-           "problem_from_state", "encode_function", "decode_function", "prefixed", "unprefixed"]
+__all__ = ["save", "load", "problem_state", "problem_from_state", "encode_function",
+           "decode_function", "mesh_to_json", "mesh_from_json"]
 
-#: Version of the container layout; :func:`read_container` refuses versions it cannot read.
-#: Version 2 stores the CasADi function as zlib-compressed bytes (version 1: as text).
-FORMAT_VERSION = 2
-_READABLE = (1, 2)
-_FORMAT = "hjbmor"
 _MESHES = {"Mesh1D": Mesh1D, "Mesh2D": Mesh2D}
-
-
-def write_container(path: str | os.PathLike, kind: str, meta: dict[str, Any],
-                    arrays: dict[str, np.ndarray]) -> Path:
-    """Write ``meta`` (JSON) and ``arrays`` to ``path`` atomically; returns the path.
-
-    Parameters
-    ----------
-    path : str or PathLike
-        Written as given (no suffix is added; ``.npz`` is the convention).
-    kind : str
-        What the file holds (``'Problem'``, ``'Basis'``, ...), checked on reading.
-    meta : dict
-        JSON-serializable header (finite floats, strings, lists, dicts).
-    arrays : dict of str to ndarray
-        Numeric arrays (no object arrays).
-    """
-    path = Path(path)
-    header = {"format": _FORMAT, "version": FORMAT_VERSION, "kind": kind, "meta": meta}
-    try:
-        text = json.dumps(header, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"cannot save this {kind}: its header is not JSON ({exc})") from None
-    for key, a in arrays.items():
-        if np.asarray(a).dtype == object:
-            raise TypeError(f"cannot save array {key!r} of this {kind}: object arrays are not supported")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"path={str(path)!r}: directory {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __header__=np.array(text), **{k: np.asarray(v) for k, v in arrays.items()})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def read_container(
-    path: str | os.PathLike, kind: str | tuple[str, ...]
-) -> tuple[str, dict[str, Any], dict[str, np.ndarray]]:
-    """Read a file written by :func:`write_container`; returns ``(kind, meta, arrays)``.
-
-    ``kind`` is the kind expected, or a tuple of accepted kinds.
-
-    Raises
-    ------
-    ValueError
-        The file is not such a container, has another version, or holds another kind.
-    """
-    path = Path(path)
-    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
-    kind = " or ".join(kinds)
-    if not path.is_file():
-        raise FileNotFoundError(f"path={str(path)!r}: no such file (a saved {kind} was expected)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise ValueError(
-            f"path={str(path)!r} is not a saved {kind}, or the file is truncated or damaged "
-            f"({type(exc).__name__}: {exc}); save it again"
-        ) from None
-    try:
-        header = json.loads(str(arrays.pop("__header__")))
-        if not isinstance(header, dict):
-            raise ValueError
-    except (KeyError, ValueError):
-        raise ValueError(f"path={str(path)!r} is not a saved {kind}: no hjbmor header") from None
-    if header.get("format") != _FORMAT or header.get("version") not in _READABLE:
-        raise ValueError(
-            f"path={str(path)!r} has format {header.get('format')!r} version "
-            f"{header.get('version')!r}; this code reads {_FORMAT!r} versions {list(_READABLE)}"
-        )
-    if header.get("kind") not in kinds:
-        raise ValueError(f"path={str(path)!r} holds a {header.get('kind')}, not a {kind}")
-    return header["kind"], header.get("meta", {}), arrays
-
-
-def prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The arrays under keys ``prefix + key`` (to nest one object's arrays in another's)."""
-    return {prefix + k: v for k, v in arrays.items()}
-
-
-def unprefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The arrays whose keys start with ``prefix``, without it (inverse of :func:`prefixed`)."""
-    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 def encode_function(fn: ca.Function) -> np.ndarray:
@@ -136,15 +44,29 @@ def encode_function(fn: ca.Function) -> np.ndarray:
 
 
 def decode_function(data: np.ndarray, what: str = "function") -> ca.Function:
-    """Inverse of :func:`encode_function` (also reads version 1's text arrays)."""
+    """Inverse of :func:`encode_function` (also reads version 1's text arrays).
+
+    Only plain SX/MX function serializations are deserialized: the stream is read first by
+    :func:`problems.safeload.check_function`, which refuses any External, jit, plugin or
+    unknown node by name before CasADi sees it (loading a file never loads code).
+    """
+    if not isinstance(data, np.ndarray) or data.dtype.kind not in "Uu" or data.ndim > 1:
+        raise ValueError(f"the stored CasADi {what} is not a uint8 or text array "
+                         f"(got {getattr(data, 'dtype', type(data).__name__)}); save it again")
     try:
         text = str(data) if data.dtype.kind == "U" else zlib.decompress(data.tobytes()).decode("ascii")
-        return ca.Function.deserialize(text)
-    except (zlib.error, UnicodeDecodeError, RuntimeError) as exc:
+    except (zlib.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
+    try:
+        return deserialize_function(text)
+    except RefusedFunction as exc:
+        raise RefusedFunction(f"the stored CasADi {what} is refused, not loaded: {exc}") from None
+    except RuntimeError as exc:
         raise ValueError(f"the stored CasADi {what} is damaged ({type(exc).__name__}); save it again") from None
 
 
-def _mesh_to_json(mesh: Any) -> dict | None:
+def mesh_to_json(mesh: Any) -> dict | None:
+    """A shipped mesh (``Mesh1D``, ``Mesh2D``) as JSON, None for no mesh."""
     if mesh is None:
         return None
     if type(mesh).__name__ not in _MESHES or not isinstance(mesh, tuple(_MESHES.values())):
@@ -155,22 +77,33 @@ def _mesh_to_json(mesh: Any) -> dict | None:
     return {"type": type(mesh).__name__, "fields": dataclasses.asdict(mesh)}
 
 
-def _mesh_from_json(data: dict | None) -> Any:
+def mesh_from_json(data: dict | None) -> Any:
+    """Inverse of :func:`mesh_to_json`."""
     if data is None:
         return None
-    fields = dict(data["fields"])
-    if data["type"] == "Mesh1D":
-        fields["left"] = Boundary(**fields["left"])
-        fields["right"] = Boundary(**fields["right"])
-    else:
-        fields["boundaries"] = tuple(Boundary(**b) for b in fields["boundaries"])
-        for key in ("x_interval", "y_interval", "shape"):
-            fields[key] = tuple(fields[key])
-    return _MESHES[data["type"]](**fields)
+    try:
+        fields = dict(data["fields"])
+        if data["type"] == "Mesh1D":
+            fields["left"] = Boundary(**fields["left"])
+            fields["right"] = Boundary(**fields["right"])
+        else:
+            fields["boundaries"] = tuple(Boundary(**b) for b in fields["boundaries"])
+            for key in ("x_interval", "y_interval", "shape"):
+                fields[key] = tuple(fields[key])
+        return _MESHES[data["type"]](**fields)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        kind = data.get("type") if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"the stored mesh ({kind!r}) is damaged ({type(exc).__name__}: {exc}); "
+                         "save it again") from None
 
 
-def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(meta, arrays)`` of a problem without its mesh (see :func:`problem_from_state`)."""
+def problem_state(problem: Problem, *, mesh: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(meta, arrays)`` of a problem (see :func:`problem_from_state`): the file's content.
+
+    ``mesh=True`` puts the mesh (a :class:`Mesh1D` or :class:`Mesh2D`, or None) in
+    ``meta['mesh']`` as JSON (``TypeError`` for another type); without it the mesh is left
+    out (pickling passes the mesh object itself).
+    """
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     output = problem.output if problem.output is not None else type(problem.state)(0, 1)
@@ -193,11 +126,18 @@ def problem_state(problem: Problem) -> tuple[dict[str, Any], dict[str, np.ndarra
         "set_point_y": ys, "set_point_u": us,
     }
     arrays.update({f"x0_{i}": problem.initial_states[k] for i, k in enumerate(names)})
+    if mesh:
+        meta["mesh"] = mesh_to_json(problem.mesh)
     return meta, arrays
 
 
 def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh: Any = None) -> Problem:
-    """The problem of :func:`problem_state`; its functions give the original's numbers."""
+    """The problem of :func:`problem_state`; its functions give the original's numbers.
+
+    ``mesh``: the problem's mesh; default the one in ``meta['mesh']`` (if any).
+    """
+    if mesh is None:
+        mesh = mesh_from_json(meta.get("mesh"))
     try:
         fn = decode_function(arrays["casadi"], "expressions of the problem")
         symbols = fn.sx_in() if meta["symbols"] == "SX" else fn.mx_in()
@@ -250,9 +190,7 @@ def save(problem: Problem, path: str | os.PathLike) -> Path:
     >>> bool((q.f(p.initial_states["x02"], [1.0]) == p.f(p.initial_states["x02"], [1.0])).all())
     True
     """
-    meta, arrays = problem_state(problem)
-    meta["mesh"] = _mesh_to_json(problem.mesh)
-    return write_container(path, "Problem", meta, arrays)
+    return write_container(path, "Problem", *problem_state(problem, mesh=True))
 
 
 def load(path: str | os.PathLike) -> Problem:
@@ -265,5 +203,11 @@ def load(path: str | os.PathLike) -> Problem:
     ValueError
         Not a saved problem (another kind, another version, a truncated or damaged file).
     """
-    _, meta, arrays = read_container(path, "Problem")
-    return problem_from_state(meta, arrays, _mesh_from_json(meta.get("mesh")))
+    _, _, meta, arrays = read_container(path, "Problem")
+    try:
+        return problem_from_state(meta, arrays)
+    except (ValueError, TypeError, AttributeError, IndexError) as exc:
+        kind = type(exc) if isinstance(exc, ValueError) else ValueError
+        raise kind(f"path={str(path)!r}: {exc}" if isinstance(exc, ValueError) else
+                   f"path={str(path)!r}: the stored problem is damaged ({type(exc).__name__}: "
+                   f"{exc}); save it again") from None

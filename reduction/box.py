@@ -37,6 +37,8 @@ import warnings
 import numpy as np
 from numpy.typing import ArrayLike
 
+from problems.container import check_choice, positive_number
+
 from .basis import Basis
 
 __all__ = ["reduced_box", "box_from_states", "cube_samples", "lifted_radius", "BoxWarning",
@@ -78,15 +80,8 @@ def lifted_radius(basis: Basis, lo: ArrayLike, hi: ArrayLike) -> float:
 
 
 def _radius(a: float) -> float:
-    if isinstance(a, bool) or not isinstance(a, (int, float, np.integer, np.floating)):
-        raise TypeError(f"a must be a positive number, got {type(a).__name__} {a!r}")
-    a = float(a)
-    if not (np.isfinite(a) and a > 0):
-        raise ValueError(
-            f"a={a} must be positive and finite: it is the radius of the set |x|_inf <= a "
-            f"(the paper uses a = 0.2)"
-        )
-    return a
+    return positive_number("a", a, why="it is the radius of the set |x|_inf <= a (the paper uses "
+                           "a = 0.2)")
 
 
 def cube_samples(n: int, a: float, count: int, *, seed: int = 0) -> np.ndarray:
@@ -175,8 +170,7 @@ def reduced_box(
         ``|V y|_inf`` over the corners against ``a`` and what to do (``'sampled'``, a
         smaller ``a``).
     """
-    if method not in BOX_METHODS:
-        raise ValueError(f"method must be one of {list(BOX_METHODS)}, got {method!r}")
+    check_choice("method", method, BOX_METHODS)
     a = _radius(a)
     if isinstance(max_lift, bool) or not isinstance(max_lift, (int, float, np.integer, np.floating)) \
             or not max_lift > 0:

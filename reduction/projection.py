@@ -37,9 +37,10 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import problems
-from problems.problem import real_array
 from numpy.typing import ArrayLike
+
+import problems
+from problems.container import check_choice, real_array
 
 from .basis import Basis
 from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
@@ -390,14 +391,16 @@ def _nonlinear_core(e: ca.SX, v: ca.SX) -> tuple[float, ca.SX]:
             return a, e
 
 
-def _deim_term(
-    problem, basis, f_fn, xi, f_x, rows, *, rank, tol, method, snapshots, box, samples, seed
-):
-    """DEIM of the remainder N on ``rows`` of f.
+def _deim_term(problem, basis, f_fn, xi, f_x, rows, options: dict):
+    """DEIM of the remainder N on ``rows`` of f; ``options``: the DEIM ``rank``, ``tol``,
+    ``method`` and where it samples (``snapshots``, ``box``, ``samples``, ``seed``).
 
     Returns the term, the affine correction ``(fold0, fold1)`` for the reduced polynomial, the
     CasADi function ``f_P`` and the test data ``(Zt, Ut, F)`` with ``F = W'f(V Zt, Ut)``.
     """
+    rank, tol, method = options["rank"], options["tol"], options["method"]
+    snapshots, box = options["snapshots"], options["box"]
+    samples, seed = options["samples"], options["seed"]
     n, m, l = problem.n, problem.m, basis.rank
     V, W = basis.V, basis.W
     zy, zu = np.zeros(n), np.zeros(m)
@@ -566,10 +569,8 @@ def project(
         raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
     if not isinstance(basis, Basis):
         raise TypeError(f"basis must be a reduction.Basis, got {type(basis).__name__}")
-    if structure not in STRUCTURES:
-        raise ValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
-    if deim_method not in DEIM_METHODS:
-        raise ValueError(f"deim_method must be one of {list(DEIM_METHODS)}, got {deim_method!r}")
+    check_choice("structure", structure, STRUCTURES)
+    check_choice("deim_method", deim_method, DEIM_METHODS)
     if basis.n != problem.n:
         raise ValueError(
             f"basis has n={basis.n} rows but problem {problem.name!r} has n={problem.n} "
@@ -633,8 +634,8 @@ def project(
             t = time.perf_counter()
             term, (fold0, fold1), f_P, test = _deim_term(
                 problem, basis, f_fn, xi, f_x, np.flatnonzero(~poly_rows),
-                rank=deim_rank, tol=deim_tol, method=deim_method, snapshots=deim_snapshots,
-                box=box, samples=deim_samples, seed=seed,
+                dict(rank=deim_rank, tol=deim_tol, method=deim_method, snapshots=deim_snapshots,
+                     box=box, samples=deim_samples, seed=seed),
             )
             entries[0] = entries[0] + fold0
             entries[1] = entries[1] + fold1

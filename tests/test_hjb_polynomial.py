@@ -128,8 +128,8 @@ def test_control_cost_validation():
 def test_polynomial_value_in_the_span_is_reproduced():
     """V = z'Pz + c|z|^4 (degree 4) with cubic damping: degree 4 must reproduce it."""
     p = manufactured(3)
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount, degree=4,
-                               minimizer="exact", control_cost=[[p.R]], progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact", progress=False))
     assert sol.converged and sol.condition < 1e6
     Z = p.test_points(100, fraction=1.0)
     rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
@@ -146,10 +146,8 @@ def test_polynomial_value_in_the_span_is_reproduced():
 ])
 def test_every_space_and_sampling_reproduces_a_polynomial_value(family, index_set, degree, sampling):
     p = manufactured(2)
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount,
-                               degree=degree, index_set=index_set, family=family,
-                               sampling=sampling, minimizer="exact", control_cost=p.R,
-                               progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=degree, index_set=index_set, family=family, sampling=sampling, minimizer="exact", progress=False))
     assert sol.converged and (sol.family, sol.index_set, sol.sampling) == (family, index_set, sampling)
     Z = p.test_points(50, fraction=1.0)
     np.testing.assert_allclose(sol.value(Z), p.value(Z), rtol=1e-8)
@@ -169,8 +167,8 @@ def test_linear_quadratic_against_the_are(discount, R, rng):
     corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * d, indexing="ij")).reshape(d, -1).T
     c = 1.5 * np.abs(lq.optimal_control(corners)).sum(axis=0)  # the bounds never bind
     controls = np.array([-c, c])
-    sol = hjb.solve_polynomial(lq.f, lq.g, lo, hi, controls, discount=discount, degree=2,
-                               minimizer="exact", control_cost=R, progress=False)
+    sol = hjb.solve_polynomial(lq.f, lq.g, (lo, hi), controls, discount=discount,
+                               settings=hjb.PolynomialSettings(degree=2, minimizer="exact", progress=False))
     assert sol.converged, sol.message
     X = rng.uniform(-1, 1, (50, d))
     np.testing.assert_allclose(sol.value(X), lq.value(X), rtol=1e-8)
@@ -185,8 +183,8 @@ def test_error_decreases_with_the_degree():
     degrees = [2, 4, 6, 8]
     errors = []
     for k in degrees:
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                                   degree=k, minimizer="exact", control_cost=p.R, progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=k, minimizer="exact", progress=False))
         assert sol.converged, sol.message
         errors.append(float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z))))
     assert all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
@@ -197,10 +195,11 @@ def test_error_decreases_with_the_degree():
 
 def test_set_minimizer_returns_controls_of_the_set_and_matches_exact_closely():
     p = manufactured(2)
-    kw = dict(discount=p.discount, degree=4, progress=False)
-    exact = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, minimizer="exact",
-                                 control_cost=[[p.R]], **kw)
-    coarse = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, **kw)
+    kw = dict(degree=4, progress=False)
+    exact = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                                 settings=hjb.PolynomialSettings(minimizer="exact", **kw))
+    coarse = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                                  settings=hjb.PolynomialSettings(**kw))
     assert coarse.converged and coarse.minimizer == "set"
     Z = p.test_points(50)
     U = coarse.feedback(Z)
@@ -212,9 +211,10 @@ def test_set_minimizer_returns_controls_of_the_set_and_matches_exact_closely():
 
 def test_both_solvers_share_the_interface():
     p = manufactured(2)
-    grid_sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount, progress=False)
-    poly_sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount,
-                                    degree=4, progress=False)
+    grid_sol = hjb.solve(p.f, p.g, p.grid(11), p.controls, discount=p.discount,
+                         settings=hjb.GridSettings(progress=False))
+    poly_sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                                    settings=hjb.PolynomialSettings(degree=4, progress=False))
     Z = p.test_points(5)
     for sol in (grid_sol, poly_sol):
         assert isinstance(sol, hjb.HJBResult)
@@ -227,9 +227,8 @@ def test_both_solvers_share_the_interface():
 def test_non_convergence_is_reported():
     p = smooth_manufactured(2)
     with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                                   degree=4, minimizer="exact", control_cost=p.R,
-                                   max_iterations=1, progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=4, minimizer="exact", max_iterations=1, progress=False))
     assert not sol.converged and sol.iterations == 1 and sol.residual > sol.tol
     assert "not converged" in sol.message
 
@@ -238,14 +237,16 @@ def test_singular_least_squares_raise():
     lq = linear_quadratic(-np.eye(2), np.eye(2), np.eye(2), np.eye(2), discount=0.0)
     zero_f = lambda X, U: np.zeros_like(X)  # noqa: E731
     with pytest.raises(ValueError, match="singular: .* vanish"):
-        hjb.solve_polynomial(zero_f, lq.g, -np.ones(2), np.ones(2), np.linspace(-1, 1, 5)[:, None]
-                             @ np.ones((1, 2)), discount=0.0, degree=2,
-                             initial_policy=lambda X: np.zeros_like(X), progress=False)
+        hjb.solve_polynomial(zero_f, lq.g, (-np.ones(2), np.ones(2)),
+                             np.linspace(-1, 1, 5)[:, None]
+                             @ np.ones((1, 2)),
+                             discount=0.0,
+                             settings=hjb.PolynomialSettings(degree=2, initial_policy=lambda X: np.zeros_like(X), progress=False))
     same = np.tile([[0.3, -0.2]], (40, 1))  # every collocation point the same
     with pytest.raises(ValueError, match=r"singular \(condition estimate"):
-        hjb.solve_polynomial(lq.f, lq.g, -np.ones(2), np.ones(2), np.array([[-2.0, -2], [2, 2]]),
-                             discount=0.0, degree=2, minimizer="exact", control_cost=np.eye(2),
-                             points=same, progress=False)
+        hjb.solve_polynomial(lq.f, lq.g, (-np.ones(2), np.ones(2)), np.array([[-2.0, -2], [2, 2]]),
+                             discount=0.0,
+                             settings=hjb.PolynomialSettings(degree=2, minimizer="exact", points=same, progress=False))
 
 
 def test_ill_conditioned_least_squares_warn(rng):
@@ -254,57 +255,66 @@ def test_ill_conditioned_least_squares_warn(rng):
     pts = rng.uniform(-1, 1, (300, 3))
     pts[:, 2] *= 1e-5
     with pytest.warns(ConditioningWarning, match="ill-conditioned"):
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                                   degree=4, minimizer="exact", control_cost=p.R, points=pts,
-                                   progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=4, minimizer="exact", points=pts, progress=False))
     assert not sol.converged and sol.condition > hjb.polynomial.CONDITION_LIMIT
     assert "ill-conditioned" in sol.message
     # a regularization restores a well-conditioned problem
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(3), discount=p.discount,
-                               degree=4, minimizer="exact", control_cost=p.R, points=pts,
-                               regularization=1e-3, progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact", points=pts, regularization=1e-3, progress=False))
     assert sol.condition < hjb.polynomial.CONDITION_LIMIT
 
 
 def test_invalid_arguments():
     p = smooth_manufactured(2)
-    args = (p.f, p.g, p.lo, p.hi, p.controls(3))
-    kw = dict(discount=p.discount, degree=3, progress=False)
+    args = (p.f, p.g, (p.lo, p.hi), p.controls(3))
+    S = hjb.PolynomialSettings
     with pytest.raises(ValueError, match=r"minimizer must be one of \['set', 'exact'\]"):
-        hjb.solve_polynomial(*args, minimizer="argmin", **kw)
+        S(minimizer="argmin")
     with pytest.raises(ValueError, match=r"index_set must be one of \['total', 'hyperbolic'\]"):
-        hjb.solve_polynomial(*args, index_set="sparse", **kw)
+        S(index_set="sparse")
     with pytest.raises(ValueError, match=r"weighting must be one of"):
-        hjb.solve_polynomial(*args, weighting="none", **kw)
-    with pytest.raises(ValueError, match="needs control_cost"):
-        hjb.solve_polynomial(*args, minimizer="exact", **kw)
-    with pytest.raises(ValueError, match="used by minimizer='exact' only"):
-        hjb.solve_polynomial(*args, control_cost=p.R, **kw)
-    with pytest.raises(ValueError, match="fewer than the 9 basis functions"):
-        hjb.solve_polynomial(*args, points=5, **kw)
+        S(weighting="none")
     with pytest.raises(ValueError, match="degree=0 must be an int >= 1"):
-        hjb.solve_polynomial(*args, discount=p.discount, degree=0, progress=False)
+        S(degree=0)
+    with pytest.raises(TypeError, match="tolerance"):
+        S(tolerance=1e-3)
     with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout'\]"):
-        hjb.solve_polynomial(*args, refine="rollouts", **kw)
-    with pytest.raises(ValueError, match=r"rollout_controls='box' needs a product control set"):
-        hjb.solve_polynomial(*args[:4], np.array([[-1.0], [1.0]]), refine="rollout",
-                             rollout_controls="box", **kw)
+        S(refine="rollouts")
+    with pytest.raises(ValueError, match=r"rollout_controls must be one of \['set', 'box'\]"):
+        S(rollout_controls="grid")
     with pytest.raises(ValueError, match="rollout_rounds=0 must be an int >= 1"):
-        hjb.solve_polynomial(*args, refine="rollout", rollout_rounds=0, **kw)
-    with pytest.raises(TypeError, match="keyword"):
-        hjb.solve_polynomial(*args, discount=p.discount, degree=3, tolerance=1e-3)
+        S(refine="rollout", rollout_rounds=0)
+    with pytest.raises(ValueError, match="indicator_tol=-1 must be finite and > 0"):
+        S(indicator_tol=-1)
+    with pytest.raises(ValueError, match="rollout_tol=0 must be finite and > 0"):
+        S(rollout_tol=0)
+    with pytest.raises(ValueError, match=r"rollout_controls='box' needs a product control set"):
+        hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), np.array([[-1.0], [1.0]]),
+                             discount=p.discount,
+                             settings=S(degree=3, refine="rollout", rollout_controls="box",
+                                        progress=False))
+    with pytest.raises(ValueError, match="fewer than the 9 basis functions"):
+        hjb.solve_polynomial(*args, discount=p.discount, settings=S(degree=3, points=5, progress=False))
+    with pytest.raises(TypeError, match="settings must be an hjb.PolynomialSettings"):
+        hjb.solve_polynomial(*args, discount=p.discount, settings=hjb.GridSettings())
+    with pytest.raises(TypeError, match="keyword"):  # the options live in the settings now
+        hjb.solve_polynomial(*args, discount=p.discount, degree=3)
+    with pytest.raises(TypeError, match=r"box must be a pair \(lo, hi\)"):
+        hjb.solve_polynomial(p.f, p.g, p.lo, p.controls(3), discount=p.discount)
     with pytest.raises(ValueError, match="minimizer='exact' needs a control-affine problem"):
-        hjb.solve_polynomial(p.f, lambda X, U: p.g(X, U) + (U**4).sum(axis=1), p.lo, p.hi,
-                             p.controls(3), minimizer="exact", control_cost=p.R, **kw)
+        hjb.solve_polynomial(p.f, lambda X, U: p.g(X, U) + (U**4).sum(axis=1), (p.lo, p.hi),
+                             p.controls(3), discount=p.discount,
+                             settings=S(degree=3, minimizer="exact", progress=False))
 
 
 def test_discount_zero_needs_an_equilibrium():
     lq = linear_quadratic(-np.eye(2), np.eye(2), np.eye(2), np.eye(2))
     shifted = lambda X, U: lq.g(X, U) + 1.0  # noqa: E731  (no zero-cost state)
     with pytest.raises(ValueError, match="not a zero-cost equilibrium"):
-        hjb.solve_polynomial(lq.f, shifted, -np.ones(2), np.ones(2),
-                             np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0, degree=2,
-                             minimizer="exact", control_cost=np.eye(2), progress=False)
+        hjb.solve_polynomial(lq.f, shifted, (-np.ones(2), np.ones(2)),
+                             np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0,
+                             settings=hjb.PolynomialSettings(degree=2, minimizer="exact", progress=False))
 
 
 # ----- honest status: cycles, stagnation and the a-posteriori indicator ----------------------
@@ -313,8 +323,8 @@ def test_a_set_minimizer_that_alternates_is_stopped_as_a_cycle():
     an earlier evaluation (measured at iteration 5, residual 7e-6 > tol)."""
     p = smooth_manufactured(3, m=1, b=4.0)
     with pytest.warns(hjb.ConvergenceWarning, match=r"policy iteration cycle: policy improvement"):
-        sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(21), discount=p.discount,
-                                   degree=6, progress=False)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=6, progress=False))
     assert sol.status == "cycle" and not sol.converged
     assert sol.iterations < 50 and sol.residual > sol.tol
     assert "not converged (cycle)" in sol.message
@@ -326,8 +336,9 @@ def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
     from hjb.polynomial import error_indicator
 
     p = manufactured(3)
-    sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls, discount=p.discount, degree=4,
-                               minimizer="exact", control_cost=[[p.R]], progress=False)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact",
+                                                               progress=False))
     assert sol.status == "converged" and sol.indicator < 1e-8 and sol.indicator_max < 1e-7
     assert error_indicator(sol) == (sol.indicator, sol.indicator_max)
     wrong = dataclasses.replace(sol, coefficients=1.1 * sol.coefficients)
@@ -335,9 +346,10 @@ def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
     # asking for an accuracy the space cannot give: not converged, and said so
     q = smooth_manufactured(3)
     with pytest.warns(hjb.ConvergenceWarning, match="a-posteriori check: indicator"):
-        low = hjb.solve_polynomial(q.f, q.g, q.lo, q.hi, q.controls(3), discount=q.discount,
-                                   degree=2, minimizer="exact", control_cost=q.R,
-                                   indicator_tol=1e-3, progress=False)
+        low = hjb.solve_polynomial(q.f, q.g, (q.lo, q.hi), q.controls(3), discount=q.discount,
+                                   settings=hjb.PolynomialSettings(
+                                       degree=2, minimizer="exact", indicator_tol=1e-3,
+                                       progress=False))
     assert low.status == "inaccurate" and not low.converged and low.indicator > 1e-3
 
 
@@ -357,14 +369,15 @@ def test_rollout_refit_is_within_2x_of_the_best_fit(minimizer):
     several times above the best weighted fit of the true V; the rollout refit within 2x."""
     p = smooth_manufactured(3, m=1, b=1.0)
     Z = p.test_points(200)
-    kw = dict(minimizer="exact", control_cost=p.R) if minimizer == "exact" else {}
     errors = {}
     for refine in ("none", "rollout"):
+        settings = hjb.PolynomialSettings(
+            degree=6, minimizer=minimizer, refine=refine, progress=False,
+            rollout_controls="box" if minimizer == "set" else "set")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # the set minimizer may cycle
-            sol = hjb.solve_polynomial(p.f, p.g, p.lo, p.hi, p.controls(21), discount=p.discount,
-                                       degree=6, refine=refine, progress=False,
-                                       rollout_controls="box" if minimizer == "set" else "set", **kw)
+            sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                       settings=settings)
         errors[refine] = float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)))
     best = _best_fit_error(sol, p, Z)
     assert sol.refine == "rollout" and sol.rollout_fits.shape == (1,) and sol.rollout_steps > 0

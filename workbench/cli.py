@@ -17,6 +17,7 @@ import inspect
 import json
 import os
 import pathlib
+import re
 import signal
 import sys
 import time
@@ -144,6 +145,9 @@ def load_target(target: str) -> tuple[Any, Any]:
         raise UsageError(f"{target!r}: pass MODULE_OR_FILE:FUNCTION (e.g. my_pde.py:make_problem) or one "
                          f"of the shipped problems {list(PROBLEMS.names)}")
     where, _, name = target.rpartition(":")
+    if not where or not name:
+        raise UsageError(f"{target!r}: pass MODULE_OR_FILE:FUNCTION with both parts (e.g. "
+                         "my_pde.py:make_problem)")
     module = _import_from(where, "problem module")
     if not hasattr(module, name):
         raise UsageError(f"{where} has no attribute {name!r}")
@@ -242,6 +246,34 @@ def _degree(text: str | None, index_set: str | None, ranks: tuple):
     return tuple((r, d, kind) for r, d in zip(ranks, values))
 
 
+def _hjb_table(args: argparse.Namespace, ranks: tuple, grid: Any, polynomial: tuple | None) -> dict:
+    """The study's ``{rank: GridHJB | PolynomialHJB}`` from --solver, --minimizer, --grid and
+    --degree (each refused where the solver does not use it)."""
+    from .settings import hjb_table
+
+    solver, minimizer = args.solver or "grid", args.minimizer or "set"
+    if solver == "grid" and polynomial is not None:
+        raise UsageError("--degree is the polynomial solver's; pass --solver polynomial or drop --degree")
+    if solver == "polynomial" and grid is not None:
+        raise UsageError("--grid is the grid solver's nodes per axis; pass --solver grid or drop --grid")
+    if grid is not None and not isinstance(grid, tuple):
+        grid = tuple((r, grid) for r in ranks)
+    elif grid is not None and grid and not isinstance(grid[0], tuple):
+        if len(grid) != len(ranks):
+            raise UsageError(f"--grid: pass one count for all ranks, one per rank ({len(ranks)} for "
+                             f"ranks {list(ranks)}), or RANK:N,...")
+        grid = tuple(zip(ranks, grid))
+    return dict(hjb_table(ranks, solver, grid=grid, polynomial=polynomial, minimizer=minimizer))
+
+
+def _jobs(args: argparse.Namespace) -> Any:
+    """``study``'s ``jobs``: --jobs N, or the --scheduler address (not both)."""
+    if args.scheduler is not None and args.jobs is not None:
+        raise UsageError("--jobs sets the embedded cluster's processes; with --scheduler the cluster's "
+                         "own workers run the cases: pass one of them")
+    return args.scheduler if args.scheduler is not None else args.jobs
+
+
 def _check_paths(out: pathlib.Path, json_path: pathlib.Path | None) -> None:
     """One-line errors for an unusable --out or --json, before anything runs."""
     if out.exists() and not out.is_dir():
@@ -279,16 +311,42 @@ class _usage:
 
 def _write_json(path: pathlib.Path, doc) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1, allow_nan=True))
+    from problems import replace_text
+
+    replace_text(path, json.dumps(doc, indent=1, allow_nan=True))
 
 
-def _try_write(what: str, path: pathlib.Path, write, progress) -> bool:
+def _write_text(path: pathlib.Path, text: str) -> None:
+    from problems import replace_text
+
+    replace_text(path, text)
+
+
+class _OutputError(Exception):
+    """Some outputs could not be written (the message lists them); exit status 1."""
+
+
+def _try_write(what: str, path: pathlib.Path, write, progress, failed: list | None = None) -> bool:
+    """Run ``write``; on an OSError (a full disk, permissions) or a refused path say so on
+    stderr (also without progress) and append it to ``failed`` (the command then exits 1)."""
     try:
         write()
         return True
-    except OSError as exc:
-        progress(f"[output] could not write {what} {path}: {exc.strerror or exc}")
+    except (OSError, ValueError) as exc:
+        text = f"could not write {what} {path}: {getattr(exc, 'strerror', None) or exc}"
+        print(f"[output] {text}", file=sys.stderr, flush=True)
+        if failed is not None:
+            failed.append(text)
         return False
+
+
+def _check_written(failed: list, out: pathlib.Path) -> None:
+    if failed:
+        raise _OutputError(
+            f"{len(failed)} output(s) could not be written ({'; '.join(failed)}); the files "
+            f"already in {out} are unchanged (writes are atomic) and the finished cases are in "
+            f"the cache {out / 'cache'} if it could be written: free space and run the same "
+            "command again")
 
 
 def _open_cache(out: pathlib.Path, progress):
@@ -314,35 +372,43 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
 
     stdout = stdout or sys.stdout
     problem, module = load_target(args.target)
+    jobs = _jobs(args)
     states = _load_states(args.initial_states, problem, module) if args.initial_states else None
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip()) if args.methods else None
     ranks, grid, controls = _ints(args.ranks, "ranks"), _grid(args.grid), _controls(args.controls)
-    polynomial = _degree(args.degree, args.index_set, ranks or StudySettings().reduction.ranks)
+    ranks = ranks or StudySettings().reduction.ranks
+    polynomial = _degree(args.degree, args.index_set, ranks)
     out = args.out or pathlib.Path("results") / f"study-{problem.name}"
     _check_paths(out, args.json)
     progress = Progress(not args.no_progress)
-    choices = dict(methods=methods, ranks=ranks, T=args.T, grid=grid, controls=controls, solver=args.solver,
-                   minimizer=args.minimizer, polynomial=polynomial)
     with _usage():
-        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt),
-                                                  ("open_loop_formulation", args.open_loop)) if v is not None})
+        table = _hjb_table(args, ranks, grid, polynomial)
+        choices = dict(methods=methods, ranks=ranks, T=args.T, hjb=table, controls=controls)
+        from .openloop import OpenLoopSettings
+
+        base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None},
+                             open_loop=OpenLoopSettings(formulation=args.open_loop or "auto"))
         # the checks of study() run before its sweep: the dry run raises what a real one would
-        study(problem, states, **choices, settings=base, cache=None, jobs=args.jobs, scheduler=args.scheduler,
-              progress=progress, dry_run=True)
+        study(problem, states, **choices, settings=base, cache=None, jobs=jobs, progress=progress,
+              dry_run=True)
     cache = _open_cache(out, progress)
-    result = study(problem, states, **choices, settings=base, cache=cache, jobs=args.jobs,
-                   scheduler=args.scheduler, progress=progress)
+    result = study(problem, states, **choices, settings=base, cache=cache, jobs=jobs,
+                   progress=progress)
     doc = result.to_json()
-    _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress)
+    failed: list[str] = []
+    _try_write("the JSON", out / "study.json", lambda: _write_json(out / "study.json", doc), progress,
+               failed)
     if args.json is not None:
-        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress)
+        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress, failed)
     figures: list = []
     _try_write("the figures", out / "figures",
-               lambda: figures.extend(study_figures(result, out=out / "figures")), progress)
+               lambda: figures.extend(study_figures(result, out=out / "figures")), progress, failed)
     command = getattr(args, "command_line", "") or "python -m workbench study"
     _try_write("the report", out / "report.md",
-               lambda: write_study_report(result, out, figures=figures, command=command), progress)
+               lambda: write_study_report(result, out, figures=figures, command=command), progress,
+               failed)
     print(study_markdown(result), file=stdout)
+    _check_written(failed, out)
     progress(f"[study] report: {out / 'report.md'} ({result.seconds:.0f} s)")
     return doc
 
@@ -375,7 +441,8 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     # report column only; the paper's scheme is a grid scheme
     variants = (paper_scheme(s1),) if cmd == "paper" and s1.reduction.solver == "grid" else ()
     extra1, extra2 = beside(s1 if cmd in ("table1", "paper") else None,
-                            s2 if cmd in ("table2", "validate", "paper") else None, extended=args.extended)
+                            s2 if cmd in ("table2", "validate", "paper") else None, extended=args.extended,
+                            quick=args.quick)
     ran = run_experiments(s1 if want1 else None, s2 if want2 else None, variants=variants,
                           table1_extra=extra1, table2_extra=extra2, name=cmd, cache=cache, jobs=args.jobs,
                           scheduler=args.scheduler, progress=progress)
@@ -383,7 +450,9 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     x1, x2 = ran.table1_extra, ran.table2_extra
     variant = ran.variants[0] if ran.variants else None
     timings["sweep"] = time.perf_counter() - start
-    write = lambda name, doc: _try_write("the JSON", out / name, lambda: _write_json(out / name, doc), progress)  # noqa: E731
+    failed: list[str] = []
+    write = lambda name, doc: _try_write("the JSON", out / name, lambda: _write_json(out / name, doc), progress,  # noqa: E731
+                                         failed)
     if t1 is not None:
         docs["table1"] = table1_json(t1, x1)
         write("table1.json", docs["table1"])
@@ -406,7 +475,7 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
     if cmd in ("figures", "paper"):
         t = time.perf_counter()
         _try_write("the figures", out / "figures",
-                   lambda: figures.extend(make_figures(t1, t2, out=out / "figures")), progress)
+                   lambda: figures.extend(make_figures(t1, t2, out=out / "figures")), progress, failed)
         timings["figures"] = time.perf_counter() - t
         progress(f"[figures] {len(figures)} PNG files in {out / 'figures'} ({timings['figures']:.1f} s)")
         if cmd == "figures":
@@ -421,9 +490,10 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         _try_write("the report", path, lambda: write_report(out, t1=t1, t2=t2, v=v, variant=variant,
                                                             figures=figures, timings=timings, quick=args.quick,
                                                             extra1=x1, extra2=x2, command=command),
-                   progress)
+                   progress, failed)
         _try_write("the summary", out / "summary.md",
-                   lambda: (out / "summary.md").write_text(summary_markdown(t1, t2, x1, x2)), progress)
+                   lambda: _write_text(out / "summary.md", summary_markdown(t1, t2, x1, x2)), progress,
+                   failed)
         print(table1_markdown(t1, variant, x1), file=stdout)
         print(file=stdout)
         print(table2_markdown(t2, x2), file=stdout)
@@ -434,7 +504,8 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         single = {"table1": "table1", "table2": "table2", "validate": "validation"}
         doc = docs[single[cmd]] if cmd in single else [
             docs[k] for k in ("table1", "table2", "validation") if k in docs]
-        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress)
+        _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress, failed)
+    _check_written(failed, out)
     return docs
 
 
@@ -461,6 +532,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.jobs is not None and args.jobs < 1:
             raise UsageError(f"--jobs {args.jobs}: pass N >= 1 worker processes")
+        if args.scheduler is not None and not re.fullmatch(r"([a-z]+://)?[^\s:/]+:\d+/?", args.scheduler):
+            raise UsageError(f"--scheduler {args.scheduler!r}: pass the Dask scheduler's address "
+                             "HOST:PORT (e.g. tcp://127.0.0.1:8786)")
         if args.jobs is not None and args.scheduler is not None:
             raise UsageError("--jobs sets the embedded cluster's processes; with --scheduler the existing "
                              "cluster's workers run the cases, pass one of them")
@@ -472,7 +546,7 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"python -m workbench {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except SweepError as exc:
+    except (SweepError, _OutputError) as exc:
         print(f"python -m workbench {args.command}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

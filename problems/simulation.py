@@ -49,8 +49,9 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
+from .container import check_choice, real_array
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
-from .problem import Problem
+from .problem import Problem, real_array
 
 __all__ = [
     "Trajectory",
@@ -66,7 +67,11 @@ __all__ = [
     "BLOWUP",
 ]
 
-SIMULATION_METHODS = ("euler", "radau", "bdf")
+SIMULATION_METHODS = {
+    "euler": "explicit Euler (refuses a step beyond its stability limit)",
+    "radau": "Radau IIA (order 5), AD Jacobian; sparse LU for large n",
+    "bdf": "BDF (orders 1-5), AD Jacobian",
+}
 
 #: States or costs beyond this magnitude count as a blow-up: a cubic term of such a state
 #: is within a factor 1e8 of float64 overflow, so the numbers no longer mean anything.
@@ -305,6 +310,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     check_stability: bool = True,
+    memory_limit: float = 6e9,
 ) -> Trajectory:
     """Simulate ``y' = f(y, u)``, ``y(0) = x0`` on ``[0, T]``.
 
@@ -336,6 +342,9 @@ def simulate(
         the set point (warn within 5 % below it). Without the check, a run whose states grow
         by more than 1e6 (relative to ``max(1, |x0|)``) with ``dt`` beyond the limit still
         raises ``FloatingPointError``: that growth is the step's instability.
+    memory_limit : float, default 6e9
+        Bytes; a trajectory (``T / dt + 1`` time points) beyond it is refused before
+        allocating.
 
     Returns
     -------
@@ -351,9 +360,9 @@ def simulate(
         message says whether ``dt`` exceeds the stability limit), or the implicit integrator
         failed (its reason is passed on). A run is never handed on with such numbers.
     """
-    if method not in SIMULATION_METHODS:
-        raise ValueError(f"method must be one of {list(SIMULATION_METHODS)}, got {method!r}")
-    x0 = np.asarray(x0, dtype=float).reshape(-1) if np.size(x0) == problem.n else np.asarray(x0)
+    check_choice("method", method, SIMULATION_METHODS)
+    x0 = real_array("x0", x0)
+    x0 = x0.reshape(-1) if x0.size == problem.n else x0
     if x0.shape != (problem.n,):
         raise ValueError(f"x0 must have shape ({problem.n},), got shape {np.shape(x0)}")
     if not np.all(np.isfinite(x0)):
@@ -368,6 +377,12 @@ def simulate(
     if not (np.isfinite(dt) and 0 < dt <= T):
         raise ValueError(f"dt={dt} must be positive and at most T={T}")
     steps = max(1, int(round(T / dt)))
+    need = 8.0 * (steps + 1) * (problem.n + problem.m + problem.p + 1)  # t, y, u, z
+    if not need <= memory_limit:
+        raise ValueError(
+            f"T={T:g} with dt={dt:g} is {steps + 1:,} time points of {problem.n} states: the "
+            f"trajectory needs about {need / 1e9:.3g} GB (memory_limit={memory_limit / 1e9:.3g} GB); "
+            "pass a shorter T, a larger dt or a larger memory_limit")
     t = dt * np.arange(steps + 1)
     u_of, kind = _control_of(problem, control, feedback)
     per = None
