@@ -25,7 +25,8 @@ Case families (each in its own subprocess; the numba kernels are warmed up first
    inner half; ``q`` from the saturated minimum); ``-m2``: two inputs. Beside the solver's
    error the best weighted least-squares fit of the true V in the same space (same points,
    relative weights ``1 / (V + RELATIVE_FLOOR max V)``) and the ratio. ``--refine none``
-   runs them with the plain policy iteration (default: ``refine="rollout"``).
+   runs them with the plain policy iteration (default: ``refine="rollout"``). ``hard-12``
+   (degree 4) runs only when named (``--cases hard-12``).
 6. ``*-grid``: ``hjb.solve`` at l = 4 on the same problem in the same run (13^4 nodes; the
    paper case 9^4 as in ``bench_hjb.py``).
 
@@ -33,6 +34,10 @@ Baselines in the same run: the grid solver at l = 4 (time and accuracy side by s
 every polynomial solve, SciPy's ``lstsq`` (``gelsy``) on its last least-squares problem
 against ours (normal equations / QR), time ratio and coefficient agreement; for d > 4 the
 grid's memory at 13^d nodes (``hjb.memory_estimate``), which rules it out.
+
+After the table, the honest-status line: how many polynomial solves converged, how many of
+those have an indicator over 10x their ``indicator_tol`` or no ``indicator_tol`` at all, how
+many did not converge without a ``ConvergenceWarning``, and every indicator.
 
 Run: ``python benchmarks/bench_polynomial.py [--quick] [--cases manufactured-4,lq-10]``
 (from the repository root; ``--quick`` skips the d = 8 case and everything Burgers).
@@ -46,6 +51,7 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -59,7 +65,7 @@ sys.path.insert(0, str(ROOT))
 
 import hjb  # noqa: E402
 from hjb.manufactured import smooth_manufactured  # noqa: E402
-from hjb.polynomial import RELATIVE_FLOOR, _least_squares  # noqa: E402
+from hjb.polynomial import RELATIVE_FLOOR, ConditioningWarning, _least_squares  # noqa: E402
 from hjb.testing import linear_quadratic  # noqa: E402
 
 # name: settings and targets (error, seconds); "grid" = nodes per axis of hjb.solve.
@@ -82,8 +88,10 @@ CASES = {
     "hard-6-set": dict(kind="hard", d=6, degree=6, minimizer="set", target=(0.02, 150.0)),
     "hard-8": dict(kind="hard", d=8, degree=6, target=(0.05, 600.0)),
     "hard-8-set": dict(kind="hard", d=8, degree=6, minimizer="set", target=(0.05, 600.0)),
+    "hard-12": dict(kind="hard", d=12, degree=4, target=(0.05, 900.0)),
     "lq-10": dict(kind="lq", d=10, degree=2, target=(0.005, 120.0)),
     "lq-10-deg4": dict(kind="lq", d=10, degree=4, target=(0.005, 120.0)),
+    "lq-16": dict(kind="lq", d=16, degree=2, target=(0.005, 300.0)),
     "paper-4": dict(kind="paper", l=4, degree=6, target=(None, None)),
     "paper-4-grid": dict(kind="paper", l=4, grid=9, target=(None, None)),
     "paper-6": dict(kind="paper", l=6, degree=8, target=(0.005, None)),
@@ -92,7 +100,7 @@ CASES = {
     "burgers-4-grid": dict(kind="burgers", l=4, grid=13, target=(0.005, None)),
     "burgers-6": dict(kind="burgers", l=6, degree=6, target=(0.005, None)),
 }
-HARD = [c for c in CASES if c.startswith("hard-")]
+HARD = [c for c in CASES if c.startswith("hard-") and c != "hard-12"]
 QUICK = ["manufactured-4", "manufactured-4-grid", "manufactured-6", "lq-10", "lq-10-deg4", "paper-4",
          "paper-4-grid", "paper-6", "paper-8"]
 
@@ -221,16 +229,27 @@ def warm_up() -> float:
 def _solve(spec, f, g, lo, hi, controls, discount, R, **extra):
     """hjb.solve (``grid`` in spec) or hjb.solve_polynomial; returns (solution, seconds)."""
     t = time.perf_counter()
-    if "grid" in spec:
-        sol = hjb.solve(f, g, hjb.Grid.uniform(lo, hi, [spec["grid"]] * len(lo)), controls,
-                        discount=discount, settings=hjb.GridSettings(progress=False))
-    else:
-        minimizer = spec.get("minimizer", "exact")
-        sol = hjb.solve_polynomial(f, g, (lo, hi), controls, discount=discount,
-                                   settings=hjb.PolynomialSettings(
-                                       degree=spec["degree"], index_set=spec.get("index_set", "total"),
-                                       minimizer=minimizer, progress=False, **extra))
-    return sol, time.perf_counter() - t
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", hjb.ConvergenceWarning)
+        if "grid" in spec:
+            sol = hjb.solve(f, g, hjb.Grid.uniform(lo, hi, [spec["grid"]] * len(lo)), controls,
+                            discount=discount, settings=hjb.GridSettings(progress=False))
+        else:
+            minimizer = spec.get("minimizer", "exact")
+            sol = hjb.solve_polynomial(f, g, (lo, hi), controls, discount=discount,
+                                       settings=hjb.PolynomialSettings(
+                                           degree=spec["degree"],
+                                           index_set=spec.get("index_set", "total"),
+                                           minimizer=minimizer, progress=False, **extra))
+    wall = time.perf_counter() - t
+    for w in caught:  # shown as before; the rows record whether a solve warned
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    _WARNED[id(sol)] = [str(w.message) for w in caught
+                        if issubclass(w.category, (hjb.ConvergenceWarning, ConditioningWarning))]
+    return sol, wall
+
+
+_WARNED: dict[int, list[str]] = {}
 
 
 def run_case(name: str, refine: str | None = None) -> dict:
@@ -314,7 +333,9 @@ def run_case(name: str, refine: str | None = None) -> dict:
         row.update(size=int(sol.size), points=int(sol.points.shape[0]),
                    condition=float(sol.condition), degree=sol.degree, index_set=sol.index_set,
                    equation_residual=sol.equation_residual, lstsq=lstsq_baseline(sol),
-                   status=sol.status, indicator=sol.indicator)
+                   status=sol.status, indicator=sol.indicator,
+                   indicator_tol=sol.settings.indicator_tol, tol=sol.tol,
+                   warnings=_WARNED.get(id(sol), []))
         if row["d"] > 4:
             grid = hjb.Grid.uniform(-np.ones(row["d"]), np.ones(row["d"]), [13] * row["d"])
             row["grid_gb"] = hjb.memory_estimate(grid, len(controls), controls.shape[1]) / 1e9
@@ -389,6 +410,19 @@ def print_table(rows: list[dict], opt: dict | None) -> None:
         acc = (lambda x: _ok(x, opt)[0])
         print(f"  {name}: grid {grid['wall']:.1f} s ({acc(grid)}), polynomial {r['wall']:.1f} s "
               f"({acc(r)}): {grid['wall'] / max(r['wall'], 1e-9):.0f}x faster")
+    poly = [r for r in rows if r.get("solver") == "polynomial"]
+    if poly:
+        conv = [r for r in poly if r["converged"]]
+        loose = [r["case"] for r in conv if r["indicator_tol"] is not None
+                 and r["indicator"] > 10 * r["indicator_tol"]]
+        unchecked = [r["case"] for r in conv if r["indicator_tol"] is None]
+        silent = [r["case"] for r in poly if not r["converged"] and not r["warnings"]]
+        print(f"\nhonest status: {len(conv)} of {len(poly)} polynomial solves converged; "
+              f"converged with indicator > 10 x indicator_tol: {len(loose)} {loose}; converged "
+              f"without indicator_tol: {len(unchecked)}; not converged without a warning: "
+              f"{len(silent)} {silent}")
+        print("  indicators: " + ", ".join(f"{r['case']} {r['indicator']:.1e} ({r['status']})"
+                                           for r in poly))
     print()
     for r in rows:
         if r["case"] == "open-loop":
