@@ -247,10 +247,13 @@ class PolynomialSettings(_Settings):
     max_iterations : int, default 50
     memory_limit : float, default 6e9
         Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
-    indicator_tol : float, optional
-        Accuracy asked of the a-posteriori indicator (``solution.indicator``, the HJB residual
-        relative to g at fresh points, e.g. 0.01): above it the result is
-        ``status="inaccurate"``, not converged. Default: reported, not checked.
+    indicator_tol : float or None, default 0.1
+        Accuracy asked of the a-posteriori indicator (``solution.indicator``, the rms HJB
+        residual relative to g at fresh points): above it the result is
+        ``status="inaccurate"``, not converged, so "converged" never stands for a fixed point
+        whose equation error is not controlled. None: reported, not checked. Measured on the
+        manufactured problems (a = b = 1, d = 3 to 8): 0.014 to 0.031 where the error of V
+        is 0.1 to 1.9 %; 0.13 for a quadratic V with a 24 % error.
     refine : {"none", "rollout"}, default "none"
         ``"rollout"``: after the policy iteration, simulate the closed loop of the greedy
         policy of V from every collocation point (RK4 on the state and the discounted cost;
@@ -294,7 +297,7 @@ class PolynomialSettings(_Settings):
     tol: float = 1e-6
     max_iterations: int = 50
     memory_limit: float = 6e9
-    indicator_tol: float | None = None
+    indicator_tol: float | None = 0.1
     refine: str = "none"
     rollout_rounds: int = 1
     rollout_step: float | None = None

@@ -183,9 +183,14 @@ def test_error_decreases_with_the_degree():
     degrees = [2, 4, 6, 8]
     errors = []
     for k in degrees:
-        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
-                                   settings=hjb.PolynomialSettings(degree=k, minimizer="exact", progress=False))
-        assert sol.converged, sol.message
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # degree 2: inaccurate
+            sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                       settings=hjb.PolynomialSettings(degree=k, minimizer="exact",
+                                                                       progress=False))
+        # degree 2 (error > 10 %): the policy iteration converges, the indicator (0.13 > the
+        # default indicator_tol 0.1) says the space is too small
+        assert sol.status == ("inaccurate" if k == 2 else "converged"), sol.message
         errors.append(float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z))))
     assert all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
     slope = np.polyfit(degrees, np.log10(errors), 1)[0]
