@@ -19,6 +19,14 @@ exact for a nonnegative running cost). For discount 0 this is needed (V is other
 determined only up to a constant); for discount > 0 the equation at the equilibrium,
 ``lambda V = 0``, holds only weakly in the least squares, and pinning it was measured to cut
 the error of V on the manufactured problems by a factor of 10 to 20.
+
+The collocated least squares minimize the residual of the equation, not the error of V, and
+land 4-6x above the best fit of V in the space on the manufactured problems with a fixed
+nonlinearity; ``settings.refine="rollout"`` refits V to the simulated closed-loop cost of its
+greedy policy and lands within 1.05x of it (``benchmarks/bench_polynomial.py``, ``hard-*``).
+Every solution carries a status (a cycle or a stagnation of the set minimizer is detected
+and reported, not run to ``max_iterations``) and an a-posteriori indicator, the HJB residual
+relative to g at fresh points, checked against ``settings.indicator_tol``.
 """
 
 from __future__ import annotations
@@ -464,7 +472,8 @@ class _Progress:
     def __call__(self, k: int, residual: float, condition: float, fit: float) -> None:
         now = time.perf_counter() - self.t0
         if self.enabled and now >= _PROGRESS_AFTER:
-            print(f"hjb.solve_polynomial: iteration {k}, residual {residual:.3e}, condition "
+            what = "rollout refit" if residual != residual else f"residual {residual:.3e}"
+            print(f"hjb.solve_polynomial: iteration {k}, {what}, condition "
                   f"{condition:.2e}, fit {fit:.2e}, elapsed {now:.1f} s", file=sys.stderr, flush=True)
 
 
