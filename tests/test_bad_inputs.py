@@ -218,6 +218,10 @@ CASES = [
     # -- loading an edited solution: refused before a kernel reads it ------------------------
     Bad("hjb.load poly 3 of 14 coefficients", lambda o: _edited(o, "poly", coefficients=lambda a: a[:3]),
         ValueError, r"path=.*inconsistent: coefficients has shape \(3,\); the space of degree 4 has K=14"),
+    Bad("hjb.load poly status edited to cycle", lambda o: _edited(
+        o, "poly", {"status": "cycle"}), ValueError, r"inconsistent: converged=True with status='cycle'"),
+    Bad("hjb.load poly unknown status", lambda o: _edited(o, "poly", {"status": "fine"}),
+        ValueError, r"inconsistent: status='fine' is not one of \['converged', 'max_iterations'"),
     Bad("hjb.load poly degree edited 4 -> 1", lambda o: _edited(o, "poly", {"space.degree": 1}),
         ValueError, r"inconsistent: space.indices holds entries outside 0..degree=1"),
     Bad("hjb.load poly degree edited 4 -> 6", lambda o: _edited(o, "poly", {"space.degree": 6}),
