@@ -171,7 +171,8 @@ def hjb_numbers(sol: hjb.HJBResult) -> dict:
             index_set=sol.index_set, family=sol.family, basis_size=sol.size,
             points=int(sol.points.shape[0]), condition=sol.condition,
             equation_residual=sol.equation_residual, minimizer=sol.minimizer,
-            sampling=sol.sampling, weighting=sol.weighting,
+            sampling=sol.sampling, weighting=sol.weighting, status=sol.status,
+            indicator=sol.indicator, indicator_max=sol.indicator_max, refine=sol.refine,
         ))
     return plain(dict(
         common, hjb_dt=sol.dt, grid_shape=list(sol.grid.shape), grid_lo=list(sol.grid.lo),
