@@ -25,8 +25,9 @@ Case families (each in its own subprocess; the numba kernels are warmed up first
    inner half; ``q`` from the saturated minimum); ``-m2``: two inputs. Beside the solver's
    error the best weighted least-squares fit of the true V in the same space (same points,
    relative weights ``1 / (V + RELATIVE_FLOOR max V)``) and the ratio. ``--refine none``
-   runs them with the plain policy iteration (default: ``refine="rollout"``). ``hard-12``
-   (degree 4) runs only when named (``--cases hard-12``).
+   runs them with the plain policy iteration (default: ``refine="rollout"``). ``hard-12``:
+   the hyperbolic cross of degree 11 (1804 functions; its best fit 2.8 %, that of total
+   degree 4 with 1819 functions 8.1 %).
 6. ``*-grid``: ``hjb.solve`` at l = 4 on the same problem in the same run (13^4 nodes; the
    paper case 9^4 as in ``bench_hjb.py``).
 
@@ -88,7 +89,7 @@ CASES = {
     "hard-6-set": dict(kind="hard", d=6, degree=6, minimizer="set", target=(0.02, 150.0)),
     "hard-8": dict(kind="hard", d=8, degree=6, target=(0.05, 600.0)),
     "hard-8-set": dict(kind="hard", d=8, degree=6, minimizer="set", target=(0.05, 600.0)),
-    "hard-12": dict(kind="hard", d=12, degree=4, target=(0.05, 900.0)),
+    "hard-12": dict(kind="hard", d=12, degree=11, index_set="hyperbolic", target=(0.05, 900.0)),
     "lq-10": dict(kind="lq", d=10, degree=2, target=(0.005, 120.0)),
     "lq-10-deg4": dict(kind="lq", d=10, degree=4, target=(0.005, 120.0)),
     "lq-16": dict(kind="lq", d=16, degree=2, target=(0.005, 300.0)),
@@ -100,7 +101,7 @@ CASES = {
     "burgers-4-grid": dict(kind="burgers", l=4, grid=13, target=(0.005, None)),
     "burgers-6": dict(kind="burgers", l=6, degree=6, target=(0.005, None)),
 }
-HARD = [c for c in CASES if c.startswith("hard-") and c != "hard-12"]
+HARD = [c for c in CASES if c.startswith("hard-")]
 QUICK = ["manufactured-4", "manufactured-4-grid", "manufactured-6", "lq-10", "lq-10-deg4", "paper-4",
          "paper-4-grid", "paper-6", "paper-8"]
 
