@@ -155,7 +155,21 @@ def _restore(kind: str, meta: dict, arrays: dict[str, np.ndarray], f: Callable,
     fields = {k: _decode(v, arrays) for k, v in meta["fields"].items()}
     if version < 3:
         fields = _upgrade(kind, fields)
+    if kind == "PolynomialSolution" and "status" not in fields:
+        fields = _status_of_old(fields)
     return _construct(_KINDS[kind], dict(fields, f=f, g=g))
+
+
+def _status_of_old(fields: dict[str, Any]) -> dict[str, Any]:
+    """A polynomial solution saved before the status, the indicator and the rollout refit:
+    the status read off ``converged`` and the message, the indicator unknown (NaN)."""
+    message = fields.get("message", "")
+    status = ("converged" if fields.get("converged") else
+              "non-finite" if "non-finite" in message else
+              "ill-conditioned" if "ill-conditioned" in message else "max_iterations")
+    return dict(fields, status=status, indicator=float("nan"), indicator_max=float("nan"),
+                collocation_coefficients=None, rollout_fits=np.zeros(0), rollout_steps=0,
+                rollout_seconds=0.0)
 
 
 def _upgrade(kind: str, fields: dict[str, Any]) -> dict[str, Any]:
@@ -340,7 +354,7 @@ def _validate_solution(sol: HJBSolution | PolynomialSolution) -> None:
 def _validate_polynomial(sol: PolynomialSolution, m: int) -> None:
     import math
 
-    from .polynomial import MINIMIZERS, SAMPLINGS, WEIGHTINGS
+    from .polynomial import MINIMIZERS, SAMPLINGS, STATUSES, WEIGHTINGS
     from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace, multi_indices
 
     space = sol.space
@@ -405,12 +419,32 @@ def _validate_polynomial(sol: PolynomialSolution, m: int) -> None:
         raise _Invalid(f"policy has shape {policy.shape}, ({points.shape[0]}, {m}) expected")
     if sol.equilibrium is not None and _array("equilibrium", sol.equilibrium, 1).shape != (d,):
         raise _Invalid(f"equilibrium has shape {sol.equilibrium.shape}, ({d},) expected")
-    for name in ("residual", "equation_residual", "condition", "regularization"):
+    for name in ("residual", "equation_residual", "condition", "regularization", "indicator",
+                 "indicator_max"):
         _number(name, getattr(sol, name), allow_nan=True)
-    for name in ("fit_residuals", "conditions"):
-        if _array(name, getattr(sol, name), 1, finite=False).size != sol.iterations:
+    _choice("status", sol.status, STATUSES)
+    if sol.converged != (sol.status == "converged"):
+        raise _Invalid(f"converged={sol.converged} with status={sol.status!r}")
+    fits = _array("rollout_fits", sol.rollout_fits, 1, finite=False)
+    if not isinstance(sol.settings, PolynomialSettings):
+        raise _Invalid(f"settings is a {type(sol.settings).__name__}")
+    if sol.settings.refine == "none" and fits.size:
+        raise _Invalid(f"rollout_fits has {fits.size} entries with refine='none'")
+    if sol.collocation_coefficients is not None and \
+            _array("collocation_coefficients", sol.collocation_coefficients, 1).shape != (K,):
+        raise _Invalid(f"collocation_coefficients has shape "
+                       f"{sol.collocation_coefficients.shape}, ({K},) expected")
+    for name in ("rollout_steps",):
+        v = getattr(sol, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise _Invalid(f"{name}={v!r} is not a count")
+    _number("rollout_seconds", sol.rollout_seconds, lo=0.0)
+    for name, size in (("fit_residuals", sol.iterations),
+                       ("conditions", sol.iterations + fits.size)):
+        if _array(name, getattr(sol, name), 1, finite=False).size != size:
             raise _Invalid(f"{name} has {getattr(sol, name).size} entries for "
-                           f"iterations={sol.iterations}")
+                           f"iterations={sol.iterations}"
+                           + (f" and {fits.size} rollout refits" if fits.size else ""))
 
 
 def _validate_grid_solution(sol: HJBSolution, K_u: int) -> None:

@@ -19,6 +19,14 @@ exact for a nonnegative running cost). For discount 0 this is needed (V is other
 determined only up to a constant); for discount > 0 the equation at the equilibrium,
 ``lambda V = 0``, holds only weakly in the least squares, and pinning it was measured to cut
 the error of V on the manufactured problems by a factor of 10 to 20.
+
+The collocated least squares minimize the residual of the equation, not the error of V, and
+land 4-6x above the best fit of V in the space on the manufactured problems with a fixed
+nonlinearity; ``settings.refine="rollout"`` refits V to the simulated closed-loop cost of its
+greedy policy and lands within 1.05x of it (``benchmarks/bench_polynomial.py``, ``hard-*``).
+Every solution carries a status (a cycle or a stagnation of the set minimizer is detected
+and reported, not run to ``max_iterations``) and an a-posteriori indicator, the HJB residual
+relative to g at fresh points, checked against ``settings.indicator_tol``.
 """
 
 from __future__ import annotations
@@ -47,7 +55,9 @@ from .settings import PolynomialSettings
 from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
-           "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR"]
+           "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR",
+           "STATUSES", "INDICATOR_POINTS", "STALL_WINDOW", "error_indicator", "REFINEMENTS",
+           "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
 MINIMIZERS = {
@@ -68,6 +78,23 @@ CONDITION_LIMIT = 1e8
 #: Cholesky; beyond it the least squares use QR.
 NORMAL_CONDITION_LIMIT = 1e10
 _PROGRESS_AFTER = 2.0
+#: Fresh points (scrambled Halton, seed 1: not the collocation points) of the a-posteriori
+#: error indicator.
+INDICATOR_POINTS = 2000
+#: Iterations without a 10 % decrease of the smallest residual after which the policy
+#: iteration counts as stalled.
+STALL_WINDOW = 8
+#: After the policy iteration: nothing, or ``"rollout"``: the closed-loop cost of the greedy
+#: policy of V simulated from every collocation point (RK4), and V refitted to those values.
+REFINEMENTS = ("none", "rollout")
+#: Controls of the rollouts of ``minimizer="set"``: the set itself, or its bounding box (the
+#: set's best control refined by the vertex of a parabola along each control axis).
+ROLLOUT_CONTROLS = ("set", "box")
+#: Largest number of RK4 steps of a rollout.
+ROLLOUT_MAX_STEPS = 2000
+#: ``status`` of a :class:`PolynomialSolution`: the first is success, the others say why not.
+STATUSES = ("converged", "max_iterations", "cycle", "stalled", "inaccurate", "ill-conditioned",
+            "non-finite")
 
 
 class ConditioningWarning(RuntimeWarning):
@@ -126,6 +153,30 @@ class PolynomialSolution:
         minimization at the points (with the calls of f and g of the set minimizer).
     message : str
     f, g : callable
+    status : str
+        One of ``STATUSES``: ``"converged"``, or why not: ``"max_iterations"``, ``"cycle"``
+        (the set minimizer returned a policy of an earlier iteration), ``"stalled"`` (the
+        residual did not decrease by 10 % in ``STALL_WINDOW`` iterations, or the policy stopped
+        changing above tol), ``"inaccurate"`` (``indicator > settings.indicator_tol``),
+        ``"ill-conditioned"``, ``"non-finite"``.
+    indicator : float
+        A-posteriori error indicator: the root mean square over ``INDICATOR_POINTS`` fresh
+        points x (not the collocation points) of ``|discount V(x) - min_u H(x, u)| / (g(x,
+        u_V(x)) + RELATIVE_FLOOR max g)``, the HJB residual relative to the running cost at the
+        greedy control (a bound ``|r| <= eps g`` along the optimal trajectories gives
+        ``|V_h - V| <= eps V`` to first order).
+    indicator_max : float
+        The largest of those ratios.
+    collocation_coefficients : ndarray, shape (K,), or None
+        With ``settings.refine="rollout"``: the coefficients of the policy iteration before
+        the refit (read-only); None without.
+    rollout_fits : ndarray, shape (rounds,)
+        Relative weighted residual of each rollout refit to the simulated values (empty
+        without).
+    rollout_steps : int
+        RK4 steps of the longest rollout (summed over the rounds).
+    rollout_seconds : float
+        Time of the rollouts and refits (not in ``timings``).
     """
 
     coefficients: np.ndarray
@@ -149,6 +200,13 @@ class PolynomialSolution:
     message: str
     f: Callable = field(repr=False)
     g: Callable = field(repr=False)
+    status: str
+    indicator: float
+    indicator_max: float
+    collocation_coefficients: np.ndarray | None = field(repr=False)
+    rollout_fits: np.ndarray = field(repr=False)
+    rollout_steps: int
+    rollout_seconds: float
 
     @property
     def minimizer(self) -> str:
@@ -174,6 +232,11 @@ class PolynomialSolution:
     def tol(self) -> float:
         """``settings.tol``."""
         return self.settings.tol
+
+    @property
+    def refine(self) -> str:
+        """``settings.refine``."""
+        return self.settings.refine
 
     @property
     def lo(self) -> np.ndarray:
@@ -409,7 +472,8 @@ class _Progress:
     def __call__(self, k: int, residual: float, condition: float, fit: float) -> None:
         now = time.perf_counter() - self.t0
         if self.enabled and now >= _PROGRESS_AFTER:
-            print(f"hjb.solve_polynomial: iteration {k}, residual {residual:.3e}, condition "
+            what = "rollout refit" if residual != residual else f"residual {residual:.3e}"
+            print(f"hjb.solve_polynomial: iteration {k}, {what}, condition "
                   f"{condition:.2e}, fit {fit:.2e}, elapsed {now:.1f} s", file=sys.stderr, flush=True)
 
 
@@ -470,7 +534,9 @@ def solve_polynomial(
     Warns
     -----
     ConvergenceWarning
-        The tolerance was not met within ``max_iterations`` (``converged`` is False).
+        The tolerance was not met: within ``max_iterations``, or the policy iteration cycled
+        or stalled (detected and stopped), or the indicator exceeds ``indicator_tol``; the
+        message names the phase and the reason (``converged`` is False, ``status`` says why).
     ConditioningWarning
         A least-squares condition estimate exceeded ``CONDITION_LIMIT`` (``converged`` is
         False and the message says so).
@@ -492,12 +558,23 @@ def solve_polynomial(
     regularization, tol, memory_limit = settings.regularization, settings.tol, settings.memory_limit
     max_iterations, progress = settings.max_iterations, settings.progress
     initial_policy = settings.initial_policy
+    indicator_tol = settings.indicator_tol
     points = settings.points if not isinstance(settings.points, tuple) else np.array(settings.points)
     R = None
     if minimizer == "exact":
         R = check_control_cost(control_cost_of(g, lo, hi, controls), m,
                                name="the control cost R read off g")
     lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
+    spacing = None
+    if settings.refine == "rollout" and settings.rollout_controls == "box" and minimizer == "set":
+        axes = [np.unique(controls[:, i]) for i in range(m)]
+        if min(a.size for a in axes) < 3 or int(np.prod([a.size for a in axes])) != controls.shape[0]:
+            raise ValueError(
+                f"settings.rollout_controls='box' needs a product control set with >= 3 values "
+                f"per component, got {controls.shape[0]} controls with "
+                f"{[a.size for a in axes]} distinct values per component; build it with "
+                "hjb.control_grid or use rollout_controls='set'")
+        spacing = np.array([np.diff(a).min() for a in axes])
     _check_size(np.size(lo), degree, index_set, points, memory_limit)  # before building the basis
     # The box (validated by the space; the anchor is set below once the equilibrium is known).
     probe = PolynomialSpace.create(lo, hi, degree, index_set=index_set, family=family)
@@ -551,6 +628,10 @@ def solve_polynomial(
     t_eval = t_imp = 0.0
     c = np.zeros(K)
     note = ""
+    stop = ""  # "cycle" or "stalled", detected below
+    seen: dict[bytes, int] = {}  # set minimizer: policy (control indices) -> its evaluation
+    if parts is None:
+        seen[snap(controls, U).astype(np.int32).tobytes()] = 1
     equation = np.inf
     for k in range(1, max_iterations + 1):
         ts = time.perf_counter()
@@ -570,7 +651,7 @@ def solve_polynomial(
         del A
         t_eval += time.perf_counter() - te
         if not np.all(np.isfinite(c_new)):
-            note = "policy evaluation returned non-finite coefficients"
+            note = f"policy evaluation {k} returned non-finite coefficients"
             break
         c = c_new
         conds.append(cond)
@@ -597,38 +678,93 @@ def solve_polynomial(
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = Hmin < Hpi - 1e-12 * scale
             U = np.where(better[:, None], U_new, U)
+            key = snap(controls, U).astype(np.int32).tobytes()
+            if not better.any():
+                stop = (f"stalled: policy improvement {k} changes no control although the "
+                        f"residual {res:.2e} > tol {tol:.1e}")
+                break
+            if key in seen:
+                j = seen[key]
+                stop = (f"cycle: policy improvement {k} returns the policy evaluated at "
+                        f"iteration {j} (period {k + 1 - j}; residuals since "
+                        f"{', '.join(f'{r:.2e}' for r in residuals[j - 1:])})")
+                break
+            seen[key] = k + 1
         else:
             U = U_new
+        if k > STALL_WINDOW and min(residuals[-STALL_WINDOW:]) > 0.9 * min(residuals[:-STALL_WINDOW]):
+            stop = (f"stalled: the residual did not decrease by 10 % in the last {STALL_WINDOW} "
+                    f"policy evaluations (smallest {min(residuals):.2e}, last {res:.2e})")
+            break
 
     residual = residuals[-1] if residuals else np.inf
+    n_eval = len(conds)
+    rollout_fits, rollout_steps, t_roll = [], 0, 0.0
+    c_collocation = None
+    if settings.refine == "rollout" and not note:
+        c_collocation = np.array(c)
+        tr = time.perf_counter()
+        c, U, rollout_steps, note = _refine_by_rollouts(
+            (f, g, parts), space, c, (X, U), (controls, R, lo_u, hi_u, spacing), discount,
+            eq_state, settings, (conds, rollout_fits), report)
+        t_roll = time.perf_counter() - tr
     condition = max(conds) if conds else np.inf
     ill = condition > CONDITION_LIMIT
-    converged = residual <= tol and not ill and not note
+    ti = time.perf_counter()
+    indicator, indicator_max = _indicator(f, g, space, c, controls, R, lo_u, hi_u, discount)
+    t_imp += time.perf_counter() - ti
+    inaccurate = indicator_tol is not None and not indicator <= indicator_tol
+    converged = residual <= tol and not ill and not note and not stop and not inaccurate
     how = (f"policy iteration from {start}, {minimizer} minimizer, {K} {index_set}-degree-{degree} "
-           f"{family} functions, {M} {sampling} points: {len(residuals)} evaluations, condition "
-           f"<= {condition:.1e}, HJB residual {equation:.1e}")
+           f"{family} functions, {M} {sampling} points: {n_eval} evaluations, "
+           + (f"{len(rollout_fits)} rollout refits ({rollout_steps} RK4 steps, {t_roll:.1f} s), "
+              if rollout_fits else "") + f"condition "
+           f"<= {condition:.1e}, HJB residual {equation:.1e} (collocation points), indicator "
+           f"{indicator:.1e} (rms, {INDICATOR_POINTS} fresh points; max {indicator_max:.1e})")
+    if note:
+        status = "non-finite"
+    elif stop:
+        status = stop.split(":")[0]
+    elif residual > tol:
+        status = "max_iterations"
+    elif ill:
+        status = "ill-conditioned"
+    elif inaccurate:
+        status = "inaccurate"
+    else:
+        status = "converged"
     if converged:
         message = f"converged: {how}; residual {residual:.2e} <= tol {tol:.1e}"
     else:
         reasons = []
         if note:
             reasons.append(note)
-        if residual > tol:
-            reasons.append(f"residual {residual:.2e} > tol {tol:.1e}")
+        if stop:
+            reasons.append(f"policy iteration {stop}")
+        elif residual > tol:
+            reasons.append(f"policy iteration: residual {residual:.2e} > tol {tol:.1e} after "
+                           f"max_iterations={max_iterations}")
         if ill:
-            reasons.append(f"ill-conditioned least squares (condition estimate {condition:.1e} > "
-                           f"{CONDITION_LIMIT:.0e}): pass more points, a lower degree or a "
-                           "positive regularization")
-        message = f"not converged: {how}; " + "; ".join(reasons)
+            reasons.append(f"policy evaluation: ill-conditioned least squares (condition "
+                           f"estimate {condition:.1e} > {CONDITION_LIMIT:.0e}): pass more points, "
+                           "a lower degree or a positive regularization")
+        if inaccurate:
+            reasons.append(f"a-posteriori check: indicator {indicator:.2e} > indicator_tol "
+                           f"{indicator_tol:.1e} (raise the degree or the points)")
+        message = f"not converged ({status}): {how}; " + "; ".join(reasons)
         if ill:
             warnings.warn(message, ConditioningWarning, stacklevel=2)
-        if residual > tol or note:
-            warnings.warn(message + "; increase max_iterations or check the problem",
-                          ConvergenceWarning, stacklevel=2)
+        if residual > tol or note or stop or inaccurate:
+            hint = ("; increase max_iterations or check the problem" if status == "max_iterations"
+                    else "")
+            warnings.warn(message + hint, ConvergenceWarning, stacklevel=2)
     total = time.perf_counter() - t0
     arrays = dict(coefficients=np.array(c), residuals=np.array(residuals, dtype=float),
                   fit_residuals=np.array(fits, dtype=float), conditions=np.array(conds, dtype=float),
-                  policy=np.array(U, dtype=float), controls=controls.copy())
+                  policy=np.array(U, dtype=float), controls=controls.copy(),
+                  rollout_fits=np.array(rollout_fits, dtype=float))
+    if c_collocation is not None:
+        arrays["collocation_coefficients"] = c_collocation
     for a in arrays.values():
         a.flags.writeable = False
     return PolynomialSolution(
@@ -636,8 +772,156 @@ def solve_polynomial(
         converged=converged, iterations=len(residuals), residual=float(residual),
         equation_residual=float(equation), condition=float(condition), points=X,
         timings=Timings(setup=setup, steps=t_steps, improve=t_imp, evaluate=t_eval, total=total),
-        message=message, f=f, g=g, **arrays,
+        message=message, f=f, g=g, status=status, indicator=float(indicator),
+        indicator_max=float(indicator_max), rollout_steps=int(rollout_steps),
+        rollout_seconds=float(t_roll), **dict({"collocation_coefficients": None}, **arrays),
     )
+
+
+def _refine_by_rollouts(problem, space, c, state, control_data, discount, eq_state, settings,
+                        records, report):
+    """``settings.rollout_rounds`` rounds of: simulate the greedy closed loop of V from every
+    collocation point (:func:`_rollout`), refit V to the simulated values by weighted least
+    squares. Appends the condition estimates and fits to ``records``; returns ``(c, U at the
+    points, RK4 steps, note)`` (note: non-empty if a refit failed)."""
+    (f, g, parts), (X, U), (controls, R, lo_u, hi_u, spacing) = problem, state, control_data
+    conds, fits = records
+    lo, hi = space.lo, space.hi
+    x0 = eq_state if eq_state is not None else 0.5 * (lo + hi)
+    F = parts.f(U) if parts is not None else call_f(f, X, U)
+    dist = np.linalg.norm(X - x0[None, :], axis=1)
+    rate = float(np.max(np.linalg.norm(F, axis=1)
+                        / np.maximum(dist, 1e-12 * np.abs(hi - lo).max())))
+    dt = settings.rollout_step if settings.rollout_step is not None else 0.5 / max(rate, 1e-300)
+    Phi = space.basis_values(X)
+    steps, note = 0, ""
+    for _ in range(settings.rollout_rounds):
+        Vr, n = _rollout((f, g), space, c, X, (controls, R, lo_u, hi_u, spacing), discount,
+                         (dt, settings.rollout_tol))
+        steps += n
+        if settings.weighting == "relative":
+            w = 1.0 / (np.abs(Vr) + RELATIVE_FLOOR * max(float(np.abs(Vr).max()), 1e-300))
+        else:
+            w = np.ones_like(Vr)
+        c_new, cond, fit = _least_squares(Phi * w[:, None], Vr * w, settings.regularization, space)
+        if not np.all(np.isfinite(c_new)):
+            note = "rollout refit: the least squares returned non-finite coefficients"
+            break
+        c = c_new
+        conds.append(cond)
+        fits.append(fit)
+        report(len(conds), float("nan"), cond, fit)
+    del Phi
+    P = space.gradient(c, X)
+    if parts is not None:
+        U = parts.minimize(P, lo_u, hi_u)
+    else:
+        U = controls[_min_over_set(f, g, X, P, controls)[1]]
+    return c, U, steps, note
+
+
+def _parabolic(f, g, X, P, U, h, lo_u, hi_u):
+    """Refine the controls U (n, m) along each axis by the vertex of the parabola of
+    ``H = P . f + g`` through ``u_i - h_i, u_i, u_i + h_i`` (within ``[lo_u, hi_u]``)."""
+    U = U.copy()
+    for i in range(U.shape[1]):
+        c = np.clip(U[:, i], lo_u[i] + h[i], hi_u[i] - h[i])
+        H = []
+        for shift in (-h[i], 0.0, h[i]):
+            V = U.copy()
+            V[:, i] = c + shift
+            H.append((P * call_f(f, X, V)).sum(axis=1) + call_g(g, X, V))
+        Hm, H0, Hp = H
+        curv = Hm - 2.0 * H0 + Hp
+        safe = np.where(curv > 0, curv, 1.0)
+        vertex = np.where(curv > 0, c - 0.5 * h[i] * (Hp - Hm) / safe,
+                          c + h[i] * (np.argmin(np.stack(H), axis=0) - 1))
+        U[:, i] = np.clip(np.clip(vertex, c - h[i], c + h[i]), lo_u[i], hi_u[i])
+    return U
+
+
+def _rollout(problem, space, c, X0, control_data, discount, stepping):
+    """Discounted closed-loop cost of the greedy policy of V = space(c) from the rows of X0.
+
+    RK4 with step ``dt`` on ``x' = f(x, u_V(x))``, ``J' = e^{-discount t} g(x, u_V(x))``; a
+    trajectory stops when ``e^{-discount t} |V(x)| <= tail_tol J`` (then the tail is added) or
+    after ``ROLLOUT_MAX_STEPS``. The feedback is evaluated at the projection onto the box.
+    Returns ``(J + e^{-discount t} V(x(t)), steps)``, shapes (n,) and int.
+    """
+    (f, g), (controls, R, lo_u, hi_u, spacing), (dt, tail_tol) = problem, control_data, stepping
+    lo, hi = space.lo, space.hi
+
+    def rhs(x):
+        xc = np.clip(x, lo, hi)
+        P = space.gradient(c, xc)
+        if R is not None:
+            parts = split(f, g, x, R, scale=_steps(lo_u, hi_u), check=False)
+            u = parts.minimize(P, lo_u, hi_u)
+            return parts.f(u), parts.g(u)
+        _, arg = _min_over_set(f, g, x, P, controls)
+        u = controls[arg]
+        if spacing is not None:
+            u = _parabolic(f, g, x, P, u, spacing, lo_u, hi_u)
+        return call_f(f, x, u), call_g(g, x, u)
+
+    x = np.array(X0, dtype=float)
+    n = x.shape[0]
+    J = np.zeros(n)
+    out = np.zeros(n)
+    active = np.arange(n)
+    t = 0.0
+    steps = 0
+    while active.size and steps < ROLLOUT_MAX_STEPS:
+        xa = x[active]
+        e0, eh, e1 = (np.exp(-discount * t), np.exp(-discount * (t + 0.5 * dt)),
+                      np.exp(-discount * (t + dt)))
+        k1, j1 = rhs(xa)
+        k2, j2 = rhs(xa + 0.5 * dt * k1)
+        k3, j3 = rhs(xa + 0.5 * dt * k2)
+        k4, j4 = rhs(xa + dt * k3)
+        x[active] = xa + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        J[active] += dt / 6.0 * (e0 * j1 + 2.0 * eh * (j2 + j3) + e1 * j4)
+        t += dt
+        steps += 1
+        tail = np.exp(-discount * t) * space.evaluate(c, np.clip(x[active], lo, hi))
+        done = np.abs(tail) <= tail_tol * np.abs(J[active])
+        if steps == ROLLOUT_MAX_STEPS:
+            done[:] = True
+        out[active[done]] = J[active[done]] + tail[done]
+        active = active[~done]
+    return out, steps
+
+
+def error_indicator(solution: PolynomialSolution) -> tuple[float, float]:
+    """The a-posteriori indicator of a solution's coefficients: ``(rms, max)`` over
+    ``INDICATOR_POINTS`` fresh points of ``|discount V - min_u H| / (g + RELATIVE_FLOOR max
+    g)`` (as ``solution.indicator``, ``solution.indicator_max``; recomputed, so it also checks
+    coefficients changed with ``dataclasses.replace``)."""
+    lo_u, hi_u = solution.controls.min(axis=0), solution.controls.max(axis=0)
+    R = solution.control_cost if solution.minimizer == "exact" else None
+    return _indicator(solution.f, solution.g, solution.space, solution.coefficients,
+                      solution.controls, R, lo_u, hi_u, solution.discount)
+
+
+def _indicator(f, g, space, c, controls, R, lo_u, hi_u, discount) -> tuple[float, float]:
+    """RMS and max over fresh points of ``|discount V - min_u H| / (g(x, u_V) + floor max g)``."""
+    from scipy.stats import qmc
+
+    T = qmc.Halton(space.ndim, scramble=True, seed=1).random(INDICATOR_POINTS)
+    X = space.lo + T * (space.hi - space.lo)
+    V, P = space.evaluate(c, X), space.gradient(c, X)
+    if R is not None:
+        parts = split(f, g, X, R, scale=_steps(lo_u, hi_u), check=False)
+        U = parts.minimize(P, lo_u, hi_u)
+        G = parts.g(U)
+        Hmin = (P * parts.f(U)).sum(axis=1) + G
+    else:
+        Hmin, arg = _min_over_set(f, g, X, P, controls)
+        G = call_g(g, X, controls[arg])
+    ratio = np.abs(discount * V - Hmin) / (np.abs(G) + RELATIVE_FLOOR * max(float(np.abs(G).max()), 1e-300))
+    if not np.all(np.isfinite(ratio)):
+        return np.inf, np.inf
+    return float(np.sqrt(np.mean(ratio**2))), float(ratio.max())
 
 
 def _box(box: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -238,6 +238,37 @@ class PolynomialSettings(_Settings):
     max_iterations : int, default 50
     memory_limit : float, default 6e9
         Bytes; a least-squares matrix (about ``2 M K 8`` bytes) over it is refused.
+    indicator_tol : float or None, default 0.1
+        Accuracy asked of the a-posteriori indicator (``solution.indicator``, the rms HJB
+        residual relative to g at fresh points): above it the result is
+        ``status="inaccurate"``, not converged, so "converged" never stands for a fixed point
+        whose equation error is not controlled. None: reported, not checked. Measured on the
+        manufactured problems (a = b = 1, d = 3 to 8): 0.014 to 0.031 where the error of V
+        is 0.1 to 1.9 %; 0.13 for a quadratic V with a 24 % error.
+    refine : {"none", "rollout"}, default "none"
+        ``"rollout"``: after the policy iteration, simulate the closed loop of the greedy
+        policy of V from every collocation point (RK4 on the state and the discounted cost;
+        the tail ``e^{-discount t} V(x(t))`` is added at the end) and refit V to these values
+        by weighted least squares (``weighting``) in the same space, ``rollout_rounds`` times.
+        The collocated residual fit measures the equation, not V, and can land several times
+        above the best fit of V in the space (docs/method.md); the simulated values are the
+        value of a near-optimal policy (second order in the policy error), so the refit
+        lands near the best fit.
+    rollout_rounds : int, default 1
+        Rounds of rollouts and refits (``refine="rollout"``).
+    rollout_step : float, optional
+        RK4 step of the rollouts; default ``0.5 / rate`` with ``rate = max_j |f(x_j, u_j)| /
+        |x_j - x_eq|`` over the collocation points.
+    rollout_tol : float, default 1e-2
+        A rollout stops when ``e^{-discount t} |V(x(t))| <= rollout_tol`` times its
+        accumulated cost, or after ``hjb.polynomial.ROLLOUT_MAX_STEPS`` steps.
+    rollout_controls : {"set", "box"}, default "set"
+        ``minimizer="set"`` only: the rollouts use the set's best control (the value of the
+        discrete-control feedback, which near the equilibrium can be far from that of the
+        continuous problem), or ``"box"``: the control set read as a discretization of its
+        bounding box, the best control refined along each axis by the vertex of the parabola
+        through it and its two neighbours (exact for control-affine f with quadratic control
+        cost; needs a product set with >= 3 values per component, e.g. ``hjb.control_grid``).
     progress : bool, default True
         Print iteration, residual, condition and elapsed time to stderr after 2 s.
     initial_policy : callable, optional
@@ -257,13 +288,18 @@ class PolynomialSettings(_Settings):
     tol: float = 1e-6
     max_iterations: int = 50
     memory_limit: float = 6e9
+    indicator_tol: float | None = 0.1
+    refine: str = "none"
+    rollout_rounds: int = 1
+    rollout_step: float | None = None
+    rollout_tol: float = 1e-2
+    rollout_controls: str = "set"
     progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
-    control_window: int | None = field(default=None, compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
-        from .polynomial import MINIMIZERS, SAMPLINGS, WEIGHTINGS
+        from .polynomial import MINIMIZERS, REFINEMENTS, ROLLOUT_CONTROLS, SAMPLINGS, WEIGHTINGS
         from .polyspace import FAMILIES, INDEX_SETS
 
         set_ = object.__setattr__.__get__(self)
@@ -277,6 +313,12 @@ class PolynomialSettings(_Settings):
         set_("tol", real_number("tol", self.tol))
         set_("max_iterations", whole_number("max_iterations", self.max_iterations))
         set_("memory_limit", real_number("memory_limit", self.memory_limit))
+        set_("indicator_tol", real_number("indicator_tol", self.indicator_tol, optional=True))
+        check_choice("refine", self.refine, REFINEMENTS)
+        set_("rollout_rounds", whole_number("rollout_rounds", self.rollout_rounds))
+        set_("rollout_step", real_number("rollout_step", self.rollout_step, optional=True))
+        set_("rollout_tol", real_number("rollout_tol", self.rollout_tol))
+        check_choice("rollout_controls", self.rollout_controls, ROLLOUT_CONTROLS)
         set_("progress", flag("progress", self.progress))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "

@@ -1,6 +1,7 @@
 """hjb.solve_polynomial: exact solutions, convergence in the degree, the exact minimizer,
 and the failures it must report (non-convergence, singular and ill-conditioned least squares)."""
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -182,9 +183,14 @@ def test_error_decreases_with_the_degree():
     degrees = [2, 4, 6, 8]
     errors = []
     for k in degrees:
-        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
-                                   settings=hjb.PolynomialSettings(degree=k, minimizer="exact", progress=False))
-        assert sol.converged, sol.message
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # degree 2: inaccurate
+            sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(3), discount=p.discount,
+                                       settings=hjb.PolynomialSettings(degree=k, minimizer="exact",
+                                                                       progress=False))
+        # degree 2 (error > 10 %): the policy iteration converges, the indicator (0.13 > the
+        # default indicator_tol 0.1) says the space is too small
+        assert sol.status == ("inaccurate" if k == 2 else "converged"), sol.message
         errors.append(float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z))))
     assert all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
     slope = np.polyfit(degrees, np.log10(errors), 1)[0]
@@ -278,6 +284,21 @@ def test_invalid_arguments():
         S(degree=0)
     with pytest.raises(TypeError, match="tolerance"):
         S(tolerance=1e-3)
+    with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout'\]"):
+        S(refine="rollouts")
+    with pytest.raises(ValueError, match=r"rollout_controls must be one of \['set', 'box'\]"):
+        S(rollout_controls="grid")
+    with pytest.raises(ValueError, match="rollout_rounds=0 must be an int >= 1"):
+        S(refine="rollout", rollout_rounds=0)
+    with pytest.raises(ValueError, match="indicator_tol=-1 must be finite and > 0"):
+        S(indicator_tol=-1)
+    with pytest.raises(ValueError, match="rollout_tol=0 must be finite and > 0"):
+        S(rollout_tol=0)
+    with pytest.raises(ValueError, match=r"rollout_controls='box' needs a product control set"):
+        hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), np.array([[-1.0], [1.0]]),
+                             discount=p.discount,
+                             settings=S(degree=3, refine="rollout", rollout_controls="box",
+                                        progress=False))
     with pytest.raises(ValueError, match="fewer than the 9 basis functions"):
         hjb.solve_polynomial(*args, discount=p.discount, settings=S(degree=3, points=5, progress=False))
     with pytest.raises(TypeError, match="settings must be an hjb.PolynomialSettings"):
@@ -299,3 +320,86 @@ def test_discount_zero_needs_an_equilibrium():
         hjb.solve_polynomial(lq.f, shifted, (-np.ones(2), np.ones(2)),
                              np.array([[-1.0, -1.0], [1.0, 1.0]]), discount=0.0,
                              settings=hjb.PolynomialSettings(degree=2, minimizer="exact", progress=False))
+
+
+# ----- honest status: cycles, stagnation and the a-posteriori indicator ----------------------
+def test_a_set_minimizer_that_alternates_is_stopped_as_a_cycle():
+    """b = 4, one input, 21 controls, degree 6 in d = 3: the improvement returns the policy of
+    an earlier evaluation (measured at iteration 5, residual 7e-6 > tol)."""
+    p = smooth_manufactured(3, m=1, b=4.0)
+    with pytest.warns(hjb.ConvergenceWarning, match=r"policy iteration cycle: policy improvement"):
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                   settings=hjb.PolynomialSettings(degree=6, progress=False))
+    assert sol.status == "cycle" and not sol.converged
+    assert sol.iterations < 50 and sol.residual > sol.tol
+    assert "not converged (cycle)" in sol.message
+
+
+def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
+    import dataclasses
+
+    from hjb.polynomial import error_indicator
+
+    p = manufactured(3)
+    sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls, discount=p.discount,
+                               settings=hjb.PolynomialSettings(degree=4, minimizer="exact",
+                                                               progress=False))
+    assert sol.status == "converged" and sol.indicator < 1e-8 and sol.indicator_max < 1e-7
+    assert error_indicator(sol) == (sol.indicator, sol.indicator_max)
+    wrong = dataclasses.replace(sol, coefficients=1.1 * sol.coefficients)
+    assert error_indicator(wrong)[0] > 0.05  # V 10 % off: the residual is ~10 % of g
+    # asking for an accuracy the space cannot give: not converged, and said so
+    q = smooth_manufactured(3)
+    with pytest.warns(hjb.ConvergenceWarning, match="a-posteriori check: indicator"):
+        low = hjb.solve_polynomial(q.f, q.g, (q.lo, q.hi), q.controls(3), discount=q.discount,
+                                   settings=hjb.PolynomialSettings(
+                                       degree=2, minimizer="exact", indicator_tol=1e-3,
+                                       progress=False))
+    assert low.status == "inaccurate" and not low.converged and low.indicator > 1e-3
+
+
+# ----- the rollout refit reaches the best fit of its space -----------------------------------
+def _best_fit_error(sol, p, Z):
+    from hjb.polynomial import RELATIVE_FLOOR, _least_squares
+
+    V = p.value(sol.points)
+    w = 1.0 / (V + RELATIVE_FLOOR * V.max())
+    c, _, _ = _least_squares(sol.space.basis_values(sol.points) * w[:, None], V * w, 0.0, sol.space)
+    return float(np.mean(np.abs(sol.space.evaluate(c, Z) - p.value(Z)) / p.value(Z)))
+
+
+@pytest.mark.parametrize("minimizer", ["exact", "set"])
+def test_rollout_refit_is_within_2x_of_the_best_fit(minimizer):
+    """b = 1 fixed, one input, d = 3, degree 6: the collocated policy iteration alone is
+    several times above the best weighted fit of the true V; the rollout refit within 2x."""
+    p = smooth_manufactured(3, m=1, b=1.0)
+    Z = p.test_points(200)
+    errors = {}
+    for refine in ("none", "rollout"):
+        settings = hjb.PolynomialSettings(
+            degree=6, minimizer=minimizer, refine=refine, progress=False,
+            rollout_controls="box" if minimizer == "set" else "set")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", hjb.ConvergenceWarning)  # the set minimizer may cycle
+            sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                       settings=settings)
+        errors[refine] = float(np.mean(np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)))
+    best = _best_fit_error(sol, p, Z)
+    assert sol.refine == "rollout" and sol.rollout_fits.shape == (1,) and sol.rollout_steps > 0
+    assert errors["rollout"] <= 2.0 * best, (errors, best)
+    assert errors["none"] > 2.0 * best, (errors, best)  # what the refit is for
+
+
+def test_saturating_manufactured_problem_is_an_exact_solution():
+    p = smooth_manufactured(3, m=1, b=1.0, saturation=0.3)
+    X = np.random.default_rng(0).uniform(-1, 1, (40, 3))
+    U = p.optimal_control(X)
+    assert np.mean(np.abs(U[:, 0]) >= p.control_hi[0] - 1e-12) > 0.2  # the bound binds
+    us = np.linspace(p.control_lo[0], p.control_hi[0], 4001)[:, None]
+    DV = p.gradient(X)
+    for x, dv, u in zip(X, DV, U):
+        XX = np.repeat(x[None], len(us), axis=0)
+        H = p.f(XX, us) @ dv + p.g(XX, us)
+        h_star = p.f(x[None], u[None]) @ dv + p.g(x[None], u[None])
+        assert h_star[0] <= H.min() + 1e-12
+        assert abs(p.discount * p.value(x[None])[0] - h_star[0]) < 1e-10
