@@ -145,10 +145,23 @@ class HeldRadau:
         State and control sizes.
     rtol, atol : float
         Local error tolerances (SciPy's weighted RMS norm).
+    mass : scipy.sparse matrix or ndarray, shape (n, n), optional
+        Constant mass matrix M of ``M y' = f(y, u)`` (Hairer and Wanner's RADAU5 with a mass
+        matrix: the iteration matrices are ``(mu / h) M - J``, M multiplies the stage
+        increments in the Newton residual and the error estimate). Default the identity.
+    mass_solve : callable, optional
+        ``b -> M^{-1} b``, used for the initial step size and Newton's initial guess after a
+        jump of u; required with ``mass``.
     """
 
-    def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float) -> None:
+    def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float,
+                 mass=None, mass_solve=None) -> None:
         self.n, self.m = n, m
+        self.mass = mass
+        self._mass_solve = mass_solve
+        if mass is not None:
+            self._M = np.asarray(mass.toarray() if scipy.sparse.issparse(mass) else mass) \
+                if n <= DENSE_MAX else scipy.sparse.csc_matrix(mass)
         self.rtol, self.atol = float(rtol), float(atol)
         self.dense = n <= DENSE_MAX
         # Renew the Jacobian after a step whose Newton rate exceeds this (Hairer's THET:
@@ -180,13 +193,13 @@ class HeldRadau:
             del self._lu[next(iter(self._lu))]  # the least recently used
         self.nlu += 2
         if self.dense:
-            eye = np.eye(self.n)
+            eye = np.eye(self.n) if self.mass is None else self._M
             lu, piv = scipy.linalg.lu_factor(_MU_REAL / h * eye - self.J, check_finite=False)
             real = lambda b, lu=lu, piv=piv: _DGETRS(lu, piv, b)[0]  # noqa: E731
             lu, piv = scipy.linalg.lu_factor(_MU_COMPLEX / h * eye - self.J, check_finite=False)
             cplx = lambda b, lu=lu, piv=piv: _ZGETRS(lu, piv, b)[0]  # noqa: E731
         else:
-            eye = scipy.sparse.eye(self.n, format="csc")
+            eye = scipy.sparse.eye(self.n, format="csc") if self.mass is None else self._M
             # minimum degree on A + A' (PDE Jacobians are structurally near symmetric): about
             # half the fill of SuperLU's default COLAMD on a 2-D Laplacian
             real = scipy.sparse.linalg.splu(((_MU_REAL / h) * eye - self.J).tocsc(),
@@ -210,6 +223,8 @@ class HeldRadau:
     def _initial_step(self, y: np.ndarray, f: np.ndarray, u: np.ndarray, tau: float) -> float:
         # SciPy's select_initial_step for an error estimator of order 3
         scale = self.atol + np.abs(y) * self.rtol
+        if self.mass is not None:
+            f = self._mass_solve(f)  # the velocity y' = M^{-1} f
         d0, d1 = _rms(y / scale), _rms(f / scale)
         h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
         h0 = min(h0, tau)
@@ -233,8 +248,12 @@ class HeldRadau:
             F = self._f3(y + Z, u3).reshape(3, self.n)
             if not math.isfinite(F.sum()):
                 break
-            f_real = _TI_REAL @ F - M_real * W[0]
-            f_complex = _TI_COMPLEX @ F - M_complex * (W[1] + 1j * W[2])
+            if self.mass is None:
+                f_real = _TI_REAL @ F - M_real * W[0]
+                f_complex = _TI_COMPLEX @ F - M_complex * (W[1] + 1j * W[2])
+            else:
+                f_real = _TI_REAL @ F - M_real * (self._M @ W[0])
+                f_complex = _TI_COMPLEX @ F - M_complex * (self._M @ W[1] + 1j * (self._M @ W[2]))
             dW[0] = lu[0](f_real)
             dc = lu[1](f_complex)
             dW[1], dW[2] = dc.real, dc.imag
@@ -328,7 +347,7 @@ class HeldRadau:
                 x = 1.0 + h * _C / h_prev
                 Z0 = (y_prev[:, None] + Q @ (x ** _POWERS)).T - y
                 if pos == 0 and jump is not None:
-                    Z0 += (h * _C)[:, None] * jump
+                    Z0 += (h * _C)[:, None] * (jump if self.mass is None else self._mass_solve(jump))
             scale = self.atol + np.abs(y) * self.rtol
             converged, n_iter, Z, rate = self._newton(y, stages(t, h), h, Z0, scale, lu)
             if not converged:
@@ -341,6 +360,8 @@ class HeldRadau:
                 continue
             y_new = y + Z[-1]
             ZE = (_E @ Z) / h
+            if self.mass is not None:
+                ZE = self._M @ ZE
             error = lu[0](f + ZE)
             scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
             error_norm = _rms(error / scale)

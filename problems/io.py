@@ -3,7 +3,8 @@
 A :class:`~problems.Problem` holds CasADi expressions, which do not pickle on their own;
 :func:`save` writes them as one serialized :class:`casadi.Function` ``(state, control) ->
 (rhs, cost, output)`` (CasADi's own format, zlib-compressed), the arrays (control bounds, set
-point, initial states) as NumPy arrays and the rest (name, discount, mesh) as JSON.
+point, initial states, and a mass matrix in CSC form if the problem has one) as NumPy
+arrays and the rest (name, discount, mesh) as JSON.
 :func:`load` rebuilds the problem from fresh symbols of the same kind (SX or MX), so every
 function of the loaded problem returns the same numbers as the original's. The file is read
 without pickle. ``pickle.dumps(problem)`` goes through the same serialization
@@ -25,6 +26,7 @@ from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
+import scipy.sparse
 
 from .container import read_container, write_container
 from .fd import Boundary, Mesh1D, Mesh2D
@@ -126,6 +128,9 @@ def problem_state(problem: Problem, *, mesh: bool = False) -> tuple[dict[str, An
         "set_point_y": ys, "set_point_u": us,
     }
     arrays.update({f"x0_{i}": problem.initial_states[k] for i, k in enumerate(names)})
+    if problem.mass is not None:  # absent without a mass matrix (files as before)
+        arrays.update(_mass_arrays(problem.mass))
+        meta["mass"] = "sparse" if scipy.sparse.issparse(problem.mass) else "dense"
     if mesh:
         meta["mesh"] = mesh_to_json(problem.mesh)
     return meta, arrays
@@ -153,10 +158,36 @@ def problem_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh
             set_point=(arrays["set_point_y"], arrays["set_point_u"]), name=meta["name"],
             mesh=mesh,
             initial_states={k: arrays[f"x0_{i}"] for i, k in enumerate(meta["initial_states"])},
-            parameters=parameters,
+            parameters=parameters, mass=_mass_from_arrays(meta.get("mass"), arrays),
         )
     except KeyError as exc:
         raise ValueError(f"the stored problem lacks the entry {exc}; save it again") from None
+
+
+def _mass_arrays(M: Any) -> dict[str, np.ndarray]:
+    """The mass matrix as arrays: CSC data, indices and pointers (sparse) or the matrix."""
+    if not scipy.sparse.issparse(M):
+        return {"mass": np.asarray(M, dtype=float)}
+    M = scipy.sparse.csc_array(M)
+    return {"mass_data": np.asarray(M.data, dtype=float),
+            "mass_indices": np.asarray(M.indices, dtype=np.int64),
+            "mass_indptr": np.asarray(M.indptr, dtype=np.int64)}
+
+
+def _mass_from_arrays(kind: Any, arrays: dict[str, np.ndarray]) -> Any:
+    """Inverse of :func:`_mass_arrays` (None without a stored mass matrix)."""
+    if kind is None:
+        return None
+    if kind == "dense":
+        return arrays["mass"]
+    if kind != "sparse":
+        raise ValueError(f"the stored mass matrix has the unknown kind {kind!r}; save it again")
+    n = arrays["set_point_y"].size
+    try:
+        return scipy.sparse.csc_array(
+            (arrays["mass_data"], arrays["mass_indices"], arrays["mass_indptr"]), shape=(n, n))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"the stored mass matrix is damaged ({exc}); save it again") from None
 
 
 def _restore_problem(meta: dict[str, Any], arrays: dict[str, np.ndarray], mesh: Any) -> Problem:

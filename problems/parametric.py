@@ -196,11 +196,16 @@ def augmented(problem: "Problem") -> "Problem":
     rhs = ca.vertcat(rhs, kind(q, 1))
     ys, us = problem.set_point
     states = {k: np.concatenate([x, p0]) for k, x in problem.initial_states.items()}
+    mass = None
+    if problem.mass is not None:  # the parameters' rows: p' = 0 with unit mass
+        import scipy.sparse as sp
+
+        mass = sp.block_diag([sp.csc_array(problem.mass), sp.identity(q)], format="csc")
     return Problem(
         state=state, control=problem.control, rhs=rhs, cost=cost, output=output,
         discount=problem.discount, control_bounds=problem.control_bounds,
         set_point=(np.concatenate([ys, p0]), us), name=f"{problem.name}[augmented]",
-        mesh=None, initial_states=states,
+        mesh=None, initial_states=states, mass=mass,
     )
 
 

@@ -26,7 +26,8 @@ import scipy.sparse as sp
 from .container import real_array
 from .parametric import Parameter, check_parameters, substitute
 
-__all__ = ["Problem", "ProblemFunctions", "LinearSystem", "LowRankSymmetric", "SPARSE_MIN_N"]
+__all__ = ["Problem", "ProblemFunctions", "LinearSystem", "LowRankSymmetric", "SPARSE_MIN_N",
+           "check_mass", "mass_diagonal", "mass_solver"]
 
 _Symbolic = (ca.SX, ca.MX)
 
@@ -335,6 +336,9 @@ class LinearSystem:
     u0 : ndarray, shape (m,)
     f0 : ndarray, shape (n,)
         ``f(y0, u0)``; zero at an equilibrium.
+    E : ndarray, scipy.sparse.csc_array or None, shape (n, n)
+        The problem's mass matrix M (``E dy' = A dy + B du``); None for the identity.
+        Dense in a dense linearization, sparse in a sparse one.
     """
 
     A: Any
@@ -347,6 +351,7 @@ class LinearSystem:
     y0: np.ndarray
     u0: np.ndarray
     f0: np.ndarray
+    E: Any = None
 
     @property
     def n(self) -> int:
@@ -414,6 +419,11 @@ class Problem:
         use (:mod:`problems.parametric`). The compiled functions, and so every method, take
         them at their defaults; :meth:`at` substitutes other values, :meth:`augmented`
         makes them constant states.
+    mass : scipy.sparse matrix or ndarray, shape (n, n), optional
+        Constant symmetric positive definite mass matrix M: the dynamics are then
+        ``M y' = f(y, u)`` (finite elements, :mod:`problems.fem`). Default None, the identity
+        (``y' = f``). Stored as a read-only ``scipy.sparse.csc_array`` (sparse input) or
+        ndarray (dense input); :meth:`linearize` returns it as ``E``.
 
     Raises
     ------
@@ -452,6 +462,7 @@ class Problem:
     mesh: Any = field(default=None, repr=False)
     initial_states: Mapping[str, np.ndarray] = field(default_factory=dict, repr=False)
     parameters: tuple[Parameter, ...] = field(default=(), repr=False)
+    mass: Any = field(default=None, repr=False)
     functions: ProblemFunctions = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -521,6 +532,7 @@ class Problem:
         setattr_("parameters", check_parameters(self.parameters, type(self.state), self.state,
                                                 self.control))
         _check_mesh(self.mesh, n)
+        setattr_("mass", check_mass(self.mass, n))
         setattr_("functions", self._compile())
 
     def _check_one_symbol_type(self) -> None:
@@ -793,7 +805,8 @@ class Problem:
         Returns
         -------
         LinearSystem
-            ``A = f_y``, ``B = f_u``, ``C = h_y`` and ``Q, R, S`` as half the cost's Hessian.
+            ``A = f_y``, ``B = f_u``, ``C = h_y`` and ``Q, R, S`` as half the cost's Hessian;
+            ``E`` the mass matrix (None for the identity).
 
         Raises
         ------
@@ -817,9 +830,13 @@ class Problem:
             A = np.asarray(fn.f_y(y0, u0).full(), dtype=float)
             gyy, guu, gyu = self.cost_hessian(y0, u0)
             Q = 0.5 * gyy
+        E = None
+        if self.mass is not None:
+            E = sp.csc_array(self.mass) if sparse else (
+                self.mass.toarray() if sp.issparse(self.mass) else np.array(self.mass))
         return LinearSystem(
             A=A, B=B, C=C, Q=Q, R=0.5 * guu, S=0.5 * gyu,
-            discount=self.discount, y0=y0.copy(), u0=u0.copy(), f0=f0,
+            discount=self.discount, y0=y0.copy(), u0=u0.copy(), f0=f0, E=E,
         )
 
     # -- control structure (for the exact HJB minimizer) ----------------------------------
@@ -932,3 +949,103 @@ def _check_mesh(mesh: Any, n: int) -> None:
     if mesh.n != n:
         raise ValueError(f"mesh has {mesh.n} unknowns but the state has n={n}; pass the mesh the "
                          "expressions were built on (or mesh=None)")
+
+
+def check_mass(mass: Any, n: int) -> Any:
+    """The mass matrix ``mass`` checked: None, or a finite symmetric positive definite
+    matrix of shape (n, n), returned read-only (a ``csc_array`` if sparse, else an ndarray).
+
+    Raises
+    ------
+    TypeError
+        Not a matrix (a SciPy sparse matrix or an array of real numbers).
+    ValueError
+        The wrong shape, non-finite entries, not symmetric, or not positive definite.
+    """
+    if mass is None:
+        return None
+    if sp.issparse(mass):
+        M = sp.csc_array(mass, dtype=float, copy=True)
+        M.sum_duplicates()
+        values = M.data
+    else:
+        if isinstance(mass, (str, bytes, bool)) or np.iscomplexobj(mass):
+            raise TypeError(f"mass must be a real (n, n) matrix (scipy.sparse or ndarray) or None, "
+                            f"got {type(mass).__name__} {mass!r:.60}")
+        try:
+            M = np.array(mass, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"mass must be a real (n, n) matrix (scipy.sparse or ndarray) or None, "
+                            f"got {type(mass).__name__} ({exc})") from None
+        values = M
+    if M.ndim != 2 or M.shape != (n, n):
+        raise ValueError(f"mass must have the shape (n, n) = ({n}, {n}) of the state, got shape "
+                         f"{M.shape}; pass the mass matrix of the state's unknowns")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("mass has non-finite entries (NaN or inf); pass a finite mass matrix")
+    asym = abs(M - M.T).max() if n else 0.0
+    scale = abs(M).max() if n else 0.0
+    if not asym <= 1e-12 * scale:
+        raise ValueError(f"mass is not symmetric (max |M - M'| = {float(asym):.3g}, max |M| = "
+                         f"{float(scale):.3g}); a mass matrix is symmetric positive definite")
+    if sp.issparse(M):
+        try:
+            lu = _spd_factor(M)
+        except (RuntimeError, ValueError) as exc:
+            raise ValueError(f"mass is not positive definite (its factorization failed: {exc}); "
+                             "a mass matrix is symmetric positive definite") from None
+        if lu is None:
+            raise ValueError("mass is not positive definite (a pivot of its symmetric "
+                             "factorization is <= 0); a mass matrix is symmetric positive definite")
+        M.data.setflags(write=False)
+    else:
+        try:
+            np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            raise ValueError("mass is not positive definite (Cholesky failed); a mass matrix is "
+                             "symmetric positive definite") from None
+        M.setflags(write=False)
+    return M
+
+
+def _spd_factor(M: Any) -> Any:
+    """Symmetric-mode SuperLU of a sparse symmetric M (None if a pivot is <= 0)."""
+    import scipy.sparse.linalg as spla
+
+    lu = spla.splu(sp.csc_matrix(M), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    if not np.array_equal(lu.perm_r, lu.perm_c) or not np.all(lu.U.diagonal() > 0):
+        return None
+    return lu
+
+
+def mass_diagonal(problem: "Problem") -> np.ndarray | None:
+    """The diagonal of the problem's mass matrix if it is diagonal (ones without mass),
+    else None."""
+    M = problem.mass
+    if M is None:
+        return np.ones(problem.n)
+    d = np.asarray(M.diagonal(), dtype=float)
+    off = (abs(M).sum() - np.abs(d).sum()) if sp.issparse(M) else np.abs(M).sum() - np.abs(d).sum()
+    return d if off == 0 else None
+
+
+def mass_solver(problem: "Problem") -> Any:
+    """``b -> M^{-1} b`` (vectors or (n, k) blocks) for the problem's mass matrix, factorized
+    once per problem (identity without mass)."""
+    if problem.mass is None:
+        return lambda b: np.array(b, dtype=float)
+    cached = problem.__dict__.get("_mass_solve")
+    if cached is not None:
+        return cached
+    M = problem.mass
+    if sp.issparse(M):
+        lu = _spd_factor(M)
+        solve = lu.solve
+    else:
+        import scipy.linalg
+
+        factor = scipy.linalg.cho_factor(M)
+        solve = lambda b: scipy.linalg.cho_solve(factor, b)  # noqa: E731
+    object.__setattr__(problem, "_mass_solve", solve)
+    return solve

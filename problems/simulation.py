@@ -17,6 +17,14 @@ Integrators (``method``):
   restart after every jump of the control, so with a hold it restarts on every interval
   (slower; use ``'radau'`` for held loops).
 
+A problem with a mass matrix M (``M y' = f(y, u)``, ``Problem(mass=M)``): ``'radau'`` with a
+hold, a constant or an open-loop control runs :class:`problems.integrators.HeldRadau` with M
+(any SPD M). Explicit Euler and SciPy's integrators (``'bdf'``, and ``'radau'`` with a
+continuous feedback) take a *diagonal* M exactly (``y' = M^{-1} f``) and refuse any other
+with a ``ValueError`` naming ``mass``: explicit Euler would need a solve with M per step
+and is never run with a lumped M behind the user's back (lump the mass yourself, e.g.
+``problems.fem`` with ``lumped=True``, to run it).
+
 Jacobians are ``scipy.sparse`` (SuperLU) above
 :data:`problems.integrators.DENSE_MAX` states and dense below, never formed as dense
 matrices at large ``n``. Memory is linear in ``n``: the trajectory (``8 K n`` bytes for
@@ -51,7 +59,7 @@ import scipy.sparse.linalg
 
 from .container import check_choice, real_array
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
-from .problem import Problem, real_array
+from .problem import Problem, mass_diagonal, mass_solver, real_array
 
 __all__ = [
     "Trajectory",
@@ -166,6 +174,8 @@ def problem_fingerprint(problem: Problem) -> str:
         np.asarray(fn.g(y, u), dtype=float),
         np.asarray(fn.h(y), dtype=float),
     ]
+    if problem.mass is not None:  # M y' = f: the same f with another M is another problem
+        parts.append(np.asarray(problem.mass @ y, dtype=float))
     sha = hashlib.sha256()
     for a in parts:
         sha.update(np.ascontiguousarray(a, dtype=float).tobytes())
@@ -254,7 +264,14 @@ def euler_step_limit(problem: Problem) -> float:
     ``f_y`` at the set point (a ``scipy.sparse`` matrix above
     :data:`problems.integrators.DENSE_MAX` states, never densified)."""
     J = problem.functions.f_y(*problem.set_point)
-    return euler_stability_limit(J.sparse() if problem.n > DENSE_MAX else J.full())
+    J = J.sparse() if problem.n > DENSE_MAX else J.full()
+    if problem.mass is not None:  # y' = M^{-1} f for a diagonal M
+        d = mass_diagonal(problem)
+        if d is None:
+            raise ValueError(f"problem {problem.name!r} has a non-diagonal mass: explicit Euler "
+                             "does not apply to it (pass method='radau')")
+        J = scipy.sparse.diags(1.0 / d) @ J if scipy.sparse.issparse(J) else J / d[:, None]
+    return euler_stability_limit(J)
 
 
 def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
@@ -393,6 +410,7 @@ def simulate(
         per = int(round(hold / dt))
         if per < 1 or abs(per * dt - hold) > 1e-9 * hold:
             raise ValueError(f"hold={hold} must be a positive multiple of dt={dt}")
+    _check_mass_method(problem, method, per is not None or kind != "feedback")
     start = time.perf_counter()
     if method == "euler":
         if check_stability:
@@ -434,6 +452,27 @@ def simulate(
         nfev=nfev, elapsed=time.perf_counter() - start, problem_name=problem.name,
         fingerprint=problem_fingerprint(problem),
     )
+
+
+def _check_mass_method(problem: Problem, method: str, held: bool) -> None:
+    """ValueError if the integrator cannot take the problem's mass matrix (see the module
+    docstring): only HeldRadau takes a non-diagonal M."""
+    if problem.mass is None or (method == "radau" and held) or mass_diagonal(problem) is not None:
+        return
+    what = ("explicit Euler refuses a non-diagonal mass matrix (each step would need a solve "
+            "with M; it does not lump M silently)" if method == "euler" else
+            f"method={method!r} runs SciPy's integrator, which takes no mass matrix")
+    raise ValueError(f"problem {problem.name!r} has a non-diagonal mass (M y' = f): {what}; pass "
+                     "method='radau' (with hold=... for a feedback), or a lumped (diagonal) mass")
+
+
+def _velocity(problem: Problem):
+    """``(y, u) -> M^{-1} f(y, u)`` for a diagonal (or no) mass, and the inverse diagonal."""
+    f = FastCall(problem.functions.f)
+    if problem.mass is None:
+        return f, None
+    inv = 1.0 / mass_diagonal(problem)
+    return (lambda y, u: f(y, u) * inv), inv
 
 
 def _check_euler_step(problem: Problem, dt: float) -> None:
@@ -486,7 +525,7 @@ def _unchecked_growth(problem: Problem, x0: np.ndarray, t: np.ndarray, y: np.nda
 
 
 def _euler(problem: Problem, x0: np.ndarray, t: np.ndarray, u_of) -> tuple:
-    f = FastCall(problem.functions.f)
+    f = _velocity(problem)[0]
     K = len(t)
     y = np.empty((K, problem.n))
     u = np.empty((K, problem.m))
@@ -505,7 +544,9 @@ def _euler(problem: Problem, x0: np.ndarray, t: np.ndarray, u_of) -> tuple:
 def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop):
     """One :class:`HeldRadau` for the run: ``u`` sampled and held every ``per`` output
     steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run."""
-    stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol)
+    stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol,
+                        mass=problem.mass,
+                        mass_solve=None if problem.mass is None else mass_solver(problem))
     K = len(t)
     dt = t[1] - t[0]
     y = np.empty((K, problem.n))
@@ -539,10 +580,23 @@ def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop):
 
 def _ivp_functions(problem: Problem, u_of):
     """Right-hand side and Jacobian callables for ``solve_ivp`` (sparse above DENSE_MAX)."""
-    f = FastCall(problem.functions.f)
+    f, inv = _velocity(problem)
     jac = SparseJacobian(problem.functions.f_y, dense=problem.n <= DENSE_MAX)
     rhs = lambda s, y: f(y, u_of(s, y)).copy()  # noqa: E731 - solve_ivp keeps the array
-    return rhs, (lambda s, y: jac(y, u_of(s, y)))
+    if inv is None:
+        return rhs, (lambda s, y: jac(y, u_of(s, y)))
+    scale = scipy.sparse.diags(inv)
+    return rhs, (lambda s, y: _row_scaled(scale, inv, jac(y, u_of(s, y))))
+
+
+def _column_scaled(J, inv: np.ndarray):
+    """``J diag(inv)`` for a dense or sparse ``J``."""
+    return J @ scipy.sparse.diags(inv) if scipy.sparse.issparse(J) else J * inv[None, :]
+
+
+def _row_scaled(scale, inv: np.ndarray, J):
+    """``diag(inv) J`` for a dense or sparse ``J``."""
+    return scale @ J if scipy.sparse.issparse(J) else J * inv[:, None]
 
 
 def _ivp_failure(method, sol, y_last) -> str:
@@ -648,6 +702,12 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
     too, or held where the trajectory's control is piecewise constant) and the sparse
     ``f_y'`` as its Jacobian. Memory: ``p`` and ``g_y`` along the trajectory, ``16 K n``
     bytes, plus the LU factors; linear in ``n``.
+    With a mass matrix (``M y' = f``) the adjoint is ``-M q' = f_y' q + exp(-discount t)
+    g_y``, ``q(T) = 0``, and ``p = M q`` is the gradient (for a diagonal M and explicit
+    Euler again the exact discrete adjoint, and for a diagonal M the same backward SciPy
+    integration with ``f_y' M^{-1}``); for a non-diagonal M an implicit trajectory's adjoint
+    is integrated by :class:`problems.integrators.HeldRadau` with the mass M (``method``
+    ``'radau'``).
     The paper writes the adjoint without the discount factor (its linear example has
     ``discount = 0``, where the two agree).
 
@@ -677,11 +737,23 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
         s[1:] += (0.5 * dts * decay[1:])[:, None] * _rows(problem.functions.g_y, y[1:], u[:-1])
         p = np.empty_like(y)
         p[-1] = s[-1]
-        for k in range(len(t) - 2, -1, -1):
-            p[k] = p[k + 1] + dts[k] * vjp(y[k], u[k], p[k + 1]) + s[k]
+        if problem.mass is None:
+            for k in range(len(t) - 2, -1, -1):
+                p[k] = p[k + 1] + dts[k] * vjp(y[k], u[k], p[k + 1]) + s[k]
+        else:  # y_{k+1} = y_k + dt M^{-1} f with a diagonal M
+            inv = 1.0 / mass_diagonal(problem)
+            for k in range(len(t) - 2, -1, -1):
+                p[k] = p[k + 1] + dts[k] * vjp(y[k], u[k], p[k + 1] * inv) + s[k]
         return Adjoint(t=t, p=p, method="discrete")
 
     K = len(t)
+    inv = None if problem.mass is None else mass_diagonal(problem)
+    if problem.mass is not None and inv is None:
+        return _mass_adjoint(problem, trajectory, gy, rtol=rtol, atol=atol)
+    if inv is not None:  # a diagonal M: p' form with f_y' M^{-1} (exact for M = I)
+        inv = 1.0 / inv
+        vjp_f = vjp
+        vjp = lambda y_, u_, p_: vjp_f(y_, u_, p_ * inv)  # noqa: E731
 
     def locate(tt):
         k = int(np.clip(np.searchsorted(t, tt, side="right") - 1, 0, K - 2))
@@ -704,7 +776,8 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
 
     def jac(s, p):
         ys, k, w = state(T - s)
-        return jacobian(ys, control(k, w)).T
+        J = jacobian(ys, control(k, w)).T
+        return J if inv is None else _column_scaled(J, inv)
 
     sol = scipy.integrate.solve_ivp(
         rhs, (0.0, T), np.zeros(problem.n), method=_IVP_NAMES[trajectory.method],
@@ -713,3 +786,52 @@ def adjoint(problem: Problem, trajectory: Trajectory, *, rtol: float = 1e-8, ato
     if sol.status != 0:
         raise RuntimeError(f"adjoint integration failed at t={T - sol.t[-1]:.4g}: {sol.message}")
     return Adjoint(t=t, p=sol.y.T[::-1].copy(), method=trajectory.method)
+
+
+def _mass_adjoint(problem: Problem, trajectory: Trajectory, gy: np.ndarray, *, rtol: float,
+                  atol: float) -> Adjoint:
+    """The continuous adjoint of ``M y' = f``: ``M dq/ds = f_y' q + exp(-lam t) g_y`` in
+    reversed time ``s = T - t`` by Radau IIA with the mass M; returns ``p = M q``.
+
+    The state, control and source along the run enter as the held integrator's open-loop
+    "control" ``w(s) = (y, u, exp(-lam t) g_y)``, interpolated linearly (the control held
+    where the trajectory's is piecewise constant).
+    """
+    import casadi as ca
+
+    y, u, t = trajectory.y, trajectory.u, trajectory.t
+    n, m, K = problem.n, problem.m, len(t)
+    kind = type(problem.state)
+    q, w = kind.sym("q", n), kind.sym("w", 2 * n + m)
+    expr = problem.functions.f_y_vjp(w[:n], w[n:n + m], q) + w[n + m:]
+    functions = _AdjointFunctions(
+        f=ca.Function("adjoint", [q, w], [expr]),
+        f_y=ca.Function("adjoint_q", [q, w], [ca.jacobian(expr, q)]),
+    )
+    lam, T = problem.discount, t[-1]
+    decay = np.exp(-lam * t)[:, None] * gy
+
+    def drive(s: float) -> np.ndarray:
+        tt = T - s
+        k = int(np.clip(np.searchsorted(t, tt, side="right") - 1, 0, K - 2))
+        a = (tt - t[k]) / (t[k + 1] - t[k])
+        uk = u[k] if trajectory.piecewise else (1 - a) * u[k] + a * u[k + 1]
+        return np.concatenate([(1 - a) * y[k] + a * y[k + 1], uk,
+                               (1 - a) * decay[k] + a * decay[k + 1]])
+
+    stepper = HeldRadau(functions, n, 2 * n + m, rtol=rtol, atol=atol, mass=problem.mass,
+                        mass_solve=mass_solver(problem))
+    Q, status, reason = stepper.advance(np.zeros(n), drive, T, (T - t)[::-1][1:])
+    if status != 0:
+        raise RuntimeError(f"adjoint integration (with the mass matrix) failed: {reason}")
+    qs = np.vstack([np.zeros((1, n)), Q])[::-1]
+    p = np.asarray((problem.mass @ qs.T).T, dtype=float)
+    return Adjoint(t=t, p=np.ascontiguousarray(p), method="radau")
+
+
+@dataclass(frozen=True)
+class _AdjointFunctions:
+    """The two compiled functions :class:`HeldRadau` uses (``f`` and ``f_y``)."""
+
+    f: object
+    f_y: object
