@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 import problems
 from problems.container import check_choice
 
-from .basis import Basis, check_rank
+from .basis import Basis, check_rank, effective_mass
 from .solvers import (
     LowRankOptions,
     LowRankSolution,
@@ -104,25 +104,30 @@ def _raise_unstable(worst: float, shift: float, note: str = "") -> None:
     )
 
 
-def _stable_or_raise(A: np.ndarray, shift: float) -> None:
-    mu = scipy.linalg.eigvals(A)
+def _stable_or_raise(A: np.ndarray, shift: float, E: np.ndarray | None = None) -> None:
+    mu = scipy.linalg.eigvals(A) if E is None else scipy.linalg.eigvals(A, E)
     worst = float(np.max(mu.real))
     if worst >= shift:
         _raise_unstable(worst, shift)
 
 
-def _stable_or_raise_sparse(A: Any, shift: float) -> None:
+def _stable_or_raise_sparse(A: Any, shift: float, E: Any = None) -> None:
     from . import lowrank as lr
 
-    mu = lr.eigenvalues_near(A, shift)
+    mu = lr.eigenvalues_near(A, shift, E=E)
     worst = float(np.max(mu.real))
     if worst >= shift:
         _raise_unstable(worst, shift, " (found among the eigenvalues nearest to the shift)")
 
 
-def _lyap_residual(A: np.ndarray, X: np.ndarray, F: np.ndarray) -> float:
-    res = A @ X + X @ A.T + F
-    scale = 2 * np.linalg.norm(A) * np.linalg.norm(X) + np.linalg.norm(F)
+def _lyap_residual(A: np.ndarray, X: np.ndarray, F: np.ndarray, E: np.ndarray | None = None) -> float:
+    if E is None:
+        res = A @ X + X @ A.T + F
+        scale = 2 * np.linalg.norm(A) * np.linalg.norm(X) + np.linalg.norm(F)
+    else:
+        AXE = A @ X @ E
+        res = AXE + AXE.T + F
+        scale = 2 * np.linalg.norm(AXE) + np.linalg.norm(F)
     return float(np.linalg.norm(res) / max(scale, 1e-300))
 
 
@@ -149,8 +154,13 @@ def gramians(
     backend: str = "scipy",
     solver: str = "auto",
     lowrank: LowRankOptions | None = None,
+    E: ArrayLike | None = None,
 ) -> Gramians:
     """Gramians of ``(A - shift I, B, C)``: dense Lyapunov solves or low-rank factors.
+
+    With a mass matrix ``E`` (``E y' = Ay + Bu``): the generalized Gramians of
+    ``(A - shift E, E, B, C)``, ``A P E + E P A' + BB' = 0`` and ``A'QE + EQA + C'C = 0``;
+    the stability check is on the pencil ``(A, E)``.
 
     Parameters
     ----------
@@ -184,6 +194,7 @@ def gramians(
     check_solver(solver)
     A, B, C = _system(A, B, C)
     n = A.shape[0]
+    E = _mass(E, n)
     shift = float(shift)
     if not (np.isfinite(shift) and shift >= 0):
         raise ValueError(f"shift={shift} must be finite and >= 0")
@@ -191,32 +202,42 @@ def gramians(
         from . import lowrank as lr
 
         A = lr.as_sparse(A)
-        _stable_or_raise_sparse(A, shift)
-        As = A - shift * sp.identity(n, format="csc")
-        solc = lr.solve_lyapunov_lr(As, B, options=lowrank)
-        solo = lr.solve_lyapunov_lr(As, C.T, trans=True, options=lowrank)
+        Es = None if E is None else lr.as_sparse(E)
+        _stable_or_raise_sparse(A, shift, E=Es)
+        As = A - shift * (sp.identity(n, format="csc") if E is None else Es)
+        solc = lr.solve_lyapunov_lr(As, B, options=lowrank, E=Es)
+        solo = lr.solve_lyapunov_lr(As, C.T, trans=True, options=lowrank, E=Es)
         Lc, Lo = _compress(solc.factor), _compress(solo.factor)
-        _, s, _ = _square_root(Lc, Lo)
+        _, s, _ = _square_root(Lc, Lo if Es is None else np.asarray(Es @ Lo, dtype=float))
         return Gramians(
             controllability=None, observability=None, residuals=(solc.residual, solo.residual),
             hankel_singular_values=s, backend="pymor", solver="lowrank",
             controllability_factor=Lc, observability_factor=Lo, lowrank=(solc, solo),
         )
     A = A.toarray() if sp.issparse(A) else A
-    _stable_or_raise(A, shift)
-    As = A - shift * np.eye(n)
+    Ed = None if E is None else np.asarray(E.toarray() if sp.issparse(E) else E, dtype=float)
+    _stable_or_raise(A, shift, E=Ed)
+    As = A - shift * (np.eye(n) if E is None else Ed)
     BB, CC = B @ B.T, C.T @ C
-    Pc = solve_lyapunov(As, BB, backend=backend)
-    Po = solve_lyapunov(As.T, CC, backend=backend)
+    Pc = solve_lyapunov(As, BB, backend=backend, E=Ed)
+    Po = solve_lyapunov(As.T, CC, backend=backend, E=Ed)
     Lc, _, _ = psd_factor(Pc)
     Lo, _, _ = psd_factor(Po)
-    _, s, _ = _square_root(Lc, Lo)
+    _, s, _ = _square_root(Lc, Lo if Ed is None else Ed @ Lo)
     return Gramians(
         controllability=Pc, observability=Po,
-        residuals=(_lyap_residual(As, Pc, BB), _lyap_residual(As.T, Po, CC)),
+        residuals=(_lyap_residual(As, Pc, BB, Ed), _lyap_residual(As.T, Po, CC, Ed)),
         hankel_singular_values=s, backend=backend, solver="dense",
         controllability_factor=Lc, observability_factor=Lo,
     )
+
+
+def _mass(E: Any, n: int) -> Any:
+    """The mass matrix checked for its shape, None for the identity."""
+    if E is not None and getattr(E, "shape", None) != (n, n):
+        raise ValueError(f"E must have the shape ({n}, {n}) of A, got shape "
+                         f"{getattr(E, 'shape', None)}; pass the mass matrix of the system")
+    return effective_mass(E)
 
 
 def _system(A: ArrayLike, B: ArrayLike, C: ArrayLike) -> tuple[Any, np.ndarray, np.ndarray]:
@@ -263,8 +284,14 @@ def balanced_truncation_from_matrices(
     backend: str = "scipy",
     solver: str = "auto",
     lowrank: LowRankOptions | None = None,
+    E: ArrayLike | None = None,
 ) -> Basis:
     """Balanced truncation basis of ``y' = Ay + Bu``, ``z = Cy`` (square-root method).
+
+    With a mass matrix ``E`` (``E y' = Ay + Bu``): the generalized Gramians ``P = L_c L_c'``,
+    ``Q = L_o L_o'`` and the SVD ``L_o' E L_c = U S Z'``, so that ``W' E V = I`` for
+    ``V = L_c Z S^{-1/2}``, ``W = L_o U S^{-1/2}``; the basis has ``rhs_test = W`` and
+    ``test = E W`` (:meth:`Basis.generalized`).
 
     Parameters
     ----------
@@ -291,22 +318,24 @@ def balanced_truncation_from_matrices(
         ``'lyapunov_residuals'``, ``'shift'``, ``'backend'``, ``'solver'`` and ``'lowrank'``
         (the two :class:`LowRankSolution`, or None).
     """
-    gram = gramians(A, B, C, shift=shift, backend=backend, solver=solver, lowrank=lowrank)
+    E = _mass(E, np.shape(A)[0])
+    gram = gramians(A, B, C, shift=shift, backend=backend, solver=solver, lowrank=lowrank, E=E)
     Lc, Lo = gram.controllability_factor, gram.observability_factor
-    U, s, Z = _square_root(Lc, Lo)
+    U, s, Z = _square_root(Lc, Lo if E is None else np.asarray(E @ Lo, dtype=float))
     available = int(np.sum(s > _HSV_RTOL * s[0]))
     check_rank(rank, available, what=f"Hankel singular values above {_HSV_RTOL:g} s_1")
     d = 1.0 / np.sqrt(s[:available])
     V = Lc @ Z[:, :available] * d
     W = Lo @ U[:, :available] * d
     sign = np.sign(V[np.argmax(np.abs(V), axis=0), np.arange(available)])
-    return Basis(
-        trial=V * sign, test=W * sign, rank=rank, method="BT", values=s,
-        info={
-            "gramians": gram, "lyapunov_residuals": gram.residuals, "shift": float(shift),
-            "backend": gram.backend, "solver": gram.solver, "lowrank": gram.lowrank,
-        },
-    )
+    info = {
+        "gramians": gram, "lyapunov_residuals": gram.residuals, "shift": float(shift),
+        "backend": gram.backend, "solver": gram.solver, "lowrank": gram.lowrank,
+    }
+    if E is not None:
+        return Basis.generalized(V * sign, W * sign, E, rank=rank, method="BT", values=s,
+                                 info=info)
+    return Basis(trial=V * sign, test=W * sign, rank=rank, method="BT", values=s, info=info)
 
 
 def balanced_truncation(
@@ -364,5 +393,6 @@ def balanced_truncation(
             raise ValueError("the cost's state Hessian is zero; observation='cost' has nothing to observe")
         C = L.T
     return balanced_truncation_from_matrices(
-        lin.A, lin.B, C, rank, shift=shift, backend=backend, solver=path, lowrank=lowrank
+        lin.A, lin.B, C, rank, shift=shift, backend=backend, solver=path, lowrank=lowrank,
+        E=lin.E,
     )

@@ -14,6 +14,8 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 __all__ = ["Basis", "BASIS_METHODS", "check_rank"]
@@ -92,6 +94,12 @@ class Basis:
     info : mapping
         Method-specific details (backend, residuals, snapshot counts, the LQR solution, ...);
         documented by each method.
+    rhs_test : ndarray, shape (n, k), or None
+        For a problem with a mass matrix M (``M y' = f``): the test vectors ``W_f`` of the
+        right-hand side, with ``W_f' M V = I`` and ``test = M W_f`` (so ``test`` stays the
+        map to reduced coordinates, ``y_l = test' y``, and the reduced model is the ordinary
+        ODE ``y_l' = W_f' f(V y_l)``). None without a mass matrix (``W_f = test``). Build
+        such a basis with :meth:`generalized`.
     """
 
     trial: np.ndarray = field(repr=False)
@@ -100,6 +108,7 @@ class Basis:
     method: str
     values: np.ndarray = field(repr=False)
     info: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    rhs_test: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         trial = np.asarray(self.trial, dtype=float)
@@ -130,6 +139,13 @@ class Basis:
         object.__setattr__(self, "rank", check_rank(self.rank, trial.shape[1]))
         object.__setattr__(self, "values", _readonly(np.asarray(self.values).reshape(-1)))
         object.__setattr__(self, "info", MappingProxyType(dict(self.info)))
+        if self.rhs_test is not None:
+            wf = np.asarray(self.rhs_test, dtype=float)
+            if wf.shape != trial.shape or not np.all(np.isfinite(wf)):
+                raise ValueError(f"rhs_test must be a finite matrix of the trial's shape "
+                                 f"{trial.shape}, got shape {wf.shape}; pass W_f with "
+                                 "W_f' M V = I (see Basis.generalized)")
+            object.__setattr__(self, "rhs_test", wf if wf is trial else _readonly(wf))
 
     # -- construction -----------------------------------------------------------------
     @classmethod
@@ -182,6 +198,44 @@ class Basis:
             method=method, values=vals,
         )
 
+    @classmethod
+    def generalized(
+        cls,
+        V: ArrayLike,
+        W: ArrayLike,
+        mass: Any,
+        *,
+        rank: int,
+        method: str,
+        values: ArrayLike,
+        info: Mapping[str, Any] | None = None,
+    ) -> "Basis":
+        """The basis of a problem with mass matrix M from ``V`` and ``W`` with ``W'MV = I``.
+
+        Parameters
+        ----------
+        V : array_like, shape (n, k)
+            Trial vectors.
+        W : array_like, shape (n, k)
+            Test vectors of the right-hand side, ``W'MV = I_k`` (for a Galerkin basis
+            ``W = V``, M-orthonormal).
+        mass : scipy.sparse matrix or ndarray, shape (n, n)
+        rank : int
+        method : str
+        values : array_like
+        info : mapping, optional
+
+        Returns
+        -------
+        Basis
+            ``trial = V``, ``test = M W`` (the map to reduced coordinates), ``rhs_test = W``.
+        """
+        V = np.asarray(V, dtype=float)
+        W = np.asarray(W, dtype=float)
+        MW = np.asarray(mass @ W, dtype=float)
+        return cls(trial=V, test=MW, rank=rank, method=method, values=values,
+                   info={} if info is None else info, rhs_test=W)
+
     # -- views ------------------------------------------------------------------------
     @property
     def n(self) -> int:
@@ -202,6 +256,12 @@ class Basis:
     def W(self) -> np.ndarray:
         """Test vectors, shape (n, l); ``W'V = I_l``."""
         return self.test[:, : self.rank]
+
+    @property
+    def W_rhs(self) -> np.ndarray:
+        """Test vectors of the right-hand side, shape (n, l): ``rhs_test`` (``W_f' M V = I``)
+        for a problem with a mass matrix, else :attr:`W`."""
+        return self.W if self.rhs_test is None else self.rhs_test[:, : self.rank]
 
     @property
     def galerkin(self) -> bool:
@@ -237,7 +297,7 @@ class Basis:
         return X[0] if single else X
 
     def biorthogonality_error(self) -> float:
-        """``max |W'V - I_l|``."""
+        """``max |W'V - I_l|`` (with a mass matrix, ``test = M W_f``: ``max |W_f' M V - I_l|``)."""
         return float(np.max(np.abs(self.W.T @ self.V - np.eye(self.rank))))
 
     # -- pickling -------------------------------------------------------------------------
@@ -246,3 +306,50 @@ class Basis:
         from .io import reduce_basis
 
         return reduce_basis(self)
+
+
+def mass_orthonormal_svd(Y: ArrayLike, mass: Any, *, rtol: float = 1e-14
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Left singular vectors of ``Y`` in the M inner product: ``Y = U diag(s) X'``, ``U'MU = I``.
+
+    One thin QR ``Y = Q T``, the Cholesky factor ``Q'MQ = L L'`` and the SVD of ``L'T``:
+    ``U = Q L^{-T} U_s`` (no n x n matrix, no squaring of Y's singular values, so the small
+    ones keep their accuracy).
+
+    Parameters
+    ----------
+    Y : array_like, shape (n, k)
+    mass : scipy.sparse matrix or ndarray, shape (n, n)
+        Symmetric positive definite.
+    rtol : float
+        Columns with ``s < rtol s_1`` are dropped.
+
+    Returns
+    -------
+    U : ndarray, shape (n, r)
+    s : ndarray, shape (r,)
+        Decreasing.
+    """
+    Y = np.asarray(Y, dtype=float)
+    Q, T = np.linalg.qr(Y)
+    G = np.asarray(Q.T @ (mass @ Q), dtype=float)
+    L = np.linalg.cholesky(0.5 * (G + G.T))
+    Us, s, _ = np.linalg.svd(L.T @ T, full_matrices=False)
+    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.size, bool)
+    U = Q @ scipy.linalg.solve_triangular(L.T, Us[:, keep], lower=False)
+    return U, s[keep]
+
+
+def effective_mass(E: Any) -> Any:
+    """``E``, or None for no mass matrix or exactly the identity (so that ``mass=I`` takes
+    the path without a mass matrix, bit for bit)."""
+    if E is None:
+        return None
+    n = E.shape[0]
+    if sp.issparse(E):
+        D = sp.csr_array(E)
+        D.eliminate_zeros()
+        identity = D.nnz == n and np.all(D.diagonal() == 1.0)
+    else:
+        identity = np.array_equal(np.asarray(E), np.eye(n))
+    return None if identity else E

@@ -54,7 +54,7 @@ def reduced_lqr(problem: problems.Problem, basis: Basis, *, backend: str = "scip
     """
     _check_sizes(problem, basis)
     lin = problem.linearize()
-    V, W = basis.V, basis.W
+    V, W = basis.V, basis.W_rhs  # W_f' M V = I with a mass matrix
     return lqr(
         W.T @ lin.A @ V, W.T @ lin.B, V.T @ lin.Q @ V, lin.R, S=V.T @ lin.S,
         discount=lin.discount, backend=backend,

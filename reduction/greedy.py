@@ -301,7 +301,7 @@ class LQRResidual:
         Z = basis.reduce(D)
         PZ = Z @ red.P
         v = np.einsum("ni,ni->n", PZ, Z)
-        H, _ = self.hamiltonian(problem, np.asarray(candidates, dtype=float), 2.0 * PZ @ basis.W.T)
+        H, _ = self.hamiltonian(problem, np.asarray(candidates, dtype=float), 2.0 * PZ @ basis.W_rhs.T)
         return np.abs(problem.discount * v - H), {"reduced_are_residual": red.residual}
 
 

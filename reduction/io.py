@@ -66,6 +66,8 @@ def _basis_state(basis: Basis) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     arrays = {"trial": basis.trial, "values": basis.values}
     if not basis.galerkin:
         arrays["test"] = basis.test
+    if basis.rhs_test is not None:  # a problem with a mass matrix (absent otherwise)
+        arrays["rhs_test"] = basis.rhs_test
     return meta, arrays
 
 
@@ -77,6 +79,7 @@ def _basis_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Ba
     return Basis(
         trial=trial, test=trial if meta["galerkin"] else arrays["test"], rank=meta["rank"],
         method=meta["method"], values=arrays["values"], info=info,
+        rhs_test=arrays.get("rhs_test"),
     )
 
 
@@ -91,6 +94,7 @@ def reduce_basis(basis: Basis) -> tuple:
     return _restore_basis, ({
         "trial": basis.trial, "test": None if basis.galerkin else basis.test, "rank": basis.rank,
         "method": basis.method, "values": basis.values, "info": dict(basis.info),
+        "rhs_test": basis.rhs_test,
     },)
 
 
@@ -200,7 +204,7 @@ def _check_model(model: ReducedModel) -> None:
     rng = np.random.default_rng(0)
     lo, hi = full.control_bounds
     u = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0) + 0.0
-    V, W = b.V, b.W
+    V, W = b.V, b.W_rhs
     for _ in range(3):
         x = 0.1 * rng.standard_normal(p.n)
         fr, ff = np.asarray(p.f(x, u), dtype=float).reshape(-1), W.T @ np.asarray(full.f(V @ x, u), dtype=float).reshape(-1)

@@ -67,10 +67,13 @@ def _r_factor(U: np.ndarray) -> np.ndarray:
     return np.linalg.qr(U, mode="r")
 
 
-def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: bool = False):
+def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: bool = False,
+                       E: Any = None):
     """Residual of ``X = ZZ'`` in ``A X + X A' + F F' = 0`` (``A' X + X A + ...`` if trans).
 
     ``R = U M U'`` with ``U = [Z, AZ, F]``; one thin QR of ``U`` gives ``|R|_F`` and ``|X|_F``.
+    With a mass matrix ``E``: ``A X E' + E X A' + FF'`` (``A'XE + E'XA + FF'``), from
+    ``U = [EZ, AZ, F]`` (``[E'Z, A'Z, F]``); ``|X|_F`` is then ``|EZ Z'|``-based.
 
     Returns
     -------
@@ -87,9 +90,10 @@ def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: 
     M = np.zeros((2 * r + m, 2 * r + m))
     M[:r, r:2 * r] = M[r:2 * r, :r] = np.eye(r)
     M[2 * r:, 2 * r:] = np.eye(m)
-    T = _r_factor(np.hstack([Z, Op @ Z, F]))
+    EZ = Z if E is None else np.asarray((E.T if trans else E) @ Z, dtype=float)
+    T = _r_factor(np.hstack([EZ, Op @ Z, F]))
     res = float(np.linalg.norm(T @ M @ T.T))
-    Tz = T[:r, :r]  # the R factor of Z alone
+    Tz = T[:r, :r]  # the R factor of Z (EZ) alone
     X = float(np.linalg.norm(Tz.T @ Tz))
     FF = float(np.linalg.norm(F.T @ F))
     scale = 2 * float(spla.norm(A)) * X + FF
@@ -99,11 +103,14 @@ def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: 
 
 
 def riccati_residuals(
-    A: sp.csc_array, B: np.ndarray, Cq: np.ndarray, R: np.ndarray, Z: np.ndarray
+    A: sp.csc_array, B: np.ndarray, Cq: np.ndarray, R: np.ndarray, Z: np.ndarray, *,
+    E: Any = None,
 ):
     """Residual of ``X = ZZ'`` in ``A'X + XA - X B R^{-1} B'X + Cq'Cq = 0``.
 
     ``Res = U M U'`` with ``U = [Z, A'Z, Cq']``; one thin QR of ``U`` gives all the norms.
+    With a mass matrix ``E``: ``A'XE + E'XA - E'XBR^{-1}B'XE + Cq'Cq``, from
+    ``U = [E'Z, A'Z, Cq']`` (the norms with ``E'Z`` in place of ``Z``).
 
     Returns
     -------
@@ -122,7 +129,8 @@ def riccati_residuals(
     M[:r, r:2 * r] = M[r:2 * r, :r] = np.eye(r)
     M[:r, :r] = -G
     M[2 * r:, 2 * r:] = np.eye(k)
-    T = _r_factor(np.hstack([Z, ATZ, Cq.T]))
+    EZ = Z if E is None else np.asarray(E.T @ Z, dtype=float)
+    T = _r_factor(np.hstack([EZ, ATZ, Cq.T]))
     res = float(np.linalg.norm(T @ M @ T.T))
     Tz = T[:r, :r]
     QQ = float(np.linalg.norm(Cq @ Cq.T))
@@ -153,9 +161,13 @@ def _accept(sol: LowRankSolution, what: str, hint: str) -> LowRankSolution:
 
 
 def solve_lyapunov_lr(
-    A: Any, F: np.ndarray, *, trans: bool = False, options: LowRankOptions | None = None
+    A: Any, F: np.ndarray, *, trans: bool = False, options: LowRankOptions | None = None,
+    E: Any = None,
 ) -> LowRankSolution:
     """Low-rank factor of ``A X + X A' + F F' = 0`` (``A' X + X A + F F' = 0`` if ``trans``).
+
+    With a mass matrix ``E`` (sparse, shape (n, n)): ``A X E' + E X A' + FF' = 0``
+    (``A'XE + E'XA + FF' = 0``), pyMOR's ``E`` argument.
 
     Parameters
     ----------
@@ -179,12 +191,13 @@ def solve_lyapunov_lr(
     A = as_sparse(A)
     F = np.asarray(F, dtype=float)
     t0 = time.perf_counter()
-    eq = LyapunovEquation.from_matrices(A, None, F.T if trans else F, trans=trans)
+    E = None if E is None else as_sparse(E)
+    eq = LyapunovEquation.from_matrices(A, E, F.T if trans else F, trans=trans)
     solver = ADILyapunovSolver(adi_tol=opt.tol, adi_maxiter=opt.maxiter)
     with _quiet(opt.progress):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
-    res, rhs, floor = lyapunov_residuals(A, Z, F, trans=trans)
+    res, rhs, floor = lyapunov_residuals(A, Z, F, trans=trans, E=E)
     sol = LowRankSolution(
         factor=Z, equation="lyapunov", method="ADI", residual=res, rhs_residual=rhs,
         rounding_level=floor, seconds=seconds, options=opt,
@@ -199,8 +212,12 @@ def solve_care_lr(
     R: np.ndarray,
     *,
     options: LowRankOptions | None = None,
+    E: Any = None,
 ) -> LowRankSolution:
     """Low-rank factor of the stabilizing solution of ``A'X + XA - XBR^{-1}B'X + Cq'Cq = 0``.
+
+    With a mass matrix ``E`` (sparse, shape (n, n)) the generalized equation
+    ``A'XE + E'XA - E'XBR^{-1}B'XE + Cq'Cq = 0`` (pyMOR's ``E`` argument).
 
     Parameters
     ----------
@@ -225,12 +242,13 @@ def solve_care_lr(
     A = as_sparse(A)
     B, Cq, R = (np.asarray(M, dtype=float) for M in (B, Cq, R))
     t0 = time.perf_counter()
-    eq = RiccatiEquation.from_matrices(A, None, B, Cq, R=R, trans=True)
+    E = None if E is None else as_sparse(E)
+    eq = RiccatiEquation.from_matrices(A, E, B, Cq, R=R, trans=True)
     solver = RADIRiccatiSolver(radi_tol=opt.tol, radi_maxiter=opt.maxiter)
     with _quiet(opt.progress):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
-    res, rhs, floor = riccati_residuals(A, B, Cq, R, Z)
+    res, rhs, floor = riccati_residuals(A, B, Cq, R, Z, E=E)
     sol = LowRankSolution(
         factor=Z, equation="riccati", method="RADI", residual=res, rhs_residual=rhs,
         rounding_level=floor, seconds=seconds, options=opt,
@@ -248,8 +266,12 @@ def eigenvalues_near(
     k: int = 6,
     U: np.ndarray | None = None,
     V: np.ndarray | None = None,
+    E: Any = None,
 ) -> np.ndarray:
     """The ``k`` eigenvalues of ``A - U V'`` nearest to ``sigma`` (shift-invert ARPACK).
+
+    With a mass matrix ``E``: of the pencil ``(A - UV', E)``, from the largest eigenvalues
+    ``nu`` of ``(A - sigma E - UV')^{-1} E`` (``lambda = sigma + 1 / nu``).
 
     ``(A - sigma I - U V')^{-1}`` is applied by one sparse LU of ``A - sigma I`` and the
     Sherman-Morrison-Woodbury formula (``U``, ``V`` of shape (n, m), few columns). If
@@ -263,6 +285,8 @@ def eigenvalues_near(
     """
     A = as_sparse(A)
     n = A.shape[0]
+    if E is not None:
+        return _pencil_eigenvalues_near(A, as_sparse(E), sigma, k=k, U=U, V=V)
     try:
         lu = spla.splu(sp.csc_matrix(A - sigma * sp.identity(n, format="csc")))
     except RuntimeError:  # A - sigma I exactly singular: sigma is an eigenvalue of A
@@ -292,6 +316,29 @@ def eigenvalues_near(
         return spla.eigs(op, k=k, sigma=sigma, OPinv=opinv, v0=v0, return_eigenvectors=False)
     except spla.ArpackNoConvergence as exc:
         return np.asarray(exc.eigenvalues)
+
+
+def _pencil_eigenvalues_near(A, E, sigma: float, *, k: int, U, V) -> np.ndarray:
+    n = A.shape[0]
+    lu = spla.splu(sp.csc_matrix(A - sigma * E))
+    if U is None:
+        solve = lu.solve
+    else:
+        MU = lu.solve(np.asarray(U, dtype=float))
+        cap = np.eye(U.shape[1]) - V.T @ MU
+
+        def solve(x):
+            y = lu.solve(np.asarray(x, dtype=float))
+            return y + MU @ np.linalg.solve(cap, V.T @ y)
+
+    k = max(1, min(k, n - 2))
+    op = spla.LinearOperator((n, n), matvec=lambda x: solve(E @ x), dtype=float)
+    v0 = np.random.default_rng(0).standard_normal(n)
+    try:
+        nu = spla.eigs(op, k=k, which="LM", v0=v0, return_eigenvectors=False)
+    except spla.ArpackNoConvergence as exc:
+        nu = np.asarray(exc.eigenvalues)
+    return sigma + 1.0 / nu
 
 
 def weight_factor(Q: Any, n: int, *, purpose: str = "the low-rank Riccati solver") -> np.ndarray:

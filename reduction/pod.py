@@ -24,10 +24,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 import problems
-from problems import euler_step_limit, problem_fingerprint
+from problems import euler_step_limit, mass_diagonal, mass_solver, problem_fingerprint
 from problems.container import check_choice
 
-from .basis import Basis, check_rank
+from .basis import Basis, check_rank, effective_mass, mass_orthonormal_svd
 
 __all__ = [
     "pod",
@@ -70,8 +70,14 @@ def pod_from_snapshots(
     energy_tol: float | None = None,
     method: str = "POD",
     info: dict[str, Any] | None = None,
+    mass: Any = None,
 ) -> Basis:
     """POD basis: leading left singular vectors of the snapshot matrix.
+
+    With a mass matrix M: POD in the M inner product (the discrete L2 inner product of a
+    finite-element space; docs/method.md): ``V'MV = I`` and ``|Y - V V'M Y|_M`` minimal, by
+    :func:`reduction.basis.mass_orthonormal_svd`; the basis has ``rhs_test = V`` and
+    ``test = M V`` (:meth:`Basis.generalized`).
 
     Parameters
     ----------
@@ -86,11 +92,13 @@ def pod_from_snapshots(
         Label of the basis (``'POD'`` or ``'PODadj'``).
     info : dict, optional
         Extra entries for :attr:`Basis.info`.
+    mass : scipy.sparse matrix or ndarray, shape (n, n), optional
+        The mass matrix of the inner product (default the Euclidean one).
 
     Returns
     -------
     Basis
-        Orthonormal (``V = W``); ``values`` are all ``min(K, n)`` singular values;
+        Orthonormal (``V = W``; with ``mass``: M-orthonormal); ``values`` are all ``min(K, n)`` singular values;
         ``available`` counts those above ``max(K, n) eps s_1``. ``info`` has ``'snapshots'``
         (K) and ``'energy'`` (captured energy fraction at the chosen rank).
     """
@@ -103,7 +111,11 @@ def pod_from_snapshots(
     if not np.all(np.isfinite(S)):
         raise ValueError("snapshots contain non-finite values")
     K, n = S.shape
-    U, s, _ = np.linalg.svd(S.T, full_matrices=False)  # S' = U diag(s) Z', U (n, min(K, n))
+    mass = effective_mass(mass)
+    if mass is None:
+        U, s, _ = np.linalg.svd(S.T, full_matrices=False)  # S' = U diag(s) Z', U (n, min(K, n))
+    else:
+        U, s = mass_orthonormal_svd(S.T, mass, rtol=0.0)
     if s[0] == 0.0:
         raise ValueError("snapshots are all zero; use a nonzero control or initial state")
     available = int(np.sum(s > max(K, n) * _RANK_EPS * s[0]))
@@ -113,6 +125,8 @@ def pod_from_snapshots(
     U = U * np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(available)])
     details = {"snapshots": K, "energy": float(np.sum(s[:l] ** 2) / np.sum(s**2))}
     details.update(info or {})
+    if mass is not None:
+        return Basis.generalized(U, U, mass, rank=l, method=method, values=s, info=details)
     return Basis(trial=U, test=U, rank=l, method=method, values=s, info=details)
 
 
@@ -178,6 +192,9 @@ def _snapshot_run(problem, *, control, T, x0, dt, method, max_snapshots):
             )
         x0 = problem.initial_states[x0]
     reason = f"method={method!r} requested"
+    if method == "auto" and problem.mass is not None and mass_diagonal(problem) is None:
+        method = "radau"
+        reason = "the problem has a non-diagonal mass matrix (explicit Euler refuses it)"
     if method == "auto":
         limit = euler_step_limit(problem)
         if float(dt) <= 0.95 * limit:
@@ -235,7 +252,7 @@ def pod(
     return pod_from_snapshots(
         trajectory.y, rank, energy_tol=energy_tol, method="POD",
         info={"trajectory": trajectory, "integrator": trajectory.method,
-              "integrator_reason": reason},
+              "integrator_reason": reason}, mass=problem.mass,
     )
 
 
@@ -258,7 +275,9 @@ def pod_adjoint(
 
     The adjoint ``-p' = f_y(y, u)' p + exp(-lambda t) g_y(y, u)``, ``p(T) = 0`` comes from
     :func:`problems.adjoint` (AD Jacobians; for an explicit Euler run the exact discrete
-    adjoint). The paper writes it without the discount factor; the two agree for the linear
+    adjoint). With a mass matrix M the snapshots are the representatives ``q = M^{-1} p`` of
+    the gradients ``p`` (POD in the M inner product, :func:`pod_from_snapshots`). The paper
+    writes it without the discount factor; the two agree for the linear
     example (``lambda = 0``).
 
     ``snapshots='adjoint'`` (default) uses the adjoint states only; this is the variant that
@@ -310,6 +329,8 @@ def pod_adjoint(
             "the adjoint snapshots are all zero (g_y vanishes along the trajectory); use a "
             "nonzero control or initial state"
         )
+    if problem.mass is not None:  # p = M q is a gradient: POD of its representative q
+        P = np.asarray(mass_solver(problem)(P.T), dtype=float).T
     if snapshots == "combined":
         Y = trajectory.y
         S = np.vstack([Y / np.linalg.norm(Y), P / np.linalg.norm(P)]) if np.any(Y) else P
@@ -318,7 +339,7 @@ def pod_adjoint(
     return pod_from_snapshots(
         S, rank, energy_tol=energy_tol, method="PODadj",
         info={"trajectory": trajectory, "adjoint": adj, "snapshot_set": snapshots,
-              "integrator": trajectory.method, "integrator_reason": reason},
+              "integrator": trajectory.method, "integrator_reason": reason}, mass=problem.mass,
     )
 
 

@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike
 import problems
 from problems.container import check_choice, real_array
 
-from .basis import Basis
+from .basis import Basis, effective_mass
 from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
 from .polynomial import PolynomialMap, row_degrees
 from .sxeval import call_points, numpy_function
@@ -402,7 +402,7 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, options: dict):
     snapshots, box = options["snapshots"], options["box"]
     samples, seed = options["samples"], options["seed"]
     n, m, l = problem.n, problem.m, basis.rank
-    V, W = basis.V, basis.W
+    V, W = basis.V, basis.W_rhs
     zy, zu = np.zeros(n), np.zeros(m)
     affine = (
         np.asarray(f_fn(zy, zu).full(), dtype=float)[:, 0],
@@ -466,13 +466,34 @@ def _deim_term(problem, basis, f_fn, xi, f_x, rows, options: dict):
     return term, (fold0, fold1), f_P, (Zt, Ut, W.T @ Ft)
 
 
+def _check_mass_basis(problem: problems.Problem, basis: Basis) -> None:
+    """ValueError unless the basis fits the problem's mass matrix: ``test = M rhs_test``
+    (a basis of the generalized methods) for a problem with M, no ``rhs_test`` without."""
+    if effective_mass(problem.mass) is None:
+        if basis.rhs_test is not None:
+            raise ValueError(f"the basis has rhs_test (it was built for a problem with a mass "
+                             f"matrix) but problem {problem.name!r} has none; build the basis "
+                             "from this problem")
+        return
+    if basis.rhs_test is None:
+        raise ValueError(f"problem {problem.name!r} has a mass matrix (M y' = f) but the basis has "
+                         "no rhs_test (W_f with W_f' M V = I); build it from this problem with "
+                         "a reduction method, or with Basis.generalized(V, W, problem.mass, ...)")
+    MW = np.asarray(problem.mass @ basis.W_rhs, dtype=float)
+    err = float(np.abs(MW - basis.W).max()) / max(float(np.abs(basis.W).max()), 1e-300)
+    if not err <= 1e-10:
+        raise ValueError(f"the basis was built for another mass matrix than problem "
+                         f"{problem.name!r}'s (|M W_f - W| / |W| = {err:.3g}); build the basis "
+                         "from this problem")
+
+
 def _casadi_lift(problem, basis, fns, sym):
     """``W'f(V y_l, u)``, ``g(V y_l, u)``, ``h(V y_l)`` as expressions (O(n l) nodes)."""
     f_fn, g_fn, h_fn = fns
     l, m = basis.rank, problem.m
     yl, u = sym.sym("y", l), sym.sym("u", m)
     lifted = ca.DM(basis.V) @ yl
-    rhs = ca.DM(basis.W.T) @ f_fn(lifted, u)
+    rhs = ca.DM(basis.W_rhs.T) @ f_fn(lifted, u)
     cost = g_fn(lifted, u)
     output = h_fn(lifted) if problem.p else None
     return yl, u, rhs, cost, output
@@ -587,7 +608,8 @@ def project(
     if not (isinstance(deim_tol, (int, float, np.floating)) and 0.0 < deim_tol < 1.0):
         raise ValueError(f"deim_tol={deim_tol!r} must lie in (0, 1), e.g. 1e-5")
     n, m, l, p = problem.n, problem.m, basis.rank, problem.p
-    V, W = basis.V, basis.W
+    _check_mass_basis(problem, basis)
+    V, W = basis.V, basis.W_rhs  # W_f' f: the test vectors of the right-hand side
     box = _check_box(deim_box, l) if deim_box is not None else None
     sym, fns = _functions_sx(problem) if structure != "casadi" else (type(problem.state), None)
     if sym is ca.MX and structure in ("polynomial", "deim"):
@@ -669,9 +691,9 @@ def project(
     lo, hi = problem.control_bounds
     reduced = problems.Problem(
         state=yl, control=u, rhs=rhs, cost=cost, output=output, discount=problem.discount,
-        control_bounds=(lo, hi), set_point=(ys @ W, us),
+        control_bounds=(lo, hi), set_point=(ys @ basis.W, us),
         name=f"{problem.name}[{basis.method} l={l}]",
-        initial_states={k: x @ W for k, x in problem.initial_states.items()},
+        initial_states={k: x @ basis.W for k, x in problem.initial_states.items()},
     )
     kind = "casadi" if evaluation[1] == "casadi" else evaluation[0]
     return ReducedModel(

@@ -23,7 +23,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 from problems import LowRankSymmetric
 
-from .basis import Basis, check_rank
+from .basis import Basis, check_rank, effective_mass, mass_orthonormal_svd
 from .solvers import (
     LowRankOptions,
     LowRankSolution,
@@ -98,7 +98,7 @@ class LQRResult:
         lin = problem.linearize(sparse=path == "lowrank")
         return lqr(
             lin.A, lin.B, lin.Q, lin.R, S=lin.S, discount=lin.discount, backend=backend,
-            solver=path, lowrank=lowrank,
+            solver=path, lowrank=lowrank, E=lin.E,
         )
 
     def value(self, X: ArrayLike) -> np.ndarray | float:
@@ -202,6 +202,7 @@ def lqr(
     backend: str = "scipy",
     solver: str = "auto",
     lowrank: LowRankOptions | None = None,
+    E: ArrayLike | None = None,
 ) -> LQRResult:
     """Discounted infinite-horizon LQR: ``min int (y'Qy + u'Ru + 2y'Su) exp(-discount t) dt``.
 
@@ -229,6 +230,13 @@ def lqr(
         factor ``P ~ ZZ'`` (``LQRResult.Z``). ``'auto'``: dense for ``n < SPARSE_MIN_N``.
     lowrank : LowRankOptions, optional
         Tolerances of the low-rank solve.
+    E : array_like or scipy.sparse matrix, shape (n, n), optional
+        Mass matrix of ``E y' = Ay + Bu`` (symmetric positive definite; default the
+        identity). The generalized ARE ``A_s'XE + EXA_s - (EXB + S) R^{-1} (B'XE + S') + Q = 0``
+        with ``A_s = A - d E`` is solved (dense: SciPy's ``e=``; low-rank: pyMOR's ``E``); the
+        result's ``P`` (and ``Z``) are those of the value ``x'Px`` with ``P = E X E``
+        (``Z = E Z_X``), and ``K = R^{-1} (B'XE + S')``, so ``value`` and ``feedback`` mean
+        what they mean without E.
 
     Returns
     -------
@@ -253,8 +261,11 @@ def lqr(
     check_solver(solver)
     A = _square("A", A)
     n = A.shape[0]
+    E = effective_mass(None if E is None else _square("E", E))
     if choose_solver(solver, n) == "lowrank":
-        return _lqr_lowrank(A, B, Q, R, S=S, discount=discount, options=lowrank)
+        return _lqr_lowrank(A, B, Q, R, S=S, discount=discount, options=lowrank, E=E)
+    if E is not None:
+        return _lqr_generalized(A, B, Q, R, S=S, discount=discount, backend=backend, E=E)
     A = _dense(A)
     B = _matrix("B", B, (n, None))
     m = B.shape[1]
@@ -284,6 +295,40 @@ def lqr(
     )
 
 
+def _lqr_generalized(A, B, Q, R, *, S, discount, backend, E) -> LQRResult:
+    """Dense LQR of ``E y' = Ay + Bu`` (see :func:`lqr`)."""
+    A = _dense(A)
+    n = A.shape[0]
+    E = _symmetric("E", _matrix("E", _dense(E), (n, n)), definite=True)
+    B = _matrix("B", B, (n, None))
+    m = B.shape[1]
+    Q = _symmetric("Q", _matrix("Q", _dense(Q), (n, n)), definite=False)
+    R = _symmetric("R", _matrix("R", R, (m, m)), definite=True)
+    S = np.zeros((n, m)) if S is None else _matrix("S", S, (n, m))
+    discount = _discount(discount)
+    As = A - 0.5 * discount * E
+    try:
+        X = solve_care(As, B, Q, R, S, backend=backend, E=E)
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        raise ValueError(
+            f"the generalized Riccati solver ({backend}) found no stabilizing solution: {exc}; "
+            "check that (A, B) is stabilizable and (A, Q) detectable after the discount shift"
+        ) from None
+    EXB = E @ X @ B + S
+    K = np.linalg.solve(R, EXB.T)
+    EXA = E @ X @ As
+    res = EXA.T + EXA - EXB @ K + Q
+    scale = 2 * np.linalg.norm(EXA) + np.linalg.norm(EXB @ K) + np.linalg.norm(Q)
+    residual = float(np.linalg.norm(res) / max(scale, 1e-300))
+    eig = scipy.linalg.eigvals(A - B @ K, E)
+    _check_closed_loop(eig, discount)
+    P = E @ X @ E
+    return LQRResult(
+        P=0.5 * (P + P.T), K=K, residual=residual, closed_loop_eigenvalues=eig,
+        discount=discount, backend=backend,
+    )
+
+
 def _discount(discount: float) -> float:
     discount = float(discount)
     if not (np.isfinite(discount) and discount >= 0):
@@ -301,7 +346,7 @@ def _check_closed_loop(eig: np.ndarray, discount: float) -> None:
 
 def _lqr_lowrank(
     A: Any, B: ArrayLike, Q: Any, R: ArrayLike, *, S: ArrayLike | None, discount: float,
-    options: LowRankOptions | None,
+    options: LowRankOptions | None, E: Any = None,
 ) -> LQRResult:
     from . import lowrank as lr  # pyMOR, imported on first use
 
@@ -325,11 +370,18 @@ def _lqr_lowrank(
             "the state weight Q is zero: the low-rank Riccati solver needs Q = Cq'Cq with at "
             "least one row; pass solver='dense'"
         )
-    As = A - 0.5 * discount * sp.identity(n, format="csc")
-    sol = lr.solve_care_lr(As, B, Cq, R, options=options)
-    Z = sol.factor
-    K = np.linalg.solve(R, (B.T @ Z) @ Z.T)
-    eig = lr.eigenvalues_near(A, 0.5 * discount, U=B, V=K.T)
+    if E is None:
+        As = A - 0.5 * discount * sp.identity(n, format="csc")
+        sol = lr.solve_care_lr(As, B, Cq, R, options=options)
+        Z = sol.factor
+        K = np.linalg.solve(R, (B.T @ Z) @ Z.T)
+        eig = lr.eigenvalues_near(A, 0.5 * discount, U=B, V=K.T)
+    else:
+        E = lr.as_sparse(E)
+        sol = lr.solve_care_lr(A - 0.5 * discount * E, B, Cq, R, options=options, E=E)
+        Z = np.asarray(E @ sol.factor, dtype=float)  # the value's factor: P = E X E = Z Z'
+        K = np.linalg.solve(R, (B.T @ sol.factor) @ Z.T)
+        eig = lr.eigenvalues_near(A, 0.5 * discount, U=B, V=K.T, E=E)
     _check_closed_loop(eig, discount)
     return LQRResult(
         P=None, K=K, residual=sol.residual, closed_loop_eigenvalues=eig, discount=discount,
@@ -354,8 +406,14 @@ def riccati_basis_from_matrices(
     backend: str = "scipy",
     solver: str = "auto",
     lowrank: LowRankOptions | None = None,
+    E: ArrayLike | None = None,
 ) -> Basis:
     """Riccati basis: the leading eigenvectors of the LQR solution ``P = Psi diag(s) Psi'``.
+
+    With a mass matrix ``E``: the leading eigenvectors of the pencil ``(P, E)`` for the
+    value ``x'Px`` (``P = E X E``), E-orthonormal (``Psi' E Psi = I``), the same as the
+    eigenvectors of the Riccati operator in the E inner product (see docs/method.md); the
+    basis has ``rhs_test = Psi`` and ``test = E Psi`` (:meth:`Basis.generalized`).
 
     Eckart-Young: with ``P_l = Psi_l diag(s_1..s_l) Psi_l'``,
     ``|x'Px - x'P_l x| <= s_{l+1} |x|^2`` (``s_{l+1} = values[l]``).
@@ -381,7 +439,21 @@ def riccati_basis_from_matrices(
     A_ = _square("A", A)
     n = A_.shape[0]
     check_rank(rank, n, what="eigenvectors of P (the state dimension n)")
-    res = lqr(A_, B, Q, R, S=S, discount=discount, backend=backend, solver=solver, lowrank=lowrank)
+    E = effective_mass(None if E is None else _square("E", E))
+    res = lqr(A_, B, Q, R, S=S, discount=discount, backend=backend, solver=solver, lowrank=lowrank,
+              E=E)
+    info = {"lqr": res, "backend": res.backend, "discount": res.discount, "solver": res.solver,
+            "residual": res.residual, "lowrank": res.lowrank}
+    if E is not None:
+        if res.solver == "dense":
+            w, U = scipy.linalg.eigh(res.P, _dense(E))
+            w, U = w[::-1], U[:, ::-1]
+        else:
+            U, s = mass_orthonormal_svd(res.lowrank.factor, E)
+            w = s**2
+            check_rank(rank, U.shape[1], what="eigenvectors of the low-rank P ~ ZZ' (its rank)")
+        U = _signs(U)
+        return Basis.generalized(U, U, E, rank=rank, method="Ricc", values=w, info=info)
     if res.solver == "dense":
         _, w, U = psd_factor(res.P)
     else:
@@ -432,5 +504,5 @@ def riccati_basis(
     lin = problem.linearize(sparse=path == "lowrank")
     return riccati_basis_from_matrices(
         lin.A, lin.B, lin.Q, lin.R, rank, S=lin.S, discount=lin.discount, backend=backend,
-        solver=path, lowrank=lowrank,
+        solver=path, lowrank=lowrank, E=lin.E,
     )

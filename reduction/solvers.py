@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib.util
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -156,9 +157,31 @@ def check_backend(backend: str) -> str:
     return backend
 
 
-def solve_lyapunov(A: np.ndarray, Q: np.ndarray, *, backend: str = "scipy") -> np.ndarray:
-    """Solve ``A X + X A' + Q = 0`` (dense); returns the symmetrized X, shape (n, n)."""
+def _only_scipy(backend: str, E: Any) -> None:
+    if E is not None and backend != "scipy":
+        raise ValueError(f"backend={backend!r} takes no mass matrix E; pass backend='scipy' for "
+                         "the generalized equation")
+
+
+def solve_lyapunov(A: np.ndarray, Q: np.ndarray, *, backend: str = "scipy",
+                   E: np.ndarray | None = None) -> np.ndarray:
+    """Solve ``A X + X A' + Q = 0`` (dense); returns the symmetrized X, shape (n, n).
+
+    With a symmetric positive definite ``E`` (shape (n, n)): ``A X E + E X A' + Q = 0``, by
+    the Cholesky factor ``E = L L'``: ``X = L^{-T} Xt L^{-1}`` with ``Xt`` the solution for
+    ``(L^{-1} A L^{-T}, L^{-1} Q L^{-T})`` (scipy backend only). The same call with ``A'``
+    solves ``A' X E + E X A + Q = 0``.
+    """
     check_backend(backend)
+    _only_scipy(backend, E)
+    if E is not None:
+        L = np.linalg.cholesky(np.asarray(E, dtype=float))
+        solve = lambda M: scipy.linalg.solve_triangular(L, M, lower=True)  # noqa: E731
+        At = solve(solve(A).T).T  # L^{-1} A L^{-T}
+        Qt = solve(solve(Q).T).T
+        Xt = scipy.linalg.solve_continuous_lyapunov(At, -0.5 * (Qt + Qt.T))
+        X = scipy.linalg.solve_triangular(L.T, scipy.linalg.solve_triangular(L.T, Xt).T).T
+        return 0.5 * (X + X.T)
     if backend == "scipy":
         X = scipy.linalg.solve_continuous_lyapunov(A, -Q)
     else:
@@ -177,16 +200,22 @@ def solve_care(
     S: np.ndarray | None = None,
     *,
     backend: str = "scipy",
+    E: np.ndarray | None = None,
 ) -> np.ndarray:
     """Stabilizing solution of ``A'X + XA - (XB + S) R^{-1} (B'X + S') + Q = 0`` (dense).
+
+    With ``E`` (shape (n, n), scipy backend only) the generalized equation
+    ``A'XE + E'XA - (E'XB + S) R^{-1} (B'XE + S') + Q = 0``.
 
     Returns the symmetrized X, shape (n, n). Raises :class:`numpy.linalg.LinAlgError` (or the
     backend's error) if the solver fails.
     """
     check_backend(backend)
+    _only_scipy(backend, E)
     cross = S is not None and np.any(S)
     if backend == "scipy":
-        X = scipy.linalg.solve_continuous_are(A, B, Q, R, s=S if cross else None)
+        X = scipy.linalg.solve_continuous_are(A, B, Q, R, s=S if cross else None,
+                                              **({} if E is None else {"e": E}))
     else:
         import control
 

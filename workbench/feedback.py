@@ -53,6 +53,9 @@ class HJBFeedback:
         ``"set"``: the argmin over ``controls`` (the paper's feedback). ``"exact"``: the exact
         minimizer over the bounding box of ``controls``; the problem must be control-affine
         with quadratic control cost (checked at construction, ValueError otherwise).
+    W_rhs : ndarray, shape (n, l), optional
+        For a problem with a mass matrix M: ``M^{-1} W`` (``basis.W_rhs``), the costate's
+        directions; default ``W`` (no mass matrix).
 
     Raises
     ------
@@ -68,6 +71,7 @@ class HJBFeedback:
     gradient: Callable[[np.ndarray], np.ndarray]
     controls: np.ndarray
     minimizer: str = "set"
+    W_rhs: np.ndarray | None = None
     _control_cost: np.ndarray | None = field(default=None, init=False, repr=False)
     # f and g at all K controls of one state, compiled once (CasADi's buffer interface: no
     # per-call map construction or DM conversion, which dominate at n = 10^4).
@@ -116,8 +120,9 @@ class HJBFeedback:
         U = np.asarray(solution.controls if controls is None else controls, dtype=float)
         if U.ndim == 1 and problem.m == 1:
             U = U[:, None]
+        W_rhs = None if getattr(basis, "rhs_test", None) is None else np.asarray(basis.W_rhs, dtype=float)
         return cls(problem=problem, W=W, gradient=solution.gradient, controls=U,
-                   minimizer=minimizer)
+                   minimizer=minimizer, W_rhs=W_rhs)
 
     def __post_init__(self) -> None:
         self._validate()
@@ -128,7 +133,8 @@ class HJBFeedback:
 
     def __reduce__(self):
         # the compiled buffers do not pickle; rebuild them from the fields
-        return (_rebuild, (self.problem, self.W, self.gradient, self.controls, self.minimizer))
+        return (_rebuild, (self.problem, self.W, self.gradient, self.controls, self.minimizer,
+                           self.W_rhs))
 
     def _validate(self) -> None:
         """Check W, controls, gradient and minimizer; R of the exact minimizer."""
@@ -188,7 +194,9 @@ class HJBFeedback:
         return Y
 
     def costate(self, Y: ArrayLike) -> np.ndarray:
-        """The lifted gradient ``W Dv_l(W'y)`` at the rows of Y (N, n), shape (N, n)."""
+        """The lifted gradient ``W Dv_l(W'y)`` at the rows of Y (N, n), shape (N, n); for a
+        problem with a mass matrix M its representative ``M^{-1} W Dv_l = W_rhs Dv_l`` (the
+        Hamiltonian is ``Dv . M^{-1} f``)."""
         Y = self._states(Y)
         Z = Y @ self.W
         try:
@@ -207,7 +215,7 @@ class HJBFeedback:
             i = int(np.flatnonzero(~np.all(np.isfinite(G), axis=1))[0])
             raise ValueError(f"gradient(W'y) returned {G[i].tolist()} (non-finite) at W'y = "
                              f"{Z[i].tolist()}")
-        return G @ self.W.T
+        return G @ (self.W if self.W_rhs is None else self.W_rhs).T
 
     def values(self, Y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Controls and the minimized Hamiltonian at the rows of ``Y``.
@@ -267,9 +275,9 @@ class HJBFeedback:
         return self.values(y[None, :])[0][0]
 
 
-def _rebuild(problem, W, gradient, controls, minimizer) -> HJBFeedback:
+def _rebuild(problem, W, gradient, controls, minimizer, W_rhs=None) -> HJBFeedback:
     return HJBFeedback(problem=problem, W=W, gradient=gradient, controls=controls,
-                       minimizer=minimizer)
+                       minimizer=minimizer, W_rhs=W_rhs)
 
 
 def linear_feedback(K: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
