@@ -5,7 +5,9 @@ A :class:`Problem` is a frozen description of ``y' = f(y, u)`` with running cost
 AD Jacobians, the linearization and the adjoint. :mod:`problems.fd` has the finite-difference
 building blocks; the shipped problems are :func:`advection_diffusion` and :func:`burgers`
 (the paper's examples), :func:`allen_cahn`, :func:`heat_2d` and the 2-D showcase
-:func:`reaction_diffusion_2d`. A problem may declare parameters (:class:`Parameter`,
+:func:`reaction_diffusion_2d`; :mod:`problems.fem` has finite elements on triangles
+(scikit-fem; problems ``M y' = f`` with a mass matrix, e.g. :func:`allen_cahn_lshape`). A
+problem may declare parameters (:class:`Parameter`,
 :mod:`problems.parametric`; e.g. :func:`parametric_burgers`).
 
 ``import problems`` is cheap: the names load on first use, so that
@@ -26,7 +28,9 @@ _WHERE = {
                      "decode_function", "mesh_to_json", "mesh_from_json"), "io"),
     **dict.fromkeys(("FastCall",), "integrators"),
     **dict.fromkeys(("BURGERS_STENCILS", "REACTIONS", "advection_diffusion", "allen_cahn",
+                     "allen_cahn_lshape",
                      "burgers", "heat_2d", "reaction_diffusion_2d"), "library"),
+    **dict.fromkeys(("FESpace", "fem_problem"), "fem"),
     **dict.fromkeys(("Parameter", "parametric_burgers", "parameter_values"), "parametric"),
     **dict.fromkeys(("SPARSE_MIN_N", "LowRankSymmetric", "LinearSystem", "Problem",
                      "ProblemFunctions", "check_mass", "mass_diagonal",
@@ -36,7 +40,7 @@ _WHERE = {
                      "problem_fingerprint", "simulate", "euler_step_limit"), "simulation"),
     **dict.fromkeys(("check_choice", "real_array", "replace_file", "replace_text"), "container"),
 }
-_SUBMODULES = ("container", "fd", "integrators", "io", "library", "parametric", "problem", "safeload",
+_SUBMODULES = ("container", "fd", "fem", "integrators", "io", "library", "parametric", "problem", "safeload",
                "simulation")
 
 __all__ = [
@@ -48,6 +52,9 @@ __all__ = [
     "advection_diffusion",
     "burgers",
     "allen_cahn",
+    "allen_cahn_lshape",
+    "FESpace",
+    "fem_problem",
     "heat_2d",
     "reaction_diffusion_2d",
     "simulate",

@@ -68,13 +68,20 @@ def decode_function(data: np.ndarray, what: str = "function") -> ca.Function:
 
 
 def mesh_to_json(mesh: Any) -> dict | None:
-    """A shipped mesh (``Mesh1D``, ``Mesh2D``) as JSON, None for no mesh."""
+    """A shipped mesh (``Mesh1D``, ``Mesh2D``, ``problems.fem.FESpace``) as JSON, None for no
+    mesh."""
     if mesh is None:
         return None
+    if type(mesh).__name__ == "FESpace":
+        from .fem import FESpace
+
+        if isinstance(mesh, FESpace):
+            return {"type": "FESpace", "fields": {k: getattr(mesh, k) for k in
+                                                   ("domain", "refine", "element", "boundary")}}
     if type(mesh).__name__ not in _MESHES or not isinstance(mesh, tuple(_MESHES.values())):
         raise TypeError(
             f"cannot save the problem's mesh of type {type(mesh).__name__}: only "
-            f"{sorted(_MESHES)} are supported; use dataclasses.replace(problem, mesh=None)"
+            f"{sorted(_MESHES)} and problems.fem.FESpace are supported; use dataclasses.replace(problem, mesh=None)"
         )
     return {"type": type(mesh).__name__, "fields": dataclasses.asdict(mesh)}
 
@@ -85,6 +92,10 @@ def mesh_from_json(data: dict | None) -> Any:
         return None
     try:
         fields = dict(data["fields"])
+        if data["type"] == "FESpace":
+            from .fem import FESpace
+
+            return FESpace(**fields)
         if data["type"] == "Mesh1D":
             fields["left"] = Boundary(**fields["left"])
             fields["right"] = Boundary(**fields["right"])

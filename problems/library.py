@@ -276,3 +276,41 @@ def reaction_diffusion_2d(
             "patch": 1.0 * mesh.indicator((0.6, 0.9), (0.6, 0.9)),
         },
     )
+
+
+def allen_cahn_lshape(
+    refine: int = 6,
+    *,
+    nu: float = 0.08,
+    element: str = "P1",
+    output_weight: float = 10.0,
+    control_weight: float = 0.01,
+    discount: float = 0.0,
+    control_bounds: tuple[float, float] = (-5.0, 5.0),
+) -> Problem:
+    """Allen-Cahn ``w_t = nu Lap w + w - w^3`` on the L-shaped room, finite elements.
+
+    The L-shape ``(-1, 1)^2`` minus the quadrant ``(0, 1)^2``, homogeneous Dirichlet walls,
+    P1 (or P2) elements on scikit-fem's mesh refined ``refine`` times (n = 12033 free nodes
+    for ``refine=6``, 705 for 4, 161 for 3; :class:`problems.fem.FESpace`), the reaction by
+    group finite elements (``M N(w)``). The origin is unstable: the first Dirichlet
+    eigenvalue of the L-shape is about 9.64, so for ``nu = 0.08`` the first mode grows at
+    about ``1 - 0.08 * 9.64 = 0.23`` (the second, 15.2, decays). One control on the patch
+    ``(-0.8, -0.4)^2`` (lower-left arm), output the mean over ``(-0.8, -0.4) x (0.4, 0.8)``
+    (upper-left arm); cost ``output_weight z^2 + control_weight u^2``. Initial states:
+    ``'bump'`` (a positive bump over the room) and ``'wave'`` (a sign-changing one).
+    """
+    from .fem import FESpace, fem_problem
+
+    space = FESpace("lshape", refine, element=element, boundary="dirichlet")
+    return fem_problem(
+        space, nu=nu, reaction=lambda w: w - w**3,
+        control_regions=(((-0.8, -0.4), (-0.8, -0.4)),),
+        output_region=((-0.8, -0.4), (0.4, 0.8)), weights=(output_weight, control_weight),
+        discount=discount, control_bounds=control_bounds,
+        initial_states={
+            "bump": lambda x, y: 0.5 * (1 - x**2) * (1 - y**2),
+            "wave": lambda x, y: 0.5 * np.sin(np.pi * x) * (1 - y**2),
+        },
+        name="allen_cahn_lshape",
+    )

@@ -35,6 +35,7 @@ import sys
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -207,6 +208,7 @@ class _HoldStep:
     lu: spla.SuperLU
     fg: _Evaluator  # (y, u) -> (f, g)
     vjp: _Evaluator  # (y, u, fbar, gbar) -> (f_y' fbar + gbar g_y, f_u' fbar + gbar g_u)
+    mass: Any = None  # M of M y' = f (None: the identity); W = M - gamma h A
 
     @property
     def h(self) -> float:
@@ -278,21 +280,25 @@ def _hold_step(problem: problems.Problem, hold: float, substeps: int) -> _HoldSt
     A = sp.csr_matrix(jac.sparse()) if jac.nnz() else sp.csr_matrix((problem.n, problem.n))
     return _HoldStep(n=problem.n, m=problem.m, hold=hold, substeps=substeps,
                      discount=problem.discount, A=A, AT=A.T.tocsr(),
-                     lu=_factor(A, hold / substeps),
+                     lu=_factor(A, hold / substeps, problem.mass), mass=problem.mass,
                      fg=_Evaluator(ca.Function("fg", [y, u], [ca.densify(f), ca.densify(g)])),
                      vjp=_Evaluator(vjp))
 
 
-def _factor(A: sp.csr_matrix, h: float) -> spla.SuperLU:
+def _factor(A: sp.csr_matrix, h: float, mass: Any = None) -> spla.SuperLU:
     """SuperLU of ``W = I - gamma h A`` (minimum degree on ``A' + A``: about half the fill of
-    the default COLAMD for a 5-point Laplacian)."""
-    W = (sp.identity(A.shape[0], format="csc") - _GAMMA * h * A).tocsc()
+    the default COLAMD for a 5-point Laplacian). With a mass matrix, ``W = M - gamma h A``:
+    the W-method for ``y' = M^{-1} f`` multiplied by M (the stages solve
+    ``(M - gamma h A) k_i = h f(Y_i) + h A sum_j gamma_ij k_j``)."""
+    I = sp.identity(A.shape[0], format="csc") if mass is None else sp.csc_matrix(mass)
+    W = (I - _GAMMA * h * A).tocsc()
     return spla.splu(W, permc_spec="MMD_AT_PLUS_A")
 
 
 def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
     """The same integrator with ``substeps`` steps per interval (only ``W`` is refactored)."""
-    return dataclasses.replace(step, substeps=substeps, lu=_factor(step.A, step.hold / substeps))
+    return dataclasses.replace(step, substeps=substeps,
+                               lu=_factor(step.A, step.hold / substeps, step.mass))
 
 
 def _shooting_objective(step: _HoldStep, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
@@ -433,6 +439,8 @@ def _collocation(problem, x0, T, *, intervals, elements, degree, initial_guess, 
         lhs = C[0, j] * X0[:, :E]
         for r in range(1, degree + 1):
             lhs = lhs + C[r, j] * Xc[:, r - 1 :: degree]
+        if problem.mass is not None:  # M y' = f
+            lhs = ca.DM(sp.csc_matrix(problem.mass)) @ lhs
         opti.subject_to(lhs == h * F[:, j - 1 :: degree])
     opti.subject_to(X0[:, 1:] == Xc[:, degree - 1 :: degree])  # Radau: end = last node
     opti.subject_to(X0[:, 0] == x0)
