@@ -245,7 +245,7 @@ class HeldRadau:
         converged = False
         for k in range(_NEWTON_MAXITER):
             self.nfev += 3
-            F = self._f3(y + Z, u3).reshape(3, self.n)
+            F = self._f3(y + Z, u3(y + Z) if callable(u3) else u3).reshape(3, self.n)
             if not math.isfinite(F.sum()):
                 break
             if self.mass is None:
@@ -286,7 +286,8 @@ class HeldRadau:
         return max(0, math.ceil(math.log2(tau / h) - 1e-9)) if h < tau else 0
 
     def advance(
-        self, y: np.ndarray, u, tau: float, offsets: np.ndarray, *, t0: float = 0.0
+        self, y: np.ndarray, u, tau: float, offsets: np.ndarray, *, t0: float = 0.0,
+        feedback: bool = False,
     ) -> tuple[np.ndarray, int, str]:
         """Integrate over ``[0, tau]`` from ``y`` with ``u`` held; states at ``offsets``.
 
@@ -303,6 +304,10 @@ class HeldRadau:
             equal to ``tau``.
         t0 : float
             Absolute start time (for the minimal step and messages).
+        feedback : bool
+            ``u`` is a continuous feedback ``u(t, y) -> (m,)`` of the absolute time and the
+            state, evaluated at every stage state in every Newton iteration (the iteration
+            matrix keeps ``f_y`` alone, as SciPy's Radau does for a feedback).
 
         Returns
         -------
@@ -311,7 +316,12 @@ class HeldRadau:
             0 success, -1 failure (``Y`` is NaN from the failure on).
         message : str
         """
-        if callable(u):
+        if feedback:
+            law = u
+            at = lambda s, y=None: np.asarray(law(t0 + s, y), dtype=float).reshape(self.m)  # noqa: E731
+            stages = lambda s, h: (lambda Y: np.array(  # noqa: E731
+                [at(s + c * h, Y[i]) for i, c in enumerate(_C)]))
+        elif callable(u):
             control = u
             at = lambda s: np.asarray(control(t0 + s), dtype=float).reshape(self.m)  # noqa: E731
             stages = lambda s, h: np.array([at(s + c * h) for c in _C])  # noqa: E731
@@ -322,13 +332,13 @@ class HeldRadau:
             stages = lambda s, h: held3  # noqa: E731
         y = np.array(y, dtype=float)
         out = np.full((len(offsets), self.n), np.nan)
-        f = self._fun(y, at(0.0))
+        f = self._fun(y, at(0.0, y) if feedback else at(0.0))
         if not math.isfinite(f.sum()):
             return out, -1, f"f(y, u) is not finite at t={t0:.6g}"
         if self.J is None:
-            self._new_jacobian(y, at(0.0))
+            self._new_jacobian(y, at(0.0, y) if feedback else at(0.0))
         if self.h is None:
-            self.h = self._initial_step(y, f, at(0.0), tau)
+            self.h = self._initial_step(y, f, at(0.0, y) if feedback else at(0.0), tau)
         jump = None if self._f_end is None else f - self._f_end  # f's jump with u
         min_step = 10 * np.spacing(t0 + tau)
         level = self._level(tau, self.h / 0.8)  # up to 25 % above the desired step
@@ -352,7 +362,7 @@ class HeldRadau:
             converged, n_iter, Z, rate = self._newton(y, stages(t, h), h, Z0, scale, lu)
             if not converged:
                 if not self.current_jac:
-                    self._new_jacobian(y, at(t))
+                    self._new_jacobian(y, at(t, y) if feedback else at(t))
                     continue
                 level, pos = level + 1, 2 * pos
                 self.h = 0.5 * h
@@ -367,7 +377,8 @@ class HeldRadau:
             error_norm = _rms(error / scale)
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1:
-                error = lu[0](self._fun(y + error, at(t)) + ZE)
+                ye = y + error
+                error = lu[0](self._fun(ye, at(t, ye) if feedback else at(t)) + ZE)
                 error_norm = _rms(error / scale)
             if error_norm > 1:
                 self.h = h * max(_MIN_FACTOR, safety * self._predict(h, error_norm))
@@ -391,11 +402,11 @@ class HeldRadau:
                 if j_end == len(offsets) and pos == 2**level:
                     out[-1] = y_new
                 j = j_end
-            f = self._fun(y_new, at(t_new))
+            f = self._fun(y_new, at(t_new, y_new) if feedback else at(t_new))
             if not math.isfinite(y_new.sum()) or not math.isfinite(f.sum()):
                 return out, -1, f"Radau produced non-finite states at t={t0 + t_new:.6g}"
             if n_iter > 2 and rate > self._theta:
-                self._new_jacobian(y_new, at(t_new))
+                self._new_jacobian(y_new, at(t_new, y_new) if feedback else at(t_new))
             else:
                 self.current_jac = False
             self._poly = (y, Q, h)

@@ -285,7 +285,7 @@ def allen_cahn_lshape(
     element: str = "P1",
     output_weight: float = 10.0,
     control_weight: float = 0.01,
-    discount: float = 0.0,
+    discount: float = 0.1,
     control_bounds: tuple[float, float] = (-5.0, 5.0),
 ) -> Problem:
     """Allen-Cahn ``w_t = nu Lap w + w - w^3`` on the L-shaped room, finite elements.
@@ -297,7 +297,8 @@ def allen_cahn_lshape(
     eigenvalue of the L-shape is about 9.64, so for ``nu = 0.08`` the first mode grows at
     about ``1 - 0.08 * 9.64 = 0.23`` (the second, 15.2, decays). One control on the patch
     ``(-0.8, -0.4)^2`` (lower-left arm), output the mean over ``(-0.8, -0.4) x (0.4, 0.8)``
-    (upper-left arm); cost ``output_weight z^2 + control_weight u^2``. Initial states:
+    (upper-left arm); cost ``output_weight z^2 + control_weight u^2``, discount 0.1 (as
+    :func:`allen_cahn`). Initial states:
     ``'bump'`` (a positive bump over the room) and ``'wave'`` (a sign-changing one).
     """
     from .fem import FESpace, fem_problem

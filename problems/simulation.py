@@ -17,11 +17,11 @@ Integrators (``method``):
   restart after every jump of the control, so with a hold it restarts on every interval
   (slower; use ``'radau'`` for held loops).
 
-A problem with a mass matrix M (``M y' = f(y, u)``, ``Problem(mass=M)``): ``'radau'`` with a
-hold, a constant or an open-loop control runs :class:`problems.integrators.HeldRadau` with M
-(any SPD M). Explicit Euler and SciPy's integrators (``'bdf'``, and ``'radau'`` with a
-continuous feedback) take a *diagonal* M exactly (``y' = M^{-1} f``) and refuse any other
-with a ``ValueError`` naming ``mass``: explicit Euler would need a solve with M per step
+A problem with a mass matrix M (``M y' = f(y, u)``, ``Problem(mass=M)``): ``'radau'`` runs
+:class:`problems.integrators.HeldRadau` with M (any SPD M; a continuous feedback is then
+evaluated at the stage states). Explicit Euler and SciPy's ``'bdf'`` take a *diagonal* M
+exactly (``y' = M^{-1} f``; so does SciPy's Radau for a continuous feedback) and refuse any
+other with a ``ValueError`` naming ``mass``: explicit Euler would need a solve with M per step
 and is never run with a lumped M behind the user's back (lump the mass yourself, e.g.
 ``problems.fem`` with ``lumped=True``, to run it).
 
@@ -410,7 +410,7 @@ def simulate(
         per = int(round(hold / dt))
         if per < 1 or abs(per * dt - hold) > 1e-9 * hold:
             raise ValueError(f"hold={hold} must be a positive multiple of dt={dt}")
-    _check_mass_method(problem, method, per is not None or kind != "feedback")
+    _check_mass_method(problem, method)
     start = time.perf_counter()
     if method == "euler":
         if check_stability:
@@ -425,6 +425,12 @@ def simulate(
             open_loop=per is None and kind == "open-loop",
         )
         piecewise = per is not None or kind == "constant"
+    elif method == "radau" and mass_diagonal(problem) is None:  # a feedback with M
+        y, u, nfev, status, message = _held_radau(
+            problem, x0, t, u_of, per=steps, rtol=rtol, atol=atol, open_loop=False,
+            feedback=True,
+        )
+        piecewise = False
     elif per is not None:
         y, u, nfev, status, message = _restarted(
             problem, x0, t, u_of, method=method, per=per, rtol=rtol, atol=atol
@@ -454,16 +460,16 @@ def simulate(
     )
 
 
-def _check_mass_method(problem: Problem, method: str, held: bool) -> None:
+def _check_mass_method(problem: Problem, method: str) -> None:
     """ValueError if the integrator cannot take the problem's mass matrix (see the module
     docstring): only HeldRadau takes a non-diagonal M."""
-    if problem.mass is None or (method == "radau" and held) or mass_diagonal(problem) is not None:
+    if problem.mass is None or method == "radau" or mass_diagonal(problem) is not None:
         return
     what = ("explicit Euler refuses a non-diagonal mass matrix (each step would need a solve "
             "with M; it does not lump M silently)" if method == "euler" else
-            f"method={method!r} runs SciPy's integrator, which takes no mass matrix")
+            f"method={method!r} runs SciPy's BDF, which takes no mass matrix")
     raise ValueError(f"problem {problem.name!r} has a non-diagonal mass (M y' = f): {what}; pass "
-                     "method='radau' (with hold=... for a feedback), or a lumped (diagonal) mass")
+                     "method='radau', or a lumped (diagonal) mass")
 
 
 def _velocity(problem: Problem):
@@ -541,9 +547,10 @@ def _euler(problem: Problem, x0: np.ndarray, t: np.ndarray, u_of) -> tuple:
     return y, u, K - 1, 0, f"explicit Euler reached T in {K - 1} steps"
 
 
-def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop):
+def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop, feedback=False):
     """One :class:`HeldRadau` for the run: ``u`` sampled and held every ``per`` output
-    steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run."""
+    steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run, or
+    (``feedback``, for a non-diagonal mass) ``u(y)`` evaluated at the stage states."""
     stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol,
                         mass=problem.mass,
                         mass_solve=None if problem.mass is None else mass_solver(problem))
@@ -554,14 +561,17 @@ def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop):
     y[0] = x0
     for k0 in range(0, K - 1, per):
         k1 = min(k0 + per, K - 1)
-        if open_loop:
+        if feedback:
+            uk = u_of
+        elif open_loop:
             uk = lambda s: u_of(s, x0)  # noqa: E731 - the state is not used
         else:
             uk = u_of(t[k0], y[k0])
             u[k0:k1] = uk
         # interval length and offsets from integers: equal intervals, equal step sizes
         Y, status, reason = stepper.advance(
-            y[k0], uk, (k1 - k0) * dt, dt * np.arange(1, k1 - k0 + 1), t0=t[k0]
+            y[k0], uk, (k1 - k0) * dt, dt * np.arange(1, k1 - k0 + 1), t0=t[k0],
+            **({"feedback": True} if feedback else {}),
         )
         y[k0 + 1 : k1 + 1] = Y
         if status == 0 and _blown_up(Y[-1]):
@@ -570,8 +580,11 @@ def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop):
             return y, u, stepper.nfev, -1, f"radau failed in [{t[k0]:.4g}, {t[k1]:.4g}]: {reason}"
     if open_loop:
         u[:] = [u_of(s, x0) for s in t]
+    if feedback:
+        u[:] = [u_of(s, yk) for s, yk in zip(t, y)]
     u[-1] = u_of(t[-1], y[-1])
-    what = "u(t) at the stages" if open_loop else f"{-(-(K - 1) // per)} hold intervals"
+    what = ("u(t) at the stages" if open_loop else "the feedback u(y) at the stages" if feedback
+            else f"{-(-(K - 1) // per)} hold intervals")
     message = (f"Radau IIA (one integrator for {what}) reached T: {stepper.nsteps} steps, "
                f"{stepper.nrejected} rejected, {stepper.njev} Jacobians, {stepper.nlu} LU "
                f"factorizations")

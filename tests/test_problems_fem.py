@@ -119,7 +119,7 @@ def test_example_study_runs_at_a_coarse_mesh(tmp_path, monkeypatch, capsys):
     from workbench.cli import main
 
     monkeypatch.chdir(tmp_path)
-    code = main(["study", f"{EXAMPLE}:coarse", "--methods", "Ricc,BT,PODadj", "--ranks", "2",
+    code = main(["study", f"{EXAMPLE}:coarse", "--methods", "Ricc,PODadj", "--ranks", "2",
                  "--grid", "15", "--controls", "11", "--T", "1", "--hold", "0.1", "--dt", "0.05",
                  "--jobs", "1", "--no-progress", "--out", str(tmp_path / "out")])
     assert code == 0

@@ -75,9 +75,13 @@ def full_basis(spec: ProblemSpec, method: str, snapshot_T: float, snapshot_dt: f
 
     POD and POD-adjoint use the snapshot run ``u = sin t`` on ``[0, snapshot_T]`` from the
     set point; POD-adjoint uses the adjoint snapshots only. BT and Ricc use the
-    linearization at the set point.
+    linearization at the set point. A problem with a non-diagonal mass matrix, which explicit
+    Euler refuses, takes ``snapshot_integrator='auto'`` in place of ``'euler'`` (Radau IIA;
+    the basis's ``info['integrator_reason']`` says so).
     """
     p = spec.build()
+    if snapshot_integrator == "euler" and p.mass is not None and problems.mass_diagonal(p) is None:
+        snapshot_integrator = "auto"
     options = METHODS[method](p, snapshot_T, snapshot_dt, snapshot_integrator)
     return reduction.compute_basis(p, method, 1, options=options)
 

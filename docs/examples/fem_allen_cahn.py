@@ -1,5 +1,6 @@
-"""Allen-Cahn in an L-shaped room, P1 finite elements (M y' = f):
-``python -m workbench study docs/examples/fem_allen_cahn.py:make_problem --methods Ricc,BT,PODadj --ranks 2,3,4``."""
+"""Allen-Cahn in an L-shaped room, P1 finite elements (M y' = f). Study it with
+``python -m workbench study docs/examples/fem_allen_cahn.py:make_problem --methods Ricc,PODadj
+--ranks 2,3,4`` (BT needs a stable origin)."""
 import numpy as np
 
 from problems.fem import FESpace, fem_problem
@@ -12,7 +13,7 @@ def make_problem(refine: int = 6):
         room, nu=0.08, reaction=lambda w: w - w**3,  # w_t = nu Lap w + w - w^3
         control_regions=(((-0.8, -0.4), (-0.8, -0.4)),),  # actuator patch, lower-left arm
         output_region=((-0.8, -0.4), (0.4, 0.8)),  # mean over a patch of the upper-left arm
-        weights=(10.0, 0.01), control_bounds=(-5.0, 5.0),  # cost 10 z^2 + 0.01 u^2
+        weights=(10.0, 0.01), control_bounds=(-5.0, 5.0), discount=0.1,  # cost 10 z^2 + 0.01 u^2
         initial_states={"bump": lambda x, y: 0.5 * (1 - x**2) * (1 - y**2)},
         name="allen_cahn_lshape_file",
     )
