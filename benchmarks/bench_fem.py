@@ -127,6 +127,7 @@ def generalized(rows) -> None:
 def large(rows) -> None:
     import problems
     import reduction
+    from pymor.core.logger import set_log_levels
     from pymor.solvers.matrix_equations.equations import RiccatiEquation
 
     from reduction.lowrank import as_sparse, weight_factor
@@ -154,6 +155,7 @@ def large(rows) -> None:
          f"residual {sol.residual:.1e}, rank {sol.rank}, W'MV err {basis.biorthogonality_error():.1e}")
     A, E = as_sparse(lin.A), as_sparse(lin.E)
     Cq = weight_factor(lin.Q, p.n)
+    set_log_levels({"pymor": "ERROR"})  # as our call runs it
     t0 = time.perf_counter()
     RiccatiEquation.from_matrices(A, E, lin.B, Cq, R=lin.R, trans=True).solve_lr()
     t_pymor = time.perf_counter() - t0

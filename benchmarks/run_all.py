@@ -9,7 +9,9 @@ linearization, low-rank Riccati and balanced truncation up to n = 10^5), ``bench
 (projection and DEIM at n = 10^4), ``bench_simulate.py`` (held closed loops, snapshots and
 closed loops at n = 10^4), ``bench_openloop.py`` (shooting against collocation, the n = 10^4
 open-loop optimum), ``bench_sweep.py`` (Dask sweep, interruption, import time) and
-``bench_greedy.py`` (greedy and parametric bases). The full run takes about 45 minutes on
+``bench_greedy.py`` (greedy and parametric bases) and ``bench_fem.py`` (finite elements with
+mass matrices: eigenvalue order, FEM against FD, generalized residuals, the L-shape at
+n = 10^4). The full run takes about 45 minutes on
 two idle cores, ``--quick`` about 20.
 """
 
@@ -35,6 +37,7 @@ RUNS = (
     ("bench_openloop.py", [], ["--skip-showcase"]),
     ("bench_sweep.py", [], ["--repeats", "1"]),
     ("bench_greedy.py", [], ["--quick"]),
+    ("bench_fem.py", [], ["--quick"]),
 )
 
 

@@ -113,3 +113,16 @@ def test_linearize_returns_the_mass_as_E(base):
 def test_bad_mass_is_refused_by_name(base, mass, match):
     with pytest.raises((ValueError, TypeError), match=match):
         dataclasses.replace(base, mass=mass)
+
+
+def test_continuous_feedback_with_mass_matches_a_fine_hold(base):
+    pM = dataclasses.replace(base, mass=_tridiagonal(base.n))
+    K = 0.5 * np.ones((1, base.n))
+    law = lambda y: -(K @ y)  # noqa: E731
+    a = problems.simulate(pM, _x0(base), 1.0, feedback=law, method="radau", dt=0.01)
+    assert not a.piecewise and "feedback u(y) at the stages" in a.message
+    errors = []
+    for hold in (0.004, 0.001):  # the zero-order hold's error is first order in the hold
+        b = problems.simulate(pM, _x0(base), 1.0, feedback=law, method="radau", dt=hold, hold=hold)
+        errors.append(np.abs(a.y[-1] - b.y[-1]).max() / np.abs(a.y[-1]).max())
+    assert errors[1] <= 3e-3 and 3.0 <= errors[0] / errors[1] <= 5.0
