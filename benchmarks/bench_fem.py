@@ -38,6 +38,7 @@ TARGET_LOOP_S = 30.0
 
 def _row(rows, name, value, target, met, note=""):
     rows.append((name, value, target, "met" if met else "NOT met", note))
+    print(f"  {name}: {value} (target {target}: {rows[-1][3]}) {note}", flush=True)
 
 
 def eigen_order(rows) -> None:
@@ -153,7 +154,8 @@ def large(rows) -> None:
     _row(rows, f"lshape riccati_basis l=4 n={p.n}", f"{t_ricc:.2f} s", f"<= {TARGET_RICCATI_S:g} s",
          t_ricc <= TARGET_RICCATI_S, f"FD showcase {t_fd_ricc:.2f} s (ratio {t_ricc / t_fd_ricc:.2f}); "
          f"residual {sol.residual:.1e}, rank {sol.rank}, W'MV err {basis.biorthogonality_error():.1e}")
-    A, E = as_sparse(lin.A), as_sparse(lin.E)
+    E = as_sparse(lin.E)
+    A = as_sparse(lin.A) - 0.5 * p.discount * E  # the discount shift, as riccati_basis solves
     Cq = weight_factor(lin.Q, p.n)
     set_log_levels({"pymor": "ERROR"})  # as our call runs it
     t0 = time.perf_counter()
@@ -174,9 +176,14 @@ def large(rows) -> None:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip the n = 10^4 rows")
+    parser.add_argument("--only", default="", help="comma-separated cases (eigen_order, "
+                        "fem_vs_fd, generalized, large)")
     args = parser.parse_args(argv)
     rows: list = []
-    for case in (eigen_order, fem_vs_fd, generalized) + (() if args.quick else (large,)):
+    cases = (eigen_order, fem_vs_fd, generalized) + (() if args.quick else (large,))
+    if args.only:
+        cases = tuple(c for c in cases if c.__name__ in args.only.split(","))
+    for case in cases:
         t0 = time.perf_counter()
         case(rows)
         print(f"[{case.__name__}: {time.perf_counter() - t0:.1f} s]", flush=True)

@@ -201,11 +201,14 @@ class HeldRadau:
         else:
             eye = scipy.sparse.eye(self.n, format="csc") if self.mass is None else self._M
             # minimum degree on A + A' (PDE Jacobians are structurally near symmetric): about
-            # half the fill of SuperLU's default COLAMD on a 2-D Laplacian
+            # half the fill of SuperLU's default COLAMD on a 2-D Laplacian. With a mass matrix
+            # (finite elements, unstructured node numbering) COLAMD: there minimum degree with
+            # partial pivoting took 135 s for one complex factorization at n = 12033, COLAMD 3 s
+            order = "MMD_AT_PLUS_A" if self.mass is None else "COLAMD"
             real = scipy.sparse.linalg.splu(((_MU_REAL / h) * eye - self.J).tocsc(),
-                                            permc_spec="MMD_AT_PLUS_A").solve
+                                            permc_spec=order).solve
             cplx = scipy.sparse.linalg.splu(((_MU_COMPLEX / h) * eye - self.J).tocsc(),
-                                            permc_spec="MMD_AT_PLUS_A").solve
+                                            permc_spec=order).solve
         self._lu[h] = (real, cplx)
         return self._lu[h]
 

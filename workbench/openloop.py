@@ -292,7 +292,8 @@ def _factor(A: sp.csr_matrix, h: float, mass: Any = None) -> spla.SuperLU:
     ``(M - gamma h A) k_i = h f(Y_i) + h A sum_j gamma_ij k_j``)."""
     I = sp.identity(A.shape[0], format="csc") if mass is None else sp.csc_matrix(mass)
     W = (I - _GAMMA * h * A).tocsc()
-    return spla.splu(W, permc_spec="MMD_AT_PLUS_A")
+    # finite elements (a mass matrix; unstructured numbering): COLAMD, as in HeldRadau
+    return spla.splu(W, permc_spec="MMD_AT_PLUS_A" if mass is None else "COLAMD")
 
 
 def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
