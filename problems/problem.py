@@ -1026,8 +1026,12 @@ def mass_diagonal(problem: "Problem") -> np.ndarray | None:
     if M is None:
         return np.ones(problem.n)
     d = np.asarray(M.diagonal(), dtype=float)
-    off = (abs(M).sum() - np.abs(d).sum()) if sp.issparse(M) else np.abs(M).sum() - np.abs(d).sum()
-    return d if off == 0 else None
+    if sp.issparse(M):
+        C = sp.coo_array(M)
+        off = np.any((C.row != C.col) & (C.data != 0))
+    else:
+        off = np.count_nonzero(M - np.diag(d)) > 0
+    return None if off else d
 
 
 def mass_solver(problem: "Problem") -> Any:
