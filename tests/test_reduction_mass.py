@@ -110,3 +110,18 @@ def test_generalized_basis_round_trips(pair, tmp_path):
 
     d = pickle.loads(pickle.dumps(b))
     assert np.array_equal(d.rhs_test, b.rhs_test)
+
+
+def test_hjb_feedback_of_a_mass_problem_uses_the_rhs_test_vectors(pair):
+    from workbench import HJBFeedback
+
+    _, pM = pair
+    b = reduction.riccati_basis(pM, 2)
+    lqr_l = reduction.reduced_lqr(pM, b)
+    grad = lambda Z: 2.0 * Z @ lqr_l.P  # noqa: E731 - the reduced LQR value's gradient
+    fb = HJBFeedback(problem=pM, W=b.W, gradient=grad, controls=np.linspace(-2, 2, 5)[:, None],
+                     W_rhs=b.W_rhs)
+    x = 0.1 * np.ones(pM.n)
+    assert np.allclose(fb.costate(x[None]), grad(b.reduce(x)[None]) @ b.W_rhs.T)
+    with pytest.raises(ValueError, match="W_rhs must be a finite matrix"):
+        HJBFeedback(problem=pM, W=b.W, gradient=grad, controls=np.zeros((1, 1)), W_rhs=b.W[:, :1])

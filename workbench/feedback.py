@@ -150,6 +150,11 @@ class HJBFeedback:
             )
         if not np.all(np.isfinite(W)):
             raise ValueError("W contains NaN or inf; pass the finite test basis (basis.W)")
+        if self.W_rhs is not None:
+            Wf = np.asarray(self.W_rhs)
+            if Wf.shape != W.shape or not np.all(np.isfinite(Wf)):
+                raise ValueError(f"W_rhs must be a finite matrix of W's shape {W.shape} (M^-1 W, "
+                                 f"basis.W_rhs), got shape {Wf.shape}; pass basis.W_rhs or None")
         U = np.asarray(self.controls)
         if U.ndim != 2 or U.shape[1] != m or U.shape[0] == 0:
             hint = "; pass controls[:, None]" if U.ndim == 1 and m == 1 else ""
