@@ -145,10 +145,23 @@ class HeldRadau:
         State and control sizes.
     rtol, atol : float
         Local error tolerances (SciPy's weighted RMS norm).
+    mass : scipy.sparse matrix or ndarray, shape (n, n), optional
+        Constant mass matrix M of ``M y' = f(y, u)`` (Hairer and Wanner's RADAU5 with a mass
+        matrix: the iteration matrices are ``(mu / h) M - J``, M multiplies the stage
+        increments in the Newton residual and the error estimate). Default the identity.
+    mass_solve : callable, optional
+        ``b -> M^{-1} b``, used for the initial step size and Newton's initial guess after a
+        jump of u; required with ``mass``.
     """
 
-    def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float) -> None:
+    def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float,
+                 mass=None, mass_solve=None) -> None:
         self.n, self.m = n, m
+        self.mass = mass
+        self._mass_solve = mass_solve
+        if mass is not None:
+            self._M = np.asarray(mass.toarray() if scipy.sparse.issparse(mass) else mass) \
+                if n <= DENSE_MAX else scipy.sparse.csc_matrix(mass)
         self.rtol, self.atol = float(rtol), float(atol)
         self.dense = n <= DENSE_MAX
         # Renew the Jacobian after a step whose Newton rate exceeds this (Hairer's THET:
@@ -180,19 +193,22 @@ class HeldRadau:
             del self._lu[next(iter(self._lu))]  # the least recently used
         self.nlu += 2
         if self.dense:
-            eye = np.eye(self.n)
+            eye = np.eye(self.n) if self.mass is None else self._M
             lu, piv = scipy.linalg.lu_factor(_MU_REAL / h * eye - self.J, check_finite=False)
             real = lambda b, lu=lu, piv=piv: _DGETRS(lu, piv, b)[0]  # noqa: E731
             lu, piv = scipy.linalg.lu_factor(_MU_COMPLEX / h * eye - self.J, check_finite=False)
             cplx = lambda b, lu=lu, piv=piv: _ZGETRS(lu, piv, b)[0]  # noqa: E731
         else:
-            eye = scipy.sparse.eye(self.n, format="csc")
+            eye = scipy.sparse.eye(self.n, format="csc") if self.mass is None else self._M
             # minimum degree on A + A' (PDE Jacobians are structurally near symmetric): about
-            # half the fill of SuperLU's default COLAMD on a 2-D Laplacian
+            # half the fill of SuperLU's default COLAMD on a 2-D Laplacian. With a mass matrix
+            # (finite elements, unstructured node numbering) COLAMD: there minimum degree with
+            # partial pivoting took 135 s for one complex factorization at n = 12033, COLAMD 3 s
+            order = "MMD_AT_PLUS_A" if self.mass is None else "COLAMD"
             real = scipy.sparse.linalg.splu(((_MU_REAL / h) * eye - self.J).tocsc(),
-                                            permc_spec="MMD_AT_PLUS_A").solve
+                                            permc_spec=order).solve
             cplx = scipy.sparse.linalg.splu(((_MU_COMPLEX / h) * eye - self.J).tocsc(),
-                                            permc_spec="MMD_AT_PLUS_A").solve
+                                            permc_spec=order).solve
         self._lu[h] = (real, cplx)
         return self._lu[h]
 
@@ -210,6 +226,8 @@ class HeldRadau:
     def _initial_step(self, y: np.ndarray, f: np.ndarray, u: np.ndarray, tau: float) -> float:
         # SciPy's select_initial_step for an error estimator of order 3
         scale = self.atol + np.abs(y) * self.rtol
+        if self.mass is not None:
+            f = self._mass_solve(f)  # the velocity y' = M^{-1} f
         d0, d1 = _rms(y / scale), _rms(f / scale)
         h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
         h0 = min(h0, tau)
@@ -230,11 +248,15 @@ class HeldRadau:
         converged = False
         for k in range(_NEWTON_MAXITER):
             self.nfev += 3
-            F = self._f3(y + Z, u3).reshape(3, self.n)
+            F = self._f3(y + Z, u3(y + Z) if callable(u3) else u3).reshape(3, self.n)
             if not math.isfinite(F.sum()):
                 break
-            f_real = _TI_REAL @ F - M_real * W[0]
-            f_complex = _TI_COMPLEX @ F - M_complex * (W[1] + 1j * W[2])
+            if self.mass is None:
+                f_real = _TI_REAL @ F - M_real * W[0]
+                f_complex = _TI_COMPLEX @ F - M_complex * (W[1] + 1j * W[2])
+            else:
+                f_real = _TI_REAL @ F - M_real * (self._M @ W[0])
+                f_complex = _TI_COMPLEX @ F - M_complex * (self._M @ W[1] + 1j * (self._M @ W[2]))
             dW[0] = lu[0](f_real)
             dc = lu[1](f_complex)
             dW[1], dW[2] = dc.real, dc.imag
@@ -268,7 +290,8 @@ class HeldRadau:
         return max(0, math.ceil(math.log2(tau / h) - 1e-9)) if h < tau else 0
 
     def advance(
-        self, y: np.ndarray, u, tau: float, offsets: np.ndarray, *, t0: float = 0.0
+        self, y: np.ndarray, u, tau: float, offsets: np.ndarray, *, t0: float = 0.0,
+        feedback: bool = False,
     ) -> tuple[np.ndarray, int, str]:
         """Integrate over ``[0, tau]`` from ``y`` with ``u`` held; states at ``offsets``.
 
@@ -285,6 +308,10 @@ class HeldRadau:
             equal to ``tau``.
         t0 : float
             Absolute start time (for the minimal step and messages).
+        feedback : bool
+            ``u`` is a continuous feedback ``u(t, y) -> (m,)`` of the absolute time and the
+            state, evaluated at every stage state in every Newton iteration (the iteration
+            matrix keeps ``f_y`` alone, as SciPy's Radau does for a feedback).
 
         Returns
         -------
@@ -293,7 +320,12 @@ class HeldRadau:
             0 success, -1 failure (``Y`` is NaN from the failure on).
         message : str
         """
-        if callable(u):
+        if feedback:
+            law = u
+            at = lambda s, y=None: np.asarray(law(t0 + s, y), dtype=float).reshape(self.m)  # noqa: E731
+            stages = lambda s, h: (lambda Y: np.array(  # noqa: E731
+                [at(s + c * h, Y[i]) for i, c in enumerate(_C)]))
+        elif callable(u):
             control = u
             at = lambda s: np.asarray(control(t0 + s), dtype=float).reshape(self.m)  # noqa: E731
             stages = lambda s, h: np.array([at(s + c * h) for c in _C])  # noqa: E731
@@ -304,13 +336,13 @@ class HeldRadau:
             stages = lambda s, h: held3  # noqa: E731
         y = np.array(y, dtype=float)
         out = np.full((len(offsets), self.n), np.nan)
-        f = self._fun(y, at(0.0))
+        f = self._fun(y, at(0.0, y) if feedback else at(0.0))
         if not math.isfinite(f.sum()):
             return out, -1, f"f(y, u) is not finite at t={t0:.6g}"
         if self.J is None:
-            self._new_jacobian(y, at(0.0))
+            self._new_jacobian(y, at(0.0, y) if feedback else at(0.0))
         if self.h is None:
-            self.h = self._initial_step(y, f, at(0.0), tau)
+            self.h = self._initial_step(y, f, at(0.0, y) if feedback else at(0.0), tau)
         jump = None if self._f_end is None else f - self._f_end  # f's jump with u
         min_step = 10 * np.spacing(t0 + tau)
         level = self._level(tau, self.h / 0.8)  # up to 25 % above the desired step
@@ -329,12 +361,12 @@ class HeldRadau:
                 x = 1.0 + h * _C / h_prev
                 Z0 = (y_prev[:, None] + Q @ (x ** _POWERS)).T - y
                 if pos == 0 and jump is not None:
-                    Z0 += (h * _C)[:, None] * jump
+                    Z0 += (h * _C)[:, None] * (jump if self.mass is None else self._mass_solve(jump))
             scale = self.atol + np.abs(y) * self.rtol
             converged, n_iter, Z, rate = self._newton(y, stages(t, h), h, Z0, scale, lu)
             if not converged:
                 if not self.current_jac:
-                    self._new_jacobian(y, at(t))
+                    self._new_jacobian(y, at(t, y) if feedback else at(t))
                     continue
                 level, pos = level + 1, 2 * pos
                 self.h = 0.5 * h
@@ -342,12 +374,15 @@ class HeldRadau:
                 continue
             y_new = y + Z[-1]
             ZE = (_E @ Z) / h
+            if self.mass is not None:
+                ZE = self._M @ ZE
             error = lu[0](f + ZE)
             scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
             error_norm = _rms(error / scale)
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1:
-                error = lu[0](self._fun(y + error, at(t)) + ZE)
+                ye = y + error
+                error = lu[0](self._fun(ye, at(t, ye) if feedback else at(t)) + ZE)
                 error_norm = _rms(error / scale)
             if error_norm > 1:
                 self.h = h * max(_MIN_FACTOR, safety * self._predict(h, error_norm))
@@ -371,11 +406,11 @@ class HeldRadau:
                 if j_end == len(offsets) and pos == 2**level:
                     out[-1] = y_new
                 j = j_end
-            f = self._fun(y_new, at(t_new))
+            f = self._fun(y_new, at(t_new, y_new) if feedback else at(t_new))
             if not math.isfinite(y_new.sum()) or not math.isfinite(f.sum()):
                 return out, -1, f"Radau produced non-finite states at t={t0 + t_new:.6g}"
             if n_iter > 2 and rate > self._theta:
-                self._new_jacobian(y_new, at(t_new))
+                self._new_jacobian(y_new, at(t_new, y_new) if feedback else at(t_new))
             else:
                 self.current_jac = False
             self._poly = (y, Q, h)

@@ -69,7 +69,7 @@ def test_feedback_from_solution_uses_the_basis_gradient_and_control_set(linear):
     coarse = HJBFeedback.from_solution(p, b1, sol, controls=np.array([-1.0, 0.0, 1.0]))
     assert coarse.controls.shape == (3, 1) and coarse(x)[0] in (-1.0, 0.0, 1.0)
     assert {f.name for f in dataclasses.fields(HJBFeedback) if f.init} == {
-        "problem", "W", "gradient", "controls", "minimizer"}
+        "problem", "W", "gradient", "controls", "minimizer", "W_rhs"}
     with pytest.raises(ValueError, match=r"solution is a 1-D value function but the basis has 3 vectors"):
         HJBFeedback.from_solution(p, basis, sol)
     with pytest.raises(ValueError, match=r"controls must have shape \(K, 1\)"):
@@ -346,12 +346,12 @@ def test_study_figures_leave_the_matplotlib_backend_alone(tmp_path):
 
 
 def test_the_snapshot_integrator_auto_never_asks_for_a_refused_euler_run():
-    from workbench.pipeline import snapshot_method
+    from workbench.pipeline import full_basis
+    from workbench.problemspec import ProblemSpec
     from workbench.settings import ReductionSettings
 
     p = problems.burgers(n=20)
     limit = problems.euler_step_limit(p)
-    assert snapshot_method(p, 0.5 * limit) == "euler" and snapshot_method(p, 2 * limit) == "radau"
     assert ReductionSettings().snapshot_integrator == "auto"
     with pytest.raises(ValueError, match=r"snapshot_integrator must be one of \['euler', 'radau', "
                                          r"'bdf'\], got 'rk4' \(or an optional entry: \['auto'\]\)"):
@@ -360,3 +360,8 @@ def test_the_snapshot_integrator_auto_never_asks_for_a_refused_euler_run():
     with pytest.raises(ValueError, match="method='radau'"):
         problems.simulate(p, np.zeros(p.n), 0.1, control=lambda t: np.ones(1), method="euler",
                           dt=2 * limit)
+    spec = ProblemSpec.from_problem(p)
+    fine = full_basis(spec, "POD", 1.0, 0.5 * limit, "auto")
+    coarse = full_basis(spec, "POD", 1.0, 2 * limit, "auto")
+    assert fine.info["integrator"] == "euler" and coarse.info["integrator"] == "radau"
+    assert "exceeds 0.95 times explicit Euler's stability limit" in coarse.info["integrator_reason"]

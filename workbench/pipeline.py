@@ -75,20 +75,15 @@ def full_basis(spec: ProblemSpec, method: str, snapshot_T: float, snapshot_dt: f
 
     POD and POD-adjoint use the snapshot run ``u = sin t`` on ``[0, snapshot_T]`` from the
     set point; POD-adjoint uses the adjoint snapshots only. BT and Ricc use the
-    linearization at the set point.
+    linearization at the set point. A problem with a non-diagonal mass matrix, which explicit
+    Euler refuses, takes ``snapshot_integrator='auto'`` in place of ``'euler'`` (Radau IIA;
+    the basis's ``info['integrator_reason']`` says so).
     """
     p = spec.build()
-    if snapshot_integrator == "auto":
-        snapshot_integrator = snapshot_method(p, snapshot_dt)
+    if snapshot_integrator == "euler" and p.mass is not None and problems.mass_diagonal(p) is None:
+        snapshot_integrator = "auto"
     options = METHODS[method](p, snapshot_T, snapshot_dt, snapshot_integrator)
     return reduction.compute_basis(p, method, 1, options=options)
-
-
-def snapshot_method(problem: problems.Problem, dt: float) -> str:
-    """``'euler'`` if explicit Euler is stable at ``dt`` for ``problem`` (its linearization at
-    the set point, :func:`problems.euler_step_limit`), else ``'radau'``: the snapshot
-    integrator ``'auto'``. A method whose snapshots need no run (BT, Ricc) never asks."""
-    return "euler" if dt <= problems.euler_step_limit(problem) else "radau"
 
 
 def reduce_case(case: Any) -> Reduced:

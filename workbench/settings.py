@@ -325,8 +325,8 @@ class ReductionSettings:
         POD / POD-adjoint snapshot run: ``u = sin t`` on ``[0, snapshot_T]`` from the set
         point with ``problems.simulate(method=snapshot_integrator, dt=snapshot_dt)``;
         ``'auto'`` (default) is explicit Euler where it is stable at ``snapshot_dt`` and
-        Radau IIA otherwise (:func:`workbench.pipeline.snapshot_method`), so a study never
-        asks for a refused Euler run.
+        Radau IIA otherwise (``reduction.pod(method='auto')``), so a study never asks for a
+        refused Euler run.
     """
 
     methods: tuple = METHODS.names
