@@ -20,6 +20,7 @@ from workbench import GridHJB
 from workbench.cache import Cache
 from workbench.cli import load_target
 from workbench.report import findings, fmt, study_markdown
+from workbench.settings import as_dict
 from workbench.studies import StudySettings, study
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -405,6 +406,14 @@ def test_a_failed_case_leaves_the_others_in_the_result_and_the_report(tmp_path):
     assert "1 case(s) failed, the report and JSON hold the others" in proc.stderr
     saved = json.loads((tmp_path / "out" / "study.json").read_text())
     assert list(saved["failures"]) == ["BT l=1"] and "BT l=1: ValueError" in (tmp_path / "out" / "report.md").read_text()
+    # the shift the error asks for is a study option (--bt-shift on the command line)
+    shifted = dict(few, settings=dataclasses.replace(
+        few["settings"], reduction=dataclasses.replace(few["settings"].reduction, bt_shift=1.0)))
+    ok = study(p, x01, jobs=1, progress=False, **shifted)
+    assert ok.failures == [] and math.isfinite(ok.costs("BT", "bump")[0])
+    assert ok.cases[1].reduction.bt_shift == 1.0 and "bt_shift" not in as_dict(res.cases[1].reduction)
+    with pytest.raises(ValueError, match=r"bt_shift=-1.0 must be finite and >= 0"):
+        dataclasses.replace(few["settings"].reduction, bt_shift=-1.0)
 
 
 def test_a_study_reoptimizes_the_open_loop_from_a_feedback_that_beats_it():

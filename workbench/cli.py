@@ -96,6 +96,9 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--snapshot-integrator", default=None, metavar="{auto,euler,radau,bdf}",
                            help="integrator of the POD snapshot run (default: auto, explicit Euler where "
                                 "it is stable at the snapshot step, Radau otherwise)")
+            p.add_argument("--bt-shift", type=float, default=None,
+                           help="shift of balanced truncation, the Gramians of A - shift I (default 0; an "
+                                "unstable linearization needs one above its largest real eigenvalue)")
             p.add_argument("--open-loop", default=None, metavar="{auto,collocation,shooting}",
                            help="formulation of the open-loop optimum (default: auto, collocation up to "
                                 "n = 100 and single shooting above)")
@@ -393,6 +396,8 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
         reduction = StudySettings().reduction
         if args.snapshot_integrator is not None:
             reduction = dataclasses.replace(reduction, snapshot_integrator=args.snapshot_integrator)
+        if args.bt_shift is not None:
+            reduction = dataclasses.replace(reduction, bt_shift=args.bt_shift)
         base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None},
                              reduction=reduction,
                              open_loop=OpenLoopSettings(formulation=args.open_loop or "auto",

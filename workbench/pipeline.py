@@ -69,7 +69,7 @@ class Reduced:
 
 @functools.lru_cache(maxsize=16)
 def full_basis(spec: ProblemSpec, method: str, snapshot_T: float, snapshot_dt: float,
-               snapshot_integrator: str) -> reduction.Basis:
+               snapshot_integrator: str, bt_shift: float = 0.0) -> reduction.Basis:
     """All vectors of one method's basis (rank 1 requested; :meth:`Basis.truncate` gives any
     rank from the same SVD / Gramians / Riccati solve). Memoized per process.
 
@@ -83,6 +83,8 @@ def full_basis(spec: ProblemSpec, method: str, snapshot_T: float, snapshot_dt: f
     if snapshot_integrator == "euler" and p.mass is not None and problems.mass_diagonal(p) is None:
         snapshot_integrator = "auto"
     options = METHODS[method](p, snapshot_T, snapshot_dt, snapshot_integrator)
+    if method == "BT" and bt_shift:
+        options = dict(options, shift=bt_shift)
     return reduction.compute_basis(p, method, 1, options=options)
 
 
@@ -92,7 +94,7 @@ def reduce_case(case: Any) -> Reduced:
     start = time.perf_counter()
     p = case.problem.build()
     basis = full_basis(case.problem, case.method, case.snapshot_T, case.snapshot_dt,
-                       case.snapshot_integrator).truncate(case.rank)
+                       case.snapshot_integrator, case.bt_shift).truncate(case.rank)
     model = reduction.project(p, basis)
     return Reduced(problem=p, basis=basis, model=model, seconds=time.perf_counter() - start)
 

@@ -16,10 +16,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from problems.container import real_number
 
 from .problemspec import ProblemSpec
 from .registry import BOXES, INDEX_SETS, METHODS, MINIMIZERS, SNAPSHOT_INTEGRATORS, SOLVERS
@@ -260,7 +262,7 @@ class ReductionCase:
     rank : int
     controls : tuple of (lo, hi, count)
         One triple per control component.
-    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator
+    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, bt_shift
         See :class:`ReductionSettings`.
     hjb : GridHJB or PolynomialHJB
         The reduced HJB solver of this rank (its type picks the solver) and the feedback's
@@ -278,6 +280,7 @@ class ReductionCase:
     snapshot_dt: float
     snapshot_integrator: str
     hjb: GridHJB | PolynomialHJB
+    bt_shift: float = field(default=0.0, metadata=OMIT_DEFAULT)
 
     @property
     def solver(self) -> str:
@@ -327,6 +330,10 @@ class ReductionSettings:
         ``'auto'`` (default) is explicit Euler where it is stable at ``snapshot_dt`` and
         Radau IIA otherwise (``reduction.pod(method='auto')``), so a study never asks for a
         refused Euler run.
+    bt_shift : float
+        ``shift`` of balanced truncation (the Gramians of ``A - shift I``), default 0: an
+        unstable linearization (e.g. Allen-Cahn's origin) needs a shift above its largest
+        real eigenvalue, which BT's error names.
     """
 
     methods: tuple = METHODS.names
@@ -339,6 +346,7 @@ class ReductionSettings:
     snapshot_T: float = 2 * math.pi
     snapshot_dt: float = 1e-3
     snapshot_integrator: str = "auto"
+    bt_shift: float = field(default=0.0, metadata=OMIT_DEFAULT)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__.__get__(self)
@@ -361,6 +369,7 @@ class ReductionSettings:
                              f"{list(ranks)} (or use ReductionSettings.with_hjb)")
         BOXES.check(self.box)
         SNAPSHOT_INTEGRATORS.check(self.snapshot_integrator)
+        set_("bt_shift", real_number("bt_shift", self.bt_shift, allow_zero=True))
         check_positive("a", self.a)
         if not (isinstance(self.box_margin, int | float) and math.isfinite(self.box_margin)
                 and self.box_margin >= 0):
@@ -431,5 +440,6 @@ class ReductionSettings:
         return ReductionCase(
             problem=problem, method=method, rank=rank, controls=self.controls, box=self.box, a=self.a,
             box_margin=self.box_margin, snapshot_T=self.snapshot_T, snapshot_dt=self.snapshot_dt,
-            snapshot_integrator=self.snapshot_integrator, hjb=self.solver_at(rank),
+            snapshot_integrator=self.snapshot_integrator, bt_shift=self.bt_shift,
+            hjb=self.solver_at(rank),
         )
