@@ -1,6 +1,6 @@
 """Allen-Cahn in an L-shaped room, P1 finite elements (M y' = f). Study it with
 ``python -m workbench study docs/examples/fem_allen_cahn.py:make_problem --methods Ricc,PODadj
---ranks 2,3,4`` (BT needs a stable origin)."""
+--ranks 2,3,4`` (BT needs ``--bt-shift`` above the origin's growth rate)."""
 import numpy as np
 
 from problems.fem import FESpace, fem_problem
