@@ -294,17 +294,10 @@ def eigenvalues_near(
             return np.array([complex(sigma)])
         sigma = sigma + 1e-6 * (1.0 + abs(sigma))  # but maybe not of A - UV': move a little
         lu = spla.splu(sp.csc_matrix(A - sigma * sp.identity(n, format="csc")))
+    solve = _updated_solve(lu, U, V)
     if U is None:
-        solve = lu.solve
         matvec = A.__matmul__
     else:
-        MU = lu.solve(np.asarray(U, dtype=float))
-        cap = np.eye(U.shape[1]) - V.T @ MU
-
-        def solve(x):
-            y = lu.solve(np.asarray(x, dtype=float))
-            return y + MU @ np.linalg.solve(cap, V.T @ y)
-
         def matvec(x):
             return A @ x - U @ (V.T @ x)
 
@@ -318,18 +311,24 @@ def eigenvalues_near(
         return np.asarray(exc.eigenvalues)
 
 
+def _updated_solve(lu: spla.SuperLU, U, V):
+    """``x -> (M - U V')^{-1} x`` from the LU of ``M`` by the Sherman-Morrison-Woodbury
+    formula (``lu.solve`` itself without an update)."""
+    if U is None:
+        return lu.solve
+    MU = lu.solve(np.asarray(U, dtype=float))
+    cap = np.eye(U.shape[1]) - V.T @ MU
+
+    def solve(x):
+        y = lu.solve(np.asarray(x, dtype=float))
+        return y + MU @ np.linalg.solve(cap, V.T @ y)
+
+    return solve
+
+
 def _pencil_eigenvalues_near(A, E, sigma: float, *, k: int, U, V) -> np.ndarray:
     n = A.shape[0]
-    lu = spla.splu(sp.csc_matrix(A - sigma * E))
-    if U is None:
-        solve = lu.solve
-    else:
-        MU = lu.solve(np.asarray(U, dtype=float))
-        cap = np.eye(U.shape[1]) - V.T @ MU
-
-        def solve(x):
-            y = lu.solve(np.asarray(x, dtype=float))
-            return y + MU @ np.linalg.solve(cap, V.T @ y)
+    solve = _updated_solve(spla.splu(sp.csc_matrix(A - sigma * E)), U, V)
 
     k = max(1, min(k, n - 2))
     op = spla.LinearOperator((n, n), matvec=lambda x: solve(E @ x), dtype=float)

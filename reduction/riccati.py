@@ -267,12 +267,7 @@ def lqr(
     if E is not None:
         return _lqr_generalized(A, B, Q, R, S=S, discount=discount, backend=backend, E=E)
     A = _dense(A)
-    B = _matrix("B", B, (n, None))
-    m = B.shape[1]
-    Q = _symmetric("Q", _matrix("Q", _dense(Q), (n, n)), definite=False)
-    R = _symmetric("R", _matrix("R", R, (m, m)), definite=True)
-    S = np.zeros((n, m)) if S is None else _matrix("S", S, (n, m))
-    discount = _discount(discount)
+    B, Q, R, S, discount = _lqr_weights(n, B, Q, R, S, discount)
     As = A - 0.5 * discount * np.eye(n)
     _check_stabilizable(As, B, discount)
     try:
@@ -295,17 +290,23 @@ def lqr(
     )
 
 
-def _lqr_generalized(A, B, Q, R, *, S, discount, backend, E) -> LQRResult:
-    """Dense LQR of ``E y' = Ay + Bu`` (see :func:`lqr`)."""
-    A = _dense(A)
-    n = A.shape[0]
-    E = _symmetric("E", _matrix("E", _dense(E), (n, n)), definite=True)
+def _lqr_weights(n: int, B, Q, R, S, discount) -> tuple:
+    """``B`` (n, m), ``Q`` (n, n) symmetric, ``R`` (m, m) symmetric positive definite, ``S``
+    (n, m) (zeros for None) and the discount, checked: the dense LQR's inputs."""
     B = _matrix("B", B, (n, None))
     m = B.shape[1]
     Q = _symmetric("Q", _matrix("Q", _dense(Q), (n, n)), definite=False)
     R = _symmetric("R", _matrix("R", R, (m, m)), definite=True)
     S = np.zeros((n, m)) if S is None else _matrix("S", S, (n, m))
-    discount = _discount(discount)
+    return B, Q, R, S, _discount(discount)
+
+
+def _lqr_generalized(A, B, Q, R, *, S, discount, backend, E) -> LQRResult:
+    """Dense LQR of ``E y' = Ay + Bu`` (see :func:`lqr`)."""
+    A = _dense(A)
+    n = A.shape[0]
+    E = _symmetric("E", _matrix("E", _dense(E), (n, n)), definite=True)
+    B, Q, R, S, discount = _lqr_weights(n, B, Q, R, S, discount)
     As = A - 0.5 * discount * E
     try:
         X = solve_care(As, B, Q, R, S, backend=backend, E=E)
