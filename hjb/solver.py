@@ -71,6 +71,9 @@ REBUILD_PRODUCTS = 60
 WARMUP_TOL = 1e-2
 # Failed policy evaluations repaired by value iteration before value iteration finishes.
 MAX_RESTARTS = 3
+#: Steps without a residual below the first step's after which a cubic policy iteration
+#: restarts from the multilinear one's policy (:func:`_linear_start`).
+DIVERGE_STEPS = 6
 #: Above this Courant number a solve warns (``CourantWarning``): accepted, but the
 #: discretization error of the scheme is large.
 WARN_COURANT = 2.0
@@ -645,6 +648,8 @@ def solve(
                     "value iteration")
         if log.sweeps:
             how += f", {log.sweeps} value-iteration sweeps"
+        if log.fallback:
+            how += f"; {log.fallback}"
     else:
         V, policy, _ = _value_iteration(stage, V, policy, tol, caps[1], "value iteration",
                                         report, log)
@@ -693,6 +698,7 @@ class _Log:
     note: str = ""
     stops: list = field(default_factory=list)  # (phase, status, text) of phases cut short
     stall: str = ""  # why value iteration gave up as stalled
+    fallback: str = ""  # a diverging policy iteration restarted from the linear one's policy
 
     def stop(self, phase: str, count: int, unit: str, status: str, residual: float,
              first: float = np.nan) -> None:
@@ -731,10 +737,31 @@ def _relative(diff: float, V: np.ndarray, dt: float) -> float:
     return diff / (dt * max(float(np.abs(V).max()), 1e-300))
 
 
+def _linear_start(stage: _Stage, policy, V, solver, tol, caps, report, log):
+    """Policy iteration with multilinear interpolation on the same feet and costs (a monotone
+    scheme: its policy iteration converges), from ``policy``: the start of a higher-order
+    policy iteration that diverged."""
+    linear = dataclasses.replace(stage, interp=Interpolator.on(stage.grid, "linear"))
+    steps = log.steps
+    V, policy = _policy_iteration(linear, policy, V, solver, tol, caps, report, log)
+    return V, policy, log.steps - steps
+
+
 def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
-    """Inexact policy iteration; value-iteration sweeps take over after a failed evaluation."""
+    """Inexact policy iteration; value-iteration sweeps take over after a failed evaluation.
+
+    Cubic interpolation has negative weights, so its policy iteration is not monotone: it
+    can cycle or wander (residuals rising from the first step on; seen on boxes that exclude
+    the equilibrium with many feet outside). After :data:`DIVERGE_STEPS` steps without a new
+    lowest residual it restarts, once, from the policy of the multilinear policy iteration
+    on the same feet (:func:`_linear_start`); if that makes no progress either, value
+    iteration (a contraction) finishes from the values of the lowest residual. The message
+    says which happened.
+    """
     cap_pi, cap_vi = caps
     res, changed, first = np.inf, True, np.nan
+    start_policy, start_V = policy.copy(), V.copy()
+    best = (np.inf, V, policy, log.steps)  # lowest residual, its values and policy, its step
     phase = "policy iteration"
     precond = None  # the Krylov evaluation's preconditioner, kept while it works
     full = True  # the first improvement searches every control
@@ -804,6 +831,29 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             log.residuals.append(res)
             report(len(log.residuals), res, phase=phase)
             if res <= tol:
+                return V, policy
+            if res < best[0]:
+                best = (res, V, policy, log.steps)
+            elif log.steps - best[3] >= DIVERGE_STEPS and window == 0:
+                text = (f"{stage.interp.kind} policy iteration made no progress in "
+                        f"{DIVERGE_STEPS} steps (lowest residual {best[0]:.1e}, last {res:.1e})")
+                if stage.interp.kind != "linear" and not log.fallback:
+                    report(len(log.residuals), res, phase=phase + ": no progress, linear start")
+                    V, policy, steps = _linear_start(stage, start_policy, start_V, solver, tol,
+                                                     caps, report, log)
+                    log.fallback = (f"{text}; restarted from the policy of multilinear policy "
+                                    f"iteration on the same feet ({steps} steps)")
+                    if log.stops or log.steps >= cap_pi:
+                        return V, policy
+                    best = (np.inf, V, policy, log.steps)
+                    precond, full, tighten, last_res, changed = None, True, 1.0, np.inf, True
+                    res, first = np.inf, np.nan
+                    Y, c = stage.columns(policy)
+                    continue
+                log.fallback = (log.fallback + "; then " if log.fallback else "") + (
+                    f"{text}: value iteration from the values of the lowest residual")
+                V, policy, _ = _value_iteration(stage, best[1], best[2], tol, cap_vi,
+                                                "value iteration after policy iteration", report, log)
                 return V, policy
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
