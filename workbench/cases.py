@@ -22,7 +22,8 @@ from .problemspec import ProblemSpec
 from .registry import BASELINES
 from .settings import ReductionCase, check_positive, plain
 
-__all__ = ["StudyCase", "BaselineCase", "ValueTest", "run_case", "run_baseline", "run_any"]
+__all__ = ["StudyCase", "BaselineCase", "ValueTest", "run_case", "run_shared", "run_baseline", "run_any",
+           "solve_key"]
 
 
 @dataclass(frozen=True)
@@ -141,33 +142,52 @@ def _value_numbers(case: StudyCase, red, sol) -> tuple[dict, dict]:
     return numbers, arrays
 
 
-def run_case(case: StudyCase) -> tuple[dict, dict]:
-    """One method and rank: HJB solve, then the full-order closed loop from each state.
+def solve_key(case: Any) -> str | None:
+    """The digest of what fixes a case's HJB solution, or None if nothing can share it.
 
-    Returns
-    -------
-    numbers : dict
-        Per state: ``cost``, ``max_control``, ``bounded`` (the control stayed in the
-        problem's bounds), ``outside`` (fraction of the held samples whose ``W'x`` is outside
-        the box), simulation seconds and status; the box, HJB diagnostics, timings; with a
-        value test its errors, and ``box_fraction_max`` / ``box_fraction_mean``: max and mean
-        of ``|(W'x)_i| / (a |w_i|_1)`` over its test states and components (where in the
-        paper's box their reduced coordinates lie).
-    arrays : dict
-        ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
-        (Euclidean norm of the state); with a value test the values at the test states.
+    A grid case's solve depends on its basis, box and grid settings, not on the feedback's
+    minimizer (``GridHJB.minimizer``), the closed loops' states or the value test: the set
+    and exact rows of one method and rank have the same key, and :func:`run_shared` solves
+    their HJB once. The polynomial solver minimizes inside its iteration, so its cases never
+    share (None), nor do baselines.
     """
-    import problems
+    import hashlib
+    import json
 
-    from .feedback import HJBFeedback, outside_fraction
-    from .pipeline import hjb_box, hjb_numbers, reduce_case, solve_case
-    from .validation import within_bounds
+    from .settings import as_dict
+    from .solvers import GridHJB
+
+    if not isinstance(case, StudyCase) or not isinstance(case.reduction.hjb, GridHJB):
+        return None
+    rc = case.reduction
+    neutral = dataclasses.replace(rc, hjb=dataclasses.replace(rc.hjb, minimizer="set"))
+    text = json.dumps(dict(reduction=as_dict(neutral), box_states=list(case.box_states), T=case.T),
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _solve_part(case: StudyCase):
+    """Basis, reduced model, box and reduced HJB solution of a case."""
+    from .pipeline import hjb_box, reduce_case, solve_case
 
     rc = case.reduction
     red = reduce_case(rc)
+    lo, hi = hjb_box(rc, red.basis, states=case.box_states, T=case.T)
+    return red, lo, hi, solve_case(rc, red, lo, hi)
+
+
+def _closed_loops(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
+                  reused: bool = False) -> tuple[dict, dict]:
+    """The full-order closed loops of ``case`` under the feedback of ``sol`` (and the value
+    test); ``reused``: ``sol`` was solved for another case with the same :func:`solve_key`."""
+    import problems
+
+    from .feedback import HJBFeedback, outside_fraction
+    from .pipeline import hjb_numbers
+    from .validation import within_bounds
+
+    rc = case.reduction
     p, basis = red.problem, red.basis
-    lo, hi = hjb_box(rc, basis, states=case.box_states, T=case.T)
-    sol = solve_case(rc, red, lo, hi)
     fb = HJBFeedback.from_solution(p, basis, sol, minimizer=rc.minimizer)
     per = int(round(case.hold / case.dt))
     cost, umax, bounded, outside, sim_seconds, status = {}, {}, {}, {}, {}, {}
@@ -191,11 +211,52 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
                    basis_seconds=red.seconds, box_lo=lo, box_hi=hi,
                    reduced_initial_states={s: basis.reduce(p.initial_states[s]) for s in case.initial_states},
                    **hjb_numbers(sol))
+    key = solve_key(case)
+    if key is not None:
+        numbers.update(hjb_solve=key, hjb_reused=reused)
     if case.value_test is not None:
         more, more_arrays = _value_numbers(case, red, sol)
         numbers.update(more)
         arrays.update(more_arrays)
     return plain(numbers), arrays
+
+
+def run_case(case: StudyCase) -> tuple[dict, dict]:
+    """One method and rank: HJB solve, then the full-order closed loop from each state.
+
+    Returns
+    -------
+    numbers : dict
+        Per state: ``cost``, ``max_control``, ``bounded`` (the control stayed in the
+        problem's bounds), ``outside`` (fraction of the held samples whose ``W'x`` is outside
+        the box), simulation seconds and status; the box, HJB diagnostics, timings; for the
+        grid solver ``hjb_solve`` (:func:`solve_key`) and ``hjb_reused`` (False: this case
+        solved it); with a value test its errors, and ``box_fraction_max`` /
+        ``box_fraction_mean``: max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over its test
+        states and components (where in the paper's box their reduced coordinates lie).
+    arrays : dict
+        ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
+        (Euclidean norm of the state); with a value test the values at the test states.
+    """
+    return _closed_loops(case, *_solve_part(case))
+
+
+def run_shared(cases: tuple) -> list[tuple[dict, dict]]:
+    """Cases with one :func:`solve_key` (e.g. the set and exact rows of a method and rank):
+    one HJB solve, then each case's closed loops under its own minimizer.
+
+    Returns
+    -------
+    list of (numbers, arrays)
+        In the order of ``cases``, as :func:`run_case` gives them; ``hjb_reused`` is True
+        for every case after the first.
+    """
+    keys = {solve_key(c) for c in cases}
+    if len(cases) == 0 or None in keys or len(keys) != 1:
+        raise ValueError(f"run_shared needs grid cases with one solve key, got {len(cases)} cases "
+                         f"with keys {sorted(map(str, keys))}; run the others with run_case")
+    solved = _solve_part(cases[0])
+    return [_closed_loops(c, *solved, reused=i > 0) for i, c in enumerate(cases)]
 
 
 def lqr_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:
@@ -304,8 +365,11 @@ def failed_numbers(case: StudyCase | BaselineCase, error: str) -> dict:
     return numbers
 
 
-def run_any(case: StudyCase | BaselineCase) -> tuple[dict, dict]:
-    """Dispatch a study's case to its runner."""
+def run_any(case: StudyCase | BaselineCase | tuple) -> tuple[dict, dict] | list:
+    """Dispatch a study's case to its runner (a tuple of cases with one :func:`solve_key`:
+    :func:`run_shared`, a list of results)."""
+    if isinstance(case, tuple):
+        return run_shared(case)
     if isinstance(case, BaselineCase):
         return run_baseline(case)
     if isinstance(case, StudyCase):

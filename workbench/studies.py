@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .cases import BaselineCase, StudyCase, ValueTest, failed_numbers, run_any
+from .cases import BaselineCase, StudyCase, ValueTest, failed_numbers, run_any, solve_key
 from .problemspec import ProblemSpec
 from .openloop import OpenLoopSettings
 from .registry import BASELINES, INTEGRATORS
@@ -466,7 +466,8 @@ def study(
     start = time.perf_counter()
     order = sweep_order(cases + baselines)
     results = run_cases(p.name, order, run_any, cache=cache, jobs=jobs_and_scheduler[0],
-                        scheduler=jobs_and_scheduler[1], progress=progress, failed=failed_numbers)
+                        scheduler=jobs_and_scheduler[1], progress=progress, failed=failed_numbers,
+                        share=solve_key)
     by_case = dict(zip(order, results))
     result = StudyResult(name=p.name, problem=spec, settings=s, cases=cases,
                          results=[by_case[c] for c in cases], baselines=baselines,

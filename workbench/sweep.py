@@ -117,18 +117,40 @@ def _label(case: Any) -> str:
     return " ".join(str(p) for p in parts) or type(case).__name__
 
 
-def _work(runner: Callable, case: Any, threads: int) -> tuple[dict, dict, float]:
-    """A case on a worker: its numbers (with the wall time), arrays, seconds (``threads``:
-    numba threads for the task, 0 to leave them)."""
+def _work(runner: Callable, case: Any, threads: int) -> list[tuple[dict, dict, float]]:
+    """A task on a worker: per case its numbers (with the wall time), arrays, seconds
+    (``threads``: numba threads for the task, 0 to leave them). A task is one case, or a
+    tuple of cases that share a solve, for which ``runner`` returns a list of results
+    (each gets the task's wall time)."""
     if threads > 0:  # numba's thread count is per calling thread: set it in the task's thread
         import numba
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     start = time.perf_counter()
     with _one_blas_thread():
-        numbers, arrays = runner(case)
+        out = runner(case)
     seconds = time.perf_counter() - start
-    return dict(numbers, seconds=seconds), arrays, seconds
+    pairs = out if isinstance(case, tuple) else [out]
+    if len(pairs) != (len(case) if isinstance(case, tuple) else 1):
+        raise RuntimeError(f"the runner returned {len(pairs)} results for {len(case)} shared cases")
+    return [(dict(numbers, seconds=seconds), arrays, seconds) for numbers, arrays in pairs]
+
+
+def _tasks(cases: Sequence[Any], todo: list[int], share: Callable[[Any], Any] | None) -> list[list[int]]:
+    """The cases to run grouped by ``share(case)`` (None: alone), in the order of their first
+    case."""
+    groups: dict[Any, list[int]] = {}
+    tasks: list[list[int]] = []
+    for i in todo:
+        key = share(cases[i]) if share is not None else None
+        if key is None:
+            tasks.append([i])
+        elif key in groups:
+            groups[key].append(i)
+        else:
+            groups[key] = [i]
+            tasks.append(groups[key])
+    return tasks
 
 
 def _one_blas_thread():
@@ -290,6 +312,7 @@ def run_cases(
     scheduler: Any = None,
     progress: Progress | bool = True,
     failed: Callable[[Any, str], dict] | None = None,
+    share: Callable[[Any], Any] | None = None,
 ) -> list[CachedResult]:
     """Results of ``runner(case)`` for every case, from the cache where possible.
 
@@ -312,6 +335,10 @@ def run_cases(
     failed : callable ``(case, error text) -> numbers``, optional
         Partial results: a case that raised gets these numbers (and no arrays, not cached)
         and the sweep warns (``SweepWarning``) instead of raising, unless every case failed.
+    share : callable ``case -> key or None``, optional
+        Cases to run with the same (not None) key run as one task: ``runner`` gets the
+        tuple of them and returns a list of results (e.g. :func:`workbench.cases.solve_key`:
+        the set and exact rows of one HJB solve). Each is still cached on its own.
 
     Returns
     -------
@@ -364,7 +391,8 @@ def run_cases(
                 unwritten.append(f"{_label(cases[i])} ({key[:12]})")
                 write_error[:] = [f"{type(exc).__name__}: {exc}"]
         results[i] = CachedResult(numbers=numbers, arrays=arrays, cached=False, key=key)
-        report.case(name, done, n, _label(cases[i]), seconds, time.perf_counter() - t0, last=done == n)
+        label = _label(cases[i]) + (" (same solve)" if numbers.get("hjb_reused") else "")
+        report.case(name, done, n, label, seconds, time.perf_counter() - t0, last=done == n)
 
     def fail(i: int, exc: BaseException) -> None:
         nonlocal done
@@ -378,28 +406,41 @@ def run_cases(
         report(f"[{name}] {_label(cases[i])} FAILED: {text}")
 
     threads = max(1, default_jobs() // workers) if workers else 0  # 0: the cluster's own setting
+    tasks = _tasks(cases, todo, share)
+
+    def task_of(group: list[int]) -> Any:
+        return cases[group[0]] if len(group) == 1 else tuple(cases[i] for i in group)
+
+    def finish_all(group: list[int], outs: list) -> None:
+        for i, out in zip(group, outs):
+            finish(i, *out)
+
     if todo and workers == 1:
-        for i in todo:
+        for group in tasks:
             try:
-                finish(i, *_work(runner, cases[i], default_jobs()))
+                outs = _work(runner, task_of(group), default_jobs())
             except Exception as exc:  # noqa: BLE001 - reported, re-raised below
-                fail(i, exc)
+                for i in group:
+                    fail(i, exc)
+            else:
+                finish_all(group, outs)
     elif todo:
         from distributed import as_completed
 
         with _dask_client(workers, threads, scheduler) as (client, _pids):
             futures = {}
-            for rank, i in enumerate(todo):  # submitted first, run first
-                fut = client.submit(_work, runner, cases[i], threads, pure=False,
-                                    priority=len(todo) - rank)
-                futures[fut] = i
+            for rank, group in enumerate(tasks):  # submitted first, run first
+                fut = client.submit(_work, runner, task_of(group), threads, pure=False,
+                                    priority=len(tasks) - rank)
+                futures[fut] = group
             try:
                 for fut in as_completed(list(futures)):
-                    i = futures[fut]
+                    group = futures[fut]
                     if fut.status == "finished":
-                        finish(i, *fut.result())
+                        finish_all(group, fut.result())
                     else:
-                        fail(i, fut.exception())
+                        for i in group:
+                            fail(i, fut.exception())
             except BaseException:
                 with _quiet_dask(), contextlib.suppress(Exception):
                     client.cancel(list(futures), force=True)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ..cases import run_any
+from ..cases import run_any, solve_key
 from ..problemspec import ProblemSpec
 from ..studies import StudyResult, StudySettings, sweep_order
 from ..sweep import Progress, run_cases
@@ -98,7 +98,7 @@ def run_experiments(
     built = [(tag, s, spec, s.cases(spec), s.baseline_cases(spec)) for tag, s, spec in plans]
     order = sweep_order([c for *_, cs, bs in built for c in cs + bs])
     results = run_cases(name, order, run_any, cache=cache, jobs=jobs, scheduler=scheduler,
-                        progress=progress)
+                        progress=progress, share=solve_key)
     by_case = dict(zip(order, results))
     seconds = time.perf_counter() - start
     out: dict = {"table1": [], "variant": [], "table1_extra": [], "table2": [], "table2_extra": []}

@@ -135,8 +135,10 @@ def paper_scheme(settings: StudySettings) -> StudySettings:
 
 def _beside(settings: StudySettings, reduction: ReductionSettings) -> StudySettings:
     """Settings of rows or columns shown beside a table: no figure runs, and of the reference
-    rows only the open-loop optimum (the same cases as the table's, so run once)."""
-    return dataclasses.replace(settings, reduction=reduction, figure_cases=(), figure_states=(),
+    rows only the open-loop optimum (the same cases as the table's, so run once). The figure
+    states stay: they span the table's 'trajectories' box, so rows beside it solve on the
+    same box (and a grid row shares the table's HJB solve, :func:`workbench.cases.solve_key`)."""
+    return dataclasses.replace(settings, reduction=reduction, figure_cases=(),
                                baselines=tuple(b for b in settings.baselines if b == "open_loop"))
 
 
