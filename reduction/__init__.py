@@ -32,7 +32,7 @@ from .balanced import (
     gramians,
 )
 from .basis import BASIS_METHODS, Basis
-from .box import BOX_METHODS, box_from_states, cube_samples, reduced_box
+from .box import BOX_METHODS, BoxWarning, box_from_states, cube_samples, reduced_box
 from .errors import ProjectionErrors, projection_errors, reduced_lqr
 from .greedy import GreedySettings, greedy_riccati_basis
 from .parametric import FixedParameter, augmented_basis, parametric_basis
@@ -74,6 +74,7 @@ __all__ = [
     "project",
     "ReducedModel",
     "reduced_box",
+    "BoxWarning",
     "box_from_states",
     "cube_samples",
     "projection_errors",

@@ -69,7 +69,9 @@ def test_feedback_from_solution_uses_the_basis_gradient_and_control_set(linear):
     coarse = HJBFeedback.from_solution(p, b1, sol, controls=np.array([-1.0, 0.0, 1.0]))
     assert coarse.controls.shape == (3, 1) and coarse(x)[0] in (-1.0, 0.0, 1.0)
     assert {f.name for f in dataclasses.fields(HJBFeedback) if f.init} == {
-        "problem", "W", "gradient", "controls", "minimizer", "W_rhs"}
+        "problem", "W", "gradient", "controls", "minimizer", "W_rhs", "box"}
+    np.testing.assert_array_equal(fb.box[0], sol.grid.lo)
+    np.testing.assert_array_equal(fb.box[1], sol.grid.hi)
     with pytest.raises(ValueError, match=r"solution is a 1-D value function but the basis has 3 vectors"):
         HJBFeedback.from_solution(p, basis, sol)
     with pytest.raises(ValueError, match=r"controls must have shape \(K, 1\)"):

@@ -192,6 +192,7 @@ def _closed_loops(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
     per = int(round(case.hold / case.dt))
     cost, umax, bounded, outside, sim_seconds, status = {}, {}, {}, {}, {}, {}
     arrays: dict = {}
+    visited = None  # range of W'x over the held samples of every closed loop
     for s in case.initial_states:
         start = time.perf_counter()
         tr = problems.simulate(p, p.initial_states[s], case.T, feedback=fb, method=case.integrator,
@@ -201,7 +202,10 @@ def _closed_loops(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
         status[s] = tr.message
         umax[s] = float(np.max(np.abs(tr.u)))
         bounded[s] = within_bounds(tr.u, *p.control_bounds)
+        held = tr.y[:-1:per] @ basis.W
         outside[s] = outside_fraction(basis.W, lo, hi, tr.y[:-1:per])
+        visited = (held.min(axis=0), held.max(axis=0)) if visited is None else (
+            np.minimum(visited[0], held.min(axis=0)), np.maximum(visited[1], held.max(axis=0)))
         arrays["t"] = tr.t
         arrays[f"u_{s}"] = tr.u
         arrays[f"z_{s}"] = tr.z
@@ -211,6 +215,8 @@ def _closed_loops(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
                    basis_seconds=red.seconds, box_lo=lo, box_hi=hi,
                    reduced_initial_states={s: basis.reduce(p.initial_states[s]) for s in case.initial_states},
                    **hjb_numbers(sol))
+    if visited is not None:
+        numbers.update(visited_lo=visited[0], visited_hi=visited[1])
     key = solve_key(case)
     if key is not None:
         numbers.update(hjb_solve=key, hjb_reused=reused)
@@ -221,6 +227,47 @@ def _closed_loops(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
     return plain(numbers), arrays
 
 
+def grown_box(first: tuple, box: tuple, visited: tuple, *, margin: float,
+              limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``box`` grown to cover the visited range ``visited`` (widened by ``margin``
+    times its width per side), each side at most ``limit`` widths of the ``first`` box
+    beyond it. All pairs ``(lo, hi)`` of shape (l,)."""
+    (f_lo, f_hi), (lo, hi), (v_lo, v_hi) = ([np.asarray(b, dtype=float) for b in pair]
+                                            for pair in (first, box, visited))
+    pad = margin * (v_hi - v_lo)
+    width = f_hi - f_lo
+    new_lo = np.maximum(np.minimum(lo, v_lo - pad), f_lo - limit * width)
+    new_hi = np.minimum(np.maximum(hi, v_hi + pad), f_hi + limit * width)
+    return new_lo, new_hi
+
+
+def _with_growth(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
+                 reused: bool = False) -> tuple[dict, dict]:
+    """:func:`_closed_loops`, and while more than ``OUTSIDE_WARNING`` of some closed loop's
+    held samples lie outside the box (up to ``box_growth`` rounds): the box grown to the
+    visited ``W'x`` (:func:`grown_box`), the HJB solved on it, the closed loops again."""
+    from .feedback import OUTSIDE_WARNING
+    from .pipeline import solve_case
+    from .settings import BOX_GROWTH_LIMIT
+
+    numbers, arrays = _closed_loops(case, red, lo, hi, sol, reused)
+    rc = case.reduction
+    first = (np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+    rounds = [max(numbers["outside"].values(), default=0.0)]
+    while len(rounds) <= rc.box_growth and rounds[-1] > OUTSIDE_WARNING and "visited_lo" in numbers:
+        new = grown_box(first, (lo, hi), (numbers["visited_lo"], numbers["visited_hi"]),
+                        margin=rc.box_margin, limit=BOX_GROWTH_LIMIT)
+        if np.array_equal(new[0], lo) and np.array_equal(new[1], hi):
+            break  # at the growth limit
+        lo, hi = new
+        sol = solve_case(rc, red, lo, hi)
+        numbers, arrays = _closed_loops(case, red, lo, hi, sol)
+        rounds.append(max(numbers["outside"].values(), default=0.0))
+    if len(rounds) > 1:
+        numbers.update(outside_rounds=rounds, box_first_lo=plain(first[0]), box_first_hi=plain(first[1]))
+    return numbers, arrays
+
+
 def run_case(case: StudyCase) -> tuple[dict, dict]:
     """One method and rank: HJB solve, then the full-order closed loop from each state.
 
@@ -229,16 +276,19 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
     numbers : dict
         Per state: ``cost``, ``max_control``, ``bounded`` (the control stayed in the
         problem's bounds), ``outside`` (fraction of the held samples whose ``W'x`` is outside
-        the box), simulation seconds and status; the box, HJB diagnostics, timings; for the
-        grid solver ``hjb_solve`` (:func:`solve_key`) and ``hjb_reused`` (False: this case
-        solved it); with a value test its errors, and ``box_fraction_max`` /
+        the box), simulation seconds and status; the box, ``visited_lo`` / ``visited_hi``
+        (the range of ``W'x`` over the held samples), HJB diagnostics, timings; after box
+        growth (``box_growth``) the grown box, ``box_first_lo`` / ``box_first_hi`` and
+        ``outside_rounds`` (the largest share outside per round); for the grid solver
+        ``hjb_solve`` (:func:`solve_key`) and ``hjb_reused`` (False: this case solved it,
+        or grew its box); with a value test its errors, and ``box_fraction_max`` /
         ``box_fraction_mean``: max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over its test
         states and components (where in the paper's box their reduced coordinates lie).
     arrays : dict
         ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
         (Euclidean norm of the state); with a value test the values at the test states.
     """
-    return _closed_loops(case, *_solve_part(case))
+    return _with_growth(case, *_solve_part(case))
 
 
 def run_shared(cases: tuple) -> list[tuple[dict, dict]]:
@@ -256,7 +306,7 @@ def run_shared(cases: tuple) -> list[tuple[dict, dict]]:
         raise ValueError(f"run_shared needs grid cases with one solve key, got {len(cases)} cases "
                          f"with keys {sorted(map(str, keys))}; run the others with run_case")
     solved = _solve_part(cases[0])
-    return [_closed_loops(c, *solved, reused=i > 0) for i, c in enumerate(cases)]
+    return [_with_growth(c, *solved, reused=i > 0) for i, c in enumerate(cases)]
 
 
 def lqr_row(case: BaselineCase, p) -> tuple[Any, dict, dict]:

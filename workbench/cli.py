@@ -99,6 +99,9 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--bt-shift", type=float, default=None,
                            help="shift of balanced truncation, the Gramians of A - shift I (default 0; an "
                                 "unstable linearization needs one above its largest real eigenvalue)")
+            p.add_argument("--box-growth", type=int, default=None, metavar="N",
+                           help="rounds of HJB box growth when a closed loop leaves the box "
+                                "(default 2; 0: the box as built)")
             p.add_argument("--open-loop", default=None, metavar="{auto,collocation,shooting}",
                            help="formulation of the open-loop optimum (default: auto, collocation up to "
                                 "n = 100 and single shooting above)")
@@ -398,6 +401,8 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
             reduction = dataclasses.replace(reduction, snapshot_integrator=args.snapshot_integrator)
         if args.bt_shift is not None:
             reduction = dataclasses.replace(reduction, bt_shift=args.bt_shift)
+        if args.box_growth is not None:
+            reduction = dataclasses.replace(reduction, box_growth=args.box_growth)
         base = StudySettings(**{k: v for k, v in (("hold", args.hold), ("dt", args.dt)) if v is not None},
                              reduction=reduction,
                              open_loop=OpenLoopSettings(formulation=args.open_loop or "auto",

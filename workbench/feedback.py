@@ -20,6 +20,7 @@ how often that happens along a trajectory.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,7 +32,7 @@ import hjb
 import problems
 from problems import FastCall
 
-__all__ = ["HJBFeedback", "outside_fraction", "linear_feedback"]
+__all__ = ["HJBFeedback", "outside_fraction", "linear_feedback", "OUTSIDE_WARNING"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +57,10 @@ class HJBFeedback:
     W_rhs : ndarray, shape (n, l), optional
         For a problem with a mass matrix M: ``M^{-1} W`` (``basis.W_rhs``), the costate's
         directions; default ``W`` (no mass matrix).
+    box : (lo, hi), optional
+        The box of reduced coordinates the value function was solved on (set by
+        :meth:`from_solution`); :meth:`outside` and :meth:`check_outside` measure how often
+        a trajectory leaves it.
 
     Raises
     ------
@@ -72,6 +77,7 @@ class HJBFeedback:
     controls: np.ndarray
     minimizer: str = "set"
     W_rhs: np.ndarray | None = None
+    box: tuple | None = None
     _control_cost: np.ndarray | None = field(default=None, init=False, repr=False)
     # f and g at all K controls of one state, compiled once (CasADi's buffer interface: no
     # per-call map construction or DM conversion, which dominate at n = 10^4).
@@ -121,8 +127,9 @@ class HJBFeedback:
         if U.ndim == 1 and problem.m == 1:
             U = U[:, None]
         W_rhs = None if getattr(basis, "rhs_test", None) is None else np.asarray(basis.W_rhs, dtype=float)
+        box = (solution.grid.lo, solution.grid.hi) if hasattr(solution, "grid") else (solution.lo, solution.hi)
         return cls(problem=problem, W=W, gradient=solution.gradient, controls=U,
-                   minimizer=minimizer, W_rhs=W_rhs)
+                   minimizer=minimizer, W_rhs=W_rhs, box=box)
 
     def __post_init__(self) -> None:
         self._validate()
@@ -134,7 +141,7 @@ class HJBFeedback:
     def __reduce__(self):
         # the compiled buffers do not pickle; rebuild them from the fields
         return (_rebuild, (self.problem, self.W, self.gradient, self.controls, self.minimizer,
-                           self.W_rhs))
+                           self.W_rhs, self.box))
 
     def _validate(self) -> None:
         """Check W, controls, gradient and minimizer; R of the exact minimizer."""
@@ -173,6 +180,16 @@ class HJBFeedback:
                 f"{self.problem.name!r} (lo={np.asarray(lo).tolist()}, hi={np.asarray(hi).tolist()}; "
                 f"{outside.size} of {U.shape[0]} controls): the feedback would apply inputs the "
                 "problem excludes; pass controls within the bounds (solve the HJB on them)")
+        if self.box is not None:
+            try:
+                lo, hi = (np.asarray(b, dtype=float) for b in self.box)
+            except (TypeError, ValueError):
+                raise ValueError(f"box must be (lo, hi) of the reduced coordinates, got {self.box!r}") from None
+            l = W.shape[1]
+            if lo.shape != (l,) or hi.shape != (l,) or not np.all(lo <= hi):
+                raise ValueError(f"box must be (lo, hi) with lo <= hi of shape ({l},) (W has {l} "
+                                 f"columns), got shapes {lo.shape} and {hi.shape}")
+            object.__setattr__(self, "box", (lo, hi))
         if not callable(self.gradient):
             raise TypeError(f"gradient must be a callable (N, l) -> (N, l), got "
                             f"{type(self.gradient).__name__}")
@@ -280,9 +297,39 @@ class HJBFeedback:
         return self.values(y[None, :])[0][0]
 
 
-def _rebuild(problem, W, gradient, controls, minimizer, W_rhs=None) -> HJBFeedback:
+    def outside(self, Y: ArrayLike) -> float:
+        """Share of the states (rows of ``Y``, shape (N, n)) whose ``W'y`` lies outside
+        :attr:`box` (0 without a box)."""
+        Y = self._states(Y)
+        return 0.0 if self.box is None else outside_fraction(self.W, *self.box, Y)
+
+    def check_outside(self, Y: ArrayLike, *, what: str = "the trajectory",
+                      threshold: float | None = None) -> float:
+        """:meth:`outside` of ``Y``, with a :class:`reduction.BoxWarning` naming the share when
+        it exceeds ``threshold`` (default :data:`OUTSIDE_WARNING`). Pass the held samples of a
+        closed loop (``trajectory.y[:-1:hold // dt]``)."""
+        import reduction
+
+        share = self.outside(Y)
+        limit = OUTSIDE_WARNING if threshold is None else threshold
+        if share > limit:
+            warnings.warn(
+                f"{what}: {100 * share:.0f} % of the {len(np.atleast_2d(Y))} states have W'y outside "
+                f"the HJB box (more than {100 * limit:.0f} %); there the feedback uses the value "
+                "function's gradient at the box's boundary, so its cost says little about the HJB "
+                "solution: solve on a larger box (a study grows it: ReductionSettings.box_growth)",
+                reduction.BoxWarning, stacklevel=2)
+        return share
+
+
+#: Share of a closed loop's held samples outside the HJB box above which the feedback's
+#: :meth:`HJBFeedback.check_outside`, the findings and a study's box growth act.
+OUTSIDE_WARNING = 0.1
+
+
+def _rebuild(problem, W, gradient, controls, minimizer, W_rhs=None, box=None) -> HJBFeedback:
     return HJBFeedback(problem=problem, W=W, gradient=gradient, controls=controls,
-                       minimizer=minimizer, W_rhs=W_rhs)
+                       minimizer=minimizer, W_rhs=W_rhs, box=box)
 
 
 def linear_feedback(K: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:

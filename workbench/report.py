@@ -16,6 +16,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from .feedback import OUTSIDE_WARNING
 from .settings import as_dict
 
 __all__ = ["costs_markdown", "references_markdown", "gaps_markdown", "values_markdown",
@@ -218,8 +219,6 @@ def _list(items: Sequence[str]) -> str:
     return ", ".join(items[:-1]) + " and " + items[-1]
 
 
-#: Share of a closed loop's held samples outside the HJB box above which the findings warn.
-OUTSIDE_WARNING = 0.1
 
 
 def findings(result) -> list[str]:
@@ -280,13 +279,19 @@ def findings(result) -> list[str]:
         out.append(f"Along the closed loops the reduced coordinates W'x left the HJB box in at most "
                    f"{100 * worst_out:.1f} % of the held samples ({om} l={orr} from {ox}); outside the box the "
                    "gradient at the nearest box point is used.")
+        grew = [f"{m} l={r} ({' -> '.join(f'{100 * o:.0f} %' for o in n['outside_rounds'])})"
+                for (m, r), n in hjb.items() if n.get("outside_rounds")]
+        if grew:
+            out.append(f"The HJB box grew where the closed loops left it (box_growth; the largest share of "
+                       f"held samples outside, per round): {_list(grew)}.")
         far = [f"{m} l={r} from {x} ({100 * n['outside'][x]:.0f} %)" for (m, r), n in hjb.items()
                for x in states if n["outside"][x] > OUTSIDE_WARNING]
         if far:
             out.append(f"Warning: more than {100 * OUTSIDE_WARNING:.0f} % of the held samples lie outside the "
                        f"HJB box for {_list(far)}: there the feedback extrapolates the value function "
                        "from the box's boundary, and its cost says little about the HJB solution; grow "
-                       "the box (a larger box_margin, or box='trajectories' over longer runs).")
+                       "the box (more box_growth rounds, a larger box_margin, or box='trajectories' "
+                       "over longer runs).")
         failed = [f"{m} l={r} from {x}" for (m, r), n in hjb.items() for x in states
                   if not math.isfinite(n["cost"][x])]
         if failed:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from problems.container import real_number
+from problems.container import real_number, whole_number
 
 from .problemspec import ProblemSpec
 from .registry import BOXES, INDEX_SETS, METHODS, MINIMIZERS, SNAPSHOT_INTEGRATORS, SOLVERS
@@ -29,7 +29,7 @@ from .solvers import QUIET_GRID, QUIET_POLYNOMIAL, GridHJB, PolynomialHJB
 
 __all__ = ["ReductionSettings", "ReductionCase", "as_dict", "freeze_options", "normalize_controls",
            "normalize_polynomial", "hjb_table", "plain", "OMIT_DEFAULT", "DEFAULT_POLYNOMIAL",
-           "DEFAULT_NODES", "default_nodes"]
+           "DEFAULT_NODES", "default_nodes", "BOX_GROWTH", "BOX_GROWTH_LIMIT"]
 
 #: Field metadata: leave the field out of :func:`as_dict` while it has its default value.
 OMIT_DEFAULT = {"omit_default": True}
@@ -42,6 +42,10 @@ DEFAULT_POLYNOMIAL = ((1, 12, "total"), (2, 10, "total"), (3, 8, "total"), (4, 8
                       (5, 8, "total"), (6, 8, "total"), (7, 24, "hyperbolic"), (8, 24, "hyperbolic"))
 #: HJB nodes per axis of the ``'grid'`` solver by rank (about 2e3 to 3e3 nodes).
 DEFAULT_NODES = {1: 41, 2: 15, 3: 9, 4: 7}
+#: Default rounds of box growth (``ReductionSettings.box_growth``).
+BOX_GROWTH = 2
+#: A grown box extends each side by at most this many widths of the first box.
+BOX_GROWTH_LIMIT = 3.0
 
 
 def _check_ranks(ranks: Any) -> tuple:
@@ -262,7 +266,7 @@ class ReductionCase:
     rank : int
     controls : tuple of (lo, hi, count)
         One triple per control component.
-    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, bt_shift
+    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, bt_shift, box_growth
         See :class:`ReductionSettings`.
     hjb : GridHJB or PolynomialHJB
         The reduced HJB solver of this rank (its type picks the solver) and the feedback's
@@ -281,6 +285,7 @@ class ReductionCase:
     snapshot_integrator: str
     hjb: GridHJB | PolynomialHJB
     bt_shift: float = field(default=0.0, metadata=OMIT_DEFAULT)
+    box_growth: int = field(default=BOX_GROWTH, metadata=OMIT_DEFAULT)
 
     @property
     def solver(self) -> str:
@@ -334,6 +339,13 @@ class ReductionSettings:
         ``shift`` of balanced truncation (the Gramians of ``A - shift I``), default 0: an
         unstable linearization (e.g. Allen-Cahn's origin) needs a shift above its largest
         real eigenvalue, which BT's error names.
+    box_growth : int
+        Rounds of box growth (default :data:`BOX_GROWTH`; 0: the box as built): when more
+        than :data:`workbench.feedback.OUTSIDE_WARNING` of a closed loop's held samples have
+        ``W'x`` outside the HJB box, the box grows to cover the visited ``W'x`` (each side
+        by at most :data:`BOX_GROWTH_LIMIT` times the first box's width), the HJB is solved
+        again and the closed loops rerun. The case's numbers keep every round's share
+        outside (``outside_rounds``).
     """
 
     methods: tuple = METHODS.names
@@ -347,9 +359,11 @@ class ReductionSettings:
     snapshot_dt: float = 1e-3
     snapshot_integrator: str = "auto"
     bt_shift: float = field(default=0.0, metadata=OMIT_DEFAULT)
+    box_growth: int = field(default=BOX_GROWTH, metadata=OMIT_DEFAULT)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__.__get__(self)
+        set_("box_growth", whole_number("box_growth", self.box_growth, least=0))
         methods = tuple(self.methods)
         if not methods or len(set(methods)) != len(methods):
             raise ValueError(f"methods must be distinct entries of {list(METHODS.names)}, got {self.methods!r}")
@@ -441,5 +455,5 @@ class ReductionSettings:
             problem=problem, method=method, rank=rank, controls=self.controls, box=self.box, a=self.a,
             box_margin=self.box_margin, snapshot_T=self.snapshot_T, snapshot_dt=self.snapshot_dt,
             snapshot_integrator=self.snapshot_integrator, bt_shift=self.bt_shift,
-            hjb=self.solver_at(rank),
+            hjb=self.solver_at(rank), box_growth=self.box_growth,
         )
