@@ -353,3 +353,29 @@ def test_a_script_without_main_guard_gets_a_clear_error(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert out.returncode != 0
     assert "if __name__ == \"__main__\":" in out.stderr.splitlines()[-1]
+
+
+def test_a_case_keys_its_own_states_so_another_state_set_reuses_it(tmp_path):
+    """The key holds the problem without its initial states (``ProblemSpec.dynamics``) and the
+    digests of the states a case uses: adding a state reruns only what depends on it."""
+    import problems
+    from workbench import GridHJB
+    from workbench.studies import StudySettings, study
+
+    p = problems.allen_cahn(n=10)
+    bump = p.initial_states["bump"]
+    s = StudySettings(hold=0.1, dt=0.05, baselines=("uncontrolled", "LQR"))
+    kw = dict(methods=("Ricc",), ranks=(1,), hjb={1: GridHJB(41)}, controls=11, T=1.0, settings=s,
+              jobs=1, progress=False, cache=Cache(tmp_path / "c"))
+    one = study(p, {"bump": bump}, **kw)
+    two = study(p, {"bump": bump, "other": 0.3 * bump}, **kw)
+    assert {(b.baseline, b.initial_state): r.cached for b, r in zip(two.baselines, two.baseline_results)} == {
+        ("LQR", "bump"): True, ("uncontrolled", "bump"): True, ("LQR", "other"): False,
+        ("uncontrolled", "other"): False}
+    assert not two.results[0].cached  # its trajectory box spans the new state too
+    assert two.baseline("LQR", "bump").numbers["cost"] == one.baseline("LQR", "bump").numbers["cost"]
+    changed = study(p, {"bump": 0.9 * bump}, **kw)  # same name, other values: a new key
+    assert not any(r.cached for r in changed.baseline_results + changed.results)
+    spec_a, spec_b = (ProblemSpec.from_problem(problems.allen_cahn(n=10).at()), two.problem)
+    assert spec_a.dynamics == spec_b.dynamics and spec_a.fingerprint != spec_b.fingerprint
+    assert "fingerprint" not in as_dict(spec_b) and as_dict(spec_b)["dynamics"] == spec_b.dynamics

@@ -114,6 +114,17 @@ def test_a_second_run_comes_from_the_cache(user):
     assert json.loads((user.dir / "again.json").read_text()) == user.doc
 
 
+def test_another_out_directory_reuses_a_cache_passed_with_cache(user):
+    proc = _workbench("study", "my_pde.py:make_problem", "--initial-states", ":states", *ARGS,
+                      "--out", user.dir / "elsewhere", "--cache", user.out / "cache", "--jobs", 1,
+                      "--json", user.dir / "elsewhere.json", cwd=user.dir)
+    assert " 0 to run" in proc.stderr and not (user.dir / "elsewhere" / "cache").exists(), proc.stderr[-2000:]
+    assert json.loads((user.dir / "elsewhere.json").read_text())["rows"] == user.doc["rows"]
+    bad = _workbench("study", "my_pde.py:make_problem", *ARGS, "--cache", user.dir / "my_pde.py",
+                     cwd=user.dir, check=False)
+    assert bad.returncode == 2 and "--cache" in bad.stderr and "is a file, not a directory" in bad.stderr
+
+
 @pytest.fixture(scope="module")
 def problem_and_states(user):
     sys.path.insert(0, str(user.dir))

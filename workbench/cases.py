@@ -62,6 +62,9 @@ class StudyCase:
         Closed loops on ``[0, T]`` with ``problems.simulate(method=integrator, dt=dt,
         hold=hold)``.
     value_test : ValueTest or None
+    states : tuple of (name, digest)
+        The values of the initial and box states (``ProblemSpec.state_keys``), in the key
+        instead of the problem's whole set of initial states.
     """
 
     reduction: ReductionCase
@@ -72,6 +75,7 @@ class StudyCase:
     hold: float
     integrator: str
     value_test: ValueTest | None = None
+    states: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -95,6 +99,7 @@ class BaselineCase:
     controls: tuple = ()
     intervals: int = 0
     open_loop: Any = None  # workbench.OpenLoopSettings of the 'open_loop' row
+    states: tuple = ()  # (name, digest) of the initial state (ProblemSpec.state_keys)
 
 
 # -- runners (pure functions of a case; they run in worker processes) ----------------------

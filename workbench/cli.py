@@ -2,7 +2,7 @@
 
 ``study MODULE_OR_FILE:FUNCTION`` runs a study of any problem (a function returning a
 ``problems.Problem``; a shipped problem by its name); the paper commands run the paper's two
-experiments. Results are cached under ``OUT/cache`` (re-runs reuse them, an interrupted run
+experiments. Results are cached under ``OUT/cache`` or ``--cache DIR`` (re-runs reuse them, an interrupted run
 resumes); tables go to stdout and ``OUT``, progress to stderr. Paths are checked before
 anything is computed; bad arguments exit with status 2 and one line on stderr, Ctrl-C with
 status 130.
@@ -52,6 +52,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=pathlib.Path, default=None, help="output directory")
     p.add_argument("--json", type=pathlib.Path, default=None, metavar="PATH",
                    help="also write the result as JSON to PATH")
+    p.add_argument("--cache", type=pathlib.Path, default=None, metavar="DIR",
+                   help="cache directory (default OUT/cache); one directory shared by runs with "
+                        "other --out or initial states reuses their cases")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="worker processes of the embedded Dask cluster (default: the cores; 1: no cluster)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -284,16 +287,23 @@ def _jobs(args: argparse.Namespace) -> Any:
     return args.scheduler if args.scheduler is not None else args.jobs
 
 
-def _check_paths(out: pathlib.Path, json_path: pathlib.Path | None) -> None:
-    """One-line errors for an unusable --out or --json, before anything runs."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: is a file, not a directory")
+def _check_dir(flag: str, path: pathlib.Path) -> None:
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{flag} {path}: is a file, not a directory")
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsageError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise UsageError(f"--out {out}: the directory is not writable")
+        raise UsageError(f"{flag} {path}: cannot create the directory ({exc.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: the directory is not writable")
+
+
+def _check_paths(out: pathlib.Path, json_path: pathlib.Path | None,
+                 cache: pathlib.Path | None = None) -> None:
+    """One-line errors for an unusable --out, --cache or --json, before anything runs."""
+    _check_dir("--out", out)
+    if cache is not None:
+        _check_dir("--cache", cache)
     if json_path is None:
         return
     if json_path.is_dir():
@@ -350,19 +360,24 @@ def _try_write(what: str, path: pathlib.Path, write, progress, failed: list | No
         return False
 
 
-def _check_written(failed: list, out: pathlib.Path) -> None:
+def _check_written(failed: list, out: pathlib.Path, cache: pathlib.Path) -> None:
     if failed:
         raise _OutputError(
             f"{len(failed)} output(s) could not be written ({'; '.join(failed)}); the files "
             f"already in {out} are unchanged (writes are atomic) and the finished cases are in "
-            f"the cache {out / 'cache'} if it could be written: free space and run the same "
+            f"the cache {cache} if it could be written: free space and run the same "
             "command again")
 
 
-def _open_cache(out: pathlib.Path, progress):
+def _cache_dir(args, out: pathlib.Path) -> pathlib.Path:
+    """``--cache``, or ``OUT/cache``."""
+    return args.cache if getattr(args, "cache", None) is not None else out / "cache"
+
+
+def _open_cache(directory: pathlib.Path, progress):
     from .cache import Cache, CacheWarning
 
-    cache = Cache(out / "cache")
+    cache = Cache(directory)
     with warnings.catch_warnings():
         warnings.simplefilter("always", CacheWarning)
         scan = cache.scan()
@@ -389,7 +404,7 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
     ranks = ranks or StudySettings().reduction.ranks
     polynomial = _degree(args.degree, args.index_set, ranks)
     out = args.out or pathlib.Path("results") / f"study-{problem.name}"
-    _check_paths(out, args.json)
+    _check_paths(out, args.json, args.cache)
     progress = Progress(not args.no_progress)
     with _usage():
         table = _hjb_table(args, ranks, grid, polynomial)
@@ -410,7 +425,7 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
         # the checks of study() run before its sweep: the dry run raises what a real one would
         study(problem, states, **choices, settings=base, cache=None, jobs=jobs, progress=progress,
               dry_run=True)
-    cache = _open_cache(out, progress)
+    cache = _open_cache(_cache_dir(args, out), progress)
     result = study(problem, states, **choices, settings=base, cache=cache, jobs=jobs,
                    progress=progress)
     doc = result.to_json()
@@ -427,7 +442,7 @@ def run_study(args: argparse.Namespace, *, stdout=None) -> dict:
                lambda: write_study_report(result, out, figures=figures, command=command), progress,
                failed)
     print(study_markdown(result), file=stdout)
-    _check_written(failed, out)
+    _check_written(failed, out, _cache_dir(args, out))
     progress(f"[study] report: {out / 'report.md'} ({result.seconds:.0f} s)")
     if result.failures:
         from .sweep import SweepError
@@ -453,9 +468,9 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         s1 = table1_settings(args.quick, solver=args.solver, minimizer=args.minimizer)
         s2 = table2_settings(args.quick, solver=args.solver, minimizer=args.minimizer)
     out = args.out or pathlib.Path("results/quick" if args.quick else "results")
-    _check_paths(out, args.json)
+    _check_paths(out, args.json, args.cache)
     progress = Progress(not args.no_progress)
-    cache = _open_cache(out, progress)
+    cache = _open_cache(_cache_dir(args, out), progress)
     cmd = args.command
     docs: dict = {}
     timings: dict = {}
@@ -530,7 +545,7 @@ def run(args: argparse.Namespace, *, stdout=None) -> dict:
         doc = docs[single[cmd]] if cmd in single else [
             docs[k] for k in ("table1", "table2", "validation") if k in docs]
         _try_write("the JSON", args.json, lambda: _write_json(args.json, doc), progress, failed)
-    _check_written(failed, out)
+    _check_written(failed, out, _cache_dir(args, out))
     return docs
 
 

@@ -8,8 +8,9 @@ container of :func:`problems.save`: its expressions and parameters as one serial
 parameters and mesh as JSON). A worker rebuilds the problem with
 :func:`problems.io.problem_from_state` (the same operations in the same order, so the same
 numbers to the last bit). The fingerprint is :func:`problems.container.content_digest` of that
-content: a case's cache key changes exactly when its problem does, whether the problem is
-shipped or a user's, parametric or not. Nothing is pickled: the payload is the container's
+content; the key is the digest without the initial states (``dynamics``) and each case adds
+the digests of the states it uses: a case's cache key changes exactly when its problem or its
+own states do, whether the problem is shipped or a user's, parametric or not. Nothing is pickled: the payload is the container's
 bytes, and a rebuild checks them against the fingerprint.
 """
 
@@ -46,15 +47,34 @@ class ProblemSpec:
     name : str
         ``problem.name``.
     fingerprint : str
-        SHA-256 (hex) of the problem's content, :func:`problems.container.content_digest`.
+        SHA-256 (hex) of the problem's content, :func:`problems.container.content_digest`
+        (identifies the payload; not part of a case's key).
     payload : bytes
         The problem's container (the bytes :func:`problems.save` writes); not part of the
         case's identity (``metadata key=False``).
+    dynamics : str
+        The digest of the content without the initial states: the key. A case keys the
+        states it uses itself (:meth:`state_keys`), so a study with another set of initial
+        states reuses every case whose own states did not change. Default: the fingerprint.
+    states : tuple of (name, digest)
+        SHA-256 of each initial state's values (not part of the key).
     """
 
     name: str
-    fingerprint: str
+    fingerprint: str = field(metadata={"key": False})
     payload: bytes = field(default=b"", repr=False, compare=False, metadata={"key": False})
+    dynamics: str = ""
+    states: tuple = field(default=(), repr=False, compare=False, metadata={"key": False})
+
+    def __post_init__(self) -> None:
+        if not self.dynamics:
+            object.__setattr__(self, "dynamics", self.fingerprint)
+
+    def state_keys(self, names: Any) -> tuple:
+        """``((name, digest), ...)`` of the initial states ``names`` (a case's own states, in
+        its key); empty for a spec made without a problem."""
+        known = dict(self.states)
+        return tuple((n, known[n]) for n in names if n in known)
 
     @classmethod
     def from_problem(cls, problem: Any) -> "ProblemSpec":
@@ -66,10 +86,19 @@ class ProblemSpec:
 
         if not isinstance(problem, problems.Problem):
             raise TypeError(f"problem must be a problems.Problem, got {type(problem).__name__}")
+        import hashlib
+
+        import numpy as np
+
         meta, arrays = problem_state(problem, mesh=True)
         fingerprint = content_digest(_KIND, meta, arrays)
+        dynamics = content_digest(_KIND, {k: v for k, v in meta.items() if k != "initial_states"},
+                                  {k: v for k, v in arrays.items() if not k.startswith("x0_")})
+        states = tuple((k, hashlib.sha256(np.ascontiguousarray(x, dtype=float).tobytes()).hexdigest())
+                       for k, x in problem.initial_states.items())
         _remember(fingerprint, problem)
-        return cls(name=problem.name, fingerprint=fingerprint, payload=container_bytes(_KIND, meta, arrays))
+        return cls(name=problem.name, fingerprint=fingerprint, payload=container_bytes(_KIND, meta, arrays),
+                   dynamics=dynamics, states=states)
 
     def content(self) -> tuple[dict, dict]:
         """``(meta, arrays)`` of the payload (:func:`problems.io.problem_state`), checked

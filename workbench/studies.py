@@ -138,17 +138,16 @@ class StudySettings:
         if r.box == "trajectories" and not box_states:
             raise ValueError("box='trajectories' spans the closed loops from the initial states; "
                              "pass initial_states or use box='paper'")
-        return [
-            StudyCase(
-                reduction=r.case(problem, m, k),
-                initial_states=self.initial_states + (self.figure_states if (m, k) in self.figure_cases else ()),
-                box_states=box_states if r.box == "trajectories" else (),
-                T=self.T, dt=self.dt, hold=self.hold, integrator=self.integrator,
-                value_test=self.value_test,
-            )
-            for m in r.methods
-            for k in r.ranks
-        ]
+        boxed = box_states if r.box == "trajectories" else ()
+        out = []
+        for m in r.methods:
+            for k in r.ranks:
+                states = self.initial_states + (self.figure_states if (m, k) in self.figure_cases else ())
+                out.append(StudyCase(
+                    reduction=r.case(problem, m, k), initial_states=states, box_states=boxed,
+                    T=self.T, dt=self.dt, hold=self.hold, integrator=self.integrator,
+                    value_test=self.value_test, states=problem.state_keys(dict.fromkeys(states + boxed))))
+        return out
 
     def baseline_cases(self, problem: ProblemSpec) -> list[BaselineCase]:
         """The open-loop optimum per initial state (slowest, first), LQR and uncontrolled
@@ -157,13 +156,13 @@ class StudySettings:
         out = []
         if "open_loop" in self.baselines:
             out += [BaselineCase(baseline="open_loop", initial_state=s, intervals=self.intervals,
-                                 open_loop=self.open_loop, **common)
+                                 open_loop=self.open_loop, states=problem.state_keys((s,)), **common)
                     for s in self.initial_states]
         states = self.initial_states + self.figure_states
-        out += [BaselineCase(baseline=b, initial_state=s, **common)
+        out += [BaselineCase(baseline=b, initial_state=s, states=problem.state_keys((s,)), **common)
                 for b in ("LQR", "uncontrolled") if b in self.baselines for s in states]
         if "LQR_snapped" in self.baselines:
-            out += [BaselineCase(baseline="LQR_snapped", initial_state=s,
+            out += [BaselineCase(baseline="LQR_snapped", initial_state=s, states=problem.state_keys((s,)),
                                  controls=self.reduction.controls, **common)
                     for s in self.initial_states]
         return out
