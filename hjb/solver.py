@@ -71,6 +71,9 @@ REBUILD_PRODUCTS = 60
 WARMUP_TOL = 1e-2
 # Failed policy evaluations repaired by value iteration before value iteration finishes.
 MAX_RESTARTS = 3
+#: Discount rates (fractions of max|f| / the box's width) of the policy iterations that give
+#: a discount-0 policy iteration its next start after an improper policy.
+DISCOUNT_STEPS = (1.0, 0.1, 0.01, 0.001)
 #: Steps without a residual below the first step's after which a cubic policy iteration
 #: restarts from the multilinear one's policy (:func:`_linear_start`).
 DIVERGE_STEPS = 6
@@ -128,6 +131,7 @@ class _Stage:
     pinned_control: int | None
     budget: _Budget
     window: int = 0  # control_window of the local improvements (0: every control)
+    rate: float = 1.0  # 1 / the box's crossing time, max|f| / max width (discounted warm start)
 
     @property
     def storage(self) -> str:
@@ -358,6 +362,23 @@ def _control_window(controls: np.ndarray, given: int | None) -> int:
     return w if 2 * w + 1 < K else 0
 
 
+def _trapped(P: sp.spmatrix, fixed: np.ndarray) -> int:
+    """Nodes from which the chain of ``P`` (rows: a node's interpolation weights at its
+    foot) never reaches a ``fixed`` node: for discount 0, an improper policy (infinite cost,
+    a singular evaluation). Breadth-first search backwards from the fixed nodes."""
+    from scipy.sparse.csgraph import breadth_first_order
+
+    N = P.shape[0]
+    if len(fixed) == 0:
+        return N
+    A = (P != 0).astype(np.int8).T.tocsr()  # j -> i where node i's foot uses node j
+    source = sp.csr_matrix((np.ones(len(fixed), dtype=np.int8), (np.zeros(len(fixed), dtype=np.int64),
+                            np.asarray(fixed, dtype=np.int64))), shape=(1, N))
+    G = sp.bmat([[A, sp.csr_matrix((N, 1), dtype=np.int8)], [source, None]], format="csr")
+    reached = breadth_first_order(G, N, directed=True, return_predecessors=False)
+    return N + 1 - len(reached)
+
+
 def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
                      target: float, preconditioner: Callable | None = None,
                      progress: "_Progress | None" = None
@@ -394,6 +415,13 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
         P = stage.interp.matrix(Y)
         for i in e:
             P.data[P.indptr[i]:P.indptr[i + 1]] = 0.0
+        if stage.beta == 1.0:
+            trapped = _trapped(P, e)
+            if trapped:
+                # Singular and inconsistent: sparse LU would return huge values whose
+                # residual relative to max|V| looks converged.
+                return (None, 0, f"improper policy: {trapped} nodes never reach the equilibrium",
+                        None)
         M = (sp.identity(N, format="csc") - stage.beta * P).tocsc()
         with warnings.catch_warnings():
             warnings.simplefilter("error", spla.MatrixRankWarning)
@@ -608,7 +636,8 @@ def solve(
     stage = _Stage(f=f, g=g, grid=grid, controls=controls, nodes=nodes, interp=interp, dt=dt,
                    discount=discount, scheme=scheme, beta=beta, feet=feet, costs=costs,
                    pinned=pinned, pinned_control=None if pinned is None else eq.control_index,
-                   budget=budget, window=_control_window(controls, settings.control_window))
+                   budget=budget, window=_control_window(controls, settings.control_window),
+                   rate=max(float(speed.max()) / float(np.max(np.subtract(grid.hi, grid.lo))), 1e-12))
     report = _Progress(progress, t0, method)
     setup = time.perf_counter() - t0 - t_steps
 
@@ -648,6 +677,8 @@ def solve(
                     "value iteration")
         if log.sweeps:
             how += f", {log.sweeps} value-iteration sweeps"
+        if log.discounted:
+            how += f"; {log.discounted}"
         if log.fallback:
             how += f"; {log.fallback}"
     else:
@@ -699,6 +730,8 @@ class _Log:
     stops: list = field(default_factory=list)  # (phase, status, text) of phases cut short
     stall: str = ""  # why value iteration gave up as stalled
     fallback: str = ""  # a diverging policy iteration restarted from the linear one's policy
+    discounted: str = ""  # an improper policy restarted from the discounted problem's policy
+    discounts: list = field(default_factory=list)  # the discount rates of those restarts
 
     def stop(self, phase: str, count: int, unit: str, status: str, residual: float,
              first: float = np.nan) -> None:
@@ -793,6 +826,30 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 log.per_solve.append(int(products))
             if products > REBUILD_PRODUCTS:
                 precond = None
+            if V_new is None and stage.beta == 1.0 and len(log.discounts) < len(DISCOUNT_STEPS):
+                # An improper policy (discount 0: some nodes never reach the equilibrium, e.g.
+                # a snapped LQR law that rounds to u = 0 near an unstable equilibrium). Policy
+                # iteration of the problem discounted at a fraction of the box's crossing rate
+                # is well posed from any policy; its policy is the next start, at a smaller
+                # discount each time one is still improper (value iteration instead would need
+                # about one sweep per dt of the time to reach the equilibrium).
+                rate = stage.rate * DISCOUNT_STEPS[len(log.discounts)]
+                log.discounts.append(rate)
+                log.discounted = (f"{note}: restarted from the policy of the problem discounted at "
+                                  f"rate {', then '.join(f'{r:.3g}' for r in log.discounts)} "
+                                  f"(max|f| / the box's width {stage.rate:.3g} times "
+                                  f"{', '.join(f'{r / stage.rate:g}' for r in log.discounts)})")
+                report(len(log.residuals), res, phase=phase + ": improper policy, discounted start")
+                warm = dataclasses.replace(stage, beta=math.exp(-rate * stage.dt), discount=rate)
+                V, policy = _policy_iteration(warm, policy, V, solver, max(tol, WARMUP_TOL), caps,
+                                              report, log)
+                if log.stops or log.steps >= cap_pi:
+                    return V, policy
+                precond, full, tighten, last_res, changed = None, True, 1.0, np.inf, True
+                res, first = np.inf, np.nan
+                best = (np.inf, V, policy, log.steps)
+                Y, c = stage.columns(policy)
+                continue
             if V_new is None:
                 # An improper policy (discount 0: some nodes never reach the equilibrium).
                 # Value iteration from the last finite values repairs it.

@@ -52,3 +52,37 @@ def test_the_linear_scheme_converges_without_a_fallback(reduced):
     sol = hjb.solve(red.model.f, red.model.g, grid, U, discount=red.problem.discount,
                     settings=hjb.GridSettings(interpolation="linear", progress=False))
     assert sol.converged and "no progress" not in sol.message and sol.iterations <= 20
+
+
+def test_an_improper_policy_is_never_taken_for_a_converged_solution():
+    """1-D LQ, f = x/2 + u, discount 0, 21 controls on [-3, 3]: the snapped LQR start rounds to
+    u = 0 near the unstable origin, an improper policy (nodes that never reach it). Sparse LU
+    of its singular system returned values ~1e15 whose residual relative to max|V| looked
+    converged ('converged', error 2.7e15 at 201 nodes). Now the evaluation detects it, the
+    discounted problem's policy is the next start, and the values are those of x'Px up to
+    the control set's rounding (and to 5e-4 with 301 controls)."""
+    from hjb.testing import linear_quadratic
+
+    lq = linear_quadratic([[0.5]], [[1.0]], [[1.0]], [[1.0]])
+    grid = hjb.Grid.uniform([-1.0], [1.0], (201,))
+    X = np.array([[-0.6], [-0.4], [0.4], [0.6]])
+    for interpolation in ("linear", "cubic"):
+        sol = hjb.solve(lq.f, lq.g, grid, hjb.control_grid((-3.0, 3.0, 21)),
+                        settings=hjb.GridSettings(interpolation=interpolation, progress=False))
+        assert sol.converged and "improper policy" in sol.message, sol.message
+        assert np.max(np.abs(sol.value(X) / lq.value(X) - 1)) < 0.12
+    fine = hjb.solve(lq.f, lq.g, grid, hjb.control_grid((-3.0, 3.0, 301)), settings=hjb.GridSettings(progress=False))
+    assert fine.converged and np.max(np.abs(fine.value(X) / lq.value(X) - 1)) < 1e-3
+
+
+def test_trapped_counts_the_nodes_that_never_reach_a_fixed_node():
+    import scipy.sparse as sp
+
+    from hjb.solver import _trapped
+
+    # 0 <- 1 <- 2, and 3 <-> 4 a closed class
+    P = sp.csr_matrix(np.array([[0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [0, 0.5, 0.5, 0, 0],
+                                [0, 0, 0, 0, 1.0], [0, 0, 0, 1.0, 0]]))
+    assert _trapped(P, np.array([0])) == 2
+    assert _trapped(P, np.array([0, 3])) == 0
+    assert _trapped(P, np.array([], dtype=np.int64)) == 5

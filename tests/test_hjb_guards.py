@@ -42,16 +42,16 @@ def test_blowup_problem_converges_on_a_small_box():
 
 
 def test_blowup_on_too_large_box_stops_at_max_iterations_with_the_phase():
+    # the snapped LQR start is improper: the discounted starts take the 5 steps
     with pytest.warns(hjb.ConvergenceWarning,
-                      match=r"repair value iteration stopped after 5 sweeps \(max_iterations=5\)"):
+                      match=r"policy iteration stopped after 5 steps \(max_iterations=5\)"):
         sol = hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
                         settings=hjb.GridSettings(max_iterations=5, progress=False))
     assert not sol.converged and sol.status == "max_iterations"
-    assert sol.phase == "repair value iteration" and sol.phase in sol.message
+    assert sol.phase == "policy iteration" and sol.phase in sol.message
+    assert "improper policy" in sol.message and "discounted at rate" in sol.message
     assert "no progress" in sol.message and "shrink it" in sol.message
-    # every phase within max_iterations: 4 repairs of at most 5 sweeps, no PI step finished
-    assert sol.iterations <= (solver.MAX_RESTARTS + 1) * 5
-    assert np.all(np.isfinite(sol.values))
+    assert sol.iterations <= 5 and np.all(np.isfinite(sol.values))
 
 
 @pytest.mark.parametrize("method, phase", [("policy", "repair value iteration"),
@@ -104,7 +104,7 @@ def test_progress_false_silences_progress_but_not_the_warning(capsys, monkeypatc
     with pytest.warns(hjb.ConvergenceWarning, match="not converged"):
         hjb.solve(_blowup_f, _blowup_g, _blowup_grid(12.0), BLOWUP_CONTROLS,
                   settings=hjb.GridSettings(max_iterations=3, progress=True))
-    assert "repair value iteration: iteration" in capsys.readouterr().err
+    assert "improper policy, discounted start: iteration" in capsys.readouterr().err
 
 
 def test_warmup_is_bounded_by_max_iterations_and_hands_over():
@@ -121,16 +121,15 @@ def test_warmup_is_bounded_by_max_iterations_and_hands_over():
                     settings=hjb.GridSettings(max_iterations=10, progress=False))
     assert sol.converged and "the policy of 10 value-iteration sweeps" in sol.message
     assert np.abs(sol.values - ref.values).max() < 1e-8 * np.abs(ref.values).max()
-    # On the blow-up box (no LQR policy either: g has no u term) the warm-up is cut short,
-    # and the message names it as well as the phase that ended the solve.
-    with pytest.warns(hjb.ConvergenceWarning, match="warm-up value iteration stopped after 3 "
-                                                    r"sweeps \(max_iterations=3\)"):
-        sol = hjb.solve(_blowup_f, lambda X, U: (X**2).sum(axis=1), _blowup_grid(12.0),
-                        BLOWUP_CONTROLS,
-                        settings=hjb.GridSettings(max_iterations=3, progress=False))
-    assert not sol.converged and sol.phase != "warm-up value iteration"
-    assert sol.message.startswith(f"not converged: {sol.phase} stopped after 3 ")
-    assert sol.iterations <= 3 * (solver.MAX_RESTARTS + 3)
+    # On the blow-up box (no LQR policy either: g has no u term) the warm-up is cut short
+    # and hands an improper policy over; the discounted start makes it proper and policy
+    # iteration reaches a fixed point (with the default caps the warm-up itself diverges
+    # there and the solve stops as stalled, test_blowup_with_the_default_caps_stops_as_stalled).
+    sol = hjb.solve(_blowup_f, lambda X, U: (X**2).sum(axis=1), _blowup_grid(12.0), BLOWUP_CONTROLS,
+                    settings=hjb.GridSettings(max_iterations=3, progress=False))
+    assert sol.converged and sol.residual <= sol.tol and "the policy of 3 value-iteration sweeps" in sol.message
+    assert "improper policy" in sol.message and "discounted at rate" in sol.message
+    assert sol.iterations <= 3 * (solver.MAX_RESTARTS + 3) and np.all(np.isfinite(sol.values))
 
 
 def test_time_limit_during_setup_gives_nan_values():
@@ -390,7 +389,7 @@ def test_recompute_with_discount_zero_and_repairs_matches_stored(monkeypatch):
                   settings=hjb.GridSettings(progress=False, storage="stored"))
     b = hjb.solve(p.f, p.g, grid, controls,
                   settings=hjb.GridSettings(progress=False, storage="recompute"))
-    assert a.converged and "repaired" in a.message
+    assert a.converged and "improper policy" in a.message and "discounted at rate" in a.message
     np.testing.assert_array_equal(a.values, b.values)
     assert b.message == a.message
 

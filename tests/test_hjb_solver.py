@@ -187,9 +187,10 @@ def test_double_integrator_with_two_dimensional_controls():
     assert errs[1] < 1e-2 and errs[0] / errs[1] > 3.0, errs
 
 
-def test_improper_initial_policy_is_repaired_by_value_iteration():
+def test_improper_initial_policy_is_repaired():
     # With coarse controls the snapped LQR policy is 0 near the x1 axis, where x' = 0 at a
-    # positive cost: policy evaluation is singular for discount 0.
+    # positive cost: policy evaluation is singular for discount 0. The discounted problem's
+    # policy (or value iteration) gives the next start.
     p, umax = _double_integrator()
     controls = hjb.control_grid((-umax[0], umax[0], 21), (-umax[1], umax[1], 21))
     grid = hjb.Grid.uniform([-1, -1], [1, 1], [33, 33])
@@ -197,7 +198,8 @@ def test_improper_initial_policy_is_repaired_by_value_iteration():
         sol = hjb.solve(p.f, p.g, grid, controls, discount=0.0,
                         settings=hjb.GridSettings(progress=False, evaluation=evaluation))
         assert sol.converged, sol.message
-        assert "repaired by value iteration" in sol.message and "improper" in sol.message
+        assert "improper" in sol.message and ("repaired by value iteration" in sol.message
+                                              or "discounted at rate" in sol.message)
         assert np.all(np.isfinite(sol.values))
         X = np.random.default_rng(2).uniform(-0.5, 0.5, (100, 2))
         assert np.abs(sol.value(X) - p.value(X)).max() < 0.05 * p.value(X).max()
