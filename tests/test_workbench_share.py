@@ -79,3 +79,16 @@ def test_a_sweep_runs_shared_cases_as_one_task_and_caches_each(cases, tmp_path, 
     # without share every case solves its own HJB
     run_cases("t", order, run_any, cache=None, jobs=1, progress=False)
     assert len(calls) == 2 + 4
+
+
+def test_a_sweep_shows_feedbacks_before_the_open_loop_optima():
+    from workbench.paper.settings import table2_problem, table2_settings
+    from workbench.studies import FEEDBACKS_FIRST
+
+    s = table2_settings(quick=True)
+    spec = ProblemSpec.from_problem(table2_problem())
+    order = sweep_order(s.cases(spec) + s.baseline_cases(spec))
+    kinds = [getattr(c, "baseline", "hjb") for c in order]
+    assert kinds[:FEEDBACKS_FIRST] == ["hjb"] * FEEDBACKS_FIRST
+    assert kinds[FEEDBACKS_FIRST:FEEDBACKS_FIRST + 2] == ["open_loop", "open_loop"]
+    assert [c.reduction.rank for c in order[:FEEDBACKS_FIRST]] == [4, 4]  # the largest first

@@ -177,13 +177,20 @@ def work(case: Any) -> float:
     return float(case.size)
 
 
+#: HJB cases run before the open-loop optima (one per worker of a two-core machine), so that
+#: a sweep shows feedbacks first and a slow optimum never holds them back.
+FEEDBACKS_FIRST = 2
+
+
 def sweep_order(cases: Sequence[Any]) -> list:
-    """Open-loop optima first (the slowest), then HJB cases by :func:`work`, then the rest;
-    identical cases once."""
+    """The largest :data:`FEEDBACKS_FIRST` HJB cases (by :func:`work`), then the open-loop
+    optima (the slowest baselines), the other HJB cases by work, then the rest; identical
+    cases once."""
     opt = [c for c in cases if isinstance(c, BaselineCase) and c.baseline == "open_loop"]
     hjb_cases = sorted((c for c in cases if isinstance(c, StudyCase)), key=lambda c: -work(c.reduction))
     rest = [c for c in cases if c not in opt and not isinstance(c, StudyCase)]
-    return list(dict.fromkeys(opt + hjb_cases + rest))
+    first = hjb_cases[:FEEDBACKS_FIRST]
+    return list(dict.fromkeys(first + opt + hjb_cases[FEEDBACKS_FIRST:] + rest))
 
 
 # -- the result --------------------------------------------------------------------------
