@@ -3,6 +3,7 @@ import pathlib
 import runpy
 
 import jupytext
+import numpy as np
 import pytest
 
 import problems
@@ -14,7 +15,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
 
 def test_the_notebooks_are_jupytext_percent_files():
     assert [p.name for p in NOTEBOOKS] == ["01_quickstart.py", "02_linear_example.py", "03_burgers.py",
-                                           "04_study.py"]
+                                           "04_study.py", "05_fem.py"]
     for path in NOTEBOOKS:
         nb = jupytext.read(path)
         assert nb.metadata["jupytext"]["text_representation"]["format_name"] == "percent"
@@ -59,3 +60,15 @@ def test_study_notebook_studies_a_problem_that_is_not_shipped(run):
     assert res.name == ns["p"].name and res.name not in PROBLEMS
     assert list(ns["doc"]["rows"]["Ricc"]) == ["hump", "front"]
     assert not res.gaps.bugs and len(ns["findings"](res)) >= 5
+
+
+@pytest.mark.slow
+def test_fem_notebook_controls_the_finite_element_model(run):
+    ns = run("05_fem.py")
+    p, basis = ns["p"], ns["basis"]
+    assert p.mass is not None and p.n == ns["room"].n
+    np.testing.assert_allclose(basis.W_rhs.T @ (p.mass @ basis.V), np.eye(basis.rank), atol=1e-10)
+    assert ns["sol"].converged and ns["closed"].cost < ns["uncontrolled"].cost
+    assert ns["outside"] <= 0.1
+    for name in ("fem_domain.png", "fem_state.png", "fem_control.png"):
+        assert pathlib.Path(name).stat().st_size > 1000
