@@ -112,6 +112,9 @@ class FESpace:
         if self.refine > 9:
             raise ValueError(f"refine={self.refine} gives more than 10^6 triangles; pass refine <= 9")
         object.__setattr__(self, "n", int(self.free.size))
+        if self.n < 2:
+            raise ValueError(f"FESpace({self.domain!r}, refine={self.refine}, boundary={self.boundary!r}) "
+                             f"has {self.n} free degrees of freedom; pass a larger refine")
 
     # -- scikit-fem objects ---------------------------------------------------------------
     @cached_property
@@ -190,7 +193,12 @@ class FESpace:
         """``int (b . grad phi_j) phi_i`` for a constant velocity ``b``, shape (n, n)."""
         from skfem import BilinearForm
 
-        bx, by = (float(v) for v in velocity)
+        try:
+            bx, by = (float(v) for v in velocity)
+        except (TypeError, ValueError):
+            raise ValueError(f"velocity={velocity!r} must be two numbers (bx, by)") from None
+        if not (np.isfinite(bx) and np.isfinite(by)):
+            raise ValueError(f"velocity={velocity!r} must be finite")
         form = BilinearForm(lambda u, v, w: (bx * u.grad[0] + by * u.grad[1]) * v)
         return self._restrict(form.assemble(self.basis))
 
@@ -221,7 +229,12 @@ class FESpace:
     def interpolate(self, function: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
         """Nodal values ``function(x, y)`` at the free degrees of freedom, shape (n,)."""
         x, y = self.nodes.T
-        return np.asarray(function(x, y), dtype=float).reshape(self.n)
+        values = np.asarray(function(x, y), dtype=float)
+        if values.size != self.n:
+            raise ValueError(f"function(x, y) returned {values.size} values (shape {values.shape}) at "
+                             f"the {self.n} free nodes; return one value per node (x, y of shape "
+                             f"({self.n},))")
+        return values.reshape(self.n)
 
     def group_nonlinearity(self, state: Any, nonlinearity: Callable[[Any], Any]) -> Any:
         """``M N(y)``: the nonlinearity applied to the nodal values, tested with the mass.
@@ -236,7 +249,15 @@ class FESpace:
         -------
         casadi.SX, shape (n, 1)
         """
-        return ca.mtimes(_to_dm(self._mass), nonlinearity(state))
+        if not callable(nonlinearity):
+            raise TypeError(f"the nonlinearity (reaction) must be a callable w -> N(w), got "
+                            f"{type(nonlinearity).__name__} {nonlinearity!r}; e.g. lambda w: w - w**3")
+        value = nonlinearity(state)
+        if not hasattr(value, "shape") or tuple(value.shape) != tuple(state.shape):
+            raise ValueError(f"the nonlinearity (reaction) must act elementwise, returning the "
+                             f"state's shape {tuple(state.shape)}, got "
+                             f"{tuple(getattr(value, 'shape', ())) or type(value).__name__}")
+        return ca.mtimes(_to_dm(self._mass), value)
 
     def dirichlet_eigenvalues(self, k: int = 6) -> np.ndarray:
         """The ``k`` smallest eigenvalues of ``K x = mu M x`` (the Laplacian's), increasing."""
@@ -300,12 +321,24 @@ def fem_problem(
     Problem
         With ``mass`` the space's mass matrix and ``mesh`` the space.
     """
+    if not isinstance(space, FESpace):
+        raise TypeError(f"space must be a problems.fem.FESpace, got {type(space).__name__} {space!r}; "
+                        "e.g. FESpace('lshape', 5)")
     if not (isinstance(nu, (int, float)) and np.isfinite(nu) and nu > 0):
         raise ValueError(f"nu={nu!r} must be a positive number")
     if not control_regions:
         raise ValueError("control_regions is empty; pass at least one region to control")
     kind = {"MX": ca.MX, "SX": ca.SX}[check_choice("symbols", symbols, SYMBOLS)]
-    output_weight, control_weight = (float(v) for v in weights)
+    try:
+        output_weight, control_weight = (float(v) for v in weights)
+    except (TypeError, ValueError):
+        raise ValueError(f"weights={weights!r} must be two numbers (output_weight, control_weight)") from None
+    if not (np.isfinite(output_weight) and output_weight >= 0):
+        raise ValueError(f"weights={weights!r}: the output weight must be finite and >= 0 (the cost "
+                         "must be bounded below)")
+    if not (np.isfinite(control_weight) and control_weight > 0):
+        raise ValueError(f"weights={weights!r}: the control weight must be finite and > 0 (R positive "
+                         "definite, as the Riccati basis and the LQR reference need)")
     n = space.n
     w = kind.sym("w", n)
     u = kind.sym("u", len(control_regions))

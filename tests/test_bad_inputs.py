@@ -205,6 +205,20 @@ def _paper_scheme_at_the_cap(o):
     return _solve(o, scheme="euler", interpolation="linear", dt=9.9 * ref.dt / ref.courant)
 
 
+def _fem_space(**kw):
+    import problems.fem
+
+    return problems.fem.FESpace(**dict(dict(domain="lshape", refine=2), **kw))
+
+
+def _fem(**kw):
+    import problems.fem
+
+    good = dict(nu=0.08, reaction=lambda w: w - w**3, control_regions=(((-0.8, -0.4), (-0.8, -0.4)),),
+                output_region=((-0.8, -0.4), (0.4, 0.8)), control_bounds=(-5.0, 5.0))
+    return problems.fem.fem_problem(_fem_space(), **dict(good, **kw))
+
+
 # ----- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bad:
@@ -538,6 +552,27 @@ CASES = [
         r"ranks must be distinct, got \(2, 2\)"),
     Bad("ReductionSettings hjb=(rank, solver) unpaired", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=(1, workbench.GridHJB(9))), TypeError, r"hjb as a sequence must hold \(rank, solver\) pairs"),
+    # -- finite-element problems (problems.fem): 31 inputs fuzzed, these were accepted or unclear
+    Bad("FESpace with no free nodes", lambda o: _fem_space(refine=0), ValueError,
+        r"FESpace\('lshape', refine=0, boundary='dirichlet'\) has 0 free degrees of freedom; pass a larger refine"),
+    Bad("fem_problem negative output weight", lambda o: _fem(weights=(-1.0, 0.01)), ValueError,
+        r"weights=\(-1.0, 0.01\): the output weight must be finite and >= 0"),
+    Bad("fem_problem zero control weight", lambda o: _fem(weights=(10.0, 0.0)), ValueError,
+        r"the control weight must be finite and > 0"),
+    Bad("fem_problem three weights", lambda o: _fem(weights=(1.0, 2.0, 3.0)), ValueError,
+        r"weights=\(1.0, 2.0, 3.0\) must be two numbers"),
+    Bad("fem_problem NaN velocity", lambda o: _fem(velocity=(np.nan, 0.0)), ValueError,
+        r"velocity=\(nan, 0.0\) must be finite"),
+    Bad("fem_problem one velocity", lambda o: _fem(velocity=(1.0,)), ValueError,
+        r"velocity=\(1.0,\) must be two numbers \(bx, by\)"),
+    Bad("fem_problem reaction not elementwise", lambda o: _fem(reaction=lambda w: w[0]), ValueError,
+        r"the nonlinearity \(reaction\) must act elementwise, returning the state's shape \(33, 1\)"),
+    Bad("fem_problem reaction not callable", lambda o: _fem(reaction=3.0), TypeError,
+        r"the nonlinearity \(reaction\) must be a callable"),
+    Bad("fem_problem initial state of the wrong size", lambda o: _fem(initial_states={"a": lambda x, y: np.ones(3)}),
+        ValueError, r"function\(x, y\) returned 3 values \(shape \(3,\)\) at the 33 free nodes"),
+    Bad("fem_problem space a string", lambda o: problems.fem.fem_problem("lshape", nu=0.1, control_regions=(
+        ((-0.8, -0.4), (-0.8, -0.4)),)), TypeError, r"space must be a problems.fem.FESpace, got str 'lshape'"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),
