@@ -34,10 +34,11 @@ _Symbolic = (ca.SX, ca.MX)
 #: State dimension from which :meth:`Problem.linearize` returns a sparse ``A`` by default
 #: (and :mod:`reduction`'s ``solver='auto'`` switches to the low-rank Lyapunov and Riccati
 #: solvers). Measured by ``benchmarks/bench_lowrank.py`` (its ``threshold`` rows): the
-#: low-rank path is already faster from n of about 150 (Riccati) and 250 (Lyapunov) on, but
-#: below 500 the dense path still takes seconds and handles every cost (full-rank ``Q``,
-#: cross terms ``S``, the full ``P``); above, its O(n^3) time and O(n^2) memory dominate.
-SPARSE_MIN_N = 500
+#: low-rank path is already faster from n of about 150 (Riccati) and 250 (Lyapunov) on; the
+#: dense path handles every cost (full-rank ``Q``, cross terms ``S``, the full ``P``) but its
+#: O(n^3) time dominates soon after: at n = 400 (2-D Allen-Cahn, 20 x 20) one dense CARE (QZ
+#: of 800 x 800) took 17 s against 1.8 s low-rank, and a study case 86 s against 11 s.
+SPARSE_MIN_N = 256
 
 # A sparse linearization holds Q as a LowRankSymmetric if its numerical rank is below this.
 _Q_MAX_RANK = 64
