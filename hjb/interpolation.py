@@ -160,7 +160,8 @@ def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv
     for p in range(start, stop):
         first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
         if deriv_axis >= 0:
-            w[deriv_axis, :] = dw[deriv_axis, :]
+            for k in range(width):  # a loop: a slice assignment costs seconds of compile
+                w[deriv_axis, k] = dw[deriv_axis, k]
         out[p] = _contract(values, first, offsets, w, width, buf)
 
 
