@@ -21,6 +21,8 @@ coordinate gives NaN (value, gradient, matrix row), never a read outside the val
 
 from __future__ import annotations
 
+import functools
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -148,8 +150,8 @@ def _expand(w, naxes, width, wexp):
             count *= 2
 
 
-# Each kernel: a serial "block" over points [start, stop) and a parallel driver over blocks.
-@nb.njit(cache=True)
+# Each kernel is a "block" over points [start, stop); :func:`_launch` runs blocks on threads.
+@nb.njit(cache=True, nogil=True)
 def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
                     start, stop):
     # deriv_axis >= 0: partial derivative of the interpolant on that axis.
@@ -165,16 +167,7 @@ def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv
         out[p] = _contract(values, first, offsets, w, width, buf)
 
 
-@nb.njit(cache=True, parallel=True)
-def _evaluate_parallel(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                       nblocks):
-    n = X.shape[0]
-    for blk in nb.prange(nblocks):
-        _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                        blk * n // nblocks, (blk + 1) * n // nblocks)
-
-
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, start, stop):
     # Rows of the interpolation matrix: node first + offsets[c], weight prod_d w[d, digit_d(c)].
     l = X.shape[1]
@@ -188,14 +181,6 @@ def _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights
         for c in range(nstencil):
             cols[p, c] = first + offsets[c]
             weights[p, c] = wexp[c]
-
-
-@nb.njit(cache=True, parallel=True)
-def _stencils_parallel(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, nblocks):
-    n = X.shape[0]
-    for blk in nb.prange(nblocks):
-        _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights,
-                        blk * n // nblocks, (blk + 1) * n // nblocks)
 
 
 @nb.njit(cache=True, inline="always", fastmath={"contract"})
@@ -234,7 +219,7 @@ def _axis_weights_only(x, lo, inv_dx, n, width, w):
     return base
 
 
-@nb.njit(cache=True, fastmath={"contract", "reassoc"})
+@nb.njit(cache=True, nogil=True, fastmath={"contract", "reassoc"})
 def _min_block(values, feet, costs, beta, geometry, current, window, out, start, stop):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
@@ -308,27 +293,36 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
         argmin[i] = kbest
 
 
-@nb.njit(cache=True, parallel=True)
-def _min_parallel(values, feet, costs, beta, geometry, current, window, out, nblocks):
-    n = feet.shape[0]
-    for blk in nb.prange(nblocks):
-        _min_block(values, feet, costs, beta, geometry, current, window, out,
-                   blk * n // nblocks, (blk + 1) * n // nblocks)
-
-
-# Below this many stencil-point operations a kernel runs serially: launching the thread
-# pool costs ~20 us on an idle machine and milliseconds on a busy one.
+# Below this many stencil-point operations a kernel runs serially: handing blocks to the
+# thread pool costs tens of microseconds on an idle machine and milliseconds on a busy one.
 PARALLEL_WORK = 1 << 20
+# Blocks per thread: the pool's queue balances them when a core is shared with other jobs.
+BLOCKS_PER_THREAD = 16
 
 
-def _launch(block, parallel, n: int, work: int, *args) -> None:
+@functools.lru_cache(maxsize=None)
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="hjb-kernel")
+
+
+def _launch(block, n: int, work: int, *args) -> None:
+    """``block(*args, start, stop)`` over ``[0, n)``: one call, or blocks on threads.
+
+    The kernels release the GIL (``nogil``), so ``numba.get_num_threads()`` Python threads
+    run them in parallel; no ``parallel=True`` driver is compiled (each cost seconds in a
+    fresh numba cache). Each point is computed by one call whatever the blocks, so the
+    values do not depend on the thread count.
+    """
     if n == 0:
         return
     threads = nb.get_num_threads()
-    if threads > 1 and work >= PARALLEL_WORK:
-        parallel(*args, max(1, min(n, 16 * threads)))
-    else:
+    if threads <= 1 or work < PARALLEL_WORK:
         block(*args, 0, n)
+        return
+    nblocks = max(1, min(n, BLOCKS_PER_THREAD * threads))
+    bounds = [(b * n // nblocks, (b + 1) * n // nblocks) for b in range(nblocks)]
+    for future in [_pool(threads).submit(block, *args, a, b) for a, b in bounds]:
+        future.result()
 
 
 @dataclass(frozen=True)
@@ -410,7 +404,7 @@ class Interpolator:
         """Interpolant at points ``X`` (n, l) -> (n,)."""
         v, X = self._values(values), self._points(X)
         out = np.empty(X.shape[0])
-        _launch(_evaluate_block, _evaluate_parallel, X.shape[0], X.shape[0] * self.stencil_size,
+        _launch(_evaluate_block, X.shape[0], X.shape[0] * self.stencil_size,
                 v, X, *self._args, -1, out)
         return out
 
@@ -424,7 +418,7 @@ class Interpolator:
         out = np.empty(X.shape)
         for d in range(self.grid.ndim):
             col = np.empty(X.shape[0])
-            _launch(_evaluate_block, _evaluate_parallel, X.shape[0],
+            _launch(_evaluate_block, X.shape[0],
                     X.shape[0] * self.stencil_size, v, X, *self._args, d, col)
             out[:, d] = col
         return out
@@ -435,7 +429,7 @@ class Interpolator:
         n, ns = X.shape[0], self.stencil_size
         cols = np.empty((n, ns), dtype=np.int32 if self.grid.size < 2**31 else np.int64)
         weights = np.empty((n, ns))
-        _launch(_stencils_block, _stencils_parallel, n, n * ns, X, *self._args, cols, weights)
+        _launch(_stencils_block, n, n * ns, X, *self._args, cols, weights)
         indptr = np.arange(0, n * ns + 1, ns, dtype=np.int32 if n * ns < 2**31 else np.int64)
         return sp.csr_matrix((weights.ravel(), cols.ravel(), indptr), shape=(n, self.grid.size))
 
@@ -450,7 +444,7 @@ class Interpolator:
 
         def apply(values: np.ndarray) -> np.ndarray:
             out = np.empty(n)
-            _launch(_evaluate_block, _evaluate_parallel, n, work,
+            _launch(_evaluate_block, n, work,
                     np.ascontiguousarray(values, dtype=float), X, *args, -1, out)
             return out
 
@@ -501,6 +495,6 @@ class Interpolator:
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
-        _launch(_min_block, _min_parallel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
+        _launch(_min_block, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
                 v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur
