@@ -115,6 +115,22 @@ def _no_check() -> None:
     return None
 
 
+# NumPy reduces the short axis of an (n, l) array 5-10x slower than a column at a time:
+# these helpers work column by column (same values).
+def _column_max_abs(A: np.ndarray) -> np.ndarray:
+    """``np.abs(A).max(axis=0)`` of an (n, l) array, one column at a time."""
+    return np.array([np.abs(A[:, j]).max() for j in range(A.shape[1])])
+
+
+def _rows_outside(Y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
+    """Rows of Y (n, l) with an entry below ``lo`` or above ``hi``."""
+    bad = (Y[:, 0] < lo[0]) | (Y[:, 0] > hi[0])
+    for j in range(1, Y.shape[1]):
+        bad |= Y[:, j] < lo[j]
+        bad |= Y[:, j] > hi[j]
+    return int(np.count_nonzero(bad))
+
+
 def velocities(f: Callable, X: np.ndarray, controls: np.ndarray, *, store: bool = True,
                check: Callable[[], None] = _no_check) -> tuple[np.ndarray | None, np.ndarray]:
     """``f`` at every point and control, shape (n, K, l), and its largest ``|f_j|`` per axis.
@@ -130,7 +146,7 @@ def velocities(f: Callable, X: np.ndarray, controls: np.ndarray, *, store: bool 
         check()
         XX, UU = _pairs(X[s], controls)
         Fs = call_f(f, XX, UU)
-        speed = np.maximum(speed, np.abs(Fs).max(axis=0))
+        speed = np.maximum(speed, _column_max_abs(Fs))
         if store:
             F[s] = Fs.reshape(-1, K, l)
     return F, speed
@@ -138,10 +154,13 @@ def velocities(f: Callable, X: np.ndarray, controls: np.ndarray, *, store: bool 
 
 def step_block(f: Callable, g: Callable, X: np.ndarray, controls: np.ndarray, lo: np.ndarray,
                hi: np.ndarray, *, dt: float, beta: float, scheme: str,
-               F0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+               F0: np.ndarray | None = None, out: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray, int]:
     """Feet (n, K, l), costs (n, K) of one block of points and how many feet left the box.
 
-    ``F0``: ``f`` at the block's pairs, shape (n K, l), if already known.
+    ``F0``: ``f`` at the block's pairs, shape (n K, l), if already known. ``out``: C-contiguous
+    arrays of shapes (n, K, l) and (n, K) to write the feet and costs into (the feet's may
+    be ``F0``'s memory).
     """
     n, l = X.shape
     K = controls.shape[0]
@@ -149,13 +168,22 @@ def step_block(f: Callable, g: Callable, X: np.ndarray, controls: np.ndarray, lo
     if F0 is None:
         F0 = call_f(f, XX, UU)
     G0 = call_g(g, XX, UU)
+    Y = np.empty((n * K, l)) if out is None else out[0].reshape(n * K, l)
+    C = np.empty(n * K) if out is None else out[1].reshape(n * K)
+    # The same operations, in the same order, as Y = XX + dt * 0.5 * (F0 + F1), written
+    # into Y (bitwise the same values without the temporaries).
     if scheme == "euler":
-        Y = XX + dt * F0
-        C = dt * G0
+        np.multiply(dt, F0, out=Y)
+        np.add(XX, Y, out=Y)
+        np.multiply(dt, G0, out=C)
     else:
-        Y = XX + dt * 0.5 * (F0 + call_f(f, XX + dt * F0, UU))
-        C = 0.5 * dt * (G0 + beta * call_g(g, Y, UU))  # trapezoidal rule
-    outside = int(np.count_nonzero(np.any((Y < lo) | (Y > hi), axis=1)))
+        S = np.add(F0, call_f(f, XX + dt * F0, UU))  # ours to overwrite (f's may be shared)
+        S *= dt * 0.5
+        np.add(XX, S, out=Y)
+        T = np.multiply(beta, call_g(g, Y, UU))
+        T += G0  # G0 + beta G1: addition and multiplication commute bitwise
+        np.multiply(0.5 * dt, T, out=C)  # trapezoidal rule
+    outside = _rows_outside(Y, lo, hi)
     np.clip(Y, lo, hi, out=Y)
     return Y.reshape(n, K, l), C.reshape(n, K), outside
 
@@ -212,7 +240,6 @@ def steps(
     for s in chunks(n, K):
         check()
         F0 = None if velocities is None else feet[s].reshape(-1, l)
-        feet[s], costs[s], out = step_block(f, g, X[s], controls, lo, hi, dt=dt, beta=beta,
-                                            scheme=scheme, F0=F0)
-        outside += out
+        outside += step_block(f, g, X[s], controls, lo, hi, dt=dt, beta=beta, scheme=scheme,
+                              F0=F0, out=(feet[s], costs[s]))[2]
     return (feet, costs, outside) if count_outside else (feet, costs)

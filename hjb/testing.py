@@ -20,6 +20,21 @@ from .grid import Grid
 __all__ = ["Manufactured", "manufactured", "LinearQuadratic", "linear_quadratic"]
 
 
+def _row_sums(A: np.ndarray) -> np.ndarray:
+    """``A.sum(axis=1)`` of an (n, k) array, a column at a time (as NumPy adds the columns
+    of a short row, but 5-10x faster than its reduction over the short axis)."""
+    out = A[:, 0].copy()
+    for j in range(1, A.shape[1]):
+        out += A[:, j]
+    return out
+
+
+def _times(U: np.ndarray, Bt: np.ndarray) -> np.ndarray:
+    """``U @ Bt`` for U (n, m), Bt (m, l); for m = 1 the outer product by broadcasting (one
+    product per entry either way, and 5x faster than the matrix product)."""
+    return U * Bt if Bt.shape[0] == 1 else U @ Bt
+
+
 @dataclass(frozen=True)
 class Manufactured:
     """``f(z, u) = Az - 0.5 z**3 + Bu``, ``g(z, u) = q(z) + R|u|**2``, discount lambda > 0.
@@ -69,22 +84,22 @@ class Manufactured:
 
     def f(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Dynamics, (n, l), (n, m) -> (n, l)."""
-        return self.drift(Z) + U @ self.B.T
+        return self.drift(Z) + _times(U, self.B.T)
 
     def state_cost(self, Z: np.ndarray) -> np.ndarray:
         """q(z), shape (n, l) -> (n,)."""
         Z = np.asarray(Z, dtype=float)
-        r2 = (Z * Z).sum(axis=1)
+        r2 = _row_sums(Z * Z)
         PZ = Z @ self.P
-        V = (PZ * Z).sum(axis=1) + self.c * r2 * r2
+        V = _row_sums(PZ * Z) + self.c * r2 * r2
         DV = 2.0 * PZ + (4.0 * self.c * r2)[:, None] * Z
         BDV = DV @ self.B
-        return (self.discount * V - (DV * self.drift(Z)).sum(axis=1)
-                + (BDV * BDV).sum(axis=1) / (4.0 * self.R))
+        return (self.discount * V - _row_sums(DV * self.drift(Z))
+                + _row_sums(BDV * BDV) / (4.0 * self.R))
 
     def g(self, Z: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Running cost, (n, l), (n, m) -> (n,)."""
-        return self.state_cost(Z) + self.R * (U**2).sum(axis=1)
+        return self.state_cost(Z) + self.R * _row_sums(U**2)
 
     def optimal_control(self, Z: ArrayLike) -> np.ndarray:
         """Exact feedback ``-B'DV / (2R)``, shape (n, l) -> (n, m)."""
