@@ -167,22 +167,6 @@ def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv
         out[p] = _contract(values, first, offsets, w, width, buf)
 
 
-@nb.njit(cache=True, nogil=True)
-def _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, start, stop):
-    # Rows of the interpolation matrix: node first + offsets[c], weight prod_d w[d, digit_d(c)].
-    l = X.shape[1]
-    nstencil = offsets.shape[0]
-    w = np.empty((l, width))
-    dw = np.empty((l, width))
-    wexp = np.empty(nstencil)
-    for p in range(start, stop):
-        first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
-        _expand(w, l, width, wexp)
-        for c in range(nstencil):
-            cols[p, c] = first + offsets[c]
-            weights[p, c] = wexp[c]
-
-
 @nb.njit(cache=True, inline="always", fastmath={"contract"})
 def _axis_weights_only(x, lo, inv_dx, n, width, w):
     """:func:`_axis_weights` without the derivative weights."""
@@ -291,6 +275,47 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
                     qcur[i] = q
         qmin[i] = best
         argmin[i] = kbest
+
+
+def _axis_weights_numpy(x, lo, inv_dx, n, width):
+    """:func:`_axis_weights` (without derivatives) for an array of coordinates ``x`` (p,):
+    first stencil nodes (p,) and weights (p, width), the same operations in the same order
+    (bitwise the same weights)."""
+    s = (x - lo) * inv_dx
+    nan = s != s
+    s = np.where(s < 0.0, 0.0, np.where(s > n - 1.0, n - 1.0, s))
+    i = np.minimum(np.floor(np.where(nan, 0.0, s)).astype(np.int64), n - 2)
+    w = np.empty((x.shape[0], width))
+    if width == 2:
+        t = s - i
+        w[:, 0] = 1.0 - t
+        w[:, 1] = t
+        base = i
+    else:
+        base = np.clip(i - 1, 0, n - 4)
+        t = s - base
+        a, b, c, d = t, t - 1.0, t - 2.0, t - 3.0
+        w[:, 0] = -b * c * d / 6.0
+        w[:, 1] = a * c * d / 2.0
+        w[:, 2] = -a * b * d / 2.0
+        w[:, 3] = a * b * c / 6.0
+    w[nan] = np.nan
+    return np.where(nan, 0, base), w
+
+
+def _stencils(X, lo, inv_dx, shape, strides, width, offsets, cols, weights):
+    """Rows of the interpolation matrix at the points X (p, l): node ``first + offsets[c]``,
+    weight ``prod_d w[d, digit_d(c)]`` multiplied in the order of :func:`_expand` (bitwise
+    its weights). NumPy, not numba: one kernel less to compile in a fresh process."""
+    p, l = X.shape
+    first = np.zeros(p, dtype=np.int64)
+    W = np.ones((p, 1))
+    for d in range(l):
+        base, w = _axis_weights_numpy(X[:, d], lo[d], inv_dx[d], int(shape[d]), width)
+        first += base * strides[d]
+        W = (W[:, :, None] * w[:, None, :]).reshape(p, -1)
+    cols[:] = first[:, None] + offsets[None, :]
+    weights[:] = W
 
 
 # Below this many stencil-point operations a kernel runs serially: handing blocks to the
@@ -429,7 +454,9 @@ class Interpolator:
         n, ns = X.shape[0], self.stencil_size
         cols = np.empty((n, ns), dtype=np.int32 if self.grid.size < 2**31 else np.int64)
         weights = np.empty((n, ns))
-        _launch(_stencils_block, n, n * ns, X, *self._args, cols, weights)
+        rows = max(1, (1 << 20) // ns)  # bounded temporaries
+        for s in range(0, n, rows):
+            _stencils(X[s:s + rows], *self._args, cols[s:s + rows], weights[s:s + rows])
         indptr = np.arange(0, n * ns + 1, ns, dtype=np.int32 if n * ns < 2**31 else np.int64)
         return sp.csr_matrix((weights.ravel(), cols.ravel(), indptr), shape=(n, self.grid.size))
 
