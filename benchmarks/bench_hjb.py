@@ -30,8 +30,12 @@ phase and Krylov products per policy evaluation, against the same solve with
 ``control_window=0`` in the same process. The improvement sweep (``--kernel``): against the
 matmul peak and memory bandwidth measured in the same run, 1 and 2 threads, and NumPy.
 
+Cold start (``--cold``): the first solves in a fresh process with an empty numba cache
+(``NUMBA_CACHE_DIR`` a new temporary directory), wall and CPU seconds per step, then the same
+in a second process with the cache the first wrote.
+
 Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--memory] [--paper] [--kernel]
-[--cases paper-2,...]`` (from the repository root; ``--study`` prints the measurements
+[--cold] [--cases paper-2,...]`` (from the repository root; ``--study`` prints the measurements
 behind the defaults).
 """
 
@@ -599,6 +603,57 @@ def paper_l4_study(names: list[str] | None = None) -> None:
           "steps = feet and costs (f and g); improve and evaluate: the policy-iteration phases.")
 
 
+# ----- cold start: the first solves in a fresh process with an empty numba cache ------------
+def run_cold() -> dict:
+    """In this process (started with its own NUMBA_CACHE_DIR): import, numba's first compile,
+    the two small warm-up solves of :func:`run_case` and a threaded 4-D solve (7^4 nodes, 111
+    controls, two numba threads if there are two), each as wall and process CPU seconds."""
+    import numba
+
+    out = {}
+
+    def timed(name, fn):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        out[name] = (time.perf_counter() - w, time.process_time() - c)
+
+    timed("numba first compile", lambda: numba.njit(lambda x: x + 1.0)(1.0))
+    warm = hjb.testing.linear_quadratic([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2),
+                                        [[1.0]])
+    for ev in ("direct", "krylov"):
+        timed(f"small solve ({ev})", lambda: hjb.solve(
+            warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
+            settings=hjb.GridSettings(progress=False, evaluation=ev)))
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    p = manufactured(4)
+    timed("4-D solve, 2 threads", lambda: hjb.solve(
+        p.f, p.g, p.grid(7), p.controls[::4], discount=p.discount,
+        settings=hjb.GridSettings(progress=False)))
+    return out
+
+
+def cold_study() -> None:
+    """:func:`run_cold` in a fresh process with an empty numba cache, then again with the
+    cache that process wrote (what every later run pays)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        runs = []
+        for _ in range(2):
+            t = time.perf_counter()
+            out = subprocess.run([sys.executable, __file__, "--one-cold"], env=env,
+                                 capture_output=True, text=True, check=True)
+            runs.append((json.loads(out.stdout.strip().splitlines()[-1]),
+                         time.perf_counter() - t))
+    print(f"cold start (load average {os.getloadavg()[0]:.1f}): wall s / CPU s per step")
+    print(f"{'step':<26}{'empty cache':>18}{'warm cache':>18}")
+    for name in runs[0][0]:
+        cells = [f"{r[name][0]:8.2f} /{r[name][1]:6.2f}" for r, _ in runs]
+        print(f"{name:<26}{cells[0]:>18}{cells[1]:>18}")
+    print(f"{'process (wall, incl. import)':<26}{runs[0][1]:>18.2f}{runs[1][1]:>18.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="l = 2, 3 only, 5 s baseline budget")
@@ -619,7 +674,17 @@ def main() -> None:
     parser.add_argument("--kernel", action="store_true",
                         help="the improvement sweep against the measured matmul peak and "
                              "memory bandwidth, 1 and 2 threads, and NumPy")
+    parser.add_argument("--cold", action="store_true",
+                        help="cold start: the first solves in a fresh process with an empty "
+                             "numba cache, and with the cache it wrote")
+    parser.add_argument("--one-cold", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.one_cold:
+        print(json.dumps(run_cold()))
+        return
+    if args.cold:
+        cold_study()
+        return
     if args.one_paper:
         print(json.dumps(run_paper_l4(*args.one_paper.split(","))))
         return
