@@ -22,6 +22,7 @@ coordinate gives NaN (value, gradient, matrix row), never a read outside the val
 from __future__ import annotations
 
 import functools
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
@@ -326,7 +327,8 @@ BLOCKS_PER_THREAD = 16
 
 
 @functools.lru_cache(maxsize=None)
-def _pool(threads: int) -> ThreadPoolExecutor:
+def _pool(threads: int, pid: int) -> ThreadPoolExecutor:
+    """The kernels' threads; per process id, as a forked child has none of its parent's."""
     return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="hjb-kernel")
 
 
@@ -346,7 +348,7 @@ def _launch(block, n: int, work: int, *args) -> None:
         return
     nblocks = max(1, min(n, BLOCKS_PER_THREAD * threads))
     bounds = [(b * n // nblocks, (b + 1) * n // nblocks) for b in range(nblocks)]
-    for future in [_pool(threads).submit(block, *args, a, b) for a, b in bounds]:
+    for future in [_pool(threads, os.getpid()).submit(block, *args, a, b) for a, b in bounds]:
         future.result()
 
 
