@@ -21,6 +21,9 @@ coordinate gives NaN (value, gradient, matrix row), never a read outside the val
 
 from __future__ import annotations
 
+import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -148,8 +151,8 @@ def _expand(w, naxes, width, wexp):
             count *= 2
 
 
-# Each kernel: a serial "block" over points [start, stop) and a parallel driver over blocks.
-@nb.njit(cache=True)
+# Each kernel is a "block" over points [start, stop); :func:`_launch` runs blocks on threads.
+@nb.njit(cache=True, nogil=True)
 def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
                     start, stop):
     # deriv_axis >= 0: partial derivative of the interpolant on that axis.
@@ -160,41 +163,9 @@ def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv
     for p in range(start, stop):
         first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
         if deriv_axis >= 0:
-            w[deriv_axis, :] = dw[deriv_axis, :]
+            for k in range(width):  # a loop: a slice assignment costs seconds of compile
+                w[deriv_axis, k] = dw[deriv_axis, k]
         out[p] = _contract(values, first, offsets, w, width, buf)
-
-
-@nb.njit(cache=True, parallel=True)
-def _evaluate_parallel(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                       nblocks):
-    n = X.shape[0]
-    for blk in nb.prange(nblocks):
-        _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                        blk * n // nblocks, (blk + 1) * n // nblocks)
-
-
-@nb.njit(cache=True)
-def _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, start, stop):
-    # Rows of the interpolation matrix: node first + offsets[c], weight prod_d w[d, digit_d(c)].
-    l = X.shape[1]
-    nstencil = offsets.shape[0]
-    w = np.empty((l, width))
-    dw = np.empty((l, width))
-    wexp = np.empty(nstencil)
-    for p in range(start, stop):
-        first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
-        _expand(w, l, width, wexp)
-        for c in range(nstencil):
-            cols[p, c] = first + offsets[c]
-            weights[p, c] = wexp[c]
-
-
-@nb.njit(cache=True, parallel=True)
-def _stencils_parallel(X, lo, inv_dx, shape, strides, width, offsets, cols, weights, nblocks):
-    n = X.shape[0]
-    for blk in nb.prange(nblocks):
-        _stencils_block(X, lo, inv_dx, shape, strides, width, offsets, cols, weights,
-                        blk * n // nblocks, (blk + 1) * n // nblocks)
 
 
 @nb.njit(cache=True, inline="always", fastmath={"contract"})
@@ -233,7 +204,7 @@ def _axis_weights_only(x, lo, inv_dx, n, width, w):
     return base
 
 
-@nb.njit(cache=True, fastmath={"contract", "reassoc"})
+@nb.njit(cache=True, nogil=True, fastmath={"contract", "reassoc"})
 def _min_block(values, feet, costs, beta, geometry, current, window, out, start, stop):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
@@ -307,27 +278,78 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
         argmin[i] = kbest
 
 
-@nb.njit(cache=True, parallel=True)
-def _min_parallel(values, feet, costs, beta, geometry, current, window, out, nblocks):
-    n = feet.shape[0]
-    for blk in nb.prange(nblocks):
-        _min_block(values, feet, costs, beta, geometry, current, window, out,
-                   blk * n // nblocks, (blk + 1) * n // nblocks)
+def _axis_weights_numpy(x, lo, inv_dx, n, width):
+    """:func:`_axis_weights` (without derivatives) for an array of coordinates ``x`` (p,):
+    first stencil nodes (p,) and weights (p, width), the same operations in the same order
+    (bitwise the same weights)."""
+    s = (x - lo) * inv_dx
+    nan = s != s
+    s = np.where(s < 0.0, 0.0, np.where(s > n - 1.0, n - 1.0, s))
+    i = np.minimum(np.floor(np.where(nan, 0.0, s)).astype(np.int64), n - 2)
+    w = np.empty((x.shape[0], width))
+    if width == 2:
+        t = s - i
+        w[:, 0] = 1.0 - t
+        w[:, 1] = t
+        base = i
+    else:
+        base = np.clip(i - 1, 0, n - 4)
+        t = s - base
+        a, b, c, d = t, t - 1.0, t - 2.0, t - 3.0
+        w[:, 0] = -b * c * d / 6.0
+        w[:, 1] = a * c * d / 2.0
+        w[:, 2] = -a * b * d / 2.0
+        w[:, 3] = a * b * c / 6.0
+    w[nan] = np.nan
+    return np.where(nan, 0, base), w
 
 
-# Below this many stencil-point operations a kernel runs serially: launching the thread
-# pool costs ~20 us on an idle machine and milliseconds on a busy one.
+def _stencils(X, lo, inv_dx, shape, strides, width, offsets, cols, weights):
+    """Rows of the interpolation matrix at the points X (p, l): node ``first + offsets[c]``,
+    weight ``prod_d w[d, digit_d(c)]`` multiplied in the order of :func:`_expand` (bitwise
+    its weights). NumPy, not numba: one kernel less to compile in a fresh process."""
+    p, l = X.shape
+    first = np.zeros(p, dtype=np.int64)
+    W = np.ones((p, 1))
+    for d in range(l):
+        base, w = _axis_weights_numpy(X[:, d], lo[d], inv_dx[d], int(shape[d]), width)
+        first += base * strides[d]
+        W = (W[:, :, None] * w[:, None, :]).reshape(p, -1)
+    cols[:] = first[:, None] + offsets[None, :]
+    weights[:] = W
+
+
+# Below this many stencil-point operations a kernel runs serially: handing blocks to the
+# thread pool costs tens of microseconds on an idle machine and milliseconds on a busy one.
 PARALLEL_WORK = 1 << 20
+# Blocks per thread: the pool's queue balances them when a core is shared with other jobs.
+BLOCKS_PER_THREAD = 16
 
 
-def _launch(block, parallel, n: int, work: int, *args) -> None:
+@functools.lru_cache(maxsize=None)
+def _pool(threads: int, pid: int) -> ThreadPoolExecutor:
+    """The kernels' threads; per process id, as a forked child has none of its parent's."""
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="hjb-kernel")
+
+
+def _launch(block, n: int, work: int, *args) -> None:
+    """``block(*args, start, stop)`` over ``[0, n)``: one call, or blocks on threads.
+
+    The kernels release the GIL (``nogil``), so ``numba.get_num_threads()`` Python threads
+    run them in parallel; no ``parallel=True`` driver is compiled (each cost seconds in a
+    fresh numba cache). Each point is computed by one call whatever the blocks, so the
+    values do not depend on the thread count.
+    """
     if n == 0:
         return
     threads = nb.get_num_threads()
-    if threads > 1 and work >= PARALLEL_WORK:
-        parallel(*args, max(1, min(n, 16 * threads)))
-    else:
+    if threads <= 1 or work < PARALLEL_WORK:
         block(*args, 0, n)
+        return
+    nblocks = max(1, min(n, BLOCKS_PER_THREAD * threads))
+    bounds = [(b * n // nblocks, (b + 1) * n // nblocks) for b in range(nblocks)]
+    for future in [_pool(threads, os.getpid()).submit(block, *args, a, b) for a, b in bounds]:
+        future.result()
 
 
 @dataclass(frozen=True)
@@ -409,7 +431,7 @@ class Interpolator:
         """Interpolant at points ``X`` (n, l) -> (n,)."""
         v, X = self._values(values), self._points(X)
         out = np.empty(X.shape[0])
-        _launch(_evaluate_block, _evaluate_parallel, X.shape[0], X.shape[0] * self.stencil_size,
+        _launch(_evaluate_block, X.shape[0], X.shape[0] * self.stencil_size,
                 v, X, *self._args, -1, out)
         return out
 
@@ -423,7 +445,7 @@ class Interpolator:
         out = np.empty(X.shape)
         for d in range(self.grid.ndim):
             col = np.empty(X.shape[0])
-            _launch(_evaluate_block, _evaluate_parallel, X.shape[0],
+            _launch(_evaluate_block, X.shape[0],
                     X.shape[0] * self.stencil_size, v, X, *self._args, d, col)
             out[:, d] = col
         return out
@@ -434,7 +456,9 @@ class Interpolator:
         n, ns = X.shape[0], self.stencil_size
         cols = np.empty((n, ns), dtype=np.int32 if self.grid.size < 2**31 else np.int64)
         weights = np.empty((n, ns))
-        _launch(_stencils_block, _stencils_parallel, n, n * ns, X, *self._args, cols, weights)
+        rows = max(1, (1 << 20) // ns)  # bounded temporaries
+        for s in range(0, n, rows):
+            _stencils(X[s:s + rows], *self._args, cols[s:s + rows], weights[s:s + rows])
         indptr = np.arange(0, n * ns + 1, ns, dtype=np.int32 if n * ns < 2**31 else np.int64)
         return sp.csr_matrix((weights.ravel(), cols.ravel(), indptr), shape=(n, self.grid.size))
 
@@ -449,7 +473,7 @@ class Interpolator:
 
         def apply(values: np.ndarray) -> np.ndarray:
             out = np.empty(n)
-            _launch(_evaluate_block, _evaluate_parallel, n, work,
+            _launch(_evaluate_block, n, work,
                     np.ascontiguousarray(values, dtype=float), X, *args, -1, out)
             return out
 
@@ -500,6 +524,6 @@ class Interpolator:
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
-        _launch(_min_block, _min_parallel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
+        _launch(_min_block, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
                 v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur
