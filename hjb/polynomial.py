@@ -57,7 +57,7 @@ from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
            "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR",
            "STATUSES", "INDICATOR_POINTS", "STALL_WINDOW", "error_indicator", "REFINEMENTS",
-           "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS"]
+           "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS", "POLICY_UPDATES"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
 MINIMIZERS = {
@@ -90,6 +90,12 @@ REFINEMENTS = ("none", "rollout")
 #: Controls of the rollouts of ``minimizer="set"``: the set itself, or its bounding box (the
 #: set's best control refined by the vertex of a parabola along each control axis).
 ROLLOUT_CONTROLS = ("set", "box")
+#: Policy updates of ``minimizer="set"``: see ``PolynomialSettings.policy_update``.
+POLICY_UPDATES = ("relaxed", "switch")
+#: First step theta of the relaxed policy update, and the smallest (halved while the residual
+#: does not decrease).
+RELAXATION_STEP = 0.5
+RELAXATION_MIN = 1.0 / 64
 #: Largest number of RK4 steps of a rollout.
 ROLLOUT_MAX_STEPS = 2000
 #: ``status`` of a :class:`PolynomialSolution`: the first is success, the others say why not.
@@ -633,9 +639,14 @@ def solve_polynomial(
     if parts is None:
         seen[snap(controls, U).astype(np.int32).tobytes()] = 1
     equation = np.inf
+    theta = 1.0  # step of the relaxed policy update (1: plain switches)
+    relaxed_from = 0  # the iteration whose cycle started the relaxed updates (0: none)
+    mixed = None  # relaxed policy: (F, G) at the points, convex combinations over the set
     for k in range(1, max_iterations + 1):
         ts = time.perf_counter()
-        if parts is not None:
+        if mixed is not None:
+            F, G = mixed
+        elif parts is not None:
             F, G = parts.f(U), parts.g(U)
         else:
             F, G = call_f(f, X, U), call_g(g, X, U)
@@ -677,19 +688,37 @@ def solve_polynomial(
         if parts is None:
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = Hmin < Hpi - 1e-12 * scale
-            U = np.where(better[:, None], U_new, U)
-            key = snap(controls, U).astype(np.int32).tobytes()
             if not better.any():
                 stop = (f"stalled: policy improvement {k} changes no control although the "
                         f"residual {res:.2e} > tol {tol:.1e}")
                 break
-            if key in seen:
-                j = seen[key]
-                stop = (f"cycle: policy improvement {k} returns the policy evaluated at "
-                        f"iteration {j} (period {k + 1 - j}; residuals since "
-                        f"{', '.join(f'{r:.2e}' for r in residuals[j - 1:])})")
-                break
-            seen[key] = k + 1
+            if mixed is None:
+                U_switch = np.where(better[:, None], U_new, U)
+                key = snap(controls, U_switch).astype(np.int32).tobytes()
+                if key in seen:
+                    j = seen[key]
+                    cycle = (f"policy improvement {k} returns the policy evaluated at iteration "
+                             f"{j} (period {k + 1 - j}; residuals since "
+                             f"{', '.join(f'{r:.2e}' for r in residuals[j - 1:])})")
+                    if settings.policy_update == "switch":
+                        stop = "cycle: " + cycle
+                        break
+                    # Relaxed controls from here: same value function (min over the convex hull
+                    # of {(f, g)(x, u_k)} = min over the set), and a step theta < 1 damps the cycle.
+                    relaxed_from, theta = k, RELAXATION_STEP
+                    mixed = (F.copy(), G.copy())
+                else:
+                    seen[key] = k + 1
+                    U = U_switch
+            if mixed is not None:
+                if k > relaxed_from and res >= residuals[-2]:
+                    theta = max(0.5 * theta, RELAXATION_MIN)  # no decrease: a shorter step
+                ts = time.perf_counter()
+                F_new, G_new = call_f(f, X, U_new), call_g(g, X, U_new)
+                t_steps += time.perf_counter() - ts
+                step = np.where(better, theta, 0.0)
+                mixed = (F + step[:, None] * (F_new - F), G + step * (G_new - G))
+                U = U + step[:, None] * (U_new - U)  # the mean control (reported as the policy)
         else:
             U = U_new
         if k > STALL_WINDOW and min(residuals[-STALL_WINDOW:]) > 0.9 * min(residuals[:-STALL_WINDOW]):

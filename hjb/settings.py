@@ -269,6 +269,14 @@ class PolynomialSettings(_Settings):
         bounding box, the best control refined along each axis by the vertex of the parabola
         through it and its two neighbours (exact for control-affine f with quadratic control
         cost; needs a product set with >= 3 values per component, e.g. ``hjb.control_grid``).
+    policy_update : {"relaxed", "switch"}, default "relaxed"
+        ``minimizer="set"`` only. Both switch to the set's best control where it is strictly
+        better until the improvement returns a policy of an earlier iteration (a cycle).
+        ``"switch"`` stops there (``status="cycle"``); ``"relaxed"`` continues with relaxed
+        controls: the policy's ``(f, g)`` at each point become convex combinations over the
+        set, moved a step theta toward the best control (``hjb.polynomial.RELAXATION_STEP``,
+        halved while the residual does not decrease), which has the same value function and
+        ends the cycle at the tie (``policy`` is then the mean control).
     progress : bool, default True
         Print iteration, residual, condition and elapsed time to stderr after 2 s.
     initial_policy : callable, optional
@@ -294,12 +302,14 @@ class PolynomialSettings(_Settings):
     rollout_step: float | None = None
     rollout_tol: float = 1e-2
     rollout_controls: str = "set"
+    policy_update: str = "relaxed"
     progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
-        from .polynomial import MINIMIZERS, REFINEMENTS, ROLLOUT_CONTROLS, SAMPLINGS, WEIGHTINGS
+        from .polynomial import (MINIMIZERS, POLICY_UPDATES, REFINEMENTS, ROLLOUT_CONTROLS,
+                                 SAMPLINGS, WEIGHTINGS)
         from .polyspace import FAMILIES, INDEX_SETS
 
         set_ = object.__setattr__.__get__(self)
@@ -319,6 +329,7 @@ class PolynomialSettings(_Settings):
         set_("rollout_step", real_number("rollout_step", self.rollout_step, optional=True))
         set_("rollout_tol", real_number("rollout_tol", self.rollout_tol))
         check_choice("rollout_controls", self.rollout_controls, ROLLOUT_CONTROLS)
+        check_choice("policy_update", self.policy_update, POLICY_UPDATES)
         set_("progress", flag("progress", self.progress))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "

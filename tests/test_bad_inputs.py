@@ -385,6 +385,8 @@ CASES = [
         ValueError, r"equilibrium must be finite, got \[nan, 0.0\]", absent="got (2,)"),
     Bad("hjb.solve_polynomial equilibrium shape", lambda o: _polynomial(o, equilibrium=[0.0]),
         ValueError, r"equilibrium must be a state of shape \(2,\), got shape \(1,\)"),
+    Bad("PolynomialSettings policy_update", lambda o: _polynomial(o, policy_update="damped"),
+        ValueError, r"policy_update must be one of \['relaxed', 'switch'\], got 'damped'"),
     Bad("hjb.Grid one node, linear", lambda o: _solve(o, grid=hjb.Grid.uniform([-1, -1], [1, 1], [1, 5]),
                                                       interpolation="linear"),
         ValueError, r"shape\[0\]=1 is below 2; pass at least 2 nodes", absent="interpolation='linear'"),

@@ -288,6 +288,8 @@ def test_invalid_arguments():
         S(refine="rollouts")
     with pytest.raises(ValueError, match=r"rollout_controls must be one of \['set', 'box'\]"):
         S(rollout_controls="grid")
+    with pytest.raises(ValueError, match=r"policy_update must be one of \['relaxed', 'switch'\]"):
+        S(policy_update="damped")
     with pytest.raises(ValueError, match="rollout_rounds=0 must be an int >= 1"):
         S(refine="rollout", rollout_rounds=0)
     with pytest.raises(ValueError, match="indicator_tol=-1 must be finite and > 0"):
@@ -329,10 +331,35 @@ def test_a_set_minimizer_that_alternates_is_stopped_as_a_cycle():
     p = smooth_manufactured(3, m=1, b=4.0)
     with pytest.warns(hjb.ConvergenceWarning, match=r"policy iteration cycle: policy improvement"):
         sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
-                                   settings=hjb.PolynomialSettings(degree=6, progress=False))
+                                   settings=hjb.PolynomialSettings(degree=6, progress=False,
+                                                                   policy_update="switch"))
     assert sol.status == "cycle" and not sol.converged
     assert sol.iterations < 50 and sol.residual > sol.tol
     assert "not converged (cycle)" in sol.message
+
+
+def test_relaxed_policy_update_ends_the_cycle():
+    """The same problem with the default relaxed update: past the cycle the policy's (f, g) are
+    convex combinations over the set; the residual meets tol, V stays where the cycle was."""
+    p = smooth_manufactured(3, m=1, b=4.0)
+    S = hjb.PolynomialSettings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", hjb.ConvergenceWarning)
+        cyc = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                   settings=S(degree=6, progress=False, policy_update="switch"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", hjb.ConvergenceWarning)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                   settings=S(degree=6, progress=False))
+    assert sol.settings.policy_update == "relaxed"
+    assert sol.status == "converged" and sol.converged and sol.residual <= sol.tol
+    assert sol.iterations > cyc.iterations  # it went on past the cycle
+    np.testing.assert_array_equal(sol.residuals[:cyc.iterations], cyc.residuals)
+    Z = p.test_points(100)
+    assert np.abs(sol.value(Z) - cyc.value(Z)).max() < 1e-3 * p.value(Z).max()
+    # the mean control of the relaxed policy lies in the set's bounding box, between its values
+    assert np.all(sol.policy >= p.control_lo - 1e-12) and np.all(sol.policy <= p.control_hi + 1e-12)
+    assert not np.all(np.isin(sol.policy, p.controls(21)))
 
 
 def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
