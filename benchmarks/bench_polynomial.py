@@ -25,7 +25,10 @@ Case families (each in its own subprocess; the numba kernels are warmed up first
    inner half; ``q`` from the saturated minimum); ``-m2``: two inputs. Beside the solver's
    error the best weighted least-squares fit of the true V in the same space (same points,
    relative weights ``1 / (V + RELATIVE_FLOOR max V)``) and the ratio. ``--refine none``
-   runs them with the plain policy iteration (default: ``refine="rollout"``). ``hard-12``:
+   runs them with the plain policy iteration (default: ``refine="rollout"``), ``--refine
+   gradient`` with the gradient-augmented regression; ``--compare`` runs hard-4, 6 and 8 with
+   both minimizers under every refine and prints them side by side (error, its ratio to the
+   best fit, the mean relative error of grad V, wall, status). ``hard-12``:
    the hyperbolic cross of degree 11 (1804 functions; its best fit 2.8 %, that of total
    degree 4 with 1819 functions 8.1 %).
 6. ``*-grid``: ``hjb.solve`` at l = 4 on the same problem in the same run (13^4 nodes; the
@@ -102,6 +105,8 @@ CASES = {
     "burgers-6": dict(kind="burgers", l=6, degree=6, target=(0.005, None)),
 }
 HARD = [c for c in CASES if c.startswith("hard-")]
+# --compare: the refinements side by side on these cases (one process per case and refine).
+COMPARE = ["hard-4", "hard-4-set", "hard-6", "hard-6-set", "hard-8", "hard-8-set"]
 QUICK = ["manufactured-4", "manufactured-4-grid", "manufactured-6", "lq-10", "lq-10-deg4", "paper-4",
          "paper-4-grid", "paper-6", "paper-8"]
 
@@ -272,9 +277,16 @@ def run_case(name: str, refine: str | None = None) -> dict:
                            rollout_controls="box" if spec.get("minimizer") == "set" else "set")
         Z = p.test_points(200)
         rel = np.abs(sol.value(Z) - p.value(Z)) / p.value(Z)
+        from hjb.polynomial import rollout_start_count
+
+        G = p.gradient(Z)
         row.update(d=spec["d"], error=float(rel.mean()), error_max=float(rel.max()),
                    best=best_fit(sol, p.value, Z), refine=how, metric="mean rel. error of V",
-                   rollout_seconds=sol.rollout_seconds)
+                   rollout_seconds=sol.rollout_seconds,
+                   gradient_error=float(np.mean(np.linalg.norm(sol.gradient(Z) - G, axis=1)
+                                                / np.linalg.norm(G, axis=1))),
+                   rollout_starts=0 if how == "none" else rollout_start_count(
+                       sol.points.shape[0], sol.size, sol.space.ndim, sol.settings))
         if sol.collocation_coefficients is not None:  # the policy iteration alone, same run
             v0 = sol.space.evaluate(sol.collocation_coefficients, Z)
             row["collocation_error"] = float(np.mean(np.abs(v0 - p.value(Z)) / p.value(Z)))
@@ -349,7 +361,7 @@ def _ok(row, opt) -> tuple[str, str]:
     if row["kind"] == "hard":
         value = (f"{100 * row['error']:.3f}% best {100 * row['best']:.3f}% "
                  f"x{row['error'] / row['best']:.2f}")
-        ok = row["error"] <= 2 * row["best"] and (
+        ok = row["converged"] and row["error"] <= 2 * row["best"] and (
             err_t is None or (row["error"] <= err_t and row["wall"] <= time_t))
         return value, "yes" if ok else "NO"
     if row["kind"] == "burgers":
@@ -435,8 +447,9 @@ def print_table(rows: list[dict], opt: dict | None) -> None:
             extra = (f"max rel. error {100 * r['error_max']:.2f}%, degree-2 error "
                      f"{100 * r['quadratic_error']:.1f}% (V is not polynomial); ")
         if r["kind"] == "hard":
-            extra = (f"max rel. error {100 * r['error_max']:.2f}%, status {r['status']}, "
-                     f"indicator {r['indicator']:.2e}; ")
+            extra = (f"max rel. error {100 * r['error_max']:.2f}%, grad V error "
+                     f"{100 * r['gradient_error']:.2f}%, status {r['status']}, "
+                     f"indicator {r['indicator']:.2e}, {r['rollout_starts']} rollout starts; ")
             if "collocation_error" in r:
                 extra += (f"policy iteration alone {100 * r['collocation_error']:.3f}% "
                           f"(x{r['collocation_error'] / r['best']:.2f} best) in "
@@ -455,6 +468,25 @@ def print_table(rows: list[dict], opt: dict | None) -> None:
               f"evaluate {t['evaluate']:.2f} s, peak RSS {r['rss_mb']:.0f} MB; {r['message']}")
 
 
+def print_compare(rows: list[dict]) -> None:
+    """The refinements side by side: error (x best fit), wall, status per case."""
+    refines = list(dict.fromkeys(r["refine"] for r in rows))
+    head = f"{'case':<12}{'best fit':>9}" + "".join(f"  {rf + ': error (x best) grad err wall status':<50}"
+                                                  for rf in refines)
+    print(head)
+    print("-" * len(head))
+    for case in dict.fromkeys(r["case"] for r in rows):
+        by = {r["refine"]: r for r in rows if r["case"] == case}
+        best = next(iter(by.values()))["best"]
+        cells = []
+        for rf in refines:
+            r = by.get(rf)
+            cells.append("-" if r is None else
+                         f"{100 * r['error']:.3f}% (x{r['error'] / r['best']:.2f}) "
+                         f"{100 * r['gradient_error']:.2f}% {r['wall']:.1f}s {r['status']}")
+        print(f"{case:<12}{100 * best:>8.3f}%" + "".join(f"  {c:<50}" for c in cells))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip d = 8 and the Burgers cases")
@@ -463,10 +495,28 @@ def main() -> None:
     parser.add_argument("--json", help="also write the rows to this JSON file")
     parser.add_argument("--refine", choices=hjb.polynomial.REFINEMENTS,
                         help="refine= of the hard-* cases (default: rollout)")
+    parser.add_argument("--compare", action="store_true",
+                        help="hard-4/6/8 (both minimizers) with every refine, side by side")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     args = parser.parse_args()
     if args.one:
         print(json.dumps(run_case(args.one, args.refine)))
+        return
+    if args.compare:
+        names = args.cases.split(",") if args.cases else COMPARE
+        rows = []
+        for name in names:
+            for rf in hjb.polynomial.REFINEMENTS:
+                out = subprocess.run([sys.executable, __file__, "--one", name, "--refine", rf],
+                                     capture_output=True, text=True)
+                if out.returncode != 0:
+                    print(out.stderr, file=sys.stderr)
+                    raise SystemExit(f"case {name} --refine {rf} failed")
+                rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+                print(f"  done {name} {rf}: {rows[-1]['wall']:.1f} s", file=sys.stderr, flush=True)
+                if args.json:
+                    Path(args.json).write_text(json.dumps(rows, indent=1))
+        print_compare(rows)
         return
     names = args.cases.split(",") if args.cases else (
         HARD if args.hard else QUICK if args.quick else list(CASES))

@@ -57,7 +57,8 @@ from .stepping import PAIRS_PER_CHUNK, call_f, call_g
 __all__ = ["solve_polynomial", "PolynomialSolution", "ConditioningWarning", "MINIMIZERS",
            "SAMPLINGS", "WEIGHTINGS", "OVERSAMPLING", "CONDITION_LIMIT", "RELATIVE_FLOOR",
            "STATUSES", "INDICATOR_POINTS", "STALL_WINDOW", "error_indicator", "REFINEMENTS",
-           "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS", "POLICY_UPDATES"]
+           "ROLLOUT_MAX_STEPS", "ROLLOUT_CONTROLS", "POLICY_UPDATES",
+           "closed_loop_values", "GRADIENT_WEIGHT"]
 
 #: Improvement steps: argmin over the discrete control set, or the exact minimizer.
 MINIMIZERS = {
@@ -85,8 +86,10 @@ INDICATOR_POINTS = 2000
 #: iteration counts as stalled.
 STALL_WINDOW = 8
 #: After the policy iteration: nothing, or ``"rollout"``: the closed-loop cost of the greedy
-#: policy of V simulated from every collocation point (RK4), and V refitted to those values.
-REFINEMENTS = ("none", "rollout")
+#: policy of V simulated from every collocation point (RK4), and V refitted to those values;
+#: ``"gradient"``: from fewer points, the cost and its gradient (the costate at t = 0, by the
+#: forward variational equation with the control held), V and grad V fitted together.
+REFINEMENTS = ("none", "rollout", "gradient")
 #: Controls of the rollouts of ``minimizer="set"``: the set itself, or its bounding box (the
 #: set's best control refined by the vertex of a parabola along each control axis).
 ROLLOUT_CONTROLS = ("set", "box")
@@ -96,6 +99,9 @@ POLICY_UPDATES = ("relaxed", "switch")
 #: does not decrease).
 RELAXATION_STEP = 0.5
 RELAXATION_MIN = 1.0 / 64
+#: Weight of the gradient rows of ``refine="gradient"`` against the value rows (each row
+#: relative: ``|V_h - V| / (|V| + floor)``, ``|dV_h/dx_i - p_i| / (|p| + floor)``).
+GRADIENT_WEIGHT = 1.0
 #: Largest number of RK4 steps of a rollout.
 ROLLOUT_MAX_STEPS = 2000
 #: ``status`` of a :class:`PolynomialSolution`: the first is success, the others say why not.
@@ -572,7 +578,7 @@ def solve_polynomial(
                                name="the control cost R read off g")
     lo_u, hi_u = controls.min(axis=0), controls.max(axis=0)
     spacing = None
-    if settings.refine == "rollout" and settings.rollout_controls == "box" and minimizer == "set":
+    if settings.refine != "none" and settings.rollout_controls == "box" and minimizer == "set":
         axes = [np.unique(controls[:, i]) for i in range(m)]
         if min(a.size for a in axes) < 3 or int(np.prod([a.size for a in axes])) != controls.shape[0]:
             raise ValueError(
@@ -730,7 +736,7 @@ def solve_polynomial(
     n_eval = len(conds)
     rollout_fits, rollout_steps, t_roll = [], 0, 0.0
     c_collocation = None
-    if settings.refine == "rollout" and not note:
+    if settings.refine != "none" and not note:
         c_collocation = np.array(c)
         tr = time.perf_counter()
         c, U, rollout_steps, note = _refine_by_rollouts(
@@ -809,30 +815,54 @@ def solve_polynomial(
 
 def _refine_by_rollouts(problem, space, c, state, control_data, discount, eq_state, settings,
                         records, report):
-    """``settings.rollout_rounds`` rounds of: simulate the greedy closed loop of V from every
-    collocation point (:func:`_rollout`), refit V to the simulated values by weighted least
-    squares. Appends the condition estimates and fits to ``records``; returns ``(c, U at the
-    points, RK4 steps, note)`` (note: non-empty if a refit failed)."""
+    """``settings.rollout_rounds`` rounds of: simulate the greedy closed loop of V from the
+    collocation points (:func:`_rollout`; ``refine="gradient"``: from the first
+    ``rollout_points`` of them, with the gradient of the cost), refit V to the simulated values
+    (and gradients) by weighted least squares. Appends the condition estimates and fits to
+    ``records``; returns ``(c, U at the points, RK4 steps, note)`` (note: non-empty if a refit
+    failed)."""
     (f, g, parts), (X, U), (controls, R, lo_u, hi_u, spacing) = problem, state, control_data
     conds, fits = records
     lo, hi = space.lo, space.hi
+    d = space.ndim
     x0 = eq_state if eq_state is not None else 0.5 * (lo + hi)
     F = parts.f(U) if parts is not None else call_f(f, X, U)
     dist = np.linalg.norm(X - x0[None, :], axis=1)
     rate = float(np.max(np.linalg.norm(F, axis=1)
                         / np.maximum(dist, 1e-12 * np.abs(hi - lo).max())))
     dt = settings.rollout_step if settings.rollout_step is not None else 0.5 / max(rate, 1e-300)
-    Phi = space.basis_values(X)
+    with_gradient = settings.refine == "gradient"
+    n0 = rollout_start_count(X.shape[0], space.size, d, settings)
+    X0 = X[:n0]
+    Phi = space.basis_values(X0)
+    if with_gradient:
+        E = np.zeros_like(X0)
+        D = []  # d phi / d x_i at the start points, each (n0, K)
+        for i in range(d):
+            E[:, i] = -1.0
+            D.append(space.transport(X0, E, 0.0))
+            E[:, i] = 0.0
     steps, note = 0, ""
     for _ in range(settings.rollout_rounds):
-        Vr, n = _rollout((f, g), space, c, X, (controls, R, lo_u, hi_u, spacing), discount,
-                         (dt, settings.rollout_tol))
+        out = _rollout((f, g), space, c, X0, (controls, R, lo_u, hi_u, spacing), discount,
+                       (dt, settings.rollout_tol), sensitivities=with_gradient)
+        Vr, n = out[0], out[-1]
         steps += n
         if settings.weighting == "relative":
             w = 1.0 / (np.abs(Vr) + RELATIVE_FLOOR * max(float(np.abs(Vr).max()), 1e-300))
         else:
             w = np.ones_like(Vr)
-        c_new, cond, fit = _least_squares(Phi * w[:, None], Vr * w, settings.regularization, space)
+        if with_gradient:
+            Pr = out[1]
+            norm = np.linalg.norm(Pr, axis=1)
+            wg = GRADIENT_WEIGHT * (1.0 / (norm + RELATIVE_FLOOR * max(float(norm.max()), 1e-300))
+                                    if settings.weighting == "relative" else np.ones_like(norm))
+            A = np.concatenate([Phi * w[:, None]] + [Di * wg[:, None] for Di in D])
+            b = np.concatenate([Vr * w] + [Pr[:, i] * wg for i in range(d)])
+        else:
+            A, b = Phi * w[:, None], Vr * w
+        c_new, cond, fit = _least_squares(A, b, settings.regularization, space)
+        del A
         if not np.all(np.isfinite(c_new)):
             note = "rollout refit: the least squares returned non-finite coefficients"
             break
@@ -847,6 +877,18 @@ def _refine_by_rollouts(problem, space, c, state, control_data, discount, eq_sta
     else:
         U = controls[_min_over_set(f, g, X, P, controls)[1]]
     return c, U, steps, note
+
+
+def rollout_start_count(M: int, K: int, d: int, settings: PolynomialSettings) -> int:
+    """Number of collocation points the rollouts start from: ``settings.rollout_points``, or
+    all M for ``refine="rollout"`` and ``max(ceil(M / (1 + d)), ceil(K / (1 + d)))`` for
+    ``"gradient"`` (each start gives 1 + d rows: about as many rows as the value fit), at most
+    M."""
+    if settings.rollout_points is not None:
+        return min(int(settings.rollout_points), M)
+    if settings.refine == "gradient":
+        return min(M, max(math.ceil(M / (1 + d)), math.ceil(K / (1 + d))))
+    return M
 
 
 def _parabolic(f, g, X, P, U, h, lo_u, hi_u):
@@ -869,34 +911,58 @@ def _parabolic(f, g, X, P, U, h, lo_u, hi_u):
     return U
 
 
-def _rollout(problem, space, c, X0, control_data, discount, stepping):
+def _rollout(problem, space, c, X0, control_data, discount, stepping, *, sensitivities=False):
     """Discounted closed-loop cost of the greedy policy of V = space(c) from the rows of X0.
 
     RK4 with step ``dt`` on ``x' = f(x, u_V(x))``, ``J' = e^{-discount t} g(x, u_V(x))``; a
     trajectory stops when ``e^{-discount t} |V(x)| <= tail_tol J`` (then the tail is added) or
     after ``ROLLOUT_MAX_STEPS``. The feedback is evaluated at the projection onto the box.
-    Returns ``(J + e^{-discount t} V(x(t)), steps)``, shapes (n,) and int.
+    With ``sensitivities``, also the gradient of that cost in x0, with the control held at
+    each stage (the costate p(0) of Pontryagin's principle, exact for the optimal policy, whose
+    derivative drops out of the Hamiltonian): the forward variational equation ``S' = (df/dx)
+    S``, ``dJ' = e^{-discount t} S' dg/dx`` (central differences of f and g in x, in the same
+    RK4 stages), and the tail ``e^{-discount t} S' DV(x(t))``.
+    Returns ``(J + e^{-discount t} V(x(t)), steps)``, shapes (n,) and int, or with
+    ``sensitivities`` ``(values, gradients (n, d), steps)``.
     """
     (f, g), (controls, R, lo_u, hi_u, spacing), (dt, tail_tol) = problem, control_data, stepping
     lo, hi = space.lo, space.hi
+    d = lo.size
+    h = np.cbrt(np.finfo(float).eps) * (hi - lo)  # central differences: O(h^2) + O(eps / h)
 
-    def rhs(x):
+    def rhs(x, S=None):
         xc = np.clip(x, lo, hi)
         P = space.gradient(c, xc)
         if R is not None:
             parts = split(f, g, x, R, scale=_steps(lo_u, hi_u), check=False)
             u = parts.minimize(P, lo_u, hi_u)
-            return parts.f(u), parts.g(u)
-        _, arg = _min_over_set(f, g, x, P, controls)
-        u = controls[arg]
-        if spacing is not None:
-            u = _parabolic(f, g, x, P, u, spacing, lo_u, hi_u)
-        return call_f(f, x, u), call_g(g, x, u)
+            Fx, Gx = parts.f(u), parts.g(u)
+        else:
+            _, arg = _min_over_set(f, g, x, P, controls)
+            u = controls[arg]
+            if spacing is not None:
+                u = _parabolic(f, g, x, P, u, spacing, lo_u, hi_u)
+            Fx, Gx = call_f(f, x, u), call_g(g, x, u)
+        if S is None:
+            return Fx, Gx
+        Jf = np.empty((x.shape[0], d, d))  # df_k / dx_i
+        Jg = np.empty((x.shape[0], d))
+        for i in range(d):
+            xp, xm = x.copy(), x.copy()
+            xp[:, i] += h[i]
+            xm[:, i] -= h[i]
+            Jf[:, :, i] = (call_f(f, xp, u) - call_f(f, xm, u)) / (2 * h[i])
+            Jg[:, i] = (call_g(g, xp, u) - call_g(g, xm, u)) / (2 * h[i])
+        return Fx, Gx, np.einsum("nki,nij->nkj", Jf, S), np.einsum("ni,nij->nj", Jg, S)
 
     x = np.array(X0, dtype=float)
     n = x.shape[0]
     J = np.zeros(n)
     out = np.zeros(n)
+    if sensitivities:
+        S = np.repeat(np.eye(d)[None], n, axis=0)  # d x(t) / d x0
+        dJ = np.zeros((n, d))
+        grad = np.zeros((n, d))
     active = np.arange(n)
     t = 0.0
     steps = 0
@@ -904,21 +970,71 @@ def _rollout(problem, space, c, X0, control_data, discount, stepping):
         xa = x[active]
         e0, eh, e1 = (np.exp(-discount * t), np.exp(-discount * (t + 0.5 * dt)),
                       np.exp(-discount * (t + dt)))
-        k1, j1 = rhs(xa)
-        k2, j2 = rhs(xa + 0.5 * dt * k1)
-        k3, j3 = rhs(xa + 0.5 * dt * k2)
-        k4, j4 = rhs(xa + dt * k3)
+        if sensitivities:
+            Sa = S[active]
+            k1, j1, K1, l1 = rhs(xa, Sa)
+            k2, j2, K2, l2 = rhs(xa + 0.5 * dt * k1, Sa + 0.5 * dt * K1)
+            k3, j3, K3, l3 = rhs(xa + 0.5 * dt * k2, Sa + 0.5 * dt * K2)
+            k4, j4, K4, l4 = rhs(xa + dt * k3, Sa + dt * K3)
+            S[active] = Sa + dt / 6.0 * (K1 + 2.0 * K2 + 2.0 * K3 + K4)
+            dJ[active] += dt / 6.0 * (e0 * l1 + 2.0 * eh * (l2 + l3) + e1 * l4)
+        else:
+            k1, j1 = rhs(xa)
+            k2, j2 = rhs(xa + 0.5 * dt * k1)
+            k3, j3 = rhs(xa + 0.5 * dt * k2)
+            k4, j4 = rhs(xa + dt * k3)
         x[active] = xa + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         J[active] += dt / 6.0 * (e0 * j1 + 2.0 * eh * (j2 + j3) + e1 * j4)
         t += dt
         steps += 1
-        tail = np.exp(-discount * t) * space.evaluate(c, np.clip(x[active], lo, hi))
+        xc = np.clip(x[active], lo, hi)
+        tail = np.exp(-discount * t) * space.evaluate(c, xc)
         done = np.abs(tail) <= tail_tol * np.abs(J[active])
         if steps == ROLLOUT_MAX_STEPS:
             done[:] = True
-        out[active[done]] = J[active[done]] + tail[done]
+        fin = active[done]
+        out[fin] = J[fin] + tail[done]
+        if sensitivities and fin.size:
+            DV = space.gradient(c, xc[done])
+            grad[fin] = dJ[fin] + np.exp(-discount * t) * np.einsum("nij,ni->nj", S[fin], DV)
         active = active[~done]
-    return out, steps
+    return (out, grad, steps) if sensitivities else (out, steps)
+
+
+def closed_loop_values(solution: PolynomialSolution, X0: ArrayLike, *, step: float,
+                       tail_tol: float = 1e-2) -> tuple[np.ndarray, np.ndarray, int]:
+    """Simulated closed-loop cost of a solution's greedy feedback from the rows of X0, and
+    its gradient in the initial state (what ``refine="gradient"`` fits V and grad V to).
+
+    RK4 with ``step`` as in the rollouts of :func:`solve_polynomial` (the feedback of
+    ``solution.minimizer``; the tail ``e^{-discount t} V(x(t))`` added once it is at most
+    ``tail_tol`` times the accumulated cost); the gradient by the forward variational
+    equation with the control held at each stage, which is grad V at x0 when the policy is
+    optimal (Pontryagin: the costate p(0)).
+
+    Parameters
+    ----------
+    solution : PolynomialSolution
+    X0 : array_like, shape (n, d)
+    step : float
+        RK4 step (> 0).
+    tail_tol : float, default 1e-2
+
+    Returns
+    -------
+    values : ndarray, shape (n,)
+    gradients : ndarray, shape (n, d)
+    steps : int
+        RK4 steps of the longest trajectory.
+    """
+    X0 = solution._points(X0)
+    step = _check_number("step", step)
+    tail_tol = _check_number("tail_tol", tail_tol)
+    lo_u, hi_u = solution.controls.min(axis=0), solution.controls.max(axis=0)
+    R = solution.control_cost if solution.minimizer == "exact" else None
+    return _rollout((solution.f, solution.g), solution.space, solution.coefficients, X0,
+                    (solution.controls, R, lo_u, hi_u, None), solution.discount,
+                    (step, tail_tol), sensitivities=True)
 
 
 def error_indicator(solution: PolynomialSolution) -> tuple[float, float]:

@@ -254,8 +254,16 @@ class PolynomialSettings(_Settings):
         above the best fit of V in the space (docs/method.md); the simulated values are the
         value of a near-optimal policy (second order in the policy error), so the refit
         lands near the best fit.
+        ``"gradient"``: the same rollouts from fewer points (``rollout_points``), each also
+        giving the gradient of the simulated cost in its initial state (the costate at t = 0,
+        by the forward variational equation with the control held; grad V for the optimal
+        policy), and V and grad V fitted together (Azmi, Kalise and Kunisch, JMLR 2021).
     rollout_rounds : int, default 1
-        Rounds of rollouts and refits (``refine="rollout"``).
+        Rounds of rollouts and refits (``refine="rollout"`` or ``"gradient"``).
+    rollout_points : int, optional
+        Collocation points the rollouts start from (a prefix of them): default all for
+        ``"rollout"``, ``ceil(M / (1 + d))`` (at least ``ceil(K / (1 + d))``) for
+        ``"gradient"``.
     rollout_step : float, optional
         RK4 step of the rollouts; default ``0.5 / rate`` with ``rate = max_j |f(x_j, u_j)| /
         |x_j - x_eq|`` over the collocation points.
@@ -299,6 +307,7 @@ class PolynomialSettings(_Settings):
     indicator_tol: float | None = 0.1
     refine: str = "none"
     rollout_rounds: int = 1
+    rollout_points: int | None = None
     rollout_step: float | None = None
     rollout_tol: float = 1e-2
     rollout_controls: str = "set"
@@ -326,6 +335,8 @@ class PolynomialSettings(_Settings):
         set_("indicator_tol", real_number("indicator_tol", self.indicator_tol, optional=True))
         check_choice("refine", self.refine, REFINEMENTS)
         set_("rollout_rounds", whole_number("rollout_rounds", self.rollout_rounds))
+        set_("rollout_points", whole_number("rollout_points", self.rollout_points, optional=True,
+                                            none="the default count"))
         set_("rollout_step", real_number("rollout_step", self.rollout_step, optional=True))
         set_("rollout_tol", real_number("rollout_tol", self.rollout_tol))
         check_choice("rollout_controls", self.rollout_controls, ROLLOUT_CONTROLS)

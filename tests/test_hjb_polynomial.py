@@ -284,7 +284,7 @@ def test_invalid_arguments():
         S(degree=0)
     with pytest.raises(TypeError, match="tolerance"):
         S(tolerance=1e-3)
-    with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout'\]"):
+    with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout', 'gradient'\]"):
         S(refine="rollouts")
     with pytest.raises(ValueError, match=r"rollout_controls must be one of \['set', 'box'\]"):
         S(rollout_controls="grid")
@@ -430,3 +430,38 @@ def test_saturating_manufactured_problem_is_an_exact_solution():
         h_star = p.f(x[None], u[None]) @ dv + p.g(x[None], u[None])
         assert h_star[0] <= H.min() + 1e-12
         assert abs(p.discount * p.value(x[None])[0] - h_star[0]) < 1e-10
+
+
+# ----- the gradient-augmented regression path --------------------------------------------------
+def test_gradient_regression_path_reproduces_the_exact_lq_value_and_gradient(rng):
+    """LQ in d = 3 (degree 2 holds x'Px): the simulated closed-loop cost and its gradient (the
+    costate at t = 0, by the variational equation) are x'Px and 2Px to 1e-8, and the joint fit
+    of V and grad V (refine="gradient") reproduces them to 1e-8."""
+    import math
+
+    from hjb.polynomial import closed_loop_values, rollout_start_count
+
+    d = 3
+    A = 0.3 * rng.standard_normal((d, d)) - 0.2 * np.eye(d)
+    B = rng.standard_normal((d, 2))
+    lq = linear_quadratic(A, B, np.eye(d), np.diag([1.0, 0.5]), discount=0.5)
+    controls = np.array([[-50.0, -50.0], [50.0, 50.0]])  # bounds that never bind on the box
+    sol = hjb.solve_polynomial(lq.f, lq.g, (-np.ones(d), np.ones(d)), controls, discount=0.5,
+                               settings=hjb.PolynomialSettings(degree=2, minimizer="exact",
+                                                               refine="gradient", rollout_step=2e-3,
+                                                               progress=False))
+    assert sol.status == "converged" and sol.refine == "gradient"
+    assert sol.rollout_fits.shape == (1,) and sol.rollout_steps > 0
+    M, K = sol.points.shape[0], sol.size
+    assert rollout_start_count(M, K, d, sol.settings) == math.ceil(M / (1 + d))
+    Z = rng.uniform(-1, 1, (40, d))
+    V, G, steps = closed_loop_values(sol, Z, step=2e-3)
+    exact_V, exact_G = lq.value(Z), 2.0 * Z @ lq.P
+    assert steps > 100
+    assert np.abs(V - exact_V).max() <= 1e-8 * np.abs(exact_V).max()
+    assert np.abs(G - exact_G).max() <= 1e-8 * np.abs(exact_G).max()
+    assert np.abs(sol.value(Z) - exact_V).max() <= 1e-8 * np.abs(exact_V).max()
+    assert np.abs(sol.gradient(Z) - exact_G).max() <= 1e-8 * np.abs(exact_G).max()
+    with pytest.raises(ValueError, match=r"step=0 must be finite and > 0"):
+        closed_loop_values(sol, Z, step=0)
+
