@@ -24,8 +24,11 @@ The collocated least squares minimize the residual of the equation, not the erro
 land 4-6x above the best fit of V in the space on the manufactured problems with a fixed
 nonlinearity; ``settings.refine="rollout"`` refits V to the simulated closed-loop cost of its
 greedy policy and lands within 1.05x of it (``benchmarks/bench_polynomial.py``, ``hard-*``).
-Every solution carries a status (a cycle or a stagnation of the set minimizer is detected
-and reported, not run to ``max_iterations``) and an a-posteriori indicator, the HJB residual
+``refine="gradient"`` fits V and grad V (the costate of each rollout at t = 0) together, from
+fewer rollouts; it lands above the value refit (docs/method.md). A cycle of the set minimizer
+is continued with relaxed controls (``settings.policy_update="relaxed"``) or stopped
+(``"switch"``). Every solution carries a status (a cycle or a stagnation is detected and
+reported, not run to ``max_iterations``) and an a-posteriori indicator, the HJB residual
 relative to g at fresh points, checked against ``settings.indicator_tol``.
 """
 
@@ -158,7 +161,8 @@ class PolynomialSolution:
     points : ndarray, shape (M, d)
         Collocation points (read-only).
     policy : ndarray, shape (M, m)
-        The final policy at the points.
+        The final policy at the points (after relaxed updates of the set minimizer: the mean
+        control of each point's convex combination).
     timings : Timings
         ``steps``: calls of f and g for the policy (and the control-affine split),
         ``evaluate``: assembly and least squares, ``improve``: values, gradients and the
@@ -180,8 +184,8 @@ class PolynomialSolution:
     indicator_max : float
         The largest of those ratios.
     collocation_coefficients : ndarray, shape (K,), or None
-        With ``settings.refine="rollout"``: the coefficients of the policy iteration before
-        the refit (read-only); None without.
+        With ``settings.refine="rollout"`` or ``"gradient"``: the coefficients of the policy
+        iteration before the refit (read-only); None without.
     rollout_fits : ndarray, shape (rounds,)
         Relative weighted residual of each rollout refit to the simulated values (empty
         without).
