@@ -465,3 +465,16 @@ def test_gradient_regression_path_reproduces_the_exact_lq_value_and_gradient(rng
     with pytest.raises(ValueError, match=r"step=0 must be finite and > 0"):
         closed_loop_values(sol, Z, step=0)
 
+
+
+def test_settings_round_trip_and_older_dicts_without_the_new_fields():
+    S = hjb.PolynomialSettings
+    s = S(refine="gradient", rollout_points=10, policy_update="switch")
+    d = s.to_dict()
+    assert d["policy_update"] == "switch" and d["rollout_points"] == 10
+    assert S.from_dict(d) == s
+    older = {k: v for k, v in d.items() if k not in ("policy_update", "rollout_points")}
+    loaded = S.from_dict(older)
+    assert loaded.policy_update == "relaxed" and loaded.rollout_points is None
+    with pytest.raises(ValueError, match=r"rollout_points=0 must be an int >= 1"):
+        S(rollout_points=0)
