@@ -254,8 +254,16 @@ class PolynomialSettings(_Settings):
         above the best fit of V in the space (docs/method.md); the simulated values are the
         value of a near-optimal policy (second order in the policy error), so the refit
         lands near the best fit.
+        ``"gradient"``: the same rollouts from fewer points (``rollout_points``), each also
+        giving the gradient of the simulated cost in its initial state (the costate at t = 0,
+        by the forward variational equation with the control held; grad V for the optimal
+        policy), and V and grad V fitted together (Azmi, Kalise and Kunisch, JMLR 2021).
     rollout_rounds : int, default 1
-        Rounds of rollouts and refits (``refine="rollout"``).
+        Rounds of rollouts and refits (``refine="rollout"`` or ``"gradient"``).
+    rollout_points : int, optional
+        Collocation points the rollouts start from (a prefix of them): default all for
+        ``"rollout"``, ``ceil(M / (1 + d))`` (at least ``ceil(K / (1 + d))``) for
+        ``"gradient"``.
     rollout_step : float, optional
         RK4 step of the rollouts; default ``0.5 / rate`` with ``rate = max_j |f(x_j, u_j)| /
         |x_j - x_eq|`` over the collocation points.
@@ -269,6 +277,14 @@ class PolynomialSettings(_Settings):
         bounding box, the best control refined along each axis by the vertex of the parabola
         through it and its two neighbours (exact for control-affine f with quadratic control
         cost; needs a product set with >= 3 values per component, e.g. ``hjb.control_grid``).
+    policy_update : {"relaxed", "switch"}, default "relaxed"
+        ``minimizer="set"`` only. Both switch to the set's best control where it is strictly
+        better until the improvement returns a policy of an earlier iteration (a cycle).
+        ``"switch"`` stops there (``status="cycle"``); ``"relaxed"`` continues with relaxed
+        controls: the policy's ``(f, g)`` at each point become convex combinations over the
+        set, moved a step theta toward the best control (``hjb.polynomial.RELAXATION_STEP``,
+        halved while the residual does not decrease), which has the same value function and
+        ends the cycle at the tie (``policy`` is then the mean control).
     progress : bool, default True
         Print iteration, residual, condition and elapsed time to stderr after 2 s.
     initial_policy : callable, optional
@@ -291,15 +307,18 @@ class PolynomialSettings(_Settings):
     indicator_tol: float | None = 0.1
     refine: str = "none"
     rollout_rounds: int = 1
+    rollout_points: int | None = None
     rollout_step: float | None = None
     rollout_tol: float = 1e-2
     rollout_controls: str = "set"
+    policy_update: str = "relaxed"
     progress: bool = field(default=True, compare=False, metadata=_NOT_KEY)
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
-        from .polynomial import MINIMIZERS, REFINEMENTS, ROLLOUT_CONTROLS, SAMPLINGS, WEIGHTINGS
+        from .polynomial import (MINIMIZERS, POLICY_UPDATES, REFINEMENTS, ROLLOUT_CONTROLS,
+                                 SAMPLINGS, WEIGHTINGS)
         from .polyspace import FAMILIES, INDEX_SETS
 
         set_ = object.__setattr__.__get__(self)
@@ -316,9 +335,12 @@ class PolynomialSettings(_Settings):
         set_("indicator_tol", real_number("indicator_tol", self.indicator_tol, optional=True))
         check_choice("refine", self.refine, REFINEMENTS)
         set_("rollout_rounds", whole_number("rollout_rounds", self.rollout_rounds))
+        set_("rollout_points", whole_number("rollout_points", self.rollout_points, optional=True,
+                                            none="the default count"))
         set_("rollout_step", real_number("rollout_step", self.rollout_step, optional=True))
         set_("rollout_tol", real_number("rollout_tol", self.rollout_tol))
         check_choice("rollout_controls", self.rollout_controls, ROLLOUT_CONTROLS)
+        check_choice("policy_update", self.policy_update, POLICY_UPDATES)
         set_("progress", flag("progress", self.progress))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "

@@ -284,10 +284,12 @@ def test_invalid_arguments():
         S(degree=0)
     with pytest.raises(TypeError, match="tolerance"):
         S(tolerance=1e-3)
-    with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout'\]"):
+    with pytest.raises(ValueError, match=r"refine must be one of \['none', 'rollout', 'gradient'\]"):
         S(refine="rollouts")
     with pytest.raises(ValueError, match=r"rollout_controls must be one of \['set', 'box'\]"):
         S(rollout_controls="grid")
+    with pytest.raises(ValueError, match=r"policy_update must be one of \['relaxed', 'switch'\]"):
+        S(policy_update="damped")
     with pytest.raises(ValueError, match="rollout_rounds=0 must be an int >= 1"):
         S(refine="rollout", rollout_rounds=0)
     with pytest.raises(ValueError, match="indicator_tol=-1 must be finite and > 0"):
@@ -329,10 +331,35 @@ def test_a_set_minimizer_that_alternates_is_stopped_as_a_cycle():
     p = smooth_manufactured(3, m=1, b=4.0)
     with pytest.warns(hjb.ConvergenceWarning, match=r"policy iteration cycle: policy improvement"):
         sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
-                                   settings=hjb.PolynomialSettings(degree=6, progress=False))
+                                   settings=hjb.PolynomialSettings(degree=6, progress=False,
+                                                                   policy_update="switch"))
     assert sol.status == "cycle" and not sol.converged
     assert sol.iterations < 50 and sol.residual > sol.tol
     assert "not converged (cycle)" in sol.message
+
+
+def test_relaxed_policy_update_ends_the_cycle():
+    """The same problem with the default relaxed update: past the cycle the policy's (f, g) are
+    convex combinations over the set; the residual meets tol, V stays where the cycle was."""
+    p = smooth_manufactured(3, m=1, b=4.0)
+    S = hjb.PolynomialSettings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", hjb.ConvergenceWarning)
+        cyc = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                   settings=S(degree=6, progress=False, policy_update="switch"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", hjb.ConvergenceWarning)
+        sol = hjb.solve_polynomial(p.f, p.g, (p.lo, p.hi), p.controls(21), discount=p.discount,
+                                   settings=S(degree=6, progress=False))
+    assert sol.settings.policy_update == "relaxed"
+    assert sol.status == "converged" and sol.converged and sol.residual <= sol.tol
+    assert sol.iterations > cyc.iterations  # it went on past the cycle
+    np.testing.assert_array_equal(sol.residuals[:cyc.iterations], cyc.residuals)
+    Z = p.test_points(100)
+    assert np.abs(sol.value(Z) - cyc.value(Z)).max() < 1e-3 * p.value(Z).max()
+    # the mean control of the relaxed policy lies in the set's bounding box, between its values
+    assert np.all(sol.policy >= p.control_lo - 1e-12) and np.all(sol.policy <= p.control_hi + 1e-12)
+    assert not np.all(np.isin(sol.policy, p.controls(21)))
 
 
 def test_indicator_small_on_the_exact_solution_and_large_on_a_wrong_one():
@@ -403,3 +430,51 @@ def test_saturating_manufactured_problem_is_an_exact_solution():
         h_star = p.f(x[None], u[None]) @ dv + p.g(x[None], u[None])
         assert h_star[0] <= H.min() + 1e-12
         assert abs(p.discount * p.value(x[None])[0] - h_star[0]) < 1e-10
+
+
+# ----- the gradient-augmented regression path --------------------------------------------------
+def test_gradient_regression_path_reproduces_the_exact_lq_value_and_gradient(rng):
+    """LQ in d = 3 (degree 2 holds x'Px): the simulated closed-loop cost and its gradient (the
+    costate at t = 0, by the variational equation) are x'Px and 2Px to 1e-8, and the joint fit
+    of V and grad V (refine="gradient") reproduces them to 1e-8."""
+    import math
+
+    from hjb.polynomial import closed_loop_values, rollout_start_count
+
+    d = 3
+    A = 0.3 * rng.standard_normal((d, d)) - 0.2 * np.eye(d)
+    B = rng.standard_normal((d, 2))
+    lq = linear_quadratic(A, B, np.eye(d), np.diag([1.0, 0.5]), discount=0.5)
+    controls = np.array([[-50.0, -50.0], [50.0, 50.0]])  # bounds that never bind on the box
+    sol = hjb.solve_polynomial(lq.f, lq.g, (-np.ones(d), np.ones(d)), controls, discount=0.5,
+                               settings=hjb.PolynomialSettings(degree=2, minimizer="exact",
+                                                               refine="gradient", rollout_step=2e-3,
+                                                               progress=False))
+    assert sol.status == "converged" and sol.refine == "gradient"
+    assert sol.rollout_fits.shape == (1,) and sol.rollout_steps > 0
+    M, K = sol.points.shape[0], sol.size
+    assert rollout_start_count(M, K, d, sol.settings) == math.ceil(M / (1 + d))
+    Z = rng.uniform(-1, 1, (40, d))
+    V, G, steps = closed_loop_values(sol, Z, step=2e-3)
+    exact_V, exact_G = lq.value(Z), 2.0 * Z @ lq.P
+    assert steps > 100
+    assert np.abs(V - exact_V).max() <= 1e-8 * np.abs(exact_V).max()
+    assert np.abs(G - exact_G).max() <= 1e-8 * np.abs(exact_G).max()
+    assert np.abs(sol.value(Z) - exact_V).max() <= 1e-8 * np.abs(exact_V).max()
+    assert np.abs(sol.gradient(Z) - exact_G).max() <= 1e-8 * np.abs(exact_G).max()
+    with pytest.raises(ValueError, match=r"step=0 must be finite and > 0"):
+        closed_loop_values(sol, Z, step=0)
+
+
+
+def test_settings_round_trip_and_older_dicts_without_the_new_fields():
+    S = hjb.PolynomialSettings
+    s = S(refine="gradient", rollout_points=10, policy_update="switch")
+    d = s.to_dict()
+    assert d["policy_update"] == "switch" and d["rollout_points"] == 10
+    assert S.from_dict(d) == s
+    older = {k: v for k, v in d.items() if k not in ("policy_update", "rollout_points")}
+    loaded = S.from_dict(older)
+    assert loaded.policy_update == "relaxed" and loaded.rollout_points is None
+    with pytest.raises(ValueError, match=r"rollout_points=0 must be an int >= 1"):
+        S(rollout_points=0)
