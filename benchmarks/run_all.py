@@ -38,6 +38,7 @@ RUNS = (
     ("bench_sweep.py", [], ["--repeats", "1"]),
     ("bench_greedy.py", [], ["--quick"]),
     ("bench_fem.py", [], ["--quick"]),
+    ("bench_allen_cahn.py", ["--jobs", "2"], ["--m", "10", "--methods", "Ricc", "--no-polynomial"]),
 )
 
 
