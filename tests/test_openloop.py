@@ -122,6 +122,35 @@ def test_shooting_gradient_is_exact(readme):
     assert (J(x0 + eps * d) - J(x0 - eps * d)) / (2 * eps) == pytest.approx(xbar @ d, rel=1e-7)
 
 
+@pytest.mark.parametrize("mass", [False, True])
+def test_compiled_horizon_is_the_step_by_step_objective(readme, mass):
+    """The compiled step (one mapaccum call forward and one back; C or CasADi's interpreter)
+    gives the NumPy path's objective and gradient up to rounding, with and without a mass
+    matrix."""
+    import dataclasses
+
+    import scipy.sparse as sp
+
+    p, x0 = readme
+    if mass:
+        p = dataclasses.replace(p, mass=sp.diags([np.full(p.n - 1, 0.1), np.ones(p.n),
+                                                  np.full(p.n - 1, 0.1)], [-1, 0, 1], format="csc"))
+    U = np.random.default_rng(1).uniform(-3.0, 3.0, size=(7, 1))
+    reference = openloop._hold_step(p, 0.1, 3, compiled=False)
+    assert reference.compiled is None
+    value, grad = openloop._shooting_objective(reference, x0, U, gradient=True)
+    step = openloop._hold_step(p, 0.1, 3)
+    interpreted = openloop._StepCompiler(p, step.A, compile_c=False).at(step.h)
+    assert not interpreted.compiled
+    for fast in (step, dataclasses.replace(step, compiled=interpreted),
+                 openloop._resized(openloop._hold_step(p, 0.1, 1), 3)):
+        v, g = openloop._shooting_objective(fast, x0, U, gradient=True)
+        assert v == pytest.approx(value, rel=1e-13)
+        assert np.abs(g - grad).max() <= 1e-12 * np.abs(grad).max()
+    # the same when the integration blows up: an infinite objective, a zero gradient
+    assert openloop._shooting_objective(step, 1e3 * np.ones(p.n), U, gradient=True)[0] == np.inf
+
+
 def test_ros34pw2_is_third_order_with_an_inexact_matrix(readme):
     """The W-method keeps order 3 although its matrix is the Jacobian at the origin, not
     along the nonlinear trajectory: fitted slope of the objective error under step halving."""

@@ -35,7 +35,12 @@ re-simulated with the same stiff integrator and trapezoidal rule as any feedback
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from collections.abc import Mapping
@@ -44,6 +49,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -272,6 +278,8 @@ class _HoldStep:
     fg: _Evaluator  # (y, u) -> (f, g)
     vjp: _Evaluator  # (y, u, fbar, gbar) -> (f_y' fbar + gbar g_y, f_u' fbar + gbar g_u)
     mass: Any = None  # M of M y' = f (None: the identity); W = M - gamma h A
+    compiler: Any = None  # _StepCompiler (small n), or None: the step by step path above
+    compiled: Any = None  # _CompiledStep of this step size, or None
 
     @property
     def h(self) -> float:
@@ -329,8 +337,10 @@ class _HoldStep:
         return ybar, ubar
 
 
-def _hold_step(problem: problems.Problem, hold: float, substeps: int) -> _HoldStep:
-    """The shooting integrator of one hold interval (see :class:`_HoldStep`)."""
+def _hold_step(problem: problems.Problem, hold: float, substeps: int, *,
+               compiled: bool = True) -> _HoldStep:
+    """The shooting integrator of one hold interval (see :class:`_HoldStep`); ``compiled``:
+    with the compiled horizon of :class:`_StepCompiler` where the problem is small enough."""
     y, u = problem.state, problem.control
     f, g = problem.rhs, problem.cost
     fbar, gbar = type(y).sym("fbar", problem.n), type(y).sym("gbar")
@@ -341,11 +351,13 @@ def _hold_step(problem: problems.Problem, hold: float, substeps: int) -> _HoldSt
     ys, us = problem.set_point
     jac = problem.functions.f_y(ys, us)  # sparse DM
     A = sp.csr_matrix(jac.sparse()) if jac.nnz() else sp.csr_matrix((problem.n, problem.n))
+    compiler = _StepCompiler(problem, A) if compiled and _StepCompiler.fits(problem, A) else None
     return _HoldStep(n=problem.n, m=problem.m, hold=hold, substeps=substeps,
                      discount=problem.discount, A=A, AT=A.T.tocsr(),
                      lu=_factor(A, hold / substeps, problem.mass), mass=problem.mass,
                      fg=_Evaluator(ca.Function("fg", [y, u], [ca.densify(f), ca.densify(g)])),
-                     vjp=_Evaluator(vjp))
+                     vjp=_Evaluator(vjp), compiler=compiler,
+                     compiled=None if compiler is None else compiler.at(hold / substeps))
 
 
 def _factor(A: sp.csr_matrix, h: float, mass: Any = None) -> spla.SuperLU:
@@ -359,14 +371,221 @@ def _factor(A: sp.csr_matrix, h: float, mass: Any = None) -> spla.SuperLU:
     return spla.splu(W, permc_spec="MMD_AT_PLUS_A" if mass is None else "COLAMD")
 
 
+# -- the compiled step (small n) ---------------------------------------------------------
+# Up to COMPILED_MAX_N states (and _COMPILED_MAX_NNZ nonzeros in W's LU and A), one
+# ROS34PW2 step is one CasADi SX function: the solves with W are its dense LU (partial
+# pivoting) unrolled over the nonzeros, so a banded W costs O(n) per solve, with the step
+# size and the LU values as parameters (one function for every step size). Its reverse-mode
+# derivative is the discrete adjoint, and a whole horizon is one ``mapaccum`` call of each,
+# compiled to C once (cached on disk by the hash of the source) when a C compiler is found.
+COMPILED_MAX_N = 1000
+_COMPILED_MAX_NNZ = 100_000
+_CC_FLAGS = ("-O1", "-shared", "-fPIC")
+
+
+def _cache_dir() -> str:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "hjbmor", "openloop")
+
+
+def _compile(functions: list, tag: str) -> tuple[list, bool]:
+    """``functions`` compiled to one shared library (or themselves if that fails), and
+    whether they were compiled. The library is cached under :func:`_cache_dir` by the hash of
+    its C source and the compiler flags, so a second process loads it without compiling."""
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if cc is None:
+        return functions, False
+    gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+    for fn in functions:
+        gen.add(fn)
+    source = gen.dump()
+    digest = hashlib.sha256((source + " ".join(_CC_FLAGS) + cc).encode()).hexdigest()[:20]
+    try:
+        folder = _cache_dir()
+        os.makedirs(folder, exist_ok=True)
+        library = os.path.join(folder, f"{tag}_{digest}.so")
+        if not os.path.exists(library):
+            with tempfile.TemporaryDirectory(dir=folder) as work:
+                c_file = os.path.join(work, f"{tag}.c")
+                with open(c_file, "w") as handle:
+                    handle.write(source)
+                built = os.path.join(work, "lib.so")
+                subprocess.run([cc, *_CC_FLAGS, c_file, "-o", built, "-lm"], check=True,
+                               capture_output=True, timeout=600)
+                os.replace(built, library)  # atomic: a concurrent process sees all or nothing
+        return [ca.external(fn.name(), library) for fn in functions], True
+    except (OSError, subprocess.SubprocessError, RuntimeError):
+        return functions, False
+
+
+def _lu_parts(W: np.ndarray):
+    """Partial-pivoting LU of the dense ``W``: row order ``perm`` (``W[perm] = L U``), the
+    nonzero masks of the strict lower part of L and of U, and the factor."""
+    lu, piv = scipy.linalg.lu_factor(W, check_finite=False)
+    perm = np.arange(len(W))
+    for i, p in enumerate(piv):
+        perm[i], perm[p] = perm[p], perm[i]
+    return perm, np.tril(lu, -1) != 0, np.triu(lu) != 0, lu
+
+
+class _StepCompiler:
+    """Builds (and keeps) the compiled ROS34PW2 step of one problem for any step size."""
+
+    def __init__(self, problem: problems.Problem, A: sp.csr_matrix, *, compile_c: bool = True):
+        self.n, self.m = problem.n, problem.m
+        self.A = A
+        self.discount = problem.discount
+        self.eye = np.eye(self.n) if problem.mass is None else (
+            problem.mass.toarray() if sp.issparse(problem.mass) else np.asarray(problem.mass, dtype=float))
+        self.fg = ca.Function("fg", [problem.state, problem.control],
+                              [ca.densify(problem.rhs), ca.densify(problem.cost)])
+        self.compile_c = compile_c
+        self._built: dict = {}
+
+    @staticmethod
+    def fits(problem: problems.Problem, A: sp.csr_matrix) -> bool:
+        """Whether the problem is small enough for the compiled step (see COMPILED_MAX_N)."""
+        return problem.n <= COMPILED_MAX_N and A.nnz <= _COMPILED_MAX_NNZ and isinstance(
+            problem.state, ca.SX)
+
+    def at(self, h: float) -> "_CompiledStep | None":
+        """The compiled step of size ``h`` (None if its LU is too dense)."""
+        perm, lmask, umask, lu = _lu_parts(self.eye - _GAMMA * h * self.A.toarray())
+        if lmask.sum() + umask.sum() > _COMPILED_MAX_NNZ or not np.all(np.diag(lu)):
+            return None
+        key = (perm.tobytes(), np.packbits(lmask).tobytes(), np.packbits(umask).tobytes())
+        if key not in self._built:
+            self._built[key] = self._build(perm, lmask, umask) + ({},)
+        forward, reverse, compiled, maps = self._built[key]
+        prm = np.concatenate([[h], lu[lmask], lu[umask]])
+        return _CompiledStep(forward=forward, reverse=reverse, prm=prm, compiled=compiled,
+                             maps=maps)
+
+    def _build(self, perm, lmask, umask):
+        n, m = self.n, self.m
+        x, c, u, t = ca.SX.sym("x", n), ca.SX.sym("c"), ca.SX.sym("u", m), ca.SX.sym("t")
+        li, lj = np.nonzero(lmask)
+        ui, uj = np.nonzero(umask)
+        prm = ca.SX.sym("p", 1 + len(li) + len(ui))
+        h = prm[0]
+        lower = [[] for _ in range(n)]
+        for idx, (i, j) in enumerate(zip(li, lj)):
+            lower[i].append((j, prm[1 + idx]))
+        upper, diag = [[] for _ in range(n)], [None] * n
+        for idx, (i, j) in enumerate(zip(ui, uj)):
+            value = prm[1 + len(li) + idx]
+            if i == j:
+                diag[i] = value
+            else:
+                upper[i].append((j, value))
+
+        def solve(b):  # W x = b with W[perm] = L U
+            b = ca.vertsplit(b)
+            z = [None] * n
+            for i in range(n):
+                s = b[perm[i]]
+                for j, v in lower[i]:
+                    s = s - v * z[j]
+                z[i] = s
+            out = [None] * n
+            for i in range(n - 1, -1, -1):
+                s = z[i]
+                for j, v in upper[i]:
+                    s = s - v * out[j]
+                out[i] = s / diag[i]
+            return ca.vertcat(*out)
+
+        A = ca.DM(sp.csc_matrix(self.A))
+        k, cost = [], c
+        for i in range(4):
+            Y, mix = x, 0
+            for j in range(i):
+                if _ALPHA[i, j]:
+                    Y = Y + _ALPHA[i, j] * k[j]
+                if _GAMMAS[i, j]:
+                    mix = mix + _GAMMAS[i, j] * k[j]
+            fY, gY = self.fg(Y, u)
+            rhs = h * fY + (h * ca.mtimes(A, mix) if i else 0)
+            k.append(solve(rhs))
+            cost = cost + h * _B[i] * ca.exp(-self.discount * (t + _C[i] * h)) * gY
+        z, out = ca.vertcat(x, c), ca.vertcat(x + sum(_B[i] * k[i] for i in range(4)), cost)
+        zbar = ca.SX.sym("zbar", n + 1)
+        forward = ca.Function("ros34pw2_step", [z, u, t, prm], [out])
+        reverse = ca.Function("ros34pw2_step_reverse", [zbar, z, u, t, prm],
+                              [ca.jtimes(out, z, zbar, True), ca.jtimes(out, u, zbar, True)])
+        if self.compile_c:
+            (forward, reverse), compiled = _compile([forward, reverse], "ros34pw2")
+        else:
+            compiled = False
+        return forward, reverse, compiled
+
+
+@dataclass(frozen=True, eq=False)
+class _CompiledStep:
+    """One step size of :class:`_StepCompiler`: ``forward(z, u, t, p) -> z_next`` on ``z = [x;
+    cost]`` and its reverse ``(zbar, z, u, t, p) -> (zbar_prev, ubar)``, with parameters
+    ``prm = [h, LU values]``; ``compiled`` says whether they are C or CasADi's interpreter."""
+
+    forward: ca.Function
+    reverse: ca.Function
+    prm: np.ndarray
+    compiled: bool
+    maps: dict = dataclasses.field(default_factory=dict, repr=False)  # shared by step sizes
+
+    def _horizon(self, which: str, substeps: int, intervals: int) -> ca.Function:
+        """``mapaccum`` over the intervals of one over the steps of an interval (creating a
+        single ``mapaccum`` over all steps took 0.8 s for 8000 of them)."""
+        key = (which, substeps, intervals)
+        if key not in self.maps:
+            fn = getattr(self, which)
+            z, u = ca.MX.sym("z", fn.size1_in(0)), ca.MX.sym("u", fn.size1_in(2 if which == "reverse" else 1))
+            t, p = ca.MX.sym("t", 1, substeps), ca.MX.sym("p", fn.size1_in(fn.n_in() - 1))
+            inner = fn.mapaccum(substeps)
+            if which == "forward":
+                Z = inner(z, ca.repmat(u, 1, substeps), t, p)
+                interval = ca.Function("interval", [z, u, t, p], [Z[:, -1], Z])
+            else:
+                before = ca.MX.sym("before", fn.size1_in(1), substeps)
+                zbar, ubar = inner(z, before, ca.repmat(u, 1, substeps), t, p)
+                interval = ca.Function("interval_reverse", [z, before, u, t, p],
+                                       [zbar[:, -1], ca.sum2(ubar)])
+            self.maps[key] = interval.mapaccum(intervals)
+        return self.maps[key]
+
+    def objective(self, x0, U, hold, substeps, *, gradient):
+        """As :func:`_shooting_objective`, in one ``mapaccum`` call forward and one back."""
+        N, m = U.shape
+        n = len(x0)
+        h = hold / substeps
+        t_steps = (np.arange(N)[:, None] * hold + np.arange(substeps)[None, :] * h).reshape(1, -1)
+        z0 = np.append(x0, 0.0)
+        _, Z = self._horizon("forward", substeps, N)(z0, U.T, t_steps, self.prm)
+        Z = np.asarray(Z)
+        total = float(Z[n, -1])
+        if not np.isfinite(total) or not np.all(np.isfinite(Z[:n, -1])):
+            return np.inf, (np.zeros_like(U) if gradient else None)
+        if not gradient:
+            return total, None
+        before = np.hstack([z0[:, None], Z[:, :-1]])[:, ::-1]  # each step's start, last first
+        zbar = np.zeros(n + 1)
+        zbar[n] = 1.0
+        _, ubar = self._horizon("reverse", substeps, N)(zbar, before, U[::-1].T, t_steps[:, ::-1],
+                                                        self.prm)
+        ubar = np.asarray(ubar)[:, ::-1]
+        return total, ubar.T
+
+
 def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
     """The same integrator with ``substeps`` steps per interval (only ``W`` is refactored)."""
-    return dataclasses.replace(step, substeps=substeps,
-                               lu=_factor(step.A, step.hold / substeps, step.mass))
+    h = step.hold / substeps
+    return dataclasses.replace(step, substeps=substeps, lu=_factor(step.A, h, step.mass),
+                               compiled=None if step.compiler is None else step.compiler.at(h))
 
 
 def _shooting_objective(step: _HoldStep, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
     """Discounted cost of the piecewise-constant control ``U`` (N, m), and its gradient (N, m)."""
+    if step.compiled is not None:
+        return step.compiled.objective(x0, U, step.hold, step.substeps, gradient=gradient)
     N = U.shape[0]
     x, total, tapes = x0, 0.0, []
     for k in range(N):
@@ -419,11 +638,12 @@ def _initial_controls(problem, T, intervals, initial_guess) -> np.ndarray:
     return np.clip(U, lo, hi)
 
 
-def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, substeps, progress):
+def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, substeps, progress,
+              compiled=True):
     U = _initial_controls(problem, T, intervals, initial_guess).ravel()
     start = time.perf_counter()
     hold, m = T / intervals, problem.m
-    step = _hold_step(problem, hold, substeps or 1)
+    step = _hold_step(problem, hold, substeps or 1, compiled=compiled)
     if substeps is None:
         step = _choose_substeps(step, x0, U.reshape(intervals, m))
     lo = np.repeat(problem.control_bounds[0][None], intervals, 0).ravel()
@@ -590,6 +810,12 @@ class OpenLoopSettings:
     progress : bool
         Print one line per start and per shooting iteration (objective, projected gradient,
         time) to stderr. Not part of a study's cache key.
+    compiled : bool
+        Shooting up to ``COMPILED_MAX_N`` states: integrate and differentiate a whole horizon
+        in one call of a compiled step (C code generated by CasADi, built once with the system
+        C compiler and cached on disk; CasADi's interpreter if there is no compiler). False:
+        the step-by-step NumPy path (SuperLU solves), the reference. Same objective and
+        gradient up to rounding, so not part of a study's cache key.
     """
 
     formulation: str = "auto"
@@ -601,6 +827,7 @@ class OpenLoopSettings:
     hessian: str = "limited-memory"
     starts: tuple = ("uncontrolled", "lqr")
     progress: bool = dataclasses.field(default=False, compare=False, metadata={"key": False})
+    compiled: bool = dataclasses.field(default=True, compare=False, metadata={"key": False})
 
     def __post_init__(self) -> None:
         check_choice("formulation", self.formulation, FORMULATIONS)
@@ -612,6 +839,7 @@ class OpenLoopSettings:
         set_("substeps", whole_number("substeps", self.substeps, optional=True,
                                           none="automatic"))
         set_("progress", flag("progress", self.progress))
+        set_("compiled", flag("compiled", self.compiled))
         starts = (self.starts,) if isinstance(self.starts, str) else tuple(self.starts)
         for name in starts:
             check_choice("starts", name, STARTS)
@@ -703,7 +931,7 @@ def open_loop_optimum(
                 warnings.simplefilter("always")
                 run = _shooting(problem, x0, T, intervals=intervals, initial_guess=guess,
                                 tol=tol, max_iter=max_iter, substeps=settings.substeps,
-                                progress=progress)
+                                progress=progress, compiled=settings.compiled)
             run["warnings"] = caught
         run["start"] = name
         runs.append(run)
