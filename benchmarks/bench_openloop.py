@@ -1,5 +1,13 @@
 """Open-loop optimum: single shooting against Radau collocation, and the n = 10^4 showcase.
 
+Part 0 (the paper run's open loops): Table 2's Burgers open loop from ``x01`` and ``x02``
+(T = 5, 500 intervals, the paper's settings: shooting, L-BFGS-B, the LQR start) with the
+step-by-step NumPy shooting (``compiled=False``, the baseline) and the compiled horizon,
+first with an empty compiled-code cache (``XDG_CACHE_HOME`` a fresh directory: the C
+compilation included), then again with the cache filled. Oracle: each optimal control
+re-simulated with Radau at rtol 1e-10 and 100 output steps per interval. Targets: x02 <= 15 s,
+x01 <= 8 s, the objective unchanged to its estimated error (1e-6 relative).
+
 Part 1 (both formulations run, 100 intervals): the README's 1-D reaction-diffusion problem
 at n = 20 (small) and n = 160 (mid), the paper's Burgers problem at n = 61 (bang-bang
 control, the hard case for shooting) and the 2-D showcase on a 6 x 6 mesh. Same optimum?
@@ -7,15 +15,17 @@ Each optimal control is re-simulated accurately (Radau, rtol 1e-10, 100 output s
 interval) as the oracle for both objectives; the time ratio is collocation / shooting (CPU
 seconds, less sensitive to other jobs on the machine than wall seconds).
 
-Part 2: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4 states) from ``'bump'``, T = 5,
-100 intervals, shooting. Targets: optimum in at most 5 minutes, peak memory at most 4 GB
+Part 2: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4 states) from ``'bump'`` and
+``'patch'``, T = 3, 60 intervals, shooting. Targets: each optimum (with its re-simulation) in
+at most 2 minutes, peak memory at most 4 GB
 (``ru_maxrss`` of this process, which includes everything it did before). Sanity checks:
 the optimum must cost less than the uncontrolled run and a proportional output feedback.
 The baseline for the time ratio is one uncontrolled simulation with SciPy's BDF and a
 sparse AD Jacobian, restarted on every hold interval (``scipy_simulate`` below); the
 re-simulations of the optimum use ``problems.simulate`` (sparse Radau IIA).
 
-Run: ``PYTHONPATH=. python benchmarks/bench_openloop.py [--skip-showcase] [--skip-comparison]``
+Run: ``PYTHONPATH=. python benchmarks/bench_openloop.py [--skip-paper] [--skip-showcase]
+[--skip-comparison]``
 """
 
 from __future__ import annotations
@@ -41,7 +51,8 @@ import problems  # noqa: E402
 from workbench import openloop  # noqa: E402
 from workbench.openloop import OpenLoopSettings, open_loop_optimum  # noqa: E402
 
-TIME_TARGET = 300.0  # seconds
+TIME_TARGET = 120.0  # seconds, per initial state
+PAPER_TARGETS = {"x01": 8.0, "x02": 15.0}  # seconds
 MEMORY_TARGET = 4.0  # GB
 
 
@@ -112,6 +123,46 @@ def compare(name, p, x0, T, intervals):
                 du=float(np.abs(col.u - sho.u).max()), umax=float(np.abs(col.u).max()))
 
 
+def part0() -> None:
+    import tempfile
+
+    from workbench.paper.settings import table2_problem, table2_settings
+
+    print("\n## The paper's Burgers open loops (T = 5, 500 intervals, Table 2's settings)\n")
+    print("| state | shooting | wall s | CPU s | iterations | gradients | substeps | objective | "
+          "oracle cost | abs(objective - oracle) / oracle | objective change vs baseline |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    p, settings = table2_problem(), table2_settings().open_loop
+    os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="bench_openloop_")  # cold cache
+    T, intervals = 5.0, 500
+    hold = T / intervals
+    summary = []
+    for state in ("x01", "x02"):
+        x0 = p.initial_states[state]
+        base = None
+        for label, compiled in (("NumPy (baseline)", False), ("compiled, cold cache", True),
+                                ("compiled, warm cache", True)):
+            cpu, start = time.process_time(), time.perf_counter()
+            res = open_loop_optimum(p, x0, T, intervals=intervals,
+                                    settings=settings.replace(compiled=compiled))
+            cpu, elapsed = time.process_time() - cpu, time.perf_counter() - start
+            fine = problems.simulate(p, x0, T, control=res.control, method="radau",
+                                     dt=hold / 100, hold=hold, rtol=1e-10, atol=1e-12)
+            base = res.objective if base is None else base
+            print(f"| {state} | {label} | {elapsed:.1f} | {cpu:.1f} | {res.iterations} | "
+                  f"{res.evaluations} | {res.substeps} | {res.objective:.10f} | {fine.cost:.10f} | "
+                  f"{abs(res.objective - fine.cost) / fine.cost:.1e} | "
+                  f"{abs(res.objective - base) / base:.1e} |", flush=True)
+            summary.append((state, label, elapsed, cpu))
+    print("\n| target | measured wall s (CPU s), load average | met |\n|---|---|---|")
+    load = os.getloadavg()[0]
+    for state, label, elapsed, cpu in summary:
+        if label.startswith("compiled"):
+            target = PAPER_TARGETS[state]
+            print(f"| {state} <= {target:.0f} s ({label}) | {elapsed:.1f} ({cpu:.1f}), {load:.1f} | "
+                  f"{'yes' if elapsed <= target else 'no'} |")
+
+
 def part1() -> None:
     print("\n## Shooting against collocation (100 intervals)\n")
     print("| problem | n | formulation | wall s | CPU s | iterations | evaluations | substeps | "
@@ -134,82 +185,82 @@ def part1() -> None:
               f"{r['umax']:.2f} |")
 
 
-def part2(mesh: int = 100) -> None:
-    print(f"\n## Showcase: reaction_diffusion_2d(n={mesh}), n = {mesh**2}, T = 5, 100 intervals, "
-          f"shooting\n")
+def part2(mesh: int = 100, states: tuple = ("bump", "patch")) -> None:
+    T, intervals = 3.0, 60
+    hold = T / intervals
+    print(f"\n## Showcase: reaction_diffusion_2d(n={mesh}), n = {mesh**2}, T = {T:g}, {intervals} "
+          f"intervals, shooting\n")
     start = time.perf_counter()
     p = problems.reaction_diffusion_2d(n=mesh)
-    x0 = p.initial_states["bump"]
-    T, intervals = 5.0, 100
-    hold = T / intervals
     build = time.perf_counter() - start
     sim = problems.simulate
-    start = time.perf_counter()
+    x0 = p.initial_states[states[0]]
+    cpu, start = time.process_time(), time.perf_counter()
     baseline_cost = scipy_simulate(p, x0, T, control=lambda t: p.set_point[1], dt=hold / 5, hold=hold)
-    baseline = time.perf_counter() - start
-    start = time.perf_counter()
-    uncontrolled = sim(p, x0, T, control=lambda t: p.set_point[1], method="radau", dt=hold / 5, hold=hold)
-    simulate_time = time.perf_counter() - start
-    k = 5.0
-    lo, hi = p.control_bounds
-    proportional = sim(p, x0, T, feedback=lambda y: np.clip(-k * p.h(y), lo, hi), method="radau",
-                       dt=hold / 5, hold=hold)
-    cpu = time.process_time()
-    start = time.perf_counter()
-    res = open_loop_optimum(p, x0, T, intervals=intervals, dt=hold / 5,
-                            settings=OpenLoopSettings(formulation="shooting", progress=True))
-    total = time.perf_counter() - start
-    cpu = time.process_time() - cpu
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB
-    resim = total - res.solve_time
-    # oracle for the objective: the same control re-simulated with a 10 times finer cost grid
-    fine = sim(p, x0, T, control=res.control, method="radau", dt=hold / 50, hold=hold)
+    baseline, baseline_cpu = time.perf_counter() - start, time.process_time() - cpu
+    print(f"problem build (CasADi) {build:.1f} s; baseline: one uncontrolled simulation from "
+          f"{states[0]!r}, SciPy BDF sparse: {baseline:.1f} s wall, {baseline_cpu:.1f} s CPU\n")
+    rows, met = [], []
+    for state in states:
+        x0 = p.initial_states[state]
+        uncontrolled = sim(p, x0, T, control=lambda t: p.set_point[1], method="radau", dt=hold / 5,
+                           hold=hold)
+        k = 5.0
+        lo, hi = p.control_bounds
+        proportional = sim(p, x0, T, feedback=lambda y: np.clip(-k * p.h(y), lo, hi), method="radau",
+                           dt=hold / 5, hold=hold)
+        cpu = time.process_time()
+        start = time.perf_counter()
+        res = open_loop_optimum(p, x0, T, intervals=intervals, dt=hold / 5,
+                                settings=OpenLoopSettings(formulation="shooting"))
+        total = time.perf_counter() - start
+        cpu = time.process_time() - cpu
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB
+        # oracle for the objective: the same control re-simulated with a 10 times finer cost grid
+        fine = sim(p, x0, T, control=res.control, method="radau", dt=hold / 50, hold=hold)
+        if state == states[0]:
+            rows.append(("uncontrolled cost: problems.simulate vs SciPy BDF, relative difference",
+                         f"{abs(uncontrolled.cost - baseline_cost) / baseline_cost:.1e}"))
+        rows += [
+            (f"{state}: open_loop_optimum incl. re-simulation, wall (s) / CPU (s) / CPU "
+             "/ baseline CPU", f"{total:.1f} / {cpu:.1f} / {cpu / baseline_cpu:.2f}"),
+            (f"{state}: optimizer wall (s), re-simulation wall (s)",
+             f"{res.solve_time:.1f}, {total - res.solve_time:.1f}"),
+            (f"{state}: status", res.status),
+            (f"{state}: iterations / gradients / ROS34PW2 steps per interval",
+             f"{res.iterations} / {res.evaluations} / {res.substeps}"),
+            (f"{state}: objective; oracle (dt = hold/50); abs(objective - oracle) / oracle",
+             f"{res.objective:.10f}; {fine.cost:.10f}; {abs(res.objective - fine.cost) / fine.cost:.1e}"),
+            (f"{state}: uncontrolled; proportional u = -{k:g} z; optimum below both",
+             f"{uncontrolled.cost:.10f}; {proportional.cost:.10f}; "
+             f"{res.cost < min(uncontrolled.cost, proportional.cost)}"),
+            (f"{state}: max abs(u)", f"{np.abs(res.u).max():.4f}"),
+        ]
+        met.append((state, total, peak))
     print("| quantity | value |\n|---|---|")
-    rows = [
-        ("problem build (CasADi, s)", f"{build:.1f}"),
-        ("re-simulation integrator", res.trajectory.method),
-        ("baseline: one uncontrolled simulation, SciPy BDF sparse (s)", f"{baseline:.1f}"),
-        ("the same with problems.simulate, Radau (s) / ratio to the baseline",
-         f"{simulate_time:.1f} / {simulate_time / baseline:.2f}"),
-        ("uncontrolled cost: problems.simulate vs SciPy BDF, relative difference",
-         f"{abs(uncontrolled.cost - baseline_cost) / baseline_cost:.1e}"),
-        ("optimizer time, wall (s)", f"{res.solve_time:.1f}"),
-        ("open_loop_optimum total incl. re-simulation, wall (s) / CPU (s)", f"{total:.1f} / {cpu:.1f}"),
-        ("re-simulation of the optimum (s)", f"{resim:.1f}"),
-        ("optimizer time / baseline simulation", f"{res.solve_time / baseline:.2f}"),
-        ("status", res.status),
-        ("success", str(res.success)),
-        ("iterations / gradient evaluations / ROS34PW2 steps per interval",
-         f"{res.iterations} / {res.evaluations} / {res.substeps}"),
-        ("objective (shooting quadrature)", f"{res.objective:.10f}"),
-        ("re-simulated cost (dt = hold/5)", f"{res.cost:.10f}"),
-        ("abs(objective - cost) / cost", f"{abs(res.objective - res.cost) / res.cost:.1e}"),
-        ("oracle: re-simulated cost with dt = hold/50 (after the memory reading)", f"{fine.cost:.10f}"),
-        ("abs(objective - oracle) / oracle", f"{abs(res.objective - fine.cost) / fine.cost:.1e}"),
-        ("uncontrolled cost", f"{uncontrolled.cost:.10f}"),
-        (f"proportional output feedback u = -{k:g} z cost", f"{proportional.cost:.10f}"),
-        ("optimum below both", str(res.cost < min(uncontrolled.cost, proportional.cost))),
-        ("max abs(u)", f"{np.abs(res.u).max():.4f}"),
-        ("peak memory ru_maxrss (GB)", f"{peak:.2f}"),
-    ]
     for key, value in rows:
         print(f"| {key} | {value} |")
     print("\n| target | measured | met |\n|---|---|---|")
-    print(f"| open-loop optimum <= {TIME_TARGET:.0f} s (wall, incl. re-simulation) | {total:.1f} s | "
-          f"{'yes' if total <= TIME_TARGET else 'no'} |")
+    for state, total, peak in met:
+        print(f"| open-loop optimum from {state!r} <= {TIME_TARGET:.0f} s (wall, incl. re-simulation) | "
+              f"{total:.1f} s | {'yes' if total <= TIME_TARGET else 'no'} |")
+    peak = max(m[2] for m in met)
     print(f"| peak memory <= {MEMORY_TARGET:.0f} GB | {peak:.2f} GB | "
           f"{'yes' if peak <= MEMORY_TARGET else 'no'} |")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--skip-showcase", action="store_true", help="part 1 only")
-    parser.add_argument("--skip-comparison", action="store_true", help="part 2 only")
+    parser.add_argument("--skip-paper", action="store_true", help="without part 0")
+    parser.add_argument("--skip-showcase", action="store_true", help="without part 2")
+    parser.add_argument("--skip-comparison", action="store_true", help="without part 1")
     parser.add_argument("--showcase-mesh", type=int, default=100,
                         help="mesh of part 2 (n = mesh^2; the target is for 100)")
     args = parser.parse_args()
     print(f"open-loop benchmark; 'auto' takes shooting above n = {openloop.AUTO_SHOOTING_ABOVE_N}; "
           f"load average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    if not args.skip_paper:
+        part0()
     if not args.skip_comparison:
         part1()
     if not args.skip_showcase:

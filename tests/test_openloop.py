@@ -8,6 +8,11 @@ import problems as pr
 from workbench import openloop
 from workbench.openloop import FORMULATIONS, OpenLoopSettings, open_loop_optimum
 
+# Relative discretization error of Radau collocation (one element of degree 3 per interval)
+# on the paper's Burgers open loops, 500 intervals: objective against its re-simulation
+# (measured 2.9e-6 from x01, 2.4e-5 from x02, the bang-bang switches).
+COLLOCATION_RTOL = 1e-4
+
 
 @pytest.fixture(scope="module")
 def small():
@@ -292,3 +297,42 @@ def test_a_violation_the_reoptimization_cannot_explain_stands(monkeypatch):
                                            T, hold=hold, dt=0.01, open_loop=local)
     assert res is local and [g.verdict for g in v.gaps] == ["bug"]
     assert "not better: the violation stands" in v.notes[0]
+
+
+@pytest.fixture(scope="module")
+def paper_burgers():
+    from workbench.paper.settings import table2_problem, table2_settings
+
+    return table2_problem(), table2_settings().open_loop
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("state, paper_objective", [("x01", 0.0202982), ("x02", 3.66413)])
+def test_shooting_and_collocation_agree_on_the_paper_burgers(paper_burgers, state, paper_objective):
+    """Table 2's open loop (Burgers, T = 5, 500 intervals) by both formulations: each optimal
+    control re-simulated accurately (Radau, rtol 1e-10, 100 output steps per interval) is the
+    oracle of its objective; both controls cost the same to within collocation's
+    discretization error, and shooting reproduces the paper run's objective."""
+    p, shooting = paper_burgers
+    x0, T, intervals = p.initial_states[state], 5.0, 500
+    hold = T / intervals
+    runs = {name: open_loop_optimum(p, x0, T, intervals=intervals,
+                                    settings=shooting.replace(formulation=name))
+            for name in ("shooting", "collocation")}
+    oracle = {name: pr.simulate(p, x0, T, control=r.control, method="radau", dt=hold / 100,
+                                hold=hold, rtol=1e-10, atol=1e-12).cost
+              for name, r in runs.items()}
+    sho, col = runs["shooting"], runs["collocation"]
+    print(f"\n{state}: shooting {sho.objective:.10g} (oracle {oracle['shooting']:.10g}, "
+          f"{sho.solve_time:.1f} s), collocation {col.objective:.10g} (oracle "
+          f"{oracle['collocation']:.10g}, {col.solve_time:.1f} s)")
+    assert sho.success and col.success, (sho.message, col.message)
+    # shooting's objective is the integral it claims (estimated error 1e-6 relative; measured
+    # 6e-7 from x01, 1e-8 from x02)
+    assert sho.objective == pytest.approx(oracle["shooting"], rel=2e-6)
+    assert sho.objective == pytest.approx(paper_objective, rel=2e-6)  # printed to 6 digits
+    # collocation's quadrature carries its own discretization error (the bang-bang switches)
+    assert col.objective == pytest.approx(oracle["collocation"], rel=COLLOCATION_RTOL)
+    # the same optimum: the true costs of the two controls agree (measured 3e-10)
+    assert oracle["collocation"] == pytest.approx(oracle["shooting"], rel=1e-6)
+    assert oracle["shooting"] <= oracle["collocation"] * (1 + 1e-6)

@@ -379,7 +379,10 @@ def _factor(A: sp.csr_matrix, h: float, mass: Any = None) -> spla.SuperLU:
 # derivative is the discrete adjoint, and a whole horizon is one ``mapaccum`` call of each,
 # compiled to C once (cached on disk by the hash of the source) when a C compiler is found.
 COMPILED_MAX_N = 1000
-_COMPILED_MAX_NNZ = 100_000
+_COMPILED_MAX_NNZ = 20_000  # nonzeros of W's LU and of A
+# C compilation only up to this many instructions of the step (Burgers, n = 61: 7900, its
+# reverse 19100, about 7 s of gcc -O1 together); larger steps run in CasADi's interpreter.
+_COMPILED_MAX_INSTRUCTIONS = 15_000
 _CC_FLAGS = ("-O1", "-shared", "-fPIC")
 
 
@@ -445,8 +448,9 @@ class _StepCompiler:
     @staticmethod
     def fits(problem: problems.Problem, A: sp.csr_matrix) -> bool:
         """Whether the problem is small enough for the compiled step (see COMPILED_MAX_N)."""
-        return problem.n <= COMPILED_MAX_N and A.nnz <= _COMPILED_MAX_NNZ and isinstance(
-            problem.state, ca.SX)
+        return (problem.n <= COMPILED_MAX_N and A.nnz <= _COMPILED_MAX_NNZ
+                and isinstance(problem.state, ca.SX)
+                and problem.functions.f.n_instructions() <= 5 * _COMPILED_MAX_NNZ)
 
     def at(self, h: float) -> "_CompiledStep | None":
         """The compiled step of size ``h`` (None if its LU is too dense)."""
@@ -513,7 +517,7 @@ class _StepCompiler:
         forward = ca.Function("ros34pw2_step", [z, u, t, prm], [out])
         reverse = ca.Function("ros34pw2_step_reverse", [zbar, z, u, t, prm],
                               [ca.jtimes(out, z, zbar, True), ca.jtimes(out, u, zbar, True)])
-        if self.compile_c:
+        if self.compile_c and forward.n_instructions() <= _COMPILED_MAX_INSTRUCTIONS:
             (forward, reverse), compiled = _compile([forward, reverse], "ros34pw2")
         else:
             compiled = False
