@@ -123,17 +123,22 @@ def compare(name, p, x0, T, intervals):
                 du=float(np.abs(col.u - sho.u).max()), umax=float(np.abs(col.u).max()))
 
 
+def _cpu_with_children() -> float:
+    """CPU seconds of this process and its finished children (the C compiler)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def part0() -> None:
     import tempfile
 
     from workbench.paper.settings import table2_problem, table2_settings
 
     print("\n## The paper's Burgers open loops (T = 5, 500 intervals, Table 2's settings)\n")
-    print("| state | shooting | wall s | CPU s | iterations | gradients | substeps | objective | "
+    print("| state | shooting | wall s | CPU s (incl. the compiler) | iterations | gradients | substeps | objective | "
           "oracle cost | abs(objective - oracle) / oracle | objective change vs baseline |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     p, settings = table2_problem(), table2_settings().open_loop
-    os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="bench_openloop_")  # cold cache
     T, intervals = 5.0, 500
     hold = T / intervals
     summary = []
@@ -142,10 +147,12 @@ def part0() -> None:
         base = None
         for label, compiled in (("NumPy (baseline)", False), ("compiled, cold cache", True),
                                 ("compiled, warm cache", True)):
-            cpu, start = time.process_time(), time.perf_counter()
+            if label.endswith("cold cache"):  # an empty cache: compiled again for each state
+                os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="bench_openloop_")
+            cpu, start = _cpu_with_children(), time.perf_counter()
             res = open_loop_optimum(p, x0, T, intervals=intervals,
                                     settings=settings.replace(compiled=compiled))
-            cpu, elapsed = time.process_time() - cpu, time.perf_counter() - start
+            cpu, elapsed = _cpu_with_children() - cpu, time.perf_counter() - start
             fine = problems.simulate(p, x0, T, control=res.control, method="radau",
                                      dt=hold / 100, hold=hold, rtol=1e-10, atol=1e-12)
             base = res.objective if base is None else base

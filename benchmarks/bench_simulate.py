@@ -21,12 +21,20 @@
   (same controls). Peak memory target <= 4 GB.
 * ``paper``: wall time of ``python -m workbench paper`` with a fresh output directory
   (target <= 90 s on 2 cores).
+* ``scale``: one held closed loop (hold 0.05, output dt 0.01, from ``'bump'``) at
+  n = 10^4 (``reaction_diffusion_2d(n=100)``, the LQR law of the linearization clipped to
+  the bounds, T = 3, target <= 5 s; oracle: the same loop at ``rtol=1e-10``; baseline: the
+  restarted SciPy loop with sparse Jacobians on the first 0.5 time units; beside it the same
+  loop at ``rtol=1e-6, atol=1e-8``) and at n = 10^5 (the README's 1-D reaction-diffusion
+  problem, proportional output feedback, ``--T-scale-1d``, target <= 30 s at T = 3). Also the
+  cost of one evaluation of ``f`` (CasADi's SX interpreter), which dominates both.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -233,6 +241,73 @@ def part_showcase(T_loop: float, with_hjbfeedback: bool) -> dict:
     return out
 
 
+def _f_call_seconds(problem, x0, repeats: int = 20) -> float:
+    from problems.integrators import FastCall
+
+    f = FastCall(problem.functions.f)
+    u = np.asarray(problem.set_point[1], dtype=float)
+    cpu = time.process_time()
+    for _ in range(repeats):
+        f(x0, u)
+    return (time.process_time() - cpu) / repeats
+
+
+def part_scale(T_1d: float) -> list[str]:
+    """Held closed loops at n = 10^4 and 10^5 (see the module docstring)."""
+    import reduction
+
+    sys.path.insert(0, str(HERE))
+    from bench_openloop import readme_problem
+
+    lines = []
+    p = problems.reaction_diffusion_2d(n=100)
+    x0 = p.initial_states["bump"]
+    lo, hi = p.control_bounds
+    K = reduction.LQRResult.from_problem(p).K
+    law = lambda y: np.clip(-(K @ y), lo, hi)  # noqa: E731
+    T, hold, dt = 3.0, 0.05, 0.01
+    runs = {}
+    for label, tol in (("default rtol 1e-8, atol 1e-10", {}), ("rtol 1e-6, atol 1e-8",
+                                                               {"rtol": 1e-6, "atol": 1e-8}),
+                       ("oracle rtol 1e-10, atol 1e-12", {"rtol": 1e-10, "atol": 1e-12})):
+        start, cpu = time.perf_counter(), time.process_time()
+        tr = problems.simulate(p, x0, T, feedback=law, method="radau", dt=dt, hold=hold, **tol)
+        runs[label] = (tr, time.perf_counter() - start, time.process_time() - cpu)
+    oracle = runs["oracle rtol 1e-10, atol 1e-12"][0].cost
+    prefix = 0.5
+    start = time.perf_counter()
+    head = problems.simulate(p, x0, prefix, feedback=law, method="radau", dt=dt, hold=hold)
+    head_s = time.perf_counter() - start
+    old_cost, _, (old_s, _) = restarted_loop(p, x0, prefix, law, dt=dt, hold=hold, rtol=1e-8,
+                                             atol=1e-10, sparse=True)
+    lines.append(f"reaction_diffusion_2d(n=100), n = {p.n}, LQR clipped, hold {hold}, T = {T:g} "
+                 f"(one f call {_f_call_seconds(p, x0) * 1e3:.1f} ms CPU)")
+    for label, (tr, wall, cpu) in runs.items():
+        met = "" if label.startswith("oracle") else (
+            f"   target <= 5 s {'met' if wall <= 5 else 'NOT met'}" if label.startswith("default") else "")
+        lines.append(f"  {label:32} {wall:6.1f} s (CPU {cpu:5.1f} s)  cost {tr.cost:.10f}  rel err "
+                     f"{abs(tr.cost - oracle) / oracle:.1e}{met}")
+        lines.append(f"    ({tr.message})")
+    lines.append(f"  first {prefix:g} time units: held {head_s:.1f} s, restarted SciPy (sparse) "
+                 f"{old_s:.1f} s = {old_s / head_s:.1f}x; costs differ by "
+                 f"{abs(head.cost - old_cost) / old_cost:.1e}")
+    start = time.perf_counter()
+    p, x0 = readme_problem(10**5)
+    build = time.perf_counter() - start
+    lo, hi = p.control_bounds
+    start, cpu = time.perf_counter(), time.process_time()
+    tr = problems.simulate(p, x0, T_1d, feedback=lambda y: np.clip(-5.0 * p.h(y), lo, hi),
+                           method="radau", dt=dt, hold=hold)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    met = f"   target <= 30 s at T = 3 {'met' if wall <= 30 else 'NOT met'}" if T_1d == 3 else (
+        f"   (extrapolated to T = 3: {wall * 3 / T_1d:.0f} s; target 30 s)")
+    lines.append(f"README 1-D reaction-diffusion, n = {p.n} (built in {build:.1f} s; one f call "
+                 f"{_f_call_seconds(p, x0) * 1e3:.1f} ms CPU), u = -5 z clipped, hold {hold}, "
+                 f"T = {T_1d:g}: {wall:.1f} s (CPU {cpu:.1f} s), cost {tr.cost:.10f}{met}")
+    lines.append(f"    ({tr.message})")
+    return lines
+
+
 def part_paper() -> tuple[float, float]:
     """Wall and CPU seconds (user + system of the run and its workers)."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -249,6 +324,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--parts", default="burgers,showcase,paper")
     parser.add_argument("--T-showcase", type=float, default=5.0, help="closed-loop horizon at n = 10^4")
+    parser.add_argument("--T-scale-1d", type=float, default=3.0,
+                        help="closed-loop horizon of part scale at n = 10^5")
     parser.add_argument("--no-hjbfeedback-loop", action="store_true",
                         help="skip the n = 10^4 loop with the script's minimal feedback law")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -307,6 +384,10 @@ def main() -> int:
               f"{out['pod_adjoint_peak_mb']:.0f} MB)   target <= 4 GB {'met' if met else 'NOT met'}")
         print(f"  ({out['loop_message']})")
         ok &= met
+    if "scale" in parts:
+        print(f"\nheld closed loops at scale (load average {os.getloadavg()[0]:.1f})")
+        for line in part_scale(args.T_scale_1d):
+            print(line, flush=True)
     if "paper" in parts:
         seconds, cpu = part_paper()
         met = seconds <= 90

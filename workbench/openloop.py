@@ -35,6 +35,7 @@ re-simulated with the same stiff integrator and trapezoidal rule as any feedback
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import hashlib
 import os
 import shutil
@@ -407,18 +408,26 @@ def _compile(functions: list, tag: str) -> tuple[list, bool]:
         folder = _cache_dir()
         os.makedirs(folder, exist_ok=True)
         library = os.path.join(folder, f"{tag}_{digest}.so")
-        if not os.path.exists(library):
-            with tempfile.TemporaryDirectory(dir=folder) as work:
-                c_file = os.path.join(work, f"{tag}.c")
-                with open(c_file, "w") as handle:
-                    handle.write(source)
-                built = os.path.join(work, "lib.so")
-                subprocess.run([cc, *_CC_FLAGS, c_file, "-o", built, "-lm"], check=True,
-                               capture_output=True, timeout=600)
-                os.replace(built, library)  # atomic: a concurrent process sees all or nothing
+        # one compiler per library: a second process (a sweep's other worker) waits for it
+        with open(library + ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not os.path.exists(library):
+                _build_library(cc, source, folder, tag, library)
         return [ca.external(fn.name(), library) for fn in functions], True
     except (OSError, subprocess.SubprocessError, RuntimeError):
         return functions, False
+
+
+def _build_library(cc: str, source: str, folder: str, tag: str, library: str) -> None:
+    """Compile ``source`` to ``library`` (in a scratch folder beside it, then renamed)."""
+    with tempfile.TemporaryDirectory(dir=folder) as work:
+        c_file = os.path.join(work, f"{tag}.c")
+        with open(c_file, "w") as handle:
+            handle.write(source)
+        built = os.path.join(work, "lib.so")
+        subprocess.run([cc, *_CC_FLAGS, c_file, "-o", built, "-lm"], check=True,
+                       capture_output=True, timeout=600)
+        os.replace(built, library)  # atomic: a concurrent reader sees all or nothing
 
 
 def _lu_parts(W: np.ndarray):
