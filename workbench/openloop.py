@@ -533,6 +533,26 @@ class _StepCompiler:
         return forward, reverse, compiled
 
 
+class _Buffered:
+    """A ``casadi.Function`` called through its buffers: NumPy inputs in column-major order
+    (C order of the transposed shape), outputs written into preallocated vectors (returned,
+    and overwritten by the next call) instead of DM round trips (25 ms for 8000 states)."""
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self._buf, self._eval = fn.buffer()
+        self._res = [np.empty(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        keep = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in args]
+        for i, a in enumerate(keep):
+            self._buf.set_arg(i, memoryview(a))
+        self._eval()
+        return self._res
+
+
 @dataclass(frozen=True, eq=False)
 class _CompiledStep:
     """One step size of :class:`_StepCompiler`: ``forward(z, u, t, p) -> z_next`` on ``z = [x;
@@ -562,7 +582,14 @@ class _CompiledStep:
                 zbar, ubar = inner(z, before, ca.repmat(u, 1, substeps), t, p)
                 interval = ca.Function("interval_reverse", [z, before, u, t, p],
                                        [zbar[:, -1], ca.sum2(ubar)])
-            self.maps[key] = interval.mapaccum(intervals)
+            # the parameters are the same on every interval: repeated inside the function
+            # (the buffer interface does not broadcast a mapped input as a call does)
+            args = [ca.MX.sym(f"a{i}", interval.sparsity_in(i).size1(),
+                              interval.sparsity_in(i).size2() * (intervals if i else 1))
+                    for i in range(interval.n_in() - 1)]  # the first is accumulated
+            horizon = ca.Function("horizon", args + [p], interval.mapaccum(intervals)(
+                *args, ca.repmat(p, 1, intervals)))
+            self.maps[key] = _Buffered(horizon)
         return self.maps[key]
 
     def objective(self, x0, U, hold, substeps, *, gradient):
@@ -572,20 +599,20 @@ class _CompiledStep:
         h = hold / substeps
         t_steps = (np.arange(N)[:, None] * hold + np.arange(substeps)[None, :] * h).reshape(1, -1)
         z0 = np.append(x0, 0.0)
-        _, Z = self._horizon("forward", substeps, N)(z0, U.T, t_steps, self.prm)
-        Z = np.asarray(Z)
-        total = float(Z[n, -1])
-        if not np.isfinite(total) or not np.all(np.isfinite(Z[:n, -1])):
+        _, Z = self._horizon("forward", substeps, N)(z0, U, t_steps, self.prm)
+        Z = Z.reshape(N * substeps, n + 1)  # row k: the state and cost after step k
+        total = float(Z[-1, n])
+        if not np.isfinite(total) or not np.all(np.isfinite(Z[-1, :n])):
             return np.inf, (np.zeros_like(U) if gradient else None)
         if not gradient:
             return total, None
-        before = np.hstack([z0[:, None], Z[:, :-1]])[:, ::-1]  # each step's start, last first
+        before = np.vstack([z0, Z[:-1]])[::-1]  # each step's start, last first
         zbar = np.zeros(n + 1)
         zbar[n] = 1.0
-        _, ubar = self._horizon("reverse", substeps, N)(zbar, before, U[::-1].T, t_steps[:, ::-1],
+        _, ubar = self._horizon("reverse", substeps, N)(zbar, before, U[::-1], t_steps[:, ::-1],
                                                         self.prm)
-        ubar = np.asarray(ubar)[:, ::-1]
-        return total, ubar.T
+        ubar = ubar.reshape(N, m)[::-1].copy()
+        return total, ubar
 
 
 def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
