@@ -20,6 +20,10 @@ is solved in one of two formulations:
   this discrete objective, by its discrete adjoint (four transposed solves and four
   vector-Jacobian products per step); L-BFGS-B handles the control bounds. Memory is
   ``O(n * intervals * substeps)`` for the stored stages, not an NLP in the states.
+  Up to ``COMPILED_MAX_N`` states the same step is one CasADi function with ``W``'s dense
+  LU unrolled over its nonzeros, differentiated by CasADi in reverse mode, and a whole
+  horizon is one call forward and one back, compiled to C and cached on disk
+  (:attr:`OpenLoopSettings.compiled`); the same discrete objective and gradient up to rounding.
 
 Both optimizers are local. The result is the best *local* optimum over several starts
 (:attr:`OpenLoopSettings.starts`: the uncontrolled run, the LQR closed loop, and any given
@@ -82,6 +86,8 @@ STARTS = {
 # on diffusion-dominated problems (1-D and 2-D), about as fast for Burgers at n = 61
 # (bang-bang control, 64 steps per interval) and slower on the small advection-diffusion
 # example; so the paper's problems (n = 61) and the README's (n = 40) keep collocation.
+# (Measured before the compiled step of small problems, which made shooting 10 to 20 times
+# faster there: the paper's Table 2 settings now ask for shooting explicitly.)
 AUTO_SHOOTING_ABOVE_N = 100
 
 # Relative accuracy of the shooting objective aimed at when ``substeps`` is chosen
