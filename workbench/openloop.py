@@ -39,7 +39,6 @@ re-simulated with the same stiff integrator and trapezoidal rule as any feedback
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import hashlib
 import os
 import shutil
@@ -58,6 +57,11 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+
+try:  # POSIX: one compiler per cached library (see _compile)
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no lock, a concurrent compile is wasted work
+    fcntl = None
 
 import problems
 import reduction
@@ -416,7 +420,8 @@ def _compile(functions: list, tag: str) -> tuple[list, bool]:
         library = os.path.join(folder, f"{tag}_{digest}.so")
         # one compiler per library: a second process (a sweep's other worker) waits for it
         with open(library + ".lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_EX)
             if not os.path.exists(library):
                 _build_library(cc, source, folder, tag, library)
         return [ca.external(fn.name(), library) for fn in functions], True
