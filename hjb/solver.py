@@ -848,6 +848,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 precond, full, tighten, last_res, changed = None, True, 1.0, np.inf, True
                 res, first = np.inf, np.nan
                 best = (np.inf, V, policy, log.steps)
+                start_policy, start_V = policy.copy(), V.copy()  # a linear restart starts here
                 Y, c = stage.columns(policy)
                 continue
             if V_new is None:
@@ -891,7 +892,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 return V, policy
             if res < best[0]:
                 best = (res, V, policy, log.steps)
-            elif log.steps - best[3] >= DIVERGE_STEPS and window == 0:
+            elif log.steps - best[3] >= DIVERGE_STEPS:
                 text = (f"{stage.interp.kind} policy iteration made no progress in "
                         f"{DIVERGE_STEPS} steps (lowest residual {best[0]:.1e}, last {res:.1e})")
                 if stage.interp.kind != "linear" and not log.fallback:
