@@ -12,7 +12,7 @@ Every method (Ricc, PODadj, POD, BT with shift 1.0) at l = 2, 3, 4 with the stud
 uncontrolled run and the bounded open-loop optimum (single shooting from the LQR closed loop,
 60 intervals), with the polynomial solver at l = 6 for Ricc. For every feedback: its cost, the
 gap to the open-loop optimum, the ratio to no control, the largest share of held samples
-outside the HJB box (and per growth round), convergence. Targets (issue 23): every grid
+outside the HJB box (and per growth round), convergence. Targets: every grid
 feedback at l = 2..4 costs less than no control from every state; Ricc within 10 % of the
 open-loop optimum; the polynomial l = 6 row within 3 %.
 
