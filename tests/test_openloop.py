@@ -336,3 +336,31 @@ def test_shooting_and_collocation_agree_on_the_paper_burgers(paper_burgers, stat
     # the same optimum: the true costs of the two controls agree (measured 3e-10)
     assert oracle["collocation"] == pytest.approx(oracle["shooting"], rel=1e-6)
     assert oracle["shooting"] <= oracle["collocation"] * (1 + 1e-6)
+
+
+def test_a_cached_library_loads_only_from_a_private_cache(tmp_path, monkeypatch):
+    """Loading a compiled step runs its code: a cache folder others may write is not used
+    (the interpreter runs instead), and neither is a library file others may write."""
+    import os
+    import shutil
+
+    import casadi as ca
+
+    from workbench import openloop
+
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        pytest.skip("no C compiler")
+    x = ca.SX.sym("x")
+    fn = ca.Function("private_cache_probe", [x], [2 * x])
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    os.chmod(tmp_path, 0o700)
+    compiled, ok = openloop._compile([fn], "probe")
+    assert ok and float(compiled[0](3.0)) == 6.0
+    library = next((tmp_path / "hjbmor" / "openloop").glob("probe_*.so"))
+    os.chmod(library, 0o666)  # world-writable: someone could have replaced it
+    assert openloop._compile([fn], "probe") == ([fn], False)
+    os.chmod(library, 0o600)
+    os.chmod(tmp_path / "hjbmor", 0o777)  # a folder others may write
+    assert openloop._compile([fn], "probe") == ([fn], False)
+    os.chmod(tmp_path / "hjbmor", 0o700)
+    assert openloop._compile([fn], "probe")[1]

@@ -416,17 +416,39 @@ def _compile(functions: list, tag: str) -> tuple[list, bool]:
     digest = hashlib.sha256((source + " ".join(_CC_FLAGS) + cc).encode()).hexdigest()[:20]
     try:
         folder = _cache_dir()
-        os.makedirs(folder, exist_ok=True)
+        os.makedirs(folder, mode=0o700, exist_ok=True)
         library = os.path.join(folder, f"{tag}_{digest}.so")
+        if not _private(folder):
+            return functions, False  # another user could plant the library: do not load it
         # one compiler per library: a second process (a sweep's other worker) waits for it
         with open(library + ".lock", "w") as lock:
             if fcntl is not None:
                 fcntl.flock(lock, fcntl.LOCK_EX)
             if not os.path.exists(library):
                 _build_library(cc, source, folder, tag, library)
+        if not _private(library):
+            return functions, False
         return [ca.external(fn.name(), library) for fn in functions], True
     except (OSError, subprocess.SubprocessError, RuntimeError):
         return functions, False
+
+
+def _private(path: str) -> bool:
+    """Whether ``path`` and the three folders above it belong to this user (or root) and
+    nobody else may write them (not others; not the group, unless it is the user's own
+    primary group): only then is a cached library loaded, since loading it runs its code.
+    Always False where there are no POSIX owners."""
+    if not hasattr(os, "getuid"):
+        return False
+    uid, gid = os.getuid(), os.getgid()
+    path = os.path.abspath(path)
+    for _ in range(4):  # e.g. the library, openloop/, hjbmor/, the cache root
+        info = os.stat(path)
+        group_writes = info.st_mode & 0o020 and info.st_gid != gid
+        if info.st_uid not in (uid, 0) or info.st_mode & 0o002 or group_writes:
+            return False
+        path = os.path.dirname(path)
+    return True
 
 
 def _build_library(cc: str, source: str, folder: str, tag: str, library: str) -> None:
