@@ -157,8 +157,8 @@ def solve_key(case: Any) -> str | None:
     share (None), nor do baselines.
     """
     import hashlib
+    import json
 
-    from .cache import canonical_json
     from .settings import as_dict
     from .solvers import GridHJB
 
@@ -166,7 +166,8 @@ def solve_key(case: Any) -> str | None:
         return None
     rc = case.reduction
     neutral = dataclasses.replace(rc, hjb=dataclasses.replace(rc.hjb, minimizer="set"))
-    text = canonical_json(dict(reduction=as_dict(neutral), box_states=list(case.box_states), T=case.T))
+    text = json.dumps(dict(reduction=as_dict(neutral), box_states=list(case.box_states), T=case.T),
+                      sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
