@@ -34,8 +34,13 @@ Cold start (``--cold``): the first solves in a fresh process with an empty numba
 (``NUMBA_CACHE_DIR`` a new temporary directory), wall and CPU seconds per step, then the same
 in a second process with the cache the first wrote.
 
+The nested start (``--nested``): a 1-D linear-quadratic problem with an unstable origin
+(f = x/2 + u, g = x^2 + u^2, discount 0) on 1001 to 10^6 nodes and a 2-D one on 129^2 and
+257^2 nodes, ``start='auto'`` (nested there) against ``start='lqr'`` in the same run, with
+the error against x'Px.
+
 Run: ``python benchmarks/bench_hjb.py [--quick] [--study] [--memory] [--paper] [--kernel]
-[--cold] [--cases paper-2,...]`` (from the repository root; ``--study`` prints the measurements
+[--cold] [--nested] [--cases paper-2,...]`` (from the repository root; ``--study`` prints the measurements
 behind the defaults).
 """
 
@@ -47,6 +52,7 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 # One BLAS thread (as in tests/conftest.py): on 2 cores, a threaded BLAS made the small
@@ -654,6 +660,54 @@ def cold_study() -> None:
     print(f"{'process (wall, incl. import)':<26}{runs[0][1]:>18.2f}{runs[1][1]:>18.2f}")
 
 
+# The nested start (``GridSettings(start=...)``): fine 1-D and 2-D grids of linear-quadratic
+# problems with an unstable origin and discount 0, against the LQR start in the same run.
+NESTED_1D = [(1001, 21), (1001, 301), (10_001, 21), (10_001, 301), (100_001, 301), (1_000_001, 21)]
+NESTED_2D = [(129, 41), (257, 41)]
+NESTED_LQR_MAX = 66_049  # the LQR start only up to this many nodes (it stalls beyond)
+NESTED_LIMIT = 60.0  # time limit of each solve, seconds
+
+
+def nested_study(quick: bool = False) -> None:
+    """Times, steps and errors against x'Px of the nested and the LQR start."""
+    from hjb.testing import linear_quadratic
+
+    lq1 = linear_quadratic([[0.5]], [[1.0]], [[1.0]], [[1.0]])
+    lq2 = linear_quadratic([[0.5, 1.0], [0.0, -0.5]], [[0.0], [1.0]], np.eye(2), [[1.0]])
+    rng = np.random.default_rng(0)
+    X1 = np.array([[-0.6], [-0.4], [0.4], [0.6]])
+    X2 = rng.uniform(-0.5, 0.5, (50, 2))
+    cases = [(lq1, (n,), K, (-3.0, 3.0), X1) for n, K in NESTED_1D[: 3 if quick else None]]
+    cases += [(lq2, (n, n), K, (-4.0, 4.0), X2) for n, K in NESTED_2D[: 1 if quick else None]]
+    hjb.solve(lq2.f, lq2.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
+              settings=hjb.GridSettings(progress=False))  # load the numba kernels
+    head = (f"{'grid':>10}{'K':>5}  {'start':<6}{'wall s':>8}{'steps':>7}  {'conv':<5}"
+            f"{'max rel err':>12}{'mean rel err':>13}{'lqr/nested':>11}")
+    print(head)
+    print("-" * len(head))
+    for lq, shape, K, (a, b), X in cases:
+        grid = hjb.Grid.uniform([-1.0] * len(shape), [1.0] * len(shape), shape)
+        U = hjb.control_grid((a, b, K))
+        walls = {}
+        for start in ("auto", "lqr"):
+            if start == "lqr" and grid.size > NESTED_LQR_MAX:
+                continue
+            settings = hjb.GridSettings(progress=False, time_limit=NESTED_LIMIT, start=start)
+            t = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", hjb.ConvergenceWarning)
+                sol = hjb.solve(lq.f, lq.g, grid, U, settings=settings)
+            walls[start] = time.perf_counter() - t
+            err = np.abs(sol.value(X) / lq.value(X) - 1)
+            ratio = f"{walls['lqr'] / walls['auto']:>10.1f}x" if start == "lqr" else ""
+            print(f"{'x'.join(map(str, shape)):>10}{K:>5}  {start:<6}{walls[start]:>8.2f}"
+                  f"{sol.iterations:>7}  {'yes' if sol.converged else 'NO':<5}{err.max():>12.2e}"
+                  f"{err.mean():>13.2e}{ratio}", flush=True)
+    print(f"start 'auto' is the nested start on these grids; each solve has time_limit="
+          f"{NESTED_LIMIT:g} s; the error is against x'Px of the ARE at the points of the inner "
+          "box (the control set's rounding bounds it from below)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="l = 2, 3 only, 5 s baseline budget")
@@ -678,7 +732,13 @@ def main() -> None:
                         help="cold start: the first solves in a fresh process with an empty "
                              "numba cache, and with the cache it wrote")
     parser.add_argument("--one-cold", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--nested", action="store_true",
+                        help="the nested (coarse-grid) start against the LQR start on fine 1-D "
+                             "and 2-D grids (up to 10^6 nodes)")
     args = parser.parse_args()
+    if args.nested:
+        nested_study(args.quick)
+        return
     if args.one_cold:
         print(json.dumps(run_cold()))
         return

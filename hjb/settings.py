@@ -30,7 +30,7 @@ import numpy as np
 
 from problems.container import check_choice, flag, real_number, whole_number
 
-__all__ = ["GridSettings", "PolynomialSettings", "METHODS", "EVALUATIONS", "STORAGES",
+__all__ = ["GridSettings", "PolynomialSettings", "METHODS", "EVALUATIONS", "STORAGES", "STARTS",
            "MAX_COURANT"]
 
 #: Policy iteration or value iteration (grid solver).
@@ -39,6 +39,9 @@ METHODS = ("policy", "value")
 EVALUATIONS = ("auto", "direct", "krylov")
 #: Feet and costs of all node-control pairs kept in memory, or recomputed in every sweep.
 STORAGES = ("auto", "stored", "recompute")
+#: Where policy iteration starts: chosen by the grid, the LQR policy of the linearization, or
+#: the solution of the same problem on a coarser grid (nested iteration).
+STARTS = ("auto", "lqr", "coarse")
 #: Largest Courant number ``dt max_j |f_j| / dx_j`` accepted (feet cross at most this many
 #: cells per step).
 MAX_COURANT = 10.0
@@ -151,6 +154,21 @@ class GridSettings(_Settings):
         always search every control. The residual history records a local step's residual
         over the controls it searched (a lower bound). It changes the path, not the fixed
         point: not in :meth:`to_dict`.
+    start : {"auto", "lqr", "coarse"}, default "auto"
+        Where policy iteration starts when no ``initial_policy`` is given. ``"lqr"``: the
+        LQR policy of the linearization at the equilibrium (for discount 0 without one,
+        value-iteration sweeps; for discount > 0 the greedy policy). ``"coarse"``: nested
+        iteration: the same problem on a grid with every k-th node per axis (k <= 8, the
+        equilibrium kept as a node; recursively down to about 10 nodes per axis) solved by
+        multilinear policy iteration, its values interpolated to this grid give the first
+        policy, multilinear policy iteration on this grid's feet refines it, and the chosen
+        interpolation finishes. ``"auto"``: ``"coarse"`` on 1-D and 2-D grids with at least
+        ``hjb.solver.COARSE_MIN_AXIS`` nodes on an axis, else ``"lqr"``. On fine grids the
+        number of policy-iteration steps from the LQR policy grows with the nodes per axis
+        (a 1-D linear-quadratic problem with 21 controls: 17 877 value-iteration sweeps at
+        1001 nodes, not converged in 30 s at 10 001), while the nested start needs two steps
+        per level (10^6 nodes in seconds); at 13^4 it saved nothing. A path, not the fixed
+        point: not in :meth:`to_dict`.
     """
 
     method: str = "policy"
@@ -168,6 +186,7 @@ class GridSettings(_Settings):
     initial_policy: Callable[[np.ndarray], np.ndarray] | None = field(
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
     control_window: int | None = field(default=None, compare=False, metadata=_NOT_KEY)
+    start: str = field(default="auto", compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
         from .interpolation import INTERPOLATIONS
@@ -179,6 +198,7 @@ class GridSettings(_Settings):
         check_choice("scheme", self.scheme, SCHEMES)
         check_choice("evaluation", self.evaluation, EVALUATIONS)
         check_choice("storage", self.storage, STORAGES)
+        check_choice("start", self.start, STARTS)
         courant = real_number("courant", self.courant)
         if courant > MAX_COURANT:
             raise ValueError(f"courant={courant!r} exceeds MAX_COURANT={MAX_COURANT:g} (feet would "

@@ -34,12 +34,12 @@ from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
 from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
-from .settings import EVALUATIONS, MAX_COURANT, METHODS, STORAGES, GridSettings
+from .settings import EVALUATIONS, MAX_COURANT, METHODS, STARTS, STORAGES, GridSettings
 from problems.container import real_number
 from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
 
-__all__ = ["solve", "memory_estimate", "default_dt", "METHODS", "EVALUATIONS", "STORAGES",
-           "MAX_COURANT", "MAX_OUTSIDE", "WARN_COURANT", "CourantWarning"]
+__all__ = ["solve", "memory_estimate", "default_dt", "coarse_grid", "METHODS", "EVALUATIONS",
+           "STORAGES", "STARTS", "MAX_COURANT", "MAX_OUTSIDE", "WARN_COURANT", "CourantWarning"]
 
 
 # Policy evaluation by sparse LU up to this many matrix entries (N width**l); beyond, the
@@ -80,6 +80,15 @@ DIVERGE_STEPS = 6
 #: Above this Courant number a solve warns (``CourantWarning``): accepted, but the
 #: discretization error of the scheme is large.
 WARN_COURANT = 2.0
+#: ``start='auto'`` uses the nested (coarse-grid) start on grids of at most COARSE_MAX_DIM
+#: dimensions with at least COARSE_MIN_AXIS nodes on some axis (measured:
+#: ``benchmarks/bench_hjb.py --nested``).
+COARSE_MAX_DIM = 2
+COARSE_MIN_AXIS = 129
+#: Coarsening factors per axis, largest first (every k-th node; k divides the intervals and
+#: the equilibrium's index), and the fewest nodes a coarsened axis keeps.
+COARSE_FACTORS = (8, 6, 5, 4, 3, 2)
+COARSE_MIN_NODES = 9
 
 
 class CourantWarning(RuntimeWarning):
@@ -350,6 +359,69 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
     if discount > 0:
         return greedy(), f"the greedy policy argmin_u g ({reason})"
     return None, reason
+
+
+def coarse_grid(grid: Grid, anchor: tuple[int, ...] | None = None) -> Grid | None:
+    """The next grid of the nested start: every k-th node of ``grid`` per axis, or None.
+
+    Per axis the largest k in :data:`COARSE_FACTORS` that divides the axis's intervals (and
+    ``anchor``'s index on it, the equilibrium's node, which stays a node) and leaves at
+    least :data:`COARSE_MIN_NODES` nodes; an axis without one keeps its nodes. None if that
+    leaves more than half of the nodes.
+    """
+    shape = []
+    for j, n in enumerate(grid.shape):
+        k = next((k for k in COARSE_FACTORS if (n - 1) % k == 0
+                  and (anchor is None or anchor[j] % k == 0)
+                  and (n - 1) // k + 1 >= COARSE_MIN_NODES), 1)
+        shape.append((n - 1) // k + 1)
+    if 2 * math.prod(shape) > grid.size:
+        return None
+    return Grid.uniform(grid.lo, grid.hi, shape)
+
+
+def _uses_coarse(settings: GridSettings, grid: Grid) -> bool:
+    """Whether policy iteration starts from a coarser grid (``settings.start``)."""
+    if settings.initial_policy is not None or settings.method != "policy":
+        return False
+    if settings.start == "auto":
+        return grid.ndim <= COARSE_MAX_DIM and max(grid.shape) >= COARSE_MIN_AXIS
+    return settings.start == "coarse"
+
+
+def _coarse_start(stage: _Stage, settings: GridSettings, eq, budget: _Budget):
+    """Nested iteration: the policy and values of the same problem on a coarser grid.
+
+    The problem is solved on :func:`coarse_grid` of this grid by multilinear policy
+    iteration (whose own start is nested again while the grid allows), its values are
+    interpolated to this grid's nodes, and the greedy policy of those values on this
+    grid's feet is the start. Returns ``(policy, V, note)``, or ``(None, None, note)`` if
+    there is no coarser grid or its solve did not converge.
+    """
+    grid = stage.grid
+    anchor = None if stage.pinned is None else tuple(
+        int(i) for i in np.unravel_index(stage.pinned, grid.shape))
+    coarse = coarse_grid(grid, anchor)
+    if coarse is None:
+        return None, None, f"no coarser grid than {'x'.join(map(str, grid.shape))}"
+    remaining = None if budget.limit is None else max(budget.deadline - time.perf_counter(), 1e-3)
+    sub = settings.replace(interpolation="linear", progress=False, time_limit=remaining)
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        warnings.simplefilter("ignore", CourantWarning)
+        sol = solve(stage.f, stage.g, coarse, stage.controls, discount=stage.discount,
+                    equilibrium=None if eq is None else eq.state, settings=sub)
+    budget.check()
+    shape = "x".join(map(str, coarse.shape))
+    if not sol.converged:
+        return None, None, f"the {shape} grid's solve did not converge ({sol.message[:200]})"
+    V = np.asarray(sol.value(stage.nodes), dtype=float)
+    policy = stage.minimize(V)[1]
+    inner = sol.message.split(": ", 1)[1].split("; residual")[0] if ": " in sol.message else ""
+    note = (f"the multilinear solution on the {shape} grid ({time.perf_counter() - t:.2g} s; "
+            f"{inner})")
+    return np.asarray(policy, dtype=np.int64), V, note
 
 
 def _control_window(controls: np.ndarray, given: int | None) -> int:
@@ -648,9 +720,19 @@ def solve(
     if method == "policy":
         solver = evaluation if evaluation != "auto" else (
             "direct" if _direct(N, grid.ndim, interp.stencil_size) else "krylov")
+        start_policy, nested = None, False
         try:
-            start_policy, start = _initial_policy(f, g, grid, controls, nodes, eq, discount,
-                                                  initial_policy, stage.greedy)
+            if _uses_coarse(settings, grid):
+                start_policy, V0, start = _coarse_start(stage, settings, eq, budget)
+                nested = start_policy is not None
+                if nested:
+                    V = V0
+                else:
+                    start = f"no nested start: {start}"
+            if start_policy is None:
+                start_policy, lqr = _initial_policy(f, g, grid, controls, nodes, eq, discount,
+                                                    initial_policy, stage.greedy)
+                start = f"{lqr} ({start})" if _uses_coarse(settings, grid) else lqr
         except _OutOfTime:
             log.stop("initial policy", 0, "", "time_limit", np.inf)
             start_policy, start = None, ""
@@ -668,7 +750,16 @@ def solve(
             policy = np.asarray(start_policy, dtype=np.int64)
             if pinned is not None:
                 policy[pinned] = eq.control_index
-            V, policy = _policy_iteration(stage, policy, V, solver, tol, caps, report, log)
+            stopped = False
+            if nested and interpolation != "linear":
+                # Nested start: multilinear policy iteration on this grid's feet first (a
+                # monotone scheme, cheap), then the chosen interpolation from its policy.
+                before = len(log.stops)
+                V, policy, refined = _linear_start(stage, policy, V, solver, tol, caps, report, log)
+                start += f", refined by {refined} multilinear steps on this grid"
+                stopped = len(log.stops) > before
+            if not stopped:
+                V, policy = _policy_iteration(stage, policy, V, solver, tol, caps, report, log)
         how = (f"policy iteration ({solver} evaluation"
                + (f", {log.products} Krylov products" if solver == "krylov" else "")
                + f") from {start or 'no policy'}: {log.steps} steps")

@@ -429,7 +429,7 @@ def test_an_evaluation_cut_by_the_time_limit_counts_its_products_and_reports_pro
     grid = hjb.Grid.uniform([-1], [1], [20_001])
     with pytest.warns(hjb.ConvergenceWarning, match=r"time_limit=1 s"):
         sol = hjb.solve(lq.f, lq.g, grid, np.linspace(-3, 3, 21), discount=0.0,
-                        settings=hjb.GridSettings(evaluation="krylov", time_limit=1.0))
+                        settings=hjb.GridSettings(evaluation="krylov", time_limit=1.0, start="lqr"))
     products = int(re.search(r"krylov evaluation, (\d+) Krylov products", sol.message).group(1))
     assert sol.status == "time_limit" and products > 0
     assert re.search(r"policy evaluation: \d+ Krylov products, elapsed", capsys.readouterr().err)
