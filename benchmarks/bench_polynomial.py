@@ -103,6 +103,8 @@ CASES = {
     "burgers-4": dict(kind="burgers", l=4, degree=4, target=(None, None)),
     "burgers-4-grid": dict(kind="burgers", l=4, grid=13, target=(0.005, None)),
     "burgers-6": dict(kind="burgers", l=6, degree=6, target=(0.005, None)),
+    "burgers-8": dict(kind="burgers", l=8, degree=4, target=(0.005, None)),
+    "burgers-8-deg6": dict(kind="burgers", l=8, degree=6, target=(0.005, None)),
 }
 HARD = [c for c in CASES if c.startswith("hard-")]
 # --compare: the refinements side by side on these cases (one process per case and refine).
@@ -147,9 +149,12 @@ def burgers_case(l: int):
     from workbench.pipeline import control_set, hjb_box, reduce_case
     from workbench.problemspec import ProblemSpec
 
+    from workbench.settings import hjb_table
+
     s = table2_settings()
-    s = dataclasses.replace(s, reduction=dataclasses.replace(s.reduction, methods=("Ricc",), ranks=(l,),
-                                                             grid=((l, 13),)), figure_cases=())
+    s = dataclasses.replace(s, reduction=dataclasses.replace(
+        s.reduction, methods=("Ricc",), ranks=(l,), hjb=hjb_table((l,), grid=((l, 13),))),
+        figure_cases=())
     [case] = s.cases(ProblemSpec.from_problem(table2_problem()))
     red = reduce_case(case.reduction)
     lo, hi = hjb_box(case.reduction, red.basis, states=case.box_states, T=case.T)

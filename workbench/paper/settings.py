@@ -33,13 +33,16 @@ _A = 0.2  # Table 1: radius of the test cube and of the paper's box
 #: The ranks the polynomial solver adds to both tables (beyond the grids' l <= 4).
 EXTENDED_RANKS = (6, 8)
 #: The polynomial solver's space per rank, ``(rank, degree, index_set)``, for Table 1 (the
-#: paper's box, discount 0; full settings, then ``quick``) and Table 2 (Burgers).
+#: paper's box, discount 0; full settings, then ``quick``) and Table 2 (Burgers). Table 2 at
+#: l = 8: total degree 6 (3003 functions), measured against the open-loop optimum with the
+#: exact minimizer at +0.064 % / +0.024 % from x01 / x02 (degree 4: +0.361 % / +0.017 %;
+#: ``benchmarks/bench_polynomial.py --cases burgers-8,burgers-8-deg6 --refine none``).
 TABLE1_POLYNOMIAL = ((1, 12, "total"), (2, 10, "total"), (3, 8, "total"), (4, 8, "total"), (6, 8, "total"),
                      (8, 24, "hyperbolic"))
 TABLE1_POLYNOMIAL_QUICK = ((1, 8, "total"), (2, 6, "total"), (3, 6, "total"), (4, 4, "total"),
                            (6, 4, "total"), (8, 4, "total"))
 TABLE2_POLYNOMIAL = ((1, 8, "total"), (2, 8, "total"), (3, 6, "total"), (4, 6, "total"), (6, 6, "total"),
-                     (8, 4, "total"))
+                     (8, 6, "total"))
 TABLE2_POLYNOMIAL_QUICK = ((1, 6, "total"), (2, 4, "total"), (3, 4, "total"), (4, 4, "total"),
                            (6, 4, "total"), (8, 4, "total"))
 
