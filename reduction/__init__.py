@@ -16,7 +16,8 @@ the paper build one from a problem (or from plain arrays):
 :func:`project` gives the reduced problem (again a :class:`problems.Problem`) with fast NumPy
 callables for the HJB: polynomial terms projected exactly, the others hyper-reduced by DEIM
 (:func:`deim_basis`); :func:`reduced_box` the HJB domain Theta_l; :func:`lqr` the discounted
-LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle.
+LQR (shift ``A - (lambda/2) I``); :func:`projection_errors` the reduced-ARE oracle;
+:func:`reduced_lqr_abscissa` whether a reduced linear law stabilizes the full linearization.
 
 Large models: ``balanced_truncation``, ``riccati_basis`` and ``lqr`` take
 ``solver='auto' | 'dense' | 'lowrank'``; from ``n = problems.problem.SPARSE_MIN_N`` on, the
@@ -43,6 +44,7 @@ from .deim import DEIMBasis, DEIMTerm, deim_basis
 from .polynomial import PolynomialMap, polynomial_form
 from .projection import STRUCTURES, ReducedModel, project
 from .riccati import LQRResult, lqr, riccati_basis, riccati_basis_from_matrices
+from .stability import Abscissa, reduced_lqr_abscissa
 from .solvers import (
     BACKENDS,
     LowRankOptions,
@@ -79,6 +81,8 @@ __all__ = [
     "cube_samples",
     "projection_errors",
     "reduced_lqr",
+    "reduced_lqr_abscissa",
+    "Abscissa",
     "deim_basis",
     "save",
     "load",
