@@ -78,7 +78,7 @@ def user(tmp_path_factory):
 
 def test_study_of_a_user_problem_from_a_file(user):
     doc = user.doc
-    assert set(doc) == {"study", "settings", "rows", "gaps"} and doc["study"] == "sine_reaction"
+    assert set(doc) == {"study", "settings", "rows", "gaps", "diagnosis"} and doc["study"] == "sine_reaction"
     assert json.loads((user.out / "study.json").read_text()) == doc
     assert list(doc["rows"]) == ["Ricc", "POD", "LQR", "uncontrolled", "open_loop", "LQR_snapped"]
     for m in ("Ricc", "POD"):
@@ -95,6 +95,15 @@ def test_study_of_a_user_problem_from_a_file(user):
     for m in ("Ricc", "POD"):
         for x in ("bump", "step"):
             assert all(c < doc["rows"]["uncontrolled"][x] for c in doc["rows"][m][x])
+    # why each feedback costs what it does: per method, per state a number per rank
+    for m in ("Ricc", "POD"):
+        d = doc["diagnosis"][m]
+        for key in ("predicted_value", "reduced_cost", "reduced_uncontrolled", "reduced_snapped_lqr_l",
+                    "snapped_lqr_l", "initial_projection_error"):
+            assert list(d[key]) == ["bump", "step"] and all(len(v) == 2 and all(np.isfinite(v))
+                                                            for v in d[key].values()), (m, key)
+        # a stable problem: the reduced LQR law keeps the full linearization stable
+        assert all(a < h for a, h in zip(d["abscissa"], d["half_discount"]))
     assert doc["settings"]["T"] == 1.0
     assert [(r, e["nodes"]) for r, e in doc["settings"]["reduction"]["hjb"]] == [(1, 21), (2, 9)]
     report = (user.out / "report.md").read_text()

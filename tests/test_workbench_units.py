@@ -367,3 +367,40 @@ def test_the_snapshot_integrator_auto_never_asks_for_a_refused_euler_run():
     coarse = full_basis(spec, "POD", 1.0, 2 * limit, "auto")
     assert fine.info["integrator"] == "euler" and coarse.info["integrator"] == "radau"
     assert "exceeds 0.95 times explicit Euler's stability limit" in coarse.info["integrator_reason"]
+
+
+def _diagnosed(**change):
+    numbers = dict(cost={"x": 0.48}, reduced_cost={"x": 0.37}, reduced_snapped_lqr_l={"x": 0.33},
+                   predicted_value={"x": 0.355}, snapped_lqr_l={"x": 0.34}, converged=True,
+                   initial_projection_error={"x": 0.89}, abscissa=0.1076, abscissa_full_lqr=0.1076,
+                   half_discount=0.25)
+    return dict(numbers, **change)
+
+
+def test_the_cause_of_a_bad_feedback_follows_its_numbers():
+    from workbench.report import cause
+
+    # full 0.48 = reduced 0.37 + 0.11 (reduction error) and reduced 0.37 = 0.33 + 0.04 (HJB)
+    reduction_part = ("the reduced model predicts 0.3700 but the full closed loop costs 0.4800 (reduction "
+                      "error along the closed loop, +0.110; |x0 - V W'x0| / |x0| = 0.89)")
+    hjb_part = ("on the reduced model the HJB feedback costs 0.3700 against 0.3300 for the reduced LQR law "
+                "snapped to the control set (+0.040: the reduced HJB solution; V_l(W'x0) = 0.3550)")
+    notes = (" (A - B K_l W' has spectral abscissa +0.108, the full LQR's; that snapped law costs 0.3400 "
+             "on the full model, below no control (0.3600))")
+    assert cause(_diagnosed(), "x", 0.36) == reduction_part + "; " + hjb_part + notes
+    # the HJB part larger (and not converged): named first
+    text = cause(_diagnosed(cost={"x": 0.40}, converged=False), "x", 0.36)
+    assert text.startswith("on the reduced model the HJB feedback costs 0.3700 against 0.3300 for the "
+                           "reduced LQR law snapped to the control set (+0.040: the reduced HJB solution, "
+                           "not converged;")
+    assert "; the reduced model predicts 0.3700 but the full closed loop costs 0.4000 (reduction error "
+    # the reduced law leaves an unstable mode of the full model: the basis, first
+    text = cause(_diagnosed(abscissa=0.6), "x", 0.36)
+    assert text.startswith("A - B K_l W' (the full linearization under the reduced LQR law) has spectral "
+                           "abscissa +0.6, above the full LQR's +0.108 and discount/2 = 0.25: the basis "
+                           "does not stabilize the full model; the reduced model predicts")
+    assert text.count("spectral abscissa") == 1  # not repeated in the notes
+    # unstable, but below discount/2 (finite discounted cost): not named as the cause
+    assert cause(_diagnosed(abscissa=0.2, abscissa_full_lqr=0.1), "x", 0.36).startswith("the reduced model")
+    # a case without the diagnosis (failed, or from an older cache): nothing to say
+    assert cause({"cost": {"x": 1.0}}, "x", 0.36) is None

@@ -232,6 +232,66 @@ def _closed_loops(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
     return plain(numbers), arrays
 
 
+#: Above this state dimension a case skips the spectral abscissa of ``A - B K_l W'`` (shift-
+#: invert ARPACK from ``reduction.stability.DENSE_EIG_MAX_N`` on; measured in
+#: benchmarks/README.md, the Allen-Cahn study).
+ABSCISSA_MAX_N = 20_000
+
+
+def _diagnosis(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol) -> dict:
+    """Why a feedback costs what it costs: the same feedback on the reduced model, its
+    prediction, the snapped reduced LQR law on the full model and the spectral abscissa of
+    ``A - B K_l W'`` (see :func:`run_case`)."""
+    import hjb
+    import problems
+    import reduction
+
+    from .feedback import HJBFeedback
+    from .pipeline import control_set, full_lqr
+
+    start = time.perf_counter()
+    rc = case.reduction
+    p, basis, rp = red.problem, red.basis, red.model.problem
+    l = basis.rank
+    U = control_set(rc)
+    local = HJBFeedback(problem=rp, W=np.eye(l), gradient=sol.gradient, controls=U,
+                        minimizer=rc.minimizer, box=(lo, hi))
+    lq = reduction.reduced_lqr(p, basis)
+    ys, us = p.set_point
+    zs = basis.reduce(ys)
+
+    def snapped_local(z):  # the reduced LQR law snapped to the control set, in W'x
+        return U[hjb.snap(U, (us - lq.K @ (z - zs))[None])[0]]
+
+    def snapped(y):
+        return snapped_local(basis.reduce(y))
+
+    def cost(problem, x, **more):
+        tr = problems.simulate(problem, x, case.T, method=case.integrator, dt=case.dt, **more)
+        return tr.cost if tr.success else float("nan")
+
+    names = ("predicted_value", "reduced_cost", "reduced_uncontrolled", "reduced_snapped_lqr_l",
+             "snapped_lqr_l", "initial_projection_error")
+    numbers: dict = {k: {} for k in names}
+    for s in case.initial_states:
+        x0 = p.initial_states[s]
+        z0, d = basis.reduce(x0), x0 - ys
+        numbers["predicted_value"][s] = float(np.asarray(sol.value(z0[None])).ravel()[0])
+        numbers["reduced_cost"][s] = cost(rp, z0, feedback=local, hold=case.hold)
+        numbers["reduced_uncontrolled"][s] = cost(rp, z0)
+        numbers["reduced_snapped_lqr_l"][s] = cost(rp, z0, feedback=snapped_local, hold=case.hold)
+        numbers["snapped_lqr_l"][s] = cost(p, x0, feedback=snapped, hold=case.hold)
+        numbers["initial_projection_error"][s] = float(
+            np.linalg.norm(d - basis.lift(basis.reduce(d))) / max(np.linalg.norm(d), 1e-300))
+    numbers["half_discount"] = 0.5 * p.discount
+    if p.n <= ABSCISSA_MAX_N:
+        ab = reduction.reduced_lqr_abscissa(p, basis, K=lq.K)
+        numbers.update(abscissa=ab.value, abscissa_method=ab.method, abscissa_seconds=ab.seconds,
+                       abscissa_full_lqr=float(np.max(full_lqr(rc.problem).closed_loop_eigenvalues.real)))
+    numbers["diagnosis_seconds"] = time.perf_counter() - start
+    return numbers
+
+
 def grown_box(first: tuple, box: tuple, visited: tuple, *, margin: float,
               limit: float) -> tuple[np.ndarray, np.ndarray]:
     """The box ``box`` grown to cover the visited range ``visited`` (widened by ``margin``
@@ -270,6 +330,7 @@ def _with_growth(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
         rounds.append(max(numbers["outside"].values(), default=0.0))
     if len(rounds) > 1:
         numbers.update(outside_rounds=rounds, box_first_lo=plain(first[0]), box_first_hi=plain(first[1]))
+    numbers.update(plain(_diagnosis(case, red, lo, hi, sol)))
     return numbers, arrays
 
 
@@ -289,6 +350,19 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
         or grew its box); with a value test its errors, and ``box_fraction_max`` /
         ``box_fraction_mean``: max and mean of ``|(W'x)_i| / (a |w_i|_1)`` over its test
         states and components (where in the paper's box their reduced coordinates lie).
+        Why the feedback costs what it costs (on the final box), per state:
+        ``predicted_value`` (``V_l(W'x0)``, the HJB's infinite-horizon prediction),
+        ``reduced_cost`` (the same feedback closing the reduced model from ``W'x0``, same
+        horizon, hold and integrator), ``reduced_uncontrolled`` (the reduced model with
+        ``u = u*``), ``snapped_lqr_l`` (the full model under the reduced LQR law
+        ``-K_l W'x`` snapped to the control set: the same coordinates without the HJB) and
+        ``reduced_snapped_lqr_l`` (that law on the reduced model),
+        ``initial_projection_error`` (``|d - V W'd| / |d|``, ``d = x0 - y*``); and
+        ``abscissa`` (the spectral abscissa of ``A - B K_l W'``, the full linearization closed
+        by the reduced LQR law; ``reduction.reduced_lqr_abscissa``) beside
+        ``abscissa_full_lqr`` (of ``A - B K``, the full LQR) and ``half_discount`` (below it
+        the discounted linear closed loop has a finite cost); skipped above
+        :data:`ABSCISSA_MAX_N` states; ``diagnosis_seconds``.
     arrays : dict
         ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
         (Euclidean norm of the state); with a value test the values at the test states.

@@ -20,7 +20,7 @@ from .feedback import OUTSIDE_WARNING
 from .settings import as_dict
 
 __all__ = ["costs_markdown", "references_markdown", "gaps_markdown", "values_markdown",
-           "findings", "study_markdown", "write_study_report", "fmt", "row_label", "discretization"]
+           "findings", "cause", "study_markdown", "write_study_report", "fmt", "row_label", "discretization"]
 
 
 def fmt(x: Any, digits: int = 4) -> str:
@@ -221,6 +221,53 @@ def _list(items: Sequence[str]) -> str:
 
 
 
+#: A full closed loop that costs this much more (relative) than the same feedback on the
+#: reduced model is "far above the reduced prediction" (its cause is reported too).
+PREDICTION_GAP = 0.2
+
+
+def cause(numbers: Mapping, state: str, free: float) -> str | None:
+    """Why an HJB feedback's full closed loop from ``state`` costs what it does, from the
+    numbers of :func:`workbench.cases.run_case` (None without them); ``free`` is the full
+    model's cost without control.
+
+    First whether the reduced LQR law stabilizes the full linearization (``A - B K_l W'``
+    against the full LQR's abscissa and discount/2); else the full cost ``c`` is split at the
+    cost ``r`` of the same feedback on its reduced model: ``c - r``, the reduction error along
+    the closed loop, and ``r - q``, the HJB solution's excess over the reduced LQR law snapped
+    to the control set on the same reduced model (``q``; what the coordinates and the control
+    set give without the HJB). The larger part is named first.
+    """
+    if "reduced_cost" not in numbers:
+        return None
+    c, r = numbers["cost"][state], numbers["reduced_cost"][state]
+    q, v = numbers["reduced_snapped_lqr_l"][state], numbers["predicted_value"][state]
+    snapped, e0 = numbers["snapped_lqr_l"][state], numbers["initial_projection_error"][state]
+    a, a_full, half = numbers.get("abscissa"), numbers.get("abscissa_full_lqr"), numbers["half_discount"]
+    same = a is not None and abs(a - a_full) <= 1e-6 * max(1.0, abs(a_full))
+    parts = []
+    if a is not None and a >= half and a > a_full and not same:
+        parts.append((math.inf, f"A - B K_l W' (the full linearization under the reduced LQR law) has "
+                                f"spectral abscissa {a:+.3g}, above the full LQR's {a_full:+.3g} and "
+                                f"discount/2 = {half:g}: the basis does not stabilize the full model"))
+    parts.append((c - r, f"the reduced model predicts {fmt(r)} but the full closed loop costs {fmt(c)} "
+                         f"(reduction error along the closed loop, {c - r:+.3f}; |x0 - V W'x0| / |x0| = "
+                         f"{e0:.2f})"))
+    not_conv = "" if numbers.get("converged", True) else ", not converged"
+    parts.append((r - q, f"on the reduced model the HJB feedback costs {fmt(r)} against {fmt(q)} for the "
+                         f"reduced LQR law snapped to the control set ({r - q:+.3f}: the reduced HJB "
+                         f"solution{not_conv}; V_l(W'x0) = {fmt(v)})"))
+    parts.sort(key=lambda kv: -kv[0])
+    notes = []
+    if a is not None and not math.isinf(parts[0][0]):
+        notes.append(f"A - B K_l W' has spectral abscissa {a:+.3g}"
+                     + (", the full LQR's" if same else f" (full LQR {a_full:+.3g})"))
+    if math.isfinite(snapped):
+        rel = "below" if snapped < free else "not below"
+        notes.append(f"that snapped law costs {fmt(snapped)} on the full model, {rel} no control ({fmt(free)})")
+    return "; ".join(text for _, text in parts) + (f" ({'; '.join(notes)})" if notes else "")
+
+
 def findings(result) -> list[str]:
     """Sentences about a study's numbers, each computed from them.
 
@@ -258,6 +305,14 @@ def findings(result) -> list[str]:
             worse = [f"{m} l={r}" for (m, r), c in costs.items() if not c < free]
             out.append(f"From {x}, {beat} of {len(hjb)} HJB feedbacks cost less than no control ({fmt(free)})"
                        + (f"; {_list(worse)} cost as much or more than no control." if worse else "."))
+            for (m, r), n in hjb.items():
+                c = n["cost"][x]
+                far = "reduced_cost" in n and c > (1 + PREDICTION_GAP) * n["reduced_cost"][x]
+                why = cause(n, x, free) if math.isfinite(c) and (not c < free or far) else None
+                if why is not None:
+                    head = "costs as much or more than no control" if not c < free else (
+                        f"costs {fmt(c)}, more than {100 * PREDICTION_GAP:.0f} % above the reduced prediction")
+                    out.append(f"Why {m} l={r} from {x} {head}: {why}.")
     if len(ranks) > 1 and states:
         falling = [m for m in methods
                    if all(all(math.isfinite(c) for c in result.costs(m, x))

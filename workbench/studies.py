@@ -270,7 +270,8 @@ class StudyResult:
     def to_json(self) -> dict:
         """``{"study", "settings", "rows": {method: {state: [cost per rank]}, "LQR": {state:
         cost}, ...}, "gaps": {feedback: {state: {...}}}}`` (plus ``"values"`` with a value
-        test)."""
+        test, ``"diagnosis"``: per method the numbers behind :func:`workbench.report.cause`,
+        per state a list over the ranks, and the spectral abscissae per rank)."""
         s = self.settings
         rows: dict = {m: {x: self.costs(m, x) for x in s.initial_states} for m in s.reduction.methods}
         for kind in ("LQR", "uncontrolled", "open_loop", "LQR_snapped"):
@@ -279,6 +280,9 @@ class StudyResult:
         doc = {"study": self.name,
                "settings": dict(as_dict(s), problem=as_dict(self.problem)),
                "rows": rows, "gaps": self.gaps.to_json()["rows"]}
+        diag = _diagnosis_json(self)
+        if diag:
+            doc["diagnosis"] = diag
         if s.value_test is not None:
             doc["values"] = {m: {k: self.column(m, k) for k in
                                  ("hjb_error", "projection_error", "discretization_error")}
@@ -286,6 +290,25 @@ class StudyResult:
         if self.failures:
             doc["failures"] = dict(self.failures)
         return plain(doc)
+
+
+#: Per-state numbers of a case's diagnosis (workbench.cases.run_case) in ``to_json``.
+DIAGNOSIS_STATE_KEYS = ("predicted_value", "reduced_cost", "reduced_uncontrolled", "reduced_snapped_lqr_l",
+                        "snapped_lqr_l", "initial_projection_error")
+DIAGNOSIS_KEYS = ("abscissa", "abscissa_full_lqr", "half_discount")
+
+
+def _diagnosis_json(result: StudyResult) -> dict:
+    """``{method: {key: {state: [per rank]} or [per rank]}}`` of the cases that have them."""
+    s = result.settings
+    doc = {}
+    for m in s.reduction.methods:
+        entries = [result.entry(m, r).numbers for r in s.reduction.ranks]
+        if not all("reduced_cost" in n for n in entries):
+            continue
+        doc[m] = {k: {x: [n[k][x] for n in entries] for x in s.initial_states} for k in DIAGNOSIS_STATE_KEYS}
+        doc[m].update({k: [n.get(k) for n in entries] for k in DIAGNOSIS_KEYS})
+    return doc
 
 
 # -- the entry point -------------------------------------------------------------------------
