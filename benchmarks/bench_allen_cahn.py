@@ -12,7 +12,10 @@ Every method (Ricc, PODadj, POD, BT with shift 1.0) at l = 2, 3, 4 with the stud
 uncontrolled run and the bounded open-loop optimum (single shooting from the LQR closed loop,
 60 intervals), with the polynomial solver at l = 6 for Ricc. For every feedback: its cost, the
 gap to the open-loop optimum, the ratio to no control, the largest share of held samples
-outside the HJB box (and per growth round), convergence. Targets: every grid
+outside the HJB box (and per growth round), convergence; then why each costs what it does
+(``workbench.report.cause``: the HJB's prediction, the feedback on its reduced model, the
+reduced LQR law snapped to the control set on the reduced and the full model, the spectral
+abscissa of ``A - B K_l W'``). Targets: every grid
 feedback at l = 2..4 costs less than no control from every state; Ricc within 10 % of the
 open-loop optimum; the polynomial l = 6 row within 3 %.
 
@@ -113,8 +116,29 @@ def main() -> None:
             rounds = " -> ".join(f"{100 * o:.0f}" for o in rounds) if rounds else "-"
             print(f"{solver:<10} {m:<7} {k:>2} " + " ".join(cells)
                   + f"  {'yes' if n['converged'] else 'NO':>4}  {rounds}")
+    print("\nwhy (per grid feedback and state: V_l(W'x0) the HJB's prediction; reduced, the feedback on its "
+          "reduced model;\n LQR_l red/full, the reduced LQR law snapped to the control set on the reduced / "
+          "full model;\n x0 err |x0 - V W'x0|/|x0|; abscissa of A - B K_l W' (full LQR "
+          f"{grid.results[0].numbers.get('abscissa_full_lqr', float('nan')):+.4f}, discount/2 "
+          f"{0.5 * p.discount:g}))")
+    head = f"{'method':<7} {'l':>2} " + " ".join(
+        f"{s + ' V_l':>10} {'reduced':>8} {'LQR_l red':>9} {'LQR_l full':>10} {'x0 err':>6}" for s in states) + "  abscissa"
+    print(head)
+    print("-" * len(head))
+    for case, r in zip(grid.cases, grid.results):
+        n = r.numbers
+        if "reduced_cost" not in n:
+            continue
+        cells = [f"{n['predicted_value'][s]:>10.4f} {n['reduced_cost'][s]:>8.4f} {n['reduced_snapped_lqr_l'][s]:>9.4f} "
+                 f"{n['snapped_lqr_l'][s]:>10.4f} {n['initial_projection_error'][s]:>6.2f}" for s in states]
+        print(f"{case.reduction.method:<7} {case.reduction.rank:>2} " + " ".join(cells)
+              + f"  {n.get('abscissa', float('nan')):+.4f}")
+    from workbench.report import findings
+
+    print("\n" + "\n".join(line for line in findings(grid) if line.startswith("Why")))
     print("\ntarget                                                         met")
-    print(f"every grid feedback (l = {ranks}) below no control, every state  {'yes' if ok_free else 'NO'}")
+    print(f"every grid feedback (l = {ranks}) below no control, every state  {'yes' if ok_free else 'NO'}"
+          + ("" if ok_free else " (the causes: 'why' above)"))
     print(f"Ricc grid feedbacks within 10 % of the open-loop optimum       {'yes' if ok_ricc else 'NO'}")
     if len(results) > 1:
         print(f"polynomial Ricc l = 6 within 3 %                               {'yes' if ok_poly else 'NO'}")
