@@ -178,6 +178,10 @@ def test_report_sentences_follow_the_numbers(user, problem_and_states):
     assert "for Ricc; they do somewhere for POD." in text
     assert ("From step, 3 of 4 HJB feedbacks cost less than no control "
             f"({fmt(free)}); POD l=2 cost as much or more than no control.") in text
+    why = next(line for line in findings(worse) if line.startswith("Why POD l=2 from step"))
+    assert why.startswith(f"Why POD l=2 from step costs as much or more than no control: ")
+    assert f"it costs {fmt(2 * free)}, " in why and "reduction error along the closed loops" in why
+    assert not any("costs as much or more" in line for line in findings(res))  # all beat u = 0 there
     assert "for Ricc and POD." not in text
     assert ("Warning: more than 10 % of the held samples lie outside the HJB box for POD l=2 from "
             "step (42 %)") in text

@@ -380,27 +380,28 @@ def _diagnosed(**change):
 def test_the_cause_of_a_bad_feedback_follows_its_numbers():
     from workbench.report import cause
 
-    # full 0.48 = reduced 0.37 + 0.11 (reduction error) and reduced 0.37 = 0.33 + 0.04 (HJB)
-    reduction_part = ("the reduced model predicts 0.3700 but the full closed loop costs 0.4800 (reduction "
-                      "error along the closed loop, +0.110; |x0 - V W'x0| / |x0| = 0.89)")
-    hjb_part = ("on the reduced model the HJB feedback costs 0.3700 against 0.3300 for the reduced LQR law "
-                "snapped to the control set (+0.040: the reduced HJB solution; V_l(W'x0) = 0.3550)")
-    notes = (" (A - B K_l W' has spectral abscissa +0.108, the full LQR's; that snapped law costs 0.3400 "
-             "on the full model, below no control (0.3600))")
-    assert cause(_diagnosed(), "x", 0.36) == reduction_part + "; " + hjb_part + notes
-    # the HJB part larger (and not converged): named first
+    # c - s = 0.48 - 0.34 = 0.14 = (r - q) + ((c - r) - (s - q)) = 0.04 (HJB) + 0.10 (reduction)
+    assert cause(_diagnosed(), "x", 0.36) == (
+        "mainly the reduction error: it costs 0.4800, +0.140 against the reduced LQR law snapped to the "
+        "control set in the same coordinates (0.3400); of that +0.100 is the reduction error along the "
+        "closed loops (on the reduced model the feedback costs 0.3700 and that law 0.3300) and +0.040 the "
+        "reduced HJB solution's (V_l(W'x0) = 0.3550) (|x0 - V W'x0| / |x0| = 0.89; A - B K_l W' has "
+        "spectral abscissa +0.108, the full LQR's)")
+    # the HJB part larger (and not converged): 0.40 - 0.34 = 0.06 = 0.04 + 0.02
     text = cause(_diagnosed(cost={"x": 0.40}, converged=False), "x", 0.36)
-    assert text.startswith("on the reduced model the HJB feedback costs 0.3700 against 0.3300 for the "
-                           "reduced LQR law snapped to the control set (+0.040: the reduced HJB solution, "
-                           "not converged;")
-    assert "; the reduced model predicts 0.3700 but the full closed loop costs 0.4000 (reduction error "
+    assert text.startswith("mainly the reduced HJB solution: it costs 0.4000, +0.060 against")
+    assert "of that +0.020 is the reduction error" in text and "(V_l(W'x0) = 0.3550, not converged)" in text
     # the reduced law leaves an unstable mode of the full model: the basis, first
     text = cause(_diagnosed(abscissa=0.6), "x", 0.36)
     assert text.startswith("A - B K_l W' (the full linearization under the reduced LQR law) has spectral "
                            "abscissa +0.6, above the full LQR's +0.108 and discount/2 = 0.25: the basis "
-                           "does not stabilize the full model; the reduced model predicts")
+                           "does not stabilize the full model; it costs 0.4800, +0.140 against")
     assert text.count("spectral abscissa") == 1  # not repeated in the notes
+    # the same coordinates cannot beat no control with the snapped linear law
+    text = cause(_diagnosed(snapped_lqr_l={"x": 0.37}), "x", 0.36)
+    assert text.startswith("even the reduced LQR law snapped to the control set costs 0.3700 in these "
+                           "coordinates, no less than no control (0.3600): the basis and control set; it costs")
     # unstable, but below discount/2 (finite discounted cost): not named as the cause
-    assert cause(_diagnosed(abscissa=0.2, abscissa_full_lqr=0.1), "x", 0.36).startswith("the reduced model")
+    assert cause(_diagnosed(abscissa=0.2, abscissa_full_lqr=0.1), "x", 0.36).startswith("mainly")
     # a case without the diagnosis (failed, or from an older cache): nothing to say
     assert cause({"cost": {"x": 1.0}}, "x", 0.36) is None

@@ -231,41 +231,46 @@ def cause(numbers: Mapping, state: str, free: float) -> str | None:
     numbers of :func:`workbench.cases.run_case` (None without them); ``free`` is the full
     model's cost without control.
 
-    First whether the reduced LQR law stabilizes the full linearization (``A - B K_l W'``
-    against the full LQR's abscissa and discount/2); else the full cost ``c`` is split at the
-    cost ``r`` of the same feedback on its reduced model: ``c - r``, the reduction error along
-    the closed loop, and ``r - q``, the HJB solution's excess over the reduced LQR law snapped
-    to the control set on the same reduced model (``q``; what the coordinates and the control
-    set give without the HJB). The larger part is named first.
+    The reference is the reduced LQR law snapped to the control set in the same coordinates
+    (``s`` on the full model, ``q`` on the reduced one). If ``A - B K_l W'`` is less stable
+    than the full LQR's closed loop and not below discount/2, the basis does not stabilize the
+    full model; if ``s`` is no less than no control, the coordinates and control set cannot
+    beat it with that law. Else the feedback's excess over the law on the full model, ``c -
+    s``, splits exactly into the reduced HJB solution's part ``r - q`` (on the reduced model)
+    and the reduction error ``(c - r) - (s - q)`` (the full model ranks the two laws otherwise
+    than the reduced one); the larger part is named.
     """
     if "reduced_cost" not in numbers:
         return None
     c, r = numbers["cost"][state], numbers["reduced_cost"][state]
     q, v = numbers["reduced_snapped_lqr_l"][state], numbers["predicted_value"][state]
-    snapped, e0 = numbers["snapped_lqr_l"][state], numbers["initial_projection_error"][state]
+    s, e0 = numbers["snapped_lqr_l"][state], numbers["initial_projection_error"][state]
     a, a_full, half = numbers.get("abscissa"), numbers.get("abscissa_full_lqr"), numbers["half_discount"]
     same = a is not None and abs(a - a_full) <= 1e-6 * max(1.0, abs(a_full))
-    parts = []
+    lead = []
     if a is not None and a >= half and a > a_full and not same:
-        parts.append((math.inf, f"A - B K_l W' (the full linearization under the reduced LQR law) has "
-                                f"spectral abscissa {a:+.3g}, above the full LQR's {a_full:+.3g} and "
-                                f"discount/2 = {half:g}: the basis does not stabilize the full model"))
-    parts.append((c - r, f"the reduced model predicts {fmt(r)} but the full closed loop costs {fmt(c)} "
-                         f"(reduction error along the closed loop, {c - r:+.3f}; |x0 - V W'x0| / |x0| = "
-                         f"{e0:.2f})"))
-    not_conv = "" if numbers.get("converged", True) else ", not converged"
-    parts.append((r - q, f"on the reduced model the HJB feedback costs {fmt(r)} against {fmt(q)} for the "
-                         f"reduced LQR law snapped to the control set ({r - q:+.3f}: the reduced HJB "
-                         f"solution{not_conv}; V_l(W'x0) = {fmt(v)})"))
-    parts.sort(key=lambda kv: -kv[0])
-    notes = []
-    if a is not None and not math.isinf(parts[0][0]):
+        lead.append(f"A - B K_l W' (the full linearization under the reduced LQR law) has spectral abscissa "
+                    f"{a:+.3g}, above the full LQR's {a_full:+.3g} and discount/2 = {half:g}: the basis "
+                    "does not stabilize the full model")
+    if not s < free:
+        lead.append(f"even the reduced LQR law snapped to the control set costs {fmt(s)} in these "
+                    f"coordinates, no less than no control ({fmt(free)}): the basis and control set")
+    hjb, red = r - q, (c - r) - (s - q)
+    conv = "" if numbers.get("converged", True) else ", not converged"
+    split = (f"it costs {fmt(c)}, {c - s:+.3f} against the reduced LQR law snapped to the control set in "
+             f"the same coordinates ({fmt(s)}); of that {red:+.3f} is the reduction error along the closed "
+             f"loops (on the reduced model the feedback costs {fmt(r)} and that law {fmt(q)}) and "
+             f"{hjb:+.3f} the reduced HJB solution's (V_l(W'x0) = {fmt(v)}{conv})")
+    if not lead:
+        main = "the reduction error" if red >= hjb else "the reduced HJB solution"
+        lead.append(f"mainly {main}: {split}")
+    else:
+        lead.append(split)
+    notes = [f"|x0 - V W'x0| / |x0| = {e0:.2f}"]
+    if a is not None and not (a >= half and a > a_full and not same):
         notes.append(f"A - B K_l W' has spectral abscissa {a:+.3g}"
                      + (", the full LQR's" if same else f" (full LQR {a_full:+.3g})"))
-    if math.isfinite(snapped):
-        rel = "below" if snapped < free else "not below"
-        notes.append(f"that snapped law costs {fmt(snapped)} on the full model, {rel} no control ({fmt(free)})")
-    return "; ".join(text for _, text in parts) + (f" ({'; '.join(notes)})" if notes else "")
+    return "; ".join(lead) + f" ({'; '.join(notes)})"
 
 
 def findings(result) -> list[str]:
