@@ -403,5 +403,16 @@ def test_the_cause_of_a_bad_feedback_follows_its_numbers():
                            "coordinates, no less than no control (0.3600): the basis and control set; it costs")
     # unstable, but below discount/2 (finite discounted cost): not named as the cause
     assert cause(_diagnosed(abscissa=0.2, abscissa_full_lqr=0.1), "x", 0.36).startswith("mainly")
+    # no reduced LQR law (the reduced model not stabilizable): the reduced prediction only
+    nan = float("nan")
+    text = cause(_diagnosed(snapped_lqr_l={"x": nan}, reduced_snapped_lqr_l={"x": nan},
+                            reduced_lqr_error="ValueError: not stabilizable"), "x", 0.36)
+    assert text == ("the reduced model predicts 0.3700 (V_l(W'x0) = 0.3550) but the full closed loop costs "
+                    "0.4800 (reduction error along the closed loop, +0.110; |x0 - V W'x0| / |x0| = 0.89; "
+                    "no reduced LQR law: ValueError: not stabilizable)")
+    # no full LQR to compare with: an abscissa at or above discount/2 is the basis'
+    assert cause(_diagnosed(abscissa=0.3, abscissa_full_lqr=nan), "x", 0.36).startswith(
+        "A - B K_l W' (the full linearization under the reduced LQR law) has spectral abscissa +0.3, "
+        "no full LQR to compare with, at or above discount/2 = 0.25: the basis does not stabilize")
     # a case without the diagnosis (failed, or from an older cache): nothing to say
     assert cause({"cost": {"x": 1.0}}, "x", 0.36) is None

@@ -256,12 +256,16 @@ def _diagnosis(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol) -> dic
     U = control_set(rc)
     local = HJBFeedback(problem=rp, W=np.eye(l), gradient=sol.gradient, controls=U,
                         minimizer=rc.minimizer, box=(lo, hi))
-    lq = reduction.reduced_lqr(p, basis)
     ys, us = p.set_point
     zs = basis.reduce(ys)
+    numbers: dict = {}
+    try:
+        K = reduction.reduced_lqr(p, basis).K
+    except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. a reduced model not stabilizable
+        K, numbers["reduced_lqr_error"] = None, f"{type(exc).__name__}: {exc}"
 
     def snapped_local(z):  # the reduced LQR law snapped to the control set, in W'x
-        return U[hjb.snap(U, (us - lq.K @ (z - zs))[None])[0]]
+        return U[hjb.snap(U, (us - K @ (z - zs))[None])[0]]
 
     def snapped(y):
         return snapped_local(basis.reduce(y))
@@ -272,22 +276,28 @@ def _diagnosis(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol) -> dic
 
     names = ("predicted_value", "reduced_cost", "reduced_uncontrolled", "reduced_snapped_lqr_l",
              "snapped_lqr_l", "initial_projection_error")
-    numbers: dict = {k: {} for k in names}
+    numbers.update({k: {} for k in names})
+    nan = float("nan")
     for s in case.initial_states:
         x0 = p.initial_states[s]
         z0, d = basis.reduce(x0), x0 - ys
         numbers["predicted_value"][s] = float(np.asarray(sol.value(z0[None])).ravel()[0])
         numbers["reduced_cost"][s] = cost(rp, z0, feedback=local, hold=case.hold)
         numbers["reduced_uncontrolled"][s] = cost(rp, z0)
-        numbers["reduced_snapped_lqr_l"][s] = cost(rp, z0, feedback=snapped_local, hold=case.hold)
-        numbers["snapped_lqr_l"][s] = cost(p, x0, feedback=snapped, hold=case.hold)
+        numbers["reduced_snapped_lqr_l"][s] = nan if K is None else cost(rp, z0, feedback=snapped_local,
+                                                                          hold=case.hold)
+        numbers["snapped_lqr_l"][s] = nan if K is None else cost(p, x0, feedback=snapped, hold=case.hold)
         numbers["initial_projection_error"][s] = float(
             np.linalg.norm(d - basis.lift(basis.reduce(d))) / max(np.linalg.norm(d), 1e-300))
     numbers["half_discount"] = 0.5 * p.discount
-    if p.n <= ABSCISSA_MAX_N:
-        ab = reduction.reduced_lqr_abscissa(p, basis, K=lq.K)
+    if p.n <= ABSCISSA_MAX_N and K is not None:
+        ab = reduction.reduced_lqr_abscissa(p, basis, K=K)
+        try:
+            full = float(np.max(full_lqr(rc.problem).closed_loop_eigenvalues.real))
+        except (ValueError, np.linalg.LinAlgError, reduction.NotConvergedError):
+            full = nan  # no full LQR to compare with
         numbers.update(abscissa=ab.value, abscissa_method=ab.method, abscissa_seconds=ab.seconds,
-                       abscissa_full_lqr=float(np.max(full_lqr(rc.problem).closed_loop_eigenvalues.real)))
+                       abscissa_full_lqr=full)
     numbers["diagnosis_seconds"] = time.perf_counter() - start
     return numbers
 
@@ -362,7 +372,8 @@ def run_case(case: StudyCase) -> tuple[dict, dict]:
         by the reduced LQR law; ``reduction.reduced_lqr_abscissa``) beside
         ``abscissa_full_lqr`` (of ``A - B K``, the full LQR) and ``half_discount`` (below it
         the discounted linear closed loop has a finite cost); skipped above
-        :data:`ABSCISSA_MAX_N` states; ``diagnosis_seconds``.
+        :data:`ABSCISSA_MAX_N` states; ``diagnosis_seconds``. If the reduced LQR fails
+        (``reduced_lqr_error``), the snapped law's costs are NaN and the abscissa is skipped.
     arrays : dict
         ``t`` and per state ``s``: ``u_<s>`` (K, m), ``z_<s>`` (K, p), ``ynorm_<s>`` (K,)
         (Euclidean norm of the state); with a value test the values at the test states.

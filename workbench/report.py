@@ -246,15 +246,24 @@ def cause(numbers: Mapping, state: str, free: float) -> str | None:
     q, v = numbers["reduced_snapped_lqr_l"][state], numbers["predicted_value"][state]
     s, e0 = numbers["snapped_lqr_l"][state], numbers["initial_projection_error"][state]
     a, a_full, half = numbers.get("abscissa"), numbers.get("abscissa_full_lqr"), numbers["half_discount"]
-    same = a is not None and abs(a - a_full) <= 1e-6 * max(1.0, abs(a_full))
+    if a is not None and not math.isfinite(a_full):
+        a_full = -math.inf  # no full LQR: any abscissa >= discount/2 is the basis'
+    same = a is not None and math.isfinite(a_full) and abs(a - a_full) <= 1e-6 * max(1.0, abs(a_full))
     lead = []
     if a is not None and a >= half and a > a_full and not same:
         lead.append(f"A - B K_l W' (the full linearization under the reduced LQR law) has spectral abscissa "
-                    f"{a:+.3g}, above the full LQR's {a_full:+.3g} and discount/2 = {half:g}: the basis "
+                    f"{a:+.3g}, " + (f"above the full LQR's {a_full:+.3g} and" if math.isfinite(a_full)
+                                     else "no full LQR to compare with, at or above")
+                    + f" discount/2 = {half:g}: the basis "
                     "does not stabilize the full model")
     if not s < free:
         lead.append(f"even the reduced LQR law snapped to the control set costs {fmt(s)} in these "
                     f"coordinates, no less than no control ({fmt(free)}): the basis and control set")
+    if not (math.isfinite(s) and math.isfinite(q)):  # no reduced LQR law to compare with
+        return (f"the reduced model predicts {fmt(r)} (V_l(W'x0) = {fmt(v)}) but the full closed loop "
+                f"costs {fmt(c)} (reduction error along the closed loop, {c - r:+.3f}; "
+                f"|x0 - V W'x0| / |x0| = {e0:.2f}; no reduced LQR law: "
+                f"{numbers.get('reduced_lqr_error', 'its cost is nan')})")
     hjb, red = r - q, (c - r) - (s - q)
     conv = "" if numbers.get("converged", True) else ", not converged"
     split = (f"it costs {fmt(c)}, {c - s:+.3f} against the reduced LQR law snapped to the control set in "
