@@ -367,3 +367,52 @@ def test_the_snapshot_integrator_auto_never_asks_for_a_refused_euler_run():
     coarse = full_basis(spec, "POD", 1.0, 2 * limit, "auto")
     assert fine.info["integrator"] == "euler" and coarse.info["integrator"] == "radau"
     assert "exceeds 0.95 times explicit Euler's stability limit" in coarse.info["integrator_reason"]
+
+
+def _diagnosed(**change):
+    numbers = dict(cost={"x": 0.48}, reduced_cost={"x": 0.37}, reduced_snapped_lqr_l={"x": 0.33},
+                   predicted_value={"x": 0.355}, snapped_lqr_l={"x": 0.34}, converged=True,
+                   initial_projection_error={"x": 0.89}, abscissa=0.1076, abscissa_full_lqr=0.1076,
+                   half_discount=0.25)
+    return dict(numbers, **change)
+
+
+def test_the_cause_of_a_bad_feedback_follows_its_numbers():
+    from workbench.report import cause
+
+    # c - s = 0.48 - 0.34 = 0.14 = (r - q) + ((c - r) - (s - q)) = 0.04 (HJB) + 0.10 (reduction)
+    assert cause(_diagnosed(), "x", 0.36) == (
+        "mainly the reduction error: it costs 0.4800, +0.140 against the reduced LQR law snapped to the "
+        "control set in the same coordinates (0.3400); of that +0.100 is the reduction error along the "
+        "closed loops (on the reduced model the feedback costs 0.3700 and that law 0.3300) and +0.040 the "
+        "reduced HJB solution's (V_l(W'x0) = 0.3550) (|x0 - V W'x0| / |x0| = 0.89; A - B K_l W' has "
+        "spectral abscissa +0.108, the full LQR's)")
+    # the HJB part larger (and not converged): 0.40 - 0.34 = 0.06 = 0.04 + 0.02
+    text = cause(_diagnosed(cost={"x": 0.40}, converged=False), "x", 0.36)
+    assert text.startswith("mainly the reduced HJB solution: it costs 0.4000, +0.060 against")
+    assert "of that +0.020 is the reduction error" in text and "(V_l(W'x0) = 0.3550, not converged)" in text
+    # the reduced law leaves an unstable mode of the full model: the basis, first
+    text = cause(_diagnosed(abscissa=0.6), "x", 0.36)
+    assert text.startswith("A - B K_l W' (the full linearization under the reduced LQR law) has spectral "
+                           "abscissa +0.6, above the full LQR's +0.108 and discount/2 = 0.25: the basis "
+                           "does not stabilize the full model; it costs 0.4800, +0.140 against")
+    assert text.count("spectral abscissa") == 1  # not repeated in the notes
+    # the same coordinates cannot beat no control with the snapped linear law
+    text = cause(_diagnosed(snapped_lqr_l={"x": 0.37}), "x", 0.36)
+    assert text.startswith("even the reduced LQR law snapped to the control set costs 0.3700 in these "
+                           "coordinates, no less than no control (0.3600): the basis and control set; it costs")
+    # unstable, but below discount/2 (finite discounted cost): not named as the cause
+    assert cause(_diagnosed(abscissa=0.2, abscissa_full_lqr=0.1), "x", 0.36).startswith("mainly")
+    # no reduced LQR law (the reduced model not stabilizable): the reduced prediction only
+    nan = float("nan")
+    text = cause(_diagnosed(snapped_lqr_l={"x": nan}, reduced_snapped_lqr_l={"x": nan},
+                            reduced_lqr_error="ValueError: not stabilizable"), "x", 0.36)
+    assert text == ("the reduced model predicts 0.3700 (V_l(W'x0) = 0.3550) but the full closed loop costs "
+                    "0.4800 (reduction error along the closed loop, +0.110; |x0 - V W'x0| / |x0| = 0.89; "
+                    "no reduced LQR law: ValueError: not stabilizable)")
+    # no full LQR to compare with: an abscissa at or above discount/2 is the basis'
+    assert cause(_diagnosed(abscissa=0.3, abscissa_full_lqr=nan), "x", 0.36).startswith(
+        "A - B K_l W' (the full linearization under the reduced LQR law) has spectral abscissa +0.3, "
+        "no full LQR to compare with, at or above discount/2 = 0.25: the basis does not stabilize")
+    # a case without the diagnosis (failed, or from an older cache): nothing to say
+    assert cause({"cost": {"x": 1.0}}, "x", 0.36) is None

@@ -20,7 +20,7 @@ from .feedback import OUTSIDE_WARNING
 from .settings import as_dict
 
 __all__ = ["costs_markdown", "references_markdown", "gaps_markdown", "values_markdown",
-           "findings", "study_markdown", "write_study_report", "fmt", "row_label", "discretization"]
+           "findings", "cause", "study_markdown", "write_study_report", "fmt", "row_label", "discretization"]
 
 
 def fmt(x: Any, digits: int = 4) -> str:
@@ -221,6 +221,67 @@ def _list(items: Sequence[str]) -> str:
 
 
 
+#: A full closed loop that costs this much more (relative) than the same feedback on the
+#: reduced model is "far above the reduced prediction" (its cause is reported too).
+PREDICTION_GAP = 0.2
+
+
+def cause(numbers: Mapping, state: str, free: float) -> str | None:
+    """Why an HJB feedback's full closed loop from ``state`` costs what it does, from the
+    numbers of :func:`workbench.cases.run_case` (None without them); ``free`` is the full
+    model's cost without control.
+
+    The reference is the reduced LQR law snapped to the control set in the same coordinates
+    (``s`` on the full model, ``q`` on the reduced one). If ``A - B K_l W'`` is less stable
+    than the full LQR's closed loop and not below discount/2, the basis does not stabilize the
+    full model; if ``s`` is no less than no control, the coordinates and control set cannot
+    beat it with that law. Else the feedback's excess over the law on the full model, ``c -
+    s``, splits exactly into the reduced HJB solution's part ``r - q`` (on the reduced model)
+    and the reduction error ``(c - r) - (s - q)`` (the full model ranks the two laws otherwise
+    than the reduced one); the larger part is named.
+    """
+    if "reduced_cost" not in numbers:
+        return None
+    c, r = numbers["cost"][state], numbers["reduced_cost"][state]
+    q, v = numbers["reduced_snapped_lqr_l"][state], numbers["predicted_value"][state]
+    s, e0 = numbers["snapped_lqr_l"][state], numbers["initial_projection_error"][state]
+    a, a_full, half = numbers.get("abscissa"), numbers.get("abscissa_full_lqr"), numbers["half_discount"]
+    if a is not None and not math.isfinite(a_full):
+        a_full = -math.inf  # no full LQR: any abscissa >= discount/2 is the basis'
+    same = a is not None and math.isfinite(a_full) and abs(a - a_full) <= 1e-6 * max(1.0, abs(a_full))
+    lead = []
+    if a is not None and a >= half and a > a_full and not same:
+        lead.append(f"A - B K_l W' (the full linearization under the reduced LQR law) has spectral abscissa "
+                    f"{a:+.3g}, " + (f"above the full LQR's {a_full:+.3g} and" if math.isfinite(a_full)
+                                     else "no full LQR to compare with, at or above")
+                    + f" discount/2 = {half:g}: the basis "
+                    "does not stabilize the full model")
+    if not s < free:
+        lead.append(f"even the reduced LQR law snapped to the control set costs {fmt(s)} in these "
+                    f"coordinates, no less than no control ({fmt(free)}): the basis and control set")
+    if not (math.isfinite(s) and math.isfinite(q)):  # no reduced LQR law to compare with
+        return (f"the reduced model predicts {fmt(r)} (V_l(W'x0) = {fmt(v)}) but the full closed loop "
+                f"costs {fmt(c)} (reduction error along the closed loop, {c - r:+.3f}; "
+                f"|x0 - V W'x0| / |x0| = {e0:.2f}; no reduced LQR law: "
+                f"{numbers.get('reduced_lqr_error', 'its cost is nan')})")
+    hjb, red = r - q, (c - r) - (s - q)
+    conv = "" if numbers.get("converged", True) else ", not converged"
+    split = (f"it costs {fmt(c)}, {c - s:+.3f} against the reduced LQR law snapped to the control set in "
+             f"the same coordinates ({fmt(s)}); of that {red:+.3f} is the reduction error along the closed "
+             f"loops (on the reduced model the feedback costs {fmt(r)} and that law {fmt(q)}) and "
+             f"{hjb:+.3f} the reduced HJB solution's (V_l(W'x0) = {fmt(v)}{conv})")
+    if not lead:
+        main = "the reduction error" if red >= hjb else "the reduced HJB solution"
+        lead.append(f"mainly {main}: {split}")
+    else:
+        lead.append(split)
+    notes = [f"|x0 - V W'x0| / |x0| = {e0:.2f}"]
+    if a is not None and not (a >= half and a > a_full and not same):
+        notes.append(f"A - B K_l W' has spectral abscissa {a:+.3g}"
+                     + (", the full LQR's" if same else f" (full LQR {a_full:+.3g})"))
+    return "; ".join(lead) + f" ({'; '.join(notes)})"
+
+
 def findings(result) -> list[str]:
     """Sentences about a study's numbers, each computed from them.
 
@@ -258,6 +319,14 @@ def findings(result) -> list[str]:
             worse = [f"{m} l={r}" for (m, r), c in costs.items() if not c < free]
             out.append(f"From {x}, {beat} of {len(hjb)} HJB feedbacks cost less than no control ({fmt(free)})"
                        + (f"; {_list(worse)} cost as much or more than no control." if worse else "."))
+            for (m, r), n in hjb.items():
+                c = n["cost"][x]
+                far = "reduced_cost" in n and c > (1 + PREDICTION_GAP) * n["reduced_cost"][x]
+                why = cause(n, x, free) if math.isfinite(c) and (not c < free or far) else None
+                if why is not None:
+                    head = "costs as much or more than no control" if not c < free else (
+                        f"costs {fmt(c)}, more than {100 * PREDICTION_GAP:.0f} % above the reduced prediction")
+                    out.append(f"Why {m} l={r} from {x} {head}: {why}.")
     if len(ranks) > 1 and states:
         falling = [m for m in methods
                    if all(all(math.isfinite(c) for c in result.costs(m, x))
