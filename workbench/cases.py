@@ -270,8 +270,11 @@ def _diagnosis(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol) -> dic
     def snapped(y):
         return snapped_local(basis.reduce(y))
 
-    def cost(problem, x, **more):
-        tr = problems.simulate(problem, x, case.T, method=case.integrator, dt=case.dt, **more)
+    def cost(problem, x, **more):  # NaN where a diagnostic run fails: it never fails the case
+        try:
+            tr = problems.simulate(problem, x, case.T, method=case.integrator, dt=case.dt, **more)
+        except (FloatingPointError, ValueError, RuntimeError, np.linalg.LinAlgError):
+            return float("nan")
         return tr.cost if tr.success else float("nan")
 
     names = ("predicted_value", "reduced_cost", "reduced_uncontrolled", "reduced_snapped_lqr_l",
@@ -340,7 +343,8 @@ def _with_growth(case: StudyCase, red, lo: np.ndarray, hi: np.ndarray, sol,
         rounds.append(max(numbers["outside"].values(), default=0.0))
     if len(rounds) > 1:
         numbers.update(outside_rounds=rounds, box_first_lo=plain(first[0]), box_first_hi=plain(first[1]))
-    numbers.update(plain(_diagnosis(case, red, lo, hi, sol)))
+    if rc.diagnosis:
+        numbers.update(plain(_diagnosis(case, red, lo, hi, sol)))
     return numbers, arrays
 
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from problems.container import real_number, whole_number
+from problems.container import flag, real_number, whole_number
 
 from .problemspec import ProblemSpec
 from .registry import BOXES, INDEX_SETS, METHODS, MINIMIZERS, SNAPSHOT_INTEGRATORS, SOLVERS
@@ -266,7 +266,7 @@ class ReductionCase:
     rank : int
     controls : tuple of (lo, hi, count)
         One triple per control component.
-    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, bt_shift, box_growth
+    box, a, box_margin, snapshot_T, snapshot_dt, snapshot_integrator, bt_shift, box_growth, diagnosis
         See :class:`ReductionSettings`.
     hjb : GridHJB or PolynomialHJB
         The reduced HJB solver of this rank (its type picks the solver) and the feedback's
@@ -286,6 +286,7 @@ class ReductionCase:
     hjb: GridHJB | PolynomialHJB
     bt_shift: float = field(default=0.0, metadata=OMIT_DEFAULT)
     box_growth: int = field(default=BOX_GROWTH, metadata=OMIT_DEFAULT)
+    diagnosis: bool = field(default=True, metadata=OMIT_DEFAULT)
 
     @property
     def solver(self) -> str:
@@ -346,6 +347,13 @@ class ReductionSettings:
         by at most :data:`BOX_GROWTH_LIMIT` times the first box's width), the HJB is solved
         again and the closed loops rerun. The case's numbers keep every round's share
         outside (``outside_rounds``).
+    diagnosis : bool
+        Measure why each feedback costs what it costs (default True; the paper's tables
+        False): the feedback on its reduced model, the HJB's prediction, the reduced LQR law
+        snapped to the control set, the spectral abscissa of ``A - B K_l W'``
+        (:func:`workbench.cases.run_case`; about 1 s per case at n = 61 to 400, four more
+        simulations per state), which the findings use to name the cause of a feedback at
+        or above no control.
     """
 
     methods: tuple = METHODS.names
@@ -360,10 +368,12 @@ class ReductionSettings:
     snapshot_integrator: str = "auto"
     bt_shift: float = field(default=0.0, metadata=OMIT_DEFAULT)
     box_growth: int = field(default=BOX_GROWTH, metadata=OMIT_DEFAULT)
+    diagnosis: bool = field(default=True, metadata=OMIT_DEFAULT)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__.__get__(self)
         set_("box_growth", whole_number("box_growth", self.box_growth, least=0))
+        set_("diagnosis", flag("diagnosis", self.diagnosis))
         methods = tuple(self.methods)
         if not methods or len(set(methods)) != len(methods):
             raise ValueError(f"methods must be distinct entries of {list(METHODS.names)}, got {self.methods!r}")
@@ -455,5 +465,5 @@ class ReductionSettings:
             problem=problem, method=method, rank=rank, controls=self.controls, box=self.box, a=self.a,
             box_margin=self.box_margin, snapshot_T=self.snapshot_T, snapshot_dt=self.snapshot_dt,
             snapshot_integrator=self.snapshot_integrator, bt_shift=self.bt_shift,
-            hjb=self.solver_at(rank), box_growth=self.box_growth,
+            hjb=self.solver_at(rank), box_growth=self.box_growth, diagnosis=self.diagnosis,
         )

@@ -92,7 +92,7 @@ def table1_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
                       minimizer=minimizer)
     red = ReductionSettings(methods=METHODS.names, ranks=_ranks(solver), hjb=table, controls=controls,
                             box="paper", a=_A, box_margin=0.0, snapshot_T=2 * math.pi,
-                            snapshot_dt=1e-3, snapshot_integrator="euler", box_growth=0)
+                            snapshot_dt=1e-3, snapshot_integrator="euler", box_growth=0, diagnosis=False)
     return StudySettings(
         reduction=red, initial_states=(), figure_states=("control_figure",),
         figure_cases=tuple((m, FIGURE_RANK) for m in METHODS.names),
@@ -114,7 +114,7 @@ def table2_settings(quick: bool = False, *, solver: str = "grid", minimizer: str
     red = ReductionSettings(methods=("Ricc", "POD", "BT", "PODadj"), ranks=_ranks(solver), hjb=table,
                             controls=(-5.0, 5.0, 41), box="trajectories", a=0.8, box_margin=0.2,
                             snapshot_T=2 * math.pi, snapshot_dt=1e-3, snapshot_integrator="euler",
-                            box_growth=0)
+                            box_growth=0, diagnosis=False)
     return StudySettings(
         reduction=red, initial_states=("x01", "x02"), figure_states=("figure",),
         figure_cases=(("Ricc", 4),), T=5.0, dt=1e-2 if quick else 1e-3,
