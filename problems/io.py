@@ -76,14 +76,25 @@ def mesh_to_json(mesh: Any) -> dict | None:
         from .fem import FESpace
 
         if isinstance(mesh, FESpace):
-            return {"type": "FESpace", "fields": {k: getattr(mesh, k) for k in
-                                                   ("domain", "refine", "element", "boundary")}}
+            fields = {k: getattr(mesh, k) for k in ("domain", "refine", "element", "boundary")}
+            if mesh.alpha is not None or mesh.parts or mesh.file is not None:  # older files: without
+                fields.update(alpha=mesh.alpha, file=mesh.file,
+                              parts=[_part_to_json(q) for q in mesh.parts])
+            return {"type": "FESpace", "fields": fields}
     if type(mesh).__name__ not in _MESHES or not isinstance(mesh, tuple(_MESHES.values())):
         raise TypeError(
             f"cannot save the problem's mesh of type {type(mesh).__name__}: only "
             f"{sorted(_MESHES)} and problems.fem.FESpace are supported; use dataclasses.replace(problem, mesh=None)"
         )
     return {"type": type(mesh).__name__, "fields": dataclasses.asdict(mesh)}
+
+
+def _part_to_json(part: Any) -> dict:
+    if callable(part.region):
+        raise TypeError(f"cannot save the FESpace's boundary part {part.name!r}: its region is a "
+                        "callable; give it a box region or use dataclasses.replace(problem, mesh=None)")
+    return {"name": part.name, "region": [list(r) for r in part.region], "condition": part.condition,
+            "alpha": part.alpha}
 
 
 def mesh_from_json(data: dict | None) -> Any:
@@ -93,8 +104,11 @@ def mesh_from_json(data: dict | None) -> Any:
     try:
         fields = dict(data["fields"])
         if data["type"] == "FESpace":
-            from .fem import FESpace
+            from .fem import BoundaryPart, FESpace
 
+            if "parts" in fields:
+                fields["parts"] = tuple(BoundaryPart(**dict(q, region=tuple(map(tuple, q["region"]))))
+                                        for q in fields["parts"])
             return FESpace(**fields)
         if data["type"] == "Mesh1D":
             fields["left"] = Boundary(**fields["left"])

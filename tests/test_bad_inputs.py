@@ -219,6 +219,18 @@ def _fem(**kw):
     return problems.fem.fem_problem(_fem_space(), **dict(good, **kw))
 
 
+def _part(condition="neumann", *, region=((-1, -1), (-1, 1)), alpha=None):
+    import problems.fem
+
+    return problems.fem.BoundaryPart("left", region, condition, alpha)
+
+
+def _text_file(o, name):
+    path = o.tmp / name
+    path.write_text("this is not a mesh\n")
+    return path
+
+
 # ----- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bad:
@@ -575,6 +587,41 @@ CASES = [
         ValueError, r"function\(x, y\) returned 3 values \(shape \(3,\)\) at the 33 free nodes"),
     Bad("fem_problem space a string", lambda o: problems.fem.fem_problem("lshape", nu=0.1, control_regions=(
         ((-0.8, -0.4), (-0.8, -0.4)),)), TypeError, r"space must be a problems.fem.FESpace, got str 'lshape'"),
+    # -- boundary parts, Robin, boundary control, 3-D and mesh files (problems.fem)
+    Bad("BoundaryPart robin without alpha", lambda o: _part("robin"), ValueError,
+        r"BoundaryPart 'left': condition='robin' needs the Robin coefficient alpha > 0 .*e.g. alpha=1.0"),
+    Bad("BoundaryPart negative alpha", lambda o: _part("robin", alpha=-1.0), ValueError,
+        r"BoundaryPart 'left': alpha=-1.0 must be a positive finite number"),
+    Bad("BoundaryPart alpha without robin", lambda o: _part("neumann", alpha=1.0), ValueError,
+        r"alpha=1.0 is the Robin coefficient but condition='neumann'; pass condition='robin' or drop alpha"),
+    Bad("BoundaryPart unknown condition", lambda o: _part("periodic"), ValueError,
+        r"condition must be one of \['dirichlet', 'neumann', 'robin'\], got 'periodic'"),
+    Bad("BoundaryPart region a string", lambda o: _part(region="left"), TypeError,
+        r"BoundaryPart 'left': region must be a box"),
+    Bad("FESpace parts a single part", lambda o: _fem_space(parts=_part()), TypeError,
+        r"parts must be a tuple of problems.fem.BoundaryPart"),
+    Bad("FESpace parts name twice", lambda o: _fem_space(parts=(_part(), _part())), ValueError,
+        r"parts names a boundary part twice: \['left', 'left'\]"),
+    Bad("FESpace part off the boundary", lambda o: _fem_space(parts=(_part(region=((-0.5, -0.4), (-0.5, -0.4))),)),
+        ValueError, r"parts\[0\] \('left'\): region=.* holds no boundary facet midpoint"),
+    Bad("FESpace 2-D part with a 3-D box", lambda o: _fem_space(parts=(_part(region=((0, 0), (0, 1), (0, 1))),)),
+        TypeError, r"parts\[0\] \('left'\) region must be a box \(\(x0, x1\), \(y0, y1\)\) .* for this 2-D mesh"),
+    Bad("FESpace cube subdomain with a 2-D box", lambda o: _fem_space(domain="cube", refine=2).indicator(
+        ((0, 0.5), (0, 0.5))), TypeError, r"region must be a box \(\(x0, x1\), \(y0, y1\), \(z0, z1\)\)"),
+    Bad("FESpace cube refine 7", lambda o: _fem_space(domain="cube", refine=7), ValueError,
+        r"refine=7 on 'cube' gives more than 10\^6 cells; pass refine <= 6"),
+    Bad("boundary_control of an unknown part", lambda o: _fem_space(parts=(_part(),)).boundary_control("top"),
+        ValueError, r"boundary part 'top' is not one of the space's parts \['left'\]"),
+    Bad("boundary_control of a Dirichlet part", lambda o: _fem_space(parts=(_part("dirichlet"),)).boundary_control(
+        "left"), ValueError, r"boundary part 'left' is Dirichlet .* pass condition='neumann' or 'robin'"),
+    Bad("fem_problem control names no part", lambda o: _fem(control_regions=("left",)), ValueError,
+        r"boundary part 'left' is not one of the space's parts \[\]"),
+    Bad("FESpace file without domain='file'", lambda o: _fem_space(file="mesh.msh"), ValueError,
+        r"domain='lshape' with file='mesh.msh': a mesh file goes with domain='file'; use FESpace.from_file"),
+    Bad("FESpace.from_file missing file", lambda o: problems.fem.FESpace.from_file(o.tmp / "nope.msh"),
+        FileNotFoundError, r"mesh file '.*nope.msh' does not exist"),
+    Bad("FESpace.from_file not a mesh", lambda o: problems.fem.FESpace.from_file(_text_file(o, "bad.msh")),
+        ValueError, r"mesh file '.*bad.msh' could not be read as a triangle or tetrahedron mesh"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),

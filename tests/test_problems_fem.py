@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 import problems
 import reduction
-from problems.fem import FESpace, fem_problem
+from problems.fem import BoundaryPart, FESpace, fem_problem
 
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "docs" / "examples" / "fem_allen_cahn.py"
 
@@ -89,9 +89,12 @@ def test_fem_problem_round_trips_and_reduces(tmp_path):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(domain="cube"), "domain"),
+    (dict(domain="sphere"), "domain"),
     (dict(element="P3"), "element"),
-    (dict(boundary="robin"), "boundary"),
+    (dict(boundary="periodic"), "boundary"),
+    (dict(boundary="robin"), "boundary='robin' needs the Robin coefficient alpha"),
+    (dict(boundary="robin", alpha=0.0), r"alpha=0.0 must be a positive finite number"),
+    (dict(boundary="dirichlet", alpha=1.0), r"alpha=1.0 is the Robin coefficient but boundary='dirichlet'"),
     (dict(refine=-1), "refine"),
     (dict(refine=12), "refine"),
 ])
@@ -108,6 +111,82 @@ def test_bad_regions_are_refused_by_name():
         space.indicator(((2.0, 3.0), (2.0, 3.0)))
     with pytest.raises(TypeError, match="region must be a box"):
         space.indicator("left")
+
+
+def _robin_roots(alpha, count):
+    """The first ``count`` roots k of (k^2 - alpha^2) sin k = 2 alpha k cos k: -u'' = k^2 u on
+    (0, 1) with -u'(0) + alpha u(0) = u'(1) + alpha u(1) = 0 (one in each (j pi, (j + 1) pi))."""
+    from scipy.optimize import brentq
+
+    f = lambda k: (k * k - alpha * alpha) * np.sin(k) - 2 * alpha * k * np.cos(k)  # noqa: E731
+    return np.array([brentq(f, j * np.pi + 1e-9, (j + 1) * np.pi - 1e-9) for j in range(count)])
+
+
+def test_p1_robin_eigenvalues_converge_at_order_two():
+    alpha = 1.0
+    k = _robin_roots(alpha, 2)
+    exact = np.array([2 * k[0] ** 2, k[0] ** 2 + k[1] ** 2, k[0] ** 2 + k[1] ** 2])  # separable
+    h, err = [], []
+    for refine in (2, 3, 4, 5):
+        space = FESpace("square", refine, boundary="robin", alpha=alpha)
+        h.append(space.h)
+        err.append(np.abs(space.eigenvalues(3) - exact) / exact)
+    slopes = [np.polyfit(np.log(h), np.log(np.array(err)[:, j]), 1)[0] for j in range(3)]
+    assert min(slopes) >= 1.9 and max(slopes) <= 2.2
+    assert np.array(err)[-1].max() < 2e-3
+    # Robin on the side x = 0 only, Dirichlet elsewhere: k_x from tan k = -k / alpha, k_y = pi
+    from scipy.optimize import brentq
+
+    kx = brentq(lambda s: np.sin(s) * alpha + s * np.cos(s), np.pi / 2 + 1e-9, np.pi - 1e-9)
+    mixed = FESpace("square", 5, parts=(BoundaryPart("left", ((0, 0), (0, 1)), "robin", alpha=alpha),))
+    assert mixed.eigenvalues(1)[0] == pytest.approx(kx**2 + np.pi**2, rel=2e-3)
+
+
+@pytest.mark.parametrize("element", ["P1", "P2"])
+def test_boundary_control_integrates_the_part(element):
+    left = BoundaryPart("left", ((0, 0), (0, 1)))
+    bottom = BoundaryPart("bottom", lambda x, y: np.isclose(y, 0.0), condition="robin", alpha=2.0)
+    space = FESpace("square", 3, element=element, boundary="neumann", parts=(left, bottom))
+    for name, length in (("left", 1.0), ("bottom", 1.0)):
+        b = space.boundary_control(name)
+        assert b.shape == (space.n,) and b.min() >= 0
+        assert b.sum() == pytest.approx(length, rel=1e-13)
+        assert space.boundary_measure(name) == pytest.approx(length, rel=1e-13)
+    x, y = space.nodes.T
+    assert np.all(np.isclose(x[space.boundary_control("left") > 0], 0.0))
+    # exact on P2: int_left y^2 dy = 1/3, the Robin term alpha int_bottom x^2 dx = 2/3
+    q = y**2 if element == "P2" else None
+    if q is not None:
+        assert space.boundary_control("left") @ q == pytest.approx(1 / 3, rel=1e-12)
+        K = space.stiffness()
+        g = x**2
+        assert g @ K @ g == pytest.approx(4 / 3 + 2 / 5, rel=1e-12)  # int |2x|^2 + alpha int_0^1 x^4
+    # a Dirichlet rest removes the side's end nodes, whose integrals are e/2 (P1), e/6 (P2)
+    e = 2.0 ** -(3 + 1)  # the side's edge length at refine 3
+    d = FESpace("square", 3, element=element, parts=(left,))
+    assert d.boundary_control("left").sum() == pytest.approx(1.0 - (e if element == "P1" else e / 3),
+                                                             rel=1e-13)
+
+
+def test_boundary_controlled_heat_problem_solves_the_generalized_are(tmp_path):
+    space = FESpace("square", 3, boundary="robin", alpha=1.0,
+                    parts=(BoundaryPart("left", ((0, 0), (0, 1))),
+                           BoundaryPart("right", ((1, 1), (0, 1)), condition="dirichlet")))
+    p = fem_problem(space, nu=0.1, reaction=lambda w: 0.5 * w, control_regions=("left",),
+                    output_region=((0.6, 0.9), (0.2, 0.8)),
+                    initial_states={"bump": lambda x, y: np.sin(np.pi * y) * (1 - x)})
+    lin = p.linearize()
+    K, M = space.stiffness(), space.mass()
+    A = lin.A.toarray() if sp.issparse(lin.A) else lin.A
+    assert np.allclose(A, (-0.1 * K + 0.5 * M).toarray(), atol=1e-14)
+    assert np.allclose(np.asarray(lin.B).ravel(), space.boundary_control("left"), atol=1e-15)
+    basis = reduction.riccati_basis(p, 3)
+    sol = basis.info["lqr"]
+    assert sol.residual <= 1e-8
+    assert basis.biorthogonality_error() <= 1e-12
+    q = problems.load(problems.save(p, tmp_path / "robin.npz"))
+    assert q.mesh.parts == space.parts and q.mesh.alpha == 1.0 and q.mesh.n == p.n
+    assert (q.mesh.stiffness() != K).nnz == 0
 
 
 def test_example_file_is_short():
