@@ -396,17 +396,22 @@ class FESpace:
                              "only P1 masses (pass lumped=False)")
         return sp.csc_array(sp.diags(d))
 
-    def advection(self, velocity: tuple[float, float]) -> sp.csc_array:
-        """``int (b . grad phi_j) phi_i`` for a constant velocity ``b``, shape (n, n)."""
+    def advection(self, velocity: tuple[float, ...]) -> sp.csc_array:
+        """``int (b . grad phi_j) phi_i`` for a constant velocity ``b`` (``dim`` numbers), shape
+        (n, n)."""
         from skfem import BilinearForm
 
+        names = ("bx", "by", "bz")[:self.dim]
         try:
-            bx, by = (float(v) for v in velocity)
+            b = tuple(float(v) for v in velocity)
         except (TypeError, ValueError):
-            raise ValueError(f"velocity={velocity!r} must be two numbers (bx, by)") from None
-        if not (np.isfinite(bx) and np.isfinite(by)):
+            b = ()
+        if len(b) != self.dim:
+            raise ValueError(f"velocity={velocity!r} must be {('two', 'three')[self.dim - 2]} numbers "
+                             f"({', '.join(names)})") from None
+        if not all(np.isfinite(b)):
             raise ValueError(f"velocity={velocity!r} must be finite")
-        form = BilinearForm(lambda u, v, w: (bx * u.grad[0] + by * u.grad[1]) * v)
+        form = BilinearForm(lambda u, v, w: sum(bi * gi for bi, gi in zip(b, u.grad)) * v)
         return self._restrict(form.assemble(self.basis))
 
     def indicator(self, region: Region) -> np.ndarray:
@@ -499,9 +504,16 @@ class FESpace:
 
     def eigenvalues(self, k: int = 6) -> np.ndarray:
         """The ``k`` smallest eigenvalues of ``K x = mu M x``, increasing: the Laplacian's with
-        the space's boundary conditions (``K`` singular for pure Neumann: refused by the
-        shift-invert at 0)."""
-        return self.dirichlet_eigenvalues(k)
+        the space's boundary conditions (``mu >= 0``; shift-invert about -1, so a Neumann
+        ``K``'s kernel is found too)."""
+        import scipy.sparse.linalg as spla
+
+        k = whole_number("k", k)
+        if not 0 < k < self.n - 1:
+            raise ValueError(f"k={k} eigenvalues of the n={self.n} space: pass 0 < k < {self.n - 1}")
+        mu = spla.eigsh(self._stiffness, k=k, M=self._mass, sigma=-1.0, which="LM",
+                        return_eigenvectors=False)
+        return np.sort(mu)
 
     def dirichlet_eigenvalues(self, k: int = 6) -> np.ndarray:
         """The ``k`` smallest eigenvalues of ``K x = mu M x`` (the Laplacian's), increasing."""
@@ -562,8 +574,8 @@ def fem_problem(
     reaction : callable, optional
         Elementwise CasADi nonlinearity ``N`` (group finite elements,
         :meth:`FESpace.group_nonlinearity`), e.g. ``lambda w: w - w**3`` for Allen-Cahn.
-    velocity : (bx, by), optional
-        Constant advection velocity (2-D meshes).
+    velocity : (bx, by) or (bx, by, bz), optional
+        Constant advection velocity.
     control_regions : tuple of regions or boundary part names
         One control per entry: a region (its indicator, :meth:`FESpace.indicator`) or the
         name of one of the space's boundary parts (the flux control ``nu du/dn = u_j`` there,

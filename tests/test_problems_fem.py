@@ -189,6 +189,63 @@ def test_boundary_controlled_heat_problem_solves_the_generalized_are(tmp_path):
     assert (q.mesh.stiffness() != K).nnz == 0
 
 
+def test_p1_cube_eigenvalues_converge_at_order_two():
+    exact = np.pi**2 * np.array([3.0, 6.0, 6.0, 6.0])  # i^2 + j^2 + k^2 = 3, 6, 6, 6
+    err = np.array([np.abs(FESpace("cube", r).eigenvalues(4) - exact) / exact for r in (2, 3, 4)])
+    h = 2.0 ** -np.arange(2, 5)  # nominal: the largest edge of red-refined tetrahedra alternates
+    slopes = [np.polyfit(np.log(h), np.log(err[:, j]), 1)[0] for j in range(4)]
+    assert min(slopes) >= 1.9 and max(slopes) <= 2.2
+    p2 = FESpace("cube", 3, element="P2")  # the same nodes as P1 at refine 4
+    assert p2.dim == 3 and np.max(np.abs(p2.eigenvalues(4) - exact) / exact) < np.min(err[-1])
+
+
+def test_cube_robin_boundary_and_subdomain_controls():
+    from scipy.optimize import brentq
+
+    k = _robin_roots(1.0, 1)[0]
+    kx = brentq(lambda s: s * np.tan(s) - 1.0, 1e-9, np.pi / 2 - 1e-9)  # u'(0) = 0, u'(1) + u(1) = 0
+    face = BoundaryPart("x0", ((0, 0), (0, 1), (0, 1)))  # Neumann at x = 0, Robin elsewhere
+    space = FESpace("cube", 3, boundary="robin", alpha=1.0, parts=(face,))
+    assert space.eigenvalues(1)[0] == pytest.approx(kx**2 + 2 * k**2, rel=0.02)  # P1 at h = 1/8
+    one = np.ones(space.n)
+    assert one @ space.mass() @ one == pytest.approx(1.0, rel=1e-12)
+    assert space.boundary_control("x0").sum() == pytest.approx(1.0, rel=1e-12)
+    box = ((0.5, 0.75), (0.25, 0.75), (0.25, 0.75))
+    assert space.mean(box) @ one == pytest.approx(1.0, rel=1e-12)
+    p = fem_problem(space, nu=0.1, reaction=lambda w: 0.5 * w, velocity=(0.1, 0.0, 0.0),
+                    control_regions=("x0", ((0.1, 0.4), (0.2, 0.8), (0.2, 0.8))), output_region=box,
+                    initial_states={"bump": lambda x, y, z: np.sin(np.pi * x) * y * z})
+    basis = reduction.riccati_basis(p, 2)
+    assert basis.info["lqr"].residual <= 1e-8
+    assert basis.biorthogonality_error() <= 1e-12
+
+
+def test_mesh_from_a_file_matches_the_generator(tmp_path):
+    meshio = pytest.importorskip("meshio")
+    import skfem
+
+    tri = skfem.MeshTri.init_lshaped().refined(2)
+    points = np.column_stack([tri.p.T, np.zeros(tri.p.shape[1])])  # gmsh stores 3-D points
+    meshio.write_points_cells(tmp_path / "l.msh", points, [("triangle", tri.t.T)], file_format="gmsh22")
+    tet = skfem.MeshTet().refined(1)
+    meshio.write_points_cells(tmp_path / "c.msh", tet.p.T, [("tetra", tet.t.T)], file_format="gmsh22")
+    robin = dict(boundary="robin", alpha=2.0)
+    for path, generated in ((tmp_path / "l.msh", FESpace("lshape", 3, **robin)),
+                            (tmp_path / "c.msh", FESpace("cube", 2, **robin))):
+        space = FESpace.from_file(path, refine=1, **robin)
+        assert space.dim == generated.dim and space.n == generated.n
+        assert np.allclose(space.eigenvalues(3), generated.eigenvalues(3), rtol=1e-12)
+    space = FESpace.from_file(tmp_path / "l.msh", parts=(BoundaryPart("bottom", ((-1, 1), (-1, -1))),))
+    p = fem_problem(space, nu=0.1, control_regions=("bottom",), output_region=((-0.8, -0.4), (0.4, 0.8)))
+    q = problems.load(problems.save(p, tmp_path / "file.npz"))
+    assert q.mesh.file == str(tmp_path / "l.msh") and q.mesh.n == p.n
+    assert np.array_equal(q.f(np.ones(p.n), [0.5]), p.f(np.ones(p.n), [0.5]))
+    meshio.write_points_cells(tmp_path / "q.vtk", np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]]),
+                              [("quad", np.array([[0, 1, 2, 3]]))])
+    with pytest.raises(ValueError, match=r"mesh file '.*q.vtk' holds a MeshQuad1; only linear triangle"):
+        FESpace.from_file(tmp_path / "q.vtk")
+
+
 def test_example_file_is_short():
     assert len(EXAMPLE.read_text().splitlines()) <= 30
 
