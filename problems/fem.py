@@ -196,6 +196,10 @@ class FESpace:
         whose region holds its midpoint.
     file : str, optional
         The mesh file of ``domain='file'``.
+    cells : int, optional
+        ``'cube'`` only: a tensor mesh of ``cells^3`` cubes of 6 tetrahedra each
+        (``MeshTet.init_tensor``, h = sqrt(3)/cells) instead of the 5-tetrahedron cube refined
+        ``refine`` times; the Dirichlet cube has ``(cells - 1)^3`` P1 unknowns.
 
     Attributes
     ----------
@@ -220,6 +224,7 @@ class FESpace:
     alpha: float | None = None
     parts: tuple[BoundaryPart, ...] = ()
     file: str | None = None
+    cells: int | None = None
     n: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -240,6 +245,14 @@ class FESpace:
             raise TypeError(f"parts must be a tuple of problems.fem.BoundaryPart, got {self.parts!r}; "
                             "e.g. parts=(BoundaryPart('left', ((0, 0), (0, 1))),)")
         object.__setattr__(self, "parts", tuple(self.parts))
+        if self.cells is not None:
+            object.__setattr__(self, "cells", whole_number("cells", self.cells, least=1))
+            if self.domain != "cube" or self.refine != 0:
+                raise ValueError(f"cells={self.cells} makes a tensor mesh of the 'cube' (with refine=0), "
+                                 f"got domain={self.domain!r}, refine={self.refine}; drop cells or pass "
+                                 "FESpace('cube', 0, cells=...)")
+            if self.cells > 100:
+                raise ValueError(f"cells={self.cells} gives more than 6 10^6 tetrahedra; pass cells <= 100")
         names = [q.name for q in self.parts]
         if len(set(names)) != len(names):
             raise ValueError(f"parts names a boundary part twice: {names}; give each part its own name")
@@ -260,7 +273,7 @@ class FESpace:
         """
         import os
 
-        return cls("file", refine, element, boundary, alpha, tuple(parts), os.fspath(path))
+        return cls("file", refine, element, boundary, alpha, tuple(parts), os.fspath(path), None)
 
     # -- scikit-fem objects ---------------------------------------------------------------
     @cached_property
@@ -270,6 +283,9 @@ class FESpace:
 
         if self.domain == "file":
             return _load_mesh(self.file).refined(self.refine)
+        if self.cells is not None:
+            x = np.linspace(0.0, 1.0, self.cells + 1)
+            return skfem.MeshTet.init_tensor(x, x, x)
         if self.domain == "disc":  # refined with the new boundary nodes on the circle
             return skfem.MeshTri.init_circle(self.refine)
         init = {"square": skfem.MeshTri.init_sqsymmetric, "lshape": skfem.MeshTri.init_lshaped,

@@ -80,6 +80,8 @@ def mesh_to_json(mesh: Any) -> dict | None:
             if mesh.alpha is not None or mesh.parts or mesh.file is not None:  # older files: without
                 fields.update(alpha=mesh.alpha, file=mesh.file,
                               parts=[_part_to_json(q) for q in mesh.parts])
+            if mesh.cells is not None:
+                fields["cells"] = mesh.cells
             return {"type": "FESpace", "fields": fields}
     if type(mesh).__name__ not in _MESHES or not isinstance(mesh, tuple(_MESHES.values())):
         raise TypeError(

@@ -96,6 +96,8 @@ def test_fem_problem_round_trips_and_reduces(tmp_path):
     (dict(boundary="robin", alpha=0.0), r"alpha=0.0 must be a positive finite number"),
     (dict(boundary="dirichlet", alpha=1.0), r"alpha=1.0 is the Robin coefficient but boundary='dirichlet'"),
     (dict(refine=-1), "refine"),
+    (dict(domain="square", refine=0, cells=4), r"cells=4 makes a tensor mesh of the 'cube'"),
+    (dict(domain="cube", refine=1, cells=4), r"got domain='cube', refine=1"),
     (dict(refine=12), "refine"),
 ])
 def test_bad_spaces_are_refused_by_name(kwargs, match):
@@ -195,6 +197,8 @@ def test_p1_cube_eigenvalues_converge_at_order_two():
     h = 2.0 ** -np.arange(2, 5)  # nominal: the largest edge of red-refined tetrahedra alternates
     slopes = [np.polyfit(np.log(h), np.log(err[:, j]), 1)[0] for j in range(4)]
     assert min(slopes) >= 1.9 and max(slopes) <= 2.2
+    tensor = FESpace("cube", 0, cells=8)  # 6 tetrahedra per cube: a finer first eigenvalue
+    assert tensor.n == 7**3 and abs(tensor.eigenvalues(1)[0] - exact[0]) / exact[0] < err[1, 0]
     p2 = FESpace("cube", 3, element="P2")  # the same nodes as P1 at refine 4
     assert p2.dim == 3 and np.max(np.abs(p2.eigenvalues(4) - exact) / exact) < np.min(err[-1])
 
