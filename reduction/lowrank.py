@@ -67,6 +67,77 @@ def _r_factor(U: np.ndarray) -> np.ndarray:
     return np.linalg.qr(U, mode="r")
 
 
+_AMG_TOL = 1e-12  # relative residual of the AMG-preconditioned CG solves
+
+
+class _NotDefinite(ArithmeticError):
+    """CG did not reach its tolerance: the matrix is not (numerically) definite."""
+
+
+class _AMGInverse:
+    """``x -> S^{-1} x`` for a sparse symmetric definite ``S`` by CG preconditioned with
+    smoothed-aggregation AMG (pyamg); :class:`_NotDefinite` if ``S`` is not symmetric with a
+    one-signed diagonal or CG stalls above the tolerance."""
+
+    def __init__(self, S: Any, tol: float = _AMG_TOL, maxiter: int = 400) -> None:
+        import pyamg
+
+        S = sp.csr_matrix(S)
+        d = S.diagonal()
+        scale = abs(S).max()
+        if np.iscomplexobj(S) or not (np.all(d > 0) or np.all(d < 0)) \
+                or abs(S - S.T).max() > 1e-12 * scale:
+            raise _NotDefinite
+        self.sign = 1.0 if d[0] > 0 else -1.0
+        self.S = self.sign * S
+        self.tol, self.maxiter = tol, maxiter
+        self.ml = pyamg.smoothed_aggregation_solver(self.S, symmetry="symmetric", max_coarse=500)
+
+    def _column(self, b: np.ndarray) -> np.ndarray:
+        if np.iscomplexobj(b):
+            return self._column(b.real) + 1j * self._column(b.imag)
+        nb = np.linalg.norm(b)
+        if nb == 0:
+            return np.zeros_like(b)
+        x = self.ml.solve(b, tol=self.tol, accel="cg", maxiter=self.maxiter)
+        if not np.linalg.norm(self.S @ x - b) <= 10 * self.tol * nb:
+            raise _NotDefinite
+        return self.sign * x
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b)
+        if b.ndim == 1:
+            return self._column(b)
+        return np.column_stack([self._column(b[:, j]) for j in range(b.shape[1])])
+
+
+def _factor(M: Any, options: LowRankOptions | None) -> Any:
+    """An object with ``solve`` for ``M^{-1}``: AMG-CG if ``options.shifted == 'amg'`` and it
+    applies, else the sparse LU."""
+    if options is not None and options.shifted == "amg":
+        try:
+            return _AMGInverse(M)
+        except _NotDefinite:
+            pass
+    return spla.splu(sp.csc_matrix(M))
+
+
+def _shifted_solver(opt: LowRankOptions) -> Any:
+    """pyMOR's solver of the shifted systems: None (its sparse LU) or AMG-CG."""
+    if opt.shifted == "lu":
+        return None
+    from pymor.bindings.scipy import ScipyLinearSolver, ScipySpSolveSolver
+
+    class AMGCGSolver(ScipyLinearSolver):
+        def _solve_impl(self, matrix, V, initial_guess, promoted_type):
+            try:
+                return _AMGInverse(matrix).solve(V).astype(promoted_type, copy=False)
+            except _NotDefinite:  # complex shifts, non-symmetric or indefinite: LU
+                return ScipySpSolveSolver()._solve_impl(matrix, V, initial_guess, promoted_type)
+
+    return AMGCGSolver()
+
+
 def lyapunov_residuals(A: sp.csc_array, Z: np.ndarray, F: np.ndarray, *, trans: bool = False,
                        E: Any = None):
     """Residual of ``X = ZZ'`` in ``A X + X A' + F F' = 0`` (``A' X + X A + ...`` if trans).
@@ -193,7 +264,8 @@ def solve_lyapunov_lr(
     t0 = time.perf_counter()
     E = None if E is None else as_sparse(E)
     eq = LyapunovEquation.from_matrices(A, E, F.T if trans else F, trans=trans)
-    solver = ADILyapunovSolver(adi_tol=opt.tol, adi_maxiter=opt.maxiter)
+    solver = ADILyapunovSolver(adi_tol=opt.tol, adi_maxiter=opt.maxiter,
+                               shifted_system_solver=_shifted_solver(opt))
     with _quiet(opt.progress):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
@@ -244,7 +316,8 @@ def solve_care_lr(
     t0 = time.perf_counter()
     E = None if E is None else as_sparse(E)
     eq = RiccatiEquation.from_matrices(A, E, B, Cq, R=R, trans=True)
-    solver = RADIRiccatiSolver(radi_tol=opt.tol, radi_maxiter=opt.maxiter)
+    solver = RADIRiccatiSolver(radi_tol=opt.tol, radi_maxiter=opt.maxiter,
+                               shifted_system_solver=_shifted_solver(opt))
     with _quiet(opt.progress):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
@@ -267,6 +340,7 @@ def eigenvalues_near(
     U: np.ndarray | None = None,
     V: np.ndarray | None = None,
     E: Any = None,
+    options: LowRankOptions | None = None,
 ) -> np.ndarray:
     """The ``k`` eigenvalues of ``A - U V'`` nearest to ``sigma`` (shift-invert ARPACK).
 
@@ -278,6 +352,9 @@ def eigenvalues_near(
     ``A - sigma I`` is singular and there is no update, ``sigma`` itself is returned (it is
     an eigenvalue); with an update, ``sigma`` is moved by ``1e-6 (1 + |sigma|)``.
 
+    With ``options.shifted == 'amg'`` the pencil's ``A - sigma E`` is solved by AMG-CG where
+    it is symmetric definite (e.g. a stable symmetric ``A``), else by the LU.
+
     Returns
     -------
     ndarray, shape (k,) or fewer
@@ -286,7 +363,7 @@ def eigenvalues_near(
     A = as_sparse(A)
     n = A.shape[0]
     if E is not None:
-        return _pencil_eigenvalues_near(A, as_sparse(E), sigma, k=k, U=U, V=V)
+        return _pencil_eigenvalues_near(A, as_sparse(E), sigma, k=k, U=U, V=V, options=options)
     try:
         lu = spla.splu(sp.csc_matrix(A - sigma * sp.identity(n, format="csc")))
     except RuntimeError:  # A - sigma I exactly singular: sigma is an eigenvalue of A
@@ -311,7 +388,7 @@ def eigenvalues_near(
         return np.asarray(exc.eigenvalues)
 
 
-def _updated_solve(lu: spla.SuperLU, U, V):
+def _updated_solve(lu: Any, U, V):
     """``x -> (M - U V')^{-1} x`` from the LU of ``M`` by the Sherman-Morrison-Woodbury
     formula (``lu.solve`` itself without an update)."""
     if U is None:
@@ -326,9 +403,9 @@ def _updated_solve(lu: spla.SuperLU, U, V):
     return solve
 
 
-def _pencil_eigenvalues_near(A, E, sigma: float, *, k: int, U, V) -> np.ndarray:
+def _pencil_eigenvalues_near(A, E, sigma: float, *, k: int, U, V, options=None) -> np.ndarray:
     n = A.shape[0]
-    solve = _updated_solve(spla.splu(sp.csc_matrix(A - sigma * E)), U, V)
+    solve = _updated_solve(_factor(A - sigma * E, options), U, V)
 
     k = max(1, min(k, n - 2))
     op = spla.LinearOperator((n, n), matvec=lambda x: solve(E @ x), dtype=float)

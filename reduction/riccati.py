@@ -382,7 +382,7 @@ def _lqr_lowrank(
         sol = lr.solve_care_lr(A - 0.5 * discount * E, B, Cq, R, options=options, E=E)
         Z = np.asarray(E @ sol.factor, dtype=float)  # the value's factor: P = E X E = Z Z'
         K = np.linalg.solve(R, (B.T @ sol.factor) @ Z.T)
-        eig = lr.eigenvalues_near(A, 0.5 * discount, U=B, V=K.T, E=E)
+        eig = lr.eigenvalues_near(A, 0.5 * discount, U=B, V=K.T, E=E, options=options)
     _check_closed_loop(eig, discount)
     return LQRResult(
         P=None, K=K, residual=sol.residual, closed_loop_eigenvalues=eig, discount=discount,

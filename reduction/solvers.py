@@ -45,6 +45,16 @@ BACKENDS = ("scipy", "control", "slycot")
 SOLVERS = ("auto", "dense", "lowrank")
 
 
+#: Solvers of the shifted systems ``(A + s E) v = f`` of the low-rank iterations (and of the
+#: shift-invert closed-loop eigenvalues): :attr:`LowRankOptions.shifted`.
+SHIFTED_SOLVERS = {
+    "lu": "a sparse LU (SuperLU) per shift",
+    "amg": "conjugate gradients preconditioned by smoothed-aggregation AMG (pyamg, to relative "
+           "residual 1e-12) where the shifted matrix is symmetric and definite, a sparse LU "
+           "elsewhere: for 3-D finite elements, whose LU fill grows like n^(4/3)",
+}
+
+
 class NotConvergedError(RuntimeError):
     """A low-rank Lyapunov or Riccati iteration stopped above its residual tolerance."""
 
@@ -66,12 +76,16 @@ class LowRankOptions:
         evaluating ``R``, ``LowRankSolution.rounding_level``); else :class:`NotConvergedError`.
     progress : bool
         Show pyMOR's residual per step and a summary per solve on stderr.
+    shifted : {'lu', 'amg'}
+        The solver of the shifted systems, see :data:`SHIFTED_SOLVERS` (``'amg'`` needs
+        pyamg).
     """
 
     tol: float = 1e-10
     maxiter: int = 500
     residual_tol: float = 1e-8
     progress: bool = False
+    shifted: str = "lu"
 
     def __post_init__(self) -> None:
         for name in ("tol", "residual_tol"):
@@ -81,6 +95,10 @@ class LowRankOptions:
         if isinstance(self.maxiter, bool) or not isinstance(self.maxiter, (int, np.integer)) \
                 or self.maxiter < 1:
             raise ValueError(f"maxiter={self.maxiter!r} must be a positive int")
+        check_choice("shifted", self.shifted, SHIFTED_SOLVERS)
+        if self.shifted == "amg" and importlib.util.find_spec("pyamg") is None:
+            raise ImportError("LowRankOptions(shifted='amg') needs pyamg: pip install pyamg (or pass "
+                              "shifted='lu')")
 
 
 @dataclass(frozen=True, eq=False)

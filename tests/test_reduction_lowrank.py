@@ -249,3 +249,30 @@ def test_import_reduction_does_not_import_pymor():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=root, env=env)
     assert out.stdout.strip() == "False"
+
+
+def test_amg_shifted_solves_match_the_lu():
+    pytest.importorskip("pyamg")
+    from problems.fem import FESpace, fem_problem
+
+    space = FESpace("cube", 0, cells=6)  # n = 125, symmetric A = -nu K + c M, E = M
+    p = fem_problem(space, nu=0.05, reaction=lambda w: 0.2 * w,
+                    control_regions=(((0.2, 0.5), (0.2, 0.5), (0.2, 0.5)),),
+                    output_region=((0.5, 0.8), (0.5, 0.8), (0.5, 0.8)))
+    lin = p.linearize(sparse=True)
+    Cq = lr.weight_factor(lin.Q, p.n)
+    sols = {s: lr.solve_care_lr(lin.A, lin.B, Cq, lin.R, E=lin.E, options=LowRankOptions(shifted=s))
+            for s in ("lu", "amg")}
+    x = np.random.default_rng(0).standard_normal(p.n)
+    v = {s: sol.factor @ (sol.factor.T @ x) for s, sol in sols.items()}
+    assert max(sol.residual for sol in sols.values()) <= 1e-8
+    assert np.linalg.norm(v["amg"] - v["lu"]) <= 1e-8 * np.linalg.norm(v["lu"])
+    # shift-invert eigenvalues: A - 0 E is definite (AMG-CG), A - 5 E indefinite (the LU fallback)
+    K = np.linalg.solve(lin.R, (lin.B.T @ sols["lu"].factor) @ (lin.E @ sols["lu"].factor).T)
+    for sigma in (0.0, 5.0):
+        mu = {s: np.sort_complex(lr.eigenvalues_near(lin.A, sigma, U=lin.B, V=K.T, E=lin.E, k=3,
+                                                     options=LowRankOptions(shifted=s)))
+              for s in ("lu", "amg")}
+        assert np.allclose(mu["amg"], mu["lu"], rtol=1e-8)
+    with pytest.raises(ValueError, match=r"shifted must be one of \['lu', 'amg'\], got 'ilu'"):
+        LowRankOptions(shifted="ilu")
