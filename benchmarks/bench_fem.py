@@ -19,21 +19,42 @@ Rows (one table):
   the same matrices for the Riccati solve (our call's overhead ratio); one LQR closed loop
   (T = 3, hold 0.05, target <= 30 s).
 
+* ``robin-order`` / ``boundary-control``: P1 Robin (``alpha = 1``) eigenvalues on the square
+  against the separable tan-equation roots (target: order 2); the boundary control vector's
+  sum against the side's length, and the generalized ARE residual of a boundary-controlled
+  heat problem (Robin, a Neumann control side, a Dirichlet side; target <= 1e-8);
+* ``cube-order``: P1 (P2) Dirichlet eigenvalues on the cube against ``pi^2 (i^2 + j^2 + k^2)``
+  (refine 2..4, nominal h = 2^-refine; target order 2);
+* ``file-mesh``: a mesh written by meshio (gmsh 2.2) and read by ``FESpace.from_file``
+  against the generator's (eigenvalues equal to rounding);
+* ``cube-3d`` (not with ``--quick``): a 3-D P1 heat problem on the tensor cube
+  (``FESpace('cube', 0, cells=k)``, n = (k-1)^3) in a subprocess each: build + linearize and
+  ``riccati_basis(p, 4)`` with the shifted systems by sparse LU and by AMG-CG
+  (``LowRankOptions(shifted='amg')``), wall and CPU seconds and the peak memory
+  (``ru_maxrss``); target at n ~ 10^5: <= 2 min and <= 4 GB.
+
 Run: ``PYTHONPATH=. python benchmarks/bench_fem.py [--quick]`` (``--quick`` skips the
-n = 10^4 rows). Timings are wall-clock on whatever else the machine runs: compare the ratios
+n = 10^4 and 3-D n >= 10^4 rows). Timings are wall-clock on whatever else the machine runs: compare the ratios
 of the same run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 TARGET_BUILD_S = 5.0
 TARGET_RICCATI_S = 10.0
 TARGET_LOOP_S = 30.0
+TARGET_CUBE_S = 120.0
+TARGET_CUBE_GB = 4.0
 
 
 def _row(rows, name, value, target, met, note=""):
@@ -173,14 +194,129 @@ def large(rows) -> None:
          t_loop <= TARGET_LOOP_S, f"cost {tr.cost:.4g}")
 
 
+def robin_and_boundary_control(rows) -> None:
+    from scipy.optimize import brentq
+
+    import reduction
+    from problems.fem import BoundaryPart, FESpace, fem_problem
+
+    f = lambda k: (k * k - 1.0) * np.sin(k) - 2.0 * k * np.cos(k)  # noqa: E731  alpha = 1
+    k1, k2 = (brentq(f, j * np.pi + 1e-9, (j + 1) * np.pi - 1e-9) for j in range(2))
+    exact = np.array([2 * k1**2, k1**2 + k2**2, k1**2 + k2**2])
+    h, err = [], []
+    for r in (2, 3, 4, 5):
+        space = FESpace("square", r, boundary="robin", alpha=1.0)
+        h.append(space.h)
+        err.append(np.abs(space.eigenvalues(3) - exact) / exact)
+    err = np.array(err)
+    slopes = [np.polyfit(np.log(h), np.log(err[:, j]), 1)[0] for j in range(3)]
+    _row(rows, "robin-order P1", f"slopes {', '.join(f'{s:.3f}' for s in slopes)}", "2",
+         min(slopes) >= 1.9, f"mu1 = {exact[0]:.6f}, last error {err[-1, 0]:.1e} at n = {space.n}")
+    left = BoundaryPart("left", ((0, 0), (0, 1)))
+    sums = [abs(FESpace("square", 4, element=e, boundary="neumann", parts=(left,))
+                .boundary_control("left").sum() - 1.0) for e in ("P1", "P2")]
+    space = FESpace("square", 5, boundary="robin", alpha=1.0,
+                    parts=(left, BoundaryPart("right", ((1, 1), (0, 1)), condition="dirichlet")))
+    p = fem_problem(space, nu=0.1, reaction=lambda w: 0.5 * w, control_regions=("left",),
+                    output_region=((0.6, 0.9), (0.2, 0.8)))
+    t0 = time.perf_counter()
+    basis = reduction.riccati_basis(p, 4)
+    t = time.perf_counter() - t0
+    res = basis.info["lqr"].residual
+    _row(rows, f"boundary-control n={p.n}", f"|sum b - 1| P1 {sums[0]:.1e}, P2 {sums[1]:.1e}; ARE {res:.1e}",
+         "<= 1e-8", max(sums + [res]) <= 1e-8, f"riccati_basis l=4 {t:.2f} s, "
+         f"W'MV err {basis.biorthogonality_error():.1e}")
+
+
+def cube_order(rows) -> None:
+    from problems.fem import FESpace
+
+    exact = np.pi**2 * np.array([3.0, 6.0, 6.0, 6.0])
+    h = 2.0 ** -np.arange(2, 5)
+    for element, refines in (("P1", (2, 3, 4)), ("P2", (1, 2, 3))):
+        spaces = [FESpace("cube", r, element=element) for r in refines]
+        err = np.array([np.abs(s.eigenvalues(4) - exact) / exact for s in spaces])
+        slopes = [np.polyfit(np.log(h[:len(refines)]), np.log(err[:, j]), 1)[0] for j in range(4)]
+        target = 2.0 if element == "P1" else 4.0
+        _row(rows, f"cube-order {element}", f"slopes {', '.join(f'{s:.3f}' for s in slopes)}",
+             f"{target:g}", min(slopes) >= target - 0.1,
+             f"last n = {spaces[-1].n}, error {err[-1].max():.1e}")
+
+
+def file_mesh(rows) -> None:
+    import meshio
+    import skfem
+
+    from problems.fem import FESpace
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tri = skfem.MeshTri.init_lshaped()
+        points = np.column_stack([tri.p.T, np.zeros(tri.p.shape[1])])
+        meshio.write_points_cells(Path(tmp) / "l.msh", points, [("triangle", tri.t.T)],
+                                  file_format="gmsh22")
+        t0 = time.perf_counter()
+        space = FESpace.from_file(Path(tmp) / "l.msh", refine=5)
+        mu = space.eigenvalues(4)
+        t = time.perf_counter() - t0
+    ref = FESpace("lshape", 5).eigenvalues(4)
+    d = float(np.max(np.abs(mu - ref) / ref))
+    _row(rows, f"file-mesh n={space.n}", f"eigenvalues vs generator {d:.1e}", "<= 1e-12", d <= 1e-12,
+         f"read + refine + eigenvalues {t:.2f} s")
+
+
+def _cube_child(cells: int, shifted: str) -> None:
+    """One 3-D run (in its own process, for its peak memory): JSON on stdout."""
+    import resource
+
+    import reduction
+    from problems.fem import FESpace, fem_problem
+    from reduction.solvers import LowRankOptions
+
+    box = lambda lo, hi: ((lo, hi),) * 3  # noqa: E731
+    t0, c0 = time.perf_counter(), time.process_time()
+    p = fem_problem(FESpace("cube", 0, cells=cells), nu=0.05, reaction=lambda w: 0.2 * w,
+                    control_regions=(box(0.2, 0.5),), output_region=box(0.5, 0.8))
+    p.linearize(sparse=True)
+    build = (time.perf_counter() - t0, time.process_time() - c0)
+    t0, c0 = time.perf_counter(), time.process_time()
+    basis = reduction.riccati_basis(p, 4, solver="lowrank", lowrank=LowRankOptions(shifted=shifted))
+    ricc = (time.perf_counter() - t0, time.process_time() - c0)
+    sol = basis.info["lowrank"]
+    print(json.dumps({"n": p.n, "build": build, "riccati": ricc, "residual": sol.residual,
+                      "rank": sol.rank, "wmv": basis.biorthogonality_error(),
+                      "gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}))
+
+
+def cube_3d(rows) -> None:
+    for cells, shifted in ((24, "lu"), (24, "amg"), (48, "amg")):
+        out = subprocess.run([sys.executable, __file__, "--cube-child", f"{cells},{shifted}"],
+                             capture_output=True, text=True, check=True).stdout
+        r = json.loads(out.strip().splitlines()[-1])
+        (tw, tc), (bw, bc) = r["riccati"], r["build"]
+        big = r["n"] >= 50_000
+        _row(rows, f"cube-3d riccati_basis l=4 n={r['n']} {shifted}", f"{tw:.1f} s (CPU {tc:.1f} s)",
+             f"<= {TARGET_CUBE_S:g} s" if big else "-", (tw <= TARGET_CUBE_S) if big else True,
+             f"build+linearize {bw:.1f} s (CPU {bc:.1f} s); residual {r['residual']:.1e}, rank "
+             f"{r['rank']}, W'MV err {r['wmv']:.1e}")
+        _row(rows, f"cube-3d peak memory n={r['n']} {shifted}", f"{r['gb']:.2f} GB",
+             f"<= {TARGET_CUBE_GB:g} GB", r["gb"] <= TARGET_CUBE_GB)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip the n = 10^4 rows")
     parser.add_argument("--only", default="", help="comma-separated cases (eigen_order, "
-                        "fem_vs_fd, generalized, large)")
+                        "fem_vs_fd, generalized, robin_and_boundary_control, cube_order, "
+                        "file_mesh, large, cube_3d)")
+    parser.add_argument("--cube-child", default="", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.cube_child:
+        cells, shifted = args.cube_child.split(",")
+        _cube_child(int(cells), shifted)
+        return
     rows: list = []
-    cases = (eigen_order, fem_vs_fd, generalized) + (() if args.quick else (large,))
+    cases = (eigen_order, fem_vs_fd, generalized, robin_and_boundary_control, cube_order,
+             file_mesh) + (() if args.quick else (large, cube_3d))
     if args.only:
         cases = tuple(c for c in cases if c.__name__ in args.only.split(","))
     for case in cases:
