@@ -288,7 +288,7 @@ def _cube_child(cells: int, shifted: str) -> None:
 
 
 def cube_3d(rows) -> None:
-    for cells, shifted in ((24, "lu"), (24, "amg"), (48, "amg")):
+    for cells, shifted in ((48, "amg"), (24, "lu"), (24, "amg")):
         out = subprocess.run([sys.executable, __file__, "--cube-child", f"{cells},{shifted}"],
                              capture_output=True, text=True, check=True).stdout
         r = json.loads(out.strip().splitlines()[-1])

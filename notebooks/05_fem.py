@@ -149,3 +149,23 @@ ax2.set_xlabel("t")
 ax2.set_ylabel("z (sensor mean)")
 ax2.legend(fontsize=8)
 fig.savefig("fem_control.png", dpi=100)
+
+# %% [markdown]
+# ## A window instead of a heater: Robin walls and boundary control
+#
+# The same room with heat loss through every wall (Robin, $\partial_n w + \alpha w = 0$,
+# $\alpha = 2$) and the control as the heat flux through a window, the left wall $x = -1$
+# ($\nu\, \partial_n w = u(t)$ there; its column is $\int_{\rm window} \varphi_i\, ds$). The
+# linearization keeps its structure, so the same Riccati basis applies.
+
+# %%
+from problems.fem import BoundaryPart  # noqa: E402
+
+window = BoundaryPart("window", ((-1.0, -1.0), (-1.0, 1.0)), condition="robin", alpha=2.0)
+walled = FESpace("lshape", 3, boundary="robin", alpha=2.0, parts=(window,))
+pw = fem_problem(walled, nu=0.08, reaction=lambda w: w - w**3, control_regions=("window",),
+                 output_region=SENSOR, control_bounds=(-5.0, 5.0), discount=0.1, name="lshape_window")
+print(f"window length {walled.boundary_measure('window'):.3f}, B sums to "
+      f"{walled.boundary_control('window').sum():.3f}; n = {pw.n} (Robin: every node is a state)")
+window_basis = reduction.riccati_basis(pw, 2)
+print(f"generalized ARE residual {window_basis.info['lqr'].residual:.1e}")

@@ -72,3 +72,6 @@ def test_fem_notebook_controls_the_finite_element_model(run):
     assert ns["outside"] <= 0.1
     for name in ("fem_domain.png", "fem_state.png", "fem_control.png"):
         assert pathlib.Path(name).stat().st_size > 1000
+    walled = ns["walled"]  # the Robin room with a controlled window, the wall x = -1 of length 2
+    assert walled.boundary_control("window").sum() == pytest.approx(2.0, rel=1e-12)
+    assert ns["window_basis"].info["lqr"].residual <= 1e-8
