@@ -622,6 +622,10 @@ CASES = [
         FileNotFoundError, r"mesh file '.*nope.msh' does not exist"),
     Bad("FESpace.from_file not a mesh", lambda o: problems.fem.FESpace.from_file(_text_file(o, "bad.msh")),
         ValueError, r"mesh file '.*bad.msh' could not be read as a triangle or tetrahedron mesh"),
+    Bad("save a FEM problem whose boundary part is a callable", lambda o: problems.save(problems.fem.fem_problem(
+        _fem_space(parts=(_part(region=lambda x, y: x < -0.99),)), nu=0.1, control_regions=("left",)),
+        o.tmp / "callable_part.npz"), TypeError,
+        r"cannot save the FESpace's boundary part 'left': its region is a callable; give it a box region"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),
