@@ -264,3 +264,17 @@ def test_example_study_runs_at_a_coarse_mesh(tmp_path, monkeypatch, capsys):
                  "--jobs", "1", "--no-progress", "--out", str(tmp_path / "out")])
     assert code == 0
     assert (tmp_path / "out" / "study.json").exists()
+
+
+@pytest.mark.slow
+def test_cube_heat_problem_on_the_amg_lowrank_path():
+    pytest.importorskip("pyamg")
+    from reduction.solvers import LowRankOptions
+
+    box = lambda lo, hi: ((lo, hi),) * 3  # noqa: E731
+    p = fem_problem(FESpace("cube", 0, cells=20), nu=0.05, reaction=lambda w: 0.2 * w,
+                    control_regions=(box(0.2, 0.5),), output_region=box(0.5, 0.8))
+    assert p.n == 19**3
+    basis = reduction.riccati_basis(p, 4, solver="lowrank", lowrank=LowRankOptions(shifted="amg"))
+    assert basis.info["lqr"].residual <= 1e-8
+    assert basis.biorthogonality_error() <= 1e-12
