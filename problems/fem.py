@@ -294,6 +294,7 @@ class FESpace:
 
     @property
     def dim(self) -> int:
+        """2 (triangles) or 3 (tetrahedra)."""
         return int(self.mesh.p.shape[0])
 
     @cached_property
