@@ -389,7 +389,7 @@ def _uses_coarse(settings: GridSettings, grid: Grid) -> bool:
     return settings.start == "coarse"
 
 
-def _coarse_start(stage: _Stage, settings: GridSettings, eq, budget: _Budget):
+def _coarse_start(stage: _Stage, settings: GridSettings, eq, budget: _Budget, report: _Progress):
     """Nested iteration: the policy and values of the same problem on a coarser grid.
 
     The problem is solved on :func:`coarse_grid` of this grid by multilinear policy
@@ -414,6 +414,7 @@ def _coarse_start(stage: _Stage, settings: GridSettings, eq, budget: _Budget):
                     equilibrium=None if eq is None else eq.state, settings=sub)
     budget.check()
     shape = "x".join(map(str, coarse.shape))
+    report(0, sol.residual, phase=f"nested start: the {shape} grid solved")
     if not sol.converged:
         return None, None, f"the {shape} grid's solve did not converge ({sol.message[:200]})"
     V = np.asarray(sol.value(stage.nodes), dtype=float)
@@ -723,7 +724,7 @@ def solve(
         start_policy, nested = None, False
         try:
             if _uses_coarse(settings, grid):
-                start_policy, V0, start = _coarse_start(stage, settings, eq, budget)
+                start_policy, V0, start = _coarse_start(stage, settings, eq, budget, report)
                 nested = start_policy is not None
                 if nested:
                     V = V0

@@ -70,3 +70,13 @@ def test_start_is_checked_and_not_part_of_the_key():
     auto = hjb.solve(LQ.f, LQ.g, small, hjb.control_grid((-3.0, 3.0, 21)),
                      settings=hjb.GridSettings(progress=False))
     assert "multilinear solution" not in auto.message
+
+
+def test_the_nested_start_reports_its_levels(capsys, monkeypatch):
+    from hjb import solver
+
+    monkeypatch.setattr(solver, "_PROGRESS_AFTER", 0.0)
+    monkeypatch.setattr(solver, "_PROGRESS_EVERY", 0.0)
+    grid = hjb.Grid.uniform([-1.0], [1.0], (201,))
+    hjb.solve(LQ.f, LQ.g, grid, hjb.control_grid((-3.0, 3.0, 21)), settings=hjb.GridSettings(start="coarse"))
+    assert "nested start: the 41 grid solved" in capsys.readouterr().err
