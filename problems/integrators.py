@@ -152,10 +152,13 @@ class HeldRadau:
     mass_solve : callable, optional
         ``b -> M^{-1} b``, used for the initial step size and Newton's initial guess after a
         jump of u; required with ``mass``.
+    rhs : casadi.Function, optional
+        ``(y, u) -> f``, evaluated instead of ``functions.f`` (the same function, computed
+        more cheaply: :attr:`problems.splitting.AffineSplit.function`).
     """
 
     def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float,
-                 mass=None, mass_solve=None) -> None:
+                 mass=None, mass_solve=None, rhs: ca.Function | None = None) -> None:
         self.n, self.m = n, m
         self.mass = mass
         self._mass_solve = mass_solve
@@ -168,8 +171,9 @@ class HeldRadau:
         # larger when factorizations are expensive).
         self._theta = 1e-3 if self.dense else 0.1
         self._cache = 16  # factorized step levels kept (least recently used dropped)
-        self._f = FastCall(functions.f)
-        self._f3 = FastCall(functions.f.map(3))
+        f = functions.f if rhs is None else rhs
+        self._f = FastCall(f)
+        self._f3 = FastCall(f.map(3))
         self._jac = SparseJacobian(functions.f_y, dense=self.dense)
         self.newton_tol = max(10 * np.finfo(float).eps / self.rtol, min(0.03, self.rtol**0.5))
         self.h = None  # desired step size

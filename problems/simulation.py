@@ -60,6 +60,7 @@ import scipy.sparse.linalg
 from .container import check_choice, real_array
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem, mass_diagonal, mass_solver, real_array
+from .splitting import SPLIT_MIN_N, AffineSplit
 
 __all__ = [
     "Trajectory",
@@ -547,13 +548,26 @@ def _euler(problem: Problem, x0: np.ndarray, t: np.ndarray, u_of) -> tuple:
     return y, u, K - 1, 0, f"explicit Euler reached T in {K - 1} steps"
 
 
-def _held_radau(problem, x0, t, u_of, *, per, rtol, atol, open_loop, feedback=False):
+def _held_radau(problem, x0, t, u_of, **options):
+    """:func:`_held_radau_run` with one BLAS thread: its BLAS calls are small (3 x n
+    products, SuperLU's supernode kernels), and a threaded BLAS on busy cores spends up to
+    6x the CPU time spinning (bench_simulate.py's n = 10^4 loop: 35 CPU s instead of 6 for
+    0.5 time units under load 3)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _held_radau_run(problem, x0, t, u_of, **options)
+
+
+def _held_radau_run(problem, x0, t, u_of, *, per, rtol, atol, open_loop, feedback=False):
     """One :class:`HeldRadau` for the run: ``u`` sampled and held every ``per`` output
     steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run, or
     (``feedback``, for a non-diagonal mass) ``u(y)`` evaluated at the stage states."""
+    split = AffineSplit.from_problem(problem) if problem.n >= SPLIT_MIN_N else None
     stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol,
                         mass=problem.mass,
-                        mass_solve=None if problem.mass is None else mass_solver(problem))
+                        mass_solve=None if problem.mass is None else mass_solver(problem),
+                        rhs=None if split is None else split.function)
     K = len(t)
     dt = t[1] - t[0]
     y = np.empty((K, problem.n))
