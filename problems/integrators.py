@@ -170,6 +170,11 @@ class HeldRadau:
         # Renew the Jacobian after a step whose Newton rate exceeds this (Hairer's THET:
         # larger when factorizations are expensive).
         self._theta = 1e-3 if self.dense else 0.1
+        # Newton's first iteration may already count as converged, by the contraction rate
+        # of the last step (Hairer and Wanner's RADAU5; SciPy's Radau always iterates at
+        # least twice): about half the solves where they are expensive (sparse LU).
+        self._faccon = None
+        self._first_test = not self.dense
         self._cache = 16  # factorized step levels kept (least recently used dropped)
         f = functions.f if rhs is None else rhs
         self._f = FastCall(f)
@@ -245,6 +250,9 @@ class HeldRadau:
 
     def _newton(self, y, u3, h, Z0, scale, lu):
         M_real, M_complex = _MU_REAL / h, _MU_COMPLEX / h
+        faccon = None
+        if self._faccon is not None:  # Hairer's FACCON, relaxed once per step
+            faccon = self._faccon = max(self._faccon, np.finfo(float).eps) ** 0.8
         W = _TI @ Z0
         Z = Z0
         dW = np.empty_like(W)
@@ -276,7 +284,12 @@ class HeldRadau:
             if dW_norm == 0 or rate is not None and rate / (1 - rate) * dW_norm < self.newton_tol:
                 converged = True
                 break
+            if k == 0 and faccon is not None and faccon * dW_norm < self.newton_tol:
+                converged = True  # RADAU5's test of the first iteration, by the last rate
+                break
             dW_norm_old = dW_norm
+        if self._first_test and converged and rate is not None and rate < 1:
+            self._faccon = rate / (1 - rate)
         return converged, k + 1, Z, rate
 
     def _predict(self, h: float, error_norm: float) -> float:
