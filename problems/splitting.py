@@ -41,7 +41,7 @@ def _terms(rhs: ca.SX) -> tuple[list, list[int], list[float]]:
         stack = [(e, 1.0)]
         while stack:
             e, s = stack.pop()
-            op = -1 if e.is_leaf() else e.op()
+            op = e.op()  # a symbol's or a constant's op is neither of the three
             if op == ADD:
                 stack += [(e.dep(1), s), (e.dep(0), s)]
             elif op == SUB:
@@ -53,6 +53,14 @@ def _terms(rhs: ca.SX) -> tuple[list, list[int], list[float]]:
                 rows.append(i)
                 signs.append(s)
     return terms, rows, signs
+
+
+def _dm(M: Any) -> ca.DM:
+    """A SciPy sparse matrix as a sparse :class:`casadi.DM` (the same pattern)."""
+    M = sp.csc_matrix(M)
+    M.sort_indices()
+    pattern = ca.Sparsity(M.shape[0], M.shape[1], M.indptr.tolist(), M.indices.tolist())
+    return ca.DM(pattern, M.data.tolist())
 
 
 def _vectorized(template: ca.Function, x: ca.MX) -> ca.MX:
@@ -165,15 +173,15 @@ class AffineSplit:
         c = S @ np.asarray(c_terms, dtype=float).reshape(-1)
         A, B = sp.csr_matrix(J[:, :n]), sp.csr_matrix(J[:, n:])
         ymx, umx = ca.MX.sym("y", n), ca.MX.sym("u", m)
-        fmx = ca.mtimes(ca.DM(sp.csc_matrix(A)), ymx) + ca.mtimes(ca.DM(sp.csc_matrix(B)), umx)
+        fmx = ca.mtimes(_dm(A), ymx) + ca.mtimes(_dm(B), umx)
         if np.any(c):
             fmx = fmx + ca.DM(c)
         kept = np.flatnonzero(curved)
         nonlinear, elementwise, nl_rows = None, False, np.zeros(0, dtype=np.intp)
         if kept.size:
             nl_rows, where = np.unique(rows[kept], return_inverse=True)
-            Sn = ca.DM(sp.csc_matrix((signs[kept], (where, np.arange(kept.size))),
-                                     shape=(nl_rows.size, kept.size)))
+            Sn = _dm(sp.csc_matrix((signs[kept], (where, np.arange(kept.size))),
+                                   shape=(nl_rows.size, kept.size)))
             N = ca.mtimes(Sn, T[kept.tolist()])
             nonlinear = ca.Function("f_nonlinear", [y, u], [ca.densify(N)], ["y", "u"], ["N"])
             found = _template(N, y, xi)
@@ -182,6 +190,6 @@ class AffineSplit:
                    else nonlinear(ymx, umx))
             P = sp.csc_matrix((np.ones(nl_rows.size), (nl_rows, np.arange(nl_rows.size))),
                               shape=(n, nl_rows.size))
-            fmx = fmx + ca.mtimes(ca.DM(P), Nmx)
+            fmx = fmx + ca.mtimes(_dm(P), Nmx)
         function = ca.Function("f_split", [ymx, umx], [fmx], ["y", "u"], ["f"])
         return cls(A, B, c, nl_rows, nonlinear, elementwise, function)
