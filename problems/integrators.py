@@ -189,6 +189,7 @@ class HeldRadau:
         self._lu: dict = {}  # step size -> (solve_real, solve_complex), for the current J
         self._poly = None  # (y_old, Q, h) of the last accepted step, for Newton's initial guess
         self._f_end = None  # f at the end of the last step (with that step's u)
+        self._after_jump = None  # (first accepted step, scaled jump of f) after the last jump
         self.nfev = self.njev = self.nlu = self.nsteps = self.nrejected = 0
 
     # -- linear algebra -----------------------------------------------------------------
@@ -366,6 +367,13 @@ class HeldRadau:
         if self.h is None:
             self.h = self._initial_step(y, f, at(0.0, y) if feedback else at(0.0), tau)
         jump = None if self._f_end is None else f - self._f_end  # f's jump with u
+        jump_norm = 0.0 if jump is None else _rms(jump / (self.atol + np.abs(y) * self.rtol))
+        if jump_norm > 1 and self._after_jump is not None:
+            # start where the last jump's first step was accepted, scaled to this jump (the
+            # local error grows with it) instead of being rejected down from the last step
+            h_first, norm_first = self._after_jump
+            self.h = min(self.h, h_first * (norm_first / jump_norm) ** 0.25)
+        first = jump_norm > 1  # record this interval's first accepted step
         min_step = 10 * np.spacing(t0 + tau)
         level = self._level(tau, self.h / 0.8)  # up to 25 % above the desired step
         pos, j, rejected = 0, 0, False  # position: pos steps of tau / 2^level done
@@ -437,6 +445,8 @@ class HeldRadau:
                 self.current_jac = False
             self._poly = (y, Q, h)
             self._f_end = f
+            if first:
+                self._after_jump, first = (h, jump_norm), False
             self.nsteps += 1
             y, rejected = y_new, False
             # next level: finer at once, coarser only where the coarser grid is aligned
