@@ -13,6 +13,10 @@ Integrators (``method``):
   every hold interval without restarting: step size, Jacobian and LU factors carry over.
   The same integrator runs a constant or open-loop control ``u(t)`` (evaluated at its
   stages). A feedback ``u(y)`` applied continuously (no hold) goes to SciPy's ``Radau``.
+  From :data:`problems.splitting.SPLIT_MIN_N` states on it evaluates an SX right-hand side
+  as sparse ``A y + B u + c`` plus its nonlinear summands
+  (:class:`problems.splitting.AffineSplit`, the same ``f`` to rounding), and it runs with
+  one BLAS thread (its BLAS calls are small; a threaded BLAS only spins on busy cores).
 * ``'bdf'``: SciPy's variable-order BDF with the same Jacobian. A multistep method must
   restart after every jump of the control, so with a hold it restarts on every interval
   (slower; use ``'radau'`` for held loops).

@@ -55,6 +55,13 @@ def _terms(rhs: ca.SX) -> tuple[list, list[int], list[float]]:
     return terms, rows, signs
 
 
+#: Operations of a summand that counts as affine when it has no second-order dependence.
+#: CasADi counts piecewise constant operations (floor, sign, comparisons, fmod) as of order 1
+#: only, so a summand with any other operation is not split off.
+_AFFINE_OPS = frozenset({ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER, ca.OP_ASSIGN,
+                         ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_NEG, ca.OP_TWICE})
+
+
 def _dm(M: Any) -> ca.DM:
     """A SciPy sparse matrix as a sparse :class:`casadi.DM` (the same pattern)."""
     M = sp.csc_matrix(M)
@@ -142,7 +149,9 @@ class AffineSplit:
     def from_problem(cls, problem: Any) -> "AffineSplit | None":
         """The split of ``problem``'s right-hand side (parameters at their defaults).
 
-        Returns None for MX expressions (their matrix products are already sparse kernels).
+        Returns None for MX expressions (their matrix products are already sparse kernels)
+        and when a summand without second-order dependence has an operation other than
+        ``+ - * /`` (``floor(w)``, ``sign(w)``, ``w > 0``: piecewise constant, not affine).
 
         Parameters
         ----------
@@ -164,6 +173,9 @@ class AffineSplit:
         flat = np.flatnonzero(~curved)
         # the affine summands: their (constant) Jacobian and value at 0, summed into rows
         Ta = T[flat.tolist()] if flat.size else ca.SX(0, 1)
+        check = ca.Function("affine_terms", [xi], [Ta])
+        if not {check.instruction_id(k) for k in range(check.n_instructions())} <= _AFFINE_OPS:
+            return None
         fa = ca.Function("affine", [xi], [ca.densify(Ta), ca.jacobian(Ta, xi)])
         c_terms, J_terms = fa(np.zeros(n + m))
         S = sp.csr_matrix((signs[flat], (rows[flat], np.arange(flat.size))),

@@ -74,3 +74,18 @@ def test_held_loop_with_the_split_matches_casadi_f():
         assert status == 0
         out.append(Y)
     np.testing.assert_allclose(out[1], out[0], rtol=0, atol=1e-11)
+
+
+def test_piecewise_constant_terms_are_not_taken_for_affine():
+    # CasADi's dependency analysis counts floor, sign and comparisons as of order 1
+    mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 20)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    lap = 0.1 * (mesh.second_derivative() @ w)
+    for term in (ca.floor(w), ca.sign(w), ca.fmod(w, 1.0), w > 0.3):
+        p = problems.Problem(state=w, control=u, rhs=lap + term + u, cost=ca.sumsqr(w))
+        assert AffineSplit.from_problem(p) is None
+    # inside a nonlinear summand they are fine
+    p = problems.Problem(state=w, control=u, rhs=lap + ca.floor(w) * w**2 + u, cost=ca.sumsqr(w))
+    split = AffineSplit.from_problem(p)
+    assert split.elementwise
+    _check_equal(p, split)
