@@ -14,7 +14,7 @@
   a fresh ``f``). Steps are ``tau / 2^j`` on an interval of length ``tau``, so equal
   intervals use the same few step sizes, each factorized once while the Jacobian is kept.
   The Jacobian is the sparse AD ``f_y`` (SuperLU) above :data:`DENSE_MAX` states, dense
-  LAPACK below. Memory: the LU factors of up to 16 step sizes, linear in ``n`` for banded
+  LAPACK below. Memory: the LU factors of up to 32 step sizes, linear in ``n`` for banded
   Jacobians (about 12 MB of factors per step size for the 2-D showcase at n = 10^4).
 """
 
@@ -175,7 +175,10 @@ class HeldRadau:
         # least twice): about half the solves where they are expensive (sparse LU).
         self._faccon = None
         self._first_test = not self.dense
-        self._cache = 16  # factorized step levels kept (least recently used dropped)
+        # factorized step levels kept (least recently used dropped): more than one hold
+        # interval visits (it cycles through them, so a smaller LRU cache misses every time:
+        # at n = 10^5 in 1-D about 20 levels, 264 factorizations in 10 intervals with 16)
+        self._cache = 32
         f = functions.f if rhs is None else rhs
         self._f = FastCall(f)
         self._f3 = FastCall(f.map(3))
