@@ -172,7 +172,8 @@ class HeldRadau:
         self._theta = 1e-3 if self.dense else 0.1
         # Newton's first iteration may already count as converged, by the contraction rate
         # of the last step (Hairer and Wanner's RADAU5; SciPy's Radau always iterates at
-        # least twice): about half the solves where they are expensive (sparse LU).
+        # least twice); only where solves are expensive (sparse LU): 7 % fewer iterations
+        # in bench_simulate.py's n = 10^4 loop
         self._faccon = None
         self._first_test = not self.dense
         # factorized step levels kept (least recently used dropped): more than one hold
