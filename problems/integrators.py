@@ -14,7 +14,7 @@
   a fresh ``f``). Steps are ``tau / 2^j`` on an interval of length ``tau``, so equal
   intervals use the same few step sizes, each factorized once while the Jacobian is kept.
   The Jacobian is the sparse AD ``f_y`` (SuperLU) above :data:`DENSE_MAX` states, dense
-  LAPACK below. Memory: the LU factors of up to 16 step sizes, linear in ``n`` for banded
+  LAPACK below. Memory: the LU factors of up to 32 step sizes, linear in ``n`` for banded
   Jacobians (about 12 MB of factors per step size for the 2-D showcase at n = 10^4).
 """
 
@@ -152,10 +152,13 @@ class HeldRadau:
     mass_solve : callable, optional
         ``b -> M^{-1} b``, used for the initial step size and Newton's initial guess after a
         jump of u; required with ``mass``.
+    rhs : casadi.Function, optional
+        ``(y, u) -> f``, evaluated instead of ``functions.f`` (the same function, computed
+        more cheaply: :attr:`problems.splitting.AffineSplit.function`).
     """
 
     def __init__(self, functions, n: int, m: int, *, rtol: float, atol: float,
-                 mass=None, mass_solve=None) -> None:
+                 mass=None, mass_solve=None, rhs: ca.Function | None = None) -> None:
         self.n, self.m = n, m
         self.mass = mass
         self._mass_solve = mass_solve
@@ -167,9 +170,19 @@ class HeldRadau:
         # Renew the Jacobian after a step whose Newton rate exceeds this (Hairer's THET:
         # larger when factorizations are expensive).
         self._theta = 1e-3 if self.dense else 0.1
-        self._cache = 16  # factorized step levels kept (least recently used dropped)
-        self._f = FastCall(functions.f)
-        self._f3 = FastCall(functions.f.map(3))
+        # Newton's first iteration may already count as converged, by the contraction rate
+        # of the last step (Hairer and Wanner's RADAU5; SciPy's Radau always iterates at
+        # least twice); only where solves are expensive (sparse LU): 7 % fewer iterations
+        # in bench_simulate.py's n = 10^4 loop
+        self._faccon = None
+        self._first_test = not self.dense
+        # factorized step levels kept (least recently used dropped): more than one hold
+        # interval visits (it cycles through them, so a smaller LRU cache misses every time:
+        # at n = 10^5 in 1-D about 20 levels, 264 factorizations in 10 intervals with 16)
+        self._cache = 32
+        f = functions.f if rhs is None else rhs
+        self._f = FastCall(f)
+        self._f3 = FastCall(f.map(3))
         self._jac = SparseJacobian(functions.f_y, dense=self.dense)
         self.newton_tol = max(10 * np.finfo(float).eps / self.rtol, min(0.03, self.rtol**0.5))
         self.h = None  # desired step size
@@ -180,6 +193,7 @@ class HeldRadau:
         self._lu: dict = {}  # step size -> (solve_real, solve_complex), for the current J
         self._poly = None  # (y_old, Q, h) of the last accepted step, for Newton's initial guess
         self._f_end = None  # f at the end of the last step (with that step's u)
+        self._after_jump = None  # (first accepted step, scaled jump of f) after the last jump
         self.nfev = self.njev = self.nlu = self.nsteps = self.nrejected = 0
 
     # -- linear algebra -----------------------------------------------------------------
@@ -202,13 +216,18 @@ class HeldRadau:
             eye = scipy.sparse.eye(self.n, format="csc") if self.mass is None else self._M
             # minimum degree on A + A' (PDE Jacobians are structurally near symmetric): about
             # half the fill of SuperLU's default COLAMD on a 2-D Laplacian. With a mass matrix
-            # (finite elements, unstructured node numbering) COLAMD: there minimum degree with
-            # partial pivoting took 135 s for one complex factorization at n = 12033, COLAMD 3 s
-            order = "MMD_AT_PLUS_A" if self.mass is None else "COLAMD"
+            # (finite elements, unstructured node numbering) partial pivoting destroys that
+            # order (135 s for one complex factorization at n = 12033), so there SuperLU's
+            # symmetric mode: the diagonal pivot unless it is below 0.1 of its column's largest
+            # (the iteration matrices are dominated by (mu / h) M, symmetric positive
+            # definite): 20 % less fill and 20-30 % faster solves than COLAMD there
+            options = ({"permc_spec": "MMD_AT_PLUS_A"} if self.mass is None else
+                       {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.1,
+                        "options": {"SymmetricMode": True}})
             real = scipy.sparse.linalg.splu(((_MU_REAL / h) * eye - self.J).tocsc(),
-                                            permc_spec=order).solve
+                                            **options).solve
             cplx = scipy.sparse.linalg.splu(((_MU_COMPLEX / h) * eye - self.J).tocsc(),
-                                            permc_spec=order).solve
+                                            **options).solve
         self._lu[h] = (real, cplx)
         return self._lu[h]
 
@@ -241,6 +260,9 @@ class HeldRadau:
 
     def _newton(self, y, u3, h, Z0, scale, lu):
         M_real, M_complex = _MU_REAL / h, _MU_COMPLEX / h
+        faccon = None
+        if self._faccon is not None:  # Hairer's FACCON, relaxed once per step
+            faccon = self._faccon = max(self._faccon, np.finfo(float).eps) ** 0.8
         W = _TI @ Z0
         Z = Z0
         dW = np.empty_like(W)
@@ -272,7 +294,12 @@ class HeldRadau:
             if dW_norm == 0 or rate is not None and rate / (1 - rate) * dW_norm < self.newton_tol:
                 converged = True
                 break
+            if k == 0 and faccon is not None and faccon * dW_norm < self.newton_tol:
+                converged = True  # RADAU5's test of the first iteration, by the last rate
+                break
             dW_norm_old = dW_norm
+        if self._first_test and converged and rate is not None and rate < 1:
+            self._faccon = rate / (1 - rate)
         return converged, k + 1, Z, rate
 
     def _predict(self, h: float, error_norm: float) -> float:
@@ -344,6 +371,13 @@ class HeldRadau:
         if self.h is None:
             self.h = self._initial_step(y, f, at(0.0, y) if feedback else at(0.0), tau)
         jump = None if self._f_end is None else f - self._f_end  # f's jump with u
+        jump_norm = 0.0 if jump is None else _rms(jump / (self.atol + np.abs(y) * self.rtol))
+        if jump_norm > 1 and self._after_jump is not None:
+            # start where the last jump's first step was accepted, scaled to this jump (the
+            # local error grows with it) instead of being rejected down from the last step
+            h_first, norm_first = self._after_jump
+            self.h = min(self.h, h_first * (norm_first / jump_norm) ** 0.25)
+        first = jump_norm > 1  # record this interval's first accepted step
         min_step = 10 * np.spacing(t0 + tau)
         level = self._level(tau, self.h / 0.8)  # up to 25 % above the desired step
         pos, j, rejected = 0, 0, False  # position: pos steps of tau / 2^level done
@@ -415,6 +449,8 @@ class HeldRadau:
                 self.current_jac = False
             self._poly = (y, Q, h)
             self._f_end = f
+            if first:
+                self._after_jump, first = (h, jump_norm), False
             self.nsteps += 1
             y, rejected = y_new, False
             # next level: finer at once, coarser only where the coarser grid is aligned
