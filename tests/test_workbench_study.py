@@ -462,3 +462,24 @@ def test_a_study_reoptimizes_the_open_loop_from_a_feedback_that_beats_it():
     assert again["reoptimized"].startswith("from Ricc l=1's control") and again["start"] == "Ricc l=1"
     assert again["cost"] == pytest.approx(ol["cost"], rel=1e-4) and not fixed.gaps.bugs
     assert any("was re-optimized from Ricc l=1's control" in line for line in findings(fixed))
+
+
+def test_a_failing_diagnostic_run_gives_nan_and_never_fails_the_case():
+    """Table 2 (quick), BT l = 1: the reduced model without control blows up from x02 (Radau's
+    step falls below 1e-14 at t = 1.78); that diagnostic number is NaN, the case succeeds,
+    and the paper's tables skip the diagnosis."""
+    import math
+
+    from workbench import cases
+    from workbench.paper.settings import table2_problem, table2_settings
+    from workbench.problemspec import ProblemSpec
+
+    s = table2_settings(quick=True)
+    assert s.reduction.diagnosis is False
+    s = dataclasses.replace(s, reduction=dataclasses.replace(s.reduction, methods=("BT",), ranks=(1,),
+                                                             diagnosis=True), figure_cases=())
+    [case] = [c for c in s.cases(ProblemSpec.from_problem(table2_problem()))
+              if getattr(c, "reduction", None) is not None and c.reduction.rank == 1]
+    numbers, _ = cases.run_case(case)
+    assert math.isnan(numbers["reduced_uncontrolled"]["x02"])
+    assert math.isfinite(numbers["reduced_uncontrolled"]["x01"]) and math.isfinite(numbers["cost"]["x02"])
