@@ -414,5 +414,10 @@ def test_the_cause_of_a_bad_feedback_follows_its_numbers():
     assert cause(_diagnosed(abscissa=0.3, abscissa_full_lqr=nan), "x", 0.36).startswith(
         "A - B K_l W' (the full linearization under the reduced LQR law) has spectral abscissa +0.3, "
         "no full LQR to compare with, at or above discount/2 = 0.25: the basis does not stabilize")
+    # the feedback's reduced closed loop failed (a diagnostic run that blew up): no split with nan
+    text = cause(_diagnosed(reduced_cost={"x": nan}), "x", 0.36)
+    assert text == ("it costs 0.4800; on the reduced model its closed loop failed (no finite cost), so its "
+                    "excess cannot be split into reduction error and HJB solution (|x0 - V W'x0| / |x0| = 0.89)")
+    assert "nan" not in text
     # a case without the diagnosis (failed, or from an older cache): nothing to say
     assert cause({"cost": {"x": 1.0}}, "x", 0.36) is None

@@ -259,6 +259,10 @@ def cause(numbers: Mapping, state: str, free: float) -> str | None:
     if not s < free:
         lead.append(f"even the reduced LQR law snapped to the control set costs {fmt(s)} in these "
                     f"coordinates, no less than no control ({fmt(free)}): the basis and control set")
+    if not math.isfinite(r):  # the feedback's own reduced closed loop failed: nothing to split
+        return "; ".join(lead + [f"it costs {fmt(c)}; on the reduced model its closed loop failed (no "
+                                 f"finite cost), so its excess cannot be split into reduction error "
+                                 f"and HJB solution"]) + f" (|x0 - V W'x0| / |x0| = {e0:.2f})"
     if not (math.isfinite(s) and math.isfinite(q)):  # no reduced LQR law to compare with
         return (f"the reduced model predicts {fmt(r)} (V_l(W'x0) = {fmt(v)}) but the full closed loop "
                 f"costs {fmt(c)} (reduction error along the closed loop, {c - r:+.3f}; "
