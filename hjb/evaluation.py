@@ -15,6 +15,10 @@ import numpy as np
 __all__ = ["gmres"]
 
 
+#: GMRES stops when its residual fell by less than 10 % over this many restart cycles.
+STAGNATION_CYCLES = 3
+
+
 def gmres(apply: Callable[[np.ndarray], np.ndarray], b: np.ndarray, x0: np.ndarray, *,
           atol: float, restart: int, max_products: int,
           precondition: Callable[[np.ndarray], np.ndarray] | None = None
@@ -31,7 +35,8 @@ def gmres(apply: Callable[[np.ndarray], np.ndarray], b: np.ndarray, x0: np.ndarr
     restart : int
         Krylov vectors per cycle.
     max_products : int
-        Bound on the calls of ``apply``.
+        Bound on the calls of ``apply``. GMRES also stops early when the residual fell
+        by less than 10 % over ``STAGNATION_CYCLES`` cycles (restarted GMRES stagnates).
     precondition : callable, optional
         ``v -> M^-1 v`` of a right preconditioner (GMRES on ``A M^-1``; the residual
         minimized is the true one).
@@ -53,6 +58,7 @@ def gmres(apply: Callable[[np.ndarray], np.ndarray], b: np.ndarray, x0: np.ndarr
     r = b - apply(x)
     products = 1
     beta = float(np.linalg.norm(r))
+    cycles = [beta]  # the residual after each cycle
     while True:
         if not np.isfinite(beta):
             return x, products, np.nan
@@ -96,7 +102,12 @@ def gmres(apply: Callable[[np.ndarray], np.ndarray], b: np.ndarray, x0: np.ndarr
         r = b - apply(x)
         products += 1
         last, beta = beta, float(np.linalg.norm(r))
+        cycles.append(beta)
         if not beta < last:  # no progress over a whole cycle
+            return x, products, beta
+        if len(cycles) > STAGNATION_CYCLES and beta > 0.9 * cycles[-1 - STAGNATION_CYCLES]:
+            # Stagnated: at under 10 % per STAGNATION_CYCLES cycles, the products left
+            # could not gain the usual orders of magnitude.
             return x, products, beta
 
 

@@ -52,9 +52,29 @@ DIRECT_MAX_NONZEROS = 20_000
 DIRECT_MAX_NONZEROS_LOW_DIMENSION = {1: 40_000_000, 2: 4_000_000}
 
 
+#: ``evaluation='auto'`` on 3-D and 4-D grids: after a Krylov evaluation that failed (GMRES
+#: stalls when beta P_pi is close to singular, e.g. a Courant-limited dt with a discount
+#: of 1: beta = 1 - 3e-4), sparse LU takes over up to this many matrix entries and nodes
+#: (21^3 nodes with the 64-point cubic stencil: about 2 s per LU).
+DIRECT_FALLBACK_MAX_NONZEROS = 2_000_000
+DIRECT_FALLBACK_MAX_NODES = 20_000
+#: Default work of one value-iteration phase in stencil operations (nodes x controls x
+#: stencil points per sweep), when ``max_iterations`` is None: about a minute of the sweep
+#: kernel on one core (1.7e9 per second measured on 21^3 nodes, 41 controls, cubic), at
+#: most ``_MAX_ITERATIONS["value"]`` and at least ``MIN_VALUE_SWEEPS`` sweeps. A phase whose
+#: rate cannot reach tol within it stops as "stalled" (:func:`_value_iteration`).
+VALUE_ITERATION_WORK = 1e11
+MIN_VALUE_SWEEPS = 200
+
+
 def _direct(N: int, ndim: int, stencil: int) -> bool:
     """``evaluation='auto'``: sparse LU for this grid, or matrix-free Krylov."""
     return N * stencil <= DIRECT_MAX_NONZEROS_LOW_DIMENSION.get(ndim, DIRECT_MAX_NONZEROS)
+
+
+def _direct_fallback(N: int, stencil: int) -> bool:
+    """``evaluation='auto'``: may sparse LU replace a Krylov evaluation that failed?"""
+    return N <= DIRECT_FALLBACK_MAX_NODES and N * stencil <= DIRECT_FALLBACK_MAX_NONZEROS
 # Matrix-free policy evaluation: GMRES with this many Krylov vectors per cycle (BiCGSTAB
 # stalled for thousands of products at beta close to 1: benchmarks/bench_hjb.py --paper),
 # and at most this many products per evaluation.
@@ -624,8 +644,6 @@ def solve(
     tol, memory_limit, dt, time_limit = (settings.tol, settings.memory_limit, settings.dt,
                                          settings.time_limit)
     progress, initial_policy = settings.progress, settings.initial_policy
-    caps = ((_MAX_ITERATIONS["policy"], _MAX_ITERATIONS["value"])
-            if settings.max_iterations is None else (settings.max_iterations,) * 2)
     N = grid.size
     K, m = controls.shape
 
@@ -633,6 +651,12 @@ def solve(
                               evaluation=evaluation if method == "policy" else "krylov",
                               storage=storage, memory_limit=memory_limit)
     interp = Interpolator.on(grid, interpolation)
+    if settings.max_iterations is None:
+        per_sweep = grid.size * controls.shape[0] * interp.stencil_size
+        caps = (_MAX_ITERATIONS["policy"], int(min(_MAX_ITERATIONS["value"], max(
+            MIN_VALUE_SWEEPS, VALUE_ITERATION_WORK // per_sweep))))
+    else:
+        caps = (settings.max_iterations,) * 2
     nodes = grid.nodes()
     # Shapes and finiteness of f and g on one pair, then the equilibrium, with scales of
     # |f| and |g| from a sample of 64 nodes: clear errors before the big work.
@@ -714,7 +738,8 @@ def solve(
     report = _Progress(progress, t0, method)
     setup = time.perf_counter() - t0 - t_steps
 
-    log = _Log(residuals=[], limit=time_limit, t0=t0)
+    log = _Log(residuals=[], limit=time_limit, t0=t0,
+               can_switch=evaluation == "auto" and _direct_fallback(N, interp.stencil_size))
     solver = ""
     V = np.zeros(N)
     policy = np.zeros(N, dtype=np.int64)
@@ -764,6 +789,8 @@ def solve(
         how = (f"policy iteration ({solver} evaluation"
                + (f", {log.products} Krylov products" if solver == "krylov" else "")
                + f") from {start or 'no policy'}: {log.steps} steps")
+        if log.switched:
+            how += f"; {log.switched}"
         if log.restarts:
             how += (f", {log.restarts} failed evaluations ({log.failure}) repaired by "
                     "value iteration")
@@ -777,7 +804,8 @@ def solve(
         V, policy, _ = _value_iteration(stage, V, policy, tol, caps[1], "value iteration",
                                         report, log)
         how = f"value iteration from V = 0: {log.sweeps} sweeps"
-    details = _details(common, stage.dt, courant_number, outside, evaluation=solver)
+    details = _details(common, stage.dt, courant_number, outside,
+                       evaluation="direct" if log.switched else solver)
     return _finish(common, stage, V, policy, log, how, details, setup=setup, t_steps=t_steps,
                    report=report, fmax=float(speed.max()))
 
@@ -824,6 +852,8 @@ class _Log:
     fallback: str = ""  # a diverging policy iteration restarted from the linear one's policy
     discounted: str = ""  # an improper policy restarted from the discounted problem's policy
     discounts: list = field(default_factory=list)  # the discount rates of those restarts
+    can_switch: bool = False  # may a failed Krylov evaluation hand over to sparse LU?
+    switched: str = ""  # it did: why and when
 
     def stop(self, phase: str, count: int, unit: str, status: str, residual: float,
              first: float = np.nan) -> None:
@@ -884,6 +914,8 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     says which happened.
     """
     cap_pi, cap_vi = caps
+    if log.switched:
+        solver = "direct"
     res, changed, first = np.inf, True, np.nan
     start_policy, start_V = policy.copy(), V.copy()
     best = (np.inf, V, policy, log.steps)  # lowest residual, its values and policy, its step
@@ -942,6 +974,16 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 best = (np.inf, V, policy, log.steps)
                 start_policy, start_V = policy.copy(), V.copy()  # a linear restart starts here
                 Y, c = stage.columns(policy)
+                continue
+            if V_new is None and solver == "krylov" and log.can_switch:
+                # GMRES stalls when beta P_pi is nearly singular (beta = exp(-discount dt)
+                # close to 1) and the multilinear ILU is a poor match for the policy's
+                # interpolation; sparse LU of a grid this small costs seconds.
+                log.can_switch = False
+                log.switched = (f"{note} after {products} Krylov products at step "
+                                f"{log.steps + 1}, sparse LU evaluation from then on")
+                report(len(log.residuals), res, phase=phase + ": Krylov failed, sparse LU")
+                solver, precond = "direct", None
                 continue
             if V_new is None:
                 # An improper policy (discount 0: some nodes never reach the equilibrium).
@@ -1026,12 +1068,16 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
 
     Returns the values, their greedy policy (``policy`` if no sweep finished) and why it
     stopped early: ``""`` (tol reached), ``"max_iterations"``, ``"time_limit"``,
-    ``"stalled"`` (no progress over :func:`_stall_window` sweeps) or ``"non-finite"``.
+    ``"stalled"`` (at the rate of the last check window, the smaller of
+    :func:`_stall_window` and a fifth of ``max_sweeps``, tol is beyond ``max_sweeps``) or
+    ``"non-finite"``.
     """
     arg = policy
     t = time.perf_counter()
     count, res, first, why = 0, np.inf, np.nan, ""
-    window = _stall_window(stage.beta)
+    # Progress checks at least five times within max_sweeps, so that a rate that cannot
+    # reach tol within the cap stops the phase early.
+    window = min(_stall_window(stage.beta), max(MIN_VALUE_SWEEPS // 4, max_sweeps // 5))
     best = before = np.inf  # best residual so far, and at the start of the window
     try:
         while True:
@@ -1135,6 +1181,9 @@ def _finish(common, stage, V, policy, log, how, details, *, setup, t_steps, repo
             message += (f"; dt={stage.dt:.3g} from max|f|={fmax:.3g} on the box: if the "
                         "dynamics blow up in part of the box, shrink it (for a reduced model, "
                         "e.g. a sampled box of reduced coordinates)")
+        if log.restarts and details.evaluation == "krylov":
+            message += ("; the Krylov evaluation failed: evaluation='direct' solves each "
+                        "policy evaluation by sparse LU")
         if not len(hist):
             message += "; no iteration finished, the values are NaN"
         warnings.warn(message + "; increase max_iterations or time_limit, or check the problem",

@@ -61,3 +61,21 @@ def test_policy_evaluation_keeps_the_preconditioner_while_it_works():
     assert a.converged and b.converged
     assert np.abs(a.values - b.values).max() <= 10 * settings.tol * b.dt * np.abs(a.values).max()
     assert solver.REBUILD_PRODUCTS < solver.MAX_PRODUCTS
+
+
+def test_gmres_gives_up_early_when_restarted_gmres_stagnates(monkeypatch):
+    # GMRES(5) on I - beta P with beta = 1 - 1e-5 and no preconditioner: each cycle gains
+    # less than the last; without the stagnation test it runs on and still does not gain
+    # the factor 10 that policy evaluation asks for.
+    import hjb.evaluation as evaluation
+
+    _, _, c, _, A = _system((30, 30), 0.99999)
+    atol = 1e-12 * np.linalg.norm(c)
+    V, products, r = gmres(lambda v: A @ v, c, np.zeros_like(c), atol=atol, restart=5,
+                           max_products=20000)
+    assert products <= 6 * (evaluation.STAGNATION_CYCLES + 2)
+    assert r == pytest.approx(np.linalg.norm(c - A @ V), rel=1e-12)
+    monkeypatch.setattr(evaluation, "STAGNATION_CYCLES", 10**9)
+    _, more, r_more = gmres(lambda v: A @ v, c, np.zeros_like(c), atol=atol, restart=5,
+                            max_products=20000)
+    assert more > products and r_more > 0.1 * np.linalg.norm(c)

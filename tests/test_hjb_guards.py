@@ -434,3 +434,52 @@ def test_an_evaluation_cut_by_the_time_limit_counts_its_products_and_reports_pro
     assert sol.status == "time_limit" and products > 0
     assert re.search(r"policy evaluation: \d+ Krylov products, elapsed", capsys.readouterr().err)
     assert solver._direct(20_001, 1, 4) and not solver._direct(13**4, 4, 256)
+
+
+# ----- a lifting box: a reduced Burgers model where the Krylov evaluation stalls ----------
+@pytest.fixture(scope="module")
+def lifting_box():
+    # Burgers (discount 1), balanced truncation of rank 3, the box of |x|_inf <= 0.8 lifted
+    # to reduced coordinates: the Courant-limited dt makes beta = exp(-dt) = 1 - 7e-4, and
+    # GMRES with the multilinear ILU stagnates on the cubic P_pi.
+    import problems
+    import reduction
+
+    p = problems.burgers()
+    basis = reduction.balanced_truncation(p, 3)
+    model = reduction.project(p, basis)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # reduced_box warns about the lift
+        lo, hi = reduction.reduced_box(basis, 0.8)
+    return model, hjb.Grid.uniform(lo, hi, (11, 11, 11)), np.linspace(-5.0, 5.0, 11), p.discount
+
+
+def test_a_stalled_krylov_evaluation_hands_over_to_sparse_lu(lifting_box):
+    model, grid, controls, discount = lifting_box
+    settings = hjb.GridSettings(progress=False)
+    auto = hjb.solve(model.f, model.g, grid, controls, discount=discount, settings=settings)
+    direct = hjb.solve(model.f, model.g, grid, controls, discount=discount,
+                       settings=settings.replace(evaluation="direct"))
+    assert auto.converged and direct.converged
+    assert "sparse LU evaluation from then on" in auto.message
+    assert auto.details.evaluation == "direct"
+    # the stagnating GMRES gave up within a few restart cycles, not at MAX_PRODUCTS
+    assert auto.details.krylov_products[0] < 0.2 * solver.MAX_PRODUCTS
+    np.testing.assert_allclose(auto.values, direct.values, rtol=0, atol=1e-9 * np.abs(direct.values).max())
+
+
+def test_value_iteration_stops_as_stalled_within_its_default_work(lifting_box, monkeypatch):
+    # With evaluation='krylov' there is no hand-over: the repair value iteration contracts
+    # by beta = 1 - 7e-4 per sweep. Its default cap is VALUE_ITERATION_WORK stencil
+    # operations (about a minute); here a small one, so that the test is quick.
+    model, grid, controls, discount = lifting_box
+    per_sweep = grid.size * controls.size * 64
+    monkeypatch.setattr(solver, "VALUE_ITERATION_WORK", 400 * per_sweep)
+    monkeypatch.setattr(solver, "MIN_VALUE_SWEEPS", 100)
+    with pytest.warns(hjb.ConvergenceWarning, match=r"repair value iteration stopped after \d+ sweeps "
+                                                    r"\(stalled: .*beyond the cap of 400\)"):
+        sol = hjb.solve(model.f, model.g, grid, controls, discount=discount,
+                        settings=hjb.GridSettings(progress=False, evaluation="krylov"))
+    assert sol.status == "stalled" and not sol.converged
+    assert 0 < sol.iterations == len(sol.residuals) <= 400 and np.all(np.isfinite(sol.residuals))
+    assert "evaluation='direct'" in sol.message
