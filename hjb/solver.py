@@ -59,11 +59,12 @@ DIRECT_MAX_NONZEROS_LOW_DIMENSION = {1: 40_000_000, 2: 4_000_000}
 DIRECT_FALLBACK_MAX_NONZEROS = 2_000_000
 DIRECT_FALLBACK_MAX_NODES = 20_000
 #: Default work of one value-iteration phase in stencil operations (nodes x controls x
-#: stencil points per sweep), when ``max_iterations`` is None: about a minute of the sweep
-#: kernel on one core (1.7e9 per second measured on 21^3 nodes, 41 controls, cubic), at
-#: most ``_MAX_ITERATIONS["value"]`` and at least ``MIN_VALUE_SWEEPS`` sweeps. A phase whose
-#: rate cannot reach tol within it stops as "stalled" (:func:`_value_iteration`).
-VALUE_ITERATION_WORK = 1e11
+#: stencil points per sweep), when ``max_iterations`` is None: about ten minutes of the
+#: sweep kernel on one core (1.7e9 per second measured on 21^3 nodes, 41 controls, cubic),
+#: at most ``_MAX_ITERATIONS["value"]`` and at least ``MIN_VALUE_SWEEPS`` sweeps. Progress
+#: is checked every twentieth of it (about 30 s): a phase whose rate cannot reach tol
+#: within the cap stops as "stalled" after about a minute (:func:`_value_iteration`).
+VALUE_ITERATION_WORK = 1e12
 MIN_VALUE_SWEEPS = 200
 
 
@@ -1069,15 +1070,15 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
     Returns the values, their greedy policy (``policy`` if no sweep finished) and why it
     stopped early: ``""`` (tol reached), ``"max_iterations"``, ``"time_limit"``,
     ``"stalled"`` (at the rate of the last check window, the smaller of
-    :func:`_stall_window` and a fifth of ``max_sweeps``, tol is beyond ``max_sweeps``) or
+    :func:`_stall_window` and a twentieth of ``max_sweeps``, tol is beyond ``max_sweeps``) or
     ``"non-finite"``.
     """
     arg = policy
     t = time.perf_counter()
     count, res, first, why = 0, np.inf, np.nan, ""
-    # Progress checks at least five times within max_sweeps, so that a rate that cannot
+    # Progress checks at least twenty times within max_sweeps, so that a rate that cannot
     # reach tol within the cap stops the phase early.
-    window = min(_stall_window(stage.beta), max(MIN_VALUE_SWEEPS // 4, max_sweeps // 5))
+    window = min(_stall_window(stage.beta), max(MIN_VALUE_SWEEPS // 4, max_sweeps // 20))
     best = before = np.inf  # best residual so far, and at the start of the window
     try:
         while True:

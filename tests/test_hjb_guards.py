@@ -471,7 +471,7 @@ def test_a_stalled_krylov_evaluation_hands_over_to_sparse_lu(lifting_box):
 def test_value_iteration_stops_as_stalled_within_its_default_work(lifting_box, monkeypatch):
     # With evaluation='krylov' there is no hand-over: the repair value iteration contracts
     # by beta = 1 - 7e-4 per sweep. Its default cap is VALUE_ITERATION_WORK stencil
-    # operations (about a minute); here a small one, so that the test is quick.
+    # operations (about ten minutes); here a small one, so that the test is quick.
     model, grid, controls, discount = lifting_box
     per_sweep = grid.size * controls.size * 64
     monkeypatch.setattr(solver, "VALUE_ITERATION_WORK", 400 * per_sweep)

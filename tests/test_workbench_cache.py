@@ -53,6 +53,14 @@ def _square(case: Toy):
     return {"y": case.x**2}, {"v": np.arange(3) * case.x}
 
 
+def _chatty(case: Toy):
+    # what a long case's solvers write: progress lines every iteration, and one other line
+    for k in range(5):
+        print(f"hjb.solve[policy]: iteration {k}, residual 1e-{k}", file=sys.stderr)
+    print(f"a warning-like line from x={case.x}", file=sys.stderr, flush=True)
+    return {"y": case.x}, {}
+
+
 @pytest.fixture
 def cache(tmp_path):
     return Cache(tmp_path / "cache", version="test")
@@ -254,6 +262,20 @@ def test_progress_lines_go_to_stderr(cache, capsys):
     assert "[prog] 0 of 1 cases from the cache" in err and "[prog] 1/1" in err
     run_cases("prog", [Toy(1.0)], _square, cache=cache, jobs=1, progress=False)
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("every, shown", [(0.0, 5), (1e9, 0)])
+def test_a_running_case_writes_with_its_label_and_paced_progress(cache, capsys, monkeypatch, every, shown):
+    import workbench.sweep as sweep
+
+    monkeypatch.setattr(sweep, "CASE_PROGRESS_EVERY", every)
+    run_cases("chat", [Toy(3.0)], _chatty, cache=cache, jobs=1)
+    err = capsys.readouterr().err.splitlines()
+    assert "[chat] Toy: a warning-like line from x=3.0" in err
+    assert sum(line.startswith("[chat] Toy: hjb.solve[policy]: iteration") for line in err) == shown
+    assert not any(line.startswith("hjb.solve") for line in err)  # none without the label
+    run_cases("chat", [Toy(4.0)], _chatty, cache=cache, jobs=1, progress=False)
+    assert "[chat]" not in capsys.readouterr().err  # progress off: stderr left alone
 
 
 def test_jobs_are_checked_and_capped(cache):

@@ -193,6 +193,20 @@ def sweep_order(cases: Sequence[Any]) -> list:
     return list(dict.fromkeys(first + opt + hjb_cases[FEEDBACKS_FIRST:] + rest))
 
 
+def with_progress(case: Any) -> Any:
+    """``case`` with its solvers' progress lines on (the HJB solve, the open loop's
+    optimizer): an equal case with the same cache key, as ``progress`` is not part of
+    either. A running case's lines reach the study's stderr with its label
+    (:func:`workbench.sweep.run_cases`)."""
+    if isinstance(case, StudyCase):
+        solver = case.reduction.hjb
+        solver = dataclasses.replace(solver, settings=dataclasses.replace(solver.settings, progress=True))
+        return dataclasses.replace(case, reduction=dataclasses.replace(case.reduction, hjb=solver))
+    if isinstance(case, BaselineCase) and case.open_loop is not None:
+        return dataclasses.replace(case, open_loop=dataclasses.replace(case.open_loop, progress=True))
+    return case
+
+
 # -- the result --------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class StudyResult:
@@ -494,6 +508,8 @@ def study(
         return None
     start = time.perf_counter()
     order = sweep_order(cases + baselines)
+    if getattr(progress, "enabled", progress):
+        order = [with_progress(c) for c in order]  # equal cases, the same cache keys
     results = run_cases(p.name, order, run_any, cache=cache, jobs=jobs_and_scheduler[0],
                         scheduler=jobs_and_scheduler[1], progress=progress, failed=failed_numbers,
                         share=solve_key)

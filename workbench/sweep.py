@@ -117,17 +117,61 @@ def _label(case: Any) -> str:
     return " ".join(str(p) for p in parts) or type(case).__name__
 
 
-def _work(runner: Callable, case: Any, threads: int) -> list[tuple[dict, dict, float]]:
+#: Seconds between two progress lines of one running case's solvers (HJB iterations,
+#: shooting iterations) in a sweep with progress on; the solvers' own pace is 2 s.
+CASE_PROGRESS_EVERY = 30.0
+#: How the solvers' progress lines start (:func:`hjb.solve`, :func:`hjb.solve_polynomial`,
+#: single shooting): these are paced, every other line of a case passes at once.
+_PROGRESS_LINES = ("hjb.solve", "shooting:")
+
+
+class _CaseLines:
+    """``sys.stderr`` while a case runs: the lines the case's thread writes get its label,
+    and its solvers' progress lines pass at most one per ``every`` seconds (the first
+    ``every`` seconds after the case started: short cases print none); the writes of
+    other threads (the worker's own) go to ``stream`` unchanged."""
+
+    def __init__(self, stream: TextIO, label: str, every: float) -> None:
+        self.stream, self.label, self.every = stream, label, every
+        self.thread = threading.get_ident()
+        self.pending, self.last = "", time.perf_counter()  # the first after `every` seconds
+
+    def write(self, text: str) -> int:
+        if threading.get_ident() != self.thread:
+            return self.stream.write(text)
+        self.pending += text
+        *lines, self.pending = self.pending.split("\n")
+        for line in lines:
+            now = time.perf_counter()
+            if line.startswith(_PROGRESS_LINES):
+                if now - self.last < self.every:
+                    continue
+                self.last = now
+            self.stream.write(f"{self.label}: {line}\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+    def __getattr__(self, name: str) -> Any:  # isatty, fileno, encoding, ...
+        return getattr(self.stream, name)
+
+
+def _work(runner: Callable, case: Any, threads: int,
+          label: str | None = None) -> list[tuple[dict, dict, float]]:
     """A task on a worker: per case its numbers (with the wall time), arrays, seconds
     (``threads``: numba threads for the task, 0 to leave them). A task is one case, or a
     tuple of cases that share a solve, for which ``runner`` returns a list of results
-    (each gets the task's wall time)."""
+    (each gets the task's wall time). ``label``: the lines the task writes to stderr get
+    it (:class:`_CaseLines`); None leaves stderr alone."""
     if threads > 0:  # numba's thread count is per calling thread: set it in the task's thread
         import numba
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     start = time.perf_counter()
-    with _one_blas_thread():
+    lines = (contextlib.nullcontext() if label is None else
+             contextlib.redirect_stderr(_CaseLines(sys.stderr, label, CASE_PROGRESS_EVERY)))
+    with _one_blas_thread(), lines:
         out = runner(case)
     seconds = time.perf_counter() - start
     pairs = out if isinstance(case, tuple) else [out]
@@ -331,7 +375,9 @@ def run_cases(
     scheduler : str or distributed.Client, optional
         Address of an existing Dask scheduler (or a client of it) instead.
     progress : Progress or bool
-        Per finished case on stderr (``False`` silences it).
+        Per finished case on stderr (``False`` silences it); with it, what a running case
+        writes to stderr appears with the case's label, its solvers' progress lines at most
+        one per :data:`CASE_PROGRESS_EVERY` seconds.
     failed : callable ``(case, error text) -> numbers``, optional
         Partial results: a case that raised gets these numbers (and no arrays, not cached)
         and the sweep warns (``SweepWarning``) instead of raising, unless every case failed.
@@ -411,6 +457,9 @@ def run_cases(
     def task_of(group: list[int]) -> Any:
         return cases[group[0]] if len(group) == 1 else tuple(cases[i] for i in group)
 
+    def label_of(group: list[int]) -> str | None:
+        return f"[{name}] {' + '.join(_label(cases[i]) for i in group)}" if report.enabled else None
+
     def finish_all(group: list[int], outs: list) -> None:
         for i, out in zip(group, outs):
             finish(i, *out)
@@ -418,7 +467,7 @@ def run_cases(
     if todo and workers == 1:
         for group in tasks:
             try:
-                outs = _work(runner, task_of(group), default_jobs())
+                outs = _work(runner, task_of(group), default_jobs(), label_of(group))
             except Exception as exc:  # noqa: BLE001 - reported, re-raised below
                 for i in group:
                     fail(i, exc)
@@ -430,8 +479,8 @@ def run_cases(
         with _dask_client(workers, threads, scheduler) as (client, _pids):
             futures = {}
             for rank, group in enumerate(tasks):  # submitted first, run first
-                fut = client.submit(_work, runner, task_of(group), threads, pure=False,
-                                    priority=len(tasks) - rank)
+                fut = client.submit(_work, runner, task_of(group), threads, label_of(group),
+                                    pure=False, priority=len(tasks) - rank)
                 futures[fut] = group
             try:
                 for fut in as_completed(list(futures)):
