@@ -220,6 +220,9 @@ def _main(user, args, capsys, monkeypatch):
      r"--grid is the grid solver's nodes per axis; pass --solver grid or drop --grid"),
     (["--degree", "2:4"], r"--degree is the polynomial solver's; pass --solver polynomial or drop --degree"),
     (["--controls", "0:1"], r"--controls '0:1': pass COUNT or LO:HI:COUNT"),
+    (["--time-limit", "-5"], r"time_limit=-5.0 must be"),
+    (["--solver", "polynomial", "--degree", "4", "--time-limit", "60"],
+     r"--time-limit bounds the grid solver; the polynomial solver is bounded by its iterations"),
     (["--open-loop", "shoot"], r"formulation must be one of \['auto', 'collocation', 'shooting'\], "
                                r"got 'shoot'"),
 ])
@@ -483,3 +486,16 @@ def test_a_failing_diagnostic_run_gives_nan_and_never_fails_the_case():
     numbers, _ = cases.run_case(case)
     assert math.isnan(numbers["reduced_uncontrolled"]["x02"])
     assert math.isfinite(numbers["reduced_uncontrolled"]["x01"]) and math.isfinite(numbers["cost"]["x02"])
+
+
+def test_time_limit_option_reaches_every_grid_solve():
+    import argparse
+
+    from workbench.cli import _hjb_table
+    from workbench.solvers import QUIET_GRID
+
+    table = _hjb_table(argparse.Namespace(solver=None, minimizer=None, time_limit=60.0), (1, 2), None, None)
+    assert sorted(table) == [1, 2]
+    assert all(s.settings == QUIET_GRID.replace(time_limit=60.0) for s in table.values())
+    default = _hjb_table(argparse.Namespace(solver=None, minimizer=None, time_limit=None), (1,), None, None)
+    assert default[1].settings.time_limit == QUIET_GRID.time_limit == 600.0

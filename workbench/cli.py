@@ -102,6 +102,9 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument("--bt-shift", type=float, default=None,
                            help="shift of balanced truncation, the Gramians of A - shift I (default 0; an "
                                 "unstable linearization needs one above its largest real eigenvalue)")
+            p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                           help="seconds per grid HJB solve before it stops as not converged (default "
+                                "600, workbench.solvers.STUDY_TIME_LIMIT)")
             p.add_argument("--box-growth", type=int, default=None, metavar="N",
                            help="rounds of HJB box growth when a closed loop leaves the box "
                                 "(default 2; 0: the box as built)")
@@ -260,11 +263,19 @@ def _degree(text: str | None, index_set: str | None, ranks: tuple):
 
 
 def _hjb_table(args: argparse.Namespace, ranks: tuple, grid: Any, polynomial: tuple | None) -> dict:
-    """The study's ``{rank: GridHJB | PolynomialHJB}`` from --solver, --minimizer, --grid and
-    --degree (each refused where the solver does not use it)."""
+    """The study's ``{rank: GridHJB | PolynomialHJB}`` from --solver, --minimizer, --grid,
+    --degree and --time-limit (each refused where the solver does not use it)."""
     from .settings import hjb_table
 
     solver, minimizer = args.solver or "grid", args.minimizer or "set"
+    settings = None
+    if getattr(args, "time_limit", None) is not None:
+        if solver != "grid":
+            raise UsageError("--time-limit bounds the grid solver; the polynomial solver is bounded by "
+                             "its iterations: pass --solver grid or drop --time-limit")
+        from .solvers import QUIET_GRID
+
+        settings = QUIET_GRID.replace(time_limit=args.time_limit)
     if solver == "grid" and polynomial is not None:
         raise UsageError("--degree is the polynomial solver's; pass --solver polynomial or drop --degree")
     if solver == "polynomial" and grid is not None:
@@ -276,7 +287,8 @@ def _hjb_table(args: argparse.Namespace, ranks: tuple, grid: Any, polynomial: tu
             raise UsageError(f"--grid: pass one count for all ranks, one per rank ({len(ranks)} for "
                              f"ranks {list(ranks)}), or RANK:N,...")
         grid = tuple(zip(ranks, grid))
-    return dict(hjb_table(ranks, solver, grid=grid, polynomial=polynomial, minimizer=minimizer))
+    return dict(hjb_table(ranks, solver, grid=grid, polynomial=polynomial, minimizer=minimizer,
+                          settings=settings))
 
 
 def _jobs(args: argparse.Namespace) -> Any:
