@@ -35,6 +35,18 @@ def as_points(X: ArrayLike) -> np.ndarray:
     return arr
 
 
+
+def check_solution_controls(controls: np.ndarray) -> np.ndarray:
+    """The control set of a solution, (K, m) with K, m >= 1, before a feedback indexes it
+    (an empty or 1-D set gave ZeroDivisionError or IndexError there)."""
+    shape = np.shape(controls)
+    if len(shape) != 2 or shape[0] < 1 or shape[1] < 1:
+        raise ValueError(f"the solution's controls have shape {shape}; a feedback needs a control "
+                         "set of shape (K, m) with K, m >= 1 (one control per row: pass "
+                         "controls[:, None] for one input)")
+    return controls
+
+
 def _integers(value) -> tuple[int, ...]:
     raw = np.atleast_1d(np.asarray(value))
     if raw.ndim != 1:

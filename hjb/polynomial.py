@@ -50,7 +50,7 @@ from problems.container import check_choice, real_array
 
 from .affine import AffineSplit, check_control_cost, split
 from .controls import as_control_set, snap
-from .grid import as_points
+from .grid import as_points, check_solution_controls
 from .linearize import linearize, lqr_gain
 from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace
 from .result import ConvergenceWarning, Timings
@@ -312,6 +312,7 @@ class PolynomialSolution:
         Over the control set (``minimizer="set"``) or exactly over its bounding box
         (``"exact"``). Points outside the box are projected onto it first.
         """
+        check_solution_controls(self.controls)
         X = self._points(X)
         P = self.space.gradient(self.coefficients, X)
         if self.minimizer == "exact":

@@ -172,12 +172,22 @@ class PolynomialSpace:
         _values_kernel(L, self.indices, np.ascontiguousarray(self.offsets), out)
         return out
 
+    def _coefficients(self, coefficients: np.ndarray) -> np.ndarray:
+        """``coefficients`` as a contiguous (K,) float array: the kernels index them without
+        bounds checks, so another length would read outside the array."""
+        c = np.ascontiguousarray(coefficients, dtype=float)
+        if c.shape != (self.size,):
+            raise ValueError(f"coefficients has shape {c.shape}, but the space (degree "
+                             f"{self.degree}, index_set={self.index_set!r}) has K={self.size} "
+                             "basis functions; pass one coefficient per basis function")
+        return c
+
     def evaluate(self, coefficients: np.ndarray, X: np.ndarray) -> np.ndarray:
         """``sum_a c_a phi_a(x)`` at the rows of X (n, d), shape (n,)."""
+        c = self._coefficients(coefficients)
         X = np.asarray(X, dtype=float)
         L, _ = self._scaled(X)
         out = np.empty(X.shape[0])
-        c = np.ascontiguousarray(coefficients, dtype=float)
         _evaluate_kernel(L, self.indices, c, float(c @ self.offsets), out)
         return out
 
@@ -190,7 +200,7 @@ class PolynomialSpace:
         X = np.asarray(X, dtype=float)
         L, D = self._scaled(X)
         out = np.empty(X.shape)
-        _gradient_kernel(L, D, self.indices, np.ascontiguousarray(coefficients, dtype=float), out)
+        _gradient_kernel(L, D, self.indices, self._coefficients(coefficients), out)
         return out
 
     def transport(self, X: np.ndarray, F: np.ndarray, discount: float) -> np.ndarray:

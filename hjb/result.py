@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .grid import Grid, as_points
+from .grid import Grid, as_points, check_solution_controls
 from .interpolation import Interpolator
 from .settings import GridSettings
 from .stepping import steps
@@ -245,6 +245,7 @@ class HJBSolution:
         (or where every Q-value is NaN, e.g. NaN values of an unfinished solve) gets a NaN
         control.
         """
+        check_solution_controls(self.controls)
         finite = np.all(np.isfinite(as_points(X)), axis=-1).reshape(-1)  # before clipping:
         X = self._points(X)                                            # inf -> NaN control
         out = np.full((X.shape[0], self.controls.shape[1]), np.nan)
@@ -262,6 +263,7 @@ class HJBSolution:
             If a point has a NaN coordinate or has no finite Q-value (there is no index to
             return; :meth:`feedback` returns NaN there).
         """
+        check_solution_controls(self.controls)
         X0 = as_points(X)
         X = self._points(X)
         bad = np.flatnonzero(~np.all(np.isfinite(X0), axis=-1).reshape(-1))

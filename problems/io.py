@@ -104,6 +104,8 @@ def mesh_from_json(data: dict | None) -> Any:
     if data is None:
         return None
     try:
+        if data["type"] not in (*_MESHES, "FESpace"):
+            raise ValueError(f"the type is not one of {[*_MESHES, 'FESpace']}")
         fields = dict(data["fields"])
         if data["type"] == "FESpace":
             from .fem import BoundaryPart, FESpace

@@ -287,6 +287,9 @@ def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     m = problem.m
 
     def checked(value, what, t, y):
+        if np.iscomplexobj(value):  # NumPy would drop the imaginary part with a ComplexWarning
+            raise TypeError(f"{what} returned a complex control {np.asarray(value).tolist()} at "
+                            f"t={t:.6g}; the {what} must return real numbers")
         v = np.asarray(value, dtype=float).reshape(-1)
         if v.shape != (m,):
             raise ValueError(f"{what} must return shape ({m},), got shape {np.shape(value)}")
@@ -311,7 +314,7 @@ def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     if control is None:
         u_const = np.array(problem.set_point[1])
     else:
-        u_const = np.asarray(control, dtype=float).reshape(-1)
+        u_const = real_array("control", control, shape=f" of shape ({m},)").reshape(-1)
         if u_const.shape != (m,):
             raise ValueError(f"control must have shape ({m},), got shape {np.shape(control)}")
         if not np.all(np.isfinite(u_const)):

@@ -231,6 +231,12 @@ def _text_file(o, name):
     return path
 
 
+
+def _replaced(obj, **fields):
+    import dataclasses
+
+    return dataclasses.replace(obj, **fields)
+
 # ----- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bad:
@@ -350,6 +356,41 @@ CASES = [
     Bad("reduction.load model with a full problem of another size", lambda o: reduction.load(
         _swapped_model(o, "size")), ValueError, r"path=.*does not fit together: basis of 20 x 2 vectors, full "
                                                 r"problem .* of n=12"),
+    # -- complex inputs that passed with only NumPy's ComplexWarning (issue 21, re-verified)
+    Bad("simulate complex constant control", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
+                                                                         0.1, control=1 + 1j),
+        TypeError, r"control must be real, got a complex array; pass its real part", absent="float() argument"),
+    Bad("simulate feedback returns complex", lambda o: problems.simulate(
+        o.burgers, o.burgers.initial_states["x01"], 0.1, feedback=lambda y: np.array([1j])),
+        TypeError, r"feedback returned a complex control \[1j\] at t=0; the feedback must return real numbers"),
+    Bad("simulate open-loop control returns complex", lambda o: problems.simulate(
+        o.burgers, o.burgers.initial_states["x01"], 0.1, control=lambda t: np.array([1 + 0j])),
+        TypeError, r"control returned a complex control .* at t=0"),
+    Bad("HJBFeedback complex state", lambda o: o.feedback(np.zeros(o.ad.n) + 0j), TypeError,
+        r"y must be real, got a complex array; pass its real part"),
+    Bad("HJBFeedback.values complex states", lambda o: o.feedback.values(np.zeros((2, o.ad.n)) + 0j), TypeError,
+        r"Y must be real, got a complex array"),
+    # -- solutions built in memory with an unusable control set or coefficients (the kernels
+    #    index without bounds checks; before: ZeroDivisionError, IndexError or a wrong number)
+    Bad("HJBSolution with empty controls: feedback", lambda o: _replaced(o.solutions["cubic"], controls=np.zeros((0, 1)))
+        .feedback([[0.3, -0.2]]), ValueError, r"the solution's controls have shape \(0, 1\); a feedback needs a "
+                                              r"control set of shape \(K, m\)", absent="division"),
+    Bad("HJBSolution with empty controls: feedback_index", lambda o: _replaced(
+        o.solutions["linear"], controls=np.zeros((0, 1))).feedback_index([[0.3, -0.2]]), ValueError,
+        r"controls have shape \(0, 1\)"),
+    Bad("PolynomialSolution with empty controls: feedback", lambda o: _replaced(o.poly, controls=np.zeros((0, 1)))
+        .feedback([[0.3, -0.2]]), ValueError, r"controls have shape \(0, 1\)", absent="division"),
+    Bad("PolynomialSolution with 1-D controls: feedback", lambda o: _replaced(o.poly, controls=o.controls)
+        .feedback([[0.3, -0.2]]), ValueError, r"controls have shape \(31,\); .*pass controls\[:, None\]"),
+    Bad("PolynomialSolution with 3 of 14 coefficients: gradient", lambda o: _replaced(
+        o.poly, coefficients=o.poly.coefficients[:3]).gradient([[0.3, -0.2]]), ValueError,
+        r"coefficients has shape \(3,\), but the space \(degree 4, index_set='total'\) has K=14 basis functions"),
+    Bad("PolynomialSolution with 3 of 14 coefficients: value", lambda o: _replaced(
+        o.poly, coefficients=o.poly.coefficients[:3]).value([[0.3, -0.2]]), ValueError, r"has K=14 basis functions"),
+    Bad("problems.load unknown mesh type", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"].update(type="Mesh9D"))), ValueError,
+        r"path=.*the stored mesh \('Mesh9D'\) is damaged \(ValueError: the type is not one of \['Mesh1D', "
+        r"'Mesh2D', 'FESpace'\]\)", absent="boundaries"),
     # -- unclear before ----------------------------------------------------------------------------
     Bad("simulate constant control 1e60", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
                                                                       0.1, control=1e60),

@@ -199,6 +199,8 @@ class HJBFeedback:
 
     def _states(self, Y: ArrayLike) -> np.ndarray:
         n = self.problem.n
+        if np.iscomplexobj(Y):  # NumPy would drop the imaginary part with a ComplexWarning
+            raise TypeError("Y must be real, got a complex array; pass its real part")
         try:
             Y = np.asarray(Y, dtype=float)
         except (TypeError, ValueError) as err:
@@ -286,6 +288,8 @@ class HJBFeedback:
 
     def __call__(self, y: ArrayLike) -> np.ndarray:
         """The control at one state ``y`` (n,), shape (m,)."""
+        if np.iscomplexobj(y):
+            raise TypeError("y must be real, got a complex array; pass its real part")
         try:
             y = np.asarray(y, dtype=float)
         except (TypeError, ValueError) as err:
