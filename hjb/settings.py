@@ -380,7 +380,9 @@ class PolynomialSettings(_Settings):
 
     def size(self, d: int) -> int:
         """Basis functions of this space in dimension ``d`` (before the anchoring at an
-        equilibrium drops the constant)."""
-        from .polyspace import multi_indices
+        equilibrium drops the constant), counted without building the index set (a study's
+        description of degree 10^6 in dimension 3 would need terabytes)."""
+        from .polynomial import basis_size
 
-        return int(multi_indices(int(d), self.degree, self.index_set).shape[0])
+        d = whole_number("d", d)
+        return int(basis_size(d, self.degree, self.index_set))

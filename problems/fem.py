@@ -154,6 +154,10 @@ class BoundaryPart:
                 raise TypeError(f"BoundaryPart {self.name!r}: region must be a box ((x0, x1), (y0, y1)) "
                                 f"(three pairs in 3-D) or a callable (x, y[, z]) -> bool, got "
                                 f"{self.region!r}") from None
+            if not np.all(np.isfinite(box)) or any(a > b for a, b in box):
+                raise ValueError(f"BoundaryPart {self.name!r}: region={self.region!r} is an empty box; "
+                                 "pass finite bounds with lo <= hi on each axis (lo == hi for a side, "
+                                 "e.g. (0, 0) for x = 0)")
             object.__setattr__(self, "region", box)
         object.__setattr__(self, "alpha", _robin_alpha(f"BoundaryPart {self.name!r}", self.condition,
                                                        self.alpha, "condition"))
@@ -273,6 +277,9 @@ class FESpace:
         """
         import os
 
+        if not isinstance(path, (str, os.PathLike)):
+            raise TypeError(f"path must be the mesh file's path (a str or os.PathLike), got "
+                            f"{type(path).__name__} {path!r}")
         return cls("file", refine, element, boundary, alpha, tuple(parts), os.fspath(path), None)
 
     # -- scikit-fem objects ---------------------------------------------------------------
@@ -488,6 +495,11 @@ class FESpace:
             raise ValueError(f"the nonlinearity (reaction) must act elementwise, returning the "
                              f"state's shape {tuple(state.shape)}, got "
                              f"{tuple(getattr(value, 'shape', ())) or type(value).__name__}")
+        at_zero = np.asarray(ca.Function("N", [state], [value])(np.zeros(state.shape)), dtype=float)
+        if not np.all(np.isfinite(at_zero)):
+            raise ValueError(f"the nonlinearity (reaction) is not finite at w = 0 (got "
+                             f"{at_zero.ravel()[~np.isfinite(at_zero.ravel())][0]}); the problem's f "
+                             "must be finite at its set point; check the reaction")
         return ca.mtimes(_to_dm(self._mass), value)
 
     def boundary_control(self, name: str) -> np.ndarray:
@@ -548,6 +560,9 @@ def _load_mesh(path: str) -> Any:
 
     import skfem
 
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"mesh file {path!r} is a directory; pass the path of a gmsh .msh or "
+                                "another file meshio reads")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"mesh file {path!r} does not exist; pass the path of a gmsh .msh or "
                                 "another file meshio reads")
@@ -656,6 +671,10 @@ def fem_problem(
         cost = output_weight * ca.sumsqr(output) + control_weight * ca.sumsqr(u)
     else:
         cost = ca.dot(w, ca.mtimes(_to_dm(space._mass), w)) + control_weight * ca.sumsqr(u)
+    if initial_states is not None and not isinstance(initial_states, Mapping):
+        raise TypeError(f"initial_states must be a mapping of names to states (arrays of shape "
+                        f"({space.n},)) or functions (x, y[, z]) -> values, got "
+                        f"{type(initial_states).__name__}; e.g. {{'bump': lambda x, y: x * (1 - x)}}")
     states = {k: space.interpolate(v) if callable(v) else v
               for k, v in (initial_states or {}).items()}
     return Problem(state=w, control=u, rhs=rhs, cost=cost, output=output, discount=discount,

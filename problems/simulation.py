@@ -279,6 +279,17 @@ def euler_step_limit(problem: Problem) -> float:
     return euler_stability_limit(J)
 
 
+def _time(name: str, value: object) -> float:
+    """``value`` (a horizon or step) as a float; TypeError naming ``name`` for a complex,
+    boolean or non-numeric value (``float`` would say only "argument must be ... a real number")."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or np.iscomplexobj(value):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}") from None
+
+
 def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     """``u_of(t, y)`` with checks of shape and finiteness, and the control's kind:
     ``'constant'``, ``'open-loop'`` (``u(t)``) or ``'feedback'``."""
@@ -396,7 +407,7 @@ def simulate(
             f"x0 has non-finite entries at indices {bad[:5].tolist()}"
             f"{' ...' if bad.size > 5 else ''} ({x0[bad[0]]}); pass a finite initial state"
         )
-    T, dt = float(T), float(dt)
+    T, dt = _time("T", T), _time("dt", dt)
     if not (np.isfinite(T) and T > 0):
         raise ValueError(f"T={T} must be positive and finite")
     if not (np.isfinite(dt) and 0 < dt <= T):

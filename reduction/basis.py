@@ -111,6 +111,9 @@ class Basis:
     rhs_test: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
+        for name in ("trial", "test", "values", "rhs_test"):  # NumPy would drop the imaginary part
+            if np.iscomplexobj(getattr(self, name)):
+                raise TypeError(f"{name} must be real, got a complex array; pass its real part")
         trial = np.asarray(self.trial, dtype=float)
         test = np.asarray(self.test, dtype=float)
         if trial.ndim != 2 or test.shape != trial.shape:

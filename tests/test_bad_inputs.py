@@ -370,6 +370,16 @@ CASES = [
         r"y must be real, got a complex array; pass its real part"),
     Bad("HJBFeedback.values complex states", lambda o: o.feedback.values(np.zeros((2, o.ad.n)) + 0j), TypeError,
         r"Y must be real, got a complex array"),
+    Bad("Basis complex vectors", lambda o: reduction.Basis(trial=o.basis.V + 0j, test=o.basis.W, rank=2, method="x",
+                                                       values=np.ones(2)),
+        TypeError, r"trial must be real, got a complex array; pass its real part"),
+    Bad("Basis complex values", lambda o: reduction.Basis(trial=o.basis.V, test=o.basis.W, rank=2, method="x",
+                                                      values=np.ones(2) + 1j),
+        TypeError, r"values must be real, got a complex array"),
+    Bad("simulate complex T", lambda o: problems.simulate(o.burgers, np.zeros(20), 1j), TypeError,
+        r"T must be a real number, got complex 1j", absent="float() argument"),
+    Bad("simulate str dt", lambda o: problems.simulate(o.burgers, np.zeros(20), 0.1, dt="0.001"), TypeError,
+        r"dt must be a real number, got str '0.001'"),
     # -- solutions built in memory with an unusable control set or coefficients (the kernels
     #    index without bounds checks; before: ZeroDivisionError, IndexError or a wrong number)
     Bad("HJBSolution with empty controls: feedback", lambda o: _replaced(o.solutions["cubic"], controls=np.zeros((0, 1)))
@@ -667,6 +677,23 @@ CASES = [
         _fem_space(parts=(_part(region=lambda x, y: x < -0.99),)), nu=0.1, control_regions=("left",)),
         o.tmp / "callable_part.npz"), TypeError,
         r"cannot save the FESpace's boundary part 'left': its region is a callable; give it a box region"),
+    # -- fuzz of this round's surfaces (settings, FEM, solver options): unclear or accepted before
+    Bad("ReductionSettings methods a str", lambda o: workbench.ReductionSettings(methods="BT"), TypeError,
+        r"methods must be a sequence of method names, got the str 'BT'; pass \('BT',\)", absent="got 'B'"),
+    Bad("BoundaryPart NaN region", lambda o: problems.fem.BoundaryPart("left", ((np.nan, 0), (0, 1))), ValueError,
+        r"BoundaryPart 'left': region=.* is an empty box; pass finite bounds with lo <= hi"),
+    Bad("BoundaryPart reversed region", lambda o: problems.fem.BoundaryPart("left", ((1, 0), (0, 1))), ValueError,
+        r"BoundaryPart 'left': region=\(\(1, 0\), \(0, 1\)\) is an empty box"),
+    Bad("FESpace.from_file(None)", lambda o: problems.fem.FESpace.from_file(None), TypeError,
+        r"path must be the mesh file's path \(a str or os.PathLike\), got NoneType", absent="expected str"),
+    Bad("FESpace.from_file of a directory", lambda o: problems.fem.FESpace.from_file(o.tmp), IsADirectoryError,
+        r"mesh file '.*' is a directory", absent="does not exist"),
+    Bad("fem_problem initial_states a list", lambda o: _fem(initial_states=[1, 2]), TypeError,
+        r"initial_states must be a mapping of names to states .* got list", absent="attribute 'items'"),
+    Bad("fem_problem reaction NaN at the set point", lambda o: _fem(reaction=lambda w: w * np.nan), ValueError,
+        r"the nonlinearity \(reaction\) is not finite at w = 0 \(got nan\)"),
+    Bad("fem_problem reaction 1/w (SX)", lambda o: _fem(reaction=lambda w: 1 / w, symbols="SX"), ValueError,
+        r"the nonlinearity \(reaction\) is not finite at w = 0 \(got inf\)"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),
@@ -708,6 +735,19 @@ def test_jobs_are_capped_at_the_cases(o):
     with pytest.warns(sweep.SweepWarning):
         assert sweep._plan(sweep.default_jobs() + 1000, 3, None) == 3
 
+
+
+def test_polynomial_sizes_are_counted_without_building_the_index_set():
+    # before: PolynomialSettings.size (a study's describe) built the multi-indices, and degree
+    # 10^6 in dimension 3 was killed by the OS
+    from hjb.polyspace import multi_indices
+
+    for d, p, kind in [(1, 5, "total"), (3, 6, "total"), (4, 8, "hyperbolic"), (2, 10, "hyperbolic")]:
+        assert hjb.PolynomialSettings(degree=p, index_set=kind).size(d) == multi_indices(d, p, kind).shape[0]
+    assert workbench.PolynomialHJB(hjb.PolynomialSettings(degree=10**6)).describe(3) == \
+        "total degree 1000000, K = 166667666668500001"
+    with pytest.raises(ValueError, match=r"d=0 must be an int >= 1"):
+        hjb.PolynomialSettings().size(0)
 
 # ----- NaN in: NaN out, or a clear error ---------------------------------------------------------
 def _nan_points(d: int, rng: np.random.Generator, N: int = 12) -> tuple[np.ndarray, np.ndarray]:

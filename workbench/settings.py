@@ -374,6 +374,9 @@ class ReductionSettings:
         set_ = object.__setattr__.__get__(self)
         set_("box_growth", whole_number("box_growth", self.box_growth, least=0))
         set_("diagnosis", flag("diagnosis", self.diagnosis))
+        if isinstance(self.methods, str):  # tuple('BT') would be ('B', 'T')
+            raise TypeError(f"methods must be a sequence of method names, got the str {self.methods!r}; "
+                            f"pass ({self.methods!r},)")
         methods = tuple(self.methods)
         if not methods or len(set(methods)) != len(methods):
             raise ValueError(f"methods must be distinct entries of {list(METHODS.names)}, got {self.methods!r}")
