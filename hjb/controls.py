@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-import itertools
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = ["control_grid", "as_control_set", "snap"]
+
+#: Largest product control set :func:`control_grid` builds (bytes of the (K, m) array).
+MAX_CONTROL_BYTES = 2e9
 
 
 def control_grid(*axes: ArrayLike) -> np.ndarray:
@@ -33,23 +36,43 @@ def control_grid(*axes: ArrayLike) -> np.ndarray:
     """
     if not axes:
         raise ValueError("control_grid needs at least one axis, e.g. control_grid((-1, 1, 21))")
+    sizes = []
+    for i, axis in enumerate(axes):  # the sizes first: refuse a huge set before allocating it
+        if isinstance(axis, tuple) and len(axis) == 3 and isinstance(axis[2], (int, np.integer)):
+            if isinstance(axis[2], bool) or axis[2] < 1:
+                raise ValueError(f"axes[{i}]={axis!r}: the count must be an int >= 1")
+            sizes.append(int(axis[2]))
+        else:
+            sizes.append(int(np.size(axis)))
+    K = math.prod(sizes)
+    if K * len(axes) * 8 > MAX_CONTROL_BYTES:
+        raise ValueError(f"control_grid of axes with {' x '.join(map(str, sizes))} values is {K:.3g} "
+                         f"controls of {len(axes)} components, about {K * len(axes) * 8 / 1e9:.3g} GB "
+                         f"(more than {MAX_CONTROL_BYTES / 1e9:g} GB); pass fewer values per axis")
     values = []
     for i, axis in enumerate(axes):
         if isinstance(axis, tuple) and len(axis) == 3 and isinstance(axis[2], (int, np.integer)):
             lo, hi, n = axis
-            if isinstance(n, bool) or n < 1:
-                raise ValueError(f"axes[{i}]={axis!r}: the count must be an int >= 1")
-            if not (np.isfinite(lo) and np.isfinite(hi)) or lo > hi:
+            if isinstance(lo, (bool, str, bytes)) or isinstance(hi, (bool, str, bytes)) \
+                    or np.iscomplexobj(lo) or np.iscomplexobj(hi) \
+                    or not (np.isfinite(lo) and np.isfinite(hi)) or lo > hi:
                 raise ValueError(f"axes[{i}]={axis!r}: need finite lo <= hi")
             v = np.linspace(float(lo), float(hi), int(n))
         else:
-            v = np.asarray(axis, dtype=float)
+            if np.iscomplexobj(axis):
+                raise TypeError(f"axes[{i}] must be real, got a complex array; pass its real part")
+            try:
+                v = np.asarray(axis, dtype=float)
+            except (TypeError, ValueError):
+                raise TypeError(f"axes[{i}] must be (lo, hi, n) or a 1-D array of numbers, got "
+                                f"{type(axis).__name__} {axis!r}") from None
             if v.ndim != 1 or v.size == 0:
                 raise ValueError(
                     f"axes[{i}] must be (lo, hi, n) or a non-empty 1-D array, got shape {v.shape}"
                 )
         values.append(v)
-    return np.array(list(itertools.product(*values)), dtype=float).reshape(-1, len(values))
+    mesh = np.meshgrid(*values, indexing="ij")  # the last component varies fastest
+    return np.stack([c.reshape(-1) for c in mesh], axis=1)
 
 
 def as_control_set(controls: ArrayLike) -> np.ndarray:

@@ -694,6 +694,14 @@ CASES = [
         r"the nonlinearity \(reaction\) is not finite at w = 0 \(got nan\)"),
     Bad("fem_problem reaction 1/w (SX)", lambda o: _fem(reaction=lambda w: 1 / w, symbols="SX"), ValueError,
         r"the nonlinearity \(reaction\) is not finite at w = 0 \(got inf\)"),
+    Bad("control_grid 10**12 values", lambda o: hjb.control_grid((-1, 1, 10**12)), ValueError,
+        r"control_grid of axes with 1000000000000 values is 1e\+12 controls .* about 8e\+03 GB .*pass fewer "
+        r"values per axis", absent="Unable to allocate"),
+    Bad("control_grid 10**8 x 10 values (MemoryError in itertools before)", lambda o: hjb.control_grid(
+        (-1, 1, 10**8), (-1, 1, 10)), ValueError, r"about 16 GB"),
+    Bad("control_grid of text", lambda o: hjb.control_grid("abc"), TypeError,
+        r"axes\[0\] must be \(lo, hi, n\) or a 1-D array of numbers, got str 'abc'"),
+    Bad("control_grid complex", lambda o: hjb.control_grid([1j, 2]), TypeError, r"axes\[0\] must be real"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),
