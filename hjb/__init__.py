@@ -27,7 +27,7 @@ never imports casadi or the other stages of the pipeline, except the NumPy-only 
 """
 
 from .affine import split as affine_split
-from .controls import control_grid, snap
+from .controls import MAX_CONTROL_BYTES, control_grid, snap
 from .grid import Grid
 from .interpolation import INTERPOLATIONS, Interpolator
 from .io import load, save

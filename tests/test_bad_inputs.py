@@ -702,6 +702,8 @@ CASES = [
     Bad("control_grid of text", lambda o: hjb.control_grid("abc"), TypeError,
         r"axes\[0\] must be \(lo, hi, n\) or a 1-D array of numbers, got str 'abc'"),
     Bad("control_grid complex", lambda o: hjb.control_grid([1j, 2]), TypeError, r"axes\[0\] must be real"),
+    Bad("ReductionSettings controls of 10**9 values", lambda o: workbench.ReductionSettings(controls=(-1, 1, 10**9)),
+        ValueError, r"controls=\(\(-1.0, 1.0, 1000000000\),\) is a set of 1e\+09 controls, about 8 GB"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),

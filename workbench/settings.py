@@ -185,6 +185,13 @@ def normalize_controls(controls: Any) -> tuple:
             raise ValueError(f"controls=(lo, hi, count) needs finite lo < hi and an int count >= 2, "
                              f"got {c!r}")
         out.append((float(c[0]), float(c[1]), int(c[2])))
+    import hjb
+
+    K = math.prod(c[2] for c in out)
+    if K * len(out) * 8 > hjb.MAX_CONTROL_BYTES:  # refused here, not in every case of a study
+        raise ValueError(f"controls={tuple(out)!r} is a set of {K:.3g} controls, about "
+                         f"{K * len(out) * 8 / 1e9:.3g} GB (more than {hjb.MAX_CONTROL_BYTES / 1e9:g} GB); "
+                         "pass smaller counts")
     return tuple(out)
 
 
