@@ -704,6 +704,10 @@ CASES = [
     Bad("control_grid complex", lambda o: hjb.control_grid([1j, 2]), TypeError, r"axes\[0\] must be real"),
     Bad("ReductionSettings controls of 10**9 values", lambda o: workbench.ReductionSettings(controls=(-1, 1, 10**9)),
         ValueError, r"controls=\(\(-1.0, 1.0, 1000000000\),\) is a set of 1e\+09 controls, about 8 GB"),
+    Bad("ReductionSettings ranks an int", lambda o: workbench.ReductionSettings(ranks=2), TypeError,
+        r"ranks must be a sequence of positive ints, got int 2; e.g. ranks=\(2,\)", absent="not iterable"),
+    Bad("hjb_table grid a str", lambda o: workbench.hjb_table((1,), grid="9"), TypeError,
+        r"grid must map ranks to nodes per axis .* got str '9'", absent="dictionary update"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),

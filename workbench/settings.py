@@ -49,6 +49,9 @@ BOX_GROWTH_LIMIT = 3.0
 
 
 def _check_ranks(ranks: Any) -> tuple:
+    if not isinstance(ranks, tuple | list | range | np.ndarray):
+        raise TypeError(f"ranks must be a sequence of positive ints, got {type(ranks).__name__} "
+                        f"{ranks!r}; e.g. ranks=({ranks!r},)")
     ranks = tuple(ranks)
     if not ranks or any(isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 1
                         for r in ranks):
@@ -241,6 +244,11 @@ def hjb_table(ranks: tuple, solver: str = "grid", *, grid: Any = None, polynomia
     ranks = _check_ranks(ranks)
     if solver == "grid":
         base = QUIET_GRID if settings is None else settings
+        if grid is not None and not isinstance(grid, Mapping) and not (
+                isinstance(grid, tuple | list) and all(isinstance(p, tuple | list) and len(p) == 2
+                                                       for p in grid)):
+            raise TypeError(f"grid must map ranks to nodes per axis (or hold (rank, nodes) pairs), got "
+                            f"{type(grid).__name__} {grid!r}; e.g. grid={{1: 41, 2: 21}}")
         nodes = {r: default_nodes(r) for r in ranks} | dict(grid or {})
         for r, n in nodes.items():
             check_positive(f"grid[{r}]", n, integer=True)
