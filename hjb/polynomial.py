@@ -1180,8 +1180,9 @@ def _initial_policy(f, g, X, controls, parts, control_box, equilibrium, discount
         if U.ndim == 1 and m == 1:
             U = U[:, None]
         if U.shape != (M, m) or not np.all(np.isfinite(U)):
+            bad = "" if U.shape != (M, m) else f" with {int(np.sum(~np.isfinite(U)))} non-finite entries"
             raise ValueError(f"initial_policy(X) must return finite controls of shape ({M}, {m}) "
-                             f"for X of shape {X.shape}, got {U.shape}")
+                             f"for X of shape {X.shape}, got shape {U.shape}{bad}")
         return admissible(U), "the given initial policy"
     reason = "no zero-cost equilibrium"
     if eq_state is not None:

@@ -708,6 +708,10 @@ CASES = [
         r"ranks must be a sequence of positive ints, got int 2; e.g. ranks=\(2,\)", absent="not iterable"),
     Bad("hjb_table grid a str", lambda o: workbench.hjb_table((1,), grid="9"), TypeError,
         r"grid must map ranks to nodes per axis .* got str '9'", absent="dictionary update"),
+    Bad("solve_polynomial initial_policy NaN", lambda o: _polynomial(
+        o, degree=2, initial_policy=lambda X: np.full((X.shape[0], 1), np.nan)), ValueError,
+        r"initial_policy\(X\) must return finite controls of shape \(\d+, 1\) .*got shape \(\d+, 1\) with \d+ "
+        r"non-finite entries"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),
