@@ -50,7 +50,7 @@ from problems.container import check_choice, real_array
 
 from .affine import AffineSplit, check_control_cost, split
 from .controls import as_control_set, snap
-from .grid import as_points
+from .grid import as_points, check_solution_controls
 from .linearize import linearize, lqr_gain
 from .polyspace import FAMILIES, INDEX_SETS, PolynomialSpace
 from .result import ConvergenceWarning, Timings
@@ -312,6 +312,7 @@ class PolynomialSolution:
         Over the control set (``minimizer="set"``) or exactly over its bounding box
         (``"exact"``). Points outside the box are projected onto it first.
         """
+        check_solution_controls(self.controls)
         X = self._points(X)
         P = self.space.gradient(self.coefficients, X)
         if self.minimizer == "exact":
@@ -1179,8 +1180,9 @@ def _initial_policy(f, g, X, controls, parts, control_box, equilibrium, discount
         if U.ndim == 1 and m == 1:
             U = U[:, None]
         if U.shape != (M, m) or not np.all(np.isfinite(U)):
+            bad = "" if U.shape != (M, m) else f" with {int(np.sum(~np.isfinite(U)))} non-finite entries"
             raise ValueError(f"initial_policy(X) must return finite controls of shape ({M}, {m}) "
-                             f"for X of shape {X.shape}, got {U.shape}")
+                             f"for X of shape {X.shape}, got shape {U.shape}{bad}")
         return admissible(U), "the given initial policy"
     reason = "no zero-cost equilibrium"
     if eq_state is not None:

@@ -279,6 +279,17 @@ def euler_step_limit(problem: Problem) -> float:
     return euler_stability_limit(J)
 
 
+def _time(name: str, value: object) -> float:
+    """``value`` (a horizon or step) as a float; TypeError naming ``name`` for a complex,
+    boolean or non-numeric value (``float`` would say only "argument must be ... a real number")."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or np.iscomplexobj(value):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}") from None
+
+
 def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     """``u_of(t, y)`` with checks of shape and finiteness, and the control's kind:
     ``'constant'``, ``'open-loop'`` (``u(t)``) or ``'feedback'``."""
@@ -287,6 +298,9 @@ def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     m = problem.m
 
     def checked(value, what, t, y):
+        if np.iscomplexobj(value):  # NumPy would drop the imaginary part with a ComplexWarning
+            raise TypeError(f"{what} returned a complex control {np.asarray(value).tolist()} at "
+                            f"t={t:.6g}; the {what} must return real numbers")
         v = np.asarray(value, dtype=float).reshape(-1)
         if v.shape != (m,):
             raise ValueError(f"{what} must return shape ({m},), got shape {np.shape(value)}")
@@ -311,7 +325,7 @@ def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     if control is None:
         u_const = np.array(problem.set_point[1])
     else:
-        u_const = np.asarray(control, dtype=float).reshape(-1)
+        u_const = real_array("control", control, shape=f" of shape ({m},)").reshape(-1)
         if u_const.shape != (m,):
             raise ValueError(f"control must have shape ({m},), got shape {np.shape(control)}")
         if not np.all(np.isfinite(u_const)):
@@ -393,7 +407,7 @@ def simulate(
             f"x0 has non-finite entries at indices {bad[:5].tolist()}"
             f"{' ...' if bad.size > 5 else ''} ({x0[bad[0]]}); pass a finite initial state"
         )
-    T, dt = float(T), float(dt)
+    T, dt = _time("T", T), _time("dt", dt)
     if not (np.isfinite(T) and T > 0):
         raise ValueError(f"T={T} must be positive and finite")
     if not (np.isfinite(dt) and 0 < dt <= T):

@@ -231,6 +231,12 @@ def _text_file(o, name):
     return path
 
 
+
+def _replaced(obj, **fields):
+    import dataclasses
+
+    return dataclasses.replace(obj, **fields)
+
 # ----- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Bad:
@@ -350,6 +356,51 @@ CASES = [
     Bad("reduction.load model with a full problem of another size", lambda o: reduction.load(
         _swapped_model(o, "size")), ValueError, r"path=.*does not fit together: basis of 20 x 2 vectors, full "
                                                 r"problem .* of n=12"),
+    # -- complex inputs that passed with only NumPy's ComplexWarning (issue 21, re-verified)
+    Bad("simulate complex constant control", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
+                                                                         0.1, control=1 + 1j),
+        TypeError, r"control must be real, got a complex array; pass its real part", absent="float() argument"),
+    Bad("simulate feedback returns complex", lambda o: problems.simulate(
+        o.burgers, o.burgers.initial_states["x01"], 0.1, feedback=lambda y: np.array([1j])),
+        TypeError, r"feedback returned a complex control \[1j\] at t=0; the feedback must return real numbers"),
+    Bad("simulate open-loop control returns complex", lambda o: problems.simulate(
+        o.burgers, o.burgers.initial_states["x01"], 0.1, control=lambda t: np.array([1 + 0j])),
+        TypeError, r"control returned a complex control .* at t=0"),
+    Bad("HJBFeedback complex state", lambda o: o.feedback(np.zeros(o.ad.n) + 0j), TypeError,
+        r"y must be real, got a complex array; pass its real part"),
+    Bad("HJBFeedback.values complex states", lambda o: o.feedback.values(np.zeros((2, o.ad.n)) + 0j), TypeError,
+        r"Y must be real, got a complex array"),
+    Bad("Basis complex vectors", lambda o: reduction.Basis(trial=o.basis.V + 0j, test=o.basis.W, rank=2, method="x",
+                                                       values=np.ones(2)),
+        TypeError, r"trial must be real, got a complex array; pass its real part"),
+    Bad("Basis complex values", lambda o: reduction.Basis(trial=o.basis.V, test=o.basis.W, rank=2, method="x",
+                                                      values=np.ones(2) + 1j),
+        TypeError, r"values must be real, got a complex array"),
+    Bad("simulate complex T", lambda o: problems.simulate(o.burgers, np.zeros(20), 1j), TypeError,
+        r"T must be a real number, got complex 1j", absent="float() argument"),
+    Bad("simulate str dt", lambda o: problems.simulate(o.burgers, np.zeros(20), 0.1, dt="0.001"), TypeError,
+        r"dt must be a real number, got str '0.001'"),
+    # -- solutions built in memory with an unusable control set or coefficients (the kernels
+    #    index without bounds checks; before: ZeroDivisionError, IndexError or a wrong number)
+    Bad("HJBSolution with empty controls: feedback", lambda o: _replaced(o.solutions["cubic"], controls=np.zeros((0, 1)))
+        .feedback([[0.3, -0.2]]), ValueError, r"the solution's controls have shape \(0, 1\); a feedback needs a "
+                                              r"control set of shape \(K, m\)", absent="division"),
+    Bad("HJBSolution with empty controls: feedback_index", lambda o: _replaced(
+        o.solutions["linear"], controls=np.zeros((0, 1))).feedback_index([[0.3, -0.2]]), ValueError,
+        r"controls have shape \(0, 1\)"),
+    Bad("PolynomialSolution with empty controls: feedback", lambda o: _replaced(o.poly, controls=np.zeros((0, 1)))
+        .feedback([[0.3, -0.2]]), ValueError, r"controls have shape \(0, 1\)", absent="division"),
+    Bad("PolynomialSolution with 1-D controls: feedback", lambda o: _replaced(o.poly, controls=o.controls)
+        .feedback([[0.3, -0.2]]), ValueError, r"controls have shape \(31,\); .*pass controls\[:, None\]"),
+    Bad("PolynomialSolution with 3 of 14 coefficients: gradient", lambda o: _replaced(
+        o.poly, coefficients=o.poly.coefficients[:3]).gradient([[0.3, -0.2]]), ValueError,
+        r"coefficients has shape \(3,\), but the space \(degree 4, index_set='total'\) has K=14 basis functions"),
+    Bad("PolynomialSolution with 3 of 14 coefficients: value", lambda o: _replaced(
+        o.poly, coefficients=o.poly.coefficients[:3]).value([[0.3, -0.2]]), ValueError, r"has K=14 basis functions"),
+    Bad("problems.load unknown mesh type", lambda o: problems.load(_edited_problem(
+        o, lambda h: h["meta"]["mesh"].update(type="Mesh9D"))), ValueError,
+        r"path=.*the stored mesh \('Mesh9D'\) is damaged \(ValueError: the type is not one of \['Mesh1D', "
+        r"'Mesh2D', 'FESpace'\]\)", absent="boundaries"),
     # -- unclear before ----------------------------------------------------------------------------
     Bad("simulate constant control 1e60", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
                                                                       0.1, control=1e60),
@@ -626,6 +677,41 @@ CASES = [
         _fem_space(parts=(_part(region=lambda x, y: x < -0.99),)), nu=0.1, control_regions=("left",)),
         o.tmp / "callable_part.npz"), TypeError,
         r"cannot save the FESpace's boundary part 'left': its region is a callable; give it a box region"),
+    # -- fuzz of this round's surfaces (settings, FEM, solver options): unclear or accepted before
+    Bad("ReductionSettings methods a str", lambda o: workbench.ReductionSettings(methods="BT"), TypeError,
+        r"methods must be a sequence of method names, got the str 'BT'; pass \('BT',\)", absent="got 'B'"),
+    Bad("BoundaryPart NaN region", lambda o: problems.fem.BoundaryPart("left", ((np.nan, 0), (0, 1))), ValueError,
+        r"BoundaryPart 'left': region=.* is an empty box; pass finite bounds with lo <= hi"),
+    Bad("BoundaryPart reversed region", lambda o: problems.fem.BoundaryPart("left", ((1, 0), (0, 1))), ValueError,
+        r"BoundaryPart 'left': region=\(\(1, 0\), \(0, 1\)\) is an empty box"),
+    Bad("FESpace.from_file(None)", lambda o: problems.fem.FESpace.from_file(None), TypeError,
+        r"path must be the mesh file's path \(a str or os.PathLike\), got NoneType", absent="expected str"),
+    Bad("FESpace.from_file of a directory", lambda o: problems.fem.FESpace.from_file(o.tmp), IsADirectoryError,
+        r"mesh file '.*' is a directory", absent="does not exist"),
+    Bad("fem_problem initial_states a list", lambda o: _fem(initial_states=[1, 2]), TypeError,
+        r"initial_states must be a mapping of names to states .* got list", absent="attribute 'items'"),
+    Bad("fem_problem reaction NaN at the set point", lambda o: _fem(reaction=lambda w: w * np.nan), ValueError,
+        r"the nonlinearity \(reaction\) is not finite at w = 0 \(got nan\)"),
+    Bad("fem_problem reaction 1/w (SX)", lambda o: _fem(reaction=lambda w: 1 / w, symbols="SX"), ValueError,
+        r"the nonlinearity \(reaction\) is not finite at w = 0 \(got inf\)"),
+    Bad("control_grid 10**12 values", lambda o: hjb.control_grid((-1, 1, 10**12)), ValueError,
+        r"control_grid of axes with 1000000000000 values is 1e\+12 controls .* about 8e\+03 GB .*pass fewer "
+        r"values per axis", absent="Unable to allocate"),
+    Bad("control_grid 10**8 x 10 values (MemoryError in itertools before)", lambda o: hjb.control_grid(
+        (-1, 1, 10**8), (-1, 1, 10)), ValueError, r"about 16 GB"),
+    Bad("control_grid of text", lambda o: hjb.control_grid("abc"), TypeError,
+        r"axes\[0\] must be \(lo, hi, n\) or a 1-D array of numbers, got str 'abc'"),
+    Bad("control_grid complex", lambda o: hjb.control_grid([1j, 2]), TypeError, r"axes\[0\] must be real"),
+    Bad("ReductionSettings controls of 10**9 values", lambda o: workbench.ReductionSettings(controls=(-1, 1, 10**9)),
+        ValueError, r"controls=\(\(-1.0, 1.0, 1000000000\),\) is a set of 1e\+09 controls, about 8 GB"),
+    Bad("ReductionSettings ranks an int", lambda o: workbench.ReductionSettings(ranks=2), TypeError,
+        r"ranks must be a sequence of positive ints, got int 2; e.g. ranks=\(2,\)", absent="not iterable"),
+    Bad("hjb_table grid a str", lambda o: workbench.hjb_table((1,), grid="9"), TypeError,
+        r"grid must map ranks to nodes per axis .* got str '9'", absent="dictionary update"),
+    Bad("solve_polynomial initial_policy NaN", lambda o: _polynomial(
+        o, degree=2, initial_policy=lambda X: np.full((X.shape[0], 1), np.nan)), ValueError,
+        r"initial_policy\(X\) must return finite controls of shape \(\d+, 1\) .*got shape \(\d+, 1\) with \d+ "
+        r"non-finite entries"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),
@@ -667,6 +753,19 @@ def test_jobs_are_capped_at_the_cases(o):
     with pytest.warns(sweep.SweepWarning):
         assert sweep._plan(sweep.default_jobs() + 1000, 3, None) == 3
 
+
+
+def test_polynomial_sizes_are_counted_without_building_the_index_set():
+    # before: PolynomialSettings.size (a study's describe) built the multi-indices, and degree
+    # 10^6 in dimension 3 was killed by the OS
+    from hjb.polyspace import multi_indices
+
+    for d, p, kind in [(1, 5, "total"), (3, 6, "total"), (4, 8, "hyperbolic"), (2, 10, "hyperbolic")]:
+        assert hjb.PolynomialSettings(degree=p, index_set=kind).size(d) == multi_indices(d, p, kind).shape[0]
+    assert workbench.PolynomialHJB(hjb.PolynomialSettings(degree=10**6)).describe(3) == \
+        "total degree 1000000, K = 166667666668500001"
+    with pytest.raises(ValueError, match=r"d=0 must be an int >= 1"):
+        hjb.PolynomialSettings().size(0)
 
 # ----- NaN in: NaN out, or a clear error ---------------------------------------------------------
 def _nan_points(d: int, rng: np.random.Generator, N: int = 12) -> tuple[np.ndarray, np.ndarray]:

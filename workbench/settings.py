@@ -49,6 +49,9 @@ BOX_GROWTH_LIMIT = 3.0
 
 
 def _check_ranks(ranks: Any) -> tuple:
+    if not isinstance(ranks, tuple | list | range | np.ndarray):
+        raise TypeError(f"ranks must be a sequence of positive ints, got {type(ranks).__name__} "
+                        f"{ranks!r}; e.g. ranks=({ranks!r},)")
     ranks = tuple(ranks)
     if not ranks or any(isinstance(r, bool) or not isinstance(r, int | np.integer) or r < 1
                         for r in ranks):
@@ -185,6 +188,13 @@ def normalize_controls(controls: Any) -> tuple:
             raise ValueError(f"controls=(lo, hi, count) needs finite lo < hi and an int count >= 2, "
                              f"got {c!r}")
         out.append((float(c[0]), float(c[1]), int(c[2])))
+    import hjb
+
+    K = math.prod(c[2] for c in out)
+    if K * len(out) * 8 > hjb.MAX_CONTROL_BYTES:  # refused here, not in every case of a study
+        raise ValueError(f"controls={tuple(out)!r} is a set of {K:.3g} controls, about "
+                         f"{K * len(out) * 8 / 1e9:.3g} GB (more than {hjb.MAX_CONTROL_BYTES / 1e9:g} GB); "
+                         "pass smaller counts")
     return tuple(out)
 
 
@@ -234,6 +244,11 @@ def hjb_table(ranks: tuple, solver: str = "grid", *, grid: Any = None, polynomia
     ranks = _check_ranks(ranks)
     if solver == "grid":
         base = QUIET_GRID if settings is None else settings
+        if grid is not None and not isinstance(grid, Mapping) and not (
+                isinstance(grid, tuple | list) and all(isinstance(p, tuple | list) and len(p) == 2
+                                                       for p in grid)):
+            raise TypeError(f"grid must map ranks to nodes per axis (or hold (rank, nodes) pairs), got "
+                            f"{type(grid).__name__} {grid!r}; e.g. grid={{1: 41, 2: 21}}")
         nodes = {r: default_nodes(r) for r in ranks} | dict(grid or {})
         for r, n in nodes.items():
             check_positive(f"grid[{r}]", n, integer=True)
@@ -374,6 +389,9 @@ class ReductionSettings:
         set_ = object.__setattr__.__get__(self)
         set_("box_growth", whole_number("box_growth", self.box_growth, least=0))
         set_("diagnosis", flag("diagnosis", self.diagnosis))
+        if isinstance(self.methods, str):  # tuple('BT') would be ('B', 'T')
+            raise TypeError(f"methods must be a sequence of method names, got the str {self.methods!r}; "
+                            f"pass ({self.methods!r},)")
         methods = tuple(self.methods)
         if not methods or len(set(methods)) != len(methods):
             raise ValueError(f"methods must be distinct entries of {list(METHODS.names)}, got {self.methods!r}")
