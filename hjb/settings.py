@@ -216,6 +216,11 @@ class GridSettings(_Settings):
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "
                             f"{type(self.initial_policy).__name__}")
+        if self.start != "auto" and (self.method != "policy" or self.initial_policy is not None):
+            why = ("method='value' has no policy-iteration start" if self.method != "policy"
+                   else "an initial_policy is the start")
+            raise ValueError(f"start={self.start!r} picks where policy iteration starts, but {why}; "
+                             "drop start (or pass start='auto')")
 
     @classmethod
     def paper(cls, **changes: Any) -> "GridSettings":

@@ -35,7 +35,7 @@ from .interpolation import INTERPOLATIONS, Interpolator
 from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gain
 from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
 from .settings import EVALUATIONS, MAX_COURANT, METHODS, STARTS, STORAGES, GridSettings
-from problems.container import real_number
+from problems.container import real_array, real_number
 from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
 
 __all__ = ["solve", "memory_estimate", "default_dt", "coarse_grid", "METHODS", "EVALUATIONS",
@@ -308,7 +308,7 @@ def default_dt(speed: np.ndarray, spacing: tuple[float, ...], courant: float) ->
 def _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g_scale):
     """The zero-cost equilibrium: required (and a grid node) for discount = 0."""
     explicit = equilibrium is not None
-    x = np.zeros(grid.ndim) if not explicit else np.asarray(equilibrium, dtype=float).reshape(-1)
+    x = np.zeros(grid.ndim) if not explicit else real_array("equilibrium", equilibrium).reshape(-1)
     if x.size != grid.ndim:
         raise ValueError(
             f"equilibrium must be a state of shape ({grid.ndim},), got shape "
@@ -354,14 +354,19 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
     an LQR policy, returns ``(None, reason)`` and the caller warms up with value iteration.
     """
     if initial_policy is not None:
-        U = np.asarray(initial_policy(nodes), dtype=float)
+        U = real_array("initial_policy(X)", initial_policy(nodes))
         if U.ndim == 1 and controls.shape[1] == 1:
             U = U[:, None]
-        if U.shape != (nodes.shape[0], controls.shape[1]) or not np.all(np.isfinite(U)):
+        if U.shape != (nodes.shape[0], controls.shape[1]):
             raise ValueError(
-                f"initial_policy(X) must return finite controls of shape "
-                f"({nodes.shape[0]}, {controls.shape[1]}) for X of shape {nodes.shape}, got {U.shape}"
+                f"initial_policy(X) must return controls of shape ({nodes.shape[0]}, "
+                f"{controls.shape[1]}) for X of shape {nodes.shape}, got {U.shape}"
             )
+        if not np.all(np.isfinite(U)):
+            raise ValueError(
+                f"initial_policy(X) returned {int(np.sum(~np.isfinite(U)))} non-finite entries "
+                f"(first at X[{int(np.flatnonzero(~np.isfinite(U).all(axis=1))[0])}]); it must "
+                "return finite controls at every node")
         return snap(controls, U), "the given initial policy"
     if eq is not None:
         span = np.ptp(controls, axis=0)

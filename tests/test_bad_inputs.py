@@ -708,6 +708,18 @@ CASES = [
         r"ranks must be a sequence of positive ints, got int 2; e.g. ranks=\(2,\)", absent="not iterable"),
     Bad("hjb_table grid a str", lambda o: workbench.hjb_table((1,), grid="9"), TypeError,
         r"grid must map ranks to nodes per axis .* got str '9'", absent="dictionary update"),
+    Bad("hjb_table grid for a rank not studied", lambda o: workbench.hjb_table((1,), grid={3: 9}),
+        ValueError, r"grid has entries for ranks \[3\], not among ranks \[1\]"),
+    Bad("hjb.solve complex equilibrium", lambda o: _solve(o, equilibrium=[0j, 0]), TypeError,
+        r"equilibrium must be real, got a complex array", absent="float() argument"),
+    Bad("hjb.solve initial_policy NaN", lambda o: _solve(
+        o, initial_policy=lambda X: np.full((X.shape[0], 1), np.nan)), ValueError,
+        r"initial_policy\(X\) returned \d+ non-finite entries \(first at X\[0\]\)", absent="got (",),
+    Bad("GridSettings start with value iteration", lambda o: hjb.GridSettings(method="value", start="coarse"),
+        ValueError, r"start='coarse' picks where policy iteration starts, but method='value' has no"),
+    Bad("GridSettings start with an initial policy", lambda o: hjb.GridSettings(
+        start="lqr", initial_policy=lambda X: X[:, :1]), ValueError,
+        r"start='lqr' picks where policy iteration starts, but an initial_policy is the start"),
     Bad("solve_polynomial initial_policy NaN", lambda o: _polynomial(
         o, degree=2, initial_policy=lambda X: np.full((X.shape[0], 1), np.nan)), ValueError,
         r"initial_policy\(X\) must return finite controls of shape \(\d+, 1\) .*got shape \(\d+, 1\) with \d+ "
