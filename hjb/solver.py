@@ -802,6 +802,10 @@ def solve(
                     "value iteration")
         if log.sweeps:
             how += f", {log.sweeps} value-iteration sweeps"
+            if log.policy_sweeps:
+                how += (f" (modified policy iteration: {log.policy_sweeps} sweeps of their policies"
+                        + (", then plain value iteration as they stopped helping" if log.mpi_dropped
+                           else "") + ")")
         if log.discounted:
             how += f"; {log.discounted}"
         if log.fallback:
@@ -859,6 +863,8 @@ class _Log:
     discounted: str = ""  # an improper policy restarted from the discounted problem's policy
     discounts: list = field(default_factory=list)  # the discount rates of those restarts
     can_switch: bool = False  # may a failed Krylov evaluation hand over to sparse LU?
+    policy_sweeps: int = 0  # fixed-policy sweeps of modified policy iteration
+    mpi_dropped: bool = False  # they made the residual grow: plain value iteration instead
     switched: str = ""  # it did: why and when
 
     def stop(self, phase: str, count: int, unit: str, status: str, residual: float,
@@ -999,7 +1005,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 last = log.restarts > MAX_RESTARTS
                 V, policy, why = _value_iteration(
                     stage, V, policy, tol if last else max(tol, WARMUP_TOL), cap_vi,
-                    "repair value iteration", report, log)
+                    "repair value iteration", report, log, inner=_inner_sweeps(stage))
                 if why in ("time_limit", "non-finite", "stalled") or last or (
                         not why and log.residuals[-1] <= tol):
                     return V, policy
@@ -1051,7 +1057,8 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
                 log.fallback = (log.fallback + "; then " if log.fallback else "") + (
                     f"{text}: value iteration from the values of the lowest residual")
                 V, policy, _ = _value_iteration(stage, best[1], best[2], tol, cap_vi,
-                                                "value iteration after policy iteration", report, log)
+                                                "value iteration after policy iteration", report, log,
+                                                inner=_inner_sweeps(stage))
                 return V, policy
             # Switch only where strictly better, so ties cannot make the policy cycle.
             better = qmin < qcur - 1e-12 * stage.dt * max(float(np.abs(V).max()), 1e-300)
@@ -1069,8 +1076,25 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     return V, policy
 
 
-def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, log):
+#: Fixed-policy sweeps after each greedy sweep when value iteration repairs or finishes a
+#: policy iteration (modified policy iteration), with at least MPI_MIN_CONTROLS controls:
+#: a greedy sweep costs K of them.
+MPI_INNER = 10
+MPI_MIN_CONTROLS = 8
+
+
+def _inner_sweeps(stage: _Stage) -> int:
+    """Fixed-policy sweeps per greedy sweep in the repair and fallback value iterations."""
+    return MPI_INNER if stage.controls.shape[0] >= MPI_MIN_CONTROLS else 0
+
+
+def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, log, inner=0):
     """Sweeps ``V <- T(V)`` until the relative residual per unit time is <= tol.
+
+    ``inner > 0``: modified policy iteration (Puterman and Shin), each greedy sweep followed
+    by ``inner`` sweeps ``V <- beta P_pi V + c_pi`` of its policy, each about K times cheaper
+    than a greedy sweep over K controls; the residual is the greedy sweep's, and
+    ``max_sweeps`` and the stall window count greedy sweeps.
 
     Returns the values, their greedy policy (``policy`` if no sweep finished) and why it
     stopped early: ``""`` (tol reached), ``"max_iterations"``, ``"time_limit"``,
@@ -1081,9 +1105,10 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
     arg = policy
     t = time.perf_counter()
     count, res, first, why = 0, np.inf, np.nan, ""
+    saved = None  # (residual, values, policy) of the last greedy sweep before policy sweeps
     # Progress checks at least twenty times within max_sweeps, so that a rate that cannot
     # reach tol within the cap stops the phase early.
-    window = min(_stall_window(stage.beta), max(MIN_VALUE_SWEEPS // 4, max_sweeps // 20))
+    window = min(_stall_window(stage.beta ** (1 + inner)), max(MIN_VALUE_SWEEPS // 4, max_sweeps // 20))
     best = before = np.inf  # best residual so far, and at the start of the window
     try:
         while True:
@@ -1106,12 +1131,20 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
                                  f"{window} sweeps: no progress")
                         break
                 before = best
-            qmin, arg_new, _, _ = stage.minimize(V)
+            if inner:
+                qmin, arg_new, _, cols = stage.minimize(V, arg, columns=True)
+            else:
+                qmin, arg_new, _, _ = stage.minimize(V)
             count += 1
             if not np.all(np.isfinite(qmin)):
                 why = "non-finite"
                 break
             res = _relative(float(np.abs(qmin - V).max()), qmin, stage.dt)
+            if inner and saved is not None and not res < saved[0]:
+                # The policy sweeps made it worse (cubic weights are not monotone: beta P_pi
+                # can expand): plain value iteration from the values before them.
+                inner, (res, qmin, arg_new) = 0, saved
+                log.mpi_dropped = True
             first = res if np.isnan(first) else first
             V, arg = qmin, arg_new
             best = min(best, res)
@@ -1120,6 +1153,14 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
             report(len(log.residuals), res, phase=phase)
             if res <= tol:
                 break
+            if inner:
+                saved = (res, V, arg)
+                at, c = stage.interp.at(cols[0]), cols[1]
+                for _ in range(inner):
+                    V = stage.beta * at(V) + c
+                    if stage.pinned is not None:
+                        V[stage.pinned] = 0.0
+                    log.policy_sweeps += 1
     except _OutOfTime:
         why = "time_limit"
     finally:

@@ -483,3 +483,35 @@ def test_value_iteration_stops_as_stalled_within_its_default_work(lifting_box, m
     assert sol.status == "stalled" and not sol.converged
     assert 0 < sol.iterations == len(sol.residuals) <= 400 and np.all(np.isfinite(sol.residuals))
     assert "evaluation='direct'" in sol.message
+
+
+def test_modified_policy_iteration_reaches_the_value_iteration_fixed_point(monkeypatch):
+    # The repair and fallback value iterations run greedy sweeps followed by MPI_INNER sweeps
+    # of their policy: the same fixed point (both certified by the greedy residual <= tol),
+    # in fewer greedy sweeps.
+    p = manufactured(2)
+    grid = p.grid(21)
+    settings = hjb.GridSettings(method="value", progress=False)
+    plain = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, settings=settings)
+    original = solver._value_iteration
+    monkeypatch.setattr(solver, "_value_iteration",
+                        lambda *a, **k: original(*a, **{**k, "inner": solver.MPI_INNER}))
+    mpi = hjb.solve(p.f, p.g, grid, p.controls, discount=p.discount, settings=settings)
+    assert plain.converged and mpi.converged
+    assert mpi.iterations < 0.2 * plain.iterations
+    scale = np.abs(plain.values).max()
+    # both within tol * dt * max|V| of the fixed point, contracted by 1 - beta
+    bound = 2 * settings.tol * plain.dt * scale / (1 - np.exp(-p.discount * plain.dt))
+    assert np.abs(mpi.values - plain.values).max() <= bound
+
+
+def test_policy_sweeps_that_make_it_worse_give_way_to_plain_value_iteration(lifting_box):
+    # 9^3 nodes of the lifting box, sparse LU: cubic policy iteration wanders, the multilinear
+    # restart too, and the fallback's policy sweeps expand (beta P_pi with cubic weights).
+    model, grid, controls, discount = lifting_box
+    coarse = hjb.Grid.uniform(grid.lo, grid.hi, (9, 9, 9))
+    with pytest.warns(hjb.ConvergenceWarning, match="value iteration after policy iteration stopped"):
+        sol = hjb.solve(model.f, model.g, coarse, controls, discount=discount,
+                        settings=hjb.GridSettings(progress=False, evaluation="direct"))
+    assert "then plain value iteration as they stopped helping" in sol.message
+    assert np.all(np.isfinite(sol.values)) and np.abs(sol.values).max() < 1e6
