@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .container import check_choice, whole_number
-from .problem import Problem
+from .problem import ElementMass, Problem
 
 __all__ = ["FESpace", "BoundaryPart", "fem_problem", "DOMAINS", "ELEMENTS", "FE_BOUNDARIES", "SYMBOLS"]
 
@@ -412,6 +412,32 @@ class FESpace:
             raise ValueError(f"the lumped {self.element} mass has non-positive row sums; lump "
                              "only P1 masses (pass lumped=False)")
         return sp.csc_array(sp.diags(d))
+
+    def mass_elements(self) -> ElementMass:
+        """The mass matrix as its element sum ``M = sum_e |det J_e| P_e' M_ref P_e``.
+
+        ``M_ref`` is the reference simplex's mass matrix of the element (assembled by
+        scikit-fem on the one-element reference mesh, exact quadrature), ``|det J_e|`` the
+        affine map's Jacobian, ``P_e`` the element's free unknowns (``-1`` for removed
+        Dirichlet nodes). :func:`problems.problem.check_mass` proves M positive definite
+        from it without factorizing M (and checks that M equals this sum).
+
+        Returns
+        -------
+        problems.problem.ElementMass
+            ``dofs`` shape (E, k), ``weights`` shape (E,), ``reference`` shape (k, k).
+        """
+        import skfem
+        from skfem import BilinearForm
+
+        ref_mesh = type(self.mesh).init_refdom()
+        ref_basis = skfem.Basis(ref_mesh, self._element)
+        local = ref_basis.element_dofs[:, 0]
+        R = BilinearForm(lambda u, v, w: u * v).assemble(ref_basis).toarray()[np.ix_(local, local)]
+        index = np.full(self.basis.N, -1, dtype=np.int64)
+        index[self.free] = np.arange(self.n)
+        weights = np.abs(np.asarray(self.basis.mapping.detA, dtype=float)) / float(ref_basis.mapping.detA[0])
+        return ElementMass(dofs=index[self.basis.element_dofs.T], weights=weights, reference=R, n=self.n)
 
     def advection(self, velocity: tuple[float, ...]) -> sp.csc_array:
         """``int (b . grad phi_j) phi_i`` for a constant velocity ``b`` (``dim`` numbers), shape

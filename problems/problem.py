@@ -27,7 +27,7 @@ from .container import real_array
 from .parametric import Parameter, check_parameters, substitute
 
 __all__ = ["Problem", "ProblemFunctions", "LinearSystem", "LowRankSymmetric", "SPARSE_MIN_N",
-           "check_mass", "mass_diagonal", "mass_solver"]
+           "check_mass", "mass_diagonal", "mass_solver", "ElementMass", "MASS_CHECKS"]
 
 _Symbolic = (ca.SX, ca.MX)
 
@@ -533,7 +533,7 @@ class Problem:
         setattr_("parameters", check_parameters(self.parameters, type(self.state), self.state,
                                                 self.control))
         _check_mesh(self.mesh, n)
-        setattr_("mass", check_mass(self.mass, n))
+        setattr_("mass", check_mass(self.mass, n, mesh=self.mesh))
         setattr_("functions", self._compile())
 
     def _check_one_symbol_type(self) -> None:
@@ -952,17 +952,120 @@ def _check_mesh(mesh: Any, n: int) -> None:
                          "expressions were built on (or mesh=None)")
 
 
-def check_mass(mass: Any, n: int) -> Any:
+#: How :func:`check_mass` proves a mass matrix positive definite (``method=``). Each is a
+#: proof (in exact arithmetic, with the stated rounding margin); none is an estimate.
+MASS_CHECKS = {
+    "auto": "'cholesky' for dense M; for sparse M 'gershgorin' if it proves it, else "
+            "'elements' if n >= MASS_FACTOR_MAX_N and the mesh describes M, else 'cholesky'",
+    "cholesky": "a Cholesky factorization (dense) or a symmetric-mode sparse LU with all pivots "
+                "> 0 (sparse): proves M itself positive definite, but in 3-D its fill grows "
+                "like n^(4/3) (10^8 entries and 4 GB at n = 10^5)",
+    "gershgorin": "O(nnz): positive diagonal D and the Jacobi-scaled D^-1/2 M D^-1/2 strictly "
+                  "diagonally dominant (Gershgorin); proves diagonal and lumped masses, fails "
+                  "for consistent P1/P2 masses (their scaled rows sum to >= 1)",
+    "elements": "O(nnz): M equals (to a bounded difference) the assembly of positive weights "
+                "times one positive definite reference matrix over the mesh's elements "
+                "(``mesh.mass_elements()``, e.g. problems.fem.FESpace), every unknown in an "
+                "element; proves lambda_min(M) >= min weight x lambda_min(reference) - the "
+                "difference - rounding",
+}
+
+#: ``check_mass(method='auto')`` factorizes a sparse M below this n (and above it too if no
+#: cheaper proof applies); from here on it uses the mesh's element decomposition if there is one.
+MASS_FACTOR_MAX_N = 20_000
+
+
+@dataclass(frozen=True, eq=False)
+class ElementMass:
+    """A mass matrix as a sum of element matrices: ``M = sum_e weights[e] P_e' reference P_e``.
+
+    The form in which a finite-element assembly knows its mass matrix (affine elements: the
+    element mass is ``|det J_e|`` times the reference element's); :func:`check_mass` uses it
+    to prove M positive definite without factorizing it.
+
+    Parameters
+    ----------
+    dofs : ndarray of int, shape (E, k)
+        The unknowns (0..n-1) of each element's k local basis functions, ``-1`` for a local
+        function whose unknown is removed (a Dirichlet node).
+    weights : ndarray, shape (E,)
+        The element scalings (``|det J_e|``); finite.
+    reference : ndarray, shape (k, k)
+        The reference element's mass matrix (symmetric).
+    n : int
+        Number of unknowns.
+    """
+
+    dofs: np.ndarray
+    weights: np.ndarray
+    reference: np.ndarray
+    n: int
+
+    def __post_init__(self) -> None:
+        dofs = np.asarray(self.dofs)
+        ref = np.asarray(self.reference, dtype=float)
+        w = np.asarray(self.weights, dtype=float)
+        if dofs.ndim != 2 or not np.issubdtype(dofs.dtype, np.integer) or ref.shape != (dofs.shape[1],) * 2 \
+                or w.shape != (dofs.shape[0],):
+            raise ValueError(f"ElementMass needs integer dofs (E, k), weights (E,) and a reference (k, k); "
+                             f"got shapes {dofs.shape} ({dofs.dtype}), {w.shape}, {ref.shape}")
+        if dofs.size and (dofs.min() < -1 or dofs.max() >= self.n):
+            raise ValueError(f"ElementMass dofs must lie in -1..n-1 = {self.n - 1}, got "
+                             f"{dofs.min()}..{dofs.max()}")
+        for name, arr in (("dofs", dofs.astype(np.int64)), ("weights", w), ("reference", ref)):
+            arr = np.array(arr)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def assemble(self, *, absolute: bool = False) -> sp.csr_array:
+        """``sum_e w_e P_e' reference P_e`` (``|w_e| P_e' |reference| P_e`` if ``absolute``),
+        shape (n, n)."""
+        k = self.reference.shape[0]
+        ref, w = (np.abs(self.reference), np.abs(self.weights)) if absolute else (self.reference, self.weights)
+        rows = np.repeat(self.dofs, k, axis=1).reshape(-1)
+        cols = np.tile(self.dofs, (1, k)).reshape(-1)
+        vals = (w[:, None] * ref.reshape(1, -1)).reshape(-1)
+        keep = (rows >= 0) & (cols >= 0)
+        return sp.csr_array(sp.coo_array((vals[keep], (rows[keep], cols[keep])),
+                                         shape=(self.n, self.n)))
+
+
+def check_mass(mass: Any, n: int, *, mesh: Any = None, method: str = "auto") -> Any:
     """The mass matrix ``mass`` checked: None, or a finite symmetric positive definite
     matrix of shape (n, n), returned read-only (a ``csc_array`` if sparse, else an ndarray).
+
+    Shape, finiteness, symmetry (to ``1e-12 max |M|``) and, for sparse M, a positive diagonal
+    are always checked; positive definiteness is then proved by one of :data:`MASS_CHECKS`.
+    ``'auto'`` keeps the factorization where it is cheap (dense M, sparse n below
+    :data:`MASS_FACTOR_MAX_N`) and, for large sparse M, first tries the two O(nnz) proofs:
+    Gershgorin on the Jacobi-scaled M, then the mesh's element decomposition
+    (``mesh.mass_elements()`` returning an :class:`ElementMass`, as
+    :class:`problems.fem.FESpace` does). That proof is exact arithmetic plus explicit bounds:
+    ``lambda_min(M) >= min_e w_e lambda_min(reference) - |M - sum_e ...|_inf - rounding``,
+    where the difference is measured, so it holds for the M passed, not for the mesh's idea
+    of it. Not proved by it: anything about the conditioning beyond that lower bound. Where
+    no cheap proof applies, M is factorized whatever its size.
+
+    Parameters
+    ----------
+    mass : scipy.sparse matrix, ndarray or None
+    n : int
+    mesh : object, optional
+        The problem's mesh; its ``mass_elements()`` (if it has one) is used by ``'elements'``.
+    method : {'auto', 'cholesky', 'gershgorin', 'elements'}
+        See :data:`MASS_CHECKS`; anything but ``'auto'`` raises if its proof does not apply.
 
     Raises
     ------
     TypeError
         Not a matrix (a SciPy sparse matrix or an array of real numbers).
     ValueError
-        The wrong shape, non-finite entries, not symmetric, or not positive definite.
+        The wrong shape, non-finite entries, not symmetric, or not positive definite (or the
+        requested proof does not apply).
     """
+    from .container import check_choice
+
+    check_choice("method", method, MASS_CHECKS)
     if mass is None:
         return None
     if sp.issparse(mass):
@@ -989,7 +1092,37 @@ def check_mass(mass: Any, n: int) -> Any:
     if not asym <= 1e-12 * scale:
         raise ValueError(f"mass is not symmetric (max |M - M'| = {float(asym):.3g}, max |M| = "
                          f"{float(scale):.3g}); a mass matrix is symmetric positive definite")
-    if sp.issparse(M):
+    if not sp.issparse(M):
+        if method not in ("auto", "cholesky"):
+            raise ValueError(f"method={method!r} checks sparse mass matrices; a dense mass is "
+                             "checked by method='cholesky' (or 'auto')")
+        try:
+            np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            raise ValueError("mass is not positive definite (Cholesky failed); a mass matrix is "
+                             "symmetric positive definite") from None
+        M.setflags(write=False)
+        return M
+    d = M.diagonal()
+    if n and not d.min() > 0:
+        i = int(np.argmin(d))
+        raise ValueError(f"mass is not positive definite: its diagonal entry M[{i}, {i}] = {d[i]:.3g} "
+                         "is <= 0; a mass matrix is symmetric positive definite")
+    proved = False
+    if method in ("auto", "gershgorin"):
+        proved = _gershgorin_proves(M, d)
+        if method == "gershgorin" and not proved:
+            raise ValueError("mass: method='gershgorin' does not apply (the Jacobi-scaled mass is not "
+                             "strictly diagonally dominant, as for consistent finite-element masses); "
+                             "pass method='elements' with a mesh, or 'cholesky'")
+    if not proved and (method == "elements" or (method == "auto" and n >= MASS_FACTOR_MAX_N)):
+        elements = getattr(mesh, "mass_elements", None)
+        why = "the mesh has no mass_elements()" if elements is None else _elements_disprove(M, elements())
+        proved = why is None
+        if method == "elements" and not proved:
+            raise ValueError(f"mass: method='elements' does not apply ({why}); pass method='cholesky' "
+                             "(a factorization) or the mesh the mass was assembled on")
+    if not proved:
         try:
             lu = _spd_factor(M)
         except (RuntimeError, ValueError) as exc:
@@ -998,15 +1131,55 @@ def check_mass(mass: Any, n: int) -> Any:
         if lu is None:
             raise ValueError("mass is not positive definite (a pivot of its symmetric "
                              "factorization is <= 0); a mass matrix is symmetric positive definite")
-        M.data.setflags(write=False)
-    else:
-        try:
-            np.linalg.cholesky(M)
-        except np.linalg.LinAlgError:
-            raise ValueError("mass is not positive definite (Cholesky failed); a mass matrix is "
-                             "symmetric positive definite") from None
-        M.setflags(write=False)
+    M.data.setflags(write=False)
     return M
+
+
+_EPS = np.finfo(float).eps
+
+
+def _gershgorin_proves(M: sp.csc_array, d: np.ndarray) -> bool:
+    """True if ``D^-1/2 M D^-1/2`` (unit diagonal) has all off-diagonal row sums of
+    magnitudes below ``1`` by more than their rounding: then every eigenvalue is > 0."""
+    s = 1.0 / np.sqrt(d)
+    A = abs(M)
+    off = s * (A @ s) - 1.0  # row sums of |scaled M| minus the unit diagonal
+    width = np.diff(M.indptr).max(initial=1)
+    return bool(np.max(off, initial=-1.0) < 1.0 - 4 * width * _EPS)
+
+
+def _elements_disprove(M: sp.csc_array, em: Any) -> str | None:
+    """None if ``em`` (an :class:`ElementMass`) proves M positive definite, else why not.
+
+    ``x'Sx = sum_e w_e x_e' R x_e >= min w lambda_min(R) |x|^2`` for the exact element sum
+    ``S`` when every unknown is in an element (a principal submatrix of R, for removed
+    nodes, has lambda_min >= lambda_min(R)); then ``lambda_min(M) >= that - |M - S|_2``, and
+    ``|M - S|_2 <= |M - S|_inf`` (symmetric), with the rounding of the computed S bounded by
+    ``(c + 2) eps`` times its absolute assembly, c the most elements sharing an unknown.
+    """
+    if not isinstance(em, ElementMass) or em.n != M.shape[0]:
+        return f"mass_elements() returned {type(em).__name__}, not an ElementMass of n={M.shape[0]}"
+    R = em.reference
+    if np.abs(R - R.T).max(initial=0.0) > 1e-14 * np.abs(R).max(initial=0.0):
+        return "its reference matrix is not symmetric"
+    k = R.shape[0]
+    lam = float(np.linalg.eigvalsh(R)[0]) - 4 * k * _EPS * float(np.abs(R).sum(axis=1).max(initial=0.0))
+    if not lam > 0:
+        return f"its reference matrix is not positive definite (lambda_min {lam:.3g})"
+    w = em.weights
+    if w.size == 0 or not (np.all(np.isfinite(w)) and w.min() > 0):
+        return "an element weight is not positive (a degenerate element)"
+    counts = np.bincount(em.dofs[em.dofs >= 0], minlength=em.n)
+    if counts.min(initial=1) < 1:
+        return f"unknown {int(np.argmin(counts))} is in no element"
+    S = em.assemble()
+    diff = float(np.abs(M - S).sum(axis=1).max(initial=0.0))
+    rounding = (counts.max() + 2) * _EPS * float(em.assemble(absolute=True).sum(axis=1).max(initial=0.0))
+    bound = float(w.min()) * lam - diff - rounding
+    if not bound > 0:
+        return (f"the mass differs from the element sum by {diff:.3g} (inf-norm), more than its "
+                f"lower bound {float(w.min()) * lam:.3g}")
+    return None
 
 
 def _spd_factor(M: Any) -> Any:

@@ -23,6 +23,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 import pytest
 
 import hjb
@@ -626,6 +627,20 @@ CASES = [
         _fem_space(parts=(_part(region=lambda x, y: x < -0.99),)), nu=0.1, control_regions=("left",)),
         o.tmp / "callable_part.npz"), TypeError,
         r"cannot save the FESpace's boundary part 'left': its region is a callable; give it a box region"),
+    # -- the mass check (problems.check_mass): the proofs that do not factorize M
+    Bad("check_mass unknown method", lambda o: problems.check_mass(sp.identity(3), 3, method="lu"), ValueError,
+        r"method must be one of \['auto', 'cholesky', 'gershgorin', 'elements'\], got 'lu'"),
+    Bad("check_mass elements without a mesh", lambda o: problems.check_mass(
+        sp.csc_array(np.array([[2.0, 1.5], [1.5, 2.0]])), 2, method="elements"), ValueError,
+        r"method='elements' does not apply \(the mesh has no mass_elements\(\)\); pass method='cholesky'"),
+    Bad("check_mass sparse zero diagonal", lambda o: problems.check_mass(
+        sp.csc_array(np.array([[1.0, 0.0], [0.0, 0.0]])), 2), ValueError,
+        r"not positive definite: its diagonal entry M\[1, 1\] = 0 is <= 0"),
+    Bad("check_mass dense with gershgorin", lambda o: problems.check_mass(np.eye(2), 2, method="gershgorin"),
+        ValueError, r"method='gershgorin' checks sparse mass matrices; a dense mass is checked by method='cholesky'"),
+    Bad("ElementMass reference of the wrong size", lambda o: problems.problem.ElementMass(
+        dofs=np.zeros((2, 3), int), weights=np.ones(2), reference=np.eye(2), n=3), ValueError,
+        r"ElementMass needs integer dofs \(E, k\), weights \(E,\) and a reference \(k, k\)"),
     Bad("ReductionSettings hjb repeats a rank", lambda o: workbench.ReductionSettings(
         ranks=(1,), hjb=((1, workbench.GridHJB(9)), (1, workbench.GridHJB(11)))), ValueError,
         r"hjb names a rank twice: ranks \[1, 1\]"),

@@ -278,3 +278,77 @@ def test_cube_heat_problem_on_the_amg_lowrank_path():
     basis = reduction.riccati_basis(p, 4, solver="lowrank", lowrank=LowRankOptions(shifted="amg"))
     assert basis.info["lqr"].residual <= 1e-8
     assert basis.biorthogonality_error() <= 1e-12
+
+
+# -- the mass check without a factorization (problems.problem.check_mass) -------------------
+@pytest.mark.parametrize("kwargs", [dict(domain="square", refine=3), dict(domain="square", refine=2, element="P2"),
+                                    dict(domain="lshape", refine=3, boundary="neumann"),
+                                    dict(domain="cube", refine=1, element="P2", boundary="neumann"),
+                                    dict(domain="cube", refine=0, cells=5)])
+def test_element_certificate_proves_the_fem_mass(kwargs):
+    from problems.problem import check_mass
+
+    space = FESpace(**kwargs)
+    M = space.mass()
+    em = space.mass_elements()
+    assert abs(M - em.assemble()).max() <= 1e-14 * abs(M).max()  # M is the element sum
+    checked = check_mass(M, space.n, mesh=space, method="elements")
+    assert (checked != M).nnz == 0 and not checked.data.flags.writeable
+
+
+def test_element_certificate_refuses_an_indefinite_mass_with_a_clear_error():
+    from problems.problem import check_mass
+
+    space = FESpace("square", 3)
+    M = space.mass()
+    lam = sp.linalg.eigsh(M, k=1, sigma=0.0, return_eigenvectors=False)[0]
+    bad = sp.csc_array(M - 1.5 * lam * sp.identity(space.n))  # symmetric, diagonal > 0, indefinite
+    assert bad.diagonal().min() > 0
+    for method in ("elements", "gershgorin"):
+        with pytest.raises(ValueError, match=f"method='{method}' does not apply"):
+            check_mass(bad, space.n, mesh=space, method=method)
+    with pytest.raises(ValueError, match="not positive definite"):  # 'auto' falls back to the factorization
+        check_mass(bad, space.n, mesh=space)
+    near = sp.csc_array(M + 1e-3 * lam * sp.identity(space.n))  # within the bound: still proved
+    assert check_mass(near, space.n, mesh=space, method="elements") is not None
+    far = sp.csc_array(M + 10 * lam * sp.identity(space.n))  # positive definite, far from the element sum
+    with pytest.raises(ValueError, match="differs from the element sum"):
+        check_mass(far, space.n, mesh=space, method="elements")
+    assert check_mass(far, space.n, mesh=space) is not None
+
+
+def test_gershgorin_proves_the_lumped_mass_but_not_the_consistent_one():
+    from problems.problem import check_mass
+
+    space = FESpace("cube", 2)
+    assert check_mass(space.mass(lumped=True), space.n, method="gershgorin") is not None
+    with pytest.raises(ValueError, match="not strictly diagonally dominant"):
+        check_mass(space.mass(), space.n, method="gershgorin")
+
+
+def test_large_fem_problem_never_factors_its_mass(monkeypatch):
+    import scipy.sparse.linalg as spla
+
+    import problems.problem as pp
+
+    monkeypatch.setattr(pp, "MASS_FACTOR_MAX_N", 0)  # as if this n were large
+    space = FESpace("cube", 0, cells=8)
+    calls = []
+    real_splu = spla.splu
+
+    def spy(A, *args, **kw):
+        calls.append(A.shape)
+        return real_splu(A, *args, **kw)
+
+    def refuse(M):
+        raise AssertionError("the mass matrix was factorized")
+
+    monkeypatch.setattr(pp, "_spd_factor", refuse)
+    p = fem_problem(space, nu=0.1, reaction=lambda w: 0.2 * w,
+                    control_regions=(((0.2, 0.5),) * 3,), output_region=((0.5, 0.8),) * 3)
+    M = p.mass
+    monkeypatch.setattr(spla, "splu", lambda A, *a, **k: spy(A, *a, **k) if abs(sp.csc_array(A) - M).max() > 0
+                        else refuse(A))
+    dataclasses.replace(p, name="again")  # the check runs again, still without a factorization
+    basis = reduction.riccati_basis(p, 4, solver="lowrank")
+    assert basis.biorthogonality_error() <= 1e-12
