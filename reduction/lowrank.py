@@ -54,6 +54,20 @@ def _quiet(progress: bool):
         yield
 
 
+@contextlib.contextmanager
+def _one_blas_thread(active: bool = True):
+    """One BLAS thread (threadpoolctl) while ``active``: the BLAS calls of AMG-CG and of
+    ARPACK are level 1-2 on n-vectors, which a threaded BLAS on busy cores only spins on
+    (the cube row of benchmarks/README.md's bench_fem.py section: 4x the CPU time)."""
+    if not active:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 def _real(Z: np.ndarray) -> np.ndarray:
     if np.iscomplexobj(Z):
         if np.abs(Z.imag).max(initial=0.0) > 1e-12 * max(np.abs(Z).max(initial=0.0), 1e-300):
@@ -266,7 +280,7 @@ def solve_lyapunov_lr(
     eq = LyapunovEquation.from_matrices(A, E, F.T if trans else F, trans=trans)
     solver = ADILyapunovSolver(adi_tol=opt.tol, adi_maxiter=opt.maxiter,
                                shifted_system_solver=_shifted_solver(opt))
-    with _quiet(opt.progress):
+    with _quiet(opt.progress), _one_blas_thread(opt.shifted == "amg"):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
     res, rhs, floor = lyapunov_residuals(A, Z, F, trans=trans, E=E)
@@ -318,7 +332,7 @@ def solve_care_lr(
     eq = RiccatiEquation.from_matrices(A, E, B, Cq, R=R, trans=True)
     solver = RADIRiccatiSolver(radi_tol=opt.tol, radi_maxiter=opt.maxiter,
                                shifted_system_solver=_shifted_solver(opt))
-    with _quiet(opt.progress):
+    with _quiet(opt.progress), _one_blas_thread(opt.shifted == "amg"):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
     res, rhs, floor = riccati_residuals(A, B, Cq, R, Z, E=E)
@@ -353,17 +367,23 @@ def eigenvalues_near(
     an eigenvalue); with an update, ``sigma`` is moved by ``1e-6 (1 + |sigma|)``.
 
     With ``options.shifted == 'amg'`` the pencil's ``A - sigma E`` is solved by AMG-CG where
-    it is symmetric definite (e.g. a stable symmetric ``A``), else by the LU.
+    it is symmetric definite (e.g. a stable symmetric ``A``), else by the LU. Runs with one
+    BLAS thread (ARPACK's and CG's BLAS calls are on n-vectors).
 
     Returns
     -------
     ndarray, shape (k,) or fewer
         Complex eigenvalues (the ones ARPACK converged).
     """
-    A = as_sparse(A)
+    with _one_blas_thread():
+        return _eigenvalues_near(as_sparse(A), sigma, k=k, U=U, V=V,
+                                 E=None if E is None else as_sparse(E), options=options)
+
+
+def _eigenvalues_near(A, sigma: float, *, k: int, U, V, E, options) -> np.ndarray:
     n = A.shape[0]
     if E is not None:
-        return _pencil_eigenvalues_near(A, as_sparse(E), sigma, k=k, U=U, V=V, options=options)
+        return _pencil_eigenvalues_near(A, E, sigma, k=k, U=U, V=V, options=options)
     try:
         lu = spla.splu(sp.csc_matrix(A - sigma * sp.identity(n, format="csc")))
     except RuntimeError:  # A - sigma I exactly singular: sigma is an eigenvalue of A
