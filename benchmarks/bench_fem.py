@@ -3,8 +3,10 @@
 Rows (one table):
 
 * ``eig-order``: P1 (and P2) Dirichlet Laplacian eigenvalues on the unit square against
-  ``pi^2 (j^2 + k^2)``, the fitted slope of log error over log h for refine 2..5
-  (target: P1 order 2);
+  ``pi^2 (j^2 + k^2)``: P1 the fitted slope of log error over log h for refine 2..5 (target
+  order 2); P2 (refine 1..6) the last local slope and its extrapolation to h -> 0 (the
+  ``h^6`` term of the error makes the local slopes approach 4 from below, the shortfall
+  quartering per halving of h, which the row checks; target order 4);
 * ``fem-vs-fd``: the same 2-D heat problem (nu = 0.05, Gaussian actuator and output weight,
   so both discretizations are second order) by P1 elements and by the 5-point stencil on the
   same nodes: the LQR value ``x'Px`` of the bump and the LQR closed-loop cost (T = 3,
@@ -24,7 +26,9 @@ Rows (one table):
   sum against the side's length, and the generalized ARE residual of a boundary-controlled
   heat problem (Robin, a Neumann control side, a Dirichlet side; target <= 1e-8);
 * ``cube-order``: P1 (P2) Dirichlet eigenvalues on the cube against ``pi^2 (i^2 + j^2 + k^2)``
-  (refine 2..4, nominal h = 2^-refine; target order 2);
+  (P1: refine 2..4, nominal h = 2^-refine, target order 2; P2: the tensor cubes with 3, 6, 12
+  cells per side, the last local slope and its h -> 0 extrapolation as for the square, target
+  order 4);
 * ``file-mesh``: a mesh written by meshio (gmsh 2.2) and read by ``FESpace.from_file``
   against the generator's (eigenvalues equal to rounding);
 * ``cube-3d`` (not with ``--quick``): a 3-D P1 heat problem on the tensor cube
@@ -62,21 +66,50 @@ def _row(rows, name, value, target, met, note=""):
     print(f"  {name}: {value} (target {target}: {rows[-1][3]}) {note}", flush=True)
 
 
+def _local_slopes(h, err) -> np.ndarray:
+    """Slopes of log error over log h between consecutive levels, shape (levels - 1, k)."""
+    return np.diff(np.log(err), axis=0) / np.diff(np.log(h))[:, None]
+
+
+def _asymptotic_order(h, err) -> tuple[np.ndarray, np.ndarray]:
+    """The last local slope and the order extrapolated to h -> 0, each shape (k,).
+
+    The local slopes of a pre-asymptotic error approach the order geometrically when the
+    levels' h are geometric (as do the midpoints of consecutive pairs); Aitken's delta^2 of
+    the last three slopes, ``s3 - (s3 - s2)^2 / ((s3 - s2) - (s2 - s1))``, estimates their
+    limit without assuming the order or the next term of the error.
+    """
+    s = _local_slopes(h, err)
+    s1, s2, s3 = s[-3], s[-2], s[-1]
+    d1, d2 = s2 - s1, s3 - s2
+    return s3, s3 - d2**2 / (d2 - d1)
+
+
+def _fmt(values) -> str:
+    return ", ".join(f"{v:.3f}" for v in values)
+
+
 def eigen_order(rows) -> None:
     from problems.fem import FESpace
 
     exact = np.pi**2 * np.array([2.0, 5.0, 5.0, 8.0])
-    for element, refines in (("P1", (2, 3, 4, 5)), ("P2", (1, 2, 3, 4))):
+    for element, refines in (("P1", (2, 3, 4, 5)), ("P2", (1, 2, 3, 4, 5, 6))):
         h, err = [], []
         for r in refines:
             space = FESpace("square", r, element=element)
             h.append(space.h)
             err.append(np.abs(space.dirichlet_eigenvalues(4) - exact) / exact)
         err = np.array(err)
-        slopes = [np.polyfit(np.log(h), np.log(err[:, j]), 1)[0] for j in range(4)]
-        target = 2.0 if element == "P1" else 4.0
-        _row(rows, f"eig-order {element}", f"slopes {', '.join(f'{s:.3f}' for s in slopes)}",
-             f"{target:g}", min(slopes) >= target - 0.1, f"last n = {space.n}")
+        if element == "P1":
+            slopes = [np.polyfit(np.log(h), np.log(err[:, j]), 1)[0] for j in range(4)]
+            _row(rows, f"eig-order {element}", f"slopes {_fmt(slopes)}", "2",
+                 min(slopes) >= 1.9, f"last n = {space.n}")
+            continue
+        coarse = [np.polyfit(np.log(h[:4]), np.log(err[:4, j]), 1)[0] for j in range(4)]
+        last, extrapolated = _asymptotic_order(h, err)
+        _row(rows, f"eig-order {element}", f"local {_fmt(last)}; h->0 {_fmt(extrapolated)}", "4",
+             min(extrapolated) >= 3.9, f"last n = {space.n}, error {err[-1].max():.1e}; "
+             f"refine 1-4 fit {_fmt(coarse)}")
 
 
 def fem_vs_fd(rows) -> None:
@@ -233,14 +266,30 @@ def cube_order(rows) -> None:
 
     exact = np.pi**2 * np.array([3.0, 6.0, 6.0, 6.0])
     h = 2.0 ** -np.arange(2, 5)
-    for element, refines in (("P1", (2, 3, 4)), ("P2", (1, 2, 3))):
-        spaces = [FESpace("cube", r, element=element) for r in refines]
-        err = np.array([np.abs(s.eigenvalues(4) - exact) / exact for s in spaces])
-        slopes = [np.polyfit(np.log(h[:len(refines)]), np.log(err[:, j]), 1)[0] for j in range(4)]
-        target = 2.0 if element == "P1" else 4.0
-        _row(rows, f"cube-order {element}", f"slopes {', '.join(f'{s:.3f}' for s in slopes)}",
-             f"{target:g}", min(slopes) >= target - 0.1,
-             f"last n = {spaces[-1].n}, error {err[-1].max():.1e}")
+    spaces = [FESpace("cube", r) for r in (2, 3, 4)]
+    err = np.array([np.abs(s.eigenvalues(4) - exact) / exact for s in spaces])
+    slopes = [np.polyfit(np.log(h), np.log(err[:, j]), 1)[0] for j in range(4)]
+    _row(rows, "cube-order P1", f"slopes {_fmt(slopes)}", "2", min(slopes) >= 1.9,
+         f"last n = {spaces[-1].n}, error {err[-1].max():.1e}")
+    # P2 on the tensor cubes (h = sqrt(3)/cells exactly halves; the red-refined 5-tetrahedron
+    # cube's longest edge alternates, which blurs the pairing of error and h)
+    cells = (4, 6, 8, 12, 16)  # pair midpoints sqrt(c_i c_i+1) geometric (ratio sqrt 2)
+    spaces = [FESpace("cube", 0, cells=c, element="P2") for c in cells]
+    err = np.array([np.abs(s.dirichlet_eigenvalues(4) - exact) / exact for s in spaces])
+    last, extrapolated = _asymptotic_order(np.sqrt(3.0) / np.array(cells), err)
+    _row(rows, "cube-order P2", f"local {_fmt(last)}; h->0 {_fmt(extrapolated)}", "4",
+         min(extrapolated) >= 3.9, f"cells {cells}, last n = {spaces[-1].n}, error "
+         f"{err[-1].max():.1e}")
+    # quadrature: P2 reproduces quadratics, so y'My = int q^2 and y'Ky = int |grad q|^2 exactly
+    q = lambda x, y, z: x * (1 - x) + y * z  # noqa: E731
+    space = FESpace("cube", 2, element="P2", boundary="neumann")
+    yq = space.interpolate(q)
+    mass_exact = 1 / 30 + 1 / 12 + 1 / 9  # int q^2 over the unit cube
+    stiff_exact = 1.0  # int (1 - 2x)^2 + z^2 + y^2
+    dm = abs(yq @ space.mass() @ yq - mass_exact) / mass_exact
+    dk = abs(yq @ space.stiffness() @ yq - stiff_exact) / stiff_exact
+    _row(rows, "p2-quadrature cube", f"y'My {dm:.1e}, y'Ky {dk:.1e}", "<= 1e-12", max(dm, dk) <= 1e-12,
+         "degree-4 integrands exact: no quadrature defect behind the P2 slopes")
 
 
 def file_mesh(rows) -> None:

@@ -352,3 +352,25 @@ def test_large_fem_problem_never_factors_its_mass(monkeypatch):
     dataclasses.replace(p, name="again")  # the check runs again, still without a factorization
     basis = reduction.riccati_basis(p, 4, solver="lowrank")
     assert basis.biorthogonality_error() <= 1e-12
+
+
+@pytest.mark.parametrize("domain, q, mass_exact, stiff_exact", [
+    ("square", lambda x, y: x * (1 - x) + x * y, 1 / 30 + 1 / 12 + 1 / 9, 1.0),
+    ("cube", lambda x, y, z: x * (1 - x) + y * z, 1 / 30 + 1 / 12 + 1 / 9, 1.0),
+])
+def test_p2_matrices_integrate_quadratics_exactly(domain, q, mass_exact, stiff_exact):
+    # P2 reproduces a quadratic q, so y'My = int q^2 and y'Ky = int |grad q|^2 (degree 4 and 2)
+    # exactly: the quadrature is not what keeps the P2 eigenvalue slopes below 4 on coarse meshes
+    space = FESpace(domain, 2, element="P2", boundary="neumann")
+    y = space.interpolate(q)
+    assert abs(y @ space.mass() @ y - mass_exact) <= 1e-14
+    assert abs(y @ space.stiffness() @ y - stiff_exact) <= 1e-13
+
+
+def test_p2_eigenvalue_slopes_approach_four_from_below():
+    exact = np.pi**2 * np.array([2.0, 5.0, 5.0, 8.0])
+    spaces = [FESpace("square", r, element="P2") for r in (2, 3, 4, 5)]
+    err = np.array([np.abs(s.dirichlet_eigenvalues(4) - exact) / exact for s in spaces])
+    slopes = np.diff(np.log(err), axis=0) / np.diff(np.log([s.h for s in spaces]))[:, None]
+    assert np.all(np.diff(slopes, axis=0) > 0)  # pre-asymptotic: rising with every refinement
+    assert np.all((slopes[-1] >= 3.95) & (slopes[-1] <= 4.05))
