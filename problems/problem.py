@@ -958,8 +958,8 @@ MASS_CHECKS = {
     "auto": "'cholesky' for dense M; for sparse M 'gershgorin' if it proves it, else "
             "'elements' if n >= MASS_FACTOR_MAX_N and the mesh describes M, else 'cholesky'",
     "cholesky": "a Cholesky factorization (dense) or a symmetric-mode sparse LU with all pivots "
-                "> 0 (sparse): proves M itself positive definite, but in 3-D its fill grows "
-                "like n^(4/3) (10^8 entries and 4 GB at n = 10^5)",
+                "> 0 (sparse): proves M itself positive definite, but in 3-D its fill and "
+                "memory grow faster than n (benchmarks/README.md, bench_fem.py)",
     "gershgorin": "O(nnz): positive diagonal D and the Jacobi-scaled D^-1/2 M D^-1/2 strictly "
                   "diagonally dominant (Gershgorin); proves diagonal and lumped masses, fails "
                   "for consistent P1/P2 masses (their scaled rows sum to >= 1)",
@@ -1043,8 +1043,12 @@ def check_mass(mass: Any, n: int, *, mesh: Any = None, method: str = "auto") -> 
     :class:`problems.fem.FESpace` does). That proof is exact arithmetic plus explicit bounds:
     ``lambda_min(M) >= min_e w_e lambda_min(reference) - |M - sum_e ...|_inf - rounding``,
     where the difference is measured, so it holds for the M passed, not for the mesh's idea
-    of it. Not proved by it: anything about the conditioning beyond that lower bound. Where
-    no cheap proof applies, M is factorized whatever its size.
+    of it. What each proof shows is ``x'Mx > 0`` for every ``x != 0`` (M's symmetric part,
+    the inner product the reductions use); the O(nnz) proofs are rigorous for the stored
+    floating-point numbers up to the rounding of LAPACK's eigenvalue of the small reference
+    matrix, covered by a margin ``4 k eps |R|``. Not proved: any bound on M's condition
+    number (the element proof gives only a lower eigenvalue bound). Where no cheap proof
+    applies, M is factorized whatever its size.
 
     Parameters
     ----------
@@ -1143,7 +1147,9 @@ def _gershgorin_proves(M: sp.csc_array, d: np.ndarray) -> bool:
     magnitudes below ``1`` by more than their rounding: then every eigenvalue is > 0."""
     s = 1.0 / np.sqrt(d)
     A = abs(M)
-    off = s * (A @ s) - 1.0  # row sums of |scaled M| minus the unit diagonal
+    # row and column sums of |scaled M| minus the unit diagonal: their mean bounds the rows
+    # of the symmetric part, so the larger of the two does too
+    off = np.maximum(s * (A @ s), s * (A.T @ s)) - 1.0
     width = np.diff(M.indptr).max(initial=1)
     return bool(np.max(off, initial=-1.0) < 1.0 - 4 * width * _EPS)
 
@@ -1153,9 +1159,9 @@ def _elements_disprove(M: sp.csc_array, em: Any) -> str | None:
 
     ``x'Sx = sum_e w_e x_e' R x_e >= min w lambda_min(R) |x|^2`` for the exact element sum
     ``S`` when every unknown is in an element (a principal submatrix of R, for removed
-    nodes, has lambda_min >= lambda_min(R)); then ``lambda_min(M) >= that - |M - S|_2``, and
-    ``|M - S|_2 <= |M - S|_inf`` (symmetric), with the rounding of the computed S bounded by
-    ``(c + 2) eps`` times its absolute assembly, c the most elements sharing an unknown.
+    nodes, has lambda_min >= lambda_min(R)); then ``x'Mx >= (that - |M - S|_2) |x|^2``, and
+    ``|M - S|_2 <= max(|M - S|_1, |M - S|_inf)``, with the rounding of the computed S bounded
+    by ``(c + 2) eps`` times its absolute assembly, c the most elements sharing an unknown.
     """
     if not isinstance(em, ElementMass) or em.n != M.shape[0]:
         return f"mass_elements() returned {type(em).__name__}, not an ElementMass of n={M.shape[0]}"
@@ -1173,11 +1179,12 @@ def _elements_disprove(M: sp.csc_array, em: Any) -> str | None:
     if counts.min(initial=1) < 1:
         return f"unknown {int(np.argmin(counts))} is in no element"
     S = em.assemble()
-    diff = float(np.abs(M - S).sum(axis=1).max(initial=0.0))
+    D = np.abs(M - S)
+    diff = float(max(D.sum(axis=0).max(initial=0.0), D.sum(axis=1).max(initial=0.0)))
     rounding = (counts.max() + 2) * _EPS * float(em.assemble(absolute=True).sum(axis=1).max(initial=0.0))
     bound = float(w.min()) * lam - diff - rounding
     if not bound > 0:
-        return (f"the mass differs from the element sum by {diff:.3g} (inf-norm), more than its "
+        return (f"the mass differs from the element sum by {diff:.3g} (1- or inf-norm), more than its "
                 f"lower bound {float(w.min()) * lam:.3g}")
     return None
 
