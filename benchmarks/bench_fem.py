@@ -319,6 +319,7 @@ def _cube_child(cells: int, shifted: str) -> None:
 
     import reduction
     from problems.fem import FESpace, fem_problem
+    from problems.problem import check_mass
     from reduction.solvers import LowRankOptions
 
     box = lambda lo, hi: ((lo, hi),) * 3  # noqa: E731
@@ -327,11 +328,15 @@ def _cube_child(cells: int, shifted: str) -> None:
                     control_regions=(box(0.2, 0.5),), output_region=box(0.5, 0.8))
     p.linearize(sparse=True)
     build = (time.perf_counter() - t0, time.process_time() - c0)
+    c0 = time.process_time()
+    check_mass(p.mass, p.n, mesh=p.mesh)  # once more, alone: its share of the build
+    check = time.process_time() - c0
     t0, c0 = time.perf_counter(), time.process_time()
     basis = reduction.riccati_basis(p, 4, solver="lowrank", lowrank=LowRankOptions(shifted=shifted))
     ricc = (time.perf_counter() - t0, time.process_time() - c0)
     sol = basis.info["lowrank"]
     print(json.dumps({"n": p.n, "build": build, "riccati": ricc, "residual": sol.residual,
+                      "rhs_residual": sol.rhs_residual, "radi_wall": sol.seconds, "check_cpu": check,
                       "rank": sol.rank, "wmv": basis.biorthogonality_error(),
                       "gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}))
 
@@ -345,8 +350,9 @@ def cube_3d(rows) -> None:
         big = r["n"] >= 50_000
         _row(rows, f"cube-3d riccati_basis l=4 n={r['n']} {shifted}", f"{tw:.1f} s (CPU {tc:.1f} s)",
              f"<= {TARGET_CUBE_S:g} s" if big else "-", (tw <= TARGET_CUBE_S) if big else True,
-             f"build+linearize {bw:.1f} s (CPU {bc:.1f} s); residual {r['residual']:.1e}, rank "
-             f"{r['rank']}, W'MV err {r['wmv']:.1e}")
+             f"build+linearize {bw:.1f} s (CPU {bc:.1f} s, mass check {r.get('check_cpu', 0):.1f}); "
+             f"RADI {r.get('radi_wall', 0):.1f} s; residual {r['residual']:.1e} (rhs-relative "
+             f"{r.get('rhs_residual', 0):.1e}), rank {r['rank']}, W'MV err {r['wmv']:.1e}")
         _row(rows, f"cube-3d peak memory n={r['n']} {shifted}", f"{r['gb']:.2f} GB",
              f"<= {TARGET_CUBE_GB:g} GB", r["gb"] <= TARGET_CUBE_GB)
 
