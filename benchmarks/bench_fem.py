@@ -4,9 +4,9 @@ Rows (one table):
 
 * ``eig-order``: P1 (and P2) Dirichlet Laplacian eigenvalues on the unit square against
   ``pi^2 (j^2 + k^2)``: P1 the fitted slope of log error over log h for refine 2..5 (target
-  order 2); P2 (refine 1..6) the last local slope and its extrapolation to h -> 0 (the
-  ``h^6`` term of the error makes the local slopes approach 4 from below, the shortfall
-  quartering per halving of h, which the row checks; target order 4);
+  order 2); P2 (refine 1..6) the last local slope and its extrapolation to h -> 0 by Aitken's
+  delta^2 of the last three local slopes (they approach 4 from below on coarse meshes;
+  target order 4);
 * ``fem-vs-fd``: the same 2-D heat problem (nu = 0.05, Gaussian actuator and output weight,
   so both discretizations are second order) by P1 elements and by the 5-point stencil on the
   same nodes: the LQR value ``x'Px`` of the bump and the LQR closed-loop cost (T = 3,
@@ -26,9 +26,10 @@ Rows (one table):
   sum against the side's length, and the generalized ARE residual of a boundary-controlled
   heat problem (Robin, a Neumann control side, a Dirichlet side; target <= 1e-8);
 * ``cube-order``: P1 (P2) Dirichlet eigenvalues on the cube against ``pi^2 (i^2 + j^2 + k^2)``
-  (P1: refine 2..4, nominal h = 2^-refine, target order 2; P2: the tensor cubes with 3, 6, 12
-  cells per side, the last local slope and its h -> 0 extrapolation as for the square, target
-  order 4);
+  (P1: refine 2..4, nominal h = 2^-refine, target order 2; P2: the tensor cubes with 4, 6, 8,
+  12, 16 cells per side, the last local slope and its h -> 0 extrapolation as for the square,
+  target order 4); ``p2-quadrature``: the P2 mass and stiffness of an interpolated quadratic
+  against its exact integrals (exact quadrature, target <= 1e-12);
 * ``file-mesh``: a mesh written by meshio (gmsh 2.2) and read by ``FESpace.from_file``
   against the generator's (eigenvalues equal to rounding);
 * ``cube-3d`` (not with ``--quick``): a 3-D P1 heat problem on the tensor cube
