@@ -352,6 +352,7 @@ def test_large_fem_problem_never_factors_its_mass(monkeypatch):
     dataclasses.replace(p, name="again")  # the check runs again, still without a factorization
     basis = reduction.riccati_basis(p, 4, solver="lowrank")
     assert basis.biorthogonality_error() <= 1e-12
+    assert calls  # the spy was in place: shifted matrices were factorized, M itself never
 
 
 @pytest.mark.parametrize("domain, q, mass_exact, stiff_exact", [
