@@ -278,3 +278,100 @@ def test_cube_heat_problem_on_the_amg_lowrank_path():
     basis = reduction.riccati_basis(p, 4, solver="lowrank", lowrank=LowRankOptions(shifted="amg"))
     assert basis.info["lqr"].residual <= 1e-8
     assert basis.biorthogonality_error() <= 1e-12
+
+
+# -- the mass check without a factorization (problems.problem.check_mass) -------------------
+@pytest.mark.parametrize("kwargs", [dict(domain="square", refine=3), dict(domain="square", refine=2, element="P2"),
+                                    dict(domain="lshape", refine=3, boundary="neumann"),
+                                    dict(domain="cube", refine=1, element="P2", boundary="neumann"),
+                                    dict(domain="cube", refine=0, cells=5)])
+def test_element_certificate_proves_the_fem_mass(kwargs):
+    from problems.problem import check_mass
+
+    space = FESpace(**kwargs)
+    M = space.mass()
+    em = space.mass_elements()
+    assert abs(M - em.assemble()).max() <= 1e-14 * abs(M).max()  # M is the element sum
+    checked = check_mass(M, space.n, mesh=space, method="elements")
+    assert (checked != M).nnz == 0 and not checked.data.flags.writeable
+
+
+def test_element_certificate_refuses_an_indefinite_mass_with_a_clear_error():
+    from problems.problem import check_mass
+
+    space = FESpace("square", 3)
+    M = space.mass()
+    lam = sp.linalg.eigsh(M, k=1, sigma=0.0, return_eigenvectors=False)[0]
+    bad = sp.csc_array(M - 1.5 * lam * sp.identity(space.n))  # symmetric, diagonal > 0, indefinite
+    assert bad.diagonal().min() > 0
+    for method in ("elements", "gershgorin"):
+        with pytest.raises(ValueError, match=f"method='{method}' does not apply"):
+            check_mass(bad, space.n, mesh=space, method=method)
+    with pytest.raises(ValueError, match="not positive definite"):  # 'auto' falls back to the factorization
+        check_mass(bad, space.n, mesh=space)
+    near = sp.csc_array(M + 1e-3 * lam * sp.identity(space.n))  # within the bound: still proved
+    assert check_mass(near, space.n, mesh=space, method="elements") is not None
+    far = sp.csc_array(M + 10 * lam * sp.identity(space.n))  # positive definite, far from the element sum
+    with pytest.raises(ValueError, match="differs from the element sum"):
+        check_mass(far, space.n, mesh=space, method="elements")
+    assert check_mass(far, space.n, mesh=space) is not None
+
+
+def test_gershgorin_proves_the_lumped_mass_but_not_the_consistent_one():
+    from problems.problem import check_mass
+
+    space = FESpace("cube", 2)
+    assert check_mass(space.mass(lumped=True), space.n, method="gershgorin") is not None
+    with pytest.raises(ValueError, match="not strictly diagonally dominant"):
+        check_mass(space.mass(), space.n, method="gershgorin")
+
+
+def test_large_fem_problem_never_factors_its_mass(monkeypatch):
+    import scipy.sparse.linalg as spla
+
+    import problems.problem as pp
+
+    monkeypatch.setattr(pp, "MASS_FACTOR_MAX_N", 0)  # as if this n were large
+    space = FESpace("cube", 0, cells=8)
+    calls = []
+    real_splu = spla.splu
+
+    def spy(A, *args, **kw):
+        calls.append(A.shape)
+        return real_splu(A, *args, **kw)
+
+    def refuse(M):
+        raise AssertionError("the mass matrix was factorized")
+
+    monkeypatch.setattr(pp, "_spd_factor", refuse)
+    p = fem_problem(space, nu=0.1, reaction=lambda w: 0.2 * w,
+                    control_regions=(((0.2, 0.5),) * 3,), output_region=((0.5, 0.8),) * 3)
+    M = p.mass
+    monkeypatch.setattr(spla, "splu", lambda A, *a, **k: spy(A, *a, **k) if abs(sp.csc_array(A) - M).max() > 0
+                        else refuse(A))
+    dataclasses.replace(p, name="again")  # the check runs again, still without a factorization
+    basis = reduction.riccati_basis(p, 4, solver="lowrank")
+    assert basis.biorthogonality_error() <= 1e-12
+    assert calls  # the spy was in place: shifted matrices were factorized, M itself never
+
+
+@pytest.mark.parametrize("domain, q, mass_exact, stiff_exact", [
+    ("square", lambda x, y: x * (1 - x) + x * y, 1 / 30 + 1 / 12 + 1 / 9, 1.0),
+    ("cube", lambda x, y, z: x * (1 - x) + y * z, 1 / 30 + 1 / 12 + 1 / 9, 1.0),
+])
+def test_p2_matrices_integrate_quadratics_exactly(domain, q, mass_exact, stiff_exact):
+    # P2 reproduces a quadratic q, so y'My = int q^2 and y'Ky = int |grad q|^2 (degree 4 and 2)
+    # exactly: the quadrature is not what keeps the P2 eigenvalue slopes below 4 on coarse meshes
+    space = FESpace(domain, 2, element="P2", boundary="neumann")
+    y = space.interpolate(q)
+    assert abs(y @ space.mass() @ y - mass_exact) <= 1e-14
+    assert abs(y @ space.stiffness() @ y - stiff_exact) <= 1e-13
+
+
+def test_p2_eigenvalue_slopes_approach_four_from_below():
+    exact = np.pi**2 * np.array([2.0, 5.0, 5.0, 8.0])
+    spaces = [FESpace("square", r, element="P2") for r in (2, 3, 4, 5)]
+    err = np.array([np.abs(s.dirichlet_eigenvalues(4) - exact) / exact for s in spaces])
+    slopes = np.diff(np.log(err), axis=0) / np.diff(np.log([s.h for s in spaces]))[:, None]
+    assert np.all(np.diff(slopes, axis=0) > 0)  # pre-asymptotic: rising with every refinement
+    assert np.all((slopes[-1] >= 3.95) & (slopes[-1] <= 4.05))
