@@ -19,7 +19,8 @@ Rows (one table):
   ``reaction_diffusion_2d(n=100)`` (n = 10^4, identity mass) for the same two steps, and
   pyMOR's direct ``RiccatiEquation.from_matrices(A, E, B, C, R, trans=True).solve_lr()`` on
   the same matrices for the Riccati solve (our call's overhead ratio); one LQR closed loop
-  (T = 3, hold 0.05, target <= 30 s).
+  (T = 3, hold 0.05, target <= 30 s); the open-loop optimum by single shooting from the LQR
+  closed loop (T = 3, 60 intervals, target <= 5 min), its objective beside the LQR loop's.
 
 * ``robin-order`` / ``boundary-control``: P1 Robin (``alpha = 1``) eigenvalues on the square
   against the separable tan-equation roots (target: order 2); the boundary control vector's
@@ -58,6 +59,7 @@ import numpy as np
 TARGET_BUILD_S = 5.0
 TARGET_RICCATI_S = 10.0
 TARGET_LOOP_S = 30.0
+TARGET_OPEN_LOOP_S = 300.0
 TARGET_CUBE_S = 120.0
 TARGET_CUBE_GB = 4.0
 
@@ -226,6 +228,17 @@ def large(rows) -> None:
     t_loop = time.perf_counter() - t0
     _row(rows, f"lshape LQR closed loop T=3 n={p.n}", f"{t_loop:.2f} s", f"<= {TARGET_LOOP_S:g} s",
          t_loop <= TARGET_LOOP_S, f"cost {tr.cost:.4g}")
+    import workbench
+    from workbench.openloop import OpenLoopSettings
+
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    ol = workbench.open_loop_optimum(p, p.initial_states["bump"], 3.0, intervals=60, dt=0.05,
+                                     settings=OpenLoopSettings(formulation="shooting", starts=("lqr",)))
+    t_ol, c_ol = time.perf_counter() - t0, time.process_time() - c0
+    _row(rows, f"lshape open loop (shooting) T=3 n={p.n}", f"{t_ol:.1f} s (CPU {c_ol:.1f} s)",
+         f"<= {TARGET_OPEN_LOOP_S:g} s", t_ol <= TARGET_OPEN_LOOP_S,
+         f"objective {ol.cost:.6g} against the LQR loop's {tr.cost:.6g} ({ol.message[:60]})")
 
 
 def robin_and_boundary_control(rows) -> None:

@@ -753,8 +753,9 @@ def solve(
         solver = evaluation if evaluation != "auto" else (
             "direct" if _direct(N, grid.ndim, interp.stencil_size) else "krylov")
         start_policy, nested = None, False
+        coarse_first = _uses_coarse(settings, grid)
         try:
-            if _uses_coarse(settings, grid):
+            if coarse_first:
                 start_policy, V0, start = _coarse_start(stage, settings, eq, budget, report)
                 nested = start_policy is not None
                 if nested:
@@ -764,7 +765,7 @@ def solve(
             if start_policy is None:
                 start_policy, lqr = _initial_policy(f, g, grid, controls, nodes, eq, discount,
                                                     initial_policy, stage.greedy)
-                start = f"{lqr} ({start})" if _uses_coarse(settings, grid) else lqr
+                start = f"{lqr} ({start})" if coarse_first else lqr
         except _OutOfTime:
             log.stop("initial policy", 0, "", "time_limit", np.inf)
             start_policy, start = None, ""
