@@ -15,7 +15,8 @@ Integrators (``method``):
   stages). A feedback ``u(y)`` applied continuously (no hold) goes to SciPy's ``Radau``.
   From :data:`problems.splitting.SPLIT_MIN_N` states on it evaluates an SX right-hand side
   as sparse ``A y + B u + c`` plus its nonlinear summands
-  (:class:`problems.splitting.AffineSplit`, the same ``f`` to rounding), and it runs with
+  (:class:`problems.splitting.AffineSplit`, the same ``f`` to rounding; built once per
+  problem content, :func:`problems.splitting.split_of`), and it runs with
   one BLAS thread (its BLAS calls are small; a threaded BLAS only spins on busy cores).
 * ``'bdf'``: SciPy's variable-order BDF with the same Jacobian. A multistep method must
   restart after every jump of the control, so with a hold it restarts on every interval
@@ -64,7 +65,7 @@ import scipy.sparse.linalg
 from .container import check_choice, real_array
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem, mass_diagonal, mass_solver, real_array
-from .splitting import SPLIT_MIN_N, AffineSplit
+from .splitting import SPLIT_MIN_N, split_of
 
 __all__ = [
     "Trajectory",
@@ -417,6 +418,7 @@ def simulate(
             raise ValueError(f"hold={hold} must be a positive multiple of dt={dt}")
     _check_mass_method(problem, method)
     start = time.perf_counter()
+    fingerprint = problem_fingerprint(problem)
     if method == "euler":
         if check_stability:
             _check_euler_step(problem, dt)
@@ -427,13 +429,13 @@ def simulate(
     elif method == "radau" and (per is not None or kind != "feedback"):
         y, u, nfev, status, message = _held_radau(
             problem, x0, t, u_of, per=per or steps, rtol=rtol, atol=atol,
-            open_loop=per is None and kind == "open-loop",
+            open_loop=per is None and kind == "open-loop", fingerprint=fingerprint,
         )
         piecewise = per is not None or kind == "constant"
     elif method == "radau" and mass_diagonal(problem) is None:  # a feedback with M
         y, u, nfev, status, message = _held_radau(
             problem, x0, t, u_of, per=steps, rtol=rtol, atol=atol, open_loop=False,
-            feedback=True,
+            feedback=True, fingerprint=fingerprint,
         )
         piecewise = False
     elif per is not None:
@@ -461,7 +463,7 @@ def simulate(
         t=t, y=y, u=u, z=z, running_cost=running, cost=cost, piecewise=piecewise,
         discount=problem.discount, method=method, dt=dt, status=status, message=message,
         nfev=nfev, elapsed=time.perf_counter() - start, problem_name=problem.name,
-        fingerprint=problem_fingerprint(problem),
+        fingerprint=fingerprint,
     )
 
 
@@ -563,11 +565,14 @@ def _held_radau(problem, x0, t, u_of, **options):
         return _held_radau_run(problem, x0, t, u_of, **options)
 
 
-def _held_radau_run(problem, x0, t, u_of, *, per, rtol, atol, open_loop, feedback=False):
+def _held_radau_run(problem, x0, t, u_of, *, per, rtol, atol, open_loop, fingerprint,
+                    feedback=False):
     """One :class:`HeldRadau` for the run: ``u`` sampled and held every ``per`` output
     steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run, or
-    (``feedback``, for a non-diagonal mass) ``u(y)`` evaluated at the stage states."""
-    split = AffineSplit.from_problem(problem) if problem.n >= SPLIT_MIN_N else None
+    (``feedback``, for a non-diagonal mass) ``u(y)`` evaluated at the stage states. The
+    affine split (from SPLIT_MIN_N states) is memoized by the problem's ``fingerprint``
+    (:func:`problems.splitting.split_of`)."""
+    split = split_of(problem, fingerprint) if problem.n >= SPLIT_MIN_N else None
     stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol,
                         mass=problem.mass,
                         mass_solve=None if problem.mass is None else mass_solver(problem),

@@ -17,6 +17,7 @@ another order (differences of the order of ``eps |f|``).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,12 +25,20 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["AffineSplit", "SPLIT_MIN_N"]
+from .integrators import FastCall
+
+__all__ = ["AffineSplit", "SPLIT_MIN_N", "split_of"]
 
 #: State dimension from which :func:`problems.simulate`'s Radau integrator evaluates an SX
 #: right-hand side through its :class:`AffineSplit` (below it CasADi's graph is cheap and
 #: the results stay bitwise those of ``problem.functions.f``).
 SPLIT_MIN_N = 2000
+
+#: Splits :func:`split_of` keeps, the least recently used dropped (a few MB each at n = 10^5).
+SPLIT_MEMO_SIZE = 4
+
+# content fingerprint -> split (or None): see split_of
+_MEMO: "OrderedDict[str, AffineSplit | None]" = OrderedDict()
 
 
 def _terms(rhs: ca.SX) -> tuple[list, list[int], list[float]]:
@@ -55,11 +64,27 @@ def _terms(rhs: ca.SX) -> tuple[list, list[int], list[float]]:
     return terms, rows, signs
 
 
-#: Operations of a summand that counts as affine when it has no second-order dependence.
-#: CasADi counts piecewise constant operations (floor, sign, comparisons, fmod) as of order 1
-#: only, so a summand with any other operation is not split off.
-_AFFINE_OPS = frozenset({ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER, ca.OP_ASSIGN,
-                         ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_NEG, ca.OP_TWICE})
+def _affine_at_points(terms: ca.Function, c: np.ndarray, J: sp.csr_matrix, k: int) -> bool:
+    """Do the summands (``terms``' first output) without second-order dependence equal ``c + J xi`` at 12 seeded
+    random points (scales 0.1, 1, 10), to rounding (``1e-12 (|c| + |J| |xi|)`` per summand)?
+
+    CasADi counts piecewise constant and piecewise linear operations (``floor``, ``sign``,
+    ``fmod``, comparisons, ``fabs``, ``fmin``) as of order 1 with a zero or one-sided
+    derivative at 0, so such a summand passes the dependency test but not this one. The
+    points play the part of :func:`reduction.polynomial.row_degrees`' test points; a walk
+    over the summands' instructions (1e6 Python calls at n = 10^5) would cost seconds.
+    """
+    call = FastCall(terms)
+    rng = np.random.default_rng(20261223)
+    absJ = abs(J)
+    for scale in (0.1, 1.0, 10.0):
+        for _ in range(4):
+            xi = scale * rng.standard_normal(k)
+            value = call(xi)
+            bound = 1e-12 * (np.abs(c) + absJ @ np.abs(xi)) + 1e-300
+            if not (np.all(np.isfinite(value)) and np.all(np.abs(value - c - J @ xi) <= bound)):
+                return False
+    return True
 
 
 def _dm(M: Any) -> ca.DM:
@@ -150,8 +175,9 @@ class AffineSplit:
         """The split of ``problem``'s right-hand side (parameters at their defaults).
 
         Returns None for MX expressions (their matrix products are already sparse kernels)
-        and when a summand without second-order dependence has an operation other than
-        ``+ - * /`` (``floor(w)``, ``sign(w)``, ``w > 0``: piecewise constant, not affine).
+        and when a summand without second-order dependence is not affine at seeded random
+        test points (``floor(w)``, ``sign(w)``, ``w > 0``: piecewise constant, which CasADi's
+        dependency analysis does not tell from affine; see :func:`_affine_at_points`).
 
         Parameters
         ----------
@@ -173,16 +199,17 @@ class AffineSplit:
         flat = np.flatnonzero(~curved)
         # the affine summands: their (constant) Jacobian and value at 0, summed into rows
         Ta = T[flat.tolist()] if flat.size else ca.SX(0, 1)
-        check = ca.Function("affine_terms", [xi], [Ta])
-        if not {check.instruction_id(k) for k in range(check.n_instructions())} <= _AFFINE_OPS:
-            return None
         fa = ca.Function("affine", [xi], [ca.densify(Ta), ca.jacobian(Ta, xi)])
         c_terms, J_terms = fa(np.zeros(n + m))
+        c_terms = np.asarray(c_terms, dtype=float).reshape(-1)
+        J_terms = sp.csr_matrix(J_terms.sparse())
+        if not _affine_at_points(fa, c_terms, J_terms, n + m):
+            return None
         S = sp.csr_matrix((signs[flat], (rows[flat], np.arange(flat.size))),
                           shape=(n, flat.size))
-        J = sp.csr_matrix(S @ sp.csc_matrix(J_terms.sparse()))
+        J = sp.csr_matrix(S @ J_terms)
         J.sort_indices()
-        c = S @ np.asarray(c_terms, dtype=float).reshape(-1)
+        c = S @ c_terms
         A, B = sp.csr_matrix(J[:, :n]), sp.csr_matrix(J[:, n:])
         ymx, umx = ca.MX.sym("y", n), ca.MX.sym("u", m)
         fmx = ca.mtimes(_dm(A), ymx) + ca.mtimes(_dm(B), umx)
@@ -205,3 +232,52 @@ class AffineSplit:
             fmx = fmx + ca.mtimes(_dm(P), Nmx)
         function = ca.Function("f_split", [ymx, umx], [fmx], ["y", "u"], ["f"])
         return cls(A, B, c, nl_rows, nonlinear, elementwise, function)
+
+
+def split_of(problem: Any, fingerprint: str) -> "AffineSplit | None":
+    """:meth:`AffineSplit.from_problem`, computed once per problem content.
+
+    Building the split walks the SX graph in Python (about 1 CPU s at n = 10^4, 5-8 at
+    n = 10^5), which every :func:`problems.simulate` call with the same problem would repeat.
+    Splits are memoized by the problem's content fingerprint (``fingerprint``, from
+    :func:`problems.simulation.problem_fingerprint`: ``f``, ``g``, ``h`` at a seeded point),
+    so that equal problems built twice share one; at most :data:`SPLIT_MEMO_SIZE` are kept
+    (least recently used dropped). A memoized split is reused only if it reproduces
+    ``problem.functions.f`` at a second seeded point, so a fingerprint collision costs a
+    rebuild, never a wrong right-hand side. The memo changes no result, only the time; it
+    lives in this module, not on the (frozen) problem.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+    fingerprint : str
+        The problem's content fingerprint.
+
+    Returns
+    -------
+    AffineSplit or None
+        As :meth:`AffineSplit.from_problem`.
+    """
+    if fingerprint in _MEMO:
+        split = _MEMO[fingerprint]
+        if split is None or _reproduces(split, problem):
+            _MEMO.move_to_end(fingerprint)
+            return split
+    split = AffineSplit.from_problem(problem)
+    _MEMO[fingerprint] = split
+    _MEMO.move_to_end(fingerprint)
+    while len(_MEMO) > SPLIT_MEMO_SIZE:
+        _MEMO.popitem(last=False)
+    return split
+
+
+def _reproduces(split: AffineSplit, problem: Any) -> bool:
+    """Does ``split.function`` equal ``problem.functions.f`` (to 1e-10 of its largest entry)
+    at a seeded random point, for the same sizes?"""
+    if (split.n, split.m) != (problem.n, problem.m):
+        return False
+    rng = np.random.default_rng(20261224)
+    y, u = rng.uniform(-0.5, 0.5, problem.n), rng.uniform(-0.5, 0.5, problem.m)
+    ref = np.asarray(FastCall(problem.functions.f)(y, u), dtype=float)
+    value = np.asarray(FastCall(split.function)(y, u), dtype=float)
+    return bool(np.all(np.abs(value - ref) <= 1e-10 * (1.0 + np.abs(ref).max())))

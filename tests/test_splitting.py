@@ -89,3 +89,20 @@ def test_piecewise_constant_terms_are_not_taken_for_affine():
     split = AffineSplit.from_problem(p)
     assert split.elementwise
     _check_equal(p, split)
+
+
+def test_split_of_builds_once_per_content_and_checks_a_hit():
+    from problems import splitting
+
+    p = problems.reaction_diffusion_2d(n=10)
+    key = problems.problem_fingerprint(p)
+    first = splitting.split_of(p, key)
+    assert splitting.split_of(problems.reaction_diffusion_2d(n=10), key) is first  # rebuilt p
+    # a key that collides with another problem's is not trusted: the split is rebuilt
+    q = problems.reaction_diffusion_2d(n=10, reaction="exp")
+    other = splitting.split_of(q, key)
+    assert other is not first
+    _check_equal(q, other)
+    for i in range(splitting.SPLIT_MEMO_SIZE + 2):  # bounded
+        splitting.split_of(p, f"key {i}")
+    assert len(splitting._MEMO) <= splitting.SPLIT_MEMO_SIZE
