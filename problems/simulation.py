@@ -198,10 +198,14 @@ def _rows(fn, *arrays: np.ndarray, chunk: int = 256) -> np.ndarray:
     """``fn`` at the rows of ``arrays`` (each (K, .)): returns (K, nnz of fn's output).
 
     ``fn.map(chunk)`` through the buffer interface, ``ceil(K / chunk)`` calls; a map over
-    all ``K`` rows costs far more to build and call for long trajectories.
+    all ``K`` rows costs far more to build and call for long trajectories, and so does a
+    wide one: ``chunk`` is capped at ``2^16`` input entries per call (building ``g.map(256)``
+    at n = 10^5 took 1.4 CPU s, one call of it 0.3 s; ``g`` itself 0.3 ms). The values are
+    those of ``fn`` row by row whatever the chunk.
     """
     K = arrays[0].shape[0]
-    chunk = max(1, min(chunk, K))
+    width_in = sum(a.shape[1] for a in arrays)
+    chunk = max(1, min(chunk, K, 2**16 // max(1, width_in)))
     call = FastCall(fn.map(chunk) if chunk > 1 else fn)
     width = fn.nnz_out(0)
     out = np.empty((K, width))
