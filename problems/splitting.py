@@ -143,7 +143,8 @@ class AffineSplit:
     rows : ndarray of int, shape (r,)
         Rows with a non-affine summand.
     nonlinear : casadi.Function or None
-        ``(y, u) -> N`` on ``rows``, shape (r, 1) (SX); None if ``f`` is affine.
+        ``(y, u) -> N`` on ``rows``, shape (r, 1) (SX, or MX where ``elementwise``); None if
+        ``f`` is affine.
     elementwise : bool
         ``N_i = t(y_{k_i})`` for one scalar function ``t`` (checked symbolically), so that
         :attr:`function` evaluates ``N`` by a few vector operations.
@@ -188,8 +189,11 @@ class AffineSplit:
             return None
         rhs = problem._expressions()[0]
         n, m = y.shape[0], u.shape[0]
-        terms, rows, signs = _terms(rhs)
         xi = ca.vertcat(y, u)
+        fast = _elementwise_split(cls, problem, ca.densify(rhs), y, u, xi)
+        if fast is not None:
+            return fast
+        terms, rows, signs = _terms(rhs)
         if terms:
             T = ca.vertcat(*terms)
             curved = np.asarray(ca.which_depends(T, xi, 2, True), dtype=bool)
@@ -232,6 +236,82 @@ class AffineSplit:
             fmx = fmx + ca.mtimes(_dm(P), Nmx)
         function = ca.Function("f_split", [ymx, umx], [fmx], ["y", "u"], ["f"])
         return cls(A, B, c, nl_rows, nonlinear, elementwise, function)
+
+
+def _elementwise_split(cls, problem: Any, rhs: ca.SX, y: ca.SX, u: ca.SX,
+                       xi: ca.SX) -> "AffineSplit | None":
+    """The split of ``f = A xi + c + t(y_k)`` on its curved rows, for one scalar ``t``
+    (a reaction term ``- w^3``), found without walking the graph's summands; else None.
+
+    The rows with second-order dependence must each depend at second order on one state
+    ``y_k`` only (by the dependency pattern of ``f_y v``): then row ``i`` is exactly
+    ``a_i xi + c_i + phi_i(y_k)``. ``t`` is taken from the first such row's curved summands
+    on the line ``x e_k``, less their value and slope at 0 (``A = f_y(0)``, ``c = f(0)``),
+    and ``phi_i = t`` is verified on every row at 12 seeded random points (scales 0.1, 1,
+    10) to ``1e-12 (|A| |xi| + |c| + |t|)`` per row, as :func:`_affine_at_points` verifies
+    the affine summands. The affine part (piecewise constant summands included) is covered
+    by the same check.
+    """
+    n, m = y.shape[0], u.shape[0]
+    # row i of f_y v depends on xi_j iff row i of f depends at second order on xi_j
+    pattern = ca.jacobian_sparsity(ca.jtimes(rhs, xi, ca.SX.sym("v", n + m)), xi)
+    counts = np.diff(np.asarray(pattern.T.colind(), dtype=np.intp))  # per row of f
+    rows = np.flatnonzero(counts)
+    if rows.size == 0 or counts.max() > 1:
+        return None
+    cols = np.asarray(pattern.T.row(), dtype=np.intp)  # the one y_k of each curved row
+    if (cols >= n).any():
+        return None
+    # t from the first curved row's curved summands on the line x e_k
+    terms, _, signs = _terms(rhs[int(rows[0])])
+    x = ca.SX.sym("x")
+    line = ca.SX(n + m, 1)
+    line[int(cols[0])] = x
+    line = ca.densify(line)
+    e = ca.SX(0)
+    for term, sign in zip(terms, signs):
+        term = ca.substitute(term, xi, line)
+        if ca.which_depends(term, x, 2, True)[0]:
+            e = e + sign * term
+    e0 = float(ca.evalf(ca.substitute(e, x, ca.SX(0))))
+    e1 = float(ca.evalf(ca.substitute(ca.jacobian(e, x), x, ca.SX(0))))
+    t_expr = e
+    if e0 != 0:
+        t_expr = t_expr - e0
+    if e1 != 0:
+        t_expr = t_expr - e1 * x
+    template = ca.Function("t", [x], [t_expr])
+    fn = problem.functions
+    zeros_y, zeros_u = np.zeros(n), np.zeros(m)
+    A = sp.csr_matrix(fn.f_y(zeros_y, zeros_u).sparse())
+    B = sp.csr_matrix(fn.f_u(zeros_y, zeros_u).sparse())
+    A.sort_indices(), B.sort_indices()
+    c = np.asarray(fn.f(zeros_y, zeros_u), dtype=float).reshape(-1)
+    if not np.all(np.isfinite(c)) or not np.all(np.isfinite(A.data)) or not np.all(np.isfinite(B.data)):
+        return None
+    ymx, umx = ca.MX.sym("y", n), ca.MX.sym("u", m)
+    Nmx = _vectorized(template, ymx[cols.tolist()])
+    P = sp.csc_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(n, rows.size))
+    fmx = ca.mtimes(_dm(A), ymx) + ca.mtimes(_dm(B), umx) + ca.mtimes(_dm(P), Nmx)
+    if np.any(c):
+        fmx = fmx + ca.DM(c)
+    function = ca.Function("f_split", [ymx, umx], [fmx], ["y", "u"], ["f"])
+    # verify phi_i = t on every curved row (and the affine part everywhere)
+    f_call, s_call, t_call = FastCall(fn.f), FastCall(function), FastCall(template.map(rows.size))
+    absA, absB = abs(A), abs(B)
+    rng = np.random.default_rng(20261225)
+    for scale in (0.1, 1.0, 10.0):
+        for _ in range(4):
+            yv, uv = scale * rng.standard_normal(n), scale * rng.standard_normal(m)
+            ref = np.array(f_call(yv, uv))
+            value = s_call(yv, uv)
+            tv = np.zeros(n)
+            tv[rows] = np.abs(t_call(yv[cols]))
+            bound = 1e-12 * (absA @ np.abs(yv) + absB @ np.abs(uv) + np.abs(c) + tv) + 1e-300
+            if not (np.all(np.isfinite(ref)) and np.all(np.abs(value - ref) <= bound)):
+                return None
+    nonlinear = ca.Function("f_nonlinear", [ymx, umx], [Nmx], ["y", "u"], ["N"])
+    return cls(A, B, c, rows, nonlinear, True, function)
 
 
 def split_of(problem: Any, fingerprint: str) -> "AffineSplit | None":

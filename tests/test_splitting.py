@@ -106,3 +106,21 @@ def test_split_of_builds_once_per_content_and_checks_a_hit():
     for i in range(splitting.SPLIT_MEMO_SIZE + 2):  # bounded
         splitting.split_of(p, f"key {i}")
     assert len(splitting._MEMO) <= splitting.SPLIT_MEMO_SIZE
+
+
+def test_elementwise_fast_path_and_its_fallback():
+    from problems.splitting import _elementwise_split
+
+    p = problems.reaction_diffusion_2d(n=12)
+    y, u = p.state, p.control
+    rhs = ca.densify(p._expressions()[0])
+    fast = _elementwise_split(AffineSplit, p, rhs, y, u, ca.vertcat(y, u))
+    assert fast is not None and fast.elementwise and fast.rows.size == p.n
+    _check_equal(p, fast)
+    # a coefficient varying in space fails the check at the random points: the general path
+    mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 30)
+    w, v = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    q = problems.Problem(state=w, control=v, rhs=0.1 * (mesh.second_derivative() @ w)
+                         - ca.DM(1.0 + mesh.x) * w**3 + v, cost=ca.sumsqr(w))
+    rhs = ca.densify(q._expressions()[0])
+    assert _elementwise_split(AffineSplit, q, rhs, w, v, ca.vertcat(w, v)) is None
