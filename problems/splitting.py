@@ -151,6 +151,10 @@ class AffineSplit:
     function : casadi.Function
         ``(y, u) -> f``, shape (n, 1): MX with the sparse products, and ``N`` elementwise or
         by a call of :attr:`nonlinear`.
+    template : casadi.Function or None
+        Where ``elementwise``: the scalar SX function ``t`` with ``N_i = t(y_{k_i})``.
+    columns : ndarray of int, shape (r,), or None
+        Where ``elementwise``: the state ``k_i`` of each row in :attr:`rows`.
     """
 
     A: Any = field(repr=False)
@@ -160,6 +164,8 @@ class AffineSplit:
     nonlinear: Any = field(repr=False)
     elementwise: bool
     function: Any = field(repr=False)
+    template: Any = field(default=None, repr=False)
+    columns: Any = field(default=None, repr=False)
 
     @property
     def n(self) -> int:
@@ -235,7 +241,8 @@ class AffineSplit:
                               shape=(n, nl_rows.size))
             fmx = fmx + ca.mtimes(_dm(P), Nmx)
         function = ca.Function("f_split", [ymx, umx], [fmx], ["y", "u"], ["f"])
-        return cls(A, B, c, nl_rows, nonlinear, elementwise, function)
+        template, columns = found if elementwise else (None, None)
+        return cls(A, B, c, nl_rows, nonlinear, elementwise, function, template, columns)
 
 
 def _elementwise_split(cls, problem: Any, rhs: ca.SX, y: ca.SX, u: ca.SX,
@@ -311,7 +318,7 @@ def _elementwise_split(cls, problem: Any, rhs: ca.SX, y: ca.SX, u: ca.SX,
             if not (np.all(np.isfinite(ref)) and np.all(np.abs(value - ref) <= bound)):
                 return None
     nonlinear = ca.Function("f_nonlinear", [ymx, umx], [Nmx], ["y", "u"], ["N"])
-    return cls(A, B, c, rows, nonlinear, True, function)
+    return cls(A, B, c, rows, nonlinear, True, function, template, cols)
 
 
 def split_of(problem: Any, fingerprint: str) -> "AffineSplit | None":

@@ -37,10 +37,12 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.sparse
 from numpy.typing import ArrayLike
 
 import problems
 from problems.container import check_choice, real_array
+from problems.splitting import SPLIT_MIN_N, split_of
 
 from .basis import Basis, effective_mass
 from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
@@ -256,6 +258,77 @@ def _functions_sx(problem: problems.Problem):
 def _functions_of(problem: problems.Problem) -> tuple:
     fn = problem.functions
     return fn.f, fn.g, fn.h
+
+
+@dataclass(frozen=True, eq=False)
+class _SplitDegrees:
+    """Row degrees and Taylor derivatives at 0 of ``f = A y + B u + c + P t(y_K)`` (an
+    elementwise :class:`problems.splitting.AffineSplit`), with the interface of
+    :class:`reduction.polynomial.RowDegrees` that :func:`project` uses.
+
+    ``D^d f_i(0)[v_1, ..., v_d]`` is ``c_i + t(0)`` (d = 0), ``([A B] v)_i + t'(0) v[k_i]``
+    (d = 1) and ``t^(d)(0) prod_j v_j[k_i]`` (d >= 2) on a row with ``t``; ``t`` is a scalar
+    polynomial (checked by :func:`reduction.polynomial.row_degrees`).
+    """
+
+    degrees: np.ndarray
+    J: Any = field(repr=False)  # [A B], shape (n, n + m)
+    c: np.ndarray = field(repr=False)
+    rows: np.ndarray = field(repr=False)
+    columns: np.ndarray = field(repr=False)
+    t_derivatives: np.ndarray = field(repr=False)  # t^(d)(0), d = 0..degree of t
+
+    @property
+    def polynomial(self) -> np.ndarray:
+        return self.degrees >= 0
+
+    def taylor(self, directions: np.ndarray, degree: int) -> np.ndarray:
+        from .polynomial import _index_tuples
+
+        directions = np.asarray(directions, dtype=float)
+        r = directions.shape[1]
+        td = self.t_derivatives[degree] if degree < self.t_derivatives.size else 0.0
+        if degree == 0:
+            out = self.c.copy()[:, None]
+            out[self.rows, 0] += td
+            return out
+        if degree == 1:
+            out = np.asarray(self.J @ directions, dtype=float)
+            out[self.rows] += td * directions[self.columns]
+            return out
+        idx = _index_tuples(r, degree)
+        out = np.zeros((self.c.size, idx.shape[0]))
+        if td != 0:
+            picked = directions[self.columns]  # (rows, r)
+            out[self.rows] = td * np.prod(picked[:, idx], axis=2)
+        return out
+
+
+def _split_degrees(problem: problems.Problem, *, max_degree: int, seed: int):
+    """:class:`_SplitDegrees` of ``problem``'s right-hand side from its (memoized) affine
+    split, if that is elementwise (or affine) with a polynomial ``t`` of degree at most
+    ``max_degree``; else None (then :func:`reduction.polynomial.row_degrees` on the whole
+    graph, several times slower at n = 10^5)."""
+    split = split_of(problem, problems.problem_fingerprint(problem))
+    if split is None or (split.nonlinear is not None and split.template is None):
+        return None
+    J = scipy.sparse.hstack([split.A, split.B]).tocsr()
+    degrees = (np.diff(J.indptr) > 0).astype(int)
+    rows = np.asarray(split.rows, dtype=np.intp)
+    if split.template is None:
+        return _SplitDegrees(degrees, J, np.asarray(split.c, float), rows[:0], rows[:0],
+                             np.zeros(1))
+    x = ca.SX.sym("x")
+    rd_t = row_degrees(split.template(x), x, max_degree=max_degree, seed=seed)
+    top = int(rd_t.degrees[0])
+    if top < 0:
+        return None
+    t_derivatives = np.array([float(rd_t.taylor(np.ones((1, 1)), d)[0, 0])
+                              for d in range(top + 1)])
+    degrees[rows] = np.maximum(degrees[rows], top)
+    degrees.setflags(write=False)
+    return _SplitDegrees(degrees, J, np.asarray(split.c, float), rows,
+                         np.asarray(split.columns, dtype=np.intp), t_derivatives)
 
 
 def _check_int(name: str, value: Any, lowest: int) -> int:
@@ -628,8 +701,14 @@ def project(
         f_fn, g_fn, h_fn = fns
         t = time.perf_counter()
         xi = ca.SX.sym("xi", n + m)
-        f_x, g_x = f_fn(xi[:n], xi[n:]), g_fn(xi[:n], xi[n:])
-        rd_f = row_degrees(f_x, xi, max_degree=1 if structure == "deim" else max_degree, seed=seed)
+        g_x = g_fn(xi[:n], xi[n:])
+        rd_f = (_split_degrees(problem, max_degree=max_degree, seed=seed)
+                if structure != "deim" and n >= SPLIT_MIN_N else None)
+        f_x = None
+        if rd_f is None:
+            f_x = f_fn(xi[:n], xi[n:])
+            rd_f = row_degrees(f_x, xi, max_degree=1 if structure == "deim" else max_degree,
+                               seed=seed)
         rd_g = row_degrees(g_x, xi, max_degree=max_degree, seed=seed)
         rd_h = row_degrees(h_fn(xi[:n]), xi, max_degree=max_degree, seed=seed) if p else None
         timings["analysis"] = time.perf_counter() - t
@@ -654,6 +733,8 @@ def project(
         term = None
         if not np.all(poly_rows):
             t = time.perf_counter()
+            if f_x is None:
+                f_x = f_fn(xi[:n], xi[n:])
             term, (fold0, fold1), f_P, test = _deim_term(
                 problem, basis, f_fn, xi, f_x, np.flatnonzero(~poly_rows),
                 dict(rank=deim_rank, tol=deim_tol, method=deim_method, snapshots=deim_snapshots,

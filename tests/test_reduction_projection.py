@@ -228,3 +228,25 @@ def test_every_problem_through_all_methods(name):
         assert np.abs(model.f(X, U) - ref).max() < 1e-11 * np.abs(ref).max()
         lo, hi = reduction.reduced_box(b, 0.2)
         assert lo.shape == hi.shape == (3,) and np.all(lo < hi)
+
+
+def test_split_degrees_agree_with_row_degrees_at_scale():
+    # from SPLIT_MIN_N states project takes f's degrees and Taylor terms from the affine split
+    import casadi as ca
+
+    from problems.splitting import SPLIT_MIN_N
+    from reduction.polynomial import row_degrees
+    from reduction.projection import _split_degrees
+
+    p = problems.reaction_diffusion_2d(n=45)
+    assert p.n >= SPLIT_MIN_N
+    fast = _split_degrees(p, max_degree=3, seed=0)
+    xi = ca.SX.sym("xi", p.n + p.m)
+    ref = row_degrees(p.functions.f(xi[:p.n], xi[p.n:]), xi, max_degree=3, seed=0)
+    np.testing.assert_array_equal(fast.degrees, ref.degrees)
+    dirs = np.random.default_rng(0).standard_normal((p.n + p.m, 3))
+    for d in range(4):
+        a, b = fast.taylor(dirs, d), ref.taylor(dirs, d)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()))
+    assert _split_degrees(problems.reaction_diffusion_2d(n=45, reaction="exp"), max_degree=3,
+                          seed=0) is None  # exp is no polynomial: the general path
