@@ -21,13 +21,18 @@
   (same controls). Peak memory target <= 4 GB.
 * ``paper``: wall time of ``python -m workbench paper`` with a fresh output directory
   (target <= 90 s on 2 cores).
-* ``scale``: one held closed loop (hold 0.05, output dt 0.01, from ``'bump'``) at
+* ``scale``: held closed loops (from ``'bump'``), each at the default tolerances (rtol 1e-8,
+  atol 1e-10) and at :data:`SCALE_TOLERANCES` (rtol 1e-5, atol 1e-7), and with
+  ``--scale-references`` at a reference tolerance (the oracle of the cost):
   n = 10^4 (``reaction_diffusion_2d(n=100)``, the LQR law of the linearization clipped to
-  the bounds, T = 3, target <= 5 s; oracle: the same loop at ``rtol=1e-10``; baseline: the
-  restarted SciPy loop with sparse Jacobians on the first 0.5 time units; beside it the same
-  loop at ``rtol=1e-6, atol=1e-8``) and at n = 10^5 (the README's 1-D reaction-diffusion
-  problem, proportional output feedback, ``--T-scale-1d``, target <= 30 s at T = 3). Also the
-  cost of one evaluation of ``f`` by CasADi's SX interpreter and by the affine split
+  the bounds, hold 0.05, output dt 0.01, T = 3, target <= 5 s; reference rtol 1e-12;
+  baseline: the restarted SciPy loop with sparse Jacobians on the first 0.5 time units);
+  the L-shape FEM problem ``allen_cahn_lshape(6)`` (n = 12033, mass matrix, LQR of
+  ``riccati_basis(p, 4)``, dt = hold = 0.05, T = 3, target <= 30 s; reference rtol 1e-10);
+  build + ``reduction.project`` onto 4 sine modes at n = 10^5 (target <= 10 s) and the
+  README's 1-D reaction-diffusion problem there (proportional output feedback,
+  ``--T-scale-1d``, target <= 30 s at T = 3; reference rtol 1e-10). Also the cost of one
+  evaluation of ``f`` by CasADi's SX interpreter and by the affine split
   (``problems.splitting``) that the loops use. The targets are judged in CPU seconds (the
   machine is shared; wall time is printed beside them).
 """
@@ -260,9 +265,46 @@ def _f_call_seconds(problem, x0, repeats: int = 20) -> str:
     return f"one f call {out[0]:.2f} ms CPU by the SX graph, {out[1]:.2f} ms split"
 
 
-def part_scale(T_1d: float) -> list[str]:
-    """Held closed loops at n = 10^4 and 10^5 (see the module docstring)."""
+#: Tolerances of part scale's held loops beside the defaults (rtol 1e-8, atol 1e-10): the
+#: cost is what users compare, and at these it is right to about 1e-9 relative at scale.
+SCALE_TOLERANCES = {"rtol": 1e-5, "atol": 1e-7}
+
+
+def _timed_loop(p, x0, T, law, *, dt, hold, **tol):
+    """One held loop timed as a fresh process runs it: the memo of affine splits
+    (``problems.splitting.split_of``) emptied first, so its construction is included."""
+    from problems import splitting
+
+    splitting._MEMO.clear()
+    start, cpu = time.perf_counter(), time.process_time()
+    tr = problems.simulate(p, x0, T, feedback=law, method="radau", dt=dt, hold=hold, **tol)
+    return tr, time.perf_counter() - start, time.process_time() - cpu
+
+
+def _scale_case(lines, title, p, x0, T, law, *, dt, hold, target, references):
+    """The held loop at the default tolerances, at SCALE_TOLERANCES and at each reference
+    tolerance; relative cost errors against the tightest reference."""
+    runs = [("default rtol 1e-8, atol 1e-10", {}),
+            (f"rtol {SCALE_TOLERANCES['rtol']:g}, atol {SCALE_TOLERANCES['atol']:g}",
+             SCALE_TOLERANCES)]
+    runs += [(f"reference rtol {r:g}, atol {r / 100:g}", {"rtol": r, "atol": r / 100})
+             for r in references]
+    out = [(label, *_timed_loop(p, x0, T, law, dt=dt, hold=hold, **tol)) for label, tol in runs]
+    oracle = out[-1][1].cost if references else None
+    lines.append(title)
+    for k, (label, tr, wall, cpu) in enumerate(out):
+        err = "" if oracle is None or k == len(out) - 1 else (
+            f"  rel err {abs(tr.cost - oracle) / abs(oracle):.1e}")
+        met = f"   target <= {target:g} CPU s {'met' if cpu <= target else 'NOT met'}" if k < 2 else ""
+        lines.append(f"  {label:32} {wall:6.1f} s (CPU {cpu:5.1f} s)  cost {tr.cost:.13f}{err}{met}")
+        lines.append(f"    ({tr.message})")
+
+
+def part_scale(T_1d: float, references: bool) -> list[str]:
+    """Held closed loops at n = 10^4, 12033 (FEM, mass matrix) and 10^5, and build +
+    project at n = 10^5 (see the module docstring). Timings are CPU seconds."""
     import reduction
+    from problems import splitting
 
     sys.path.insert(0, str(HERE))
     from bench_openloop import readme_problem
@@ -274,46 +316,42 @@ def part_scale(T_1d: float) -> list[str]:
     K = reduction.LQRResult.from_problem(p).K
     law = lambda y: np.clip(-(K @ y), lo, hi)  # noqa: E731
     T, hold, dt = 3.0, 0.05, 0.01
-    runs = {}
-    for label, tol in (("default rtol 1e-8, atol 1e-10", {}), ("rtol 1e-6, atol 1e-8",
-                                                               {"rtol": 1e-6, "atol": 1e-8}),
-                       ("oracle rtol 1e-10, atol 1e-12", {"rtol": 1e-10, "atol": 1e-12})):
-        start, cpu = time.perf_counter(), time.process_time()
-        tr = problems.simulate(p, x0, T, feedback=law, method="radau", dt=dt, hold=hold, **tol)
-        runs[label] = (tr, time.perf_counter() - start, time.process_time() - cpu)
-    oracle = runs["oracle rtol 1e-10, atol 1e-12"][0].cost
+    _scale_case(lines, f"reaction_diffusion_2d(n=100), n = {p.n}, LQR clipped, hold {hold}, "
+                f"T = {T:g} ({_f_call_seconds(p, x0)})", p, x0, T, law, dt=dt, hold=hold,
+                target=5, references=(1e-12,) if references else ())
     prefix = 0.5
-    start = time.perf_counter()
-    head = problems.simulate(p, x0, prefix, feedback=law, method="radau", dt=dt, hold=hold)
-    head_s = time.perf_counter() - start
+    head, head_s, _ = _timed_loop(p, x0, prefix, law, dt=dt, hold=hold)
     old_cost, _, (old_s, _) = restarted_loop(p, x0, prefix, law, dt=dt, hold=hold, rtol=1e-8,
                                              atol=1e-10, sparse=True)
-    lines.append(f"reaction_diffusion_2d(n=100), n = {p.n}, LQR clipped, hold {hold}, T = {T:g} "
-                 f"({_f_call_seconds(p, x0)})")
-    for label, (tr, wall, cpu) in runs.items():
-        # judged by CPU seconds: on the shared 2-core machine wall time measures the load
-        met = "" if label.startswith("oracle") else (
-            f"   target <= 5 CPU s {'met' if cpu <= 5 else 'NOT met'}" if label.startswith("default") else "")
-        lines.append(f"  {label:32} {wall:6.1f} s (CPU {cpu:5.1f} s)  cost {tr.cost:.10f}  rel err "
-                     f"{abs(tr.cost - oracle) / oracle:.1e}{met}")
-        lines.append(f"    ({tr.message})")
     lines.append(f"  first {prefix:g} time units: held {head_s:.1f} s, restarted SciPy (sparse) "
                  f"{old_s:.1f} s = {old_s / head_s:.1f}x; costs differ by "
                  f"{abs(head.cost - old_cost) / old_cost:.1e}")
+
+    fem = problems.allen_cahn_lshape(6)
+    lq = reduction.riccati_basis(fem, 4).info["lqr"]
+    _scale_case(lines, f"allen_cahn_lshape(6), n = {fem.n} (mass matrix), LQR of riccati_basis(p, 4), "
+                f"hold 0.05, dt 0.05, T = 3", fem, fem.initial_states["bump"], 3.0, lq.feedback,
+                dt=0.05, hold=0.05, target=30, references=(1e-10,) if references else ())
+
     start = time.process_time()
     p, x0 = readme_problem(10**5)
     build = time.process_time() - start
+    mesh = p.mesh
+    V = np.linalg.qr(np.column_stack([np.sin(k * np.pi * mesh.x) for k in range(1, 5)]))[0]
+    start = time.process_time()
+    splitting._MEMO.clear()
+    model = reduction.project(p, reduction.Basis.from_vectors(V, method="sine"),
+                              structure="polynomial")
+    proj = time.process_time() - start
+    lines.append(f"README 1-D reaction-diffusion, n = {p.n}: built in {build:.1f} CPU s, "
+                 f"reduction.project onto 4 sine modes ({model.structure}, degrees "
+                 f"{model.degrees}) {proj:.1f} CPU s; together {build + proj:.1f} s   target "
+                 f"<= 10 CPU s {'met' if build + proj <= 10 else 'NOT met'}")
     lo, hi = p.control_bounds
-    start, cpu = time.perf_counter(), time.process_time()
-    tr = problems.simulate(p, x0, T_1d, feedback=lambda y: np.clip(-5.0 * p.h(y), lo, hi),
-                           method="radau", dt=dt, hold=hold)
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
-    met = f"   target <= 30 CPU s at T = 3 {'met' if cpu <= 30 else 'NOT met'}" if T_1d == 3 else (
-        f"   (extrapolated to T = 3: {cpu * 3 / T_1d:.0f} CPU s; target 30 s)")
-    lines.append(f"README 1-D reaction-diffusion, n = {p.n} (built in {build:.1f} CPU s; "
-                 f"{_f_call_seconds(p, x0)}), u = -5 z clipped, hold {hold}, "
-                 f"T = {T_1d:g}: {wall:.1f} s (CPU {cpu:.1f} s), cost {tr.cost:.10f}{met}")
-    lines.append(f"    ({tr.message})")
+    _scale_case(lines, f"README 1-D reaction-diffusion, n = {p.n} ({_f_call_seconds(p, x0)}), "
+                f"u = -5 z clipped, hold {hold}, T = {T_1d:g}", p, x0, T_1d,
+                lambda y: np.clip(-5.0 * p.h(y), lo, hi), dt=dt, hold=hold, target=30,
+                references=(1e-10,) if references else ())
     return lines
 
 
@@ -335,6 +373,9 @@ def main() -> int:
     parser.add_argument("--T-showcase", type=float, default=5.0, help="closed-loop horizon at n = 10^4")
     parser.add_argument("--T-scale-1d", type=float, default=3.0,
                         help="closed-loop horizon of part scale at n = 10^5")
+    parser.add_argument("--scale-references", action="store_true",
+                        help="part scale: also the reference runs (rtol 1e-12 at n = 10^4, 1e-10 "
+                             "else; several CPU minutes)")
     parser.add_argument("--no-hjbfeedback-loop", action="store_true",
                         help="skip the n = 10^4 loop with the script's minimal feedback law")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -395,7 +436,7 @@ def main() -> int:
         ok &= met
     if "scale" in parts:
         print(f"\nheld closed loops at scale (load average {os.getloadavg()[0]:.1f})")
-        for line in part_scale(args.T_scale_1d):
+        for line in part_scale(args.T_scale_1d, args.scale_references):
             print(line, flush=True)
     if "paper" in parts:
         seconds, cpu = part_paper()
