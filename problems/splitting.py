@@ -65,8 +65,9 @@ def _terms(rhs: ca.SX) -> tuple[list, list[int], list[float]]:
 
 
 def _affine_at_points(terms: ca.Function, c: np.ndarray, J: sp.csr_matrix, k: int) -> bool:
-    """Do the summands (``terms``' first output) without second-order dependence equal ``c + J xi`` at 12 seeded
-    random points (scales 0.1, 1, 10), to rounding (``1e-12 (|c| + |J| |xi|)`` per summand)?
+    """Do the summands without second-order dependence (``terms``' first output) equal
+    ``c + J xi`` at 12 seeded random points (scales 0.1, 1, 10), to rounding
+    (``1e-12 (|c| + |J| |xi|)`` per summand)?
 
     CasADi counts piecewise constant and piecewise linear operations (``floor``, ``sign``,
     ``fmod``, comparisons, ``fabs``, ``fmin``) as of order 1 with a zero or one-sided
@@ -294,7 +295,7 @@ def _elementwise_split(cls, problem: Any, rhs: ca.SX, y: ca.SX, u: ca.SX,
     B = sp.csr_matrix(fn.f_u(zeros_y, zeros_u).sparse())
     A.sort_indices(), B.sort_indices()
     c = np.asarray(fn.f(zeros_y, zeros_u), dtype=float).reshape(-1)
-    if not np.all(np.isfinite(c)) or not np.all(np.isfinite(A.data)) or not np.all(np.isfinite(B.data)):
+    if not all(np.all(np.isfinite(a)) for a in (c, A.data, B.data)):
         return None
     ymx, umx = ca.MX.sym("y", n), ca.MX.sym("u", m)
     Nmx = _vectorized(template, ymx[cols.tolist()])
