@@ -322,7 +322,7 @@ def _elementwise_split(cls, problem: Any, rhs: ca.SX, y: ca.SX, u: ca.SX,
     return cls(A, B, c, rows, nonlinear, True, function, template, cols)
 
 
-def split_of(problem: Any, fingerprint: str) -> "AffineSplit | None":
+def split_of(problem: Any, fingerprint: str, *, general: bool = True) -> "AffineSplit | None":
     """:meth:`AffineSplit.from_problem`, computed once per problem content.
 
     Building the split walks the SX graph in Python (about 1 CPU s at n = 10^4, 5-8 at
@@ -340,6 +340,10 @@ def split_of(problem: Any, fingerprint: str) -> "AffineSplit | None":
     problem : problems.Problem
     fingerprint : str
         The problem's content fingerprint.
+    general : bool
+        False: only the elementwise split found without walking the graph's summands (the
+        general walk costs seconds at n = 10^5); None, and nothing memoized, when there is
+        none. :func:`reduction.project` asks so.
 
     Returns
     -------
@@ -351,7 +355,16 @@ def split_of(problem: Any, fingerprint: str) -> "AffineSplit | None":
         if split is None or _reproduces(split, problem):
             _MEMO.move_to_end(fingerprint)
             return split
-    split = AffineSplit.from_problem(problem)
+    if general:
+        split = AffineSplit.from_problem(problem)
+    else:
+        y = problem.state
+        if not isinstance(y, ca.SX):
+            return None
+        split = _elementwise_split(AffineSplit, problem, ca.densify(problem._expressions()[0]),
+                                   y, problem.control, ca.vertcat(y, problem.control))
+        if split is None:
+            return None
     _MEMO[fingerprint] = split
     _MEMO.move_to_end(fingerprint)
     while len(_MEMO) > SPLIT_MEMO_SIZE:

@@ -309,7 +309,7 @@ def _split_degrees(problem: problems.Problem, *, max_degree: int, seed: int):
     split, if that is elementwise (or affine) with a polynomial ``t`` of degree at most
     ``max_degree``; else None (then :func:`reduction.polynomial.row_degrees` on the whole
     graph, several times slower at n = 10^5)."""
-    split = split_of(problem, problems.problem_fingerprint(problem))
+    split = split_of(problem, problems.problem_fingerprint(problem), general=False)
     if split is None or (split.nonlinear is not None and split.template is None):
         return None
     J = scipy.sparse.hstack([split.A, split.B]).tocsr()

@@ -124,3 +124,13 @@ def test_elementwise_fast_path_and_its_fallback():
                          - ca.DM(1.0 + mesh.x) * w**3 + v, cost=ca.sumsqr(w))
     rhs = ca.densify(q._expressions()[0])
     assert _elementwise_split(AffineSplit, q, rhs, w, v, ca.vertcat(w, v)) is None
+
+
+def test_split_of_without_the_general_walk():
+    from problems import splitting
+
+    p = problems.parametric_burgers(n=40)  # neighbour-coupled: no elementwise split
+    key = "burgers, general=False"
+    assert splitting.split_of(p, key, general=False) is None
+    assert key not in splitting._MEMO  # nothing memoized: the general walk may still run
+    assert splitting.split_of(p, key) is not None
