@@ -366,9 +366,10 @@ def simulate(
         Local error tolerances of the implicit integrators. The defaults keep the paper's
         closed loops (Burgers n = 61) to about 1e-13 of a tight reference; looser ones move
         those costs (rtol 1e-6: 1e-9, rtol 1e-5: 2e-8 there), so they stay. For the cost of a
-        held loop at scale, ``rtol=1e-5, atol=1e-7`` takes a third of the steps and kept the
-        costs of ``benchmarks/bench_simulate.py --parts scale`` within about 1e-9 of their
-        references (see ``benchmarks/README.md``): pass them where that is accurate enough.
+        held loop at scale, ``rtol=1e-5, atol=1e-7`` takes a third to a quarter of the steps
+        and kept the costs of ``benchmarks/bench_simulate.py --parts scale`` within about
+        1e-9 of their references (see ``benchmarks/README.md``): pass them where that is
+        accurate enough.
     check_stability : bool
         For ``'euler'``: raise if ``dt`` exceeds the stability limit of the linearization at
         the set point (warn within 5 % below it). Without the check, a run whose states grow
