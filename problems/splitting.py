@@ -13,6 +13,11 @@ with ``A``, ``B`` sparse (applied by SciPy) and ``N`` the compiled sum of the ot
 summands on the rows that have any (``- w_i^3``: a few instructions per row). Mathematically
 ``N`` and the affine part add up to ``f`` exactly; in floating point the sums are taken in
 another order (differences of the order of ``eps |f|``).
+
+When every row with second-order dependence depends so on one state only (a reaction term),
+the split is found without walking the summands: ``A = f_y(0)``, ``c = f(0)`` and one scalar
+``t`` with ``t(0) = t'(0) = 0``, verified on every row at seeded random points. Splits are
+memoized by the problem's content fingerprint (:func:`split_of`).
 """
 
 from __future__ import annotations
@@ -147,8 +152,10 @@ class AffineSplit:
         ``(y, u) -> N`` on ``rows``, shape (r, 1) (SX, or MX where ``elementwise``); None if
         ``f`` is affine.
     elementwise : bool
-        ``N_i = t(y_{k_i})`` for one scalar function ``t`` (checked symbolically), so that
-        :attr:`function` evaluates ``N`` by a few vector operations.
+        ``N_i = t(y_{k_i})`` for one scalar function ``t`` (checked symbolically, or at
+        seeded random points where the split was found without the walk, see
+        :func:`_elementwise_split`), so that :attr:`function` evaluates ``N`` by a few
+        vector operations.
     function : casadi.Function
         ``(y, u) -> f``, shape (n, 1): MX with the sparse products, and ``N`` elementwise or
         by a call of :attr:`nonlinear`.
