@@ -27,6 +27,7 @@ _WHERE = {
     **dict.fromkeys(("load", "save", "problem_state", "problem_from_state", "encode_function",
                      "decode_function", "mesh_to_json", "mesh_from_json"), "io"),
     **dict.fromkeys(("FastCall",), "integrators"),
+    **dict.fromkeys(("SPLIT_MIN_N", "split_of"), "splitting"),
     **dict.fromkeys(("BURGERS_STENCILS", "REACTIONS", "advection_diffusion", "allen_cahn",
                      "allen_cahn_lshape",
                      "burgers", "heat_2d", "reaction_diffusion_2d"), "library"),

@@ -42,7 +42,6 @@ from numpy.typing import ArrayLike
 
 import problems
 from problems.container import check_choice, real_array
-from problems.splitting import SPLIT_MIN_N, split_of
 
 from .basis import Basis, effective_mass
 from .deim import DEIM_METHODS, DEIMTerm, _deim_basis
@@ -309,7 +308,7 @@ def _split_degrees(problem: problems.Problem, *, max_degree: int, seed: int):
     split, if that is elementwise (or affine) with a polynomial ``t`` of degree at most
     ``max_degree``; else None (then :func:`reduction.polynomial.row_degrees` on the whole
     graph, several times slower at n = 10^5)."""
-    split = split_of(problem, problems.problem_fingerprint(problem), general=False)
+    split = problems.split_of(problem, problems.problem_fingerprint(problem), general=False)
     if split is None or (split.nonlinear is not None and split.template is None):
         return None
     J = scipy.sparse.hstack([split.A, split.B]).tocsr()
@@ -703,7 +702,7 @@ def project(
         xi = ca.SX.sym("xi", n + m)
         g_x = g_fn(xi[:n], xi[n:])
         rd_f = (_split_degrees(problem, max_degree=max_degree, seed=seed)
-                if structure != "deim" and n >= SPLIT_MIN_N else None)
+                if structure != "deim" and n >= problems.SPLIT_MIN_N else None)
         f_x = None
         if rd_f is None:
             f_x = f_fn(xi[:n], xi[n:])
