@@ -342,3 +342,14 @@ def test_large_sparse_closed_loop_runs_without_dense_jacobians(monkeypatch):
     ref = pr.simulate(p, x0, 0.2, feedback=fb, method="bdf", dt=0.01, hold=0.02, rtol=1e-10, atol=1e-12)
     assert seen and all(seen)
     assert tr.cost == pytest.approx(ref.cost, rel=1e-6)
+
+
+def test_rows_of_a_wide_function_equal_its_rows():
+    # _rows caps the map's chunk at 2^16 input entries; the values stay row by row
+    from problems.simulation import _rows
+
+    p = pr.reaction_diffusion_2d(n=90)  # 8100 states: chunk 8 instead of 256
+    rng = np.random.default_rng(0)
+    Y, U = rng.standard_normal((21, p.n)), rng.standard_normal((21, p.m))
+    ref = np.array([float(p.functions.g(y, u)) for y, u in zip(Y, U)])
+    np.testing.assert_array_equal(_rows(p.functions.g, Y, U)[:, 0], ref)
