@@ -15,7 +15,8 @@ Integrators (``method``):
   stages). A feedback ``u(y)`` applied continuously (no hold) goes to SciPy's ``Radau``.
   From :data:`problems.splitting.SPLIT_MIN_N` states on it evaluates an SX right-hand side
   as sparse ``A y + B u + c`` plus its nonlinear summands
-  (:class:`problems.splitting.AffineSplit`, the same ``f`` to rounding), and it runs with
+  (:class:`problems.splitting.AffineSplit`, the same ``f`` to rounding; built once per
+  problem content, :func:`problems.splitting.split_of`), and it runs with
   one BLAS thread (its BLAS calls are small; a threaded BLAS only spins on busy cores).
 * ``'bdf'``: SciPy's variable-order BDF with the same Jacobian. A multistep method must
   restart after every jump of the control, so with a hold it restarts on every interval
@@ -64,7 +65,7 @@ import scipy.sparse.linalg
 from .container import check_choice, real_array
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem, mass_diagonal, mass_solver, real_array
-from .splitting import SPLIT_MIN_N, AffineSplit
+from .splitting import SPLIT_MIN_N, split_of
 
 __all__ = [
     "Trajectory",
@@ -197,10 +198,14 @@ def _rows(fn, *arrays: np.ndarray, chunk: int = 256) -> np.ndarray:
     """``fn`` at the rows of ``arrays`` (each (K, .)): returns (K, nnz of fn's output).
 
     ``fn.map(chunk)`` through the buffer interface, ``ceil(K / chunk)`` calls; a map over
-    all ``K`` rows costs far more to build and call for long trajectories.
+    all ``K`` rows costs far more to build and call for long trajectories, and so does a
+    wide one: ``chunk`` is capped at ``2^16`` input entries per call (building ``g.map(256)``
+    at n = 10^5 took 1.4 CPU s, one call of it 0.3 s; ``g`` itself 0.3 ms). The values are
+    those of ``fn`` row by row whatever the chunk.
     """
     K = arrays[0].shape[0]
-    chunk = max(1, min(chunk, K))
+    width_in = sum(a.shape[1] for a in arrays)
+    chunk = max(1, min(chunk, K, 2**16 // max(1, width_in)))
     call = FastCall(fn.map(chunk) if chunk > 1 else fn)
     width = fn.nnz_out(0)
     out = np.empty((K, width))
@@ -372,7 +377,13 @@ def simulate(
         of ``hold`` (a multiple of ``dt``) and held constant in between. Use it for
         discontinuous feedback. Default: the control is evaluated continuously.
     rtol, atol : float
-        Local error tolerances of the implicit integrators.
+        Local error tolerances of the implicit integrators. The defaults keep the paper's
+        closed loops (Burgers n = 61) to about 1e-13 of a tight reference; looser ones move
+        those costs (rtol 1e-6: 1e-9, rtol 1e-5: 2e-8 there), so they stay. For the cost of a
+        held loop at scale, ``rtol=1e-5, atol=1e-7`` takes a third to a quarter of the steps
+        and kept the costs of ``benchmarks/bench_simulate.py --parts scale`` within about
+        1e-9 of their references (see ``benchmarks/README.md``): pass them where that is
+        accurate enough.
     check_stability : bool
         For ``'euler'``: raise if ``dt`` exceeds the stability limit of the linearization at
         the set point (warn within 5 % below it). Without the check, a run whose states grow
@@ -431,6 +442,7 @@ def simulate(
             raise ValueError(f"hold={hold} must be a positive multiple of dt={dt}")
     _check_mass_method(problem, method)
     start = time.perf_counter()
+    fingerprint = problem_fingerprint(problem)
     if method == "euler":
         if check_stability:
             _check_euler_step(problem, dt)
@@ -441,13 +453,13 @@ def simulate(
     elif method == "radau" and (per is not None or kind != "feedback"):
         y, u, nfev, status, message = _held_radau(
             problem, x0, t, u_of, per=per or steps, rtol=rtol, atol=atol,
-            open_loop=per is None and kind == "open-loop",
+            open_loop=per is None and kind == "open-loop", fingerprint=fingerprint,
         )
         piecewise = per is not None or kind == "constant"
     elif method == "radau" and mass_diagonal(problem) is None:  # a feedback with M
         y, u, nfev, status, message = _held_radau(
             problem, x0, t, u_of, per=steps, rtol=rtol, atol=atol, open_loop=False,
-            feedback=True,
+            feedback=True, fingerprint=fingerprint,
         )
         piecewise = False
     elif per is not None:
@@ -475,7 +487,7 @@ def simulate(
         t=t, y=y, u=u, z=z, running_cost=running, cost=cost, piecewise=piecewise,
         discount=problem.discount, method=method, dt=dt, status=status, message=message,
         nfev=nfev, elapsed=time.perf_counter() - start, problem_name=problem.name,
-        fingerprint=problem_fingerprint(problem),
+        fingerprint=fingerprint,
     )
 
 
@@ -577,11 +589,14 @@ def _held_radau(problem, x0, t, u_of, **options):
         return _held_radau_run(problem, x0, t, u_of, **options)
 
 
-def _held_radau_run(problem, x0, t, u_of, *, per, rtol, atol, open_loop, feedback=False):
+def _held_radau_run(problem, x0, t, u_of, *, per, rtol, atol, open_loop, fingerprint,
+                    feedback=False):
     """One :class:`HeldRadau` for the run: ``u`` sampled and held every ``per`` output
     steps, or (``open_loop``) ``u(t)`` evaluated at the stages over the whole run, or
-    (``feedback``, for a non-diagonal mass) ``u(y)`` evaluated at the stage states."""
-    split = AffineSplit.from_problem(problem) if problem.n >= SPLIT_MIN_N else None
+    (``feedback``, for a non-diagonal mass) ``u(y)`` evaluated at the stage states. The
+    affine split (from SPLIT_MIN_N states) is memoized by the problem's ``fingerprint``
+    (:func:`problems.splitting.split_of`)."""
+    split = split_of(problem, fingerprint) if problem.n >= SPLIT_MIN_N else None
     stepper = HeldRadau(problem.functions, problem.n, problem.m, rtol=rtol, atol=atol,
                         mass=problem.mass,
                         mass_solve=None if problem.mass is None else mass_solver(problem),

@@ -89,3 +89,48 @@ def test_piecewise_constant_terms_are_not_taken_for_affine():
     split = AffineSplit.from_problem(p)
     assert split.elementwise
     _check_equal(p, split)
+
+
+def test_split_of_builds_once_per_content_and_checks_a_hit():
+    from problems import splitting
+
+    p = problems.reaction_diffusion_2d(n=10)
+    key = problems.problem_fingerprint(p)
+    first = splitting.split_of(p, key)
+    assert splitting.split_of(problems.reaction_diffusion_2d(n=10), key) is first  # rebuilt p
+    # a key that collides with another problem's is not trusted: the split is rebuilt
+    q = problems.reaction_diffusion_2d(n=10, reaction="exp")
+    other = splitting.split_of(q, key)
+    assert other is not first
+    _check_equal(q, other)
+    for i in range(splitting.SPLIT_MEMO_SIZE + 2):  # bounded
+        splitting.split_of(p, f"key {i}")
+    assert len(splitting._MEMO) <= splitting.SPLIT_MEMO_SIZE
+
+
+def test_elementwise_fast_path_and_its_fallback():
+    from problems.splitting import _elementwise_split
+
+    p = problems.reaction_diffusion_2d(n=12)
+    y, u = p.state, p.control
+    rhs = ca.densify(p._expressions()[0])
+    fast = _elementwise_split(AffineSplit, p, rhs, y, u, ca.vertcat(y, u))
+    assert fast is not None and fast.elementwise and fast.rows.size == p.n
+    _check_equal(p, fast)
+    # a coefficient varying in space fails the check at the random points: the general path
+    mesh = problems.Mesh1D.dirichlet(0.0, 1.0, 30)
+    w, v = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    q = problems.Problem(state=w, control=v, rhs=0.1 * (mesh.second_derivative() @ w)
+                         - ca.DM(1.0 + mesh.x) * w**3 + v, cost=ca.sumsqr(w))
+    rhs = ca.densify(q._expressions()[0])
+    assert _elementwise_split(AffineSplit, q, rhs, w, v, ca.vertcat(w, v)) is None
+
+
+def test_split_of_without_the_general_walk():
+    from problems import splitting
+
+    p = problems.parametric_burgers(n=40)  # neighbour-coupled: no elementwise split
+    key = "burgers, general=False"
+    assert splitting.split_of(p, key, general=False) is None
+    assert key not in splitting._MEMO  # nothing memoized: the general walk may still run
+    assert splitting.split_of(p, key) is not None
