@@ -1082,6 +1082,9 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
 #: a greedy sweep costs K of them.
 MPI_INNER = 10
 MPI_MIN_CONTROLS = 8
+#: ... and plain value iteration takes over when the greedy residual exceeds this many times
+#: the lowest so far, or when the modified iteration stalls.
+MPI_DIVERGE = 2.0
 
 
 def _inner_sweeps(stage: _Stage) -> int:
@@ -1122,6 +1125,13 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
                 if np.isfinite(before):
                     rate = np.log(before / best) if best < before else 0.0
                     more = window * np.log(best / tol) / rate if rate > 0 else np.inf
+                    if count + more > max_sweeps and inner:
+                        # Modified policy iteration that stalls: plain value iteration
+                        # instead, with a fresh window (never worse than plain sweeps).
+                        inner, log.mpi_dropped, before = 0, True, np.inf
+                        window = min(_stall_window(stage.beta),
+                                     max(MIN_VALUE_SWEEPS // 4, max_sweeps // 20))
+                        continue
                     if count + more > max_sweeps:
                         why = "stalled"
                         log.stall = (
@@ -1141,9 +1151,9 @@ def _value_iteration(stage: _Stage, V, policy, tol, max_sweeps, phase, report, l
                 why = "non-finite"
                 break
             res = _relative(float(np.abs(qmin - V).max()), qmin, stage.dt)
-            if inner and saved is not None and not res < saved[0]:
-                # The policy sweeps made it worse (cubic weights are not monotone: beta P_pi
-                # can expand): plain value iteration from the values before them.
+            if inner and saved is not None and res > MPI_DIVERGE * best:
+                # The policy sweeps diverge (cubic weights are not monotone: beta P_pi can
+                # expand): plain value iteration from the values before the last ones.
                 inner, (res, qmin, arg_new) = 0, saved
                 log.mpi_dropped = True
             first = res if np.isnan(first) else first
