@@ -709,8 +709,6 @@ CASES = [
         r"ranks must be a sequence of positive ints, got int 2; e.g. ranks=\(2,\)", absent="not iterable"),
     Bad("hjb_table grid a str", lambda o: workbench.hjb_table((1,), grid="9"), TypeError,
         r"grid must map ranks to nodes per axis .* got str '9'", absent="dictionary update"),
-    Bad("hjb_table grid for a rank not studied", lambda o: workbench.hjb_table((1,), grid={3: 9}),
-        ValueError, r"grid has entries for ranks \[3\], not among ranks \[1\]"),
     Bad("hjb.solve complex equilibrium", lambda o: _solve(o, equilibrium=[0j, 0]), TypeError,
         r"equilibrium must be real, got a complex array", absent="float() argument"),
     Bad("hjb.solve initial_policy NaN", lambda o: _solve(

@@ -249,10 +249,6 @@ def hjb_table(ranks: tuple, solver: str = "grid", *, grid: Any = None, polynomia
                                                        for p in grid)):
             raise TypeError(f"grid must map ranks to nodes per axis (or hold (rank, nodes) pairs), got "
                             f"{type(grid).__name__} {grid!r}; e.g. grid={{1: 41, 2: 21}}")
-        extra = sorted(set(dict(grid or {})) - set(ranks), key=str)
-        if extra:
-            raise ValueError(f"grid has entries for ranks {extra}, not among ranks {list(ranks)}; "
-                             "add them to the ranks or drop them from grid")
         nodes = {r: default_nodes(r) for r in ranks} | dict(grid or {})
         for r, n in nodes.items():
             check_positive(f"grid[{r}]", n, integer=True)
@@ -464,7 +460,7 @@ class ReductionSettings:
         if settings is None and same:
             settings = next(iter(same.values())).settings
         if solver == "grid":
-            grid = {r: e.nodes for r, e in same.items() if r in ranks} | dict(grid or {})
+            grid = {r: e.nodes for r, e in same.items()} | dict(grid or {})
         elif polynomial is None:
             known = {r: (r, e.settings.degree, e.settings.index_set) for r, e in same.items()}
             polynomial = tuple(({e[0]: e for e in DEFAULT_POLYNOMIAL} | known).values())
