@@ -58,6 +58,7 @@ def _chatty(case: Toy):
     for k in range(5):
         print(f"hjb.solve[policy]: iteration {k}, residual 1e-{k}", file=sys.stderr)
     print(f"a warning-like line from x={case.x}", file=sys.stderr, flush=True)
+    print("a last line without its newline", file=sys.stderr, end="")
     return {"y": case.x}, {}
 
 
@@ -274,6 +275,7 @@ def test_a_running_case_writes_with_its_label_and_paced_progress(cache, capsys, 
     assert "[chat] Toy: a warning-like line from x=3.0" in err
     assert sum(line.startswith("[chat] Toy: hjb.solve[policy]: iteration") for line in err) == shown
     assert not any(line.startswith("hjb.solve") for line in err)  # none without the label
+    assert "[chat] Toy: a last line without its newline" in err
     run_cases("chat", [Toy(4.0)], _chatty, cache=cache, jobs=1, progress=False)
     assert "[chat]" not in capsys.readouterr().err  # progress off: stderr left alone
 

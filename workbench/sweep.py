@@ -169,10 +169,14 @@ def _work(runner: Callable, case: Any, threads: int,
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     start = time.perf_counter()
-    lines = (contextlib.nullcontext() if label is None else
-             contextlib.redirect_stderr(_CaseLines(sys.stderr, label, CASE_PROGRESS_EVERY)))
-    with _one_blas_thread(), lines:
-        out = runner(case)
+    writer = None if label is None else _CaseLines(sys.stderr, label, CASE_PROGRESS_EVERY)
+    lines = contextlib.nullcontext() if writer is None else contextlib.redirect_stderr(writer)
+    try:
+        with _one_blas_thread(), lines:
+            out = runner(case)
+    finally:
+        if writer is not None and writer.pending:  # a last line without its newline
+            writer.stream.write(f"{label}: {writer.pending}\n")
     seconds = time.perf_counter() - start
     pairs = out if isinstance(case, tuple) else [out]
     if len(pairs) != (len(case) if isinstance(case, tuple) else 1):
