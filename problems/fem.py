@@ -80,14 +80,18 @@ def _box_text(dim: int) -> str:
     return "(" + ", ".join(f"({a}0, {a}1)" for a in _AXES[:dim]) + ")"
 
 
-def _box(name: str, region: Any, dim: int, *, flat: bool) -> tuple[tuple[float, float], ...]:
-    """``region`` as ``dim`` float pairs; ``flat``: a pair may be one value (a side ``x = 0``)."""
-    what = "(x, y)" if dim == 2 else "(x, y, z)"
+def _box(name: str, region: Any, dim: int | None, *, flat: bool) -> tuple[tuple[float, float], ...]:
+    """``region`` as ``dim`` float pairs (any number for ``dim=None``, before a mesh is known);
+    ``flat``: a pair may be one value (a side ``x = 0``)."""
     try:
         box = tuple((float(a), float(b)) for a, b in region)
     except (TypeError, ValueError):
         box = None
-    if box is None or len(box) != dim:
+    if dim is None and box is None:
+        raise TypeError(f"{name} must be a box ((x0, x1), (y0, y1)) (three pairs in 3-D) or a callable "
+                        f"(x, y[, z]) -> bool, got {region!r}") from None
+    if dim is not None and (box is None or len(box) != dim):
+        what = "(x, y)" if dim == 2 else "(x, y, z)"
         raise TypeError(f"{name} must be a box {_box_text(dim)} or a callable {what} -> bool for this "
                         f"{dim}-D mesh, got {region!r}") from None
     if not all(np.isfinite(box).ravel()) or any((a > b) if flat else (a >= b) for a, b in box):
@@ -148,17 +152,8 @@ class BoundaryPart:
             raise TypeError(f"BoundaryPart name must be a non-empty str, got {self.name!r}")
         check_choice("condition", self.condition, FE_BOUNDARIES)
         if not callable(self.region):
-            try:
-                box = tuple((float(a), float(b)) for a, b in self.region)
-            except (TypeError, ValueError):
-                raise TypeError(f"BoundaryPart {self.name!r}: region must be a box ((x0, x1), (y0, y1)) "
-                                f"(three pairs in 3-D) or a callable (x, y[, z]) -> bool, got "
-                                f"{self.region!r}") from None
-            if not np.all(np.isfinite(box)) or any(a > b for a, b in box):
-                raise ValueError(f"BoundaryPart {self.name!r}: region={self.region!r} is an empty box; "
-                                 "pass finite bounds with lo <= hi on each axis (lo == hi for a side, "
-                                 "e.g. (0, 0) for x = 0)")
-            object.__setattr__(self, "region", box)
+            object.__setattr__(self, "region", _box(f"BoundaryPart {self.name!r}: region", self.region,
+                                                    None, flat=True))
         object.__setattr__(self, "alpha", _robin_alpha(f"BoundaryPart {self.name!r}", self.condition,
                                                        self.alpha, "condition"))
 
