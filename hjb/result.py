@@ -245,7 +245,6 @@ class HJBSolution:
         (or where every Q-value is NaN, e.g. NaN values of an unfinished solve) gets a NaN
         control.
         """
-        check_solution_controls(self.controls)
         finite = np.all(np.isfinite(as_points(X)), axis=-1).reshape(-1)  # before clipping:
         X = self._points(X)                                            # inf -> NaN control
         out = np.full((X.shape[0], self.controls.shape[1]), np.nan)
@@ -263,7 +262,6 @@ class HJBSolution:
             If a point has a NaN coordinate or has no finite Q-value (there is no index to
             return; :meth:`feedback` returns NaN there).
         """
-        check_solution_controls(self.controls)
         X0 = as_points(X)
         X = self._points(X)
         bad = np.flatnonzero(~np.all(np.isfinite(X0), axis=-1).reshape(-1))
@@ -284,6 +282,7 @@ class HJBSolution:
         return reduce_solution(self)
 
     def _feedback_index(self, X: np.ndarray) -> np.ndarray:
+        check_solution_controls(self.controls)  # both public feedbacks come through here
         if X.shape[0] == 0 or not np.isfinite(self.dt):  # no dt: the solve never got there
             return np.full(X.shape[0], -1, dtype=np.int64)
         feet, costs = steps(self.f, self.g, X, self.controls, self.grid, dt=self.dt,
