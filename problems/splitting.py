@@ -81,16 +81,22 @@ def _affine_at_points(terms: ca.Function, c: np.ndarray, J: sp.csr_matrix, k: in
     over the summands' instructions (1e6 Python calls at n = 10^5) would cost seconds.
     """
     call = FastCall(terms)
-    rng = np.random.default_rng(20261223)
     absJ = abs(J)
+    for xi in _test_points(k, 20261223):
+        value = call(xi)
+        bound = 1e-12 * (np.abs(c) + absJ @ np.abs(xi)) + 1e-300
+        if not (np.all(np.isfinite(value)) and np.all(np.abs(value - c - J @ xi) <= bound)):
+            return False
+    return True
+
+
+def _test_points(size: int, seed: int):
+    """The 12 seeded random points, shape (size,), of the splits' checks: 4 each at scales
+    0.1, 1 and 10."""
+    rng = np.random.default_rng(seed)
     for scale in (0.1, 1.0, 10.0):
         for _ in range(4):
-            xi = scale * rng.standard_normal(k)
-            value = call(xi)
-            bound = 1e-12 * (np.abs(c) + absJ @ np.abs(xi)) + 1e-300
-            if not (np.all(np.isfinite(value)) and np.all(np.abs(value - c - J @ xi) <= bound)):
-                return False
-    return True
+            yield scale * rng.standard_normal(size)
 
 
 def _dm(M: Any) -> ca.DM:
@@ -314,17 +320,15 @@ def _elementwise_split(cls, problem: Any, rhs: ca.SX, y: ca.SX, u: ca.SX,
     # verify phi_i = t on every curved row (and the affine part everywhere)
     f_call, s_call, t_call = FastCall(fn.f), FastCall(function), FastCall(template.map(rows.size))
     absA, absB = abs(A), abs(B)
-    rng = np.random.default_rng(20261225)
-    for scale in (0.1, 1.0, 10.0):
-        for _ in range(4):
-            yv, uv = scale * rng.standard_normal(n), scale * rng.standard_normal(m)
-            ref = np.array(f_call(yv, uv))
-            value = s_call(yv, uv)
-            tv = np.zeros(n)
-            tv[rows] = np.abs(t_call(yv[cols]))
-            bound = 1e-12 * (absA @ np.abs(yv) + absB @ np.abs(uv) + np.abs(c) + tv) + 1e-300
-            if not (np.all(np.isfinite(ref)) and np.all(np.abs(value - ref) <= bound)):
-                return None
+    for point in _test_points(n + m, 20261225):  # the same draws as y's n then u's m
+        yv, uv = point[:n], point[n:]
+        ref = np.array(f_call(yv, uv))
+        value = s_call(yv, uv)
+        tv = np.zeros(n)
+        tv[rows] = np.abs(t_call(yv[cols]))
+        bound = 1e-12 * (absA @ np.abs(yv) + absB @ np.abs(uv) + np.abs(c) + tv) + 1e-300
+        if not (np.all(np.isfinite(ref)) and np.all(np.abs(value - ref) <= bound)):
+            return None
     nonlinear = ca.Function("f_nonlinear", [ymx, umx], [Nmx], ["y", "u"], ["N"])
     return cls(A, B, c, rows, nonlinear, True, function, template, cols)
 
