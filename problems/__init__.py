@@ -39,7 +39,8 @@ _WHERE = {
     **dict.fromkeys(("SIMULATION_METHODS", "Adjoint", "StabilityWarning", "Trajectory",
                      "adjoint", "discounted_cost", "euler_stability_limit",
                      "problem_fingerprint", "simulate", "euler_step_limit"), "simulation"),
-    **dict.fromkeys(("check_choice", "real_array", "replace_file", "replace_text"), "container"),
+    **dict.fromkeys(("check_choice", "real_array", "replace_file", "replace_text",
+                     "one_blas_thread"), "container"),
 }
 _SUBMODULES = ("container", "fd", "fem", "integrators", "io", "library", "parametric", "problem", "safeload",
                "simulation")

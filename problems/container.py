@@ -14,6 +14,7 @@ never imports CasADi) uses it too: ``import problems.container`` does not load t
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -23,14 +24,14 @@ import tempfile
 import zipfile
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 __all__ = ["write_container", "read_container", "container_bytes", "container_from_bytes",
            "content_digest", "check_choice", "positive_number", "real_number", "whole_number",
            "flag", "real_array", "prefixed", "unprefixed", "replace_file", "replace_text",
-           "write_target", "FORMAT_VERSION", "READABLE_VERSIONS"]
+           "write_target", "one_blas_thread", "FORMAT_VERSION", "READABLE_VERSIONS"]
 
 #: Version of the container layout written. 1: CasADi functions as text; 2: as
 #: zlib-compressed bytes; 3: HJB solutions carry their solver settings.
@@ -318,3 +319,21 @@ def prefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray
 def unprefixed(prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The arrays whose keys start with ``prefix``, without it (inverse of :func:`prefixed`)."""
     return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+
+@contextlib.contextmanager
+def one_blas_thread(active: bool = True) -> Iterator[None]:
+    """One BLAS thread (threadpoolctl) inside the block while ``active``.
+
+    For work whose BLAS calls are small (level 1-2 on n-vectors, small dense products,
+    SuperLU's supernode kernels): a threaded BLAS on busy cores only spins there, at up to
+    4-6x the CPU time (benchmarks/README.md: the held Radau loop, AMG-CG, the sweep's cases),
+    and the last bits of a sum then do not depend on the thread count.
+    """
+    if not active:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield

@@ -62,7 +62,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .container import check_choice, real_array
+from .container import check_choice, one_blas_thread, real_array
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem, mass_diagonal, mass_solver, real_array
 from .splitting import SPLIT_MIN_N, split_of
@@ -583,9 +583,7 @@ def _held_radau(problem, x0, t, u_of, **options):
     products, SuperLU's supernode kernels), and a threaded BLAS on busy cores spends up to
     6x the CPU time spinning (bench_simulate.py's n = 10^4 loop: 35 CPU s instead of 6 for
     0.5 time units under load 3)."""
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
+    with one_blas_thread():
         return _held_radau_run(problem, x0, t, u_of, **options)
 
 

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from problems import LowRankSymmetric
+from problems.container import one_blas_thread
 from pymor.core.logger import log_levels
 from pymor.solvers.matrix_equations.adi import ADILyapunovSolver
 from pymor.solvers.matrix_equations.equations import LyapunovEquation, RiccatiEquation
@@ -51,20 +52,6 @@ def _quiet(progress: bool):
     if progress:
         levels["pymor.solvers.matrix_equations"] = "INFO"
     with log_levels(levels), np.errstate(invalid="ignore", divide="ignore"):
-        yield
-
-
-@contextlib.contextmanager
-def _one_blas_thread(active: bool = True):
-    """One BLAS thread (threadpoolctl) while ``active``: the BLAS calls of AMG-CG and of
-    ARPACK are level 1-2 on n-vectors, which a threaded BLAS on busy cores only spins on
-    (the cube row of benchmarks/README.md's bench_fem.py section: 4x the CPU time)."""
-    if not active:
-        yield
-        return
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
         yield
 
 
@@ -280,7 +267,7 @@ def solve_lyapunov_lr(
     eq = LyapunovEquation.from_matrices(A, E, F.T if trans else F, trans=trans)
     solver = ADILyapunovSolver(adi_tol=opt.tol, adi_maxiter=opt.maxiter,
                                shifted_system_solver=_shifted_solver(opt))
-    with _quiet(opt.progress), _one_blas_thread(opt.shifted == "amg"):
+    with _quiet(opt.progress), one_blas_thread(opt.shifted == "amg"):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
     res, rhs, floor = lyapunov_residuals(A, Z, F, trans=trans, E=E)
@@ -332,7 +319,7 @@ def solve_care_lr(
     eq = RiccatiEquation.from_matrices(A, E, B, Cq, R=R, trans=True)
     solver = RADIRiccatiSolver(radi_tol=opt.tol, radi_maxiter=opt.maxiter,
                                shifted_system_solver=_shifted_solver(opt))
-    with _quiet(opt.progress), _one_blas_thread(opt.shifted == "amg"):
+    with _quiet(opt.progress), one_blas_thread(opt.shifted == "amg"):
         Z = _real(eq.solve_lr(solver).to_numpy())
     seconds = time.perf_counter() - t0
     res, rhs, floor = riccati_residuals(A, B, Cq, R, Z, E=E)
@@ -375,7 +362,7 @@ def eigenvalues_near(
     ndarray, shape (k,) or fewer
         Complex eigenvalues (the ones ARPACK converged).
     """
-    with _one_blas_thread():
+    with one_blas_thread():
         return _eigenvalues_near(as_sparse(A), sigma, k=k, U=U, V=V,
                                  E=None if E is None else as_sparse(E), options=options)
 

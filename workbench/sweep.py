@@ -29,6 +29,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TextIO
 
+from problems.container import one_blas_thread
+
 from .cache import Cache, CachedResult
 from .settings import as_dict
 
@@ -172,7 +174,10 @@ def _work(runner: Callable, case: Any, threads: int,
     writer = None if label is None else _CaseLines(sys.stderr, label, CASE_PROGRESS_EVERY)
     lines = contextlib.nullcontext() if writer is None else contextlib.redirect_stderr(writer)
     try:
-        with _one_blas_thread(), lines:
+        # one BLAS thread while a case runs, wherever it runs: the cases are small dense
+        # problems, several side by side, and a case's numbers then do not depend on where it
+        # ran (a multithreaded BLAS changes the last bits of a sum)
+        with one_blas_thread(), lines:
             out = runner(case)
     finally:
         if writer is not None and writer.pending:  # a last line without its newline
@@ -199,15 +204,6 @@ def _tasks(cases: Sequence[Any], todo: list[int], share: Callable[[Any], Any] | 
             groups[key] = [i]
             tasks.append(groups[key])
     return tasks
-
-
-def _one_blas_thread():
-    """One BLAS thread while a case runs, wherever it runs: the cases are small dense
-    problems, several run side by side, and a case's numbers then do not depend on where
-    it ran (a multithreaded BLAS changes the last bits of a sum)."""
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _in_spawned_import() -> bool:
