@@ -357,7 +357,7 @@ CASES = [
     Bad("reduction.load model with a full problem of another size", lambda o: reduction.load(
         _swapped_model(o, "size")), ValueError, r"path=.*does not fit together: basis of 20 x 2 vectors, full "
                                                 r"problem .* of n=12"),
-    # -- complex inputs that passed with only NumPy's ComplexWarning (issue 21, re-verified)
+    # -- complex inputs that passed with only NumPy's ComplexWarning (re-verified)
     Bad("simulate complex constant control", lambda o: problems.simulate(o.burgers, o.burgers.initial_states["x01"],
                                                                          0.1, control=1 + 1j),
         TypeError, r"control must be real, got a complex array; pass its real part", absent="float() argument"),

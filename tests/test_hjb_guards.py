@@ -153,7 +153,7 @@ def test_time_limit_is_validated(bad):
 
 
 def test_reduced_blowup_problem_on_the_papers_box_is_flagged():
-    # The case in small: an exp reaction (Bratu type), balanced truncation l = 3,
+    # The reported case in small: an exp reaction (Bratu type), balanced truncation l = 3,
     # the paper's box at a = 0.6 lifts to |V y|_inf ~ 27 where exp(w) blows up.
     import problems
     import reduction

@@ -183,7 +183,7 @@ def test_an_edited_number_is_recomputed_by_the_sweep(cache):
     cases = [Toy(1.0), Toy(2.0)]
     run_cases("t", cases, _square, cache=cache, jobs=1, progress=False)
     jpath = cache.paths(cache.key(as_dict(Toy(2.0))))[0]
-    jpath.write_text(jpath.read_text().replace('"y":4.0', '"y":5.0'))  # the sed of the issue
+    jpath.write_text(jpath.read_text().replace('"y":4.0', '"y":5.0'))  # a hand edit of the stored number
     CALLS.clear()
     with pytest.warns(CacheWarning, match="numbers do not match their checksum"):
         res = run_cases("t", cases, _square, cache=cache, jobs=1, progress=False)
