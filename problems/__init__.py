@@ -38,7 +38,8 @@ _WHERE = {
                      "mass_solver"), "problem"),
     **dict.fromkeys(("SIMULATION_METHODS", "Adjoint", "StabilityWarning", "Trajectory",
                      "adjoint", "discounted_cost", "euler_stability_limit",
-                     "problem_fingerprint", "simulate", "euler_step_limit"), "simulation"),
+                     "problem_fingerprint", "simulate", "euler_step_limit", "tolerances",
+                     "SCALE_MIN_N"), "simulation"),
     **dict.fromkeys(("check_choice", "real_array", "replace_file", "replace_text",
                      "one_blas_thread"), "container"),
 }
@@ -70,6 +71,8 @@ __all__ = [
     "save",
     "load",
     "problem_fingerprint",
+    "tolerances",
+    "SCALE_MIN_N",
 ]
 
 

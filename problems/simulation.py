@@ -62,7 +62,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .container import check_choice, one_blas_thread, real_array
+from .container import check_choice, one_blas_thread, real_array, real_number
 from .integrators import DENSE_MAX, FastCall, HeldRadau, SparseJacobian
 from .problem import Problem, mass_diagonal, mass_solver, real_array
 from .splitting import SPLIT_MIN_N, split_of
@@ -76,6 +76,8 @@ __all__ = [
     "euler_stability_limit",
     "problem_fingerprint",
     "euler_step_limit",
+    "tolerances",
+    "SCALE_MIN_N",
     "SIMULATION_METHODS",
     "StabilityWarning",
     "BLOWUP",
@@ -338,6 +340,24 @@ def _control_of(problem: Problem, control, feedback) -> tuple[Callable, str]:
     return (lambda t, y: u_const), "constant"
 
 
+#: State dimension from which :func:`simulate`'s default tolerances are the loose ones of
+#: :func:`tolerances` (``rtol=1e-5, atol=1e-7``).
+SCALE_MIN_N = 2000
+
+
+def tolerances(n: int, *, rtol: float | None = None, atol: float | None = None) -> tuple[float, float]:
+    """:func:`simulate`'s local error tolerances ``(rtol, atol)`` for ``n`` states.
+
+    ``rtol`` defaults to 1e-8 below :data:`SCALE_MIN_N` states and 1e-5 from there; ``atol``
+    to ``rtol / 100``. Given values are checked (positive and finite) and passed through.
+    """
+    rtol = real_number("rtol", rtol, optional=True)
+    atol = real_number("atol", atol, optional=True)
+    if rtol is None:
+        rtol = 1e-8 if n < SCALE_MIN_N else 1e-5
+    return float(rtol), float(rtol / 100 if atol is None else atol)
+
+
 def simulate(
     problem: Problem,
     x0: np.ndarray,
@@ -348,8 +368,8 @@ def simulate(
     method: str = "euler",
     dt: float = 1e-3,
     hold: float | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
+    rtol: float | None = None,
+    atol: float | None = None,
     check_stability: bool = True,
     memory_limit: float = 6e9,
 ) -> Trajectory:
@@ -376,14 +396,17 @@ def simulate(
         Zero-order hold period for ``'radau'``/``'bdf'``: the control is sampled at multiples
         of ``hold`` (a multiple of ``dt``) and held constant in between. Use it for
         discontinuous feedback. Default: the control is evaluated continuously.
-    rtol, atol : float
-        Local error tolerances of the implicit integrators. The defaults keep the paper's
-        closed loops (Burgers n = 61) to about 1e-13 of a tight reference; looser ones move
-        those costs (rtol 1e-6: 1e-9, rtol 1e-5: 2e-8 there), so they stay. For the cost of a
-        held loop at scale, ``rtol=1e-5, atol=1e-7`` takes a third to a quarter of the steps
-        and kept the costs of ``benchmarks/bench_simulate.py --parts scale`` within about
-        1e-9 of their references (see ``benchmarks/README.md``): pass them where that is
-        accurate enough.
+    rtol, atol : float, optional
+        Local error tolerances of the implicit integrators. Defaults (:func:`tolerances`):
+        ``rtol=1e-8, atol=1e-10`` below ``SCALE_MIN_N`` (2000) states, ``rtol=1e-5,
+        atol=1e-7`` from there; ``atol`` defaults to ``rtol / 100`` where only ``rtol`` is
+        given. The small-n defaults keep the paper's closed loops (Burgers n = 61) to about
+        1e-13 of a tight reference; looser ones move those costs (rtol 1e-6: 1e-9, rtol
+        1e-5: 2e-8 there). At scale the cost of a held loop is insensitive to the local
+        tolerance far beyond it: ``rtol=1e-5`` takes a third to a quarter of the steps and
+        kept the costs of ``benchmarks/bench_simulate.py --parts scale`` (n = 10^4, 12 033,
+        10^5) within 1e-9 of their references (see ``benchmarks/README.md``). Pass tighter
+        ones where a state trajectory itself must be accurate beyond about 1e-5.
     check_stability : bool
         For ``'euler'``: raise if ``dt`` exceeds the stability limit of the linearization at
         the set point (warn within 5 % below it). Without the check, a run whose states grow
@@ -408,6 +431,7 @@ def simulate(
         failed (its reason is passed on). A run is never handed on with such numbers.
     """
     check_choice("method", method, SIMULATION_METHODS)
+    rtol, atol = tolerances(problem.n, rtol=rtol, atol=atol)
     x0 = real_array("x0", x0)
     x0 = x0.reshape(-1) if x0.size == problem.n else x0
     if x0.shape != (problem.n,):

@@ -169,6 +169,86 @@ def test_ros34pw2_is_third_order_with_an_inexact_matrix(readme):
     assert slope == pytest.approx(3.0, abs=0.3)
 
 
+def _jump(p):
+    """A discontinuous initial state: its fast modes need many steps in the first intervals."""
+    return np.where((p.mesh.x > 0.5) & (p.mesh.x < 0.8), 0.8, 0.0)
+
+
+def test_per_interval_substeps_follow_a_discontinuous_start(readme, monkeypatch):
+    """Beyond the compiled step's size each interval gets its own substeps, from the
+    dual-weighted error estimate; the estimate matches the error against a fine run."""
+    monkeypatch.setattr(openloop, "COMPILED_MAX_N", 0)
+    p, _ = readme
+    x0, U = _jump(p), np.zeros((10, 1))
+    pool = {1: openloop._hold_step(p, 0.2, 1)}
+    counts, estimate = openloop._choose_counts(pool, np.ones(10, int), x0, U)
+    value, shares = openloop._interval_errors(pool, counts, x0, U)
+    fine = openloop._shooting_objective(openloop._resized(pool[1], 512), x0, U, gradient=False)[0]
+    error = (fine - value) / value
+    assert estimate <= openloop._SHOOTING_RTOL
+    assert abs(error) <= openloop._SHOOTING_RTOL  # measured 9.4e-7
+    assert shares.sum() / value == pytest.approx(error, rel=0.1)  # measured 9.2e-7
+    assert counts[0] >= 8 * counts[-1]  # measured 64 against 4
+    assert counts.sum() <= 0.25 * counts.size * counts.max()  # one count for all: 640 steps
+
+
+def test_per_interval_gradient_is_exact(readme):
+    """The discrete adjoint through intervals of different step sizes (central FD)."""
+    p, _ = readme
+    x0 = _jump(p)
+    U = np.random.default_rng(2).uniform(-2.0, 2.0, size=(5, 1))
+    pool = {1: openloop._hold_step(p, 0.1, 1, compiled=False)}
+    steps = openloop._schedule(pool, [8, 1, 4, 2, 1])
+    assert sorted(pool) == [1, 2, 4, 8] and steps[0].substeps == 8
+    value, grad = openloop._shooting_objective(steps, x0, U, gradient=True)
+    eps = 1e-6
+    fd = np.empty_like(U)
+    for k in range(len(U)):
+        e = np.zeros_like(U)
+        e[k] = eps
+        fd[k] = (openloop._shooting_objective(steps, x0, U + e, gradient=False)[0]
+                 - openloop._shooting_objective(steps, x0, U - e, gradient=False)[0]) / (2 * eps)
+    assert np.abs(fd - grad).max() < 1e-7 * np.abs(grad).max()
+
+
+def test_per_interval_optimum_is_the_uniform_one(readme, monkeypatch):
+    """open_loop_optimum with per-interval substeps reaches the optimum of one count for all
+    intervals (the compiled path), to the objectives' error estimates."""
+    p, _ = readme
+    x0 = _jump(p)
+    settings = OpenLoopSettings(formulation="shooting", starts=("uncontrolled",))
+    uniform = open_loop_optimum(p, x0, 2.0, intervals=10, dt=0.02, settings=settings)
+    monkeypatch.setattr(openloop, "COMPILED_MAX_N", 0)
+    own = open_loop_optimum(p, x0, 2.0, intervals=10, dt=0.02, settings=settings)
+    assert uniform.success and own.success, (uniform.message, own.message)
+    assert len(set(uniform.substep_counts)) == 1 and len(set(own.substep_counts)) > 1
+    assert sum(own.substep_counts) < sum(uniform.substep_counts)
+    assert own.objective == pytest.approx(uniform.objective, rel=2e-6)
+    assert "steps per interval" in own.message and "in all" in own.message
+
+
+def test_shooting_at_scale_evaluates_f_by_its_split(monkeypatch):
+    """From SPLIT_MIN_N states the shooting step evaluates f by the affine split (sparse
+    products and an elementwise rest): the objective and gradient of the SX graph."""
+    mesh = pr.Mesh1D.dirichlet(0.0, 1.0, n=pr.SPLIT_MIN_N)
+    w, u = ca.SX.sym("w", mesh.n), ca.SX.sym("u")
+    rhs = 0.1 * (mesh.second_derivative() @ w) + 0.5 * w - w**3 + mesh.indicator(0.2, 0.4) * u
+    z = mesh.average_weights(0.6, 0.9) @ w
+    p = pr.Problem(state=w, control=u, rhs=rhs, cost=10 * z**2 + 0.01 * u**2, output=z,
+                   discount=0.5, control_bounds=(-3.0, 3.0), mesh=mesh, name="readme-2000")
+    x0, U = _jump(p), np.random.default_rng(3).uniform(-3.0, 3.0, size=(4, 1))
+    split = openloop._hold_step(p, 0.1, 2)
+    assert isinstance(split.fg._fn, ca.Function) and split.fg._fn.is_a("MXFunction")
+    monkeypatch.setattr(pr, "SPLIT_MIN_N", p.n + 1)
+    graph = openloop._hold_step(p, 0.1, 2)
+    assert graph.fg._fn.is_a("SXFunction")
+    v_split, g_split = openloop._shooting_objective(split, x0, U, gradient=True)
+    v_graph, g_graph = openloop._shooting_objective(graph, x0, U, gradient=True)
+    # rounding: the stencil's entries (0.1 n^2 = 4e5) are summed in another order
+    assert v_split == pytest.approx(v_graph, rel=1e-10)  # measured 2.9e-12
+    assert np.abs(g_split - g_graph).max() <= 1e-10 * np.abs(g_graph).max()  # measured 2.0e-12
+
+
 def test_auto_chooses_shooting_for_large_n():
     p = pr.allen_cahn(n=openloop.AUTO_SHOOTING_ABOVE_N + 1)
     x0 = p.initial_states["bump"]

@@ -11,10 +11,11 @@ is solved in one of two formulations:
   step restriction) with CasADi ``Opti`` and Ipopt. States at every collocation point are
   unknowns, so the NLP has about ``n * intervals * elements * degree`` variables.
 * ``'shooting'``: single shooting over the ``intervals * m`` controls. Each hold interval is
-  integrated by a fixed number of steps of the linearly implicit Rosenbrock-W method
+  integrated by a fixed number of steps (its own, chosen by a dual-weighted error estimate,
+  beyond ``COMPILED_MAX_N`` states) of the linearly implicit Rosenbrock-W method
   ROS34PW2 (Rang and Angermann, BIT 45 (2005); 4 stages, order 3, L-stable, and of order 3
   for *any* matrix in its linear systems). Its matrix is ``I - gamma h A`` with ``A`` the
-  sparse Jacobian at the set point, factored once by SuperLU, so a step costs four sparse
+  sparse Jacobian at the set point, factored once per step size by SuperLU, so a step costs four sparse
   triangular solves and four evaluations of ``f`` and ``g``. The running cost is integrated
   with the same stages (a quadrature of order 3). The gradient is the exact derivative of
   this discrete objective, by its discrete adjoint (four transposed solves and four
@@ -131,7 +132,8 @@ class OpenLoopResult:
         Objective evaluations: Ipopt's (collocation) or objective-and-gradient evaluations,
         each one forward and one adjoint integration (shooting).
     substeps : int
-        ROS34PW2 steps per control interval (shooting); collocation elements per interval.
+        ROS34PW2 steps per control interval (shooting; the largest, where intervals have
+        their own: see ``substep_counts``); collocation elements per interval.
     start : str
         The start the optimum came from (see :attr:`OpenLoopSettings.starts`).
     starts : tuple of OpenLoopStart
@@ -143,6 +145,8 @@ class OpenLoopResult:
         Estimated relative discretization error of the optimum, ``|objective - cost| /
         |cost|``: the transcription's quadrature against the re-simulation of the same
         control with another integrator.
+    substep_counts : tuple of int
+        Per control interval: its ROS34PW2 steps (shooting) or collocation elements.
     """
 
     t: np.ndarray
@@ -162,6 +166,7 @@ class OpenLoopResult:
     starts: tuple = ()
     optimality: float = float("nan")
     discretization_error: float = float("nan")
+    substep_counts: tuple = ()
 
     @property
     def spread(self) -> float:
@@ -354,6 +359,15 @@ def _hold_step(problem: problems.Problem, hold: float, substeps: int, *,
     with the compiled horizon of :class:`_StepCompiler` where the problem is small enough."""
     y, u = problem.state, problem.control
     f, g = problem.rhs, problem.cost
+    if problem.n >= problems.SPLIT_MIN_N and isinstance(y, ca.SX):
+        # f by its sparse affine part and an elementwise rest, as problems.simulate does:
+        # CasADi's SX graph of a large stencil costs most of a step (half of a gradient at
+        # n = 10^4), the split's MX products and their reverse derivatives a fraction of it
+        split = problems.split_of(problem, problems.problem_fingerprint(problem))
+        if split is not None:
+            Y, Uc = ca.MX.sym("y", problem.n), ca.MX.sym("u", problem.m)
+            f, g = split.function(Y, Uc), ca.Function("g", [y, u], [g])(Y, Uc)
+            y, u = Y, Uc
     fbar, gbar = type(y).sym("fbar", problem.n), type(y).sym("gbar")
     vjp = ca.Function("vjp", [y, u, fbar, gbar], [
         ca.densify(ca.jtimes(f, y, fbar, True) + gbar * ca.gradient(g, y)),
@@ -648,34 +662,112 @@ class _CompiledStep:
         return total, ubar
 
 
+def _shooting_objective(step, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
+    """Discounted cost of the piecewise-constant control ``U`` (N, m), and its gradient (N, m).
+
+    ``step`` is one :class:`_HoldStep` for every interval, or a sequence of N of them (each
+    interval's own substeps, :func:`_schedule`)."""
+    if isinstance(step, _HoldStep) and step.compiled is not None:
+        return step.compiled.objective(x0, U, step.hold, step.substeps, gradient=gradient)
+    total, grad, _ = _sweep(step, x0, U, gradient=gradient)
+    return total, grad
+
+
+def _sweep(step, x0, U, *, gradient, trace=False):
+    """The step-by-step objective and gradient of :func:`_shooting_objective`; with ``trace``
+    also ``(states, costs, xbars)``: the state at every interval boundary (N + 1, n), each
+    interval's cost (N,) and ``dJ/dx`` at the end of each interval (N, n)."""
+    N = U.shape[0]
+    steps = [step] * N if isinstance(step, _HoldStep) else list(step)
+    x, total, tapes = x0, 0.0, []
+    states, costs = [x0], []
+    for k in range(N):
+        x, cost, stages = steps[k].forward(x, U[k], k * steps[k].hold)
+        total += cost
+        if trace:
+            states.append(x)
+            costs.append(cost)
+        if gradient:
+            tapes.append(stages)
+    if not np.isfinite(total) or not np.all(np.isfinite(x)):
+        return np.inf, (np.zeros_like(U) if gradient else None), None
+    if not gradient:
+        return total, None, None
+    grad = np.empty_like(U)
+    xbar = np.zeros(steps[0].n)
+    xbars = np.empty((N, steps[0].n)) if trace else None
+    for k in range(N - 1, -1, -1):
+        if trace:
+            xbars[k] = xbar
+        xbar, grad[k] = steps[k].adjoint(tapes[k], U[k], k * steps[k].hold, xbar)
+        tapes[k] = None
+    return total, grad, ((np.array(states), np.array(costs), xbars) if trace else None)
+
+
+def _schedule(pool: dict, counts) -> list:
+    """Per interval the :class:`_HoldStep` with its count of substeps; ``pool`` maps counts to
+    steps (one LU per distinct step size, shared by every interval that uses it; new ones are
+    added by :func:`_resized`)."""
+    for c in set(int(c) for c in counts) - set(pool):
+        pool[c] = _resized(next(iter(pool.values())), c)
+    return [pool[int(c)] for c in counts]
+
+
+def _interval_errors(pool: dict, counts: np.ndarray, x0, U):
+    """The objective of ``U`` with ``counts`` substeps per interval, and each interval's share
+    of its error, shape (N,).
+
+    The dual-weighted local error: interval k is integrated again from its start with twice
+    its steps, and ``e_k = 8/7 (dc_k + xbar_k' dx_k)`` with ``dc_k``, ``dx_k`` the changes of
+    the interval's cost and end state and ``xbar_k = dJ/dx`` at its end (the discrete adjoint);
+    ``8/7`` turns the change into the error of the coarser run for a method of order 3. The
+    objective's error is about ``sum(e)`` to first order."""
+    steps = _schedule(pool, counts)
+    value, _, trace = _sweep(steps, x0, U, gradient=True, trace=True)
+    if trace is None:
+        return value, np.full(len(counts), np.inf)
+    states, costs, xbars = trace
+    finer = _schedule(pool, 2 * counts)
+    errors = np.empty(len(counts))
+    for k in range(len(counts)):
+        x, cost, _ = finer[k].forward(states[k], U[k], k * finer[k].hold)
+        errors[k] = 8 / 7 * ((cost - costs[k]) + xbars[k] @ (x - states[k + 1]))
+    return value, errors
+
+
+def _choose_counts(pool: dict, counts: np.ndarray, x0, U) -> tuple[np.ndarray, float]:
+    """Fewest substeps per interval (``counts`` times powers of 2 where needed, at most the
+    cap) for an estimated relative error of the objective (``sum |e_k| / |J|``) within the
+    aim; returns the counts and that estimate."""
+    counts = np.array(counts, dtype=int)
+    for _ in range(2 * int(np.log2(_MAX_SUBSTEPS)) + 2):
+        value, errors = _interval_errors(pool, counts, x0, U)
+        if not np.isfinite(value):  # blew up: twice the steps everywhere
+            error, factor = np.inf, np.full(len(counts), 2)
+        else:
+            aim = _SHOOTING_RTOL * abs(value)
+            error = float(np.abs(errors).sum() / max(abs(value), 1e-300))
+            if np.abs(errors).sum() <= aim:
+                break
+            # equidistributed: an interval above its share of the aim is refined, the ones
+            # below it sum to less than the aim; for order 3, k times the steps cut the
+            # error about k^3 times, so each gets the power of 2 aimed at half its share
+            share = aim / len(counts)
+            ratio = np.where(np.isfinite(errors), 2 * np.abs(errors) / share, 8.0)
+            factor = np.where(np.abs(errors) > share,
+                              np.exp2(np.ceil(np.log2(np.maximum(np.cbrt(ratio), 2)))), 1)
+        more = np.minimum(counts * factor.astype(int), _MAX_SUBSTEPS)
+        if np.array_equal(more, counts):  # at the cap
+            break
+        counts = more
+    return counts, error
+
+
 def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
     """The same integrator with ``substeps`` steps per interval (only ``W`` is refactored)."""
     h = step.hold / substeps
     return dataclasses.replace(step, substeps=substeps, lu=_factor(step.A, h, step.mass),
                                compiled=None if step.compiler is None else step.compiler.at(h))
-
-
-def _shooting_objective(step: _HoldStep, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
-    """Discounted cost of the piecewise-constant control ``U`` (N, m), and its gradient (N, m)."""
-    if step.compiled is not None:
-        return step.compiled.objective(x0, U, step.hold, step.substeps, gradient=gradient)
-    N = U.shape[0]
-    x, total, tapes = x0, 0.0, []
-    for k in range(N):
-        x, cost, stages = step.forward(x, U[k], k * step.hold)
-        total += cost
-        if gradient:
-            tapes.append(stages)
-    if not np.isfinite(total) or not np.all(np.isfinite(x)):
-        return np.inf, (np.zeros_like(U) if gradient else None)
-    if not gradient:
-        return total, None
-    grad = np.empty_like(U)
-    xbar = np.zeros(step.n)
-    for k in range(N - 1, -1, -1):
-        xbar, grad[k] = step.adjoint(tapes[k], U[k], k * step.hold, xbar)
-        tapes[k] = None
-    return total, grad
 
 
 def _doubled(x0, U, step, value) -> tuple[_HoldStep, float, float]:
@@ -717,14 +809,31 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
     start = time.perf_counter()
     hold, m = T / intervals, problem.m
     step = _hold_step(problem, hold, substeps or 1, compiled=compiled)
-    if substeps is None:
-        step = _choose_substeps(step, x0, U.reshape(intervals, m))
+    # Beyond the compiled step's size every interval gets its own substeps (a discontinuous
+    # state's fast modes need many steps in the first intervals only); the compiled horizon
+    # (and its reference, compiled=False on the same problem) keeps one count for all.
+    per_interval = step.compiler is None and not _StepCompiler.fits(problem, step.A)
+    pool, counts = {step.substeps: step}, np.full(intervals, step.substeps)
+    if per_interval:
+        if substeps is None:
+            counts, _ = _choose_counts(pool, counts, x0, U.reshape(intervals, m))
+        plan = _schedule(pool, counts)
+    else:
+        if substeps is None:
+            step = _choose_substeps(step, x0, U.reshape(intervals, m))
+        plan = step
     lo = np.repeat(problem.control_bounds[0][None], intervals, 0).ravel()
     hi = np.repeat(problem.control_bounds[1][None], intervals, 0).ravel()
     last, count = {}, {"iterations": 0, "evaluations": 0}
 
+    def steps_text() -> str:
+        if not per_interval:
+            return f"{plan.substeps} steps per interval"
+        return (f"{counts.min()}-{counts.max()} steps per interval, {counts.sum()} in all"
+                if counts.min() < counts.max() else f"{counts[0]} steps per interval")
+
     def fun(v):
-        value, grad = _shooting_objective(last["step"], x0, v.reshape(intervals, m), gradient=True)
+        value, grad = _shooting_objective(last["plan"], x0, v.reshape(intervals, m), gradient=True)
         last.update(x=v.copy(), value=value, grad=grad.ravel())
         count["evaluations"] += 1
         return value, grad.ravel()
@@ -734,11 +843,11 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
         if progress:
             print(f"shooting: iteration {count['iterations']:3d}  objective {last['value']:.10g}"
                   f"  projected gradient {_projected_gradient(last['x'], last['grad'], lo, hi):.2e}"
-                  f"  ({last['step'].substeps} steps per interval)  "
-                  f"{time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+                  f"  ({steps_text()})  {time.perf_counter() - start:.1f} s", file=sys.stderr,
+                  flush=True)
 
     while True:
-        last["step"] = step
+        last["plan"] = plan
         res = scipy.optimize.minimize(
             fun, U, jac=True, method="L-BFGS-B", bounds=scipy.optimize.Bounds(lo, hi),
             callback=callback,
@@ -748,25 +857,39 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
         U = res.x
         # checked again at the optimum, whose jumps between intervals can need more steps
         # than the (often constant) initial control; re-optimized from there if so
-        finer, _, error = _doubled(x0, U.reshape(intervals, m), step, res.fun)
-        if (substeps is not None or error <= _SHOOTING_RTOL or step.substeps >= _MAX_SUBSTEPS
+        if per_interval:
+            if substeps is None and res.success:
+                more, error = _choose_counts(pool, counts, x0, U.reshape(intervals, m))
+            else:
+                value, errors = _interval_errors(pool, counts, x0, U.reshape(intervals, m))
+                more, error = counts, float(np.abs(errors).sum() / max(abs(value), 1e-300))
+            if np.array_equal(more, counts):
+                break
+            counts = more
+            plan = _schedule(pool, counts)
+            continue
+        finer, _, error = _doubled(x0, U.reshape(intervals, m), plan, res.fun)
+        if (substeps is not None or error <= _SHOOTING_RTOL or plan.substeps >= _MAX_SUBSTEPS
                 or not res.success):
             break
-        step = finer
+        plan = finer
+    if not per_interval:
+        counts = np.full(intervals, plan.substeps)
     pg = _projected_gradient(res.x, res.jac, lo, hi)
     status = str(res.message)
     detail = f"largest projected gradient {pg:.1e}; estimated relative error of the objective {error:.0e}"
     if substeps is None and res.success and error > _SHOOTING_RTOL:
         warnings.warn(f"shooting objective's estimated relative error {error:.1e} exceeds "
-                      f"{_SHOOTING_RTOL:g} with {step.substeps} steps per interval (the cap); "
+                      f"{_SHOOTING_RTOL:g} with {counts.max()} steps per interval (the cap); "
                       f"pass more intervals or formulation='collocation'", RuntimeWarning,
                       stacklevel=3)
     return dict(u=U.reshape(intervals, m), objective=float(res.fun), success=bool(res.success),
                 status=status, message=f"L-BFGS-B: {status} after {count['iterations']} "
-                f"iterations, {count['evaluations']} gradients ({step.substeps} ROS34PW2 steps "
-                f"per interval; {detail})", iterations=count["iterations"],
+                f"iterations, {count['evaluations']} gradients ({steps_text().replace('steps', 'ROS34PW2 steps', 1)}; "
+                f"{detail})", iterations=count["iterations"],
                 evaluations=count["evaluations"], solve_time=time.perf_counter() - start,
-                substeps=step.substeps, optimality=pg)
+                substeps=int(counts.max()), substep_counts=tuple(int(c) for c in counts),
+                optimality=pg)
 
 
 def _projected_gradient(x, grad, lo, hi) -> float:
@@ -859,10 +982,17 @@ class OpenLoopSettings:
     degree : int
         Radau collocation degree (order ``2 degree - 1``; collocation only).
     substeps : int, optional
-        ROS34PW2 steps per control interval (shooting only). Default: doubled from 1 until
-        doubling changes the objective by less than ``0.875e-6`` relative (an estimated
-        error below ``1e-6`` for a method of order 3), at most 64; checked for the initial
-        control, and again at the optimum (then re-optimized from there if it fails).
+        ROS34PW2 steps per control interval (shooting only). Default: chosen for an
+        estimated relative error of the objective below ``1e-6``, at most 64 per interval;
+        checked for the initial control, and again at the optimum (then re-optimized from
+        there if it fails). Up to ``COMPILED_MAX_N`` states one count for all intervals,
+        doubled from 1 until doubling changes the objective by less than ``0.875e-6``
+        relative (for a method of order 3 the coarser run's error is about 8/7 of the
+        change). Beyond, each interval has its own count: the intervals whose share of the
+        dual-weighted error estimate (each interval integrated again with twice its steps,
+        the change of its cost and of its end state weighted by the discrete adjoint) is
+        above ``1e-6 |J| / intervals`` are doubled until the shares sum to ``1e-6 |J|``; a
+        discontinuous initial state then costs many steps in its first intervals only.
     tol, max_iter : float, int
         Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit;
         for shooting, L-BFGS-B's tolerance on the largest projected gradient component and
@@ -1042,6 +1172,7 @@ def open_loop_optimum(
         success=success, status=best["status"], iterations=best["iterations"],
         solve_time=sum(r.solve_time for r in records), message=message,
         formulation=formulation, evaluations=best["evaluations"], substeps=best["substeps"],
+        substep_counts=best.get("substep_counts", (best["substeps"],) * intervals),
         start=best["start"], starts=tuple(records), optimality=best["optimality"],
         discretization_error=float(abs(obj - cost) / max(abs(cost), 1e-300)),
     )
