@@ -174,32 +174,35 @@ def _jump(p):
     return np.where((p.mesh.x > 0.5) & (p.mesh.x < 0.8), 0.8, 0.0)
 
 
-def test_per_interval_substeps_follow_a_discontinuous_start(readme, monkeypatch):
-    """Beyond the compiled step's size each interval gets its own substeps, from the
+def test_per_interval_steps_follow_a_discontinuous_start(readme, monkeypatch):
+    """Beyond the compiled step's size each interval gets its own steps, graded by the
     dual-weighted error estimate; the estimate matches the error against a fine run."""
     monkeypatch.setattr(openloop, "COMPILED_MAX_N", 0)
     p, _ = readme
     x0, U = _jump(p), np.zeros((10, 1))
     pool = {1: openloop._hold_step(p, 0.2, 1)}
-    counts, estimate = openloop._choose_counts(pool, np.ones(10, int), x0, U)
-    value, shares = openloop._interval_errors(pool, counts, x0, U)
-    fine = openloop._shooting_objective(openloop._resized(pool[1], 512), x0, U, gradient=False)[0]
+    plans, estimate = openloop._choose_plans(pool, [(1,)] * 10, x0, U)
+    value, shares = openloop._piece_errors(pool, plans, x0, U)
+    fine = openloop._shooting_objective(openloop._resized(pool[1], 1024), x0, U, gradient=False)[0]
     error = (fine - value) / value
     assert estimate <= openloop._SHOOTING_RTOL
-    assert abs(error) <= openloop._SHOOTING_RTOL  # measured 9.4e-7
-    assert shares.sum() / value == pytest.approx(error, rel=0.1)  # measured 9.2e-7
-    assert counts[0] >= 8 * counts[-1]  # measured 64 against 4
-    assert counts.sum() <= 0.25 * counts.size * counts.max()  # one count for all: 640 steps
+    assert abs(error) <= openloop._SHOOTING_RTOL  # measured 1.5e-7
+    assert sum(map(sum, shares)) / value == pytest.approx(error, rel=0.1)  # measured 1.5e-7
+    assert all(sum(1 / d for d in plan) == pytest.approx(1.0, abs=1e-12) for plan in plans)
+    counts = np.array([len(plan) for plan in plans])
+    assert counts[0] >= 8 * counts[-1]  # measured 71 against 4
+    assert plans[0][0] >= 4 * plans[0][-1]  # graded: hold/256 first, hold/32 last
+    assert counts.sum() <= 0.25 * counts.size * plans[0][0]  # uniform hold/256: 2560 steps
 
 
 def test_per_interval_gradient_is_exact(readme):
-    """The discrete adjoint through intervals of different step sizes (central FD)."""
+    """The discrete adjoint through steps of different sizes (central FD)."""
     p, _ = readme
     x0 = _jump(p)
-    U = np.random.default_rng(2).uniform(-2.0, 2.0, size=(5, 1))
+    U = np.random.default_rng(2).uniform(-2.0, 2.0, size=(4, 1))
     pool = {1: openloop._hold_step(p, 0.1, 1, compiled=False)}
-    steps = openloop._schedule(pool, [8, 1, 4, 2, 1])
-    assert sorted(pool) == [1, 2, 4, 8] and steps[0].substeps == 8
+    steps = openloop._pieces(pool, [(4, 4, 2), (1,), (2, 4, 4), (2, 2)])
+    assert sorted(pool) == [1, 2, 4] and [s.hold for s in steps[0]] == [0.025, 0.025, 0.05]
     value, grad = openloop._shooting_objective(steps, x0, U, gradient=True)
     eps = 1e-6
     fd = np.empty_like(U)
@@ -209,6 +212,11 @@ def test_per_interval_gradient_is_exact(readme):
         fd[k] = (openloop._shooting_objective(steps, x0, U + e, gradient=False)[0]
                  - openloop._shooting_objective(steps, x0, U - e, gradient=False)[0]) / (2 * eps)
     assert np.abs(fd - grad).max() < 1e-7 * np.abs(grad).max()
+    # two pieces of half the step are the uniform run with two substeps
+    two = openloop._shooting_objective(openloop._resized(pool[1], 2), x0, U, gradient=False)[0]
+    halves = openloop._shooting_objective(openloop._pieces(pool, [(2, 2)] * 4), x0, U,
+                                          gradient=False)[0]
+    assert halves == pytest.approx(two, rel=1e-14)
 
 
 def test_per_interval_optimum_is_the_uniform_one(readme, monkeypatch):

@@ -98,7 +98,11 @@ AUTO_SHOOTING_ABOVE_N = 100
 # Relative accuracy of the shooting objective aimed at when ``substeps`` is chosen
 # automatically (doubling the steps per interval until the objective changes by less).
 _SHOOTING_RTOL = 1e-6
-_MAX_SUBSTEPS = 64
+_MAX_SUBSTEPS = 64  # steps per interval (one count for all: the compiled horizon)
+# Per-interval steps (beyond the compiled size): the smallest step is hold / _MAX_DIVISOR,
+# and an interval has at most _MAX_PIECES steps
+_MAX_DIVISOR = 4096
+_MAX_PIECES = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -665,8 +669,8 @@ class _CompiledStep:
 def _shooting_objective(step, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
     """Discounted cost of the piecewise-constant control ``U`` (N, m), and its gradient (N, m).
 
-    ``step`` is one :class:`_HoldStep` for every interval, or a sequence of N of them (each
-    interval's own substeps, :func:`_schedule`)."""
+    ``step`` is one :class:`_HoldStep` for every interval, or per interval the list of its
+    steps (each a :class:`_HoldStep` of one step, applied in turn; see :func:`_pieces`)."""
     if isinstance(step, _HoldStep) and step.compiled is not None:
         return step.compiled.objective(x0, U, step.hold, step.substeps, gradient=gradient)
     total, grad, _ = _sweep(step, x0, U, gradient=gradient)
@@ -675,92 +679,114 @@ def _shooting_objective(step, x0: np.ndarray, U: np.ndarray, *, gradient: bool):
 
 def _sweep(step, x0, U, *, gradient, trace=False):
     """The step-by-step objective and gradient of :func:`_shooting_objective`; with ``trace``
-    also ``(states, costs, xbars)``: the state at every interval boundary (N + 1, n), each
-    interval's cost (N,) and ``dJ/dx`` at the end of each interval (N, n)."""
+    also, per interval and for each of its pieces, ``(start state, end state, cost, t0,
+    dJ/dx at the end)``."""
     N = U.shape[0]
-    steps = [step] * N if isinstance(step, _HoldStep) else list(step)
-    x, total, tapes = x0, 0.0, []
-    states, costs = [x0], []
+    plan = [[step]] * N if isinstance(step, _HoldStep) else step
+    hold = sum(piece.hold for piece in plan[0])
+    x, total, tapes, times, records = x0, 0.0, [], [], []
     for k in range(N):
-        x, cost, stages = steps[k].forward(x, U[k], k * steps[k].hold)
-        total += cost
-        if trace:
-            states.append(x)
-            costs.append(cost)
-        if gradient:
-            tapes.append(stages)
+        t, tape, when, record = k * hold, [], [], []
+        for piece in plan[k]:
+            start = x
+            x, cost, stages = piece.forward(x, U[k], t)
+            total += cost
+            if trace:
+                record.append([start, x, cost, t, None])
+            if gradient:
+                tape.append(stages)
+            when.append(t)
+            t += piece.hold
+        tapes.append(tape)
+        times.append(when)
+        records.append(record)
     if not np.isfinite(total) or not np.all(np.isfinite(x)):
         return np.inf, (np.zeros_like(U) if gradient else None), None
     if not gradient:
-        return total, None, None
-    grad = np.empty_like(U)
-    xbar = np.zeros(steps[0].n)
-    xbars = np.empty((N, steps[0].n)) if trace else None
+        return total, None, (records if trace else None)
+    grad = np.zeros_like(U)
+    xbar = np.zeros(len(x0))
     for k in range(N - 1, -1, -1):
-        if trace:
-            xbars[k] = xbar
-        xbar, grad[k] = steps[k].adjoint(tapes[k], U[k], k * steps[k].hold, xbar)
-        tapes[k] = None
-    return total, grad, ((np.array(states), np.array(costs), xbars) if trace else None)
+        for i in range(len(plan[k]) - 1, -1, -1):
+            if trace:
+                records[k][i][4] = xbar
+            xbar, ub = plan[k][i].adjoint(tapes[k][i], U[k], times[k][i], xbar)
+            grad[k] += ub
+            tapes[k][i] = None
+    return total, grad, (records if trace else None)
 
 
-def _schedule(pool: dict, counts) -> list:
-    """Per interval the :class:`_HoldStep` with its count of substeps; ``pool`` maps counts to
-    steps (one LU per distinct step size, shared by every interval that uses it; new ones are
-    added by :func:`_resized`)."""
-    for c in set(int(c) for c in counts) - set(pool):
-        pool[c] = _resized(next(iter(pool.values())), c)
-    return [pool[int(c)] for c in counts]
+def _pieces(pool: dict, plans) -> list:
+    """Per interval its steps: ``plans[k]`` lists divisors ``d`` (steps of ``hold / d``, the
+    ``1 / d`` summing to 1), and ``pool[d]`` is the one-step :class:`_HoldStep` of that size
+    (one LU per step size, shared by every interval; missing ones are added to ``pool``)."""
+    base = pool[1]
+    for d in {d for plan in plans for d in plan} - set(pool):
+        h = base.hold / d
+        pool[d] = dataclasses.replace(base, hold=h, lu=_factor(base.A, h, base.mass))
+    return [[pool[d] for d in plan] for plan in plans]
 
 
-def _interval_errors(pool: dict, counts: np.ndarray, x0, U):
-    """The objective of ``U`` with ``counts`` substeps per interval, and each interval's share
-    of its error, shape (N,).
+def _piece_errors(pool: dict, plans, x0, U):
+    """The objective of ``U`` with the steps ``plans``, and each step's share of its error
+    (per interval a list, in the steps' order).
 
-    The dual-weighted local error: interval k is integrated again from its start with twice
-    its steps, and ``e_k = 8/7 (dc_k + xbar_k' dx_k)`` with ``dc_k``, ``dx_k`` the changes of
-    the interval's cost and end state and ``xbar_k = dJ/dx`` at its end (the discrete adjoint);
-    ``8/7`` turns the change into the error of the coarser run for a method of order 3. The
-    objective's error is about ``sum(e)`` to first order."""
-    steps = _schedule(pool, counts)
-    value, _, trace = _sweep(steps, x0, U, gradient=True, trace=True)
-    if trace is None:
-        return value, np.full(len(counts), np.inf)
-    states, costs, xbars = trace
-    finer = _schedule(pool, 2 * counts)
-    errors = np.empty(len(counts))
-    for k in range(len(counts)):
-        x, cost, _ = finer[k].forward(states[k], U[k], k * finer[k].hold)
-        errors[k] = 8 / 7 * ((cost - costs[k]) + xbars[k] @ (x - states[k + 1]))
+    The dual-weighted local error: each step is taken again as two steps of half its size
+    from the same state, and ``e = 8/7 (dc + xbar' dx)`` with ``dc``, ``dx`` the changes of
+    the step's cost and end state and ``xbar = dJ/dx`` at its end (the discrete adjoint);
+    for a method of order 3 the local error of the two halves is 1/8 of the whole step's, so
+    ``8/7`` of the change is the coarser step's. The objective's error is about the sum of
+    the shares to first order."""
+    value, _, records = _sweep(_pieces(pool, plans), x0, U, gradient=True, trace=True)
+    if records is None:
+        return value, None
+    halves = _pieces(pool, [[2 * d for d in plan] for plan in plans])
+    errors = []
+    for k, record in enumerate(records):
+        out = []
+        for (start, end, cost, t, xbar), half in zip(record, halves[k]):
+            x, c1, _ = half.forward(start, U[k], t)
+            x, c2, _ = half.forward(x, U[k], t + half.hold)
+            out.append(8 / 7 * ((c1 + c2 - cost) + xbar @ (x - end)))
+        errors.append(out)
     return value, errors
 
 
-def _choose_counts(pool: dict, counts: np.ndarray, x0, U) -> tuple[np.ndarray, float]:
-    """Fewest substeps per interval (``counts`` times powers of 2 where needed, at most the
-    cap) for an estimated relative error of the objective (``sum |e_k| / |J|``) within the
-    aim; returns the counts and that estimate."""
-    counts = np.array(counts, dtype=int)
-    for _ in range(2 * int(np.log2(_MAX_SUBSTEPS)) + 2):
-        value, errors = _interval_errors(pool, counts, x0, U)
-        if not np.isfinite(value):  # blew up: twice the steps everywhere
-            error, factor = np.inf, np.full(len(counts), 2)
+def _choose_plans(pool: dict, plans, x0, U) -> tuple[list, float]:
+    """The fewest steps (``plans``' steps split in 2 or 4 where needed, down to
+    ``hold / _MAX_DIVISOR`` and at most ``_MAX_PIECES`` per interval) for an estimated
+    relative error of the objective (``sum |e| / |J|``) within the aim; returns the plans
+    and that estimate."""
+    plans = [tuple(plan) for plan in plans]
+    error = np.inf
+    for _ in range(4 * int(np.log2(_MAX_DIVISOR))):
+        value, errors = _piece_errors(pool, plans, x0, U)
+        if errors is None:  # blew up: every step split in two
+            error = np.inf
+            splits = [[2] * len(plan) for plan in plans]
         else:
+            flat = np.abs(np.concatenate([np.asarray(e, float) for e in errors]))
             aim = _SHOOTING_RTOL * abs(value)
-            error = float(np.abs(errors).sum() / max(abs(value), 1e-300))
-            if np.abs(errors).sum() <= aim:
+            error = float(flat.sum() / max(abs(value), 1e-300))
+            if flat.sum() <= aim:
                 break
-            # equidistributed: an interval above its share of the aim is refined, the ones
-            # below it sum to less than the aim; for order 3, k times the steps cut the
-            # error about k^3 times, so each gets the power of 2 aimed at half its share
-            share = aim / len(counts)
-            ratio = np.where(np.isfinite(errors), 2 * np.abs(errors) / share, 8.0)
-            factor = np.where(np.abs(errors) > share,
-                              np.exp2(np.ceil(np.log2(np.maximum(np.cbrt(ratio), 2)))), 1)
-        more = np.minimum(counts * factor.astype(int), _MAX_SUBSTEPS)
-        if np.array_equal(more, counts):  # at the cap
+            # equidistributed: a step above its share of the aim is split, the ones below it
+            # sum to less than the aim; a split in s cuts a step's error about s^3 times, so
+            # in 2, or in 4 where that is still short of half the share
+            share = aim / flat.size
+            splits = [[1 if abs(e) <= share else 2 if abs(e) <= 32 * share else 4 for e in row]
+                      for row in errors]
+        new = []
+        for plan, split in zip(plans, splits):
+            steps = []
+            for d, s in zip(plan, split):
+                s = min(s, max(1, _MAX_DIVISOR // d))
+                steps += [d * s] * s
+            new.append(tuple(steps) if len(steps) <= _MAX_PIECES else plan)
+        if new == plans:  # at the caps
             break
-        counts = more
-    return counts, error
+        plans = new
+    return plans, error
 
 
 def _resized(step: _HoldStep, substeps: int) -> _HoldStep:
@@ -813,11 +839,12 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
     # state's fast modes need many steps in the first intervals only); the compiled horizon
     # (and its reference, compiled=False on the same problem) keeps one count for all.
     per_interval = step.compiler is None and not _StepCompiler.fits(problem, step.A)
-    pool, counts = {step.substeps: step}, np.full(intervals, step.substeps)
     if per_interval:
+        pool = {1: step if step.substeps == 1 else _resized(step, 1)}
+        plans = [(substeps or 1,) * (substeps or 1)] * intervals
         if substeps is None:
-            counts, _ = _choose_counts(pool, counts, x0, U.reshape(intervals, m))
-        plan = _schedule(pool, counts)
+            plans, _ = _choose_plans(pool, plans, x0, U.reshape(intervals, m))
+        plan = _pieces(pool, plans)
     else:
         if substeps is None:
             step = _choose_substeps(step, x0, U.reshape(intervals, m))
@@ -826,11 +853,14 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
     hi = np.repeat(problem.control_bounds[1][None], intervals, 0).ravel()
     last, count = {}, {"iterations": 0, "evaluations": 0}
 
+    def counts():
+        return (np.array([len(p) for p in plans]) if per_interval
+                else np.full(intervals, plan.substeps))
+
     def steps_text() -> str:
-        if not per_interval:
-            return f"{plan.substeps} steps per interval"
-        return (f"{counts.min()}-{counts.max()} steps per interval, {counts.sum()} in all"
-                if counts.min() < counts.max() else f"{counts[0]} steps per interval")
+        c = counts()
+        return (f"{c.min()}-{c.max()} steps per interval, {c.sum()} in all"
+                if c.min() < c.max() else f"{c[0]} steps per interval")
 
     def fun(v):
         value, grad = _shooting_objective(last["plan"], x0, v.reshape(intervals, m), gradient=True)
@@ -859,36 +889,36 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
         # than the (often constant) initial control; re-optimized from there if so
         if per_interval:
             if substeps is None and res.success:
-                more, error = _choose_counts(pool, counts, x0, U.reshape(intervals, m))
+                more, error = _choose_plans(pool, plans, x0, U.reshape(intervals, m))
             else:
-                value, errors = _interval_errors(pool, counts, x0, U.reshape(intervals, m))
-                more, error = counts, float(np.abs(errors).sum() / max(abs(value), 1e-300))
-            if np.array_equal(more, counts):
+                value, errors = _piece_errors(pool, plans, x0, U.reshape(intervals, m))
+                more, error = plans, (np.inf if errors is None else float(
+                    sum(np.abs(e).sum() for e in errors) / max(abs(value), 1e-300)))
+            if more == plans:
                 break
-            counts = more
-            plan = _schedule(pool, counts)
+            plans = more
+            plan = _pieces(pool, plans)
             continue
         finer, _, error = _doubled(x0, U.reshape(intervals, m), plan, res.fun)
         if (substeps is not None or error <= _SHOOTING_RTOL or plan.substeps >= _MAX_SUBSTEPS
                 or not res.success):
             break
         plan = finer
-    if not per_interval:
-        counts = np.full(intervals, plan.substeps)
     pg = _projected_gradient(res.x, res.jac, lo, hi)
     status = str(res.message)
     detail = f"largest projected gradient {pg:.1e}; estimated relative error of the objective {error:.0e}"
     if substeps is None and res.success and error > _SHOOTING_RTOL:
+        cap = (f"steps down to hold/{_MAX_DIVISOR} and at most {_MAX_PIECES} per interval"
+               if per_interval else f"{plan.substeps} steps per interval")
         warnings.warn(f"shooting objective's estimated relative error {error:.1e} exceeds "
-                      f"{_SHOOTING_RTOL:g} with {counts.max()} steps per interval (the cap); "
-                      f"pass more intervals or formulation='collocation'", RuntimeWarning,
-                      stacklevel=3)
+                      f"{_SHOOTING_RTOL:g} with {cap} (the cap); pass more intervals or "
+                      "formulation='collocation'", RuntimeWarning, stacklevel=3)
     return dict(u=U.reshape(intervals, m), objective=float(res.fun), success=bool(res.success),
                 status=status, message=f"L-BFGS-B: {status} after {count['iterations']} "
                 f"iterations, {count['evaluations']} gradients ({steps_text().replace('steps', 'ROS34PW2 steps', 1)}; "
                 f"{detail})", iterations=count["iterations"],
                 evaluations=count["evaluations"], solve_time=time.perf_counter() - start,
-                substeps=int(counts.max()), substep_counts=tuple(int(c) for c in counts),
+                substeps=int(counts().max()), substep_counts=tuple(int(c) for c in counts()),
                 optimality=pg)
 
 
