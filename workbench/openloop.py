@@ -1013,16 +1013,17 @@ class OpenLoopSettings:
         Radau collocation degree (order ``2 degree - 1``; collocation only).
     substeps : int, optional
         ROS34PW2 steps per control interval (shooting only). Default: chosen for an
-        estimated relative error of the objective below ``1e-6``, at most 64 per interval;
-        checked for the initial control, and again at the optimum (then re-optimized from
+        estimated relative error of the objective below ``1e-6``; checked for the initial control, and again at the optimum (then re-optimized from
         there if it fails). Up to ``COMPILED_MAX_N`` states one count for all intervals,
-        doubled from 1 until doubling changes the objective by less than ``0.875e-6``
+        at most 64, doubled from 1 until doubling changes the objective by less than ``0.875e-6``
         relative (for a method of order 3 the coarser run's error is about 8/7 of the
-        change). Beyond, each interval has its own count: the intervals whose share of the
-        dual-weighted error estimate (each interval integrated again with twice its steps,
-        the change of its cost and of its end state weighted by the discrete adjoint) is
-        above ``1e-6 |J| / intervals`` are doubled until the shares sum to ``1e-6 |J|``; a
-        discontinuous initial state then costs many steps in its first intervals only.
+        change). Beyond, each interval has its own steps: every step's share of the error is
+        its dual-weighted local error (the step taken again as two halves, the change of its
+        cost and of its end state weighted by the discrete adjoint), and the steps above
+        their share of ``1e-6 |J|`` are split in 2 or 4 (down to ``hold / 4096``, at most 256
+        per interval) until the shares sum to ``1e-6 |J|``; a discontinuous initial state then
+        costs small, graded steps at the start of the first intervals only. Given
+        ``substeps``, every interval takes that many equal steps.
     tol, max_iter : float, int
         Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit;
         for shooting, L-BFGS-B's tolerance on the largest projected gradient component and
