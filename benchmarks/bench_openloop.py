@@ -18,7 +18,9 @@ seconds, less sensitive to other jobs on the machine than wall seconds).
 Part 2: ``problems.reaction_diffusion_2d(n=100)`` (n = 10^4 states) from ``'bump'`` and
 ``'patch'``, T = 3, 60 intervals, shooting. Targets: each optimum (with its re-simulation) in
 at most 2 minutes, peak memory at most 4 GB
-(``ru_maxrss`` of this process, which includes everything it did before). Sanity checks:
+(``ru_maxrss`` of this process, which includes everything it did before). Oracle of each
+objective: its control re-simulated at rtol 1e-10 with a fine, Richardson-extrapolated cost
+quadrature (``oracle_cost``). Sanity checks:
 the optimum must cost less than the uncontrolled run and a proportional output feedback.
 The baseline for the time ratio is one uncontrolled simulation with SciPy's BDF and a
 sparse AD Jacobian, restarted on every hold interval (``scipy_simulate`` below); the
@@ -65,6 +67,24 @@ def readme_problem(n: int = 20):
     p = problems.Problem(state=w, control=u, rhs=rhs, cost=10 * z**2 + 0.01 * u**2, output=z,
                          discount=0.5, control_bounds=(-3.0, 3.0), mesh=mesh, name="readme")
     return p, 0.3 * np.sin(np.pi * mesh.x)
+
+
+def oracle_cost(p, x0, T, control, hold, *, first=4000, rest=50):
+    """Cost of the held ``control`` by Radau at rtol 1e-10, atol 1e-12: the first hold
+    interval on an output grid of ``hold / first`` (a discontinuous state's initial layer
+    decays within about 1e-4 time units), the rest on ``hold / rest``; each trapezoidal sum
+    Richardson-extrapolated from its grid and the grid of half the spacing (``O(dt^2)``)."""
+    def part(x, t0, length, per):
+        costs = []
+        for k in (per, 2 * per):
+            tr = problems.simulate(p, x, length, control=lambda t: control(t0 + t), method="radau",
+                                   dt=hold / k, hold=hold, rtol=1e-10, atol=1e-12)
+            costs.append(tr.cost)
+        return (4 * costs[1] - costs[0]) / 3, tr.y[-1]
+
+    head, x1 = part(x0, 0.0, hold, first)
+    tail, _ = part(x1, hold, T - hold, rest)
+    return head + np.exp(-p.discount * hold) * tail
 
 
 def scipy_simulate(problem, x0, T, *, control=None, feedback=None, method="radau", dt=1e-2,
@@ -226,8 +246,8 @@ def part2(mesh: int = 100, states: tuple = ("bump", "patch")) -> None:
         total = time.perf_counter() - start
         cpu = time.process_time() - cpu
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB -> GB
-        # oracle for the objective: the same control re-simulated with a 10 times finer cost grid
-        fine = sim(p, x0, T, control=res.control, method="radau", dt=hold / 50, hold=hold)
+        # oracle for the objective: the same control re-simulated at rtol 1e-10 (see oracle_cost)
+        fine_cost = oracle_cost(p, x0, T, res.control, hold)
         if state == states[0]:
             rows.append(("uncontrolled cost: problems.simulate vs SciPy BDF, relative difference",
                          f"{abs(uncontrolled.cost - baseline_cost) / baseline_cost:.1e}"))
@@ -239,8 +259,10 @@ def part2(mesh: int = 100, states: tuple = ("bump", "patch")) -> None:
             (f"{state}: status", res.status),
             (f"{state}: iterations / gradients / ROS34PW2 steps per interval",
              f"{res.iterations} / {res.evaluations} / {res.substeps}"),
-            (f"{state}: objective; oracle (dt = hold/50); abs(objective - oracle) / oracle",
-             f"{res.objective:.10f}; {fine.cost:.10f}; {abs(res.objective - fine.cost) / fine.cost:.1e}"),
+            (f"{state}: objective; oracle (oracle_cost); abs(objective - oracle) / oracle",
+             f"{res.objective:.10f}; {fine_cost:.10f}; {abs(res.objective - fine_cost) / fine_cost:.1e}"),
+            (f"{state}: steps per interval (first 8, of {intervals}) and in all",
+             f"{res.substep_counts[:8]}, {sum(res.substep_counts)}"),
             (f"{state}: uncontrolled; proportional u = -{k:g} z; optimum below both",
              f"{uncontrolled.cost:.10f}; {proportional.cost:.10f}; "
              f"{res.cost < min(uncontrolled.cost, proportional.cost)}"),

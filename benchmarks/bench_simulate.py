@@ -21,8 +21,10 @@
   (same controls). Peak memory target <= 4 GB.
 * ``paper``: wall time of ``python -m workbench paper`` with a fresh output directory
   (target <= 90 s on 2 cores).
-* ``scale``: held closed loops (from ``'bump'``), each at the default tolerances (rtol 1e-8,
-  atol 1e-10) and at :data:`SCALE_TOLERANCES` (rtol 1e-5, atol 1e-7), and with
+* ``scale``: held closed loops (from ``'bump'``), each at the default tolerances
+  (:data:`SCALE_TOLERANCES`, rtol 1e-5, atol 1e-7: the default of ``problems.simulate``
+  from ``problems.SCALE_MIN_N`` states) and at the small-n default (rtol 1e-8, atol 1e-10),
+  and with
   ``--scale-references`` at a reference tolerance (the oracle of the cost):
   n = 10^4 (``reaction_diffusion_2d(n=100)``, the LQR law of the linearization clipped to
   the bounds, hold 0.05, output dt 0.01, T = 3, target <= 5 s; reference rtol 1e-12;
@@ -284,9 +286,11 @@ def _timed_loop(p, x0, T, law, *, dt, hold, **tol):
 def _scale_case(lines, title, p, x0, T, law, *, dt, hold, target, references):
     """The held loop at the default tolerances, at SCALE_TOLERANCES and at each reference
     tolerance; relative cost errors against the tightest reference."""
-    runs = [("default rtol 1e-8, atol 1e-10", {}),
-            (f"rtol {SCALE_TOLERANCES['rtol']:g}, atol {SCALE_TOLERANCES['atol']:g}",
-             SCALE_TOLERANCES)]
+    # the default at this size is SCALE_TOLERANCES (problems.tolerances); the former
+    # default, rtol 1e-8, beside it
+    rtol, atol = problems.tolerances(p.n)
+    runs = [(f"default (rtol {rtol:g}, atol {atol:g})", {}),
+            ("rtol 1e-08, atol 1e-10", {"rtol": 1e-8, "atol": 1e-10})]
     runs += [(f"reference rtol {r:g}, atol {r / 100:g}", {"rtol": r, "atol": r / 100})
              for r in references]
     out = [(label, *_timed_loop(p, x0, T, law, dt=dt, hold=hold, **tol)) for label, tol in runs]

@@ -15,8 +15,8 @@ is solved in one of two formulations:
   beyond ``COMPILED_MAX_N`` states) of the linearly implicit Rosenbrock-W method
   ROS34PW2 (Rang and Angermann, BIT 45 (2005); 4 stages, order 3, L-stable, and of order 3
   for *any* matrix in its linear systems). Its matrix is ``I - gamma h A`` with ``A`` the
-  sparse Jacobian at the set point, factored once per step size by SuperLU, so a step costs four sparse
-  triangular solves and four evaluations of ``f`` and ``g``. The running cost is integrated
+  sparse Jacobian at the set point, factored once per step size by SuperLU, so a step costs
+  four sparse triangular solves and four evaluations of ``f`` and ``g``. The running cost is integrated
   with the same stages (a quadrature of order 3). The gradient is the exact derivative of
   this discrete objective, by its discrete adjoint (four transposed solves and four
   vector-Jacobian products per step); L-BFGS-B handles the control bounds. Memory is
@@ -857,10 +857,10 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
         return (np.array([len(p) for p in plans]) if per_interval
                 else np.full(intervals, plan.substeps))
 
-    def steps_text() -> str:
+    def steps_text(name="steps") -> str:
         c = counts()
-        return (f"{c.min()}-{c.max()} steps per interval, {c.sum()} in all"
-                if c.min() < c.max() else f"{c[0]} steps per interval")
+        return (f"{c.min()}-{c.max()} {name} per interval, {c.sum()} in all"
+                if c.min() < c.max() else f"{c[0]} {name} per interval")
 
     def fun(v):
         value, grad = _shooting_objective(last["plan"], x0, v.reshape(intervals, m), gradient=True)
@@ -915,8 +915,8 @@ def _shooting(problem, x0, T, *, intervals, initial_guess, tol, max_iter, subste
                       "formulation='collocation'", RuntimeWarning, stacklevel=3)
     return dict(u=U.reshape(intervals, m), objective=float(res.fun), success=bool(res.success),
                 status=status, message=f"L-BFGS-B: {status} after {count['iterations']} "
-                f"iterations, {count['evaluations']} gradients ({steps_text().replace('steps', 'ROS34PW2 steps', 1)}; "
-                f"{detail})", iterations=count["iterations"],
+                f"iterations, {count['evaluations']} gradients "
+                f"({steps_text('ROS34PW2 steps')}; {detail})", iterations=count["iterations"],
                 evaluations=count["evaluations"], solve_time=time.perf_counter() - start,
                 substeps=int(counts().max()), substep_counts=tuple(int(c) for c in counts()),
                 optimality=pg)
@@ -1013,17 +1013,18 @@ class OpenLoopSettings:
         Radau collocation degree (order ``2 degree - 1``; collocation only).
     substeps : int, optional
         ROS34PW2 steps per control interval (shooting only). Default: chosen for an
-        estimated relative error of the objective below ``1e-6``; checked for the initial control, and again at the optimum (then re-optimized from
-        there if it fails). Up to ``COMPILED_MAX_N`` states one count for all intervals,
-        at most 64, doubled from 1 until doubling changes the objective by less than ``0.875e-6``
-        relative (for a method of order 3 the coarser run's error is about 8/7 of the
-        change). Beyond, each interval has its own steps: every step's share of the error is
-        its dual-weighted local error (the step taken again as two halves, the change of its
-        cost and of its end state weighted by the discrete adjoint), and the steps above
-        their share of ``1e-6 |J|`` are split in 2 or 4 (down to ``hold / 4096``, at most 256
-        per interval) until the shares sum to ``1e-6 |J|``; a discontinuous initial state then
-        costs small, graded steps at the start of the first intervals only. Given
-        ``substeps``, every interval takes that many equal steps.
+        estimated relative error of the objective below ``1e-6``; checked for the initial
+        control, and again at the optimum (then re-optimized from there if it fails). Up to
+        ``COMPILED_MAX_N`` states one count for all intervals, at most 64, doubled from 1
+        until doubling changes the objective by less than ``0.875e-6`` relative (for a
+        method of order 3 the coarser run's error is about 8/7 of the change). Beyond, each
+        interval has its own steps: every step's share of the error is its dual-weighted
+        local error (the step taken again as two halves, the change of its cost and of its
+        end state weighted by the discrete adjoint), and the steps above their share of
+        ``1e-6 |J|`` are split in 2 or 4 (down to ``hold / 4096``, at most 256 per interval)
+        until the shares sum to ``1e-6 |J|``; a discontinuous initial state then costs
+        small, graded steps at the start of the first intervals only. Given ``substeps``,
+        every interval takes that many equal steps.
     tol, max_iter : float, int
         Ipopt's tolerance (also its constraint-violation tolerance) and iteration limit;
         for shooting, L-BFGS-B's tolerance on the largest projected gradient component and
