@@ -134,16 +134,19 @@ def _extension(n: int, h: float, left: Boundary, right: Boundary) -> sp.csc_matr
     The outer value is the boundary value 0 (Dirichlet) or the ghost value of the boundary
     condition (Neumann, Robin; see the module docstring).
     """
-    X = sp.lil_matrix((n + 2, n))
-    for i in range(n):
-        X[i + 1, i] = 1.0
+    rows, cols, vals = [np.arange(1, n + 1)], [np.arange(n)], [np.ones(n)]
     if left.stored:
-        X[0, 1] += 1.0
-        X[0, 0] += -2.0 * h * left.alpha
+        rows.append([0, 0])
+        cols.append([1, 0])
+        vals.append([1.0, -2.0 * h * left.alpha])
     if right.stored:
-        X[n + 1, n - 2] += 1.0
-        X[n + 1, n - 1] += -2.0 * h * right.alpha
-    return X.tocsc()
+        rows.append([n + 1, n + 1])
+        cols.append([n - 2, n - 1])
+        vals.append([1.0, -2.0 * h * right.alpha])
+    X = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n + 2, n))
+    X.eliminate_zeros()  # a Neumann end's 0 * alpha
+    return X
 
 
 def _stencil(n: int, h: float, left: Boundary, right: Boundary, diagonals, offsets) -> sp.csc_matrix:
