@@ -307,6 +307,22 @@ def test_dask_sweep_matches_serial_and_only_the_client_writes(tmp_path, monkeypa
     assert all(r.cached for r in again)
 
 
+def _malloc_setting(case: Toy):
+    return {"trim_threshold_set": float("MALLOC_TRIM_THRESHOLD_" in os.environ), "pid": float(os.getpid())}, {}
+
+
+def test_workers_keep_glibc_malloc_defaults(monkeypatch):
+    # Dask's default MALLOC_TRIM_THRESHOLD_ turns off glibc's dynamic mmap threshold: every
+    # array above 128 KiB would then be a fresh mmap whose pages fault in (a third of the
+    # paper run's CPU time in the kernel)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)  # a cluster started by another test sets it here
+    res = run_cases("m", [Toy(1.0), Toy(2.0)], _malloc_setting, cache=None, jobs=2, progress=False)
+    assert all(r.numbers["pid"] != os.getpid() for r in res)  # ran on the workers
+    assert [r.numbers["trim_threshold_set"] for r in res] == [0.0, 0.0]
+    assert "MALLOC_TRIM_THRESHOLD_" not in os.environ  # nor set here by the embedded nannies
+
+
 def test_a_killed_worker_is_reported_as_such(tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), str(ROOT), os.environ.get("PYTHONPATH", "")]))
     with pytest.raises(SweepError, match=r"1 of 2 k cases failed .*Doomed: its worker process died \(killed by "

@@ -270,8 +270,13 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
     env = {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"),
            "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1"),
            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", str(threads))}
+    # Not Dask's MALLOC_TRIM_THRESHOLD_=65536 for the workers: setting any malloc threshold
+    # turns off glibc's dynamic mmap threshold, so every array above 128 KiB is a fresh
+    # mmap whose pages fault in on first touch (the paper run: 20 million page faults, a
+    # third of its CPU time in the kernel; benchmarks/README.md).
     config = {"distributed.scheduler.allowed-failures": 1,
-              "distributed.worker.profile.enabled": False}  # no stack sampling of the cases
+              "distributed.worker.profile.enabled": False,  # no stack sampling of the cases
+              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
     with dask.config.set(config), _quiet_dask():
         # Ignored signals stay ignored across exec: the spawned workers inherit SIG_IGN for
         # SIGINT, so a terminal's Ctrl-C interrupts only this process.
