@@ -276,7 +276,12 @@ def _dask_client(workers: int, threads: int, scheduler: Any):
     # third of its CPU time in the kernel; benchmarks/README.md).
     config = {"distributed.scheduler.allowed-failures": 1,
               "distributed.worker.profile.enabled": False,  # no stack sampling of the cases
-              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+              # the event-loop ticks (every 20 ms in each of the scheduler, nannies, workers
+              # and client) and the 0.5 s system monitor cost a worker ~1 s of CPU a minute
+              # beside the cases (an idle 2-worker cluster: 2.3 s per 30 s, 0.5 s with these)
+              "distributed.admin.tick.interval": "1s",
+              "distributed.admin.system-monitor.interval": "2s"}
     with dask.config.set(config), _quiet_dask():
         # Ignored signals stay ignored across exec: the spawned workers inherit SIG_IGN for
         # SIGINT, so a terminal's Ctrl-C interrupts only this process.
