@@ -420,6 +420,8 @@ class Interpolator:
 
     def _values(self, values: ArrayLike) -> np.ndarray:
         v = np.ascontiguousarray(np.asarray(values, dtype=float).reshape(-1))
+        if not v.flags.writeable:  # a solution's frozen values: numba types a read-only
+            v = v.copy()  # array apart, and compiled the kernel twice (1.2 s in a fresh process)
         if v.size != self.grid.size:
             raise ValueError(
                 f"values must have {self.grid.size} entries (grid.shape={self.grid.shape}), "
