@@ -10,9 +10,10 @@ cos(pi y)`` and ``'step'`` ``0.5`` on ``x < 0.5``, ``-0.2`` elsewhere (discontin
 Every method (Ricc, PODadj, POD, BT with shift 1.0) at l = 2, 3, 4 with the study's defaults
 (grid HJB, 'trajectories' box, box growth, time limit), T = 3, hold 0.05, against the
 uncontrolled run and the bounded open-loop optimum (single shooting from the LQR closed loop,
-60 intervals), with the polynomial solver at l = 6 for Ricc. For every feedback: its cost, the
-gap to the open-loop optimum, the ratio to no control, the largest share of held samples
-outside the HJB box (and per growth round), convergence; then why each costs what it does
+60 intervals), with the polynomial solver at l = 6 for Ricc (total degree 6). For every
+feedback: its cost, the gap to the open-loop optimum, the ratio to no control, the largest
+share of held samples outside the HJB box (and per growth round), convergence; then why each
+costs what it does
 (``workbench.report.cause``: the HJB's prediction, the feedback on its reduced model, the
 reduced LQR law snapped to the control set on the reduced and the full model, the spectral
 abscissa of ``A - B K_l W'``). Targets: every grid
@@ -61,6 +62,9 @@ def allen_cahn_2d(m: int = 20) -> problems.Problem:
                             name=f"allen_cahn_2d_{m}", initial_states=states)
 
 
+POLYNOMIAL_DEGREE = 6  # total degree of the polynomial row's space (l = 6: 923 functions)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--m", type=int, default=20, help="nodes per side (n = m^2)")
@@ -80,8 +84,12 @@ def main() -> None:
                            jobs=args.jobs, progress=True)
     results = [("grid", grid)]
     if not args.no_polynomial and "Ricc" in methods:
+        # total degree 6 (923 functions): with 4 (209) the solver's a-posteriori check fails
+        # on the grown box at n = 10^4 (indicator 0.24 > 0.1, "raise the degree"; +4.20 % from
+        # 'step'); with 6 it passes (0.011-0.014)
         poly = workbench.study(p, methods=("Ricc",), ranks=(6,), T=3.0, controls=41, settings=base,
-                               hjb={6: workbench.PolynomialHJB(hjb.PolynomialSettings(degree=4, progress=False))},
+                               hjb={6: workbench.PolynomialHJB(hjb.PolynomialSettings(
+                                   degree=POLYNOMIAL_DEGREE, progress=False))},
                                jobs=args.jobs, progress=True)
         results.append(("polynomial", poly))
     seconds = time.perf_counter() - t0
