@@ -433,6 +433,7 @@ def test_saturating_manufactured_problem_is_an_exact_solution():
 
 
 # ----- the gradient-augmented regression path --------------------------------------------------
+@pytest.mark.slow  # 25-29 s: closed-loop rollouts at step 2e-3 (the default run's longest test)
 def test_gradient_regression_path_reproduces_the_exact_lq_value_and_gradient(rng):
     """LQ in d = 3 (degree 2 holds x'Px): the simulated closed-loop cost and its gradient (the
     costate at t = 0, by the variational equation) are x'Px and 2Px to 1e-8, and the joint fit
