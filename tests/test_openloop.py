@@ -98,6 +98,17 @@ def test_shooting_matches_collocation(readme):
     assert col.objective == pytest.approx(fine.cost, rel=3e-6)  # measured 5e-7
 
 
+def _central_differences(step, x0, U, eps=1e-6):
+    """d objective / dU by central differences of the shooting objective, shape of U."""
+    fd = np.empty_like(U)
+    for k in range(len(U)):
+        e = np.zeros_like(U)
+        e[k] = eps
+        fd[k] = (openloop._shooting_objective(step, x0, U + e, gradient=False)[0]
+                 - openloop._shooting_objective(step, x0, U - e, gradient=False)[0]) / (2 * eps)
+    return fd
+
+
 def test_shooting_gradient_is_exact(readme):
     """The discrete adjoint is the derivative of the discrete objective (central FD)."""
     p, x0 = readme
@@ -106,13 +117,7 @@ def test_shooting_gradient_is_exact(readme):
     step = openloop._hold_step(p, 0.1, 2)
     value, grad = openloop._shooting_objective(step, x0, U, gradient=True)
     eps = 1e-6
-    fd = np.empty_like(U)
-    for k in range(len(U)):
-        e = np.zeros_like(U)
-        e[k] = eps
-        plus = openloop._shooting_objective(step, x0, U + e, gradient=False)[0]
-        minus = openloop._shooting_objective(step, x0, U - e, gradient=False)[0]
-        fd[k] = (plus - minus) / (2 * eps)
+    fd = _central_differences(step, x0, U, eps)
     assert np.abs(fd - grad).max() < 1e-7 * np.abs(grad).max()  # FD error ~ 1e-10 / eps
     # and the state gradient of one interval, along a random direction
     x1, cost, stages = step.forward(x0, U[0], 0.0)
@@ -204,13 +209,7 @@ def test_per_interval_gradient_is_exact(readme):
     steps = openloop._pieces(pool, [(4, 4, 2), (1,), (2, 4, 4), (2, 2)])
     assert sorted(pool) == [1, 2, 4] and [s.hold for s in steps[0]] == [0.025, 0.025, 0.05]
     value, grad = openloop._shooting_objective(steps, x0, U, gradient=True)
-    eps = 1e-6
-    fd = np.empty_like(U)
-    for k in range(len(U)):
-        e = np.zeros_like(U)
-        e[k] = eps
-        fd[k] = (openloop._shooting_objective(steps, x0, U + e, gradient=False)[0]
-                 - openloop._shooting_objective(steps, x0, U - e, gradient=False)[0]) / (2 * eps)
+    fd = _central_differences(steps, x0, U)
     assert np.abs(fd - grad).max() < 1e-7 * np.abs(grad).max()
     # two pieces of half the step are the uniform run with two substeps
     two = openloop._shooting_objective(openloop._resized(pool[1], 2), x0, U, gradient=False)[0]
