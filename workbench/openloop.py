@@ -16,8 +16,8 @@ is solved in one of two formulations:
   ROS34PW2 (Rang and Angermann, BIT 45 (2005); 4 stages, order 3, L-stable, and of order 3
   for *any* matrix in its linear systems). Its matrix is ``I - gamma h A`` with ``A`` the
   sparse Jacobian at the set point, factored once per step size by SuperLU, so a step costs
-  four sparse triangular solves and four evaluations of ``f`` and ``g``. The running cost is integrated
-  with the same stages (a quadrature of order 3). The gradient is the exact derivative of
+  four sparse triangular solves and four evaluations of ``f`` and ``g``. The running cost is
+  integrated with the same stages (a quadrature of order 3). The gradient is the exact derivative of
   this discrete objective, by its discrete adjoint (four transposed solves and four
   vector-Jacobian products per step); L-BFGS-B handles the control bounds. Memory is
   ``O(n * intervals * substeps)`` for the stored stages, not an NLP in the states.
