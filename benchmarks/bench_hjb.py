@@ -435,11 +435,11 @@ def study_kernel() -> None:
 def sweep_flops(l: int, width: int) -> int:
     """Floating-point operations per node-control pair of the fused improvement kernel.
 
-    1-D weights (about 12 per axis), the tensor weights of all axes but the last
-    (``width + ... + width**(l-1)`` products), ``width`` dots of length ``width**(l-1)``
-    (``2 width**l``), the last axis' dot (``2 width``) and ``beta I + c`` (2).
+    1-D weights (about 12 per axis), the stencil contracted axis by axis, first axis first
+    (``width**l + ... + width`` multiply-adds, ``2 (width**l + ... + width)`` flops), and
+    ``beta I + c`` (2).
     """
-    return 12 * l + sum(width**d for d in range(1, l)) + 2 * width**l + 2 * width + 2
+    return 12 * l + 2 * sum(width**d for d in range(1, l + 1)) + 2
 
 
 def sweep_bytes(l: int) -> int:

@@ -123,39 +123,10 @@ def _contract(values, first, offsets, w, width, buf):
 
 
 @nb.njit(cache=True, inline="always")
-def _expand(w, naxes, width, wexp):
-    """Tensor weights of axes ``0 .. naxes - 1``: ``wexp[c] = prod_d w[d, digit_d(c)]``.
-
-    Expanded in place, back to front, with the width's loop written out (a loop over a
-    runtime width of 2 or 4 cost more than the 4**l multiply-adds of the contraction).
-    """
-    wexp[0] = 1.0
-    count = 1
-    if width == 4:
-        for d in range(naxes):
-            w0, w1, w2, w3 = w[d, 0], w[d, 1], w[d, 2], w[d, 3]
-            for j in range(count - 1, -1, -1):
-                wj = wexp[j]
-                wexp[4 * j + 3] = wj * w3
-                wexp[4 * j + 2] = wj * w2
-                wexp[4 * j + 1] = wj * w1
-                wexp[4 * j] = wj * w0
-            count *= 4
-    else:
-        for d in range(naxes):
-            w0, w1 = w[d, 0], w[d, 1]
-            for j in range(count - 1, -1, -1):
-                wj = wexp[j]
-                wexp[2 * j + 1] = wj * w1
-                wexp[2 * j] = wj * w0
-            count *= 2
-
-
-# Each kernel is a "block" over points [start, stop); :func:`_launch` runs blocks on threads.
-@nb.njit(cache=True, nogil=True)
-def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                    start, stop):
-    # deriv_axis >= 0: partial derivative of the interpolant on that axis.
+def _evaluate_body(values, X, lo, inv_dx, shape, strides, offsets, deriv_axis, out, start, stop,
+                   width):
+    # deriv_axis >= 0: partial derivative of the interpolant on that axis. ``width`` is a
+    # literal of the caller (constant loops: faster than a runtime width, same values).
     l = X.shape[1]
     w = np.empty((l, width))
     dw = np.empty((l, width))
@@ -166,6 +137,20 @@ def _evaluate_block(values, X, lo, inv_dx, shape, strides, width, offsets, deriv
             for k in range(width):  # a loop: a slice assignment costs seconds of compile
                 w[deriv_axis, k] = dw[deriv_axis, k]
         out[p] = _contract(values, first, offsets, w, width, buf)
+
+
+# Each kernel is a "block" over points [start, stop); :func:`_launch` runs blocks on threads.
+# One kernel per stencil width, each compiled on first use.
+@nb.njit(cache=True, nogil=True)
+def _evaluate_cubic(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
+                    start, stop):
+    _evaluate_body(values, X, lo, inv_dx, shape, strides, offsets, deriv_axis, out, start, stop, 4)
+
+
+@nb.njit(cache=True, nogil=True)
+def _evaluate_linear(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
+                     start, stop):
+    _evaluate_body(values, X, lo, inv_dx, shape, strides, offsets, deriv_axis, out, start, stop, 2)
 
 
 @nb.njit(cache=True, inline="always", fastmath={"contract"})
@@ -204,28 +189,68 @@ def _axis_weights_only(x, lo, inv_dx, n, width, w):
     return base
 
 
-@nb.njit(cache=True, nogil=True, fastmath={"contract", "reassoc"})
-def _min_block(values, feet, costs, beta, geometry, current, window, out, start, stop):
+@nb.njit(cache=True, inline="always", fastmath={"contract"})
+def _contract_leading(stencil, w, width, a, b):
+    """Tensor-product interpolation of a gathered stencil, first axis first.
+
+    ``stencil`` holds the width**l values in the order of ``offsets`` (axis 0 the most
+    significant digit). Pass d replaces the values by their combination over axis d: width
+    multiply-adds per output over contiguous runs of the array (SIMD lanes, no reduction),
+    width**l + ... + width multiply-adds in all. ``a`` and ``b`` (width**(l-1) entries each)
+    take the passes in turn. ``width`` must be a compile-time constant (see :func:`_min_body`).
+    """
+    l = w.shape[0]
+    n = stencil.shape[0] // width
+    if width == 4:
+        w0, w1, w2, w3 = w[0, 0], w[0, 1], w[0, 2], w[0, 3]
+        for j in range(n):
+            a[j] = w0 * stencil[j] + w1 * stencil[j + n] + w2 * stencil[j + 2 * n] + w3 * stencil[j + 3 * n]
+        src, dst = a, b
+        for d in range(1, l):
+            n //= 4
+            w0, w1, w2, w3 = w[d, 0], w[d, 1], w[d, 2], w[d, 3]
+            for j in range(n):
+                dst[j] = w0 * src[j] + w1 * src[j + n] + w2 * src[j + 2 * n] + w3 * src[j + 3 * n]
+            src, dst = dst, src
+        return src[0]
+    w0, w1 = w[0, 0], w[0, 1]
+    for j in range(n):
+        a[j] = w0 * stencil[j] + w1 * stencil[j + n]
+    src, dst = a, b
+    for d in range(1, l):
+        n //= 2
+        w0, w1 = w[d, 0], w[d, 1]
+        for j in range(n):
+            dst[j] = w0 * src[j] + w1 * src[j + n]
+        src, dst = dst, src
+    return src[0]
+
+
+@nb.njit(cache=True, inline="always", fastmath={"contract"})
+def _min_body(values, feet, costs, beta, geometry, current, window, out, start, stop, width):
     # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
     # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
     # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
     # window > 0: first the controls current[i] +- window and every (2 window + 1)-th
     # other one (from both ends of the set); all the others only if the minimum of those
     # is on an inner edge of the window or outside it (or all are NaN).
-    # Per pair: the tensor weights of all axes but the last (width**(l-1) products), then
-    # width independent multiply-add chains over the stencil's rows (contiguous in the last
-    # axis: SIMD-friendly), then one dot with the last axis' weights. The stencil's values
-    # are gathered only when its first node changes (rarely from one control to the next).
-    lo, inv_dx, shape, strides, width, offsets = geometry
+    # Per pair: the 1-D weights of each axis, then the stencil contracted axis by axis
+    # (_contract_leading). The stencil's values are gathered only when its first node
+    # changes (rarely from one control to the next). ``width`` is a literal of the caller:
+    # with a runtime width the same loops ran 1.4x slower (cubic, l = 4).
+    lo, inv_dx, shape, strides, _, offsets = geometry
     qmin, argmin, qcur = out
     K, l = feet.shape[1], feet.shape[2]
     w = np.empty((l, width))
-    rows = offsets.shape[0] // width
-    row = np.empty(rows, dtype=np.int64)
-    for j in range(rows):
-        row[j] = offsets[j * width]
-    wexp = np.empty(rows)
-    stencil = np.empty((width, rows))
+    size = offsets.shape[0]
+    rest = size // width
+    # One scratch array: the stencil and the two pass buffers, 64 bytes apart (a store to
+    # one and a load from another at a distance of a multiple of 4 KiB would alias).
+    pad = 8
+    scratch = np.empty(size + 2 * rest + 2 * pad)
+    stencil = scratch[:size]
+    a = scratch[size + pad:size + pad + rest]
+    b = scratch[size + 2 * pad + rest:size + 2 * pad + 2 * rest]
     cached = -1
     for i in range(start, stop):
         best = np.nan
@@ -237,38 +262,29 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
         step = 2 * window + 1
         for part in range(5):
             if part == 0:
-                a, b, by = k0, k1, 1
+                lo_k, hi_k, by = k0, k1, 1
             elif part == 1:  # every step-th control outside the window, and the last one
                 if window == 0:
                     break
-                a, b, by = K - 1 - (K - 1 - k1) // step * step, K, step
+                lo_k, hi_k, by = K - 1 - (K - 1 - k1) // step * step, K, step
             elif part == 2:
-                a, b, by = 0, k0, step
+                lo_k, hi_k, by = 0, k0, step
             elif part == 3:
                 if not (kbest < 0 or kbest < k0 + (k0 > 0) or kbest > k1 - 1 - (k1 < K)):
                     break  # the minimum is inside the window: a local minimum, kept
-                a, b, by = 0, k0, 1
+                lo_k, hi_k, by = 0, k0, 1
             else:
-                a, b, by = k1, K, 1
-            for k in range(a, b, by):
+                lo_k, hi_k, by = k1, K, 1
+            for k in range(lo_k, hi_k, by):
                 first = 0
                 for d in range(l):
                     first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d],
                                                 width, w[d]) * strides[d]
-                _expand(w, l - 1, width, wexp)
-                if first != cached:  # one contiguous column per last-axis node
+                if first != cached:
                     cached = first
-                    for j in range(rows):
-                        bj = first + row[j]
-                        for m in range(width):
-                            stencil[m, j] = values[bj + m]
-                interp = 0.0
-                for m in range(width):
-                    acc = 0.0
-                    for j in range(rows):
-                        acc += wexp[j] * stencil[m, j]
-                    interp += w[l - 1, m] * acc
-                q = beta * interp + costs[i, k]
+                    for j in range(size):
+                        stencil[j] = values[first + offsets[j]]
+                q = beta * _contract_leading(stencil, w, width, a, b) + costs[i, k]
                 if q < best or (kbest < 0 and q == q):
                     best = q
                     kbest = k
@@ -276,6 +292,17 @@ def _min_block(values, feet, costs, beta, geometry, current, window, out, start,
                     qcur[i] = q
         qmin[i] = best
         argmin[i] = kbest
+
+
+# The fused min over the controls, one kernel per stencil width (each compiled on first use).
+@nb.njit(cache=True, nogil=True, fastmath={"contract"})
+def _min_block_cubic(values, feet, costs, beta, geometry, current, window, out, start, stop):
+    _min_body(values, feet, costs, beta, geometry, current, window, out, start, stop, 4)
+
+
+@nb.njit(cache=True, nogil=True, fastmath={"contract"})
+def _min_block_linear(values, feet, costs, beta, geometry, current, window, out, start, stop):
+    _min_body(values, feet, costs, beta, geometry, current, window, out, start, stop, 2)
 
 
 def _axis_weights_numpy(x, lo, inv_dx, n, width):
@@ -306,8 +333,7 @@ def _axis_weights_numpy(x, lo, inv_dx, n, width):
 
 def _stencils(X, lo, inv_dx, shape, strides, width, offsets, cols, weights):
     """Rows of the interpolation matrix at the points X (p, l): node ``first + offsets[c]``,
-    weight ``prod_d w[d, digit_d(c)]`` multiplied in the order of :func:`_expand` (bitwise
-    its weights). NumPy, not numba: one kernel less to compile in a fresh process."""
+    weight ``prod_d w[d, digit_d(c)]``. NumPy, not numba: one kernel less to compile in a fresh process."""
     p, l = X.shape
     first = np.zeros(p, dtype=np.int64)
     W = np.ones((p, 1))
@@ -406,6 +432,11 @@ class Interpolator:
         return (self.lo, self.inv_dx, self.shape, self.strides, self.width, self.offsets)
 
     @property
+    def _evaluate(self):
+        """The evaluation kernel of this stencil width."""
+        return _evaluate_cubic if self.width == 4 else _evaluate_linear
+
+    @property
     def stencil_size(self) -> int:
         """Nodes per interpolation stencil, width**l."""
         return int(self.offsets.size)
@@ -433,7 +464,7 @@ class Interpolator:
         """Interpolant at points ``X`` (n, l) -> (n,)."""
         v, X = self._values(values), self._points(X)
         out = np.empty(X.shape[0])
-        _launch(_evaluate_block, X.shape[0], X.shape[0] * self.stencil_size,
+        _launch(self._evaluate, X.shape[0], X.shape[0] * self.stencil_size,
                 v, X, *self._args, -1, out)
         return out
 
@@ -447,7 +478,7 @@ class Interpolator:
         out = np.empty(X.shape)
         for d in range(self.grid.ndim):
             col = np.empty(X.shape[0])
-            _launch(_evaluate_block, X.shape[0],
+            _launch(self._evaluate, X.shape[0],
                     X.shape[0] * self.stencil_size, v, X, *self._args, d, col)
             out[:, d] = col
         return out
@@ -471,11 +502,12 @@ class Interpolator:
         axis (about ``1.3 width**l`` multiply-adds per point, no stored weights).
         """
         X = self._points(X)
-        n, work, args = X.shape[0], X.shape[0] * self.stencil_size, self._args
+        n, work, args, kernel = (X.shape[0], X.shape[0] * self.stencil_size, self._args,
+                                 self._evaluate)
 
         def apply(values: np.ndarray) -> np.ndarray:
             out = np.empty(n)
-            _launch(_evaluate_block, n, work,
+            _launch(kernel, n, work,
                     np.ascontiguousarray(values, dtype=float), X, *args, -1, out)
             return out
 
@@ -526,6 +558,7 @@ class Interpolator:
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
-        _launch(_min_block, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
+        kernel = _min_block_cubic if self.width == 4 else _min_block_linear
+        _launch(kernel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
                 v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur

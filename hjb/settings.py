@@ -169,6 +169,15 @@ class GridSettings(_Settings):
         1001 nodes, not converged in 30 s at 10 001), while the nested start needs two steps
         per level (10^6 nodes in seconds); at 13^4 it saved nothing. A path, not the fixed
         point: not in :meth:`to_dict`.
+    workers : int, optional
+        Threads that call f and g on separate blocks of node-control pairs while the feet
+        and costs are computed (1.86x on two threads at 13^4 nodes and 441 controls).
+        Default: ``numba.get_num_threads()``, the threads of the interpolation kernels
+        (``NUMBA_NUM_THREADS``, all cores unless set). f and g must then be safe to call
+        from several threads at once: vectorized NumPy functions are, and so are the
+        models of ``problems`` and ``reduction``; pass ``workers=1`` for one that is not
+        (e.g. one that fills a cache of its own). Each block is computed by one call, so
+        the values do not depend on it: not in :meth:`to_dict`.
     """
 
     method: str = "policy"
@@ -187,6 +196,7 @@ class GridSettings(_Settings):
         default=None, repr=False, compare=False, metadata=_NOT_KEY)
     control_window: int | None = field(default=None, compare=False, metadata=_NOT_KEY)
     start: str = field(default="auto", compare=False, metadata=_NOT_KEY)
+    workers: int | None = field(default=None, compare=False, metadata=_NOT_KEY)
 
     def __post_init__(self) -> None:
         from .interpolation import INTERPOLATIONS
@@ -213,6 +223,8 @@ class GridSettings(_Settings):
         set_("progress", flag("progress", self.progress))
         set_("control_window", whole_number("control_window", self.control_window, least=0,
                                             optional=True, none="K // 64 from 128 controls"))
+        set_("workers", whole_number("workers", self.workers, least=1, optional=True,
+                                     none="numba.get_num_threads()"))
         if self.initial_policy is not None and not callable(self.initial_policy):
             raise TypeError(f"initial_policy must be a callable X -> U, got "
                             f"{type(self.initial_policy).__name__}")

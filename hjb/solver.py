@@ -21,6 +21,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -36,7 +37,8 @@ from .linearize import Equilibrium, find_equilibrium_control, linearize, lqr_gai
 from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
 from .settings import EVALUATIONS, MAX_COURANT, METHODS, STARTS, STORAGES, GridSettings
 from problems.container import real_array, real_number
-from .stepping import PAIRS_PER_CHUNK, SCHEMES, call_f, call_g, chunks, step_block, steps, velocities
+from .stepping import (PAIRS_PER_CHUNK, SCHEMES, blockwise, call_f, call_g, chunks,
+                       keep_freed_memory, step_block, steps, velocities)
 
 __all__ = ["solve", "memory_estimate", "default_dt", "coarse_grid", "METHODS", "EVALUATIONS",
            "STORAGES", "STARTS", "MAX_COURANT", "MAX_OUTSIDE", "WARN_COURANT", "CourantWarning"]
@@ -634,6 +636,7 @@ def solve(
         phase that stopped and why (``max_iterations``, ``time_limit``, non-finite values).
     """
     t0 = time.perf_counter()
+    keep_freed_memory()
     if not callable(f) or not callable(g):
         raise TypeError(f"f and g must be callables (X, U) -> array, got {type(f).__name__} "
                         f"and {type(g).__name__}")
@@ -650,6 +653,7 @@ def solve(
     tol, memory_limit, dt, time_limit = (settings.tol, settings.memory_limit, settings.dt,
                                          settings.time_limit)
     progress, initial_policy = settings.progress, settings.initial_policy
+    workers = settings.workers or numba.get_num_threads()
     N = grid.size
     K, m = controls.shape
 
@@ -681,7 +685,8 @@ def solve(
     t_steps = time.perf_counter()
     stored = storage == "stored"
     try:
-        F, speed = velocities(f, nodes, controls, store=stored, check=budget.check)
+        F, speed = velocities(f, nodes, controls, store=stored, check=budget.check,
+                              workers=workers)
     except _OutOfTime:
         return _unfinished(common, "computing the velocities f(x_i, u_k)", time_limit,
                            dt=np.nan if dt is None else dt, courant_number=np.nan,
@@ -713,14 +718,16 @@ def solve(
         if stored:
             feet, costs, outside = steps(f, g, nodes, controls, grid, dt=dt, discount=discount,
                                          scheme=scheme, velocities=F, count_outside=True,
-                                         check=budget.check)
+                                         check=budget.check, workers=workers)
         else:
-            outside = 0
             lo, hi = np.array(grid.lo), np.array(grid.hi)
-            for s in chunks(N, K):
+
+            def count(s: slice) -> int:
                 budget.check()
-                outside += step_block(f, g, nodes[s], controls, lo, hi, dt=dt, beta=beta,
-                                      scheme=scheme)[2]
+                return step_block(f, g, nodes[s], controls, lo, hi, dt=dt, beta=beta,
+                                  scheme=scheme)[2]
+
+            outside = sum(blockwise(count, list(chunks(N, K)), workers))
     except _OutOfTime:
         return _unfinished(common, "computing the feet and running costs", time_limit, dt=dt,
                            courant_number=courant_number, outside=np.nan,

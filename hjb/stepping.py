@@ -17,13 +17,15 @@ into the box, so this only affects a layer near outflow boundaries.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
 
 from .grid import Grid
 
-__all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps", "step_block", "chunks"]
+__all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps", "step_block", "chunks",
+           "blockwise", "keep_freed_memory"]
 
 SCHEMES = ("heun", "euler")
 
@@ -32,6 +34,26 @@ SCHEMES = ("heun", "euler")
 # temporaries. Note: a multithreaded BLAS on a busy 2-core machine made these small
 # (n, l) @ (l, l) products 10-40x slower; run with OPENBLAS_NUM_THREADS=1 there.
 PAIRS_PER_CHUNK = 1 << 15
+
+
+# glibc's malloc hands a freed block at or above its mmap threshold straight back to the
+# system, and trims the heap's top beyond its trim threshold. Both start at 128 KiB and adapt
+# upwards: to the size of a freed mmapped block (at most 32 MiB) and twice that. Until some
+# freed block is larger than a solve's per-block temporaries (ours and those inside the
+# user's f and g, 1-20 MB per block), each of them is faulted in again page by page: 1.3
+# million minor page faults, 4.5 s of kernel time in the 5 s of the steps at 13^4 nodes and
+# 441 controls. Freeing one block of 32 MiB raises both thresholds to their adaptive maxima,
+# glibc's own rule, and freed temporaries are reused. (A user's MALLOC_*_ environment
+# settings switch the adaptation off and are kept; other allocators ignore this.)
+_HEADROOM_BYTES = (32 << 20) - (8 << 10)
+
+
+def keep_freed_memory() -> None:
+    """Let the C allocator keep freed blocks of up to 32 MiB for reuse (see above).
+
+    Allocates and frees one untouched block (no page is faulted in); idempotent.
+    """
+    np.empty(_HEADROOM_BYTES, dtype=np.uint8)
 
 
 def _where_bad(arr: np.ndarray) -> int:
@@ -105,6 +127,25 @@ def chunks(n: int, K: int):
         yield slice(s, min(n, s + rows))
 
 
+def blockwise(work: Callable[[slice], object], blocks: list[slice], workers: int = 1) -> list:
+    """``[work(s) for s in blocks]``, on ``workers`` threads (results in the blocks' order).
+
+    NumPy (and BLAS) release the GIL inside their operations on large arrays, so a
+    vectorized f and g run in parallel: 1.86x on two threads for the feet and costs at 13^4
+    nodes and 441 controls. Each block is still computed by one call, so the values do not
+    depend on ``workers``. The first failing block's exception (in block order) is raised,
+    and blocks not yet started are cancelled.
+    """
+    if workers <= 1 or len(blocks) < 2:
+        return [work(s) for s in blocks]
+    pool = ThreadPoolExecutor(max_workers=min(workers, len(blocks)), thread_name_prefix="hjb-steps")
+    try:
+        futures = [pool.submit(work, s) for s in blocks]
+        return [future.result() for future in futures]
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _pairs(X: np.ndarray, controls: np.ndarray):
     """All (x, u) pairs of a block of points, x-major: shapes (n K, l) and (n K, m)."""
     K = controls.shape[0]
@@ -132,23 +173,29 @@ def _rows_outside(Y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
 
 
 def velocities(f: Callable, X: np.ndarray, controls: np.ndarray, *, store: bool = True,
-               check: Callable[[], None] = _no_check) -> tuple[np.ndarray | None, np.ndarray]:
+               check: Callable[[], None] = _no_check, workers: int = 1
+               ) -> tuple[np.ndarray | None, np.ndarray]:
     """``f`` at every point and control, shape (n, K, l), and its largest ``|f_j|`` per axis.
 
     With ``store=False`` only the largest ``|f_j|`` is computed (the first item is None).
-    ``check()`` is called between blocks (the solver's time limit).
+    ``check()`` is called before each block (the solver's time limit); ``workers``: threads
+    calling f on separate blocks (:func:`blockwise`).
     """
     n, l = X.shape
     K = controls.shape[0]
     F = np.empty((n, K, l)) if store else None
-    speed = np.zeros(l)
-    for s in chunks(n, K):
+
+    def block(s: slice) -> np.ndarray:
         check()
         XX, UU = _pairs(X[s], controls)
         Fs = call_f(f, XX, UU)
-        speed = np.maximum(speed, _column_max_abs(Fs))
         if store:
             F[s] = Fs.reshape(-1, K, l)
+        return _column_max_abs(Fs)
+
+    speed = np.zeros(l)
+    for block_speed in blockwise(block, list(chunks(n, K)), workers):
+        speed = np.maximum(speed, block_speed)
     return F, speed
 
 
@@ -202,6 +249,7 @@ def steps(
     velocities: np.ndarray | None = None,
     count_outside: bool = False,
     check: Callable[[], None] = _no_check,
+    workers: int = 1,
 ):
     """Feet and running costs of one step from each point with each control.
 
@@ -222,7 +270,10 @@ def steps(
     count_outside : bool
         Also return how many feet left the box (before the projection).
     check : callable
-        Called between blocks (the solver's time limit).
+        Called before each block (the solver's time limit).
+    workers : int, default 1
+        Threads calling f and g on separate blocks (:func:`blockwise`); f and g must be
+        safe to call from several threads at once if it is above 1.
 
     Returns
     -------
@@ -237,10 +288,12 @@ def steps(
     costs = np.empty((n, K))
     beta = float(np.exp(-discount * dt))
     lo, hi = np.array(grid.lo), np.array(grid.hi)
-    outside = 0
-    for s in chunks(n, K):
+
+    def block(s: slice) -> int:
         check()
         F0 = None if velocities is None else feet[s].reshape(-1, l)
-        outside += step_block(f, g, X[s], controls, lo, hi, dt=dt, beta=beta, scheme=scheme,
-                              F0=F0, out=(feet[s], costs[s]))[2]
+        return step_block(f, g, X[s], controls, lo, hi, dt=dt, beta=beta, scheme=scheme,
+                          F0=F0, out=(feet[s], costs[s]))[2]
+
+    outside = sum(blockwise(block, list(chunks(n, K)), workers))
     return (feet, costs, outside) if count_outside else (feet, costs)
