@@ -122,35 +122,31 @@ def _contract(values, first, offsets, w, width, buf):
     return buf[0]
 
 
-@nb.njit(cache=True, inline="always")
-def _evaluate_body(values, X, lo, inv_dx, shape, strides, offsets, deriv_axis, out, start, stop,
-                   width):
-    # deriv_axis >= 0: partial derivative of the interpolant on that axis. ``width`` is a
-    # literal of the caller (constant loops: faster than a runtime width, same values).
-    l = X.shape[1]
-    w = np.empty((l, width))
-    dw = np.empty((l, width))
-    buf = np.empty(offsets.shape[0] // width)
-    for p in range(start, stop):
-        first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
-        if deriv_axis >= 0:
-            for k in range(width):  # a loop: a slice assignment costs seconds of compile
-                w[deriv_axis, k] = dw[deriv_axis, k]
-        out[p] = _contract(values, first, offsets, w, width, buf)
+def _evaluate_kernel(width: int):
+    """Values (or one partial derivative) of the interpolant at points, for one stencil width
+    (a compile-time constant, as in :func:`_min_kernel`)."""
+
+    @nb.njit(cache=True, nogil=True)
+    def kernel(values, X, lo, inv_dx, shape, strides, _width, offsets, deriv_axis, out, start,
+               stop):
+        # deriv_axis >= 0: partial derivative of the interpolant on that axis.
+        l = X.shape[1]
+        w = np.empty((l, width))
+        dw = np.empty((l, width))
+        buf = np.empty(offsets.shape[0] // width)
+        for p in range(start, stop):
+            first = _locate(X[p], lo, inv_dx, shape, strides, width, w, dw)
+            if deriv_axis >= 0:
+                for k in range(width):  # a loop: a slice assignment costs seconds of compile
+                    w[deriv_axis, k] = dw[deriv_axis, k]
+            out[p] = _contract(values, first, offsets, w, width, buf)
+
+    return kernel
 
 
 # Each kernel is a "block" over points [start, stop); :func:`_launch` runs blocks on threads.
-# One kernel per stencil width, each compiled on first use.
-@nb.njit(cache=True, nogil=True)
-def _evaluate_cubic(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                    start, stop):
-    _evaluate_body(values, X, lo, inv_dx, shape, strides, offsets, deriv_axis, out, start, stop, 4)
-
-
-@nb.njit(cache=True, nogil=True)
-def _evaluate_linear(values, X, lo, inv_dx, shape, strides, width, offsets, deriv_axis, out,
-                     start, stop):
-    _evaluate_body(values, X, lo, inv_dx, shape, strides, offsets, deriv_axis, out, start, stop, 2)
+_evaluate_cubic = _evaluate_kernel(4)
+_evaluate_linear = _evaluate_kernel(2)
 
 
 @nb.njit(cache=True, inline="always", fastmath={"contract"})
@@ -197,7 +193,7 @@ def _contract_leading(stencil, w, width, a, b):
     significant digit). Pass d replaces the values by their combination over axis d: width
     multiply-adds per output over contiguous runs of the array (SIMD lanes, no reduction),
     width**l + ... + width multiply-adds in all. ``a`` and ``b`` (width**(l-1) entries each)
-    take the passes in turn. ``width`` must be a compile-time constant (see :func:`_min_body`).
+    take the passes in turn. ``width`` must be a compile-time constant (see :func:`_min_kernel`).
     """
     l = w.shape[0]
     n = stencil.shape[0] // width
@@ -226,83 +222,82 @@ def _contract_leading(stencil, w, width, a, b):
     return src[0]
 
 
-@nb.njit(cache=True, inline="always", fastmath={"contract"})
-def _min_body(values, feet, costs, beta, geometry, current, window, out, start, stop, width):
-    # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
-    # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
-    # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
-    # window > 0: first the controls current[i] +- window and every (2 window + 1)-th
-    # other one (from both ends of the set); all the others only if the minimum of those
-    # is on an inner edge of the window or outside it (or all are NaN).
-    # Per pair: the 1-D weights of each axis, then the stencil contracted axis by axis
-    # (_contract_leading). The stencil's values are gathered only when its first node
-    # changes (rarely from one control to the next). ``width`` is a literal of the caller:
-    # with a runtime width the same loops ran 1.4x slower (cubic, l = 4).
-    lo, inv_dx, shape, strides, _, offsets = geometry
-    qmin, argmin, qcur = out
-    K, l = feet.shape[1], feet.shape[2]
-    w = np.empty((l, width))
-    size = offsets.shape[0]
-    rest = size // width
-    # One scratch array: the stencil and the two pass buffers, 64 bytes apart (a store to
-    # one and a load from another at a distance of a multiple of 4 KiB would alias).
-    pad = 8
-    scratch = np.empty(size + 2 * rest + 2 * pad)
-    stencil = scratch[:size]
-    a = scratch[size + pad:size + pad + rest]
-    b = scratch[size + 2 * pad + rest:size + 2 * pad + 2 * rest]
-    cached = -1
-    for i in range(start, stop):
-        best = np.nan
-        kbest = -1
-        c = current[i]
-        k0, k1 = 0, K
-        if window > 0 and 0 <= c < K:
-            k0, k1 = max(0, c - window), min(K, c + window + 1)
-        step = 2 * window + 1
-        for part in range(5):
-            if part == 0:
-                lo_k, hi_k, by = k0, k1, 1
-            elif part == 1:  # every step-th control outside the window, and the last one
-                if window == 0:
-                    break
-                lo_k, hi_k, by = K - 1 - (K - 1 - k1) // step * step, K, step
-            elif part == 2:
-                lo_k, hi_k, by = 0, k0, step
-            elif part == 3:
-                if not (kbest < 0 or kbest < k0 + (k0 > 0) or kbest > k1 - 1 - (k1 < K)):
-                    break  # the minimum is inside the window: a local minimum, kept
-                lo_k, hi_k, by = 0, k0, 1
-            else:
-                lo_k, hi_k, by = k1, K, 1
-            for k in range(lo_k, hi_k, by):
-                first = 0
-                for d in range(l):
-                    first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d],
-                                                width, w[d]) * strides[d]
-                if first != cached:
-                    cached = first
-                    for j in range(size):
-                        stencil[j] = values[first + offsets[j]]
-                q = beta * _contract_leading(stencil, w, width, a, b) + costs[i, k]
-                if q < best or (kbest < 0 and q == q):
-                    best = q
-                    kbest = k
-                if k == c:
-                    qcur[i] = q
-        qmin[i] = best
-        argmin[i] = kbest
+def _min_kernel(width: int):
+    """The fused min over the controls for one stencil width (a compile-time constant of the
+    kernel: with a runtime width its loops ran 1.4x slower, cubic at l = 4)."""
+
+    @nb.njit(cache=True, nogil=True, fastmath={"contract"})
+    def kernel(values, feet, costs, beta, geometry, current, window, out, start, stop):
+        # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
+        # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
+        # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
+        # window > 0: first the controls current[i] +- window and every (2 window + 1)-th
+        # other one (from both ends of the set); all the others only if the minimum of those
+        # is on an inner edge of the window or outside it (or all are NaN).
+        # Per pair: the 1-D weights of each axis, then the stencil contracted axis by axis
+        # (_contract_leading). The stencil's values are gathered only when its first node
+        # changes (rarely from one control to the next).
+        lo, inv_dx, shape, strides, _, offsets = geometry
+        qmin, argmin, qcur = out
+        K, l = feet.shape[1], feet.shape[2]
+        w = np.empty((l, width))
+        size = offsets.shape[0]
+        rest = size // width
+        # One scratch array: the stencil and the two pass buffers, 64 bytes apart (a store to
+        # one and a load from another at a distance of a multiple of 4 KiB would alias).
+        pad = 8
+        scratch = np.empty(size + 2 * rest + 2 * pad)
+        stencil = scratch[:size]
+        a = scratch[size + pad:size + pad + rest]
+        b = scratch[size + 2 * pad + rest:size + 2 * pad + 2 * rest]
+        cached = -1
+        for i in range(start, stop):
+            best = np.nan
+            kbest = -1
+            c = current[i]
+            k0, k1 = 0, K
+            if window > 0 and 0 <= c < K:
+                k0, k1 = max(0, c - window), min(K, c + window + 1)
+            step = 2 * window + 1
+            for part in range(5):
+                if part == 0:
+                    lo_k, hi_k, by = k0, k1, 1
+                elif part == 1:  # every step-th control outside the window, and the last one
+                    if window == 0:
+                        break
+                    lo_k, hi_k, by = K - 1 - (K - 1 - k1) // step * step, K, step
+                elif part == 2:
+                    lo_k, hi_k, by = 0, k0, step
+                elif part == 3:
+                    if not (kbest < 0 or kbest < k0 + (k0 > 0) or kbest > k1 - 1 - (k1 < K)):
+                        break  # the minimum is inside the window: a local minimum, kept
+                    lo_k, hi_k, by = 0, k0, 1
+                else:
+                    lo_k, hi_k, by = k1, K, 1
+                for k in range(lo_k, hi_k, by):
+                    first = 0
+                    for d in range(l):
+                        first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d],
+                                                    width, w[d]) * strides[d]
+                    if first != cached:
+                        cached = first
+                        for j in range(size):
+                            stencil[j] = values[first + offsets[j]]
+                    q = beta * _contract_leading(stencil, w, width, a, b) + costs[i, k]
+                    if q < best or (kbest < 0 and q == q):
+                        best = q
+                        kbest = k
+                    if k == c:
+                        qcur[i] = q
+            qmin[i] = best
+            argmin[i] = kbest
+
+    return kernel
 
 
-# The fused min over the controls, one kernel per stencil width (each compiled on first use).
-@nb.njit(cache=True, nogil=True, fastmath={"contract"})
-def _min_block_cubic(values, feet, costs, beta, geometry, current, window, out, start, stop):
-    _min_body(values, feet, costs, beta, geometry, current, window, out, start, stop, 4)
-
-
-@nb.njit(cache=True, nogil=True, fastmath={"contract"})
-def _min_block_linear(values, feet, costs, beta, geometry, current, window, out, start, stop):
-    _min_body(values, feet, costs, beta, geometry, current, window, out, start, stop, 2)
+# Each compiled on first use; numba's cache keys a closure by its constants too.
+_min_block_cubic = _min_kernel(4)
+_min_block_linear = _min_kernel(2)
 
 
 def _axis_weights_numpy(x, lo, inv_dx, n, width):

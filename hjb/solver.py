@@ -120,7 +120,7 @@ class CourantWarning(RuntimeWarning):
 MAX_OUTSIDE = 0.5
 _MAX_ITERATIONS = {"policy": 100, "value": 100_000}
 # Stencil operations per kernel call in stored mode: the time limit is checked in between.
-_KERNEL_WORK = 1 << 27
+_KERNEL_WORK = 1 << 29
 _PROGRESS_AFTER = 2.0  # seconds before the first progress line
 _PROGRESS_EVERY = 2.0
 
