@@ -130,7 +130,7 @@ def multilinear_ilu(grid, Y: np.ndarray, beta: float, fixed: np.ndarray, *, drop
         P.data[P.indptr[i]:P.indptr[i + 1]] = 0.0
     A = (sp.identity(P.shape[0], format="csr") - beta * P).tocsc()
     try:
-        factors = spla.spilu(A, drop_tol=drop_tol, fill_factor=fill_factor, permc_spec="NATURAL")
+        factors = spla.spilu(A, drop_tol=drop_tol, fill_factor=fill_factor)
     except RuntimeError:
         return None
     return factors.solve
