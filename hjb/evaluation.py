@@ -119,6 +119,11 @@ def multilinear_ilu(grid, Y: np.ndarray, beta: float, fixed: np.ndarray, *, drop
     transport as the cubic ``P_pi`` with 2**l instead of 4**l entries per row, so its
     factors are small. Rows ``fixed`` are identity rows. None if the factorization fails
     (a zero pivot).
+
+    SuperLU's default COLAMD column order: the grid's own order (``permc_spec="NATURAL"``)
+    factored manufactured-4 at 13^4 nodes in 0.36 s instead of 0.78 s with the same GMRES
+    iterations, but Table 2's Riccati case at l = 4 then needed 290-468 products per
+    evaluation instead of 7-30.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
