@@ -37,6 +37,7 @@ def test_quick_start_and_feedback_example_run():
     assert list(doc["rows"]["Ricc"]) == ["x0"] and not namespace["result"].gaps.bugs
 
 
+@pytest.mark.slow  # 10 s: the default run stays under 5 minutes
 def test_large_models_example_runs():
     """The 'Large models' block: sparse A, a low-rank Riccati basis with its residual, DEIM
     for the exp term with a measured error, single shooting."""
