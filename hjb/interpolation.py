@@ -200,7 +200,8 @@ def _contract_leading(stencil, w, width, a, b):
     if width == 4:
         w0, w1, w2, w3 = w[0, 0], w[0, 1], w[0, 2], w[0, 3]
         for j in range(n):
-            a[j] = w0 * stencil[j] + w1 * stencil[j + n] + w2 * stencil[j + 2 * n] + w3 * stencil[j + 3 * n]
+            a[j] = (w0 * stencil[j] + w1 * stencil[j + n] + w2 * stencil[j + 2 * n]
+                    + w3 * stencil[j + 3 * n])
         src, dst = a, b
         for d in range(1, l):
             n //= 4
@@ -328,7 +329,8 @@ def _axis_weights_numpy(x, lo, inv_dx, n, width):
 
 def _stencils(X, lo, inv_dx, shape, strides, width, offsets, cols, weights):
     """Rows of the interpolation matrix at the points X (p, l): node ``first + offsets[c]``,
-    weight ``prod_d w[d, digit_d(c)]``. NumPy, not numba: one kernel less to compile in a fresh process."""
+    weight ``prod_d w[d, digit_d(c)]``. NumPy, not numba: one kernel less to compile in a
+    fresh process."""
     p, l = X.shape
     first = np.zeros(p, dtype=np.int64)
     W = np.ones((p, 1))

@@ -22,6 +22,8 @@ from typing import Callable
 
 import numpy as np
 
+from problems.container import one_blas_thread
+
 from .grid import Grid
 
 __all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps", "step_block", "chunks",
@@ -40,11 +42,12 @@ PAIRS_PER_CHUNK = 1 << 15
 # system, and trims the heap's top beyond its trim threshold. Both start at 128 KiB and adapt
 # upwards: to the size of a freed mmapped block (at most 32 MiB) and twice that. Until some
 # freed block is larger than a solve's per-block temporaries (ours and those inside the
-# user's f and g, 1-20 MB per block), each of them is faulted in again page by page: 1.3
-# million minor page faults, 4.5 s of kernel time in the 5 s of the steps at 13^4 nodes and
-# 441 controls. Freeing one block of 32 MiB raises both thresholds to their adaptive maxima,
-# glibc's own rule, and freed temporaries are reused. (A user's MALLOC_*_ environment
-# settings switch the adaptation off and are kept; other allocators ignore this.)
+# user's f and g, 1-20 MB per block), each of them is faulted in again page by page: two
+# passes of the steps at 13^4 nodes and 441 controls took 1.3 million minor page faults and
+# 4.7 s of system time (33 000 and 0.55 s after). Freeing one block of 32 MiB raises both
+# thresholds to their adaptive maxima, glibc's own rule, and freed temporaries are reused.
+# (A user's MALLOC_*_ environment settings switch the adaptation off and are kept; other
+# allocators ignore this.)
 _HEADROOM_BYTES = (32 << 20) - (8 << 10)
 
 
@@ -132,18 +135,22 @@ def blockwise(work: Callable[[slice], object], blocks: list[slice], workers: int
 
     NumPy (and BLAS) release the GIL inside their operations on large arrays, so a
     vectorized f and g run in parallel: 1.86x on two threads for the feet and costs at 13^4
-    nodes and 441 controls. Each block is still computed by one call, so the values do not
-    depend on ``workers``. The first failing block's exception (in block order) is raised,
-    and blocks not yet started are cancelled.
+    nodes and 441 controls. BLAS is held to one thread meanwhile (its own threads on the
+    same cores made the two workers no faster than one: 2.48 s against 2.35 s). Each block
+    is still computed by one call, so the values do not depend on ``workers``. The first
+    failing block's exception (in block order) is raised, and blocks not yet started are
+    cancelled.
     """
     if workers <= 1 or len(blocks) < 2:
         return [work(s) for s in blocks]
-    pool = ThreadPoolExecutor(max_workers=min(workers, len(blocks)), thread_name_prefix="hjb-steps")
-    try:
-        futures = [pool.submit(work, s) for s in blocks]
-        return [future.result() for future in futures]
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    with one_blas_thread():
+        pool = ThreadPoolExecutor(max_workers=min(workers, len(blocks)),
+                                  thread_name_prefix="hjb-steps")
+        try:
+            futures = [pool.submit(work, s) for s in blocks]
+            return [future.result() for future in futures]
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _pairs(X: np.ndarray, controls: np.ndarray):

@@ -60,6 +60,20 @@ def test_a_shape_error_in_f_names_the_shapes_from_a_worker_thread():
         velocities(lambda X, U: X[:, :2], X, p.controls, workers=2)
 
 
+def test_blas_is_held_to_one_thread_while_blocks_run_on_threads():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads(s=None):
+        return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+    blocks = [slice(i, i + 1) for i in range(4)]
+    with threadpool_limits(limits=2, user_api="blas"):  # the tests run with one (conftest)
+        assert blas_threads() == 2
+        assert blockwise(blas_threads, blocks, 2) == [1, 1, 1, 1]
+        assert blockwise(blas_threads, blocks, 1) == [2, 2, 2, 2]  # serial: left alone
+        assert blas_threads() == 2
+
+
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True])
 def test_workers_must_be_a_positive_int(bad):
     with pytest.raises((TypeError, ValueError), match="workers"):
@@ -106,7 +120,8 @@ def test_casadi_evaluated_models_give_the_same_feet_on_threads():
     import reduction
 
     problem = problems.burgers(n=31)
-    model = reduction.project(problem, reduction.compute_basis(problem, "BT", 3), structure="casadi")
+    basis = reduction.compute_basis(problem, "BT", 3)
+    model = reduction.project(problem, basis, structure="casadi")
     assert model.evaluation[:2] == ("casadi", "casadi")
     grid = hjb.Grid.uniform([-1.0] * 3, [1.0] * 3, [7, 7, 7])
     X, controls = grid.nodes(), np.linspace(-1.0, 1.0, 201)[:, None]
