@@ -485,17 +485,21 @@ def kernel_study(n: int = 13) -> None:
         interp = hjb.Interpolator.on(grid, kind)
         interp.min_over_controls(V, feet[:64], costs[:64], 1.0)
         flops = sweep_flops(4, width)
-        ref = None
-        for threads in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
-            numba.set_num_threads(threads)
-            interp.min_over_controls(V, feet, costs, 1.0)  # compiles the threaded driver
-            best = np.inf
-            for _ in range(3):
+        counts = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
+        best = {threads: np.inf for threads in counts}
+        out = {}
+        # Best of five, the thread counts alternating: the VM's speed drifts by up to 1.5x
+        # within minutes, and alternating runs keep the ratio a same-period one.
+        for _ in range(5):
+            for threads in counts:
+                numba.set_num_threads(threads)
                 t = time.perf_counter()
-                q = interp.min_over_controls(V, feet, costs, 1.0)
-                best = min(best, time.perf_counter() - t)
-            ref = q if ref is None else ref
-            rows.append((kind, threads, best, flops * pairs / best,
+                out[threads] = interp.min_over_controls(V, feet, costs, 1.0)
+                best[threads] = min(best[threads], time.perf_counter() - t)
+        ref = out[1]
+        for threads in counts:
+            q = out[threads]
+            rows.append((kind, threads, best[threads], flops * pairs / best[threads],
                          bool(np.array_equal(q[0], ref[0]) and np.array_equal(q[1], ref[1]))))
         numba.set_num_threads(before)
         sub = slice(0, grid.size // 16)
