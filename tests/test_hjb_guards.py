@@ -341,6 +341,7 @@ _BOUNDSCHECK_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # 9.5 s: it compiles all four kernels with the bounds check
 def test_kernels_never_read_out_of_bounds(tmp_path):
     # NUMBA_BOUNDSCHECK=1 turns any stray read into an IndexError; a fresh cache directory
     # makes numba compile the kernels with the check instead of loading cached ones.

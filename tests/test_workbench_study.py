@@ -304,8 +304,11 @@ def _start_study(user, out, *extra):
     return proc, entries
 
 
-@pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"),
-                                             (signal.SIGTERM, 143, "terminated")])
+@pytest.mark.parametrize("sig, code, word", [
+    # SIGINT (17 s, with the resume) in the slow step: the default run stays under 5 minutes
+    pytest.param(signal.SIGINT, 130, "interrupted", marks=pytest.mark.slow),
+    (signal.SIGTERM, 143, "terminated"),
+])
 def test_interrupt_stops_at_once_without_orphans_and_resumes(user, tmp_path, sig, code, word):
     out = tmp_path / "out"
     proc, entries = _start_study(user, out)
