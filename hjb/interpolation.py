@@ -194,6 +194,7 @@ def _contract_leading(stencil, w, width, a, b):
     multiply-adds per output over contiguous runs of the array (SIMD lanes, no reduction),
     width**l + ... + width multiply-adds in all. ``a`` and ``b`` (width**(l-1) entries each)
     take the passes in turn. ``width`` must be a compile-time constant (see :func:`_min_kernel`).
+    Written out per width: one loop over ``m < width`` reading ``w[d, m]`` ran 1.7x slower.
     """
     l = w.shape[0]
     n = stencil.shape[0] // width
@@ -434,6 +435,11 @@ class Interpolator:
         return _evaluate_cubic if self.width == 4 else _evaluate_linear
 
     @property
+    def _minimize(self):
+        """The fused min-over-controls kernel of this stencil width."""
+        return _min_block_cubic if self.width == 4 else _min_block_linear
+
+    @property
     def stencil_size(self) -> int:
         """Nodes per interpolation stencil, width**l."""
         return int(self.offsets.size)
@@ -555,7 +561,6 @@ class Interpolator:
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
-        kernel = _min_block_cubic if self.width == 4 else _min_block_linear
-        _launch(kernel, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
+        _launch(self._minimize, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
                 v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur
