@@ -464,6 +464,21 @@ def kernel_study(n: int = 13) -> None:
     for _ in range(3):
         A @ B
     peak = 3 * 2 * 1500**3 / (time.perf_counter() - t)
+    # The machine's own two-core scaling: two one-thread matmuls on two threads against the
+    # same two in turn, alternating, the median of the rounds' ratios (the ceiling a
+    # compute-bound kernel can expect from a second core on this machine).
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as pool:
+        ratios = []
+        for _ in range(5):
+            t = time.perf_counter()
+            A @ B, A @ B
+            one = time.perf_counter() - t
+            t = time.perf_counter()
+            [job.result() for job in [pool.submit(np.matmul, A, B) for _ in range(2)]]
+            ratios.append(one / (time.perf_counter() - t))
+    matmul_two = float(np.median(ratios))
     big = rng.standard_normal(2**25)  # 256 MB
     t = time.perf_counter()
     for _ in range(3):
@@ -486,30 +501,34 @@ def kernel_study(n: int = 13) -> None:
         interp.min_over_controls(V, feet[:64], costs[:64], 1.0)
         flops = sweep_flops(4, width)
         counts = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
-        best = {threads: np.inf for threads in counts}
+        times = {threads: [] for threads in counts}
         out = {}
-        # Best of five, the thread counts alternating: the VM's speed drifts by up to 1.5x
-        # within minutes, and alternating runs keep the ratio a same-period one.
-        for _ in range(5):
+        # Seven rounds, the thread counts alternating: the VM's speed drifts by up to 1.5x
+        # within minutes, so the speed-up is the median of each round's own ratio (runs a
+        # second apart), not a ratio of best times that may come from different minutes.
+        for _ in range(7):
             for threads in counts:
                 numba.set_num_threads(threads)
                 t = time.perf_counter()
                 out[threads] = interp.min_over_controls(V, feet, costs, 1.0)
-                best[threads] = min(best[threads], time.perf_counter() - t)
+                times[threads].append(time.perf_counter() - t)
         ref = out[1]
         for threads in counts:
             q = out[threads]
-            rows.append((kind, threads, best[threads], flops * pairs / best[threads],
+            best = min(times[threads])
+            ratio = float(np.median(np.array(times[1]) / np.array(times[threads])))
+            rows.append((kind, threads, best, flops * pairs / best, ratio,
                          bool(np.array_equal(q[0], ref[0]) and np.array_equal(q[1], ref[1]))))
         numba.set_num_threads(before)
         sub = slice(0, grid.size // 16)
         t = time.perf_counter()
         q_np = _numpy_min_over_controls(V, feet[sub], costs[sub], 1.0, grid, width)
         t_np = (time.perf_counter() - t) * grid.size / (sub.stop - sub.start)
-        rows.append((kind, "NumPy", t_np, flops * pairs / t_np,
+        rows.append((kind, "NumPy", t_np, flops * pairs / t_np, np.nan,
                      float(np.abs(q_np - ref[0][sub]).max())))
     print(f"kernel: fused min over {feet.shape[1]} controls at {grid.size} nodes ({pairs} pairs), "
-          f"machine: matmul {peak / 1e9:.1f} GFLOP/s (one BLAS thread), sum {bandwidth / 1e9:.1f} GB/s")
+          f"machine: matmul {peak / 1e9:.1f} GFLOP/s (one BLAS thread) and {matmul_two:.2f}x that on "
+          f"two threads, sum {bandwidth / 1e9:.1f} GB/s")
     print(f"per pair: cubic {sweep_flops(4, 4)} flops, linear {sweep_flops(4, 2)} flops; "
           f"{sweep_bytes(4)} bytes streamed (intensity {sweep_flops(4, 4) / sweep_bytes(4):.1f} and "
           f"{sweep_flops(4, 2) / sweep_bytes(4):.1f} flop/byte)")
@@ -519,14 +538,16 @@ def kernel_study(n: int = 13) -> None:
     print("-" * len(head))
     for kind in ("cubic", "linear"):
         mine = [r for r in rows if r[0] == kind]
-        one, numpy_t = mine[0][2], mine[-1][2]
+        numpy_t = mine[-1][2]
         for r in mine:
-            same = (f"max diff {r[4]:.1e}" if r[1] == "NumPy" else
-                    ("bitwise" if r[4] else "DIFFERENT"))
+            same = (f"max diff {r[5]:.1e}" if r[1] == "NumPy" else
+                    ("bitwise" if r[5] else "DIFFERENT"))
+            ratio = f"{mine[0][2] / r[2]:>11.2f}x" if r[1] == "NumPy" else f"{r[4]:>11.2f}x"
             print(f"{kind:<8}{r[1]!s:>8}{r[2]:>9.3f}{r[3] / 1e9:>9.2f}{100 * r[3] / peak:>8.1f}%"
-                  f"{one / r[2]:>11.2f}x{numpy_t / r[2]:>9.1f}x  {same}")
-    print("(NumPy: the same min with fancy indexing on 1/16 of the nodes, scaled; "
-          "GFLOP/s counts the flops above)")
+                  f"{ratio}{numpy_t / r[2]:>9.1f}x  {same}")
+    print("(sweep s: best of 7; vs 1 thread: median over the 7 rounds of the round's own ratio; "
+          "NumPy: the same min with fancy indexing on 1/16 of the nodes, scaled; GFLOP/s counts "
+          "the flops above)")
 
 
 # ----- the paper's l = 4 cases (Table 1 and Table 2 of `python -m workbench paper`) ---------
