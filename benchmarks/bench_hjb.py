@@ -65,8 +65,11 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import hjb  # noqa: E402
+_START = time.perf_counter(), time.process_time()
+import hjb  # noqa: E402  (starts the kernels' background compile)
 from hjb.testing import manufactured  # noqa: E402
+
+_IMPORT = (time.perf_counter() - _START[0], time.process_time() - _START[1])
 
 # Grid nodes per axis of each case (the only per-case choice), and the targets:
 # (mean relative error, wall seconds).
@@ -635,54 +638,64 @@ def paper_l4_study(names: list[str] | None = None) -> None:
 
 
 # ----- cold start: the first solves in a fresh process with an empty numba cache ------------
-def run_cold() -> dict:
-    """In this process (started with its own NUMBA_CACHE_DIR): import, numba's first compile,
-    the two small warm-up solves of :func:`run_case` and a threaded 4-D solve (7^4 nodes, 111
-    controls, two numba threads if there are two), each as wall and process CPU seconds."""
-    import numba
+def run_cold(wait: bool) -> dict:
+    """In this process (started with its own NUMBA_CACHE_DIR): the import of ``hjb``, then
+    (``wait``) the background compile it started, then the first default solve of a small
+    problem and the same solve again (the warm time), as wall and process CPU seconds."""
+    from hjb.interpolation import _COMPILE
 
-    out = {}
+    out = {"import hjb": _IMPORT}
 
     def timed(name, fn):
         w, c = time.perf_counter(), time.process_time()
         fn()
         out[name] = (time.perf_counter() - w, time.process_time() - c)
 
-    timed("numba first compile", lambda: numba.njit(lambda x: x + 1.0)(1.0))
+    if wait:
+        timed("background compile", _COMPILE.join)
     warm = hjb.testing.linear_quadratic([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2),
                                         [[1.0]])
-    for ev in ("direct", "krylov"):
-        timed(f"small solve ({ev})", lambda: hjb.solve(
+    for name in ("first small solve", "second small solve"):
+        timed(name, lambda: hjb.solve(
             warm.f, warm.g, hjb.Grid.uniform([-1, -1], [1, 1], [9, 9]), np.linspace(-1, 1, 5),
-            settings=hjb.GridSettings(progress=False, evaluation=ev)))
-    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
-    p = manufactured(4)
-    timed("4-D solve, 2 threads", lambda: hjb.solve(
-        p.f, p.g, p.grid(7), p.controls[::4], discount=p.discount,
-        settings=hjb.GridSettings(progress=False)))
+            settings=hjb.GridSettings(progress=False)))
     return out
 
 
 def cold_study() -> None:
-    """:func:`run_cold` in a fresh process with an empty numba cache, then again with the
-    cache that process wrote (what every later run pays)."""
+    """:func:`run_cold` in fresh processes with an empty numba cache (the first run after an
+    install) and with the cache they wrote: the first solve right after the import, and
+    after the import's background compile finished (a user's set-up at least that long)."""
     import tempfile
 
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        runs = []
-        for _ in range(2):
-            t = time.perf_counter()
-            out = subprocess.run([sys.executable, __file__, "--one-cold"], env=env,
-                                 capture_output=True, text=True, check=True)
-            runs.append((json.loads(out.stdout.strip().splitlines()[-1]),
-                         time.perf_counter() - t))
-    print(f"cold start (load average {os.getloadavg()[0]:.1f}): wall s / CPU s per step")
-    print(f"{'step':<26}{'empty cache':>18}{'warm cache':>18}")
-    for name in runs[0][0]:
-        cells = [f"{r[name][0]:8.2f} /{r[name][1]:6.2f}" for r, _ in runs]
-        print(f"{name:<26}{cells[0]:>18}{cells[1]:>18}")
-    print(f"{'process (wall, incl. import)':<26}{runs[0][1]:>18.2f}{runs[1][1]:>18.2f}")
+    rows = {}
+    for state in ("empty cache", "warm cache"):
+        for wait in (False, True):
+            with tempfile.TemporaryDirectory() as cache:
+                env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+                if state == "warm cache":  # a process that wrote the cache first
+                    subprocess.run([sys.executable, __file__, "--one-cold", "wait"], env=env,
+                                   capture_output=True, text=True, check=True)
+                t = time.perf_counter()
+                out = subprocess.run([sys.executable, __file__, "--one-cold",
+                                      "wait" if wait else "now"], env=env,
+                                     capture_output=True, text=True, check=True)
+                run = json.loads(out.stdout.strip().splitlines()[-1])
+                run["process (wall)"] = (time.perf_counter() - t, np.nan)
+                rows[state, wait] = run
+    print(f"cold start (load average {os.getloadavg()[0]:.1f}): wall s / CPU s per step; "
+          "first solve right after the import, or after its background compile")
+    cols = [(state, wait) for state in ("empty cache", "warm cache") for wait in (False, True)]
+    print(f"{'step':<22}" + "".join(f"{s.split()[0] + (', after' if w else ', now'):>18}"
+                                    for s, w in cols))
+    for name in ("import hjb", "background compile", "first small solve", "second small solve",
+                 "process (wall)"):
+        cells = []
+        for key in cols:
+            wall, cpu = rows[key].get(name, (np.nan, np.nan))
+            cells.append("" if np.isnan(wall) else (f"{wall:8.2f}" if np.isnan(cpu) else
+                                                     f"{wall:8.2f} /{cpu:6.2f}"))
+        print(f"{name:<22}" + "".join(f"{c:>18}" for c in cells))
 
 
 # The nested start (``GridSettings(start=...)``): fine 1-D and 2-D grids of linear-quadratic
@@ -756,7 +769,7 @@ def main() -> None:
     parser.add_argument("--cold", action="store_true",
                         help="cold start: the first solves in a fresh process with an empty "
                              "numba cache, and with the cache it wrote")
-    parser.add_argument("--one-cold", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--one-cold", choices=("now", "wait"), help=argparse.SUPPRESS)
     parser.add_argument("--nested", action="store_true",
                         help="the nested (coarse-grid) start against the LQR start on fine 1-D "
                              "and 2-D grids (up to 10^6 nodes)")
@@ -765,7 +778,7 @@ def main() -> None:
         nested_study(args.quick)
         return
     if args.one_cold:
-        print(json.dumps(run_cold()))
+        print(json.dumps(run_cold(args.one_cold == "wait")))
         return
     if args.cold:
         cold_study()

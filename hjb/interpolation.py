@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
@@ -564,3 +565,32 @@ class Interpolator:
         _launch(self._minimize, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
                 v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur
+
+
+def _compile_kernels() -> None:
+    """Compile the four kernels, or load them from numba's cache, by calling each on a
+    4 x 4 grid with the argument types of every real call."""
+    grid = Grid.uniform([0.0, 0.0], [1.0, 1.0], [4, 4])
+    values, X = np.zeros(grid.size), np.zeros((1, 2))
+    for kind in ("cubic", "linear"):  # cubic first: the default
+        interp = Interpolator.on(grid, kind)
+        interp.min_over_controls(values, np.zeros((1, 1, 2)), np.zeros((1, 1)), 1.0)
+        interp(values, X)
+
+
+def _compile_quietly() -> None:
+    try:
+        _compile_kernels()
+    except Exception:  # noqa: BLE001 - the first real call compiles again and raises it
+        pass
+
+
+# Compiling the kernels takes 2-3 s in a fresh numba cache (the first run after an install)
+# and 0.1 s to load them from it later. Import starts that on a thread, so it overlaps the
+# user's own set-up (model, reduction, the steps phase of the first solve); a kernel called
+# before it is done waits for numba's compiler lock and is then ready. A fork waits for the
+# thread, so no child inherits numba's compiler lock held.
+_COMPILE = threading.Thread(target=_compile_quietly, name="hjb-compile", daemon=True)
+if not nb.config.DISABLE_JIT:
+    _COMPILE.start()
+    os.register_at_fork(before=_COMPILE.join)

@@ -107,3 +107,55 @@ def test_thread_count_does_not_change_a_solve_bitwise():
     assert out[1].converged and out[1].iterations == out[2].iterations
     np.testing.assert_array_equal(out[1].values, out[2].values)
     np.testing.assert_array_equal(out[1].policy, out[2].policy)
+
+
+# ----- the background compile started by ``import hjb`` --------------------------------------
+def _fresh(code: str) -> str:
+    import subprocess
+    import sys
+    import textwrap
+
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+def test_background_compile_has_the_signatures_of_real_calls():
+    # Each kernel compiled (or loaded) once by the import's thread; a solve of each interpolant,
+    # with Krylov evaluation and local improvements, and a result's value and gradient add
+    # no second signature (a mismatch of types would compile the kernel again, seconds).
+    out = _fresh("""
+        import numpy as np, hjb
+        from hjb import interpolation as I
+        I._COMPILE.join()
+        kernels = (I._min_block_cubic, I._evaluate_cubic, I._min_block_linear, I._evaluate_linear)
+        before = [len(k.signatures) for k in kernels]
+        from hjb.testing import linear_quadratic
+        p = linear_quadratic([[0.5]], [[1.0]], [[1.0]], [[1.0]])
+        for kind in ("cubic", "linear"):
+            sol = hjb.solve(p.f, p.g, hjb.Grid.uniform([-1], [1], [41]), np.linspace(-3, 3, 301),
+                            settings=hjb.GridSettings(progress=False, interpolation=kind))
+            sol.value(np.zeros((3, 1))), sol.gradient(np.zeros((3, 1)))
+        print(before, [len(k.signatures) for k in kernels])
+    """)
+    assert out.split("]")[0] + "]" == "[1, 1, 1, 1]" and out.strip().endswith("[1, 1, 1, 1]"), out
+
+
+def test_fork_waits_for_the_background_compile():
+    # A child forked right after the import never inherits numba's compiler lock held by the
+    # compile thread (it would hang at its first compile): the fork waits for the thread.
+    out = _fresh("""
+        import os, numpy as np, hjb
+        from hjb import interpolation as I
+        pid = os.fork()
+        if pid == 0:
+            grid = hjb.Grid.uniform([0.0], [1.0], [5])
+            interp = hjb.Interpolator.on(grid, "cubic")
+            q = interp.min_over_controls(np.arange(5.0), np.full((1, 2, 1), 0.5),
+                                         np.zeros((1, 2)), 1.0)[0]
+            os._exit(0 if (not I._COMPILE.is_alive() and q[0] == 2.0) else 3)
+        _, status = os.waitpid(pid, 0)
+        print(os.waitstatus_to_exitcode(status))
+    """)
+    assert out.strip() == "0", out

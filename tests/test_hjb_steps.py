@@ -93,6 +93,8 @@ def test_freed_temporaries_are_reused_instead_of_faulted_in_again():
     code = textwrap.dedent("""
         import resource, numpy as np
         from hjb.stepping import keep_freed_memory
+        from hjb.interpolation import _COMPILE
+        _COMPILE.join()  # the kernels' background compile (or cache load) allocates too
         def faults():
             return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         def churn():
