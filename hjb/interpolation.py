@@ -225,6 +225,20 @@ def _contract_leading(stencil, w, width, a, b):
     return src[0]
 
 
+@nb.njit(cache=True, inline="always", fastmath={"contract"})
+def _q_value(values, x, cost, beta, geometry, w, width, stencil, a, b, cached):
+    """``beta * I[V](x) + cost`` for one foot ``x`` (l,) and the stencil's first node; the
+    stencil's values are gathered only when that node is not ``cached`` (the last one's)."""
+    lo, inv_dx, shape, strides, _, offsets = geometry
+    first = 0
+    for d in range(x.shape[0]):
+        first += _axis_weights_only(x[d], lo[d], inv_dx[d], shape[d], width, w[d]) * strides[d]
+    if first != cached:
+        for j in range(offsets.shape[0]):
+            stencil[j] = values[first + offsets[j]]
+    return beta * _contract_leading(stencil, w, width, a, b) + cost, first
+
+
 def _min_kernel(width: int):
     """The fused min over the controls for one stencil width (a compile-time constant of the
     kernel: with a runtime width its loops ran 1.4x slower, cubic at l = 4)."""
@@ -234,17 +248,16 @@ def _min_kernel(width: int):
         # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
         # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
         # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
-        # window > 0: first the controls current[i] +- window and every (2 window + 1)-th
-        # other one (from both ends of the set); all the others only if the minimum of those
-        # is on an inner edge of the window or outside it (or all are NaN).
+        # window > 0 (local search, see min_over_controls): the controls current[i] +- window
+        # and every step-th other one (step = 2 window + 1, from both ends of the set); if
+        # their minimum is not inside the window, the controls less than step from it; every
+        # control only if the minimum is not inside those either (or all are NaN).
         # Per pair: the 1-D weights of each axis, then the stencil contracted axis by axis
-        # (_contract_leading). The stencil's values are gathered only when its first node
-        # changes (rarely from one control to the next).
-        lo, inv_dx, shape, strides, _, offsets = geometry
+        # (_contract_leading).
         qmin, argmin, qcur = out
         K, l = feet.shape[1], feet.shape[2]
         w = np.empty((l, width))
-        size = offsets.shape[0]
+        size = geometry[5].shape[0]
         rest = size // width
         # One scratch array: the stencil and the two pass buffers, 64 bytes apart (a store to
         # one and a load from another at a distance of a multiple of 4 KiB would alias).
@@ -253,40 +266,58 @@ def _min_kernel(width: int):
         stencil = scratch[:size]
         a = scratch[size + pad:size + pad + rest]
         b = scratch[size + 2 * pad + rest:size + 2 * pad + 2 * rest]
+        step = 2 * window + 1
+        ks = np.empty(K, dtype=np.int64)  # the local search's first controls ...
+        fs = np.empty((K, l))  # ... their feet ...
+        cs = np.empty(K)  # ... and costs, gathered
         cached = -1
         for i in range(start, stop):
             best = np.nan
             kbest = -1
             c = current[i]
-            k0, k1 = 0, K
+            done = False
             if window > 0 and 0 <= c < K:
                 k0, k1 = max(0, c - window), min(K, c + window + 1)
-            step = 2 * window + 1
-            for part in range(5):
-                if part == 0:
-                    lo_k, hi_k, by = k0, k1, 1
-                elif part == 1:  # every step-th control outside the window, and the last one
-                    if window == 0:
-                        break
-                    lo_k, hi_k, by = K - 1 - (K - 1 - k1) // step * step, K, step
-                elif part == 2:
-                    lo_k, hi_k, by = 0, k0, step
-                elif part == 3:
-                    if not (kbest < 0 or kbest < k0 + (k0 > 0) or kbest > k1 - 1 - (k1 < K)):
-                        break  # the minimum is inside the window: a local minimum, kept
-                    lo_k, hi_k, by = 0, k0, 1
-                else:
-                    lo_k, hi_k, by = k1, K, 1
-                for k in range(lo_k, hi_k, by):
-                    first = 0
+                m = 0
+                for k in range(k0, k1):
+                    ks[m] = k
+                    m += 1
+                for k in range(K - 1 - (K - 1 - k1) // step * step, K, step):
+                    ks[m] = k
+                    m += 1
+                for k in range(0, k0, step):
+                    ks[m] = k
+                    m += 1
+                # Gathered before any arithmetic: independent loads, whose cache misses
+                # overlap (read between evaluations, each waited for the memory in turn:
+                # 2.4x the time per evaluation of a full sweep).
+                for j in range(m):
                     for d in range(l):
-                        first += _axis_weights_only(feet[i, k, d], lo[d], inv_dx[d], shape[d],
-                                                    width, w[d]) * strides[d]
-                    if first != cached:
-                        cached = first
-                        for j in range(size):
-                            stencil[j] = values[first + offsets[j]]
-                    q = beta * _contract_leading(stencil, w, width, a, b) + costs[i, k]
+                        fs[j, d] = feet[i, ks[j], d]
+                    cs[j] = costs[i, ks[j]]
+                for j in range(m):
+                    q, cached = _q_value(values, fs[j], cs[j], beta, geometry, w, width,
+                                         stencil, a, b, cached)
+                    if q < best or (kbest < 0 and q == q):
+                        best = q
+                        kbest = ks[j]
+                    if ks[j] == c:
+                        qcur[i] = q
+                done = kbest >= 0 and k0 + (k0 > 0) <= kbest <= k1 - 1 - (k1 < K)
+                if not done and kbest >= 0:
+                    # Every control within step of the minimum: the gaps next to it.
+                    n0, n1 = max(0, kbest - step + 1), min(K, kbest + step)
+                    for k in range(n0, n1):
+                        q, cached = _q_value(values, feet[i, k], costs[i, k], beta, geometry,
+                                             w, width, stencil, a, b, cached)
+                        if q < best:
+                            best = q
+                            kbest = k
+                    done = n0 + (n0 > 0) <= kbest <= n1 - 1 - (n1 < K)
+            if not done:
+                for k in range(K):
+                    q, cached = _q_value(values, feet[i, k], costs[i, k], beta, geometry, w,
+                                         width, stencil, a, b, cached)
                     if q < best or (kbest < 0 and q == q):
                         best = q
                         kbest = k
@@ -535,10 +566,13 @@ class Interpolator:
         window : int, default 0
             0: every control. ``w > 0``: the controls ``current - w .. current + w`` (indices
             into the K controls, clipped) and every ``(2 w + 1)``-th other one (counted from
-            both ends: the first and last control are always searched) first, and
-            all the others only at points whose minimum over those lies on an inner edge of
-            that window or outside it (or where all are NaN): exact unless Q has a second,
-            lower minimum narrower than the window (for a sorted 1-D control set).
+            both ends: the first and last control are always searched) first; at points
+            whose minimum over those lies on an inner edge of that window or outside it,
+            then the controls less than ``2 w + 1`` from that minimum; and every control
+            only where the minimum is on an inner edge of those too (or all are NaN). The
+            result is at most the Q-value of every control searched, so it is exact unless
+            Q has a second, lower minimum narrower than ``2 w + 1`` controls (for a sorted
+            1-D control set).
 
         Returns
         -------

@@ -143,11 +143,13 @@ class GridSettings(_Settings):
         the LQR policy of the linearization at the equilibrium. For ``discount = 0`` it must
         stabilize the equilibrium. A starting point only: not saved, not in :meth:`to_dict`.
     control_window : int, optional
-        Policy iteration with a sorted 1-D control set: after the first step, an
-        improvement searches the controls within this many indices of the current one,
-        and all of them only at nodes where that window's minimum is on its inner edge;
-        convergence is always confirmed by an improvement over every control, so the
-        solve meets the same residual ``tol``. Default ``K // 64`` for K >= 128 controls
+        Policy iteration with a sorted 1-D control set: an improvement searches the
+        controls within this many indices ``w`` of the current one and every
+        ``(2 w + 1)``-th other one, then, at nodes where their minimum is not inside the
+        window, the controls near that minimum, and all of them only where that minimum is
+        on an edge too (:meth:`Interpolator.min_over_controls`); convergence is always
+        confirmed by an improvement over every control, so the solve meets the same
+        residual ``tol``. Default ``K // 64`` for K >= 128 controls
         (measured: 301 controls, Table 1 at l = 4: the same values bitwise, a fifth of the
         improvement time), else 0: every control in every step (at 41 controls the
         local steps needed more iterations than they saved). Other control sets (m > 1, unsorted)

@@ -941,7 +941,10 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     best = (np.inf, V, policy, log.steps)  # lowest residual, its values and policy, its step
     phase = "policy iteration"
     precond = None  # the Krylov evaluation's preconditioner, kept while it works
-    full = True  # the first improvement searches every control
+    # Local improvements (stage.window) from the first one on: a full first one cost 2.5x a
+    # local one on manufactured-4 (13^4 nodes, 441 controls) for the same steps. A residual
+    # <= tol is confirmed over every control.
+    full = False
     tighten, last_res = 1.0, np.inf  # the evaluation's target, shrunk while the residual stalls
     try:
         Y, c = stage.columns(policy)
@@ -1024,8 +1027,8 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
             log.note = note
             log.steps += 1
             t = time.perf_counter()
-            # Local improvement (stage.window) after the first step, unless the last local
-            # one changed nothing; a residual <= tol is confirmed over every control.
+            # Local improvement (stage.window) unless the last local one changed nothing; a
+            # residual <= tol is confirmed over every control.
             window = 0 if full else stage.window
             try:
                 qmin, arg, qcur, cols = stage.minimize(V, policy, columns=True, window=window)

@@ -67,6 +67,46 @@ def test_window_search_is_bounded_by_the_full_search_and_the_current_control():
     np.testing.assert_array_equal(again[1], full[1])
 
 
+@pytest.mark.parametrize("K, window", [(441, 6), (301, 4), (60, 2), (9, 1)])
+def test_window_search_finds_a_far_minimum_of_each_basin_wider_than_its_step(K, window):
+    # V = 0, so Q = costs: per node two parabolas in k, the lower one (by 0.5) centred
+    # anywhere, both wider than the step 2 w + 1; the current control anywhere. The search
+    # must return the full search's minimum and argmin at every node.
+    rng = np.random.default_rng(K)
+    n = 2000
+    grid = hjb.Grid.uniform([-1.0], [1.0], [7])
+    interp = hjb.Interpolator.on(grid, "cubic")
+    k = np.arange(K)[None, :]
+    a, b = rng.uniform(0, K - 1, (2, n, 1))
+    width = (2 * window + 1) * rng.uniform(1.5, 4.0, (n, 1))
+    costs = np.minimum(((k - a) / width) ** 2, ((k - b) / width) ** 2 - 0.5)
+    feet = np.zeros((n, K, 1))
+    current = rng.integers(0, K, n)
+    full = interp.min_over_controls(np.zeros(7), feet, costs, 1.0, current=current)
+    local = interp.min_over_controls(np.zeros(7), feet, costs, 1.0, current=current,
+                                     window=window)
+    np.testing.assert_array_equal(local[1], full[1])
+    np.testing.assert_array_equal(local[0], full[0])
+    np.testing.assert_array_equal(local[2], costs[np.arange(n), current])
+
+
+def test_window_search_falls_back_to_every_control_from_an_edge_of_the_second_search():
+    # K = 60, w = 2 (step 5), current control 0: the window 0..2 and controls 4, 9, ..., 59.
+    # The best of those is 9, so 5..13 come next; their best, 13, is on that edge, so every
+    # control is searched, which finds the narrow lower dip at 30.
+    grid = hjb.Grid.uniform([-1.0], [1.0], [7])
+    interp = hjb.Interpolator.on(grid, "linear")
+    costs = np.ones((1, 60))
+    costs[0, [9, 13, 30]] = 0.5, 0.4, 0.1
+    q, arg, qc = interp.min_over_controls(np.zeros(7), np.zeros((1, 60, 1)), costs, 1.0,
+                                          current=np.array([0]), window=2)
+    assert (q[0], arg[0], qc[0]) == (0.1, 30, 1.0)
+    costs[0, 30] = 1.0  # without the dip: 13, from the second search
+    q, arg, _ = interp.min_over_controls(np.zeros(7), np.zeros((1, 60, 1)), costs, 1.0,
+                                         current=np.array([0]), window=2)
+    assert (q[0], arg[0]) == (0.4, 13)
+
+
 def test_window_must_be_a_nonnegative_int():
     interp, V, feet, costs, current = _inputs(2, "linear", n=4, K=3)
     with pytest.raises(ValueError, match="window=-1"):
