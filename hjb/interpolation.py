@@ -22,6 +22,7 @@ coordinate gives NaN (value, gradient, matrix row), never a read outside the val
 from __future__ import annotations
 
 import functools
+import itertools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -378,8 +379,12 @@ def _stencils(X, lo, inv_dx, shape, strides, width, offsets, cols, weights):
 # Below this many stencil-point operations a kernel runs serially: handing blocks to the
 # thread pool costs tens of microseconds on an idle machine and milliseconds on a busy one.
 PARALLEL_WORK = 1 << 20
-# Blocks per thread: the pool's queue balances them when a core is shared with other jobs.
+# Blocks per thread: the threads take the next block as they finish one, which balances
+# them when a core is shared with other jobs ...
 BLOCKS_PER_THREAD = 16
+# ... but blocks of at least this many operations (a Krylov product at 13^4 nodes, 7.3 M
+# operations, ran 1.3x slower in 32 blocks than in 6).
+BLOCK_WORK = 1 << 20
 
 
 @functools.lru_cache(maxsize=None)
@@ -391,10 +396,11 @@ def _pool(threads: int, pid: int) -> ThreadPoolExecutor:
 def _launch(block, n: int, work: int, *args) -> None:
     """``block(*args, start, stop)`` over ``[0, n)``: one call, or blocks on threads.
 
-    The kernels release the GIL (``nogil``), so ``numba.get_num_threads()`` Python threads
-    run them in parallel; no ``parallel=True`` driver is compiled (each cost seconds in a
-    fresh numba cache). Each point is computed by one call whatever the blocks, so the
-    values do not depend on the thread count.
+    The kernels release the GIL (``nogil``), so ``numba.get_num_threads()`` threads (the
+    caller and pool threads) run them in parallel, each taking the next block until none is
+    left; no ``parallel=True`` driver is compiled (each cost seconds in a fresh numba
+    cache). Each point is computed by one call whatever the blocks, so the values do not
+    depend on the thread count.
     """
     if n == 0:
         return
@@ -402,10 +408,27 @@ def _launch(block, n: int, work: int, *args) -> None:
     if threads <= 1 or work < PARALLEL_WORK:
         block(*args, 0, n)
         return
-    nblocks = max(1, min(n, BLOCKS_PER_THREAD * threads))
+    nblocks = min(n, threads * max(1, min(BLOCKS_PER_THREAD, work // (BLOCK_WORK * threads))))
     bounds = [(b * n // nblocks, (b + 1) * n // nblocks) for b in range(nblocks)]
-    for future in [_pool(threads, os.getpid()).submit(block, *args, a, b) for a, b in bounds]:
-        future.result()
+    taken = itertools.count()  # next() is atomic under the GIL
+    failed = []
+
+    def run() -> None:
+        for b in iter(taken.__next__, None):
+            if b >= nblocks or failed:
+                return
+            try:
+                block(*args, *bounds[b])
+            except BaseException as exc:  # re-raised by the caller
+                failed.append(exc)
+                return
+
+    helpers = [_pool(threads, os.getpid()).submit(run) for _ in range(threads - 1)]
+    run()
+    for helper in helpers:
+        helper.result()
+    if failed:
+        raise failed[0]
 
 
 @dataclass(frozen=True)

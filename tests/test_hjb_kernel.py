@@ -149,6 +149,32 @@ def test_thread_count_does_not_change_a_solve_bitwise():
     np.testing.assert_array_equal(out[1].policy, out[2].policy)
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+@pytest.mark.parametrize("n, work", [(10, PARALLEL_WORK), (1000, 1 << 26), (7, 1 << 30)])
+def test_launch_covers_every_point_once_and_raises_a_block_failure(n, work):
+    from hjb.interpolation import _launch
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(2)
+    try:
+        hits = np.zeros(n, dtype=int)
+
+        def block(out, start, stop):
+            out[start:stop] += 1
+
+        _launch(block, n, work, hits)
+        np.testing.assert_array_equal(hits, 1)
+
+        def failing(start, stop):
+            if start <= n // 2 < stop:
+                raise IndexError(f"block {start}:{stop}")
+
+        with pytest.raises(IndexError, match="block"):
+            _launch(failing, n, work)
+    finally:
+        numba.set_num_threads(before)
+
+
 # ----- the background compile started by ``import hjb`` --------------------------------------
 def _fresh(code: str) -> str:
     import subprocess
