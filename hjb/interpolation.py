@@ -227,13 +227,15 @@ def _contract_leading(stencil, w, width, a, b):
 
 
 @nb.njit(cache=True, inline="always", fastmath={"contract"})
-def _q_value(values, x, cost, beta, geometry, w, width, stencil, a, b, cached):
-    """``beta * I[V](x) + cost`` for one foot ``x`` (l,) and the stencil's first node; the
-    stencil's values are gathered only when that node is not ``cached`` (the last one's)."""
+def _q_value(values, feet, r, cost, beta, geometry, w, width, stencil, a, b, cached):
+    """``beta * I[V](feet[r]) + cost`` for the foot ``feet[r]`` (l,), and the stencil's first
+    node; the stencil's values are gathered only when that node is not ``cached`` (the last
+    one's)."""
     lo, inv_dx, shape, strides, _, offsets = geometry
     first = 0
-    for d in range(x.shape[0]):
-        first += _axis_weights_only(x[d], lo[d], inv_dx[d], shape[d], width, w[d]) * strides[d]
+    for d in range(feet.shape[1]):
+        first += _axis_weights_only(feet[r, d], lo[d], inv_dx[d], shape[d], width,
+                                    w[d]) * strides[d]
     if first != cached:
         for j in range(offsets.shape[0]):
             stencil[j] = values[first + offsets[j]]
@@ -276,54 +278,54 @@ def _min_kernel(width: int):
             best = np.nan
             kbest = -1
             c = current[i]
-            done = False
-            if window > 0 and 0 <= c < K:
-                k0, k1 = max(0, c - window), min(K, c + window + 1)
-                m = 0
-                for k in range(k0, k1):
-                    ks[m] = k
-                    m += 1
-                for k in range(K - 1 - (K - 1 - k1) // step * step, K, step):
-                    ks[m] = k
-                    m += 1
-                for k in range(0, k0, step):
-                    ks[m] = k
-                    m += 1
-                # Gathered before any arithmetic: independent loads, whose cache misses
-                # overlap (read between evaluations, each waited for the memory in turn:
-                # 2.4x the time per evaluation of a full sweep).
+            k0, k1 = 0, K
+            # Phase 0: the window and the step samples; 1: the controls less than step from
+            # their minimum; 2: every control. One loop evaluates them all: each call site
+            # of the inlined evaluation costs a second of compile time.
+            phase = 0 if window > 0 and 0 <= c < K else 2
+            while phase < 3:
+                gathered = phase == 0
+                if phase == 0:
+                    k0, k1 = max(0, c - window), min(K, c + window + 1)
+                    m = 0
+                    for k in range(k0, k1):
+                        ks[m] = k
+                        m += 1
+                    for k in range(K - 1 - (K - 1 - k1) // step * step, K, step):
+                        ks[m] = k
+                        m += 1
+                    for k in range(0, k0, step):
+                        ks[m] = k
+                        m += 1
+                    # Gathered before any arithmetic: independent loads, whose cache misses
+                    # overlap (read between evaluations, each waited for the memory in
+                    # turn: 2.4x the time per evaluation of a full sweep).
+                    for j in range(m):
+                        for d in range(l):
+                            fs[j, d] = feet[i, ks[j], d]
+                        cs[j] = costs[i, ks[j]]
+                elif phase == 1:
+                    k0, k1 = max(0, kbest - step + 1), min(K, kbest + step)
+                    m = k1 - k0
+                else:
+                    k0, k1, m = 0, K, K
+                src, src_costs = (fs, cs) if gathered else (feet[i], costs[i])
                 for j in range(m):
-                    for d in range(l):
-                        fs[j, d] = feet[i, ks[j], d]
-                    cs[j] = costs[i, ks[j]]
-                for j in range(m):
-                    q, cached = _q_value(values, fs[j], cs[j], beta, geometry, w, width,
+                    r = j if gathered else k0 + j  # the row of src
+                    k = ks[j] if gathered else r
+                    q, cached = _q_value(values, src, r, src_costs[r], beta, geometry, w, width,
                                          stencil, a, b, cached)
-                    if q < best or (kbest < 0 and q == q):
-                        best = q
-                        kbest = ks[j]
-                    if ks[j] == c:
-                        qcur[i] = q
-                done = kbest >= 0 and k0 + (k0 > 0) <= kbest <= k1 - 1 - (k1 < K)
-                if not done and kbest >= 0:
-                    # Every control within step of the minimum: the gaps next to it.
-                    n0, n1 = max(0, kbest - step + 1), min(K, kbest + step)
-                    for k in range(n0, n1):
-                        q, cached = _q_value(values, feet[i, k], costs[i, k], beta, geometry,
-                                             w, width, stencil, a, b, cached)
-                        if q < best:
-                            best = q
-                            kbest = k
-                    done = n0 + (n0 > 0) <= kbest <= n1 - 1 - (n1 < K)
-            if not done:
-                for k in range(K):
-                    q, cached = _q_value(values, feet[i, k], costs[i, k], beta, geometry, w,
-                                         width, stencil, a, b, cached)
                     if q < best or (kbest < 0 and q == q):
                         best = q
                         kbest = k
                     if k == c:
                         qcur[i] = q
+                if phase == 2:
+                    break
+                # Done when the minimum is inside the controls just searched (or on the end
+                # of the set); no minimum at all (every Q NaN) searches every control.
+                inside = kbest >= 0 and k0 + (k0 > 0) <= kbest <= k1 - 1 - (k1 < K)
+                phase = 3 if inside else (phase + 1 if kbest >= 0 else 2)
             qmin[i] = best
             argmin[i] = kbest
 
@@ -518,13 +520,19 @@ class Interpolator:
             )
         return v
 
+    def _interpolate(self, v: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Values at ``X`` (n, l), C-contiguous and inside the box, by the min kernel over
+        one control of zero cost (``1.0 * I + 0.0`` is ``I`` bitwise): as fast as the
+        evaluation kernel, and a solve then compiles one kernel in a fresh numba cache."""
+        n = X.shape[0]
+        out = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(n))
+        _launch(self._minimize, n, n * self.stencil_size, v, X[:, None, :],
+                np.zeros((n, 1)), 1.0, self._args, np.full(n, -1, dtype=np.int64), 0, out)
+        return out[0]
+
     def __call__(self, values: ArrayLike, X: ArrayLike) -> np.ndarray:
         """Interpolant at points ``X`` (n, l) -> (n,)."""
-        v, X = self._values(values), self._points(X)
-        out = np.empty(X.shape[0])
-        _launch(self._evaluate, X.shape[0], X.shape[0] * self.stencil_size,
-                v, X, *self._args, -1, out)
-        return out
+        return self._interpolate(self._values(values), self._points(X))
 
     def gradient(self, values: ArrayLike, X: ArrayLike) -> np.ndarray:
         """Gradient of the interpolant at points ``X`` (n, l) -> (n, l).
@@ -560,14 +568,9 @@ class Interpolator:
         axis (about ``1.3 width**l`` multiply-adds per point, no stored weights).
         """
         X = self._points(X)
-        n, work, args, kernel = (X.shape[0], X.shape[0] * self.stencil_size, self._args,
-                                 self._evaluate)
 
         def apply(values: np.ndarray) -> np.ndarray:
-            out = np.empty(n)
-            _launch(kernel, n, work,
-                    np.ascontiguousarray(values, dtype=float), X, *args, -1, out)
-            return out
+            return self._interpolate(np.ascontiguousarray(values, dtype=float), X)
 
         return apply
 
@@ -629,10 +632,11 @@ def _compile_kernels() -> None:
     4 x 4 grid with the argument types of every real call."""
     grid = Grid.uniform([0.0, 0.0], [1.0, 1.0], [4, 4])
     values, X = np.zeros(grid.size), np.zeros((1, 2))
-    for kind in ("cubic", "linear"):  # cubic first: the default
-        interp = Interpolator.on(grid, kind)
+    interps = [Interpolator.on(grid, kind) for kind in ("cubic", "linear")]  # the default first
+    for interp in interps:  # a solve needs only these, the gradient (feedback) those below
         interp.min_over_controls(values, np.zeros((1, 1, 2)), np.zeros((1, 1)), 1.0)
-        interp(values, X)
+    for interp in interps:
+        interp.gradient(values, X)
 
 
 def _compile_quietly() -> None:
