@@ -299,7 +299,7 @@ def _min_kernel(width: int):
                         m += 1
                     # Gathered before any arithmetic: independent loads, whose cache misses
                     # overlap (read between evaluations, each waited for the memory in
-                    # turn: 2.4x the time per evaluation of a full sweep).
+                    # turn: 2.2x the time per evaluation of a full sweep).
                     for j in range(m):
                         for d in range(l):
                             fs[j, d] = feet[i, ks[j], d]
@@ -522,8 +522,9 @@ class Interpolator:
 
     def _interpolate(self, v: np.ndarray, X: np.ndarray) -> np.ndarray:
         """Values at ``X`` (n, l), C-contiguous and inside the box, by the min kernel over
-        one control of zero cost (``1.0 * I + 0.0`` is ``I`` bitwise): as fast as the
-        evaluation kernel, and a solve then compiles one kernel in a fresh numba cache."""
+        one control of zero cost (``1.0 * I + 0.0`` is ``I`` bitwise): a Krylov product at
+        13^4 nodes took 4.4-5.3 ms on one thread against 4.9-5.6 ms by the evaluation
+        kernel, and a solve then compiles one kernel in a fresh numba cache."""
         n = X.shape[0]
         out = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(n))
         _launch(self._minimize, n, n * self.stencil_size, v, X[:, None, :],
@@ -646,11 +647,13 @@ def _compile_quietly() -> None:
         pass
 
 
-# Compiling the kernels takes 2-3 s in a fresh numba cache (the first run after an install)
-# and 0.1 s to load them from it later. Import starts that on a thread, so it overlaps the
-# user's own set-up (model, reduction, the steps phase of the first solve); a kernel called
-# before it is done waits for numba's compiler lock and is then ready. A fork waits for the
-# thread, so no child inherits numba's compiler lock held.
+# Compiling the four kernels takes about 6 s of one core in a fresh numba cache (the first
+# run after an install; 1.5 s of it the cubic min kernel, all a solve needs) and 0.3 s to
+# load them from it later. Import starts that on a thread, so it overlaps the user's own
+# set-up (model, reduction, the steps phase of the first solve); a kernel called before it
+# is ready waits for numba's compiler lock. Type inference holds the GIL, so the caller's
+# Python code runs slower meanwhile. A fork waits for the thread, so no child inherits
+# numba's compiler lock held.
 _COMPILE = threading.Thread(target=_compile_quietly, name="hjb-compile", daemon=True)
 if not nb.config.DISABLE_JIT:
     _COMPILE.start()
