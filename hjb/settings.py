@@ -149,11 +149,11 @@ class GridSettings(_Settings):
         window, the controls near that minimum, and all of them only where that minimum is
         on an edge too (:meth:`Interpolator.min_over_controls`); convergence is always
         confirmed by an improvement over every control, so the solve meets the same
-        residual ``tol``. Default ``K // 64`` for K >= 128 controls
-        (measured: 301 controls, Table 1 at l = 4: the whole solve 1.15-1.6x faster than
-        with every control, values within 2.3 ``tol * dt * max|V|`` of that one's), else 0: every control in every step (at 41 controls the
-        local steps needed more iterations than they saved). Other control sets (m > 1, unsorted)
-        always search every control. The residual history records a local step's residual
+        residual ``tol``. Default ``K // 64`` for K >= 128 controls (measured: 301
+        controls, Table 1 at l = 4: the whole solve 1.15-1.6x faster than with every
+        control, values within 2.3 ``tol * dt * max|V|`` of that one's), else 0: every
+        control in every step (at 41 controls the local steps needed more iterations than
+        they saved). Other control sets (m > 1, unsorted) always search every control. The residual history records a local step's residual
         over the controls it searched (a lower bound). It changes the path, not the fixed
         point: not in :meth:`to_dict`.
     start : {"auto", "lqr", "coarse"}, default "auto"
