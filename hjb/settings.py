@@ -153,9 +153,10 @@ class GridSettings(_Settings):
         controls, Table 1 at l = 4: the whole solve 1.15-1.6x faster than with every
         control, values within 2.3 ``tol * dt * max|V|`` of that one's), else 0: every
         control in every step (at 41 controls the local steps needed more iterations than
-        they saved). Other control sets (m > 1, unsorted) always search every control. The residual history records a local step's residual
-        over the controls it searched (a lower bound). It changes the path, not the fixed
-        point: not in :meth:`to_dict`.
+        they saved). Other control sets (m > 1, unsorted) always search every control.
+        The residual history records a local step's residual over the controls it
+        searched (a lower bound). It changes the path, not the fixed point: not in
+        :meth:`to_dict`.
     start : {"auto", "lqr", "coarse"}, default "auto"
         Where policy iteration starts when no ``initial_policy`` is given. ``"lqr"``: the
         LQR policy of the linearization at the equilibrium (for discount 0 without one,
