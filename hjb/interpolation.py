@@ -226,22 +226,6 @@ def _contract_leading(stencil, w, width, a, b):
     return src[0]
 
 
-@nb.njit(cache=True, inline="always", fastmath={"contract"})
-def _q_value(values, feet, r, cost, beta, geometry, w, width, stencil, a, b, cached):
-    """``beta * I[V](feet[r]) + cost`` for the foot ``feet[r]`` (l,), and the stencil's first
-    node; the stencil's values are gathered only when that node is not ``cached`` (the last
-    one's)."""
-    lo, inv_dx, shape, strides, _, offsets = geometry
-    first = 0
-    for d in range(feet.shape[1]):
-        first += _axis_weights_only(feet[r, d], lo[d], inv_dx[d], shape[d], width,
-                                    w[d]) * strides[d]
-    if first != cached:
-        for j in range(offsets.shape[0]):
-            stencil[j] = values[first + offsets[j]]
-    return beta * _contract_leading(stencil, w, width, a, b) + cost, first
-
-
 def _min_kernel(width: int):
     """The fused min over the controls for one stencil width (a compile-time constant of the
     kernel: with a runtime width its loops ran 1.4x slower, cubic at l = 4)."""
@@ -257,10 +241,11 @@ def _min_kernel(width: int):
         # control only if the minimum is not inside those either (or all are NaN).
         # Per pair: the 1-D weights of each axis, then the stencil contracted axis by axis
         # (_contract_leading).
+        lo, inv_dx, shape, strides, _, offsets = geometry
         qmin, argmin, qcur = out
         K, l = feet.shape[1], feet.shape[2]
         w = np.empty((l, width))
-        size = geometry[5].shape[0]
+        size = offsets.shape[0]
         rest = size // width
         # One scratch array: the stencil and the two pass buffers, 64 bytes apart (a store to
         # one and a load from another at a distance of a multiple of 4 KiB would alias).
@@ -280,8 +265,8 @@ def _min_kernel(width: int):
             c = current[i]
             k0, k1 = 0, K
             # Phase 0: the window and the step samples; 1: the controls less than step from
-            # their minimum; 2: every control. One loop evaluates them all: each call site
-            # of the inlined evaluation costs a second of compile time.
+            # their minimum; 2: every control. One loop evaluates them all: each more copy
+            # of the evaluation (inlined) cost about a second of compile time.
             phase = 0 if window > 0 and 0 <= c < K else 2
             while phase < 3:
                 gathered = phase == 0
@@ -313,8 +298,15 @@ def _min_kernel(width: int):
                 for j in range(m):
                     r = j if gathered else k0 + j  # the row of src
                     k = ks[j] if gathered else r
-                    q, cached = _q_value(values, src, r, src_costs[r], beta, geometry, w, width,
-                                         stencil, a, b, cached)
+                    first = 0
+                    for d in range(l):
+                        first += _axis_weights_only(src[r, d], lo[d], inv_dx[d], shape[d], width,
+                                                    w[d]) * strides[d]
+                    if first != cached:  # gathered only when the stencil moved
+                        cached = first
+                        for t in range(size):
+                            stencil[t] = values[first + offsets[t]]
+                    q = beta * _contract_leading(stencil, w, width, a, b) + src_costs[r]
                     if q < best or (kbest < 0 and q == q):
                         best = q
                         kbest = k
