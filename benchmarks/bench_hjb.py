@@ -767,8 +767,9 @@ def main() -> None:
                         help="the improvement sweep against the measured matmul peak and "
                              "memory bandwidth, 1 and 2 threads, and NumPy")
     parser.add_argument("--cold", action="store_true",
-                        help="cold start: the first solves in a fresh process with an empty "
-                             "numba cache, and with the cache it wrote")
+                        help="cold start: the first solve in fresh processes, right after the "
+                             "import and after its background compile, with an empty and a "
+                             "warm numba cache")
     parser.add_argument("--one-cold", choices=("now", "wait"), help=argparse.SUPPRESS)
     parser.add_argument("--nested", action="store_true",
                         help="the nested (coarse-grid) start against the LQR start on fine 1-D "

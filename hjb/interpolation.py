@@ -126,7 +126,8 @@ def _contract(values, first, offsets, w, width, buf):
 
 def _evaluate_kernel(width: int):
     """Values (or one partial derivative) of the interpolant at points, for one stencil width
-    (a compile-time constant, as in :func:`_min_kernel`)."""
+    (a compile-time constant, as in :func:`_min_kernel`). :meth:`Interpolator.gradient`
+    calls it; values at points go through the min kernel (:meth:`Interpolator._interpolate`)."""
 
     @nb.njit(cache=True, nogil=True)
     def kernel(values, X, lo, inv_dx, shape, strides, _width, offsets, deriv_axis, out, start,
@@ -263,7 +264,6 @@ def _min_kernel(width: int):
             best = np.nan
             kbest = -1
             c = current[i]
-            k0, k1 = 0, K
             # Phase 0: the window and the step samples; 1: the controls less than step from
             # their minimum; 2: every control. One loop evaluates them all: each more copy
             # of the evaluation (inlined) cost about a second of compile time.
@@ -480,7 +480,7 @@ class Interpolator:
 
     @property
     def _evaluate(self):
-        """The evaluation kernel of this stencil width."""
+        """The evaluation kernel of this stencil width (the gradient's)."""
         return _evaluate_cubic if self.width == 4 else _evaluate_linear
 
     @property
@@ -640,7 +640,7 @@ def _compile_quietly() -> None:
 
 
 # Compiling the four kernels takes about 6 s of one core in a fresh numba cache (the first
-# run after an install; 1.5 s of it the cubic min kernel, all a solve needs) and 0.3 s to
+# run after an install; 2 s of it the cubic min kernel, all a solve needs) and 0.3 s to
 # load them from it later. Import starts that on a thread, so it overlaps the user's own
 # set-up (model, reduction, the steps phase of the first solve); a kernel called before it
 # is ready waits for numba's compiler lock. Type inference holds the GIL, so the caller's
