@@ -164,7 +164,7 @@ def _axis_weights_only(x, lo, inv_dx, n, width, w):
         s = 0.0
     elif s > n - 1.0:
         s = n - 1.0
-    i = int(np.floor(s))
+    i = int(s)  # s >= 0: the floor
     if i > n - 2:
         i = n - 2
     if width == 2:
@@ -227,12 +227,17 @@ def _contract_leading(stencil, w, width, a, b):
     return src[0]
 
 
+# The min kernel's stencil and pass buffers lie this many doubles (64 bytes) apart in one
+# array: a store to one and a load from another a multiple of 4 KiB away would alias.
+_PAD = 8
+
+
 def _min_kernel(width: int):
     """The fused min over the controls for one stencil width (a compile-time constant of the
     kernel: with a runtime width its loops ran 1.4x slower, cubic at l = 4)."""
 
     @nb.njit(cache=True, nogil=True, fastmath={"contract"})
-    def kernel(values, feet, costs, beta, geometry, current, window, out, start, stop):
+    def kernel(values, feet, costs, beta, geometry, current, window, out, buffers, start, stop):
         # Q(x_i, u_k) = beta * I[V](foot_ik) + cost_ik  (the paper, section 1), minimized over k.
         # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
         # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
@@ -244,21 +249,16 @@ def _min_kernel(width: int):
         # (_contract_leading).
         lo, inv_dx, shape, strides, _, offsets = geometry
         qmin, argmin, qcur = out
+        # w: the 1-D weights; scratch: the stencil and the two pass buffers, _PAD apart;
+        # ks, fs, cs: the local search's first controls, their feet and costs, gathered.
+        w, scratch, ks, fs, cs = buffers
         K, l = feet.shape[1], feet.shape[2]
-        w = np.empty((l, width))
         size = offsets.shape[0]
         rest = size // width
-        # One scratch array: the stencil and the two pass buffers, 64 bytes apart (a store to
-        # one and a load from another at a distance of a multiple of 4 KiB would alias).
-        pad = 8
-        scratch = np.empty(size + 2 * rest + 2 * pad)
         stencil = scratch[:size]
-        a = scratch[size + pad:size + pad + rest]
-        b = scratch[size + 2 * pad + rest:size + 2 * pad + 2 * rest]
+        a = scratch[size + _PAD:size + _PAD + rest]
+        b = scratch[size + 2 * _PAD + rest:size + 2 * _PAD + 2 * rest]
         step = 2 * window + 1
-        ks = np.empty(K, dtype=np.int64)  # the local search's first controls ...
-        fs = np.empty((K, l))  # ... their feet ...
-        cs = np.empty(K)  # ... and costs, gathered
         cached = -1
         for i in range(start, stop):
             best = np.nan
@@ -271,7 +271,8 @@ def _min_kernel(width: int):
             while phase < 3:
                 gathered = phase == 0
                 if phase == 0:
-                    k0, k1 = max(0, c - window), min(K, c + window + 1)
+                    k0 = c - window if c > window else 0
+                    k1 = c + window + 1 if c + window + 1 < K else K
                     m = 0
                     for k in range(k0, k1):
                         ks[m] = k
@@ -290,7 +291,8 @@ def _min_kernel(width: int):
                             fs[j, d] = feet[i, ks[j], d]
                         cs[j] = costs[i, ks[j]]
                 elif phase == 1:
-                    k0, k1 = max(0, kbest - step + 1), min(K, kbest + step)
+                    k0 = kbest - step + 1 if kbest >= step else 0
+                    k1 = kbest + step if kbest + step < K else K
                     m = k1 - k0
                 else:
                     k0, k1, m = 0, K, K
@@ -327,6 +329,18 @@ def _min_kernel(width: int):
 # Each compiled on first use; numba's cache keys a closure by its constants too.
 _min_block_cubic = _min_kernel(4)
 _min_block_linear = _min_kernel(2)
+
+
+def _min_block(kernel, width, values, feet, costs, beta, geometry, current, window, out, start,
+               stop):
+    """One block of a min kernel, with its own scratch arrays. Allocated here, not in the
+    kernel: typing numba's first np.empty, max and min of a process made the cubic kernel's
+    type inference take 0.52 s instead of 0.28-0.32 s in a fresh numba cache."""
+    K, l = feet.shape[1], feet.shape[2]
+    size = geometry[5].shape[0]
+    buffers = (np.empty((l, width)), np.empty(size + 2 * (size // width) + 2 * _PAD),
+               np.empty(K, dtype=np.int64), np.empty((K, l)), np.empty(K))
+    kernel(values, feet, costs, beta, geometry, current, window, out, buffers, start, stop)
 
 
 def _axis_weights_numpy(x, lo, inv_dx, n, width):
@@ -486,7 +500,8 @@ class Interpolator:
     @property
     def _minimize(self):
         """The fused min-over-controls kernel of this stencil width."""
-        return _min_block_cubic if self.width == 4 else _min_block_linear
+        kernel = _min_block_cubic if self.width == 4 else _min_block_linear
+        return functools.partial(_min_block, kernel, self.width)
 
     @property
     def stencil_size(self) -> int:
