@@ -25,6 +25,7 @@ import functools
 import itertools
 import os
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
@@ -232,9 +233,10 @@ def _contract_leading(stencil, w, width, a, b):
 _PAD = 8
 
 
-def _min_kernel(width: int):
+def _min_kernel(width: int, local: bool):
     """The fused min over the controls for one stencil width (a compile-time constant of the
-    kernel: with a runtime width its loops ran 1.4x slower, cubic at l = 4)."""
+    kernel: with a runtime width its loops ran 1.4x slower, cubic at l = 4), with the local
+    search or (``local=False``: numba prunes its code) every control for every window."""
 
     @nb.njit(cache=True, nogil=True, fastmath={"contract"})
     def kernel(values, feet, costs, beta, geometry, current, window, out, buffers, start, stop):
@@ -267,10 +269,12 @@ def _min_kernel(width: int):
             # Phase 0: the window and the step samples; 1: the controls less than step from
             # their minimum; 2: every control. One loop evaluates them all: each more copy
             # of the evaluation (inlined) cost about a second of compile time.
-            phase = 0 if window > 0 and 0 <= c < K else 2
+            phase = 0 if local and window > 0 and 0 <= c < K else 2
             while phase < 3:
-                gathered = phase == 0
-                if phase == 0:
+                gathered = False
+                k0, k1, m = 0, K, K
+                if local and phase == 0:
+                    gathered = True
                     k0 = c - window if c > window else 0
                     k1 = c + window + 1 if c + window + 1 < K else K
                     m = 0
@@ -290,16 +294,19 @@ def _min_kernel(width: int):
                         for d in range(l):
                             fs[j, d] = feet[i, ks[j], d]
                         cs[j] = costs[i, ks[j]]
-                elif phase == 1:
+                elif local and phase == 1:
                     k0 = kbest - step + 1 if kbest >= step else 0
                     k1 = kbest + step if kbest + step < K else K
                     m = k1 - k0
-                else:
-                    k0, k1, m = 0, K, K
-                src, src_costs = (fs, cs) if gathered else (feet[i], costs[i])
+                src, src_costs = feet[i], costs[i]
+                if local and gathered:
+                    src, src_costs = fs, cs
                 for j in range(m):
-                    r = j if gathered else k0 + j  # the row of src
-                    k = ks[j] if gathered else r
+                    r = k0 + j  # the row of src, and its control
+                    k = r
+                    if local and gathered:
+                        r = j
+                        k = ks[j]
                     first = 0
                     for d in range(l):
                         first += _axis_weights_only(src[r, d], lo[d], inv_dx[d], shape[d], width,
@@ -314,7 +321,7 @@ def _min_kernel(width: int):
                         kbest = k
                     if k == c:
                         qcur[i] = q
-                if phase == 2:
+                if not local or phase == 2:
                     break
                 # Done when the minimum is inside the controls just searched (or on the end
                 # of the set); no minimum at all (every Q NaN) searches every control.
@@ -327,8 +334,10 @@ def _min_kernel(width: int):
 
 
 # Each compiled on first use; numba's cache keys a closure by its constants too.
-_min_block_cubic = _min_kernel(4)
-_min_block_linear = _min_kernel(2)
+_min_block_cubic = _min_kernel(4, local=False)
+_min_block_linear = _min_kernel(2, local=False)
+_local_block_cubic = _min_kernel(4, local=True)
+_local_block_linear = _min_kernel(2, local=True)
 
 
 def _min_block(kernel, width, values, feet, costs, beta, geometry, current, window, out, start,
@@ -497,10 +506,14 @@ class Interpolator:
         """The evaluation kernel of this stencil width (the gradient's)."""
         return _evaluate_cubic if self.width == 4 else _evaluate_linear
 
-    @property
-    def _minimize(self):
-        """The fused min-over-controls kernel of this stencil width."""
-        kernel = _min_block_cubic if self.width == 4 else _min_block_linear
+    def _minimize(self, window: int):
+        """The fused min-over-controls block of this stencil width: the local search's kernel
+        for ``window > 0``, else the one over every control (all that values at points and
+        a solve with fewer than 128 controls need; a third less to compile)."""
+        if self.width == 4:
+            kernel = _local_block_cubic if window > 0 else _min_block_cubic
+        else:
+            kernel = _local_block_linear if window > 0 else _min_block_linear
         return functools.partial(_min_block, kernel, self.width)
 
     @property
@@ -534,7 +547,7 @@ class Interpolator:
         kernel, and a solve then compiles one kernel in a fresh numba cache."""
         n = X.shape[0]
         out = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(n))
-        _launch(self._minimize, n, n * self.stencil_size, v, X[:, None, :],
+        _launch(self._minimize(0), n, n * self.stencil_size, v, X[:, None, :],
                 np.zeros((n, 1)), 1.0, self._args, np.full(n, -1, dtype=np.int64), 0, out)
         return out[0]
 
@@ -630,21 +643,34 @@ class Interpolator:
         qmin = np.empty(n)
         argmin = np.empty(n, dtype=np.int64)
         qcur = np.full(n, np.nan)
-        _launch(self._minimize, n, feet.shape[0] * feet.shape[1] * self.stencil_size,
+        _launch(self._minimize(window), n, feet.shape[0] * feet.shape[1] * self.stencil_size,
                 v, feet, costs, float(beta), self._args, cur, int(window), (qmin, argmin, qcur))
         return qmin, argmin, qcur
 
 
 def _compile_kernels() -> None:
-    """Compile the four kernels, or load them from numba's cache, by calling each on a
-    4 x 4 grid with the argument types of every real call."""
+    """Compile the six kernels, or load them from numba's cache, by calling each on a
+    4 x 4 grid with the argument types of every real call: per interpolant (the default
+    first) the min over every control (values at points, a solve with fewer than 128
+    controls), then the local search (more controls), then the gradients (feedback)."""
     grid = Grid.uniform([0.0, 0.0], [1.0, 1.0], [4, 4])
     values, X = np.zeros(grid.size), np.zeros((1, 2))
-    interps = [Interpolator.on(grid, kind) for kind in ("cubic", "linear")]  # the default first
-    for interp in interps:  # a solve needs only these, the gradient (feedback) those below
-        interp.min_over_controls(values, np.zeros((1, 1, 2)), np.zeros((1, 1)), 1.0)
+    feet, costs = np.zeros((1, 3, 2)), np.zeros((1, 3))
+    interps = [Interpolator.on(grid, kind) for kind in ("cubic", "linear")]
+    for interp in interps:
+        for window in (0, 1):
+            interp.min_over_controls(values, feet, costs, 1.0, window=window)
+            _hand_over()
     for interp in interps:
         interp.gradient(values, X)
+        _hand_over()
+
+
+def _hand_over() -> None:
+    """Pause between two kernels, so a caller that waited for the last one runs on before
+    the next one's type inference takes the GIL: the 0.01 s left of a small first solve
+    after its kernel was ready took 0.10-0.18 s without the pause."""
+    time.sleep(0.01)
 
 
 def _compile_quietly() -> None:
@@ -654,9 +680,9 @@ def _compile_quietly() -> None:
         pass
 
 
-# Compiling the four kernels takes about 6 s of one core in a fresh numba cache (the first
-# run after an install; 2 s of it the cubic min kernel, all a solve needs) and 0.3 s to
-# load them from it later. Import starts that on a thread, so it overlaps the user's own
+# Compiling the six kernels takes about 10 s of one core in a fresh numba cache (the first
+# run after an install; 1.2-1.5 s of it the cubic kernel over every control, all that a
+# solve with fewer than 128 controls needs) and 0.3 s to load them from it later. Import starts that on a thread, so it overlaps the user's own
 # set-up (model, reduction, the steps phase of the first solve); a kernel called before it
 # is ready waits for numba's compiler lock. Type inference holds the GIL, so the caller's
 # Python code runs slower meanwhile. A fork waits for the thread, so no child inherits

@@ -195,7 +195,8 @@ def test_background_compile_has_the_signatures_of_real_calls():
         import numpy as np, hjb
         from hjb import interpolation as I
         I._COMPILE.join()
-        kernels = (I._min_block_cubic, I._evaluate_cubic, I._min_block_linear, I._evaluate_linear)
+        kernels = (I._min_block_cubic, I._local_block_cubic, I._evaluate_cubic,
+                   I._min_block_linear, I._local_block_linear, I._evaluate_linear)
         before = [len(k.signatures) for k in kernels]
         from hjb.testing import linear_quadratic
         p = linear_quadratic([[0.5]], [[1.0]], [[1.0]], [[1.0]])
@@ -205,7 +206,8 @@ def test_background_compile_has_the_signatures_of_real_calls():
             sol.value(np.zeros((3, 1))), sol.gradient(np.zeros((3, 1)))
         print(before, [len(k.signatures) for k in kernels])
     """)
-    assert out.split("]")[0] + "]" == "[1, 1, 1, 1]" and out.strip().endswith("[1, 1, 1, 1]"), out
+    ones = str([1] * 6)
+    assert out.split("]")[0] + "]" == ones and out.strip().endswith(ones), out
 
 
 def test_fork_waits_for_the_background_compile():
