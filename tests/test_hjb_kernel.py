@@ -46,6 +46,24 @@ def test_thread_count_does_not_change_the_values_bitwise():
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("kind", ["cubic", "linear"])
+def test_the_local_kernel_without_a_window_is_the_full_kernel_bitwise(kind):
+    # Two compiled kernels share one source (numba prunes the local search from one of
+    # them): with window 0 the local one must compute exactly what the other does.
+    interp, V, feet, costs, current = _inputs(3, kind, K=7)
+    feet[5, :, 1] = np.nan
+    feet[6, 2, 0] = np.nan
+    n = feet.shape[0]
+    outs = []
+    for window in (1, 0):  # the kernel of window 1, run with window 0
+        out = (np.empty(n), np.empty(n, dtype=np.int64), np.full(n, np.nan))
+        interp._minimize(window)(V, feet, costs, 0.97, interp._args, current, 0, out, 0, n)
+        outs.append(out)
+    assert interp._minimize(1).args[0] is not interp._minimize(0).args[0]
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_nan_foot_gives_nan_only_where_every_control_is_nan():
     interp, V, feet, costs, current = _inputs(4, "cubic", n=4, K=3)
     feet[1, :, 2] = np.nan
