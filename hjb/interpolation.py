@@ -21,9 +21,12 @@ coordinate gives NaN (value, gradient, matrix row), never a read outside the val
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import hashlib
 import itertools
 import os
+import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -657,20 +660,41 @@ def _compile_kernels() -> None:
     values, X = np.zeros(grid.size), np.zeros((1, 2))
     feet, costs = np.zeros((1, 3, 2)), np.zeros((1, 3))
     interps = [Interpolator.on(grid, kind) for kind in ("cubic", "linear")]
-    for interp in interps:
-        for window in (0, 1):
-            interp.min_over_controls(values, feet, costs, 1.0, window=window)
-            _hand_over()
-    for interp in interps:
-        interp.gradient(values, X)
-        _hand_over()
+    calls = [functools.partial(interp.min_over_controls, values, feet, costs, 1.0, window=window)
+             for interp in interps for window in (0, 1)]
+    calls += [functools.partial(interp.gradient, values, X) for interp in interps]
+    for call in calls:
+        with _cache_lock():
+            call()
+        # A pause, so a caller that waited for this kernel runs on before the next one's
+        # type inference takes the GIL: the 0.01 s left of a small first solve after its
+        # kernel was ready took 0.10-0.18 s without it.
+        time.sleep(0.01)
 
 
-def _hand_over() -> None:
-    """Pause between two kernels, so a caller that waited for the last one runs on before
-    the next one's type inference takes the GIL: the 0.01 s left of a small first solve
-    after its kernel was ready took 0.10-0.18 s without the pause."""
-    time.sleep(0.01)
+@contextlib.contextmanager
+def _cache_lock():
+    """An exclusive lock (``flock``) shared by the processes that compile these kernels into
+    the same numba cache, held while one kernel compiles: the others then load it from the
+    cache instead of compiling it too. A study's Dask workers and its main process each
+    import hjb, and compiled all six kernels at once in a fresh cache (three times the CPU
+    of one compile, on 2 cores). No lock where flock or the temporary directory is not
+    available: each process then compiles."""
+    key = f"{os.path.dirname(os.path.abspath(__file__))}|{os.environ.get('NUMBA_CACHE_DIR', '')}"
+    path = os.path.join(tempfile.gettempdir(),
+                        f"hjb-compile-{hashlib.sha1(key.encode()).hexdigest()[:16]}.lock")
+    try:
+        import fcntl
+
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+    except (ImportError, OSError):
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _compile_quietly() -> None:
@@ -682,11 +706,12 @@ def _compile_quietly() -> None:
 
 # Compiling the six kernels takes about 10 s of one core in a fresh numba cache (the first
 # run after an install; 1.2-1.5 s of it the cubic kernel over every control, all that a
-# solve with fewer than 128 controls needs) and 0.3 s to load them from it later. Import starts that on a thread, so it overlaps the user's own
-# set-up (model, reduction, the steps phase of the first solve); a kernel called before it
-# is ready waits for numba's compiler lock. Type inference holds the GIL, so the caller's
-# Python code runs slower meanwhile. A fork waits for the thread, so no child inherits
-# numba's compiler lock held.
+# solve with fewer than 128 controls needs) and 0.3 s to load them from it later. Import
+# starts that on a thread, so it overlaps the user's own set-up (model, reduction, the
+# steps phase of the first solve); a kernel called before it is ready waits for numba's
+# compiler lock. Type inference holds the GIL, so the caller's Python code runs slower
+# meanwhile. A fork waits for the thread, so no child inherits numba's compiler lock (or
+# the cache lock) held.
 _COMPILE = threading.Thread(target=_compile_quietly, name="hjb-compile", daemon=True)
 if not nb.config.DISABLE_JIT:
     _COMPILE.start()

@@ -245,3 +245,26 @@ def test_fork_waits_for_the_background_compile():
         print(os.waitstatus_to_exitcode(status))
     """)
     assert out.strip() == "0", out
+
+
+def test_cache_lock_lets_one_holder_compile_at_a_time():
+    # The background compiles of processes sharing a numba cache take turns per kernel
+    # (flock); two holders in one process conflict the same way (one open file each).
+    import threading
+
+    from hjb import interpolation as I
+
+    pytest.importorskip("fcntl")
+    I._COMPILE.join()  # its compile takes the same lock
+    entered = threading.Event()
+
+    def second():
+        with I._cache_lock():
+            entered.set()
+
+    with I._cache_lock():
+        other = threading.Thread(target=second)
+        other.start()
+        assert not entered.wait(0.5)  # blocked while this one holds it
+    assert entered.wait(30)
+    other.join()
