@@ -24,8 +24,10 @@ and ``g`` are not stored: pass them to ``load`` for ``feedback``); the results a
 ``import hjb`` compiles the grid solver's numba kernels on a background thread (about 10 s
 of one core the first time after an install, 0.3 s to load them from numba's cache later;
 the one a solve needs first, in 1.2-1.5 s); a solve that needs one before it is ready
-waits for it, and ``os.fork`` waits for the thread. Numba's type inference holds the GIL,
-so Python code of the caller runs slower meanwhile.
+waits for it, and ``os.fork`` waits for the thread. Processes sharing numba's cache take
+turns per kernel (a file lock), so a study's worker processes load what the first one
+compiled. Numba's type inference holds the GIL, so Python code of the caller runs slower
+meanwhile.
 
 ``f(X, U) -> (n, l)`` and ``g(X, U) -> (n,)`` are vectorized NumPy callables; this package
 never imports casadi or the other stages of the pipeline, except the NumPy-only serializer
