@@ -686,7 +686,8 @@ def _cache_lock():
     try:
         import fcntl
 
-        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+        # read-only, not through a symbolic link: the file is only ever locked
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
     except (ImportError, OSError):
         yield
         return
