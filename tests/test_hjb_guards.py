@@ -337,11 +337,27 @@ _BOUNDSCHECK_SCRIPT = textwrap.dedent("""
             both = bad & bad[::-1]
             assert np.all(np.isnan(qmin[both])) and np.all(arg[both] == -1)
             assert np.all(np.isfinite(qmin[~both])) and np.all(arg[~both] >= 0)
+            # the local search (its own kernel): windows at both ends of 9 controls, NaN feet
+            feet = rng.uniform(-1.5, 1.5, (200, 9, l))
+            feet[4::5, :, 0] = np.nan
+            feet[6::5, 2:7, 0] = np.nan
+            costs = rng.uniform(size=(200, 9))
+            full = I.min_over_controls(V, feet, costs, 0.9)[0]
+            for window in (1, 2, 3):
+                current = rng.integers(-1, 9, 200)
+                current[:3] = 0, 8, -1
+                q, arg, _ = I.min_over_controls(V, feet, costs, 0.9, current=current,
+                                                window=window)
+                ok = np.isfinite(full)
+                assert np.all(np.isnan(q[~ok])) and np.all(arg[~ok] == -1)
+                # (the bounds checks change the two kernels' code and their last bits)
+                assert np.all(q[ok] >= full[ok] - 1e-13 * np.abs(full[ok]).max())
+                assert np.all((0 <= arg[ok]) & (arg[ok] < 9))
     print("kernels ok")
 """)
 
 
-@pytest.mark.slow  # 9.5 s: it compiles all four kernels with the bounds check
+@pytest.mark.slow  # 15-20 s: it compiles all six kernels with the bounds check
 def test_kernels_never_read_out_of_bounds(tmp_path):
     # NUMBA_BOUNDSCHECK=1 turns any stray read into an IndexError; a fresh cache directory
     # makes numba compile the kernels with the check instead of loading cached ones.

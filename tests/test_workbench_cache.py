@@ -357,6 +357,7 @@ def _entries(directory):
     return [p for p in directory.glob("*.json") if not p.name.startswith(".")]
 
 
+@pytest.mark.slow  # 13 s: three script runs, each with its own Dask cluster
 def test_killed_sweep_resumes_where_it_stopped(tmp_path):
     script = tmp_path / "sweep.py"
     script.write_text(KILLED_SWEEP)
@@ -385,6 +386,7 @@ def test_killed_sweep_resumes_where_it_stopped(tmp_path):
     assert out3.stdout == out.stdout == "[0, 1, 4, 9, 16, 25]\n"
 
 
+@pytest.mark.slow  # 8 s: a script's Dask workers that fail to start
 def test_a_script_without_main_guard_gets_a_clear_error(tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(KILLED_SWEEP.replace('if __name__ == "__main__":\n', "if True:\n"))
