@@ -547,7 +547,8 @@ class Interpolator:
         """Values at ``X`` (n, l), C-contiguous and inside the box, by the min kernel over
         one control of zero cost (``1.0 * I + 0.0`` is ``I`` bitwise): a Krylov product at
         13^4 nodes took 4.4-5.3 ms on one thread against 4.9-5.6 ms by the evaluation
-        kernel, and a solve then compiles one kernel in a fresh numba cache."""
+        kernel, and a solve then needs no evaluation kernel (with fewer than 128 controls,
+        only the min kernel over every control)."""
         n = X.shape[0]
         out = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(n))
         _launch(self._minimize(0), n, n * self.stencil_size, v, X[:, None, :],
