@@ -543,21 +543,29 @@ class Interpolator:
             )
         return v
 
-    def _interpolate(self, v: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """Values at ``X`` (n, l), C-contiguous and inside the box, by the min kernel over
-        one control of zero cost (``1.0 * I + 0.0`` is ``I`` bitwise): a Krylov product at
-        13^4 nodes took 4.4-5.3 ms on one thread against 4.9-5.6 ms by the evaluation
-        kernel, and a solve then needs no evaluation kernel (with fewer than 128 controls,
-        only the min kernel over every control)."""
+    @staticmethod
+    def _as_feet(X: np.ndarray) -> tuple:
+        """Points ``X`` (n, l) as the min kernel's input of one control of zero cost: feet
+        (n, 1, l), costs (n, 1), no current control (:meth:`_interpolate`)."""
         n = X.shape[0]
+        return X[:, None, :], np.zeros((n, 1)), np.full(n, -1, dtype=np.int64)
+
+    def _interpolate(self, v: np.ndarray, feet: tuple) -> np.ndarray:
+        """Values at points (``_as_feet`` of X, C-contiguous and inside the box) by the min
+        kernel over one control of zero cost (``1.0 * I + 0.0`` is ``I`` bitwise): a Krylov
+        product at 13^4 nodes took 4.4-5.3 ms on one thread against 4.9-5.6 ms by the
+        evaluation kernel, and a solve then needs no evaluation kernel (with fewer than 128
+        controls, only the min kernel over every control)."""
+        Y, costs, current = feet
+        n = Y.shape[0]
         out = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(n))
-        _launch(self._minimize(0), n, n * self.stencil_size, v, X[:, None, :],
-                np.zeros((n, 1)), 1.0, self._args, np.full(n, -1, dtype=np.int64), 0, out)
+        _launch(self._minimize(0), n, n * self.stencil_size, v, Y, costs, 1.0, self._args,
+                current, 0, out)
         return out[0]
 
     def __call__(self, values: ArrayLike, X: ArrayLike) -> np.ndarray:
         """Interpolant at points ``X`` (n, l) -> (n,)."""
-        return self._interpolate(self._values(values), self._points(X))
+        return self._interpolate(self._values(values), self._as_feet(self._points(X)))
 
     def gradient(self, values: ArrayLike, X: ArrayLike) -> np.ndarray:
         """Gradient of the interpolant at points ``X`` (n, l) -> (n, l).
@@ -592,10 +600,10 @@ class Interpolator:
         Cheaper than :meth:`matrix` in 3-D/4-D: the tensor stencil is contracted axis by
         axis (about ``1.3 width**l`` multiply-adds per point, no stored weights).
         """
-        X = self._points(X)
+        feet = self._as_feet(self._points(X))  # once, not per product
 
         def apply(values: np.ndarray) -> np.ndarray:
-            return self._interpolate(np.ascontiguousarray(values, dtype=float), X)
+            return self._interpolate(np.ascontiguousarray(values, dtype=float), feet)
 
         return apply
 
