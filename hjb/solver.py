@@ -27,7 +27,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike
 
-from problems.container import check_choice
+from problems.container import check_choice, one_blas_thread
 
 from .controls import as_control_set, snap
 from .evaluation import gmres, multilinear_ilu
@@ -85,8 +85,15 @@ GMRES_RESTART = 60
 MAX_PRODUCTS = 2000
 # Its right preconditioner: incomplete LU of I - beta P_lin with the multilinear P_lin at the
 # policy's feet (drop tolerance, fill factor), built at the first Krylov evaluation of a solve
-# and kept while an evaluation needs at most REBUILD_PRODUCTS products.
-ILU_DROP_TOL = 1e-2
+# and kept while an evaluation needs at most REBUILD_PRODUCTS products. In 3-D and 4-D the
+# factorization is a large part of the evaluation phase: drop tolerance 3e-2 instead of 1e-2
+# factored manufactured-4 (13^4 nodes) in 0.43-0.46 s instead of 0.70-0.73 s, with its
+# triangular solves twice as fast, for 0-3 more products per evaluation; every Table 1 and
+# 2 case at l = 4 evaluated 0.2-0.6 s faster but one (0.02 s slower). On fine 2-D grids
+# (which use Krylov beyond DIRECT_MAX_NONZEROS_LOW_DIMENSION) it needed up to 302 products
+# per evaluation instead of 246 (paper-2 at 201^2 nodes): 1e-2 there.
+ILU_DROP_TOL = 3e-2
+ILU_DROP_TOL_LOW_DIMENSION = {1: 1e-2, 2: 1e-2}
 ILU_FILL_FACTOR = 3.0
 REBUILD_PRODUCTS = 60
 # Residual at which value iteration hands over to policy iteration when discount = 0 and
@@ -551,10 +558,16 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
         out[e] = v[e]
         return out
 
-    if preconditioner is None:
-        preconditioner = multilinear_ilu(stage.grid, Y, beta, e, drop_tol=ILU_DROP_TOL,
-                                         fill_factor=ILU_FILL_FACTOR)
-    with np.errstate(over="ignore", invalid="ignore"):
+    # One BLAS thread: GMRES's products with its basis are level-2 BLAS on N-vectors, and
+    # OpenBLAS's threads spin on after each call, taking a core from the interpolation
+    # kernels' threads. manufactured-4: each local improvement sweep after an evaluation
+    # took 0.11-0.14 s instead of 0.08-0.09 s (improvement phase 1.8-1.9 s, not 1.5-1.7 s),
+    # and the evaluations' GMRES was slower too.
+    with one_blas_thread(), np.errstate(over="ignore", invalid="ignore"):
+        if preconditioner is None:
+            drop_tol = ILU_DROP_TOL_LOW_DIMENSION.get(stage.grid.ndim, ILU_DROP_TOL)
+            preconditioner = multilinear_ilu(stage.grid, Y, beta, e, drop_tol=drop_tol,
+                                             fill_factor=ILU_FILL_FACTOR)
         V, products, r = gmres(matvec, c, V0, atol=target, restart=GMRES_RESTART,
                                max_products=MAX_PRODUCTS, precondition=preconditioner)
         if not (np.isfinite(r) and np.all(np.isfinite(V))):

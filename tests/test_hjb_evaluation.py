@@ -79,3 +79,26 @@ def test_gmres_gives_up_early_when_restarted_gmres_stagnates(monkeypatch):
     _, more, r_more = gmres(lambda v: A @ v, c, np.zeros_like(c), atol=atol, restart=5,
                             max_products=20000)
     assert more > products and r_more > 0.1 * np.linalg.norm(c)
+
+
+def test_krylov_evaluation_runs_on_one_blas_thread(monkeypatch):
+    # OpenBLAS's threads spin on after GMRES's level-2 products and slowed the improvement
+    # sweeps' kernel threads; the evaluation holds BLAS to one thread, whatever the caller's.
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import hjb.solver as solver
+
+    seen = []
+
+    def recording(*args, **kwargs):
+        seen.append(max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"))
+        return gmres(*args, **kwargs)
+
+    monkeypatch.setattr(solver, "gmres", recording)
+    p = manufactured(3)
+    with threadpool_limits(limits=2, user_api="blas"):  # the tests run with one (conftest)
+        sol = hjb.solve(p.f, p.g, p.grid(9), p.controls, discount=p.discount,
+                        settings=hjb.GridSettings(progress=False, evaluation="krylov"))
+        after = max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+    assert sol.converged and seen and set(seen) == {1}
+    assert after == 2  # the caller's setting is restored
