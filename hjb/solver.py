@@ -18,6 +18,7 @@ import math
 import sys
 import time
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -38,7 +39,7 @@ from .result import ConvergenceWarning, GridDetails, HJBSolution, Timings
 from .settings import EVALUATIONS, MAX_COURANT, METHODS, STARTS, STORAGES, GridSettings
 from problems.container import real_array, real_number
 from .stepping import (PAIRS_PER_CHUNK, SCHEMES, blockwise, call_f, call_g, chunks,
-                       keep_freed_memory, step_block, steps, velocities)
+                       keep_freed_memory, policy_feet, step_block, steps, velocities)
 
 __all__ = ["solve", "memory_estimate", "default_dt", "coarse_grid", "METHODS", "EVALUATIONS",
            "STORAGES", "STARTS", "MAX_COURANT", "MAX_OUTSIDE", "WARN_COURANT", "CourantWarning"]
@@ -84,8 +85,9 @@ def _direct_fallback(N: int, stencil: int) -> bool:
 GMRES_RESTART = 60
 MAX_PRODUCTS = 2000
 # Its right preconditioner: incomplete LU of I - beta P_lin with the multilinear P_lin at the
-# policy's feet (drop tolerance, fill factor), built at the first Krylov evaluation of a solve
-# and kept while an evaluation needs at most REBUILD_PRODUCTS products. In 3-D and 4-D the
+# policy's feet (drop tolerance, fill factor), built for the first Krylov evaluation of a solve
+# (on a thread during the steps phase when the start policy is known before the feet: see
+# _factor_ahead) and kept while an evaluation needs at most REBUILD_PRODUCTS products. In 3-D and 4-D the
 # factorization is a large part of the evaluation phase: drop tolerance 3e-2 instead of 1e-2
 # factored manufactured-4 (13^4 nodes) in 0.43-0.46 s instead of 0.70-0.73 s, with its
 # triangular solves twice as fast, for 0-3 more products per evaluation; every Table 1 and
@@ -355,12 +357,11 @@ def _resolve_equilibrium(f, g, grid, controls, equilibrium, discount, f_scale, g
     return Equilibrium(state=x, control_index=k, control=controls[k], node=node)
 
 
-def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, greedy):
-    """Control index per node to start policy iteration with, and a note for the message.
+def _known_policy(f, g, grid, controls, nodes, eq, discount, initial_policy):
+    """The start of policy iteration that needs no feet: control index per node and a note.
 
-    Order: the given ``initial_policy``; the LQR policy of the linearization at the
-    equilibrium; for discount > 0 the greedy policy (``greedy()``). For discount = 0 without
-    an LQR policy, returns ``(None, reason)`` and the caller warms up with value iteration.
+    The given ``initial_policy``, else the LQR policy of the linearization at the
+    equilibrium, else ``(None, reason)`` (see :func:`_initial_policy`).
     """
     if initial_policy is not None:
         U = real_array("initial_policy(X)", initial_policy(nodes))
@@ -391,9 +392,23 @@ def _initial_policy(f, g, grid, controls, nodes, eq, discount, initial_policy, g
             return snap(controls, U), "the LQR policy of the linearization, snapped to the set"
     else:
         reason = "no zero-cost equilibrium"
-    if discount > 0:
-        return greedy(), f"the greedy policy argmin_u g ({reason})"
     return None, reason
+
+
+def _initial_policy(known, discount: float, greedy: Callable):
+    """Control index per node to start policy iteration with, and a note for the message.
+
+    Order: the given ``initial_policy`` or the LQR policy (``known``, from
+    :func:`_known_policy`); for discount > 0 the greedy policy (``greedy()``). For
+    discount = 0 without an LQR policy, returns ``(None, reason)`` and the caller warms up
+    with value iteration.
+    """
+    policy, note = known
+    if policy is not None:
+        return policy, note
+    if discount > 0:
+        return greedy(), f"the greedy policy argmin_u g ({note})"
+    return None, note
 
 
 def coarse_grid(grid: Grid, anchor: tuple[int, ...] | None = None) -> Grid | None:
@@ -487,6 +502,59 @@ def _trapped(P: sp.spmatrix, fixed: np.ndarray) -> int:
     return N + 1 - len(reached)
 
 
+def _identity_rows(Y: np.ndarray, nodes: np.ndarray, pinned: int | None, beta: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``I - beta P_pi`` that are identity rows (V = 0 there).
+
+    Returns the nodes the policy keeps in place for ``beta = 1`` (feet ``Y`` (N, l) equal to
+    the nodes: another equilibrium if its cost is zero, else an improper policy) and those
+    together with the ``pinned`` node, sorted.
+    """
+    fixed = np.array([] if pinned is None else [pinned], dtype=np.int64)
+    stay = (np.flatnonzero(np.all(Y == nodes, axis=1)) if beta == 1.0
+            else np.array([], dtype=np.int64))
+    return stay, np.union1d(fixed, stay).astype(np.int64)
+
+
+def _factor(grid: Grid, Y: np.ndarray, beta: float, fixed: np.ndarray):
+    """The Krylov evaluation's preconditioner for the policy with feet Y (N, l)."""
+    return multilinear_ilu(grid, Y, beta, fixed, fill_factor=ILU_FILL_FACTOR,
+                           drop_tol=ILU_DROP_TOL_LOW_DIMENSION.get(grid.ndim, ILU_DROP_TOL))
+
+
+@dataclass(frozen=True)
+class _Ahead:
+    """The first Krylov evaluation's preconditioner, factored on a thread during the steps
+    phase from the feet of a start policy known before them (given, or LQR)."""
+
+    feet: np.ndarray  # (N, l), of the start policy
+    factors: Future  # of _factor
+
+    def preconditioner(self, Y: np.ndarray) -> Callable | None:
+        """The factored preconditioner if Y (N, l) are bitwise these feet, else None (the
+        evaluation then factors its own, as without this)."""
+        if not np.array_equal(Y, self.feet):
+            return None
+        try:
+            return self.factors.result()
+        except Exception:  # noqa: BLE001 - the evaluation's own factorization raises it
+            return None
+
+
+def _factor_ahead(f, grid: Grid, nodes: np.ndarray, controls: np.ndarray, policy: np.ndarray,
+                  *, dt: float, scheme: str, beta: float, pinned: int | None) -> _Ahead:
+    """Start :func:`_factor` for ``policy`` on a thread (SuperLU releases the GIL): the
+    factorization's 0.45 s at 13^4 nodes ran beside the steps phase instead of after it."""
+    Y = policy_feet(f, nodes, controls[policy], np.array(grid.lo), np.array(grid.hi), dt=dt,
+                    scheme=scheme)
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hjb-factor")
+    try:
+        return _Ahead(Y, pool.submit(_factor, grid, Y, beta,
+                                     _identity_rows(Y, nodes, pinned, beta)[1]))
+    finally:
+        pool.shutdown(wait=False)
+
+
 def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray, solver: str,
                      target: float, preconditioner: Callable | None = None,
                      progress: "_Progress | None" = None
@@ -507,17 +575,12 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
     """
     N = stage.grid.size
     c = np.array(c, dtype=float)
-    fixed = [] if stage.pinned is None else [stage.pinned]
-    if stage.beta == 1.0:
-        # Nodes the policy keeps in place: zero cost means another equilibrium (V = 0 there);
-        # positive cost means the policy is improper (infinite value), so the system is
-        # singular and inconsistent.
-        stay = np.flatnonzero(np.all(Y == stage.nodes, axis=1))
-        if np.any(c[stay] > 0):
-            return (None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at "
-                    "positive cost", preconditioner)
-        fixed = np.union1d(fixed, stay).astype(np.int64)
-    e = np.asarray(fixed, dtype=np.int64)
+    stay, e = _identity_rows(Y, stage.nodes, stage.pinned, stage.beta)
+    if np.any(c[stay] > 0):
+        # Positive cost at a node the policy keeps in place: the policy is improper
+        # (infinite value), so the system is singular and inconsistent.
+        return (None, 0, f"improper policy: {int(np.sum(c[stay] > 0))} nodes stay put at "
+                "positive cost", preconditioner)
     c[e] = 0.0
     if solver == "direct":
         P = stage.interp.matrix(Y)
@@ -565,9 +628,7 @@ def _evaluate_policy(stage: _Stage, Y: np.ndarray, c: np.ndarray, V0: np.ndarray
     # and the evaluations' GMRES was slower too.
     with one_blas_thread(), np.errstate(over="ignore", invalid="ignore"):
         if preconditioner is None:
-            drop_tol = ILU_DROP_TOL_LOW_DIMENSION.get(stage.grid.ndim, ILU_DROP_TOL)
-            preconditioner = multilinear_ilu(stage.grid, Y, beta, e, drop_tol=drop_tol,
-                                             fill_factor=ILU_FILL_FACTOR)
+            preconditioner = _factor(stage.grid, Y, beta, e)
         V, products, r = gmres(matvec, c, V0, atol=target, restart=GMRES_RESTART,
                                max_products=MAX_PRODUCTS, precondition=preconditioner)
         if not (np.isfinite(r) and np.all(np.isfinite(V))):
@@ -726,21 +787,39 @@ def solve(
             f"dt <= {WARN_COURANT * unit:.3g}, or omit dt for the default {courant * unit:.3g}",
             CourantWarning, stacklevel=2)
     beta = float(np.exp(-discount * dt))
+    solver = ""
+    if method == "policy":
+        solver = evaluation if evaluation != "auto" else (
+            "direct" if _direct(N, grid.ndim, interp.stencil_size) else "krylov")
+    coarse_first = method == "policy" and _uses_coarse(settings, grid)
+    known, ahead = (None, ""), None
+    if method == "policy" and not coarse_first:
+        known = _known_policy(f, g, grid, controls, nodes, eq, discount, initial_policy)
+        if known[0] is not None and solver == "krylov" and workers > 1:
+            first = np.array(known[0], dtype=np.int64)
+            if pinned is not None:
+                first[pinned] = eq.control_index
+            ahead = _factor_ahead(f, grid, nodes, controls, first, dt=dt, scheme=scheme,
+                                  beta=beta, pinned=pinned)
     feet = costs = None
     try:
-        if stored:
-            feet, costs, outside = steps(f, g, nodes, controls, grid, dt=dt, discount=discount,
-                                         scheme=scheme, velocities=F, count_outside=True,
-                                         check=budget.check, workers=workers)
-        else:
-            lo, hi = np.array(grid.lo), np.array(grid.hi)
+        # (one BLAS thread while the factorization runs beside the steps: it uses BLAS too,
+        # and the limit is the process's)
+        with one_blas_thread(ahead is not None):
+            if stored:
+                feet, costs, outside = steps(f, g, nodes, controls, grid, dt=dt,
+                                             discount=discount, scheme=scheme, velocities=F,
+                                             count_outside=True, check=budget.check,
+                                             workers=workers)
+            else:
+                lo, hi = np.array(grid.lo), np.array(grid.hi)
 
-            def count(s: slice) -> int:
-                budget.check()
-                return step_block(f, g, nodes[s], controls, lo, hi, dt=dt, beta=beta,
-                                  scheme=scheme)[2]
+                def count(s: slice) -> int:
+                    budget.check()
+                    return step_block(f, g, nodes[s], controls, lo, hi, dt=dt, beta=beta,
+                                      scheme=scheme)[2]
 
-            outside = sum(blockwise(count, list(chunks(N, K)), workers))
+                outside = sum(blockwise(count, list(chunks(N, K)), workers))
     except _OutOfTime:
         return _unfinished(common, "computing the feet and running costs", time_limit, dt=dt,
                            courant_number=courant_number, outside=np.nan,
@@ -766,14 +845,10 @@ def solve(
 
     log = _Log(residuals=[], limit=time_limit, t0=t0,
                can_switch=evaluation == "auto" and _direct_fallback(N, interp.stencil_size))
-    solver = ""
     V = np.zeros(N)
     policy = np.zeros(N, dtype=np.int64)
     if method == "policy":
-        solver = evaluation if evaluation != "auto" else (
-            "direct" if _direct(N, grid.ndim, interp.stencil_size) else "krylov")
         start_policy, nested = None, False
-        coarse_first = _uses_coarse(settings, grid)
         try:
             if coarse_first:
                 start_policy, V0, start = _coarse_start(stage, settings, eq, budget, report)
@@ -783,8 +858,10 @@ def solve(
                 else:
                     start = f"no nested start: {start}"
             if start_policy is None:
-                start_policy, lqr = _initial_policy(f, g, grid, controls, nodes, eq, discount,
-                                                    initial_policy, stage.greedy)
+                if coarse_first:  # the nested start failed
+                    known = _known_policy(f, g, grid, controls, nodes, eq, discount,
+                                          initial_policy)
+                start_policy, lqr = _initial_policy(known, discount, stage.greedy)
                 start = f"{lqr} ({start})" if coarse_first else lqr
         except _OutOfTime:
             log.stop("initial policy", 0, "", "time_limit", np.inf)
@@ -812,7 +889,8 @@ def solve(
                 start += f", refined by {refined} multilinear steps on this grid"
                 stopped = len(log.stops) > before
             if not stopped:
-                V, policy = _policy_iteration(stage, policy, V, solver, tol, caps, report, log)
+                V, policy = _policy_iteration(stage, policy, V, solver, tol, caps, report, log,
+                                              ahead=None if nested else ahead)
         how = (f"policy iteration ({solver} evaluation"
                + (f", {log.products} Krylov products" if solver == "krylov" else "")
                + f") from {start or 'no policy'}: {log.steps} steps")
@@ -935,7 +1013,7 @@ def _linear_start(stage: _Stage, policy, V, solver, tol, caps, report, log):
     return V, policy, log.steps - steps
 
 
-def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
+def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log, ahead=None):
     """Inexact policy iteration; value-iteration sweeps take over after a failed evaluation.
 
     Cubic interpolation has negative weights, so its policy iteration is not monotone: it
@@ -944,7 +1022,7 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     lowest residual it restarts, once, from the policy of the multilinear policy iteration
     on the same feet (:func:`_linear_start`); if that makes no progress either, value
     iteration (a contraction) finishes from the values of the lowest residual. The message
-    says which happened.
+    says which happened. ``ahead``: the first evaluation's preconditioner (:class:`_Ahead`).
     """
     cap_pi, cap_vi = caps
     if log.switched:
@@ -961,6 +1039,8 @@ def _policy_iteration(stage: _Stage, policy, V, solver, tol, caps, report, log):
     tighten, last_res = 1.0, np.inf  # the evaluation's target, shrunk while the residual stalls
     try:
         Y, c = stage.columns(policy)
+        if ahead is not None and solver == "krylov":
+            precond = ahead.preconditioner(Y)
         while True:
             if log.steps >= cap_pi:
                 log.stop(phase, log.steps, "steps", "max_iterations", res, first)

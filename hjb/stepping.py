@@ -27,7 +27,7 @@ from problems.container import one_blas_thread
 from .grid import Grid
 
 __all__ = ["SCHEMES", "call_f", "call_g", "velocities", "steps", "step_block", "chunks",
-           "blockwise", "keep_freed_memory"]
+           "blockwise", "keep_freed_memory", "policy_feet"]
 
 SCHEMES = ("heun", "euler")
 
@@ -224,23 +224,70 @@ def step_block(f: Callable, g: Callable, X: np.ndarray, controls: np.ndarray, lo
     G0 = call_g(g, XX, UU)
     Y = np.empty((n * K, l)) if out is None else out[0].reshape(n * K, l)
     C = np.empty(n * K) if out is None else out[1].reshape(n * K)
-    # The same operations, in the same order, as Y = XX + dt * 0.5 * (F0 + F1), written
-    # into Y (bitwise the same values without the temporaries).
+    _advance(f, XX, UU, F0, dt=dt, scheme=scheme, out=Y)
     if scheme == "euler":
-        np.multiply(dt, F0, out=Y)
-        np.add(XX, Y, out=Y)
         np.multiply(dt, G0, out=C)
     else:
-        S = np.add(F0, call_f(f, XX + dt * F0, UU))  # ours to overwrite (f's may be shared)
-        S *= dt * 0.5
-        np.add(XX, S, out=Y)
         T = np.multiply(beta, call_g(g, Y, UU))
         T += G0  # G0 + beta G1: addition and multiplication commute bitwise
         np.multiply(0.5 * dt, T, out=C)  # trapezoidal rule
     outside = _rows_outside(Y, lo, hi)
-    for j in range(l):  # np.clip a column at a time: the same values, 4x faster at l = 4
-        np.clip(Y[:, j], lo[j], hi[j], out=Y[:, j])
+    _project(Y, lo, hi)
     return Y.reshape(n, K, l), C.reshape(n, K), outside
+
+
+def _advance(f: Callable, XX: np.ndarray, UU: np.ndarray, F0: np.ndarray, *, dt: float,
+             scheme: str, out: np.ndarray) -> None:
+    """The feet of the pairs (XX, UU), shape (p, l), before the projection, into ``out``.
+
+    The same operations, in the same order, as ``XX + dt F0`` (Euler) or
+    ``XX + dt * 0.5 * (F0 + F1)`` (Heun), without the temporaries: bitwise those values.
+    """
+    if scheme == "euler":
+        np.multiply(dt, F0, out=out)
+        np.add(XX, out, out=out)
+    else:
+        S = np.add(F0, call_f(f, XX + dt * F0, UU))  # ours to overwrite (f's may be shared)
+        S *= dt * 0.5
+        np.add(XX, S, out=out)
+
+
+def _project(Y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Clip the points Y (p, l) onto the box in place."""
+    for j in range(Y.shape[1]):  # np.clip a column at a time: the same values, 4x faster at l = 4
+        np.clip(Y[:, j], lo[j], hi[j], out=Y[:, j])
+
+
+def policy_feet(f: Callable, X: np.ndarray, U: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
+                dt: float, scheme: str) -> np.ndarray:
+    """Feet of one step from each point with its own control, projected onto the box.
+
+    Parameters
+    ----------
+    f : callable
+        Dynamics ``f(X, U) -> (n, l)``.
+    X : ndarray, shape (n, l)
+    U : ndarray, shape (n, m)
+        One control per point.
+    lo, hi : ndarray, shape (l,)
+        The box.
+    dt : float
+    scheme : str
+        One of :data:`SCHEMES`.
+
+    Returns
+    -------
+    ndarray, shape (n, l)
+        The operations of :func:`step_block` on these pairs. They are bitwise its feet
+        where ``f`` computes each row from that row alone, in the same way for any number
+        of rows.
+    """
+    X = np.ascontiguousarray(X, dtype=float)
+    U = np.ascontiguousarray(U, dtype=float)
+    Y = np.empty_like(X)
+    _advance(f, X, U, call_f(f, X, U), dt=dt, scheme=scheme, out=Y)
+    _project(Y, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+    return Y
 
 
 def steps(

@@ -102,3 +102,59 @@ def test_krylov_evaluation_runs_on_one_blas_thread(monkeypatch):
         after = max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
     assert sol.converged and seen and set(seen) == {1}
     assert after == 2  # the caller's setting is restored
+
+
+@pytest.mark.parametrize("scheme", ["heun", "euler"])
+def test_policy_feet_are_bitwise_the_feet_of_the_steps(scheme):
+    from hjb.stepping import policy_feet, step_block
+
+    p = manufactured(3)
+    grid = p.grid(7)
+    X = grid.nodes()
+    lo, hi = np.array(grid.lo), np.array(grid.hi)
+    feet, _, outside = step_block(p.f, p.g, X, p.controls, lo, hi, dt=0.3, beta=0.9,
+                                  scheme=scheme)
+    assert outside > 0  # the projection matters
+    k = np.random.default_rng(0).integers(0, len(p.controls), X.shape[0])
+    Y = policy_feet(p.f, X, p.controls[k], lo, hi, dt=0.3, scheme=scheme)
+    np.testing.assert_array_equal(Y, feet[np.arange(X.shape[0]), k])
+
+
+def test_the_preconditioner_factored_during_the_steps_gives_the_same_values(monkeypatch):
+    # workers=2 factors the first evaluation's ILU on a thread beside the steps phase,
+    # workers=1 in the evaluation: bitwise the same solve.
+    import hjb.solver as solver
+
+    used = []
+    original = solver._Ahead.preconditioner
+
+    def recording(self, Y):
+        out = original(self, Y)
+        used.append(out is not None)
+        return out
+
+    monkeypatch.setattr(solver._Ahead, "preconditioner", recording)
+    p = manufactured(3)
+    settings = hjb.GridSettings(progress=False, evaluation="krylov")
+    a, b = (hjb.solve(p.f, p.g, p.grid(9), p.controls, discount=p.discount,
+                      settings=settings.replace(workers=w)) for w in (1, 2))
+    assert used == [True]  # once, by the workers=2 solve
+    assert a.converged and b.converged and a.iterations == b.iterations
+    np.testing.assert_array_equal(a.values, b.values)
+    np.testing.assert_array_equal(a.policy, b.policy)
+    assert a.details.krylov_products == b.details.krylov_products
+
+
+def test_a_preconditioner_factored_for_other_feet_is_not_used():
+    import hjb.solver as solver
+
+    p = manufactured(2)
+    grid = p.grid(9)
+    X = grid.nodes()
+    policy = np.zeros(X.shape[0], dtype=np.int64)
+    ahead = solver._factor_ahead(p.f, grid, X, p.controls, policy, dt=0.05, scheme="heun",
+                                 beta=0.99, pinned=None)
+    assert ahead.preconditioner(ahead.feet.copy()) is not None
+    other = ahead.feet.copy()
+    other[3, 0] = np.nextafter(other[3, 0], np.inf)
+    assert ahead.preconditioner(other) is None
