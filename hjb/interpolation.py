@@ -247,16 +247,19 @@ def _min_kernel(width: int, local: bool):
         # NaN Q-values are skipped; a point whose Q-values are all NaN gets NaN and index -1.
         # geometry = (lo, inv_dx, shape, strides, width, offsets), out = (qmin, argmin, qcur).
         # window > 0 (local search, see min_over_controls): the controls current[i] +- window
-        # and every step-th other one (step = 2 window + 1, from both ends of the set); if
-        # their minimum is not inside the window, the controls less than step from it; every
-        # control only if the minimum is not inside those either (or all are NaN).
+        # and every step-th other one (step = 2 window + 1, from both ends of the set); on
+        # each side of the window whose best sample lies in another valley, the controls less
+        # than step from that sample; if the minimum is inside none of those ranges, the
+        # controls less than step from it; every control only if the minimum is not inside
+        # those either (or all are NaN).
         # Per pair: the 1-D weights of each axis, then the stencil contracted axis by axis
         # (_contract_leading).
         lo, inv_dx, shape, strides, _, offsets = geometry
         qmin, argmin, qcur = out
         # w: the 1-D weights; scratch: the stencil and the two pass buffers, _PAD apart;
-        # ks, fs, cs: the local search's first controls, their feet and costs, gathered.
-        w, scratch, ks, fs, cs = buffers
+        # ks, fs, cs: the local search's first controls, their feet and costs, gathered;
+        # qs: their Q-values.
+        w, scratch, ks, fs, cs, qs = buffers
         K, l = feet.shape[1], feet.shape[2]
         size = offsets.shape[0]
         rest = size // width
@@ -269,13 +272,17 @@ def _min_kernel(width: int, local: bool):
             best = np.nan
             kbest = -1
             c = current[i]
-            # Phase 0: the window and the step samples; 1: the controls less than step from
-            # their minimum; 2: every control. One loop evaluates them all: each more copy
-            # of the evaluation (inlined) cost about a second of compile time.
-            phase = 0 if local and window > 0 and 0 <= c < K else 2
-            while phase < 3:
+            # Phase 0: the window and the step samples; 1 and 2: the controls less than step
+            # from the best sample above (up) and below (down) the window, where that one
+            # lies in another valley; 3: the controls less than step from the minimum; 4:
+            # every control. One loop evaluates them all: each more copy of the evaluation
+            # (inlined) cost about a second of compile time.
+            phase = 0 if local and window > 0 and 0 <= c < K else 4
+            k0, k1, mu = 0, K, 0
+            up, down = -1, -1
+            while phase < 5:
                 gathered = False
-                k0, k1, m = 0, K, K
+                r0, m = 0, K
                 if local and phase == 0:
                     gathered = True
                     k0 = c - window if c > window else 0
@@ -287,6 +294,7 @@ def _min_kernel(width: int, local: bool):
                     for k in range(K - 1 - (K - 1 - k1) // step * step, K, step):
                         ks[m] = k
                         m += 1
+                    mu = m - (k1 - k0)
                     for k in range(0, k0, step):
                         ks[m] = k
                         m += 1
@@ -297,15 +305,15 @@ def _min_kernel(width: int, local: bool):
                         for d in range(l):
                             fs[j, d] = feet[i, ks[j], d]
                         cs[j] = costs[i, ks[j]]
-                elif local and phase == 1:
-                    k0 = kbest - step + 1 if kbest >= step else 0
-                    k1 = kbest + step if kbest + step < K else K
-                    m = k1 - k0
+                elif local and phase < 4:
+                    centre = up if phase == 1 else (down if phase == 2 else kbest)
+                    r0 = centre - step + 1 if centre >= step else 0
+                    m = (centre + step if centre + step < K else K) - r0
                 src, src_costs = feet[i], costs[i]
                 if local and gathered:
                     src, src_costs = fs, cs
                 for j in range(m):
-                    r = k0 + j  # the row of src, and its control
+                    r = r0 + j  # the row of src, and its control
                     k = r
                     if local and gathered:
                         r = j
@@ -319,17 +327,61 @@ def _min_kernel(width: int, local: bool):
                         for t in range(size):
                             stencil[t] = values[first + offsets[t]]
                     q = beta * _contract_leading(stencil, w, width, a, b) + src_costs[r]
+                    if local and gathered:
+                        qs[j] = q
                     if q < best or (kbest < 0 and q == q):
                         best = q
                         kbest = k
                     if k == c:
                         qcur[i] = q
-                if not local or phase == 2:
+                if not local or phase == 4:
                     break
-                # Done when the minimum is inside the controls just searched (or on the end
-                # of the set); no minimum at all (every Q NaN) searches every control.
-                inside = kbest >= 0 and k0 + (k0 > 0) <= kbest <= k1 - 1 - (k1 < K)
-                phase = 3 if inside else (phase + 1 if kbest >= 0 else 2)
+                if kbest < 0:  # every Q-value NaN so far
+                    phase = 4
+                    continue
+                if phase == 0:
+                    # Another valley on a side: its best sample is not the one next to the
+                    # window (Q falls again farther out), or is lower than the window's edge
+                    # on that side (Q falls beyond the edge). Seen at nodes on the box's
+                    # boundary, where the projection of the feet onto the box makes Q
+                    # two-valleyed in u: the lower valley 15-30 controls away, its samples
+                    # on its walls above the window's minimum.
+                    mw = k1 - k0
+                    if mu > 0:
+                        jb = mw
+                        for j in range(mw + 1, mw + mu):
+                            if qs[j] < qs[jb]:
+                                jb = j
+                        if jb > mw or qs[jb] < qs[mw - 1]:
+                            up = ks[jb]
+                    if m > mw + mu:
+                        jb = m - 1
+                        for j in range(m - 2, mw + mu - 1, -1):
+                            if qs[j] < qs[jb]:
+                                jb = j
+                        if jb < m - 1 or qs[jb] < qs[0]:
+                            down = ks[jb]
+                if phase < 3:
+                    nxt = phase + 1
+                    if nxt == 1 and up < 0:
+                        nxt = 2
+                    if nxt == 2 and down < 0:
+                        nxt = 3
+                    if nxt < 3:
+                        phase = nxt
+                        continue
+                    # Done when the minimum is inside the window or a valley searched (or on
+                    # the end of the set).
+                    inside = k0 + (k0 > 0) <= kbest <= k1 - 1 - (k1 < K)
+                    for centre in (up, down):
+                        if centre >= 0 and not inside:
+                            e0 = centre - step + 1 if centre >= step else 0
+                            e1 = centre + step if centre + step < K else K
+                            inside = e0 + (e0 > 0) <= kbest <= e1 - 1 - (e1 < K)
+                    phase = 5 if inside else 3
+                else:
+                    e1 = r0 + m
+                    phase = 5 if r0 + (r0 > 0) <= kbest <= e1 - 1 - (e1 < K) else 4
             qmin[i] = best
             argmin[i] = kbest
 
@@ -351,7 +403,7 @@ def _min_block(kernel, width, values, feet, costs, beta, geometry, current, wind
     K, l = feet.shape[1], feet.shape[2]
     size = geometry[5].shape[0]
     buffers = (np.empty((l, width)), np.empty(size + 2 * (size // width) + 2 * _PAD),
-               np.empty(K, dtype=np.int64), np.empty((K, l)), np.empty(K))
+               np.empty(K, dtype=np.int64), np.empty((K, l)), np.empty(K), np.empty(K))
     kernel(values, feet, costs, beta, geometry, current, window, out, buffers, start, stop)
 
 
@@ -625,13 +677,17 @@ class Interpolator:
         window : int, default 0
             0: every control. ``w > 0``: the controls ``current - w .. current + w`` (indices
             into the K controls, clipped) and every ``(2 w + 1)``-th other one (counted from
-            both ends: the first and last control are always searched) first; at points
-            whose minimum over those lies on an inner edge of that window or outside it,
-            then the controls less than ``2 w + 1`` from that minimum; and every control
-            only where the minimum is on an inner edge of those too (or all are NaN). The
-            result is at most the Q-value of every control searched, so it is exact unless
-            Q has a second, lower minimum narrower than ``2 w + 1`` controls (for a sorted
-            1-D control set).
+            both ends: the first and last control are always searched) first. On a side of
+            the window whose best sample is not the one next to it, or is below the
+            window's edge on that side (another valley), the controls less than ``2 w + 1``
+            from that sample too. At points whose minimum so far lies on an inner edge of
+            those ranges or outside them, then the controls less than ``2 w + 1`` from that
+            minimum; and every control only where the minimum is on an inner edge of those
+            too (or all are NaN). The result is at most the Q-value of every control
+            searched. A lower valley on one side is missed only where the samples give no
+            sign of it: the sample next to the window the lowest on that side and not below
+            the window's edge (for a sorted 1-D control set; :func:`hjb.solve` confirms a
+            converged policy over every control).
 
         Returns
         -------

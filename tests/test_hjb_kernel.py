@@ -108,18 +108,60 @@ def test_window_search_finds_a_far_minimum_of_each_basin_wider_than_its_step(K, 
     np.testing.assert_array_equal(local[2], costs[np.arange(n), current])
 
 
-def test_window_search_falls_back_to_every_control_from_an_edge_of_the_second_search():
+@pytest.mark.parametrize("centre, depth, why", [
+    (58, 0.1, "a sample farther out is the side's lowest"),
+    (52, 0.05, "the sample next to the window is below the window's edge"),
+])
+def test_window_search_finds_a_lower_valley_whose_samples_are_above_the_window(centre, depth,
+                                                                              why):
+    # As at nodes on the box's boundary (the feet's projection makes Q two-valleyed in u):
+    # K = 101, w = 6 (step 13), current control 40, so the window 34..46 and the samples
+    # 48, 61, 74, 87, 100 above it. Q = min(1 + 0.01 (k - 40)^2, 0.5 + depth (k - centre)^2):
+    # the lower valley (0.5 at the centre) has its samples on its walls, above the window's
+    # minimum 1, but they show it (see ``why``).
+    grid = hjb.Grid.uniform([-1.0], [1.0], [7])
+    interp = hjb.Interpolator.on(grid, "cubic")
+    k = np.arange(101.0)
+    costs = np.minimum(1 + 0.01 * (k - 40) ** 2, 0.5 + depth * (k - centre) ** 2)[None, :]
+    samples = costs[0, [48, 61, 74, 87, 100]]
+    assert samples.min() > 1.0  # no sample below the window's minimum
+    q, arg, qc = interp.min_over_controls(np.zeros(7), np.zeros((1, 101, 1)), costs, 1.0,
+                                          current=np.array([40]), window=6)
+    assert (q[0], arg[0], qc[0]) == (0.5, centre, 1.0)
+
+
+def test_window_search_does_not_search_farther_where_q_rises_away_from_the_window():
+    # One valley at the current control: the window and the samples only (the lowest sample
+    # on each side the one next to the window, above the window's edge), whatever lies
+    # between two samples.
+    grid = hjb.Grid.uniform([-1.0], [1.0], [7])
+    interp = hjb.Interpolator.on(grid, "cubic")
+    k = np.arange(101.0)
+    costs = (1 + 0.01 * (k - 40) ** 2)[None, :].copy()
+    costs[0, 55] = 0.0  # a dip the samples 48 and 61 do not show
+    q, arg, _ = interp.min_over_controls(np.zeros(7), np.zeros((1, 101, 1)), costs, 1.0,
+                                         current=np.array([40]), window=6)
+    assert (q[0], arg[0]) == (1.0, 40)
+
+
+def test_window_search_falls_back_to_every_control_from_an_edge_of_the_last_search():
     # K = 60, w = 2 (step 5), current control 0: the window 0..2 and controls 4, 9, ..., 59.
-    # The best of those is 9, so 5..13 come next; their best, 13, is on that edge, so every
-    # control is searched, which finds the narrow lower dip at 30.
+    # The best sample, 9, is not the one next to the window (another valley), so 5..13 come
+    # next; their best, 13, is on that range's edge, so 9..17; their best, 17, is on that
+    # edge too, so every control is searched, which finds the narrow lower dip at 30.
     grid = hjb.Grid.uniform([-1.0], [1.0], [7])
     interp = hjb.Interpolator.on(grid, "linear")
     costs = np.ones((1, 60))
-    costs[0, [9, 13, 30]] = 0.5, 0.4, 0.1
+    costs[0, [9, 13, 17, 30]] = 0.5, 0.4, 0.35, 0.1
     q, arg, qc = interp.min_over_controls(np.zeros(7), np.zeros((1, 60, 1)), costs, 1.0,
                                           current=np.array([0]), window=2)
     assert (q[0], arg[0], qc[0]) == (0.1, 30, 1.0)
-    costs[0, 30] = 1.0  # without the dip: 13, from the second search
+    costs[0, 30] = 1.0  # without the dip: 17, from the third search
+    q, arg, _ = interp.min_over_controls(np.zeros(7), np.zeros((1, 60, 1)), costs, 1.0,
+                                         current=np.array([0]), window=2)
+    assert (q[0], arg[0]) == (0.35, 17)
+    costs[0, 17] = 1.0  # 13 inside the third search: no full search, the dip unseen
+    costs[0, 30] = 0.1
     q, arg, _ = interp.min_over_controls(np.zeros(7), np.zeros((1, 60, 1)), costs, 1.0,
                                          current=np.array([0]), window=2)
     assert (q[0], arg[0]) == (0.4, 13)
