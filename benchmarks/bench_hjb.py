@@ -468,20 +468,22 @@ def kernel_study(n: int = 13) -> None:
         A @ B
     peak = 3 * 2 * 1500**3 / (time.perf_counter() - t)
     # The machine's own two-core scaling: two one-thread matmuls on two threads against the
-    # same two in turn, alternating, the median of the rounds' ratios (the ceiling a
-    # compute-bound kernel can expect from a second core on this machine).
+    # same two in turn (the ceiling a compute-bound kernel can expect from a second core on
+    # this machine), measured in every round of the kernel's timings too: the second vCPU's
+    # share of its core drifts within minutes.
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(2) as pool:
-        ratios = []
-        for _ in range(5):
-            t = time.perf_counter()
-            A @ B, A @ B
-            one = time.perf_counter() - t
-            t = time.perf_counter()
-            [job.result() for job in [pool.submit(np.matmul, A, B) for _ in range(2)]]
-            ratios.append(one / (time.perf_counter() - t))
-    matmul_two = float(np.median(ratios))
+    pool = ThreadPoolExecutor(2)
+
+    def matmul_scaling() -> float:
+        t = time.perf_counter()
+        A @ B, A @ B
+        one = time.perf_counter() - t
+        t = time.perf_counter()
+        [job.result() for job in [pool.submit(np.matmul, A, B) for _ in range(2)]]
+        return one / (time.perf_counter() - t)
+
+    matmul_two = float(np.median([matmul_scaling() for _ in range(5)]))
     big = rng.standard_normal(2**25)  # 256 MB
     t = time.perf_counter()
     for _ in range(3):
@@ -505,6 +507,7 @@ def kernel_study(n: int = 13) -> None:
         flops = sweep_flops(4, width)
         counts = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
         times = {threads: [] for threads in counts}
+        machine = []  # the matmul's two-thread scaling in each round
         out = {}
         # Seven rounds, the thread counts alternating: the VM's speed drifts by up to 1.5x
         # within minutes, so the speed-up is the median of each round's own ratio (runs a
@@ -515,20 +518,23 @@ def kernel_study(n: int = 13) -> None:
                 t = time.perf_counter()
                 out[threads] = interp.min_over_controls(V, feet, costs, 1.0)
                 times[threads].append(time.perf_counter() - t)
+            machine.append(matmul_scaling())  # after the kernel: no round starts hot
         ref = out[1]
         for threads in counts:
             q = out[threads]
             best = min(times[threads])
-            ratio = float(np.median(np.array(times[1]) / np.array(times[threads])))
-            rows.append((kind, threads, best, flops * pairs / best, ratio,
-                         bool(np.array_equal(q[0], ref[0]) and np.array_equal(q[1], ref[1]))))
+            own = np.array(times[1]) / np.array(times[threads])
+            rows.append((kind, threads, best, flops * pairs / best, float(np.median(own)),
+                         bool(np.array_equal(q[0], ref[0]) and np.array_equal(q[1], ref[1])),
+                         float(np.median(machine)), float(np.median(own / np.array(machine)))))
         numba.set_num_threads(before)
         sub = slice(0, grid.size // 16)
         t = time.perf_counter()
         q_np = _numpy_min_over_controls(V, feet[sub], costs[sub], 1.0, grid, width)
         t_np = (time.perf_counter() - t) * grid.size / (sub.stop - sub.start)
         rows.append((kind, "NumPy", t_np, flops * pairs / t_np, np.nan,
-                     float(np.abs(q_np - ref[0][sub]).max())))
+                     float(np.abs(q_np - ref[0][sub]).max()), np.nan, np.nan))
+    pool.shutdown()
     print(f"kernel: fused min over {feet.shape[1]} controls at {grid.size} nodes ({pairs} pairs), "
           f"machine: matmul {peak / 1e9:.1f} GFLOP/s (one BLAS thread) and {matmul_two:.2f}x that on "
           f"two threads, sum {bandwidth / 1e9:.1f} GB/s")
@@ -536,7 +542,7 @@ def kernel_study(n: int = 13) -> None:
           f"{sweep_bytes(4)} bytes streamed (intensity {sweep_flops(4, 4) / sweep_bytes(4):.1f} and "
           f"{sweep_flops(4, 2) / sweep_bytes(4):.1f} flop/byte)")
     head = (f"{'interp':<8}{'threads':>8}{'sweep s':>9}{'GFLOP/s':>9}{'of peak':>9}"
-            f"{'vs 1 thread':>12}{'vs NumPy':>10}  same values")
+            f"{'vs 1 thread':>12}{'matmul':>8}{'of matmul':>10}{'vs NumPy':>10}  same values")
     print(head)
     print("-" * len(head))
     for kind in ("cubic", "linear"):
@@ -546,11 +552,15 @@ def kernel_study(n: int = 13) -> None:
             same = (f"max diff {r[5]:.1e}" if r[1] == "NumPy" else
                     ("bitwise" if r[5] else "DIFFERENT"))
             ratio = f"{mine[0][2] / r[2]:>11.2f}x" if r[1] == "NumPy" else f"{r[4]:>11.2f}x"
+            two = r[1] not in ("NumPy", 1)
+            machine = f"{r[6]:>7.2f}x{100 * r[7]:>9.0f}%" if two else " " * 18
             print(f"{kind:<8}{r[1]!s:>8}{r[2]:>9.3f}{r[3] / 1e9:>9.2f}{100 * r[3] / peak:>8.1f}%"
-                  f"{ratio}{numpy_t / r[2]:>9.1f}x  {same}")
+                  f"{ratio}{machine}{numpy_t / r[2]:>9.1f}x  {same}")
     print("(sweep s: best of 7; vs 1 thread: median over the 7 rounds of the round's own ratio; "
-          "NumPy: the same min with fancy indexing on 1/16 of the nodes, scaled; GFLOP/s counts "
-          "the flops above)")
+          "matmul: the median of the two-thread matmul scaling measured in each of those "
+          "rounds, of matmul: the median of the rounds' kernel / matmul scaling; NumPy: the "
+          "same min with fancy indexing on 1/16 of the nodes, scaled; GFLOP/s counts the "
+          "flops above)")
 
 
 # ----- the paper's l = 4 cases (Table 1 and Table 2 of `python -m workbench paper`) ---------

@@ -145,13 +145,14 @@ class GridSettings(_Settings):
     control_window : int, optional
         Policy iteration with a sorted 1-D control set: an improvement searches the
         controls within this many indices ``w`` of the current one and every
-        ``(2 w + 1)``-th other one, then, at nodes where their minimum is not inside the
-        window, the controls near that minimum, and all of them only where that minimum is
+        ``(2 w + 1)``-th other one, the controls near the best of those on a side where
+        they show another valley of Q, then, at nodes where the minimum is not inside
+        those ranges, the controls near it, and all of them only where that minimum is
         on an edge too (:meth:`Interpolator.min_over_controls`); convergence is always
         confirmed by an improvement over every control, so the solve meets the same
         residual ``tol``. Default ``K // 64`` for K >= 128 controls (measured: 301
-        controls, Table 1 at l = 4: the whole solve 1.15-1.6x faster than with every
-        control, values within 2.3 ``tol * dt * max|V|`` of that one's), else 0: every
+        controls, Table 1 at l = 4: the whole solve 1.2-1.6x faster than with every
+        control, values within 0.08 ``tol * dt * max|V|`` of that one's), else 0: every
         control in every step (at 41 controls the local steps needed more iterations than
         they saved). Other control sets (m > 1, unsorted) always search every control.
         The residual history records a local step's residual over the controls it

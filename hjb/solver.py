@@ -85,15 +85,15 @@ def _direct_fallback(N: int, stencil: int) -> bool:
 GMRES_RESTART = 60
 MAX_PRODUCTS = 2000
 # Its right preconditioner: incomplete LU of I - beta P_lin with the multilinear P_lin at the
-# policy's feet (drop tolerance, fill factor), built for the first Krylov evaluation of a solve
-# (on a thread during the steps phase when the start policy is known before the feet: see
-# _factor_ahead) and kept while an evaluation needs at most REBUILD_PRODUCTS products. In 3-D and 4-D the
-# factorization is a large part of the evaluation phase: drop tolerance 3e-2 instead of 1e-2
-# factored manufactured-4 (13^4 nodes) in 0.43-0.46 s instead of 0.70-0.73 s, with its
-# triangular solves twice as fast, for 0-3 more products per evaluation; every Table 1 and
-# 2 case at l = 4 evaluated 0.2-0.6 s faster but one (0.02 s slower). On fine 2-D grids
-# (which use Krylov beyond DIRECT_MAX_NONZEROS_LOW_DIMENSION) it needed up to 302 products
-# per evaluation instead of 246 (paper-2 at 201^2 nodes): 1e-2 there.
+# policy's feet (drop tolerance, fill factor), built for the first Krylov evaluation of a
+# solve (on a thread during the steps phase when the start policy is known before the feet:
+# _factor_ahead) and kept while an evaluation needs at most REBUILD_PRODUCTS products. In 3-D
+# and 4-D the factorization is a large part of the evaluation phase: drop tolerance 3e-2
+# instead of 1e-2 factored manufactured-4 (13^4 nodes) in 0.43-0.46 s instead of 0.70-0.73
+# s, with its triangular solves twice as fast, for 0-3 more products per evaluation; every
+# Table 1 and 2 case at l = 4 evaluated 0.2-0.6 s faster but one (0.02 s slower). On fine
+# 2-D grids (which use Krylov beyond DIRECT_MAX_NONZEROS_LOW_DIMENSION) it needed up to 302
+# products per evaluation instead of 246 (paper-2 at 201^2 nodes): 1e-2 there.
 ILU_DROP_TOL = 3e-2
 ILU_DROP_TOL_LOW_DIMENSION = {1: 1e-2, 2: 1e-2}
 ILU_FILL_FACTOR = 3.0
@@ -803,8 +803,8 @@ def solve(
                                   beta=beta, pinned=pinned)
     feet = costs = None
     try:
-        # (one BLAS thread while the factorization runs beside the steps: it uses BLAS too,
-        # and the limit is the process's)
+        # (one BLAS thread for the whole phase while the factorization runs beside it: the
+        # limit is the process's, and the evaluation factors on one BLAS thread too)
         with one_blas_thread(ahead is not None):
             if stored:
                 feet, costs, outside = steps(f, g, nodes, controls, grid, dt=dt,
