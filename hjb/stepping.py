@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from problems.container import one_blas_thread
+from problems.container import check_choice, one_blas_thread
 
 from .grid import Grid
 
@@ -281,9 +281,19 @@ def policy_feet(f: Callable, X: np.ndarray, U: np.ndarray, lo: np.ndarray, hi: n
         The operations of :func:`step_block` on these pairs. They are bitwise its feet
         where ``f`` computes each row from that row alone, in the same way for any number
         of rows.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``scheme``, X and U with different numbers of rows, or ``f``
+        returning the wrong shape or non-finite values.
     """
+    check_choice("scheme", scheme, SCHEMES)
     X = np.ascontiguousarray(X, dtype=float)
     U = np.ascontiguousarray(U, dtype=float)
+    if X.ndim != 2 or U.ndim != 2 or X.shape[0] != U.shape[0]:
+        raise ValueError(f"X (n, l) and U (n, m) must have one row per point, got shapes "
+                         f"{X.shape} and {U.shape}")
     Y = np.empty_like(X)
     _advance(f, X, U, call_f(f, X, U), dt=dt, scheme=scheme, out=Y)
     _project(Y, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))

@@ -158,3 +158,14 @@ def test_a_preconditioner_factored_for_other_feet_is_not_used():
     other = ahead.feet.copy()
     other[3, 0] = np.nextafter(other[3, 0], np.inf)
     assert ahead.preconditioner(other) is None
+
+
+def test_policy_feet_checks_its_arguments():
+    from hjb.stepping import policy_feet
+
+    p = manufactured(2)
+    X, U = np.zeros((3, 2)), np.zeros((3, 1))
+    with pytest.raises(ValueError, match="scheme must be one of"):
+        policy_feet(p.f, X, U, p.lo, p.hi, dt=0.1, scheme="rk4")
+    with pytest.raises(ValueError, match=r"shapes \(3, 2\) and \(2, 1\)"):
+        policy_feet(p.f, X, U[:2], p.lo, p.hi, dt=0.1, scheme="heun")
