@@ -231,6 +231,19 @@ def _contract_leading(stencil, w, width, a, b):
     return src[0]
 
 
+@nb.njit(cache=True, inline="always")
+def _around(k, step, K):
+    """The controls less than ``step`` from control ``k``: ``[r0, r1)`` within ``[0, K)``."""
+    return (k - step + 1 if k >= step else 0), (k + step if k + step < K else K)
+
+
+@nb.njit(cache=True, inline="always")
+def _inside(k, r0, r1, K):
+    """Whether control ``k`` lies inside ``[r0, r1)``, not on an inner edge (an edge that is
+    an end of the control set counts as inside)."""
+    return r0 + (r0 > 0) <= k <= r1 - 1 - (r1 < K)
+
+
 # The min kernel's stencil and pass buffers lie this many doubles (64 bytes) apart in one
 # array: a store to one and a load from another a multiple of 4 KiB away would alias.
 _PAD = 8
@@ -306,9 +319,9 @@ def _min_kernel(width: int, local: bool):
                             fs[j, d] = feet[i, ks[j], d]
                         cs[j] = costs[i, ks[j]]
                 elif local and phase < 4:
-                    centre = up if phase == 1 else (down if phase == 2 else kbest)
-                    r0 = centre - step + 1 if centre >= step else 0
-                    m = (centre + step if centre + step < K else K) - r0
+                    r0, r1 = _around(up if phase == 1 else (down if phase == 2 else kbest),
+                                     step, K)
+                    m = r1 - r0
                 src, src_costs = feet[i], costs[i]
                 if local and gathered:
                     src, src_costs = fs, cs
@@ -372,16 +385,14 @@ def _min_kernel(width: int, local: bool):
                         continue
                     # Done when the minimum is inside the window or a valley searched (or on
                     # the end of the set).
-                    inside = k0 + (k0 > 0) <= kbest <= k1 - 1 - (k1 < K)
+                    inside = _inside(kbest, k0, k1, K)
                     for centre in (up, down):
                         if centre >= 0 and not inside:
-                            e0 = centre - step + 1 if centre >= step else 0
-                            e1 = centre + step if centre + step < K else K
-                            inside = e0 + (e0 > 0) <= kbest <= e1 - 1 - (e1 < K)
+                            e0, e1 = _around(centre, step, K)
+                            inside = _inside(kbest, e0, e1, K)
                     phase = 5 if inside else 3
                 else:
-                    e1 = r0 + m
-                    phase = 5 if r0 + (r0 > 0) <= kbest <= e1 - 1 - (e1 < K) else 4
+                    phase = 5 if _inside(kbest, r0, r0 + m, K) else 4
             qmin[i] = best
             argmin[i] = kbest
 

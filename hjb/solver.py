@@ -18,7 +18,7 @@ import math
 import sys
 import time
 import warnings
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -820,6 +820,8 @@ def solve(
                                       scheme=scheme)[2]
 
                 outside = sum(blockwise(count, list(chunks(N, K)), workers))
+            if ahead is not None:  # its last BLAS calls under the limit too
+                wait([ahead.factors])
     except _OutOfTime:
         return _unfinished(common, "computing the feet and running costs", time_limit, dt=dt,
                            courant_number=courant_number, outside=np.nan,
